@@ -1,0 +1,13 @@
+"""heapseg: granular density-segregation experiments on a quasi-2D bounded heap.
+
+The distribution installs four scientific packages -- ``model``, ``synthetic``,
+``imaging`` and ``ptv`` -- and this small package, which holds
+
+* ``heapseg.errors`` and ``heapseg.io``: leaf utilities (one-line user errors,
+  atomic output) that every package may import; they import nothing of the
+  four packages;
+* ``heapseg.pipeline`` (and its CLI ``heapseg``): the one thin place that ties
+  imaging, PTV and the model into a single experiment report.
+"""
+
+__version__ = "0.1.0"

@@ -1,0 +1,162 @@
+"""One-line user errors and the CLI wrapper that turns them into exit codes.
+
+Library code raises :class:`InputError` (or a subclass) for anything the user
+can fix -- a missing file, an impossible parameter, a box outside the image.
+Console entry points wrap their ``main`` with :func:`run_cli`, which prints
+``prog: error: message`` on one line to stderr and exits non-zero instead of
+showing a traceback.  Set ``HEAPSEG_DEBUG=1`` to see the traceback anyway.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Callable, Sequence
+
+__all__ = [
+    "InputError",
+    "run_cli",
+    "require_file",
+    "check_positive",
+    "check_nonnegative",
+    "check_fraction",
+    "check_finite",
+    "positive_float",
+    "nonnegative_float",
+    "fraction",
+    "finite_float",
+    "positive_int",
+    "float_list",
+]
+
+
+class InputError(ValueError):
+    """A problem with the user's input, reported as one line without traceback."""
+
+
+def run_cli(main: Callable[[Sequence[str] | None], int | None], argv=None, prog: str | None = None) -> int:
+    """Run a CLI ``main(argv)`` turning user errors into a one-line message.
+
+    Returns the exit status: 0 on success, 2 for :class:`InputError` and
+    other expected failures (missing files, bad values), 1 for an
+    unexpected internal error (still one line unless ``HEAPSEG_DEBUG`` is set).
+    """
+    prog = prog or Path(sys.argv[0]).name
+    debug = os.environ.get("HEAPSEG_DEBUG", "") not in ("", "0")
+    try:
+        rc = main(argv)
+        return int(rc or 0)
+    except SystemExit as exc:  # argparse errors and explicit exits
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 2)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    except (InputError, FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
+        if debug:
+            raise
+        print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # noqa: BLE001 -- last resort: never a traceback
+        if debug:
+            raise
+        print(f"{prog}: internal error: {type(exc).__name__}: {_one_line(exc)} "
+              f"(set HEAPSEG_DEBUG=1 for a traceback)", file=sys.stderr)
+        return 1
+
+
+def _one_line(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
+        return f"{exc.strerror}: {exc.filename}"
+    text = str(exc) or type(exc).__name__
+    return " ".join(text.split())
+
+
+# --- validation helpers used by library code ---------------------------------
+
+def require_file(path, what: str = "file") -> Path:
+    """Return ``Path(path)`` if it is an existing regular file, else raise InputError."""
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{what} not found: {p}")
+    if not p.is_file():
+        raise InputError(f"{what} is not a file: {p}")
+    return p
+
+
+def check_finite(value, name: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise InputError(f"{name} must be finite, got {value!r}")
+    return v
+
+
+def check_positive(value, name: str) -> float:
+    v = check_finite(value, name)
+    if v <= 0:
+        raise InputError(f"{name} must be > 0, got {value!r}")
+    return v
+
+
+def check_nonnegative(value, name: str) -> float:
+    v = check_finite(value, name)
+    if v < 0:
+        raise InputError(f"{name} must be >= 0, got {value!r}")
+    return v
+
+
+def check_fraction(value, name: str) -> float:
+    v = check_finite(value, name)
+    if not 0.0 <= v <= 1.0:
+        raise InputError(f"{name} must be in [0, 1], got {value!r}")
+    return v
+
+
+# --- argparse ``type=`` converters ---------------------------------------------
+
+def _argtype(check):
+    def conv(text):
+        try:
+            return check(text, "value")
+        except InputError as exc:
+            raise argparse.ArgumentTypeError(str(exc).replace("value ", "")) from None
+    conv.__name__ = check.__name__.replace("check_", "")
+    return conv
+
+
+positive_float = _argtype(check_positive)
+nonnegative_float = _argtype(check_nonnegative)
+fraction = _argtype(check_fraction)
+finite_float = _argtype(check_finite)
+
+
+def positive_int(text) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+    return v
+
+
+def float_list(n: int | None = None):
+    """argparse type for ``"a,b,c"`` -> list of finite floats (exactly ``n`` if given)."""
+    def conv(text):
+        try:
+            vals = [float(t) for t in str(text).split(",")]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+        if any(not math.isfinite(v) for v in vals):
+            raise argparse.ArgumentTypeError(f"values must be finite, got {text!r}")
+        if n is not None and len(vals) != n:
+            raise argparse.ArgumentTypeError(f"expected {n} comma-separated numbers, got {len(vals)} in {text!r}")
+        return vals
+    conv.__name__ = f"list of {n} numbers" if n else "number list"
+    return conv

@@ -1,0 +1,120 @@
+"""Atomic output: results appear complete or not at all.
+
+Every command writes its files into a temporary folder beside ``--out`` and
+moves each into place only once all of them were written, so a failure
+leaves nothing half-written and never replaces good results with bad ones::
+
+    with output_dir("out/") as tmp:
+        df.to_csv(tmp / "deposit.csv", index=False)
+        write_json(tmp / "parameters.json", params)
+        save_figure(fig, tmp / "prediction.png")
+    # all files now renamed into out/
+
+For a single file use :func:`atomic_path`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["output_dir", "atomic_path", "write_json", "save_figure", "to_jsonable"]
+
+
+def _prepare_out(out) -> Path:
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out is not a folder: {out}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create output folder {out}: {exc.strerror or exc}") from None
+    if not os.access(out, os.W_OK | os.X_OK):
+        raise InputError(f"output folder is not writable: {out}")
+    return out
+
+
+@contextlib.contextmanager
+def output_dir(out):
+    """Context manager yielding a temporary folder whose files land in ``out``.
+
+    On normal exit every file (and sub-folder) written in the temporary folder
+    is renamed into ``out``, replacing files of the same name; on an exception
+    the temporary folder is removed and ``out`` is left exactly as it was.
+    """
+    out = _prepare_out(out)
+    tmp = Path(tempfile.mkdtemp(prefix=".heapseg-tmp-", dir=out))
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    try:
+        for item in sorted(tmp.iterdir()):
+            target = out / item.name
+            if target.is_dir() and not target.is_symlink() and item.is_dir():
+                shutil.rmtree(target)
+            os.replace(item, target)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Yield a temporary path beside ``path``; rename it to ``path`` on success."""
+    path = Path(path)
+    _prepare_out(path.parent if str(path.parent) else Path("."))
+    fd, tmpname = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmpname)
+    try:
+        yield tmp
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    os.replace(tmp, path)
+
+
+def to_jsonable(obj):
+    """Convert numpy scalars/arrays, Paths and non-finite floats for JSON."""
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def write_json(path, data, indent: int = 2) -> None:
+    """Write ``data`` as JSON (numpy-aware, NaN -> null) to ``path`` atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(to_jsonable(data), indent=indent) + "\n")
+
+
+def save_figure(fig, path, dpi: int = 150) -> None:
+    """Save a matplotlib figure atomically and close it."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format=path.suffix.lstrip(".") or "png")
+    plt.close(fig)

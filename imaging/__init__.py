@@ -1,0 +1,1 @@
+"""imaging package (under construction)."""

@@ -1,0 +1,39 @@
+"""Atomic output and one-line errors (heapseg.io, heapseg.errors)."""
+
+import json
+
+import pytest
+
+from heapseg.errors import InputError, run_cli
+from heapseg.io import output_dir, write_json
+
+
+def test_output_dir_commits_all_files(tmp_path):
+    out = tmp_path / "out"
+    with output_dir(out) as tmp:
+        (tmp / "a.txt").write_text("a")
+        write_json(tmp / "b.json", {"x": float("nan"), "y": 1})
+    assert (out / "a.txt").read_text() == "a"
+    assert json.loads((out / "b.json").read_text()) == {"x": None, "y": 1}
+    assert {p.name for p in out.iterdir()} == {"a.txt", "b.json"}  # no temp folder left
+
+
+def test_output_dir_failure_keeps_old_results(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "a.txt").write_text("good")
+    with pytest.raises(RuntimeError):
+        with output_dir(out) as tmp:
+            (tmp / "a.txt").write_text("bad")
+            raise RuntimeError("boom")
+    assert (out / "a.txt").read_text() == "good"
+    assert {p.name for p in out.iterdir()} == {"a.txt"}
+
+
+def test_run_cli_one_line(capsys):
+    def main(argv):
+        raise InputError("--pe must be > 0,\n got -1")
+    assert run_cli(main, [], prog="x") == 2
+    err = capsys.readouterr().err
+    assert err.strip() == "x: error: --pe must be > 0, got -1"
+    assert "Traceback" not in err
