@@ -1,11 +1,63 @@
-"""Command line ``heapseg`` (under construction)."""
+"""Command line ``heapseg``: the whole chain on one experiment, and the demo.
 
-from heapseg.errors import run_cli
+    heapseg run EXPERIMENT.toml --out DIR     deposit profile, PTV, segregation,
+                                              comparison with theory, report
+    heapseg demo --out DIR                    make a synthetic experiment with
+                                              heap-synth, then run the chain on it
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+from heapseg.errors import InputError, run_cli
 
 
-def _main(argv=None):
-    raise SystemExit("not implemented yet")
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="heapseg",
+        description="Run the whole heap-segregation analysis on one experiment: deposit "
+                    "concentration c_l(x) from the still (heap-imaging), kinematics and "
+                    "segregation velocity from the video (heap-ptv), and the continuum "
+                    "model's prediction from the measured kinematics (heap-model), "
+                    "into one folder with a Markdown/HTML report.")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run the chain on an experiment description (TOML)",
+                       description="Run the chain on EXPERIMENT (a TOML file; see heapseg/experiment.py "
+                                   "for its keys). Each step writes into its own sub-folder of --out; "
+                                   "if a step fails the earlier steps' results are kept.")
+    r.add_argument("experiment", type=Path, help="experiment description, TOML")
+    r.add_argument("--out", type=Path, required=True, help="output folder")
+    r.add_argument("--no-fit", action="store_true", help="skip the least-squares fit of Pe and Lambda")
+    d = sub.add_parser("demo", help="synthetic experiment end to end (about a minute)",
+                       description="Write a small synthetic experiment with exact ground truth "
+                                   "(heap-synth experiment) into OUT/experiment and run the whole "
+                                   "chain on it into OUT/results.")
+    d.add_argument("--out", type=Path, default=Path("demo"), help="output folder (default: demo)")
+    d.add_argument("--seed", type=int, default=1, help="random seed of the synthetic experiment")
+    return p
+
+
+def _main(argv=None) -> int:
+    from heapseg.pipeline import run_experiment
+
+    args = _parser().parse_args(argv)
+    if args.command == "run":
+        report = run_experiment(args.experiment, args.out, fit=not args.no_fit)
+    else:
+        exp_dir = args.out / "experiment"
+        cmd = [sys.executable, "-m", "synthetic", "experiment", "--out", str(exp_dir), "--seed", str(args.seed)]
+        print(f"[heapseg] synthetic experiment -> {exp_dir}", file=sys.stderr, flush=True)
+        if subprocess.run(cmd).returncode != 0:
+            raise InputError("step 'synthetic experiment' failed (see the message above)")
+        report = run_experiment(exp_dir / "experiment.toml", args.out / "results")
+    print(f"report: {report}")
+    print(f"        {report.with_suffix('.html')}")
+    return 0
 
 
 def main(argv=None) -> int:
-    return run_cli(_main, argv)
+    return run_cli(_main, argv, prog="heapseg")

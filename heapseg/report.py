@@ -1,0 +1,115 @@
+"""A short human-readable report of one experiment run (Markdown and HTML).
+
+It only reads what the steps wrote (JSON summaries and PNG figures) and lays
+them out; every number shown comes from those files.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+
+from .io import atomic_path
+
+__all__ = ["write_report"]
+
+FIGURES = [
+    ("deposit/deposit.png", "Deposit: box, rectified strip and light concentration c_l(x) (paper Figs. 2, 3c)"),
+    ("ptv/kinematics.png", "Flowing-layer kinematics from PTV (paper Figs. 4a-c, 5a)"),
+    ("ptv/diffusion.png", "Diffusion: mean-square non-affine normal displacement (paper §3d, Fig. 9)"),
+    ("ptv/segregation.png", "Segregation velocity against shear rate x (1 - c_i) (paper Fig. 7a)"),
+    ("compare/comparison.png", "Measured deposit against the model (paper Fig. 10, right column)"),
+    ("fit/fit.png", "Least-squares fit of Pe and Lambda to the deposit"),
+]
+
+# (file, key, label, unit key or fixed unit)
+NUMBERS = [
+    ("ptv/kinematics.json", "alpha_deg", "repose angle alpha", "deg"),
+    ("ptv/kinematics.json", "us_inlet", "surface velocity at x = 0, u_s(0)", "velocity"),
+    ("ptv/kinematics.json", "L", "flowing-layer length L (where u_s = 0)", "length"),
+    ("ptv/kinematics.json", "delta", "mean layer depth delta", "length"),
+    ("ptv/kinematics.json", "k", "exponential profile constant k (eq. 3.1)", ""),
+    ("ptv/kinematics.json", "q", "2D flow rate q", "area_rate"),
+    ("ptv/kinematics.json", "rise_velocity", "surface rise velocity v_r'", "velocity"),
+    ("ptv/kinematics.json", "D", "diffusivity D", "area_rate"),
+    ("ptv/kinematics.json", "S_D", "segregation length S_D", "length"),
+    ("ptv/kinematics.json", "S_D_ci", "S_D 95 % interval", "length"),
+    ("ptv/kinematics.json", "C", "C = S_D / (d ln R_D) (eq. 3.4: 0.081)", ""),
+    ("compare/comparison.json", "pe", "Peclet number Pe = 2 q delta / (D L)", ""),
+    ("compare/comparison.json", "lambda", "Lambda = S_D L / delta^2", ""),
+    ("compare/comparison.json", "rms", "RMS(measured - theory)", ""),
+    ("compare/comparison.json", "max_abs", "max |measured - theory|", ""),
+    ("fit/fit.json", "pe", "fitted Pe", ""),
+    ("fit/fit.json", "pe_ci", "fitted Pe, 95 % interval", ""),
+    ("fit/fit.json", "lambda", "fitted Lambda", ""),
+    ("fit/fit.json", "lambda_ci", "fitted Lambda, 95 % interval", ""),
+]
+
+_UNITS = {"m,s": {"length": "m", "velocity": "m/s", "area_rate": "m²/s"},
+          "px,frame": {"length": "px", "velocity": "px/frame", "area_rate": "px²/frame"}}
+
+
+def _load(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_fmt(t) for t in v) + "]"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return "n/a" if v is None else str(v)
+
+
+def _rows(out: Path) -> list[tuple[str, str, str]]:
+    cache: dict[str, dict] = {}
+    rows = []
+    for fname, key, label, unit in NUMBERS:
+        data = cache.setdefault(fname, _load(out / fname))
+        if key not in data:
+            continue
+        units = _UNITS.get(str(data.get("units", "")), {})
+        rows.append((label, _fmt(data[key]), units.get(unit, unit if unit not in ("length", "velocity", "area_rate") else "")))
+    return rows
+
+
+def write_report(exp, out) -> Path:
+    """Write ``OUT/report.md`` and ``OUT/report.html`` (figures embedded); return the .md path."""
+    out = Path(out)
+    figs = [(rel, cap) for rel, cap in FIGURES if (out / rel).exists()]
+    rows = _rows(out)
+    setup = [("experiment file", str(exp.source)), ("pixel size", _fmt(exp.px_size) + " m"),
+             ("frame rate", _fmt(exp.fps) + " frames/s"), ("bead diameter d", _fmt(exp.diameter) + " m"),
+             ("species", f"{exp.light} (light) / {exp.heavy} (heavy)"),
+             ("density ratio R_D", _fmt(exp.density_ratio)), ("inlet light fraction c0", _fmt(exp.c0))]
+
+    md = [f"# heapseg report: {exp.name}", "", "## Set-up", "", "| | |", "|---|---|"]
+    md += [f"| {k} | {v} |" for k, v in setup]
+    md += ["", "## Measured and derived numbers", "", "| quantity | value | unit |", "|---|---|---|"]
+    md += [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    md += [""]
+    for rel, cap in figs:
+        md += [f"## {cap}", "", f"![{cap}]({rel})", ""]
+    md_path = out / "report.md"
+    with atomic_path(md_path) as tmp:
+        tmp.write_text("\n".join(md) + "\n")
+
+    h = ["<!doctype html><meta charset='utf-8'>", f"<title>heapseg report: {html.escape(exp.name)}</title>",
+         "<style>body{font-family:sans-serif;max-width:60em;margin:auto}table{border-collapse:collapse}"
+         "td,th{border:1px solid #ccc;padding:2px 8px}img{max-width:100%}</style>",
+         f"<h1>heapseg report: {html.escape(exp.name)}</h1>", "<h2>Set-up</h2><table>"]
+    h += [f"<tr><td>{html.escape(k)}</td><td>{html.escape(v)}</td></tr>" for k, v in setup]
+    h += ["</table><h2>Measured and derived numbers</h2><table><tr><th>quantity</th><th>value</th><th>unit</th></tr>"]
+    h += [f"<tr><td>{html.escape(a)}</td><td>{html.escape(b)}</td><td>{html.escape(c)}</td></tr>" for a, b, c in rows]
+    h += ["</table>"]
+    for rel, cap in figs:
+        data = base64.b64encode((out / rel).read_bytes()).decode()
+        h += [f"<h2>{html.escape(cap)}</h2><img alt='{html.escape(cap)}' src='data:image/png;base64,{data}'>"]
+    with atomic_path(out / "report.html") as tmp:
+        tmp.write_text("\n".join(h) + "\n")
+    return md_path
