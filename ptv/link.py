@@ -1,0 +1,350 @@
+"""Streaming, flow-aware linking with trackpy's :class:`trackpy.linking.Linker`.
+
+Surface particles in a heap flow move half a diameter per frame, further than
+the distance at which plain nearest-neighbour linking in a dense layer becomes
+ambiguous.  The linker therefore predicts where each particle will be:
+
+1. **Seed** (:func:`seed_velocity`): from the first few frames, all candidate
+   displacements between features of consecutive frames within one diameter are
+   histogrammed per cell of the surface frame; true matches pile up at the local
+   flow displacement, false ones spread out, so the histogram peak is an initial
+   velocity-profile guess that needs no linking.
+2. **Predict** (:class:`FlowPredictor`): a binned velocity field in (xs, zs)
+   cells, initialised by the seed and updated as an exponential running mean of
+   the linked displacements (a 2D :class:`trackpy.predict.ChannelPredict`).
+   The prediction of a particle is its position plus the local mean
+   displacement times the frame gap, so the search range only has to cover the
+   velocity *fluctuation* and the location noise (default 0.35 diameter), and
+   subnets stay small (no ``SubnetOversizeException``: ``adaptive_stop`` as a
+   last resort).
+3. **Stream** (:class:`StreamLinker`): frames go in one at a time; rows come out
+   in frame order after a delay of ``min_length`` frames, by when it is known
+   whether the row's track is a stub (shorter than ``min_length``), which is
+   dropped.  Memory is flat in the number of frames.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from heapseg.errors import InputError
+from heapseg.geometry import Surface
+
+__all__ = ["LinkParams", "FlowPredictor", "StreamLinker", "seed_velocity", "link_frames"]
+
+
+@dataclass(frozen=True)
+class LinkParams:
+    """Linking settings, lengths in pixels (``None``: from the diameter).
+
+    Parameters
+    ----------
+    diameter_px : float
+        Particle diameter, pixels.
+    search_range : float, optional
+        Search radius around the *predicted* position (default 0.35 d).
+    memory : int
+        Frames a particle may vanish for and keep its id.
+    min_length : int
+        Stub filter: tracks with fewer detections are dropped.
+    cell_x, cell_z : float
+        Predictor cell size along and normal to the surface, in diameters.
+    ema : float
+        Weight of the newest frame in the predictor's running mean.
+    predict : bool
+        False: plain trackpy linking (no prediction), for comparison.
+    """
+
+    diameter_px: float
+    search_range: float | None = None
+    memory: int = 0
+    min_length: int = 3
+    cell_x: float = 8.0
+    cell_z: float = 1.0
+    ema: float = 0.2
+    predict: bool = True
+
+    @property
+    def radius(self) -> float:
+        return 0.35 * self.diameter_px if self.search_range is None else float(self.search_range)
+
+
+class _Grid:
+    """Cells of the surface frame: xs in steps of cell_x d, zs in steps of cell_z d."""
+
+    def __init__(self, surface: Surface, d: float, cell_x: float, cell_z: float, zmin: float, zmax: float):
+        self.surface = surface
+        self.hx, self.hz = cell_x * d, cell_z * d
+        self.x0, self.z0 = -2 * d, zmin
+        self.nx = max(1, int(np.ceil((surface.length + 4 * d) / self.hx)))
+        self.nz = max(1, int(np.ceil((zmax - zmin) / self.hz)))
+
+    def index(self, x, y):
+        xs, zs = self.surface.to_surface(x, y)
+        i = np.clip(((xs - self.x0) / self.hx).astype(int), 0, self.nx - 1)
+        j = np.clip(((zs - self.z0) / self.hz).astype(int), 0, self.nz - 1)
+        return i * self.nz + j
+
+
+def seed_velocity(frames_xy: list[np.ndarray], grid: _Grid, d: float, max_disp: float | None = None,
+                  bin_frac: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """Initial velocity guess per grid cell from displacement histograms (no linking).
+
+    Parameters
+    ----------
+    frames_xy : list of (n, 2) arrays
+        Feature positions in consecutive frames (at least two).
+    grid : _Grid
+    d : float
+        Diameter, pixels.
+    max_disp : float, optional
+        Largest displacement considered (default 0.9 d).
+
+    Returns
+    -------
+    v : (ncells, 2) displacement per frame, pixels; n : (ncells,) support counts.
+    """
+    from scipy.spatial import cKDTree
+
+    max_disp = 0.9 * d if max_disp is None else max_disp
+    ncell = grid.nx * grid.nz
+    nb = int(np.ceil(max_disp / (bin_frac * d)))
+    edges = np.linspace(-max_disp, max_disp, 2 * nb + 1)
+    hist = np.zeros((grid.nx, 2 * nb, 2 * nb))
+    hist_z = np.zeros((ncell, 2 * nb, 2 * nb))
+    for a, b in zip(frames_xy[:-1], frames_xy[1:]):
+        if len(a) == 0 or len(b) == 0:
+            continue
+        pairs = cKDTree(a).query_ball_tree(cKDTree(b), max_disp)
+        ia = np.repeat(np.arange(len(a)), [len(p) for p in pairs])
+        ib = np.fromiter((j for p in pairs for j in p), int, count=len(ia))
+        if ia.size == 0:
+            continue
+        disp = b[ib] - a[ia]
+        cell = grid.index(a[ia, 0], a[ia, 1])
+        for c in np.unique(cell):
+            sel = cell == c
+            h, _, _ = np.histogram2d(disp[sel, 0], disp[sel, 1], bins=(edges, edges))
+            hist_z[c] += h
+    # smooth each histogram a little and take its peak
+    import cv2
+
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    v = np.zeros((ncell, 2))
+    n = np.zeros(ncell)
+    for c in range(ncell):
+        h = cv2.GaussianBlur(hist_z[c].astype(np.float32), (0, 0), 1.0)
+        if h.max() <= 0:
+            continue
+        i, j = np.unravel_index(int(np.argmax(h)), h.shape)
+        v[c] = centres[i], centres[j]
+        n[c] = hist_z[c].sum()
+    del hist
+    return v, n
+
+
+class FlowPredictor:
+    """Binned running-mean velocity field used as a trackpy predictor.
+
+    Called by :class:`trackpy.linking.Linker` as ``predictor(t1, points)``: returns
+    each point's position moved by the local mean displacement per frame times
+    ``t1 - point.t``.
+    """
+
+    def __init__(self, grid: _Grid, v0: np.ndarray | None = None, n0: np.ndarray | None = None, ema: float = 0.2):
+        ncell = grid.nx * grid.nz
+        self.grid = grid
+        self.ema = ema
+        self.v = np.zeros((ncell, 2)) if v0 is None else np.array(v0, float)
+        self.n = np.zeros(ncell) if n0 is None else np.array(n0, float)
+        self._fill()
+
+    def _fill(self):
+        """Cells without data take the value of the nearest cell with data along zs, else along xs."""
+        ok = self.n > 0
+        if ok.all() or not ok.any():
+            self._vfilled = self.v.copy()
+            return
+        g = self.grid
+        v = self.v.reshape(g.nx, g.nz, 2).copy()
+        okg = ok.reshape(g.nx, g.nz)
+        for i in range(g.nx):
+            js = np.flatnonzero(okg[i])
+            if js.size:
+                for k in range(2):
+                    v[i, :, k] = np.interp(np.arange(g.nz), js, v[i, js, k])
+        colok = okg.any(axis=1)
+        ii = np.flatnonzero(colok)
+        for j in range(g.nz):
+            for k in range(2):
+                v[:, j, k] = np.interp(np.arange(g.nx), ii, v[ii, j, k])
+        self._vfilled = v.reshape(-1, 2)
+
+    def __call__(self, t1, points):
+        if not points:
+            return np.zeros((0, 2))
+        pos = np.array([p.pos for p in points], dtype=float)
+        dt = np.array([t1 - p.t for p in points], dtype=float)
+        c = self.grid.index(pos[:, 0], pos[:, 1])
+        return pos + self._vfilled[c] * dt[:, None]
+
+    def update(self, xy0: np.ndarray, disp: np.ndarray):
+        """Blend the mean linked displacement per cell (per frame) into the field."""
+        if len(disp) == 0:
+            return
+        c = self.grid.index(xy0[:, 0], xy0[:, 1])
+        ncell = len(self.n)
+        cnt = np.bincount(c, minlength=ncell)
+        has = cnt > 0
+        mean = np.zeros((ncell, 2))
+        for k in range(2):
+            mean[has, k] = np.bincount(c, weights=disp[:, k], minlength=ncell)[has] / cnt[has]
+        new = has & (self.n == 0)
+        old = has & (self.n > 0)
+        self.v[new] = mean[new]
+        self.v[old] = (1 - self.ema) * self.v[old] + self.ema * mean[old]
+        self.n += cnt
+        self._fill()
+
+
+class StreamLinker:
+    """Link frames one at a time; emit stub-filtered rows in frame order.
+
+    Parameters
+    ----------
+    params : LinkParams
+    surface : Surface
+        The flowing-layer surface (the predictor's cells live in its frame).
+    zmin, zmax : float
+        Range of zs (pixels) the predictor covers.
+    n_seed : int
+        Frames buffered to seed the predictor before linking starts.
+    """
+
+    def __init__(self, params: LinkParams, surface: Surface, zmin: float, zmax: float, n_seed: int = 4):
+        from trackpy.linking import Linker
+
+        self.p = params
+        d = params.diameter_px
+        self.grid = _Grid(surface, d, params.cell_x, params.cell_z, zmin, zmax)
+        self.predictor = None
+        self._Linker = Linker
+        self.linker = None
+        self.n_seed = n_seed if params.predict else 0
+        self._seed_buf: list[tuple[int, pd.DataFrame]] = []
+        self._pending: deque = deque()
+        self._count: dict[int, int] = {}
+        self._last_seen: dict[int, int] = {}
+        self._prev = None  # (ids, xy) of the previous frame
+        self.n_links = 0
+
+    def _start(self):
+        if self.p.predict:
+            v0, n0 = seed_velocity([f[["x", "y"]].to_numpy(float) for _, f in self._seed_buf],
+                                   self.grid, self.p.diameter_px)
+            self.predictor = FlowPredictor(self.grid, v0, n0, self.p.ema)
+        self.linker = self._Linker(self.p.radius, memory=self.p.memory,
+                                   predictor=self.predictor,
+                                   adaptive_stop=0.1 * self.p.diameter_px, adaptive_step=0.9)
+
+    def feed(self, frame: int, feats: pd.DataFrame) -> list[pd.DataFrame]:
+        """Add one frame's features (``x, y`` plus any columns); return finished rows."""
+        out = []
+        if self.linker is None:
+            self._seed_buf.append((frame, feats))
+            if len(self._seed_buf) <= self.n_seed:
+                return out
+            self._start()
+            buf, self._seed_buf = self._seed_buf, []
+            for fr, ft in buf:
+                out.extend(self._link(fr, ft))
+            return out
+        return self._link(frame, feats)
+
+    def _link(self, frame, feats):
+        xy = feats[["x", "y"]].to_numpy(float)
+        if self.linker.hash is None or self.linker.ndim is None:
+            if len(xy) == 0:
+                return []
+            self.linker.init_level(xy, frame)
+        else:
+            if len(xy) == 0:
+                xy = np.zeros((0, 2))
+            self.linker.next_level(xy, frame)
+        ids = np.asarray(self.linker.particle_ids, dtype=np.int64)
+        # update the predictor with this frame's linked displacements
+        if self._prev is not None and len(ids):
+            pid, pxy, pframe = self._prev
+            common, ia, ib = np.intersect1d(pid, ids, assume_unique=True, return_indices=True)
+            if common.size:
+                disp = (xy[ib] - pxy[ia]) / max(1, frame - pframe)
+                self.n_links += common.size
+                if self.predictor is not None:
+                    self.predictor.update(pxy[ia], disp)
+        self._prev = (ids, xy, frame)
+        for i in ids:
+            self._count[i] = self._count.get(i, 0) + 1
+            self._last_seen[i] = frame
+        rows = feats.reset_index(drop=True).copy()
+        rows.insert(0, "particle", ids)
+        rows.insert(0, "frame", frame)
+        self._pending.append(rows)
+        return self._release(final=False)
+
+    def _release(self, final: bool) -> list[pd.DataFrame]:
+        out = []
+        window = self.p.min_length + self.p.memory
+        while self._pending and (final or len(self._pending) >= window):
+            rows = self._pending.popleft()
+            cnt = np.fromiter((self._count.get(i, 0) for i in rows["particle"]), int, count=len(rows))
+            out.append(rows[cnt >= self.p.min_length])
+        if self._pending and not final:
+            oldest = int(self._pending[0]["frame"].iloc[0]) if len(self._pending[0]) else None
+            if oldest is not None and len(self._last_seen) > 4 * max(1, len(self._pending[-1])):
+                dead = [i for i, f in self._last_seen.items() if f < oldest - window]
+                for i in dead:
+                    self._last_seen.pop(i, None)
+                    self._count.pop(i, None)
+        return out
+
+    def close(self) -> list[pd.DataFrame]:
+        """Flush everything still buffered."""
+        out = []
+        if self.linker is None and self._seed_buf:
+            self.n_seed = len(self._seed_buf) - 1
+            buf, self._seed_buf = self._seed_buf, []
+            if len(buf) >= 2 or not self.p.predict:
+                self._start()
+                for fr, ft in buf:
+                    out.extend(self._link(fr, ft))
+            else:
+                self.p = LinkParams(**{**self.p.__dict__, "predict": False})
+                self._start()
+                for fr, ft in buf:
+                    out.extend(self._link(fr, ft))
+        out.extend(self._release(final=True))
+        return out
+
+
+def link_frames(features: pd.DataFrame, params: LinkParams, surface: Surface,
+                zmin: float | None = None, zmax: float | None = None) -> pd.DataFrame:
+    """Link an in-memory feature table (``frame, x, y, ...``) with :class:`StreamLinker`."""
+    if len(features) == 0:
+        raise InputError("no particles to link")
+    if zmin is None or zmax is None:
+        _, zs = surface.to_surface(features["x"].to_numpy(), features["y"].to_numpy())
+        zmin = float(zs.min()) if zmin is None else zmin
+        zmax = float(zs.max()) + 1 if zmax is None else zmax
+    sl = StreamLinker(params, surface, zmin, zmax)
+    parts = []
+    for fr, f in features.groupby("frame", sort=True):
+        parts.extend(sl.feed(int(fr), f.drop(columns=["frame"])))
+    parts.extend(sl.close())
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        return pd.DataFrame(columns=["frame", "particle"] + [c for c in features.columns if c != "frame"])
+    return pd.concat(parts, ignore_index=True)

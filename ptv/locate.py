@@ -1,0 +1,306 @@
+"""Locating particles in one frame with trackpy, and labelling their species.
+
+Each frame is (optionally) background-subtracted and cropped to the flowing-layer
+mask, band-passed with OpenCV (a Gaussian of ``noise_size`` minus a box mean of one
+diameter, the same filter as :func:`trackpy.bandpass` but several times faster) and
+handed to :func:`trackpy.locate` with ``preprocess=False`` and the numba engine.
+Bright particles (ceramic, glass) are local maxima of the band-passed image; dark
+steel beads (dark with a small specular highlight) are local maxima of the
+band-passed *inverse* image, where the blurred highlight is a small dip that
+:func:`trackpy.locate`'s centroid refinement averages over.  ``polarity="both"``
+locates on both and merges features closer than half a diameter.
+
+The species of a feature comes from its appearance: the mean grey level in a disc
+of half the radius around its centre (:func:`disc_mean`), split in two classes by a
+threshold learned from the data (:func:`learn_species`: Otsu, refined by a
+two-Gaussian fit, whose posterior is the confidence) or from reference images.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from heapseg.errors import InputError, check_positive
+
+__all__ = ["LocateParams", "SpeciesModel", "bandpass", "locate_frame", "disc_mean",
+           "learn_species", "species_from_references", "label_species", "band_mask"]
+
+FEATURE_COLUMNS = ["x", "y", "mass", "appearance"]
+
+
+@dataclass(frozen=True)
+class LocateParams:
+    """How to find particles in a frame.
+
+    Parameters
+    ----------
+    diameter_px : float
+        Particle diameter in pixels (the trackpy feature size is the next odd integer).
+    polarity : {"bright", "dark", "both"}
+        Bright particles, dark particles, or both (bidisperse steel/ceramic).
+    minmass_frac : float
+        Features with a band-passed mass below this fraction of the median mass
+        of the frame are discarded (noise, gaps between beads).
+    noise_size : float
+        Gaussian smoothing (pixels) of the band pass.
+    separation : float or None
+        Minimum separation of features, pixels (default 0.7 diameter: dense layers).
+    percentile : float
+        trackpy's local-maximum percentile threshold.
+    """
+
+    diameter_px: float
+    polarity: str = "bright"
+    minmass_frac: float = 0.25
+    noise_size: float = 1.0
+    separation: float | None = None
+    percentile: float = 50.0
+
+    def __post_init__(self):
+        check_positive(self.diameter_px, "--diameter-px")
+        if self.diameter_px < 2:
+            raise InputError(f"--diameter-px must be >= 2 pixels, got {self.diameter_px}")
+        if self.polarity not in ("bright", "dark", "both"):
+            raise InputError(f"polarity must be bright, dark or both, got {self.polarity!r}")
+
+    @property
+    def size(self) -> int:
+        """Odd integer feature diameter for trackpy."""
+        s = int(math.ceil(self.diameter_px))
+        return s if s % 2 else s + 1
+
+    @property
+    def sep(self) -> float:
+        return 0.7 * self.diameter_px if self.separation is None else float(self.separation)
+
+
+def bandpass(img: np.ndarray, diameter_px: float, noise_size: float = 1.0) -> np.ndarray:
+    """Gaussian(noise_size) minus box mean over one diameter, negatives clipped (float32)."""
+    import cv2
+
+    f = img.astype(np.float32, copy=False)
+    box = int(round(diameter_px)) | 1
+    smooth = cv2.GaussianBlur(f, (0, 0), noise_size) if noise_size > 0 else f
+    bg = cv2.blur(f, (box, box), borderType=cv2.BORDER_REFLECT)
+    out = smooth - bg
+    np.maximum(out, 0, out=out)
+    return out
+
+
+def disc_mean(img: np.ndarray, x, y, radius: float) -> np.ndarray:
+    """Mean grey level in a disc-like box of ``radius`` around each (x, y)."""
+    import cv2
+
+    r = max(1, int(round(radius)))
+    m = cv2.blur(img.astype(np.float32, copy=False), (2 * r + 1, 2 * r + 1), borderType=cv2.BORDER_REFLECT)
+    xi = np.clip(np.rint(np.asarray(x)).astype(int), 0, img.shape[1] - 1)
+    yi = np.clip(np.rint(np.asarray(y)).astype(int), 0, img.shape[0] - 1)
+    return m[yi, xi].astype(float)
+
+
+def _locate_on(bp: np.ndarray, p: LocateParams) -> pd.DataFrame:
+    import trackpy as tp
+
+    peak = float(bp.max()) if bp.size else 0.0
+    if peak <= 0:
+        return pd.DataFrame(columns=["x", "y", "mass"])
+    # trackpy converts float images to uint8 by scaling to the maximum; keep 16-bit precision
+    img16 = (bp * (65535.0 / peak)).astype(np.uint16)
+    f = tp.locate(img16, p.size, minmass=0, separation=p.sep, preprocess=False,
+                  percentile=p.percentile, characterize=False, engine="numba")
+    if len(f) == 0:
+        return pd.DataFrame(columns=["x", "y", "mass"])
+    f = f[["x", "y", "mass"]].copy()
+    f["mass"] *= peak / 65535.0
+    med = np.median(f["mass"].to_numpy())
+    return f[f["mass"] > p.minmass_frac * med]
+
+
+def _merge(a: pd.DataFrame, b: pd.DataFrame, dist: float) -> pd.DataFrame:
+    """Union of two feature sets; of two features closer than ``dist`` keep the stronger."""
+    if len(a) == 0:
+        return b
+    if len(b) == 0:
+        return a
+    from scipy.spatial import cKDTree
+
+    # normalise masses so bright and dark features compete on equal terms
+    a = a.assign(score=a["mass"] / np.median(a["mass"]))
+    b = b.assign(score=b["mass"] / np.median(b["mass"]))
+    both = pd.concat([a, b], ignore_index=True)
+    xy = both[["x", "y"]].to_numpy()
+    pairs = cKDTree(xy).query_pairs(dist, output_type="ndarray")
+    drop = np.zeros(len(both), bool)
+    if len(pairs):
+        s = both["score"].to_numpy()
+        order = np.argsort(-np.maximum(s[pairs[:, 0]], s[pairs[:, 1]]))
+        for i, j in pairs[order]:
+            if drop[i] or drop[j]:
+                continue
+            drop[j if s[i] >= s[j] else i] = True
+    return both.loc[~drop, ["x", "y", "mass"]].reset_index(drop=True)
+
+
+def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray | None = None,
+                 crop: tuple | None = None, mask: np.ndarray | None = None) -> pd.DataFrame:
+    """Locate particles in one grey frame.
+
+    Parameters
+    ----------
+    img : ndarray
+        Grey frame (uint8, uint16 or float).
+    params : LocateParams
+    background : ndarray, optional
+        Static background (same shape) subtracted first (|I - B| is not taken:
+        the sign carries the bright/dark information).
+    crop : (r0, r1, c0, c1), optional
+        Only this window of the frame is processed (coordinates stay those of
+        the full frame).
+    mask : ndarray of bool, optional
+        Features whose centre falls outside ``mask`` (full-frame shape) are dropped.
+
+    Returns
+    -------
+    DataFrame with ``x, y`` (pixels, full frame), ``mass`` and ``appearance``
+    (mean raw grey level in a disc of half the radius: the species feature).
+    """
+    f = img.astype(np.float32)
+    if background is not None:
+        f = f - background.astype(np.float32)
+    r0 = c0 = 0
+    if crop is not None:
+        r0, r1, c0, c1 = crop
+        f = f[r0:r1, c0:c1]
+    parts = []
+    if params.polarity in ("bright", "both"):
+        parts.append(_locate_on(bandpass(f, params.diameter_px, params.noise_size), params))
+    if params.polarity in ("dark", "both"):
+        parts.append(_locate_on(bandpass(-f, params.diameter_px, params.noise_size), params))
+    feats = parts[0] if len(parts) == 1 else _merge(parts[0], parts[1], 0.5 * params.diameter_px)
+    if len(feats):
+        feats = feats.assign(appearance=disc_mean(f, feats["x"], feats["y"], 0.25 * params.diameter_px))
+        feats["x"] = feats["x"].astype(float) + c0
+        feats["y"] = feats["y"].astype(float) + r0
+        if mask is not None:
+            xi = np.clip(np.rint(feats["x"]).astype(int), 0, mask.shape[1] - 1)
+            yi = np.clip(np.rint(feats["y"]).astype(int), 0, mask.shape[0] - 1)
+            feats = feats[mask[yi, xi]]
+    else:
+        feats = pd.DataFrame(columns=FEATURE_COLUMNS)
+    return feats[FEATURE_COLUMNS].reset_index(drop=True)
+
+
+def band_mask(shape, surface, above_px: float, below_px: float) -> tuple[np.ndarray, tuple]:
+    """Mask of the band ``-below_px <= zs <= above_px`` around a surface, and its crop box.
+
+    The band covers the surface's streamwise extent widened by ``above_px``.
+    Returns ``(mask, (r0, r1, c0, c1))``.
+    """
+    rows, cols = shape
+    yy, xx = np.mgrid[0:rows, 0:cols]
+    xs, zs = surface.to_surface(xx, yy)
+    m = (zs <= above_px) & (zs >= -below_px) & (xs >= -above_px) & (xs <= surface.length + above_px)
+    if not m.any():
+        raise InputError("the flowing-layer mask around the surface is empty: surface outside the frame?")
+    r = np.flatnonzero(m.any(axis=1))
+    c = np.flatnonzero(m.any(axis=0))
+    return m, (int(r[0]), int(r[-1]) + 1, int(c[0]), int(c[-1]) + 1)
+
+
+# --- species ---------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class SpeciesModel:
+    """Two-class appearance model: two Gaussians in the feature ``appearance``.
+
+    ``bright`` is the species name of the brighter class (``"light"`` for ceramic
+    or glass against steel), ``dark`` the other.
+    """
+
+    threshold: float
+    mu: tuple = (0.0, 1.0)        # (dark, bright) class means
+    sigma: tuple = (1.0, 1.0)
+    weight: tuple = (0.5, 0.5)
+    bright: str = "light"
+    dark: str = "heavy"
+    meta: dict = field(default_factory=dict, compare=False)
+
+    def to_dict(self) -> dict:
+        return {"threshold": self.threshold, "mu": list(self.mu), "sigma": list(self.sigma),
+                "weight": list(self.weight), "bright": self.bright, "dark": self.dark}
+
+
+def _otsu(values: np.ndarray, nbins: int = 256) -> float:
+    hist, edges = np.histogram(values, bins=nbins)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    w0 = np.cumsum(hist)
+    w1 = w0[-1] - w0
+    m0 = np.cumsum(hist * centres)
+    mt = m0[-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        between = (mt * w0 / w0[-1] - m0) ** 2 / (w0 * w1)
+    between[~np.isfinite(between)] = -1
+    return float(centres[int(np.argmax(between))])
+
+
+def learn_species(appearance, bright: str = "light", dark: str = "heavy", n_iter: int = 30) -> SpeciesModel:
+    """Learn the two-class threshold from feature appearances (Otsu, then 2-Gaussian EM)."""
+    v = np.asarray(appearance, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size < 10:
+        raise InputError("too few particles to learn the species threshold")
+    thr = _otsu(v)
+    lo, hi = v[v <= thr], v[v > thr]
+    if lo.size < 2 or hi.size < 2:
+        s = float(np.std(v)) or 1.0
+        return SpeciesModel(thr, (thr - s, thr + s), (s, s), (0.5, 0.5), bright, dark,
+                            meta={"single_class": True})
+    mu = np.array([lo.mean(), hi.mean()])
+    sg = np.array([lo.std() + 1e-6, hi.std() + 1e-6])
+    wt = np.array([lo.size, hi.size], float) / v.size
+    for _ in range(n_iter):  # EM on a 1D two-Gaussian mixture
+        pdf = wt / sg * np.exp(-0.5 * ((v[:, None] - mu) / sg) ** 2)
+        resp = pdf / np.maximum(pdf.sum(axis=1, keepdims=True), 1e-300)
+        nk = resp.sum(axis=0) + 1e-9
+        mu = (resp * v[:, None]).sum(axis=0) / nk
+        sg = np.sqrt((resp * (v[:, None] - mu) ** 2).sum(axis=0) / nk) + 1e-6
+        wt = nk / nk.sum()
+    if mu[0] > mu[1]:
+        mu, sg, wt = mu[::-1], sg[::-1], wt[::-1]
+    # threshold where the weighted posteriors are equal, between the means
+    grid = np.linspace(mu[0], mu[1], 512)
+    pdf = wt / sg * np.exp(-0.5 * ((grid[:, None] - mu) / sg) ** 2)
+    thr = float(grid[np.argmin(np.abs(pdf[:, 0] - pdf[:, 1]))])
+    return SpeciesModel(thr, tuple(mu), tuple(sg), tuple(wt), bright, dark)
+
+
+def species_from_references(bright_values, dark_values, bright: str = "light", dark: str = "heavy") -> SpeciesModel:
+    """Species model from appearances measured on reference images of each pure species."""
+    b = np.asarray(bright_values, float)
+    d = np.asarray(dark_values, float)
+    if b.size < 2 or d.size < 2:
+        raise InputError("reference images: need at least 2 particles of each species")
+    mu = (float(d.mean()), float(b.mean()))
+    sg = (float(d.std()) + 1e-6, float(b.std()) + 1e-6)
+    thr = (mu[0] * sg[1] + mu[1] * sg[0]) / (sg[0] + sg[1])
+    return SpeciesModel(thr, mu, sg, (0.5, 0.5), bright, dark)
+
+
+def label_species(appearance, model: SpeciesModel) -> tuple[np.ndarray, np.ndarray]:
+    """Species names and confidences (posterior probability of the chosen class)."""
+    v = np.asarray(appearance, dtype=float)
+    mu = np.asarray(model.mu)
+    sg = np.asarray(model.sigma)
+    wt = np.asarray(model.weight)
+    z = -0.5 * ((v[:, None] - mu) / sg) ** 2 + np.log(wt / sg)
+    z -= z.max(axis=1, keepdims=True)
+    p = np.exp(z)
+    p /= p.sum(axis=1, keepdims=True)
+    is_bright = v > model.threshold
+    conf = np.where(is_bright, p[:, 1], p[:, 0])
+    names = np.where(is_bright, model.bright, model.dark)
+    return names, conf
