@@ -1,0 +1,193 @@
+"""Grey-level calibration: pure heavy and pure light references, optional mixtures.
+
+§2b: "Reference image intensities of pure heavy particles and pure light
+particles were used to calibrate the grey scale."  The calibration is linear,
+
+    s = (I - I_h) / (I_l - I_h),        c_light = s,
+
+where I is the mean grey level of an image column of the deposit and I_h, I_l
+those of the references.  When the references are pictures of the same framing
+(same camera, same lights, same size) they are rectified with the deposit's own
+box and I_h, I_l are taken **per column** (mode ``"columns"``): a gradient or
+vignette in the lighting multiplies deposit and references alike and cancels.
+The reference column profiles are smoothed with a Gaussian of ``ref_smooth``
+(a fraction of the box width) so that the particle pattern of the references
+does not add noise; illumination varies on much longer scales.  Otherwise
+(mode ``"mean"``) I_h, I_l are the references' mean grey levels.
+
+Multi-point calibration: images of mixtures of known light fraction give
+points (s_k, c_k); with (0, 0) and (1, 1) they are fitted by a polynomial
+c(s) of degree up to 3 that must increase monotonically on [0, 1].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+
+from heapseg.errors import InputError
+
+__all__ = ["Calibration", "two_point", "fit_mixtures", "MIN_CONTRAST"]
+
+#: smallest accepted |I_l - I_h| relative to the mean reference grey level
+MIN_CONTRAST = 0.05
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A grey-level -> light-fraction calibration.
+
+    Attributes
+    ----------
+    mode : str
+        ``"columns"`` (per rectified column) or ``"mean"``.
+    i_heavy, i_light : ndarray
+        Reference grey levels per rectified column (constant in mode ``"mean"``).
+    curve : ndarray or None
+        Polynomial coefficients of c(s), highest power first (``np.polyval``);
+        ``None`` for the linear two-point calibration c = s.
+    mixtures : list of dict
+        The mixture points ``{"c": c_k, "s": s_k, "grey": mean grey}`` used for ``curve``.
+    fit_rms : float or None
+        RMS residual of the mixture fit in c.
+    """
+
+    mode: str
+    i_heavy: np.ndarray
+    i_light: np.ndarray
+    curve: np.ndarray | None = None
+    mixtures: list = field(default_factory=list)
+    fit_rms: float | None = None
+
+    def normalise(self, grey_cols: np.ndarray) -> np.ndarray:
+        """Linear normalised grey level s = (I - I_h)/(I_l - I_h), column by column."""
+        return (np.asarray(grey_cols, dtype=float) - self.i_heavy) / (self.i_light - self.i_heavy)
+
+    def concentration(self, s):
+        """Light fraction from normalised grey level(s) (unclipped)."""
+        s = np.asarray(s, dtype=float)
+        return s.copy() if self.curve is None else np.polyval(self.curve, s)
+
+    def slope(self, s):
+        """dc/ds at ``s`` (1 for the linear calibration)."""
+        s = np.asarray(s, dtype=float)
+        if self.curve is None:
+            return np.ones_like(s)
+        return np.polyval(np.polyder(self.curve), s)
+
+    def summary(self) -> dict:
+        """JSON-ready description (grey levels in the image's own units)."""
+        out = {
+            "mode": self.mode,
+            "formula": "c_light = (I - I_heavy) / (I_light - I_heavy)" if self.curve is None
+                       else "c_light = polyval(curve, (I - I_heavy) / (I_light - I_heavy))",
+            "units": "grey levels of the input image",
+            "i_heavy_mean": float(np.mean(self.i_heavy)),
+            "i_light_mean": float(np.mean(self.i_light)),
+            "i_heavy_range": [float(np.min(self.i_heavy)), float(np.max(self.i_heavy))],
+            "i_light_range": [float(np.min(self.i_light)), float(np.max(self.i_light))],
+            "contrast": float(np.mean(self.i_light) - np.mean(self.i_heavy)),
+        }
+        if self.curve is not None:
+            out["curve"] = [float(v) for v in self.curve]
+            out["mixtures"] = self.mixtures
+            out["fit_rms"] = self.fit_rms
+        return out
+
+
+def two_point(heavy_cols, light_cols, *, mode: str = "columns", ref_smooth: float = 0.02,
+              light_darker: bool = False) -> Calibration:
+    """Two-reference calibration from the references' rectified column means.
+
+    Parameters
+    ----------
+    heavy_cols, light_cols : array_like
+        Mean grey level of each rectified column of the heavy / light reference
+        (mode ``"columns"``), or any sample of grey levels whose mean is used
+        (mode ``"mean"``).
+    mode : {"columns", "mean"}
+    ref_smooth : float
+        Gaussian smoothing of the reference column profiles, sigma as a
+        fraction of the box width (0: none).
+    light_darker : bool
+        The light particles are the darker species (the paper's light glass or
+        ceramic beads are brighter than steel, so by default a light reference
+        darker than the heavy one is treated as swapped references).
+
+    Raises
+    ------
+    InputError
+        References not clearly different (relative contrast < 5 %), or in the
+        wrong order.
+    """
+    h = np.asarray(heavy_cols, dtype=float).ravel()
+    l = np.asarray(light_cols, dtype=float).ravel()
+    if mode not in ("columns", "mean"):
+        raise InputError(f"calibration mode must be 'columns' or 'mean', got {mode!r}")
+    if not (math.isfinite(ref_smooth) and ref_smooth >= 0):
+        raise InputError(f"ref_smooth must be >= 0 (fraction of the box width), got {ref_smooth}")
+    mh, ml = float(h.mean()), float(l.mean())
+    scale = max(abs(mh), abs(ml), 1e-300)
+    rel = abs(ml - mh) / scale
+    if rel < MIN_CONTRAST:
+        raise InputError(
+            f"heavy and light references are not clearly different (mean grey {mh:.4g} vs {ml:.4g}, "
+            f"{100 * rel:.1f} % < {100 * MIN_CONTRAST:.0f} %): check --heavy-ref and --light-ref")
+    if (ml < mh) and not light_darker:
+        raise InputError(
+            f"light reference is darker than the heavy one (mean grey {ml:.4g} < {mh:.4g}): references swapped? "
+            f"(pass --light-darker if the light particles really are the darker ones)")
+    if (ml > mh) and light_darker:
+        raise InputError(f"light reference is brighter than the heavy one (mean grey {ml:.4g} > {mh:.4g}) "
+                         f"although the light particles were said to be darker")
+    if mode == "mean":
+        return Calibration("mean", np.array([mh]), np.array([ml]))
+    if h.size != l.size:
+        raise InputError("per-column calibration needs references rectified with the same box")
+    sigma = ref_smooth * h.size
+    if sigma > 0:
+        h = gaussian_filter1d(h, sigma, mode="nearest")
+        l = gaussian_filter1d(l, sigma, mode="nearest")
+    d = l - h
+    worst = int(np.argmin(np.abs(d)))
+    if np.sign(d[worst]) != np.sign(ml - mh) or abs(d[worst]) < 0.25 * abs(ml - mh):
+        raise InputError(
+            f"heavy and light references are not clearly different near x_norm = {(worst + 0.5) / h.size:.2f} "
+            f"(grey {h[worst]:.4g} vs {l[worst]:.4g}): check the references' framing and lighting")
+    return Calibration("columns", h, l)
+
+
+def fit_mixtures(cal: Calibration, points, degree: int | None = None) -> Calibration:
+    """Add a multi-point curve c(s) fitted to mixture points ``[(s_k, c_k, grey_k), ...]``.
+
+    The pure references contribute (0, 0) and (1, 1).  Degree defaults to
+    ``min(3, n_mixtures + 1)`` (exact through the points for one or two
+    mixtures, least squares beyond).  The curve must increase on [0, 1] and the
+    mixtures must be ordered consistently (higher light fraction, higher s).
+    """
+    pts = sorted((float(s), float(c), float(g)) for s, c, g in points)
+    if not pts:
+        return cal
+    for s, c, _ in pts:
+        if not 0.0 < c < 1.0:
+            raise InputError(f"mixture light fraction must lie strictly between 0 and 1, got {c:g}")
+    by_c = sorted(pts, key=lambda p: p[1])
+    if any(b[0] <= a[0] for a, b in zip(by_c, by_c[1:])) or by_c[0][0] <= 0 or by_c[-1][0] >= 1:
+        desc = ", ".join(f"c={c:g}: s={s:.3f}" for s, c, _ in by_c)
+        raise InputError(f"mixture calibration images are in the wrong order (normalised grey must rise from "
+                         f"heavy 0 to light 1 with the light fraction; got {desc})")
+    s_all = np.array([0.0] + [p[0] for p in pts] + [1.0])
+    c_all = np.array([0.0] + [p[1] for p in pts] + [1.0])
+    deg = min(3, len(pts) + 1) if degree is None else int(degree)
+    if not 1 <= deg <= len(s_all) - 1:
+        raise InputError(f"mixture calibration degree must be 1..{len(s_all) - 1}, got {deg}")
+    curve = np.polyfit(s_all, c_all, deg)
+    grid = np.linspace(0, 1, 201)
+    if np.any(np.polyval(np.polyder(curve), grid) <= 0):
+        raise InputError("mixture calibration curve is not monotonic on [0, 1]: check the mixtures' light fractions")
+    rms = float(np.sqrt(np.mean((np.polyval(curve, s_all) - c_all) ** 2)))
+    mixtures = [{"c": c, "s": s, "grey": g} for s, c, g in by_c]
+    return Calibration(cal.mode, cal.i_heavy, cal.i_light, curve=curve, mixtures=mixtures, fit_rms=rms)

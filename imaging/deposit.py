@@ -1,0 +1,279 @@
+"""The deposit measurement of §2b end to end: box -> rectified strip -> calibration -> c_l(x)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from scipy.ndimage import gaussian_filter
+
+from heapseg.errors import InputError
+from heapseg.geometry import Surface
+
+from .box import box_alpha_deg, box_from_corners, box_from_surface, check_box_in_image
+from .calibrate import Calibration, fit_mixtures, two_point
+from .io import GreyImage, as_grey
+from .profile import make_bin_edges, profile_table
+from .rectify import Rectifier, box_rectifier
+from .surface import detect_surface
+
+__all__ = ["DepositResult", "measure_deposit", "deposit_profile"]
+
+#: the deposit's grey-level texture must reach this fraction of the references' (else "no particles")
+MIN_TEXTURE_RATIO = 0.2
+
+
+@dataclass(frozen=True)
+class DepositResult:
+    """Everything the deposit measurement produced.
+
+    Attributes
+    ----------
+    profile : DataFrame
+        ``x_norm, c_light, c_light_raw, stderr, n_px[, x_m]``, one row per bin.
+    box : ndarray (4, 2)
+        Box corners UT, DT, DB, UB (image pixels).
+    rectifier : Rectifier
+        The affine map (``matrix`` image -> strip, ``inverse`` strip -> image).
+    calibration : Calibration
+        Reference intensities (per rectified column or means) and any mixture curve.
+    alpha_deg : float
+        Surface angle: detected, from the given surface, or the box's top edge.
+    surface : Surface or None
+        The free surface used (given or detected).
+    surface_source : str
+        ``"given"``, ``"detected"`` or ``"box"``.
+    strip : ndarray
+        The rectified deposit (grey levels).
+    c_strip : ndarray
+        The rectified deposit calibrated sample by sample (linear, unclipped).
+    image : ndarray
+        The (averaged) grey image.
+    edges : ndarray
+        Bin edges in x_norm.
+    px_size : float or None
+        Metres per pixel.
+    sources : dict
+        Where image and references came from (file names, bit depth, frames).
+    """
+
+    profile: pd.DataFrame
+    box: np.ndarray
+    rectifier: Rectifier
+    calibration: Calibration
+    alpha_deg: float
+    surface: Surface | None
+    surface_source: str
+    strip: np.ndarray
+    c_strip: np.ndarray
+    image: np.ndarray
+    edges: np.ndarray
+    px_size: float | None = None
+    sources: dict = field(default_factory=dict)
+
+    @property
+    def length_px(self) -> float:
+        """Streamwise length of the box (its top edge), pixels."""
+        d = self.box[1] - self.box[0]
+        return float(math.hypot(d[0], d[1]))
+
+    def to_json(self) -> dict:
+        """JSON-ready summary (``deposit.json``)."""
+        r = self.rectifier
+        out = {
+            "units": "px",
+            "box": self.box.tolist(),
+            "box_order": ["upstream-top", "downstream-top", "downstream-bottom", "upstream-bottom"],
+            "affine": {
+                "matrix": r.matrix.tolist(),
+                "inverse": r.inverse.tolist(),
+                "maps": "image (x, y) px -> strip (u, v) samples: [u, v] = matrix @ [x, y, 1]",
+                "strip_size": [r.width, r.height],
+                "samples_per_px": list(r.samples_per_px),
+                "interpolation": "INTER_LINEAR",
+            },
+            "calibration": self.calibration.summary(),
+            "alpha_deg": self.alpha_deg,
+            "surface": None if self.surface is None else self.surface.points,
+            "surface_source": self.surface_source,
+            "L_px": self.length_px,
+            "bin_edges": self.edges.tolist(),
+            "n_bins": int(len(self.edges) - 1),
+            "px_size_m": self.px_size,
+            "L_m": None if self.px_size is None else self.length_px * self.px_size,
+            "mean_c_light": float(np.average(self.profile["c_light_raw"], weights=self.profile["n_px"])),
+            "sources": self.sources,
+        }
+        return out
+
+
+def _texture_std(strip: np.ndarray, sigma: float) -> float:
+    sm = gaussian_filter(strip, sigma) if sigma > 0 else strip
+    return float(np.std(sm))
+
+
+def _source(g: GreyImage) -> dict:
+    return {"file": g.source, "bit_depth": g.bit_depth, "n_frames": g.n_frames, "shape": list(g.data.shape)}
+
+
+def _parse_surface(surface):
+    if surface is None or isinstance(surface, Surface):
+        return surface
+    if isinstance(surface, str):
+        if surface.strip().lower() == "auto":
+            return "auto"
+        try:
+            surface = [float(v) for v in surface.split(",")]
+        except ValueError:
+            raise InputError(f"--surface: expected X0,Y0,X1,Y1 or 'auto', got {surface!r}") from None
+    return Surface.from_points(surface)
+
+
+def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, below=None, height=None,
+                    columns=None, bins=20, bin_width=None, px_size=None, calibration: str = "columns",
+                    ref_smooth: float = 0.02, mixtures=None, light_darker: bool = False,
+                    oversample: float = 2.0, n_blocks: int = 8) -> DepositResult:
+    """Measure the deposit's light-fraction profile c_l(x) (the paper's §2b).
+
+    Parameters
+    ----------
+    image : array or path
+        The deposit: a still (8/16-bit, grey or colour) or a video / image stack /
+        folder of frames of the static bed, averaged over frames.
+    heavy_ref, light_ref : array or path
+        Pure heavy and pure light beds.  In ``calibration="columns"`` they must
+        have the deposit's size and framing; in ``"mean"`` any size.
+    box : array_like (4, 2), optional
+        Box corners UT, DT, DB, UB in pixels.  Alternatively:
+    surface : Surface, 4 numbers, "X0,Y0,X1,Y1" or "auto", optional
+        The free surface (upstream point first), or ``"auto"`` to detect it;
+        with ``below`` and ``height`` (pixels, vertical) it defines the box.
+        Neither ``box`` nor ``surface``: ``"auto"``.
+    columns : (xa, xb), optional
+        Image columns of the box's upstream and downstream edges (default: the
+        surface's extent).
+    bins : int
+        Number of equal bins in x_norm.
+    bin_width : float, optional
+        Bin width in metres along the surface (needs ``px_size``); overrides ``bins``.
+    px_size : float, optional
+        Metres per pixel; adds ``x_m`` to the profile.
+    calibration : {"columns", "mean"}
+        Per-column references (cancels uneven lighting) or their means.
+    ref_smooth : float
+        Gaussian sigma of the per-column reference profiles, fraction of the box width.
+    mixtures : list of (image, c), optional
+        Images of mixtures of known light fraction for a multi-point calibration.
+    light_darker : bool
+        The light particles are the darker species.
+    oversample : float
+        Rectified samples per image pixel (>= 1).
+    n_blocks : int
+        Horizontal slabs used for the standard error.
+
+    Returns
+    -------
+    DepositResult
+    """
+    img = as_grey(image, "image")
+    href = as_grey(heavy_ref, "--heavy-ref")
+    lref = as_grey(light_ref, "--light-ref")
+    shape = img.data.shape
+    if calibration not in ("columns", "mean"):
+        raise InputError(f"--calibration must be 'columns' or 'mean', got {calibration!r}")
+    if calibration == "columns":
+        for name, r in (("--heavy-ref", href), ("--light-ref", lref)):
+            if r.data.shape != shape:
+                raise InputError(
+                    f"{name} {r.source} is {r.data.shape[1]}x{r.data.shape[0]} px but the image is "
+                    f"{shape[1]}x{shape[0]} px; per-column calibration needs references of the same framing "
+                    f"(or use --calibration mean)")
+    if px_size is not None:
+        px_size = float(px_size)
+        if not (math.isfinite(px_size) and px_size > 0):
+            raise InputError(f"--px-size must be > 0 metres per pixel, got {px_size}")
+
+    # --- the box (item 2) -------------------------------------------------------
+    surf = _parse_surface(surface)
+    if box is not None:
+        if surf is not None:
+            raise InputError("give either --box or --surface, not both")
+        b = box_from_corners(box)
+        alpha = box_alpha_deg(b)
+        surf_src = "box"
+    else:
+        if surf is None:
+            surf = "auto"
+        surf_src = "given"
+        if surf == "auto":
+            surf, _ = detect_surface(img)
+            surf_src = "detected"
+        b = box_from_surface(surf, below, height, columns)
+        alpha = surf.alpha_deg
+    check_box_in_image(b, shape, "--box" if surf_src == "box" else "box from --surface/--below/--height")
+
+    # --- rectification (item 3) --------------------------------------------------
+    rect = box_rectifier(b, oversample=oversample)
+    strip = rect.warp(img.data)
+    box_w = float(b[1, 0] - b[0, 0])
+    box_h = float(b[3, 1] - b[0, 1])
+    length_px = float(math.hypot(*(b[1] - b[0])))
+    edges = make_bin_edges(bins, bin_width, None if px_size is None else length_px * px_size, n_cols_px=box_w)
+
+    # --- calibration (item 4) -----------------------------------------------------
+    tex_sigma = rect.samples_per_px[0]          # one image pixel, in samples: removes camera noise only
+    if calibration == "columns":
+        sh, sl = rect.warp(href.data), rect.warp(lref.data)
+        cal = two_point(sh.mean(axis=0), sl.mean(axis=0), mode="columns", ref_smooth=ref_smooth,
+                        light_darker=light_darker)
+        ref_tex = min(_texture_std(sh, tex_sigma), _texture_std(sl, tex_sigma))
+    else:
+        def region(r):
+            return rect.warp(r.data) if r.data.shape == shape else r.data
+        sh, sl = region(href), region(lref)
+        cal = two_point(sh, sl, mode="mean", light_darker=light_darker)
+        ref_tex = min(_texture_std(sh, tex_sigma if sh.shape != href.data.shape else 1.0),
+                      _texture_std(sl, tex_sigma if sl.shape != lref.data.shape else 1.0))
+    dep_tex = _texture_std(strip, tex_sigma)
+    mean_grey = abs(float(strip.mean())) or 1.0
+    if dep_tex < MIN_TEXTURE_RATIO * ref_tex or dep_tex < 1e-3 * mean_grey:
+        raise InputError(f"image {img.source}: no particles in the box (grey-level texture {dep_tex:.3g} vs "
+                         f"{ref_tex:.3g} in the references)")
+    s_strip = cal.normalise(strip)
+    if mixtures:
+        pts = []
+        for k, item in enumerate(mixtures):
+            try:
+                mimg, mc = item
+            except (TypeError, ValueError):
+                raise InputError(f"mixture {k}: expected (image, light fraction)") from None
+            mg = as_grey(mimg, f"mixture {k}")
+            if calibration == "columns" and mg.data.shape != shape:
+                raise InputError(f"mixture {mg.source} is {mg.data.shape[1]}x{mg.data.shape[0]} px, "
+                                 f"the image {shape[1]}x{shape[0]} px")
+            ms = rect.warp(mg.data) if mg.data.shape == shape else mg.data
+            cols = ms.mean(axis=0)
+            s_k = float(np.mean(cal.normalise(cols))) if calibration == "columns" else \
+                float(np.mean(cal.normalise(ms.mean())))
+            pts.append((s_k, float(mc), float(ms.mean())))
+        cal = fit_mixtures(cal, pts)
+
+    # --- the profile (item 5) ------------------------------------------------------
+    prof = profile_table(s_strip, cal, edges, box_height_px=box_h, box_width_px=box_w, length_px=length_px,
+                         px_size=px_size, n_blocks=n_blocks)
+    sources = {"image": _source(img), "heavy_ref": _source(href), "light_ref": _source(lref)}
+    return DepositResult(profile=prof, box=b, rectifier=rect, calibration=cal, alpha_deg=float(alpha),
+                         surface=surf if isinstance(surf, Surface) else None, surface_source=surf_src,
+                         strip=strip, c_strip=cal.concentration(s_strip), image=img.data, edges=edges,
+                         px_size=px_size, sources=sources)
+
+
+def deposit_profile(image, heavy_ref, light_ref, **kwargs) -> pd.DataFrame:
+    """The deposit profile as a DataFrame (``x_norm, c_light, c_light_raw, stderr, n_px[, x_m]``).
+
+    Same arguments as :func:`measure_deposit`, which also returns the box,
+    affine map, calibration and rectified strip.
+    """
+    return measure_deposit(image, heavy_ref, light_ref, **kwargs).profile

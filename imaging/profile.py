@@ -1,0 +1,127 @@
+"""The deposit profile c_l(x): binning the calibrated rectified strip in x.
+
+Each rectified column has one streamwise coordinate (§2b); bins in x_norm
+average whole columns (columns straddling a bin edge count with the fraction
+that lies in the bin).  Per bin the table gives
+
+* ``x_norm``: bin centre (0 at the box's upstream edge, 1 downstream);
+* ``c_light_raw``: calibrated light fraction of the bin's mean grey level, unclipped;
+* ``c_light``: the same clipped to [0, 1];
+* ``stderr``: standard error of ``c_light_raw`` from ``n_blocks`` horizontal
+  slabs of the box (each slab's bin is an independent patch of the bed when
+  the slabs are thicker than a particle);
+* ``n_px``: the number of image pixels (area) the bin averages;
+* ``x_m``: the bin centre's streamwise distance from the box's upstream edge in
+  metres, measured along the surface, when the pixel size is known.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+
+from heapseg.errors import InputError
+
+__all__ = ["make_bin_edges", "column_weights", "profile_table", "COLUMNS"]
+
+COLUMNS = ["x_norm", "c_light", "c_light_raw", "stderr", "n_px"]
+
+
+def make_bin_edges(bins=20, bin_width=None, length_m=None, n_cols_px: float = math.inf) -> np.ndarray:
+    """Bin edges in x_norm, from a bin count or a bin width in metres.
+
+    Parameters
+    ----------
+    bins : int
+        Number of equal bins over [0, 1] (ignored when ``bin_width`` is given).
+    bin_width : float, optional
+        Bin width in metres along the surface; needs ``length_m``.  The box is
+        divided into ``round(length_m / bin_width)`` equal bins.
+    length_m : float, optional
+        Streamwise length of the box in metres.
+    n_cols_px : float
+        Box width in image columns: a bin may not be narrower than one column.
+    """
+    if bin_width is not None:
+        bw = float(bin_width)
+        if not (math.isfinite(bw) and bw > 0):
+            raise InputError(f"--bin-width must be > 0 metres, got {bin_width}")
+        if length_m is None:
+            raise InputError("--bin-width (metres) needs the pixel size (--px-size)")
+        n = int(round(length_m / bw))
+        if n < 1:
+            raise InputError(f"--bin-width {bw:g} m is wider than the box ({length_m:.4g} m long)")
+    else:
+        try:
+            n = int(bins)
+        except (TypeError, ValueError):
+            raise InputError(f"--bins must be a positive integer, got {bins!r}") from None
+        if n != bins or n < 1:
+            raise InputError(f"--bins must be a positive integer, got {bins!r}")
+    if n > n_cols_px:
+        raise InputError(f"{n} bins are narrower than one image column (the box is {n_cols_px:.0f} px wide)")
+    return np.linspace(0.0, 1.0, n + 1)
+
+
+def column_weights(width: int, edges) -> np.ndarray:
+    """(n_bins, width) overlap of each rectified column [j/width, (j+1)/width] with each bin."""
+    edges = np.asarray(edges, dtype=float)
+    lo = np.arange(width) / width
+    hi = (np.arange(width) + 1) / width
+    ov = np.minimum(hi[None, :], edges[1:, None]) - np.maximum(lo[None, :], edges[:-1, None])
+    return np.clip(ov, 0.0, None) * width          # fraction of each column in each bin
+
+
+def profile_table(s_strip: np.ndarray, calibration, edges, *, box_height_px: float, box_width_px: float,
+                  length_px: float, px_size=None, n_blocks: int = 8) -> pd.DataFrame:
+    """Bin a normalised strip s (rows x columns) into the deposit profile.
+
+    Parameters
+    ----------
+    s_strip : ndarray (height, width)
+        Normalised grey level s = (I - I_h)/(I_l - I_h) of each rectified sample.
+    calibration : imaging.calibrate.Calibration
+        Gives c(s) (identity for two-point) and dc/ds.
+    edges : ndarray
+        Bin edges in x_norm.
+    box_height_px, box_width_px : float
+        Box size in image pixels (vertical height, horizontal width), for ``n_px``.
+    length_px : float
+        Streamwise length of the box (its top edge) in pixels, for ``x_m``.
+    px_size : float, optional
+        Metres per pixel.
+    n_blocks : int
+        Horizontal slabs for the standard error.
+    """
+    s_strip = np.asarray(s_strip, dtype=float)
+    height, width = s_strip.shape
+    w = column_weights(width, edges)                               # (nb, W)
+    wsum = w.sum(axis=1)
+    if np.any(wsum <= 0):
+        raise InputError("a bin holds no rectified column; use fewer bins")
+    nb = max(2, min(int(n_blocks), height))
+    slabs = np.array_split(np.arange(height), nb)
+    slab_cols = np.stack([s_strip[idx].mean(axis=0) for idx in slabs])   # (nb, W)
+    slab_rows = np.array([len(idx) for idx in slabs], dtype=float)
+    s_slab_bin = slab_cols @ w.T / wsum                            # (nb, nbins)
+    s_bin = (slab_rows @ s_slab_bin) / slab_rows.sum()
+    c_raw = calibration.concentration(s_bin)
+    c_slab = calibration.concentration(s_slab_bin)
+    # weighted standard error of the mean of the slabs' values
+    wr = slab_rows / slab_rows.sum()
+    var = (wr[:, None] * (c_slab - (wr @ c_slab)[None, :]) ** 2).sum(axis=0) / (1 - (wr ** 2).sum())
+    stderr = np.sqrt(var * (wr ** 2).sum())
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    n_px = np.rint(wsum / width * box_width_px * box_height_px).astype(int)
+    df = pd.DataFrame({
+        "x_norm": centres,
+        "c_light": np.clip(c_raw, 0.0, 1.0),
+        "c_light_raw": c_raw,
+        "stderr": stderr,
+        "n_px": n_px,
+    })
+    if px_size is not None:
+        df["x_m"] = centres * length_px * float(px_size)
+    return df

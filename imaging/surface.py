@@ -1,0 +1,155 @@
+"""Automatic free-surface and repose-angle detection from a heap image.
+
+The packed particles of the heap give the image a strong texture (edges of
+beads, highlights, gaps) while the empty cell above the free surface is smooth
+(glass and background, only camera noise).  The detector
+
+1. maps the texture: the gradient magnitude (Sobel) smoothed with a Gaussian a
+   little wider than the gaps between beads;
+2. splits textured from smooth with Otsu's threshold and keeps the largest
+   connected textured region (the heap);
+3. takes in every image column the first row of the heap (sub-pixel: where the
+   texture crosses the threshold);
+4. fits one straight line to those edge points robustly (RANSAC, then least
+   squares on the inliers), so that the feed zone, the wall or a stray bead
+   do not tilt it, and takes the longest run of columns that follow the line as
+   the surface's extent (upstream end first).
+
+The repose angle is the line's inclination, alpha = atan(dy/dx) (> 0: the
+surface falls to the right, as the heap is fed on the left).  The edge follows
+the tops of the uppermost beads, so the detected line lies parallel to, and
+about a bead radius above, a surface drawn through their centres.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from heapseg.errors import InputError
+from heapseg.geometry import Surface
+
+from .io import as_grey
+
+__all__ = ["detect_surface", "surface_edge"]
+
+
+def _texture(g: np.ndarray, sigma: float) -> np.ndarray:
+    lo, hi = np.percentile(g, [0.5, 99.5])
+    if not hi > lo:
+        raise InputError("image: uniform grey, no particles to find a free surface in")
+    g = ((g - lo) / (hi - lo)).astype(np.float32)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    mag = np.sqrt(gx * gx + gy * gy)
+    k = int(2 * math.ceil(3 * sigma) + 1)
+    return cv2.GaussianBlur(mag, (k, k), sigma).astype(np.float64)
+
+
+def surface_edge(image, sigma: float | None = None):
+    """Per-column top edge of the heap.
+
+    Returns
+    -------
+    cols : ndarray
+        Image columns where the heap was found.
+    rows : ndarray
+        Sub-pixel row of the heap's top edge in each of those columns.
+    """
+    g = as_grey(image).data
+    rows, cols = g.shape
+    if sigma is None:
+        sigma = max(2.0, min(rows, cols) / 200.0)
+    tex = _texture(g, sigma)
+    t8 = cv2.normalize(tex, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    thr8, mask = cv2.threshold(t8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    thr = tex.min() + (thr8 / 255.0) * (tex.max() - tex.min())
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=4)
+    if n < 2:
+        raise InputError("image: no particles found (no textured region) to detect a free surface")
+    big = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    heap = lab == big
+    if stats[big, cv2.CC_STAT_AREA] < 0.02 * rows * cols:
+        raise InputError("image: no heap found (the textured region is too small) to detect a free surface")
+    has = heap.any(axis=0)
+    first = np.argmax(heap, axis=0)
+    cc = np.nonzero(has & (first > 0))[0]
+    top = first[cc]
+    # sub-pixel: linear interpolation of the texture's threshold crossing between rows top-1 and top
+    t_above = tex[top - 1, cc]
+    t_at = tex[top, cc]
+    frac = np.clip((thr - t_above) / np.where(t_at > t_above, t_at - t_above, np.inf), 0.0, 1.0)
+    return cc.astype(float), top - 1 + frac
+
+
+def _ransac_line(x, y, tol, rng, n_iter=300):
+    best, best_n = None, -1
+    n = len(x)
+    for _ in range(n_iter):
+        i, j = rng.choice(n, 2, replace=False)
+        if abs(x[j] - x[i]) < 0.05 * (x.max() - x.min()):
+            continue
+        m = (y[j] - y[i]) / (x[j] - x[i])
+        b = y[i] - m * x[i]
+        k = int(np.count_nonzero(np.abs(y - (m * x + b)) < tol))
+        if k > best_n:
+            best, best_n = (m, b), k
+    return best
+
+
+def detect_surface(image, *, sigma: float | None = None, tol: float | None = None, seed: int = 0):
+    """Find the free surface and the repose angle in a heap image.
+
+    Parameters
+    ----------
+    image : array, path or GreyImage
+        A still of the heap (bed and empty cell above it).
+    sigma : float, optional
+        Smoothing of the texture map in pixels (default ``max(2, min(shape)/200)``).
+    tol : float, optional
+        Inlier distance of edge points from the line, pixels (default ``3 sigma``).
+    seed : int
+        Seed of the RANSAC sampler (the result is deterministic).
+
+    Returns
+    -------
+    surface : heapseg.geometry.Surface
+        The surface line between the ends of its extent, upstream point first.
+    alpha_deg : float
+        The repose angle in degrees.
+    """
+    g = as_grey(image)
+    rows, cols = g.data.shape
+    if sigma is None:
+        sigma = max(2.0, min(rows, cols) / 200.0)
+    x, y = surface_edge(g, sigma)
+    if len(x) < max(10, 0.1 * cols):
+        raise InputError("image: the heap's top edge was found in too few columns to fit a free surface")
+    tol = 3.0 * sigma if tol is None else float(tol)
+    rng = np.random.default_rng(seed)
+    line = _ransac_line(x, y, tol, rng)
+    if line is None:
+        raise InputError("image: could not fit a straight free surface")
+    m, b = line
+    inl = np.abs(y - (m * x + b)) < tol
+    for _ in range(3):                                   # refine on the inliers
+        m, b = np.polyfit(x[inl], y[inl], 1)
+        inl = np.abs(y - (m * x + b)) < tol
+    # extent: the longest run of inlier columns, allowing gaps of a few texture widths
+    xi = x[inl]
+    gaps = np.nonzero(np.diff(xi) > max(4 * sigma, 0.02 * cols))[0]
+    starts = np.concatenate([[0], gaps + 1])
+    ends = np.concatenate([gaps, [len(xi) - 1]])
+    k = int(np.argmax(xi[ends] - xi[starts]))
+    xa, xb = float(xi[starts[k]]), float(xi[ends[k]])
+    if xb - xa < 0.1 * cols:
+        raise InputError("image: the detected free surface is too short")
+    sel = inl & (x >= xa) & (x <= xb)
+    m, b = np.polyfit(x[sel], y[sel], 1)
+    surf = Surface(xa, float(m * xa + b), xb, float(m * xb + b))
+    if surf.alpha_deg <= 0:
+        raise InputError(f"image: the detected surface does not fall to the right (angle {surf.alpha_deg:.2f} deg); "
+                         f"the heap must be fed on the left")
+    return surf, surf.alpha_deg
