@@ -1,0 +1,481 @@
+"""Render beads as shaded spheres seen from the front, vectorised over particles.
+
+Each particle is drawn into a small square patch (side ``2*ceil(r_max + 1) + 1``
+pixels) around its centre; all patches are computed at once with numpy
+broadcasting, shape ``(n, P, P)``, and accumulated into the frame with
+:func:`numpy.bincount` on flat pixel indices.  There is no Python loop over
+particles or pixels (particles are processed in chunks only to bound memory).
+
+Image conventions (``docs/conventions.md``): pixel ``(i, j)`` has its centre at
+``(x=j, y=i)`` and covers ``[j-0.5, j+0.5] x [i-0.5, i+0.5]``; y points down.
+
+The look follows the paper's §2b and Figure 2: steel beads dark with a small
+bright specular spot, ceramic (zirconium silicate) bright matte white,
+high-density ceramic (zirconium oxide) white but slightly greyer and glossier,
+glass translucent grey with a bright rim.  Shading model per pixel, with ``n``
+the sphere normal, ``l`` the light direction and ``h`` the Blinn half vector
+(viewer along +z, towards the camera)::
+
+    I = albedo * (ambient + (1 - ambient) * max(n.l, 0))
+        + specular * max(n.h, 0) ** shininess
+        + rim_ring(r/R) + transmit * background
+
+Edges are anti-aliased with the exact-to-first-order pixel coverage
+``clip(R - r + 0.5, 0, 1)``.  Compositing is additive in coverage
+(``frame = bg * (1 - C) + sum(c_i I_i) / max(C, 1)``, ``C = sum c_i``), exact
+for non-overlapping discs and a coverage-weighted blend where they overlap.
+
+Under frontal light every profile is radially symmetric, so the intensity
+centroid is the true centre; under oblique light it moves towards the light
+by :func:`centroid_offset` (and a steel highlight sits at
+:func:`highlight_offset`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from heapseg.errors import InputError
+
+__all__ = [
+    "Material",
+    "MATERIALS",
+    "RenderStyle",
+    "light_direction",
+    "render_frame",
+    "render_particles",
+    "finish_frame",
+    "centroid_offset",
+    "highlight_offset",
+]
+
+
+@dataclass(frozen=True)
+class Material:
+    """Optical parameters of one bead species (intensities on a 0..1 scale).
+
+    Attributes
+    ----------
+    albedo : float
+        Diffuse reflectance.
+    ambient : float
+        Fraction of the diffuse term that does not depend on the light direction.
+    specular : float
+        Peak of the Blinn-Phong highlight.
+    shininess : float
+        Exponent of the highlight (larger = smaller spot).
+    rim : float
+        Peak brightness of the bright ring (refraction rim of a glass bead),
+        ``rim * u**a * (1 - u) / max``, ``u = (r/R)**2``, ``a = rim_power``.
+    rim_power : float
+        Exponent ``a``: the ring peaks at ``r/R = sqrt(a / (a + 1))``.
+    transmit : float
+        Fraction of the background seen through the bead (glass).
+    """
+
+    albedo: float
+    ambient: float
+    specular: float
+    shininess: float
+    rim: float = 0.0
+    rim_power: float = 2.0
+    transmit: float = 0.0
+
+
+#: The four bead species of the paper's Table 1.
+MATERIALS: dict[str, Material] = {
+    # dark with a small bright specular spot (r/R < ~0.2 at half maximum)
+    "steel": Material(albedo=0.30, ambient=0.25, specular=1.0, shininess=45.0),
+    # bright matte white
+    "ceramic": Material(albedo=0.92, ambient=0.40, specular=0.08, shininess=6.0),
+    # white, a little greyer and glossier than the zirconium silicate
+    "hd_ceramic": Material(albedo=0.80, ambient=0.35, specular=0.30, shininess=25.0),
+    # translucent grey with a bright rim and a sharp highlight
+    "glass": Material(albedo=0.30, ambient=0.70, specular=0.70, shininess=90.0,
+                      rim=0.55, rim_power=3.0, transmit=0.30),
+}
+
+
+def light_direction(azimuth_deg: float = 0.0, elevation_deg: float = 90.0) -> tuple[float, float, float]:
+    """Unit light vector in image axes (x right, y down, z towards the camera).
+
+    Parameters
+    ----------
+    azimuth_deg : float
+        Direction in the image plane the light comes from, degrees measured
+        from +x towards +y (image down); 180 = from the left, 270 = from above.
+    elevation_deg : float
+        Angle above the image plane; 90 = frontal (along the camera axis).
+    """
+    az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
+    return (math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el))
+
+
+@dataclass(frozen=True)
+class RenderStyle:
+    """Lighting, camera and illumination settings of a rendered frame.
+
+    Attributes
+    ----------
+    background : float
+        Grey level (0..1) of the backdrop where no bead is.
+    light_dir : (float, float, float)
+        Direction *towards* the light in image axes (x right, y down, z to the
+        camera); normalised internally.  Default frontal ``(0, 0, 1)``.
+    noise_sigma : float
+        Standard deviation of additive Gaussian camera noise (fraction of full scale).
+    blur_sigma : float
+        Gaussian blur (pixels) applied before the noise (optics / defocus).
+    gradient : float
+        Peak-to-peak fractional illumination change across the frame.
+    gradient_deg : float
+        Direction in which the illumination increases, degrees from +x towards +y.
+    vignette : float
+        Fractional darkening at the frame corners (quadratic in radius).
+    bit_depth : int
+        8 (uint8) or 16 (uint16) output.
+    albedo_jitter : float
+        Relative per-bead brightness spread (drawn from ``rng``; 0 = identical beads).
+    supersample : int
+        Sub-samples per pixel side (1..8) for area-averaged shading; 1 samples
+        the pixel centre only (fastest; small highlights then alias by a few
+        hundredths of a pixel).
+    materials : dict
+        Material table; defaults to :data:`MATERIALS`.
+    """
+
+    background: float = 0.06
+    light_dir: tuple = (0.0, 0.0, 1.0)
+    noise_sigma: float = 0.0
+    blur_sigma: float = 0.0
+    gradient: float = 0.0
+    gradient_deg: float = 0.0
+    vignette: float = 0.0
+    bit_depth: int = 8
+    albedo_jitter: float = 0.0
+    supersample: int = 2
+    materials: dict = field(default_factory=lambda: dict(MATERIALS), compare=False, hash=False)
+
+    def __post_init__(self):
+        if not 0.0 <= float(self.background) <= 1.0:
+            raise InputError(f"style.background must be in [0, 1], got {self.background!r}")
+        ld = np.asarray(self.light_dir, dtype=float)
+        if ld.shape != (3,) or not np.all(np.isfinite(ld)) or ld[2] <= 0:
+            raise InputError(f"style.light_dir must be 3 finite numbers with z > 0 (towards the camera), got {self.light_dir!r}")
+        for name in ("noise_sigma", "blur_sigma", "gradient", "vignette", "albedo_jitter"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v >= 0):
+                raise InputError(f"style.{name} must be >= 0, got {v!r}")
+        if self.gradient > 1 or self.vignette >= 1:
+            raise InputError("style.gradient must be <= 1 and style.vignette < 1")
+        if not (isinstance(self.supersample, (int, np.integer)) and 1 <= self.supersample <= 8):
+            raise InputError(f"style.supersample must be an integer 1..8, got {self.supersample!r}")
+        if self.bit_depth not in (8, 16):
+            raise InputError(f"style.bit_depth must be 8 or 16, got {self.bit_depth!r}")
+
+    @property
+    def light(self) -> np.ndarray:
+        ld = np.asarray(self.light_dir, dtype=float)
+        return ld / np.linalg.norm(ld)
+
+    @property
+    def max_value(self) -> int:
+        return 255 if self.bit_depth == 8 else 65535
+
+    @property
+    def dtype(self):
+        return np.uint8 if self.bit_depth == 8 else np.uint16
+
+    @classmethod
+    def experiment(cls, **kw) -> "RenderStyle":
+        """A camera-like preset: slight blur, noise, gradient and vignette."""
+        base = dict(noise_sigma=0.012, blur_sigma=0.6, gradient=0.12, gradient_deg=200.0,
+                    vignette=0.15, albedo_jitter=0.04)
+        base.update(kw)
+        return cls(**base)
+
+    def with_(self, **kw) -> "RenderStyle":
+        """Copy with some fields changed."""
+        return replace(self, **kw)
+
+
+def _check_materials(style: RenderStyle, heavy_material: str, light_material: str):
+    for name, m in (("heavy_material", heavy_material), ("light_material", light_material)):
+        if m not in style.materials:
+            raise InputError(f"{name} must be one of {sorted(style.materials)}, got {m!r}")
+    return style.materials[heavy_material], style.materials[light_material]
+
+
+def _patch_side(r_max: float) -> int:
+    return 2 * int(math.ceil(r_max + 1.0)) + 1
+
+
+def _ipow(base, e: float):
+    """``base ** e``; binary exponentiation (a few multiplies) for integer ``e``."""
+    if float(e).is_integer() and 0 < e <= 1024:
+        n = int(e)
+        out = None
+        sq = base
+        while n:
+            if n & 1:
+                out = sq if out is None else out * sq
+            n >>= 1
+            if n:
+                sq = sq * sq
+        return out
+    return base ** np.float32(e)
+
+
+def _shade(dx, dy, radius, mat: Material, light, half, background, albedo_scale=1.0, ramp=1.0):
+    """Coverage and intensity of spheres of one material at offsets ``dx, dy``.
+
+    Arrays broadcast; ``radius`` and ``albedo_scale`` may be per element.
+    Beyond the silhouette (the anti-aliasing ramp) the normal lies in the
+    image plane, ``n_z = 0``.
+    """
+    r2 = dx * dx + dy * dy
+    r = np.sqrt(r2)
+    cov = np.clip((radius - r) * ramp + 0.5, 0.0, 1.0)
+    u2 = np.minimum(r2 / (radius * radius), 1.0)
+    nz = np.sqrt(1.0 - u2)
+    rn = np.maximum(r, radius)
+    nx, ny = dx / rn, dy / rn
+    ndl = np.maximum(nx * light[0] + ny * light[1] + nz * light[2], 0.0)
+    inten = (mat.albedo * albedo_scale) * (mat.ambient + (1.0 - mat.ambient) * ndl)
+    if mat.specular:
+        ndh = np.maximum(nx * half[0] + ny * half[1] + nz * half[2], 0.0)
+        inten = inten + mat.specular * _ipow(ndh, mat.shininess)
+    if mat.rim:
+        # ring peaking at (r/R)^2 = a/(a+1) and vanishing smoothly at the silhouette
+        a = float(mat.rim_power)
+        peak = (a / (a + 1.0)) ** a / (a + 1.0)
+        inten = inten + np.float32(mat.rim / peak) * _ipow(u2, a) * (1.0 - u2)
+    if mat.transmit:
+        inten = inten + np.float32(mat.transmit * background)
+    return cov, inten
+
+
+def _check_particles(x, y, diameter, light):
+    x = np.asarray(x, dtype=np.float64).ravel()
+    y = np.asarray(y, dtype=np.float64).ravel()
+    if y.shape != x.shape:
+        raise InputError(f"x and y must have the same length, got {x.size} and {y.size}")
+    try:
+        d = np.broadcast_to(np.asarray(diameter, dtype=np.float64).ravel() if np.ndim(diameter) else diameter,
+                            x.shape).astype(np.float64)
+        lt = np.broadcast_to(np.asarray(light, dtype=bool).ravel() if np.ndim(light) else bool(light), x.shape)
+    except ValueError:
+        raise InputError(f"diameter and light must be scalars or have one value per particle ({x.size})") from None
+    if x.size and not (np.all(np.isfinite(x)) and np.all(np.isfinite(y)) and np.all(np.isfinite(d))):
+        raise InputError("particle x, y, diameter must be finite")
+    if x.size and np.any(d <= 0):
+        raise InputError("particle diameters must be > 0 pixels")
+    return x, y, d, lt
+
+
+def render_particles(shape, x, y, diameter, light, *, heavy_material="steel", light_material="ceramic",
+                     style: RenderStyle | None = None, rng=None, chunk: int = 4096) -> np.ndarray:
+    """Ideal float32 scene (0..1 scale, before illumination, blur, noise, quantisation).
+
+    Same arguments as :func:`render_frame`; ``rng`` is used only for the
+    bead brightness jitter (``style.albedo_jitter``).
+    """
+    style = style or RenderStyle()
+    h, w = _check_shape(shape)
+    x, y, d, lt = _check_particles(x, y, diameter, light)
+    mh, ml = _check_materials(style, heavy_material, light_material)
+    lvec = style.light
+    half = lvec + np.array([0.0, 0.0, 1.0])
+    half = (half / np.linalg.norm(half)).astype(np.float32)
+    lvec = lvec.astype(np.float32)
+    bg = float(style.background)
+    if style.albedo_jitter > 0 and x.size:
+        gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(0 if rng is None else rng)
+        jitter = (1.0 + style.albedo_jitter * gen.standard_normal(x.size)).astype(np.float32)
+    else:
+        jitter = np.ones(x.size, dtype=np.float32)
+
+    npx = h * w
+    flats, covs, ints = [], [], []
+    r_all = 0.5 * d
+    # keep only particles whose disc touches the frame
+    keep = ((x + r_all + 0.5 >= -0.5) & (x - r_all - 0.5 <= w - 0.5)
+            & (y + r_all + 0.5 >= -0.5) & (y - r_all - 0.5 <= h - 0.5))
+    if np.any(keep):
+        side = _patch_side(float(r_all[keep].max()))
+        ss = int(style.supersample)
+        reach = 0.5 if ss == 1 else 0.5 * math.sqrt(2.0) + 0.5 / ss
+        sub = ((np.arange(ss) + 0.5) / ss - 0.5).astype(np.float32)
+        sub_x = np.tile(sub, ss)[:, None]
+        sub_y = np.repeat(sub, ss)[:, None]
+        off = np.arange(side) - side // 2
+        for mat, species in ((mh, ~lt), (ml, lt)):
+            idx = np.flatnonzero(keep & species)
+            for s in range(0, idx.size, chunk):
+                sel = idx[s:s + chunk]
+                cx, cy, rad = x[sel], y[sel], r_all[sel].astype(np.float32)
+                jx = np.rint(cx).astype(np.int64)[:, None] + off[None, :]  # (n, P) columns
+                iy = np.rint(cy).astype(np.int64)[:, None] + off[None, :]  # (n, P) rows
+                dx = (jx - cx[:, None]).astype(np.float32)                  # (n, P)
+                dy = (iy - cy[:, None]).astype(np.float32)                  # (n, P)
+                r2 = dx[:, None, :] ** 2 + dy[:, :, None] ** 2              # (n, P, P)
+                valid = ((r2 < (rad[:, None, None] + reach) ** 2)
+                         & ((jx >= 0) & (jx < w))[:, None, :] & ((iy >= 0) & (iy < h))[:, :, None])
+                pi, ri, ci = np.nonzero(valid)  # shade only the pixels a bead covers
+                if ss == 1:
+                    cov, inten = _shade(dx[pi, ci], dy[pi, ri], rad[pi], mat, lvec, half,
+                                        bg, jitter[sel][pi])
+                    ci_ = cov * inten
+                else:  # ss x ss sub-samples per pixel, ramp of width 1/ss each
+                    cov, inten = _shade(dx[pi, ci][None, :] + sub_x, dy[pi, ri][None, :] + sub_y,
+                                        rad[pi][None, :], mat, lvec, half, bg, jitter[sel][pi][None, :],
+                                        ramp=float(ss))
+                    ci_ = (cov * inten).mean(axis=0)
+                    cov = cov.mean(axis=0)
+                flats.append(iy[pi, ri] * w + jx[pi, ci])
+                covs.append(cov)
+                ints.append(ci_)
+    if not flats:
+        return np.full((h, w), bg, dtype=np.float32)
+    flat = np.concatenate(flats)
+    csum = np.bincount(flat, weights=np.concatenate(covs), minlength=npx).astype(np.float32)
+    isum = np.bincount(flat, weights=np.concatenate(ints), minlength=npx).astype(np.float32)
+    frame = np.float32(bg) * (1.0 - np.minimum(csum, 1.0)) + isum / np.maximum(csum, 1.0)
+    return frame.reshape(h, w)
+
+
+def _check_shape(shape):
+    try:
+        h, w = (int(v) for v in shape)
+    except (TypeError, ValueError):
+        raise InputError(f"shape must be (height, width), got {shape!r}") from None
+    if h <= 0 or w <= 0:
+        raise InputError(f"shape must be positive (height, width), got {shape!r}")
+    return h, w
+
+
+def illumination(shape, style: RenderStyle) -> np.ndarray:
+    """Multiplicative illumination field (1 = nominal): linear gradient times vignette."""
+    h, w = shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    field_ = np.ones((h, w), dtype=np.float32)
+    if style.gradient > 0:
+        g = math.radians(style.gradient_deg)
+        proj = xx * math.cos(g) + yy * math.sin(g)
+        lo, hi = proj.min(), proj.max()
+        s = (proj - lo) / (hi - lo) if hi > lo else np.zeros_like(proj)
+        field_ *= 1.0 + style.gradient * (s - 0.5)
+    if style.vignette > 0:
+        cy, cx = (h - 1) / 2, (w - 1) / 2
+        rho2 = ((xx - cx) ** 2 + (yy - cy) ** 2) / (cx * cx + cy * cy + 1e-12)
+        field_ *= 1.0 - style.vignette * rho2
+    return field_
+
+
+def finish_frame(scene: np.ndarray, style: RenderStyle | None = None, rng=None, *, illum=None) -> np.ndarray:
+    """Illumination, blur, noise and quantisation of an ideal scene -> uint8/uint16 frame.
+
+    ``illum`` may pass a precomputed :func:`illumination` field (videos reuse it).
+    """
+    import cv2
+
+    style = style or RenderStyle()
+    img = np.asarray(scene, dtype=np.float32)
+    if style.gradient > 0 or style.vignette > 0:
+        img = img * (illumination(img.shape, style) if illum is None else illum)
+    if style.blur_sigma > 0:
+        img = cv2.GaussianBlur(img, (0, 0), sigmaX=float(style.blur_sigma), borderType=cv2.BORDER_REFLECT)
+    if style.noise_sigma > 0:
+        gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        img = img + gen.standard_normal(img.shape, dtype=np.float32) * np.float32(style.noise_sigma)
+    mx = style.max_value
+    return np.rint(np.clip(img, 0.0, 1.0) * mx).astype(style.dtype)
+
+
+def render_frame(shape, x, y, diameter, light, *, heavy_material: str = "steel", light_material: str = "ceramic",
+                 style: RenderStyle | None = None, rng=None) -> np.ndarray:
+    """Render beads into a camera frame.
+
+    Parameters
+    ----------
+    shape : (int, int)
+        ``(height, width)`` of the frame, pixels.
+    x, y : array_like of float
+        Sub-pixel particle centres, pixels (pixel centres at integers, y down).
+    diameter : array_like of float or float
+        Particle diameters, pixels.
+    light : array_like of bool or bool
+        True for the light species (drawn with ``light_material``), False heavy.
+    heavy_material, light_material : str
+        One of ``"steel"``, ``"glass"``, ``"ceramic"``, ``"hd_ceramic"``.
+    style : RenderStyle, optional
+        Lighting and camera settings (default: frontal light, no noise, 8-bit).
+    rng : int or numpy.random.Generator, optional
+        Seed or generator for the bead brightness jitter and the camera noise;
+        ``None`` means seed 0, so the output is always deterministic.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(height, width)`` uint8 (``bit_depth=8``) or uint16 (``bit_depth=16``).
+    """
+    style = style or RenderStyle()
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(0 if rng is None else rng)
+    scene = render_particles(shape, x, y, diameter, light, heavy_material=heavy_material,
+                             light_material=light_material, style=style, rng=gen)
+    return finish_frame(scene, style, gen)
+
+
+def centroid_offset(diameter: float, material: str = "ceramic", style: RenderStyle | None = None,
+                    n: int = 801) -> tuple[float, float]:
+    """Ideal shift of a bead's intensity centroid from its centre, pixels ``(dx, dy)``.
+
+    The centroid is that of ``I - background`` over the bead's disc (the
+    weight an ordinary centroid of a bright bead on a background uses); it is
+    computed by quadrature of the continuous shading model on an ``n x n``
+    grid, so it holds for any sub-pixel position (before blur and noise).
+    Frontal light gives ``(0, 0)``; oblique light moves the centroid towards
+    the light.  The shift is proportional to the diameter.
+
+    Parameters
+    ----------
+    diameter : float
+        Bead diameter, pixels.
+    material : str
+        Species name in ``style.materials``.
+    style : RenderStyle, optional
+        Supplies the light direction and background.
+    """
+    style = style or RenderStyle()
+    if material not in style.materials:
+        raise InputError(f"material must be one of {sorted(style.materials)}, got {material!r}")
+    rad = 0.5 * float(diameter)
+    u = (np.arange(n) + 0.5) / n * 2 - 1  # cell centres on [-1, 1]
+    dx = (u * rad)[None, :]
+    dy = (u * rad)[:, None]
+    inside = (dx * dx + dy * dy) <= rad * rad
+    lvec = style.light
+    half = (lvec + [0, 0, 1]) / np.linalg.norm(lvec + [0, 0, 1])
+    _, inten = _shade(dx, dy, rad, style.materials[material], lvec, half, style.background)
+    wgt = np.where(inside, inten - style.background, 0.0)
+    tot = wgt.sum()
+    xx = np.broadcast_to(dx, wgt.shape)
+    yy = np.broadcast_to(dy, wgt.shape)
+    return float((wgt * xx).sum() / tot), float((wgt * yy).sum() / tot)
+
+
+def highlight_offset(diameter: float, style: RenderStyle | None = None) -> tuple[float, float]:
+    """Position of the specular highlight relative to the centre, pixels ``(dx, dy)``.
+
+    The Blinn-Phong peak is where the sphere normal equals the half vector
+    ``h = normalise(l + v)``, i.e. at ``R * (h_x, h_y)``; this is where a
+    detector keyed on steel highlights finds the bead.
+    """
+    style = style or RenderStyle()
+    lvec = style.light
+    half = (lvec + [0, 0, 1]) / np.linalg.norm(lvec + [0, 0, 1])
+    rad = 0.5 * float(diameter)
+    return float(rad * half[0]), float(rad * half[1])
