@@ -1,0 +1,609 @@
+"""Species-resolved segregation velocity and the segregation length S_D from tracks.
+
+The paper measured the density segregation velocity only in DEM (its Figure 7a):
+per bin of the flowing layer, the segregation velocity of species i is its mean
+normal velocity minus that of the mixture, ``w_s,i = w_i - w`` (§1, eq. 1.1), and
+it is linear in the local shear rate times the local concentration of the other
+species (eq. 3.3)::
+
+    w_s,i = S_D,i * gamma_dot * (1 - c_i),   S_D,l > 0 (light rises), S_D,h < 0,
+
+with ``S_D = (|S_D,l| + |S_D,h|) / 2`` the model's segregation length (§4a,
+``Lambda = S_D L / delta**2``) and ``S_D / d = C ln R_D`` (eq. 3.4, C = 0.081).
+This module measures all of it from the tracks of ``heap-ptv track``
+(``tracks.csv.gz``: ``frame, particle, xs, zs, species, species_conf`` in the
+rising surface frame) and its ``kinematics.json``.
+
+Estimator, in short (details and the experiment it needs in ``docs/segregation.md``):
+
+* Normal velocities are forward differences over ``lag`` frames, each assigned to
+  the bin of its *starting* point.  That is the drift of the particle (what eq. 3.3
+  calls the segregation velocity), not its net flux velocity, which also holds the
+  diffusive flux ``-D d(ln c_i)/dz`` and vanishes where segregation and diffusion
+  balance; midpoint binning would mix the two.
+* The local light concentration is the ratio of species counts corrected by the
+  per-species detection probability measured on the data (from the gaps inside
+  tracks, or from the inlet flux ratio when the feed concentration is known).
+* The mixture velocity is the concentration-weighted mean, ``w = c_l w_l + c_h w_h``,
+  so ``w_s,l = c_h (w_l - w_h)`` and ``w_s,h = -c_l (w_l - w_h)``: what is measured
+  is the velocity *difference* between species in the same bin, which is
+  independent of the rising frame, of the surface detection and of drift terms
+  common to both species (a diffusivity gradient, the mean normal flow of eq. 3.2).
+* The shear rate is ``gamma_dot = (k/delta) u`` from the fitted exponential
+  profile (eq. 3.1) averaged over the samples of each bin.
+* The fits through the origin are weighted least squares over bins; the confidence
+  intervals come from a bootstrap over whole tracks (a track's velocities are
+  correlated in time, so resampling points would understate the error).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy import sparse
+
+from heapseg.errors import InputError, check_positive, require_file
+
+__all__ = [
+    "SegregationResult",
+    "SegregationWarning",
+    "detection_probability",
+    "measure_segregation",
+    "asymmetry_curve",
+    "density_constant",
+    "read_track_folder",
+    "run_segregation",
+]
+
+SPECIES = ("light", "heavy")
+C_PAPER = 0.081  # eq. (3.4)
+
+
+class SegregationWarning(UserWarning):
+    """The fit is not significant (video too short or layer too thin)."""
+
+
+@dataclass(frozen=True)
+class SegregationResult:
+    """What :func:`measure_segregation` measured.
+
+    Lengths are in the length unit of the tracks (m or px), velocities in that
+    unit per time unit of the kinematics (s or frame).
+
+    Attributes
+    ----------
+    sd : float
+        ``S_D = (S_D,l - S_D,h) / 2``: equals ``(|S_D,l| + |S_D,h|)/2`` of §4a when
+        the signs are the physical ones; kept signed so that its interval can
+        contain 0 when there is no segregation.
+    sd_light, sd_heavy : float
+        Slopes of ``w_s,i`` against ``gamma_dot (1 - c_i)`` through the origin.
+    sd_ci, sd_light_ci, sd_heavy_ci : tuple of float
+        Bootstrap confidence intervals (level ``conf``) over tracks.
+    sd_c_coef : tuple of float
+        ``(s0, s1)`` of the concentration-dependent ``S_D(c) = s0 + s1 (c - 1/2)``,
+        c the local light concentration (§4c, Figure 13); see :meth:`sd_of_c`.
+    sd_c_ci : tuple of tuple
+        Intervals of ``s0`` and ``s1``.
+    significant : bool
+        True when the interval of S_D excludes 0 and its half-width is below half
+        of |S_D|.
+    bins : pandas.DataFrame
+        One row per (bin, species): ``x, z, species, n, c_light, c, u_fit,
+        gamma_dot, w_i, w_mix, w_s, w_s_se, X`` (``X = gamma_dot (1 - c_i)``) and
+        ``used`` (the bins entering the fit).
+    efficiency : dict
+        Detection probability per species and how it was measured.
+    """
+
+    sd: float
+    sd_light: float
+    sd_heavy: float
+    sd_ci: tuple
+    sd_light_ci: tuple
+    sd_heavy_ci: tuple
+    sd_c_coef: tuple
+    sd_c_ci: tuple
+    significant: bool
+    bins: pd.DataFrame = field(repr=False)
+    efficiency: dict = field(default_factory=dict)
+    n_tracks: int = 0
+    n_samples: int = 0
+    n_boot: int = 0
+    conf: float = 0.95
+    warning: str | None = None
+    delta: float = float("nan")
+    L: float = float("nan")
+
+    def sd_of_c(self, c):
+        """Segregation length as a function of the local light concentration.
+
+        ``S_D(c) = s0 + s1 (c - 1/2)``, clipped at 0, in the length unit of the
+        tracks.  For the model (eq. 4.2) use ``Lambda(c) = S_D(c) L / delta**2``
+        (see :meth:`lam_of_c`).
+        """
+        s0, s1 = self.sd_c_coef
+        return np.maximum(s0 + s1 * (np.asarray(c, dtype=float) - 0.5), 0.0)
+
+    def lam_of_c(self, c):
+        """``Lambda(c) = S_D(c) L / delta**2`` (§4a), dimensionless, for ``model.solve``."""
+        return self.sd_of_c(c) * self.L / self.delta ** 2
+
+    @property
+    def lam(self) -> float:
+        """Constant ``Lambda = S_D L / delta**2``."""
+        return self.sd * self.L / self.delta ** 2
+
+    def summary(self) -> dict:
+        """Plain-number summary (JSON-ready)."""
+        return {
+            "S_D": self.sd, "S_D_light": self.sd_light, "S_D_heavy": self.sd_heavy,
+            "S_D_ci": list(self.sd_ci), "S_D_light_ci": list(self.sd_light_ci),
+            "S_D_heavy_ci": list(self.sd_heavy_ci),
+            "S_D_c_coef": list(self.sd_c_coef), "S_D_c_ci": [list(v) for v in self.sd_c_ci],
+            "S_D_significant": self.significant, "S_D_conf": self.conf,
+            "S_D_n_tracks": self.n_tracks, "S_D_n_samples": self.n_samples,
+            "S_D_n_boot": self.n_boot, "S_D_warning": self.warning,
+            "detection_probability": self.efficiency,
+            "Lambda": self.lam,
+        }
+
+
+# --------------------------------------------------------------------------- inputs
+
+def _track_species(tracks: pd.DataFrame) -> pd.Series:
+    """One species per track: the label with the largest summed confidence."""
+    lab = tracks["species"]
+    conf = tracks["species_conf"].fillna(1.0) if "species_conf" in tracks else pd.Series(1.0, index=tracks.index)
+    score = np.where(lab == "light", conf, np.where(lab == "heavy", -conf, 0.0))
+    tot = pd.Series(score, index=tracks.index).groupby(tracks["particle"]).sum()
+    return pd.Series(np.where(tot > 0, "light", np.where(tot < 0, "heavy", "")), index=tot.index)
+
+
+def _check_tracks(tracks) -> pd.DataFrame:
+    if not isinstance(tracks, pd.DataFrame):
+        raise InputError("tracks must be a pandas DataFrame")
+    missing = [c for c in ("frame", "particle", "xs", "zs", "species") if c not in tracks.columns]
+    if missing:
+        raise InputError(f"tracks: missing column(s) {', '.join(missing)}")
+    if len(tracks) == 0:
+        raise InputError("tracks: no rows")
+    return tracks
+
+
+def detection_probability(tracks: pd.DataFrame) -> dict:
+    """Per-species probability that a particle is detected in a frame.
+
+    Measured from the gaps inside tracks (trackpy links across missed frames with
+    ``memory``): ``p_i = (detections) / (frames spanned)`` summed over the tracks of
+    species i.  Counts per bin are ``p_i`` times the true numbers, so only the
+    ratio ``p_l / p_h`` corrects the concentration.  Without linker memory there
+    are no gaps and both are 1 (no correction): then give the feed concentration
+    to :func:`measure_segregation` (``c_feed``) for the inlet-flux calibration.
+    """
+    tracks = _check_tracks(tracks)
+    sp = _track_species(tracks)
+    g = tracks.groupby("particle")["frame"]
+    span = (g.max() - g.min() + 1).reindex(sp.index)
+    obs = g.size().reindex(sp.index)
+    out = {}
+    for s in SPECIES:
+        m = sp == s
+        out[s] = float(obs[m].sum() / span[m].sum()) if m.any() else float("nan")
+    return out
+
+
+# --------------------------------------------------------------------------- samples
+
+def _samples(tracks: pd.DataFrame, lag: int):
+    """Forward displacements over exactly ``lag`` frames, at their start point."""
+    t = tracks[["particle", "frame", "xs", "zs"]].dropna()
+    t = t.sort_values(["particle", "frame"], kind="stable")
+    pid = t["particle"].to_numpy()
+    fr = t["frame"].to_numpy().astype(np.int64)
+    x = t["xs"].to_numpy(float)
+    z = t["zs"].to_numpy(float)
+    # unique key per (particle, frame): particle codes are factorised to 0..T-1
+    codes, uniq = pd.factorize(pid, sort=True)
+    span = int(fr.max() - fr.min() + lag + 1)
+    key = codes.astype(np.int64) * span + (fr - fr.min())
+    j = np.searchsorted(key, key + lag)
+    j = np.minimum(j, len(key) - 1)
+    ok = key[j] == key + lag
+    i = np.nonzero(ok)[0]
+    j = j[ok]
+    return uniq, codes[i], x[i], z[i], (x[j] - x[i]), (z[j] - z[i])
+
+
+# --------------------------------------------------------------------------- core
+
+def _species_code(species):
+    """0 for light, 1 for heavy, -1 for unlabelled."""
+    species = np.asarray(species, dtype=object)
+    return np.where(species == "light", 0, np.where(species == "heavy", 1, -1))
+
+
+def _wls_origin(X, y, wt):
+    den = np.sum(wt * X * X, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.sum(wt * X * y, axis=-1) / den
+
+
+def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
+                        dx: float | None = None, dz: float | None = None,
+                        lag: int = 1, c_feed: float | None = None,
+                        efficiency: dict | None = None, c_min: float = 0.05,
+                        min_count: int = 30, n_boot: int = 300, conf: float = 0.95,
+                        seed: int = 0, warn: bool = True) -> SegregationResult:
+    """Segregation velocities per bin and species, S_D with a bootstrap interval.
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        ``frame, particle, xs, zs, species[, species_conf]`` in the rising surface
+        frame (docs/conventions.md); ``species`` is ``"light"``/``"heavy"``.
+    kin : dict
+        Kinematics (``kinematics.json``): ``delta``, ``k``, ``us_inlet``,
+        ``us_slope``, ``L`` in the length unit of the tracks.
+    dt : float
+        Time per frame in the time unit of ``kin`` (1 for ``"px,frame"``, 1/fps for
+        ``"m,s"``).
+    dx, dz : float, optional
+        Bin sizes (length unit of the tracks); default ``L/8`` and ``delta/8``
+        (about one diameter, delta being 7-8.5 d).
+    lag : int
+        Frames between the two positions of a displacement.  Localisation noise
+        sigma biases the drift by about ``sigma**2 / (lag dt) * d ln(n_i)/dz``;
+        raise ``lag`` if sigma is not small against the displacement per frame.
+    c_feed : float, optional
+        Light volume fraction fed at the inlet.  When given, the ratio of the
+        species detection probabilities is calibrated on the inlet column so that
+        the light share of the flux ``int u c dz`` equals ``c_feed``.
+    efficiency : dict, optional
+        Detection probabilities ``{"light": p_l, "heavy": p_h}`` to use as given.
+        Default: :func:`detection_probability` (gaps inside tracks).
+    c_min : float
+        Bins with ``c_i <= c_min`` or ``>= 1 - c_min`` are left out for species i
+        (the paper drops ``c_i <= 0.05``, Figure 13).
+    min_count : int
+        Minimum displacements of each species in a bin.
+    n_boot : int
+        Bootstrap replicates over tracks.
+    conf : float
+        Confidence level of the intervals.
+    warn : bool
+        Issue a :class:`SegregationWarning` when the fit is not significant.
+
+    Returns
+    -------
+    SegregationResult
+    """
+    tracks = _check_tracks(tracks)
+    dt = check_positive(dt, "dt")
+    for key in ("delta", "k", "us_inlet", "us_slope"):
+        if kin.get(key) is None or not math.isfinite(float(kin[key])):
+            raise InputError(f"kinematics: '{key}' missing or not finite")
+    delta = check_positive(kin["delta"], "kinematics delta")
+    kk = check_positive(kin["k"], "kinematics k")
+    us0, us1 = float(kin["us_inlet"]), float(kin["us_slope"])
+    L = kin.get("L")
+    if L is None or not math.isfinite(float(L)) or float(L) <= 0:
+        L = float(tracks["xs"].max())
+    L = float(L)
+    lag = int(lag)
+    if lag < 1:
+        raise InputError(f"lag must be >= 1, got {lag}")
+    dx = L / 8 if dx is None else check_positive(dx, "dx")
+    dz = delta / 8 if dz is None else check_positive(dz, "dz")
+
+    sp_track = _track_species(tracks)
+    uniq, code, x, z, ddx, ddz = _samples(tracks, lag)
+    if len(code) == 0:
+        raise InputError(f"tracks: no displacement over {lag} frame(s); tracks too short")
+    s_idx = _species_code(sp_track.reindex(uniq).to_numpy())[code]
+    u = ddx / (lag * dt)
+    w = ddz / (lag * dt)
+
+    # bins: x in [0, L], z in [-delta, 0] (the flowing layer)
+    nxb = max(1, int(round(L / dx)))
+    nzb = max(1, int(round(delta / dz)))
+    xe = np.linspace(0.0, L, nxb + 1)
+    ze = np.linspace(-delta, 0.0, nzb + 1)
+    ix = np.searchsorted(xe, x, side="right") - 1
+    iz = np.searchsorted(ze, z, side="right") - 1
+    inside = (ix >= 0) & (ix < nxb) & (iz >= 0) & (iz < nzb) & (s_idx >= 0)
+    if not inside.any():
+        raise InputError("tracks: no displacement inside the flowing layer (0<x<L, -delta<z<0)")
+    b = ix * nzb + iz
+    B = nxb * nzb
+    g = (b * 2 + s_idx)[inside]
+    tcode = code[inside]
+    T = len(uniq)
+    G = 2 * B
+    # fitted shear rate gamma_dot = (k/delta) u_s(x) e^{k z/delta}   (eqs. 3.1, 3.3)
+    us = np.clip(us0 + us1 * x[inside], 0.0, None)
+    gam = kk / delta * us * np.exp(kk * z[inside] / delta)
+    wi, ui = w[inside], u[inside]
+
+    def mat(vals):
+        return sparse.csr_matrix((vals, (tcode, g)), shape=(T, G))
+
+    M = [mat(np.ones_like(wi)), mat(wi), mat(wi * wi), mat(gam), mat(ui)]
+    # concentration from detections (positions), not from displacement pairs, whose
+    # number goes as p_i**2 for a per-frame detection probability p_i
+    tcode_d = pd.Index(uniq).get_indexer(tracks["particle"].to_numpy())
+    xd, zd = tracks["xs"].to_numpy(float), tracks["zs"].to_numpy(float)
+    ixd = np.searchsorted(xe, xd, side="right") - 1
+    izd = np.searchsorted(ze, zd, side="right") - 1
+    sd_idx = np.where(tcode_d >= 0, _species_code(sp_track.reindex(uniq).to_numpy())[np.maximum(tcode_d, 0)], -1)
+    ok_d = (tcode_d >= 0) & (ixd >= 0) & (ixd < nxb) & (izd >= 0) & (izd < nzb) & (sd_idx >= 0)
+    gd = (ixd * nzb + izd) * 2 + sd_idx
+    M_det = sparse.csr_matrix((np.ones(int(ok_d.sum())), (tcode_d[ok_d], gd[ok_d])), shape=(T, G))
+
+    # detection probability per track (gaps) as per-track sums, resampled with tracks
+    g_fr = tracks.groupby("particle")["frame"]
+    span_t = (g_fr.max() - g_fr.min() + 1).reindex(uniq).to_numpy(float)
+    obs_t = g_fr.size().reindex(uniq).to_numpy(float)
+    sp_t = sp_track.reindex(uniq).to_numpy()
+    eff_mode = "given" if efficiency is not None else ("inlet flux, c_feed=%g" % c_feed if c_feed is not None
+                                                      else "gaps inside tracks")
+    if c_feed is not None and not 0.0 < float(c_feed) < 1.0:
+        raise InputError(f"c_feed must be in (0, 1), got {c_feed}")
+
+    def evaluate(r):
+        """All bin quantities and fits for track weights r (length T)."""
+        S = [np.asarray(m.T @ r).reshape(B, 2) for m in M]
+        n, sw, sw2, sg, su = S
+        nd = np.asarray(M_det.T @ r).reshape(B, 2)
+        if efficiency is not None:
+            p = np.array([float(efficiency["light"]), float(efficiency["heavy"])])
+        else:
+            p = np.array([np.sum(r * obs_t * (sp_t == s)) / max(np.sum(r * span_t * (sp_t == s)), 1e-300)
+                          for s in SPECIES])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            nn = nd / p  # detections corrected for the detection probability
+            if c_feed is not None and efficiency is None:
+                # inlet column: light share of the flux sum(u) must be c_feed
+                ubin = np.nan_to_num(su / n)  # mean u per bin and species
+                fl = (ubin * nd).reshape(nxb, nzb, 2)[0].sum(axis=0)  # (2,) flux of detections
+                ratio = (fl[0] / fl[1]) * (1 - c_feed) / c_feed  # = p_l / p_h
+                p = np.array([ratio, 1.0])
+                nn = nd / p
+            cl = nn[:, 0] / (nn[:, 0] + nn[:, 1])
+            wm = sw / n
+            var = sw2 / n - wm ** 2
+            w_mix = cl * wm[:, 0] + (1 - cl) * wm[:, 1]
+            gb = (sg[:, 0] + sg[:, 1]) / (n[:, 0] + n[:, 1])
+            ws = wm - w_mix[:, None]
+            c_i = np.stack([cl, 1 - cl], axis=1)
+            X = gb[:, None] * (1 - c_i)
+        return dict(n=n, cl=cl, wm=wm, var=var, w_mix=w_mix, gb=gb, ws=ws, c_i=c_i, X=X, p=p,
+                    u=su.sum(axis=1) / n.sum(axis=1))
+
+    full = evaluate(np.ones(T))
+    n, cl = full["n"], full["cl"]
+    used = ((n >= min_count).all(axis=1)[:, None] & (full["c_i"] > c_min) & (full["c_i"] < 1 - c_min)
+            & (full["X"] > 0))
+    used &= np.isfinite(full["ws"])
+    # weights: inverse variance of w_s,i = c_j (w_i - w_j), held fixed in the bootstrap
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v_diff = full["var"][:, 0] / n[:, 0] + full["var"][:, 1] / n[:, 1]
+        se_ws = full["c_i"][:, ::-1] * np.sqrt(v_diff)[:, None]
+        wt = np.where(used, 1.0 / np.maximum(se_ws, 1e-300) ** 2, 0.0)
+    wt = np.nan_to_num(wt)
+
+    def fits(ev):
+        ws = np.nan_to_num(ev["ws"])
+        X = np.nan_to_num(ev["X"])
+        s_l = _wls_origin(X[:, 0], ws[:, 0], wt[:, 0])
+        s_h = _wls_origin(X[:, 1], ws[:, 1], wt[:, 1])
+        # S_D(c) = s0 + s1 (c - 1/2): stacked WLS, w_s,l = S(c) g (1-c), w_s,h = -S(c) g c
+        c = np.nan_to_num(ev["cl"])
+        sign = np.array([1.0, -1.0])
+        A0 = (sign * X).ravel()
+        A1 = (sign * X * (c[:, None] - 0.5)).ravel()
+        y = ws.ravel()
+        ww = wt.ravel()
+        A = np.stack([A0, A1], axis=1)
+        ATA = A.T @ (A * ww[:, None])
+        try:
+            coef = np.linalg.solve(ATA, A.T @ (ww * y))
+        except np.linalg.LinAlgError:
+            coef = np.array([np.nan, np.nan])
+        return np.array([s_l, s_h, (s_l - s_h) / 2, coef[0], coef[1]])
+
+    est = fits(full)
+    rng = np.random.default_rng(seed)
+    boot = np.empty((int(n_boot), 5))
+    for r_i in range(int(n_boot)):
+        r = np.bincount(rng.integers(0, T, size=T), minlength=T).astype(float)
+        boot[r_i] = fits(evaluate(r))
+    a = (1 - conf) / 2
+    if n_boot >= 20:
+        lo, hi = np.nanquantile(boot, [a, 1 - a], axis=0)
+    else:
+        lo = hi = np.full(5, np.nan)
+
+    sd_ci = (float(lo[2]), float(hi[2]))
+    sig = bool(np.isfinite(est[2]) and (sd_ci[0] > 0 or sd_ci[1] < 0)
+               and (sd_ci[1] - sd_ci[0]) / 2 < 0.5 * abs(est[2]))
+    msg = None
+    if not np.any(used):
+        msg = ("no bin has enough particles of both species "
+               f"(min_count={min_count}, {c_min} < c_i < {1 - c_min}); S_D not measured")
+    elif not sig:
+        msg = (f"S_D not significant: {est[2]:.3g} with {conf:.0%} interval "
+               f"[{sd_ci[0]:.3g}, {sd_ci[1]:.3g}] from {T} tracks; the video is too short or "
+               "the layer too thin (see docs/segregation.md)")
+    if msg and warn:
+        warnings.warn(msg, SegregationWarning, stacklevel=2)
+
+    # per-bin table
+    bx = (xe[:-1] + xe[1:]) / 2
+    bz = (ze[:-1] + ze[1:]) / 2
+    XX, ZZ = np.meshgrid(bx, bz, indexing="ij")
+    rows = []
+    u_fit = np.clip(us0 + us1 * XX.ravel(), 0, None) * np.exp(kk * ZZ.ravel() / delta)
+    for k_s, s in enumerate(SPECIES):
+        rows.append(pd.DataFrame({
+            "x": XX.ravel(), "z": ZZ.ravel(), "species": s, "n": n[:, k_s].astype(int),
+            "c_light": cl, "c": full["c_i"][:, k_s], "u": full["u"], "u_fit": u_fit,
+            "gamma_dot": full["gb"], "w_i": full["wm"][:, k_s], "w_mix": full["w_mix"],
+            "w_s": full["ws"][:, k_s], "w_s_se": se_ws[:, k_s], "X": full["X"][:, k_s],
+            "used": used[:, k_s]}))
+    bins = pd.concat(rows, ignore_index=True)
+    bins = bins[bins["n"] > 0].reset_index(drop=True)
+
+    return SegregationResult(
+        sd=float(est[2]), sd_light=float(est[0]), sd_heavy=float(est[1]),
+        sd_ci=sd_ci, sd_light_ci=(float(lo[0]), float(hi[0])), sd_heavy_ci=(float(lo[1]), float(hi[1])),
+        sd_c_coef=(float(est[3]), float(est[4])),
+        sd_c_ci=((float(lo[3]), float(hi[3])), (float(lo[4]), float(hi[4]))),
+        significant=sig, bins=bins,
+        efficiency={"light": float(full["p"][0]), "heavy": float(full["p"][1]), "method": eff_mode},
+        n_tracks=int(T), n_samples=int(inside.sum()), n_boot=int(n_boot), conf=float(conf),
+        warning=msg, delta=delta, L=L)
+
+
+def asymmetry_curve(result: SegregationResult, edges=(0.05, 0.25, 0.45, 0.65, 0.85, 0.95)) -> pd.DataFrame:
+    """Local slope ``w_s,i / (gamma_dot (1 - c_i))`` in classes of ``1 - c_i`` (Figure 13).
+
+    Returns one row per species and class: ``species, one_minus_c`` (class centre),
+    ``slope`` (WLS through the origin of the bins in the class), ``slope_se`` and
+    ``n_bins``.  A heavy slope that grows in magnitude with ``1 - c_h`` (heavy
+    among many light) faster than the light one is the asymmetry of §4c.
+    """
+    b = result.bins[result.bins["used"]]
+    edges = np.asarray(edges, float)
+    out = []
+    for s in SPECIES:
+        bs = b[b["species"] == s]
+        cls = np.digitize(1 - bs["c"], edges) - 1
+        for k in range(len(edges) - 1):
+            m = cls == k
+            X, y, se = bs["X"][m].to_numpy(), bs["w_s"][m].to_numpy(), bs["w_s_se"][m].to_numpy()
+            if len(X) == 0:
+                continue
+            wt = 1 / se ** 2
+            den = np.sum(wt * X * X)
+            out.append({"species": s, "one_minus_c": (edges[k] + edges[k + 1]) / 2,
+                        "slope": float(np.sum(wt * X * y) / den), "slope_se": float(1 / np.sqrt(den)),
+                        "n_bins": int(m.sum())})
+    return pd.DataFrame(out, columns=["species", "one_minus_c", "slope", "slope_se", "n_bins"])
+
+
+def density_constant(sd: float, diameter: float, density_ratio: float) -> float:
+    """``C = S_D / (d ln R_D)`` (eq. 3.4); the paper finds 0.081."""
+    d = check_positive(diameter, "diameter")
+    rd = check_positive(density_ratio, "density ratio")
+    if rd == 1.0:
+        raise InputError("density ratio must differ from 1 for C = S_D/(d ln R_D)")
+    return float(sd) / (d * math.log(rd))
+
+
+# --------------------------------------------------------------------------- folder level
+
+def read_track_folder(folder):
+    """Read ``tracks.csv.gz`` and ``kinematics.json`` of a ``heap-ptv track`` folder.
+
+    Returns ``(tracks, kin, dt)`` with ``dt`` the time per frame in the time unit
+    of the kinematics.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f"not a folder: {folder}")
+    tpath = require_file(folder / "tracks.csv.gz", "tracks file")
+    kpath = require_file(folder / "kinematics.json", "kinematics file")
+    try:
+        kin = json.loads(kpath.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{kpath}: not valid JSON ({exc})") from None
+    try:
+        tracks = pd.read_csv(tpath)
+    except Exception as exc:  # noqa: BLE001 -- corrupt gzip/CSV
+        raise InputError(f"{tpath}: cannot read ({type(exc).__name__}: {exc})") from None
+    units = str(kin.get("units", "px,frame"))
+    if units.endswith(",s"):
+        fps = kin.get("fps")
+        if fps is None or not float(fps) > 0:
+            raise InputError(f"{kpath}: units are {units!r} but 'fps' is missing")
+        dt = 1.0 / float(fps)
+    else:
+        dt = 1.0
+    return tracks, kin, dt
+
+
+def _diameter_from_kin(kin):
+    units = str(kin.get("units", "px,frame"))
+    for key in ("diameter", "d", "diameter_m" if units.startswith("m") else "diameter_px"):
+        v = kin.get(key)
+        if v is not None:
+            try:
+                if float(v) > 0:
+                    return float(v)
+            except (TypeError, ValueError):
+                pass
+    if units.startswith("m") and kin.get("diameter_px") and kin.get("px_size"):
+        return float(kin["diameter_px"]) * float(kin["px_size"])
+    return None
+
+
+def run_segregation(folder, density_ratio: float | None = None, diameter: float | None = None,
+                    *, n_boot: int = 300, seed: int = 0, **kwargs) -> SegregationResult:
+    """``heap-ptv segregation DIR``: measure S_D on a ``heap-ptv track`` folder.
+
+    Writes ``DIR/segregation.csv`` (per bin and species), ``DIR/segregation_asymmetry.csv``
+    (Figure 13 classes), ``DIR/segregation.png`` (Figure 7a) and adds ``S_D``,
+    ``S_D_light``, ``S_D_heavy``, ``S_D_ci`` (``[low, high]``), ``C`` and the
+    details under ``segregation`` to ``DIR/kinematics.json``, all atomically.
+
+    Parameters
+    ----------
+    folder : path
+        Output folder of ``heap-ptv track``.
+    density_ratio : float, optional
+        ``R_D = rho_h / rho_l``; with the diameter gives ``C = S_D/(d ln R_D)``.
+    diameter : float, optional
+        Particle diameter in the length unit of the folder's kinematics (m with
+        ``--px-size``, else px); default from ``kinematics.json`` if recorded there.
+    """
+    from heapseg.io import output_dir, to_jsonable
+
+    from .segregation_plot import plot_segregation
+
+    folder = Path(folder)
+    tracks, kin, dt = read_track_folder(folder)
+    if density_ratio is not None:
+        check_positive(density_ratio, "--density-ratio")
+    if diameter is not None:
+        diameter = check_positive(diameter, "--diameter")
+    else:
+        diameter = _diameter_from_kin(kin)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", SegregationWarning)
+        res = measure_segregation(tracks, kin, dt=dt, n_boot=n_boot, seed=seed, **kwargs)
+    for wmsg in caught:
+        warnings.warn(wmsg.message, wmsg.category, stacklevel=2)
+    C = None
+    if density_ratio is not None and diameter is not None and density_ratio != 1.0:
+        C = density_constant(res.sd, diameter, density_ratio)
+    units = str(kin.get("units", "px,frame"))
+    kin2 = dict(kin)
+    kin2.update({"S_D": res.sd, "S_D_light": res.sd_light, "S_D_heavy": res.sd_heavy,
+                 "S_D_ci": list(res.sd_ci), "C": C})
+    kin2["segregation"] = dict(res.summary(), density_ratio=density_ratio, diameter=diameter,
+                               C_ci=(None if C is None else
+                                     sorted(density_constant(v, diameter, density_ratio) for v in res.sd_ci)),
+                               units=units)
+    with output_dir(folder) as tmp:
+        res.bins.to_csv(tmp / "segregation.csv", index=False)
+        asymmetry_curve(res).to_csv(tmp / "segregation_asymmetry.csv", index=False)
+        (tmp / "kinematics.json").write_text(json.dumps(to_jsonable(kin2), indent=2) + "\n")
+        plot_segregation(res, tmp / "segregation.png", units=units, C=C)
+    return res

@@ -1,0 +1,63 @@
+"""Figure 7a of the paper from measured tracks: w_s,i against gamma_dot (1 - c_i)."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from heapseg.io import save_figure  # noqa: E402
+
+__all__ = ["plot_segregation"]
+
+COLOURS = {"light": "#d62728", "heavy": "black"}  # the paper's red / black
+
+
+def _unit_labels(units: str):
+    length, time = (units.split(",") + ["frame"])[:2]
+    return length, time
+
+
+def plot_segregation(res, path=None, units: str = "px,frame", C=None):
+    """Draw ``w_s,i`` per bin against ``gamma_dot (1 - c_i)`` with the fitted lines.
+
+    Light in red, heavy in black, error bars one standard error per bin, the
+    lines through the origin with slopes ``S_D,l`` and ``S_D,h`` and their
+    bootstrap intervals in the legend.  Returns the figure, or saves it to
+    ``path`` (and closes it) when given.
+    """
+    length, time = _unit_labels(units)
+    scale, lunit = (1e3, "mm") if length == "m" else (1.0, length)
+    fig, ax = plt.subplots(figsize=(5.2, 4.0))
+    b = res.bins
+    xmax = 0.0
+    for s, slope, ci in (("light", res.sd_light, res.sd_light_ci), ("heavy", res.sd_heavy, res.sd_heavy_ci)):
+        m = (b["species"] == s) & b["used"]
+        X, y, e = b["X"][m], b["w_s"][m] * scale, b["w_s_se"][m] * scale
+        ax.errorbar(X, y, yerr=e, fmt="o", ms=3.5, color=COLOURS[s], alpha=0.75, lw=0.8,
+                    label=f"{s} bins")
+        if len(X):
+            xmax = max(xmax, float(np.nanmax(X)))
+        xx = np.linspace(0, xmax if xmax > 0 else 1.0, 50)
+        if np.isfinite(slope):
+            ax.plot(xx, slope * xx * scale, color=COLOURS[s], lw=1.8,
+                    label=(f"$S_{{D,{s[0]}}}$ = {slope * scale:.3g} {lunit} "
+                           f"[{ci[0] * scale:.3g}, {ci[1] * scale:.3g}]"))
+    ax.axhline(0, color="0.6", lw=0.6)
+    ax.set_xlabel(r"$\dot\gamma\,(1-c_i)$ (1/%s)" % time)
+    ax.set_ylabel(r"$w_{s,i}$ (%s/%s)" % (lunit, time))
+    title = f"$S_D$ = {res.sd * scale:.3g} {lunit}, {res.conf:.0%} CI [{res.sd_ci[0] * scale:.3g}, " \
+            f"{res.sd_ci[1] * scale:.3g}]"
+    if C is not None:
+        title += f", C = {C:.3g}"
+    if not res.significant:
+        title += "\n(not significant)"
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7.5, frameon=False, loc="best")
+    ax.set_xlim(left=0)
+    fig.tight_layout()
+    if path is not None:
+        save_figure(fig, path)
+    return fig

@@ -1,0 +1,223 @@
+"""Segregation velocity and S_D from species-resolved tracks (ptv.segregation, issue 6).
+
+The estimator is tested on tracks simulated here with the paper's kinematics
+(eq. 3.1, 3.2 in the rising frame), a known segregation velocity
+w_s,i = +-S_D gamma_dot (1 - c_i) (eq. 3.3) with c the running mean concentration
+of the simulated particles, and Brownian diffusion: the truth is exact, the
+estimator sees only the tracks.  Units are px and frames with delta = 64 px
+(8 diameters of 8 px), u_s = 3.2 px/frame = 0.4 d/frame at the inlet, D = 0.04
+px^2/frame; S_D = 0.4 px = 0.05 d is the paper's ceramic-steel value
+(0.15 mm for d = 3 mm).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from heapseg.errors import InputError
+from ptv.segregation import (SegregationWarning, asymmetry_curve, density_constant,
+                             detection_probability, measure_segregation, run_segregation)
+
+
+def simulate_tracks(n_frames=3000, sd=0.4, delta=64.0, k=2.3, L=512.0, u0=3.2, D=0.04,
+                    c0=0.5, density=1 / 64, p_detect=(1.0, 1.0), loc_noise=0.0, tau=50.0, seed=0):
+    """Particles in the flowing layer of the rising frame, tracks in the ptv contract.
+
+    ``sd`` may be a callable of the local light concentration c (S_D(c)).
+    Particles leaving through the bottom (deposited) or the end wall re-enter at
+    the inlet with u-weighted depth and the feed concentration ``c0`` (new track).
+    ``p_detect`` is the per-frame detection probability (light, heavy): a missed
+    frame leaves a gap in the track, as trackpy's ``memory`` does.
+    """
+    rng = np.random.default_rng(seed)
+    N = int(density * L * delta)
+    x = rng.uniform(0, L, N)
+    z = rng.uniform(-delta, 0, N)
+    light = rng.random(N) < c0
+    pid = np.arange(N)
+    next_id = N
+    nb = 8
+    xe = np.linspace(0, L, nb + 1)
+    ze = np.linspace(-delta, 0, nb + 1)
+    wcoef = u0 * delta / (k * L)  # eq. 3.2 with q = u0 delta (1 - e^-k)/k
+    s2d = math.sqrt(2 * D)
+    rows = []
+    HL = HA = None
+    for f in range(n_frames):
+        det = rng.random(N) < np.where(light, p_detect[0], p_detect[1])
+        nd = int(det.sum())
+        rows.append(np.stack([np.full(nd, f), pid[det], x[det] + loc_noise * rng.standard_normal(nd),
+                              z[det] + loc_noise * rng.standard_normal(nd), light[det]], axis=1))
+        hl, _, _ = np.histogram2d(x[light], z[light], [xe, ze])
+        ha, _, _ = np.histogram2d(x, z, [xe, ze])
+        if HL is None:
+            HL, HA = hl + 0.5, ha + 1.0
+        else:  # running mean: the mean concentration field, not the particle itself
+            HL += (hl - HL) / tau
+            HA += (ha - HA) / tau
+        ix = np.clip(np.searchsorted(xe, x) - 1, 0, nb - 1)
+        iz = np.clip(np.searchsorted(ze, z) - 1, 0, nb - 1)
+        c = (HL / HA)[ix, iz]
+        u = u0 * np.clip(1 - x / L, 0, None) * np.exp(k * z / delta)
+        gam = k / delta * u
+        s_c = sd(c) if callable(sd) else sd
+        ws = np.where(light, s_c * gam * (1 - c), -s_c * gam * c)
+        w = wcoef * (np.exp(k * z / delta) - 1)
+        x = np.abs(x + u + s2d * rng.standard_normal(N))
+        z = z + w + ws + s2d * rng.standard_normal(N)
+        z = np.where(z > 0, -z, z)
+        out = (z < -delta) | (x > L)
+        m = int(out.sum())
+        if m:
+            zz = delta / k * np.log(1 - rng.random(m) * (1 - math.exp(-k)))
+            z[out] = zz
+            x[out] = rng.random(m) * u0 * np.exp(k * zz / delta)
+            light[out] = rng.random(m) < c0
+            pid[out] = np.arange(next_id, next_id + m)
+            next_id += m
+    a = np.concatenate(rows)
+    df = pd.DataFrame({"frame": a[:, 0].astype(int), "particle": a[:, 1].astype(int),
+                       "xs": a[:, 2], "zs": a[:, 3]})
+    df["species"] = np.where(a[:, 4] > 0, "light", "heavy")
+    df["species_conf"] = 1.0
+    kin = {"units": "px,frame", "delta": delta, "k": k, "us_inlet": u0, "us_slope": -u0 / L, "L": L,
+           "rise_velocity": u0 * delta * (1 - math.exp(-k)) / (k * L)}
+    return df, kin
+
+
+@pytest.fixture(scope="module")
+def segregating():
+    return simulate_tracks(3000, sd=0.4, seed=1)
+
+
+def test_recovers_sd_and_signs(segregating):
+    df, kin = segregating
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SegregationWarning)  # must be significant
+        r = measure_segregation(df, kin, n_boot=200)
+    assert r.sd_light > 0 and r.sd_heavy < 0
+    assert r.sd == pytest.approx(0.4, rel=0.10)
+    assert abs(r.sd_light + r.sd_heavy) < 1e-9  # mass conservation with the c-weighted mixture w
+    assert r.sd_ci[0] > 0 and r.sd_ci[0] < r.sd < r.sd_ci[1]
+    assert r.sd_ci[1] - r.sd_ci[0] < 0.25 * r.sd
+    assert r.significant and r.warning is None
+    assert r.lam == pytest.approx(r.sd * 512 / 64 ** 2)
+    assert r.lam_of_c(0.5) == pytest.approx(r.sd_c_coef[0] * 512 / 64 ** 2)
+    b = r.bins[r.bins.used]
+    assert {"x", "z", "species", "n", "c_light", "gamma_dot", "w_s", "w_s_se", "X"} <= set(b.columns)
+    # shear rate is (k/delta) u of the fitted profile: positive, largest at the surface
+    assert (b.gamma_dot > 0).all()
+    assert b.loc[b.z.idxmax(), "gamma_dot"] > b.loc[b.z.idxmin(), "gamma_dot"]
+
+
+def test_no_segregation_interval_contains_zero():
+    df, kin = simulate_tracks(3000, sd=0.0, seed=2)
+    with pytest.warns(SegregationWarning, match="not significant"):
+        r = measure_segregation(df, kin, n_boot=200)
+    assert r.sd_ci[0] < 0 < r.sd_ci[1]
+    assert not r.significant
+    assert abs(r.sd) < 0.1  # a quarter of the ceramic-steel value
+
+
+def test_short_video_warns_and_reports_interval():
+    df, kin = simulate_tracks(60, sd=0.4, seed=3)
+    with pytest.warns(SegregationWarning, match="interval"):
+        r = measure_segregation(df, kin, n_boot=100)
+    assert not r.significant
+    lo, hi = r.sd_ci
+    assert lo < hi and (hi - lo) / 2 > 0.5 * abs(r.sd)
+
+
+def test_detection_efficiency_correction():
+    # light found in 90 % of frames, heavy in 60 %: raw counts say c_l = 0.6
+    df, kin = simulate_tracks(1500, sd=0.0, p_detect=(0.9, 0.6), seed=4)
+    p = detection_probability(df)
+    assert p["light"] == pytest.approx(0.9, abs=0.01)
+    assert p["heavy"] == pytest.approx(0.6, abs=0.01)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SegregationWarning)
+        r = measure_segregation(df, kin, n_boot=20)
+        b = r.bins[(r.bins.species == "light") & (r.bins.n > 200)]
+        assert np.average(b.c_light, weights=b.n) == pytest.approx(0.5, abs=0.02)
+        raw = measure_segregation(df, kin, n_boot=20, efficiency={"light": 1, "heavy": 1}).bins
+        b = raw[(raw.species == "light") & (raw.n > 200)]
+        assert np.average(b.c_light, weights=b.n) == pytest.approx(0.6, abs=0.02)
+        # the feed-concentration calibration on the inlet column gives the same
+        fed = measure_segregation(df, kin, n_boot=20, efficiency=None, c_feed=0.5)
+        b = fed.bins[(fed.bins.species == "light") & (fed.bins.n > 200)]
+        assert np.average(b.c_light, weights=b.n) == pytest.approx(0.5, abs=0.03)
+
+
+def test_concentration_dependent_sd():
+    # exaggerated asymmetry S_D(c) = 1.0 + 1.6 (c - 1/2) px (heavy among light faster, §4c)
+    df, kin = simulate_tracks(3000, sd=lambda c: 1.0 + 1.6 * (c - 0.5), seed=5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SegregationWarning)
+        r = measure_segregation(df, kin, n_boot=100)
+    s0, s1 = r.sd_c_coef
+    assert s0 == pytest.approx(1.0, rel=0.10)
+    assert r.sd_c_ci[1][0] > 0  # the slope in c is resolved and positive
+    assert 0.5 < s1 < 2.2
+    assert r.sd_of_c(0.8) > r.sd_of_c(0.2)
+    a = asymmetry_curve(r)
+    hv = a[(a.species == "heavy") & (a.n_bins >= 2)].sort_values("one_minus_c")
+    assert hv.slope.iloc[-1] < hv.slope.iloc[0] < 0  # heavy slope steeper among many light
+
+
+def test_run_segregation_folder_si_units(tmp_path):
+    # a shorter video with exaggerated S_D = 1 px keeps the gzip round trip fast
+    df, kin = simulate_tracks(800, sd=1.0, seed=6)
+    px, fps = 1e-4, 400.0  # m/px, frames/s
+    t = df.copy()
+    t["xs"] *= px
+    t["zs"] *= px
+    t["x"], t["y"] = t["xs"] / px, -t["zs"] / px
+    t.to_csv(tmp_path / "tracks.csv.gz", index=False, compression={"method": "gzip", "compresslevel": 1})
+    k_si = {"units": "m,s", "fps": fps, "alpha_deg": 20.0, "delta": kin["delta"] * px, "k": kin["k"],
+            "us_inlet": kin["us_inlet"] * px * fps, "us_slope": kin["us_slope"] * fps, "L": kin["L"] * px,
+            "q": None, "rise_velocity": kin["rise_velocity"] * px * fps, "D": None,
+            "n_frames": 800, "n_tracks": int(df.particle.nunique())}
+    (tmp_path / "kinematics.json").write_text(json.dumps(k_si))
+    r = run_segregation(tmp_path, density_ratio=1.88, diameter=8 * px, n_boot=100)
+    out = json.loads((tmp_path / "kinematics.json").read_text())
+    assert out["S_D"] == pytest.approx(1.0 * px, rel=0.10)
+    assert out["S_D_light"] > 0 > out["S_D_heavy"]
+    lo, hi = out["S_D_ci"]
+    assert lo < out["S_D"] < hi
+    assert out["C"] == pytest.approx(out["S_D"] / (8 * px * math.log(1.88)))
+    assert out["delta"] == k_si["delta"] and out["fps"] == fps  # the rest kept
+    bins = pd.read_csv(tmp_path / "segregation.csv")
+    assert {"x", "z", "species", "w_s", "X", "used"} <= set(bins.columns)
+    assert bins.x.max() < k_si["L"]  # lengths in metres
+    assert (tmp_path / "segregation.png").stat().st_size > 10_000
+    assert pd.read_csv(tmp_path / "segregation_asymmetry.csv").shape[0] >= 2
+    assert r.sd == pytest.approx(out["S_D"])
+    assert not list(tmp_path.glob(".heapseg-tmp-*"))
+
+
+def test_density_constant_paper_value():
+    # ceramic-steel: S_D = 0.150 mm, d = 3 mm, R_D = 1.88 -> C close to 0.081 (eq. 3.4)
+    assert density_constant(0.15e-3, 3e-3, 1.88) == pytest.approx(0.0791, abs=5e-4)
+    with pytest.raises(InputError):
+        density_constant(1.0, 1.0, 1.0)
+
+
+def test_bad_input(tmp_path, segregating):
+    df, kin = segregating
+    with pytest.raises(InputError, match="tracks file"):
+        run_segregation(tmp_path)
+    with pytest.raises(InputError, match="species"):
+        measure_segregation(df.drop(columns="species"), kin)
+    with pytest.raises(InputError, match="delta"):
+        measure_segregation(df, {**kin, "delta": None})
+    (tmp_path / "tracks.csv.gz").write_bytes(b"not gzip")
+    (tmp_path / "kinematics.json").write_text(json.dumps(kin))
+    with pytest.raises(InputError, match="tracks.csv.gz"):
+        run_segregation(tmp_path)
+    assert not (tmp_path / "segregation.csv").exists()
