@@ -1,0 +1,433 @@
+"""Particle kinematics of steady bounded-heap flow, stepped one frame at a time.
+
+Units are pixels and frames.  The free surface at frame ``n`` is the frame-0
+surface moved up vertically by ``v_r * n`` (its two ends stay in the same image
+columns, a bounded heap).  In the frame of the current surface, ``xs`` runs
+along it from the feed-zone edge and ``zs`` along its upward normal
+(``heapseg.geometry.Surface``).  A particle of the flowing layer
+(``-delta <= zs <= 0``) moves in the lab with
+
+* tangential velocity ``u = u_s0 (1 - xs/L) exp(k zs/delta)`` (eq. 3.1),
+* normal velocity ``w(zs) + v_r'`` with
+  ``w = q/(L(1 - e^-k)) (exp(k zs/delta) - 1)`` (eq. 3.2, rising frame) and
+  ``q = u_s0 delta (1 - e^-k)/k`` so that ``w(-delta) = -q/L = -v_r'``,
+
+plus, optionally, a random walk normal to the surface,
+``dz = sqrt(2 D dt) N(0, 1)`` (§3d), and the segregation velocity of eq. 3.3,
+``w_s = +S_D gamma (1 - c_l)`` for light and ``-S_D gamma c_l`` for heavy
+particles (``gamma = k u/delta``, ``c_l`` the local light fraction counted from
+the flowing particles on a coarse ``(xs, zs)`` grid).  Positions are advanced
+once per frame with the velocity at the start of the frame (forward Euler,
+``dt = 1`` frame), so the displacement between consecutive frames *is* the
+kinematics evaluated at the earlier position.
+
+A particle whose centre falls below ``zs = -delta`` (the rising surface passes
+it) or reaches the wall ``xs >= L`` is deposited: it becomes part of the static
+bed and never moves again.  New particles enter upstream, at
+``xs = x_in < 0`` just left of the feed-zone edge, in ``n_rows`` rows at the
+mid-points ``zs_j = -(j + 1/2) delta/n_rows``, each row fed at its own rate
+``u(x_in, zs_j)/s`` with spacing ``s`` along the row, so the inflow equals
+``∫u dz`` (midpoint rule, error ~ (k/n_rows)^2/24) at the packing density
+``1/(s h)``; within a row new particles are exactly ``s`` apart, rows are
+``h = delta/n_rows`` apart, so nothing overlaps on entry.
+
+Approximations (documented in the truth): the affine field of eqs. 3.1-3.2
+decelerates the layer streamwise and stretches it normal to the surface, which
+squeezes neighbours along a streamline together (by a factor ~4 before they
+deposit).  Real grains rearrange; here an optional *relaxation* step (on by
+default) pushes apart pairs closer than ``overlap`` times their mean diameter
+(the bed is immovable).  It is a small non-affine displacement, zero on average
+in the interior, which slightly changes the mean field near the boundaries and
+adds a little normal diffusion of its own; with ``relax=False`` the motion is
+exactly the kinematics above (and overlaps grow downstream).  The centre of a
+particle never rises above ``zs = z_top = -h/2`` (reflecting), so the tops of
+the topmost beads lie near ``zs = 0``: the truth's surface is the visible top of
+the material.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from heapseg.geometry import Surface
+
+__all__ = ["FlowParams", "HeapFlow", "FrameState", "velocity", "normal_velocity"]
+
+
+@dataclass(frozen=True)
+class FlowParams:
+    """Kinematic parameters of the synthetic heap flow (pixels, frames).
+
+    Parameters
+    ----------
+    surface : Surface
+        Free surface at frame 0 (upstream point = feed-zone edge, x = 0).
+    shape : (int, int)
+        ``(height, width)`` of the image; particles are created only where
+        they can be seen (plus a margin) and below the surface.
+    diameter : float
+        Mean particle diameter, pixels.
+    size_spread : float
+        Diameters are uniform in ``diameter * [1 - size_spread, 1 + size_spread]``.
+    us_inlet : float
+        Surface velocity at x = 0, ``u_s0``, px/frame.
+    delta : float
+        Flowing-layer depth, px.
+    k : float
+        Exponential profile constant of eq. 3.1.
+    D : float
+        Normal diffusivity, px^2/frame (0: no random walk).
+    sd : float
+        Segregation length ``S_D``, px (0: no segregation).
+    c_light : float
+        Light fraction of the inflow and of the initial packing.
+    spacing : float
+        Particle spacing along a row, in mean diameters.
+    relax : bool
+        Push overlapping pairs apart each frame (see module notes).
+    overlap : float
+        Flowing pairs closer than ``overlap * (d_i + d_j)/2`` are pushed apart to that distance.
+    bed_overlap : float
+        The same for a flowing particle against the (immovable) bed; smaller,
+        so that bed contacts, which act like friction, perturb the flow little.
+    seed : int
+        Seed of all random draws (diameters, species, noise).
+    """
+
+    surface: Surface
+    shape: tuple
+    diameter: float = 10.0
+    size_spread: float = 0.10
+    us_inlet: float = 4.0
+    delta: float = 80.0
+    k: float = 2.3
+    D: float = 0.0
+    sd: float = 0.0
+    c_light: float = 0.5
+    spacing: float = 1.05
+    relax: bool = True
+    overlap: float = 0.92
+    bed_overlap: float = 0.75
+    seed: int = 0
+
+    # --- derived quantities (pixels, frames) --------------------------------
+    @property
+    def L(self) -> float:
+        return self.surface.length
+
+    @property
+    def q(self) -> float:
+        """2D flow rate ``∫u dz`` at x = 0, px^2/frame (eq. 3.1 integrated)."""
+        return self.us_inlet * self.delta * (1.0 - math.exp(-self.k)) / self.k
+
+    @property
+    def rise_normal(self) -> float:
+        """``v_r' = q/L``, px/frame, normal to the surface."""
+        return self.q / self.L
+
+    @property
+    def rise_vertical(self) -> float:
+        """``v_r = v_r'/cos(alpha)``, px/frame, vertically up in the image."""
+        return self.rise_normal / math.cos(self.surface.alpha)
+
+    @property
+    def n_rows(self) -> int:
+        return max(1, int(round(self.delta / self.diameter)))
+
+    @property
+    def row_spacing(self) -> float:
+        return self.delta / self.n_rows
+
+    @property
+    def z_top(self) -> float:
+        """Highest allowed centre position (zs), half a row below the surface."""
+        return -0.5 * self.row_spacing
+
+    @property
+    def x_in(self) -> float:
+        """Streamwise inlet position (px, < 0), just upstream of the image."""
+        # far enough left that the inlet is outside the image (or 2 diameters upstream)
+        s = self.surface
+        left = min(0.0, -(s.x0 + 1.5 * self.diameter) / math.cos(s.alpha))
+        return min(-2.0 * self.diameter, left)
+
+    def surface_at(self, frame) -> Surface:
+        """The exact free surface at (possibly fractional) frame ``frame``."""
+        return self.surface.shifted(-self.rise_vertical * float(frame))
+
+
+def velocity(p: FlowParams, xs, zs):
+    """Streamwise velocity of eq. 3.1, px/frame (0 beyond the wall)."""
+    xs = np.asarray(xs, dtype=float)
+    zs = np.asarray(zs, dtype=float)
+    return p.us_inlet * np.clip(1.0 - xs / p.L, 0.0, None) * np.exp(p.k * zs / p.delta)
+
+
+def normal_velocity(p: FlowParams, zs):
+    """Normal velocity of eq. 3.2 in the frame rising with the surface, px/frame."""
+    zs = np.asarray(zs, dtype=float)
+    return p.q / (p.L * (1.0 - math.exp(-p.k))) * (np.exp(p.k * zs / p.delta) - 1.0)
+
+
+@dataclass
+class FrameState:
+    """Particles at one frame (views; copy them if you keep them).
+
+    ``x, y`` image positions, ``d`` diameters (px), ``light`` species, ``flowing``
+    False for bed particles, ``ids`` unique integer ids.  ``xs, zs`` are the
+    coordinates in the frame of this frame's surface.
+    """
+
+    frame: int
+    ids: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    d: np.ndarray
+    light: np.ndarray
+    flowing: np.ndarray
+    xs: np.ndarray
+    zs: np.ndarray
+    surface: Surface
+
+
+class HeapFlow:
+    """The particle set of a steadily filling heap, advanced one frame per :meth:`step`.
+
+    State is only the current particle set (bed + flowing layer), so memory
+    does not grow with the number of frames (the bed gains ~``q/(s h)``
+    particles per frame, which fill the image as the surface rises).
+    All random draws of frame ``n`` come from ``default_rng([seed, 1, n])``,
+    so the sequence of states is a pure function of the parameters.
+    """
+
+    def __init__(self, params: FlowParams):
+        self.p = params
+        self.frame = 0
+        self._next_id = 0
+        self._init_state()
+
+    # --- construction ----------------------------------------------------------
+    def _draw(self, rng, n):
+        p = self.p
+        d = p.diameter * (1.0 + p.size_spread * rng.uniform(-1.0, 1.0, n))
+        light = rng.random(n) < p.c_light
+        ids = np.arange(self._next_id, self._next_id + n, dtype=np.int64)
+        self._next_id += n
+        return ids, d, light
+
+    def _init_state(self):
+        p = self.p
+        rng = np.random.default_rng([p.seed, 0])
+        surf = p.surface
+        h_img, w_img = p.shape
+        s = p.spacing * p.diameter
+        h = p.row_spacing
+        margin = 1.5 * p.diameter
+        # streamwise/normal extent that covers the visible image below the surface
+        corners_x = np.array([-margin, w_img + margin, w_img + margin, -margin])
+        corners_y = np.array([-margin, -margin, h_img + margin, h_img + margin])
+        cxs, czs = surf.to_surface(corners_x, corners_y)
+        z_min = float(czs.min())
+        self._row_phase = rng.uniform(0.0, s, p.n_rows)
+
+        xs_l, zs_l, flow_l = [], [], []
+        # flowing rows: positions consistent with the inflow phase of each row
+        for j in range(p.n_rows):
+            z = -(j + 0.5) * h
+            xs = p.x_in + self._row_phase[j] + s * np.arange(int((p.L - p.x_in) / s) + 1)
+            xs = xs[xs < p.L - 0.5 * p.diameter]
+            xs_l.append(xs)
+            zs_l.append(np.full(xs.size, z))
+            flow_l.append(np.ones(xs.size, bool))
+        # bed rows: hexagonal continuation of the lattice below -delta
+        j = 0
+        x_lo, x_hi = float(cxs.min()), min(float(cxs.max()), p.L)
+        while True:
+            z = -p.delta - (j + 0.5) * h
+            if z < z_min:
+                break
+            off = (0.5 * s if j % 2 else 0.0) + rng.uniform(0, s)
+            xs = x_lo + off + s * np.arange(int((x_hi - x_lo) / s) + 2)
+            xs = xs[xs < p.L - 0.5 * p.diameter]
+            xs_l.append(xs)
+            zs_l.append(np.full(xs.size, z))
+            flow_l.append(np.zeros(xs.size, bool))
+            j += 1
+        xs = np.concatenate(xs_l)
+        zs = np.concatenate(zs_l)
+        flowing = np.concatenate(flow_l)
+        # small jitter of the lattice (bed only; flowing rows keep the inflow structure)
+        jit = 0.03 * p.diameter
+        zs = zs + np.where(flowing, 0.0, rng.uniform(-jit, jit, zs.size))
+        x, y = surf.to_image(xs, zs)
+        keep = flowing | ((x > -margin) & (x < w_img + margin) & (y > -margin) & (y < h_img + margin))
+        # no bed beyond the wall's column
+        keep &= flowing | (x < surf.x1 + 0.5 * p.diameter)
+        x, y, flowing = x[keep], y[keep], flowing[keep]
+        ids, d, light = self._draw(rng, x.size)
+        fl = flowing
+        self.f_ids, self.f_x, self.f_y, self.f_d, self.f_light = ids[fl], x[fl], y[fl], d[fl], light[fl]
+        self.b_ids, self.b_x, self.b_y, self.b_d, self.b_light = ids[~fl], x[~fl], y[~fl], d[~fl], light[~fl]
+        if p.relax:
+            for _ in range(3):
+                self._relax(surf)
+
+    # --- one frame ---------------------------------------------------------------
+    def state(self) -> FrameState:
+        """The particles now (bed first, then the flowing layer)."""
+        surf = self.p.surface_at(self.frame)
+        x = np.concatenate([self.b_x, self.f_x])
+        y = np.concatenate([self.b_y, self.f_y])
+        xs, zs = surf.to_surface(x, y)
+        return FrameState(
+            frame=self.frame,
+            ids=np.concatenate([self.b_ids, self.f_ids]),
+            x=x, y=y,
+            d=np.concatenate([self.b_d, self.f_d]),
+            light=np.concatenate([self.b_light, self.f_light]),
+            flowing=np.concatenate([np.zeros(self.b_x.size, bool), np.ones(self.f_x.size, bool)]),
+            xs=xs, zs=zs, surface=surf)
+
+    def local_light_fraction(self, xs, zs, surf: Surface | None = None):
+        """Light fraction of the flowing particles on a coarse grid, at points ``(xs, zs)``.
+
+        The grid has ``n_rows`` bins across the layer and streamwise bins of
+        about 12 diameters; empty bins take the inlet fraction.
+        """
+        p = self.p
+        surf = surf or p.surface_at(self.frame)
+        fxs, fzs = surf.to_surface(self.f_x, self.f_y)
+        nx = max(1, int(round((p.L - p.x_in) / (12.0 * p.diameter))))
+        nz = p.n_rows
+
+        def cell(a, b):
+            ix = np.clip(((a - p.x_in) / (p.L - p.x_in) * nx).astype(int), 0, nx - 1)
+            iz = np.clip(((-b) / p.delta * nz).astype(int), 0, nz - 1)
+            return ix * nz + iz
+
+        c = cell(fxs, fzs)
+        n_all = np.bincount(c, minlength=nx * nz)
+        n_l = np.bincount(c, weights=self.f_light.astype(float), minlength=nx * nz)
+        frac = np.where(n_all > 0, n_l / np.maximum(n_all, 1), p.c_light)
+        return frac[cell(np.asarray(xs), np.asarray(zs))]
+
+    def displacement(self, surf: Surface, rng=None):
+        """Lab-frame displacement of every flowing particle over one frame.
+
+        Returns ``(dx, dy, parts)`` with ``parts`` a dict of the streamwise
+        (``u``) and normal (``w_lab = w + v_r'``, ``diffusion``, ``segregation``)
+        components in px/frame.
+        """
+        p = self.p
+        xs, zs = surf.to_surface(self.f_x, self.f_y)
+        u = velocity(p, xs, zs)
+        wn = normal_velocity(p, zs) + p.rise_normal
+        dif = np.zeros_like(u)
+        seg = np.zeros_like(u)
+        if p.D > 0 and rng is not None:
+            dif = math.sqrt(2.0 * p.D) * rng.standard_normal(u.size)
+        if p.sd > 0:
+            gamma = p.k / p.delta * u                      # shear rate, gamma = du/dz = (k/delta) u
+            cl = self.local_light_fraction(xs, zs, surf)
+            seg = np.where(self.f_light, p.sd * gamma * (1.0 - cl), -p.sd * gamma * cl)   # eq. 3.3
+        t, n = surf.tangent, surf.normal
+        dn = wn + dif + seg
+        dx = u * t[0] + dn * n[0]
+        dy = u * t[1] + dn * n[1]
+        return dx, dy, {"u": u, "w_lab": wn, "diffusion": dif, "segregation": seg}
+
+    def step(self) -> None:
+        """Advance the particle set by one frame."""
+        p = self.p
+        n0 = self.frame
+        rng = np.random.default_rng([p.seed, 1, n0])
+        s0 = p.surface_at(n0)
+        s1 = p.surface_at(n0 + 1)
+        dx, dy, _ = self.displacement(s0, rng)
+        self.f_x = self.f_x + dx
+        self.f_y = self.f_y + dy
+        self._inflow(s0, s1, rng)
+        if p.relax:
+            self._relax(s1)
+        # reflect at the top, deposit at the bottom and at the wall
+        xs, zs = s1.to_surface(self.f_x, self.f_y)
+        above = zs > p.z_top
+        if above.any():
+            shift = 2.0 * (p.z_top - zs[above])
+            self.f_x[above] += shift * s1.normal[0]
+            self.f_y[above] += shift * s1.normal[1]
+            zs[above] += shift
+        dep = (zs < -p.delta) | (xs >= p.L - 0.5 * self.f_d)
+        if dep.any():
+            for name in ("ids", "x", "y", "d", "light"):
+                f = getattr(self, "f_" + name)
+                b = getattr(self, "b_" + name)
+                setattr(self, "b_" + name, np.concatenate([b, f[dep]]))
+                setattr(self, "f_" + name, f[~dep])
+        self.frame = n0 + 1
+
+    def _inflow(self, s0: Surface, s1: Surface, rng) -> None:
+        p = self.p
+        s = p.spacing * p.diameter
+        zj = -(np.arange(p.n_rows) + 0.5) * p.row_spacing
+        self._row_phase = self._row_phase + velocity(p, p.x_in, zj)
+        new_xs, new_zs = [], []
+        for j in range(p.n_rows):
+            while self._row_phase[j] >= s:
+                self._row_phase[j] -= s
+                new_xs.append(p.x_in + self._row_phase[j])
+                new_zs.append(zj[j])
+        if new_xs:
+            x, y = s1.to_image(np.array(new_xs), np.array(new_zs))
+            ids, d, light = self._draw(rng, x.size)
+            self.f_ids = np.concatenate([self.f_ids, ids])
+            self.f_x = np.concatenate([self.f_x, x])
+            self.f_y = np.concatenate([self.f_y, y])
+            self.f_d = np.concatenate([self.f_d, d])
+            self.f_light = np.concatenate([self.f_light, light])
+
+    def _relax(self, surf: Surface, iterations: int = 2) -> None:
+        """Push apart flowing pairs (and flowing-bed pairs) that overlap too much."""
+        p = self.p
+        nf = self.f_x.size
+        if nf == 0:
+            return
+        # bed particles near the layer bottom act as immovable obstacles
+        bxs, bzs = surf.to_surface(self.b_x, self.b_y)
+        near = bzs > -p.delta - 1.5 * p.diameter
+        bx, by, bd = self.b_x[near], self.b_y[near], self.b_d[near]
+        r_max = p.overlap * p.diameter * (1.0 + p.size_spread)
+        for _ in range(iterations):
+            px = np.concatenate([self.f_x, bx])
+            py = np.concatenate([self.f_y, by])
+            pd = np.concatenate([self.f_d, bd])
+            pairs = cKDTree(np.column_stack([px, py])).query_pairs(r_max, output_type="ndarray")
+            if pairs.size == 0:
+                return
+            i, j = pairs[:, 0], pairs[:, 1]
+            ddx, ddy = px[j] - px[i], py[j] - py[i]
+            dist = np.hypot(ddx, ddy)
+            both = (i < nf) & (j < nf)
+            target = np.where(both, p.overlap, p.bed_overlap) * 0.5 * (pd[i] + pd[j])
+            bad = (dist < target) & ((i < nf) | (j < nf))
+            if not bad.any():
+                return
+            i, j, ddx, ddy, dist, target = i[bad], j[bad], ddx[bad], ddy[bad], dist[bad], target[bad]
+            dist = np.maximum(dist, 1e-6)
+            mov_i, mov_j = i < nf, j < nf
+            # each movable partner moves half the gap (all of it if the other is bed)
+            share_i = np.where(mov_j, 0.5, 1.0) * mov_i
+            share_j = np.where(mov_i, 0.5, 1.0) * mov_j
+            push = (target - dist) / dist
+            sx = np.zeros(px.size)
+            sy = np.zeros(px.size)
+            np.add.at(sx, i, -share_i * push * ddx)
+            np.add.at(sy, i, -share_i * push * ddy)
+            np.add.at(sx, j, share_j * push * ddx)
+            np.add.at(sy, j, share_j * push * ddy)
+            self.f_x = self.f_x + sx[:nf]
+            self.f_y = self.f_y + sy[:nf]

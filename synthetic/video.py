@@ -1,0 +1,408 @@
+"""High-speed videos of steady bounded-heap flow with exact ground truth.
+
+API (for ``synthetic/__init__.py`` and ``cli.py``)::
+
+    from synthetic.video import HeapVideo, write_trajectories
+    from synthetic.writers import write_video
+
+    video = HeapVideo()                      # defaults: 540x1000, 400 frames, d = 10 px,
+                                             # u_s0 = 4 px/frame, delta = 80 px, k = 2.3, alpha = 20 deg
+    video = HeapVideo(n_frames=200, D=0.05, sd=0.5, seed=3)   # with diffusion and segregation
+    for img in video.frames(start=0, stop=10):   # lazy, one uint8/uint16 image at a time
+        ...
+    for st in video.states(0, 10):               # the particles (FrameState) without rendering
+        ...
+    video.surface_at(n)                          # heapseg.geometry.Surface at frame n (exact)
+    truth = video.truth()                        # dict for truth.json["video"] (conventions.md keys + extras)
+    write_trajectories(video, "out/trajectories.csv.gz")          # streamed, chunked
+    write_video(video, "out/video.avi", "avi", trajectories="out/trajectories.csv.gz")  # one pass, atomic
+
+Units: pixels and frames throughout (``px_size`` m/px and ``fps`` 1/s give SI,
+reported under ``truth()["si"]``).  The kinematics, the inflow and the
+approximations are described in :mod:`synthetic.flow`.
+
+Definitions the truth relies on
+-------------------------------
+* The free surface at frame ``n`` is the frame-0 surface moved vertically up by
+  ``n * vertical_rise_px_per_frame``; its ends stay in the same columns.  It is
+  the top of the material: particle centres stay at ``zs <= -h/2``
+  (``h = delta/round(delta/d)``, about half a diameter), so the tops of the
+  topmost beads are at ``zs ≈ 0``.
+* Lab-frame velocity of a flowing particle: ``u(xs, zs)`` along the surface
+  tangent (eq. 3.1) and ``w(zs) + v_r'`` along its upward normal (eq. 3.2 in the
+  rising frame); positions advance once per frame (forward Euler), so the
+  frame-to-frame displacement is the velocity at the earlier position.  Note
+  that ``xs`` of a point fixed in the lab grows by ``v_r sin(alpha)`` per frame
+  because the surface origin rises vertically, not normally.
+* Everything is a pure function of the parameters and ``seed``: frame ``n``'s
+  kinematic noise comes from ``default_rng([seed, 1, n])``, its camera noise from
+  ``default_rng([seed, 2, n])``.
+"""
+
+from __future__ import annotations
+
+import gzip
+import math
+import os
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from heapseg.errors import InputError, check_fraction, check_nonnegative, check_positive
+from heapseg.geometry import Surface
+
+from .flow import FlowParams, FrameState, HeapFlow, normal_velocity, velocity
+
+__all__ = ["HeapVideo", "write_trajectories", "trajectory_frame", "TRAJECTORY_COLUMNS"]
+
+TRAJECTORY_COLUMNS = ["frame", "id", "x", "y", "species", "diameter_px", "xs", "zs", "flowing"]
+
+
+def _default_surface() -> tuple:
+    x0, y0, x1 = 10.0, 75.0, 990.0
+    return (x0, y0, x1, y0 + (x1 - x0) * math.tan(math.radians(20.0)))
+
+
+@dataclass(frozen=True)
+class HeapVideo:
+    """Parameters of a synthetic heap-flow video; frames and truth are generated lazily.
+
+    Parameters
+    ----------
+    shape : (int, int)
+        ``(height, width)`` of the frames, pixels.
+    n_frames : int
+        Length of the video.
+    surface : (x0, y0, x1, y1)
+        Free surface at frame 0, image pixels, upstream (feed-zone edge, x = 0)
+        first, downstream end (the wall, x = L) second.
+    diameter_px : float
+        Mean bead diameter, pixels.
+    size_spread : float
+        Relative half-width of the uniform diameter distribution (0.1 = ±10 %).
+    us_inlet : float
+        Surface velocity at x = 0, u_s0, px/frame (eq. 3.1).
+    delta : float
+        Flowing-layer depth, px.
+    k : float
+        Exponential velocity-profile constant of eq. 3.1.
+    D : float
+        Diffusivity normal to the surface, px^2/frame (random walk, §3d).
+    sd : float
+        Segregation length S_D, px (eq. 3.3; light up, heavy down).
+    c_light : float
+        Light fraction of the inflow (and of the initial bed).
+    fps : float
+        Frame rate, 1/s (metadata for SI units).
+    px_size : float
+        Pixel size, m/px (metadata for SI units).
+    heavy_material, light_material : str
+        Looks of the two species (see :data:`synthetic.render.MATERIALS`).
+    style : synthetic.render.RenderStyle, optional
+        Camera and lighting; default ``RenderStyle.experiment()`` (blur, noise,
+        uneven illumination).
+    relax : bool
+        Push overlapping beads apart each frame (see :mod:`synthetic.flow`).
+    seed : int
+        Seed of everything random.
+    """
+
+    shape: tuple = (540, 1000)
+    n_frames: int = 400
+    surface: tuple = field(default_factory=_default_surface)
+    diameter_px: float = 10.0
+    size_spread: float = 0.10
+    us_inlet: float = 4.0
+    delta: float = 80.0
+    k: float = 2.3
+    D: float = 0.0
+    sd: float = 0.0
+    c_light: float = 0.5
+    fps: float = 400.0
+    px_size: float = 3.0e-4
+    heavy_material: str = "steel"
+    light_material: str = "ceramic"
+    style: object = None
+    relax: bool = True
+    seed: int = 0
+
+    def __post_init__(self):
+        try:
+            h, w = (int(v) for v in self.shape)
+        except (TypeError, ValueError):
+            raise InputError(f"shape must be (height, width), got {self.shape!r}") from None
+        if h < 16 or w < 16:
+            raise InputError(f"shape must be at least 16x16 pixels, got {self.shape!r}")
+        object.__setattr__(self, "shape", (h, w))
+        if int(self.n_frames) != self.n_frames or self.n_frames < 1:
+            raise InputError(f"n_frames must be a positive integer, got {self.n_frames!r}")
+        object.__setattr__(self, "surface", tuple(float(v) for v in np.asarray(self.surface, float).ravel()))
+        surf = Surface.from_points(self.surface)
+        if not 0.0 < surf.alpha_deg < 60.0:
+            raise InputError(f"surface: the repose angle must be in (0, 60) degrees, got {surf.alpha_deg:.2f}")
+        check_positive(self.diameter_px, "diameter_px")
+        if not 0.0 <= self.size_spread < 0.5:
+            raise InputError(f"size_spread must be in [0, 0.5), got {self.size_spread!r}")
+        check_positive(self.us_inlet, "us_inlet")
+        check_positive(self.k, "k")
+        check_nonnegative(self.D, "D")
+        check_nonnegative(self.sd, "sd")
+        check_fraction(self.c_light, "c_light")
+        check_positive(self.fps, "fps")
+        check_positive(self.px_size, "px_size")
+        if check_positive(self.delta, "delta") < 2 * self.diameter_px:
+            raise InputError(f"delta must be at least 2 diameters ({2 * self.diameter_px:g} px), got {self.delta!r}")
+        if surf.length < 4 * self.delta:
+            raise InputError(f"surface: the layer length L = {surf.length:.0f} px must be at least 4 delta")
+        if self.us_inlet > 0.8 * self.diameter_px:
+            raise InputError(f"us_inlet = {self.us_inlet:g} px/frame exceeds 0.8 diameters per frame")
+        # the surface must be inside the image at frame 0 and stay there
+        left = max(surf.x0, 0.0)
+        for n in (0, self.n_frames - 1):
+            y_top = float(self.surface_at(n).y_at(left))
+            if not 0.5 * self.diameter_px <= y_top < h:
+                fp = self.flow_params
+                n_max = int((float(surf.y_at(left)) - 0.5 * self.diameter_px) / fp.rise_vertical)
+                raise InputError(
+                    f"n_frames: the surface (rising {fp.rise_vertical:.4f} px/frame) leaves the image "
+                    f"after {max(n_max, 0)} frames; use fewer frames, a lower starting surface or a longer L")
+        if self.style is not None:
+            from .render import RenderStyle
+            if not isinstance(self.style, RenderStyle):
+                raise InputError("style must be a synthetic.render.RenderStyle")
+
+    # --- derived ---------------------------------------------------------------
+    @property
+    def flow_params(self) -> FlowParams:
+        return FlowParams(surface=Surface.from_points(self.surface), shape=self.shape,
+                          diameter=self.diameter_px, size_spread=self.size_spread,
+                          us_inlet=self.us_inlet, delta=self.delta, k=self.k, D=self.D,
+                          sd=self.sd, c_light=self.c_light, relax=self.relax, seed=self.seed)
+
+    def surface_at(self, frame) -> Surface:
+        """The exact free surface (top of the material) at frame ``frame``."""
+        return self.flow_params.surface_at(frame)
+
+    def render_style(self):
+        from .render import RenderStyle
+        return self.style if self.style is not None else RenderStyle.experiment()
+
+    # --- generation --------------------------------------------------------------
+    def _range(self, start, stop):
+        stop = self.n_frames if stop is None else int(stop)
+        start = int(start)
+        if not 0 <= start <= stop <= self.n_frames:
+            raise InputError(f"frame range {start}:{stop} is outside 0:{self.n_frames}")
+        return start, stop
+
+    def states(self, start: int = 0, stop: int | None = None) -> Iterator[FrameState]:
+        """Yield the particle state of frames ``start .. stop-1`` (simulated from frame 0)."""
+        start, stop = self._range(start, stop)
+        flow = HeapFlow(self.flow_params)
+        while flow.frame < start:
+            flow.step()
+        for n in range(start, stop):
+            yield flow.state()
+            if n + 1 < stop:
+                flow.step()
+
+    def render(self, st: FrameState) -> np.ndarray:
+        """Render one state into a camera frame (bed first, the layer on top)."""
+        from .render import render_frame
+        return render_frame(self.shape, st.x, st.y, st.d, st.light,
+                            heavy_material=self.heavy_material, light_material=self.light_material,
+                            style=self.render_style(),
+                            rng=np.random.default_rng([self.seed, 2, st.frame]))
+
+    def frames(self, start: int = 0, stop: int | None = None) -> Iterator[np.ndarray]:
+        """Yield the rendered frames ``start .. stop-1`` one at a time."""
+        for st in self.states(start, stop):
+            yield self.render(st)
+
+    # --- truth -------------------------------------------------------------------
+    def truth(self, trajectories: str | None = "trajectories.csv.gz") -> dict:
+        """The ``video`` section of ``truth.json`` (keys of ``docs/conventions.md`` plus extras)."""
+        fp = self.flow_params
+        surf = fp.surface
+        px, fps = self.px_size, self.fps
+        last = self.surface_at(self.n_frames - 1)
+        out = {
+            "units": "px,frame",
+            "n_frames": int(self.n_frames),
+            "fps": float(fps),
+            "px_size": float(px),
+            "shape": list(self.shape),
+            "diameter_px": float(self.diameter_px),
+            "size_spread": float(self.size_spread),
+            "surface": surf.points,
+            "surface_last_frame": last.points,
+            "alpha_deg": surf.alpha_deg,
+            "L_px": fp.L,
+            "delta_px": float(self.delta),
+            "k": float(self.k),
+            "us_inlet_px_per_frame": float(self.us_inlet),
+            "us_slope_px_per_frame_per_px": -float(self.us_inlet) / fp.L,
+            "q_px2_per_frame": fp.q,
+            "rise_velocity_px_per_frame": fp.rise_normal,
+            "vertical_rise_px_per_frame": fp.rise_vertical,
+            "D_px2_per_frame": float(self.D),
+            "S_D_px": float(self.sd),
+            "c_light_inlet": float(self.c_light),
+            "heavy_material": self.heavy_material,
+            "light_material": self.light_material,
+            "seed": int(self.seed),
+            "relax": bool(self.relax),
+            "z_top_px": fp.z_top,
+            "x_inlet_px": fp.x_in,
+            "n_rows": fp.n_rows,
+            "definitions": {
+                "surface": "frame n: frame-0 surface moved up vertically by n*vertical_rise_px_per_frame; "
+                           "top of the material (bead centres at zs <= z_top_px)",
+                "u": "lab velocity along the surface tangent: us_inlet*(1 - xs/L)*exp(k*zs/delta)  (eq. 3.1)",
+                "w": "normal velocity in the rising frame: q/(L(1-exp(-k)))*(exp(k*zs/delta) - 1) (eq. 3.2); "
+                     "lab normal velocity = w + rise_velocity",
+                "diffusion": "normal random walk, variance 2*D per frame",
+                "segregation": "normal velocity +S_D*gamma*(1-c_light) light, -S_D*gamma*c_light heavy, "
+                               "gamma = k*u/delta, c_light local (coarse grid of flowing beads)",
+                "deposit": "a bead whose centre falls below zs = -delta (or reaches the wall) is static forever",
+                "step": "positions advance once per frame with the velocity at the earlier position",
+                "relax": "overlapping pairs pushed apart each frame (non-affine, not in the kinematics above)",
+            },
+            "si": {
+                "us_inlet": self.us_inlet * px * fps,                 # m/s
+                "us_slope": -self.us_inlet * fps / fp.L,              # 1/s
+                "delta": self.delta * px,                            # m
+                "L": fp.L * px,                                      # m
+                "rise_velocity": fp.rise_normal * px * fps,          # m/s
+                "vertical_rise": fp.rise_vertical * px * fps,        # m/s
+                "D": self.D * px * px * fps,                         # m^2/s
+                "S_D": self.sd * px,                                 # m
+                "q": fp.q * px * px * fps,                           # m^2/s
+                "diameter": self.diameter_px * px,                   # m
+            },
+        }
+        if trajectories:
+            out["trajectories"] = str(trajectories)
+        return out
+
+    # kinematics at arbitrary points (for tests and for checking a measurement)
+    def u(self, xs, zs):
+        """Streamwise velocity (eq. 3.1), px/frame."""
+        return velocity(self.flow_params, xs, zs)
+
+    def w(self, zs):
+        """Normal velocity in the rising frame (eq. 3.2), px/frame."""
+        return normal_velocity(self.flow_params, zs)
+
+
+def trajectory_frame(video: HeapVideo, st: FrameState, bed: str = "all", seen=None):
+    """One frame of the trajectory table as a dict of columns (visible particles only).
+
+    ``bed``: ``"all"`` lists bed particles in every frame, ``"once"`` only in
+    the first written frame where each appears (they never move again; ``seen``
+    is the set of ids already written), ``"none"`` never.
+    """
+    h, w = video.shape
+    vis = (st.x > -0.5) & (st.x < w - 0.5) & (st.y > -0.5) & (st.y < h - 0.5)
+    if bed == "none":
+        vis &= st.flowing
+    elif bed == "once":
+        fresh = ~np.isin(st.ids, seen) if seen is not None and len(seen) else np.ones(st.ids.size, bool)
+        vis &= st.flowing | fresh
+    elif bed != "all":
+        raise InputError(f"bed must be 'all', 'once' or 'none', got {bed!r}")
+    n = int(vis.sum())
+    return {
+        "frame": np.full(n, st.frame, dtype=np.int64),
+        "id": st.ids[vis],
+        "x": st.x[vis],
+        "y": st.y[vis],
+        "species": np.where(st.light[vis], "light", "heavy"),
+        "diameter_px": st.d[vis],
+        "xs": st.xs[vis],
+        "zs": st.zs[vis],
+        "flowing": st.flowing[vis].astype(np.int8),
+    }
+
+
+class TrajectoryWriter:
+    """Append frames of trajectories to a gzip CSV, in chunks, atomically on close."""
+
+    def __init__(self, video: HeapVideo, path, bed: str = "all", chunk: int = 50):
+        import pandas as pd  # noqa: F401  (fail early if missing)
+        if bed not in ("all", "once", "none"):
+            raise InputError(f"bed must be 'all', 'once' or 'none', got {bed!r}")
+        self.video, self.bed, self.chunk = video, bed, chunk
+        self.path = Path(path)
+        if self.path.parent and not self.path.parent.is_dir():
+            raise InputError(f"folder of the trajectories file does not exist: {self.path.parent}")
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
+        os.close(fd)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        self._tmp = Path(tmp)
+        self._fh = gzip.open(self._tmp, "wt", compresslevel=4, newline="")
+        self._buf, self._header, self._seen = [], True, np.empty(0, np.int64)
+
+    def add(self, st: FrameState) -> None:
+        cols = trajectory_frame(self.video, st, self.bed, self._seen)
+        if self.bed == "once":
+            fresh_bed = cols["id"][cols["flowing"] == 0]
+            self._seen = np.union1d(self._seen, fresh_bed)
+        self._buf.append(cols)
+        if len(self._buf) >= self.chunk:
+            self._flush()
+
+    def _flush(self):
+        import pandas as pd
+        if not self._buf:
+            return
+        df = pd.DataFrame({k: np.concatenate([b[k] for b in self._buf]) for k in TRAJECTORY_COLUMNS})
+        df.to_csv(self._fh, index=False, header=self._header, float_format="%.5f")
+        self._header = False
+        self._buf = []
+
+    def close(self, ok: bool = True) -> None:
+        try:
+            if ok:
+                if self._header and not self._buf:  # empty table: still a header
+                    self._fh.write(",".join(TRAJECTORY_COLUMNS) + "\n")
+                self._flush()
+        except BaseException:
+            ok = False
+            raise
+        finally:
+            self._fh.close()
+            if ok:
+                os.replace(self._tmp, self.path)
+            else:
+                self._tmp.unlink(missing_ok=True)
+
+
+def write_trajectories(video: HeapVideo, path, *, start: int = 0, stop: int | None = None,
+                       bed: str = "all", progress: bool = True) -> Path:
+    """Stream the exact particle trajectories of frames ``start..stop-1`` to a gzip CSV.
+
+    Columns: ``frame,id,x,y,species,diameter_px,xs,zs,flowing`` -- image centres
+    (px), species ``light``/``heavy``, surface-frame coordinates of that
+    frame's surface (px) and 1 for the flowing layer, 0 for the bed.
+    Written atomically (temporary name, then rename).
+    """
+    from tqdm import tqdm
+
+    writer = TrajectoryWriter(video, path, bed=bed)
+    ok = False
+    try:
+        s0, s1 = video._range(start, stop)
+        for st in tqdm(video.states(s0, s1), total=s1 - s0, desc="trajectories", unit="frame",
+                       file=sys.stderr, disable=None if progress else True):
+            writer.add(st)
+        ok = True
+    finally:
+        writer.close(ok)
+    return Path(path)
