@@ -1,0 +1,280 @@
+"""Compiled inner loop of the steady march (numba; cached on disk after first use).
+
+Finite volumes in z, an L-stable two-stage SDIRK (Alexander 1977, order 2,
+stiffly accurate) in x, one Newton iteration loop with a tridiagonal (Thomas)
+solve per stage.  The state marched is the streamwise flux per cell,
+m_j = a(x) U_j c_j (conservative form of eq. 4.2); see :mod:`model.solver`.
+
+Face flux (seg + diffusion + w advection) between cells L (below) and R:
+exponentially fitted (Scharfetter-Gummel) in a light and in a heavy form,
+
+    J_l = (D/dz) [B(-P_l) c_L - B(P_l) c_R],  P_l = Pe dz (w + Lam h (1 - cm))
+    J_h = (D/dz) [B(-P_h)(1-c_L) - B(P_h)(1-c_R)], P_h = Pe dz (w - Lam h cm)
+    J   = (1 - cm) J_l + cm (w - J_h),        cm = (c_L + c_R)/2,
+
+with B(P) = P/(e^P - 1), D = 1/Pe.  Each form is exact for a steady
+exponential tail of its own minority species; the blend is exactly
+symmetric under the species swap (c -> 1 - c, Lam -> -Lam) and stays
+monotone at any cell Peclet number.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+GAMMA = 1.0 - 1.0 / math.sqrt(2.0)
+
+
+@njit(cache=True, inline="always")
+def _bern(p):
+    """B(p) = p/(e^p - 1) and B'(p), stable for all p."""
+    if abs(p) < 1e-4:
+        return 1.0 - 0.5 * p + p * p / 12.0, -0.5 + p / 6.0
+    if p > 0.0:
+        e = math.exp(-p)
+        b = p * e / (-math.expm1(-p))
+    else:
+        b = p / math.expm1(p)
+    db = (b / p) * (1.0 - b - p)
+    return b, db
+
+
+@njit(cache=True, inline="always")
+def _lam(c, tab):
+    n = tab.shape[0]
+    t = c * (n - 1)
+    if t <= 0.0:
+        return tab[0], 0.0
+    if t >= n - 1:
+        return tab[n - 1], 0.0
+    i = int(t)
+    if i > n - 2:
+        i = n - 2
+    fr = t - i
+    s = tab[i + 1] - tab[i]
+    return tab[i] + s * fr, s * (n - 1)
+
+
+@njit(cache=True)
+def _face(cl, cr, wf, hf, pe, dz, tab):
+    """Face flux J and its derivatives wrt c_L, c_R."""
+    cm = 0.5 * (cl + cr)
+    lam, dlam = _lam(cm, tab)
+    k = pe * dz
+    dd = 1.0 / (pe * dz)
+    # light form
+    pl = k * (wf + lam * hf * (1.0 - cm))
+    dpl = 0.5 * k * hf * (dlam * (1.0 - cm) - lam)   # dP_l/dc_L = dP_l/dc_R
+    bl, dbl = _bern(pl)
+    jl = dd * ((bl + pl) * cl - bl * cr)
+    gl = dd * ((dbl + 1.0) * cl - dbl * cr) * dpl
+    jl_l = dd * (bl + pl) + gl
+    jl_r = -dd * bl + gl
+    # heavy form (flux of heavy, concentration 1 - c)
+    ph = k * (wf - lam * hf * cm)
+    dph = -0.5 * k * hf * (dlam * cm + lam)
+    bh, dbh = _bern(ph)
+    jh = dd * ((bh + ph) * (1.0 - cl) - bh * (1.0 - cr))
+    gh = dd * ((dbh + 1.0) * (1.0 - cl) - dbh * (1.0 - cr)) * dph
+    jh_l = -dd * (bh + ph) + gh
+    jh_r = dd * bh + gh
+    j = (1.0 - cm) * jl + cm * (wf - jh)
+    jd_l = -0.5 * jl + (1.0 - cm) * jl_l + 0.5 * (wf - jh) - cm * jh_l
+    jd_r = -0.5 * jl + (1.0 - cm) * jl_r + 0.5 * (wf - jh) - cm * jh_r
+    return j, jd_l, jd_r
+
+
+@njit(cache=True, inline="always")
+def _bottom(c, a, pe, gb, tab):
+    """Boundary value c(-1) from the zero seg+diffusion flux of eq. 4.3 across
+    the bottom half cell: logit c(-1) = logit c_0 - Pe Lam h dz/2 (exact for a
+    locally constant h*Lam), and its derivative wrt c_0."""
+    lam, dlam = _lam(c, tab)
+    e = pe * lam * a * gb   # gb already includes the half-cell width
+    if e >= 0.0:
+        t = math.exp(-e)
+        den = c * t + 1.0 - c
+        cb = c * t / den
+        dcb = t / (den * den)
+    else:
+        t = math.exp(e)
+        den = c + (1.0 - c) * t
+        cb = c / den
+        dcb = t / (den * den)
+    dcb -= cb * (1.0 - cb) * pe * dlam * a * gb
+    return cb, dcb
+
+
+@njit(cache=True)
+def _fluxes(c, a, nz, dz, pe, wf, gc, gb, wb, tab, jf, dl, dr):
+    """Fill face fluxes jf[0..nz] (0 = bottom, nz = top) and derivatives."""
+    cb, dcb = _bottom(c[0], a, pe, gb, tab)
+    jf[0] = wb * cb
+    dl[0] = 0.0
+    dr[0] = wb * dcb
+    for f in range(1, nz):
+        j, jl, jr = _face(c[f - 1], c[f], wf[f], a * gc[f - 1], pe, dz, tab)
+        jf[f] = j
+        dl[f] = jl
+        dr[f] = jr
+    jf[nz] = 0.0
+    dl[nz] = 0.0
+    dr[nz] = 0.0
+    return cb
+
+
+@njit(cache=True)
+def _stage(c, rhs, a, coef, aU, nz, dz, pe, wf, gc, gb, wb, tab, tol, maxit,
+           jf, dl, dr, sub, dia, sup, res):
+    """Newton solve of a U c - rhs + coef (J_{j+1/2} - J_{j-1/2}) = 0 in place."""
+    for it in range(maxit):
+        _fluxes(c, a, nz, dz, pe, wf, gc, gb, wb, tab, jf, dl, dr)
+        for j in range(nz):
+            res[j] = aU[j] * c[j] - rhs[j] + coef * (jf[j + 1] - jf[j])
+            dia[j] = aU[j] + coef * (dl[j + 1] - dr[j])
+            sup[j] = coef * dr[j + 1]
+            sub[j] = -coef * dl[j]
+        # Thomas algorithm: sub[j] c_{j-1} + dia[j] c_j + sup[j] c_{j+1} = -res
+        for j in range(1, nz):
+            w = sub[j] / dia[j - 1]
+            dia[j] -= w * sup[j - 1]
+            res[j] -= w * res[j - 1]
+        res[nz - 1] = res[nz - 1] / dia[nz - 1]
+        for j in range(nz - 2, -1, -1):
+            res[j] = (res[j] - sup[j] * res[j + 1]) / dia[j]
+        step = 0.0
+        for j in range(nz):
+            c[j] -= res[j]
+            if abs(res[j]) > step:
+                step = abs(res[j])
+        if step < tol:
+            return it + 1
+    return -1
+
+
+@njit(cache=True)
+def _sdirk_step(m, c, xa, dx, heap, U, nz, dz, pe, wf, gc, gb, wb, tab, tol, maxit,
+                c1, c2, mn, rhs, g1, aU, jf, dl, dr, sub, dia, sup, res):
+    """One SDIRK2 step from flux state m (guess c) at xa over dx.
+
+    Writes stage-1 field c1, end field c2 and the new flux state mn; returns
+    (deposit at stage 1, deposit at the end, Newton iterations or -1)."""
+    g = GAMMA
+    coef = g * dx
+    a1 = (1.0 - (xa + g * dx)) if heap else 1.0
+    for j in range(nz):
+        aU[j] = a1 * U[j]
+        rhs[j] = m[j]
+        c1[j] = c[j]
+    it1 = _stage(c1, rhs, a1, coef, aU, nz, dz, pe, wf, gc, gb, wb, tab, tol, maxit,
+                 jf, dl, dr, sub, dia, sup, res)
+    if it1 < 0:
+        return 0.0, 0.0, -1
+    cb1 = _fluxes(c1, a1, nz, dz, pe, wf, gc, gb, wb, tab, jf, dl, dr)
+    for j in range(nz):
+        g1[j] = -(jf[j + 1] - jf[j])
+    a2 = (1.0 - (xa + dx)) if heap else 1.0
+    for j in range(nz):
+        aU[j] = a2 * U[j]
+        rhs[j] = m[j] + (1.0 - g) * dx * g1[j]
+        c2[j] = c1[j] + (c1[j] - c[j]) * (1.0 - g) / g
+    it2 = _stage(c2, rhs, a2, coef, aU, nz, dz, pe, wf, gc, gb, wb, tab, tol, maxit,
+                 jf, dl, dr, sub, dia, sup, res)
+    if it2 < 0:
+        return 0.0, 0.0, -1
+    cb2 = _fluxes(c2, a2, nz, dz, pe, wf, gc, gb, wb, tab, jf, dl, dr)
+    # exact bookkeeping: new flux = rhs + g dx G(c2); summed over j it telescopes
+    for j in range(nz):
+        mn[j] = rhs[j] - coef * (jf[j + 1] - jf[j])
+    return cb1, cb2, max(it1, it2)
+
+
+@njit(cache=True)
+def march(pe, tab, U, wf, gc, gb, wb, heap, c0, xs, tol, maxit, dmax, cap):
+    """March from x = xs[0] (c = c0) to xs[-1]; xs gives the largest steps.
+
+    A step whose deposit changes by more than ``dmax`` is halved (down to
+    1e-9), so sharp deposit transitions are resolved automatically.
+
+    Returns (xo, co (n, nz), dep, wts, m_end, n_stations, worst iterations);
+    worst = -1 on Newton failure.  Stations: x0, then per step the stage point
+    x + g dx (weight (1-g) dx) and the step end (weight g dx).
+    """
+    nz = U.shape[0]
+    dz = 1.0 / nz
+    g = GAMMA
+    xo = np.empty(cap)
+    co = np.empty((cap, nz))
+    dep = np.empty(cap)
+    wts = np.empty(cap)
+    jf = np.empty(nz + 1)
+    dl = np.empty(nz + 1)
+    dr = np.empty(nz + 1)
+    sub = np.empty(nz)
+    dia = np.empty(nz)
+    sup = np.empty(nz)
+    res = np.empty(nz)
+    aU = np.empty(nz)
+    m = np.empty(nz)
+    mn = np.empty(nz)
+    rhs = np.empty(nz)
+    g1 = np.empty(nz)
+    c = np.empty(nz)
+    c1 = np.empty(nz)
+    c2 = np.empty(nz)
+    a0 = (1.0 - xs[0]) if heap else 1.0
+    for j in range(nz):
+        c[j] = c0
+        m[j] = a0 * U[j] * c0
+    xo[0] = xs[0]
+    co[0, :] = c
+    dep[0] = c0
+    wts[0] = 0.0
+    ns = 1
+    worst = 0
+    cb_prev = c0
+    first = True
+    for i in range(xs.shape[0] - 1):
+        xa = xs[i]
+        xb = xs[i + 1]
+        dx = xb - xa
+        while xa < xb:
+            if dx > xb - xa:
+                dx = xb - xa
+            cb1, cb2, it = _sdirk_step(m, c, xa, dx, heap, U, nz, dz, pe, wf, gc, gb, wb,
+                                       tab, tol, maxit, c1, c2, mn, rhs, g1, aU,
+                                       jf, dl, dr, sub, dia, sup, res)
+            big = it < 0
+            if not big and not first:
+                ch = max(abs(cb1 - cb_prev), abs(cb2 - cb_prev))
+                big = ch > dmax
+            if big and dx > 1e-9 and ns + 2 < cap:
+                dx *= 0.5
+                continue
+            if it < 0:
+                return xo, co, dep, wts, m, ns, -1
+            first = False
+            worst = max(worst, it)
+            if ns + 2 > cap:
+                return xo, co, dep, wts, m, ns, -2
+            xo[ns] = xa + g * dx
+            co[ns, :] = c1
+            dep[ns] = cb1
+            wts[ns] = (1.0 - g) * dx
+            xo[ns + 1] = xa + dx
+            co[ns + 1, :] = c2
+            dep[ns + 1] = cb2
+            wts[ns + 1] = g * dx
+            ns += 2
+            for j in range(nz):
+                m[j] = mn[j]
+                c[j] = c2[j]
+            cb_prev = cb2
+            xa = xa + dx
+            if xb - xa < 1e-14 * max(1.0, abs(xb)):
+                xa = xb
+            dx = 2.0 * dx
+    return xo, co, dep, wts, m, ns, worst

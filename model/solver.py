@@ -1,0 +1,227 @@
+"""Steady solution of the advection-segregation-diffusion equation (paper eq. 4.2).
+
+The steady equation in conservative form (div u = 0),
+
+    d(u~ c)/dx + d/dz [ w~ c + Lam h c (1 - c) - (1/Pe) dc/dz ] = 0,
+
+has no streamwise diffusion, so it is parabolic in x and is marched
+downstream from the inlet c(0, z) = c0 -- no time stepping.
+
+Discretisation
+--------------
+* z: ``nz`` uniform finite-volume cells on [-1, 0].  Unknown per cell: the
+  streamwise flux m_j = int_cell u~ c dz = a(x) U_j c_j.  Interior face fluxes
+  are exponentially fitted (see :mod:`model._kernel`), so steep segregation
+  fronts are captured without oscillation at Pe up to 10^4.
+* Top (z = 0): w~ = 0 and the no-flux condition (4.3): nothing crosses.
+* Bottom (z = -1): segregation and diffusion fluxes cancel (4.3); material
+  leaves by advection only, flux w~(-1) c(-1) with w~(-1) = -1/2 on the heap.
+  The boundary value c(-1), which is the deposit, follows from the zero
+  flux across the bottom half cell: logit c(-1) = logit c_0 - Pe Lam int h dz.
+* x: two-stage L-stable SDIRK (order 2) on steps that are uniform-ish in
+  s = -ln(1 - x), so the march runs right up to the wall where u~ -> 0
+  (Delta x ~ (1 - x) Delta s), stretched near the inlet where the boundary
+  layers form.  Each stage is a Newton iteration with a tridiagonal solve.
+
+Conservation (exact in the discrete sense)
+------------------------------------------
+The bookkeeping of m telescopes, so the flux at the last station plus all
+that left through the bottom equals the inlet flux c0/2 to round-off.  The
+solution therefore lists as stations every step end, every SDIRK stage
+point, and finally x = 1, where the material still in the layer at the end
+of the march (a(x_end) ~ 1e-8 of the inflow) is deposited with its
+flux-weighted mean concentration.  ``Solution.weights`` are the matching
+quadrature weights (sum 1) and ``Solution.deposit_mean()`` =
+sum(weights * deposit) equals c0 to round-off.  The trapezoid rule over the
+stations agrees with it to the scheme's accuracy (~1e-5 at defaults).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Union
+
+import numpy as np
+
+from heapseg.errors import InputError, check_finite, check_fraction, check_positive
+
+from . import _kernel
+from .kinematics import Kinematics, exponential
+
+__all__ = ["Solution", "solve", "x_steps", "DEFAULT_NX", "DEFAULT_NZ"]
+
+DEFAULT_NX = 120     # march steps from x = 0 to x = 0.99
+DEFAULT_NZ = 48      # finite-volume cells across the layer
+DEFAULT_DMAX = 0.01  # largest deposit change per x step
+_N_LAM_TABLE = 513   # tabulation of a concentration-dependent Lambda(c)
+
+LamLike = Union[float, Callable[[np.ndarray], np.ndarray]]
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Steady light-particle concentration in the flowing layer.
+
+    Attributes
+    ----------
+    x : ndarray (nx,)
+        Streamwise stations x/L, increasing from 0 to 1 (non-uniform).
+    z : ndarray (nz,)
+        Cell centres z/delta in (-1, 0), bottom first.
+    c : ndarray (nz, nx)
+        Light concentration c_l(x, z) (cell averages).
+    deposit : ndarray (nx,)
+        Light concentration of the material leaving through the bottom,
+        c_l(x, -1) -- the deposit profile the experiment measures.
+    weights : ndarray (nx,)
+        Quadrature weights of the discrete mass balance; sum(weights) = 1
+        and sum(weights * deposit) = c0 (heap kinematics).
+    pe, lam, c0 : the inputs (lam may be a callable of c).
+    kinematics : the :class:`~model.kinematics.Kinematics` used.
+    newton_iterations : worst Newton iteration count of any stage.
+    """
+
+    x: np.ndarray
+    z: np.ndarray
+    c: np.ndarray
+    deposit: np.ndarray
+    weights: np.ndarray
+    pe: float
+    lam: LamLike
+    c0: float
+    kinematics: Kinematics = field(repr=False)
+    newton_iterations: int = 0
+
+    def deposit_mean(self) -> float:
+        """Discrete mass balance sum(weights * deposit); = c0 on the heap."""
+        return float(np.dot(self.weights, self.deposit))
+
+    def deposit_at(self, x) -> np.ndarray:
+        """Deposit c_l(x, -1) linearly interpolated at stations ``x`` in [0, 1]."""
+        return np.interp(np.asarray(x, float), self.x, self.deposit)
+
+    def field_at(self, x) -> np.ndarray:
+        """c(z) columns (nz, len(x)) linearly interpolated in x."""
+        x = np.atleast_1d(np.asarray(x, float))
+        out = np.empty((self.z.size, x.size))
+        for i, zi in enumerate(self.z):
+            out[i] = np.interp(x, self.x, self.c[i])
+        return out
+
+
+def x_steps(nx: int, heap: bool = True, x_hi: float = 0.99, a_end: float = 1e-8,
+            stretch: float = 3.0, ds_tail: float = 1.0) -> np.ndarray:
+    """Step ends of the march in x (including 0).
+
+    Heap: ``nx`` steps on [0, x_hi] uniform in a stretched
+    s = -ln(1 - x): s_i = s_hi (e^{b i/nx} - 1)/(e^b - 1), b = ``stretch``
+    (small steps at the inlet where the boundary layers form, Delta x ~ (1-x)
+    Delta s near the wall), then steps of ``ds_tail`` in s until
+    1 - x = ``a_end``.  Chute: ``nx`` uniform steps on [0, 1].
+    """
+    if not heap:
+        return np.linspace(0.0, 1.0, nx + 1)
+    s_hi = -math.log(1.0 - x_hi)
+    t = np.arange(nx + 1) / nx
+    s = s_hi * np.expm1(stretch * t) / math.expm1(stretch)
+    s_end = -math.log(a_end)
+    ntail = max(1, int(math.ceil((s_end - s_hi) / ds_tail)))
+    s = np.r_[s, np.linspace(s_hi, s_end, ntail + 1)[1:]]
+    return -np.expm1(-s)
+
+
+def _lam_table(lam, name="lam") -> np.ndarray:
+    if callable(lam):
+        cg = np.linspace(0.0, 1.0, _N_LAM_TABLE)
+        try:
+            tab = np.asarray(lam(cg), dtype=float)
+        except Exception as exc:  # noqa: BLE001 -- user callable
+            raise InputError(f"{name}: callable Lambda(c) failed on an array of c: {exc}") from None
+        if tab.shape != cg.shape or not np.all(np.isfinite(tab)):
+            raise InputError(f"{name}: callable Lambda(c) must return finite values of the same shape")
+        return tab
+    return np.array([float(lam), float(lam)])
+
+
+def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
+          nx: int = DEFAULT_NX, nz: int = DEFAULT_NZ, *, tol: float = 1e-12,
+          maxit: int = 40, dmax: float = DEFAULT_DMAX,
+          max_refine: int = 4000, xs: np.ndarray | None = None) -> Solution:
+    """Steady concentration field and deposit of the bounded-heap model.
+
+    Parameters
+    ----------
+    pe : float
+        Peclet number 2 q delta / (D L) (> 0).
+    lam : float or callable
+        Segregation number Lambda = S_D L / delta^2; positive: light rises.
+        A callable ``lam(c)`` of the local light concentration gives the
+        concentration-dependent S_D of §4c.  Negative values are allowed
+        here (the heavy-species view); the CLI requires Lambda >= 0.
+    c0 : float
+        Inlet light concentration c(0, z) in [0, 1].
+    kinematics : Kinematics, optional
+        Default :func:`model.kinematics.exponential` (k = 2.3).
+    nx : int
+        March steps between x = 0 and x = 0.99 (heap) or 1 (chute).
+    nz : int
+        Cells across the layer.
+    tol : float
+        Newton tolerance on the concentration update.
+    dmax : float
+        Largest change of the deposit allowed within one step; larger steps
+        are halved (resolves sharp transitions at high Pe Lambda).
+    max_refine : int
+        Most extra steps the refinement may add.
+    xs : array, optional
+        Explicit step ends (increasing, from 0, < 1 on the heap); overrides nx.
+
+    Returns
+    -------
+    Solution
+    """
+    pe = check_positive(pe, "pe")
+    if not callable(lam):
+        lam = check_finite(lam, "lam")
+    c0 = check_fraction(c0, "c0")
+    kin = kinematics if kinematics is not None else exponential()
+    if not isinstance(kin, Kinematics):
+        raise InputError("kinematics must be a model.kinematics.Kinematics")
+    nx, nz = int(nx), int(nz)
+    if nx < 2:
+        raise InputError(f"nx must be >= 2, got {nx}")
+    if nz < 4:
+        raise InputError(f"nz must be >= 4, got {nz}")
+    tab = _lam_table(lam)
+    if xs is None:
+        xs = x_steps(nx, heap=kin.heap)
+    else:
+        xs = np.asarray(xs, dtype=float)
+        if xs[0] != 0.0 or np.any(np.diff(xs) <= 0) or (kin.heap and xs[-1] >= 1.0) or xs[-1] > 1.0:
+            raise InputError("xs must increase from 0 (and stay < 1 on the heap)")
+    d = kin.discretise(nz)
+    dz = d["dz"]
+    wf = -kin.da * d["Wf"]                  # w~ at faces (eq. 3.2 / continuity)
+    wb = float(wf[0])                       # -1/2 on the heap
+    gb = d["Gb"] * 0.5 * dz                 # int of g over the bottom half cell
+    cap = 2 * (xs.size - 1) + 1 + 2 * max_refine
+    xo, co, dep, w, m_end, ns, worst = _kernel.march(
+        pe, tab, d["U"], wf, d["Gc"], gb, wb, kin.heap, c0, xs, tol, maxit, dmax, cap)
+    if worst == -1:
+        raise InputError(f"model did not converge for pe={pe}, lam={lam!r}; "
+                         "increase nx/nz")
+    if worst == -2:
+        raise InputError("model: deposit too sharp for max_refine extra steps; raise max_refine or dmax")
+    x, c, dep, w = xo[:ns].copy(), co[:ns].copy(), dep[:ns].copy(), w[:ns].copy()
+    if kin.heap:
+        a_end = 1.0 - xs[-1]
+        # what is still flowing at x_end is deposited at the wall (x = 1) with
+        # its flux-weighted mean concentration: exact closure of the balance
+        cbar = float(np.sum(m_end)) / (a_end * float(np.sum(d["U"])))
+        x = np.r_[x, 1.0]
+        dep = np.r_[dep, cbar]
+        w = np.r_[w, a_end]
+        c = np.vstack([c, c[-1:]])
+    return Solution(x=x, z=d["z"], c=np.ascontiguousarray(c.T), deposit=dep, weights=w,
+                    pe=pe, lam=lam, c0=c0, kinematics=kin, newton_iterations=int(worst))
