@@ -10,8 +10,8 @@ those of the references.  When the references are pictures of the same framing
 (same camera, same lights, same size) they are rectified with the deposit's own
 box and I_h, I_l are taken **per column** (mode ``"columns"``): a gradient or
 vignette in the lighting multiplies deposit and references alike and cancels.
-The reference column profiles are smoothed with a Gaussian of ``ref_smooth``
-(a fraction of the box width) so that the particle pattern of the references
+The reference column profiles are smoothed by a Gaussian-weighted local
+linear fit of width ``ref_smooth`` (sigma, a fraction of the box width) so that the particle pattern of the references
 does not add noise; illumination varies on much longer scales.  Otherwise
 (mode ``"mean"``) I_h, I_l are the references' mean grey levels.
 
@@ -149,8 +149,7 @@ def two_point(heavy_cols, light_cols, *, mode: str = "columns", ref_smooth: floa
         raise InputError("per-column calibration needs references rectified with the same box")
     sigma = ref_smooth * h.size
     if sigma > 0:
-        h = gaussian_filter1d(h, sigma, mode="nearest")
-        l = gaussian_filter1d(l, sigma, mode="nearest")
+        h, l = local_linear(h, sigma), local_linear(l, sigma)
     d = l - h
     worst = int(np.argmin(np.abs(d)))
     if np.sign(d[worst]) != np.sign(ml - mh) or abs(d[worst]) < 0.25 * abs(ml - mh):
@@ -158,6 +157,28 @@ def two_point(heavy_cols, light_cols, *, mode: str = "columns", ref_smooth: floa
             f"heavy and light references are not clearly different near x_norm = {(worst + 0.5) / h.size:.2f} "
             f"(grey {h[worst]:.4g} vs {l[worst]:.4g}): check the references' framing and lighting")
     return Calibration("columns", h, l)
+
+
+def local_linear(y: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian-weighted local linear regression of ``y`` on its index (sigma in samples).
+
+    Unlike a plain Gaussian filter it reproduces a linear trend exactly up to
+    the ends, so a lighting gradient is not flattened at the box edges.
+    """
+    y = np.asarray(y, dtype=float)
+    n = y.size
+    x = (np.arange(n) - 0.5 * (n - 1)) / max(n, 1)
+    one = np.ones(n)
+
+    def g(a):
+        return gaussian_filter1d(a, sigma, mode="constant", cval=0.0, truncate=4.0)
+
+    s0, s1, s2 = g(one), g(x), g(x * x)
+    t0, t1 = g(y), g(x * y)
+    det = s0 * s2 - s1 * s1
+    ok = det > 1e-12 * np.maximum(s0 * s2, 1e-300)
+    slope = np.where(ok, (s0 * t1 - s1 * t0) / np.where(ok, det, 1.0), 0.0)
+    return (t0 - slope * s1) / s0 + slope * x
 
 
 def fit_mixtures(cal: Calibration, points, degree: int | None = None) -> Calibration:

@@ -26,7 +26,7 @@ SS = 4  # supersampling
 
 def render_bed(c_light, *, shape=(240, 480), surface=(40.0, 50.0, 440.0, 190.0), d=9.0, spread=0.1,
                grey_heavy=45.0, grey_light=205.0, grey_bg=110.0, gradient=0.15, noise=2.0,
-               bit16=False, seed=0):
+               bit16=False, alternate=False, seed=0):
     """Render a bed; return ``(image, labels)``.
 
     Parameters
@@ -35,8 +35,8 @@ def render_bed(c_light, *, shape=(240, 480), surface=(40.0, 50.0, 440.0, 190.0),
         Light fraction as a function of x_norm along the surface extent (or a constant).
     shape : (rows, cols)
     surface : (x0, y0, x1, y1)
-        The free surface; discs fill the image below it (beyond its ends the
-        surface is continued horizontally).
+        The free surface; discs fill the image below it, continued upstream to
+        the image edge, and end at a wall at x1 (empty beyond it).
     d : float
         Mean disc diameter, pixels; ``spread`` the relative uniform spread (±).
     gradient : float
@@ -45,6 +45,9 @@ def render_bed(c_light, *, shape=(240, 480), surface=(40.0, 50.0, 440.0, 190.0),
         Camera noise sigma in 8-bit grey levels.
     bit16 : bool
         Return uint16 (the 8-bit picture scaled by 257) instead of uint8.
+    alternate : bool
+        Ignore ``c_light`` and alternate the species bead by bead along each
+        lattice row (an exactly 50:50 bed in every bin, without sampling scatter).
 
     Returns
     -------
@@ -62,15 +65,16 @@ def render_bed(c_light, *, shape=(240, 480), surface=(40.0, 50.0, 440.0, 190.0),
     ys = np.arange(-d, rows + d, hgt)
     for i, yc in enumerate(ys):
         xs = np.arange(-d, cols + d, a) + (a / 2 if i % 2 else 0)
-        for xc in xs:
+        for jj, xc in enumerate(xs):
             x = xc + rng.uniform(-0.08, 0.08) * d
             y = yc + rng.uniform(-0.08, 0.08) * d
-            xcl = min(max(x, s.x0), s.x1)
-            if y < float(s.y_at(xcl)) + 0.5 * d:
+            if x > s.x1 - 0.5 * d or y < float(s.y_at(x)) + 0.5 * d:
                 continue
             dia = d * (1 + rng.uniform(-spread, spread)) * 0.97
             xn = (x - s.x0) / (s.x1 - s.x0)
             light = rng.random() < float(np.clip(cfun(np.clip(xn, 0, 1)), 0, 1))
+            if alternate:
+                light = (jj + i // 2) % 2 == 0
             c = (int(round((x + 0.5) * SS - 0.5)), int(round((y + 0.5) * SS - 0.5)))
             r = int(round(dia / 2 * SS))
             cv2.circle(lab, c, r, 2 if light else 1, -1, lineType=cv2.LINE_8)

@@ -28,6 +28,8 @@ import math
 import cv2
 import numpy as np
 
+from scipy.ndimage import median_filter
+
 from heapseg.errors import InputError
 from heapseg.geometry import Surface
 
@@ -48,7 +50,7 @@ def _texture(g: np.ndarray, sigma: float) -> np.ndarray:
     return cv2.GaussianBlur(mag, (k, k), sigma).astype(np.float64)
 
 
-def surface_edge(image, sigma: float | None = None):
+def surface_edge(image, sigma: float | None = None, frac_level: float = 0.25):
     """Per-column top edge of the heap.
 
     Returns
@@ -61,11 +63,18 @@ def surface_edge(image, sigma: float | None = None):
     g = as_grey(image).data
     rows, cols = g.shape
     if sigma is None:
-        sigma = max(2.0, min(rows, cols) / 200.0)
+        sigma = max(3.0, min(rows, cols) / 150.0)
     tex = _texture(g, sigma)
     t8 = cv2.normalize(tex, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-    thr8, mask = cv2.threshold(t8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    thr = tex.min() + (thr8 / 255.0) * (tex.max() - tex.min())
+    thr8, _ = cv2.threshold(t8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    otsu = tex.min() + (thr8 / 255.0) * (tex.max() - tex.min())
+    # Otsu splits smooth background from textured heap; the heap's texture is broad (dark beads
+    # on a dark background are faint), so the edge is placed a quarter of the way from the
+    # background's typical texture to the heap's
+    lo, hi = np.median(tex[tex <= otsu]), np.median(tex[tex > otsu])
+    thr = lo + frac_level * (hi - lo)
+    mask = (tex > thr).astype(np.uint8)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=4)
     if n < 2:
         raise InputError("image: no particles found (no textured region) to detect a free surface")
@@ -107,7 +116,7 @@ def detect_surface(image, *, sigma: float | None = None, tol: float | None = Non
     image : array, path or GreyImage
         A still of the heap (bed and empty cell above it).
     sigma : float, optional
-        Smoothing of the texture map in pixels (default ``max(2, min(shape)/200)``).
+        Smoothing of the texture map in pixels (default ``max(3, min(shape)/150)``).
     tol : float, optional
         Inlier distance of edge points from the line, pixels (default ``3 sigma``).
     seed : int
@@ -123,7 +132,7 @@ def detect_surface(image, *, sigma: float | None = None, tol: float | None = Non
     g = as_grey(image)
     rows, cols = g.data.shape
     if sigma is None:
-        sigma = max(2.0, min(rows, cols) / 200.0)
+        sigma = max(3.0, min(rows, cols) / 150.0)
     x, y = surface_edge(g, sigma)
     if len(x) < max(10, 0.1 * cols):
         raise InputError("image: the heap's top edge was found in too few columns to fit a free surface")
@@ -137,17 +146,29 @@ def detect_surface(image, *, sigma: float | None = None, tol: float | None = Non
     for _ in range(3):                                   # refine on the inliers
         m, b = np.polyfit(x[inl], y[inl], 1)
         inl = np.abs(y - (m * x + b)) < tol
-    # extent: the longest run of inlier columns, allowing gaps of a few texture widths
-    xi = x[inl]
-    gaps = np.nonzero(np.diff(xi) > max(4 * sigma, 0.02 * cols))[0]
-    starts = np.concatenate([[0], gaps + 1])
-    ends = np.concatenate([gaps, [len(xi) - 1]])
-    k = int(np.argmax(xi[ends] - xi[starts]))
-    xa, xb = float(xi[starts[k]]), float(xi[ends[k]])
+    # extent: the longest run of columns whose running-median residual stays within tol
+    # (single columns dip into holes between the top beads; the median ignores them)
+    r = y - (m * x + b)
+    win = max(15, int(0.02 * cols) | 1)
+    rm = median_filter(r, size=win, mode="nearest")
+    ok = np.abs(rm) < tol
+    breaks = np.nonzero(~ok | np.concatenate([[False], np.diff(x) > win]))[0]
+    bounds = np.concatenate([[-1], breaks, [len(x)]])
+    k = int(np.argmax(np.diff(bounds)))
+    i0, i1 = bounds[k] + 1, bounds[k + 1] - 1
+    if i1 <= i0:
+        raise InputError("image: could not find a straight free surface")
+    xa, xb = float(x[i0]), float(x[i1])
     if xb - xa < 0.1 * cols:
         raise InputError("image: the detected free surface is too short")
-    sel = inl & (x >= xa) & (x <= xb)
-    m, b = np.polyfit(x[sel], y[sel], 1)
+    sel = np.zeros(len(x), bool)
+    sel[i0:i1 + 1] = True
+    for _ in range(3):                                   # final fit: robust to holes in the top layer
+        m, b = np.polyfit(x[sel], y[sel], 1)
+        r = y - (m * x + b)
+        mad = 1.4826 * np.median(np.abs(r[i0:i1 + 1] - np.median(r[i0:i1 + 1])))
+        sel[:] = False
+        sel[i0:i1 + 1] = np.abs(r[i0:i1 + 1] - np.median(r[i0:i1 + 1])) < max(2.5 * mad, 1.0)
     surf = Surface(xa, float(m * xa + b), xb, float(m * xb + b))
     if surf.alpha_deg <= 0:
         raise InputError(f"image: the detected surface does not fall to the right (angle {surf.alpha_deg:.2f} deg); "
