@@ -1,0 +1,47 @@
+"""Figures of a model solution (paper Figure 10 layout), matplotlib Agg."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+__all__ = ["prediction_figure"]
+
+
+def prediction_figure(sol, title: str | None = None):
+    """c_l contour in the flowing layer above the deposit profile c_l(x, -1).
+
+    Parameters
+    ----------
+    sol : model.Solution
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(6.4, 5.2), sharex=True,
+                                   gridspec_kw={"height_ratios": [1.0, 1.0], "hspace": 0.12})
+    k = sol.x <= 1.0
+    levels = np.linspace(0.0, 1.0, 41)
+    cf = ax0.contourf(sol.x[k], sol.z, np.clip(sol.c[:, k], 0, 1), levels=levels, cmap="jet",
+                      vmin=0.0, vmax=1.0)
+    ax0.set_ylabel(r"$z/\delta$")
+    ax0.set_ylim(-1.0, 0.0)
+    ax0.set_yticks([-1.0, -0.5, 0.0])
+    cb = fig.colorbar(cf, ax=[ax0, ax1], location="right", fraction=0.04, pad=0.02,
+                      ticks=[0, 0.25, 0.5, 0.75, 1.0])
+    cb.set_label(r"light concentration $c_l$")
+    ax1.plot(sol.x, sol.deposit, "k-", lw=1.6, label="theory")
+    ax1.set_xlim(0.0, 1.0)
+    ax1.set_ylim(0.0, 1.0)
+    ax1.set_xlabel(r"$x/L$")
+    ax1.set_ylabel(r"$c_l(x/L,\ z/\delta=-1)$")
+    ax1.grid(alpha=0.3)
+    lam = sol.lam
+    lam_txt = r"$\Lambda(c)$" if callable(lam) else rf"$\Lambda$ = {lam:.3g}"
+    ax0.set_title(title or rf"Pe = {sol.pe:.3g}, {lam_txt}, $c_0$ = {sol.c0:.2g}", fontsize=10)
+    return fig

@@ -1,0 +1,69 @@
+"""``heap-model predict``: solve one case and write its files (library side)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from heapseg.errors import InputError, check_fraction, check_nonnegative, check_positive
+from heapseg.io import output_dir, save_figure, write_json
+
+from .kinematics import exponential
+from .params import HeapParameters
+from .plot import prediction_figure
+from .solver import solve
+
+__all__ = ["predict"]
+
+
+def predict(out, *, pe=None, lam=None, density_ratio=None, diameter=None, feed_rate=None,
+            diffusivity=None, length=None, depth=None, sd=None, c0=0.5, k=2.3,
+            nx=None, nz=None) -> dict:
+    """Solve for either (pe, lam) or the physical inputs and write ``out/``.
+
+    Writes deposit.csv (x_norm,c_light), field.npz (x, z, c), parameters.json
+    and prediction.png atomically.  Returns the parameters dict.
+    """
+    c0 = check_fraction(c0, "--c0")
+    k = check_positive(k, "--k")
+    physical = [density_ratio, diameter, feed_rate, diffusivity, length, depth]
+    names = ["--density-ratio", "--diameter", "--feed-rate", "--diffusivity", "--length", "--depth"]
+    if pe is not None or lam is not None:
+        if pe is None or lam is None:
+            raise InputError("give both --pe and --lambda (or the physical inputs instead)")
+        if any(v is not None for v in physical) or sd is not None:
+            raise InputError("give either --pe/--lambda or the physical inputs, not both")
+        pe = check_positive(pe, "--pe")
+        lam = check_nonnegative(lam, "--lambda")
+        params = {"pe": pe, "lambda": lam, "pe_source": "given", "lambda_source": "given"}
+    else:
+        missing = [n for n, v in zip(names, physical) if v is None]
+        if missing:
+            raise InputError(f"missing {', '.join(missing)} (or give --pe and --lambda)")
+        checked = [check_positive(v, n) for v, n in zip(physical, names)]
+        if sd is not None:
+            sd = check_nonnegative(sd, "--sd")
+        hp = HeapParameters(*checked, k=k, c0=c0, sd=sd)
+        pe, lam = hp.pe, hp.lam
+        if lam < 0:
+            raise InputError("--density-ratio < 1 gives Lambda < 0: label the lighter species as light")
+        params = hp.as_dict()
+        params["pe_source"] = "2 q delta / (D L)"
+        params["lambda_source"] = "S_D L / delta^2"
+    kw = {}
+    if nx is not None:
+        kw["nx"] = nx
+    if nz is not None:
+        kw["nz"] = nz
+    sol = solve(pe, lam, c0=c0, kinematics=exponential(k), **kw)
+    params.update({"c0": c0, "k": k, "kinematics": "exponential (eq. 3.1)",
+                   "nx_stations": int(sol.x.size), "nz": int(sol.z.size),
+                   "deposit_mean": sol.deposit_mean()})
+    i = int(np.argmin(sol.deposit))
+    params["deposit_min"] = {"x_norm": float(sol.x[i]), "c_light": float(sol.deposit[i])}
+    with output_dir(out) as tmp:
+        pd.DataFrame({"x_norm": sol.x, "c_light": sol.deposit}).to_csv(tmp / "deposit.csv", index=False)
+        np.savez_compressed(tmp / "field.npz", x=sol.x, z=sol.z, c=sol.c)
+        write_json(tmp / "parameters.json", params)
+        save_figure(prediction_figure(sol), tmp / "prediction.png")
+    return params
