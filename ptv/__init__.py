@@ -1,1 +1,25 @@
-"""ptv package (under construction)."""
+"""ptv: particle tracking velocimetry of heap flows (paper §2b, §3) on trackpy.
+
+Public API
+----------
+track(video, diameter_px, out, surface="auto", fps=None, px_size=None, frames=None, bins=Bins())
+    Video -> kinematics folder (tracks.csv.gz, field.csv, profiles.csv, kinematics.json, figures).
+kinematics(folder, bins=Bins())
+    Recompute the fields of a track folder with other bins.
+compute_kinematics(tracks, d, dt, bins)
+    The same from an in-memory tracks table (unit-agnostic).
+open_video, locate_frame, StreamLinker, detect_surface, and the binning functions of ptv.fields.
+"""
+
+from .fields import (Bins, Kinematics, bin_fields, compute_kinematics, diffusion, displacements,
+                     fit_k, fit_surface_velocity, flow_rate, surface_profiles)
+from .frames import FrameRange, open_video
+from .link import LinkParams, StreamLinker, link_frames
+from .locate import LocateParams, learn_species, label_species, locate_frame
+from .pipeline import TrackParams, kinematics, load_tracks, track
+from .surface import detect_surface, fit_rise
+
+__all__ = ["track", "kinematics", "load_tracks", "TrackParams", "compute_kinematics", "Kinematics", "Bins",
+           "displacements", "bin_fields", "surface_profiles", "fit_surface_velocity", "fit_k", "flow_rate",
+           "diffusion", "open_video", "FrameRange", "LocateParams", "locate_frame", "learn_species",
+           "label_species", "LinkParams", "StreamLinker", "link_frames", "detect_surface", "fit_rise"]

@@ -239,7 +239,7 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
                         dx: float | None = None, dz: float | None = None,
                         lag: int = 1, c_feed: float | None = None,
                         efficiency: dict | None = None, c_min: float = 0.05,
-                        min_count: int = 30, n_boot: int = 300, conf: float = 0.95,
+                        min_count: int = 30, skip_top: int = 1, n_boot: int = 300, conf: float = 0.95,
                         seed: int = 0, warn: bool = True) -> SegregationResult:
     """Segregation velocities per bin and species, S_D with a bootstrap interval.
 
@@ -273,6 +273,12 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
         (the paper drops ``c_i <= 0.05``, Figure 13).
     min_count : int
         Minimum displacements of each species in a bin.
+    skip_top : int
+        Number of bin rows at the free surface left out of the fit (default 1,
+        the top diameter): particle centres cannot rise above about half a
+        diameter below the surface, and that boundary pushes the drift of the
+        particles next to it down, more for the species crowded against it
+        (the light one), which biases S_D low by 10-20 % when those bins are kept.
     n_boot : int
         Bootstrap replicates over tracks.
     conf : float
@@ -391,6 +397,8 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
     used = ((n >= min_count).all(axis=1)[:, None] & (full["c_i"] > c_min) & (full["c_i"] < 1 - c_min)
             & (full["X"] > 0))
     used &= np.isfinite(full["ws"])
+    if skip_top > 0:
+        used &= (np.arange(B) % nzb < nzb - int(skip_top))[:, None]
     # weights: inverse variance of w_s,i = c_j (w_i - w_j), held fixed in the bootstrap
     with np.errstate(invalid="ignore", divide="ignore"):
         v_diff = full["var"][:, 0] / n[:, 0] + full["var"][:, 1] / n[:, 1]

@@ -1,0 +1,356 @@
+"""``ptv.track`` (video -> tracks + kinematics folder) and ``ptv.kinematics`` (tracks -> kinematics).
+
+Streaming: the main process reads chunks of frames and hands them to a pool of
+two worker processes that band-pass and locate (cropped to a band around the
+current surface); the main process follows the surface, labels species and links
+frame by frame (:class:`ptv.link.StreamLinker`), writing stub-filtered rows to a
+temporary gzip CSV as they come.  At most a few chunks are in flight, so memory
+does not grow with the number of frames.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from heapseg.errors import InputError, check_positive
+from heapseg.geometry import Surface
+from heapseg.io import output_dir, write_json
+
+from .fields import Bins, compute_kinematics
+from .frames import open_video
+from .link import LinkParams, StreamLinker
+from .locate import LocateParams, label_species, learn_species, locate_frame
+from .surface import check_surface_in_frame, detect_surface, fit_rise, surface_offset, to_rising_frame
+
+__all__ = ["TrackParams", "track", "kinematics", "track_video", "load_tracks"]
+
+
+@dataclass(frozen=True)
+class TrackParams:
+    """Settings of :func:`track` (lengths in pixels unless stated).
+
+    Parameters
+    ----------
+    diameter_px : float
+        Particle diameter, pixels.
+    depth : float
+        Depth of the analysed band below the surface, diameters.
+    above : float
+        Height of the band above the surface, diameters.
+    chunk : int
+        Frames per worker job.
+    workers : int
+        Locating processes (0: locate in the main process).
+    polarity : str
+        ``"bright"``, ``"dark"`` or ``"both"`` (see :class:`ptv.locate.LocateParams`).
+    search_range : float, optional
+        Linking search radius around the prediction, pixels (default 0.35 d).
+    min_length : int
+        Stub filter, detections.
+    """
+
+    diameter_px: float
+    depth: float = 14.0
+    above: float = 2.0
+    chunk: int = 16
+    workers: int = 2
+    polarity: str = "bright"
+    search_range: float | None = None
+    min_length: int = 3
+    predict: bool = True
+
+
+def _locate_job(frames, lp, crops):
+    out = []
+    for (i, img), crop in zip(frames, crops):
+        out.append((i, locate_frame(img, lp, crop=crop)))
+    return out
+
+
+def _crop_for(surface: Surface, shape, d, depth, above):
+    """Bounding box (r0, r1, c0, c1) of the band ``-depth d <= zs <= above d`` (plus a margin)."""
+    xs = np.array([-above * d, surface.length + above * d])
+    corners = []
+    for z in (above * d, -depth * d):
+        x, y = surface.to_image(xs, np.array([z, z]))
+        corners.append(np.c_[x, y])
+    c = np.concatenate(corners)
+    m = 2 * d
+    r0 = int(max(0, math.floor(c[:, 1].min() - m)))
+    r1 = int(min(shape[0], math.ceil(c[:, 1].max() + m)))
+    c0 = int(max(0, math.floor(c[:, 0].min() - m)))
+    c1 = int(min(shape[1], math.ceil(c[:, 0].max() + m)))
+    if r1 - r0 < 3 or c1 - c0 < 3:
+        raise InputError("the band around the surface lies outside the frame")
+    return (r0, r1, c0, c1)
+
+
+def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path=None, progress: bool = True):
+    """Locate and link a video, streaming; write raw rows to ``raw_path`` (gzip CSV).
+
+    Returns a dict with ``surface`` (reference, frame of the first selected frame),
+    ``frames`` and ``offsets`` (surface height above the reference per frame),
+    ``species_model``, ``n_frames``, ``n_links``.
+    """
+    from tqdm import tqdm
+
+    lp = LocateParams(p.diameter_px, polarity=p.polarity)
+    d = p.diameter_px
+    shape = video.shape
+    it = video.frames()
+    first = []
+    for _ in range(min(5, len(video))):
+        first.append(next(it))
+    feats0 = [locate_frame(img, lp) for _, img in first]
+    if sum(len(f) for f in feats0) == 0:
+        raise InputError(f"no particles found with --diameter-px {d:g} (check the diameter and the video)")
+    if isinstance(surface, str):
+        if surface != "auto":
+            raise InputError(f"--surface must be X0,Y0,X1,Y1 or auto, got {surface!r}")
+        surface = detect_surface([f[["x", "y"]].to_numpy() for f in feats0], shape, d)
+    else:
+        check_surface_in_frame(surface, shape)
+    # species threshold learned from the first frames, within the band
+    app = []
+    for f in feats0:
+        xs, zs = surface.to_surface(f["x"].to_numpy(), f["y"].to_numpy())
+        sel = (zs > -p.depth * d) & (zs < p.above * d)
+        app.append(f["appearance"].to_numpy()[sel])
+    app = np.concatenate(app)
+    if app.size < 10:
+        raise InputError("no particles found in the flowing layer below the surface "
+                         "(check --surface and --diameter-px)")
+    species_model = learn_species(app)
+
+    linker = StreamLinker(LinkParams(d, search_range=p.search_range, min_length=p.min_length, predict=p.predict),
+                          surface, -p.depth * d, p.above * d)
+    frames_done, offsets = [], []
+    n_rows = 0
+    cur_offset = 0.0
+    rise = 0.0
+    bar = tqdm(total=len(video), desc="tracking", unit="frame", file=sys.stderr, disable=None if progress else True)
+    raw = gzip.open(raw_path, "wt", compresslevel=1) if raw_path is not None else None
+    header = True
+
+    def handle(i, f):
+        nonlocal cur_offset, n_rows, header, rise
+        cur = surface.shifted(-cur_offset / math.cos(surface.alpha))
+        xs, zs = cur.to_surface(f["x"].to_numpy(), f["y"].to_numpy())
+        keep = (zs > -p.depth * d) & (zs < p.above * d) & (xs > -p.above * d) & (xs < surface.length + p.above * d)
+        f = f[keep].reset_index(drop=True)
+        off = surface_offset(f["x"].to_numpy(), f["y"].to_numpy(), surface, d)
+        frames_done.append(i)
+        offsets.append(off)
+        if len(offsets) >= 10 and len(offsets) % 10 == 0:
+            v, _, c = fit_rise(frames_done[-200:], offsets[-200:])
+            if math.isfinite(v):
+                rise = v
+                cur_offset = c + v * i
+        names, conf = label_species(f["appearance"].to_numpy(), species_model)
+        f = f.assign(species=names, species_conf=np.round(conf, 4))
+        linker.grid.surface = cur
+        for rows in linker.feed(i, f):
+            write(rows)
+        bar.update(1)
+
+    def write(rows):
+        nonlocal header, n_rows
+        if raw is not None and len(rows):
+            rows.to_csv(raw, header=header, index=False, float_format="%.3f")
+            header = False
+        n_rows += len(rows)
+
+    try:
+        for (i, _), f in zip(first, feats0):
+            handle(i, f)
+        pending = []
+        buf = []
+
+        def crops_for(chunk):
+            out = []
+            for i, _ in chunk:
+                off = cur_offset + rise * max(0, i - (frames_done[-1] if frames_done else i))
+                s = surface.shifted(-off / math.cos(surface.alpha))
+                out.append(_crop_for(s, shape, d, p.depth, p.above + 1))
+            return out
+
+        if p.workers and p.workers > 0 and len(video) > 2 * p.chunk:
+            import multiprocessing as mp
+
+            ex = ProcessPoolExecutor(p.workers, mp_context=mp.get_context("fork"))
+        else:
+            ex = None
+        try:
+            for item in it:
+                buf.append(item)
+                if len(buf) >= p.chunk:
+                    if ex is None:
+                        for j, f in _locate_job(buf, lp, crops_for(buf)):
+                            handle(j, f)
+                    else:
+                        pending.append(ex.submit(_locate_job, buf, lp, crops_for(buf)))
+                        while len(pending) > p.workers + 1:
+                            for j, f in pending.pop(0).result():
+                                handle(j, f)
+                    buf = []
+            if buf:
+                if ex is None:
+                    for j, f in _locate_job(buf, lp, crops_for(buf)):
+                        handle(j, f)
+                else:
+                    pending.append(ex.submit(_locate_job, buf, lp, crops_for(buf)))
+            for fut in pending:
+                for j, f in fut.result():
+                    handle(j, f)
+        finally:
+            if ex is not None:
+                ex.shutdown(cancel_futures=True)
+        for rows in linker.close():
+            write(rows)
+    finally:
+        bar.close()
+        if raw is not None:
+            raw.close()
+    if n_rows == 0:
+        raise InputError(f"no particles could be tracked with --diameter-px {d:g}")
+    return {"surface": surface, "frames": frames_done, "offsets": offsets,
+            "species_model": species_model, "n_frames": len(frames_done), "n_links": linker.n_links,
+            "n_rows": n_rows}
+
+
+def _units(fps, px_size):
+    if fps is not None:
+        check_positive(fps, "--fps")
+    if px_size is not None:
+        check_positive(px_size, "--px-size")
+    if (fps is None) != (px_size is None):
+        raise InputError("give both --fps and --px-size (SI units) or neither (pixels and frames)")
+    si = fps is not None
+    return si, (float(px_size) if si else 1.0), (1.0 / float(fps) if si else 1.0)
+
+
+def track(video_path, diameter_px: float, out, surface="auto", fps: float | None = None,
+          px_size: float | None = None, frames: str | None = None, bins: Bins = Bins(),
+          params: TrackParams | None = None, progress: bool = True) -> dict:
+    """Track a heap video and write the kinematics folder atomically.
+
+    Parameters
+    ----------
+    video_path : path-like
+        Video file, TIFF stack, ``.cine`` or folder of numbered images.
+    diameter_px : float
+        Particle diameter in pixels.
+    out : path-like
+        Output folder: ``tracks.csv.gz, field.csv, profiles.csv, kinematics.json,
+        kinematics.png, diffusion.png``.
+    surface : "auto" or (x0, y0, x1, y1)
+        The free surface at the first selected frame, upstream point first.
+    fps, px_size : float, optional
+        Frame rate (1/s) and pixel size (m/px): both given -> SI units.
+    frames : str, optional
+        ``"A:B[:S]"``.
+    bins : Bins
+        Bin sizes for the fields, diameters.
+
+    Returns
+    -------
+    The kinematics summary (as written to ``kinematics.json``).
+    """
+    check_positive(diameter_px, "--diameter-px")
+    si, Lu, Tu = _units(fps, px_size)
+    video = open_video(video_path, frames)
+    if not isinstance(surface, str):
+        surface = Surface.from_points(surface)
+    p = params or TrackParams(float(diameter_px))
+    step = video.range.step
+    with output_dir(out) as tmp:
+        raw_path = tmp / ".raw_tracks.csv.gz"
+        res = track_video(video, p, surface, raw_path=raw_path, progress=progress)
+        raw = pd.read_csv(raw_path)
+        raw_path.unlink()
+        s = res["surface"]
+        # rise normal to the surface per frame of the file, fitted on all frames
+        v_px, v_err, _ = fit_rise(res["frames"], res["offsets"])
+        # z = 0 on the (given or detected) surface at the first frame, rising at v_r'
+        f0 = float(res["frames"][0])
+        vv = v_px if math.isfinite(v_px) else 0.0
+        xs, zs = to_rising_frame(raw["x"].to_numpy(), raw["y"].to_numpy(), raw["frame"].to_numpy(), s,
+                                 vv, -vv * f0)
+        tracks = pd.DataFrame({"frame": raw["frame"].to_numpy(), "particle": raw["particle"].to_numpy(),
+                               "x": raw["x"].to_numpy(), "y": raw["y"].to_numpy(),
+                               "xs": xs * Lu, "zs": zs * Lu, "species": raw["species"].to_numpy(),
+                               "species_conf": raw["species_conf"].to_numpy()})
+        del raw
+        tracks.to_csv(tmp / "tracks.csv.gz", index=False, float_format="%.6g")
+        meta = {"units": "m,s" if si else "px,frame", "alpha_deg": s.alpha_deg, "surface": s.points,
+                "surface_L": s.length * Lu, "diameter": diameter_px * Lu, "diameter_px": float(diameter_px),
+                "fps": fps, "px_size": px_size, "frame_step": step,
+                "rise_velocity": v_px * Lu / Tu if math.isfinite(v_px) else float("nan"),
+                "rise_velocity_err": v_err * Lu / Tu if math.isfinite(v_err) else float("nan"),
+                "vertical_rise_velocity": v_px / math.cos(s.alpha) * Lu / Tu if math.isfinite(v_px) else float("nan"),
+                "n_frames": res["n_frames"], "species_model": res["species_model"].to_dict(),
+                "video": str(video_path)}
+        summary = _kinematics_to(tmp, tracks, meta, bins)
+    return summary
+
+
+def _kinematics_to(folder: Path, tracks: pd.DataFrame, meta: dict, bins: Bins) -> dict:
+    from .plot import plot_diffusion, plot_kinematics
+
+    d = meta["diameter"]
+    dt = meta.get("frame_step", 1) * (1.0 / meta["fps"] if meta.get("fps") else 1.0)
+    # tracks are indexed by file frame; with a step S consecutive detections are S frames apart
+    t = tracks
+    if meta.get("frame_step", 1) != 1:
+        t = tracks.assign(frame=tracks["frame"] // meta["frame_step"])
+    kin = compute_kinematics(t, d, dt, bins, L_surface=meta["surface_L"])
+    summary = dict(meta)
+    summary.update(kin.summary)
+    summary["n_tracks"] = int(tracks["particle"].nunique())
+    summary["bins"] = {"dx_d": bins.dx, "dz_d": bins.dz, "depth_d": bins.z_min}
+    summary["length_unit"] = "m" if meta["units"] == "m,s" else "px"
+    summary["time_unit"] = "s" if meta["units"] == "m,s" else "frame"
+    kin.field.drop(columns=["ix", "iz"]).to_csv(folder / "field.csv", index=False)
+    kin.profiles.to_csv(folder / "profiles.csv", index=False)
+    kin.diffusion.to_csv(folder / "diffusion.csv", index=False)
+    write_json(folder / "kinematics.json", summary)
+    plot_kinematics(kin, summary, folder / "kinematics.png")
+    plot_diffusion(kin, summary, folder / "diffusion.png")
+    return summary
+
+
+def load_tracks(folder) -> tuple[pd.DataFrame, dict]:
+    """Read ``tracks.csv.gz`` and ``kinematics.json`` of a ``heap-ptv track`` folder."""
+    folder = Path(folder)
+    tp, kp = folder / "tracks.csv.gz", folder / "kinematics.json"
+    for f in (tp, kp):
+        if not f.is_file():
+            raise InputError(f"not a heap-ptv track folder (missing {f.name}): {folder}")
+    try:
+        meta = json.loads(kp.read_text())
+        tracks = pd.read_csv(tp)
+    except (ValueError, OSError) as exc:
+        raise InputError(f"cannot read {folder}: {exc}") from None
+    return tracks, meta
+
+
+_META_KEYS = ("units", "alpha_deg", "surface", "surface_L", "diameter", "diameter_px", "fps", "px_size",
+              "frame_step", "rise_velocity", "rise_velocity_err", "vertical_rise_velocity", "n_frames",
+              "species_model", "video")
+
+
+def kinematics(folder, bins: Bins = Bins()) -> dict:
+    """Recompute fields, profiles and ``kinematics.json`` of a track folder with other bins."""
+    tracks, meta = load_tracks(folder)
+    base = {k: meta[k] for k in _META_KEYS if k in meta}
+    with output_dir(folder) as tmp:
+        return _kinematics_to(tmp, tracks, base, bins)

@@ -1,0 +1,106 @@
+"""Figures: ``kinematics.png`` (paper Figures 4a-c and 5a) and ``diffusion.png`` (§3d, Figure 9)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from heapseg.io import save_figure
+
+__all__ = ["plot_kinematics", "plot_diffusion"]
+
+
+def _fig(*a, **k):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt.subplots(*a, **k)
+
+
+def plot_kinematics(kin, summary: dict, path) -> None:
+    """u_s(x) with its linear fit, δ(x), collapsed u/u_s vs z/δ with e^{kz/δ}, and w vs eq. 3.2."""
+    lu, tu = summary.get("length_unit", "px"), summary.get("time_unit", "frame")
+    fig, ax = _fig(2, 2, figsize=(10, 8))
+    pr = kin.profiles
+    a = ax[0, 0]
+    a.errorbar(pr["x"], pr["u_s"], yerr=pr["u_s_err"], fmt="o", ms=4, label="PTV")
+    if math.isfinite(summary.get("us_slope", float("nan"))):
+        xx = np.linspace(0, max(pr["x"].max(), 0), 50)
+        a.plot(xx, summary["us_inlet"] + summary["us_slope"] * xx, "k-",
+               label=f"fit, L = {summary['L']:.4g} {lu}")
+    a.set_xlabel(f"x ({lu})")
+    a.set_ylabel(f"$u_s$ ({lu}/{tu})")
+    a.set_title("(a) surface velocity")
+    a.legend()
+    a = ax[0, 1]
+    a.plot(pr["x"], pr["delta"] / summary["diameter"], "o", ms=4)
+    if math.isfinite(summary.get("delta", float("nan"))):
+        a.axhline(summary["delta"] / summary["diameter"], color="k", ls="--",
+                  label=r"$\bar\delta$ = %.2f d" % (summary["delta"] / summary["diameter"]))
+        a.legend()
+    a.set_xlabel(f"x ({lu})")
+    a.set_ylabel(r"$\delta / d$")
+    a.set_ylim(bottom=0)
+    a.set_title(r"(b) flowing-layer depth, $u(-\delta) = 0.1\,u_s$")
+    a = ax[1, 0]
+    c = kin.collapse
+    if len(c):
+        sc = a.scatter(c["ratio"], c["zeta"], c=c["x"], s=10, cmap="viridis")
+        fig.colorbar(sc, ax=a, label=f"x ({lu})")
+    k = summary.get("k", float("nan"))
+    if math.isfinite(k):
+        zz = np.linspace(-1.5, 0, 100)
+        a.plot(np.exp(k * zz), zz, "k-", label=f"$e^{{kz/\\delta}}$, k = {k:.2f}")
+        a.legend(loc="lower right")
+    a.set_xlabel(r"$u / u_s$")
+    a.set_ylabel(r"$z / \bar\delta$")
+    a.set_xlim(0, 1.3)
+    a.set_ylim(-1.6, 0.1)
+    a.set_title("(c) normalised streamwise profiles (eq. 3.1)")
+    a = ax[1, 1]
+    f = kin.field
+    L, q, delta = summary.get("L"), summary.get("q"), summary.get("delta")
+    if all(v is not None and math.isfinite(v) for v in (L, q, delta)) and q > 0 and L > 0:
+        prof = f.groupby("z").apply(lambda g: np.average(g["w"], weights=g["n"]), include_groups=False)
+        a.plot(prof.to_numpy() * L / q, prof.index.to_numpy() / delta, "o", ms=4, label="PTV (x-averaged)")
+        zz = np.linspace(-1.5, 0, 100)
+        kk = k if math.isfinite(k) else 2.3
+        a.plot((np.exp(kk * zz) - 1) / (1 - math.exp(-kk)), zz, "k-", label="eq. 3.2")
+        a.legend()
+    a.set_xlabel(r"$w L / q$")
+    a.set_ylabel(r"$z / \bar\delta$")
+    a.set_ylim(-1.6, 0.1)
+    a.set_title("(d) normal velocity, rising frame (eq. 3.2)")
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
+def plot_diffusion(kin, summary: dict, path) -> None:
+    """<ΔZ²>(Δt) with the fit 2DΔt + c, and D against γ̇d² per depth (Figure 9)."""
+    lu, tu = summary.get("length_unit", "px"), summary.get("time_unit", "frame")
+    fig, ax = _fig(1, 2, figsize=(10, 4))
+    msd = np.array(summary.get("msd") or [], float).reshape(-1, 2)
+    a = ax[0]
+    if len(msd):
+        a.plot(msd[:, 0], msd[:, 1], "o", label="PTV")
+        D = summary.get("D", float("nan"))
+        c = msd[:, 1].min() - 2 * D * msd[msd[:, 1].argmin(), 0] if math.isfinite(D) else 0
+        if math.isfinite(D):
+            tt = np.linspace(0, msd[:, 0].max(), 20)
+            a.plot(tt, 2 * D * tt + c, "k-", label=f"2DΔt + c, D = {D:.3g} {lu}²/{tu}")
+        a.legend()
+    a.set_xlabel(f"Δt ({tu})")
+    a.set_ylabel(rf"$\langle \Delta Z^2 \rangle$ ({lu}²)")
+    a.set_title("non-affine mean-square normal displacement")
+    a = ax[1]
+    dd = kin.diffusion
+    if len(dd):
+        a.errorbar(dd["gd2"], dd["D"], yerr=dd["D_err"], fmt="o")
+    a.set_xlabel(rf"$\dot\gamma d^2$ ({lu}²/{tu})")
+    a.set_ylabel(f"D ({lu}²/{tu})")
+    a.set_title("D against local shear (Figure 9)")
+    fig.tight_layout()
+    save_figure(fig, path)
