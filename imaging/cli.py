@@ -41,6 +41,13 @@ example:
 """
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``prog: error: message``; see --help for usage)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def _mixture(text: str):
     path, sep, c = text.rpartition("=")
     if not sep or not path:
@@ -59,9 +66,9 @@ def _surface(text: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="heap-imaging", description=DESCRIPTION,
+    p = _Parser(prog="heap-imaging", description=DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
 
     q = sub.add_parser("profile", help="deposit light-concentration profile c_l(x) from a heap image",
                        description=DESCRIPTION, epilog=PROFILE_EPILOG,
