@@ -221,3 +221,102 @@ def test_bad_input(tmp_path, segregating):
     with pytest.raises(InputError, match="tracks.csv.gz"):
         run_segregation(tmp_path)
     assert not (tmp_path / "segregation.csv").exists()
+
+
+# --------------------------------------------------------------------------- synthetic videos
+
+def _heap_video(n_frames, sd, **kw):
+    """A small streamed HeapVideo: d = 6 px, delta = 8 d, u_s = 0.4 d/frame, L = 400 px."""
+    from synthetic.video import HeapVideo
+
+    a = math.radians(20.0)
+    L = 400.0
+    x0 = 10.0
+    y0 = 40.0 + 0.13 * n_frames  # the surface rises ~0.12 px/frame: start low enough
+    surface = (x0, y0, x0 + L * math.cos(a), y0 + L * math.sin(a))
+    shape = (int(surface[3] + 60), int(surface[2] + 20))
+    return HeapVideo(shape=shape, n_frames=n_frames, surface=surface, diameter_px=6.0, us_inlet=2.4,
+                     delta=48.0, sd=sd, **kw)
+
+
+def truth_tracks(video, start=0):
+    """Exact trajectories of a HeapVideo in the tracks contract (rising surface frame, px)."""
+    parts = []
+    zmin = -video.delta - 2 * video.diameter_px  # the bed just below the layer, as a tracker sees it
+    for st in video.states(0, video.n_frames):
+        if st.frame < start:
+            continue
+        m = st.flowing | (st.zs > zmin)
+        parts.append(pd.DataFrame({"frame": st.frame, "particle": st.ids[m], "x": st.x[m], "y": st.y[m],
+                                   "xs": st.xs[m], "zs": st.zs[m],
+                                   "species": np.where(st.light[m], "light", "heavy")}))
+    df = pd.concat(parts, ignore_index=True)
+    df["species_conf"] = 1.0
+    tr = video.truth()
+    kin = {"units": "px,frame", "delta": tr["delta_px"], "k": tr["k"], "us_inlet": tr["us_inlet_px_per_frame"],
+           "us_slope": tr["us_slope_px_per_frame_per_px"], "L": tr["L_px"],
+           "rise_velocity": tr["rise_velocity_px_per_frame"]}
+    return df, kin
+
+
+# relax=False: the synthetic generator's optional overlap relaxation pushes apart the
+# neighbours that segregation brings together and so realises only ~70 % of the
+# nominal S_D (measured: 0.41 px for sd = 0.6 px on exact trajectories); without it the
+# trajectories follow eqs. 3.1-3.3 exactly and the truth S_D is the one realised.
+# S_D = 0.6 px = 0.1 d is the paper's glass-steel ratio (0.29 mm for d = 3 mm);
+# the first 600 frames (~1.5 residence times) are the start-up and are dropped.
+
+def test_synthetic_truth_trajectories_recover_sd():
+    video = _heap_video(3000, sd=0.6, D=0.03, relax=False, seed=1)
+    df, kin = truth_tracks(video, start=600)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SegregationWarning)
+        r = measure_segregation(df, kin, n_boot=200)
+    assert r.sd_light > 0 and r.sd_heavy < 0
+    assert r.sd == pytest.approx(0.6, rel=0.15)
+    assert r.sd_ci[0] > 0.6 * 0.75 and r.sd_ci[1] < 0.6 * 1.25
+
+
+def test_synthetic_truth_trajectories_no_segregation():
+    video = _heap_video(3000, sd=0.0, D=0.03, relax=False, seed=2)
+    df, kin = truth_tracks(video, start=600)
+    with pytest.warns(SegregationWarning):
+        r = measure_segregation(df, kin, n_boot=200)
+    assert r.sd_ci[0] < 0 < r.sd_ci[1]
+    assert abs(r.sd) < 0.15  # a quarter of the value above
+
+
+def test_species_labels_steel_against_ceramic(tmp_path):
+    """ptv's species labels agree with the truth on >= 98 % of the tracks (issue 6)."""
+    from scipy.spatial import cKDTree
+
+    from ptv.pipeline import TrackParams, track
+    from ptv.segregation import _track_species
+    from synthetic.video import HeapVideo
+    from synthetic.writers import write_video
+
+    d = 10.0
+    a = math.tan(math.radians(20.0))
+    video = HeapVideo(shape=(300, 520), n_frames=40, surface=(10, 60, 510, 60 + 500 * a), diameter_px=d,
+                      us_inlet=4.0, delta=80.0, D=0.05, heavy_material="steel", light_material="ceramic", seed=2)
+    write_video(video, tmp_path / "video.tif", "tiff", trajectories=tmp_path / "traj.csv.gz", progress=False)
+    track(tmp_path / "video.tif", d, tmp_path / "trk", surface=video.surface,
+          params=TrackParams(d, polarity="both"), progress=False)
+    tr = pd.read_csv(tmp_path / "trk" / "tracks.csv.gz")
+    tj = pd.read_csv(tmp_path / "traj.csv.gz")
+    true_sp = np.full(len(tr), None, dtype=object)
+    for f, g in tr.groupby("frame"):
+        tg = tj[tj.frame == f]
+        dist, j = cKDTree(tg[["x", "y"]].to_numpy()).query(g[["x", "y"]].to_numpy())
+        true_sp[g.index.to_numpy()] = np.where(dist < 0.3 * d, tg.species.to_numpy()[j], None)
+    tr["true_species"] = true_sp
+    matched = tr.groupby("particle")["true_species"].agg(lambda s: s.notna().mean())
+    real = matched.index[matched >= 0.8]  # tracks of real beads (>= 80 % of detections on a true centre)
+    assert len(real) > 500
+    truth = tr[tr.particle.isin(real)].groupby("particle")["true_species"].agg(
+        lambda s: s.dropna().value_counts().index[0])
+    label = _track_species(tr)[truth.index]
+    agree = float((label == truth).mean())
+    assert agree >= 0.98, f"species labels agree on {agree:.1%} of {len(truth)} tracks"
+    for s in ("light", "heavy"):
+        assert (truth == s).sum() > 100
