@@ -88,7 +88,7 @@ class Material:
 #: The four bead species of the paper's Table 1.
 MATERIALS: dict[str, Material] = {
     # dark with a small bright specular spot (r/R < ~0.2 at half maximum)
-    "steel": Material(albedo=0.30, ambient=0.25, specular=1.0, shininess=45.0),
+    "steel": Material(albedo=0.24, ambient=0.25, specular=1.0, shininess=45.0),
     # bright matte white
     "ceramic": Material(albedo=0.92, ambient=0.40, specular=0.08, shininess=6.0),
     # white, a little greyer and glossier than the zirconium silicate
