@@ -33,12 +33,13 @@ by :func:`centroid_offset` (and a steel highlight sits at
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from heapseg.errors import InputError
+from heapseg.errors import InputError, check_positive
 
 __all__ = [
     "Material",
@@ -438,7 +439,9 @@ def centroid_offset(diameter: float, material: str = "ceramic", style: RenderSty
     computed by quadrature of the continuous shading model on an ``n x n``
     grid, so it holds for any sub-pixel position (before blur and noise).
     Frontal light gives ``(0, 0)``; oblique light moves the centroid towards
-    the light.  The shift is proportional to the diameter.
+    the light.  The shift is proportional to the diameter (the shading depends
+    on ``r / R`` only) and is for the nominal albedo (``albedo_jitter`` moves
+    it by a few thousandths of a pixel).
 
     Parameters
     ----------
@@ -452,19 +455,25 @@ def centroid_offset(diameter: float, material: str = "ceramic", style: RenderSty
     style = style or RenderStyle()
     if material not in style.materials:
         raise InputError(f"material must be one of {sorted(style.materials)}, got {material!r}")
-    rad = 0.5 * float(diameter)
+    rad = 0.5 * check_positive(diameter, "diameter")
+    ux, uy = _unit_centroid_offset(style.materials[material], tuple(map(float, style.light)),
+                                   float(style.background), int(n))
+    return rad * ux, rad * uy
+
+
+@functools.lru_cache(maxsize=256)
+def _unit_centroid_offset(mat: Material, light: tuple, background: float, n: int):
+    """Centroid shift of a unit-radius bead (the shading depends on r/R only)."""
     u = (np.arange(n) + 0.5) / n * 2 - 1  # cell centres on [-1, 1]
-    dx = (u * rad)[None, :]
-    dy = (u * rad)[:, None]
-    inside = (dx * dx + dy * dy) <= rad * rad
-    lvec = style.light
+    dx = u[None, :]
+    dy = u[:, None]
+    inside = (dx * dx + dy * dy) <= 1.0
+    lvec = np.asarray(light)
     half = (lvec + [0, 0, 1]) / np.linalg.norm(lvec + [0, 0, 1])
-    _, inten = _shade(dx, dy, rad, style.materials[material], lvec, half, style.background)
-    wgt = np.where(inside, inten - style.background, 0.0)
+    _, inten = _shade(dx, dy, 1.0, mat, lvec, half, background)
+    wgt = np.where(inside, inten - background, 0.0)
     tot = wgt.sum()
-    xx = np.broadcast_to(dx, wgt.shape)
-    yy = np.broadcast_to(dy, wgt.shape)
-    return float((wgt * xx).sum() / tot), float((wgt * yy).sum() / tot)
+    return float((wgt * dx).sum() / tot), float((wgt * dy).sum() / tot)
 
 
 def highlight_offset(diameter: float, style: RenderStyle | None = None) -> tuple[float, float]:
