@@ -94,6 +94,9 @@ class FlowParams:
     bed_overlap : float
         The same for a flowing particle against the (immovable) bed; smaller,
         so that bed contacts, which act like friction, perturb the flow little.
+    relax_normal : float
+        Factor (0..1) on the component of the relaxation push normal to the
+        surface; small values keep the realised normal diffusivity close to ``D``.
     seed : int
         Seed of all random draws (diameters, species, noise).
     """
@@ -112,6 +115,7 @@ class FlowParams:
     relax: bool = True
     overlap: float = 0.92
     bed_overlap: float = 0.75
+    relax_normal: float = 0.3
     seed: int = 0
 
     # --- derived quantities (pixels, frames) --------------------------------
@@ -423,11 +427,23 @@ class HeapFlow:
             share_i = np.where(mov_j, 0.5, 1.0) * mov_i
             share_j = np.where(mov_i, 0.5, 1.0) * mov_j
             push = (target - dist) / dist
+            gx, gy = push * ddx, push * ddy          # pair push vector (j away from i)
+            if p.relax_normal != 1.0:
+                # damp the normal part of mild pushes: it would otherwise undo the
+                # random walk (caging) and lower the realised diffusivity; severe
+                # overlaps (closer than 0.8 (d_i + d_j)/2) are resolved in full
+                t, nn = surf.tangent, surf.normal
+                a = gx * t[0] + gy * t[1]
+                beta = np.where(dist < 0.8 * target / np.where(both[bad], p.overlap, p.bed_overlap),
+                                1.0, p.relax_normal)
+                b = beta * (gx * nn[0] + gy * nn[1])
+                gx, gy = a * t[0] + b * nn[0], a * t[1] + b * nn[1]
             sx = np.zeros(px.size)
             sy = np.zeros(px.size)
-            np.add.at(sx, i, -share_i * push * ddx)
-            np.add.at(sy, i, -share_i * push * ddy)
-            np.add.at(sx, j, share_j * push * ddx)
-            np.add.at(sy, j, share_j * push * ddy)
-            self.f_x = self.f_x + sx[:nf]
-            self.f_y = self.f_y + sy[:nf]
+            np.add.at(sx, i, -share_i * gx)
+            np.add.at(sy, i, -share_i * gy)
+            np.add.at(sx, j, share_j * gx)
+            np.add.at(sy, j, share_j * gy)
+            sx, sy = sx[:nf], sy[:nf]
+            self.f_x = self.f_x + sx
+            self.f_y = self.f_y + sy

@@ -1,0 +1,351 @@
+"""Synthetic heap-flow videos: the truth is self-consistent and the files read back.
+
+Physics checked against the kinematics of the paper's §3 (eqs. 3.1-3.3) as
+implemented in ``synthetic.flow``; every tolerance is a sampling error or a
+floating-point round-off stated next to it.
+"""
+
+import gzip
+import math
+import tracemalloc
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+from heapseg.errors import InputError
+from synthetic.flow import HeapFlow, normal_velocity, velocity
+from synthetic.render import RenderStyle
+from synthetic.video import TRAJECTORY_COLUMNS, HeapVideo, write_trajectories
+from synthetic.writers import png_name, write_frames, write_video
+
+ALPHA = math.radians(20.0)
+
+
+def small(**kw) -> HeapVideo:
+    """A 160x320 heap (d = 8 px, delta = 40 px) that renders in a few ms."""
+    base = dict(shape=(160, 320), n_frames=120, surface=(5.0, 30.0, 315.0, 30.0 + 310.0 * math.tan(ALPHA)),
+                diameter_px=8.0, us_inlet=3.0, delta=40.0, seed=5)
+    base.update(kw)
+    return HeapVideo(**base)
+
+
+def pairs(video, start, stop):
+    """(state_n, state_n+1, index_n, index_n+1) for particles flowing at n."""
+    prev = None
+    for st in video.states(start, stop):
+        if prev is not None:
+            _, i0, i1 = np.intersect1d(prev.ids, st.ids, return_indices=True)
+            keep = prev.flowing[i0]
+            yield prev, st, i0[keep], i1[keep]
+        prev = st
+
+
+def decompose(prev, st, i0, i1):
+    """Lab displacement along the frame-n surface tangent and normal."""
+    dx, dy = st.x[i1] - prev.x[i0], st.y[i1] - prev.y[i0]
+    t, n = prev.surface.tangent, prev.surface.normal
+    return dx * t[0] + dy * t[1], dx * n[0] + dy * n[1]
+
+
+# --- kinematics -------------------------------------------------------------------
+
+def test_displacement_equals_kinematics_exactly():
+    """Without noise or relaxation, each frame's displacement is u t + (w + v_r') n (eqs. 3.1, 3.2)."""
+    v = HeapVideo(n_frames=60, relax=False, seed=1)
+    fp = v.flow_params
+    assert fp.q == pytest.approx(fp.us_inlet * fp.delta * (1 - math.exp(-fp.k)) / fp.k)
+    assert normal_velocity(fp, -fp.delta) == pytest.approx(-fp.rise_normal)   # w(-delta) = -q/L
+    n_checked = 0
+    for prev, st, i0, i1 in pairs(v, 20, 60):
+        ut, wn = decompose(prev, st, i0, i1)
+        xs, zs = prev.xs[i0], prev.zs[i0]
+        assert np.abs(ut - velocity(fp, xs, zs)).max() < 1e-9
+        assert np.abs(wn - (normal_velocity(fp, zs) + fp.rise_normal)).max() < 1e-9
+        # the bed is static in the lab
+        _, b0, b1 = np.intersect1d(prev.ids[~prev.flowing], st.ids, return_indices=True)
+        bed_ids = prev.ids[~prev.flowing]
+        j0 = np.flatnonzero(~prev.flowing)[b0]
+        assert np.array_equal(prev.x[j0], st.x[b1]) and np.array_equal(prev.y[j0], st.y[b1])
+        assert b0.size == bed_ids.size            # bed particles never disappear
+        n_checked += i0.size
+    assert n_checked > 20000
+    # all flowing particles are inside the layer, below the top of the material
+    assert (st.zs[st.flowing] >= -fp.delta).all() and (st.zs[st.flowing] <= fp.z_top + 1e-9).all()
+
+
+def test_inflow_matches_flux_and_mass_balance():
+    """Particles enter at the rate q/(s h) (∫u dz at the packing density) and deposit at the same rate."""
+    v = HeapVideo(n_frames=300, relax=False, seed=2)
+    fp = v.flow_params
+    flow = HeapFlow(fp)
+    first_new = flow._next_id
+    n_flow = []
+    for _ in range(299):
+        flow.step()
+        n_flow.append(flow.f_x.size)
+    entered = flow._next_id - first_new
+    expected = 299 * (fp.q * (1 - fp.x_in / fp.L)) / (fp.spacing * fp.diameter * fp.row_spacing)
+    # the rows sample ∫u dz with the midpoint rule (relative error ~ (k/n_rows)^2/24 = 0.2 %)
+    # and each row's count is within one particle of its flux
+    assert entered == pytest.approx(expected, rel=0.01)
+    # steady state: the flowing population neither grows nor empties (deposition = inflow)
+    assert np.mean(n_flow[-50:]) == pytest.approx(np.mean(n_flow[:50]), rel=0.03)
+
+
+def test_diffusion_variance_is_2D():
+    """With D set, the non-affine normal displacement per frame has variance 2 D Δt (§3d)."""
+    D = 0.05
+    v = HeapVideo(n_frames=80, relax=False, D=D, seed=3)
+    fp = v.flow_params
+    resid = []
+    for prev, st, i0, i1 in pairs(v, 0, 80):
+        ut, wn = decompose(prev, st, i0, i1)
+        xs, zs = prev.xs[i0], prev.zs[i0]
+        assert np.abs(ut - velocity(fp, xs, zs)).max() < 1e-9        # streamwise stays exact
+        inner = (zs < fp.z_top - 2.0) & (zs > -fp.delta + 2.0)     # away from reflection/deposit
+        resid.append((wn - normal_velocity(fp, zs) - fp.rise_normal)[inner])
+    r = np.concatenate(resid)
+    n = r.size
+    assert n > 30000
+    assert abs(r.mean()) < 4 * math.sqrt(2 * D / n)
+    # sampling error of a variance: sqrt(2/n) relative; 5 of them
+    assert r.var() / 2 == pytest.approx(D, rel=5 * math.sqrt(2 / n))
+
+
+def _segregation_slopes(v, start, stop, z_exclude_top):
+    """Fit non-affine normal velocity against gamma (1 - c_i) through 0, per species.
+
+    c_light is counted here from the flowing particles of each frame on our own
+    grid (100 px x delta/8), independent of the generator's estimate.
+    """
+    fp = v.flow_params
+    nz = 8
+    rows = []
+    for prev, st, i0, i1 in pairs(v, start, stop):
+        _, wn = decompose(prev, st, i0, i1)
+        xs, zs = prev.xs[i0], prev.zs[i0]
+        fl = prev.flowing
+        def cell(a, b):
+            return np.clip((a // 100).astype(int), 0, 20) * nz + np.clip((-b / fp.delta * nz).astype(int), 0, nz - 1)
+        cnt = np.bincount(cell(prev.xs[fl], prev.zs[fl]), minlength=21 * nz)
+        cl = np.bincount(cell(prev.xs[fl], prev.zs[fl]), weights=prev.light[fl], minlength=21 * nz)
+        c = (cl / np.maximum(cnt, 1))[cell(xs, zs)]
+        gamma = fp.k / fp.delta * velocity(fp, xs, zs)              # gamma = du/dz = (k/delta) u
+        ws = wn - normal_velocity(fp, zs) - fp.rise_normal
+        keep = (xs > 0) & (xs < 0.7 * fp.L) & (zs < fp.z_top - z_exclude_top)
+        rows.append(np.column_stack([ws, gamma, c, prev.light[i0]])[keep])
+    ws, gamma, c, light = np.concatenate(rows).T
+    out = {}
+    for name, m, x in (("light", light == 1, gamma * (1 - c)), ("heavy", light == 0, gamma * c)):
+        out[name] = np.sum(x[m] * ws[m]) / np.sum(x[m] ** 2)
+    return out
+
+
+def test_segregation_drift_matches_sd_gamma_one_minus_c():
+    """Mean species drift is +S_D gamma (1 - c_l) for light, -S_D gamma (1 - c_h) for heavy (eq. 3.3)."""
+    sd = 1.0
+    v = HeapVideo(n_frames=250, relax=False, sd=sd, seed=4)
+    s = _segregation_slopes(v, 50, 250, z_exclude_top=3.0)   # the top row is held at z_top
+    # our c grid differs from the generator's (coarser in x, other edges): a few % scatter
+    assert s["light"] == pytest.approx(sd, rel=0.06)
+    assert s["heavy"] == pytest.approx(-sd, rel=0.06)
+    # and a video without segregation shows none
+    s0 = _segregation_slopes(HeapVideo(n_frames=120, relax=False, seed=4), 20, 120, 3.0)
+    assert abs(s0["light"]) < 1e-9 and abs(s0["heavy"]) < 1e-9
+
+
+def test_relaxation_keeps_mean_flow_and_limits_overlaps():
+    """With relaxation (default) the binned mean velocity stays eq. 3.1 and neighbours barely overlap."""
+    from scipy.spatial import cKDTree
+
+    v = small(n_frames=120)
+    fp = v.flow_params
+    ut_all, uk_all, z_all = [], [], []
+    for prev, st, i0, i1 in pairs(v, 40, 120):
+        ut, _ = decompose(prev, st, i0, i1)
+        xs, zs = prev.xs[i0], prev.zs[i0]
+        m = (xs > 0) & (xs < 0.7 * fp.L)
+        ut_all.append(ut[m]); uk_all.append(velocity(fp, xs, zs)[m]); z_all.append(zs[m])
+    ut, uk, z = map(np.concatenate, (ut_all, uk_all, z_all))
+    inner = (z > -fp.delta + fp.diameter) & (z < fp.z_top - 1)
+    # interior: bin-mean streamwise velocity within 3 % of eq. 3.1
+    assert np.sum(ut[inner]) / np.sum(uk[inner]) == pytest.approx(1.0, abs=0.03)
+    # overlaps between flowing beads: 99 % of neighbour pairs closer than 0.8 (d_i + d_j)/2 are absent
+    P = np.column_stack([st.x, st.y])
+    pr = cKDTree(P[st.flowing]).query_pairs(1.2 * fp.diameter, output_type="ndarray")
+    dd = np.hypot(*(P[st.flowing][pr[:, 0]] - P[st.flowing][pr[:, 1]]).T)
+    mean_d = 0.5 * (st.d[st.flowing][pr[:, 0]] + st.d[st.flowing][pr[:, 1]])
+    assert np.quantile(dd / mean_d, 0.01) > 0.8
+    # without relaxation the same flow squeezes neighbours together (the reason relaxation exists)
+    *_, last = v.__class__(**{**v.__dict__, "relax": False}).states(119, 120)
+    P2 = np.column_stack([last.x, last.y])[last.flowing]
+    pr2 = cKDTree(P2).query_pairs(1.2 * fp.diameter, output_type="ndarray")
+    dd2 = np.hypot(*(P2[pr2[:, 0]] - P2[pr2[:, 1]]).T)
+    md2 = 0.5 * (last.d[last.flowing][pr2[:, 0]] + last.d[last.flowing][pr2[:, 1]])
+    assert np.quantile(dd2 / md2, 0.01) < 0.7
+
+
+# --- the image agrees with the truth --------------------------------------------------
+
+def _top_edge(img, background):
+    """Per column, the first row (from the top) brighter than the background by a margin."""
+    bright = img.astype(float) > background + 25
+    has = bright.any(axis=0)
+    return np.where(has, bright.argmax(axis=0), -1)
+
+
+def test_surface_in_frame_is_where_truth_says():
+    v = HeapVideo(n_frames=301, style=RenderStyle(), light_material="ceramic", heavy_material="ceramic", seed=6)
+    bg = 255 * RenderStyle().background
+    fp = v.flow_params
+    cols = np.arange(60, 900)
+    tops = {}
+    for n in (0, 300):
+        *_, st = v.states(n, n + 1)
+        img = v.render(st)
+        top = _top_edge(img, bg)[cols]
+        surf = v.surface_at(n)
+        # the top of the material: bead tops at zs ~ 0, i.e. the surface row
+        # (the envelope of round beads dips between them: compare medians)
+        tops[n] = top
+        offset = np.median(top - surf.y_at(cols))
+        assert abs(offset) < 0.3 * v.diameter_px, (n, offset)
+    # between frames 0 and 300 it rose by 300 v_r, the truth's vertical rise
+    rise = np.median(tops[0] - tops[300])
+    assert rise == pytest.approx(300 * fp.rise_vertical, abs=1.5)
+    assert v.truth()["vertical_rise_px_per_frame"] == pytest.approx(fp.rise_vertical)
+
+
+# --- determinism, laziness, memory --------------------------------------------------
+
+def test_same_seed_same_bytes_and_start_equals_full_run():
+    a = list(small(seed=7).frames(0, 6))
+    b = list(small(seed=7).frames(0, 6))
+    assert all(x.tobytes() == y.tobytes() for x, y in zip(a, b))
+    assert a[5].tobytes() != list(small(seed=8).frames(5, 6))[0].tobytes()
+    # frames(start=k) is the k-th frame of the full run
+    assert list(small(seed=7).frames(4, 5))[0].tobytes() == a[4].tobytes()
+    assert a[0].dtype == np.uint8 and a[0].shape == (160, 320)
+
+
+def test_streaming_memory_is_flat():
+    """Memory in use while streaming does not grow with the frames generated."""
+    v = small(n_frames=150)
+    tracemalloc.start()
+    try:
+        used = {}
+        for i, img in enumerate(v.frames()):
+            if i in (20, 149):
+                used[i] = tracemalloc.get_traced_memory()[0]
+            del img
+    finally:
+        tracemalloc.stop()
+    # keeping the 129 frames in between would take 129 * 51 kB = 6.6 MB; the state
+    # itself grows only by the ~1 particle per frame deposited on the bed
+    assert used[149] - used[20] < 0.5e6
+
+
+# --- files -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("fmt", ["avi", "tiff", "png"])
+def test_written_video_reads_back_losslessly(tmp_path, fmt):
+    v = small(n_frames=5)
+    ref = list(v.frames())
+    out = tmp_path / ("v.avi" if fmt == "avi" else "v.tif" if fmt == "tiff" else "frames")
+    write_video(v, out, fmt, trajectories=tmp_path / "traj.csv.gz", progress=False)
+    if fmt == "avi":
+        cap = cv2.VideoCapture(str(out))
+        got = []
+        while True:
+            ok, f = cap.read()
+            if not ok:
+                break
+            got.append(f[..., 0] if f.ndim == 3 else f)
+        cap.release()
+    elif fmt == "tiff":
+        ok, got = cv2.imreadmulti(str(out), flags=cv2.IMREAD_UNCHANGED)
+        assert ok
+    else:
+        got = [cv2.imread(str(out / png_name(i)), cv2.IMREAD_UNCHANGED) for i in range(5)]
+    assert len(got) == 5
+    assert all(np.array_equal(g, r) for g, r in zip(got, ref))       # FFV1, TIFF, PNG: lossless
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]   # no temp files left
+    df = pd.read_csv(tmp_path / "traj.csv.gz")
+    assert list(df.columns) == TRAJECTORY_COLUMNS and sorted(df.frame.unique()) == list(range(5))
+
+
+def test_sixteen_bit_and_atomic_failure(tmp_path):
+    rng = np.random.default_rng(0)
+    frames16 = [rng.integers(0, 65535, (40, 60), dtype=np.uint16) for _ in range(3)]
+    write_frames(iter(frames16), tmp_path / "s.tif", "tiff", progress=False)
+    ok, got = cv2.imreadmulti(str(tmp_path / "s.tif"), flags=cv2.IMREAD_UNCHANGED)
+    assert ok and all(np.array_equal(a, b) for a, b in zip(got, frames16))
+    write_frames(iter(frames16), tmp_path / "p", "png", progress=False)
+    assert np.array_equal(cv2.imread(str(tmp_path / "p" / png_name(2)), cv2.IMREAD_UNCHANGED), frames16[2])
+    with pytest.raises(InputError, match="8-bit"):
+        write_frames(iter(frames16), tmp_path / "s.avi", "avi", progress=False)
+
+    def broken():
+        yield frames16[0]
+        raise RuntimeError("renderer died")
+    with pytest.raises(RuntimeError):
+        write_frames(broken(), tmp_path / "b.tif", "tiff", progress=False)
+    assert not (tmp_path / "b.tif").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p", "s.tif"]
+    with pytest.raises(InputError, match="format"):
+        write_frames(iter(frames16), tmp_path / "x.mp4", "mp4", progress=False)
+
+
+def test_truth_keys_units_and_trajectories(tmp_path):
+    v = small(n_frames=8, D=0.04, sd=0.3)
+    t = v.truth()
+    required = {"n_frames", "fps", "px_size", "diameter_px", "surface", "alpha_deg", "L_px", "delta_px", "k",
+                "us_inlet_px_per_frame", "rise_velocity_px_per_frame", "vertical_rise_px_per_frame",
+                "D_px2_per_frame", "S_D_px", "si", "trajectories"}
+    assert required <= set(t)
+    assert {"us_inlet", "delta", "L", "rise_velocity", "D", "S_D", "q"} <= set(t["si"])
+    assert t["alpha_deg"] == pytest.approx(20.0)
+    assert t["surface"] == [[5.0, 30.0], [315.0, 30.0 + 310.0 * math.tan(ALPHA)]]
+    # v_r' = q / L and v_r = v_r' / cos(alpha)
+    assert t["rise_velocity_px_per_frame"] == pytest.approx(t["q_px2_per_frame"] / t["L_px"])
+    assert t["vertical_rise_px_per_frame"] * math.cos(ALPHA) == pytest.approx(t["rise_velocity_px_per_frame"])
+    px, fps = v.px_size, v.fps
+    assert t["si"]["us_inlet"] == pytest.approx(3.0 * px * fps)
+    assert t["si"]["D"] == pytest.approx(0.04 * px ** 2 * fps)
+    assert t["si"]["q"] == pytest.approx(t["q_px2_per_frame"] * px ** 2 * fps)
+    assert t["si"]["S_D"] == pytest.approx(0.3 * px)
+    # trajectories: the exact positions of the states, surface coordinates of that frame
+    write_trajectories(v, tmp_path / "t.csv.gz", progress=False)
+    df = pd.read_csv(tmp_path / "t.csv.gz")
+    st = list(v.states(3, 4))[0]
+    f3 = df[df.frame == 3].set_index("id")
+    order = np.argsort(st.ids)
+    idx = order[np.searchsorted(st.ids, f3.index.values, sorter=order)]
+    assert np.array_equal(st.ids[idx], f3.index.values)
+    assert np.abs(f3.x.values - st.x[idx]).max() < 1e-5 and np.abs(f3.zs.values - st.zs[idx]).max() < 1e-5
+    assert np.array_equal(f3.flowing.values == 1, st.flowing[idx])
+    assert set(df.species) == {"light", "heavy"} and set(df.flowing) == {0, 1}
+    xs, zs = v.surface_at(3).to_surface(f3.x.values, f3.y.values)
+    assert np.abs(zs - f3.zs.values).max() < 1e-4
+    # bed listed once: each bed id appears in one row only
+    write_trajectories(v, tmp_path / "once.csv.gz", bed="once", progress=False)
+    once = pd.read_csv(tmp_path / "once.csv.gz")
+    assert not once[once.flowing == 0].id.duplicated().any()
+    assert len(once) < len(df)
+    with gzip.open(tmp_path / "t.csv.gz", "rt") as fh:
+        assert fh.readline().strip() == ",".join(TRAJECTORY_COLUMNS)
+
+
+def test_bad_parameters_are_one_line_input_errors():
+    with pytest.raises(InputError, match="n_frames"):
+        HeapVideo(n_frames=5000)                      # the surface would rise out of the image
+    with pytest.raises(InputError, match="delta"):
+        HeapVideo(delta=5.0)
+    with pytest.raises(InputError, match="surface"):
+        HeapVideo(surface=(900, 100, 100, 400))       # downstream point left of upstream
+    with pytest.raises(InputError, match="frame range"):
+        next(small().frames(10, 5))
+    with pytest.raises(InputError, match="us_inlet"):
+        HeapVideo(us_inlet=-1)
