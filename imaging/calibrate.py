@@ -10,9 +10,11 @@ those of the references.  When the references are pictures of the same framing
 (same camera, same lights, same size) they are rectified with the deposit's own
 box and I_h, I_l are taken **per column** (mode ``"columns"``): a gradient or
 vignette in the lighting multiplies deposit and references alike and cancels.
-The reference column profiles are smoothed by a Gaussian-weighted local
-linear fit of width ``ref_smooth`` (sigma, a fraction of the box width) so that the particle pattern of the references
-does not add noise; illumination varies on much longer scales.  Otherwise
+Optionally (``ref_smooth`` > 0, sigma as a fraction of the box width) the
+reference column profiles are smoothed by a Gaussian-weighted local linear
+fit, so that the bead pattern of references that are other beds does not add
+noise; illumination varies on much longer scales.  By default they are used
+column by column as they are.  Otherwise
 (mode ``"mean"``) I_h, I_l are the references' mean grey levels.
 
 Multi-point calibration: images of mixtures of known light fraction give
@@ -98,7 +100,7 @@ class Calibration:
         return out
 
 
-def two_point(heavy_cols, light_cols, *, mode: str = "columns", ref_smooth: float = 0.02,
+def two_point(heavy_cols, light_cols, *, mode: str = "columns", ref_smooth: float = 0.0,
               light_darker: bool = False) -> Calibration:
     """Two-reference calibration from the references' rectified column means.
 
@@ -150,12 +152,6 @@ def two_point(heavy_cols, light_cols, *, mode: str = "columns", ref_smooth: floa
     sigma = ref_smooth * h.size
     if sigma > 0:
         h, l = local_linear(h, sigma), local_linear(l, sigma)
-    d = l - h
-    worst = int(np.argmin(np.abs(d)))
-    if np.sign(d[worst]) != np.sign(ml - mh) or abs(d[worst]) < 0.25 * abs(ml - mh):
-        raise InputError(
-            f"heavy and light references are not clearly different near x_norm = {(worst + 0.5) / h.size:.2f} "
-            f"(grey {h[worst]:.4g} vs {l[worst]:.4g}): check the references' framing and lighting")
     return Calibration("columns", h, l)
 
 

@@ -93,9 +93,10 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--calibration", choices=["columns", "mean"], default="columns",
                    help="references per rectified column (default; cancels uneven lighting, needs the same "
                         "framing) or their mean grey levels")
-    q.add_argument("--ref-smooth", type=float, default=0.02, metavar="F",
-                   help="Gaussian smoothing of the reference column profiles, sigma as a fraction of the box "
-                        "width (default 0.02; 0 = none)")
+    q.add_argument("--ref-smooth", type=float, default=0.0, metavar="F",
+                   help="smooth the reference column profiles (local linear fit, sigma as a fraction of the box "
+                        "width, e.g. 0.02) when the references are beds other than the deposit's own "
+                        "framing of beads; default 0 = exact column-by-column references")
     q.add_argument("--mixture", type=_mixture, action="append", default=[], metavar="FILE=C",
                    help="image of a mixture of known light fraction C (repeat for a multi-point calibration)")
     q.add_argument("--light-darker", action="store_true",

@@ -133,7 +133,7 @@ def _parse_surface(surface):
 
 def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, below=None, height=None,
                     columns=None, bins=20, bin_width=None, px_size=None, calibration: str = "columns",
-                    ref_smooth: float = 0.02, mixtures=None, light_darker: bool = False,
+                    ref_smooth: float = 0.0, mixtures=None, light_darker: bool = False,
                     oversample: float = 2.0, n_blocks: int = 8) -> DepositResult:
     """Measure the deposit's light-fraction profile c_l(x) (the paper's §2b).
 
@@ -241,7 +241,10 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
     if dep_tex < MIN_TEXTURE_RATIO * ref_tex or dep_tex < 1e-3 * mean_grey:
         raise InputError(f"image {img.source}: no particles in the box (grey-level texture {dep_tex:.3g} vs "
                          f"{ref_tex:.3g} in the references)")
-    s_strip = cal.normalise(strip)
+    ih = np.broadcast_to(cal.i_heavy, strip.shape[1:])
+    dl = np.broadcast_to(cal.i_light, strip.shape[1:]) - ih
+    with np.errstate(divide="ignore", invalid="ignore"):      # display only: per sample, linear
+        s_strip = np.where(np.abs(dl) > 1e-12, (strip - ih) / np.where(np.abs(dl) > 1e-12, dl, 1.0), np.nan)
     if mixtures:
         pts = []
         for k, item in enumerate(mixtures):
@@ -255,13 +258,15 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
                                  f"the image {shape[1]}x{shape[0]} px")
             ms = rect.warp(mg.data) if mg.data.shape == shape else mg.data
             cols = ms.mean(axis=0)
-            s_k = float(np.mean(cal.normalise(cols))) if calibration == "columns" else \
-                float(np.mean(cal.normalise(ms.mean())))
+            if calibration == "columns":       # contrast-weighted, as the profile's bins
+                s_k = float(np.sum(cols - cal.i_heavy) / np.sum(cal.i_light - cal.i_heavy))
+            else:
+                s_k = float(cal.normalise(ms.mean())[0])
             pts.append((s_k, float(mc), float(ms.mean())))
         cal = fit_mixtures(cal, pts)
 
     # --- the profile (item 5) ------------------------------------------------------
-    prof = profile_table(s_strip, cal, edges, box_height_px=box_h, box_width_px=box_w, length_px=length_px,
+    prof = profile_table(strip, cal, edges, box_height_px=box_h, box_width_px=box_w, length_px=length_px,
                          px_size=px_size, n_blocks=n_blocks)
     sources = {"image": _source(img), "heavy_ref": _source(href), "light_ref": _source(lref)}
     return DepositResult(profile=prof, box=b, rectifier=rect, calibration=cal, alpha_deg=float(alpha),

@@ -74,16 +74,26 @@ def column_weights(width: int, edges) -> np.ndarray:
     return np.clip(ov, 0.0, None) * width          # fraction of each column in each bin
 
 
-def profile_table(s_strip: np.ndarray, calibration, edges, *, box_height_px: float, box_width_px: float,
+def profile_table(strip: np.ndarray, calibration, edges, *, box_height_px: float, box_width_px: float,
                   length_px: float, px_size=None, n_blocks: int = 8) -> pd.DataFrame:
-    """Bin a normalised strip s (rows x columns) into the deposit profile.
+    """Bin a rectified deposit strip (rows x columns of grey levels) into the profile.
+
+    Per bin k (columns j with overlap weights w_kj) the normalised grey level is
+
+        s_k = sum_j w_kj (I_j - I_h,j) / sum_j w_kj (I_l,j - I_h,j),
+
+    the column-by-column calibration of §2b summed over the bin: each column's
+    c_j = (I_j - I_h,j)/(I_l,j - I_h,j) counts with the weight of its reference
+    contrast, i.e. of the bead area it holds, so s_k is the light fraction of
+    the bead area in the bin, and a column that is mostly gap or wall (no
+    contrast) cannot blow up.  Then c_light_raw = c(s_k) (identity for two points).
 
     Parameters
     ----------
-    s_strip : ndarray (height, width)
-        Normalised grey level s = (I - I_h)/(I_l - I_h) of each rectified sample.
+    strip : ndarray (height, width)
+        Rectified deposit, grey levels.
     calibration : imaging.calibrate.Calibration
-        Gives c(s) (identity for two-point) and dc/ds.
+        Reference grey levels per column (or constant) and c(s).
     edges : ndarray
         Bin edges in x_norm.
     box_height_px, box_width_px : float
@@ -95,26 +105,36 @@ def profile_table(s_strip: np.ndarray, calibration, edges, *, box_height_px: flo
     n_blocks : int
         Horizontal slabs for the standard error.
     """
-    s_strip = np.asarray(s_strip, dtype=float)
-    height, width = s_strip.shape
-    w = column_weights(width, edges)                               # (nb, W)
-    wsum = w.sum(axis=1)
-    if np.any(wsum <= 0):
+    strip = np.asarray(strip, dtype=float)
+    height, width = strip.shape
+    w = column_weights(width, edges)                               # (nbins, W)
+    if np.any(w.sum(axis=1) <= 0):
         raise InputError("a bin holds no rectified column; use fewer bins")
+    ih = np.broadcast_to(np.asarray(calibration.i_heavy, float), (width,))
+    il = np.broadcast_to(np.asarray(calibration.i_light, float), (width,))
+    den = w @ (il - ih)                                            # (nbins,)
+    contrast = float(np.mean(il - ih))
+    bad = np.nonzero(np.abs(den) < 0.25 * abs(contrast) * w.sum(axis=1))[0]
+    if bad.size:
+        k = int(bad[0])
+        raise InputError(f"heavy and light references are not clearly different in bin {k} "
+                         f"(x_norm {edges[k]:.3f}-{edges[k + 1]:.3f}): check the references' framing, "
+                         f"lighting and the box")
     nb = max(2, min(int(n_blocks), height))
     slabs = np.array_split(np.arange(height), nb)
-    slab_cols = np.stack([s_strip[idx].mean(axis=0) for idx in slabs])   # (nb, W)
+    slab_cols = np.stack([strip[idx].mean(axis=0) for idx in slabs]) - ih[None, :]   # (nb, W)
     slab_rows = np.array([len(idx) for idx in slabs], dtype=float)
-    s_slab_bin = slab_cols @ w.T / wsum                            # (nb, nbins)
-    s_bin = (slab_rows @ s_slab_bin) / slab_rows.sum()
+    s_slab_bin = (slab_cols @ w.T) / den[None, :]                  # (nb, nbins)
+    wr = slab_rows / slab_rows.sum()
+    s_bin = wr @ s_slab_bin
     c_raw = calibration.concentration(s_bin)
     c_slab = calibration.concentration(s_slab_bin)
     # weighted standard error of the mean of the slabs' values
-    wr = slab_rows / slab_rows.sum()
-    var = (wr[:, None] * (c_slab - (wr @ c_slab)[None, :]) ** 2).sum(axis=0) / (1 - (wr ** 2).sum())
+    mean_slab = wr @ c_slab
+    var = (wr[:, None] * (c_slab - mean_slab[None, :]) ** 2).sum(axis=0) / (1 - (wr ** 2).sum())
     stderr = np.sqrt(var * (wr ** 2).sum())
     centres = 0.5 * (edges[1:] + edges[:-1])
-    n_px = np.rint(wsum / width * box_width_px * box_height_px).astype(int)
+    n_px = np.rint(w.sum(axis=1) / width * box_width_px * box_height_px).astype(int)
     df = pd.DataFrame({
         "x_norm": centres,
         "c_light": np.clip(c_raw, 0.0, 1.0),

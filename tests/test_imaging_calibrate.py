@@ -36,10 +36,13 @@ def test_references_not_clearly_different_or_swapped_are_errors():
         two_point(h * 2, h)
     cal = two_point(h * 2, h, light_darker=True)       # allowed when said so
     assert cal.normalise(np.array([150.0]))[0] == pytest.approx(0.5)
-    with pytest.raises(InputError, match="not clearly different near"):
-        l = np.full(50, 200.0)
-        l[20:30] = 101.0                                 # references equal over part of the box
-        two_point(h, l, ref_smooth=0.0)
+    # references equal over part of the box: an error for the bins there
+    l = np.full(400, 200.0)
+    l[100:140] = 101.0
+    cal = two_point(np.full(400, 100.0), l, ref_smooth=0.0)
+    with pytest.raises(InputError, match="not clearly different in bin 5"):
+        profile_table(np.full((10, 400), 150.0), cal, make_bin_edges(20), box_height_px=10, box_width_px=400,
+                      length_px=400)
 
 
 def test_mixture_curve_recovers_a_nonlinear_response_and_rejects_wrong_order():
