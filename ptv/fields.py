@@ -310,7 +310,12 @@ def diffusion(tracks: pd.DataFrame, field_w: pd.DataFrame | None, d: float, delt
         # unbiased: a bin mean from n samples removes a fraction 1/n of the variance
         corr = (cnt[inv] / np.maximum(cnt[inv] - 1, 1))[good]
         sq = nonaff ** 2 * corr
-        msd_all.append((lag * dt, float(np.mean(sq)), float(np.std(sq) / math.sqrt(sq.size)), sq.size))
+        # the overall D: interior of the layer (one diameter from the free surface and the bed,
+        # where the reflecting top and the absorbing bed shorten the excursions)
+        zg = z0[good]
+        inner = (zg > -delta + d) & (zg < -d)
+        si = sq[inner] if inner.sum() >= min_n else sq
+        msd_all.append((lag * dt, float(np.mean(si)), float(np.std(si) / math.sqrt(si.size)), si.size))
         idp = np.searchsorted(depth_edges, z0[good], side="right") - 1
         for b in np.unique(idp):
             if 0 <= b < len(depth_edges) - 1:

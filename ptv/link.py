@@ -244,7 +244,8 @@ class StreamLinker:
 
     def _start(self):
         if self.p.predict:
-            v0, n0 = seed_velocity([f[["x", "y"]].to_numpy(float) for _, f in self._seed_buf],
+            v0, n0 = seed_velocity([f[["xl", "yl"] if "xl" in f.columns else ["x", "y"]].to_numpy(float)
+                                    for _, f in self._seed_buf],
                                    self.grid, self.p.diameter_px)
             self.predictor = FlowPredictor(self.grid, v0, n0, self.p.ema)
         self.linker = self._Linker(self.p.radius, memory=self.p.memory,
@@ -266,7 +267,8 @@ class StreamLinker:
         return self._link(frame, feats)
 
     def _link(self, frame, feats):
-        xy = feats[["x", "y"]].to_numpy(float)
+        cols = ["xl", "yl"] if "xl" in feats.columns else ["x", "y"]
+        xy = feats[cols].to_numpy(float)
         if self.linker.hash is None or self.linker.ndim is None:
             if len(xy) == 0:
                 return []
@@ -289,7 +291,7 @@ class StreamLinker:
         for i in ids:
             self._count[i] = self._count.get(i, 0) + 1
             self._last_seen[i] = frame
-        rows = feats.reset_index(drop=True).copy()
+        rows = feats.reset_index(drop=True).drop(columns=[c for c in ("xl", "yl") if c in feats.columns])
         rows.insert(0, "particle", ids)
         rows.insert(0, "frame", frame)
         self._pending.append(rows)

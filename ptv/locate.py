@@ -29,7 +29,9 @@ from heapseg.errors import InputError, check_positive
 __all__ = ["LocateParams", "SpeciesModel", "bandpass", "locate_frame", "disc_mean",
            "learn_species", "species_from_references", "label_species", "band_mask"]
 
-FEATURE_COLUMNS = ["x", "y", "mass", "appearance"]
+#: ``x, y``: centre (raw-image centroid); ``xl, yl``: band-pass centroid (smoother in time,
+#: used for linking); ``mass``; ``appearance``: the species feature.
+FEATURE_COLUMNS = ["x", "y", "xl", "yl", "mass", "appearance"]
 
 
 @dataclass(frozen=True)
@@ -51,6 +53,9 @@ class LocateParams:
         Minimum separation of features, pixels (default 0.7 diameter: dense layers).
     percentile : float
         trackpy's local-maximum percentile threshold.
+    refine_raw : bool
+        Final centroid on the smoothed raw image (unbiased displacements in dense
+        layers) rather than on the band-passed one.
     """
 
     diameter_px: float
@@ -59,6 +64,7 @@ class LocateParams:
     noise_size: float = 1.0
     separation: float | None = None
     percentile: float = 50.0
+    refine_raw: bool = True
 
     def __post_init__(self):
         check_positive(self.diameter_px, "--diameter-px")
@@ -102,22 +108,48 @@ def disc_mean(img: np.ndarray, x, y, radius: float) -> np.ndarray:
     return m[yi, xi].astype(float)
 
 
-def _locate_on(bp: np.ndarray, p: LocateParams) -> pd.DataFrame:
+def _locate_on(bp: np.ndarray, p: LocateParams, raw: np.ndarray | None = None) -> pd.DataFrame:
     import trackpy as tp
 
     peak = float(bp.max()) if bp.size else 0.0
     if peak <= 0:
-        return pd.DataFrame(columns=["x", "y", "mass"])
+        return pd.DataFrame(columns=["x", "y", "mass", "xl", "yl"])
     # trackpy converts float images to uint8 by scaling to the maximum; keep 16-bit precision
     img16 = (bp * (65535.0 / peak)).astype(np.uint16)
     f = tp.locate(img16, p.size, minmass=0, separation=p.sep, preprocess=False,
                   percentile=p.percentile, characterize=False, engine="numba")
     if len(f) == 0:
-        return pd.DataFrame(columns=["x", "y", "mass"])
+        return pd.DataFrame(columns=["x", "y", "mass", "xl", "yl"])
     f = f[["x", "y", "mass"]].copy()
     f["mass"] *= peak / 65535.0
     med = np.median(f["mass"].to_numpy())
-    return f[f["mass"] > p.minmass_frac * med]
+    f = f[f["mass"] > p.minmass_frac * med]
+    if raw is not None and len(f):
+        # Final centroid on the lightly smoothed raw image above the dark level, not on the
+        # band-passed one: the box-mean background of the band pass includes the neighbours
+        # (static relative to a moving bead), which pulls centroids back and shrinks measured
+        # displacements by ~15 % in dense layers; the raw centroid follows the bead.
+        from trackpy.refine import refine_com
+
+        import cv2
+
+        sm = cv2.GaussianBlur(raw, (0, 0), p.noise_size) if p.noise_size > 0 else raw.copy()
+        sm -= np.float32(np.percentile(sm[::4, ::4], 5))
+        np.maximum(sm, 0, out=sm)
+        r = max(1, int(round(0.5 * p.diameter_px)))
+        c = refine_com(sm, sm, r, f[["y", "x"]].to_numpy(), max_iterations=1, engine="numba",
+                       characterize=False)
+        cx, cy = c["x"].to_numpy(float).copy(), c["y"].to_numpy(float).copy()
+        # a dim bead beside bright ones can be pulled towards them: keep the band-pass centre then
+        far = np.hypot(cx - f["x"].to_numpy(float), cy - f["y"].to_numpy(float)) > 0.15 * p.diameter_px
+        cx[far] = f["x"].to_numpy(float)[far]
+        cy[far] = f["y"].to_numpy(float)[far]
+        f = pd.DataFrame({"x": cx, "y": cy,
+                          "mass": f["mass"].to_numpy(float),
+                          "xl": f["x"].to_numpy(float), "yl": f["y"].to_numpy(float)})
+    else:
+        f = f.assign(xl=f["x"], yl=f["y"])
+    return f
 
 
 def _merge(a: pd.DataFrame, b: pd.DataFrame, dist: float) -> pd.DataFrame:
@@ -142,7 +174,7 @@ def _merge(a: pd.DataFrame, b: pd.DataFrame, dist: float) -> pd.DataFrame:
             if drop[i] or drop[j]:
                 continue
             drop[j if s[i] >= s[j] else i] = True
-    return both.loc[~drop, ["x", "y", "mass"]].reset_index(drop=True)
+    return both.loc[~drop, ["x", "y", "mass", "xl", "yl"]].reset_index(drop=True)
 
 
 def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray | None = None,
@@ -177,14 +209,18 @@ def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray |
         f = f[r0:r1, c0:c1]
     parts = []
     if params.polarity in ("bright", "both"):
-        parts.append(_locate_on(bandpass(f, params.diameter_px, params.noise_size), params))
+        parts.append(_locate_on(bandpass(f, params.diameter_px, params.noise_size), params,
+                                f if params.refine_raw else None))
     if params.polarity in ("dark", "both"):
-        parts.append(_locate_on(bandpass(-f, params.diameter_px, params.noise_size), params))
+        parts.append(_locate_on(bandpass(-f, params.diameter_px, params.noise_size), params,
+                                -f if params.refine_raw else None))
     feats = parts[0] if len(parts) == 1 else _merge(parts[0], parts[1], 0.5 * params.diameter_px)
     if len(feats):
         feats = feats.assign(appearance=disc_mean(f, feats["x"], feats["y"], 0.25 * params.diameter_px))
-        feats["x"] = feats["x"].astype(float) + c0
-        feats["y"] = feats["y"].astype(float) + r0
+        for c in ("x", "xl"):
+            feats[c] = feats[c].astype(float) + c0
+        for c in ("y", "yl"):
+            feats[c] = feats[c].astype(float) + r0
         if mask is not None:
             xi = np.clip(np.rint(feats["x"]).astype(int), 0, mask.shape[1] - 1)
             yi = np.clip(np.rint(feats["y"]).astype(int), 0, mask.shape[0] - 1)

@@ -544,6 +544,11 @@ def read_track_folder(folder):
         dt = 1.0 / float(fps)
     else:
         dt = 1.0
+    step = int(kin.get("frame_step") or 1)
+    if step > 1:  # tracked with --frames A:B:S: consecutive detections are S file frames apart
+        if "frame" in tracks:
+            tracks = tracks.assign(frame=tracks["frame"] // step)
+        dt *= step
     return tracks, kin, dt
 
 
