@@ -113,3 +113,24 @@ def test_bad_inputs_are_one_line_errors(bed):
         deposit_profile(img, heavy, light, box=[[40, 60], [500, 180], [500, 220], [40, 100]], surface=SURF)
     with pytest.raises(InputError, match="not found"):
         deposit_profile("/nonexistent/deposit.png", heavy, light, **KW)
+
+
+def test_mixture_calibration_end_to_end(bed):
+    img, lab, heavy, light = bed
+    # images of uniform mixtures of known light fraction: 50:50 (alternating beads) and 25 % / 75 %
+    mix50, lab50 = render_bed(0.5, shape=SHAPE, surface=SURF, seed=41, alternate=True)
+    res0 = measure_deposit(img, heavy, light, **KW)
+    res = measure_deposit(img, heavy, light, mixtures=[(mix50, 0.5)], **KW)
+    cal = res.calibration
+    assert cal.curve is not None and len(cal.mixtures) == 1
+    # the grey response of discs is linear in the light area fraction: the fitted curve is
+    # nearly the identity, and the profile barely moves
+    grid = np.linspace(0, 1, 11)
+    assert np.abs(cal.concentration(grid) - grid).max() < 0.05
+    truth = box_truth(lab, res.box, res.edges)
+    assert np.sqrt(np.mean((res.profile.c_light_raw - truth) ** 2)) <= 0.03
+    assert np.abs(res.profile.c_light_raw - res0.profile.c_light_raw).max() < 0.05
+    assert "curve" in res.to_json()["calibration"]
+    with pytest.raises(InputError, match="wrong order"):
+        measure_deposit(img, heavy, light, mixtures=[(mix50, 0.9), (render_bed(0.9, shape=SHAPE, surface=SURF,
+                                                                                 seed=42)[0], 0.2)], **KW)
