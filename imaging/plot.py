@@ -62,8 +62,9 @@ def deposit_figure(result, title: str | None = None, truth=None):
     else:
         ax.text(0.01, 0.02, f"box top edge: α = {result.alpha_deg:.2f}°", transform=ax.transAxes,
                 color="white", fontsize=8, va="bottom", bbox=dict(facecolor="black", alpha=0.5, lw=0, pad=2))
-    ax.text(box[0, 0], box[0, 1] - 4, "x = 0", color="white", fontsize=7, ha="center", va="bottom")
-    ax.text(box[1, 0], box[1, 1] - 4, "x = 1", color="white", fontsize=7, ha="center", va="bottom")
+    lab_box = dict(facecolor="black", alpha=0.55, lw=0, pad=1.5)
+    ax.text(box[3, 0], box[3, 1] + 6, "x = 0", color="white", fontsize=7, ha="center", va="top", bbox=lab_box)
+    ax.text(box[2, 0], box[2, 1] + 6, "x = 1", color="white", fontsize=7, ha="center", va="top", bbox=lab_box)
     ax.set_xlabel("image column x (px)")
     ax.set_ylabel("image row y (px)")
     ax.set_title("(a) deposit image with the analysed box", fontsize=10, loc="left")
@@ -76,6 +77,8 @@ def deposit_figure(result, title: str | None = None, truth=None):
     ax.imshow(strip, cmap="gray", vmin=svmin, vmax=svmax, aspect="auto",
               extent=(0.0, 1.0, bh, 0.0), interpolation="antialiased")
     ax.set_xlim(0, 1)
+    ax.set_xticks(result.edges, minor=True)
+    ax.tick_params(axis="x", which="minor", length=3, top=True, bottom=False)
     ax.set_xlabel("streamwise position x/L_box (-)")
     ax.set_ylabel("depth in box (px)")
     ax.set_title("(b) box rotated by α and sheared into a rectangle", fontsize=10, loc="left")
