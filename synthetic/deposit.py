@@ -42,7 +42,7 @@ from .packing import pack_discs
 from .render import MATERIALS, RenderStyle, render_frame
 
 __all__ = ["DepositScene", "Deposit", "make_deposit", "as_profile", "logistic_profile", "model_profile",
-           "default_surface"]
+           "default_surface", "realised_fraction"]
 
 
 def default_surface(shape=(540, 1000), alpha_deg: float = 20.0, margin: float = 40.0, top: float = 45.0):

@@ -49,6 +49,7 @@ __all__ = [
     "render_frame",
     "render_particles",
     "finish_frame",
+    "illumination",
     "centroid_offset",
     "highlight_offset",
 ]
@@ -359,20 +360,31 @@ def _check_shape(shape):
 
 
 def illumination(shape, style: RenderStyle) -> np.ndarray:
-    """Multiplicative illumination field (1 = nominal): linear gradient times vignette."""
-    h, w = shape
+    """Multiplicative illumination field (1 = nominal): linear gradient times vignette.
+
+    ``1 + gradient * (s - 1/2)`` with ``s`` in [0, 1] the position across the
+    frame along ``gradient_deg``, times ``1 - vignette * rho^2`` with ``rho`` the
+    distance from the frame centre over the half diagonal.  Cached (read-only).
+    """
+    h, w = _check_shape(shape)
+    return _illumination(h, w, float(style.gradient), float(style.gradient_deg), float(style.vignette))
+
+
+@functools.lru_cache(maxsize=8)
+def _illumination(h, w, gradient, gradient_deg, vignette):
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     field_ = np.ones((h, w), dtype=np.float32)
-    if style.gradient > 0:
-        g = math.radians(style.gradient_deg)
+    if gradient > 0:
+        g = math.radians(gradient_deg)
         proj = xx * math.cos(g) + yy * math.sin(g)
         lo, hi = proj.min(), proj.max()
         s = (proj - lo) / (hi - lo) if hi > lo else np.zeros_like(proj)
-        field_ *= 1.0 + style.gradient * (s - 0.5)
-    if style.vignette > 0:
+        field_ *= 1.0 + gradient * (s - 0.5)
+    if vignette > 0:
         cy, cx = (h - 1) / 2, (w - 1) / 2
         rho2 = ((xx - cx) ** 2 + (yy - cy) ** 2) / (cx * cx + cy * cy + 1e-12)
-        field_ *= 1.0 - style.vignette * rho2
+        field_ *= 1.0 - vignette * rho2
+    field_.setflags(write=False)
     return field_
 
 
