@@ -127,3 +127,16 @@ def test_help_explains_units(capsys):
     assert main(["profile", "--help"]) == 0
     text = capsys.readouterr().out
     assert "px" in text and "metres" in text and "--surface auto" in text
+
+
+def test_real_camera_files_are_averaged_frame_by_frame(shared_data):
+    import cv2 as _cv2
+    g = read_grey(shared_data / "discs.mp4", progress=False)        # H.264, colour, 60 frames
+    assert g.n_frames == 60 and g.data.shape == (960, 1280) and g.bit_depth == 8
+    cap = _cv2.VideoCapture(str(shared_data / "discs.mp4"))
+    ok, first = cap.read()
+    cap.release()
+    assert ok and abs(g.data.mean() - _cv2.cvtColor(first, _cv2.COLOR_BGR2GRAY).mean()) < 10
+    c = read_grey(shared_data / "cine_781.cine", progress=False)     # Phantom, uint16, 15 frames
+    assert c.n_frames == 15 and c.data.shape == (256, 256) and c.bit_depth == 16
+    assert c.data.max() > 255                                         # 16-bit depth kept
