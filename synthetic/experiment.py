@@ -105,7 +105,7 @@ def _toml_value(v) -> str:
         f = float(v)
         if not math.isfinite(f):
             raise InputError(f"TOML cannot hold a non-finite number: {f}")
-        return repr(float(f"{f:.15g}"))  # 0.003, not 0.0029999999999999996
+        return repr(f)  # shortest exact round-trip
     if isinstance(v, (str, Path)):
         s = str(v).replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
         return f'"{s}"'
@@ -231,7 +231,7 @@ def experiment_toml(setup: ExperimentSetup, deposit_truth: dict, video_truth: di
     return {
         "name": f"synthetic {setup.case} (Pe = {pc.pe:g}, Lambda = {pc.lam:g})",
         "camera": {"px_size": setup.px_size, "fps": setup.fps},
-        "particles": {"diameter": setup.diameter_px * setup.px_size, "light": pc.light, "heavy": pc.heavy,
+        "particles": {"diameter": round(setup.diameter_px * setup.px_size, 12), "light": pc.light, "heavy": pc.heavy,
                       "density_light": DENSITY[pc.light], "density_heavy": DENSITY[pc.heavy],
                       "c0": setup.c0, "size_spread": 0.10},
         "flow": {"feed_rate": video_truth["si"]["q"]},
