@@ -31,18 +31,38 @@ mid-points ``zs_j = -(j + 1/2) delta/n_rows``, each row fed at its own rate
 ``1/(s h)``; within a row new particles are exactly ``s`` apart, rows are
 ``h = delta/n_rows`` apart, so nothing overlaps on entry.
 
-Approximations (documented in the truth): the affine field of eqs. 3.1-3.2
-decelerates the layer streamwise and stretches it normal to the surface, which
-squeezes neighbours along a streamline together (by a factor ~4 before they
-deposit).  Real grains rearrange; here an optional *relaxation* step (on by
-default) pushes apart pairs closer than ``overlap`` times their mean diameter
-(the bed is immovable).  It is a small non-affine displacement, zero on average
-in the interior, which slightly changes the mean field near the boundaries and
-adds a little normal diffusion of its own; with ``relax=False`` the motion is
-exactly the kinematics above (and overlaps grow downstream).  The centre of a
-particle never rises above ``zs = z_top = -h/2`` (reflecting), so the tops of
-the topmost beads lie near ``zs = 0``: the truth's surface is the visible top of
-the material.
+Approximations (documented in the truth):
+
+* The affine field of eqs. 3.1-3.2 decelerates the layer streamwise and
+  stretches it normal to the surface, which squeezes neighbours along a
+  streamline together (by a factor ~4 before they deposit; without correction
+  the 1 % closest flowing pairs overlap by more than 30 % of a diameter after a
+  hundred frames).  Real grains rearrange; here an optional *relaxation* step
+  (on by default, two sweeps per frame) pushes apart flowing pairs closer than
+  ``overlap = 0.92`` of their mean diameter, and flowing beads off bed beads
+  closer than ``bed_overlap = 0.75`` (the bed is immovable; a larger value
+  acts like friction and slows the bottom of the layer by >10 %).  Mild
+  pushes act mainly along the surface: their normal part is scaled by
+  ``relax_normal = 0.3`` (0 for pairs of unlike species, so that they slide
+  past each other), because normal pushes undo the random walk (caging) and
+  hold back segregation; pairs closer than 0.8 of the threshold are pushed
+  apart in full.
+* Measured on the default video (400 frames, seed 1, from the exact
+  trajectories with :func:`synthetic.video.realised_kinematics`): the interior
+  mean streamwise velocity stays within 0.5 % of eq. 3.1 (the lowest
+  diameter of the layer ~4 % slow); the 99th percentile overlap of flowing
+  pairs is ~17 % of a diameter (flowing-bed ~28 %); the realised normal
+  diffusivity is ~0.89 D for D = 0.056 px^2/frame (0.005 px^2/frame from the
+  relaxation alone with D = 0); the realised S_D is ~0.95 of the imposed one
+  with D = 0, but only ~0.5 of it when D = 0.056 px^2/frame is set as well.
+  With ``relax=False`` all of these are exact (and overlaps grow).
+* The centre of a particle never rises above ``zs = z_top = -h/2``
+  (reflecting), so the tops of the topmost beads lie near ``zs = 0``: the
+  truth's surface is the top of the material (the median visible top edge per
+  column lies ~0.2 d lower, because the envelope of round beads dips between
+  them and the top row has gaps).
+* Inflow rows are fed at the midpoint depths, so the inflow matches ∫u dz to
+  0.2 %; each new bead is exactly ``s`` behind the previous one of its row.
 """
 
 from __future__ import annotations
@@ -296,28 +316,31 @@ class HeapFlow:
             flowing=np.concatenate([np.zeros(self.b_x.size, bool), np.ones(self.f_x.size, bool)]),
             xs=xs, zs=zs, surface=surf)
 
-    def local_light_fraction(self, xs, zs, surf: Surface | None = None):
-        """Light fraction of the flowing particles on a coarse grid, at points ``(xs, zs)``.
+    def grid_cells(self, xs, zs):
+        """Cell index and cell count of the coarse ``(xs, zs)`` grid used for ``c_light``.
 
-        The grid has ``n_rows`` bins across the layer and streamwise bins of
-        about 12 diameters; empty bins take the inlet fraction.
+        ``n_rows`` bins across the layer and streamwise bins of about 12 diameters.
+        """
+        p = self.p
+        nx = max(1, int(round((p.L - p.x_in) / (12.0 * p.diameter))))
+        nz = p.n_rows
+        ix = np.clip(((np.asarray(xs) - p.x_in) / (p.L - p.x_in) * nx).astype(int), 0, nx - 1)
+        iz = np.clip(((-np.asarray(zs)) / p.delta * nz).astype(int), 0, nz - 1)
+        return ix * nz + iz, nx * nz
+
+    def local_light_fraction(self, xs, zs, surf: Surface | None = None):
+        """Light fraction of the flowing particles on the coarse grid (:meth:`grid_cells`), at ``(xs, zs)``.
+
+        Empty cells take the inlet fraction.
         """
         p = self.p
         surf = surf or p.surface_at(self.frame)
         fxs, fzs = surf.to_surface(self.f_x, self.f_y)
-        nx = max(1, int(round((p.L - p.x_in) / (12.0 * p.diameter))))
-        nz = p.n_rows
-
-        def cell(a, b):
-            ix = np.clip(((a - p.x_in) / (p.L - p.x_in) * nx).astype(int), 0, nx - 1)
-            iz = np.clip(((-b) / p.delta * nz).astype(int), 0, nz - 1)
-            return ix * nz + iz
-
-        c = cell(fxs, fzs)
-        n_all = np.bincount(c, minlength=nx * nz)
-        n_l = np.bincount(c, weights=self.f_light.astype(float), minlength=nx * nz)
+        c, ncell = self.grid_cells(fxs, fzs)
+        n_all = np.bincount(c, minlength=ncell)
+        n_l = np.bincount(c, weights=self.f_light.astype(float), minlength=ncell)
         frac = np.where(n_all > 0, n_l / np.maximum(n_all, 1), p.c_light)
-        return frac[cell(np.asarray(xs), np.asarray(zs))]
+        return frac[self.grid_cells(xs, zs)[0]]
 
     def displacement(self, surf: Surface, rng=None):
         """Lab-frame displacement of every flowing particle over one frame.
@@ -434,8 +457,12 @@ class HeapFlow:
                 # overlaps (closer than 0.8 (d_i + d_j)/2) are resolved in full
                 t, nn = surf.tangent, surf.normal
                 a = gx * t[0] + gy * t[1]
+                pl = np.concatenate([self.f_light, np.zeros(bx.size, bool)])
+                mixed = pl[i] != pl[j]
+                # pairs of unlike species slide past each other (tangential push
+                # only) so that the relaxation does not hold back segregation
                 beta = np.where(dist < 0.8 * target / np.where(both[bad], p.overlap, p.bed_overlap),
-                                1.0, p.relax_normal)
+                                1.0, np.where(mixed, 0.0, p.relax_normal))
                 b = beta * (gx * nn[0] + gy * nn[1])
                 gx, gy = a * t[0] + b * nn[0], a * t[1] + b * nn[1]
             sx = np.zeros(px.size)

@@ -57,7 +57,7 @@ from heapseg.geometry import Surface
 
 from .flow import FlowParams, FrameState, HeapFlow, normal_velocity, velocity
 
-__all__ = ["HeapVideo", "write_trajectories", "trajectory_frame", "TRAJECTORY_COLUMNS"]
+__all__ = ["HeapVideo", "write_trajectories", "trajectory_frame", "realised_kinematics", "TRAJECTORY_COLUMNS"]
 
 TRAJECTORY_COLUMNS = ["frame", "id", "x", "y", "species", "diameter_px", "xs", "zs", "flowing"]
 
@@ -224,8 +224,15 @@ class HeapVideo:
             yield self.render(st)
 
     # --- truth -------------------------------------------------------------------
-    def truth(self, trajectories: str | None = "trajectories.csv.gz") -> dict:
-        """The ``video`` section of ``truth.json`` (keys of ``docs/conventions.md`` plus extras)."""
+    def truth(self, trajectories: str | None = "trajectories.csv.gz", realised: bool = False) -> dict:
+        """The ``video`` section of ``truth.json`` (keys of ``docs/conventions.md`` plus extras).
+
+        With ``realised=True`` the kinematics the particles actually followed
+        are measured from the exact trajectories (:func:`realised_kinematics`,
+        one extra simulation pass without rendering) and added under
+        ``"realised"``: compare measurements of D and S_D with these when the
+        relaxation is on.
+        """
         fp = self.flow_params
         surf = fp.surface
         px, fps = self.px_size, self.fps
@@ -287,6 +294,8 @@ class HeapVideo:
         }
         if trajectories:
             out["trajectories"] = str(trajectories)
+        if realised:
+            out["realised"] = realised_kinematics(self)
         return out
 
     # kinematics at arbitrary points (for tests and for checking a measurement)
@@ -406,3 +415,112 @@ def write_trajectories(video: HeapVideo, path, *, start: int = 0, stop: int | No
     finally:
         writer.close(ok)
     return Path(path)
+
+
+def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = None, *, lag: int = 10,
+                        x_range=(0.0, 0.8), progress: bool = False) -> dict:
+    """What the particles actually did, measured from the exact trajectories.
+
+    The kinematic parameters of :class:`HeapVideo` are *imposed*; the
+    relaxation of overlaps (see :mod:`synthetic.flow`) adds a non-affine
+    motion of its own, so the realised diffusivity and segregation differ a
+    little from ``D`` and ``S_D``.  Measured here, with the estimators the
+    paper uses, on flowing particles with ``x_range[0] L < xs < x_range[1] L``
+    and centres at least one diameter inside the layer:
+
+    * ``D_px2_per_frame``: ``<dZ^2>/(2 lag)`` of the non-affine normal
+      displacement over ``lag`` frames (displacement minus the kinematic
+      ``w + v_r'`` of eq. 3.2 summed along the path, the mean of each
+      delta/8 bin of starting depth subtracted), §3d;
+    * ``S_D_light_px``, ``S_D_heavy_px``: slopes through the origin of the
+      per-frame species velocity relative to the mixture, ``w_i - w`` (the
+      mean non-affine normal velocity of each grid cell in that frame subtracted),
+      against ``gamma (1 - c_i)`` (``c_i`` counted on the generator's grid),
+      eq. 3.3; the top diameter of the layer, held at ``z_top``, is excluded;
+    * ``u_ratio``: mean measured streamwise displacement over the mean of eq. 3.1.
+    """
+    from tqdm import tqdm
+
+    s0, s1 = video._range(start, stop)
+    fp = video.flow_params
+    lag = int(lag)
+    if lag < 1 or s1 - s0 <= lag:
+        raise InputError(f"lag must be >= 1 and shorter than the frame range, got {lag}")
+    x_lo, x_hi = x_range[0] * fp.L, x_range[1] * fp.L
+    z_lo, z_hi = -fp.delta + fp.diameter, fp.z_top - fp.diameter
+    cum = np.zeros(1024)
+    ring = []                       # (ids, cum, zs, xs) of flowing particles, last lag+1 frames
+    dz2 = {}                        # depth bin -> list of lagged displacements
+    seg = {"light": [0.0, 0.0], "heavy": [0.0, 0.0]}   # sum X (w_i - w), sum X^2
+    u_sum = [0.0, 0.0]
+    flow = HeapFlow(fp)
+    while flow.frame < s0:
+        flow.step()
+    it = tqdm(range(s0, s1 - 1), desc="realised kinematics", unit="frame", file=sys.stderr,
+              disable=None if progress else True)
+    for _ in it:
+        surf = fp.surface_at(flow.frame)
+        ids0, x0, y0, light0 = flow.f_ids.copy(), flow.f_x.copy(), flow.f_y.copy(), flow.f_light.copy()
+        xs0, zs0 = surf.to_surface(x0, y0)
+        c0 = flow.local_light_fraction(xs0, zs0, surf)
+        if cum.size <= flow._next_id + 1000:
+            cum = np.concatenate([cum, np.zeros(cum.size + flow._next_id)])
+        if not ring:
+            ring.append((ids0, cum[ids0].copy(), zs0, xs0))
+        flow.step()
+        _, i0, i1 = np.intersect1d(ids0, flow.f_ids, assume_unique=True, return_indices=True)
+        # particles that deposited in this step moved with the kinematics too
+        dx = flow.f_x[i1] - x0[i0]
+        dy = flow.f_y[i1] - y0[i0]
+        t, n = surf.tangent, surf.normal
+        ut, wn = dx * t[0] + dy * t[1], dx * n[0] + dy * n[1]
+        xs, zs = xs0[i0], zs0[i0]
+        na = wn - normal_velocity(fp, zs) - fp.rise_normal
+        cum[ids0[i0]] += na
+        inside = (xs > x_lo) & (xs < x_hi) & (zs > z_lo) & (zs < z_hi)
+        uk = velocity(fp, xs, zs)
+        u_sum[0] += ut[inside].sum()
+        u_sum[1] += uk[inside].sum()
+        gamma = fp.k / fp.delta * uk
+        lt = light0[i0]
+        # w_s,i = w_i - w: subtract the mixture's mean non-affine velocity of each
+        # grid cell in this frame (the cells on which c_light is counted)
+        cell, ncell = flow.grid_cells(xs, zs)
+        w_mix = (np.bincount(cell, weights=na, minlength=ncell)
+                 / np.maximum(np.bincount(cell, minlength=ncell), 1))[cell]
+        rel = na - w_mix
+        for name, m, xv in (("light", inside & lt, gamma * (1 - c0[i0])), ("heavy", inside & ~lt, -gamma * c0[i0])):
+            seg[name][0] += np.sum(xv[m] * rel[m])
+            seg[name][1] += np.sum(xv[m] ** 2)
+        ids1 = flow.f_ids
+        xs1, zs1 = fp.surface_at(flow.frame).to_surface(flow.f_x, flow.f_y)
+        ring.append((ids1.copy(), cum[ids1].copy(), zs1, xs1))
+        if len(ring) > lag + 1:
+            ring.pop(0)
+        if len(ring) == lag + 1:
+            a_ids, a_cum, a_zs, a_xs = ring[0]
+            _, j0, j1 = np.intersect1d(a_ids, ids1, assume_unique=True, return_indices=True)
+            ok = (a_xs[j0] > x_lo) & (a_xs[j0] < x_hi) & (a_zs[j0] > z_lo) & (a_zs[j0] < z_hi)
+            d = cum[ids1[j1]][ok] - a_cum[j0][ok]
+            b = np.floor(-a_zs[j0][ok] / fp.delta * 8).astype(int)
+            for k in np.unique(b):
+                dz2.setdefault(int(k), []).append(d[b == k])
+    msd, nsum = 0.0, 0
+    for vals in dz2.values():
+        v = np.concatenate(vals)
+        if v.size > 1:
+            msd += np.sum((v - v.mean()) ** 2)
+            nsum += v.size
+    sd_fit = {name: (a / b if b > 0 else None) for name, (a, b) in seg.items()}
+    # the fits give S_D,light = +S_D and, with the regressor -gamma c_l, S_D,heavy = -S_D
+    sd_fit["heavy"] = -sd_fit["heavy"] if sd_fit["heavy"] is not None else None
+    return {
+        "units": "px,frame",
+        "lag_frames": lag,
+        "frames": [s0, s1],
+        "D_px2_per_frame": msd / max(nsum, 1) / (2.0 * lag) if nsum else None,
+        "S_D_light_px": sd_fit["light"],
+        "S_D_heavy_px": sd_fit["heavy"],
+        "u_ratio": u_sum[0] / u_sum[1] if u_sum[1] > 0 else None,
+        "n_samples_D": int(nsum),
+    }

@@ -202,19 +202,20 @@ def test_surface_in_frame_is_where_truth_says():
     fp = v.flow_params
     cols = np.arange(60, 900)
     tops = {}
-    for n in (0, 300):
+    for n in (60, 300):
         *_, st = v.states(n, n + 1)
         img = v.render(st)
         top = _top_edge(img, bg)[cols]
         surf = v.surface_at(n)
-        # the top of the material: bead tops at zs ~ 0, i.e. the surface row
-        # (the envelope of round beads dips between them: compare medians)
+        # the top of the material: bead tops at zs ~ 0 (centres at z_top = -h/2);
+        # the envelope of round beads dips between them and the top row has
+        # gaps, so the median top edge lies ~0.2 d lower
         tops[n] = top
         offset = np.median(top - surf.y_at(cols))
-        assert abs(offset) < 0.3 * v.diameter_px, (n, offset)
-    # between frames 0 and 300 it rose by 300 v_r, the truth's vertical rise
-    rise = np.median(tops[0] - tops[300])
-    assert rise == pytest.approx(300 * fp.rise_vertical, abs=1.5)
+        assert -0.1 * v.diameter_px < offset < 0.35 * v.diameter_px, (n, offset)
+    # between frames 60 and 300 it rose by 240 v_r (30.7 px), the truth's vertical rise
+    rise = np.median(tops[60] - tops[300])
+    assert rise == pytest.approx(240 * fp.rise_vertical, abs=1.5)
     assert v.truth()["vertical_rise_px_per_frame"] == pytest.approx(fp.rise_vertical)
 
 
@@ -349,3 +350,20 @@ def test_bad_parameters_are_one_line_input_errors():
         next(small().frames(10, 5))
     with pytest.raises(InputError, match="us_inlet"):
         HeapVideo(us_inlet=-1)
+
+
+def test_realised_kinematics_recovers_imposed_d_and_sd_without_relaxation():
+    """The truth-side estimator returns D and ±S_D when the motion is exactly the imposed one."""
+    from synthetic.video import realised_kinematics
+
+    v = small(n_frames=120, relax=False, D=0.05, sd=0.5, seed=9)
+    r = realised_kinematics(v, lag=5)
+    # D: ~1e4 lagged samples, relative sampling error ~1.5 %; depth-bin means remove the segregation drift
+    assert r["D_px2_per_frame"] == pytest.approx(0.05, rel=0.08)
+    assert r["u_ratio"] == pytest.approx(1.0, abs=1e-12)
+    # S_D without the random walk (whose noise needs far longer videos than this one):
+    # w_i - w against gamma (1 - c_i), both signs, to the grid's discreteness
+    r = realised_kinematics(small(n_frames=120, relax=False, sd=1.0, seed=9), lag=5)
+    assert r["S_D_light_px"] == pytest.approx(1.0, rel=0.05)
+    assert r["S_D_heavy_px"] == pytest.approx(-1.0, rel=0.05)
+    assert r["D_px2_per_frame"] < 0.002
