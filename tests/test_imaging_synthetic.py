@@ -104,3 +104,28 @@ def test_uniform_fifty_fifty_bed_gives_one_half_in_every_bin():
     # no trend of the error across the box (the 15 % illumination gradient is calibrated out)
     slope = np.polyfit(prof.x_norm, prof.c_light_raw - np.asarray(tr["light_fraction"]), 1)[0]
     assert abs(slope) < 0.03
+
+
+def test_heap_imaging_profile_on_heap_synth_deposit_output(tmp_path):
+    """Issue 4 "done when": the CLI on `heap-synth deposit` files reproduces truth.json."""
+    import json
+
+    import pandas as pd
+
+    from imaging.cli import main as imaging_main
+    from synthetic.cli import main as synth_main
+
+    syn = tmp_path / "syn"
+    assert synth_main(["deposit", "--out", str(syn), "--seed", "5", "--bit-depth", "16", "--gradient", "0.15"]) == 0
+    tr = json.loads((syn / "truth.json").read_text())["deposit"]
+    box = ",".join(f"{v:.9g}" for p in tr["box"] for v in p)
+    out = tmp_path / "out"
+    assert imaging_main(["profile", str(syn / "deposit.png"), "--heavy-ref", str(syn / "heavy_ref.png"),
+                         "--light-ref", str(syn / "light_ref.png"), "--box", box, "--bins", "20",
+                         "--px-size", str(tr["px_size"]), "--out", str(out)]) == 0
+    df = pd.read_csv(out / "deposit.csv")
+    rms, mx = _errors(df, tr["light_fraction"])
+    assert rms <= 0.03 and mx <= 0.08, (rms, mx)
+    meta = json.loads((out / "deposit.json").read_text())
+    assert meta["alpha_deg"] == pytest.approx(tr["alpha_deg"], abs=1e-6)
+    assert meta["L_m"] == pytest.approx(tr["L_px"] * tr["px_size"], rel=1e-6)
