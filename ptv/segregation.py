@@ -17,10 +17,13 @@ rising surface frame) and its ``kinematics.json``.
 Estimator, in short (details and the experiment it needs in ``docs/segregation.md``):
 
 * Normal velocities are forward differences over ``lag`` frames, each assigned to
-  the bin of its *starting* point.  That is the drift of the particle (what eq. 3.3
-  calls the segregation velocity), not its net flux velocity, which also holds the
-  diffusive flux ``-D d(ln c_i)/dz`` and vanishes where segregation and diffusion
-  balance; midpoint binning would mix the two.
+  the bin of the particle's position one frame *before* the displacement starts.
+  That is the drift of the particle (what eq. 3.3 calls the segregation velocity),
+  not its net flux velocity, which also holds the diffusive flux
+  ``-D d(ln c_i)/dz`` and vanishes where segregation and diffusion balance
+  (midpoint binning would mix the two); and the earlier position carries a
+  localisation error independent of the displacement's, which binning at the
+  start point would turn into a spurious drift up the species' own gradient.
 * The local light concentration is the ratio of species counts corrected by the
   per-species detection probability measured on the data (from the gaps inside
   tracks, or from the inlet flux ratio when the feed concentration is known).
@@ -201,24 +204,33 @@ def detection_probability(tracks: pd.DataFrame) -> dict:
 
 # --------------------------------------------------------------------------- samples
 
-def _samples(tracks: pd.DataFrame, lag: int):
-    """Forward displacements over exactly ``lag`` frames, at their start point."""
+def _samples(tracks: pd.DataFrame, lag: int, bin_lag: int = 1):
+    """Displacements over exactly ``lag`` frames and the position they are binned at.
+
+    The displacement runs from frame ``t`` to ``t + lag``; it is binned at the
+    track's position in frame ``t - bin_lag`` (``bin_lag = 0``: at its start).
+    """
     t = tracks[["particle", "frame", "xs", "zs"]].dropna()
     t = t.sort_values(["particle", "frame"], kind="stable")
     pid = t["particle"].to_numpy()
     fr = t["frame"].to_numpy().astype(np.int64)
     x = t["xs"].to_numpy(float)
     z = t["zs"].to_numpy(float)
-    # unique key per (particle, frame): particle codes are factorised to 0..T-1
+    # unique, sorted key per (particle, frame): particle codes are factorised to 0..T-1
     codes, uniq = pd.factorize(pid, sort=True)
-    span = int(fr.max() - fr.min() + lag + 1)
-    key = codes.astype(np.int64) * span + (fr - fr.min())
-    j = np.searchsorted(key, key + lag)
-    j = np.minimum(j, len(key) - 1)
-    ok = key[j] == key + lag
+    span = int(fr.max() - fr.min() + lag + bin_lag + 1)
+    key = codes.astype(np.int64) * span + (fr - fr.min() + bin_lag)
+
+    def find(target):
+        j = np.minimum(np.searchsorted(key, target), len(key) - 1)
+        return j, key[j] == target
+
+    j, ok = find(key + lag)
+    h, okh = find(key - bin_lag)
+    ok &= okh
     i = np.nonzero(ok)[0]
-    j = j[ok]
-    return uniq, codes[i], x[i], z[i], (x[j] - x[i]), (z[j] - z[i])
+    j, h = j[ok], h[ok]
+    return uniq, codes[i], x[h], z[h], (x[j] - x[i]), (z[j] - z[i])
 
 
 # --------------------------------------------------------------------------- core
@@ -237,7 +249,7 @@ def _wls_origin(X, y, wt):
 
 def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
                         dx: float | None = None, dz: float | None = None,
-                        lag: int = 1, c_feed: float | None = None,
+                        lag: int = 1, bin_lag: int = 1, c_feed: float | None = None,
                         efficiency: dict | None = None, c_min: float = 0.05,
                         min_count: int = 30, skip_top: int = 1, n_boot: int = 300, conf: float = 0.95,
                         seed: int = 0, warn: bool = True) -> SegregationResult:
@@ -258,9 +270,15 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
         Bin sizes (length unit of the tracks); default ``L/8`` and ``delta/8``
         (about one diameter, delta being 7-8.5 d).
     lag : int
-        Frames between the two positions of a displacement.  Localisation noise
-        sigma biases the drift by about ``sigma**2 / (lag dt) * d ln(n_i)/dz``;
-        raise ``lag`` if sigma is not small against the displacement per frame.
+        Frames between the two positions of a displacement.
+    bin_lag : int
+        The displacement from frame t to t + lag is binned at the particle's
+        position in frame ``t - bin_lag``.  With ``bin_lag = 0`` (binning at the
+        start point) a localisation noise sigma biases the drift of species i by
+        ``+sigma**2 / (lag dt) * d ln(n_i)/dz`` (the start error enters both the
+        bin and the displacement), which inflates S_D by 25 % for sigma = 0.05 d
+        and doubles it for 0.1 d at 400 fps; an earlier, independent position
+        removes that bias at no cost for a Markovian motion.
     c_feed : float, optional
         Light volume fraction fed at the inlet.  When given, the ratio of the
         species detection probabilities is calibrated on the inlet column so that
@@ -309,7 +327,10 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
     dz = delta / 8 if dz is None else check_positive(dz, "dz")
 
     sp_track = _track_species(tracks)
-    uniq, code, x, z, ddx, ddz = _samples(tracks, lag)
+    bin_lag = int(bin_lag)
+    if bin_lag < 0:
+        raise InputError(f"bin_lag must be >= 0, got {bin_lag}")
+    uniq, code, x, z, ddx, ddz = _samples(tracks, lag, bin_lag)
     if len(code) == 0:
         raise InputError(f"tracks: no displacement over {lag} frame(s); tracks too short")
     s_idx = _species_code(sp_track.reindex(uniq).to_numpy())[code]
