@@ -6,16 +6,9 @@ solve per stage.  The state marched is the streamwise flux per cell,
 m_j = a(x) U_j c_j (conservative form of eq. 4.2); see :mod:`model.solver`.
 
 Face flux (seg + diffusion + w advection) between cells L (below) and R:
-exponentially fitted (Scharfetter-Gummel) in a light and in a heavy form,
-
-    J_l = (D/dz) [B(-P_l) c_L - B(P_l) c_R],  P_l = Pe dz (w + Lam h (1 - cm))
-    J_h = (D/dz) [B(-P_h)(1-c_L) - B(P_h)(1-c_R)], P_h = Pe dz (w - Lam h cm)
-    J   = (1 - cm) J_l + cm (w - J_h),        cm = (c_L + c_R)/2,
-
-with B(P) = P/(e^P - 1), D = 1/Pe.  Each form is exact for a steady
-exponential tail of its own minority species; the blend is exactly
-symmetric under the species swap (c -> 1 - c, Lam -> -Lam) and stays
-monotone at any cell Peclet number.
+exponentially fitted so that the steady segregation-diffusion balance is
+exact at any cell Peclet number (see :func:`_face`), B(P) = P/(e^P - 1),
+D = 1/Pe; exactly symmetric under the species swap (c -> 1 - c, Lam -> -Lam).
 """
 
 from __future__ import annotations
@@ -60,31 +53,42 @@ def _lam(c, tab):
 
 @njit(cache=True)
 def _face(cl, cr, wf, hf, pe, dz, tab):
-    """Face flux J and its derivatives wrt c_L, c_R."""
+    """Face flux J (light, upward) and its derivatives wrt c_L, c_R.
+
+    The flux function is f(c) = w c + beta c (1 - c), beta = Lam(cm) h, and
+
+        J = [f(c_L) + f(c_R)]/2 - (D/dz) A(Q) (c_R - c_L),
+        A(Q) = (Q/2) coth(Q/2),  Q = s dz / D,
+        s = (f(c_R) - f(c_L))/(c_R - c_L) = w + beta (1 - c_L - c_R),
+
+    i.e. the Scharfetter-Gummel (Il'in-Allen-Southwell) exponentially fitted
+    flux with the secant (Roe) speed of the nonlinear flux.  For a linear
+    flux it is exact for steady advection-diffusion at any cell Peclet number;
+    where a front is not resolved (|Q| >> 1) it becomes the upwind Roe flux,
+    which picks the Godunov flux for the stable (light over heavy) jumps that
+    segregation produces, so no oscillations.  Symmetric under the species
+    swap (c -> 1 - c, Lam -> -Lam) exactly.
+    """
     cm = 0.5 * (cl + cr)
     lam, dlam = _lam(cm, tab)
     k = pe * dz
-    dd = 1.0 / (pe * dz)
-    # light form
-    pl = k * (wf + lam * hf * (1.0 - cm))
-    dpl = 0.5 * k * hf * (dlam * (1.0 - cm) - lam)   # dP_l/dc_L = dP_l/dc_R
-    bl, dbl = _bern(pl)
-    jl = dd * ((bl + pl) * cl - bl * cr)
-    gl = dd * ((dbl + 1.0) * cl - dbl * cr) * dpl
-    jl_l = dd * (bl + pl) + gl
-    jl_r = -dd * bl + gl
-    # heavy form (flux of heavy, concentration 1 - c)
-    ph = k * (wf - lam * hf * cm)
-    dph = -0.5 * k * hf * (dlam * cm + lam)
-    bh, dbh = _bern(ph)
-    jh = dd * ((bh + ph) * (1.0 - cl) - bh * (1.0 - cr))
-    gh = dd * ((dbh + 1.0) * (1.0 - cl) - dbh * (1.0 - cr)) * dph
-    jh_l = -dd * (bh + ph) + gh
-    jh_r = dd * bh + gh
-    j = (1.0 - cm) * jl + cm * (wf - jh)
-    jd_l = -0.5 * jl + (1.0 - cm) * jl_l + 0.5 * (wf - jh) - cm * jh_l
-    jd_r = -0.5 * jl + (1.0 - cm) * jl_r + 0.5 * (wf - jh) - cm * jh_r
-    return j, jd_l, jd_r
+    dd = 1.0 / k
+    beta = lam * hf
+    dbeta = 0.5 * hf * dlam          # d beta / d c_L = d beta / d c_R
+    gsum = 0.5 * (cl * (1.0 - cl) + cr * (1.0 - cr))
+    sp = wf + beta * (1.0 - cl - cr)
+    q = k * sp
+    b, db = _bern(q)
+    A = b + 0.5 * q
+    dA = db + 0.5
+    dc = cr - cl
+    j = wf * cm + beta * gsum - dd * A * dc
+    dq_l = k * (-beta + (1.0 - cl - cr) * dbeta)
+    dq_r = dq_l
+    common = 0.5 * wf + dbeta * gsum
+    j_l = common + 0.5 * beta * (1.0 - 2.0 * cl) + dd * A - dd * dc * dA * dq_l
+    j_r = common + 0.5 * beta * (1.0 - 2.0 * cr) - dd * A - dd * dc * dA * dq_r
+    return j, j_l, j_r
 
 
 @njit(cache=True, inline="always")
@@ -110,13 +114,14 @@ def _bottom(c, a, pe, gb, tab):
 
 @njit(cache=True)
 def _fluxes(c, a, nz, dz, pe, wf, gc, gb, wb, tab, jf, dl, dr):
+    # dz: centre-to-centre distances (nz - 1)
     """Fill face fluxes jf[0..nz] (0 = bottom, nz = top) and derivatives."""
     cb, dcb = _bottom(c[0], a, pe, gb, tab)
     jf[0] = wb * cb
     dl[0] = 0.0
     dr[0] = wb * dcb
     for f in range(1, nz):
-        j, jl, jr = _face(c[f - 1], c[f], wf[f], a * gc[f - 1], pe, dz, tab)
+        j, jl, jr = _face(c[f - 1], c[f], wf[f], a * gc[f - 1], pe, dz[f - 1], tab)
         jf[f] = j
         dl[f] = jl
         dr[f] = jr
@@ -193,18 +198,17 @@ def _sdirk_step(m, c, xa, dx, heap, U, nz, dz, pe, wf, gc, gb, wb, tab, tol, max
 
 
 @njit(cache=True)
-def march(pe, tab, U, wf, gc, gb, wb, heap, c0, xs, tol, maxit, dmax, cap):
+def march(pe, tab, U, dz, wf, gc, gb, wb, heap, c0, xs, tol, maxit, dmax, cap):
     """March from x = xs[0] (c = c0) to xs[-1]; xs gives the largest steps.
 
-    A step whose deposit changes by more than ``dmax`` is halved (down to
-    1e-9), so sharp deposit transitions are resolved automatically.
+    A step whose deposit changes by more than ``dmax``, or whose field leaves
+    [0, 1], is halved (down to 1e-9), so sharp transitions are resolved.
 
     Returns (xo, co (n, nz), dep, wts, m_end, n_stations, worst iterations);
     worst = -1 on Newton failure.  Stations: x0, then per step the stage point
     x + g dx (weight (1-g) dx) and the step end (weight g dx).
     """
     nz = U.shape[0]
-    dz = 1.0 / nz
     g = GAMMA
     xo = np.empty(cap)
     co = np.empty((cap, nz))
@@ -251,6 +255,13 @@ def march(pe, tab, U, wf, gc, gb, wb, heap, c0, xs, tol, maxit, dmax, cap):
             if not big and not first:
                 ch = max(abs(cb1 - cb_prev), abs(cb2 - cb_prev))
                 big = ch > dmax
+            if not big:
+                # SDIRK2 is L-stable but not positivity preserving: a step that
+                # leaves [0, 1] is too long for a front passing through the layer
+                for j in range(nz):
+                    if c1[j] < -1e-7 or c1[j] > 1.0 + 1e-7 or c2[j] < -1e-7 or c2[j] > 1.0 + 1e-7:
+                        big = True
+                        break
             if big and dx > 1e-9 and ns + 2 < cap:
                 dx *= 0.5
                 continue

@@ -101,30 +101,37 @@ class Kinematics:
         return self.a(x) * self.shear_shape(np.asarray(z, float))
 
     # --- finite-volume coefficients on a uniform z grid ----------------------
-    def discretise(self, nz: int) -> dict:
-        """Coefficients for ``nz`` uniform cells on [-1, 0] (cell 0 at the bottom).
+    def discretise(self, nz: int, zgrid=None) -> dict:
+        """Finite-volume coefficients for ``nz`` cells on [-1, 0] (cell 0 at the bottom).
+
+        Parameters
+        ----------
+        nz : int
+        zgrid : array, optional
+            The nz + 1 cell faces (increasing, -1 ... 0); default uniform.
 
         Returns a dict with ``z`` (cell centres), ``zf`` (faces), ``U`` (cell
         integrals of f/(2F), exactly the differences of ``Wf``), ``Wf`` (W at
-        faces), ``Gc`` (mean of g between neighbouring centres, nz-1), ``Gb``
-        (mean of g over the bottom half cell).
+        faces), ``dzc`` (centre-to-centre distances, nz-1), ``Gc`` (mean of g
+        between neighbouring centres), ``gb`` (integral of g over the bottom
+        half cell, from z = -1 to the first centre).
         """
-        zf = np.linspace(-1.0, 0.0, nz + 1)
+        zf = np.linspace(-1.0, 0.0, nz + 1) if zgrid is None else np.asarray(zgrid, float)
         z = 0.5 * (zf[1:] + zf[:-1])
         Wf = self.W(zf)
         Wf[-1] = 0.0
         U = np.diff(Wf)
-        dz = 1.0 / nz
+        dzc = np.diff(z)
         if self.name == "plug":
             g0 = float(self.params["shear"])
             Gc = np.full(nz - 1, g0)
-            Gb = g0
+            gb = g0 * (z[0] + 1.0)
         else:
             fz = self.shape(z)
             fb = float(self.shape(-1.0))
-            Gc = np.diff(fz) / (2.0 * self.F * dz)  # exact mean of f'/(2F)
-            Gb = (fz[0] - fb) / (2.0 * self.F * 0.5 * dz)
-        return {"z": z, "zf": zf, "U": U, "Wf": Wf, "Gc": Gc, "Gb": float(Gb), "dz": dz}
+            Gc = np.diff(fz) / (2.0 * self.F * dzc)  # exact mean of f'/(2F)
+            gb = (fz[0] - fb) / (2.0 * self.F)
+        return {"z": z, "zf": zf, "U": U, "Wf": Wf, "Gc": Gc, "gb": float(gb), "dzc": dzc}
 
     def describe(self) -> dict:
         return {"name": self.name, "heap": self.heap, **self.params}

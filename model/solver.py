@@ -51,9 +51,10 @@ from .kinematics import Kinematics, exponential
 
 __all__ = ["Solution", "solve", "x_steps", "DEFAULT_NX", "DEFAULT_NZ"]
 
-DEFAULT_NX = 120     # march steps from x = 0 to x = 0.99
-DEFAULT_NZ = 48      # finite-volume cells across the layer
-DEFAULT_DMAX = 0.01  # largest deposit change per x step
+DEFAULT_NX = 80      # base march steps from x = 0 to x = 0.99 (refined where the deposit changes fast)
+DEFAULT_NZ = 128     # finite-volume cells across the layer
+DEFAULT_Z_CLUSTER = 0.5  # cells 3x finer at bottom and top than in the middle
+DEFAULT_DMAX = 0.02  # largest deposit change per x step
 _N_LAM_TABLE = 513   # tabulation of a concentration-dependent Lambda(c)
 
 LamLike = Union[float, Callable[[np.ndarray], np.ndarray]]
@@ -69,6 +70,8 @@ class Solution:
         Streamwise stations x/L, increasing from 0 to 1 (non-uniform).
     z : ndarray (nz,)
         Cell centres z/delta in (-1, 0), bottom first.
+    zf : ndarray (nz + 1,)
+        Cell faces (-1 ... 0); cells are clustered towards both ends.
     c : ndarray (nz, nx)
         Light concentration c_l(x, z) (cell averages).
     deposit : ndarray (nx,)
@@ -92,6 +95,7 @@ class Solution:
     c0: float
     kinematics: Kinematics = field(repr=False)
     newton_iterations: int = 0
+    zf: np.ndarray | None = field(default=None, repr=False)
 
     def deposit_mean(self) -> float:
         """Discrete mass balance sum(weights * deposit); = c0 on the heap."""
@@ -111,14 +115,15 @@ class Solution:
 
 
 def x_steps(nx: int, heap: bool = True, x_hi: float = 0.99, a_end: float = 1e-8,
-            stretch: float = 3.0, ds_tail: float = 1.0) -> np.ndarray:
+            stretch: float = 3.0, ds_tail: float = 1.0, n_inlet: int = 10) -> np.ndarray:
     """Step ends of the march in x (including 0).
 
     Heap: ``nx`` steps on [0, x_hi] uniform in a stretched
     s = -ln(1 - x): s_i = s_hi (e^{b i/nx} - 1)/(e^b - 1), b = ``stretch``
     (small steps at the inlet where the boundary layers form, Delta x ~ (1-x)
     Delta s near the wall), then steps of ``ds_tail`` in s until
-    1 - x = ``a_end``.  Chute: ``nx`` uniform steps on [0, 1].
+    1 - x = ``a_end``; ``n_inlet`` halving steps are put before the first
+    step for the sqrt(x) start of the deposit.  Chute: ``nx`` uniform steps on [0, 1].
     """
     if not heap:
         return np.linspace(0.0, 1.0, nx + 1)
@@ -128,7 +133,28 @@ def x_steps(nx: int, heap: bool = True, x_hi: float = 0.99, a_end: float = 1e-8,
     s_end = -math.log(a_end)
     ntail = max(1, int(math.ceil((s_end - s_hi) / ds_tail)))
     s = np.r_[s, np.linspace(s_hi, s_end, ntail + 1)[1:]]
-    return -np.expm1(-s)
+    x = -np.expm1(-s)
+    # the deposit starts with a sqrt(x) inlet layer: add geometrically
+    # shrinking steps before the first one (x1/2, x1/4, ... x1/2^n_inlet)
+    inlet = x[1] * 0.5 ** np.arange(n_inlet, 0, -1)
+    return np.r_[0.0, inlet, x[1:]]
+
+
+def z_faces(nz: int, cluster: float = 0.0) -> np.ndarray:
+    """Cell faces on [-1, 0] clustered towards both boundaries.
+
+    z = -1 + xi - A sin(2 pi xi)/(2 pi), xi uniform: cells at the bottom and
+    the top are (1 - A)/(1 + A) times the widest one in the middle.  The
+    deposit is read at the bottom, and the inlet boundary layers and the
+    pure-light surface layer sit at the two ends.
+    """
+    a = check_finite(cluster, "z_cluster")
+    if not 0.0 <= a < 1.0:
+        raise InputError(f"z_cluster must be in [0, 1), got {cluster!r}")
+    xi = np.linspace(0.0, 1.0, nz + 1)
+    z = -1.0 + xi - a * np.sin(2.0 * np.pi * xi) / (2.0 * np.pi)
+    z[0], z[-1] = -1.0, 0.0
+    return z
 
 
 def _lam_table(lam, name="lam") -> np.ndarray:
@@ -145,9 +171,10 @@ def _lam_table(lam, name="lam") -> np.ndarray:
 
 
 def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
-          nx: int = DEFAULT_NX, nz: int = DEFAULT_NZ, *, tol: float = 1e-12,
+          nx: int = DEFAULT_NX, nz: int = DEFAULT_NZ, *, tol: float = 1e-10,
           maxit: int = 40, dmax: float = DEFAULT_DMAX,
-          max_refine: int = 4000, xs: np.ndarray | None = None) -> Solution:
+          max_refine: int = 4000, z_cluster: float = DEFAULT_Z_CLUSTER,
+          xs: np.ndarray | None = None) -> Solution:
     """Steady concentration field and deposit of the bounded-heap model.
 
     Parameters
@@ -174,6 +201,9 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
         are halved (resolves sharp transitions at high Pe Lambda).
     max_refine : int
         Most extra steps the refinement may add.
+    z_cluster : float
+        Clustering A in [0, 1) of the cells towards the bottom and the top of
+        the layer (see :func:`z_faces`); 0 gives uniform cells.
     xs : array, optional
         Explicit step ends (increasing, from 0, < 1 on the heap); overrides nx.
 
@@ -200,14 +230,13 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
         xs = np.asarray(xs, dtype=float)
         if xs[0] != 0.0 or np.any(np.diff(xs) <= 0) or (kin.heap and xs[-1] >= 1.0) or xs[-1] > 1.0:
             raise InputError("xs must increase from 0 (and stay < 1 on the heap)")
-    d = kin.discretise(nz)
-    dz = d["dz"]
+    d = kin.discretise(nz, z_faces(nz, z_cluster))
     wf = -kin.da * d["Wf"]                  # w~ at faces (eq. 3.2 / continuity)
     wb = float(wf[0])                       # -1/2 on the heap
-    gb = d["Gb"] * 0.5 * dz                 # int of g over the bottom half cell
+    gb = d["gb"]                            # int of g over the bottom half cell
     cap = 2 * (xs.size - 1) + 1 + 2 * max_refine
     xo, co, dep, w, m_end, ns, worst = _kernel.march(
-        pe, tab, d["U"], wf, d["Gc"], gb, wb, kin.heap, c0, xs, tol, maxit, dmax, cap)
+        pe, tab, d["U"], d["dzc"], wf, d["Gc"], gb, wb, kin.heap, c0, xs, tol, maxit, dmax, cap)
     if worst == -1:
         raise InputError(f"model did not converge for pe={pe}, lam={lam!r}; "
                          "increase nx/nz")
@@ -224,4 +253,5 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
         w = np.r_[w, a_end]
         c = np.vstack([c, c[-1:]])
     return Solution(x=x, z=d["z"], c=np.ascontiguousarray(c.T), deposit=dep, weights=w,
-                    pe=pe, lam=lam, c0=c0, kinematics=kin, newton_iterations=int(worst))
+                    pe=pe, lam=lam, c0=c0, kinematics=kin, newton_iterations=int(worst),
+                    zf=d["zf"])
