@@ -52,7 +52,7 @@ from .kinematics import Kinematics, exponential
 __all__ = ["Solution", "solve", "x_steps", "DEFAULT_NX", "DEFAULT_NZ"]
 
 DEFAULT_NX = 80      # base march steps from x = 0 to x = 0.99 (refined where the deposit changes fast)
-DEFAULT_NZ = 128     # finite-volume cells across the layer
+DEFAULT_NZ = 160     # finite-volume cells across the layer
 DEFAULT_Z_CLUSTER = 0.5  # cells 3x finer at bottom and top than in the middle
 DEFAULT_DMAX = 0.02  # largest deposit change per x step
 _N_LAM_TABLE = 513   # tabulation of a concentration-dependent Lambda(c)

@@ -1,0 +1,88 @@
+"""heap-model predict: files, contents, and one-line errors with nothing written."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from model.cli import main
+
+
+def test_predict_dimensionless_writes_four_files(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["predict", "--pe", "189", "--lambda", "0.21", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "Pe = 189" in printed and "Lambda = 0.21" in printed
+    assert sorted(p.name for p in out.iterdir()) == ["deposit.csv", "field.npz", "parameters.json", "prediction.png"]
+    dep = pd.read_csv(out / "deposit.csv")
+    assert list(dep.columns) == ["x_norm", "c_light"]
+    assert dep.x_norm.iloc[0] == 0 and dep.x_norm.iloc[-1] == 1
+    # the deposit dips to ~0.32 near x = 0.65 (paper Fig. 10 top row) and conserves c0
+    i = dep.c_light.idxmin()
+    assert 0.55 < dep.x_norm[i] < 0.75 and 0.28 < dep.c_light[i] < 0.36
+    assert abs(np.trapezoid(dep.c_light, dep.x_norm) - 0.5) < 1e-4
+    f = np.load(out / "field.npz")
+    assert f["c"].shape == (f["z"].size, f["x"].size)
+    params = json.loads((out / "parameters.json").read_text())
+    assert params["pe"] == 189 and params["lambda"] == 0.21 and params["c0"] == 0.5
+    assert (out / "prediction.png").stat().st_size > 10_000
+
+
+def test_predict_physical_inputs(tmp_path, capsys):
+    out = tmp_path / "o"
+    rc = main(["predict", "--density-ratio", "3.04", "--diameter", "0.003", "--feed-rate", "0.0035",
+               "--diffusivity", "2.24e-6", "--length", "0.40", "--depth", "0.024", "--out", str(out)])
+    assert rc == 0
+    p = json.loads((out / "parameters.json").read_text())
+    assert p["sd_source"] == "eq. 3.4" and p["sd_m"] == pytest.approx(0.270e-3, abs=1e-6)
+    assert p["pe"] == pytest.approx(187.5) and p["lambda"] == pytest.approx(0.270e-3 * 0.4 / 0.024 ** 2, rel=1e-3)
+    assert "Pe = 187.5" in capsys.readouterr().out
+    rc = main(["predict", "--density-ratio", "3.04", "--diameter", "0.003", "--feed-rate", "0.0035",
+               "--diffusivity", "2.24e-6", "--length", "0.40", "--depth", "0.024", "--sd", "0.29e-3",
+               "--c0", "0.2", "--k", "2.0", "--out", str(out)])
+    p = json.loads((out / "parameters.json").read_text())
+    assert rc == 0 and p["sd_source"] == "given" and p["lambda"] == pytest.approx(0.29e-3 * 0.4 / 0.024 ** 2)
+    assert p["c0"] == 0.2 and p["k"] == 2.0
+
+
+PHYS = ["--density-ratio", "3.04", "--diameter", "0.003", "--feed-rate", "0.0035",
+        "--diffusivity", "2.24e-6", "--length", "0.40", "--depth", "0.024"]
+
+
+@pytest.mark.parametrize("args, name", [
+    (["--pe", "0", "--lambda", "0.2"], "--pe"),
+    (["--pe", "-5", "--lambda", "0.2"], "--pe"),
+    (["--pe", "189", "--lambda", "-0.1"], "--lambda"),
+    (["--pe", "nan", "--lambda", "0.2"], "--pe"),
+    (["--pe", "189", "--lambda", "0.2", "--c0", "1.5"], "--c0"),
+    (["--pe", "189"], "--lambda"),
+    ([a if a != "3.04" else "0" for a in PHYS], "--density-ratio"),
+    ([a if a != "0.40" else "-0.4" for a in PHYS], "--length"),
+    ([a if a != "0.024" else "-0.024" for a in PHYS], "--depth"),
+    ([a if a != "2.24e-6" else "nan" for a in PHYS], "--diffusivity"),
+    (PHYS[:-2], "--depth"),
+])
+def test_bad_input_one_line_nothing_written(tmp_path, capsys, args, name):
+    out = tmp_path / "out"
+    rc = main(["predict", *args, "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert "\n" not in err and name in err and "Traceback" not in err
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_unwritable_out(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    rc = main(["predict", "--pe", "189", "--lambda", "0.21", "--out", str(blocker)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--out" in err and err.count("\n") == 1
+
+
+def test_python_m_model_help():
+    r = subprocess.run([sys.executable, "-m", "model", "predict", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0
+    assert "(m^2/s)" in r.stdout and "--lambda" in r.stdout and "eq. 3.4" in r.stdout
