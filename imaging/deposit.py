@@ -134,7 +134,7 @@ def _parse_surface(surface):
 def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, below=None, height=None,
                     columns=None, bins=20, bin_width=None, px_size=None, calibration: str = "columns",
                     ref_smooth: float = 0.0, mixtures=None, light_darker: bool = False,
-                    oversample: float = 2.0, n_blocks: int = 8) -> DepositResult:
+                    oversample: float = 2.0, n_blocks: int = 16) -> DepositResult:
     """Measure the deposit's light-fraction profile c_l(x) (the paper's §2b).
 
     Parameters

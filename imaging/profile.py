@@ -7,9 +7,13 @@ that lies in the bin).  Per bin the table gives
 * ``x_norm``: bin centre (0 at the box's upstream edge, 1 downstream);
 * ``c_light_raw``: calibrated light fraction of the bin's mean grey level, unclipped;
 * ``c_light``: the same clipped to [0, 1];
-* ``stderr``: standard error of ``c_light_raw`` from ``n_blocks`` horizontal
-  slabs of the box (each slab's bin is an independent patch of the bed when
-  the slabs are thicker than a particle);
+* ``stderr``: standard error of ``c_light_raw`` from the scatter between
+  ``n_blocks`` (16, at least 2 px thick) horizontal slabs of the box.  It is the
+  uncertainty of c_l(x) as a property of the deposit, i.e. it includes which
+  beads happened to be deposited: on the synthetic stills (d = 10 px, a 60 px
+  box) (c_light_raw - expected)/stderr has an RMS of about 1.05 against the
+  requested profile, and the stderr is within a few percent of the binomial
+  sampling error of the beads in the bin;
 * ``n_px``: the number of image pixels (area) the bin averages;
 * ``x_m``: the bin centre's streamwise distance from the box's upstream edge in
   metres, measured along the surface, when the pixel size is known.
@@ -75,7 +79,7 @@ def column_weights(width: int, edges) -> np.ndarray:
 
 
 def profile_table(strip: np.ndarray, calibration, edges, *, box_height_px: float, box_width_px: float,
-                  length_px: float, px_size=None, n_blocks: int = 8) -> pd.DataFrame:
+                  length_px: float, px_size=None, n_blocks: int = 16) -> pd.DataFrame:
     """Bin a rectified deposit strip (rows x columns of grey levels) into the profile.
 
     Per bin k (columns j with overlap weights w_kj) the normalised grey level is
@@ -103,7 +107,7 @@ def profile_table(strip: np.ndarray, calibration, edges, *, box_height_px: float
     px_size : float, optional
         Metres per pixel.
     n_blocks : int
-        Horizontal slabs for the standard error.
+        Horizontal slabs for the standard error (fewer if they would be thinner than 2 px).
     """
     strip = np.asarray(strip, dtype=float)
     height, width = strip.shape
@@ -120,7 +124,7 @@ def profile_table(strip: np.ndarray, calibration, edges, *, box_height_px: float
         raise InputError(f"heavy and light references are not clearly different in bin {k} "
                          f"(x_norm {edges[k]:.3f}-{edges[k + 1]:.3f}): check the references' framing, "
                          f"lighting and the box")
-    nb = max(2, min(int(n_blocks), height))
+    nb = max(2, min(int(n_blocks), height, int(box_height_px // 2)))   # slabs >= 2 image px thick
     slabs = np.array_split(np.arange(height), nb)
     slab_cols = np.stack([strip[idx].mean(axis=0) for idx in slabs]) - ih[None, :]   # (nb, W)
     slab_rows = np.array([len(idx) for idx in slabs], dtype=float)

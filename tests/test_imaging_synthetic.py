@@ -129,3 +129,19 @@ def test_heap_imaging_profile_on_heap_synth_deposit_output(tmp_path):
     meta = json.loads((out / "deposit.json").read_text())
     assert meta["alpha_deg"] == pytest.approx(tr["alpha_deg"], abs=1e-6)
     assert meta["L_m"] == pytest.approx(tr["L_px"] * tr["px_size"], rel=1e-6)
+
+
+def test_standard_error_matches_the_scatter_about_the_requested_profile():
+    # the deposit is a random draw from the requested c_l(x): (measured - expected)/stderr ~ N(0, 1)
+    z, ratio = [], []
+    for seed in (21, 22, 23):
+        dep = make_deposit(_scene(seed=seed))
+        tr = dep.truth
+        p = measure_deposit(dep.image, dep.heavy_ref, dep.light_ref, box=tr["box"]).profile
+        e = np.asarray(tr["light_fraction_expected"])
+        z += list((p.c_light_raw - e) / p.stderr)
+        n = np.asarray(tr["n_particles"])
+        ratio += list(p.stderr / np.sqrt(np.maximum(e * (1 - e), 1e-3) / n))
+    rms_z = float(np.sqrt(np.mean(np.square(z))))
+    assert 0.7 < rms_z < 1.5, rms_z
+    assert 0.6 < float(np.median(ratio)) < 1.5       # and it is about the binomial error of the beads
