@@ -86,7 +86,7 @@ def _add_common(p, *, shape_default):
     g.add_argument("--light-dir", type=float_list(2), metavar="AZ,EL",
                    help="light direction: azimuth (deg from +x towards +y: 180 = from the left) and "
                         "elevation (deg; 90 = frontal, the default)")
-    g.add_argument("--supersample", type=positive_int, help="sub-samples per pixel side (default 2 stills, 1 video)")
+    g.add_argument("--supersample", type=positive_int, help="sub-samples per pixel side, 1..8 (default 1; 2 halves the centroid error, ~2x slower)")
 
 
 def _style(args, video: bool = False):
@@ -108,7 +108,7 @@ def _style(args, video: bool = False):
         if not 0 < el <= 90:
             raise InputError(f"--light-dir: elevation must be in (0, 90] degrees, got {el:g}")
         over["light_dir"] = light_direction(az, el)
-    ss = args.supersample if args.supersample is not None else (1 if video else 2)
+    ss = args.supersample if args.supersample is not None else 1
     if ss > 8:
         raise InputError(f"--supersample must be 1..8, got {ss}")
     over["supersample"] = ss

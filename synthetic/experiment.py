@@ -278,7 +278,7 @@ def write_experiment(out, setup: ExperimentSetup | None = None, progress: bool =
     video = HeapVideo(n_frames=int(setup.n_frames), diameter_px=d, us_inlet=kin["us_inlet"],
                       delta=kin["delta"], k=kin["k"], D=kin["D"], sd=kin["sd"], c_light=setup.c0,
                       fps=setup.fps, px_size=setup.px_size, heavy_material=pc.heavy, light_material=pc.light,
-                      style=style.with_(supersample=1), seed=setup.seed)
+                      style=style, seed=setup.seed)
     vname = {"avi": "video.avi", "tiff": "video.tiff", "png": "video"}[setup.video_format]
     vtruth = video.truth(trajectories="trajectories.csv.gz")
     vtruth["path"] = vname

@@ -21,7 +21,9 @@ the sphere normal, ``l`` the light direction and ``h`` the Blinn half vector
         + rim_ring(r/R) + transmit * background
 
 Edges are anti-aliased with the exact-to-first-order pixel coverage
-``clip(R - r + 0.5, 0, 1)``.  Compositing is additive in coverage
+``clip(R - r + 0.5, 0, 1)``; a partly covered pixel is shaded at the middle of
+its covered part, and ``RenderStyle.supersample`` > 1 averages s x s
+sub-samples per pixel instead.  Compositing is additive in coverage
 (``frame = bg * (1 - C) + sum(c_i I_i) / max(C, 1)``, ``C = sum c_i``), exact
 for non-overlapping discs and a coverage-weighted blend where they overlap.
 
@@ -142,9 +144,11 @@ class RenderStyle:
     albedo_jitter : float
         Relative per-bead brightness spread (drawn from ``rng``; 0 = identical beads).
     supersample : int
-        Sub-samples per pixel side (1..8) for area-averaged shading; 1 samples
-        the pixel centre only (fastest; small highlights then alias by a few
-        hundredths of a pixel).
+        Sub-samples per pixel side (1..8) for area-averaged shading.  With 1
+        (default) each pixel is shaded once -- at its centre, or for a partly
+        covered edge pixel at the middle of its covered part -- which keeps
+        intensity centroids within ~0.025 px of the truth for d = 9-11 px;
+        2 brings that to ~0.01 px at about twice the cost.
     materials : dict
         Material table; defaults to :data:`MATERIALS`.
     """
@@ -158,7 +162,7 @@ class RenderStyle:
     vignette: float = 0.0
     bit_depth: int = 8
     albedo_jitter: float = 0.0
-    supersample: int = 2
+    supersample: int = 1
     materials: dict = field(default_factory=lambda: dict(MATERIALS), compare=False, hash=False)
 
     def __post_init__(self):
@@ -241,6 +245,13 @@ def _shade(dx, dy, radius, mat: Material, light, half, background, albedo_scale=
     r2 = dx * dx + dy * dy
     r = np.sqrt(r2)
     cov = np.clip((radius - r) * ramp + 0.5, 0.0, 1.0)
+    # a partly covered pixel is shaded at the middle of its covered part, radially
+    # [r - 1/(2 ramp), R] (first-order area average of the shading at the edge)
+    edge = cov < 1.0
+    scale = np.where(edge, 0.5 * (r - 0.5 / ramp + radius) / np.maximum(r, 1e-6), 1.0)
+    dx, dy = dx * scale, dy * scale
+    r = r * scale
+    r2 = r * r
     u2 = np.minimum(r2 / (radius * radius), 1.0)
     nz = np.sqrt(1.0 - u2)
     rn = np.maximum(r, radius)
@@ -482,7 +493,7 @@ def _unit_centroid_offset(mat: Material, light: tuple, background: float, n: int
     inside = (dx * dx + dy * dy) <= 1.0
     lvec = np.asarray(light)
     half = (lvec + [0, 0, 1]) / np.linalg.norm(lvec + [0, 0, 1])
-    _, inten = _shade(dx, dy, 1.0, mat, lvec, half, background)
+    _, inten = _shade(dx, dy, 1.0, mat, lvec, half, background, ramp=n / 2.0)
     wgt = np.where(inside, inten - background, 0.0)
     tot = wgt.sum()
     return float((wgt * dx).sum() / tot), float((wgt * dy).sum() / tot)

@@ -31,14 +31,15 @@ def _centroids(img, x, y, background):
     return np.array(out)
 
 
+@pytest.mark.parametrize("ss", [1, 2])
 @pytest.mark.parametrize("material", ["ceramic", "steel", "glass", "hd_ceramic"])
-def test_frontal_centroid_within_0p1_px(material):
+def test_frontal_centroid_within_0p1_px(material, ss):
     x, y, d = _isolated()
-    style = RenderStyle()
+    style = RenderStyle(supersample=ss)
     img = render_frame(SHAPE, x, y, d, True, light_material=material, style=style)
     c = _centroids(img, x, y, style.background * 255)
     err = np.hypot(c[:, 0] - x, c[:, 1] - y)
-    assert err.max() < 0.1, err.max()
+    assert err.max() < 0.05, err.max()  # issue: within 0.1 px; measured <= 0.025 px
     assert centroid_offset(10.0, material, style) == pytest.approx((0.0, 0.0), abs=1e-9)
 
 
@@ -67,9 +68,10 @@ def test_centroid_offset_scales_with_diameter():
     assert hx == pytest.approx(0, abs=1e-12) and hy == pytest.approx(-5 * np.sin(np.radians(15)), rel=1e-9)
 
 
-def test_antialiased_area_equals_disc_area():
+@pytest.mark.parametrize("ss", [1, 3])
+def test_antialiased_area_equals_disc_area(ss):
     flat = Material(albedo=1.0, ambient=1.0, specular=0.0, shininess=1.0)
-    style = RenderStyle(background=0.0, materials={"flat": flat, "steel": MATERIALS["steel"]})
+    style = RenderStyle(background=0.0, materials={"flat": flat, "steel": MATERIALS["steel"]}, supersample=ss)
     x, y, d = _isolated(seed=7)
     scene = render_particles(SHAPE, x, y, d, True, light_material="flat", style=style)
     area = [scene[int(round(cy)) - WIN:int(round(cy)) + WIN + 1, int(round(cx)) - WIN:int(round(cx)) + WIN + 1].sum()
