@@ -43,19 +43,21 @@ Approximations (documented in the truth):
   closer than ``bed_overlap = 0.75`` (the bed is immovable; a larger value
   acts like friction and slows the bottom of the layer by >10 %).  Mild
   pushes act mainly along the surface: their normal part is scaled by
-  ``relax_normal = 0.3`` (0 for pairs of unlike species, so that they slide
-  past each other), because normal pushes undo the random walk (caging) and
-  hold back segregation; pairs closer than 0.8 of the threshold are pushed
-  apart in full.
+  ``relax_normal = 0.3``, because normal pushes undo the random walk
+  (caging); pairs closer than 0.8 of the threshold are pushed apart in full.
+  The relaxation is species-blind (any species dependence would segregate by
+  itself).
 * Measured on the default video (400 frames, seed 1, from the exact
   trajectories with :func:`synthetic.video.realised_kinematics`): the interior
   mean streamwise velocity stays within 0.5 % of eq. 3.1 (the lowest
   diameter of the layer ~4 % slow); the 99th percentile overlap of flowing
-  pairs is ~17 % of a diameter (flowing-bed ~28 %); the realised normal
-  diffusivity is ~0.89 D for D = 0.056 px^2/frame (0.005 px^2/frame from the
-  relaxation alone with D = 0); the realised S_D is ~0.95 of the imposed one
-  with D = 0, but only ~0.5 of it when D = 0.056 px^2/frame is set as well.
-  With ``relax=False`` all of these are exact (and overlaps grow).
+  pairs is ~15 % of a diameter (flowing-bed ~28 %); the realised normal
+  diffusivity is 0.83 D for D = 0.056 px^2/frame (0.004 px^2/frame from the
+  relaxation alone with D = 0).  The realised segregation is NOT the imposed
+  one: with S_D = 0.5 px it is S_D,l/S_D,h = +0.77/-0.83 px with D = 0 and
+  +0.32/-0.25 px with D = 0.056 px^2/frame (and -0.05/+0.05 px with S_D = 0);
+  compare measurements with ``truth(realised=True)["realised"]``, or use
+  ``relax=False``, where all of these are exact (and overlaps grow).
 * The centre of a particle never rises above ``zs = z_top = -h/2``
   (reflecting), so the tops of the topmost beads lie near ``zs = 0``: the
   truth's surface is the top of the material (the median visible top edge per
@@ -457,12 +459,9 @@ class HeapFlow:
                 # overlaps (closer than 0.8 (d_i + d_j)/2) are resolved in full
                 t, nn = surf.tangent, surf.normal
                 a = gx * t[0] + gy * t[1]
-                pl = np.concatenate([self.f_light, np.zeros(bx.size, bool)])
-                mixed = pl[i] != pl[j]
-                # pairs of unlike species slide past each other (tangential push
-                # only) so that the relaxation does not hold back segregation
+                # (species-blind: any species dependence here would segregate by itself)
                 beta = np.where(dist < 0.8 * target / np.where(both[bad], p.overlap, p.bed_overlap),
-                                1.0, np.where(mixed, 0.0, p.relax_normal))
+                                1.0, p.relax_normal)
                 b = beta * (gx * nn[0] + gy * nn[1])
                 gx, gy = a * t[0] + b * nn[0], a * t[1] + b * nn[1]
             sx = np.zeros(px.size)

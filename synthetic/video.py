@@ -489,7 +489,10 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
         w_mix = (np.bincount(cell, weights=na, minlength=ncell)
                  / np.maximum(np.bincount(cell, minlength=ncell), 1))[cell]
         rel = na - w_mix
-        for name, m, xv in (("light", inside & lt, gamma * (1 - c0[i0])), ("heavy", inside & ~lt, -gamma * c0[i0])):
+        # whole grid cells only, without the top and the bottom row of cells
+        in_cells = (zs < -fp.row_spacing) & (zs > -fp.delta + fp.row_spacing) & (xs > x_lo) & (xs < x_hi)
+        for name, m, xv in (("light", in_cells & lt, gamma * (1 - c0[i0])),
+                            ("heavy", in_cells & ~lt, -gamma * c0[i0])):
             seg[name][0] += np.sum(xv[m] * rel[m])
             seg[name][1] += np.sum(xv[m] ** 2)
         ids1 = flow.f_ids
