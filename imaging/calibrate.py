@@ -84,8 +84,8 @@ class Calibration:
         """JSON-ready description (grey levels in the image's own units)."""
         out = {
             "mode": self.mode,
-            "formula": "c_light = (I - I_heavy) / (I_light - I_heavy)" if self.curve is None
-                       else "c_light = polyval(curve, (I - I_heavy) / (I_light - I_heavy))",
+            "formula": ("s = sum over the bin's columns of (I - I_heavy) / sum of (I_light - I_heavy); "
+                        + ("c_light = s" if self.curve is None else "c_light = polyval(curve, s)")),
             "units": "grey levels of the input image",
             "i_heavy_mean": float(np.mean(self.i_heavy)),
             "i_light_mean": float(np.mean(self.i_light)),

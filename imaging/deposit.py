@@ -15,7 +15,7 @@ from heapseg.geometry import Surface
 from .box import box_alpha_deg, box_from_corners, box_from_surface, check_box_in_image
 from .calibrate import Calibration, fit_mixtures, two_point
 from .io import GreyImage, as_grey
-from .profile import make_bin_edges, profile_table
+from .profile import column_weights, make_bin_edges, profile_table
 from .rectify import Rectifier, box_rectifier
 from .surface import detect_surface
 
@@ -79,6 +79,15 @@ class DepositResult:
         d = self.box[1] - self.box[0]
         return float(math.hypot(d[0], d[1]))
 
+    def _bin_references(self) -> dict:
+        """Mean reference grey levels over each bin's columns (what calibrated each bin)."""
+        w = column_weights(self.rectifier.width, self.edges)
+        w = w / w.sum(axis=1, keepdims=True)
+        ih = np.broadcast_to(self.calibration.i_heavy, (self.rectifier.width,))
+        il = np.broadcast_to(self.calibration.i_light, (self.rectifier.width,))
+        return {"i_heavy_bins": (w @ ih).tolist(), "i_light_bins": (w @ il).tolist(),
+                "i_deposit_bins": (w @ self.strip.mean(axis=0)).tolist()}
+
     def to_json(self) -> dict:
         """JSON-ready summary (``deposit.json``)."""
         r = self.rectifier
@@ -94,7 +103,7 @@ class DepositResult:
                 "samples_per_px": list(r.samples_per_px),
                 "interpolation": "INTER_LINEAR",
             },
-            "calibration": self.calibration.summary(),
+            "calibration": {**self.calibration.summary(), **self._bin_references()},
             "alpha_deg": self.alpha_deg,
             "surface": None if self.surface is None else self.surface.points,
             "surface_source": self.surface_source,
