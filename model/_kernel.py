@@ -77,10 +77,11 @@ def _face(cl, cr, wf, hf, pe, dz, tab):
     dbeta = 0.5 * hf * dlam          # d beta / d c_L = d beta / d c_R
     gsum = 0.5 * (cl * (1.0 - cl) + cr * (1.0 - cr))
     sp = wf + beta * (1.0 - cl - cr)
-    q = k * sp
-    b, db = _bern(q)
-    A = b + 0.5 * q
-    dA = db + 0.5
+    q = 0.5 * k * sp
+    q2 = q * q
+    r = 1.0 + q2 * q2
+    A = math.sqrt(math.sqrt(r))       # (1 + (Q/2)^4)^(1/4)
+    dA = 0.5 * q2 * q / (r / A)        # dA/dQ = (Q/2)^3 / 2 * r^(-3/4)
     dc = cr - cl
     j = wf * cm + beta * gsum - dd * A * dc
     dq_l = k * (-beta + (1.0 - cl - cr) * dbeta)
@@ -134,9 +135,18 @@ def _fluxes(c, a, nz, dz, pe, wf, gc, gb, wb, tab, jf, dl, dr):
 @njit(cache=True)
 def _stage(c, rhs, a, coef, aU, nz, dz, pe, wf, gc, gb, wb, tab, tol, maxit,
            jf, dl, dr, sub, dia, sup, res):
-    """Newton solve of a U c - rhs + coef (J_{j+1/2} - J_{j-1/2}) = 0 in place."""
-    for it in range(maxit):
-        _fluxes(c, a, nz, dz, pe, wf, gc, gb, wb, tab, jf, dl, dr)
+    """Newton solve of a U c - rhs + coef (J_{j+1/2} - J_{j-1/2}) = 0 in place.
+
+    On return ``jf`` holds the fluxes of the returned ``c`` (the last update
+    was below ``tol``) and ``res[0]`` the bottom value c(-1) of that state."""
+    step = 1.0
+    for it in range(maxit + 1):
+        cb = _fluxes(c, a, nz, dz, pe, wf, gc, gb, wb, tab, jf, dl, dr)
+        if step < tol:
+            res[0] = cb
+            return it
+        if it == maxit:
+            break
         for j in range(nz):
             res[j] = aU[j] * c[j] - rhs[j] + coef * (jf[j + 1] - jf[j])
             dia[j] = aU[j] + coef * (dl[j + 1] - dr[j])
@@ -155,8 +165,6 @@ def _stage(c, rhs, a, coef, aU, nz, dz, pe, wf, gc, gb, wb, tab, tol, maxit,
             c[j] -= res[j]
             if abs(res[j]) > step:
                 step = abs(res[j])
-        if step < tol:
-            return it + 1
     return -1
 
 
@@ -178,7 +186,7 @@ def _sdirk_step(m, c, xa, dx, heap, U, nz, dz, pe, wf, gc, gb, wb, tab, tol, max
                  jf, dl, dr, sub, dia, sup, res)
     if it1 < 0:
         return 0.0, 0.0, -1
-    cb1 = _fluxes(c1, a1, nz, dz, pe, wf, gc, gb, wb, tab, jf, dl, dr)
+    cb1 = res[0]
     for j in range(nz):
         g1[j] = -(jf[j + 1] - jf[j])
     a2 = (1.0 - (xa + dx)) if heap else 1.0
@@ -190,7 +198,7 @@ def _sdirk_step(m, c, xa, dx, heap, U, nz, dz, pe, wf, gc, gb, wb, tab, tol, max
                  jf, dl, dr, sub, dia, sup, res)
     if it2 < 0:
         return 0.0, 0.0, -1
-    cb2 = _fluxes(c2, a2, nz, dz, pe, wf, gc, gb, wb, tab, jf, dl, dr)
+    cb2 = res[0]
     # exact bookkeeping: new flux = rhs + g dx G(c2); summed over j it telescopes
     for j in range(nz):
         mn[j] = rhs[j] - coef * (jf[j + 1] - jf[j])
