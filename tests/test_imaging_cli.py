@@ -140,3 +140,13 @@ def test_real_camera_files_are_averaged_frame_by_frame(shared_data):
     c = read_grey(shared_data / "cine_781.cine", progress=False)     # Phantom, uint16, 15 frames
     assert c.n_frames == 15 and c.data.shape == (256, 256) and c.bit_depth == 16
     assert c.data.max() > 255                                         # 16-bit depth kept
+
+
+def test_surface_command_prints_the_detected_surface(files, capsys):
+    d, *_ = files
+    assert main(["surface", str(d / "deposit.png")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert abs(out["alpha_deg"] - np.degrees(np.arctan2(140, 420))) < 0.5
+    assert out["units"] == "px" and len(out["surface"]) == 2
+    assert main(["surface", str(d / "uniform.png")]) == 2
+    assert "error" in capsys.readouterr().err

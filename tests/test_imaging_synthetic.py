@@ -82,6 +82,11 @@ def test_auto_surface_angle_within_half_a_degree_and_auto_box_profile(alpha, lig
     tr = dep.truth
     surf, a = detect_surface(dep.image)
     assert abs(a - tr["alpha_deg"]) < 0.5
+    # the line lies on the tops of the uppermost beads (the truth's surface) within half a bead
+    true = Surface.from_points(tr["surface"])
+    for x in (true.x0, true.x1):
+        assert abs(surf.y_at(x) - true.y_at(x)) < 0.5 * tr["diameter_px"]
+    assert surf.x1 == pytest.approx(true.x1, abs=tr["diameter_px"])       # the wall
     # the whole automatic chain: detected surface, box below it, compared with the truth
     # realised in that very box (counted from the drawn beads)
     below = tr["box"][0][1] - tr["surface"][0][1]
