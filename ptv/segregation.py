@@ -62,6 +62,7 @@ __all__ = [
     "density_constant",
     "read_track_folder",
     "run_segregation",
+    "summary_line",
 ]
 
 SPECIES = ("light", "heavy")
@@ -534,6 +535,22 @@ def density_constant(sd: float, diameter: float, density_ratio: float) -> float:
     if rd == 1.0:
         raise InputError("density ratio must differ from 1 for C = S_D/(d ln R_D)")
     return float(sd) / (d * math.log(rd))
+
+
+def summary_line(res: SegregationResult, units: str = "px,frame", C: float | None = None) -> str:
+    """One printable line: S_D per species, the combined value and its interval."""
+    length = units.split(",")[0]
+    scale, lu = (1e3, "mm") if length == "m" else (1.0, length)
+    lo, hi = res.sd_ci
+    line = (f"S_D = {res.sd * scale:.4g} {lu} ({res.conf:.0%} CI [{lo * scale:.4g}, {hi * scale:.4g}]), "
+            f"S_D,l = {res.sd_light * scale:.4g}, S_D,h = {res.sd_heavy * scale:.4g} {lu}, "
+            f"Lambda = {res.lam:.3g}")
+    if C is not None:
+        line += f", C = {C:.3g} (paper 0.081)"
+    line += f"; {res.n_tracks} tracks, {res.n_samples} displacements"
+    if not res.significant:
+        line += "; NOT SIGNIFICANT"
+    return line
 
 
 # --------------------------------------------------------------------------- folder level

@@ -22,7 +22,8 @@ import pytest
 
 from heapseg.errors import InputError
 from ptv.segregation import (SegregationWarning, asymmetry_curve, density_constant,
-                             detection_probability, measure_segregation, run_segregation)
+                             detection_probability, measure_segregation, run_segregation,
+                             summary_line)
 
 
 def simulate_tracks(n_frames=3000, sd=0.4, delta=64.0, k=2.3, L=512.0, u0=3.2, D=0.04,
@@ -168,6 +169,12 @@ def test_concentration_dependent_sd():
     a = asymmetry_curve(r)
     hv = a[(a.species == "heavy") & (a.n_bins >= 2)].sort_values("one_minus_c")
     assert hv.slope.iloc[-1] < hv.slope.iloc[0] < 0  # heavy slope steeper among many light
+    # the model accepts Lambda(c) = S_D(c) L / delta^2 (eq. 4.2) as a callable of c
+    from model import solve
+
+    sol = solve(pe=100.0, lam=r.lam_of_c)
+    assert sol.deposit_mean() == pytest.approx(0.5, abs=5e-3)  # steady deposit conserves the feed
+    assert r.lam_of_c(0.8) / r.lam_of_c(0.2) == pytest.approx(r.sd_of_c(0.8) / r.sd_of_c(0.2))
 
 
 def test_run_segregation_folder_si_units(tmp_path):
@@ -198,6 +205,8 @@ def test_run_segregation_folder_si_units(tmp_path):
     assert (tmp_path / "segregation.png").stat().st_size > 10_000
     assert pd.read_csv(tmp_path / "segregation_asymmetry.csv").shape[0] >= 2
     assert r.sd == pytest.approx(out["S_D"])
+    line = summary_line(r, "m,s", out["C"])
+    assert "mm" in line and "C = " in line and "NOT" not in line
     assert not list(tmp_path.glob(".heapseg-tmp-*"))
 
 
