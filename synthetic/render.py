@@ -242,32 +242,45 @@ def _shade(dx, dy, radius, mat: Material, light, half, background, albedo_scale=
     Beyond the silhouette (the anti-aliasing ramp) the normal lies in the
     image plane, ``n_z = 0``.
     """
-    r2 = dx * dx + dy * dy
-    r = np.sqrt(r2)
-    cov = np.clip((radius - r) * ramp + 0.5, 0.0, 1.0)
+    r = np.hypot(dx, dy)
+    cov = radius - r
+    cov *= np.float32(ramp)
+    cov += np.float32(0.5)
+    np.clip(cov, 0.0, 1.0, out=cov)
     # a partly covered pixel is shaded at the middle of its covered part, radially
-    # [r - 1/(2 ramp), R] (first-order area average of the shading at the edge)
-    edge = cov < 1.0
-    scale = np.where(edge, 0.5 * (r - 0.5 / ramp + radius) / np.maximum(r, 1e-6), 1.0)
-    dx, dy = dx * scale, dy * scale
-    r = r * scale
-    r2 = r * r
-    u2 = np.minimum(r2 / (radius * radius), 1.0)
-    nz = np.sqrt(1.0 - u2)
-    rn = np.maximum(r, radius)
-    nx, ny = dx / rn, dy / rn
-    ndl = np.maximum(nx * light[0] + ny * light[1] + nz * light[2], 0.0)
-    inten = (mat.albedo * albedo_scale) * (mat.ambient + (1.0 - mat.ambient) * ndl)
+    # [r - 1/(2 ramp), R] (first-order area average of the shading at the edge);
+    # q = r_shade / R is the in-plane length of the normal (1 beyond the silhouette)
+    rs = np.where(cov < 1.0, np.float32(0.5) * (r + (radius - np.float32(0.5 / ramp))), r)
+    q = rs / radius
+    np.minimum(q, 1.0, out=q)
+    u2 = q * q
+    nz = 1.0 - u2
+    np.sqrt(nz, out=nz)
+    np.maximum(r, np.float32(1e-6), out=r)
+    k = q / r
+    nx = dx * k
+    ny = dy * k
+    ndl = nx * np.float32(light[0])
+    ndl += ny * np.float32(light[1])
+    ndl += nz * np.float32(light[2])
+    np.maximum(ndl, 0.0, out=ndl)
+    ndl *= np.float32(1.0 - mat.ambient)
+    ndl += np.float32(mat.ambient)
+    inten = ndl * (mat.albedo * albedo_scale)
     if mat.specular:
-        ndh = np.maximum(nx * half[0] + ny * half[1] + nz * half[2], 0.0)
-        inten = inten + mat.specular * _ipow(ndh, mat.shininess)
+        ndh = nx * np.float32(half[0])
+        ndh += ny * np.float32(half[1])
+        ndh += nz * np.float32(half[2])
+        np.maximum(ndh, 0.0, out=ndh)
+        spec = _ipow(ndh, mat.shininess)
+        inten += np.float32(mat.specular) * spec
     if mat.rim:
         # ring peaking at (r/R)^2 = a/(a+1) and vanishing smoothly at the silhouette
         a = float(mat.rim_power)
         peak = (a / (a + 1.0)) ** a / (a + 1.0)
-        inten = inten + np.float32(mat.rim / peak) * _ipow(u2, a) * (1.0 - u2)
+        inten += np.float32(mat.rim / peak) * _ipow(u2, a) * (1.0 - u2)
     if mat.transmit:
-        inten = inten + np.float32(mat.transmit * background)
+        inten += np.float32(mat.transmit * background)
     return cov, inten
 
 
