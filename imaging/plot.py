@@ -63,8 +63,11 @@ def deposit_figure(result, title: str | None = None, truth=None):
         ax.text(0.01, 0.02, f"box top edge: α = {result.alpha_deg:.2f}°", transform=ax.transAxes,
                 color="white", fontsize=8, va="bottom", bbox=dict(facecolor="black", alpha=0.5, lw=0, pad=2))
     lab_box = dict(facecolor="black", alpha=0.55, lw=0, pad=1.5)
-    ax.text(box[3, 0], box[3, 1] + 6, "x = 0", color="white", fontsize=7, ha="center", va="top", bbox=lab_box)
-    ax.text(box[2, 0], box[2, 1] + 6, "x = 1", color="white", fontsize=7, ha="center", va="top", bbox=lab_box)
+    pad = 0.012 * rows
+    for (top, bottom), text in (((box[0], box[3]), "x = 0"), ((box[1], box[2]), "x = 1")):
+        below = bottom[1] + pad + 0.05 * rows < rows        # room under the box, else above it
+        ax.text(bottom[0] if below else top[0], bottom[1] + pad if below else top[1] - pad, text,
+                color="white", fontsize=7, ha="center", va="top" if below else "bottom", bbox=lab_box, clip_on=True)
     ax.set_xlabel("image column x (px)")
     ax.set_ylabel("image row y (px)")
     ax.set_title("(a) deposit image with the analysed box", fontsize=10, loc="left")
