@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import argparse
 
-from heapseg.errors import float_list, positive_float, positive_int, run_cli
+from heapseg.errors import float_list, positive_float, run_cli
 
 
 def _bins_args(p):
@@ -34,12 +34,12 @@ def build_parser() -> argparse.ArgumentParser:
                                    "With --fps and --px-size all results are in metres and seconds, "
                                    "otherwise in pixels and frames (kinematics.json 'units' says which).")
     t.add_argument("video", help="video file (AVI/MP4...), multi-page TIFF, Phantom .cine, or a folder of numbered images")
-    t.add_argument("--diameter-px", type=positive_float, required=True, help="particle diameter, pixels")
+    t.add_argument("--diameter-px", type=float, required=True, help="particle diameter, pixels")
     t.add_argument("--surface", type=_surface, required=True,
                    help="free surface at the first frame as X0,Y0,X1,Y1 image pixels (upstream/feed-zone edge first), "
                         "or 'auto' to detect it (repose angle and position)")
-    t.add_argument("--fps", type=positive_float, default=None, help="frame rate, frames per second (with --px-size: SI output)")
-    t.add_argument("--px-size", type=positive_float, default=None, help="pixel size, metres per pixel (with --fps: SI output)")
+    t.add_argument("--fps", type=float, default=None, help="frame rate, frames per second (with --px-size: SI output)")
+    t.add_argument("--px-size", type=float, default=None, help="pixel size, metres per pixel (with --fps: SI output)")
     t.add_argument("--frames", default=None, help="frame range A:B[:S] (0-based, B exclusive, step S)")
     t.add_argument("--workers", type=int, default=2, help="locating processes (default 2; 0 = in the main process)")
     t.add_argument("--out", required=True, help="output folder")
@@ -58,6 +58,7 @@ def _main(argv=None):
 
     bins = Bins(args.bin_x, args.bin_z, args.depth)
     if args.cmd == "track":
+        # values checked by the library (one-line InputError naming the option)
         from .pipeline import TrackParams, track
 
         s = track(args.video, args.diameter_px, args.out, surface=args.surface, fps=args.fps,

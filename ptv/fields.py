@@ -273,7 +273,8 @@ def diffusion(tracks: pd.DataFrame, field_w: pd.DataFrame | None, d: float, delt
     mean binned motion -- the mean ``ΔZ`` of their own (x, z) bin at that lag --
     subtracted; ``<ΔZ²>(τ)`` is then fitted by ``2 D τ dt + c`` (the intercept
     absorbs the location noise, ``c ≈ 2σ²``).  The same fit per depth bin gives
-    D against the local ``γ̇ d²``, ``γ̇ = ∂u/∂z`` of the binned field (Figure 9).
+    D against the local ``γ̇ d²``, ``γ̇ = ∂u/∂z = (k/δ) u`` with the x-averaged binned u
+    at that depth (Figure 9).
 
     Returns ``(summary, by_depth)``: summary has ``D``, ``D_err``, ``noise_var``
     (the intercept), ``msd`` (list of ``[τ dt, <ΔZ²>]``); ``by_depth`` has
@@ -345,8 +346,9 @@ def diffusion(tracks: pd.DataFrame, field_w: pd.DataFrame | None, d: float, delt
             prof = field_w.groupby("z").apply(lambda g: np.average(g["u"], weights=g["n"]),
                                               include_groups=False).sort_index()
             zz, uu = prof.index.to_numpy(float), prof.to_numpy(float)
-            if zz.size >= 2:
-                gamma = float(np.interp(zc, zz, np.gradient(uu, zz)))
+            if zz.size >= 2 and math.isfinite(k):
+                # gamma_dot = du/dz = (k/delta) u for the exponential profile (eq. 3.1)
+                gamma = float(k / delta * np.interp(zc, zz, uu))
         rows.append({"z": zc, "gamma_dot": gamma, "gd2": gamma * d * d, "D": Db, "D_err": Db_err,
                      "n": int(sum(p[3] for p in pts))})
     summary = {"D": D, "D_err": D_err, "noise_var": c, "msd": [[p[0], p[1]] for p in msd_all]}

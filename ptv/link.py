@@ -8,7 +8,9 @@ ambiguous.  The linker therefore predicts where each particle will be:
    displacements between features of consecutive frames within one diameter are
    histogrammed per cell of the surface frame; true matches pile up at the local
    flow displacement, false ones spread out, so the histogram peak is an initial
-   velocity-profile guess that needs no linking.
+   velocity-profile guess that needs no linking.  Rows of beads moving at u with
+   spacing s alias to u - s: displacements with an upstream component are
+   excluded (heap flow runs downstream) and a mild prior favours small ones.
 2. **Predict** (:class:`FlowPredictor`): a binned velocity field in (xs, zs)
    cells, initialised by the seed and updated as an exponential running mean of
    the linked displacements (a 2D :class:`trackpy.predict.ChannelPredict`).
@@ -125,6 +127,11 @@ def seed_velocity(frames_xy: list[np.ndarray], grid: _Grid, d: float, max_disp: 
         if ia.size == 0:
             continue
         disp = b[ib] - a[ia]
+        # heap flow goes downstream: displacements with an upstream component are the
+        # neighbour-behind aliases of a row moving at u (u - s); drop them
+        t = grid.surface.tangent
+        down = disp @ t >= -0.15 * d
+        ia, ib, disp = ia[down], ib[down], disp[down]
         cell = grid.index(a[ia, 0], a[ia, 1])
         for c in np.unique(cell):
             sel = cell == c
@@ -136,8 +143,11 @@ def seed_velocity(frames_xy: list[np.ndarray], grid: _Grid, d: float, max_disp: 
     centres = 0.5 * (edges[1:] + edges[:-1])
     v = np.zeros((ncell, 2))
     n = np.zeros(ncell)
+    # a mild prior for small displacements breaks ties between a match and an alias
+    cx, cy = np.meshgrid(centres, centres, indexing="ij")
+    prior = np.exp(-(cx ** 2 + cy ** 2) / (2 * (0.6 * d) ** 2)).astype(np.float32)
     for c in range(ncell):
-        h = cv2.GaussianBlur(hist_z[c].astype(np.float32), (0, 0), 1.0)
+        h = cv2.GaussianBlur(hist_z[c].astype(np.float32), (0, 0), 1.0) * prior
         if h.max() <= 0:
             continue
         i, j = np.unravel_index(int(np.argmax(h)), h.shape)

@@ -19,6 +19,7 @@ two-Gaussian fit, whose posterior is the confidence) or from reference images.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -116,8 +117,10 @@ def _locate_on(bp: np.ndarray, p: LocateParams, raw: np.ndarray | None = None) -
         return pd.DataFrame(columns=["x", "y", "mass", "xl", "yl"])
     # trackpy converts float images to uint8 by scaling to the maximum; keep 16-bit precision
     img16 = (bp * (65535.0 / peak)).astype(np.uint16)
-    f = tp.locate(img16, p.size, minmass=0, separation=p.sep, preprocess=False,
-                  percentile=p.percentile, characterize=False, engine="numba")
+    with warnings.catch_warnings():  # "no local maxima" etc.: an empty result says it
+        warnings.simplefilter("ignore")
+        f = tp.locate(img16, p.size, minmass=0, separation=p.sep, preprocess=False,
+                      percentile=p.percentile, characterize=False, engine="numba")
     if len(f) == 0:
         return pd.DataFrame(columns=["x", "y", "mass", "xl", "yl"])
     f = f[["x", "y", "mass"]].copy()
@@ -137,11 +140,13 @@ def _locate_on(bp: np.ndarray, p: LocateParams, raw: np.ndarray | None = None) -
         sm -= np.float32(np.percentile(sm[::4, ::4], 5))
         np.maximum(sm, 0, out=sm)
         r = max(1, int(round(0.5 * p.diameter_px)))
-        c = refine_com(sm, sm, r, f[["y", "x"]].to_numpy(), max_iterations=1, engine="numba",
-                       characterize=False)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            c = refine_com(sm, sm, r, f[["y", "x"]].to_numpy(), max_iterations=1, engine="numba",
+                           characterize=False)
         cx, cy = c["x"].to_numpy(float).copy(), c["y"].to_numpy(float).copy()
         # a dim bead beside bright ones can be pulled towards them: keep the band-pass centre then
-        far = np.hypot(cx - f["x"].to_numpy(float), cy - f["y"].to_numpy(float)) > 0.15 * p.diameter_px
+        far = ~(np.hypot(cx - f["x"].to_numpy(float), cy - f["y"].to_numpy(float)) <= 0.15 * p.diameter_px)
         cx[far] = f["x"].to_numpy(float)[far]
         cy[far] = f["y"].to_numpy(float)[far]
         f = pd.DataFrame({"x": cx, "y": cy,

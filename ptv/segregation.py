@@ -99,9 +99,12 @@ class SegregationResult:
         True when the interval of S_D excludes 0 and its half-width is below half
         of |S_D|.
     bins : pandas.DataFrame
-        One row per (bin, species): ``x, z, species, n, c_light, c, u_fit,
-        gamma_dot, w_i, w_mix, w_s, w_s_se, X`` (``X = gamma_dot (1 - c_i)``) and
-        ``used`` (the bins entering the fit).
+        One row per (bin, species): ``x, z`` (bin centre), ``species``, ``n``
+        (displacements), ``c_light`` (corrected light concentration), ``c`` (that of
+        the row's species), ``u`` (mixture) and ``u_i`` (species) streamwise
+        velocity, ``u_fit`` (eq. 3.1 at the centre), ``gamma_dot``, ``w_i``
+        (species normal velocity, rising frame), ``w_mix``, ``w_s = w_i - w_mix``,
+        ``w_s_se``, ``X = gamma_dot (1 - c_i)`` and ``used`` (the bins of the fit).
     efficiency : dict
         Detection probability per species and how it was measured.
     """
@@ -412,7 +415,7 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
             c_i = np.stack([cl, 1 - cl], axis=1)
             X = gb[:, None] * (1 - c_i)
         return dict(n=n, cl=cl, wm=wm, var=var, w_mix=w_mix, gb=gb, ws=ws, c_i=c_i, X=X, p=p,
-                    u=su.sum(axis=1) / n.sum(axis=1))
+                    u=su.sum(axis=1) / n.sum(axis=1), ui=su / n)
 
     full = evaluate(np.ones(T))
     n, cl = full["n"], full["cl"]
@@ -483,7 +486,7 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
     for k_s, s in enumerate(SPECIES):
         rows.append(pd.DataFrame({
             "x": XX.ravel(), "z": ZZ.ravel(), "species": s, "n": n[:, k_s].astype(int),
-            "c_light": cl, "c": full["c_i"][:, k_s], "u": full["u"], "u_fit": u_fit,
+            "c_light": cl, "c": full["c_i"][:, k_s], "u": full["u"], "u_i": full["ui"][:, k_s], "u_fit": u_fit,
             "gamma_dot": full["gb"], "w_i": full["wm"][:, k_s], "w_mix": full["w_mix"],
             "w_s": full["ws"][:, k_s], "w_s_se": se_ws[:, k_s], "X": full["X"][:, k_s],
             "used": used[:, k_s]}))

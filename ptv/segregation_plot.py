@@ -1,4 +1,4 @@
-"""Figure 7a of the paper from measured tracks: w_s,i against gamma_dot (1 - c_i)."""
+"""Figure 7a of the paper from measured tracks (w_s,i against gamma_dot (1 - c_i)) and the Figure 13 asymmetry."""
 
 from __future__ import annotations
 
@@ -25,12 +25,13 @@ def plot_segregation(res, path=None, units: str = "px,frame", C=None):
 
     Light in red, heavy in black, error bars one standard error per bin, the
     lines through the origin with slopes ``S_D,l`` and ``S_D,h`` and their
-    bootstrap intervals in the legend.  Returns the figure, or saves it to
+    bootstrap intervals in the legend; a second panel shows the local slope in
+    classes of ``1 - c_i`` with the fitted ``S_D(c)``.  Returns the figure, or saves it to
     ``path`` (and closes it) when given.
     """
     length, time = _unit_labels(units)
     scale, lunit = (1e3, "mm") if length == "m" else (1.0, length)
-    fig, ax = plt.subplots(figsize=(5.2, 4.0))
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(9.6, 4.0), gridspec_kw={"width_ratios": [1.35, 1]})
     b = res.bins
     xmax = 0.0
     for s, slope, ci in (("light", res.sd_light, res.sd_light_ci), ("heavy", res.sd_heavy, res.sd_heavy_ci)):
@@ -57,6 +58,29 @@ def plot_segregation(res, path=None, units: str = "px,frame", C=None):
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7.5, frameon=False, loc="best")
     ax.set_xlim(left=0)
+    ax.set_title("(a) " + ax.get_title(), fontsize=9)
+    # (b) the local slope against 1 - c_i (the asymmetry of Figure 13, §4c)
+    from .segregation import asymmetry_curve
+
+    a = asymmetry_curve(res)
+    for s in ("light", "heavy"):
+        m = a["species"] == s
+        sign = 1.0 if s == "light" else -1.0
+        ax2.errorbar(a["one_minus_c"][m], sign * a["slope"][m] * scale, yerr=a["slope_se"][m] * scale,
+                     fmt="o-", ms=4, color=COLOURS[s], label=f"{s}" + ("" if s == "light" else " (sign flipped)"))
+    cc = np.linspace(0.05, 0.95, 50)
+    s0, s1 = res.sd_c_coef
+    if np.isfinite(s0) and np.isfinite(s1):
+        ax2.plot(cc, (s0 + s1 * ((1 - cc) - 0.5)) * scale, color=COLOURS["light"], lw=1, ls="--",
+                 label=r"fit $S_D(c)$ at $c_l = c_i$")
+        ax2.plot(cc, (s0 + s1 * (cc - 0.5)) * scale, color=COLOURS["heavy"], lw=1, ls="--",
+                 label=r"fit $S_D(c)$ at $c_l = 1 - c_i$")
+    ax2.axhline(res.sd * scale, color="0.5", lw=0.8, ls=":")
+    ax2.set_xlim(0, 1)
+    ax2.set_xlabel(r"$1 - c_i$")
+    ax2.set_ylabel(r"$|w_{s,i}| / (\dot\gamma (1-c_i))$ (%s)" % lunit)
+    ax2.set_title(r"(b) local $S_{D,i}$ against $1 - c_i$ (Fig. 13)", fontsize=9)
+    ax2.legend(fontsize=7, frameon=False, loc="best")
     fig.tight_layout()
     if path is not None:
         save_figure(fig, path)

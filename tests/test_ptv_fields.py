@@ -1,0 +1,98 @@
+"""ptv.fields on tracks with exact, known kinematics (no images): every estimator recovers its input."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ptv.fields import Bins, compute_kinematics, displacements, w_model
+
+D_PX = 10.0          # particle diameter, px
+US0, DELTA, K, L = 4.0, 80.0, 2.3, 600.0
+Q = US0 * DELTA * (1 - math.exp(-K)) / K
+
+
+def _flow_tracks(n=3000, frames=40, D=0.05, noise=0.1, seed=0):
+    """Particles advected by eqs. 3.1-3.2 (rising frame) plus a normal random walk; noisy positions."""
+    rng = np.random.default_rng(seed)
+    xs = rng.uniform(0, L, n)
+    zs = rng.uniform(-1.6 * DELTA, -0.5 * D_PX, n)
+    rows = []
+    for f in range(frames):
+        rows.append(pd.DataFrame({"frame": f, "particle": np.arange(n),
+                                  "xs": xs + rng.normal(0, noise, n), "zs": zs + rng.normal(0, noise, n),
+                                  "species": np.where(np.arange(n) % 2, "light", "heavy")}))
+        u = US0 * np.clip(1 - xs / L, 0, None) * np.exp(K * zs / DELTA)
+        w = w_model(zs, Q, L, K, DELTA)
+        xs = xs + u
+        zs = np.minimum(zs + w + math.sqrt(2 * D) * rng.standard_normal(n), -0.5 * D_PX)
+    return pd.concat(rows, ignore_index=True)
+
+
+@pytest.fixture(scope="module")
+def kin():
+    return compute_kinematics(_flow_tracks(), D_PX, 1.0, Bins(), L_surface=L)
+
+
+def test_displacements_pairs_frames():
+    t = pd.DataFrame({"frame": [0, 1, 3, 0, 1], "particle": [1, 1, 1, 2, 2],
+                      "xs": [0.0, 1.0, 5.0, 10.0, 12.0], "zs": [0, 0, 0, -1, -3.0]})
+    d = displacements(t, lag=1, dt=0.5)
+    assert len(d) == 2  # 1->3 is not a lag-1 pair
+    r = d.set_index("particle")
+    assert r.loc[1, "u"] == pytest.approx(2.0) and r.loc[2, "w"] == pytest.approx(-4.0)
+    assert r.loc[2, "z"] == pytest.approx(-2.0)
+    assert len(displacements(t, lag=2)) == 1
+
+
+def test_surface_velocity_and_L(kin):
+    p = kin.profiles
+    truth = US0 * (1 - p["x"] / L)
+    inner = p["x"] < 0.8 * L
+    assert np.sqrt(np.mean(((p["u_s"] - truth) / truth)[inner] ** 2)) < 0.03
+    s = kin.summary
+    assert s["us_inlet"] == pytest.approx(US0, rel=0.03)
+    assert s["L"] == pytest.approx(L, rel=0.05)
+
+
+def test_delta_k_q(kin):
+    s = kin.summary
+    # the 10 % criterion on an exact exponential: delta ln(10)/k
+    assert s["delta"] == pytest.approx(DELTA * math.log(10) / K, rel=0.06)
+    assert s["k"] == pytest.approx(K, rel=0.06)
+    assert s["q"] == pytest.approx(Q, rel=0.06)
+
+
+def test_normal_velocity_follows_eq_3_2(kin):
+    f = kin.field
+    prof = f.groupby("z").apply(lambda g: np.average(g["w"], weights=g["n"]), include_groups=False)
+    z = prof.index.to_numpy()
+    sel = (z > -DELTA) & (z < -D_PX)
+    model = w_model(z[sel], Q, L, K, DELTA)
+    # w(-delta) = -q/L: compare on the scale of v_r'
+    assert np.sqrt(np.mean((prof.to_numpy()[sel] - model) ** 2)) < 0.15 * Q / L
+
+
+def test_diffusivity_recovered_despite_noise(kin):
+    assert kin.summary["D"] == pytest.approx(0.05, rel=0.1)
+    # the intercept holds the location noise, 2 sigma^2 = 0.02 px^2
+    by = kin.diffusion
+    assert len(by) >= 4 and np.all(by["gd2"].iloc[-3:] > by["gd2"].iloc[:3].mean())
+
+
+def test_diffusivity_zero_is_small():
+    k0 = compute_kinematics(_flow_tracks(n=1500, frames=25, D=0.0, seed=2), D_PX, 1.0, Bins(), L_surface=L)
+    assert abs(k0.summary["D"]) < 0.005
+
+
+def test_units_scale_linearly():
+    t = _flow_tracks(n=1500, frames=20, seed=1)
+    a = compute_kinematics(t, D_PX, 1.0, Bins(), L_surface=L).summary
+    px, fps = 3e-4, 400.0
+    ts = t.assign(xs=t["xs"] * px, zs=t["zs"] * px)
+    b = compute_kinematics(ts, D_PX * px, 1 / fps, Bins(), L_surface=L * px).summary
+    assert b["us_inlet"] == pytest.approx(a["us_inlet"] * px * fps, rel=1e-6)
+    assert b["delta"] == pytest.approx(a["delta"] * px, rel=1e-6)
+    assert b["k"] == pytest.approx(a["k"], rel=1e-6)
+    assert b["D"] == pytest.approx(a["D"] * px * px * fps, rel=1e-6)

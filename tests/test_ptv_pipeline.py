@@ -1,0 +1,198 @@
+"""heap-ptv end to end on a synthetic heap-flow video with exact truth (issue 5 accuracy bounds).
+
+Dense layer (~2800 beads in view), ±10 % sizes, camera noise/blur/uneven light, surface
+speed 0.4 d/frame, normal diffusion.  One 80-frame video is rendered and tracked once.
+"""
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.spatial import cKDTree
+
+from ptv.cli import main
+from ptv.fields import Bins, compute_kinematics
+
+N_FRAMES = 80
+
+
+@pytest.fixture(scope="module")
+def heap(tmp_path_factory):
+    from synthetic.video import HeapVideo
+    from synthetic.writers import write_video
+
+    root = tmp_path_factory.mktemp("heap")
+    v = HeapVideo(n_frames=N_FRAMES, D=0.05, seed=4)
+    write_video(v, root / "video.avi", "avi", trajectories=root / "trajectories.csv.gz", progress=False)
+    return root, v, v.truth()
+
+
+@pytest.fixture(scope="module")
+def tracked(heap):
+    root, v, truth = heap
+    out = root / "out"
+    assert main(["track", str(root / "video.avi"), "--diameter-px", "10", "--surface", "auto",
+                 "--out", str(out)]) == 0
+    return out, json.loads((out / "kinematics.json").read_text())
+
+
+def _truth_ids(tracks, traj):
+    tid = np.full(len(tracks), -1)
+    for f, g in tracks.groupby("frame"):
+        t = traj[traj.frame == f]
+        dd, ii = cKDTree(t[["x", "y"]].to_numpy()).query(g[["x", "y"]].to_numpy())
+        tid[g.index] = np.where(dd < 3.0, t["id"].to_numpy()[ii], -1)
+    return tid
+
+
+def test_outputs_and_keys(tracked):
+    out, k = tracked
+    for name in ("tracks.csv.gz", "field.csv", "profiles.csv", "kinematics.json", "kinematics.png", "diffusion.png"):
+        assert (out / name).is_file(), name
+    for key in ("units", "alpha_deg", "delta", "k", "us_inlet", "us_slope", "L", "q", "rise_velocity", "D",
+                "n_frames", "n_tracks"):
+        assert key in k and k[key] is not None, key
+    assert k["units"] == "px,frame" and k["n_frames"] == N_FRAMES
+    t = pd.read_csv(out / "tracks.csv.gz", nrows=5)
+    assert list(t.columns) == ["frame", "particle", "x", "y", "xs", "zs", "species", "species_conf"]
+    f = pd.read_csv(out / "field.csv", nrows=2)
+    assert {"x", "z", "u", "w", "n", "u_err", "w_err"} <= set(f.columns)
+    assert list(pd.read_csv(out / "profiles.csv", nrows=1).columns)[:2] == ["x", "u_s"]
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary left
+
+
+def test_linking_and_species(heap, tracked):
+    root, v, truth = heap
+    out, _ = tracked
+    tracks = pd.read_csv(out / "tracks.csv.gz")
+    traj = pd.read_csv(root / "trajectories.csv.gz")
+    tracks["tid"] = _truth_ids(tracks, traj)
+    assert (tracks["tid"] < 0).mean() < 0.005
+    s = tracks.sort_values(["particle", "frame"])
+    same = s["particle"].to_numpy()[1:] == s["particle"].to_numpy()[:-1]
+    ok = (s["tid"].to_numpy()[1:] == s["tid"].to_numpy()[:-1]) & (s["tid"].to_numpy()[1:] >= 0)
+    assert same.sum() > 0.9 * (N_FRAMES - 1) * 1200  # ~1300 beads in the band of 14 d under the surface
+    assert ok[same].mean() >= 0.99
+    # species from appearance against the truth
+    sp = traj.set_index(["frame", "id"])["species"]
+    m = tracks[tracks["tid"] >= 0]
+    true_sp = sp.reindex(pd.MultiIndex.from_arrays([m["frame"], m["tid"]])).to_numpy()
+    assert np.mean(true_sp == m["species"].to_numpy()) >= 0.98
+
+
+def test_kinematics_within_bounds(heap, tracked):
+    root, v, truth = heap
+    out, k = tracked
+    assert abs(k["alpha_deg"] - truth["alpha_deg"]) < 0.5
+    # u_s(x) against eq. 3.1 on the truth's streamwise axis (the detected surface starts
+    # where the particles do, a few px from the truth's upstream point)
+    p = pd.read_csv(out / "profiles.csv")
+    from heapseg.geometry import Surface
+
+    s_det, s_true = Surface.from_points(k["surface"]), Surface.from_points(truth["surface"])
+    x_img, y_img = s_det.to_image(p["x"].to_numpy(), 0 * p["x"].to_numpy())
+    x_true, _ = s_true.to_surface(x_img, y_img)
+    us_true = truth["us_inlet_px_per_frame"] * (1 - x_true / truth["L_px"])
+    assert np.sqrt(np.mean((p["u_s"] - us_true) ** 2)) / truth["us_inlet_px_per_frame"] < 0.03
+    assert k["delta"] == pytest.approx(truth["delta_px"], rel=0.10)
+    assert k["k"] == pytest.approx(truth["k"], rel=0.10)
+    assert k["rise_velocity"] == pytest.approx(truth["rise_velocity_px_per_frame"], rel=0.15)
+    assert k["L"] == pytest.approx(truth["L_px"], rel=0.05)
+    assert k["q"] == pytest.approx(truth["q_px2_per_frame"], rel=0.10)
+
+
+def test_diffusivity(heap, tracked):
+    """D from tracks against D measured the same way on the exact rendered trajectories.
+
+    The synthetic flow's overlap relaxation damps the random walk, so the data hold
+    D_eff ~ 0.8 D_set; the estimator must find what the particles actually do.
+    """
+    root, v, truth = heap
+    out, k = tracked
+    traj = pd.read_csv(root / "trajectories.csv.gz")
+    s = v.surface_at(0)
+    xs, zs = s.to_surface(traj["x"].to_numpy(), traj["y"].to_numpy())
+    t = pd.DataFrame({"frame": traj["frame"], "particle": traj["id"], "xs": xs,
+                      "zs": zs - truth["rise_velocity_px_per_frame"] * traj["frame"].to_numpy()})
+    d_exact = compute_kinematics(t, 10.0, 1.0, Bins(), L_surface=s.length).summary["D"]
+    assert 0.6 * truth["D_px2_per_frame"] < d_exact < 1.05 * truth["D_px2_per_frame"]
+    assert k["D"] == pytest.approx(d_exact, rel=0.20)
+
+
+def test_fields_recompute_with_other_bins(tracked, tmp_path):
+    import shutil
+
+    out, k = tracked
+    d = tmp_path / "copy"
+    shutil.copytree(out, d)
+    assert main(["fields", str(d), "--bin-x", "10", "--bin-z", "1"]) == 0
+    k2 = json.loads((d / "kinematics.json").read_text())
+    f = pd.read_csv(d / "field.csv")
+    assert np.allclose(np.diff(np.unique(f["z"])), 10.0)
+    assert k2["us_inlet"] == pytest.approx(k["us_inlet"], rel=0.05)
+    assert k2["rise_velocity"] == k["rise_velocity"] and k2["bins"]["dx_d"] == 10
+
+
+def test_si_units_given_surface_and_range(heap, tmp_path):
+    root, v, truth = heap
+    out = tmp_path / "si"
+    x0, y0 = truth["surface"][0]
+    x1, y1 = truth["surface"][1]
+    assert main(["track", str(root / "video.avi"), "--diameter-px", "10", "--surface", f"{x0},{y0},{x1},{y1}",
+                 "--fps", str(truth["fps"]), "--px-size", str(truth["px_size"]), "--frames", "0:30",
+                 "--workers", "0", "--out", str(out)]) == 0
+    k = json.loads((out / "kinematics.json").read_text())
+    assert k["units"] == "m,s" and k["n_frames"] == 30
+    assert k["us_inlet"] == pytest.approx(truth["si"]["us_inlet"], rel=0.05)
+    assert k["delta"] == pytest.approx(truth["si"]["delta"], rel=0.10)
+    assert k["L"] == pytest.approx(truth["si"]["L"], rel=0.05)
+
+
+@pytest.mark.parametrize("extra, msg", [
+    (["--fps", "0", "--px-size", "1e-4"], "must be > 0"),
+    (["--fps", "100", "--px-size", "-1"], "must be > 0"),
+    (["--fps", "100"], "both --fps and --px-size"),
+    (["--surface", "10,75,5000,400"], "outside"),
+])
+def test_bad_arguments_fail_cleanly(heap, tmp_path, capsys, extra, msg):
+    root, v, truth = heap
+    out = tmp_path / "bad"
+    args = ["track", str(root / "video.avi"), "--diameter-px", "10", "--surface", "auto",
+            "--frames", "0:8", "--out", str(out)] + extra
+    if "--surface" in extra:
+        args = args[:4] + args[6:]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert msg in err and len(err.splitlines()) == 1
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_unusable_videos_fail_cleanly(tmp_path, capsys):
+    import cv2
+
+    blank = tmp_path / "blank.avi"
+    vw = cv2.VideoWriter(str(blank), cv2.VideoWriter_fourcc(*"FFV1"), 30.0, (64, 48), isColor=False)
+    for _ in range(5):
+        vw.write(np.full((48, 64), 20, np.uint8))
+    vw.release()
+    junk = tmp_path / "junk.mp4"
+    junk.write_bytes(b"\0" * 1000)
+    for video in (blank, junk):
+        out = tmp_path / ("o_" + video.stem)
+        assert main(["track", str(video), "--diameter-px", "8", "--surface", "auto", "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("heap-ptv: error:") or "error:" in err
+        assert len(err.splitlines()) == 1
+        assert not out.exists() or not any(out.iterdir())
+
+
+def test_diameter_that_finds_nothing(heap, tmp_path, capsys):
+    root, v, truth = heap
+    out = tmp_path / "big"
+    rc = main(["track", str(root / "video.avi"), "--diameter-px", "301", "--surface", "auto",
+               "--frames", "0:6", "--out", str(out)])
+    assert rc == 2
+    assert "error" in capsys.readouterr().err
+    assert not out.exists() or not any(out.iterdir())
