@@ -43,21 +43,26 @@ Approximations (documented in the truth):
   closer than ``bed_overlap = 0.75`` (the bed is immovable; a larger value
   acts like friction and slows the bottom of the layer by >10 %).  Mild
   pushes act mainly along the surface: their normal part is scaled by
-  ``relax_normal = 0.3``, because normal pushes undo the random walk
-  (caging); pairs closer than 0.8 of the threshold are pushed apart in full.
-  The relaxation is species-blind (any species dependence would segregate by
-  itself).
+  ``relax_normal = 0.3``; pairs closer than 0.8 of the threshold are pushed
+  apart in full.  The pushes are species-blind (any species dependence would
+  segregate by itself) and, with ``relax_meanfree`` (default), their mean over
+  each species in each cell of the coarse grid is removed, so the relaxation
+  changes neither the mean flow nor the species' mean (segregation) velocities
+  -- except in the top row of cells, where the net downward push is the
+  discrete form of the flow carrying beads out of the compressed top layer.
+  Relaxation also cages the random walk; with ``D > 0`` the walk amplitude is
+  adapted (``HeapFlow.walk_scale``, ~1.1) so that walk plus relaxation have
+  normal variance ``2 D`` per frame.
 * Measured on the default video (400 frames, seed 1, from the exact
-  trajectories with :func:`synthetic.video.realised_kinematics`): the interior
-  mean streamwise velocity stays within 0.5 % of eq. 3.1 (the lowest
-  diameter of the layer ~4 % slow); the 99th percentile overlap of flowing
-  pairs is ~15 % of a diameter (flowing-bed ~28 %); the realised normal
-  diffusivity is 0.83 D for D = 0.056 px^2/frame (0.004 px^2/frame from the
-  relaxation alone with D = 0).  The realised segregation is NOT the imposed
-  one: with S_D = 0.5 px it is S_D,l/S_D,h = +0.77/-0.83 px with D = 0 and
-  +0.32/-0.25 px with D = 0.056 px^2/frame (and -0.05/+0.05 px with S_D = 0);
-  compare measurements with ``truth(realised=True)["realised"]``, or use
-  ``relax=False``, where all of these are exact (and overlaps grow).
+  trajectories with :func:`synthetic.video.realised_kinematics`, lag 10):
+  mean streamwise velocity within 0.1 % of eq. 3.1 in the interior; 99th
+  percentile overlap of flowing pairs 15-17 % of a diameter (flowing-bed
+  ~27-32 %); realised D = 0.0558 px^2/frame for D = 0.056 (+20 % for
+  D = 0.02 because the relaxation alone gives ~0.006, -14 % for D = 0.2 where
+  caging makes lagged displacements anticorrelated); realised S_D,l/S_D,h =
+  +0.51/-0.54 px for S_D = 0.5 px with D = 0.056, and -0.01/-0.01 (-0.03/0.00
+  with D) for S_D = 0.  With ``relax=False`` all of these are exact (and
+  overlaps grow without bound downstream).
 * The centre of a particle never rises above ``zs = z_top = -h/2``
   (reflecting), so the tops of the topmost beads lie near ``zs = 0``: the
   truth's surface is the top of the material (the median visible top edge per
@@ -138,6 +143,7 @@ class FlowParams:
     overlap: float = 0.92
     bed_overlap: float = 0.75
     relax_normal: float = 0.3
+    relax_meanfree: bool = True
     seed: int = 0
 
     # --- derived quantities (pixels, frames) --------------------------------
@@ -234,6 +240,9 @@ class HeapFlow:
         self.p = params
         self.frame = 0
         self._next_id = 0
+        #: amplitude factor of the random walk; with relaxation it is adapted so
+        #: that the realised non-affine normal variance per frame is 2 D
+        self.walk_scale = 1.0
         self._init_state()
 
     # --- construction ----------------------------------------------------------
@@ -358,7 +367,7 @@ class HeapFlow:
         dif = np.zeros_like(u)
         seg = np.zeros_like(u)
         if p.D > 0 and rng is not None:
-            dif = math.sqrt(2.0 * p.D) * rng.standard_normal(u.size)
+            dif = self.walk_scale * math.sqrt(2.0 * p.D) * rng.standard_normal(u.size)
         if p.sd > 0:
             gamma = p.k / p.delta * u                      # shear rate, gamma = du/dz = (k/delta) u
             cl = self.local_light_fraction(xs, zs, surf)
@@ -376,12 +385,15 @@ class HeapFlow:
         rng = np.random.default_rng([p.seed, 1, n0])
         s0 = p.surface_at(n0)
         s1 = p.surface_at(n0 + 1)
-        dx, dy, _ = self.displacement(s0, rng)
+        x0, y0 = self.f_x, self.f_y
+        dx, dy, parts = self.displacement(s0, rng)
         self.f_x = self.f_x + dx
         self.f_y = self.f_y + dy
         self._inflow(s0, s1, rng)
         if p.relax:
             self._relax(s1)
+            if p.D > 0:
+                self._adapt_walk(s0, x0, y0, parts)
         # reflect at the top, deposit at the bottom and at the wall
         xs, zs = s1.to_surface(self.f_x, self.f_y)
         above = zs > p.z_top
@@ -398,6 +410,27 @@ class HeapFlow:
                 setattr(self, "b_" + name, np.concatenate([b, f[dep]]))
                 setattr(self, "f_" + name, f[~dep])
         self.frame = n0 + 1
+
+    def _adapt_walk(self, s0: Surface, x0, y0, parts, gain: float = 0.05) -> None:
+        """Scale the walk so that walk + relaxation have normal variance 2 D per frame.
+
+        The relaxation partly undoes the random walk (caging); the variance of
+        the non-affine normal displacement of interior particles in this frame
+        corrects the walk amplitude by a small step (an exponential average
+        over ~1/gain frames).
+        """
+        p = self.p
+        nf0 = x0.size
+        n = s0.normal
+        xs, zs = s0.to_surface(x0, y0)
+        na = ((self.f_x[:nf0] - x0) * n[0] + (self.f_y[:nf0] - y0) * n[1]
+              - parts["w_lab"] - parts["segregation"])
+        inner = (zs < -p.row_spacing) & (zs > -p.delta + p.row_spacing) & (xs > 0) & (xs < 0.8 * p.L)
+        if inner.sum() < 50:
+            return
+        var = float(np.var(na[inner]))
+        if var > 0:
+            self.walk_scale = float(np.clip(self.walk_scale * (2.0 * p.D / var) ** (0.5 * gain), 1.0, 3.0))
 
     def _inflow(self, s0: Surface, s1: Surface, rng) -> None:
         p = self.p
@@ -471,5 +504,18 @@ class HeapFlow:
             np.add.at(sx, j, share_j * gx)
             np.add.at(sy, j, share_j * gy)
             sx, sy = sx[:nf], sy[:nf]
+            if p.relax_meanfree:
+                # no net push on either species in any grid cell: the relaxation then
+                # changes neither the mean flow nor the species' mean velocities
+                fxs, fzs = surf.to_surface(self.f_x, self.f_y)
+                cell, ncell = self.grid_cells(fxs, fzs)
+                key = 2 * cell + self.f_light
+                cnt = np.maximum(np.bincount(key, minlength=2 * ncell), 1)
+                # except in the top row of cells, where the net downward push is
+                # the discrete form of the flow carrying beads out of the
+                # compressed top layer (without it the top row would thin out)
+                below = (cell % p.n_rows) != 0
+                sx = sx - below * (np.bincount(key, weights=sx, minlength=2 * ncell) / cnt)[key]
+                sy = sy - below * (np.bincount(key, weights=sy, minlength=2 * ncell) / cnt)[key]
             self.f_x = self.f_x + sx
             self.f_y = self.f_y + sy
