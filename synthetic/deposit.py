@@ -369,7 +369,8 @@ def make_deposit(scene: DepositScene | None = None, profile=None) -> Deposit:
         _, zs = surf.to_surface(x, y)
         return zs <= -0.5 * d
 
-    pk = pack_discs((-margin, max(float(min(surf.y0, surf.y1)) - margin, -margin), x_max, h - 1 + margin),
+    y_top = max(float(min(surf.y_at(-margin), surf.y_at(x_max))) - margin, -margin)  # highest surface point
+    pk = pack_discs((-margin, y_top, x_max, h - 1 + margin),
                     d, scene.size_spread, rng=np.random.default_rng([seed, 0]), angle_deg=surf.alpha_deg,
                     mask=region)
     x, y, diam = pk.x, pk.y, pk.diameter
