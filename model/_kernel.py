@@ -209,8 +209,10 @@ def _sdirk_step(m, c, xa, dx, heap, U, nz, dz, pe, wf, gc, gb, wb, tab, tol, max
 def march(pe, tab, U, dz, wf, gc, gb, wb, heap, c0, xs, tol, maxit, dmax, cap):
     """March from x = xs[0] (c = c0) to xs[-1]; xs gives the largest steps.
 
-    A step whose deposit changes by more than ``dmax``, or whose field leaves
-    [0, 1], is halved (down to 1e-9), so sharp transitions are resolved.
+    Step control: a step whose stage value departs from the linear
+    interpolant of its ends by more than ``dmax`` (anywhere in the column), or
+    whose field leaves [0, 1], is shortened (down to 1e-9); the next step
+    grows by up to 2x.  The steps in xs are the longest allowed.
 
     Returns (xo, co (n, nz), dep, wts, m_end, n_stations, worst iterations);
     worst = -1 on Newton failure.  Stations: x0, then per step the stage point
@@ -247,35 +249,37 @@ def march(pe, tab, U, dz, wf, gc, gb, wb, heap, c0, xs, tol, maxit, dmax, cap):
     wts[0] = 0.0
     ns = 1
     worst = 0
-    cb_prev = c0
-    first = True
+    dxa = xs[1] - xs[0]
     for i in range(xs.shape[0] - 1):
         xa = xs[i]
         xb = xs[i + 1]
-        dx = xb - xa
         while xa < xb:
-            if dx > xb - xa:
-                dx = xb - xa
+            dx = min(dxa, xb - xa)
             cb1, cb2, it = _sdirk_step(m, c, xa, dx, heap, U, nz, dz, pe, wf, gc, gb, wb,
                                        tab, tol, maxit, c1, c2, mn, rhs, g1, aU,
                                        jf, dl, dr, sub, dia, sup, res)
-            big = it < 0
-            if not big and not first:
-                ch = max(abs(cb1 - cb_prev), abs(cb2 - cb_prev))
-                big = ch > dmax
-            if not big:
-                # SDIRK2 is L-stable but not positivity preserving: a step that
-                # leaves [0, 1] is too long for a front passing through the layer
+            # error indicator: the stage value against the linear interpolant of
+            # the step ends, ~ g (1 - g)/2 dx^2 c_xx, over the whole column
+            err = 0.0
+            inside = True
+            if it >= 0:
                 for j in range(nz):
+                    e = abs(c1[j] - (c[j] + g * (c2[j] - c[j])))
+                    if e > err:
+                        err = e
+                    # SDIRK2 is L-stable but not positivity preserving: a step that
+                    # leaves [0, 1] is too long for a front passing through the layer
                     if c1[j] < -1e-7 or c1[j] > 1.0 + 1e-7 or c2[j] < -1e-7 or c2[j] > 1.0 + 1e-7:
-                        big = True
-                        break
-            if big and dx > 1e-9 and ns + 2 < cap:
-                dx *= 0.5
+                        inside = False
+            ok = it >= 0 and err <= dmax and inside
+            if not ok and dx > 1e-9 and ns + 2 < cap:
+                if it < 0 or not inside:
+                    dxa = 0.5 * dx
+                else:
+                    dxa = dx * max(0.2, 0.9 * math.sqrt(dmax / err))
                 continue
             if it < 0:
                 return xo, co, dep, wts, m, ns, -1
-            first = False
             worst = max(worst, it)
             if ns + 2 > cap:
                 return xo, co, dep, wts, m, ns, -2
@@ -291,9 +295,10 @@ def march(pe, tab, U, dz, wf, gc, gb, wb, heap, c0, xs, tol, maxit, dmax, cap):
             for j in range(nz):
                 m[j] = mn[j]
                 c[j] = c2[j]
-            cb_prev = cb2
             xa = xa + dx
             if xb - xa < 1e-14 * max(1.0, abs(xb)):
                 xa = xb
-            dx = 2.0 * dx
+            grow = 2.0 if err <= 0.0 else min(2.0, 0.9 * math.sqrt(dmax / err))
+            if dx == min(dxa, xb - xa + dx) or grow > 1.0:
+                dxa = max(dx * max(grow, 0.5), 1e-9)
     return xo, co, dep, wts, m, ns, worst

@@ -39,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--sd", type=_num, help="segregation length S_D (m), overrides eq. 3.4")
     pr.add_argument("--c0", type=_num, default=0.5, help="inlet light concentration (default 0.5)")
     pr.add_argument("--k", type=_num, default=2.3, help="velocity-profile exponent k of eq. 3.1 (default 2.3)")
-    pr.add_argument("--nx", type=int, default=None, help="march steps to x/L = 0.99 (default 80, refined automatically)")
+    pr.add_argument("--nx", type=int, default=None, help="march steps to x/L = 0.99 (default 40; steps adapt to the local error)")
     pr.add_argument("--nz", type=int, default=None, help="cells across the layer (default 160)")
     pr.add_argument("--out", required=True, help="output folder DIR")
     _add_task2(sub)

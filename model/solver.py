@@ -51,10 +51,10 @@ from .kinematics import Kinematics, exponential
 
 __all__ = ["Solution", "solve", "x_steps", "DEFAULT_NX", "DEFAULT_NZ"]
 
-DEFAULT_NX = 80      # base march steps from x = 0 to x = 0.99 (refined where the deposit changes fast)
+DEFAULT_NX = 40      # longest march steps from x = 0 to 0.99 (adaptive steps are shorter)
 DEFAULT_NZ = 160     # finite-volume cells across the layer
 DEFAULT_Z_CLUSTER = 0.5  # cells 3x finer at bottom and top than in the middle
-DEFAULT_DMAX = 0.02  # largest deposit change per x step
+DEFAULT_DMAX = 3e-4  # x-step error indicator bound (stage vs interpolant, max over the column)
 _N_LAM_TABLE = 513   # tabulation of a concentration-dependent Lambda(c)
 
 LamLike = Union[float, Callable[[np.ndarray], np.ndarray]]
@@ -197,8 +197,9 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
     tol : float
         Newton tolerance on the concentration update.
     dmax : float
-        Largest change of the deposit allowed within one step; larger steps
-        are halved (resolves sharp transitions at high Pe Lambda).
+        Step-error bound: the SDIRK stage value may depart from the linear
+        interpolant of the step's ends by at most this (max over the column);
+        longer steps are shortened, shorter ones grow (up to the nx schedule).
     max_refine : int
         Most extra steps the refinement may add.
     z_cluster : float

@@ -47,7 +47,7 @@ def test_light_rises_and_deposit_dips_then_rises():
 def test_species_swap_gives_one_minus_c():
     a = solve(189.0, 0.21, c0=0.3)
     b = solve(189.0, -0.21, c0=0.7)
-    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9)  # adaptive steps, same to round-off
     k = a.x <= 0.99   # beyond, round-off is amplified by 1/(1 - x) as the flow stops
     np.testing.assert_allclose(b.c[:, k], 1.0 - a.c[:, k], atol=1e-9)
     np.testing.assert_allclose(b.deposit[k], 1.0 - a.deposit[k], atol=1e-9)
@@ -97,7 +97,7 @@ def test_default_grid_accuracy_figure10_case():
     ~2e-4).  Away from the inlet the default deposit is within 2.5e-3
     (measured 2.0e-3); in the first 1 % of the layer, where the deposit starts
     with a boundary layer thinner than any fixed cell, within 4.5e-3."""
-    ref = solve(189.0, 0.21, nx=640, nz=512, dmax=0.005)
+    ref = solve(189.0, 0.21, nx=160, nz=512, dmax=2e-5)
     sol = solve(189.0, 0.21)
     k = sol.x <= 0.99
     err = np.abs(sol.deposit - ref.deposit_at(sol.x))
