@@ -331,6 +331,10 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
     dz = delta / 8 if dz is None else check_positive(dz, "dz")
 
     sp_track = _track_species(tracks)
+    for sp in SPECIES:
+        if not (sp_track == sp).any():
+            raise InputError(f"tracks: no track labelled '{sp}'; segregation needs both species "
+                             "(column 'species' must hold 'light'/'heavy')")
     bin_lag = int(bin_lag)
     if bin_lag < 0:
         raise InputError(f"bin_lag must be >= 0, got {bin_lag}")

@@ -223,6 +223,8 @@ def test_bad_input(tmp_path, segregating):
         run_segregation(tmp_path)
     with pytest.raises(InputError, match="species"):
         measure_segregation(df.drop(columns="species"), kin)
+    with pytest.raises(InputError, match="both species"):
+        measure_segregation(df.assign(species="light"), kin)
     with pytest.raises(InputError, match="delta"):
         measure_segregation(df, {**kin, "delta": None})
     (tmp_path / "tracks.csv.gz").write_bytes(b"not gzip")
