@@ -120,9 +120,9 @@ def test_flowing_layer_mixed_and_references():
     assert abs(dep.light[dep.flowing].mean() - 0.5) < 4 * math.sqrt(0.25 / n)
     # references: same beads, pure species -> pure light ref brighter than the heavy one in the bed
     box = np.array(dep.truth["box"]).astype(int)
-    sl = (slice(box[1, 1] - 10, box[1, 1]), slice(box[1, 0] - 60, box[1, 0] - 10))
+    sl = (slice(box[1, 1] + 5, box[1, 1] + 25), slice(box[1, 0] - 60, box[1, 0] - 10))  # inside the box
     assert dep.light_ref[sl].mean() > 2 * dep.heavy_ref[sl].mean()
-    assert np.abs(dep.image[sl].astype(float) - dep.light_ref[sl]).mean() < 3  # bed all light
+    assert np.array_equal(dep.image[sl], dep.light_ref[sl])  # bed all light, ideal camera: identical
 
 
 def test_profile_sources(tmp_path):
