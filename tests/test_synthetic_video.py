@@ -367,3 +367,24 @@ def test_realised_kinematics_recovers_imposed_d_and_sd_without_relaxation():
     assert r["S_D_light_px"] == pytest.approx(1.0, rel=0.05)
     assert r["S_D_heavy_px"] == pytest.approx(-1.0, rel=0.05)
     assert r["D_px2_per_frame"] < 0.002
+
+
+def test_relaxed_video_realises_imposed_d_and_sd():
+    """With relaxation on (the default) the exact trajectories still show D and ±S_D (§3d, eq. 3.3)."""
+    from synthetic.video import realised_kinematics
+
+    v = HeapVideo(n_frames=300, D=0.056, sd=0.5, seed=1)
+    r = realised_kinematics(v, lag=10)
+    # ~1.3e5 lagged samples: sampling error ~1 %; the walk is adapted for caging (flow.py)
+    assert r["D_px2_per_frame"] == pytest.approx(0.056, rel=0.1)
+    # S_D: the relative light-heavy velocity is noisy (random walk 0.33 px/frame against
+    # gamma (1 - c) ~ 0.03 px/frame, and relaxation pushes persist over several frames):
+    # over 300 frames the realised S_D scatters by ~0.1 px between seeds (measured, seeds 1-3:
+    # 0.46, 0.43, 0.62); without mean-free relaxation it came out 0.25 or 0.8
+    assert r["S_D_light_px"] == pytest.approx(0.5, abs=0.2)
+    assert r["S_D_heavy_px"] == pytest.approx(-0.5, abs=0.2)
+    assert 0.5 * (r["S_D_light_px"] - r["S_D_heavy_px"]) == pytest.approx(0.5, abs=0.15)
+    assert r["u_ratio"] == pytest.approx(1.0, abs=0.01)
+    # without segregation, none appears (within the same scatter)
+    r0 = realised_kinematics(HeapVideo(n_frames=300, D=0.056, seed=2), lag=10)
+    assert abs(0.5 * (r0["S_D_light_px"] - r0["S_D_heavy_px"])) < 0.15
