@@ -20,11 +20,11 @@ from .packing import Packing, pack_discs
 from .video import HeapVideo, write_trajectories
 from .writers import write_video
 from .render import (MATERIALS, Material, RenderStyle, centroid_offset, finish_frame, highlight_offset,
-                     light_direction, render_frame, render_particles)
+                     light_direction, optics_truth, render_frame, render_particles)
 
 __all__ = [
     "MATERIALS", "Material", "RenderStyle", "centroid_offset", "finish_frame", "highlight_offset",
-    "light_direction", "render_frame", "render_particles",
+    "light_direction", "optics_truth", "render_frame", "render_particles",
     "Packing", "pack_discs",
     "Deposit", "DepositScene", "as_profile", "default_surface", "logistic_profile", "make_deposit",
     "model_profile", "realised_fraction",

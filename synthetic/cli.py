@@ -278,6 +278,7 @@ def _video(args):
     from heapseg.io import output_dir, write_json
 
     from .deposit import default_surface
+    from .render import optics_truth
     from .video import HeapVideo
     from .writers import write_video
 
@@ -293,6 +294,7 @@ def _video(args):
     name = {"avi": "video.avi", "tiff": "video.tiff", "png": "video"}[args.format]
     truth = video.truth(trajectories="trajectories.csv.gz")
     truth["path"] = name
+    truth["optics"] = optics_truth(video.render_style(), args.heavy, args.light, args.diameter)
     with output_dir(args.out) as tmp:
         write_video(video, tmp / name, args.format, trajectories=tmp / "trajectories.csv.gz")
         write_json(tmp / "truth.json", {"video": truth})

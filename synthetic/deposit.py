@@ -39,7 +39,7 @@ from heapseg.errors import InputError, check_fraction, check_nonnegative, check_
 from heapseg.geometry import Surface, box_below_surface, box_x_norm
 
 from .packing import pack_discs
-from .render import MATERIALS, RenderStyle, render_frame
+from .render import MATERIALS, RenderStyle, optics_truth, render_frame
 
 __all__ = ["DepositScene", "Deposit", "make_deposit", "as_profile", "logistic_profile", "model_profile",
            "default_surface", "realised_fraction"]
@@ -417,6 +417,7 @@ def make_deposit(scene: DepositScene | None = None, profile=None) -> Deposit:
         "bit_depth": int(style.bit_depth),
         "seed": seed,
         "profile": getattr(prof, "description", "function"),
+        "optics": optics_truth(style, scene.heavy_material, scene.light_material, d),
         "bin_edges": edges.tolist(),
         "bin_centres": centres.tolist(),
         "light_fraction": frac.tolist(),

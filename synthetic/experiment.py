@@ -261,7 +261,7 @@ def write_experiment(out, setup: ExperimentSetup | None = None, progress: bool =
     import cv2
 
     from .deposit import DepositScene, make_deposit
-    from .render import RenderStyle
+    from .render import RenderStyle, optics_truth
     from .video import HeapVideo
     from .writers import write_video
 
@@ -283,6 +283,7 @@ def write_experiment(out, setup: ExperimentSetup | None = None, progress: bool =
     vtruth = video.truth(trajectories="trajectories.csv.gz")
     vtruth["path"] = vname
     vtruth["paper_case"] = setup.case
+    vtruth["optics"] = optics_truth(style, pc.heavy, pc.light, d)
     truth = {"deposit": dict(dep.truth, image="deposit.png", heavy_ref="heavy_ref.png",
                              light_ref="light_ref.png", model=model_info),
              "video": vtruth}

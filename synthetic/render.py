@@ -54,6 +54,7 @@ __all__ = [
     "illumination",
     "centroid_offset",
     "highlight_offset",
+    "optics_truth",
 ]
 
 
@@ -524,3 +525,24 @@ def highlight_offset(diameter: float, style: RenderStyle | None = None) -> tuple
     half = (lvec + [0, 0, 1]) / np.linalg.norm(lvec + [0, 0, 1])
     rad = 0.5 * float(diameter)
     return float(rad * half[0]), float(rad * half[1])
+
+
+def optics_truth(style: RenderStyle | None, heavy_material: str, light_material: str, diameter: float) -> dict:
+    """What the lighting does to bead centroids, for a ``truth.json`` section.
+
+    ``centroid_offset_px`` (per species, at the mean ``diameter``) is
+    :func:`centroid_offset`; it scales with the diameter, so
+    ``centroid_offset_per_diameter`` times a bead's own diameter gives its
+    shift.  ``highlight_offset_px`` is where a specular highlight sits.
+    All zero under frontal light.
+    """
+    style = style or RenderStyle()
+    out = {"light_dir": [float(v) for v in style.light], "units": "px",
+           "definition": "intensity centroid of (I - background) over the bead minus its true centre",
+           "centroid_offset_px": {}, "centroid_offset_per_diameter": {}}
+    for species, mat in (("heavy", heavy_material), ("light", light_material)):
+        dx, dy = centroid_offset(1.0, mat, style)
+        out["centroid_offset_per_diameter"][species] = [dx, dy]
+        out["centroid_offset_px"][species] = [dx * diameter, dy * diameter]
+    out["highlight_offset_px"] = list(highlight_offset(diameter, style))
+    return out

@@ -25,9 +25,12 @@ VIDEO_KEYS = {"n_frames", "fps", "px_size", "diameter_px", "surface", "alpha_deg
 def test_deposit_writes_images_beads_and_truth(tmp_path):
     out = tmp_path / "dep"
     assert main(["deposit", "--out", str(out), "--seed", "3", "--profile", "logistic:0.5,0.1",
-                 "--bit-depth", "16", *SMALL]) == 0
+                 "--bit-depth", "16", "--light-dir", "180,60", *SMALL]) == 0
     truth = json.loads((out / "truth.json").read_text())["deposit"]
     assert DEPOSIT_KEYS <= truth.keys()
+    # light from the left: the truth says centroids move left, not up or down
+    shift = truth["optics"]["centroid_offset_px"]
+    assert shift["light"][0] < -0.2 and shift["heavy"][0] < -0.2 and abs(shift["light"][1]) < 1e-9
     for name in ("deposit.png", "heavy_ref.png", "light_ref.png"):
         img = cv2.imread(str(out / name), cv2.IMREAD_UNCHANGED)
         assert img.shape == (300, 400) and img.dtype == np.uint16

@@ -5,7 +5,7 @@ import pytest
 
 from heapseg.errors import InputError
 from synthetic.render import (MATERIALS, Material, RenderStyle, centroid_offset, highlight_offset,
-                              light_direction, render_frame, render_particles)
+                              light_direction, optics_truth, render_frame, render_particles)
 
 SHAPE = (200, 320)
 WIN = 8  # half window (px) for the centroid; particles sit 30 px apart
@@ -56,6 +56,10 @@ def test_oblique_light_shift_matches_truth(material):
     assert np.abs(measured - off).max() < 0.05
     # and the shift is real: ignoring it would be off by more than the tolerance
     assert np.abs(measured).max(axis=0)[0] > 0.1
+    # the truth section written beside images states the same shift (per diameter)
+    t = optics_truth(style, "steel", material, 10.0)
+    assert t["centroid_offset_px"]["light"] == pytest.approx(list(centroid_offset(10.0, material, style)))
+    np.testing.assert_allclose(np.array(t["centroid_offset_per_diameter"]["light"]) * d[:, None], off, rtol=1e-9)
 
 
 def test_centroid_offset_scales_with_diameter():
