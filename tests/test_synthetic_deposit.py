@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 from matplotlib.path import Path as MplPath
+from scipy.integrate import trapezoid
 from scipy.spatial import cKDTree
 
 from heapseg.errors import InputError
@@ -152,7 +153,7 @@ def test_model_profile_deposit():
     prof = model_profile(189, 0.21)
     x = np.linspace(0, 1, 2001)
     c = prof(x)
-    assert np.trapezoid(c, x) == pytest.approx(0.5, abs=0.01)  # mass conservation, §4
+    assert trapezoid(c, x) == pytest.approx(0.5, abs=0.01)  # mass conservation, §4
     assert c[-1] > 0.95 and c.min() < 0.4
 
 
