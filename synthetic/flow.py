@@ -230,8 +230,10 @@ class HeapFlow:
     """The particle set of a steadily filling heap, advanced one frame per :meth:`step`.
 
     State is only the current particle set (bed + flowing layer), so memory
-    does not grow with the number of frames (the bed gains ~``q/(s h)``
-    particles per frame, which fill the image as the surface rises).
+    does not grow with the number of frames: beads that leave the image for
+    good (flowing past its right edge, deposited outside it) are dropped, and
+    the bed gains the visible deposits, which fill the image as the surface
+    rises.
     All random draws of frame ``n`` come from ``default_rng([seed, 1, n])``,
     so the sequence of states is a pure function of the parameters.
     """
@@ -403,12 +405,21 @@ class HeapFlow:
             self.f_y[above] += shift * s1.normal[1]
             zs[above] += shift
         dep = (zs < -p.delta) | (xs >= p.L - 0.5 * self.f_d)
-        if dep.any():
+        # beads that can never be seen again are dropped: flowing ones past the
+        # right edge of the image (they only move right) and deposits outside it
+        h_img, w_img = p.shape
+        m = 3.0 * p.diameter
+        gone = self.f_x > w_img + m
+        outside = (self.f_x < -m) | (self.f_x > w_img + m) | (self.f_y > h_img + m)
+        to_bed = dep & ~outside
+        drop = gone | dep
+        if drop.any():
             for name in ("ids", "x", "y", "d", "light"):
                 f = getattr(self, "f_" + name)
-                b = getattr(self, "b_" + name)
-                setattr(self, "b_" + name, np.concatenate([b, f[dep]]))
-                setattr(self, "f_" + name, f[~dep])
+                if to_bed.any():
+                    b = getattr(self, "b_" + name)
+                    setattr(self, "b_" + name, np.concatenate([b, f[to_bed]]))
+                setattr(self, "f_" + name, f[~drop])
         self.frame = n0 + 1
 
     def _adapt_walk(self, s0: Surface, x0, y0, parts, gain: float = 0.05) -> None:

@@ -7,7 +7,9 @@ API (for ``synthetic/__init__.py`` and ``cli.py``)::
 
     video = HeapVideo()                      # defaults: 540x1000, 400 frames, d = 10 px,
                                              # u_s0 = 4 px/frame, delta = 80 px, k = 2.3, alpha = 20 deg
-    video = HeapVideo(n_frames=200, D=0.05, sd=0.5, seed=3)   # with diffusion and segregation
+    video = HeapVideo(n_frames=200, D=0.056, sd=0.5, seed=3)  # with diffusion and segregation
+    video = HeapVideo.fitting(3000, shape=(540, 640), x1=2000, D=0.056, sd=0.5)  # long: surface starts low,
+                                             # wall beyond the image (slower rise); raises if it can't fit
     for img in video.frames(start=0, stop=10):   # lazy, one uint8/uint16 image at a time
         ...
     for st in video.states(0, 10):               # the particles (FrameState) without rendering
@@ -174,6 +176,35 @@ class HeapVideo:
             from .render import RenderStyle
             if not isinstance(self.style, RenderStyle):
                 raise InputError("style must be a synthetic.render.RenderStyle")
+
+    @classmethod
+    def fitting(cls, n_frames: int, *, alpha_deg: float = 20.0, x0: float = 10.0, x1: float | None = None,
+                **kw) -> "HeapVideo":
+        """A video whose surface starts as low as the frame allows, so that it stays in view longest.
+
+        The surface runs from column ``x0`` to column ``x1`` (default: 10 px
+        from the right edge; it may lie beyond the image, which lengthens L and
+        slows the rise ``v_r' = q/L``) at ``alpha_deg``; at frame 0 the layer
+        bottom at the right edge of the image lies two diameters above the
+        image bottom.  Raises :class:`InputError` saying how tall the frame
+        must be when ``n_frames`` do not fit.  Other keywords as for the class.
+        """
+        shape = kw.pop("shape", cls.shape)
+        h, w = (int(v) for v in shape)
+        x1 = w - 10.0 if x1 is None else float(x1)
+        t = math.tan(math.radians(alpha_deg))
+        probe = cls(shape=shape, n_frames=1, surface=(x0, 0.5 * h, x1, 0.5 * h + (x1 - x0) * t), **kw)
+        fp = probe.flow_params
+        d = probe.diameter_px
+        right = min(x1, w - 1.0)
+        y0_max = h - 2 * d - fp.delta / math.cos(math.radians(alpha_deg)) - (right - max(x0, 0.0)) * t
+        y0_min = d + fp.rise_vertical * (int(n_frames) - 1) - (max(x0, 0.0) - x0) * t
+        if y0_min > y0_max:
+            raise InputError(
+                f"n_frames: {n_frames} frames need the surface to rise {fp.rise_vertical * (n_frames - 1):.0f} px; "
+                f"use a frame at least {int(math.ceil(h + y0_min - y0_max))} px tall, a longer layer "
+                f"(x1 beyond the image) or a smaller flow rate")
+        return cls(shape=(h, w), n_frames=n_frames, surface=(x0, y0_max, x1, y0_max + (x1 - x0) * t), **kw)
 
     # --- derived ---------------------------------------------------------------
     @property
