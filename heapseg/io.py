@@ -27,6 +27,9 @@ import numpy as np
 
 from .errors import InputError
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
 __all__ = ["output_dir", "atomic_path", "write_json", "save_figure", "to_jsonable"]
 
 
@@ -53,6 +56,7 @@ def output_dir(out):
     """
     out = _prepare_out(out)
     tmp = Path(tempfile.mkdtemp(prefix=".heapseg-tmp-", dir=out))
+    os.chmod(tmp, 0o777 & ~_UMASK)
     try:
         yield tmp
     except BaseException:
@@ -76,6 +80,7 @@ def atomic_path(path):
     fd, tmpname = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
     os.close(fd)
     tmp = Path(tmpname)
+    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; results should read like any file
     try:
         yield tmp
     except BaseException:

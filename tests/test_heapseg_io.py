@@ -37,3 +37,13 @@ def test_run_cli_one_line(capsys):
     err = capsys.readouterr().err
     assert err.strip() == "x: error: --pe must be > 0, got -1"
     assert "Traceback" not in err
+
+
+def test_outputs_are_readable_like_ordinary_files(tmp_path):
+    import os
+    umask = os.umask(0o022)
+    try:
+        write_json(tmp_path / "a.json", {"a": 1})
+    finally:
+        os.umask(umask)
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644
