@@ -1,0 +1,330 @@
+"""``heap-model compare``: a measured deposit profile against the model's prediction.
+
+Inputs are files only: the deposit CSV (``x_norm,c_light[,stderr]``, from
+``heap-imaging profile``) and the kinematics JSON (from ``heap-ptv track``:
+``units``, ``delta``, ``D``, ``L``, ``q`` and optionally ``k``, ``diameter``,
+``S_D``).  Every input of the prediction is recorded with its source:
+
+* ``"measured"`` -- read from the kinematics JSON;
+* ``"given"`` -- a command-line override (SI units: m, m^2/s);
+* ``"eq. 3.4"`` -- S_D = 0.081 d ln R_D from --density-ratio (and d);
+* ``"default"`` -- c0 = 0.5, k = 2.3.
+
+S_D precedence: --sd, then eq. 3.4 when --density-ratio is given, then the
+species measurement ``S_D`` in the JSON.
+
+Units: Pe = 2 q delta/(D L) and Lambda = S_D L/delta^2 are dimensionless, so
+the JSON's own units (``"m,s"`` or ``"px,frame"``) give the right numbers as
+long as every input is in them.  SI overrides are only combined with a
+``"px,frame"`` JSON after converting the JSON to SI with its ``px_size``
+(m/px) and ``fps`` (1/s); without those, mixing is refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from heapseg.errors import InputError, check_fraction, check_positive, require_file
+from heapseg.io import output_dir, save_figure, write_json
+
+from .kinematics import exponential
+from .params import C_SEGREGATION, lambda_, peclet, segregation_length
+from .solver import solve
+
+__all__ = ["load_deposit", "load_kinematics", "resolve_inputs", "compare",
+           "add_compare_parser", "add_fit_parser"]
+
+
+# --- file readers ----------------------------------------------------------------
+
+def load_deposit(path) -> pd.DataFrame:
+    """Read a deposit profile CSV with columns ``x_norm, c_light[, stderr]``."""
+    p = require_file(path, "deposit file")
+    try:
+        df = pd.read_csv(p)
+    except Exception as exc:  # noqa: BLE001 -- any parse failure is the user's file
+        raise InputError(f"cannot read deposit file {p}: {exc}") from None
+    for col in ("x_norm", "c_light"):
+        if col not in df.columns:
+            raise InputError(f"deposit file {p} has no column {col!r} (columns: {', '.join(map(str, df.columns))})")
+    keep = ["x_norm", "c_light"] + (["stderr"] if "stderr" in df.columns else [])
+    df = df[keep].apply(pd.to_numeric, errors="coerce")
+    df = df.dropna(subset=["x_norm", "c_light"])
+    if len(df) < 3:
+        raise InputError(f"deposit file {p}: need at least 3 rows with finite x_norm and c_light")
+    if (df.x_norm < -1e-9).any() or (df.x_norm > 1 + 1e-9).any():
+        raise InputError(f"deposit file {p}: x_norm must lie in [0, 1]")
+    if "stderr" in df.columns:
+        s = df["stderr"]
+        if s.isna().all():
+            df = df.drop(columns="stderr")
+        elif (s.dropna() <= 0).any():
+            raise InputError(f"deposit file {p}: stderr must be > 0 where given")
+    return df.sort_values("x_norm").reset_index(drop=True)
+
+
+def load_kinematics(path) -> dict:
+    """Read a kinematics JSON (``heap-ptv track`` output or hand-written)."""
+    p = require_file(path, "kinematics file")
+    try:
+        kin = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"kinematics file {p} is not JSON: {exc}") from None
+    if not isinstance(kin, dict):
+        raise InputError(f"kinematics file {p} must hold a JSON object")
+    units = kin.get("units")
+    if units not in ("m,s", "px,frame"):
+        raise InputError(f"kinematics file {p}: 'units' must be \"m,s\" or \"px,frame\", got {units!r}")
+    kin["_path"] = str(p)
+    return kin
+
+
+def _num(kin, key):
+    v = kin.get(key)
+    if v is None:
+        return None
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+# --- inputs with sources --------------------------------------------------------------
+
+_SI_SCALE = {  # power of (px_size, fps) converting px,frame -> m,s
+    "delta": (1, 0), "L": (1, 0), "q": (2, 1), "D": (2, 1), "S_D": (1, 0), "diameter": (1, 0),
+}
+
+
+def resolve_inputs(kin: dict, *, density_ratio=None, diameter=None, sd=None, diffusivity=None,
+                   depth=None, length=None, feed_rate=None, c0=None, k=None) -> dict:
+    """Combine the kinematics JSON and overrides into Pe, Lambda and their sources.
+
+    Returns a dict with ``pe``, ``lambda``, ``units`` and ``inputs`` (each
+    ``{"value", "unit", "source"}``).
+    """
+    path = kin.get("_path", "kinematics")
+    units = kin["units"]
+    overrides = {"delta": depth, "D": diffusivity, "L": length, "q": feed_rate, "S_D": sd, "diameter": diameter}
+    names = {"delta": "--depth", "D": "--diffusivity", "L": "--length", "q": "--feed-rate",
+             "S_D": "--sd", "diameter": "--diameter"}
+    for key, v in overrides.items():
+        if v is not None:
+            overrides[key] = check_positive(v, names[key])
+    vals = {key: _num(kin, key) for key in _SI_SCALE}
+    si_override = any(v is not None for v in overrides.values())
+    note = None
+    if units == "px,frame" and si_override:
+        px, fps = _num(kin, "px_size"), _num(kin, "fps")
+        if not px or not fps:
+            given = ", ".join(names[kk] for kk, v in overrides.items() if v is not None)
+            raise InputError(f"{given} (SI) cannot be combined with {path} in px,frame units: it has no "
+                             "px_size and fps to convert it; give the kinematics in m,s or drop the override")
+        for key, (a, b) in _SI_SCALE.items():
+            if vals[key] is not None:
+                vals[key] *= px ** a * fps ** b
+        units = "m,s"
+        note = f"kinematics converted from px,frame to SI with px_size={px} m/px, fps={fps} 1/s"
+    lu, tu = ("m", "s") if units == "m,s" else ("px", "frame")
+    unit_of = {"delta": lu, "L": lu, "S_D": lu, "diameter": lu, "q": f"{lu}^2/{tu}", "D": f"{lu}^2/{tu}"}
+    inputs = {}
+    for key in ("delta", "D", "L", "q"):
+        if overrides[key] is not None:
+            inputs[key] = {"value": overrides[key], "unit": unit_of[key], "source": "given"}
+        elif vals[key] is not None and vals[key] > 0:
+            inputs[key] = {"value": vals[key], "unit": unit_of[key], "source": "measured"}
+        else:
+            raise InputError(f"{path} has no valid {key!r}; give {names[key]}")
+    # S_D: --sd, else eq. 3.4 from --density-ratio, else the species measurement
+    if overrides["S_D"] is not None:
+        inputs["S_D"] = {"value": overrides["S_D"], "unit": unit_of["S_D"], "source": "given"}
+    elif density_ratio is not None:
+        r = check_positive(density_ratio, "--density-ratio")
+        if overrides["diameter"] is not None:
+            d, dsrc = overrides["diameter"], "given"
+        elif vals["diameter"] is not None and vals["diameter"] > 0:
+            d, dsrc = vals["diameter"], "measured"
+        else:
+            raise InputError(f"--density-ratio needs --diameter ({path} has no 'diameter')")
+        inputs["density_ratio"] = {"value": r, "unit": "", "source": "given"}
+        inputs["diameter"] = {"value": d, "unit": unit_of["diameter"], "source": dsrc}
+        inputs["S_D"] = {"value": segregation_length(d, r), "unit": unit_of["S_D"], "source": "eq. 3.4",
+                         "C": C_SEGREGATION}
+    elif vals["S_D"] is not None and vals["S_D"] > 0:
+        inputs["S_D"] = {"value": vals["S_D"], "unit": unit_of["S_D"], "source": "measured"}
+    else:
+        raise InputError(f"no segregation length: give --sd, or --density-ratio (with --diameter), "
+                         f"or a kinematics file with S_D ({path} has none)")
+    if c0 is None:
+        inputs["c0"] = {"value": 0.5, "unit": "", "source": "default"}
+    else:
+        inputs["c0"] = {"value": check_fraction(c0, "--c0"), "unit": "", "source": "given"}
+    kk = _num(kin, "k")
+    if k is not None:
+        inputs["k"] = {"value": check_positive(k, "--k"), "unit": "", "source": "given"}
+    elif kk is not None and kk > 0:
+        inputs["k"] = {"value": kk, "unit": "", "source": "measured"}
+    else:
+        inputs["k"] = {"value": 2.3, "unit": "", "source": "default"}
+    v = {key: inputs[key]["value"] for key in inputs}
+    pe = peclet(v["q"], v["delta"], v["D"], v["L"])
+    lam = lambda_(v["S_D"], v["L"], v["delta"])
+    out = {"pe": pe, "lambda": lam, "units": units, "inputs": inputs,
+           "units_note": "Pe = 2 q delta/(D L) and Lambda = S_D L/delta^2 are dimensionless; "
+                         "all inputs are in the units listed"}
+    if note:
+        out["conversion"] = note
+    return out
+
+
+# --- comparison -------------------------------------------------------------------------
+
+def _smoothed_argmin(x, c, width=5):
+    """Position of the minimum of a running mean of ``width`` points (noise-robust)."""
+    c = np.asarray(c, float)
+    if c.size >= width:
+        ker = np.ones(width) / width
+        cs = np.convolve(np.pad(c, width // 2, mode="edge"), ker, mode="valid")
+    else:
+        cs = c
+    i = int(np.argmin(cs))
+    return float(x[i]), float(cs[i])
+
+
+def compare(deposit, kinematics, out, **overrides) -> dict:
+    """Run the comparison and write comparison.csv/json/png into ``out``."""
+    dep = load_deposit(deposit)
+    kin = load_kinematics(kinematics)
+    res = resolve_inputs(kin, **overrides)
+    pe, lam = res["pe"], res["lambda"]
+    if lam < 0:
+        raise InputError("Lambda < 0: --density-ratio must be >= 1 (heavy / light)")
+    c0 = res["inputs"]["c0"]["value"]
+    sol = solve(pe, lam, c0=c0, kinematics=exponential(res["inputs"]["k"]["value"]))
+    x = dep.x_norm.to_numpy()
+    cm = dep.c_light.to_numpy()
+    ct = sol.deposit_at(x)
+    diff = cm - ct
+    rms = float(np.sqrt(np.mean(diff ** 2)))
+    it = int(np.argmin(sol.deposit))
+    xd, cd = _smoothed_argmin(x, cm)
+    result = {
+        "pe": pe, "lambda": lam, "c0": c0,
+        "rms": rms, "max_abs": float(np.max(np.abs(diff))), "bias": float(np.mean(diff)),
+        "n_points": int(x.size),
+        "theory_min": {"x_norm": float(sol.x[it]), "c_light": float(sol.deposit[it])},
+        "data_min": {"x_norm": xd, "c_light": cd, "method": "minimum of a 5-point running mean"},
+        "units": res["units"], "units_note": res["units_note"], "inputs": res["inputs"],
+        "deposit_file": str(deposit), "kinematics_file": str(kinematics),
+        "kinematics_model": "exponential (eq. 3.1) with k from inputs",
+    }
+    if "conversion" in res:
+        result["conversion"] = res["conversion"]
+    table = pd.DataFrame({"x_norm": x, "c_measured": cm, "c_theory": ct})
+    if "stderr" in dep.columns:
+        table["stderr"] = dep["stderr"].to_numpy()
+    with output_dir(out) as tmp:
+        table.to_csv(tmp / "comparison.csv", index=False)
+        write_json(tmp / "comparison.json", result)
+        save_figure(comparison_figure(sol, dep, result), tmp / "comparison.png")
+    return result
+
+
+def _inputs_text(result) -> str:
+    inp = result["inputs"]
+    lines = []
+    for key, label in (("delta", r"$\delta$"), ("D", "D"), ("L", "L"), ("q", "q"), ("S_D", "$S_D$")):
+        e = inp[key]
+        lines.append(f"{label} = {e['value']:.3g} {e['unit']} ({e['source']})")
+    lines.append(f"k = {inp['k']['value']:.3g} ({inp['k']['source']}), $c_0$ = {inp['c0']['value']:.2g}")
+    lines.append(f"Pe = {result['pe']:.3g}, $\\Lambda$ = {result['lambda']:.3g}")
+    lines.append(f"RMS = {result['rms']:.3f}, max = {result['max_abs']:.3f}")
+    return "\n".join(lines)
+
+
+def comparison_figure(sol, dep, result):
+    """Deposit profile against theory (paper Fig. 10, right column)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    x = dep.x_norm.to_numpy()
+    if "stderr" in dep.columns:
+        ax.errorbar(x, dep.c_light, yerr=dep["stderr"].fillna(0), fmt="o", ms=3.5, color="tab:blue",
+                    ecolor="tab:blue", elinewidth=0.8, capsize=0, label="experiment")
+    else:
+        ax.plot(x, dep.c_light, "o", ms=3.5, color="tab:blue", label="experiment")
+    ax.plot(sol.x, sol.deposit, "k-", lw=1.8, label="theory")
+    ax.axvline(result["theory_min"]["x_norm"], color="k", ls="--", lw=0.8)
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.05)
+    ax.set_xlabel(r"$x/L$")
+    ax.set_ylabel(r"light concentration $c_l(x/L, z/\delta=-1)$")
+    ax.legend(loc="lower left", frameon=False)
+    ax.text(0.02, 0.97, _inputs_text(result), transform=ax.transAxes, ha="left", va="top", fontsize=7.5,
+            bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9))
+    ax.grid(alpha=0.3)
+    return fig
+
+
+# --- argparse ---------------------------------------------------------------------------
+
+def _float(text):
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+
+
+def add_compare_parser(sub):
+    p = sub.add_parser(
+        "compare", help="compare a measured deposit profile with the model built from measured kinematics",
+        description="Predict the deposit from the kinematics JSON (delta, D, L, q from PTV unless overridden; "
+                    "S_D from --sd, eq. 3.4 with --density-ratio, or the JSON's species measurement) and "
+                    "compare it with DEP.csv. Writes DIR/comparison.csv, comparison.json, comparison.png. "
+                    "Overrides are in SI units; Pe and Lambda are dimensionless, so a px,frame JSON is used in "
+                    "its own units unless an SI override forces conversion (needs px_size and fps in it).")
+    p.add_argument("--deposit", required=True, help="deposit CSV with x_norm,c_light[,stderr]")
+    p.add_argument("--kinematics", required=True, help="kinematics JSON (units, delta, D, L, q[, k, S_D, diameter])")
+    p.add_argument("--density-ratio", type=_float, help="R_D = rho_heavy/rho_light: S_D from eq. 3.4")
+    p.add_argument("--diameter", type=_float, help="particle diameter d (m) for eq. 3.4")
+    p.add_argument("--sd", type=_float, help="segregation length S_D (m)")
+    p.add_argument("--diffusivity", type=_float, help="D (m^2/s)")
+    p.add_argument("--depth", type=_float, help="flowing-layer depth delta (m)")
+    p.add_argument("--length", type=_float, help="flowing-layer length L (m)")
+    p.add_argument("--feed-rate", type=_float, help="2D feed rate q (m^2/s)")
+    p.add_argument("--c0", type=_float, help="inlet light concentration (default 0.5)")
+    p.add_argument("--k", type=_float, help="velocity-profile exponent (default: JSON's k, else 2.3)")
+    p.add_argument("--out", required=True, help="output folder DIR")
+    p.set_defaults(func=_run_compare)
+
+
+def _run_compare(args):
+    r = compare(args.deposit, args.kinematics, args.out, density_ratio=args.density_ratio,
+                diameter=args.diameter, sd=args.sd, diffusivity=args.diffusivity, depth=args.depth,
+                length=args.length, feed_rate=args.feed_rate, c0=args.c0, k=args.k)
+    print(f"Pe = {r['pe']:.4g}, Lambda = {r['lambda']:.4g} (S_D {r['inputs']['S_D']['source']}); "
+          f"RMS = {r['rms']:.4f}, max |diff| = {r['max_abs']:.4f}; minimum theory x/L = "
+          f"{r['theory_min']['x_norm']:.3f}, data x/L = {r['data_min']['x_norm']:.3f}")
+    return 0
+
+
+def add_fit_parser(sub):
+    from .fit import add_fit_arguments
+
+    p = sub.add_parser(
+        "fit", help="least-squares fit of Lambda (and Pe) to a measured deposit profile",
+        description="Fit Lambda (and Pe unless --pe) of the model to DEP.csv by weighted least squares "
+                    "(weights 1/stderr^2 when the CSV has a stderr column), with 95 % confidence intervals. "
+                    "With delta and L (from --kinematics or --depth/--length) also reports S_D = Lambda "
+                    "delta^2/L. Writes DIR/fit.json and DIR/fit.png.")
+    add_fit_arguments(p)

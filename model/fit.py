@@ -1,0 +1,239 @@
+"""``heap-model fit``: Lambda (and Pe) of the model from a measured deposit profile.
+
+Weighted least squares of the deposit c_l(x, -1) of :func:`model.solve`
+against the measured profile, in log-parameters (ln Lambda, ln Pe) so both
+stay positive.  Weights are 1/stderr^2 when the CSV has a ``stderr`` column.
+Confidence intervals (95 %) come from the Gauss-Newton covariance
+(J^T W J)^{-1} at the optimum; with standard errors it is used as is unless
+the reduced chi^2 exceeds 2 (then it is scaled by chi^2_red, and the JSON
+says so); without them it is scaled by the residual variance.  The model is
+evaluated on fixed march steps (no adaptive refinement) so that it is a
+smooth function of the parameters.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from heapseg.errors import InputError, check_fraction, check_positive
+from heapseg.io import output_dir, save_figure, write_json
+
+from .compare import _float, load_deposit, load_kinematics, resolve_inputs  # noqa: F401
+from .kinematics import exponential
+from .solver import solve, x_steps
+
+__all__ = ["fit_deposit", "fit", "add_fit_arguments"]
+
+_LAM_BOUNDS = (1e-3, 20.0)
+_PE_BOUNDS = (1.0, 5000.0)
+_Z95 = 1.959963984540054
+
+
+def _model(x, pe, lam, c0, k, nz, xs):
+    sol = solve(pe, lam, c0=c0, kinematics=exponential(k), nz=nz, xs=xs, dmax=np.inf)
+    return sol.deposit_at(x)
+
+
+def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> dict:
+    """Fit Lambda (and Pe unless given) to deposit samples ``c`` at ``x``.
+
+    Returns a dict with ``lambda``, ``pe``, ``lambda_ci``, ``pe_ci`` (95 %),
+    ``chi2_red``, ``correlation``, ``poorly_constrained`` and ``reasons``.
+    """
+    from scipy.optimize import least_squares
+
+    x = np.asarray(x, float)
+    c = np.asarray(c, float)
+    c0 = check_fraction(c0, "--c0")
+    k = check_positive(k, "--k")
+    fix_pe = pe is not None
+    if fix_pe:
+        pe = check_positive(pe, "--pe")
+    w = None
+    if stderr is not None:
+        s = np.asarray(stderr, float)
+        ok = np.isfinite(s) & (s > 0)
+        if ok.all():
+            w = 1.0 / s
+        elif ok.any():
+            s = np.where(ok, s, np.median(s[ok]))
+            w = 1.0 / s
+    xs = x_steps(nx)
+    npar = 1 if fix_pe else 2
+    if x.size < npar + 3:
+        raise InputError(f"deposit: need at least {npar + 3} points to fit {npar} parameter(s)")
+
+    def unpack(th):
+        lam = math.exp(th[0])
+        return lam, (pe if fix_pe else math.exp(th[1]))
+
+    def resid(th):
+        lam, p = unpack(th)
+        r = c - _model(x, p, lam, c0, k, nz, xs)
+        return r * w if w is not None else r
+
+    # coarse start: scan a small grid on a coarse model
+    best = None
+    pes = [pe] if fix_pe else [40.0, 120.0, 350.0]
+    for lam0 in np.geomspace(0.02, 3.0, 8):
+        for pe0 in pes:
+            r = c - _model(x, pe0, lam0, c0, k, 48, x_steps(40))
+            cost = float(np.sum((r * w) ** 2 if w is not None else r ** 2))
+            if best is None or cost < best[0]:
+                best = (cost, lam0, pe0)
+    th0 = [math.log(best[1])] + ([] if fix_pe else [math.log(best[2])])
+    lo = [math.log(_LAM_BOUNDS[0])] + ([] if fix_pe else [math.log(_PE_BOUNDS[0])])
+    hi = [math.log(_LAM_BOUNDS[1])] + ([] if fix_pe else [math.log(_PE_BOUNDS[1])])
+    res = least_squares(resid, th0, bounds=(lo, hi), diff_step=1e-4, x_scale=1.0, method="trf")
+    th = res.x
+    lam, pe_fit = unpack(th)
+    n = x.size
+    chi2 = float(np.sum(res.fun ** 2))
+    dof = max(n - npar, 1)
+    chi2_red = chi2 / dof
+    J = res.jac
+    reasons = []
+    try:
+        jtj = J.T @ J
+        cond = float(np.linalg.cond(jtj))
+        cov = np.linalg.inv(jtj)
+    except np.linalg.LinAlgError:
+        cov = np.full((npar, npar), np.inf)
+        cond = float("inf")
+    scaled = None
+    if w is None:
+        cov = cov * chi2_red
+        scaled = "no stderr column: covariance scaled by the residual variance"
+    elif chi2_red > 2.0:
+        cov = cov * chi2_red
+        scaled = f"reduced chi^2 = {chi2_red:.2f} > 2: covariance scaled by it"
+    sig = np.sqrt(np.clip(np.diag(cov), 0, np.inf))
+    lam_ci = [lam * math.exp(-_Z95 * sig[0]), lam * math.exp(_Z95 * sig[0])]
+    if fix_pe:
+        pe_ci = None
+        corr = None
+    else:
+        pe_ci = [pe_fit * math.exp(-_Z95 * sig[1]), pe_fit * math.exp(_Z95 * sig[1])]
+        corr = float(cov[0, 1] / (sig[0] * sig[1])) if sig[0] > 0 and sig[1] > 0 else None
+    if not np.isfinite(cond) or cond > 1e12:
+        reasons.append("Jacobian is (nearly) singular: the data do not determine the parameters")
+    if not np.all(np.isfinite(sig)) or sig[0] * _Z95 > math.log(1.5):
+        reasons.append("Lambda 95 % interval wider than a factor 1.5 either way")
+    if not fix_pe and (not np.isfinite(sig[1]) or sig[1] * _Z95 > math.log(2.0)):
+        reasons.append("Pe 95 % interval wider than a factor 2 either way")
+    if corr is not None and abs(corr) > 0.97:
+        reasons.append(f"Lambda and Pe strongly correlated (r = {corr:.3f}); consider fixing --pe")
+    if np.any(np.isclose(th, lo, atol=1e-6)) or np.any(np.isclose(th, hi, atol=1e-6)):
+        reasons.append("fit reached a parameter bound")
+    if not res.success:
+        reasons.append(f"optimizer: {res.message}")
+    return {
+        "lambda": lam, "pe": pe_fit, "lambda_ci": lam_ci, "pe_ci": pe_ci,
+        "confidence": 0.95, "pe_source": "given" if fix_pe else "fitted",
+        "lambda_rel_se": float(sig[0]), "pe_rel_se": None if fix_pe else float(sig[1]),
+        "correlation": corr, "chi2": chi2, "chi2_red": chi2_red, "dof": dof, "n_points": int(n),
+        "weighted": w is not None, "covariance_note": scaled,
+        "rms": float(np.sqrt(np.mean((c - _model(x, pe_fit, lam, c0, k, nz, xs)) ** 2))),
+        "poorly_constrained": bool(reasons), "reasons": reasons,
+        "c0": c0, "k": k, "nfev": int(res.nfev),
+    }
+
+
+def fit(deposit, out, *, pe=None, kinematics=None, depth=None, length=None, c0=0.5, k=None) -> dict:
+    """Fit a deposit CSV and write DIR/fit.json and DIR/fit.png."""
+    dep = load_deposit(deposit)
+    delta = L = None
+    unit = "m"
+    if kinematics is not None:
+        kin = load_kinematics(kinematics)
+        unit = "m" if kin["units"] == "m,s" else "px"
+        d_, L_ = kin.get("delta"), kin.get("L")
+        delta = float(d_) if d_ is not None and np.isfinite(float(d_)) else None
+        L = float(L_) if L_ is not None and np.isfinite(float(L_)) else None
+        if k is None and kin.get("k") is not None and np.isfinite(float(kin["k"])):
+            k = float(kin["k"])
+    if depth is not None or length is not None:
+        if kinematics is not None and unit == "px":
+            raise InputError("--depth/--length (SI) cannot be combined with a px,frame kinematics file")
+        if depth is not None:
+            delta = check_positive(depth, "--depth")
+        if length is not None:
+            L = check_positive(length, "--length")
+    k = 2.3 if k is None else check_positive(k, "--k")
+    r = fit_deposit(dep.x_norm, dep.c_light, dep["stderr"] if "stderr" in dep.columns else None,
+                    pe=pe, c0=c0, k=k)
+    if delta and L:
+        r["sd"] = r["lambda"] * delta ** 2 / L
+        r["sd_ci"] = [v * delta ** 2 / L for v in r["lambda_ci"]]
+        r["sd_unit"] = unit
+        r["sd_note"] = "S_D = Lambda delta^2 / L with delta and L taken as exact"
+        r["delta"], r["L"] = delta, L
+    else:
+        r["sd"] = None
+        r["sd_note"] = "delta and L unknown (give --kinematics or --depth and --length)"
+    r["deposit_file"] = str(deposit)
+    sol = solve(r["pe"], r["lambda"], c0=r["c0"], kinematics=exponential(k))
+    with output_dir(out) as tmp:
+        write_json(tmp / "fit.json", r)
+        save_figure(fit_figure(sol, dep, r), tmp / "fit.png")
+    return r
+
+
+def fit_figure(sol, dep, r):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    if "stderr" in dep.columns:
+        ax.errorbar(dep.x_norm, dep.c_light, yerr=dep["stderr"].fillna(0), fmt="o", ms=3.5,
+                    color="tab:blue", elinewidth=0.8, label="measured deposit")
+    else:
+        ax.plot(dep.x_norm, dep.c_light, "o", ms=3.5, color="tab:blue", label="measured deposit")
+    ax.plot(sol.x, sol.deposit, "k-", lw=1.8, label="best fit")
+    lines = [rf"$\Lambda$ = {r['lambda']:.3g} [{r['lambda_ci'][0]:.3g}, {r['lambda_ci'][1]:.3g}]"]
+    if r["pe_ci"] is not None:
+        lines.append(f"Pe = {r['pe']:.3g} [{r['pe_ci'][0]:.3g}, {r['pe_ci'][1]:.3g}]")
+    else:
+        lines.append(f"Pe = {r['pe']:.3g} (given)")
+    if r.get("sd") is not None:
+        lines.append(f"$S_D$ = {r['sd']:.3g} {r['sd_unit']}")
+    lines.append(rf"$\chi^2_\nu$ = {r['chi2_red']:.2f}, RMS = {r['rms']:.3f} (95 % CI)")
+    if r["poorly_constrained"]:
+        lines.append("POORLY CONSTRAINED")
+    ax.text(0.02, 0.97, "\n".join(lines), transform=ax.transAxes, ha="left", va="top", fontsize=8,
+            bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9))
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.05)
+    ax.set_xlabel(r"$x/L$")
+    ax.set_ylabel(r"light concentration $c_l(x/L, z/\delta=-1)$")
+    ax.legend(loc="lower left", frameon=False)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def add_fit_arguments(p):
+    p.add_argument("--deposit", required=True, help="deposit CSV with x_norm,c_light[,stderr]")
+    p.add_argument("--pe", type=_float, help="fix Pe (fit Lambda only)")
+    p.add_argument("--kinematics", help="kinematics JSON: delta and L for S_D (its units), k")
+    p.add_argument("--depth", type=_float, help="delta (m) for S_D")
+    p.add_argument("--length", type=_float, help="L (m) for S_D")
+    p.add_argument("--c0", type=_float, default=0.5, help="inlet light concentration (default 0.5)")
+    p.add_argument("--k", type=_float, help="velocity-profile exponent (default: JSON's k, else 2.3)")
+    p.add_argument("--out", required=True, help="output folder DIR")
+    p.set_defaults(func=_run_fit)
+
+
+def _run_fit(args):
+    r = fit(args.deposit, args.out, pe=args.pe, kinematics=args.kinematics, depth=args.depth,
+            length=args.length, c0=args.c0, k=args.k)
+    pe_txt = (f"Pe = {r['pe']:.4g} [{r['pe_ci'][0]:.4g}, {r['pe_ci'][1]:.4g}]" if r["pe_ci"]
+              else f"Pe = {r['pe']:.4g} (given)")
+    print(f"Lambda = {r['lambda']:.4g} [{r['lambda_ci'][0]:.4g}, {r['lambda_ci'][1]:.4g}], {pe_txt} (95 %)"
+          + (f", S_D = {r['sd']:.4g} {r['sd_unit']}" if r.get("sd") is not None else ""))
+    if r["poorly_constrained"]:
+        print("warning: poorly constrained fit: " + "; ".join(r["reasons"]))
+    return 0
