@@ -16,7 +16,10 @@ API (for ``synthetic/__init__.py`` and ``cli.py``)::
         ...
     video.surface_at(n)                          # heapseg.geometry.Surface at frame n (exact)
     truth = video.truth()                        # dict for truth.json["video"] (conventions.md keys + extras)
+    truth = video.truth(realised=True)           # + "realised": D, S_D,l, S_D,h, u/u_eq3.1 measured from
+                                                 #   the exact trajectories (one extra pass, ~1.5 ms/frame)
     write_trajectories(video, "out/trajectories.csv.gz")          # streamed, chunked
+    write_trajectories(video, "t.csv.gz", bed="once")             # long videos: static bed rows only once
     write_video(video, "out/video.avi", "avi", trajectories="out/trajectories.csv.gz")  # one pass, atomic
 
 Units: pixels and frames throughout (``px_size`` m/px and ``fps`` 1/s give SI,
@@ -38,7 +41,11 @@ Definitions the truth relies on
   because the surface origin rises vertically, not normally.
 * Everything is a pure function of the parameters and ``seed``: frame ``n``'s
   kinematic noise comes from ``default_rng([seed, 1, n])``, its camera noise from
-  ``default_rng([seed, 2, n])``.
+  ``default_rng([seed, 2, n])``.  ``frames(start=k)`` simulates (without
+  rendering, ~1.5 ms/frame) from frame 0 and yields exactly the k-th frame.
+* With the default relaxation of overlaps the realised D and S_D match the
+  imposed ones within a few per cent plus sampling scatter (numbers in
+  :mod:`synthetic.flow`); ``truth(realised=True)`` measures them.
 """
 
 from __future__ import annotations
