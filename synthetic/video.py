@@ -178,7 +178,7 @@ class HeapVideo:
                 n_max = int((float(surf.y_at(left)) - 0.5 * self.diameter_px) / fp.rise_vertical)
                 raise InputError(
                     f"n_frames: the surface (rising {fp.rise_vertical:.4f} px/frame) leaves the image "
-                    f"after {max(n_max, 0)} frames; use fewer frames, a lower starting surface or a longer L")
+                    f"after {max(n_max, 0)} frames; use fewer frames, a lower starting surface (HeapVideo.fitting) or a longer L")
         if self.style is not None:
             from .render import RenderStyle
             if not isinstance(self.style, RenderStyle):
@@ -294,6 +294,9 @@ class HeapVideo:
             "q_px2_per_frame": fp.q,
             "rise_velocity_px_per_frame": fp.rise_normal,
             "vertical_rise_px_per_frame": fp.rise_vertical,
+            # xs of a lab-fixed point (the bed) in the frame of the vertically rising surface
+            # grows by v_r sin(alpha) per frame; d(xs)/dt of a flowing bead is u + this
+            "xs_drift_px_per_frame": fp.rise_vertical * math.sin(surf.alpha),
             "D_px2_per_frame": float(self.D),
             "S_D_px": float(self.sd),
             "c_light_inlet": float(self.c_light),
