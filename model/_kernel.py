@@ -79,9 +79,10 @@ def _face(cl, cr, wf, hf, pe, dz, tab):
     sp = wf + beta * (1.0 - cl - cr)
     q = 0.5 * k * sp
     q2 = q * q
-    r = 1.0 + q2 * q2
-    A = math.sqrt(math.sqrt(r))       # (1 + (Q/2)^4)^(1/4)
-    dA = 0.5 * q2 * q / (r / A)        # dA/dQ = (Q/2)^3 / 2 * r^(-3/4)
+    q4 = q2 * q2
+    r = 1.0 + q4 * q4
+    A = math.sqrt(math.sqrt(math.sqrt(r)))   # (1 + (Q/2)^8)^(1/8)
+    dA = 0.5 * q4 * q2 * q * A / r            # dA/dQ = (Q/2)^7 / 2 * r^(-7/8)
     dc = cr - cl
     j = wf * cm + beta * gsum - dd * A * dc
     dq_l = k * (-beta + (1.0 - cl - cr) * dbeta)
