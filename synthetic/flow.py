@@ -53,16 +53,18 @@ Approximations (documented in the truth):
   Relaxation also cages the random walk; with ``D > 0`` the walk amplitude is
   adapted (``HeapFlow.walk_scale``, ~1.1) so that walk plus relaxation have
   normal variance ``2 D`` per frame.
-* Measured on the default video (400 frames, seed 1, from the exact
-  trajectories with :func:`synthetic.video.realised_kinematics`, lag 10):
-  mean streamwise velocity within 0.1 % of eq. 3.1 in the interior; 99th
-  percentile overlap of flowing pairs 15-17 % of a diameter (flowing-bed
-  ~27-32 %); realised D = 0.0558 px^2/frame for D = 0.056 (+20 % for
-  D = 0.02 because the relaxation alone gives ~0.006, -14 % for D = 0.2 where
-  caging makes lagged displacements anticorrelated); realised S_D,l/S_D,h =
-  +0.51/-0.54 px for S_D = 0.5 px with D = 0.056, and -0.01/-0.01 (-0.03/0.00
-  with D) for S_D = 0.  With ``relax=False`` all of these are exact (and
-  overlaps grow without bound downstream).
+* Measured on the default video (400 frames, D = 0.056 px^2/frame,
+  S_D = 0.5 px, seed 1, from the exact trajectories; see
+  :func:`synthetic.video.realised_kinematics`, lag 10): the mean streamwise
+  displacement is within 0.5 % of eq. 3.1 in every delta/8 bin of depth, the
+  lab normal one within 0.006 px/frame (5 % of v_r') of eq. 3.2 + v_r'; the
+  99th percentile overlap of flowing pairs is ~17 % of a diameter
+  (flowing-bed ~27 %); realised D = 0.057 px^2/frame (+2 %; +20 % for
+  D = 0.02 because the relaxation alone gives ~0.006, -14 % for D = 0.2
+  where caging makes lagged displacements anticorrelated); realised
+  S_D,l/S_D,h = +0.53/-0.59 px (seed-to-seed scatter ~0.1 px over 300
+  frames), and -0.02/-0.01 px for S_D = 0.  With ``relax=False`` all of these
+  are exact (and overlaps grow without bound downstream).
 * The centre of a particle never rises above ``zs = z_top = -h/2``
   (reflecting), so the tops of the topmost beads lie near ``zs = 0``: the
   truth's surface is the top of the material (the median visible top edge per
@@ -525,8 +527,13 @@ class HeapFlow:
                 # except in the top row of cells, where the net downward push is
                 # the discrete form of the flow carrying beads out of the
                 # compressed top layer (without it the top row would thin out)
+                # (its tangential mean is removed there too)
                 below = (cell % p.n_rows) != 0
-                sx = sx - below * (np.bincount(key, weights=sx, minlength=2 * ncell) / cnt)[key]
-                sy = sy - below * (np.bincount(key, weights=sy, minlength=2 * ncell) / cnt)[key]
+                t, nn = surf.tangent, surf.normal
+                a = sx * t[0] + sy * t[1]
+                b = sx * nn[0] + sy * nn[1]
+                a = a - (np.bincount(key, weights=a, minlength=2 * ncell) / cnt)[key]
+                b = b - below * (np.bincount(key, weights=b, minlength=2 * ncell) / cnt)[key]
+                sx, sy = a * t[0] + b * nn[0], a * t[1] + b * nn[1]
             self.f_x = self.f_x + sx
             self.f_y = self.f_y + sy
