@@ -160,18 +160,22 @@ def test_relaxation_keeps_mean_flow_and_limits_overlaps():
     """With relaxation (default) the binned mean velocity stays eq. 3.1 and neighbours barely overlap."""
     from scipy.spatial import cKDTree
 
-    v = small(n_frames=120)
+    v = HeapVideo(n_frames=150, D=0.056, seed=3)
     fp = v.flow_params
     ut_all, uk_all, z_all = [], [], []
-    for prev, st, i0, i1 in pairs(v, 40, 120):
+    for prev, st, i0, i1 in pairs(v, 50, 150):
         ut, _ = decompose(prev, st, i0, i1)
         xs, zs = prev.xs[i0], prev.zs[i0]
         m = (xs > 0) & (xs < 0.7 * fp.L)
         ut_all.append(ut[m]); uk_all.append(velocity(fp, xs, zs)[m]); z_all.append(zs[m])
     ut, uk, z = map(np.concatenate, (ut_all, uk_all, z_all))
     inner = (z > -fp.delta + fp.diameter) & (z < fp.z_top - 1)
-    # interior: bin-mean streamwise velocity within 3 % of eq. 3.1
-    assert np.sum(ut[inner]) / np.sum(uk[inner]) == pytest.approx(1.0, abs=0.03)
+    # interior: mean streamwise velocity within 1 % of eq. 3.1 (5e4 samples; the relaxation
+    # is mean-free per grid cell and species), and within 2 % in each delta/8 depth bin
+    assert np.sum(ut[inner]) / np.sum(uk[inner]) == pytest.approx(1.0, abs=0.01)
+    for a in np.arange(-fp.delta, 0, fp.delta / 8):
+        m = (z >= a) & (z < a + fp.delta / 8)
+        assert np.sum(ut[m]) / np.sum(uk[m]) == pytest.approx(1.0, abs=0.02), a
     # overlaps between flowing beads: 99 % of neighbour pairs closer than 0.8 (d_i + d_j)/2 are absent
     P = np.column_stack([st.x, st.y])
     pr = cKDTree(P[st.flowing]).query_pairs(1.2 * fp.diameter, output_type="ndarray")
@@ -179,7 +183,7 @@ def test_relaxation_keeps_mean_flow_and_limits_overlaps():
     mean_d = 0.5 * (st.d[st.flowing][pr[:, 0]] + st.d[st.flowing][pr[:, 1]])
     assert np.quantile(dd / mean_d, 0.01) > 0.8
     # without relaxation the same flow squeezes neighbours together (the reason relaxation exists)
-    *_, last = v.__class__(**{**v.__dict__, "relax": False}).states(119, 120)
+    *_, last = v.__class__(**{**v.__dict__, "relax": False}).states(149, 150)
     P2 = np.column_stack([last.x, last.y])[last.flowing]
     pr2 = cKDTree(P2).query_pairs(1.2 * fp.diameter, output_type="ndarray")
     dd2 = np.hypot(*(P2[pr2[:, 0]] - P2[pr2[:, 1]]).T)
