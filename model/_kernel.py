@@ -6,9 +6,10 @@ solve per stage.  The state marched is the streamwise flux per cell,
 m_j = a(x) U_j c_j (conservative form of eq. 4.2); see :mod:`model.solver`.
 
 Face flux (seg + diffusion + w advection) between cells L (below) and R:
-exponentially fitted so that the steady segregation-diffusion balance is
-exact at any cell Peclet number (see :func:`_face`), B(P) = P/(e^P - 1),
-D = 1/Pe; exactly symmetric under the species swap (c -> 1 - c, Lam -> -Lam).
+central flux plus a smooth hybrid correction that becomes upwinding only
+where the local cell Peclet number of the secant speed exceeds ~2 (see
+:func:`_face`); exactly symmetric under the species swap (c -> 1 - c,
+Lam -> -Lam).
 """
 
 from __future__ import annotations
@@ -58,16 +59,15 @@ def _face(cl, cr, wf, hf, pe, dz, tab):
     The flux function is f(c) = w c + beta c (1 - c), beta = Lam(cm) h, and
 
         J = [f(c_L) + f(c_R)]/2 - (D/dz) A(Q) (c_R - c_L),
-        A(Q) = (Q/2) coth(Q/2),  Q = s dz / D,
-        s = (f(c_R) - f(c_L))/(c_R - c_L) = w + beta (1 - c_L - c_R),
+        A(Q) = (1 + (Q/2)^8)^(1/8),  Q = s dz / D,
+        s = (f(c_R) - f(c_L))/(c_R - c_L) = w + beta (1 - c_L - c_R).
 
-    i.e. the Scharfetter-Gummel (Il'in-Allen-Southwell) exponentially fitted
-    flux with the secant (Roe) speed of the nonlinear flux.  For a linear
-    flux it is exact for steady advection-diffusion at any cell Peclet number;
-    where a front is not resolved (|Q| >> 1) it becomes the upwind Roe flux,
-    which picks the Godunov flux for the stable (light over heavy) jumps that
-    segregation produces, so no oscillations.  Symmetric under the species
-    swap (c -> 1 - c, Lam -> -Lam) exactly.
+    A >= max(1, |Q|/2) keeps the scheme monotone at any cell Peclet number
+    (it tends to the upwind Roe flux, which picks the Godunov flux for the
+    stable light-over-heavy jumps segregation makes); A - 1 = O(Q^8) keeps it
+    central, hence second order, where fronts are resolved.  This is the
+    Scharfetter-Gummel idea, A = (Q/2) coth(Q/2), with a sharper switch
+    (SG adds O(Q^2) numerical diffusion).  Symmetric under the species swap.
     """
     cm = 0.5 * (cl + cr)
     lam, dlam = _lam(cm, tab)

@@ -9,19 +9,24 @@ downstream from the inlet c(0, z) = c0 -- no time stepping.
 
 Discretisation
 --------------
-* z: ``nz`` uniform finite-volume cells on [-1, 0].  Unknown per cell: the
-  streamwise flux m_j = int_cell u~ c dz = a(x) U_j c_j.  Interior face fluxes
-  are exponentially fitted (see :mod:`model._kernel`), so steep segregation
-  fronts are captured without oscillation at Pe up to 10^4.
+* z: ``nz`` finite-volume cells on [-1, 0], clustered towards the bottom
+  (where the deposit is read) and the top (``z_cluster``).  Unknown per
+  cell: the streamwise flux m_j = int_cell u~ c dz = a(x) U_j c_j.  Interior
+  face fluxes use the secant speed of the nonlinear flux w c + Lam h c (1-c)
+  with a smooth hybrid of central and upwind differencing (see
+  :mod:`model._kernel`): second order where a front is resolved, monotone
+  (no over/undershoot) where it is not, at any Pe.
 * Top (z = 0): w~ = 0 and the no-flux condition (4.3): nothing crosses.
 * Bottom (z = -1): segregation and diffusion fluxes cancel (4.3); material
   leaves by advection only, flux w~(-1) c(-1) with w~(-1) = -1/2 on the heap.
   The boundary value c(-1), which is the deposit, follows from the zero
   flux across the bottom half cell: logit c(-1) = logit c_0 - Pe Lam int h dz.
-* x: two-stage L-stable SDIRK (order 2) on steps that are uniform-ish in
-  s = -ln(1 - x), so the march runs right up to the wall where u~ -> 0
-  (Delta x ~ (1 - x) Delta s), stretched near the inlet where the boundary
-  layers form.  Each stage is a Newton iteration with a tridiagonal solve.
+* x: two-stage L-stable SDIRK (order 2), each stage a Newton iteration with
+  a tridiagonal (Thomas) solve.  The longest steps are uniform in a
+  stretched s = -ln(1 - x), so the march runs right up to the wall where
+  u~ -> 0 (Delta x ~ (1 - x) Delta s); within them the step adapts to an
+  error indicator (stage value against the linear interpolant of the step's
+  ends) and is shortened where the field would leave [0, 1].
 
 Conservation (exact in the discrete sense)
 ------------------------------------------
@@ -29,11 +34,11 @@ The bookkeeping of m telescopes, so the flux at the last station plus all
 that left through the bottom equals the inlet flux c0/2 to round-off.  The
 solution therefore lists as stations every step end, every SDIRK stage
 point, and finally x = 1, where the material still in the layer at the end
-of the march (a(x_end) ~ 1e-8 of the inflow) is deposited with its
+of the march (a(x_end) = 1e-8 of the inflow) is deposited with its
 flux-weighted mean concentration.  ``Solution.weights`` are the matching
 quadrature weights (sum 1) and ``Solution.deposit_mean()`` =
-sum(weights * deposit) equals c0 to round-off.  The trapezoid rule over the
-stations agrees with it to the scheme's accuracy (~1e-5 at defaults).
+sum(weights * deposit) equals c0 to round-off (~1e-16).  The plain trapezoid
+rule over the stations agrees with it to ~1e-6 at defaults.
 """
 
 from __future__ import annotations
