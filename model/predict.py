@@ -35,7 +35,9 @@ def predict(out, *, pe=None, lam=None, density_ratio=None, diameter=None, feed_r
             raise InputError("give either --pe/--lambda or the physical inputs, not both")
         pe = check_positive(pe, "--pe")
         lam = check_nonnegative(lam, "--lambda")
-        params = {"pe": pe, "lambda": lam, "pe_source": "given", "lambda_source": "given"}
+        params = {"units": "dimensionless", "pe": pe, "lambda": lam, "pe_source": "given",
+                  "lambda_source": "given", "sd_m": None,
+                  "sd_source": "not derived (dimensionless inputs: give the physical inputs for S_D)"}
     else:
         missing = [n for n, v in zip(names, physical) if v is None]
         if missing:
