@@ -51,19 +51,19 @@ Approximations (documented in the truth):
   -- except in the top row of cells, where the net downward push is the
   discrete form of the flow carrying beads out of the compressed top layer.
   Relaxation also cages the random walk; with ``D > 0`` the walk amplitude is
-  adapted (``HeapFlow.walk_scale``, ~1.1) so that walk plus relaxation have
-  normal variance ``2 D`` per frame.
+  adapted (``HeapFlow.walk_scale``, ~1.1) so that the mean-square non-affine
+  normal displacement over 10 frames is ``2 D * 10``.
 * Measured on the default video (400 frames, D = 0.056 px^2/frame,
   S_D = 0.5 px, seed 1, from the exact trajectories; see
   :func:`synthetic.video.realised_kinematics`, lag 10): the mean streamwise
   displacement is within 0.5 % of eq. 3.1 in every delta/8 bin of depth, the
   lab normal one within 0.006 px/frame (5 % of v_r') of eq. 3.2 + v_r'; the
   99th percentile overlap of flowing pairs is ~17 % of a diameter
-  (flowing-bed ~27 %); realised D = 0.057 px^2/frame (+2 %; +20 % for
-  D = 0.02 because the relaxation alone gives ~0.006, -14 % for D = 0.2
-  where caging makes lagged displacements anticorrelated); realised
-  S_D,l/S_D,h = +0.53/-0.59 px (seed-to-seed scatter ~0.1 px over 300
-  frames), and -0.02/-0.01 px for S_D = 0.  With ``relax=False`` all of these
+  (flowing-bed ~27 %); realised D = 0.0556 px^2/frame for D = 0.056 (the
+  same within 2 % at lags 1, 5 and 20 frames), 0.0199 for D = 0.02 and 0.1997
+  for D = 0.2 (the relaxation alone, with D = 0, gives ~0.006); realised
+  S_D,l/S_D,h = +0.45/-0.50 px for S_D = 0.5 (seed-to-seed scatter ~0.1 px
+  over 300 frames), and -0.06/+0.02 px for S_D = 0.  With ``relax=False`` all of these
   are exact (and overlaps grow without bound downstream).
 * The centre of a particle never rises above ``zs = z_top = -h/2``
   (reflecting), so the tops of the topmost beads lie near ``zs = 0``: the
@@ -247,7 +247,9 @@ class HeapFlow:
         #: amplitude factor of the random walk; with relaxation it is adapted so
         #: that the realised non-affine normal variance per frame is 2 D
         self.walk_scale = 1.0
+        self._ring = []
         self._init_state()
+        self.f_cum = np.zeros(self.f_x.size)
 
     # --- construction ----------------------------------------------------------
     def _draw(self, rng, n):
@@ -396,8 +398,6 @@ class HeapFlow:
         self._inflow(s0, s1, rng)
         if p.relax:
             self._relax(s1)
-            if p.D > 0:
-                self._adapt_walk(s0, x0, y0, parts)
         # reflect at the top, deposit at the bottom and at the wall
         xs, zs = s1.to_surface(self.f_x, self.f_y)
         above = zs > p.z_top
@@ -406,6 +406,12 @@ class HeapFlow:
             self.f_x[above] += shift * s1.normal[0]
             self.f_y[above] += shift * s1.normal[1]
             zs[above] += shift
+        adapt = p.relax and p.D > 0
+        if adapt:
+            # cumulative non-affine normal displacement (walk + relaxation + reflection)
+            nf0, n = x0.size, s0.normal
+            self.f_cum[:nf0] += ((self.f_x[:nf0] - x0) * n[0] + (self.f_y[:nf0] - y0) * n[1]
+                                 - parts["w_lab"] - parts["segregation"])
         dep = (zs < -p.delta) | (xs >= p.L - 0.5 * self.f_d)
         # beads that can never be seen again are dropped: flowing ones past the
         # right edge of the image (they only move right) and deposits outside it
@@ -422,28 +428,34 @@ class HeapFlow:
                     b = getattr(self, "b_" + name)
                     setattr(self, "b_" + name, np.concatenate([b, f[to_bed]]))
                 setattr(self, "f_" + name, f[~drop])
+            self.f_cum = self.f_cum[~drop]
+        if adapt:
+            self._adapt_walk(s1)
         self.frame = n0 + 1
 
-    def _adapt_walk(self, s0: Surface, x0, y0, parts, gain: float = 0.05) -> None:
-        """Scale the walk so that walk + relaxation have normal variance 2 D per frame.
+    def _adapt_walk(self, surf: Surface, lag: int = 10, gain: float = 0.05) -> None:
+        """Scale the walk so that the realised normal diffusivity over ``lag`` frames is ``D``.
 
-        The relaxation partly undoes the random walk (caging); the variance of
-        the non-affine normal displacement of interior particles in this frame
-        corrects the walk amplitude by a small step (an exponential average
-        over ~1/gain frames).
+        The relaxation cages the random walk (and adds a little motion of its
+        own), so the walk amplitude is corrected by a small step each frame
+        from the mean-square non-affine normal displacement over the last
+        ``lag`` frames of the beads that were in the interior of the layer
+        ``lag`` frames ago (an exponential average over ~1/gain frames),
+        ``<dZ^2> = 2 D lag`` (§3d).
         """
         p = self.p
-        nf0 = x0.size
-        n = s0.normal
-        xs, zs = s0.to_surface(x0, y0)
-        na = ((self.f_x[:nf0] - x0) * n[0] + (self.f_y[:nf0] - y0) * n[1]
-              - parts["w_lab"] - parts["segregation"])
+        xs, zs = surf.to_surface(self.f_x, self.f_y)
         inner = (zs < -p.row_spacing) & (zs > -p.delta + p.row_spacing) & (xs > 0) & (xs < 0.8 * p.L)
-        if inner.sum() < 50:
+        self._ring.append((self.f_ids[inner], self.f_cum[inner]))
+        if len(self._ring) <= lag:
             return
-        var = float(np.var(na[inner]))
-        if var > 0:
-            self.walk_scale = float(np.clip(self.walk_scale * (2.0 * p.D / var) ** (0.5 * gain), 1.0, 3.0))
+        ids0, cum0 = self._ring.pop(0)
+        _, j0, j1 = np.intersect1d(ids0, self.f_ids, assume_unique=True, return_indices=True)
+        if j0.size < 50:
+            return
+        msd = float(np.mean((self.f_cum[j1] - cum0[j0]) ** 2))
+        if msd > 0:
+            self.walk_scale = float(np.clip(self.walk_scale * (2.0 * p.D * lag / msd) ** (0.5 * gain), 0.3, 3.0))
 
     def _inflow(self, s0: Surface, s1: Surface, rng) -> None:
         p = self.p
@@ -464,6 +476,7 @@ class HeapFlow:
             self.f_y = np.concatenate([self.f_y, y])
             self.f_d = np.concatenate([self.f_d, d])
             self.f_light = np.concatenate([self.f_light, light])
+            self.f_cum = np.concatenate([self.f_cum, np.zeros(x.size)])
 
     def _relax(self, surf: Surface, iterations: int = 2) -> None:
         """Push apart flowing pairs (and flowing-bed pairs) that overlap too much."""
