@@ -379,8 +379,8 @@ def test_relaxed_video_realises_imposed_d_and_sd():
 
     v = HeapVideo(n_frames=300, D=0.056, sd=0.5, seed=1)
     r = realised_kinematics(v, lag=10)
-    # ~1.3e5 lagged samples: sampling error ~1 %; the walk is adapted for caging (flow.py)
-    assert r["D_px2_per_frame"] == pytest.approx(0.056, rel=0.1)
+    # ~1.3e5 lagged samples: sampling error ~1-2 %; the walk is adapted to the 10-frame MSD (flow.py)
+    assert r["D_px2_per_frame"] == pytest.approx(0.056, rel=0.05)
     # S_D: the relative light-heavy velocity is noisy (random walk 0.33 px/frame against
     # gamma (1 - c) ~ 0.03 px/frame, and relaxation pushes persist over several frames):
     # over 300 frames the realised S_D scatters by ~0.1 px between seeds (measured, seeds 1-3:
