@@ -58,6 +58,7 @@ __all__ = ["Solution", "solve", "x_steps", "DEFAULT_NX", "DEFAULT_NZ"]
 
 DEFAULT_NX = 40      # longest march steps from x = 0 to 0.99 (adaptive steps are shorter)
 DEFAULT_NZ = 160     # finite-volume cells across the layer
+N_BOTTOM_SPLIT = 3      # halvings of the bottom cell (inlet boundary layer of the deposit)
 DEFAULT_Z_CLUSTER = 0.5  # cells 3x finer at bottom and top than in the middle
 DEFAULT_DMAX = 3e-4  # x-step error indicator bound (stage vs interpolant, max over the column)
 _N_LAM_TABLE = 513   # tabulation of a concentration-dependent Lambda(c)
@@ -145,20 +146,26 @@ def x_steps(nx: int, heap: bool = True, x_hi: float = 0.99, a_end: float = 1e-8,
     return np.r_[0.0, inlet, x[1:]]
 
 
-def z_faces(nz: int, cluster: float = 0.0) -> np.ndarray:
-    """Cell faces on [-1, 0] clustered towards both boundaries.
+def z_faces(nz: int, cluster: float = 0.0, bottom_split: int = N_BOTTOM_SPLIT) -> np.ndarray:
+    """``nz + 1`` cell faces on [-1, 0], clustered towards both boundaries.
 
-    z = -1 + xi - A sin(2 pi xi)/(2 pi), xi uniform: cells at the bottom and
-    the top are (1 - A)/(1 + A) times the widest one in the middle.  The
-    deposit is read at the bottom, and the inlet boundary layers and the
-    pure-light surface layer sit at the two ends.
+    z = -1 + xi - A sin(2 pi xi)/(2 pi) on ``nz - bottom_split`` cells (xi
+    uniform; cells at the bottom and the top are (1 - A)/(1 + A) times the
+    widest one in the middle), then the bottom cell is halved
+    ``bottom_split`` times.  The deposit is read at the bottom, where near the
+    inlet it starts with a boundary layer thinner than any regular cell; the
+    pure-light surface layer sits at the top.
     """
     a = check_finite(cluster, "z_cluster")
     if not 0.0 <= a < 1.0:
         raise InputError(f"z_cluster must be in [0, 1), got {cluster!r}")
-    xi = np.linspace(0.0, 1.0, nz + 1)
+    n = nz - bottom_split
+    xi = np.linspace(0.0, 1.0, n + 1)
     z = -1.0 + xi - a * np.sin(2.0 * np.pi * xi) / (2.0 * np.pi)
     z[0], z[-1] = -1.0, 0.0
+    if bottom_split > 0:
+        h = z[1] - z[0]
+        z = np.r_[z[0], -1.0 + h * 0.5 ** np.arange(bottom_split, 0, -1), z[1:]]
     return z
 
 
@@ -227,8 +234,8 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
     nx, nz = int(nx), int(nz)
     if nx < 2:
         raise InputError(f"nx must be >= 2, got {nx}")
-    if nz < 4:
-        raise InputError(f"nz must be >= 4, got {nz}")
+    if nz < 8:
+        raise InputError(f"nz must be >= 8, got {nz}")
     tab = _lam_table(lam)
     if xs is None:
         xs = x_steps(nx, heap=kin.heap)

@@ -93,16 +93,15 @@ def test_grid_convergence_is_second_order():
 
 
 def test_default_grid_accuracy_figure10_case():
-    """Defaults against a 4x finer grid in z and 8x in x (itself converged to
-    ~2e-4).  Away from the inlet the default deposit is within 2e-3
-    (measured 1.6e-3); in the first 1 % of the layer, where the deposit starts
-    with a boundary layer thinner than any fixed cell, within 4e-3 (2.8e-3)."""
+    """Defaults against a 3x finer grid in z and ~15x finer steps in x (itself
+    converged to ~2e-4): the deposit is within 2e-3 everywhere on
+    0 <= x <= 0.99 (measured 1.6e-3), including the inlet, where it starts
+    with a sqrt(x) boundary layer resolved by the halved bottom cells."""
     ref = solve(189.0, 0.21, nx=160, nz=512, dmax=2e-5)
     sol = solve(189.0, 0.21)
     k = sol.x <= 0.99
     err = np.abs(sol.deposit - ref.deposit_at(sol.x))
-    assert err[k & (sol.x >= 0.01)].max() < 2e-3, err[k & (sol.x >= 0.01)].max()
-    assert err[k].max() < 4e-3, err[k].max()
+    assert err[k].max() < 2e-3, err[k].max()
 
 
 def test_figure11_trends():
