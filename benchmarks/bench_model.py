@@ -6,7 +6,7 @@ cells, the no-flux condition 4.3 at both walls, advective outflow at the
 bottom) handed to ``scipy.integrate.solve_ivp`` (BDF with a tridiagonal
 Jacobian sparsity pattern) as an ODE in x from x = 0 to x = 0.99.
 
-Both are scored on the deposit c(x, -1) for 0.01 <= x <= 0.99 against a
+Both are scored on the deposit c(x, -1) for 0 <= x <= 0.99 against a
 grid-converged model.solve reference.  The MOL grid is refined until its
 error is no worse than model.solve's at defaults ("matched accuracy"), and
 the wall times of the two are compared.  Run::
@@ -77,13 +77,13 @@ def run_case(pe, lam):
     ref = solve(pe, lam, nx=640, nz=768, dmax=1e-5, max_refine=40000)
 
     def err(x, d):
-        k = (x >= 0.01) & (x <= 0.99)
+        k = x <= 0.99
         return float(np.max(np.abs(d[k] - ref.deposit_at(x[k]))))
 
     solve(pe, lam)  # compile (cached on disk after the first run)
     t_model, s = _timeit(lambda: solve(pe, lam), 20)
     e_model = err(s.x, s.deposit)
-    print(f"\nPe = {pe:g}, Lambda = {lam:g}; deposit error on 0.01 <= x <= 0.99 vs converged reference")
+    print(f"\nPe = {pe:g}, Lambda = {lam:g}; deposit error on 0 <= x <= 0.99 vs converged reference")
     print(f"model.solve (defaults, nz={s.z.size}, {s.x.size} stations): {t_model * 1e3:8.2f} ms   "
           f"max error {e_model:.2e}   mass balance error {abs(s.deposit_mean() - 0.5):.1e}")
     t_mol = e_mol = None
@@ -94,7 +94,8 @@ def run_case(pe, lam):
             print(f"solve_ivp BDF method of lines, nz={nz:4d}: failed ({exc})")
             continue
         e = err(x, d)
-        print(f"solve_ivp BDF method of lines, nz={nz:4d}:        {t * 1e3:8.1f} ms   max error {e:.2e}")
+        print(f"solve_ivp BDF method of lines, nz={nz:4d}:        {t * 1e3:8.1f} ms   max error {e:.2e}"
+              f"   ({t / t_model:.1f}x model.solve's time)")
         t_mol, e_mol = t, e
         if e <= e_model:
             break
