@@ -409,6 +409,6 @@ def compute_kinematics(tracks: pd.DataFrame, d: float, dt: float = 1.0, bins: Bi
                "us_inlet": fit["us_inlet"], "us_slope": fit["us_slope"], "L": fit["L"], "q": qfit,
                "q_from_us": (fit["us_inlet"] * delta * (1 - math.exp(-k)) / k
                              if math.isfinite(k) and k > 0 else float("nan")),
-               "D": dsum["D"], "D_err": dsum["D_err"], "msd": dsum["msd"],
+               "D": dsum["D"], "D_err": dsum["D_err"], "D_noise_var": dsum["noise_var"], "msd": dsum["msd"],
                "n_displacements": int(len(disp))}
     return Kinematics(summary, field, profiles, collapse, ddepth, flow)

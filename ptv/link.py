@@ -36,7 +36,7 @@ import pandas as pd
 from heapseg.errors import InputError
 from heapseg.geometry import Surface
 
-__all__ = ["LinkParams", "FlowPredictor", "StreamLinker", "seed_velocity", "link_frames"]
+__all__ = ["LinkParams", "FlowPredictor", "PredictiveLinker", "StreamLinker", "seed_velocity", "link_frames"]
 
 
 @dataclass(frozen=True)
@@ -59,6 +59,12 @@ class LinkParams:
         Weight of the newest frame in the predictor's running mean.
     predict : bool
         False: plain trackpy linking (no prediction), for comparison.
+    engine : {"fast", "trackpy"}
+        ``"trackpy"``: :class:`trackpy.linking.Linker` with the predictor (subnets solved
+        exactly, adaptive search).  ``"fast"``: :class:`PredictiveLinker`, the same
+        prediction with a vectorised assignment -- mutual nearest neighbours of the
+        predicted and the new positions, and the few remaining candidates within the
+        search range assigned by increasing distance; about ten times faster.
     """
 
     diameter_px: float
@@ -69,6 +75,11 @@ class LinkParams:
     cell_z: float = 1.0
     ema: float = 0.2
     predict: bool = True
+    engine: str = "fast"
+
+    def __post_init__(self):
+        if self.engine not in ("fast", "trackpy"):
+            raise InputError(f"link engine must be 'fast' or 'trackpy', got {self.engine!r}")
 
     @property
     def radius(self) -> float:
@@ -199,7 +210,12 @@ class FlowPredictor:
             return np.zeros((0, 2))
         pos = np.array([p.pos for p in points], dtype=float)
         dt = np.array([t1 - p.t for p in points], dtype=float)
+        return self.predict_array(pos, dt)
+
+    def predict_array(self, pos: np.ndarray, dt) -> np.ndarray:
+        """Predicted positions of ``pos`` (n, 2) after ``dt`` frames (scalar or (n,))."""
         c = self.grid.index(pos[:, 0], pos[:, 1])
+        dt = np.broadcast_to(np.asarray(dt, float), (len(pos),))
         return pos + self._vfilled[c] * dt[:, None]
 
     def update(self, xy0: np.ndarray, disp: np.ndarray):
@@ -219,6 +235,91 @@ class FlowPredictor:
         self.v[old] = (1 - self.ema) * self.v[old] + self.ema * mean[old]
         self.n += cnt
         self._fill()
+
+
+class _Pt:
+    """Minimal stand-in for trackpy's Point, for calling a trackpy-style predictor."""
+
+    __slots__ = ("pos", "t")
+
+    def __init__(self, pos, t):
+        self.pos, self.t = pos, t
+
+
+class PredictiveLinker:
+    """Vectorised frame-to-frame linker around predicted positions (``memory = 0``).
+
+    Has the part of :class:`trackpy.linking.Linker`'s interface that
+    :class:`StreamLinker` uses: ``init_level``, ``next_level``, ``particle_ids``.
+    """
+
+    def __init__(self, search_range, predictor=None):
+        self.search_range = float(search_range)
+        self.predictor = predictor
+        self.hash = None
+        self.ndim = None
+        self._ids = np.zeros(0, np.int64)
+        self._pos = np.zeros((0, 2))
+        self._t = None
+        self._next = 0
+
+    def init_level(self, coords, t, extra_data=None):
+        coords = np.asarray(coords, float).reshape(-1, 2)
+        self.ndim = 2
+        self.hash = True
+        self._pos, self._t = coords, t
+        self._ids = np.arange(len(coords), dtype=np.int64)
+        self._next = len(coords)
+
+    @property
+    def particle_ids(self):
+        return self._ids
+
+    def _predict(self, t1):
+        if self.predictor is None or len(self._pos) == 0:
+            return self._pos
+        if isinstance(self.predictor, FlowPredictor):
+            return self.predictor.predict_array(self._pos, t1 - self._t)
+        return np.array(list(self.predictor(t1, [_Pt(p, self._t) for p in self._pos])), float)
+
+    def next_level(self, coords, t, extra_data=None):
+        from scipy.spatial import cKDTree
+
+        new = np.asarray(coords, float).reshape(-1, 2)
+        m = len(new)
+        ids = np.full(m, -1, np.int64)
+        R = self.search_range
+        if m and len(self._pos):
+            pred = self._predict(t)
+            tn, tp_ = cKDTree(new), cKDTree(pred)
+            d1, j1 = tn.query(pred, k=1, distance_upper_bound=R)
+            e1, i1 = tp_.query(new, k=1, distance_upper_bound=R)
+            n = len(pred)
+            ok = np.isfinite(d1)
+            src = np.flatnonzero(ok)
+            mutual = src[i1[j1[src]] == src]
+            ids[j1[mutual]] = self._ids[mutual]
+            used_src = np.zeros(n, bool)
+            used_src[mutual] = True
+            # the rest: candidate pairs within R among unmatched, by increasing distance
+            rest_s = np.flatnonzero(~used_src)
+            rest_d = np.flatnonzero(ids < 0)
+            if len(rest_s) and len(rest_d):
+                pairs = cKDTree(pred[rest_s]).query_ball_tree(cKDTree(new[rest_d]), R)
+                cand = [(float(np.hypot(*(pred[rest_s[a]] - new[rest_d[b]]))), a, b)
+                        for a, bs in enumerate(pairs) for b in bs]
+                cand.sort()
+                taken_s, taken_d = set(), set()
+                for _, a, b in cand:
+                    if a in taken_s or b in taken_d:
+                        continue
+                    taken_s.add(a)
+                    taken_d.add(b)
+                    ids[rest_d[b]] = self._ids[rest_s[a]]
+        born = ids < 0
+        ids[born] = np.arange(self._next, self._next + born.sum())
+        self._next += int(born.sum())
+        self._ids, self._pos, self._t = ids, new, t
 
 
 class StreamLinker:
@@ -254,13 +355,15 @@ class StreamLinker:
 
     def _start(self):
         if self.p.predict:
-            v0, n0 = seed_velocity([f[["xl", "yl"] if "xl" in f.columns else ["x", "y"]].to_numpy(float)
-                                    for _, f in self._seed_buf],
+            v0, n0 = seed_velocity([f[["x", "y"]].to_numpy(float) for _, f in self._seed_buf],
                                    self.grid, self.p.diameter_px)
             self.predictor = FlowPredictor(self.grid, v0, n0, self.p.ema)
-        self.linker = self._Linker(self.p.radius, memory=self.p.memory,
-                                   predictor=self.predictor,
-                                   adaptive_stop=0.1 * self.p.diameter_px, adaptive_step=0.9)
+        if self.p.engine == "fast" and self.p.memory == 0:
+            self.linker = PredictiveLinker(self.p.radius, self.predictor)
+        else:
+            self.linker = self._Linker(self.p.radius, memory=self.p.memory,
+                                       predictor=self.predictor,
+                                       adaptive_stop=0.1 * self.p.diameter_px, adaptive_step=0.9)
 
     def feed(self, frame: int, feats: pd.DataFrame) -> list[pd.DataFrame]:
         """Add one frame's features (``x, y`` plus any columns); return finished rows."""
@@ -277,8 +380,7 @@ class StreamLinker:
         return self._link(frame, feats)
 
     def _link(self, frame, feats):
-        cols = ["xl", "yl"] if "xl" in feats.columns else ["x", "y"]
-        xy = feats[cols].to_numpy(float)
+        xy = feats[["x", "y"]].to_numpy(float)
         if self.linker.hash is None or self.linker.ndim is None:
             if len(xy) == 0:
                 return []
@@ -301,7 +403,7 @@ class StreamLinker:
         for i in ids:
             self._count[i] = self._count.get(i, 0) + 1
             self._last_seen[i] = frame
-        rows = feats.reset_index(drop=True).drop(columns=[c for c in ("xl", "yl") if c in feats.columns])
+        rows = feats.reset_index(drop=True).copy()
         rows.insert(0, "particle", ids)
         rows.insert(0, "frame", frame)
         self._pending.append(rows)

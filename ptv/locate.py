@@ -2,8 +2,9 @@
 
 Each frame is (optionally) background-subtracted and cropped to the flowing-layer
 mask, band-passed with OpenCV (a Gaussian of ``noise_size`` minus a box mean of one
-diameter, the same filter as :func:`trackpy.bandpass` but several times faster) and
-handed to :func:`trackpy.locate` with ``preprocess=False`` and the numba engine.
+diameter, the same filter as :func:`trackpy.bandpass` but several times faster);
+local maxima are found by OpenCV dilation (the rule of :func:`trackpy.find.grey_dilation`)
+and refined to sub-pixel centroids by trackpy's numba :func:`trackpy.refine.refine_com`.
 Bright particles (ceramic, glass) are local maxima of the band-passed image; dark
 steel beads (dark with a small specular highlight) are local maxima of the
 band-passed *inverse* image, where the blurred highlight is a small dip that
@@ -30,9 +31,8 @@ from heapseg.errors import InputError, check_positive
 __all__ = ["LocateParams", "SpeciesModel", "bandpass", "locate_frame", "disc_mean",
            "learn_species", "species_from_references", "label_species", "band_mask"]
 
-#: ``x, y``: centre (raw-image centroid); ``xl, yl``: band-pass centroid (smoother in time,
-#: used for linking); ``mass``; ``appearance``: the species feature.
-FEATURE_COLUMNS = ["x", "y", "xl", "yl", "mass", "appearance"]
+#: ``x, y``: centre (raw-image centroid); ``mass`` (band-passed); ``appearance``: the species feature.
+FEATURE_COLUMNS = ["x", "y", "mass", "appearance"]
 
 
 @dataclass(frozen=True)
@@ -46,8 +46,8 @@ class LocateParams:
     polarity : {"bright", "dark", "both"}
         Bright particles, dark particles, or both (bidisperse steel/ceramic).
     minmass_frac : float
-        Features with a band-passed mass below this fraction of the median mass
-        of the frame are discarded (noise, gaps between beads).
+        Features with a band-passed mass below this fraction of the 90th percentile
+        of the frame's masses are discarded (noise, gaps between beads).
     noise_size : float
         Gaussian smoothing (pixels) of the band pass.
     separation : float or None
@@ -61,7 +61,7 @@ class LocateParams:
 
     diameter_px: float
     polarity: str = "bright"
-    minmass_frac: float = 0.25
+    minmass_frac: float = 0.08
     noise_size: float = 1.0
     separation: float | None = None
     percentile: float = 50.0
@@ -109,52 +109,90 @@ def disc_mean(img: np.ndarray, x, y, radius: float) -> np.ndarray:
     return m[yi, xi].astype(float)
 
 
+def _maxima(bp: np.ndarray, sep: float, margin: int, percentile: float) -> np.ndarray:
+    """Integer (row, col) local maxima of ``bp`` at least ``sep/2`` apart (OpenCV dilation).
+
+    The same rule as :func:`trackpy.find.grey_dilation` (a pixel equal to the maximum of
+    a disc of diameter ``sep`` around it, above the ``percentile`` of the image), at a
+    fraction of the cost.
+    """
+    import cv2
+    from scipy.spatial import cKDTree
+
+    r = max(1, int(sep) // 2)
+    fp = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    dil = cv2.dilate(bp, fp)
+    sub = bp[::2, ::2]
+    pos = sub[sub > 0]
+    # as trackpy: the percentile of the positive band-passed pixels
+    thr = max(float(np.percentile(pos, percentile)) if pos.size else 0.0, 1e-6 * float(bp.max()))
+    peak = (bp == dil) & (bp > thr)
+    if margin > 0:
+        peak[:margin] = False
+        peak[-margin:] = False
+        peak[:, :margin] = False
+        peak[:, -margin:] = False
+    rc = np.argwhere(peak)
+    if len(rc) > 1:  # flat tops give several equal maxima: keep one per plateau
+        pairs = cKDTree(rc).query_pairs(r, output_type="ndarray")
+        if len(pairs):
+            drop = np.zeros(len(rc), bool)
+            drop[np.maximum(pairs[:, 0], pairs[:, 1])] = True
+            rc = rc[~drop]
+    return rc
+
+
 def _locate_on(bp: np.ndarray, p: LocateParams, raw: np.ndarray | None = None) -> pd.DataFrame:
-    import trackpy as tp
+    """Maxima of the band-passed image, centroids refined with :func:`trackpy.refine.refine_com`.
 
-    peak = float(bp.max()) if bp.size else 0.0
-    if peak <= 0:
-        return pd.DataFrame(columns=["x", "y", "mass", "xl", "yl"])
-    # trackpy converts float images to uint8 by scaling to the maximum; keep 16-bit precision
-    img16 = (bp * (65535.0 / peak)).astype(np.uint16)
-    with warnings.catch_warnings():  # "no local maxima" etc.: an empty result says it
-        warnings.simplefilter("ignore")
-        f = tp.locate(img16, p.size, minmass=0, separation=p.sep, preprocess=False,
-                      percentile=p.percentile, characterize=False, engine="numba")
-    if len(f) == 0:
-        return pd.DataFrame(columns=["x", "y", "mass", "xl", "yl"])
-    f = f[["x", "y", "mass"]].copy()
-    f["mass"] *= peak / 65535.0
-    med = np.median(f["mass"].to_numpy())
-    f = f[f["mass"] > p.minmass_frac * med]
-    if raw is not None and len(f):
-        # Final centroid on the lightly smoothed raw image above the dark level, not on the
-        # band-passed one: the box-mean background of the band pass includes the neighbours
-        # (static relative to a moving bead), which pulls centroids back and shrinks measured
-        # displacements by ~15 % in dense layers; the raw centroid follows the bead.
-        from trackpy.refine import refine_com
+    The centroid is taken on the lightly smoothed raw image above its dark level (``raw``),
+    not on the band-passed one: the box-mean background of the band pass includes the
+    neighbours (static relative to a moving bead), which pulls centroids back and shrinks
+    measured displacements by ~15 % in dense layers; the raw centroid follows the bead.
+    """
+    import cv2
+    from trackpy.refine import refine_com
 
-        import cv2
-
+    empty = pd.DataFrame(columns=["x", "y", "mass"])
+    if not bp.size or float(bp.max()) <= 0:
+        return empty
+    r = max(1, int(round(0.5 * p.diameter_px)))
+    rc = _maxima(bp, p.sep, r + 1, p.percentile)
+    if len(rc) == 0:
+        return empty
+    if raw is None:
+        sm = bp
+    else:
         sm = cv2.GaussianBlur(raw, (0, 0), p.noise_size) if p.noise_size > 0 else raw.copy()
         sm -= np.float32(np.percentile(sm[::4, ::4], 5))
         np.maximum(sm, 0, out=sm)
-        r = max(1, int(round(0.5 * p.diameter_px)))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            c = refine_com(sm, sm, r, f[["y", "x"]].to_numpy(), max_iterations=1, engine="numba",
-                           characterize=False)
-        cx, cy = c["x"].to_numpy(float).copy(), c["y"].to_numpy(float).copy()
-        # a dim bead beside bright ones can be pulled towards them: keep the band-pass centre then
-        far = ~(np.hypot(cx - f["x"].to_numpy(float), cy - f["y"].to_numpy(float)) <= 0.15 * p.diameter_px)
-        cx[far] = f["x"].to_numpy(float)[far]
-        cy[far] = f["y"].to_numpy(float)[far]
-        f = pd.DataFrame({"x": cx, "y": cy,
-                          "mass": f["mass"].to_numpy(float),
-                          "xl": f["x"].to_numpy(float), "yl": f["y"].to_numpy(float)})
-    else:
-        f = f.assign(xl=f["x"], yl=f["y"])
-    return f
+        sm += np.float32(1e-3)  # never an all-zero window (numba refine divides by its mass)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        c = refine_com(sm, sm, r, rc.astype(float), max_iterations=2, engine="numba", characterize=False)
+    cx, cy = c["x"].to_numpy(float).copy(), c["y"].to_numpy(float).copy()
+    # a dim bead beside bright ones can be pulled towards them: keep the peak pixel then
+    far = ~(np.hypot(cx - rc[:, 1], cy - rc[:, 0]) <= 0.2 * p.diameter_px)
+    cx[far], cy[far] = rc[far, 1], rc[far, 0]
+    # band-passed mass in the disc: separates beads from noise and gaps
+    box = 2 * r + 1
+    bpm = cv2.blur(bp, (box, box)) * (box * box)
+    mass = bpm[rc[:, 0], rc[:, 1]].astype(float)
+    f = pd.DataFrame({"x": cx, "y": cy, "mass": mass})
+    # as trackpy's where_close: of refined features closer than the separation keep the stronger
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(np.c_[cx, cy]).query_pairs(p.sep, output_type="ndarray")
+    if len(pairs):
+        drop = np.zeros(len(f), bool)
+        weak = np.where(mass[pairs[:, 0]] >= mass[pairs[:, 1]], pairs[:, 1], pairs[:, 0])
+        drop[weak] = True
+        f = f[~drop].reset_index(drop=True)
+        mass = f["mass"].to_numpy()
+    # relative to the strong features (the 90th percentile), so that a frame mostly of
+    # empty background does not lower the bar for noise
+    ref = float(np.percentile(mass, 90)) if len(mass) else 0.0
+    return f[f["mass"] > p.minmass_frac * ref].reset_index(drop=True)
 
 
 def _merge(a: pd.DataFrame, b: pd.DataFrame, dist: float) -> pd.DataFrame:
@@ -179,7 +217,7 @@ def _merge(a: pd.DataFrame, b: pd.DataFrame, dist: float) -> pd.DataFrame:
             if drop[i] or drop[j]:
                 continue
             drop[j if s[i] >= s[j] else i] = True
-    return both.loc[~drop, ["x", "y", "mass", "xl", "yl"]].reset_index(drop=True)
+    return both.loc[~drop, ["x", "y", "mass"]].reset_index(drop=True)
 
 
 def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray | None = None,
@@ -222,10 +260,8 @@ def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray |
     feats = parts[0] if len(parts) == 1 else _merge(parts[0], parts[1], 0.5 * params.diameter_px)
     if len(feats):
         feats = feats.assign(appearance=disc_mean(f, feats["x"], feats["y"], 0.25 * params.diameter_px))
-        for c in ("x", "xl"):
-            feats[c] = feats[c].astype(float) + c0
-        for c in ("y", "yl"):
-            feats[c] = feats[c].astype(float) + r0
+        feats["x"] = feats["x"].astype(float) + c0
+        feats["y"] = feats["y"].astype(float) + r0
         if mask is not None:
             xi = np.clip(np.rint(feats["x"]).astype(int), 0, mask.shape[1] - 1)
             yi = np.clip(np.rint(feats["y"]).astype(int), 0, mask.shape[0] - 1)

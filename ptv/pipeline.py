@@ -10,7 +10,6 @@ does not grow with the number of frames.
 
 from __future__ import annotations
 
-import gzip
 import json
 import math
 import sys
@@ -61,7 +60,7 @@ class TrackParams:
     diameter_px: float
     depth: float = 14.0
     above: float = 2.0
-    chunk: int = 16
+    chunk: int = 32
     workers: int = 2
     polarity: str = "bright"
     search_range: float | None = None
@@ -70,8 +69,17 @@ class TrackParams:
 
 
 def _locate_job(frames, lp, crops):
+    """Locate in ``frames`` (list of (index, image)), each cropped to its band."""
     out = []
     for (i, img), crop in zip(frames, crops):
+        out.append((i, locate_frame(img, lp, crop=crop)))
+    return out
+
+
+def _read_locate_job(video, indices, lp, crops):
+    """Worker job: decode ``indices`` of ``video`` itself and locate (no frames through pipes)."""
+    out = []
+    for (i, img), crop in zip(video.frames(indices), crops):
         out.append((i, locate_frame(img, lp, crop=crop)))
     return out
 
@@ -138,7 +146,7 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
     cur_offset = 0.0
     rise = 0.0
     bar = tqdm(total=len(video), desc="tracking", unit="frame", file=sys.stderr, disable=None if progress else True)
-    raw = gzip.open(raw_path, "wt", compresslevel=1) if raw_path is not None else None
+    raw = open(raw_path, "wb") if raw_path is not None else None
     header = True
 
     def handle(i, f):
@@ -165,52 +173,48 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
     def write(rows):
         nonlocal header, n_rows
         if raw is not None and len(rows):
-            rows.to_csv(raw, header=header, index=False, float_format="%.3f")
-            header = False
+            np.save(raw, np.c_[rows["frame"].to_numpy(float), rows["particle"].to_numpy(float),
+                               rows["x"].to_numpy(float), rows["y"].to_numpy(float),
+                               (rows["species"].to_numpy() == species_model.bright).astype(float),
+                               rows["species_conf"].to_numpy(float)])
         n_rows += len(rows)
 
     try:
         for (i, _), f in zip(first, feats0):
             handle(i, f)
         pending = []
-        buf = []
 
-        def crops_for(chunk):
+        def crops_for(indices):
             out = []
-            for i, _ in chunk:
-                off = cur_offset + rise * max(0, i - (frames_done[-1] if frames_done else i))
+            last = frames_done[-1] if frames_done else indices[0]
+            for i in indices:
+                # where the surface will be: the current estimate moved on at the fitted rise
+                off = cur_offset + rise * max(0, i - last)
                 s = surface.shifted(-off / math.cos(surface.alpha))
                 out.append(_crop_for(s, shape, d, p.depth, p.above + 1))
             return out
 
-        if p.workers and p.workers > 0 and len(video) > 2 * p.chunk:
+        rest = list(video.indices)[len(first):]
+        jobs = [rest[a:a + p.chunk] for a in range(0, len(rest), p.chunk)]
+        ex = None
+        if p.workers and p.workers > 0 and len(jobs) > 1:
             import multiprocessing as mp
 
             ex = ProcessPoolExecutor(p.workers, mp_context=mp.get_context("fork"))
-        else:
-            ex = None
         try:
-            for item in it:
-                buf.append(item)
-                if len(buf) >= p.chunk:
-                    if ex is None:
-                        for j, f in _locate_job(buf, lp, crops_for(buf)):
-                            handle(j, f)
-                    else:
-                        pending.append(ex.submit(_locate_job, buf, lp, crops_for(buf)))
-                        while len(pending) > p.workers + 1:
-                            for j, f in pending.pop(0).result():
-                                handle(j, f)
-                    buf = []
-            if buf:
-                if ex is None:
-                    for j, f in _locate_job(buf, lp, crops_for(buf)):
-                        handle(j, f)
-                else:
-                    pending.append(ex.submit(_locate_job, buf, lp, crops_for(buf)))
-            for fut in pending:
-                for j, f in fut.result():
+            if ex is None:
+                for j, f in _locate_job(it, lp, (c for job in jobs for c in crops_for(job))):
                     handle(j, f)
+            else:
+                it.close()  # the workers decode their own frames
+                for job in jobs:
+                    pending.append(ex.submit(_read_locate_job, video, job, lp, crops_for(job)))
+                    while len(pending) > p.workers + 1:
+                        for j, f in pending.pop(0).result():
+                            handle(j, f)
+                for fut in pending:
+                    for j, f in fut.result():
+                        handle(j, f)
         finally:
             if ex is not None:
                 ex.shutdown(cancel_futures=True)
@@ -225,6 +229,22 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
     return {"surface": surface, "frames": frames_done, "offsets": offsets,
             "species_model": species_model, "n_frames": len(frames_done), "n_links": linker.n_links,
             "n_rows": n_rows}
+
+
+def _read_raw(path, species_model) -> pd.DataFrame:
+    """Read the rows :func:`track_video` saved (a sequence of float arrays)."""
+    parts = []
+    with open(path, "rb") as fh:
+        while True:
+            try:
+                parts.append(np.load(fh))
+            except (EOFError, ValueError):
+                break
+    a = np.concatenate(parts) if parts else np.zeros((0, 6))
+    return pd.DataFrame({"frame": a[:, 0].astype(np.int64), "particle": a[:, 1].astype(np.int64),
+                         "x": a[:, 2], "y": a[:, 3],
+                         "species": np.where(a[:, 4] > 0.5, species_model.bright, species_model.dark),
+                         "species_conf": a[:, 5]})
 
 
 def _units(fps, px_size):
@@ -273,9 +293,9 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
     p = params or TrackParams(float(diameter_px))
     step = video.range.step
     with output_dir(out) as tmp:
-        raw_path = tmp / ".raw_tracks.csv.gz"
+        raw_path = tmp / ".raw_tracks.npy"
         res = track_video(video, p, surface, raw_path=raw_path, progress=progress)
-        raw = pd.read_csv(raw_path)
+        raw = _read_raw(raw_path, res["species_model"])
         raw_path.unlink()
         s = res["surface"]
         # rise normal to the surface per frame of the file, fitted on all frames
@@ -290,7 +310,8 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
                                "xs": xs * Lu, "zs": zs * Lu, "species": raw["species"].to_numpy(),
                                "species_conf": raw["species_conf"].to_numpy()})
         del raw
-        tracks.to_csv(tmp / "tracks.csv.gz", index=False, float_format="%.6g")
+        tracks.to_csv(tmp / "tracks.csv.gz", index=False, float_format="%.6g",
+                      compression={"method": "gzip", "compresslevel": 1})
         meta = {"units": "m,s" if si else "px,frame", "alpha_deg": s.alpha_deg, "surface": s.points,
                 "surface_L": s.length * Lu, "diameter": diameter_px * Lu, "diameter_px": float(diameter_px),
                 "fps": fps, "px_size": px_size, "frame_step": step,

@@ -87,7 +87,7 @@ def plot_diffusion(kin, summary: dict, path) -> None:
     if len(msd):
         a.plot(msd[:, 0], msd[:, 1], "o", label="PTV")
         D = summary.get("D", float("nan"))
-        c = msd[:, 1].min() - 2 * D * msd[msd[:, 1].argmin(), 0] if math.isfinite(D) else 0
+        c = summary.get("D_noise_var") or 0.0
         if math.isfinite(D):
             tt = np.linspace(0, msd[:, 0].max(), 20)
             a.plot(tt, 2 * D * tt + c, "k-", label=f"2DΔt + c, D = {D:.3g} {lu}²/{tu}")

@@ -1,0 +1,165 @@
+"""Benchmark: ``heap-ptv track`` against the plain trackpy pipeline, same frames, same process.
+
+Plain pipeline = what a user would write: read the frames, ``trackpy.batch`` on every
+frame (default band pass; ``separation = 0.7 d`` because the default ``d + 1`` drops three
+beads in four in a dense layer), then ``trackpy.link`` with a search range that covers
+the surface speed (0.6 d here; with ``adaptive_stop`` only if plain linking raises
+``SubnetOversizeException``) and ``filter_stubs``.  Both are scored against the synthetic truth:
+the fraction of correctly linked displacements and the RMS error of u_s(x) (the
+plain tracks are analysed with the same ``ptv.fields`` code, in the true surface
+frame, so only tracking differs).  Peak memory of ``ptv.track`` is measured in fresh
+subprocesses for two video lengths.
+
+    python benchmarks/bench_ptv.py [--frames 100] [--memory-frames 100,1000] [--workdir DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.spatial import cKDTree
+
+D_PX = 10.0
+
+
+def make_video(folder: Path, n_frames: int, tall: bool = False) -> dict:
+    from synthetic.video import HeapVideo
+    from synthetic.writers import write_video
+
+    folder.mkdir(parents=True, exist_ok=True)
+    if (folder / "truth.json").exists():
+        return json.loads((folder / "truth.json").read_text())
+    kw = dict(n_frames=n_frames, D=0.05, seed=7)
+    if tall:  # long videos: start lower so that the rising surface stays in view
+        y0 = 220.0
+        kw.update(shape=(720, 1000), surface=(10.0, y0, 990.0, y0 + 980 * math.tan(math.radians(20))))
+    v = HeapVideo(**kw)
+    write_video(v, folder / "video.avi", "avi", trajectories=folder / "trajectories.csv.gz", progress=False)
+    t = v.truth()
+    (folder / "truth.json").write_text(json.dumps(t))
+    return t
+
+
+def score(tracks: pd.DataFrame, traj: pd.DataFrame) -> float:
+    """Fraction of linked displacements whose two detections are the same true particle."""
+    tid = np.full(len(tracks), -1)
+    tracks = tracks.reset_index(drop=True)
+    for f, g in tracks.groupby("frame"):
+        t = traj[traj.frame == f]
+        dd, ii = cKDTree(t[["x", "y"]].to_numpy()).query(g[["x", "y"]].to_numpy())
+        tid[g.index] = np.where(dd < 3.0, t["id"].to_numpy()[ii], -1)
+    o = np.lexsort((tracks["frame"].to_numpy(), tracks["particle"].to_numpy()))
+    p, fr, ti = tracks["particle"].to_numpy()[o], tracks["frame"].to_numpy()[o], tid[o]
+    same = (p[1:] == p[:-1]) & (np.diff(fr) == 1)
+    ok = (ti[1:] == ti[:-1]) & (ti[1:] >= 0)
+    return float(ok[same].mean()), int(same.sum())
+
+
+def us_error(tracks_xy: pd.DataFrame, truth: dict) -> float:
+    """RMS error of u_s(x) over u_s0, tracks analysed in the true rising surface frame."""
+    from heapseg.geometry import Surface
+    from ptv.fields import Bins, compute_kinematics
+
+    s = Surface.from_points(truth["surface"])
+    xs, zs = s.to_surface(tracks_xy["x"].to_numpy(), tracks_xy["y"].to_numpy())
+    t = pd.DataFrame({"frame": tracks_xy["frame"].to_numpy(), "particle": tracks_xy["particle"].to_numpy(),
+                      "xs": xs, "zs": zs - truth["rise_velocity_px_per_frame"] * tracks_xy["frame"].to_numpy()})
+    kin = compute_kinematics(t, D_PX, 1.0, Bins(), L_surface=s.length)
+    p = kin.profiles
+    tru = truth["us_inlet_px_per_frame"] * (1 - p["x"] / truth["L_px"])
+    return float(np.sqrt(np.mean((p["u_s"] - tru) ** 2)) / truth["us_inlet_px_per_frame"])
+
+
+def run_plain(video_path: Path, n: int):
+    import trackpy as tp
+
+    from ptv.frames import open_video
+
+    tp.quiet()
+    t0 = time.perf_counter()  # reading the frames counts, as it does for heap-ptv
+    frames = [img for _, img in open_video(video_path, f"0:{n}").frames()]
+    # a dense layer: separation below the diameter (the default d + 1 would drop 3 in 4 beads)
+    f = tp.batch(frames, 11, separation=0.7 * D_PX, processes=1)
+    try:
+        tr = tp.link(f, 0.6 * D_PX, memory=0)
+        note = "tp.link(search_range=0.6 d)"
+    except tp.SubnetOversizeException:
+        tr = tp.link(f, 0.6 * D_PX, memory=0, adaptive_stop=0.1 * D_PX)
+        note = "tp.link(search_range=0.6 d, adaptive_stop=0.1 d) (plain raised SubnetOversizeException)"
+    tr = tp.filter_stubs(tr, 3)
+    dt = time.perf_counter() - t0
+    return tr.reset_index(drop=True), dt, note
+
+
+def run_ptv(video_path: Path, n: int, out: Path, workers: int = 2):
+    from ptv.pipeline import TrackParams, track
+
+    t0 = time.perf_counter()
+    track(video_path, D_PX, out, surface="auto", frames=f"0:{n}",
+          params=TrackParams(D_PX, workers=workers), progress=False)
+    dt = time.perf_counter() - t0
+    return pd.read_csv(out / "tracks.csv.gz"), dt, json.loads((out / "kinematics.json").read_text())
+
+
+def peak_memory(video_path: Path, n: int, out: Path) -> float:
+    """ru_maxrss (MB) of a fresh process running ptv.track on n frames (children included)."""
+    code = (f"import resource, sys; sys.path.insert(0, {str(Path(__file__).resolve().parents[1])!r});"
+            f"from ptv.pipeline import track;"
+            f"track({str(video_path)!r}, {D_PX}, {str(out)!r}, frames='0:{n}', progress=False);"
+            f"r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss;"
+            f"c = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss;"
+            f"print(r, c)")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    r, c = map(float, res.stdout.split()[-2:])
+    return r / 1024, c / 1024
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--frames", type=int, default=200, help="frames for the throughput comparison")
+    ap.add_argument("--memory-frames", default="100,1000", help="video lengths for the peak-memory check")
+    ap.add_argument("--workdir", default=None, help="folder for the synthetic videos (kept; default a temp dir)")
+    args = ap.parse_args(argv)
+    work = Path(args.workdir or tempfile.mkdtemp(prefix="bench_ptv_"))
+    mem_n = [int(v) for v in args.memory_frames.split(",") if v]
+    print(f"workdir {work}")
+    truth = make_video(work / "short", args.frames)
+    video = work / "short" / "video.avi"
+    traj = pd.read_csv(work / "short" / "trajectories.csv.gz")
+    n = args.frames
+    tr_ptv, t_ptv, kin = run_ptv(video, n, work / "out_ptv")
+    tr_plain, t_plain, note = run_plain(video, n)
+    a_ptv, n_ptv = score(tr_ptv, traj)
+    a_plain, n_plain = score(tr_plain, traj)
+    e_ptv, e_plain = us_error(tr_ptv, truth), us_error(tr_plain, truth)
+    print(f"\n{n} frames of {truth['shape'][1]}x{truth['shape'][0]} px, ~{len(traj) // n} beads in view, "
+          f"u_s0 = {truth['us_inlet_px_per_frame'] / D_PX:.2f} d/frame")
+    print(f"{'pipeline':<44}{'frames/s':>10}{'links':>10}{'correct':>10}{'u_s RMS':>10}")
+    print(f"{'heap-ptv track (full: + kinematics, figures)':<44}{n / t_ptv:>10.2f}{n_ptv:>10d}"
+          f"{a_ptv:>10.4f}{e_ptv:>10.4f}")
+    print(f"{'plain trackpy batch + link':<44}{n / t_plain:>10.2f}{n_plain:>10d}{a_plain:>10.4f}{e_plain:>10.4f}")
+    print(f"  plain linking: {note}")
+    print(f"speed ratio heap-ptv / plain = {t_plain / t_ptv:.2f}x")
+    print(f"heap-ptv kinematics: us_inlet {kin['us_inlet']:.3f} (truth {truth['us_inlet_px_per_frame']}), "
+          f"delta {kin['delta']:.1f} ({truth['delta_px']}), k {kin['k']:.2f} ({truth['k']}), "
+          f"rise {kin['rise_velocity']:.4f} ({truth['rise_velocity_px_per_frame']:.4f})")
+    if mem_n:
+        big = max(mem_n)
+        make_video(work / "long", big, tall=True)
+        for m in mem_n:
+            r, c = peak_memory(work / "long" / "video.avi", m, work / f"out_mem_{m}")
+            print(f"peak memory, ptv.track on {m:>5d} frames: main {r:7.1f} MB, largest worker {c:7.1f} MB")
+
+
+if __name__ == "__main__":
+    main()
