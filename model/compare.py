@@ -186,6 +186,21 @@ def resolve_inputs(kin: dict, *, density_ratio=None, diameter=None, sd=None, dif
 
 # --- comparison -------------------------------------------------------------------------
 
+def _kinematics_model(kin: dict, k_input: dict):
+    """Measured profile when the JSON has ``profile: {z_over_delta, u_over_us}``,
+    else the exponential profile (eq. 3.1) with k."""
+    prof = kin.get("profile")
+    if isinstance(prof, dict) and "z_over_delta" in prof and "u_over_us" in prof:
+        from .kinematics import measured
+
+        try:
+            km = measured(prof["z_over_delta"], prof["u_over_us"])
+        except InputError as exc:
+            raise InputError(f"{kin.get('_path', 'kinematics')}: profile: {exc}") from None
+        return f"measured profile u/u_s(z/delta), {km.params['n_samples']} samples (monotone PCHIP)", km
+    return f"exponential (eq. 3.1), k = {k_input['value']:.4g} ({k_input['source']})", exponential(k_input["value"])
+
+
 def _smoothed_argmin(x, c, width=5):
     """Position of the minimum of a running mean of ``width`` points (noise-robust)."""
     c = np.asarray(c, float)
@@ -207,7 +222,8 @@ def compare(deposit, kinematics, out, **overrides) -> dict:
     if lam < 0:
         raise InputError("Lambda < 0: --density-ratio must be >= 1 (heavy / light)")
     c0 = res["inputs"]["c0"]["value"]
-    sol = solve(pe, lam, c0=c0, kinematics=exponential(res["inputs"]["k"]["value"]))
+    kinematics_model, kmodel = _kinematics_model(kin, res["inputs"]["k"])
+    sol = solve(pe, lam, c0=c0, kinematics=kmodel)
     x = dep.x_norm.to_numpy()
     cm = dep.c_light.to_numpy()
     ct = sol.deposit_at(x)
@@ -223,7 +239,7 @@ def compare(deposit, kinematics, out, **overrides) -> dict:
         "data_min": {"x_norm": xd, "c_light": cd, "method": "minimum of a 5-point running mean"},
         "units": res["units"], "units_note": res["units_note"], "inputs": res["inputs"],
         "deposit_file": str(deposit), "kinematics_file": str(kinematics),
-        "kinematics_model": "exponential (eq. 3.1) with k from inputs",
+        "kinematics_model": kinematics_model,
     }
     if "conversion" in res:
         result["conversion"] = res["conversion"]

@@ -132,3 +132,20 @@ def test_fit_flags_unconstrained_pe(tmp_path):
     d = pd.read_csv(dep)
     r = fit_deposit(d.x_norm, d.c_light, d.stderr)
     assert r["poorly_constrained"] and any("Pe" in s or "Lambda" in s for s in r["reasons"])
+
+
+def test_compare_uses_a_measured_profile_when_given(tmp_path):
+    dep, kin, D, sd = _case(tmp_path, 189.0, 0.21, seed=4)
+    k = json.loads(kin.read_text())
+    z = np.linspace(-1.1, 0.0, 23)
+    k["profile"] = {"z_over_delta": z.tolist(), "u_over_us": np.exp(2.3 * z).tolist()}
+    kin2 = tmp_path / "kin_profile.json"
+    kin2.write_text(json.dumps(k))
+    a = compare(dep, kin, tmp_path / "a")
+    b = compare(dep, kin2, tmp_path / "b")
+    assert b["kinematics_model"].startswith("measured profile")
+    assert abs(a["rms"] - b["rms"]) < 2e-3      # e^{kz} samples reproduce the exponential model
+    k["profile"] = {"z_over_delta": [0, 1], "u_over_us": [1, 1]}
+    kin2.write_text(json.dumps(k))
+    with pytest.raises(InputError, match="kin_profile.json: profile"):
+        compare(dep, kin2, tmp_path / "c")
