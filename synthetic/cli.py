@@ -216,12 +216,14 @@ writes DIR/video.avi (8-bit FFV1, lossless) | video.tiff (multi-page) | video/fr
 
     e = sub.add_parser("experiment", help="complete small synthetic experiment",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
-                       description="Deposit stills drawn from model.solve for a paper case (Figure 10), a short "
+                       description="Deposit stills drawn from model.solve, a short "
                                    "video with the case's kinematics (q, delta, D, S_D scaled to pixels and frames), "
                                    "truth.json and experiment.toml (read by heapseg run).",
                        epilog="""\
-cases (paper Figure 10):  glass-steel (Pe 189, Lambda 0.21), ceramic-steel (Pe 189, Lambda 0.12; the
-looks of Figures 2 and 3, default), hd-ceramic-steel (Pe 192, Lambda 0.04)
+cases (paper Figure 10, materials and q, delta, D, S_D):  glass-steel, ceramic-steel (the looks of
+Figures 2 and 3, default), hd-ceramic-steel.  The deposit is drawn from model.solve with the Pe and
+Lambda of the video's own kinematics (its heap is shorter than the paper's), so theory fed the
+video's kinematics predicts the deposit.
 
 writes DIR/deposit.png heavy_ref.png light_ref.png video.avi|video.tiff|video/ trajectories.csv.gz
        DIR/truth.json {"deposit": ..., "video": ...}   DIR/experiment.toml

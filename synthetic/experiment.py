@@ -4,7 +4,7 @@
 reader ``heapseg run`` uses, ``load_experiment``), with paths relative to the
 TOML file::
 
-    name = "synthetic ceramic-steel (Pe = 189, Lambda = 0.12)"
+    name = "synthetic ceramic-steel (Pe = 244, Lambda = 0.089)"
 
     [camera]
     px_size = 0.0003          # m per pixel
@@ -38,8 +38,8 @@ TOML file::
 
     [model]                   # how the deposit was drawn (kept in Experiment.extra)
     source = "model.solve"    # or "logistic" when the model is unavailable
-    pe = 189.0
-    lam = 0.12
+    pe = 243.9                # of the video's own q, delta, D, L, S_D
+    lam = 0.0887
     c0 = 0.5
 
     [truth]
@@ -203,14 +203,21 @@ class ExperimentSetup:
                 "D": pc.D / px ** 2 / fps, "sd": pc.sd / px}
 
 
-def _profile_for(setup: ExperimentSetup):
+def consistent_numbers(si: dict) -> tuple[float, float]:
+    """Pe = 2 q delta / (D L) and Lambda = S_D L / delta^2 of the video's own kinematics (SI)."""
+    return (2.0 * si["q"] * si["delta"] / (si["D"] * si["L"]), si["S_D"] * si["L"] / si["delta"] ** 2)
+
+
+def _profile_for(setup: ExperimentSetup, pe: float, lam: float):
+    """The deposit's c_l(x): by default model.solve(pe, lam) with the video's own Pe and Lambda,
+    so that the model fed the video's kinematics predicts the deposit (a self-consistent experiment)."""
     from .deposit import as_profile, logistic_profile, model_profile
 
-    pc = setup.paper
     if setup.profile is None:
         try:
-            return model_profile(pc.pe, pc.lam, setup.c0), {"source": "model.solve", "pe": pc.pe, "lam": pc.lam,
-                                                           "c0": setup.c0}
+            return model_profile(pe, lam, setup.c0), {"source": "model.solve", "pe": pe, "lam": lam,
+                                                     "c0": setup.c0,
+                                                     "note": "Pe and Lambda of the video's q, delta, D, L, S_D"}
         except Exception as exc:  # noqa: BLE001 -- the model may be missing or broken: fall back
             print(f"heap-synth: model.solve unavailable ({type(exc).__name__}: {exc}); "
                   "using the logistic profile", file=sys.stderr)
@@ -229,7 +236,8 @@ def experiment_toml(setup: ExperimentSetup, deposit_truth: dict, video_truth: di
     below = float(box[0, 1] - s.surf.y_at(box[0, 0]))
     height = float(box[3, 1] - box[0, 1])
     return {
-        "name": f"synthetic {setup.case} (Pe = {pc.pe:g}, Lambda = {pc.lam:g})",
+        "name": (f"synthetic {setup.case} (Pe = {model_info['pe']:.0f}, Lambda = {model_info['lam']:.3f})"
+                 if "pe" in model_info else f"synthetic {setup.case}"),
         "camera": {"px_size": setup.px_size, "fps": setup.fps},
         "particles": {"diameter": round(setup.diameter_px * setup.px_size, 12), "light": pc.light, "heavy": pc.heavy,
                       "density_light": DENSITY[pc.light], "density_heavy": DENSITY[pc.heavy],
@@ -267,20 +275,22 @@ def write_experiment(out, setup: ExperimentSetup | None = None, progress: bool =
 
     setup = setup or ExperimentSetup()
     pc = setup.paper
-    prof, model_info = _profile_for(setup)
     d = setup.diameter_px
     style = RenderStyle.experiment(bit_depth=setup.bit_depth)
     kin = setup.video_kinematics()
     scene = DepositScene(diameter_px=d, delta_px=kin["delta"],
                          layer_c=setup.c0, px_size=setup.px_size, fps=setup.fps,
                          heavy_material=pc.heavy, light_material=pc.light, style=style, seed=setup.seed)
-    dep = make_deposit(scene, prof)
     video = HeapVideo(n_frames=int(setup.n_frames), diameter_px=d, us_inlet=kin["us_inlet"],
                       delta=kin["delta"], k=kin["k"], D=kin["D"], sd=kin["sd"], c_light=setup.c0,
                       fps=setup.fps, px_size=setup.px_size, heavy_material=pc.heavy, light_material=pc.light,
                       style=style, seed=setup.seed)
     vname = {"avi": "video.avi", "tiff": "video.tiff", "png": "video"}[setup.video_format]
     vtruth = video.truth(trajectories="trajectories.csv.gz")
+    # The video's heap is shorter than the paper's (L = L_px * px_size), so its Pe and Lambda
+    # differ from the paper case's; draw the deposit with the video's own numbers.
+    prof, model_info = _profile_for(setup, *consistent_numbers(vtruth["si"]))
+    dep = make_deposit(scene, prof)
     vtruth["path"] = vname
     vtruth["paper_case"] = setup.case
     vtruth["optics"] = optics_truth(style, pc.heavy, pc.light, d)

@@ -72,7 +72,10 @@ def test_experiment_complete_and_readable(tmp_path):
     assert exp.video.diameter_px == truth["video"]["diameter_px"] and exp.video.frames == "0:3"
     assert (exp.light, exp.heavy) == ("ceramic", "steel")
     assert exp.density_ratio == pytest.approx(7840 / 4170) and exp.diameter == pytest.approx(3e-3, rel=1e-12)
-    assert raw["model"]["pe"] == 189 and raw["model"]["lam"] == pytest.approx(0.12)
+    # the deposit is drawn with the Pe and Lambda of the video's own kinematics (self-consistent)
+    si = truth["video"]["si"]
+    assert raw["model"]["pe"] == pytest.approx(2 * si["q"] * si["delta"] / (si["D"] * si["L"]))
+    assert raw["model"]["lam"] == pytest.approx(si["S_D"] * si["L"] / si["delta"] ** 2)
     # the paper case's kinematics in pixels: q = 0.0036 m^2/s at 3e-4 m/px, 400 frames/s
     assert truth["video"]["si"]["q"] == pytest.approx(0.0036, rel=1e-9)
     assert truth["video"]["si"]["S_D"] == pytest.approx(0.15e-3) and truth["video"]["si"]["D"] == pytest.approx(2.17e-6)
