@@ -1,4 +1,5 @@
-"""Command line ``heap-ptv``: ``track`` a heap video, recompute ``fields`` from saved tracks.
+"""Command line ``heap-ptv``: ``track`` a heap video, recompute ``fields`` from saved tracks,
+measure the species ``segregation`` velocity from them.
 
 Only parses arguments and calls :mod:`ptv.pipeline`.
 """
@@ -7,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from heapseg.errors import float_list, positive_float, run_cli
+from heapseg.errors import float_list, fraction, positive_float, run_cli
 
 
 def _bins_args(p):
@@ -49,11 +50,29 @@ def build_parser() -> argparse.ArgumentParser:
                                    "rewrite field.csv, profiles.csv, kinematics.json and the figures.")
     f.add_argument("dir", help="output folder of 'heap-ptv track'")
     _bins_args(f)
+    g = sub.add_parser("segregation", help="segregation velocity and S_D per species (paper Figure 7a)",
+                       description="From the tracks of a 'heap-ptv track' folder DIR: the segregation velocity "
+                                   "w_s,i = w_i - w per bin and species against gamma_dot (1 - c_i), its slope S_D "
+                                   "for light and heavy (eq. 3.3) with a bootstrap 95%% interval over tracks, "
+                                   "C = S_D/(d ln R_D) (eq. 3.4) and S_D(c). Writes DIR/segregation.csv, "
+                                   "DIR/segregation_asymmetry.csv, DIR/segregation.png and adds S_D, S_D_light, "
+                                   "S_D_heavy, S_D_ci, C to DIR/kinematics.json (atomically; lengths in its units).")
+    g.add_argument("dir", help="output folder of 'heap-ptv track'")
+    g.add_argument("--density-ratio", type=positive_float, default=None,
+                   help="R_D = rho_heavy / rho_light; with the diameter gives C = S_D/(d ln R_D)")
+    g.add_argument("--diameter", type=positive_float, default=None,
+                   help="particle diameter in the length unit of DIR/kinematics.json (metres if tracked with "
+                        "--px-size, else pixels); default: the diameter recorded there")
+    g.add_argument("--feed-light-fraction", type=fraction, default=None,
+                   help="light volume fraction of the feed (e.g. 0.5): calibrates the species detection ratio "
+                        "on the inlet flux instead of on the gaps inside tracks")
     return ap
 
 
 def _main(argv=None):
     args = build_parser().parse_args(argv)
+    if args.cmd == "segregation":
+        return _segregation(args)
     from .fields import Bins
 
     bins = Bins(args.bin_x, args.bin_z, args.depth)
@@ -72,6 +91,26 @@ def _main(argv=None):
     print(f"units {u}: alpha {s['alpha_deg']:.2f} deg, u_s(0) {s['us_inlet']:.4g}, L {s['L']:.4g}, "
           f"delta {s['delta']:.4g}, k {s['k']:.3g}, q {s['q']:.4g}, rise {s['rise_velocity']:.4g}, "
           f"D {s['D']:.4g}, {s['n_tracks']} tracks in {s['n_frames']} frames")
+    return 0
+
+
+def _segregation(args) -> int:
+    import json
+    import sys
+    import warnings
+    from pathlib import Path
+
+    from .segregation import SegregationWarning, run_segregation, summary_line
+
+    with warnings.catch_warnings(record=True) as caught:  # warnings as one line each
+        warnings.simplefilter("always", SegregationWarning)
+        res = run_segregation(args.dir, density_ratio=args.density_ratio, diameter=args.diameter,
+                              c_feed=args.feed_light_fraction)
+    for w in caught:
+        if issubclass(w.category, SegregationWarning):
+            print(f"heap-ptv: warning: {w.message}", file=sys.stderr)
+    kin = json.loads((Path(args.dir) / "kinematics.json").read_text())
+    print(summary_line(res, kin.get("units", "px,frame"), kin.get("C")))
     return 0
 
 
