@@ -33,7 +33,7 @@ from heapseg.errors import InputError, check_positive
 
 __all__ = ["Bins", "displacements", "bin_edges", "bin_fields", "surface_profiles",
            "fit_surface_velocity", "fit_k", "flow_rate", "diffusion", "w_model", "u_model",
-           "compute_kinematics", "Kinematics"]
+           "compute_kinematics", "Kinematics", "FieldAccumulator", "kinematics_from"]
 
 
 @dataclass(frozen=True)
@@ -268,91 +268,163 @@ def diffusion(tracks: pd.DataFrame, field_w: pd.DataFrame | None, d: float, delt
               x_range=None) -> tuple[dict, pd.DataFrame]:
     """Normal diffusivity from the non-affine mean-square displacement (§3d).
 
-    For lags ``τ = 1 .. max_lag`` frames, the normal displacements ``ΔZ`` of
-    particles starting in the flowing layer (``-δ̄ < z < 0``) have the local
-    mean binned motion -- the mean ``ΔZ`` of their own (x, z) bin at that lag --
-    subtracted; ``<ΔZ²>(τ)`` is then fitted by ``2 D τ dt + c`` (the intercept
-    absorbs the location noise, ``c ≈ 2σ²``).  The same fit per depth bin gives
-    D against the local ``γ̇ d²``, ``γ̇ = ∂u/∂z = (k/δ) u`` with the x-averaged binned u
-    at that depth (Figure 9).
+    For lags ``τ = 1 .. max_lag`` frames, the normal displacements ``ΔZ`` of particles
+    have the local mean binned motion -- the mean ``ΔZ`` of their own (x, z) start bin
+    at that lag -- subtracted; ``<ΔZ²>(τ)`` over the interior of the layer (one
+    diameter from the free surface and from the bed, where the reflecting top and the
+    absorbing bed shorten excursions) is fitted by ``2 D τ dt + c`` (the intercept
+    absorbs the location noise, ``c ≈ 2σ²``).  The same fit per 1-d slab of the layer
+    gives D against the local ``γ̇ d²``, ``γ̇ = ∂u/∂z = (k/δ) u`` with the x-averaged
+    binned u at that depth (Figure 9).
 
     Returns ``(summary, by_depth)``: summary has ``D``, ``D_err``, ``noise_var``
     (the intercept), ``msd`` (list of ``[τ dt, <ΔZ²>]``); ``by_depth`` has
     ``z, gamma_dot, gd2, D, D_err, n``.
     """
-    lags = list(range(1, max_lag + 1))
-    msd_all = []
-    per_depth: dict[int, list] = {}
-    ze = bin_edges(-bins.z_min * d, 0.5 * d, bins.dz * d)
-    depth_edges = bin_edges(-delta, 0.0, max(bins.dz, 1.0) * d)
-    for lag in lags:
-        disp = displacements(tracks, lag=lag, dt=dt, extra=())
-        if len(disp) == 0:
-            continue
-        # start position of the pair
-        z0 = disp["z"].to_numpy() - 0.5 * disp["dz"].to_numpy()
-        x0 = disp["x"].to_numpy() - 0.5 * disp["dx"].to_numpy()
-        inl = (z0 > -delta) & (z0 < 0)
-        if x_range is not None:
-            inl &= (x0 >= x_range[0]) & (x0 <= x_range[1])
-        dz = disp["dz"].to_numpy()[inl]
-        x0, z0 = x0[inl], z0[inl]
-        if dz.size < min_n:
-            continue
-        # local mean motion: mean dz in (x, z) bins of the start point at this lag
-        xe = bin_edges(np.floor(x0.min() / (bins.dx * d)) * bins.dx * d, x0.max(), bins.dx * d)
-        ix = np.clip(np.searchsorted(xe, x0, side="right") - 1, 0, len(xe) - 2)
-        iz = np.clip(np.searchsorted(ze, z0, side="right") - 1, 0, len(ze) - 2)
-        key = ix * (len(ze) + 1) + iz
-        uk, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-        mean = np.bincount(inv, weights=dz) / cnt
-        good = cnt[inv] >= 3
-        nonaff = (dz - mean[inv])[good]
-        # unbiased: a bin mean from n samples removes a fraction 1/n of the variance
-        corr = (cnt[inv] / np.maximum(cnt[inv] - 1, 1))[good]
-        sq = nonaff ** 2 * corr
-        # the overall D: interior of the layer (one diameter from the free surface and the bed,
-        # where the reflecting top and the absorbing bed shorten the excursions)
-        zg = z0[good]
-        inner = (zg > -delta + d) & (zg < -d)
-        si = sq[inner] if inner.sum() >= min_n else sq
-        msd_all.append((lag * dt, float(np.mean(si)), float(np.std(si) / math.sqrt(si.size)), si.size))
-        idp = np.searchsorted(depth_edges, z0[good], side="right") - 1
-        for b in np.unique(idp):
-            if 0 <= b < len(depth_edges) - 1:
-                s = sq[idp == b]
-                per_depth.setdefault(int(b), []).append((lag * dt, float(np.mean(s)),
-                                                         float(np.std(s) / math.sqrt(max(s.size, 1))), s.size))
+    if x_range is None:
+        xs = tracks["xs"].to_numpy(float)
+        x_range = (float(np.floor(xs.min() / (bins.dx * d)) * bins.dx * d), float(xs.max()))
+    acc = FieldAccumulator(d, bins, x_range, dt, max_lag)
+    acc.add(tracks)
+    return acc.diffusion(delta, k, field_w, min_n=min_n)
 
-    def fit(pts):
-        pts = [p for p in pts if p[3] >= min_n]
-        if len(pts) < 2:
-            return float("nan"), float("nan"), float("nan")
-        t = np.array([p[0] for p in pts])
-        y = np.array([p[1] for p in pts])
-        e = np.array([max(p[2], 1e-30) for p in pts])
-        A = np.c_[2 * t, np.ones(t.size)] / e[:, None]
-        coef, res, rank, sv = np.linalg.lstsq(A, y / e, rcond=None)
-        cov = np.linalg.pinv(A.T @ A)
-        return float(coef[0]), float(math.sqrt(max(cov[0, 0], 0))), float(coef[1])
 
-    D, D_err, c = fit(msd_all)
-    rows = []
-    for b, pts in sorted(per_depth.items()):
-        zc = 0.5 * (depth_edges[b] + depth_edges[b + 1])
-        Db, Db_err, _ = fit(pts)
-        gamma = float("nan")
-        if field_w is not None and len(field_w):
-            prof = field_w.groupby("z").apply(lambda g: np.average(g["u"], weights=g["n"]),
-                                              include_groups=False).sort_index()
-            zz, uu = prof.index.to_numpy(float), prof.to_numpy(float)
-            if zz.size >= 2 and math.isfinite(k):
+class FieldAccumulator:
+    """Streaming sums for the binned fields and the non-affine MSD (memory flat in frames).
+
+    Feed consecutive windows of tracks with :meth:`add`; every pair of detections of a
+    track ``lag`` frames apart whose earlier frame lies in the window's own range is
+    counted once.  Bins are fixed: ``x`` from ``x_range`` in steps of ``bins.dx d``,
+    ``z`` from ``-bins.z_min d`` to ``d/2`` in steps of ``bins.dz d``.
+
+    Sums kept: for lag 1, per (x, z) bin of the mid-point, ``n, Σu, Σu², Σw, Σw²``
+    (eq. 3.1-3.2 fields); for lags ``1 .. max_lag``, per (x, z) bin of the start point,
+    ``n, ΣΔZ, ΣΔZ²`` (§3d).  The non-affine MSD of a bin is its variance of ΔZ about the
+    bin's own mean -- the local mean binned motion subtracted.
+    """
+
+    def __init__(self, d: float, bins: Bins, x_range, dt: float = 1.0, max_lag: int = 8):
+        self.d, self.bins, self.dt, self.max_lag = float(d), bins, float(dt), int(max_lag)
+        self.xe = bin_edges(float(x_range[0]), float(x_range[1]), bins.dx * d)
+        self.ze = bin_edges(-bins.z_min * d, 0.5 * d, bins.dz * d)
+        nx, nz = len(self.xe) - 1, len(self.ze) - 1
+        self.f = np.zeros((5, nx, nz))                  # n, Su, Su2, Sw, Sw2
+        self.m = np.zeros((self.max_lag, 3, nx, nz))    # n, S, S2 per lag
+        self.n_disp = 0
+
+    def _bin(self, x, z):
+        ix = np.searchsorted(self.xe, x, side="right") - 1
+        iz = np.searchsorted(self.ze, z, side="right") - 1
+        ok = (ix >= 0) & (ix < len(self.xe) - 1) & (iz >= 0) & (iz < len(self.ze) - 1)
+        return ix, iz, ok
+
+    def add(self, tracks: pd.DataFrame, first: int | None = None, stop: int | None = None) -> None:
+        """Count the pairs whose earlier frame is in ``[first, stop)`` (default: all)."""
+        nx, nz = len(self.xe) - 1, len(self.ze) - 1
+        for lag in range(1, self.max_lag + 1):
+            disp = displacements(tracks, lag=lag, dt=self.dt, extra=())
+            if len(disp) == 0:
+                continue
+            fr = disp["frame"].to_numpy()
+            sel = np.ones(len(disp), bool)
+            if first is not None:
+                sel &= fr >= first
+            if stop is not None:
+                sel &= fr < stop
+            disp = disp[sel]
+            if lag == 1:
+                ix, iz, ok = self._bin(disp["x"].to_numpy(), disp["z"].to_numpy())
+                k = ix[ok] * nz + iz[ok]
+                u, w = disp["u"].to_numpy()[ok], disp["w"].to_numpy()[ok]
+                for j, v in enumerate((None, u, u * u, w, w * w)):
+                    self.f[j] += np.bincount(k, weights=v, minlength=nx * nz).reshape(nx, nz)
+                self.n_disp += int(ok.sum())
+            x0 = disp["x"].to_numpy() - 0.5 * disp["dx"].to_numpy()
+            z0 = disp["z"].to_numpy() - 0.5 * disp["dz"].to_numpy()
+            ix, iz, ok = self._bin(x0, z0)
+            k = ix[ok] * nz + iz[ok]
+            dz = disp["dz"].to_numpy()[ok]
+            for j, v in enumerate((None, dz, dz * dz)):
+                self.m[lag - 1, j] += np.bincount(k, weights=v, minlength=nx * nz).reshape(nx, nz)
+
+    def field(self) -> pd.DataFrame:
+        """Binned ``u, w`` with standard errors and counts (the :func:`bin_fields` columns)."""
+        n, su, su2, sw, sw2 = self.f
+        ix, iz = np.nonzero(n > 0)
+        nn = n[ix, iz]
+        out = {"x": 0.5 * (self.xe[ix] + self.xe[ix + 1]), "z": 0.5 * (self.ze[iz] + self.ze[iz + 1])}
+        for name, s1, s2 in (("u", su, su2), ("w", sw, sw2)):
+            mean = s1[ix, iz] / nn
+            with np.errstate(invalid="ignore", divide="ignore"):
+                var = np.where(nn > 1, (s2[ix, iz] - nn * mean ** 2) / (nn - 1), np.nan)
+            out[name] = mean
+            out[f"{name}_err"] = np.sqrt(np.maximum(var, 0) / nn)
+        out["n"] = nn.astype(int)
+        out["ix"], out["iz"] = ix, iz
+        df = pd.DataFrame(out)
+        return df[["x", "z", "u", "u_err", "w", "w_err", "n", "ix", "iz"]].sort_values(["ix", "iz"]).reset_index(drop=True)
+
+    def diffusion(self, delta: float, k: float, field: pd.DataFrame | None = None,
+                  min_n: int = 30) -> tuple[dict, pd.DataFrame]:
+        """D from ``<ΔZ²>(τ) = 2 D τ dt + c`` (see :func:`diffusion`)."""
+        d = self.d
+        zc = 0.5 * (self.ze[:-1] + self.ze[1:])
+        n, s1, s2 = self.m[:, 0], self.m[:, 1], self.m[:, 2]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            # per-bin sum of squared deviations about the bin mean, unbiased (n/(n-1))
+            ssd = np.where(n >= 3, (s2 - s1 * s1 / np.maximum(n, 1)) * n / np.maximum(n - 1, 1), 0.0)
+        good = n >= 3
+        layer = (zc > -delta) & (zc < 0)
+        inner = (zc > -delta + d) & (zc < -d)
+        taus = self.dt * np.arange(1, self.max_lag + 1)
+
+        def msd_of(zmask):
+            pts = []
+            for li in range(self.max_lag):
+                g = good[li] & zmask[None, :]
+                cnt = float(n[li][g].sum())
+                if cnt < min_n:
+                    continue
+                msd = float(ssd[li][g].sum() / cnt)
+                pts.append((taus[li], msd, msd * math.sqrt(2.0 / cnt), int(cnt)))
+            return pts
+
+        def fit(pts):
+            if len(pts) < 2:
+                return float("nan"), float("nan"), float("nan")
+            t = np.array([p[0] for p in pts])
+            y = np.array([p[1] for p in pts])
+            e = np.array([max(p[2], 1e-30) for p in pts])
+            A = np.c_[2 * t, np.ones(t.size)] / e[:, None]
+            coef, *_ = np.linalg.lstsq(A, y / e, rcond=None)
+            cov = np.linalg.pinv(A.T @ A)
+            return float(coef[0]), float(math.sqrt(max(cov[0, 0], 0))), float(coef[1])
+
+        pts = msd_of(inner if (good[0] & inner[None, :]).any() else layer)
+        D, D_err, c = fit(pts)
+        # per depth (1 d slabs of the layer) against the local shear rate
+        u_of_z = None
+        if field is not None and len(field):
+            prof = field.groupby("z").apply(lambda g: np.average(g["u"], weights=g["n"]),
+                                            include_groups=False).sort_index()
+            u_of_z = (prof.index.to_numpy(float), prof.to_numpy(float))
+        depth_edges = bin_edges(-delta, 0.0, max(self.bins.dz, 1.0) * d)
+        rows = []
+        for b in range(len(depth_edges) - 1):
+            zm = (zc >= depth_edges[b]) & (zc < depth_edges[b + 1])
+            p_b = msd_of(zm)
+            if len(p_b) < 2:
+                continue
+            Db, Db_err, _ = fit(p_b)
+            zmid = 0.5 * (depth_edges[b] + depth_edges[b + 1])
+            gamma = float("nan")
+            if u_of_z is not None and u_of_z[0].size >= 2 and math.isfinite(k):
                 # gamma_dot = du/dz = (k/delta) u for the exponential profile (eq. 3.1)
-                gamma = float(k / delta * np.interp(zc, zz, uu))
-        rows.append({"z": zc, "gamma_dot": gamma, "gd2": gamma * d * d, "D": Db, "D_err": Db_err,
-                     "n": int(sum(p[3] for p in pts))})
-    summary = {"D": D, "D_err": D_err, "noise_var": c, "msd": [[p[0], p[1]] for p in msd_all]}
-    return summary, pd.DataFrame(rows, columns=["z", "gamma_dot", "gd2", "D", "D_err", "n"])
+                gamma = float(k / delta * np.interp(zmid, *u_of_z))
+            rows.append({"z": zmid, "gamma_dot": gamma, "gd2": gamma * d * d, "D": Db, "D_err": Db_err,
+                         "n": int(sum(p[3] for p in p_b))})
+        summary = {"D": D, "D_err": D_err, "noise_var": c, "msd": [[p[0], p[1]] for p in pts]}
+        return summary, pd.DataFrame(rows, columns=["z", "gamma_dot", "gd2", "D", "D_err", "n"])
 
 
 @dataclass(frozen=True)
@@ -367,9 +439,37 @@ class Kinematics:
     flow: pd.DataFrame
 
 
+def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinematics:
+    """All of §3 from filled accumulators."""
+    d = acc.d
+    bins = bins or acc.bins
+    if acc.n_disp == 0:
+        raise InputError("no linked displacements in the flowing layer (nothing was tracked?)")
+    field = acc.field()
+    profiles = surface_profiles(field, d)
+    if len(profiles) == 0:
+        raise InputError("no flowing layer found in the tracks (no column with a velocity profile)")
+    fit = fit_surface_velocity(profiles)
+    delta = float(np.nanmean(profiles["delta"])) if profiles["delta"].notna().any() else float("nan")
+    k, collapse = fit_k(field, profiles, delta)
+    flow = flow_rate(field, d, bins)
+    qfit = float("nan")
+    if len(flow) >= 2:
+        (b, a) = np.polyfit(flow["x"], flow["q"], 1)
+        qfit = float(a)  # q at x = 0 (the inlet): q(x) = q (1 - x/L) under uniform deposition
+    dsum, ddepth = acc.diffusion(delta if math.isfinite(delta) else 8 * d, k, field)
+    summary = {"delta": delta, "delta_x_std": float(np.nanstd(profiles["delta"])), "k": k,
+               "us_inlet": fit["us_inlet"], "us_slope": fit["us_slope"], "L": fit["L"], "q": qfit,
+               "q_from_us": (fit["us_inlet"] * delta * (1 - math.exp(-k)) / k
+                             if math.isfinite(k) and k > 0 else float("nan")),
+               "D": dsum["D"], "D_err": dsum["D_err"], "D_noise_var": dsum["noise_var"], "msd": dsum["msd"],
+               "n_displacements": int(acc.n_disp)}
+    return Kinematics(summary, field, profiles, collapse, ddepth, flow)
+
+
 def compute_kinematics(tracks: pd.DataFrame, d: float, dt: float = 1.0, bins: Bins = Bins(),
                        L_surface: float | None = None, max_lag: int = 8) -> Kinematics:
-    """All of §3 from tracks in the rising surface frame.
+    """All of §3 from an in-memory tracks table in the rising surface frame.
 
     Parameters
     ----------
@@ -381,34 +481,16 @@ def compute_kinematics(tracks: pd.DataFrame, d: float, dt: float = 1.0, bins: Bi
         Time of one frame.
     bins : Bins
     L_surface : float, optional
-        Length of the analysed surface; bins are restricted to ``0 <= x <= L_surface``.
+        Length of the analysed surface; bins cover ``0 <= x <= L_surface`` (default:
+        the streamwise extent of the tracks).
     """
     if len(tracks) == 0:
         raise InputError("no tracks: nothing was linked")
-    disp = displacements(tracks, 1, dt)
     if L_surface is not None and math.isfinite(L_surface):
-        disp = disp[(disp["x"] >= 0) & (disp["x"] <= L_surface)]
         x_range = (0.0, float(L_surface))
     else:
-        x_range = None
-    field = bin_fields(disp, d, bins, x_range=x_range)
-    profiles = surface_profiles(field, d)
-    if len(profiles) == 0:
-        raise InputError("no flowing layer found in the tracks (no column with a velocity profile)")
-    fit = fit_surface_velocity(profiles)
-    delta = float(np.nanmean(profiles["delta"])) if profiles["delta"].notna().any() else float("nan")
-    k, collapse = fit_k(field, profiles, delta)
-    flow = flow_rate(field, d, bins)
-    qfit = float("nan")
-    if len(flow) >= 2:
-        (b, a) = np.polyfit(flow["x"], flow["q"], 1)
-        qfit = float(a)  # q at x = 0 (the inlet): eq. 3.1 with q(x) = q (1 - x/L)
-    dsum, ddepth = diffusion(tracks, field, d, delta if math.isfinite(delta) else 8 * d, k, dt, bins,
-                             max_lag=max_lag, x_range=x_range)
-    summary = {"delta": delta, "delta_x_std": float(np.nanstd(profiles["delta"])), "k": k,
-               "us_inlet": fit["us_inlet"], "us_slope": fit["us_slope"], "L": fit["L"], "q": qfit,
-               "q_from_us": (fit["us_inlet"] * delta * (1 - math.exp(-k)) / k
-                             if math.isfinite(k) and k > 0 else float("nan")),
-               "D": dsum["D"], "D_err": dsum["D_err"], "D_noise_var": dsum["noise_var"], "msd": dsum["msd"],
-               "n_displacements": int(len(disp))}
-    return Kinematics(summary, field, profiles, collapse, ddepth, flow)
+        xs = tracks["xs"].to_numpy(float)
+        x_range = (float(np.floor(xs.min() / (bins.dx * d)) * bins.dx * d), float(xs.max()))
+    acc = FieldAccumulator(d, bins, x_range, dt, max_lag)
+    acc.add(tracks)
+    return kinematics_from(acc, bins)

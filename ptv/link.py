@@ -348,8 +348,7 @@ class StreamLinker:
         self.n_seed = n_seed if params.predict else 0
         self._seed_buf: list[tuple[int, pd.DataFrame]] = []
         self._pending: deque = deque()
-        self._count: dict[int, int] = {}
-        self._last_seen: dict[int, int] = {}
+        self._count = np.zeros(4096, np.int32)  # detections per track id (ids are 0, 1, 2, ...)
         self._prev = None  # (ids, xy) of the previous frame
         self.n_links = 0
 
@@ -400,9 +399,11 @@ class StreamLinker:
                 if self.predictor is not None:
                     self.predictor.update(pxy[ia], disp)
         self._prev = (ids, xy, frame)
-        for i in ids:
-            self._count[i] = self._count.get(i, 0) + 1
-            self._last_seen[i] = frame
+        if len(ids):
+            top = int(ids.max()) + 1
+            if top > len(self._count):
+                self._count = np.concatenate([self._count, np.zeros(max(top, len(self._count)), np.int32)])
+            np.add.at(self._count, ids, 1)
         rows = feats.reset_index(drop=True).copy()
         rows.insert(0, "particle", ids)
         rows.insert(0, "frame", frame)
@@ -414,15 +415,8 @@ class StreamLinker:
         window = self.p.min_length + self.p.memory
         while self._pending and (final or len(self._pending) >= window):
             rows = self._pending.popleft()
-            cnt = np.fromiter((self._count.get(i, 0) for i in rows["particle"]), int, count=len(rows))
+            cnt = self._count[rows["particle"].to_numpy(np.int64)]
             out.append(rows[cnt >= self.p.min_length])
-        if self._pending and not final:
-            oldest = int(self._pending[0]["frame"].iloc[0]) if len(self._pending[0]) else None
-            if oldest is not None and len(self._last_seen) > 4 * max(1, len(self._pending[-1])):
-                dead = [i for i, f in self._last_seen.items() if f < oldest - window]
-                for i in dead:
-                    self._last_seen.pop(i, None)
-                    self._count.pop(i, None)
         return out
 
     def close(self) -> list[pd.DataFrame]:

@@ -10,6 +10,7 @@ does not grow with the number of frames.
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 import sys
@@ -24,7 +25,7 @@ from heapseg.errors import InputError, check_positive
 from heapseg.geometry import Surface
 from heapseg.io import output_dir, write_json
 
-from .fields import Bins, compute_kinematics
+from .fields import Bins, FieldAccumulator, kinematics_from
 from .frames import open_video
 from .link import LinkParams, StreamLinker
 from .locate import LocateParams, label_species, learn_species, locate_frame
@@ -69,19 +70,13 @@ class TrackParams:
 
 
 def _locate_job(frames, lp, crops):
-    """Locate in ``frames`` (list of (index, image)), each cropped to its band."""
-    out = []
-    for (i, img), crop in zip(frames, crops):
-        out.append((i, locate_frame(img, lp, crop=crop)))
-    return out
+    """Locate in ``frames`` (iterable of (index, image)), each cropped to its band."""
+    return [(i, locate_frame(img, lp, crop=crop)) for (i, img), crop in zip(frames, crops)]
 
 
 def _read_locate_job(video, indices, lp, crops):
     """Worker job: decode ``indices`` of ``video`` itself and locate (no frames through pipes)."""
-    out = []
-    for (i, img), crop in zip(video.frames(indices), crops):
-        out.append((i, locate_frame(img, lp, crop=crop)))
-    return out
+    return _locate_job(video.frames(indices), lp, crops)
 
 
 def _crop_for(surface: Surface, shape, d, depth, above):
@@ -231,22 +226,6 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
             "n_rows": n_rows}
 
 
-def _read_raw(path, species_model) -> pd.DataFrame:
-    """Read the rows :func:`track_video` saved (a sequence of float arrays)."""
-    parts = []
-    with open(path, "rb") as fh:
-        while True:
-            try:
-                parts.append(np.load(fh))
-            except (EOFError, ValueError):
-                break
-    a = np.concatenate(parts) if parts else np.zeros((0, 6))
-    return pd.DataFrame({"frame": a[:, 0].astype(np.int64), "particle": a[:, 1].astype(np.int64),
-                         "x": a[:, 2], "y": a[:, 3],
-                         "species": np.where(a[:, 4] > 0.5, species_model.bright, species_model.dark),
-                         "species_conf": a[:, 5]})
-
-
 def _units(fps, px_size):
     if fps is not None:
         check_positive(fps, "--fps")
@@ -295,23 +274,9 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
     with output_dir(out) as tmp:
         raw_path = tmp / ".raw_tracks.npy"
         res = track_video(video, p, surface, raw_path=raw_path, progress=progress)
-        raw = _read_raw(raw_path, res["species_model"])
-        raw_path.unlink()
         s = res["surface"]
         # rise normal to the surface per frame of the file, fitted on all frames
         v_px, v_err, _ = fit_rise(res["frames"], res["offsets"])
-        # z = 0 on the (given or detected) surface at the first frame, rising at v_r'
-        f0 = float(res["frames"][0])
-        vv = v_px if math.isfinite(v_px) else 0.0
-        xs, zs = to_rising_frame(raw["x"].to_numpy(), raw["y"].to_numpy(), raw["frame"].to_numpy(), s,
-                                 vv, -vv * f0)
-        tracks = pd.DataFrame({"frame": raw["frame"].to_numpy(), "particle": raw["particle"].to_numpy(),
-                               "x": raw["x"].to_numpy(), "y": raw["y"].to_numpy(),
-                               "xs": xs * Lu, "zs": zs * Lu, "species": raw["species"].to_numpy(),
-                               "species_conf": raw["species_conf"].to_numpy()})
-        del raw
-        tracks.to_csv(tmp / "tracks.csv.gz", index=False, float_format="%.6g",
-                      compression={"method": "gzip", "compresslevel": 1})
         meta = {"units": "m,s" if si else "px,frame", "alpha_deg": s.alpha_deg, "surface": s.points,
                 "surface_L": s.length * Lu, "diameter": diameter_px * Lu, "diameter_px": float(diameter_px),
                 "fps": fps, "px_size": px_size, "frame_step": step,
@@ -320,23 +285,102 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
                 "vertical_rise_velocity": v_px / math.cos(s.alpha) * Lu / Tu if math.isfinite(v_px) else float("nan"),
                 "n_frames": res["n_frames"], "species_model": res["species_model"].to_dict(),
                 "video": str(video_path)}
-        summary = _kinematics_to(tmp, tracks, meta, bins)
+        # z = 0 on the (given or detected) surface at the first frame, rising at v_r'
+        f0 = float(res["frames"][0])
+        vv = v_px if math.isfinite(v_px) else 0.0
+
+        def tracks_chunks():
+            """The saved rows in the rising frame and output units, a few frames at a time."""
+            for raw in _iter_raw(raw_path, res["species_model"]):
+                xs, zs = to_rising_frame(raw["x"].to_numpy(), raw["y"].to_numpy(), raw["frame"].to_numpy(),
+                                         s, vv, -vv * f0)
+                yield pd.DataFrame({"frame": raw["frame"].to_numpy(), "particle": raw["particle"].to_numpy(),
+                                    "x": raw["x"].to_numpy(), "y": raw["y"].to_numpy(),
+                                    "xs": xs * Lu, "zs": zs * Lu, "species": raw["species"].to_numpy(),
+                                    "species_conf": raw["species_conf"].to_numpy()})
+
+        with gzip.open(tmp / "tracks.csv.gz", "wt", compresslevel=1, newline="") as fh:
+            header = [True]
+
+            def write(chunk):
+                chunk.to_csv(fh, index=False, header=header[0], float_format="%.6g")
+                header[0] = False
+
+            summary = _kinematics_to(tmp, tracks_chunks(), meta, bins, on_chunk=write)
+        raw_path.unlink()
     return summary
 
 
-def _kinematics_to(folder: Path, tracks: pd.DataFrame, meta: dict, bins: Bins) -> dict:
+def _iter_raw(path, species_model, rows_per_chunk: int = 100_000):
+    """Rows :func:`track_video` saved (a sequence of per-frame float arrays), in chunks."""
+    buf, n = [], 0
+
+    def emit(parts):
+        a = np.concatenate(parts)
+        return pd.DataFrame({"frame": a[:, 0].astype(np.int64), "particle": a[:, 1].astype(np.int64),
+                             "x": a[:, 2], "y": a[:, 3],
+                             "species": np.where(a[:, 4] > 0.5, species_model.bright, species_model.dark),
+                             "species_conf": a[:, 5]})
+
+    with open(path, "rb") as fh:
+        while True:
+            try:
+                a = np.load(fh)
+            except (EOFError, ValueError):
+                break
+            buf.append(a)
+            n += len(a)
+            if n >= rows_per_chunk:
+                yield emit(buf)
+                buf, n = [], 0
+    if buf:
+        yield emit(buf)
+
+
+def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, on_chunk=None) -> int:
+    """Feed frame-ordered track chunks to ``acc`` in blocks of frames; memory flat.
+
+    Pairs up to ``acc.max_lag`` frames apart straddle blocks, so the last
+    ``max_lag`` frames of a block are kept for the next.  Returns the number of tracks.
+    """
+    pending = None
+    ids = set()
+    lag = acc.max_lag
+    for ch in chunks:
+        if on_chunk is not None:
+            on_chunk(ch)
+        ids.update(np.unique(ch["particle"].to_numpy()).tolist())
+        t = ch[["frame", "particle", "xs", "zs"]]
+        if step != 1:
+            t = t.assign(frame=t["frame"] // step)
+        pending = t if pending is None else pd.concat([pending, t], ignore_index=True)
+        while True:
+            f = pending["frame"].to_numpy()
+            lo, hi = int(f.min()), int(f.max())
+            if hi - lo < block + lag:
+                break
+            acc.add(pending[f < lo + block + lag], first=lo, stop=lo + block)
+            pending = pending[f >= lo + block].reset_index(drop=True)
+    if pending is not None and len(pending):
+        acc.add(pending, first=int(pending["frame"].min()))
+    return len(ids)
+
+
+def _kinematics_to(folder: Path, chunks, meta: dict, bins: Bins, on_chunk=None) -> dict:
     from .plot import plot_diffusion, plot_kinematics
 
     d = meta["diameter"]
-    dt = meta.get("frame_step", 1) * (1.0 / meta["fps"] if meta.get("fps") else 1.0)
+    step = int(meta.get("frame_step", 1) or 1)
     # tracks are indexed by file frame; with a step S consecutive detections are S frames apart
-    t = tracks
-    if meta.get("frame_step", 1) != 1:
-        t = tracks.assign(frame=tracks["frame"] // meta["frame_step"])
-    kin = compute_kinematics(t, d, dt, bins, L_surface=meta["surface_L"])
+    dt = step * (1.0 / meta["fps"] if meta.get("fps") else 1.0)
+    acc = FieldAccumulator(d, bins, (0.0, meta["surface_L"]), dt)
+    n_tracks = _accumulate(chunks, acc, step, on_chunk=on_chunk)
+    if n_tracks == 0:
+        raise InputError("no tracks: nothing was linked")
+    kin = kinematics_from(acc, bins)
     summary = dict(meta)
     summary.update(kin.summary)
-    summary["n_tracks"] = int(tracks["particle"].nunique())
+    summary["n_tracks"] = int(n_tracks)
     summary["bins"] = {"dx_d": bins.dx, "dz_d": bins.dz, "depth_d": bins.z_min}
     summary["length_unit"] = "m" if meta["units"] == "m,s" else "px"
     summary["time_unit"] = "s" if meta["units"] == "m,s" else "frame"
@@ -349,8 +393,7 @@ def _kinematics_to(folder: Path, tracks: pd.DataFrame, meta: dict, bins: Bins) -
     return summary
 
 
-def load_tracks(folder) -> tuple[pd.DataFrame, dict]:
-    """Read ``tracks.csv.gz`` and ``kinematics.json`` of a ``heap-ptv track`` folder."""
+def _folder_files(folder) -> tuple[Path, dict]:
     folder = Path(folder)
     tp, kp = folder / "tracks.csv.gz", folder / "kinematics.json"
     for f in (tp, kp):
@@ -358,9 +401,18 @@ def load_tracks(folder) -> tuple[pd.DataFrame, dict]:
             raise InputError(f"not a heap-ptv track folder (missing {f.name}): {folder}")
     try:
         meta = json.loads(kp.read_text())
+    except (ValueError, OSError) as exc:
+        raise InputError(f"cannot read {kp}: {exc}") from None
+    return tp, meta
+
+
+def load_tracks(folder) -> tuple[pd.DataFrame, dict]:
+    """Read ``tracks.csv.gz`` and ``kinematics.json`` of a ``heap-ptv track`` folder (in memory)."""
+    tp, meta = _folder_files(folder)
+    try:
         tracks = pd.read_csv(tp)
     except (ValueError, OSError) as exc:
-        raise InputError(f"cannot read {folder}: {exc}") from None
+        raise InputError(f"cannot read {tp}: {exc}") from None
     return tracks, meta
 
 
@@ -370,8 +422,21 @@ _META_KEYS = ("units", "alpha_deg", "surface", "surface_L", "diameter", "diamete
 
 
 def kinematics(folder, bins: Bins = Bins()) -> dict:
-    """Recompute fields, profiles and ``kinematics.json`` of a track folder with other bins."""
-    tracks, meta = load_tracks(folder)
+    """Recompute fields, profiles and ``kinematics.json`` of a track folder with other bins.
+
+    The tracks are streamed from ``tracks.csv.gz`` (frame-ordered) in chunks.
+    """
+    tp, meta = _folder_files(folder)
     base = {k: meta[k] for k in _META_KEYS if k in meta}
+    for k in ("units", "surface_L", "diameter"):
+        if k not in base:
+            raise InputError(f"{Path(folder) / 'kinematics.json'} lacks '{k}': not written by heap-ptv track")
+
+    def chunks():
+        try:
+            yield from pd.read_csv(tp, usecols=["frame", "particle", "xs", "zs"], chunksize=200_000)
+        except (ValueError, OSError) as exc:
+            raise InputError(f"cannot read {tp}: {exc}") from None
+
     with output_dir(folder) as tmp:
-        return _kinematics_to(tmp, tracks, base, bins)
+        return _kinematics_to(tmp, chunks(), base, bins)
