@@ -32,7 +32,7 @@ from scipy.spatial import cKDTree
 D_PX = 10.0
 
 
-def make_video(folder: Path, n_frames: int, tall: bool = False) -> dict:
+def make_video(folder: Path, n_frames: int, tall: bool = False, trajectories: bool = True) -> dict:
     from synthetic.video import HeapVideo
     from synthetic.writers import write_video
 
@@ -44,7 +44,8 @@ def make_video(folder: Path, n_frames: int, tall: bool = False) -> dict:
         y0 = 220.0
         kw.update(shape=(720, 1000), surface=(10.0, y0, 990.0, y0 + 980 * math.tan(math.radians(20))))
     v = HeapVideo(**kw)
-    write_video(v, folder / "video.avi", "avi", trajectories=folder / "trajectories.csv.gz", progress=False)
+    write_video(v, folder / "video.avi", "avi",
+                trajectories=folder / "trajectories.csv.gz" if trajectories else None, progress=False)
     t = v.truth()
     (folder / "truth.json").write_text(json.dumps(t))
     return t
@@ -155,7 +156,7 @@ def main(argv=None):
           f"rise {kin['rise_velocity']:.4f} ({truth['rise_velocity_px_per_frame']:.4f})")
     if mem_n:
         big = max(mem_n)
-        make_video(work / "long", big, tall=True)
+        make_video(work / "long", big, tall=True, trajectories=False)
         for m in mem_n:
             r, c = peak_memory(work / "long" / "video.avi", m, work / f"out_mem_{m}")
             print(f"peak memory, ptv.track on {m:>5d} frames: main {r:7.1f} MB, largest worker {c:7.1f} MB")
