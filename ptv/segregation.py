@@ -418,8 +418,9 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
             ws = wm - w_mix[:, None]
             c_i = np.stack([cl, 1 - cl], axis=1)
             X = gb[:, None] * (1 - c_i)
+            u_mix, u_i = su.sum(axis=1) / n.sum(axis=1), su / n
         return dict(n=n, cl=cl, wm=wm, var=var, w_mix=w_mix, gb=gb, ws=ws, c_i=c_i, X=X, p=p,
-                    u=su.sum(axis=1) / n.sum(axis=1), ui=su / n)
+                    u=u_mix, ui=u_i)
 
     full = evaluate(np.ones(T))
     n, cl = full["n"], full["cl"]
@@ -527,8 +528,14 @@ def asymmetry_curve(result: SegregationResult, edges=(0.05, 0.25, 0.45, 0.65, 0.
             X, y, se = bs["X"][m].to_numpy(), bs["w_s"][m].to_numpy(), bs["w_s_se"][m].to_numpy()
             if len(X) == 0:
                 continue
+            ok = np.isfinite(se) & (se > 0)
+            if not ok.any():
+                continue
+            X, y, se = X[ok], y[ok], se[ok]
             wt = 1 / se ** 2
             den = np.sum(wt * X * X)
+            if not den > 0:
+                continue
             out.append({"species": s, "one_minus_c": (edges[k] + edges[k + 1]) / 2,
                         "slope": float(np.sum(wt * X * y) / den), "slope_se": float(1 / np.sqrt(den)),
                         "n_bins": int(m.sum())})
