@@ -321,31 +321,42 @@ class FieldAccumulator:
     def add(self, tracks: pd.DataFrame, first: int | None = None, stop: int | None = None) -> None:
         """Count the pairs whose earlier frame is in ``[first, stop)`` (default: all)."""
         nx, nz = len(self.xe) - 1, len(self.ze) - 1
+        if len(tracks) < 2:
+            return
+        p = tracks["particle"].to_numpy(np.int64)
+        f = tracks["frame"].to_numpy(np.int64)
+        f0 = int(f.min())
+        span = int(f.max()) - f0 + self.max_lag + 1
+        key = p * span + (f - f0)
+        o = np.argsort(key, kind="stable")
+        key = key[o]
+        fs = f[o]
+        x = tracks["xs"].to_numpy(float)[o]
+        z = tracks["zs"].to_numpy(float)[o]
+        start = np.ones(len(key), bool)
+        if first is not None:
+            start &= fs >= first
+        if stop is not None:
+            start &= fs < stop
+        i_all = np.flatnonzero(start)
         for lag in range(1, self.max_lag + 1):
-            disp = displacements(tracks, lag=lag, dt=self.dt, extra=())
-            if len(disp) == 0:
-                continue
-            fr = disp["frame"].to_numpy()
-            sel = np.ones(len(disp), bool)
-            if first is not None:
-                sel &= fr >= first
-            if stop is not None:
-                sel &= fr < stop
-            disp = disp[sel]
+            j = np.searchsorted(key, key[i_all] + lag)
+            j = np.minimum(j, len(key) - 1)
+            ok = key[j] == key[i_all] + lag
+            i, jj = i_all[ok], j[ok]
+            dx, dzv = x[jj] - x[i], z[jj] - z[i]
             if lag == 1:
-                ix, iz, ok = self._bin(disp["x"].to_numpy(), disp["z"].to_numpy())
-                k = ix[ok] * nz + iz[ok]
-                u, w = disp["u"].to_numpy()[ok], disp["w"].to_numpy()[ok]
-                for j, v in enumerate((None, u, u * u, w, w * w)):
-                    self.f[j] += np.bincount(k, weights=v, minlength=nx * nz).reshape(nx, nz)
-                self.n_disp += int(ok.sum())
-            x0 = disp["x"].to_numpy() - 0.5 * disp["dx"].to_numpy()
-            z0 = disp["z"].to_numpy() - 0.5 * disp["dz"].to_numpy()
-            ix, iz, ok = self._bin(x0, z0)
-            k = ix[ok] * nz + iz[ok]
-            dz = disp["dz"].to_numpy()[ok]
-            for j, v in enumerate((None, dz, dz * dz)):
-                self.m[lag - 1, j] += np.bincount(k, weights=v, minlength=nx * nz).reshape(nx, nz)
+                ix, iz, good = self._bin(0.5 * (x[i] + x[jj]), 0.5 * (z[i] + z[jj]))
+                kk = ix[good] * nz + iz[good]
+                u, w = dx[good] / self.dt, dzv[good] / self.dt
+                for c, v in enumerate((None, u, u * u, w, w * w)):
+                    self.f[c] += np.bincount(kk, weights=v, minlength=nx * nz).reshape(nx, nz)
+                self.n_disp += int(good.sum())
+            ix, iz, good = self._bin(x[i], z[i])
+            kk = ix[good] * nz + iz[good]
+            dz = dzv[good]
+            for c, v in enumerate((None, dz, dz * dz)):
+                self.m[lag - 1, c] += np.bincount(kk, weights=v, minlength=nx * nz).reshape(nx, nz)
 
     def field(self) -> pd.DataFrame:
         """Binned ``u, w`` with standard errors and counts (the :func:`bin_fields` columns)."""

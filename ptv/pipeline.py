@@ -299,16 +299,59 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
                                     "xs": xs * Lu, "zs": zs * Lu, "species": raw["species"].to_numpy(),
                                     "species_conf": raw["species_conf"].to_numpy()})
 
-        with gzip.open(tmp / "tracks.csv.gz", "wt", compresslevel=1, newline="") as fh:
-            header = [True]
-
-            def write(chunk):
-                chunk.to_csv(fh, index=False, header=header[0], float_format="%.6g")
-                header[0] = False
-
-            summary = _kinematics_to(tmp, tracks_chunks(), meta, bins, on_chunk=write)
+        writer = _CsvWriter(tmp / "tracks.csv.gz", background=p.workers > 0)
+        try:
+            summary = _kinematics_to(tmp, tracks_chunks(), meta, bins, on_chunk=writer.write)
+        finally:
+            writer.close()
         raw_path.unlink()
     return summary
+
+
+def _csv_worker(path, queue):
+    with gzip.open(path, "wt", compresslevel=1, newline="") as fh:
+        header = True
+        while True:
+            chunk = queue.get()
+            if chunk is None:
+                break
+            chunk.to_csv(fh, index=False, header=header, float_format="%.6g")
+            header = False
+
+
+class _CsvWriter:
+    """Append frame-ordered chunks to a gzip CSV, formatted in a forked process (text
+    formatting is the slowest part of writing) through a bounded queue (memory flat)."""
+
+    def __init__(self, path, background: bool = True):
+        self.path = path
+        self.proc = None
+        if background:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("fork")
+            self.queue = ctx.Queue(maxsize=3)
+            self.proc = ctx.Process(target=_csv_worker, args=(str(path), self.queue), daemon=True)
+            self.proc.start()
+        else:
+            self.fh = gzip.open(path, "wt", compresslevel=1, newline="")
+            self.header = True
+
+    def write(self, chunk: pd.DataFrame) -> None:
+        if self.proc is not None:
+            self.queue.put(chunk)
+        else:
+            chunk.to_csv(self.fh, index=False, header=self.header, float_format="%.6g")
+            self.header = False
+
+    def close(self) -> None:
+        if self.proc is not None:
+            self.queue.put(None)
+            self.proc.join()
+            if self.proc.exitcode != 0:
+                raise InputError(f"could not write {self.path} (disk full?)")
+        else:
+            self.fh.close()
 
 
 def _iter_raw(path, species_model, rows_per_chunk: int = 100_000):
