@@ -190,6 +190,9 @@ writes DIR/deposit.png, heavy_ref.png, light_ref.png   (same beads, pure species
                    help="box top, px vertically below the surface (default delta/cos(alpha) + d/2)")
     g.add_argument("--box-height", type=positive_float, help="box height, px vertical (default 6 d)")
     g.add_argument("--bins", type=positive_int, default=20, help="streamwise bins of the truth (default 20)")
+    g.add_argument("--sampling", choices=("random", "stratified"), default="random",
+                   help="species of bed beads: independent draws (binomial scatter per bin) or stratified "
+                        "(each streamwise interval of the box holds its expected light count; default random)")
 
     v = sub.add_parser("video", help="heap-flow video + trajectories + truth.json",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -257,7 +260,8 @@ def _deposit(args):
     scene = DepositScene(shape=shape, surface=surface, diameter_px=args.diameter, size_spread=args.spread,
                          delta_px=args.delta, layer_c=args.layer_c, box_below=args.box_below,
                          box_height=args.box_height, n_bins=args.bins, px_size=args.px_size, fps=args.fps,
-                         heavy_material=args.heavy, light_material=args.light, style=_style(args), seed=args.seed)
+                         heavy_material=args.heavy, light_material=args.light, style=_style(args), seed=args.seed,
+                         sampling=args.sampling)
     dep = make_deposit(scene, prof)
     truth = dict(dep.truth, image="deposit.png", heavy_ref="heavy_ref.png", light_ref="light_ref.png",
                  beads="beads.csv", model=info)

@@ -202,6 +202,14 @@ class DepositScene:
         Camera and lighting; default ``RenderStyle.experiment()``.
     seed : int
         Seed of the packing, the species draw and the camera noise.
+    sampling : {"random", "stratified"}
+        How bed beads get their species.  ``"random"``: each bead independently
+        light with probability c_l(x) (binomial scatter, sd sqrt(c(1-c)/n) per bin
+        of n beads).  ``"stratified"``: the beads of the analysed box (and,
+        separately, the rest) taken in groups of 4 consecutive in x; each group holds the expected number of light beads (rounded so
+        that the running total never drifts), placed at random within the group;
+        the realised fraction of any streamwise interval then matches c_l(x)
+        to about one bead, which isolates measurement error from sampling noise.
     """
 
     shape: tuple = (540, 1000)
@@ -220,6 +228,7 @@ class DepositScene:
     light_material: str = "ceramic"
     style: RenderStyle | None = None
     seed: int = 0
+    sampling: str = "random"
 
     def __post_init__(self):
         try:
@@ -339,6 +348,34 @@ def realised_fraction(box, bin_edges, x, y, diameter, light):
     return frac, afrac, n, n_l.astype(int)
 
 
+def stratified_species(p, key, rng, group: int = 4) -> np.ndarray:
+    """Light/heavy draw with the expected light count in every group of ``group`` beads.
+
+    Beads are ordered by ``key`` (the image column) and cut into consecutive
+    groups; group g gets ``n_g`` light beads with ``sum_{h<=g} n_h`` the running
+    sum of ``p`` rounded systematically (random offset), so counts never drift
+    by more than one bead, and its light beads are drawn within the group
+    with probability proportional to ``p`` (Gumbel top-k).
+    """
+    p = np.clip(np.asarray(p, dtype=float), 0.0, 1.0)
+    order = np.argsort(np.asarray(key, dtype=float), kind="stable")
+    grp = np.arange(p.size) // group
+    sums = np.bincount(grp, weights=p[order])
+    edges = np.floor(np.concatenate([[0.0], np.cumsum(sums)]) + rng.random())
+    n_light = np.diff(edges).astype(int)
+    with np.errstate(divide="ignore"):
+        score = np.log(p[order]) - np.log(-np.log(rng.random(p.size)))  # Gumbel top-k
+    # rank within each group by descending score
+    idx = np.lexsort((-score, grp))
+    rank = np.empty(p.size, dtype=int)
+    starts = np.searchsorted(grp[idx], grp[idx])
+    rank[idx] = np.arange(p.size) - starts
+    light_sorted = (rank < n_light[grp]) & (p[order] > 0)
+    light = np.empty(p.size, dtype=bool)
+    light[order] = light_sorted
+    return light
+
+
 def make_deposit(scene: DepositScene | None = None, profile=None) -> Deposit:
     """Render a deposit still with light fraction ``profile`` in the bed.
 
@@ -380,7 +417,20 @@ def make_deposit(scene: DepositScene | None = None, profile=None) -> Deposit:
     p_light = prof(np.clip(xn_stream, 0.0, 1.0))
     if scene.layer_c is not None:
         p_light = np.where(flowing, float(scene.layer_c), p_light)
-    light = np.random.default_rng([seed, 1]).random(x.size) < p_light
+    rng_species = np.random.default_rng([seed, 1])
+    if scene.sampling == "stratified":
+        # stratify the beads in the analysed box and those outside it separately, so
+        # that every streamwise interval of the box holds its expected light count
+        in_box, _ = _in_box(scene.box, x, y)
+        light = np.zeros(x.size, dtype=bool)
+        for sel in (in_box, ~in_box):
+            light[sel] = stratified_species(p_light[sel], x[sel], rng_species)
+        if scene.layer_c is not None:  # the flowing layer stays an independent mixture
+            light = np.where(flowing, rng_species.random(x.size) < p_light, light)
+    elif scene.sampling == "random":
+        light = rng_species.random(x.size) < p_light
+    else:
+        raise InputError(f"sampling must be 'random' or 'stratified', got {scene.sampling!r}")
 
     style = scene.render_style
     kw = dict(heavy_material=scene.heavy_material, light_material=scene.light_material, style=style)
@@ -416,6 +466,7 @@ def make_deposit(scene: DepositScene | None = None, profile=None) -> Deposit:
         "light_material": scene.light_material,
         "bit_depth": int(style.bit_depth),
         "seed": seed,
+        "sampling": scene.sampling,
         "profile": getattr(prof, "description", "function"),
         "optics": optics_truth(style, scene.heavy_material, scene.light_material, d),
         "bin_edges": edges.tolist(),

@@ -278,7 +278,10 @@ def write_experiment(out, setup: ExperimentSetup | None = None, progress: bool =
     d = setup.diameter_px
     style = RenderStyle.experiment(bit_depth=setup.bit_depth)
     kin = setup.video_kinematics()
-    scene = DepositScene(diameter_px=d, delta_px=kin["delta"],
+    # a deep bed and a tall box (15 d) with stratified species, so that bead-count noise
+    # (binomial ~0.09 per bin in a 6 d box) does not mask the comparison with theory
+    scene = DepositScene(shape=(720, 1000), box_height=15 * d, sampling="stratified",
+                         diameter_px=d, delta_px=kin["delta"],
                          layer_c=setup.c0, px_size=setup.px_size, fps=setup.fps,
                          heavy_material=pc.heavy, light_material=pc.light, style=style, seed=setup.seed)
     video = HeapVideo(n_frames=int(setup.n_frames), diameter_px=d, us_inlet=kin["us_inlet"],

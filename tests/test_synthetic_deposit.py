@@ -163,3 +163,22 @@ def test_same_seed_same_bytes():
     for k in ("image", "heavy_ref", "light_ref"):
         assert getattr(a, k).tobytes() == getattr(b, k).tobytes()
     assert a.truth == b.truth
+
+
+def test_stratified_sampling_matches_expected_count_to_a_bead_or_two():
+    """Stratified species: each bin's realised light count equals its expected count
+    within 2 beads, while independent draws scatter binomially (sd sqrt(n c (1-c)))."""
+    import numpy as np
+
+    from synthetic.deposit import DepositScene, logistic_profile, make_deposit
+
+    prof = logistic_profile(0.5, 0.15)
+    strat = make_deposit(DepositScene(seed=3, sampling="stratified"), prof).truth
+    rand = make_deposit(DepositScene(seed=3, sampling="random"), prof).truth
+    n = np.array(strat["n_particles"])
+    dev_s = (np.array(strat["light_fraction"]) - np.array(strat["light_fraction_expected"])) * n
+    assert np.abs(dev_s).max() <= 2.0
+    n_r = np.array(rand["n_particles"])
+    dev_r = (np.array(rand["light_fraction"]) - np.array(rand["light_fraction_expected"])) * n_r
+    assert np.abs(dev_r).max() > 2.0      # the independent draw really is noisier
+    assert strat["sampling"] == "stratified"
