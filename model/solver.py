@@ -54,13 +54,15 @@ from heapseg.errors import InputError, check_finite, check_fraction, check_posit
 from . import _kernel
 from .kinematics import Kinematics, exponential
 
-__all__ = ["Solution", "solve", "x_steps", "DEFAULT_NX", "DEFAULT_NZ"]
+__all__ = ["Solution", "solve", "x_steps", "default_resolution", "DEFAULT_NX", "DEFAULT_NZ"]
 
 DEFAULT_NX = 40      # longest march steps from x = 0 to 0.99 (adaptive steps are shorter)
-DEFAULT_NZ = 160     # finite-volume cells across the layer
-N_BOTTOM_SPLIT = 3      # halvings of the bottom cell (inlet boundary layer of the deposit)
+DEFAULT_NZ = 160     # finite-volume cells across the layer for Pe <= 190 (see default_resolution)
+N_BOTTOM_SPLIT = 4      # bottom cell 2^-4 of the regular one (inlet boundary layer of the deposit)
+BOTTOM_GROWTH = 1.25    # geometric growth of the bottom-zone cells
 DEFAULT_Z_CLUSTER = 0.5  # cells 3x finer at bottom and top than in the middle
-DEFAULT_DMAX = 3e-4  # x-step error indicator bound (stage vs interpolant, max over the column)
+DEFAULT_DMAX = 3e-4  # x-step error indicator bound for Pe <= 190 (stage vs interpolant, max over the column)
+PE_REF = 190.0       # above this Pe the default grid is refined (default_resolution)
 _N_LAM_TABLE = 513   # tabulation of a concentration-dependent Lambda(c)
 
 LamLike = Union[float, Callable[[np.ndarray], np.ndarray]]
@@ -146,27 +148,75 @@ def x_steps(nx: int, heap: bool = True, x_hi: float = 0.99, a_end: float = 1e-8,
     return np.r_[0.0, inlet, x[1:]]
 
 
-def z_faces(nz: int, cluster: float = 0.0, bottom_split: int = N_BOTTOM_SPLIT) -> np.ndarray:
+def z_faces(nz: int, cluster: float = 0.0, bottom_split: int = N_BOTTOM_SPLIT,
+            growth: float = BOTTOM_GROWTH) -> np.ndarray:
     """``nz + 1`` cell faces on [-1, 0], clustered towards both boundaries.
 
-    z = -1 + xi - A sin(2 pi xi)/(2 pi) on ``nz - bottom_split`` cells (xi
-    uniform; cells at the bottom and the top are (1 - A)/(1 + A) times the
-    widest one in the middle), then the bottom cell is halved
-    ``bottom_split`` times.  The deposit is read at the bottom, where near the
-    inlet it starts with a boundary layer thinner than any regular cell; the
-    pure-light surface layer sits at the top.
+    z = -1 + xi - A sin(2 pi xi)/(2 pi) (xi uniform; cells at the bottom and
+    the top are (1 - A)/(1 + A) times the widest one in the middle) on the
+    upper cells; below them a graded bottom zone whose cells grow
+    geometrically (ratio ``growth``) from 2^-``bottom_split`` of the regular
+    bottom cell at z = -1 up to the regular size.  The deposit is read at the
+    bottom, where near the inlet it starts with a diffusive boundary layer,
+    sqrt(x/Pe) thick, that is thinner than any regular cell; the pure-light
+    surface layer sits at the top.
     """
     a = check_finite(cluster, "z_cluster")
     if not 0.0 <= a < 1.0:
         raise InputError(f"z_cluster must be in [0, 1), got {cluster!r}")
-    n = nz - bottom_split
-    xi = np.linspace(0.0, 1.0, n + 1)
-    z = -1.0 + xi - a * np.sin(2.0 * np.pi * xi) / (2.0 * np.pi)
-    z[0], z[-1] = -1.0, 0.0
+    bottom_split = int(bottom_split)
+    ng = 0
     if bottom_split > 0:
-        h = z[1] - z[0]
-        z = np.r_[z[0], -1.0 + h * 0.5 ** np.arange(bottom_split, 0, -1), z[1:]]
+        ng = int(math.ceil(bottom_split * math.log(2.0) / math.log(growth)))
+    ng = min(ng, nz // 4)
+    n = nz - ng
+    xi = np.linspace(0.0, 1.0, n + 1)
+    zeta = xi - a * np.sin(2.0 * np.pi * xi) / (2.0 * np.pi)   # on [0, 1]
+    if ng == 0:
+        z = -1.0 + zeta
+    else:
+        r = growth
+        g = r ** np.arange(ng)                  # zone cells / bottom-most cell
+        # regular part spans [zb, 0]; its bottom cell h0 = (-zb) zeta[1];
+        # zone cells hb r^i with hb = h0 2^-split and hb sum(g) = 1 + zb
+        q = zeta[1] * 0.5 ** bottom_split * g.sum()
+        zb = -1.0 / (1.0 + q)
+        hb = -zb * zeta[1] * 0.5 ** bottom_split
+        zone = -1.0 + hb * np.r_[0.0, np.cumsum(g)]
+        z = np.r_[zone[:-1], zb - zb * zeta]
+    z[0], z[-1] = -1.0, 0.0
     return z
+
+
+def default_resolution(pe: float, lam: LamLike) -> tuple[int, float]:
+    """Default (nz, dmax) for Pe and Lambda: the grid adapts to the parameters.
+
+    The deposit error at fixed resolution is set by how sharp the interior
+    segregation front is (width ~ 1/(Pe Lam h)) and how thin the diffusive
+    layers are (~ sqrt(x/Pe)); measured, it grows faster than linearly with
+    Pe and saturates for Lam >~ 0.5.  The rule::
+
+        nz   = 160 * max(1, Pe/190)^1.21 * (1 + min(|Lam|, 0.5)) / 1.21
+               (at least 160, rounded up to a multiple of 16)
+        dmax = 3e-4 * min(1, (190/Pe) * max(1, 2 |Lam|))
+
+    keeps the deposit within 2e-3 of a grid-converged solution on
+    0 <= x <= 0.99 for Pe <= 500, |Lam| <= 2 (measured 1.7e-3 at worst),
+    and leaves the paper's Figure 10 cases (Pe ~ 190, Lam <= 0.21) at
+    nz = 160, dmax = 3e-4.  A callable Lambda(c) counts with its largest
+    |value| on [0, 1].
+    """
+    if callable(lam):
+        lmax = float(np.max(np.abs(_lam_table(lam))))
+    else:
+        lmax = abs(float(lam))
+    f = max(1.0, pe / PE_REF) ** 1.21 * (1.0 + min(lmax, 0.5)) / 1.21
+    nz = max(DEFAULT_NZ, 16 * int(math.ceil(DEFAULT_NZ * f / 16.0 - 1e-9)))
+    # the x-step error matters where the front reaches the bottom late
+    # (small Lam); for strong segregation the column max is dominated by the
+    # interior front itself, which the deposit hardly feels
+    dmax = DEFAULT_DMAX * min(1.0, PE_REF / pe * max(1.0, 2.0 * lmax))
+    return nz, dmax
 
 
 def _lam_table(lam, name="lam") -> np.ndarray:
@@ -183,9 +233,9 @@ def _lam_table(lam, name="lam") -> np.ndarray:
 
 
 def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
-          nx: int = DEFAULT_NX, nz: int = DEFAULT_NZ, *, tol: float = 1e-10,
-          maxit: int = 40, dmax: float = DEFAULT_DMAX,
-          max_refine: int = 4000, z_cluster: float = DEFAULT_Z_CLUSTER,
+          nx: int = DEFAULT_NX, nz: int | None = None, *, tol: float = 1e-10,
+          maxit: int = 40, dmax: float | None = None,
+          max_refine: int = 20000, z_cluster: float = DEFAULT_Z_CLUSTER,
           xs: np.ndarray | None = None) -> Solution:
     """Steady concentration field and deposit of the bounded-heap model.
 
@@ -204,11 +254,13 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
         Default :func:`model.kinematics.exponential` (k = 2.3).
     nx : int
         March steps between x = 0 and x = 0.99 (heap) or 1 (chute).
-    nz : int
-        Cells across the layer.
+    nz : int, optional
+        Cells across the layer; default from :func:`default_resolution`
+        (160 for Pe <= 190, more for larger Pe and Lambda).
     tol : float
         Newton tolerance on the concentration update.
-    dmax : float
+    dmax : float, optional
+        Default from :func:`default_resolution` (3e-4 for Pe <= 190).
         Step-error bound: the SDIRK stage value may depart from the linear
         interpolant of the step's ends by at most this (max over the column);
         longer steps are shortened, shorter ones grow (up to the nx schedule).
@@ -231,6 +283,9 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
     kin = kinematics if kinematics is not None else exponential()
     if not isinstance(kin, Kinematics):
         raise InputError("kinematics must be a model.kinematics.Kinematics")
+    auto_nz, auto_dmax = default_resolution(pe, lam)
+    nz = auto_nz if nz is None else nz
+    dmax = auto_dmax if dmax is None else dmax
     nx, nz = int(nx), int(nz)
     if nx < 2:
         raise InputError(f"nx must be >= 2, got {nx}")
