@@ -40,7 +40,7 @@ NUMBERS = [
     ("compare/comparison.json", "pe", "Peclet number Pe = 2 q delta / (D L)", ""),
     ("compare/comparison.json", "lambda", "Lambda = S_D L / delta^2", ""),
     ("compare/comparison.json", "rms", "RMS(measured - theory)", ""),
-    ("compare/comparison.json", "max_abs", "max |measured - theory|", ""),
+    ("compare/comparison.json", "max_abs", "max abs(measured - theory)", ""),
     ("fit/fit.json", "pe", "fitted Pe", ""),
     ("fit/fit.json", "pe_ci", "fitted Pe, 95 % interval", ""),
     ("fit/fit.json", "lambda", "fitted Lambda", ""),
@@ -78,6 +78,18 @@ def _rows(out: Path) -> list[tuple[str, str, str]]:
     return rows
 
 
+def _warnings(out: Path) -> list[str]:
+    """Caveats the steps recorded (an insignificant S_D, a poorly constrained fit)."""
+    notes = []
+    seg = _load(out / "ptv" / "kinematics.json").get("segregation", {})
+    if seg.get("S_D_warning"):
+        notes.append(str(seg["S_D_warning"]))
+    fit = _load(out / "fit" / "fit.json")
+    if fit.get("poorly_constrained"):
+        notes.append("poorly constrained fit: " + "; ".join(map(str, fit.get("reasons", []))))
+    return notes
+
+
 def write_report(exp, out) -> Path:
     """Write ``OUT/report.md`` and ``OUT/report.html`` (figures embedded); return the .md path."""
     out = Path(out)
@@ -93,6 +105,8 @@ def write_report(exp, out) -> Path:
     md += ["", "## Measured and derived numbers", "", "| quantity | value | unit |", "|---|---|---|"]
     md += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     md += [""]
+    notes = _warnings(out)
+    md += [f"> **Note:** {n}" for n in notes] + ([""] if notes else [])
     for rel, cap in figs:
         md += [f"## {cap}", "", f"![{cap}]({rel})", ""]
     md_path = out / "report.md"
@@ -107,6 +121,7 @@ def write_report(exp, out) -> Path:
     h += ["</table><h2>Measured and derived numbers</h2><table><tr><th>quantity</th><th>value</th><th>unit</th></tr>"]
     h += [f"<tr><td>{html.escape(a)}</td><td>{html.escape(b)}</td><td>{html.escape(c)}</td></tr>" for a, b, c in rows]
     h += ["</table>"]
+    h += [f"<p><b>Note:</b> {html.escape(n)}</p>" for n in notes]
     for rel, cap in figs:
         data = base64.b64encode((out / rel).read_bytes()).decode()
         h += [f"<h2>{html.escape(cap)}</h2><img alt='{html.escape(cap)}' src='data:image/png;base64,{data}'>"]
