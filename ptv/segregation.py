@@ -305,6 +305,8 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
         Bootstrap replicates over tracks.
     conf : float
         Confidence level of the intervals.
+    seed : int
+        Seed of the bootstrap (the result is a pure function of the inputs).
     warn : bool
         Issue a :class:`SegregationWarning` when the fit is not significant.
 
@@ -324,6 +326,10 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
     if L is None or not math.isfinite(float(L)) or float(L) <= 0:
         L = float(tracks["xs"].max())
     L = float(L)
+    if not 0.0 < float(conf) < 1.0:
+        raise InputError(f"conf must be in (0, 1), got {conf}")
+    if int(n_boot) < 0:
+        raise InputError(f"n_boot must be >= 0, got {n_boot}")
     lag = int(lag)
     if lag < 1:
         raise InputError(f"lag must be >= 1, got {lag}")
