@@ -142,10 +142,10 @@ def _maxima(bp: np.ndarray, sep: float, margin: int, percentile: float) -> np.nd
     return rc
 
 
-def _locate_on(bp: np.ndarray, p: LocateParams, raw: np.ndarray | None = None) -> pd.DataFrame:
+def _locate_on(bp: np.ndarray, p: LocateParams, smooth: np.ndarray | None = None) -> pd.DataFrame:
     """Maxima of the band-passed image, centroids refined with :func:`trackpy.refine.refine_com`.
 
-    The centroid is taken on the lightly smoothed raw image above its dark level (``raw``),
+    The centroid is taken on the lightly smoothed raw image above its dark level (``smooth``),
     not on the band-passed one: the box-mean background of the band pass includes the
     neighbours (static relative to a moving bead), which pulls centroids back and shrinks
     measured displacements by ~15 % in dense layers; the raw centroid follows the bead.
@@ -160,11 +160,10 @@ def _locate_on(bp: np.ndarray, p: LocateParams, raw: np.ndarray | None = None) -
     rc = _maxima(bp, p.sep, r + 1, p.percentile)
     if len(rc) == 0:
         return empty
-    if raw is None:
+    if smooth is None:
         sm = bp
     else:
-        sm = cv2.GaussianBlur(raw, (0, 0), p.noise_size) if p.noise_size > 0 else raw.copy()
-        sm -= np.float32(np.percentile(sm[::4, ::4], 5))
+        sm = smooth - np.float32(np.percentile(smooth[::4, ::4], 5))
         np.maximum(sm, 0, out=sm)
         sm += np.float32(1e-3)  # never an all-zero window (numba refine divides by its mass)
     with warnings.catch_warnings():
@@ -174,10 +173,8 @@ def _locate_on(bp: np.ndarray, p: LocateParams, raw: np.ndarray | None = None) -
     # a dim bead beside bright ones can be pulled towards them: keep the peak pixel then
     far = ~(np.hypot(cx - rc[:, 1], cy - rc[:, 0]) <= 0.2 * p.diameter_px)
     cx[far], cy[far] = rc[far, 1], rc[far, 0]
-    # band-passed mass in the disc: separates beads from noise and gaps
-    box = 2 * r + 1
-    bpm = cv2.blur(bp, (box, box)) * (box * box)
-    mass = bpm[rc[:, 0], rc[:, 1]].astype(float)
+    # integrated brightness above the dark level (refine_com's mass): separates beads from noise
+    mass = c["mass"].to_numpy(float)
     f = pd.DataFrame({"x": cx, "y": cy, "mass": mass})
     # as trackpy's where_close: of refined features closer than the separation keep the stronger
     from scipy.spatial import cKDTree
@@ -250,16 +247,25 @@ def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray |
     if crop is not None:
         r0, r1, c0, c1 = crop
         f = f[r0:r1, c0:c1]
+    import cv2
+
     parts = []
+    smooth = cv2.GaussianBlur(f, (0, 0), params.noise_size) if params.noise_size > 0 else f
+    box = int(round(params.diameter_px)) | 1
+    bg = cv2.blur(f, (box, box), borderType=cv2.BORDER_REFLECT)
     if params.polarity in ("bright", "both"):
-        parts.append(_locate_on(bandpass(f, params.diameter_px, params.noise_size), params,
-                                f if params.refine_raw else None))
+        bp = np.maximum(smooth - bg, 0)  # = bandpass(f): Gaussian minus box mean
+        parts.append(_locate_on(bp, params, smooth if params.refine_raw else None))
     if params.polarity in ("dark", "both"):
-        parts.append(_locate_on(bandpass(-f, params.diameter_px, params.noise_size), params,
-                                -f if params.refine_raw else None))
+        bp = np.maximum(bg - smooth, 0)  # = bandpass(-f)
+        parts.append(_locate_on(bp, params, -smooth if params.refine_raw else None))
     feats = parts[0] if len(parts) == 1 else _merge(parts[0], parts[1], 0.5 * params.diameter_px)
     if len(feats):
-        feats = feats.assign(appearance=disc_mean(f, feats["x"], feats["y"], 0.25 * params.diameter_px))
+        # appearance: the smoothed grey level at the centre (a Gaussian-weighted mean over
+        # about the central third of the bead)
+        xi = np.clip(np.rint(feats["x"].to_numpy(float)).astype(int), 0, f.shape[1] - 1)
+        yi = np.clip(np.rint(feats["y"].to_numpy(float)).astype(int), 0, f.shape[0] - 1)
+        feats = feats.assign(appearance=smooth[yi, xi].astype(float))
         feats["x"] = feats["x"].astype(float) + c0
         feats["y"] = feats["y"].astype(float) + r0
         if mask is not None:
