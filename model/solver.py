@@ -57,12 +57,11 @@ from .kinematics import Kinematics, exponential
 __all__ = ["Solution", "solve", "x_steps", "default_resolution", "DEFAULT_NX", "DEFAULT_NZ"]
 
 DEFAULT_NX = 40      # longest march steps from x = 0 to 0.99 (adaptive steps are shorter)
-DEFAULT_NZ = 160     # finite-volume cells across the layer for Pe <= 190 (see default_resolution)
+DEFAULT_NZ = 160     # least finite-volume cells across the layer (see default_resolution)
 N_BOTTOM_SPLIT = 4      # bottom cell 2^-4 of the regular one (inlet boundary layer of the deposit)
 BOTTOM_GROWTH = 1.25    # geometric growth of the bottom-zone cells
 DEFAULT_Z_CLUSTER = 0.5  # cells 3x finer at bottom and top than in the middle
-DEFAULT_DMAX = 3e-4  # x-step error indicator bound for Pe <= 190 (stage vs interpolant, max over the column)
-PE_REF = 190.0       # above this Pe the default grid is refined (default_resolution)
+DEFAULT_DMAX = 1.2e-4  # x-step error indicator bound for Lam <= 0.5 (stage vs interpolant, max over the column)
 _N_LAM_TABLE = 513   # tabulation of a concentration-dependent Lambda(c)
 
 LamLike = Union[float, Callable[[np.ndarray], np.ndarray]]
@@ -188,34 +187,56 @@ def z_faces(nz: int, cluster: float = 0.0, bottom_split: int = N_BOTTOM_SPLIT,
     return z
 
 
+# default_resolution: cells needed for a deposit error <~ 1.4e-3 (the spec
+# is 2e-3), measured against grid-converged solutions at these nodes
+_RES_PE = np.array([50.0, 190.0, 500.0])
+_RES_LAM = np.array([0.05, 0.21, 0.5, 1.0, 2.0])
+_RES_NZ = np.array([[160.0, 160.0, 160.0, 160.0, 160.0],     # Pe = 50
+                    [160.0, 160.0, 336.0, 336.0, 224.0],     # Pe = 190
+                    [160.0, 432.0, 704.0, 640.0, 512.0]])    # Pe = 500
+
+
 def default_resolution(pe: float, lam: LamLike) -> tuple[int, float]:
     """Default (nz, dmax) for Pe and Lambda: the grid adapts to the parameters.
 
-    The deposit error at fixed resolution is set by how sharp the interior
-    segregation front is (width ~ 1/(Pe Lam h)) and how thin the diffusive
-    layers are (~ sqrt(x/Pe)); measured, it grows faster than linearly with
-    Pe and saturates for Lam >~ 0.5.  The rule::
+    How many cells the deposit needs depends on how sharp the interior
+    segregation front (width ~ 1/(Pe Lam h)) and the diffusive layers
+    (~ sqrt(x/Pe)) are.  The rule is a table of the cells needed for a
+    deposit error of ~1.4e-3 (the accuracy spec is 2e-3), measured against
+    grid-converged solutions::
 
-        nz   = 160 * max(1, Pe/190)^1.21 * (1 + min(|Lam|, 0.5)) / 1.21
-               (at least 160, rounded up to a multiple of 16)
-        dmax = 3e-4 * min(1, (190/Pe) * max(1, 2 |Lam|))
+                    Lam = 0.05   0.21   0.5    1     2
+        Pe =  50          160    160    160   160   160
+        Pe = 190          160    160    336   336   224
+        Pe = 500          160    432    704   640   512
 
-    keeps the deposit within 2e-3 of a grid-converged solution on
-    0 <= x <= 0.99 for Pe <= 500, |Lam| <= 2 (measured 1.7e-3 at worst),
-    and leaves the paper's Figure 10 cases (Pe ~ 190, Lam <= 0.21) at
-    nz = 160, dmax = 3e-4.  A callable Lambda(c) counts with its largest
-    |value| on [0, 1].
+    interpolated bilinearly in (log Pe, log Lam), Lam clamped to
+    [0.05, 2], Pe below 50 as 50, above 500 extrapolated as a power of Pe
+    along the 190-500 slope (not verified there); rounded up to a multiple
+    of 16.  The x-step bound is
+
+        dmax = 1.2e-4 * min(2.5, max(1, 2 |Lam|))
+
+    (the x-step error matters where the front reaches the bottom late,
+    small Lam; for strong segregation the column-max indicator is dominated
+    by the interior front, which the deposit hardly feels).  The paper's
+    Figure 10 cases (Pe ~ 190, Lam <= 0.21) get nz = 160, dmax = 1.2e-4.
+    A callable Lambda(c) counts with its largest |value| on [0, 1].
     """
     if callable(lam):
         lmax = float(np.max(np.abs(_lam_table(lam))))
     else:
         lmax = abs(float(lam))
-    f = max(1.0, pe / PE_REF) ** 1.21 * (1.0 + min(lmax, 0.5)) / 1.21
-    nz = max(DEFAULT_NZ, 16 * int(math.ceil(DEFAULT_NZ * f / 16.0 - 1e-9)))
-    # the x-step error matters where the front reaches the bottom late
-    # (small Lam); for strong segregation the column max is dominated by the
-    # interior front itself, which the deposit hardly feels
-    dmax = DEFAULT_DMAX * min(1.0, PE_REF / pe * max(1.0, 2.0 * lmax))
+    ll = math.log(min(max(lmax, _RES_LAM[0]), _RES_LAM[-1]))
+    lnz = np.log(np.array([np.interp(ll, np.log(_RES_LAM), row) for row in _RES_NZ]))
+    lp = np.log(_RES_PE)
+    x = math.log(max(pe, _RES_PE[0]))
+    if x <= lp[-1]:
+        n = math.exp(float(np.interp(x, lp, lnz)))
+    else:
+        n = math.exp(lnz[-1] + (lnz[-1] - lnz[-2]) / (lp[-1] - lp[-2]) * (x - lp[-1]))
+    nz = max(DEFAULT_NZ, 16 * int(math.ceil(n / 16.0 - 1e-9)))
+    dmax = DEFAULT_DMAX * min(2.5, max(1.0, 2.0 * lmax))
     return nz, dmax
 
 
