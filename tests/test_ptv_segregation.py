@@ -331,3 +331,17 @@ def test_species_labels_steel_against_ceramic(tmp_path):
     assert agree >= 0.98, f"species labels agree on {agree:.1%} of {len(truth)} tracks"
     for s in ("light", "heavy"):
         assert (truth == s).sum() > 100
+
+
+def test_frame_step_folder(tmp_path):
+    # tracked with --frames A:B:2: frames are file indices two apart; S_D (a length) is unchanged
+    df, kin = simulate_tracks(1200, sd=1.0, seed=7)
+    t = df[df.frame % 2 == 0]
+    t.to_csv(tmp_path / "tracks.csv.gz", index=False, compression={"method": "gzip", "compresslevel": 1})
+    (tmp_path / "kinematics.json").write_text(json.dumps({**kin, "frame_step": 2}))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SegregationWarning)
+        r = run_segregation(tmp_path, n_boot=50)
+    assert r.sd == pytest.approx(1.0, rel=0.15)
+    out = json.loads((tmp_path / "kinematics.json").read_text())
+    assert out["C"] is None and out["frame_step"] == 2
