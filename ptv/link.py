@@ -234,7 +234,13 @@ class FlowPredictor:
         self.v[new] = mean[new]
         self.v[old] = (1 - self.ema) * self.v[old] + self.ema * mean[old]
         self.n += cnt
-        self._fill()
+        self._updates = getattr(self, "_updates", 0) + 1
+        # the gap filling (interpolation into empty cells) is refreshed when cells gain
+        # their first data and every few frames otherwise
+        if new.any() or self._updates % 5 == 0:
+            self._fill()
+        else:
+            self._vfilled[has] = self.v[has]
 
 
 class _Pt:
@@ -305,16 +311,15 @@ class PredictiveLinker:
             rest_s = np.flatnonzero(~used_src)
             rest_d = np.flatnonzero(ids < 0)
             if len(rest_s) and len(rest_d):
-                pairs = cKDTree(pred[rest_s]).query_ball_tree(cKDTree(new[rest_d]), R)
-                cand = [(float(np.hypot(*(pred[rest_s[a]] - new[rest_d[b]]))), a, b)
-                        for a, bs in enumerate(pairs) for b in bs]
-                cand.sort()
-                taken_s, taken_d = set(), set()
-                for _, a, b in cand:
-                    if a in taken_s or b in taken_d:
+                sdm = cKDTree(pred[rest_s]).sparse_distance_matrix(cKDTree(new[rest_d]), R,
+                                                                   output_type="ndarray")
+                order = np.argsort(sdm["v"], kind="stable")
+                taken_s = np.zeros(len(rest_s), bool)
+                taken_d = np.zeros(len(rest_d), bool)
+                for a, b in zip(sdm["i"][order].tolist(), sdm["j"][order].tolist()):
+                    if taken_s[a] or taken_d[b]:
                         continue
-                    taken_s.add(a)
-                    taken_d.add(b)
+                    taken_s[a] = taken_d[b] = True
                     ids[rest_d[b]] = self._ids[rest_s[a]]
         born = ids < 0
         ids[born] = np.arange(self._next, self._next + born.sum())

@@ -126,13 +126,11 @@ def _maxima(bp: np.ndarray, sep: float, margin: int, percentile: float) -> np.nd
     pos = sub[sub > 0]
     # as trackpy: the percentile of the positive band-passed pixels
     thr = max(float(np.percentile(pos, percentile)) if pos.size else 0.0, 1e-6 * float(bp.max()))
-    peak = (bp == dil) & (bp > thr)
-    if margin > 0:
-        peak[:margin] = False
-        peak[-margin:] = False
-        peak[:, :margin] = False
-        peak[:, -margin:] = False
-    rc = np.argwhere(peak)
+    cand = np.flatnonzero(bp.ravel() > thr)
+    cand = cand[bp.ravel()[cand] == dil.ravel()[cand]]
+    rr, cc = np.divmod(cand, bp.shape[1])
+    inside = ((rr >= margin) & (rr < bp.shape[0] - margin) & (cc >= margin) & (cc < bp.shape[1] - margin))
+    rc = np.c_[rr[inside], cc[inside]]
     if len(rc) > 1:  # flat tops give several equal maxima: keep one per plateau
         pairs = cKDTree(rc).query_pairs(r, output_type="ndarray")
         if len(pairs):
@@ -240,13 +238,15 @@ def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray |
     DataFrame with ``x, y`` (pixels, full frame), ``mass`` and ``appearance``
     (mean raw grey level in a disc of half the radius: the species feature).
     """
-    f = img.astype(np.float32)
-    if background is not None:
-        f = f - background.astype(np.float32)
     r0 = c0 = 0
     if crop is not None:
         r0, r1, c0, c1 = crop
-        f = f[r0:r1, c0:c1]
+        img = img[r0:r1, c0:c1]
+        if background is not None:
+            background = background[r0:r1, c0:c1]
+    f = img.astype(np.float32)
+    if background is not None:
+        f = f - background.astype(np.float32)
     import cv2
 
     parts = []

@@ -61,7 +61,7 @@ class TrackParams:
     diameter_px: float
     depth: float = 14.0
     above: float = 2.0
-    chunk: int = 32
+    chunk: int = 64
     workers: int = 2
     polarity: str = "bright"
     search_range: float | None = None
