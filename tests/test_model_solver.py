@@ -5,7 +5,7 @@ import pytest
 
 from heapseg.errors import InputError
 from model import exponential, measured, plug_flow, solve
-from model.solver import x_steps
+from model.solver import default_resolution, x_steps
 
 
 def _step_ends(sol):
@@ -95,13 +95,43 @@ def test_grid_convergence_is_second_order():
 def test_default_grid_accuracy_figure10_case():
     """Defaults against a 3x finer grid in z and ~15x finer steps in x (itself
     converged to ~2e-4): the deposit is within 2e-3 everywhere on
-    0 <= x <= 0.99 (measured 1.6e-3), including the inlet, where it starts
-    with a sqrt(x) boundary layer resolved by the halved bottom cells."""
+    0 <= x <= 0.99 (measured 1.2e-3), including the inlet, where it starts
+    with a sqrt(x) boundary layer resolved by the graded bottom cells."""
     ref = solve(189.0, 0.21, nx=160, nz=512, dmax=2e-5)
     sol = solve(189.0, 0.21)
     k = sol.x <= 0.99
     err = np.abs(sol.deposit - ref.deposit_at(sol.x))
     assert err[k].max() < 2e-3, err[k].max()
+
+
+@pytest.mark.parametrize("pe", [50.0, 189.0, 500.0])
+def test_default_accuracy_sweep(pe):
+    """Defaults (nz, dmax from default_resolution) against a solve on twice
+    the cells with 4x tighter x steps and a 2x denser step schedule, for
+    Lambda = 0.05 ... 2 at Pe = 50, 189, 500: the deposit differs by less
+    than 1.5e-3 everywhere on 0 <= x <= 0.99.  The scheme is second order
+    (test below), so the default's own error is ~ 4/3 of that difference:
+    < 2e-3, the accuracy spec.  (Against solutions on 1280-1536 cells the
+    measured default errors are 1.0e-4 ... 1.4e-3, docs/model.md.)"""
+    for lam in (0.05, 0.21, 0.5, 2.0):
+        nz, dmax = default_resolution(pe, lam)
+        sol = solve(pe, lam)
+        assert sol.z.size == nz
+        ref = solve(pe, lam, nz=2 * nz, dmax=dmax / 4, nx=80, max_refine=60000)
+        k = sol.x <= 0.99
+        err = np.abs(sol.deposit[k] - ref.deposit_at(sol.x[k])).max()
+        assert err < 1.5e-3, (pe, lam, err)
+
+
+def test_default_resolution_rule():
+    # the paper's Figure 10 cases keep the base grid (a few ms); sharper
+    # problems get more cells, never fewer than 160
+    for pe, lam in [(189.0, 0.21), (189.0, 0.12), (192.0, 0.04), (187.5, 0.188)]:
+        assert default_resolution(pe, lam)[0] == 160
+    assert default_resolution(500.0, 0.5)[0] > default_resolution(189.0, 0.5)[0] > 160
+    assert default_resolution(10.0, 0.0)[0] == 160
+    # a callable Lambda(c) counts with its largest |value|
+    assert default_resolution(500.0, lambda c: 0.2 + 0.3 * c) == default_resolution(500.0, 0.5)
 
 
 def test_figure11_trends():
