@@ -138,6 +138,9 @@ def main(argv=None):
     video = work / "short" / "video.avi"
     traj = pd.read_csv(work / "short" / "trajectories.csv.gz")
     n = args.frames
+    # warm-up: imports and numba compilation of both pipelines happen outside the timings
+    run_ptv(video, 12, work / "out_warm")
+    run_plain(video, 3)
     tr_ptv, t_ptv, kin = run_ptv(video, n, work / "out_ptv")
     tr_plain, t_plain, note = run_plain(video, n)
     a_ptv, n_ptv = score(tr_ptv, traj)

@@ -121,6 +121,19 @@ def test_diffusivity(heap, tracked):
     assert k["D"] == pytest.approx(d_exact, rel=0.20)
 
 
+def test_fields_recompute_reproduces_streamed_kinematics(tracked, tmp_path):
+    """Re-binning tracks.csv.gz (read in chunks) with the same bins gives the same numbers."""
+    import shutil
+
+    out, k = tracked
+    d = tmp_path / "same"
+    shutil.copytree(out, d)
+    assert main(["fields", str(d)]) == 0
+    k2 = json.loads((d / "kinematics.json").read_text())
+    for key in ("us_inlet", "us_slope", "delta", "k", "q", "D", "n_tracks"):
+        assert k2[key] == pytest.approx(k[key], rel=1e-4), key
+
+
 def test_fields_recompute_with_other_bins(tracked, tmp_path):
     import shutil
 
