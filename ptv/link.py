@@ -361,6 +361,11 @@ class StreamLinker:
         if self.p.predict:
             v0, n0 = seed_velocity([f[["x", "y"]].to_numpy(float) for _, f in self._seed_buf],
                                    self.grid, self.p.diameter_px)
+            # the histogram peak is the displacement between *selected* frames; the
+            # predictor works per frame of the file (a frame step S moves beads S times as far)
+            fr = [fr_ for fr_, _ in self._seed_buf]
+            gap = float(np.median(np.diff(fr))) if len(fr) > 1 else 1.0
+            v0 = v0 / max(gap, 1.0)
             self.predictor = FlowPredictor(self.grid, v0, n0, self.p.ema)
         if self.p.engine == "fast" and self.p.memory == 0:
             self.linker = PredictiveLinker(self.p.radius, self.predictor)

@@ -148,16 +148,17 @@ def test_fields_recompute_with_other_bins(tracked, tmp_path):
     assert k2["rise_velocity"] == k["rise_velocity"] and k2["bins"]["dx_d"] == 10
 
 
-def test_si_units_given_surface_and_range(heap, tmp_path):
+def test_si_units_given_surface_and_frame_step(heap, tmp_path):
     root, v, truth = heap
     out = tmp_path / "si"
     x0, y0 = truth["surface"][0]
     x1, y1 = truth["surface"][1]
     assert main(["track", str(root / "video.avi"), "--diameter-px", "10", "--surface", f"{x0},{y0},{x1},{y1}",
-                 "--fps", str(truth["fps"]), "--px-size", str(truth["px_size"]), "--frames", "0:30",
+                 "--fps", str(truth["fps"]), "--px-size", str(truth["px_size"]), "--frames", "0:48:2",
                  "--workers", "0", "--out", str(out)]) == 0
     k = json.loads((out / "kinematics.json").read_text())
-    assert k["units"] == "m,s" and k["n_frames"] == 30
+    # every second frame: beads move 0.8 d between analysed frames, velocities per second
+    assert k["units"] == "m,s" and k["n_frames"] == 24
     assert k["us_inlet"] == pytest.approx(truth["si"]["us_inlet"], rel=0.05)
     assert k["delta"] == pytest.approx(truth["si"]["delta"], rel=0.10)
     assert k["L"] == pytest.approx(truth["si"]["L"], rel=0.05)
