@@ -252,15 +252,33 @@ def fit_k(field: pd.DataFrame, profiles: pd.DataFrame, delta: float, min_n: int 
     return k, m[["x", "zeta", "ratio", "ratio_err", "n"]].reset_index(drop=True)
 
 
-def flow_rate(field: pd.DataFrame, d: float, bins: Bins = Bins(), min_n: int = 5) -> pd.DataFrame:
-    """``q(x) = ∫ u dz`` over each column of bins (u = 0 where a bin is empty).
+def flow_rate(field: pd.DataFrame, d: float, bins: Bins = Bins(), min_n: int = 5,
+              delta: float | None = None) -> pd.DataFrame:
+    """``q(x) = ∫ u dz`` over each column of bins, from ``z = -delta`` (the bottom of the
+    flowing layer; default the deepest bin edge) to the surface z = 0.
+
+    Bins with fewer than ``min_n`` displacements (e.g. the gaps between rows of beads
+    when the bins are finer than a diameter) take u interpolated between their
+    neighbours, so the integral does not lose their height; above the top populated
+    bin u is held at its value up to the surface.
 
     Returns DataFrame ``x, q``.
     """
     dz = bins.dz * d
-    f = field[field["n"] >= min_n]
-    q = f.assign(uq=f["u"] * dz).groupby("x")["uq"].sum()
-    return pd.DataFrame({"x": q.index.to_numpy(float), "q": q.to_numpy(float)})
+    zc = -bins.z_min * d + dz * (np.arange(int(math.ceil(bins.z_min / bins.dz))) + 0.5)
+    rows = []
+    for x, col in field.groupby("x", sort=True):
+        col = col[col["n"] >= min_n].sort_values("z")
+        if len(col) < 2:
+            continue
+        zz, uu = col["z"].to_numpy(float), col["u"].to_numpy(float)
+        u_all = np.interp(zc, zz, uu, left=0.0, right=uu[-1])
+        w = np.ones_like(zc)
+        if delta is not None and math.isfinite(delta):
+            # fraction of each bin above -delta
+            w = np.clip((zc + 0.5 * dz + delta) / dz, 0.0, 1.0)
+        rows.append({"x": float(x), "q": float(np.sum(u_all * w) * dz)})
+    return pd.DataFrame(rows, columns=["x", "q"])
 
 
 def diffusion(tracks: pd.DataFrame, field_w: pd.DataFrame | None, d: float, delta: float, k: float,
@@ -463,7 +481,7 @@ def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinemati
     fit = fit_surface_velocity(profiles)
     delta = float(np.nanmean(profiles["delta"])) if profiles["delta"].notna().any() else float("nan")
     k, collapse = fit_k(field, profiles, delta)
-    flow = flow_rate(field, d, bins)
+    flow = flow_rate(field, d, bins, delta=delta)
     qfit = float("nan")
     if len(flow) >= 2:
         (b, a) = np.polyfit(flow["x"], flow["q"], 1)
