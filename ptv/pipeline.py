@@ -98,7 +98,11 @@ def _crop_for(surface: Surface, shape, d, depth, above):
 
 
 def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path=None, progress: bool = True):
-    """Locate and link a video, streaming; write raw rows to ``raw_path`` (gzip CSV).
+    """Locate and link a video, streaming; append the linked rows to ``raw_path``.
+
+    ``raw_path`` receives one float array (``frame, particle, x, y, is_bright_species,
+    species_conf``) per released frame, written with :func:`numpy.save` one after
+    another (read back by ``_iter_raw``).
 
     Returns a dict with ``surface`` (reference, frame of the first selected frame),
     ``frames`` and ``offsets`` (surface height above the reference per frame),
@@ -142,10 +146,9 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
     rise = 0.0
     bar = tqdm(total=len(video), desc="tracking", unit="frame", file=sys.stderr, disable=None if progress else True)
     raw = open(raw_path, "wb") if raw_path is not None else None
-    header = True
 
     def handle(i, f):
-        nonlocal cur_offset, n_rows, header, rise
+        nonlocal cur_offset, rise
         cur = surface.shifted(-cur_offset / math.cos(surface.alpha))
         xs, zs = cur.to_surface(f["x"].to_numpy(), f["y"].to_numpy())
         keep = (zs > -p.depth * d) & (zs < p.above * d) & (xs > -p.above * d) & (xs < surface.length + p.above * d)
@@ -166,7 +169,7 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
         bar.update(1)
 
     def write(rows):
-        nonlocal header, n_rows
+        nonlocal n_rows
         if raw is not None and len(rows):
             np.save(raw, np.c_[rows["frame"].to_numpy(float), rows["particle"].to_numpy(float),
                                rows["x"].to_numpy(float), rows["y"].to_numpy(float),
