@@ -112,14 +112,19 @@ def run_ptv(video_path: Path, n: int, out: Path, workers: int = 2):
     return pd.read_csv(out / "tracks.csv.gz"), dt, json.loads((out / "kinematics.json").read_text())
 
 
-def peak_memory(video_path: Path, n: int, out: Path) -> float:
-    """ru_maxrss (MB) of a fresh process running ptv.track on n frames (children included)."""
+def peak_memory(video_path: Path, n: int, out: Path) -> tuple[float, float]:
+    """Peak resident memory (MB) of a fresh process running ``ptv.track`` on n frames.
+
+    Main process: ``VmHWM`` of /proc/self/status (a fresh address space after exec;
+    ``ru_maxrss`` would carry over the parent's peak).  Workers: ``ru_maxrss`` of the
+    largest child (which includes what they share with the main process at fork).
+    """
     code = (f"import resource, sys; sys.path.insert(0, {str(Path(__file__).resolve().parents[1])!r});"
             f"from ptv.pipeline import track;"
             f"track({str(video_path)!r}, {D_PX}, {str(out)!r}, frames='0:{n}', progress=False);"
-            f"r = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss;"
+            f"hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1];"
             f"c = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss;"
-            f"print(r, c)")
+            f"print(hwm, c)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     r, c = map(float, res.stdout.split()[-2:])
     return r / 1024, c / 1024
