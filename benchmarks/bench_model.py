@@ -1,17 +1,33 @@
-"""Benchmark: model.solve against a straightforward method-of-lines solution.
+"""Benchmark: model.solve against scipy.integrate.solve_ivp method-of-lines solutions.
 
-The alternative is what one would write first: the same conservative
-finite-volume semi-discretisation of eq. 4.2 in z (central fluxes, uniform
-cells, the no-flux condition 4.3 at both walls, advective outflow at the
-bottom) handed to ``scipy.integrate.solve_ivp`` (BDF with a tridiagonal
-Jacobian sparsity pattern) as an ODE in x from x = 0 to x = 0.99.
+Two alternatives, the same equations (paper eq. 4.2 with the kinematics 3.1-3.2
+and the boundary conditions 4.3), both handed to ``scipy.integrate.solve_ivp``:
 
-Both are scored on the deposit c(x, -1) for 0 <= x <= 0.99 against a
-grid-converged model.solve reference.  The MOL grid is refined until its
-error is no worse than model.solve's at defaults ("matched accuracy"), and
-the wall times of the two are compared.  Run::
+1. **Time-dependent method of lines** -- the straightforward alternative, and
+   the way the paper solves eq. 4.2: discretise x and z on a 2D grid (nodes in
+   x, clustered towards the inlet as x ~ xi^2, second-order upwind differences
+   of d(u c)/dx; finite volumes in z on model.solve's own clustered cells,
+   central fluxes, the no-flux condition 4.3 at the surface, and at the bottom
+   the zero segregation + diffusion flux across the half cell with advective
+   outflow, as in model.solve), then
+   integrate dc/dt from c = c0 with BDF (sparse ``jac_sparsity``) until the
+   deposit stops changing: it is integrated to t = T and to t = 2T and T is
+   doubled until the two deposits agree to 1e-4.
+2. **x-marching method of lines** -- a stronger baseline that uses the same
+   insight as model.solve (the steady equation is parabolic in x): the same
+   z discretisation as an ODE in x, integrated from x = 0 to 0.99 by
+   ``solve_ivp`` (BDF, tridiagonal ``jac_sparsity``).
 
-    python benchmarks/bench_model.py [--pe 189 --lambda 0.21]
+All are scored on the deposit c(x, -1) for 0 <= x <= 0.99 against a
+grid-converged model.solve reference.  Each baseline's grid is refined until
+its error is no worse than model.solve's at defaults ("matched accuracy"),
+and the wall times are compared; if the finest grid tried is still less
+accurate, the printed ratio is a lower bound.  Run::
+
+    python benchmarks/bench_model.py [--pe 189 --lambda 0.21] [--budget 200]
+
+(default: the paper's Figure 10 glass-steel case; about 4 minutes, nearly
+all of it the time-dependent baseline).
 """
 
 from __future__ import annotations
@@ -20,52 +36,152 @@ import argparse
 import time
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.integrate import solve_ivp
-from scipy.sparse import diags
 
 from model import exponential, solve
+from model.solver import DEFAULT_Z_CLUSTER, z_faces
 
 
-def mol_solve(pe, lam, c0=0.5, k=2.3, nz=100, x_end=0.99, rtol=1e-6, atol=1e-9):
-    """Method of lines: d(a U c)/dx = -div J in z, integrated by solve_ivp (BDF)."""
-    kin = exponential(k)
-    zf = np.linspace(-1.0, 0.0, nz + 1)
-    z = 0.5 * (zf[1:] + zf[:-1])
-    dz = 1.0 / nz
-    Wf = kin.W(zf)
-    Wf[-1] = 0.0
-    U = np.diff(Wf)                      # int over cell of f/(2F)
-    wf = Wf.copy()                       # w~ at faces (heap: -a' W = W)
-    gfi = kin.shear_shape(zf[1:-1])      # g at interior faces
-    gb = float(kin.shear_shape(-1.0))
-    D = 1.0 / pe
+# ---------------------------------------------------------------------------
+# shared z discretisation (uniform finite volumes, vectorised over columns)
 
-    def bottom_value(c0_, a):
-        # zero seg + diffusion flux across the bottom half cell (first order)
-        return c0_ - 0.5 * dz * pe * lam * a * gb * c0_ * (1.0 - c0_)
+class _ZOperator:
+    """Face fluxes of eq. 4.2 in z for columns c (..., nz) at a(x) = 1 - x."""
+
+    def __init__(self, pe, lam, nz, k=2.3):
+        kin = exponential(k)
+        # the same cells as model.solve (clustered to both walls, graded
+        # bottom zone): the baselines get the same spatial resolution
+        d = kin.discretise(nz, z_faces(nz, DEFAULT_Z_CLUSTER))
+        self.nz, self.pe, self.lam = nz, pe, lam
+        self.dz = np.diff(d["zf"])             # cell widths
+        self.dzc = d["dzc"]                    # centre-to-centre distances
+        self.U = d["U"]                        # int over the cell of f/(2F)
+        self.wf = d["Wf"]                      # w~ at faces (heap: -a' W = W)
+        self.gc = d["Gc"]                      # g between neighbouring centres
+        self.gb = d["gb"]                      # int of g over the bottom half cell
+
+    def bottom(self, c0, a):
+        """c(-1): zero seg + diffusion flux across the bottom half cell (4.3)."""
+        e = self.pe * self.lam * a * self.gb
+        t = np.exp(-e)
+        return c0 * t / (c0 * t + 1.0 - c0)
+
+    def divergence(self, c, a):
+        """J_{j+1/2} - J_{j-1/2} for c (..., nz), a broadcastable to c[..., :1]."""
+        cl, cr = c[..., :-1], c[..., 1:]
+        beta = self.lam * a * self.gc
+        J = np.empty(c.shape[:-1] + (self.nz + 1,))
+        J[..., 1:-1] = (self.wf[1:-1] * 0.5 * (cl + cr)
+                        + beta * 0.5 * (cl * (1.0 - cl) + cr * (1.0 - cr))
+                        - (cr - cl) / (self.pe * self.dzc))
+        J[..., 0] = self.wf[0] * self.bottom(c[..., 0], a[..., 0] if np.ndim(a) else a)
+        J[..., -1] = 0.0
+        return np.diff(J, axis=-1)
+
+
+# ---------------------------------------------------------------------------
+# 1. time-dependent method of lines (the straightforward alternative)
+
+def _x_nodes(nx, x_end=0.99):
+    xi = np.linspace(0.0, 1.0, nx + 1)
+    return x_end * xi ** 2
+
+
+def mol_time_dependent(pe, lam, c0=0.5, k=2.3, nz=64, nx=64, x_end=0.99,
+                       rtol=1e-3, atol=1e-6, t_end=200.0, tol_steady=1e-4, t_max=2e5):
+    """Time-step eq. 4.2 on an (nx, nz) grid to steady state with solve_ivp (BDF).
+
+    Returns (x, deposit, t_final, n_rhs)."""
+    op = _ZOperator(pe, lam, nz, k)
+    x = _x_nodes(nx, x_end)
+    a = (1.0 - x)[1:, None]                   # unknown nodes x_1 .. x_nx
+    h1 = np.diff(x)                           # x_i - x_{i-1}
+    # second-order upwind (3-point backward) weights for dF/dx at x_i, i >= 2;
+    # first-order at x_1
+    wi = np.zeros(nx)
+    wm1 = np.zeros(nx)
+    wm2 = np.zeros(nx)
+    wi[0], wm1[0] = 1.0 / h1[0], -1.0 / h1[0]
+    for i in range(1, nx):
+        p, q = h1[i], h1[i - 1]
+        wi[i] = (2 * p + q) / (p * (p + q))
+        wm1[i] = -(p + q) / (p * q)
+        wm2[i] = p / (q * (p + q))
+    wi, wm1, wm2 = wi[:, None], wm1[:, None], wm2[:, None]
+    F0 = c0 * np.ones(nz)                     # a(0) c at the inlet
+    U = op.U
+
+    def rhs(t, y):
+        c = y.reshape(nx, nz)
+        F = a * c
+        dF = wi * F
+        dF[0] += wm1[0] * F0
+        dF[1:] += wm1[1:] * F[:-1]
+        dF[1] += wm2[1] * F0
+        dF[2:] += wm2[2:] * F[:-2]
+        return (-(U * dF + op.divergence(c, a)) / op.dz).ravel()
+
+    n = nx * nz
+    idx = np.arange(n).reshape(nx, nz)
+    pairs = [(idx, idx),                        # (row, column) blocks of the stencil
+             (idx[:, 1:], idx[:, :-1]), (idx[:, :-1], idx[:, 1:]),   # z neighbours
+             (idx[1:], idx[:-1]), (idx[2:], idx[:-2])]               # x_{i-1}, x_{i-2}
+    rows = np.concatenate([r.ravel() for r, _ in pairs])
+    cols = np.concatenate([c.ravel() for _, c in pairs])
+    sparsity = sp.csc_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
+    y = np.full(n, c0)
+    t0 = 0.0
+    nfev = 0
+    dep_prev = None
+    T = t_end
+    while True:
+        sol = solve_ivp(rhs, (t0, T), y, method="BDF", jac_sparsity=sparsity,
+                        rtol=rtol, atol=atol)
+        if not sol.success:
+            raise RuntimeError(sol.message)
+        nfev += sol.nfev
+        y = sol.y[:, -1]
+        dep = op.bottom(y.reshape(nx, nz)[:, 0], a[:, 0])
+        if dep_prev is not None and np.max(np.abs(dep - dep_prev)) < tol_steady:
+            break
+        if T >= t_max:
+            raise RuntimeError(f"no steady state by t = {T:g}")
+        dep_prev = dep
+        t0, T = T, 2.0 * T
+    return np.r_[0.0, x[1:]], np.r_[c0, dep], T, nfev
+
+
+# ---------------------------------------------------------------------------
+# 2. x-marching method of lines (a stronger baseline)
+
+def mol_x_march(pe, lam, c0=0.5, k=2.3, nz=100, x_end=0.99, rtol=1e-6, atol=1e-9):
+    """d(a U c)/dx = -div J in z, integrated in x by solve_ivp (BDF)."""
+    op = _ZOperator(pe, lam, nz, k)
+    U = op.U
 
     def rhs(x, c):
         a = 1.0 - x
-        cm = 0.5 * (c[1:] + c[:-1])
-        J = np.empty(nz + 1)
-        J[1:-1] = wf[1:-1] * cm + lam * a * gfi * cm * (1.0 - cm) - D * np.diff(c) / dz
-        J[0] = wf[0] * bottom_value(c[0], a)
-        J[-1] = 0.0
         # d(a U c)/dx = a U dc/dx - U c = -(J_{j+1/2} - J_{j-1/2})
-        return (U * c - np.diff(J)) / (a * U)
+        return (U * c - op.divergence(c, a)) / (a * U)
 
-    sparsity = diags([1.0, 1.0, 1.0], [-1, 0, 1], shape=(nz, nz))
-    xs = np.linspace(0.0, x_end, 400)
+    sparsity = sp.diags([1.0, 1.0, 1.0], [-1, 0, 1], shape=(nz, nz))
+    xs = np.r_[0.0, np.geomspace(1e-6, 0.01, 100)[:-1], np.linspace(0.01, x_end, 500)]
     sol = solve_ivp(rhs, (0.0, x_end), np.full(nz, c0), method="BDF", t_eval=xs,
                     jac_sparsity=sparsity, rtol=rtol, atol=atol)
     if not sol.success:
         raise RuntimeError(sol.message)
-    dep = np.array([bottom_value(sol.y[0, i], 1.0 - xs[i]) for i in range(xs.size)])
+    dep = op.bottom(sol.y[0], 1.0 - xs)
+    dep[0] = c0
     return xs, dep
 
 
+# ---------------------------------------------------------------------------
+
 def _timeit(fn, repeat):
     best = np.inf
+    out = None
     for _ in range(repeat):
         t = time.perf_counter()
         out = fn()
@@ -73,8 +189,41 @@ def _timeit(fn, repeat):
     return best, out
 
 
-def run_case(pe, lam):
-    ref = solve(pe, lam, nx=640, nz=768, dmax=1e-5, max_refine=40000)
+def _size(g):
+    return float(np.prod(g))
+
+
+def _matched(label, grids, run, err, t_model, e_model, budget):
+    """Refine through ``grids`` until err <= e_model, or until the next grid
+    would take the runs past ``budget`` seconds (its time extrapolated as
+    size^1.5).  Returns (time, error, grid) of the last grid run."""
+    best = None
+    spent = 0.0
+    for i, g in enumerate(grids):
+        try:
+            t, (x, d, *_) = _timeit(lambda: run(g), 1)
+            if t < 0.5:                       # short runs: best of 3
+                t = min(t, _timeit(lambda: run(g), 2)[0])
+        except RuntimeError as exc:
+            print(f"  {label} {g}: failed ({exc})")
+            continue
+        spent += t
+        e = err(x, d)
+        print(f"  {label} {g}: {t * 1e3:9.1f} ms   max error {e:.2e}   ({t / t_model:8.1f}x model.solve)",
+              flush=True)
+        best = (t, e, g)
+        if e <= e_model:
+            break
+        if i + 1 < len(grids):
+            t_next = t * (_size(grids[i + 1]) / _size(g)) ** 1.5
+            if spent + t_next > budget:
+                print(f"  (next grid {grids[i + 1]} would take ~{t_next:.0f} s: over the {budget:g} s budget)")
+                break
+    return best
+
+
+def run_case(pe, lam, budget):
+    ref = solve(pe, lam, nx=320, nz=1280, dmax=5e-6, max_refine=100000)
 
     def err(x, d):
         k = x <= 0.99
@@ -86,33 +235,39 @@ def run_case(pe, lam):
     print(f"\nPe = {pe:g}, Lambda = {lam:g}; deposit error on 0 <= x <= 0.99 vs converged reference")
     print(f"model.solve (defaults, nz={s.z.size}, {s.x.size} stations): {t_model * 1e3:8.2f} ms   "
           f"max error {e_model:.2e}   mass balance error {abs(s.deposit_mean() - 0.5):.1e}")
-    t_mol = e_mol = None
-    for nz in (50, 100, 200, 400, 800):
-        try:
-            t, (x, d) = _timeit(lambda: mol_solve(pe, lam, nz=nz), 1)
-        except RuntimeError as exc:
-            print(f"solve_ivp BDF method of lines, nz={nz:4d}: failed ({exc})")
+
+    print("1. time-dependent method of lines (2D grid, solve_ivp BDF to steady state) -- "
+          "the straightforward alternative:")
+    grids = [(256, 128), (512, 160), (768, 192), (1024, 224)]
+    td = _matched("nx, nz =", grids, lambda g: mol_time_dependent(pe, lam, nx=g[0], nz=g[1]),
+                  err, t_model, e_model, budget)
+    print("2. x-marching method of lines (solve_ivp BDF in x) -- a stronger baseline:")
+    xm = _matched("nz =", [64, 96, 128, 160, 192, 256, 320, 384, 512, 640, 768, 1024],
+                  lambda g: mol_x_march(pe, lam, nz=g),
+                  err, t_model, e_model, budget)
+    out = {}
+    for name, r in (("time-dependent MOL", td), ("x-marching MOL", xm)):
+        if r is None:
+            print(f"{name}: no successful run")
             continue
-        e = err(x, d)
-        print(f"solve_ivp BDF method of lines, nz={nz:4d}:        {t * 1e3:8.1f} ms   max error {e:.2e}"
-              f"   ({t / t_model:.1f}x model.solve's time)")
-        t_mol, e_mol = t, e
-        if e <= e_model:
-            break
-    matched = "matched" if e_mol <= e_model else "NOT matched (finest MOL grid still less accurate)"
-    print(f"accuracy {matched}: model {e_model:.2e} vs MOL {e_mol:.2e}")
-    print(f"speed-up model.solve / solve_ivp: {t_mol / t_model:.1f}x")
-    return t_mol / t_model
+        t, e, g = r
+        ok = e <= e_model
+        tag = "matched accuracy" if ok else f"NOT matched ({e:.1e} > {e_model:.1e}): ratio is a lower bound"
+        print(f"speed-up model.solve vs {name} ({g}): {t / t_model:8.1f}x   [{tag}]")
+        out[name] = t / t_model
+    return out
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pe", type=float, action="append", help="Pe (repeat with --lambda for more cases)")
     ap.add_argument("--lambda", dest="lam", type=float, action="append")
+    ap.add_argument("--budget", type=float, default=200.0,
+                    help="seconds of runs per baseline and case before it stops refining (default 200)")
     args = ap.parse_args(argv)
-    cases = list(zip(args.pe, args.lam)) if args.pe else [(189.0, 0.21), (500.0, 0.2)]
+    cases = list(zip(args.pe, args.lam)) if args.pe else [(189.0, 0.21)]
     for pe, lam in cases:
-        run_case(pe, lam)
+        run_case(pe, lam, args.budget)
 
 
 if __name__ == "__main__":
