@@ -255,7 +255,8 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
                         dx: float | None = None, dz: float | None = None,
                         lag: int = 1, bin_lag: int = 1, c_feed: float | None = None,
                         efficiency: dict | None = None, c_min: float = 0.05,
-                        min_count: int = 30, skip_top: int = 1, n_boot: int = 300, conf: float = 0.95,
+                        min_count: int = 30, skip_top: int = 1, shear: str = "fit",
+                        n_boot: int = 300, conf: float = 0.95,
                         seed: int = 0, warn: bool = True) -> SegregationResult:
     """Segregation velocities per bin and species, S_D with a bootstrap interval.
 
@@ -301,6 +302,11 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
         diameter below the surface, and that boundary pushes the drift of the
         particles next to it down, more for the species crowded against it
         (the light one), which biases S_D low by 10-20 % when those bins are kept.
+    shear : {"fit", "binned"}
+        ``"fit"``: ``gamma_dot = (k/delta) u`` of the fitted exponential profile
+        (eqs. 3.1, 3.3), averaged over the samples of each bin; ``"binned"``:
+        ``du/dz`` of the binned mixture velocity by central differences (for
+        profiles that are not exponential; noisier, and one-sided at the layer edges).
     n_boot : int
         Bootstrap replicates over tracks.
     conf : float
@@ -335,6 +341,8 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
         raise InputError(f"lag must be >= 1, got {lag}")
     dx = L / 8 if dx is None else check_positive(dx, "dx")
     dz = delta / 8 if dz is None else check_positive(dz, "dz")
+    if shear not in ("fit", "binned"):
+        raise InputError(f"shear must be 'fit' or 'binned', got {shear!r}")
 
     sp_track = _track_species(tracks)
     for sp in SPECIES:
@@ -356,6 +364,7 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
     nzb = max(1, int(round(delta / dz)))
     xe = np.linspace(0.0, L, nxb + 1)
     ze = np.linspace(-delta, 0.0, nzb + 1)
+    dz_eff = delta / nzb
     ix = np.searchsorted(xe, x, side="right") - 1
     iz = np.searchsorted(ze, z, side="right") - 1
     inside = (ix >= 0) & (ix < nxb) & (iz >= 0) & (iz < nzb) & (s_idx >= 0)
@@ -420,7 +429,12 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
             wm = sw / n
             var = sw2 / n - wm ** 2
             w_mix = cl * wm[:, 0] + (1 - cl) * wm[:, 1]
-            gb = (sg[:, 0] + sg[:, 1]) / (n[:, 0] + n[:, 1])
+            if shear == "binned":
+                # gamma_dot = du/dz of the binned mixture velocity, per streamwise column
+                um = (su.sum(axis=1) / n.sum(axis=1)).reshape(nxb, nzb)
+                gb = (np.gradient(um, dz_eff, axis=1) if nzb > 1 else np.full_like(um, np.nan)).ravel()
+            else:
+                gb = (sg[:, 0] + sg[:, 1]) / (n[:, 0] + n[:, 1])
             ws = wm - w_mix[:, None]
             c_i = np.stack([cl, 1 - cl], axis=1)
             X = gb[:, None] * (1 - c_i)

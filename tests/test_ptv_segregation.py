@@ -115,6 +115,10 @@ def test_recovers_sd_and_signs(segregating):
     # shear rate is (k/delta) u of the fitted profile: positive, largest at the surface
     assert (b.gamma_dot > 0).all()
     assert b.loc[b.z.idxmax(), "gamma_dot"] > b.loc[b.z.idxmin(), "gamma_dot"]
+    # the shear rate from du/dz of the binned velocity gives the same S_D here
+    rb = measure_segregation(df, kin, n_boot=50, shear="binned", warn=False)
+    assert rb.sd == pytest.approx(0.4, rel=0.10)
+    assert rb.sd == pytest.approx(r.sd, rel=0.05)
 
 
 def test_no_segregation_interval_contains_zero():
