@@ -58,6 +58,7 @@ __all__ = ["Solution", "solve", "x_steps", "default_resolution", "DEFAULT_NX", "
 
 DEFAULT_NX = 40      # longest march steps from x = 0 to 0.99 (adaptive steps are shorter)
 DEFAULT_NZ = 160     # least finite-volume cells across the layer (see default_resolution)
+NZ_AUTO_MAX = 1024   # most cells the automatic rule picks
 N_BOTTOM_SPLIT = 4      # bottom cell 2^-4 of the regular one (inlet boundary layer of the deposit)
 BOTTOM_GROWTH = 1.25    # geometric growth of the bottom-zone cells
 DEFAULT_Z_CLUSTER = 0.5  # cells 3x finer at bottom and top than in the middle
@@ -213,7 +214,8 @@ def default_resolution(pe: float, lam: LamLike) -> tuple[int, float]:
     interpolated bilinearly in (log Pe, log Lam), Lam clamped to
     [0.05, 2], Pe below 50 as 50, above 500 extrapolated as a power of Pe
     along the 190-500 slope (not verified there); rounded up to a multiple
-    of 16.  The x-step bound is
+    of 16 and capped at 1024 (beyond Pe ~ 1000 pass nz explicitly for the
+    accuracy you need).  Calibrated on the exponential heap kinematics.  The x-step bound is
 
         dmax = 1.2e-4 * min(2.5, max(1, 2 |Lam|))
 
@@ -235,7 +237,7 @@ def default_resolution(pe: float, lam: LamLike) -> tuple[int, float]:
         n = math.exp(float(np.interp(x, lp, lnz)))
     else:
         n = math.exp(lnz[-1] + (lnz[-1] - lnz[-2]) / (lp[-1] - lp[-2]) * (x - lp[-1]))
-    nz = max(DEFAULT_NZ, 16 * int(math.ceil(n / 16.0 - 1e-9)))
+    nz = min(NZ_AUTO_MAX, max(DEFAULT_NZ, 16 * int(math.ceil(n / 16.0 - 1e-9))))
     dmax = DEFAULT_DMAX * min(2.5, max(1.0, 2.0 * lmax))
     return nz, dmax
 

@@ -130,6 +130,7 @@ def test_default_resolution_rule():
         assert default_resolution(pe, lam)[0] == 160
     assert default_resolution(500.0, 0.5)[0] > default_resolution(189.0, 0.5)[0] > 160
     assert default_resolution(10.0, 0.0)[0] == 160
+    assert default_resolution(2e4, 1.0)[0] == 1024      # extrapolation is capped
     # a callable Lambda(c) counts with its largest |value|
     assert default_resolution(500.0, lambda c: 0.2 + 0.3 * c) == default_resolution(500.0, 0.5)
 
