@@ -134,6 +134,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=200, help="frames for the throughput comparison")
     ap.add_argument("--memory-frames", default="100,1000", help="video lengths for the peak-memory check")
+    ap.add_argument("--long-frames", type=int, default=500,
+                    help="frames of the long video for a second throughput comparison (0: skip)")
     ap.add_argument("--workdir", default=None, help="folder for the synthetic videos (kept; default a temp dir)")
     args = ap.parse_args(argv)
     work = Path(args.workdir or tempfile.mkdtemp(prefix="bench_ptv_"))
@@ -162,9 +164,17 @@ def main(argv=None):
     print(f"heap-ptv kinematics: us_inlet {kin['us_inlet']:.3f} (truth {truth['us_inlet_px_per_frame']}), "
           f"delta {kin['delta']:.1f} ({truth['delta_px']}), k {kin['k']:.2f} ({truth['k']}), "
           f"rise {kin['rise_velocity']:.4f} ({truth['rise_velocity_px_per_frame']:.4f})")
-    if mem_n:
-        big = max(mem_n)
+    big = max(mem_n + [args.long_frames])
+    if mem_n or args.long_frames:
         make_video(work / "long", big, tall=True, trajectories=False)
+    if args.long_frames:
+        nl = args.long_frames
+        lv = work / "long" / "video.avi"
+        _, tl_ptv, _ = run_ptv(lv, nl, work / "out_long")
+        _, tl_plain, _ = run_plain(lv, nl)
+        print(f"\nlong video, {nl} frames of 1000x720 px: heap-ptv {nl / tl_ptv:.2f} frames/s, "
+              f"plain {nl / tl_plain:.2f} frames/s, ratio {tl_plain / tl_ptv:.2f}x")
+    if mem_n:
         for m in mem_n:
             r, c = peak_memory(work / "long" / "video.avi", m, work / f"out_mem_{m}")
             print(f"peak memory, ptv.track on {m:>5d} frames: main {r:7.1f} MB, largest worker {c:7.1f} MB")

@@ -270,6 +270,10 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
     check_positive(diameter_px, "--diameter-px")
     si, Lu, Tu = _units(fps, px_size)
     video = open_video(video_path, frames)
+    p0 = params or TrackParams(float(diameter_px))
+    if len(video) < max(3, p0.min_length):
+        raise InputError(f"--frames: need at least {max(3, p0.min_length)} frames to link and measure "
+                         f"velocities, got {len(video)}")
     if not isinstance(surface, str):
         surface = Surface.from_points(surface)
     p = params or TrackParams(float(diameter_px))
@@ -462,18 +466,13 @@ def load_tracks(folder) -> tuple[pd.DataFrame, dict]:
     return tracks, meta
 
 
-_META_KEYS = ("units", "alpha_deg", "surface", "surface_L", "diameter", "diameter_px", "fps", "px_size",
-              "frame_step", "rise_velocity", "rise_velocity_err", "vertical_rise_velocity", "n_frames",
-              "species_model", "video")
-
-
 def kinematics(folder, bins: Bins = Bins()) -> dict:
     """Recompute fields, profiles and ``kinematics.json`` of a track folder with other bins.
 
     The tracks are streamed from ``tracks.csv.gz`` (frame-ordered) in chunks.
     """
     tp, meta = _folder_files(folder)
-    base = {k: meta[k] for k in _META_KEYS if k in meta}
+    base = dict(meta)  # keeps what others added (e.g. the segregation results); kinematics are replaced
     for k in ("units", "surface_L", "diameter"):
         if k not in base:
             raise InputError(f"{Path(folder) / 'kinematics.json'} lacks '{k}': not written by heap-ptv track")

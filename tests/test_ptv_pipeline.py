@@ -210,3 +210,17 @@ def test_diameter_that_finds_nothing(heap, tmp_path, capsys):
     assert rc == 2
     assert "error" in capsys.readouterr().err
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_fields_on_a_folder_without_tracks(tmp_path, capsys):
+    (tmp_path / "kinematics.json").write_text("{}")
+    assert main(["fields", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "tracks.csv.gz" in err and len(err.splitlines()) == 1
+
+
+def test_too_few_frames(heap, tmp_path, capsys):
+    root, v, truth = heap
+    assert main(["track", str(root / "video.avi"), "--diameter-px", "10", "--surface", "auto",
+                 "--frames", "0:2", "--out", str(tmp_path / "o")]) == 2
+    assert "at least 3 frames" in capsys.readouterr().err
