@@ -93,6 +93,21 @@ def _face(cl, cr, wf, hf, pe, dz, tab):
     return j, j_l, j_r
 
 
+@njit(cache=True)
+def _face_flux(cl, cr, wf, hf, pe, dz, tab):
+    """The face flux J of :func:`_face` without its derivatives."""
+    cm = 0.5 * (cl + cr)
+    lam, _ = _lam(cm, tab)
+    k = pe * dz
+    beta = lam * hf
+    gsum = 0.5 * (cl * (1.0 - cl) + cr * (1.0 - cr))
+    q = 0.5 * k * (wf + beta * (1.0 - cl - cr))
+    q2 = q * q
+    q4 = q2 * q2
+    A = math.sqrt(math.sqrt(math.sqrt(1.0 + q4 * q4)))
+    return wf * cm + beta * gsum - A * (cr - cl) / k
+
+
 @njit(cache=True, inline="always")
 def _bottom(c, a, pe, gb, tab):
     """Boundary value c(-1) from the zero seg+diffusion flux of eq. 4.3 across
@@ -134,6 +149,17 @@ def _fluxes(c, a, nz, dz, pe, wf, gc, gb, wb, tab, jf, dl, dr):
 
 
 @njit(cache=True)
+def _fluxes_only(c, a, nz, dz, pe, wf, gc, gb, wb, tab, jf):
+    """Face fluxes jf[0..nz] without derivatives (the converged state)."""
+    cb, _ = _bottom(c[0], a, pe, gb, tab)
+    jf[0] = wb * cb
+    for f in range(1, nz):
+        jf[f] = _face_flux(c[f - 1], c[f], wf[f], a * gc[f - 1], pe, dz[f - 1], tab)
+    jf[nz] = 0.0
+    return cb
+
+
+@njit(cache=True)
 def _stage(c, rhs, a, coef, aU, nz, dz, pe, wf, gc, gb, wb, tab, tol, maxit,
            jf, dl, dr, sub, dia, sup, res):
     """Newton solve of a U c - rhs + coef (J_{j+1/2} - J_{j-1/2}) = 0 in place.
@@ -142,10 +168,11 @@ def _stage(c, rhs, a, coef, aU, nz, dz, pe, wf, gc, gb, wb, tab, tol, maxit,
     was below ``tol``) and ``res[0]`` the bottom value c(-1) of that state."""
     step = 1.0
     for it in range(maxit + 1):
-        cb = _fluxes(c, a, nz, dz, pe, wf, gc, gb, wb, tab, jf, dl, dr)
         if step < tol:
-            res[0] = cb
+            # converged: the fluxes of this state (no Jacobian needed)
+            res[0] = _fluxes_only(c, a, nz, dz, pe, wf, gc, gb, wb, tab, jf)
             return it
+        _fluxes(c, a, nz, dz, pe, wf, gc, gb, wb, tab, jf, dl, dr)
         if it == maxit:
             break
         for j in range(nz):

@@ -256,7 +256,7 @@ def _lam_table(lam, name="lam") -> np.ndarray:
 
 
 def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
-          nx: int = DEFAULT_NX, nz: int | None = None, *, tol: float = 1e-10,
+          nx: int = DEFAULT_NX, nz: int | None = None, *, tol: float = 1e-8,
           maxit: int = 40, dmax: float | None = None,
           max_refine: int = 20000, z_cluster: float = DEFAULT_Z_CLUSTER,
           xs: np.ndarray | None = None) -> Solution:
@@ -281,7 +281,9 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
         Cells across the layer; default from :func:`default_resolution`
         (160 for Pe <= 190, more for larger Pe and Lambda).
     tol : float
-        Newton tolerance on the concentration update.
+        Newton tolerance on the concentration update (max over the column);
+        Newton converges quadratically, so the state left after an update
+        below ``tol`` is ~tol^2 from the stage solution.
     dmax : float, optional
         Default from :func:`default_resolution` (3e-4 for Pe <= 190).
         Step-error bound: the SDIRK stage value may depart from the linear
