@@ -74,7 +74,7 @@ def plot_kinematics(kin, summary: dict, path) -> None:
     a.set_ylabel(r"$z / \bar\delta$")
     a.set_ylim(-1.6, 0.1)
     a.set_title("(d) normal velocity, rising frame (eq. 3.2)")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.08, right=0.97, bottom=0.07, top=0.95, wspace=0.3, hspace=0.3)
     save_figure(fig, path)
 
 
@@ -102,5 +102,5 @@ def plot_diffusion(kin, summary: dict, path) -> None:
     a.set_xlabel(rf"$\dot\gamma d^2$ ({lu}²/{tu})")
     a.set_ylabel(f"D ({lu}²/{tu})")
     a.set_title("D against local shear (Figure 9)")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.14, top=0.9, wspace=0.28)
     save_figure(fig, path)

@@ -119,6 +119,7 @@ def test_diffusivity(heap, tracked):
     d_exact = compute_kinematics(t, 10.0, 1.0, Bins(), L_surface=s.length).summary["D"]
     assert 0.6 * truth["D_px2_per_frame"] < d_exact < 1.05 * truth["D_px2_per_frame"]
     assert k["D"] == pytest.approx(d_exact, rel=0.20)
+    assert k["D"] == pytest.approx(truth["D_px2_per_frame"], rel=0.20)  # the bound, on the set value
 
 
 def test_fields_recompute_reproduces_streamed_kinematics(tracked, tmp_path):
