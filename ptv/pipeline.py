@@ -315,53 +315,65 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
     return summary
 
 
+def _csv_part(path: Path, k: int, chunk: pd.DataFrame) -> None:
+    """One chunk as one gzip member (members concatenate to a valid gzip file)."""
+    with gzip.open(path.parent / f".{path.name}.part{k:07d}", "wt", compresslevel=1, newline="") as fh:
+        chunk.to_csv(fh, index=False, header=(k == 0), float_format="%.6g")
+
+
 def _csv_worker(path, queue):
-    with gzip.open(path, "wt", compresslevel=1, newline="") as fh:
-        header = True
-        while True:
-            chunk = queue.get()
-            if chunk is None:
-                break
-            chunk.to_csv(fh, index=False, header=header, float_format="%.6g")
-            header = False
+    while True:
+        item = queue.get()
+        if item is None:
+            break
+        _csv_part(Path(path), *item)
 
 
 class _CsvWriter:
-    """Append frame-ordered chunks to a gzip CSV, formatted in a forked process (text
-    formatting is the slowest part of writing) through a bounded queue (memory flat)."""
+    """Write frame-ordered chunks of a gzip CSV; text formatting (the slow part) is done by
+    ``n_proc`` forked processes, each chunk a gzip member, concatenated in order at the end.
+    Bounded queues keep memory flat."""
 
-    def __init__(self, path, background: bool = True):
-        self.path = path
-        self.proc = None
+    def __init__(self, path, background: bool = True, n_proc: int = 2):
+        self.path = Path(path)
+        self.k = 0
+        self.procs, self.queues = [], []
         if background:
             import multiprocessing as mp
 
             ctx = mp.get_context("fork")
-            self.queue = ctx.Queue(maxsize=3)
-            self.proc = ctx.Process(target=_csv_worker, args=(str(path), self.queue), daemon=True)
-            self.proc.start()
-        else:
-            self.fh = gzip.open(path, "wt", compresslevel=1, newline="")
-            self.header = True
+            for _ in range(n_proc):
+                q = ctx.Queue(maxsize=2)
+                pr = ctx.Process(target=_csv_worker, args=(str(self.path), q), daemon=True)
+                pr.start()
+                self.procs.append(pr)
+                self.queues.append(q)
 
     def write(self, chunk: pd.DataFrame) -> None:
-        if self.proc is not None:
-            self.queue.put(chunk)
+        if self.procs:
+            self.queues[self.k % len(self.queues)].put((self.k, chunk))
         else:
-            chunk.to_csv(self.fh, index=False, header=self.header, float_format="%.6g")
-            self.header = False
+            _csv_part(self.path, self.k, chunk)
+        self.k += 1
 
     def close(self) -> None:
-        if self.proc is not None:
-            self.queue.put(None)
-            self.proc.join()
-            if self.proc.exitcode != 0:
-                raise InputError(f"could not write {self.path} (disk full?)")
-        else:
-            self.fh.close()
+        for q in self.queues:
+            q.put(None)
+        for pr in self.procs:
+            pr.join()
+        if any(pr.exitcode != 0 for pr in self.procs):
+            raise InputError(f"could not write {self.path} (disk full?)")
+        import shutil
+
+        with open(self.path, "wb") as out:
+            for k in range(self.k):
+                part = self.path.parent / f".{self.path.name}.part{k:07d}"
+                with open(part, "rb") as fh:
+                    shutil.copyfileobj(fh, out)
+                part.unlink()
 
 
-def _iter_raw(path, species_model, rows_per_chunk: int = 100_000):
+def _iter_raw(path, species_model, rows_per_chunk: int = 50_000):
     """Rows :func:`track_video` saved (a sequence of per-frame float arrays), in chunks."""
     buf, n = [], 0
 
