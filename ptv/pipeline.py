@@ -296,15 +296,19 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
         f0 = float(res["frames"][0])
         vv = v_px if math.isfinite(v_px) else 0.0
 
+        # a thousandth of a pixel in the output length unit
+        dec = 3 + max(0, int(math.ceil(-math.log10(Lu)))) if Lu < 1 else 3
+
         def tracks_chunks():
             """The saved rows in the rising frame and output units, a few frames at a time."""
             for raw in _iter_raw(raw_path, res["species_model"]):
                 xs, zs = to_rising_frame(raw["x"].to_numpy(), raw["y"].to_numpy(), raw["frame"].to_numpy(),
                                          s, vv, -vv * f0)
                 yield pd.DataFrame({"frame": raw["frame"].to_numpy(), "particle": raw["particle"].to_numpy(),
-                                    "x": raw["x"].to_numpy(), "y": raw["y"].to_numpy(),
-                                    "xs": xs * Lu, "zs": zs * Lu, "species": raw["species"].to_numpy(),
-                                    "species_conf": raw["species_conf"].to_numpy()})
+                                    "x": np.round(raw["x"].to_numpy(), 3), "y": np.round(raw["y"].to_numpy(), 3),
+                                    "xs": np.round(xs * Lu, dec), "zs": np.round(zs * Lu, dec),
+                                    "species": raw["species"].to_numpy(),
+                                    "species_conf": np.round(raw["species_conf"].to_numpy(), 4)})
 
         writer = _CsvWriter(tmp / "tracks.csv.gz", background=p.workers > 0)
         try:
@@ -318,7 +322,8 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
 def _csv_part(path: Path, k: int, chunk: pd.DataFrame) -> None:
     """One chunk as one gzip member (members concatenate to a valid gzip file)."""
     with gzip.open(path.parent / f".{path.name}.part{k:07d}", "wt", compresslevel=1, newline="") as fh:
-        chunk.to_csv(fh, index=False, header=(k == 0), float_format="%.6g")
+        # values are rounded beforehand (tracks_chunks): shortest repr, no per-value formatting
+        chunk.to_csv(fh, index=False, header=(k == 0))
 
 
 def _csv_worker(path, queue):
