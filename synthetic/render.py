@@ -303,8 +303,26 @@ def _check_particles(x, y, diameter, light):
     return x, y, d, lt
 
 
+def _id_jitter(ids, n: int, sigma: float) -> np.ndarray:
+    """Brightness factors 1 + sigma * N(0, 1)-like noise, a fixed function of bead ids (splitmix64)."""
+    z = np.asarray(ids, dtype=np.uint64).ravel()
+    if z.size != n:
+        raise InputError(f"ids must have one value per particle ({n}), got {z.size}")
+    with np.errstate(over="ignore"):
+        out = []
+        for salt in (np.uint64(0x9E3779B97F4A7C15), np.uint64(0xD1B54A32D192ED03)):
+            v = z * np.uint64(2) + salt
+            v = (v ^ (v >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+            v = (v ^ (v >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+            v = v ^ (v >> np.uint64(31))
+            out.append((v >> np.uint64(11)).astype(np.float64) / float(1 << 53))
+    u1, u2 = np.maximum(out[0], 1e-300), out[1]
+    gauss = np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)  # Box-Muller
+    return (1.0 + sigma * gauss).astype(np.float32)
+
+
 def render_particles(shape, x, y, diameter, light, *, heavy_material="steel", light_material="ceramic",
-                     style: RenderStyle | None = None, rng=None, chunk: int = 4096) -> np.ndarray:
+                     style: RenderStyle | None = None, rng=None, chunk: int = 4096, ids=None) -> np.ndarray:
     """Ideal float32 scene (0..1 scale, before illumination, blur, noise, quantisation).
 
     Same arguments as :func:`render_frame`; ``rng`` is used only for the
@@ -319,7 +337,9 @@ def render_particles(shape, x, y, diameter, light, *, heavy_material="steel", li
     half = (half / np.linalg.norm(half)).astype(np.float32)
     lvec = lvec.astype(np.float32)
     bg = float(style.background)
-    if style.albedo_jitter > 0 and x.size:
+    if style.albedo_jitter > 0 and x.size and ids is not None:
+        jitter = _id_jitter(ids, x.size, style.albedo_jitter)
+    elif style.albedo_jitter > 0 and x.size:
         gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(0 if rng is None else rng)
         jitter = (1.0 + style.albedo_jitter * gen.standard_normal(x.size)).astype(np.float32)
     else:
@@ -434,7 +454,7 @@ def finish_frame(scene: np.ndarray, style: RenderStyle | None = None, rng=None, 
 
 
 def render_frame(shape, x, y, diameter, light, *, heavy_material: str = "steel", light_material: str = "ceramic",
-                 style: RenderStyle | None = None, rng=None) -> np.ndarray:
+                 style: RenderStyle | None = None, rng=None, ids=None) -> np.ndarray:
     """Render beads into a camera frame.
 
     Parameters
@@ -454,6 +474,10 @@ def render_frame(shape, x, y, diameter, light, *, heavy_material: str = "steel",
     rng : int or numpy.random.Generator, optional
         Seed or generator for the bead brightness jitter and the camera noise;
         ``None`` means seed 0, so the output is always deterministic.
+    ids : array_like of int, optional
+        Persistent bead identities (videos): the brightness jitter is then a
+        fixed function of each id, so a bead keeps its brightness from frame
+        to frame instead of flickering.
 
     Returns
     -------
@@ -463,7 +487,7 @@ def render_frame(shape, x, y, diameter, light, *, heavy_material: str = "steel",
     style = style or RenderStyle()
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(0 if rng is None else rng)
     scene = render_particles(shape, x, y, diameter, light, heavy_material=heavy_material,
-                             light_material=light_material, style=style, rng=gen)
+                             light_material=light_material, style=style, rng=gen, ids=ids)
     return finish_frame(scene, style, gen)
 
 

@@ -254,7 +254,7 @@ class HeapVideo:
         return render_frame(self.shape, st.x, st.y, st.d, st.light,
                             heavy_material=self.heavy_material, light_material=self.light_material,
                             style=self.render_style(),
-                            rng=np.random.default_rng([self.seed, 2, st.frame]))
+                            rng=np.random.default_rng([self.seed, 2, st.frame]), ids=st.ids + self.seed * 7919)
 
     def frames(self, start: int = 0, stop: int | None = None) -> Iterator[np.ndarray]:
         """Yield the rendered frames ``start .. stop-1`` one at a time."""

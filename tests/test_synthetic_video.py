@@ -392,3 +392,19 @@ def test_relaxed_video_realises_imposed_d_and_sd():
     # without segregation, none appears (within the same scatter)
     r0 = realised_kinematics(HeapVideo(n_frames=300, D=0.056, seed=2), lag=10)
     assert abs(0.5 * (r0["S_D_light_px"] - r0["S_D_heavy_px"])) < 0.15
+
+
+def test_beads_keep_their_brightness_between_frames():
+    """Bead-to-bead brightness jitter is a property of the bead, not redrawn every frame."""
+    import numpy as np
+
+    from synthetic.render import RenderStyle, render_particles
+
+    x, y = np.array([20.0, 60.0]), np.array([20.0, 20.0])
+    style = RenderStyle(albedo_jitter=0.2)
+    a = render_particles((40, 80), x, y, 12.0, True, style=style, rng=1, ids=[5, 9])
+    b = render_particles((40, 80), x + 0.0, y, 12.0, True, style=style, rng=2, ids=[5, 9])
+    np.testing.assert_array_equal(a, b)            # same ids: same brightness whatever the rng
+    c = render_particles((40, 80), x, y, 12.0, True, style=style, rng=1, ids=[9, 5])
+    assert not np.array_equal(a, c)                # swapping ids swaps the brightness
+    np.testing.assert_allclose(a[:, :40], c[:, 40:], atol=1e-6)
