@@ -191,10 +191,10 @@ def z_faces(nz: int, cluster: float = 0.0, bottom_split: int = N_BOTTOM_SPLIT,
 # default_resolution: cells needed for a deposit error <~ 1.4e-3 (the spec
 # is 2e-3), measured against grid-converged solutions at these nodes
 _RES_PE = np.array([50.0, 190.0, 500.0])
-_RES_LAM = np.array([0.05, 0.21, 0.5, 1.0, 2.0])
-_RES_NZ = np.array([[160.0, 160.0, 160.0, 160.0, 160.0],     # Pe = 50
-                    [160.0, 160.0, 336.0, 336.0, 224.0],     # Pe = 190
-                    [160.0, 432.0, 704.0, 640.0, 512.0]])    # Pe = 500
+_RES_LAM = np.array([0.05, 0.21, 0.5])
+_RES_NZ = np.array([[160.0, 160.0, 160.0],     # Pe = 50
+                    [160.0, 160.0, 336.0],     # Pe = 190
+                    [160.0, 432.0, 704.0]])    # Pe = 500
 
 
 def default_resolution(pe: float, lam: LamLike) -> tuple[int, float]:
@@ -206,18 +206,20 @@ def default_resolution(pe: float, lam: LamLike) -> tuple[int, float]:
     deposit error of ~1.4e-3 (the accuracy spec is 2e-3), measured against
     grid-converged solutions::
 
-                    Lam = 0.05   0.21   0.5    1     2
-        Pe =  50          160    160    160   160   160
-        Pe = 190          160    160    336   336   224
-        Pe = 500          160    432    704   640   512
+                    Lam = 0.05   0.21   0.5 (and above)
+        Pe =  50          160    160    160
+        Pe = 190          160    160    336
+        Pe = 500          160    432    704
 
     interpolated bilinearly in (log Pe, log Lam), Lam clamped to
-    [0.05, 2], Pe below 50 as 50, above 500 extrapolated as a power of Pe
+    [0.05, 0.5] (with c0 = 0.5 fewer cells would do for Lam ~ 2, but with
+    c0 = 0.2 the front reaches the bottom late, at x ~ 0.8, and needs
+    them), Pe below 50 as 50, above 500 extrapolated as a power of Pe
     along the 190-500 slope (not verified there); rounded up to a multiple
     of 16 and capped at 1024 (beyond Pe ~ 1000 pass nz explicitly for the
     accuracy you need).  Calibrated on the exponential heap kinematics.  The x-step bound is
 
-        dmax = 1.2e-4 * min(2.5, max(1, 2 |Lam|))
+        dmax = 1.2e-4 * min(2.5, max(1, 1.25 |Lam|))
 
     (the x-step error matters where the front reaches the bottom late,
     small Lam; for strong segregation the column-max indicator is dominated
@@ -238,7 +240,7 @@ def default_resolution(pe: float, lam: LamLike) -> tuple[int, float]:
     else:
         n = math.exp(lnz[-1] + (lnz[-1] - lnz[-2]) / (lp[-1] - lp[-2]) * (x - lp[-1]))
     nz = min(NZ_AUTO_MAX, max(DEFAULT_NZ, 16 * int(math.ceil(n / 16.0 - 1e-9))))
-    dmax = DEFAULT_DMAX * min(2.5, max(1.0, 2.0 * lmax))
+    dmax = DEFAULT_DMAX * min(2.5, max(1.0, 1.25 * lmax))
     return nz, dmax
 
 

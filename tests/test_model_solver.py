@@ -123,6 +123,19 @@ def test_default_accuracy_sweep(pe):
         assert err < 1.5e-3, (pe, lam, err)
 
 
+@pytest.mark.parametrize("c0", [0.2, 0.8])
+def test_default_accuracy_other_inlet_concentrations(c0):
+    """As above for c0 = 0.2, 0.8 (Figure 12), where the front meets the
+    bottom earlier or later (x ~ 0.3 or 0.8 at strong segregation)."""
+    for pe, lam in [(146.0, 0.23), (189.0, 1.0), (189.0, 2.0), (500.0, 0.5)]:
+        nz, dmax = default_resolution(pe, lam)
+        sol = solve(pe, lam, c0=c0)
+        ref = solve(pe, lam, c0=c0, nz=2 * nz, dmax=dmax / 4, nx=80, max_refine=60000)
+        k = sol.x <= 0.99
+        err = np.abs(sol.deposit[k] - ref.deposit_at(sol.x[k])).max()
+        assert err < 1.5e-3, (pe, lam, c0, err)
+
+
 def test_default_resolution_rule():
     # the paper's Figure 10 cases keep the base grid (a few ms); sharper
     # problems get more cells, never fewer than 160
