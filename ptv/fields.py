@@ -491,6 +491,9 @@ def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinemati
                "us_inlet": fit["us_inlet"], "us_slope": fit["us_slope"], "L": fit["L"], "q": qfit,
                "q_from_us": (fit["us_inlet"] * delta * (1 - math.exp(-k)) / k
                              if math.isfinite(k) and k > 0 else float("nan")),
+               # continuity (eq. 3.2): w(-delta) = -q/L = -v_r', a check on the measured rise
+               "rise_velocity_from_q": (qfit / fit["L"] if math.isfinite(fit["L"]) and fit["L"] > 0
+                                        else float("nan")),
                "D": dsum["D"], "D_err": dsum["D_err"], "D_noise_var": dsum["noise_var"], "msd": dsum["msd"],
                "n_displacements": int(acc.n_disp)}
     return Kinematics(summary, field, profiles, collapse, ddepth, flow)
