@@ -44,7 +44,10 @@ class LocateParams:
     diameter_px : float
         Particle diameter in pixels (the trackpy feature size is the next odd integer).
     polarity : {"bright", "dark", "both"}
-        Bright particles, dark particles, or both (bidisperse steel/ceramic).
+        Bright particles, dark particles, or both: bright features plus dark ones at
+        least 0.8 d from any bright one (dark beads darker than the background among
+        bright ones).  Under frontal light steel beads are grey with a central highlight,
+        brighter than the gaps, and ``"bright"`` finds both species.
     minmass_frac : float
         Features with a band-passed mass below this fraction of the 90th percentile
         of the frame's masses are discarded (noise, gaps between beads).
@@ -190,6 +193,21 @@ def _locate_on(bp: np.ndarray, p: LocateParams, smooth: np.ndarray | None = None
     return f[f["mass"] > p.minmass_frac * ref].reset_index(drop=True)
 
 
+def _merge_dark(bright: pd.DataFrame, dark: pd.DataFrame, dist: float) -> pd.DataFrame:
+    """Bright features, plus the dark ones farther than ``dist`` from every bright one.
+
+    In a dense layer the band-passed inverse image also peaks in the dark gaps between
+    bright beads (about 0.58 d from three bead centres); a dark bead among bright ones
+    has its bright neighbours a diameter away.
+    """
+    if len(dark) == 0 or len(bright) == 0:
+        return bright if len(dark) == 0 else dark
+    from scipy.spatial import cKDTree
+
+    dd, _ = cKDTree(bright[["x", "y"]].to_numpy()).query(dark[["x", "y"]].to_numpy())
+    return pd.concat([bright, dark[dd > dist]], ignore_index=True)
+
+
 def _merge(a: pd.DataFrame, b: pd.DataFrame, dist: float) -> pd.DataFrame:
     """Union of two feature sets; of two features closer than ``dist`` keep the stronger."""
     if len(a) == 0:
@@ -259,7 +277,7 @@ def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray |
     if params.polarity in ("dark", "both"):
         bp = np.maximum(bg - smooth, 0)  # = bandpass(-f)
         parts.append(_locate_on(bp, params, -smooth if params.refine_raw else None))
-    feats = parts[0] if len(parts) == 1 else _merge(parts[0], parts[1], 0.5 * params.diameter_px)
+    feats = parts[0] if len(parts) == 1 else _merge_dark(parts[0], parts[1], 0.8 * params.diameter_px)
     if len(feats):
         # appearance: the smoothed grey level at the centre (a Gaussian-weighted mean over
         # about the central third of the bead)
