@@ -42,6 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--fps", type=float, default=None, help="frame rate, frames per second (with --px-size: SI output)")
     t.add_argument("--px-size", type=float, default=None, help="pixel size, metres per pixel (with --fps: SI output)")
     t.add_argument("--frames", default=None, help="frame range A:B[:S] (0-based, B exclusive, step S)")
+    t.add_argument("--background", default=None,
+                   help="static background image (same size as the frames) subtracted before locating")
+    t.add_argument("--polarity", choices=("bright", "dark", "both"), default="bright",
+                   help="beads brighter than their surroundings (default), darker, or both kinds")
     t.add_argument("--workers", type=int, default=2, help="locating processes (default 2; 0 = in the main process)")
     t.add_argument("--out", required=True, help="output folder")
     _bins_args(t)
@@ -82,7 +86,8 @@ def _main(argv=None):
 
         s = track(args.video, args.diameter_px, args.out, surface=args.surface, fps=args.fps,
                   px_size=args.px_size, frames=args.frames, bins=bins,
-                  params=TrackParams(args.diameter_px, depth=args.depth, workers=max(0, args.workers)))
+                  params=TrackParams(args.diameter_px, depth=args.depth, workers=max(0, args.workers),
+                                     polarity=args.polarity, background=args.background))
     else:
         from .pipeline import kinematics
 

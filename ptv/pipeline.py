@@ -56,6 +56,8 @@ class TrackParams:
         Linking search radius around the prediction, pixels (default 0.35 d).
     min_length : int
         Stub filter, detections.
+    background : path, optional
+        Static background image subtracted from every frame before locating.
     """
 
     diameter_px: float
@@ -67,16 +69,35 @@ class TrackParams:
     search_range: float | None = None
     min_length: int = 3
     predict: bool = True
+    background: str | None = None
 
 
-def _locate_job(frames, lp, crops):
+def _locate_job(frames, lp, crops, background=None):
     """Locate in ``frames`` (iterable of (index, image)), each cropped to its band."""
-    return [(i, locate_frame(img, lp, crop=crop)) for (i, img), crop in zip(frames, crops)]
+    return [(i, locate_frame(img, lp, background=background, crop=crop))
+            for (i, img), crop in zip(frames, crops)]
 
 
-def _read_locate_job(video, indices, lp, crops):
+def _read_locate_job(video, indices, lp, crops, background=None):
     """Worker job: decode ``indices`` of ``video`` itself and locate (no frames through pipes)."""
-    return _locate_job(video.frames(indices), lp, crops)
+    return _locate_job(video.frames(indices), lp, crops, background)
+
+
+def _load_background(path, shape):
+    """A static background image (e.g. the empty cell), grey, the frames' shape."""
+    if path is None:
+        return None
+    from .frames import to_grey
+
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(f"--background: cannot read image {path}")
+    img = to_grey(img).astype(np.float32)
+    if img.shape != tuple(shape):
+        raise InputError(f"--background: image is {img.shape[1]}x{img.shape[0]}, frames are {shape[1]}x{shape[0]}")
+    return img
 
 
 def _crop_for(surface: Surface, shape, d, depth, above):
@@ -117,7 +138,8 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
     first = []
     for _ in range(min(5, len(video))):
         first.append(next(it))
-    feats0 = [locate_frame(img, lp) for _, img in first]
+    bg = _load_background(p.background, shape)
+    feats0 = [locate_frame(img, lp, background=bg) for _, img in first]
     if sum(len(f) for f in feats0) == 0:
         raise InputError(f"no particles found with --diameter-px {d:g} (check the diameter and the video)")
     if isinstance(surface, str):
@@ -201,12 +223,12 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
             ex = ProcessPoolExecutor(p.workers, mp_context=mp.get_context("fork"))
         try:
             if ex is None:
-                for j, f in _locate_job(it, lp, (c for job in jobs for c in crops_for(job))):
+                for j, f in _locate_job(it, lp, (c for job in jobs for c in crops_for(job)), bg):
                     handle(j, f)
             else:
                 it.close()  # the workers decode their own frames
                 for job in jobs:
-                    pending.append(ex.submit(_read_locate_job, video, job, lp, crops_for(job)))
+                    pending.append(ex.submit(_read_locate_job, video, job, lp, crops_for(job), bg))
                     while len(pending) > p.workers + 1:
                         for j, f in pending.pop(0).result():
                             handle(j, f)

@@ -225,3 +225,23 @@ def test_too_few_frames(heap, tmp_path, capsys):
     assert main(["track", str(root / "video.avi"), "--diameter-px", "10", "--surface", "auto",
                  "--frames", "0:2", "--out", str(tmp_path / "o")]) == 2
     assert "at least 3 frames" in capsys.readouterr().err
+
+
+def test_background_subtraction_option(heap, tmp_path, capsys):
+    import cv2
+
+    root, v, truth = heap
+    h, w = truth["shape"]
+    bg = tmp_path / "bg.png"
+    cv2.imwrite(str(bg), np.full((h, w), 15, np.uint8))  # the dark empty cell
+    out = tmp_path / "bgout"
+    assert main(["track", str(root / "video.avi"), "--diameter-px", "10", "--surface", "auto",
+                 "--frames", "0:12", "--background", str(bg), "--workers", "0", "--out", str(out)]) == 0
+    k = json.loads((out / "kinematics.json").read_text())
+    assert abs(k["alpha_deg"] - truth["alpha_deg"]) < 0.5
+    assert k["us_inlet"] == pytest.approx(truth["us_inlet_px_per_frame"], rel=0.1)
+    small = tmp_path / "small.png"
+    cv2.imwrite(str(small), np.zeros((10, 10), np.uint8))
+    assert main(["track", str(root / "video.avi"), "--diameter-px", "10", "--surface", "auto",
+                 "--frames", "0:12", "--background", str(small), "--out", str(tmp_path / "o2")]) == 2
+    assert "--background" in capsys.readouterr().err
