@@ -24,10 +24,10 @@ its error is no worse than model.solve's at defaults ("matched accuracy"),
 and the wall times are compared; if the finest grid tried is still less
 accurate, the printed ratio is a lower bound.  Run::
 
-    python benchmarks/bench_model.py [--pe 189 --lambda 0.21] [--budget 200]
+    python benchmarks/bench_model.py [--pe 189 --lambda 0.21] [--budget 300]
 
-(default: the paper's Figure 10 glass-steel case; about 4 minutes, nearly
-all of it the time-dependent baseline).
+(default: the paper's Figure 10 glass-steel case; 3-4 minutes, nearly all
+of it the time-dependent baseline).
 """
 
 from __future__ import annotations
@@ -238,7 +238,7 @@ def run_case(pe, lam, budget):
 
     print("1. time-dependent method of lines (2D grid, solve_ivp BDF to steady state) -- "
           "the straightforward alternative:")
-    grids = [(256, 128), (512, 160), (768, 192), (1024, 224)]
+    grids = [(512, 160), (768, 192), (1024, 224)]
     td = _matched("nx, nz =", grids, lambda g: mol_time_dependent(pe, lam, nx=g[0], nz=g[1]),
                   err, t_model, e_model, budget)
     print("2. x-marching method of lines (solve_ivp BDF in x) -- a stronger baseline:")
@@ -262,8 +262,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pe", type=float, action="append", help="Pe (repeat with --lambda for more cases)")
     ap.add_argument("--lambda", dest="lam", type=float, action="append")
-    ap.add_argument("--budget", type=float, default=200.0,
-                    help="seconds of runs per baseline and case before it stops refining (default 200)")
+    ap.add_argument("--budget", type=float, default=300.0,
+                    help="seconds of runs per baseline and case before it stops refining (default 300)")
     args = ap.parse_args(argv)
     cases = list(zip(args.pe, args.lam)) if args.pe else [(189.0, 0.21)]
     for pe, lam in cases:

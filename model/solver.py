@@ -9,8 +9,10 @@ downstream from the inlet c(0, z) = c0 -- no time stepping.
 
 Discretisation
 --------------
-* z: ``nz`` finite-volume cells on [-1, 0], clustered towards the bottom
-  (where the deposit is read) and the top (``z_cluster``).  Unknown per
+* z: ``nz`` finite-volume cells on [-1, 0] (by default chosen from Pe and
+  Lambda, :func:`default_resolution`), clustered towards the bottom (where
+  the deposit is read) and the top (``z_cluster``), with a graded bottom
+  zone for the sqrt(x/Pe) inlet boundary layer (:func:`z_faces`).  Unknown per
   cell: the streamwise flux m_j = int_cell u~ c dz = a(x) U_j c_j.  Interior
   face fluxes use the secant speed of the nonlinear flux w c + Lam h c (1-c)
   with a smooth hybrid of central and upwind differencing (see
@@ -62,7 +64,7 @@ NZ_AUTO_MAX = 1024   # most cells the automatic rule picks
 N_BOTTOM_SPLIT = 4      # bottom cell 2^-4 of the regular one (inlet boundary layer of the deposit)
 BOTTOM_GROWTH = 1.25    # geometric growth of the bottom-zone cells
 DEFAULT_Z_CLUSTER = 0.5  # cells 3x finer at bottom and top than in the middle
-DEFAULT_DMAX = 1.2e-4  # x-step error indicator bound for Lam <= 0.5 (stage vs interpolant, max over the column)
+DEFAULT_DMAX = 1.2e-4  # x-step error indicator bound for |Lam| <= 0.8 (stage vs interpolant, max over the column)
 _N_LAM_TABLE = 513   # tabulation of a concentration-dependent Lambda(c)
 
 LamLike = Union[float, Callable[[np.ndarray], np.ndarray]]
