@@ -40,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--c0", type=_num, default=0.5, help="inlet light concentration (default 0.5)")
     pr.add_argument("--k", type=_num, default=2.3, help="velocity-profile exponent k of eq. 3.1 (default 2.3)")
     pr.add_argument("--nx", type=int, default=None, help="march steps to x/L = 0.99 (default 40; steps adapt to the local error)")
-    pr.add_argument("--nz", type=int, default=None, help="cells across the layer (default 160)")
+    pr.add_argument("--nz", type=int, default=None, help="finite-volume cells across the layer (default: chosen from Pe and Lambda for a deposit error < 2e-3, 160 at the paper's cases)")
     pr.add_argument("--out", required=True, help="output folder DIR")
     _add_task2(sub)
     return p
