@@ -79,28 +79,36 @@ def plot_kinematics(kin, summary: dict, path) -> None:
 
 
 def plot_diffusion(kin, summary: dict, path) -> None:
-    """<ΔZ²>(Δt) with the fit 2DΔt + c, and D against γ̇d² per depth (Figure 9)."""
+    """<ΔZ²>(Δt) with the fit 2DΔt + c, and D against γ̇d² per depth (Figure 9).
+
+    SI results are drawn in the paper's units: Δt in ms, lengths in mm, D in mm²/s.
+    """
     lu, tu = summary.get("length_unit", "px"), summary.get("time_unit", "frame")
+    si = lu == "m"
+    ls, ts = (1e3, 1e3) if si else (1.0, 1.0)         # length and Δt display scales
+    lu_d, tu_d = ("mm", "ms") if si else (lu, tu)
+    du = "mm²/s" if si else f"{lu}²/{tu}"                # D and γ̇d²
+    dscale = 1e6 if si else 1.0
     fig, ax = _fig(1, 2, figsize=(10, 4))
     msd = np.array(summary.get("msd") or [], float).reshape(-1, 2)
     a = ax[0]
     if len(msd):
-        a.plot(msd[:, 0], msd[:, 1], "o", label="PTV")
+        a.plot(msd[:, 0] * ts, msd[:, 1] * ls ** 2, "o", label="PTV")
         D = summary.get("D", float("nan"))
         c = summary.get("D_noise_var") or 0.0
         if math.isfinite(D):
             tt = np.linspace(0, msd[:, 0].max(), 20)
-            a.plot(tt, 2 * D * tt + c, "k-", label=f"2DΔt + c, D = {D:.3g} {lu}²/{tu}")
+            a.plot(tt * ts, (2 * D * tt + c) * ls ** 2, "k-", label=f"2DΔt + c, D = {D * dscale:.3g} {du}")
         a.legend()
-    a.set_xlabel(f"Δt ({tu})")
-    a.set_ylabel(rf"$\langle \Delta Z^2 \rangle$ ({lu}²)")
+    a.set_xlabel(f"Δt ({tu_d})")
+    a.set_ylabel(rf"$\langle \Delta Z^2 \rangle$ ({lu_d}²)")
     a.set_title("non-affine mean-square normal displacement")
     a = ax[1]
     dd = kin.diffusion
     if len(dd):
-        a.errorbar(dd["gd2"], dd["D"], yerr=dd["D_err"], fmt="o")
-    a.set_xlabel(rf"$\dot\gamma d^2$ ({lu}²/{tu})")
-    a.set_ylabel(f"D ({lu}²/{tu})")
+        a.errorbar(dd["gd2"] * dscale, dd["D"] * dscale, yerr=dd["D_err"] * dscale, fmt="o")
+    a.set_xlabel(rf"$\dot\gamma d^2$ ({du})")
+    a.set_ylabel(f"D ({du})")
     a.set_title("D against local shear (Figure 9)")
     fig.subplots_adjust(left=0.08, right=0.98, bottom=0.14, top=0.9, wspace=0.28)
     save_figure(fig, path)
