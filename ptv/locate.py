@@ -29,7 +29,7 @@ import pandas as pd
 from heapseg.errors import InputError, check_positive
 
 __all__ = ["LocateParams", "SpeciesModel", "bandpass", "locate_frame", "disc_mean",
-           "learn_species", "species_from_references", "label_species", "band_mask"]
+           "learn_species", "species_from_references", "label_species", "band_mask", "band_strips"]
 
 #: ``x, y``: centre (raw-image centroid); ``mass`` (band-passed); ``appearance``: the species feature.
 FEATURE_COLUMNS = ["x", "y", "mass", "appearance"]
@@ -112,12 +112,20 @@ def disc_mean(img: np.ndarray, x, y, radius: float) -> np.ndarray:
     return m[yi, xi].astype(float)
 
 
-def _maxima(bp: np.ndarray, sep: float, margin: int, percentile: float) -> np.ndarray:
+def _threshold(samples, vmax: float, percentile: float) -> float:
+    """trackpy's local-maximum threshold: the ``percentile`` of the positive band-passed
+    pixels (``samples``: a sub-sample of them), floored at 1e-6 of the maximum."""
+    pos = samples[samples > 0]
+    return max(float(np.percentile(pos, percentile)) if pos.size else 0.0, 1e-6 * vmax)
+
+
+def _maxima(bp: np.ndarray, sep: float, margin: int, percentile: float, thr: float | None = None) -> np.ndarray:
     """Integer (row, col) local maxima of ``bp`` at least ``sep/2`` apart (OpenCV dilation).
 
     The same rule as :func:`trackpy.find.grey_dilation` (a pixel equal to the maximum of
     a disc of diameter ``sep`` around it, above the ``percentile`` of the image), at a
-    fraction of the cost.
+    fraction of the cost.  ``thr`` overrides the percentile threshold (strips of a frame
+    share the frame's).
     """
     import cv2
     from scipy.spatial import cKDTree
@@ -125,10 +133,9 @@ def _maxima(bp: np.ndarray, sep: float, margin: int, percentile: float) -> np.nd
     r = max(1, int(sep) // 2)
     fp = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
     dil = cv2.dilate(bp, fp)
-    sub = bp[::2, ::2]
-    pos = sub[sub > 0]
-    # as trackpy: the percentile of the positive band-passed pixels
-    thr = max(float(np.percentile(pos, percentile)) if pos.size else 0.0, 1e-6 * float(bp.max()))
+    if thr is None:
+        # as trackpy: the percentile of the positive band-passed pixels
+        thr = _threshold(bp[::2, ::2], float(bp.max()), percentile)
     cand = np.flatnonzero(bp.ravel() > thr)
     cand = cand[bp.ravel()[cand] == dil.ravel()[cand]]
     rr, cc = np.divmod(cand, bp.shape[1])
@@ -143,54 +150,81 @@ def _maxima(bp: np.ndarray, sep: float, margin: int, percentile: float) -> np.nd
     return rc
 
 
-def _locate_on(bp: np.ndarray, p: LocateParams, smooth: np.ndarray | None = None) -> pd.DataFrame:
-    """Maxima of the band-passed image, centroids refined with :func:`trackpy.refine.refine_com`.
+def _dark_level(samples) -> np.float32:
+    """Dark level of the smoothed raw image (its 5th percentile) for the centroids."""
+    return np.float32(np.percentile(samples, 5))
+
+
+def _candidates(bp: np.ndarray, p: LocateParams, smooth: np.ndarray | None, thr: float | None = None,
+                dark: np.float32 | None = None):
+    """Refined centroids ``(cx, cy, mass, rc)`` of the maxima of ``bp`` (window coordinates).
 
     The centroid is taken on the lightly smoothed raw image above its dark level (``smooth``),
     not on the band-passed one: the box-mean background of the band pass includes the
     neighbours (static relative to a moving bead), which pulls centroids back and shrinks
     measured displacements by ~15 % in dense layers; the raw centroid follows the bead.
     """
-    import cv2
-    from trackpy.refine import refine_com
+    from trackpy.refine import refine_com_arr
 
-    empty = pd.DataFrame(columns=["x", "y", "mass"])
-    if not bp.size or float(bp.max()) <= 0:
-        return empty
     r = max(1, int(round(0.5 * p.diameter_px)))
-    rc = _maxima(bp, p.sep, r + 1, p.percentile)
+    rc = _maxima(bp, p.sep, r + 1, p.percentile, thr)
     if len(rc) == 0:
-        return empty
+        z = np.zeros(0)
+        return z, z, z, np.zeros((0, 2), int)
     if smooth is None:
         sm = bp
     else:
-        sm = smooth - np.float32(np.percentile(smooth[::4, ::4], 5))
+        sm = smooth - (_dark_level(smooth[::4, ::4]) if dark is None else dark)
         np.maximum(sm, 0, out=sm)
         sm += np.float32(1e-3)  # never an all-zero window (numba refine divides by its mass)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        c = refine_com(sm, sm, r, rc.astype(float), max_iterations=2, engine="numba", characterize=False)
-    cx, cy = c["x"].to_numpy(float).copy(), c["y"].to_numpy(float).copy()
+        c = refine_com_arr(sm, sm, r, rc.astype(float), max_iterations=2, engine="numba", characterize=False)
+    cy, cx = c[:, 0].copy(), c[:, 1].copy()  # (y, x, mass): trackpy's column order
     # a dim bead beside bright ones can be pulled towards them: keep the peak pixel then
     far = ~(np.hypot(cx - rc[:, 1], cy - rc[:, 0]) <= 0.2 * p.diameter_px)
     cx[far], cy[far] = rc[far, 1], rc[far, 0]
     # integrated brightness above the dark level (refine_com's mass): separates beads from noise
-    mass = c["mass"].to_numpy(float)
-    f = pd.DataFrame({"x": cx, "y": cy, "mass": mass})
-    # as trackpy's where_close: of refined features closer than the separation keep the stronger
+    return cx, cy, c[:, 2].copy(), rc
+
+
+def _select_idx(x, y, mass, p: LocateParams) -> np.ndarray:
+    """Indices of the features kept: of refined features closer than the separation the
+    stronger (trackpy's ``where_close``), then those above ``minmass_frac`` of the
+    90th-percentile mass."""
     from scipy.spatial import cKDTree
 
-    pairs = cKDTree(np.c_[cx, cy]).query_pairs(p.sep, output_type="ndarray")
-    if len(pairs):
-        drop = np.zeros(len(f), bool)
-        weak = np.where(mass[pairs[:, 0]] >= mass[pairs[:, 1]], pairs[:, 1], pairs[:, 0])
-        drop[weak] = True
-        f = f[~drop].reset_index(drop=True)
-        mass = f["mass"].to_numpy()
+    idx = np.arange(len(x))
+    if len(x) > 1:
+        pairs = cKDTree(np.c_[x, y]).query_pairs(p.sep, output_type="ndarray")
+        if len(pairs):
+            drop = np.zeros(len(x), bool)
+            weak = np.where(mass[pairs[:, 0]] >= mass[pairs[:, 1]], pairs[:, 1], pairs[:, 0])
+            drop[weak] = True
+            idx = idx[~drop]
+    m = mass[idx]
     # relative to the strong features (the 90th percentile), so that a frame mostly of
     # empty background does not lower the bar for noise
-    ref = float(np.percentile(mass, 90)) if len(mass) else 0.0
-    return f[f["mass"] > p.minmass_frac * ref].reset_index(drop=True)
+    ref = float(np.percentile(m, 90)) if len(m) else 0.0
+    return idx[m > p.minmass_frac * ref]
+
+
+def _select(f: pd.DataFrame, p: LocateParams) -> pd.DataFrame:
+    """:func:`_select_idx` on a feature table."""
+    keep = _select_idx(f["x"].to_numpy(float), f["y"].to_numpy(float), f["mass"].to_numpy(float), p)
+    return f.iloc[keep].reset_index(drop=True)
+
+
+def _locate_on(bp: np.ndarray, p: LocateParams, smooth: np.ndarray | None = None) -> pd.DataFrame:
+    """Maxima of the band-passed image, centroids refined with :func:`trackpy.refine.refine_com`
+    (see :func:`_candidates`), close pairs and weak features dropped (:func:`_select`)."""
+    empty = pd.DataFrame(columns=["x", "y", "mass"])
+    if not bp.size or float(bp.max()) <= 0:
+        return empty
+    cx, cy, mass, _ = _candidates(bp, p, smooth)
+    if len(cx) == 0:
+        return empty
+    return _select(pd.DataFrame({"x": cx, "y": cy, "mass": mass}), p)
 
 
 def _merge_dark(bright: pd.DataFrame, dark: pd.DataFrame, dist: float) -> pd.DataFrame:
@@ -234,7 +268,8 @@ def _merge(a: pd.DataFrame, b: pd.DataFrame, dist: float) -> pd.DataFrame:
 
 
 def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray | None = None,
-                 crop: tuple | None = None, mask: np.ndarray | None = None) -> pd.DataFrame:
+                 crop: tuple | None = None, mask: np.ndarray | None = None,
+                 strips: list | None = None) -> pd.DataFrame:
     """Locate particles in one grey frame.
 
     Parameters
@@ -250,12 +285,20 @@ def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray |
         the full frame).
     mask : ndarray of bool, optional
         Features whose centre falls outside ``mask`` (full-frame shape) are dropped.
+    strips : list of (r0, r1, c0, c1, x_lo, x_hi), optional
+        Instead of ``crop``: process these windows (from :func:`band_strips`, column
+        strips of a tilted band each cropped to its own rows) and keep from each the
+        features with ``x_lo <= x < x_hi``.  The thresholds (local-maximum percentile,
+        dark level, minimum mass) and the separation rule are the frame's, taken over
+        the strips together, so a feature is found as in one window covering them all.
 
     Returns
     -------
     DataFrame with ``x, y`` (pixels, full frame), ``mass`` and ``appearance``
     (mean raw grey level in a disc of half the radius: the species feature).
     """
+    if strips is not None:
+        return _locate_strips(img, params, background, strips, mask)
     r0 = c0 = 0
     if crop is not None:
         r0, r1, c0, c1 = crop
@@ -278,7 +321,13 @@ def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray |
         bp = np.maximum(bg - smooth, 0)  # = bandpass(-f)
         parts.append(_locate_on(bp, params, -smooth if params.refine_raw else None))
     feats = parts[0] if len(parts) == 1 else _merge_dark(parts[0], parts[1], 0.8 * params.diameter_px)
+    return _finish(feats, smooth, r0, c0, mask)
+
+
+def _finish(feats, smooth, r0, c0, mask):
+    """Appearance, full-frame coordinates and the mask of located features (window coordinates)."""
     if len(feats):
+        f = smooth
         # appearance: the smoothed grey level at the centre (a Gaussian-weighted mean over
         # about the central third of the bead)
         xi = np.clip(np.rint(feats["x"].to_numpy(float)).astype(int), 0, f.shape[1] - 1)
@@ -293,6 +342,105 @@ def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray |
     else:
         feats = pd.DataFrame(columns=FEATURE_COLUMNS)
     return feats[FEATURE_COLUMNS].reset_index(drop=True)
+
+
+def _locate_strips(img, params, background, strips, mask):
+    """:func:`locate_frame` over column strips with shared thresholds (see ``strips`` there)."""
+    import cv2
+
+    box = int(round(params.diameter_px)) | 1
+    win = []
+    for r0, r1, c0, c1, lo, hi in strips:
+        f = img[r0:r1, c0:c1].astype(np.float32)
+        if background is not None:
+            f = f - background[r0:r1, c0:c1].astype(np.float32)
+        smooth = cv2.GaussianBlur(f, (0, 0), params.noise_size) if params.noise_size > 0 else f
+        bg = cv2.blur(f, (box, box), borderType=cv2.BORDER_REFLECT)
+        # the columns this strip owns (for the frame statistics: every pixel counted once)
+        a, b = max(0, int(math.ceil(lo)) - c0), max(0, int(math.ceil(hi)) - c0)
+        win.append((r0, c0, lo, hi, a, b, smooth, bg))
+    parts = []
+    for sign, pol in ((1, ("bright", "both")), (-1, ("dark", "both"))):
+        if params.polarity not in pol:
+            continue
+        bps = [np.maximum(sm - bg, 0) if sign > 0 else np.maximum(bg - sm, 0) for *_, sm, bg in win]
+        vmax = max((float(bp.max()) for bp in bps if bp.size), default=0.0)
+        if vmax <= 0:
+            parts.append(pd.DataFrame(columns=["x", "y", "mass", "_s"]))
+            continue
+        thr = _threshold(np.concatenate([bp[::2, w[4]:w[5]:2].ravel() for bp, w in zip(bps, win)]),
+                         vmax, params.percentile)
+        dark = None
+        if params.refine_raw:
+            dark = _dark_level(np.concatenate([(sign * w[6][::4, w[4]:w[5]:4]).ravel() for w in win]))
+        fs = []
+        for k, (bp, w) in enumerate(zip(bps, win)):
+            r0, c0, lo, hi = w[:4]
+            cx, cy, mass, _ = _candidates(bp, params, sign * w[6] if params.refine_raw else None, thr, dark)
+            x = cx + c0
+            own = (x >= lo) & (x < hi)
+            fs.append(np.c_[x[own], cy[own] + r0, mass[own], np.full(int(own.sum()), k)])
+        a = np.concatenate(fs) if fs else np.zeros((0, 4))
+        a = a[_select_idx(a[:, 0], a[:, 1], a[:, 2], params)]
+        parts.append(pd.DataFrame(a, columns=["x", "y", "mass", "_s"]))
+    feats = parts[0] if len(parts) == 1 else _merge_dark(parts[0], parts[1], 0.8 * params.diameter_px)
+    if not len(feats):
+        return pd.DataFrame(columns=FEATURE_COLUMNS)
+    # appearance from each feature's own strip (window coordinates there)
+    app = np.empty(len(feats))
+    sidx = feats["_s"].to_numpy().astype(int)
+    for k in np.unique(sidx):
+        r0, c0, *_, sm, _bg = win[k]
+        sel = sidx == k
+        xi = np.clip(np.rint(feats["x"].to_numpy(float)[sel] - c0).astype(int), 0, sm.shape[1] - 1)
+        yi = np.clip(np.rint(feats["y"].to_numpy(float)[sel] - r0).astype(int), 0, sm.shape[0] - 1)
+        app[sel] = sm[yi, xi]
+    feats = feats.assign(x=feats["x"].astype(float), y=feats["y"].astype(float), appearance=app)
+    if mask is not None:
+        xi = np.clip(np.rint(feats["x"]).astype(int), 0, mask.shape[1] - 1)
+        yi = np.clip(np.rint(feats["y"]).astype(int), 0, mask.shape[0] - 1)
+        feats = feats[mask[yi, xi]]
+    return feats[FEATURE_COLUMNS].reset_index(drop=True)
+
+
+def band_strips(surface, shape, zmin: float, zmax: float, xmin: float, xmax: float,
+                n: int, margin: float) -> list:
+    """Column strips covering the band ``zmin <= zs <= zmax, xmin <= xs <= xmax`` of a surface.
+
+    The band (a parallelogram in the image) is cut into ``n`` strips of equal width
+    in image x; each strip's window is the band's rows over the strip's columns,
+    widened by ``margin`` pixels on every side (so that filters and centroids of the
+    features the strip owns see the same pixels as in an uncut window).  Returns
+    ``[(r0, r1, c0, c1, x_lo, x_hi), ...]`` for :func:`locate_frame`, or ``[]`` when the
+    band misses the frame.
+    """
+    rows, cols = shape
+    # the band's outline in the image, sampled every pixel
+    per = []
+    for (xa, za), (xb, zb) in (((xmin, zmin), (xmax, zmin)), ((xmax, zmin), (xmax, zmax)),
+                               ((xmax, zmax), (xmin, zmax)), ((xmin, zmax), (xmin, zmin))):
+        m = int(math.ceil(math.hypot(xb - xa, zb - za))) + 2
+        t = np.linspace(0.0, 1.0, m)
+        per.append(surface.to_image(xa + t * (xb - xa), za + t * (zb - za)))
+    x = np.concatenate([q[0] for q in per])
+    y = np.concatenate([q[1] for q in per])
+    lo, hi = max(0.0, float(x.min())), min(float(cols), float(x.max()))
+    if hi - lo < 1 or y.max() < 0 or y.min() >= rows:
+        return []
+    edges = np.linspace(lo, hi, max(1, int(n)) + 1)
+    edges[-1] = cols if hi >= cols - 1 else hi  # the last strip owns up to the frame edge
+    out = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        sel = (x >= a - margin) & (x <= b + margin)
+        if not sel.any():
+            continue
+        r0 = int(max(0, math.floor(y[sel].min() - margin)))
+        r1 = int(min(rows, math.ceil(y[sel].max() + margin)))
+        c0 = int(max(0, math.floor(a - margin)))
+        c1 = int(min(cols, math.ceil(b + margin)))
+        if r1 - r0 >= 3 and c1 - c0 >= 3:
+            out.append((r0, r1, c0, c1, float(a), float(b)))
+    return out
 
 
 def band_mask(shape, surface, above_px: float, below_px: float) -> tuple[np.ndarray, tuple]:

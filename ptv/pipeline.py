@@ -28,7 +28,7 @@ from heapseg.io import output_dir, write_json
 from .fields import Bins, FieldAccumulator, kinematics_from
 from .frames import open_video
 from .link import LinkParams, StreamLinker
-from .locate import LocateParams, label_species, learn_species, locate_frame
+from .locate import LocateParams, band_strips, label_species, learn_species, locate_frame
 from .surface import check_surface_in_frame, detect_surface, fit_rise, surface_offset, to_rising_frame
 
 __all__ = ["TrackParams", "track", "kinematics", "track_video", "load_tracks"]
@@ -73,8 +73,8 @@ class TrackParams:
 
 
 def _locate_job(frames, lp, crops, background=None):
-    """Locate in ``frames`` (iterable of (index, image)), each cropped to its band."""
-    return [(i, locate_frame(img, lp, background=background, crop=crop))
+    """Locate in ``frames`` (iterable of (index, image)), each in its band's strips."""
+    return [(i, locate_frame(img, lp, background=background, strips=crop))
             for (i, img), crop in zip(frames, crops)]
 
 
@@ -98,6 +98,18 @@ def _load_background(path, shape):
     if img.shape != tuple(shape):
         raise InputError(f"--background: image is {img.shape[1]}x{img.shape[0]}, frames are {shape[1]}x{shape[0]}")
     return img
+
+
+def _strips_for(surface: Surface, shape, d, depth, above, n: int = 4):
+    """Column strips (:func:`ptv.locate.band_strips`) of the band ``-depth d <= zs <= above d``.
+
+    A tilted band's bounding box is most of the frame; ``n`` strips, each cropped to
+    its own rows with a margin of 2 d, cover a third less area and half the beads
+    (the static bed below the band is left out)."""
+    st = band_strips(surface, shape, -depth * d, above * d, -above * d, surface.length + above * d, n, 2 * d)
+    if not st:
+        raise InputError("the band around the surface lies outside the frame")
+    return st
 
 
 def _crop_for(surface: Surface, shape, d, depth, above):
@@ -211,7 +223,7 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
                 # where the surface will be: the current estimate moved on at the fitted rise
                 off = cur_offset + rise * max(0, i - last)
                 s = surface.shifted(-off / math.cos(surface.alpha))
-                out.append(_crop_for(s, shape, d, p.depth, p.above + 1))
+                out.append(_strips_for(s, shape, d, p.depth, p.above + 1))
             return out
 
         rest = list(video.indices)[len(first):]

@@ -245,3 +245,45 @@ def test_background_subtraction_option(heap, tmp_path, capsys):
     assert main(["track", str(root / "video.avi"), "--diameter-px", "10", "--surface", "auto",
                  "--frames", "0:12", "--background", str(small), "--out", str(tmp_path / "o2")]) == 2
     assert "--background" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("polarity", ["bright", "both"])
+def test_strips_locate_the_same_features_as_one_window(heap, polarity):
+    """Locating in column strips of the band (each cropped to its rows) finds the features
+    of one bounding-box window in the band: the same beads, the same centres to a few
+    thousandths of a pixel (the frame's dark level is taken over the band's pixels only),
+    the same appearance (but where the rounded centre moves a pixel); and each bead once although strips overlap."""
+    from heapseg.geometry import Surface
+    from ptv.frames import open_video
+    from ptv.locate import LocateParams, locate_frame
+    from ptv.pipeline import _crop_for, _strips_for
+
+    root, v, truth = heap
+    s = Surface.from_points(truth["surface"])
+    d = 10.0
+    lp = LocateParams(d, polarity=polarity)
+    _, img = next(open_video(root / "video.avi", "20:21").frames())
+    crop = _crop_for(s, img.shape, d, 14, 3)
+    strips = _strips_for(s, img.shape, d, 14, 3)
+    assert len(strips) == 4
+    box = (crop[1] - crop[0]) * (crop[3] - crop[2])
+    assert sum((r1 - r0) * (c1 - c0) for r0, r1, c0, c1, *_ in strips) < 0.75 * box
+
+    def band(f):
+        xs, zs = s.to_surface(f["x"].to_numpy(), f["y"].to_numpy())
+        return f[(zs > -14 * d) & (zs < 2 * d) & (xs > -2 * d) & (xs < s.length + 2 * d)].reset_index(drop=True)
+
+    a = band(locate_frame(img, lp, crop=crop))
+    b = band(locate_frame(img, lp, strips=strips))
+    assert len(a) > 1000
+    assert abs(len(a) - len(b)) <= 0.003 * len(a)
+    dd, ii = cKDTree(b[["x", "y"]].to_numpy()).query(a[["x", "y"]].to_numpy())
+    same = dd < 0.05
+    assert same.mean() > 0.995
+    assert np.median(dd) < 0.01
+    # (the appearance is read at the rounded centre: a shift across a half pixel moves it)
+    app = np.isclose(a["appearance"].to_numpy()[same], b["appearance"].to_numpy()[ii[same]], atol=1e-3)
+    assert app.mean() > 0.99
+    # no bead twice (strips overlap by 2 d): nearest-neighbour distance above the separation
+    nn, _ = cKDTree(b[["x", "y"]].to_numpy()).query(b[["x", "y"]].to_numpy(), k=2)
+    assert nn[:, 1].min() >= lp.sep
