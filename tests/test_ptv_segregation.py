@@ -312,13 +312,18 @@ def test_species_labels_steel_against_ceramic(tmp_path):
 
     d = 10.0
     a = math.tan(math.radians(20.0))
-    video = HeapVideo(shape=(300, 520), n_frames=40, surface=(10, 60, 510, 60 + 500 * a), diameter_px=d,
+    # 40 frames of the steady flow after 300 frames of start-up, with empty background
+    # above the surface (as a camera framing a filling heap sees it)
+    y0 = 60 + 150 + 0.3 * 300
+    video = HeapVideo(shape=(540, 520), n_frames=340, surface=(10, y0, 510, y0 + 500 * a), diameter_px=d,
                       us_inlet=4.0, delta=80.0, D=0.05, heavy_material="steel", light_material="ceramic", seed=2)
-    write_video(video, tmp_path / "video.tif", "tiff", trajectories=tmp_path / "traj.csv.gz", progress=False)
-    track(tmp_path / "video.tif", d, tmp_path / "trk", surface=video.surface,
+    write_video(video, tmp_path / "video.tif", "tiff", trajectories=tmp_path / "traj.csv.gz", start=300,
+                stop=340, bed="none", progress=False)
+    track(tmp_path / "video.tif", d, tmp_path / "trk", surface=video.surface_at(300).points,
           params=TrackParams(d, polarity="both"), progress=False)
     tr = pd.read_csv(tmp_path / "trk" / "tracks.csv.gz")
     tj = pd.read_csv(tmp_path / "traj.csv.gz")
+    tj["frame"] -= 300  # the video file starts at frame 300
     true_sp = np.full(len(tr), None, dtype=object)
     for f, g in tr.groupby("frame"):
         tg = tj[tj.frame == f]
@@ -326,8 +331,8 @@ def test_species_labels_steel_against_ceramic(tmp_path):
         true_sp[g.index.to_numpy()] = np.where(dist < 0.3 * d, tg.species.to_numpy()[j], None)
     tr["true_species"] = true_sp
     matched = tr.groupby("particle")["true_species"].agg(lambda s: s.notna().mean())
-    real = matched.index[matched >= 0.8]  # tracks of real beads (>= 80 % of detections on a true centre)
-    assert len(real) > 500
+    real = matched.index[matched >= 0.8]  # tracks of flowing beads (>= 80 % of detections on a true centre)
+    assert len(real) > 400
     truth = tr[tr.particle.isin(real)].groupby("particle")["true_species"].agg(
         lambda s: s.dropna().value_counts().index[0])
     label = _track_species(tr)[truth.index]
