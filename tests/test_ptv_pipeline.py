@@ -287,3 +287,39 @@ def test_strips_locate_the_same_features_as_one_window(heap, polarity):
     # no bead twice (strips overlap by 2 d): nearest-neighbour distance above the separation
     nn, _ = cKDTree(b[["x", "y"]].to_numpy()).query(b[["x", "y"]].to_numpy(), k=2)
     assert nn[:, 1].min() >= lp.sep
+
+
+def test_vectorised_csv_reads_back_the_same_values(tmp_path):
+    """tracks.csv.gz chunks formatted character by character (no per-value formatting)
+    read back by pandas as the rounded values, signs, integers and species; the
+    to_csv fallback (non-finite values) gives the same columns."""
+    import gzip
+
+    from ptv.pipeline import _csv_part
+
+    rng = np.random.default_rng(3)
+    n = 5000
+    df = pd.DataFrame({"frame": rng.integers(0, 100000, n), "particle": rng.integers(0, 10**9, n),
+                       "x": np.round(rng.uniform(-5, 2000, n), 3), "zs": np.round(rng.normal(0, 1e-2, n), 7),
+                       "species": np.where(rng.random(n) < 0.3, "light", "heavy"),
+                       "species_conf": np.round(rng.uniform(0.5, 1, n), 4)})
+    df.loc[:3, "x"] = [0.0, -0.001, 999.9995, 1e-12]
+    df.loc[:1, "frame"] = [0, 7]
+    dec = {"x": 3, "zs": 7, "species_conf": 4}
+    path = tmp_path / "t.csv.gz"
+    _csv_part(path, 0, df, dec)
+    _csv_part(path, 1, df.assign(x=df["x"].where(df.index != 5, np.nan)), dec)  # fallback
+    with open(path, "wb") as out:
+        for k in range(2):
+            out.write((tmp_path / f".t.csv.gz.part{k:07d}").read_bytes())
+    back = pd.read_csv(path)
+    assert list(back.columns) == list(df.columns) and len(back) == 2 * n
+    for half in (back.iloc[:n].reset_index(drop=True), back.iloc[n:].reset_index(drop=True)):
+        assert (half["frame"].to_numpy() == df["frame"].to_numpy()).all()
+        assert (half["particle"].to_numpy() == df["particle"].to_numpy()).all()
+        assert (half["species"].to_numpy() == df["species"].to_numpy()).all()
+        for c, k in dec.items():
+            ok = np.isfinite(half[c].to_numpy())
+            assert np.allclose(half[c].to_numpy()[ok], np.round(df[c].to_numpy(), k)[ok], rtol=0, atol=0.51 * 10.0**-k)
+    assert back.loc[1, "x"] == -0.001 and back.loc[2, "x"] == 1000.0 and back.loc[3, "x"] == 0.0
+    assert gzip.open(path, "rt").readline().strip() == "frame,particle,x,zs,species,species_conf"
