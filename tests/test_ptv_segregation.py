@@ -354,3 +354,38 @@ def test_frame_step_folder(tmp_path):
     assert r.sd == pytest.approx(1.0, rel=0.15)
     out = json.loads((tmp_path / "kinematics.json").read_text())
     assert out["C"] is None and out["frame_step"] == 2
+
+
+def test_tracked_synthetic_video_end_to_end(tmp_path):
+    """Render -> ptv.track -> run_segregation recovers S_D (issue 6), against the exact trajectories.
+
+    450 frames of steady flow (after 300 frames of start-up) at d = 10 px, steel/ceramic,
+    the generator's default relaxation on.  S_D = 2 px = 0.2 d is exaggerated (twice
+    glass-steel) so that a video short enough for the test budget gives a significant fit
+    (the interval shrinks as 1/(S_D sqrt(duration)), docs/segregation.md).  Measured:
+    tracked 1.74 px [1.51, 2.03], exact trajectories 1.74 [1.52, 1.98].
+    """
+    from ptv.pipeline import TrackParams, track
+    from synthetic.video import HeapVideo
+    from synthetic.writers import write_video
+
+    n0, n1, sd, d = 300, 750, 2.0, 10.0
+    a = math.radians(20.0)
+    y0 = 40 + 0.3 * n1
+    surf = (10.0, y0, 10.0 + 400 * math.cos(a), y0 + 400 * math.sin(a))
+    video = HeapVideo(shape=(int(surf[3] + 90), int(surf[2] + 20)), n_frames=n1, surface=surf, diameter_px=d,
+                      us_inlet=4.0, delta=80.0, D=0.08, sd=sd, heavy_material="steel", light_material="ceramic",
+                      seed=3)
+    write_video(video, tmp_path / "video.avi", "avi", start=n0, stop=n1, progress=False)
+    track(tmp_path / "video.avi", d, tmp_path / "trk", surface=video.surface_at(n0).points,
+          params=TrackParams(d, polarity="both"), progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SegregationWarning)
+        r = run_segregation(tmp_path / "trk", density_ratio=3.04, diameter=d, n_boot=200)
+    exact = measure_segregation(*truth_tracks(video, start=n0), n_boot=50)
+    assert r.sd_light > 0 > r.sd_heavy
+    assert r.sd == pytest.approx(sd, rel=0.25)
+    assert r.sd == pytest.approx(exact.sd, rel=0.20)
+    out = json.loads((tmp_path / "trk" / "kinematics.json").read_text())
+    assert out["S_D"] == pytest.approx(r.sd) and out["S_D_ci"][0] < r.sd < out["S_D_ci"][1]
+    assert out["C"] == pytest.approx(r.sd / (d * math.log(3.04)))
