@@ -274,10 +274,11 @@ def truth_tracks(video, start=0):
     return df, kin
 
 
-# relax=False: the synthetic generator's optional overlap relaxation pushes apart the
-# neighbours that segregation brings together and so realises only ~70 % of the
-# nominal S_D (measured: 0.41 px for sd = 0.6 px on exact trajectories); without it the
-# trajectories follow eqs. 3.1-3.3 exactly and the truth S_D is the one realised.
+# relax=False: the synthetic generator's optional overlap relaxation is a non-affine
+# displacement outside eqs. 3.1-3.3 that pushes apart the neighbours segregation brings
+# together (measured on exact trajectories, sd = 0.6 px: 0.55 px realised with it, 0.58
+# without; an earlier version of it realised only 0.35); without it the trajectories
+# follow eqs. 3.1-3.3 exactly and the nominal S_D is the one realised.
 # S_D = 0.6 px = 0.1 d is the paper's glass-steel ratio (0.29 mm for d = 3 mm);
 # the first 600 frames (~1.5 residence times) are the start-up and are dropped.
 
