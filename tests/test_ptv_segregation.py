@@ -181,7 +181,7 @@ def test_concentration_dependent_sd():
     assert r.lam_of_c(0.8) / r.lam_of_c(0.2) == pytest.approx(r.sd_of_c(0.8) / r.sd_of_c(0.2))
 
 
-def test_run_segregation_folder_si_units(tmp_path):
+def test_run_segregation_folder_si_units(tmp_path, capsys):
     # a shorter video with exaggerated S_D = 1 px keeps the gzip round trip fast
     df, kin = simulate_tracks(800, sd=1.0, seed=6)
     px, fps = 1e-4, 400.0  # m/px, frames/s
@@ -212,6 +212,16 @@ def test_run_segregation_folder_si_units(tmp_path):
     line = summary_line(r, "m,s", out["C"])
     assert "mm" in line and "C = " in line and "NOT" not in line
     assert not list(tmp_path.glob(".heapseg-tmp-*"))
+    # the command line: same numbers, one line; bad input -> one-line error, exit 2
+    from ptv.cli import main
+
+    capsys.readouterr()
+    assert main(["segregation", str(tmp_path), "--density-ratio", "1.88", "--diameter", str(8 * px)]) == 0
+    printed = capsys.readouterr().out
+    assert f"S_D = {out['S_D'] * 1e3:.4g} mm" in printed and "C = " in printed
+    assert main(["segregation", str(tmp_path / "missing")]) == 2
+    err = capsys.readouterr().err
+    assert "error" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
 def test_density_constant_paper_value():
