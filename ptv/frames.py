@@ -219,7 +219,7 @@ class Video:
             cap = cv2.VideoCapture(str(self.path))
             try:
                 i = 0
-                if idx[0] > 0:
+                if idx[0] > 16:  # (a seek costs OpenCV ~20 frame decodes: nearer, read on)
                     cap.set(cv2.CAP_PROP_POS_FRAMES, idx[0])
                     i = int(cap.get(cv2.CAP_PROP_POS_FRAMES))
                     if i != idx[0]:  # container without exact seek: decode from the start

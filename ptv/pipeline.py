@@ -227,7 +227,13 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
             return out
 
         rest = list(video.indices)[len(first):]
-        jobs = [rest[a:a + p.chunk] for a in range(0, len(rest), p.chunk)]
+        # at most p.chunk frames a job; a short video is cut into 2 jobs per worker of equal
+        # length, so that no worker idles at the end (each job costs its worker a seek)
+        n_w = max(1, p.workers)
+        size = max(1, min(p.chunk, max(16, -(-len(rest) // (2 * n_w)))))
+        n_jobs = -(-len(rest) // size)
+        size = -(-len(rest) // n_jobs) if n_jobs else size
+        jobs = [rest[a:a + size] for a in range(0, len(rest), size)]
         ex = None
         if p.workers and p.workers > 0 and len(jobs) > 1:
             import multiprocessing as mp
@@ -572,9 +578,30 @@ def _kinematics_to(folder: Path, chunks, meta: dict, bins: Bins, on_chunk=None) 
     kin.profiles.to_csv(folder / "profiles.csv", index=False)
     kin.diffusion.to_csv(folder / "diffusion.csv", index=False)
     write_json(folder / "kinematics.json", summary)
-    plot_kinematics(kin, summary, folder / "kinematics.png")
-    plot_diffusion(kin, summary, folder / "diffusion.png")
+    _plot_both(kin, summary, folder, plot_kinematics, plot_diffusion)
     return summary
+
+
+def _plot_both(kin, summary, folder: Path, plot_kinematics, plot_diffusion) -> None:
+    """The two figures, the second drawn in a forked process meanwhile (both cores)."""
+    import multiprocessing as mp
+
+    try:
+        ctx = mp.get_context("fork")
+    except ValueError:
+        ctx = None
+    if ctx is None:
+        plot_kinematics(kin, summary, folder / "kinematics.png")
+        plot_diffusion(kin, summary, folder / "diffusion.png")
+        return
+    pr = ctx.Process(target=plot_diffusion, args=(kin, summary, folder / "diffusion.png"))
+    pr.start()
+    try:
+        plot_kinematics(kin, summary, folder / "kinematics.png")
+    finally:
+        pr.join()
+    if pr.exitcode != 0:
+        raise InputError(f"could not write {folder / 'diffusion.png'}")
 
 
 def _folder_files(folder) -> tuple[Path, dict]:
