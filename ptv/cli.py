@@ -57,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("segregation", help="segregation velocity and S_D per species (paper Figure 7a)",
                        description="From the tracks of a 'heap-ptv track' folder DIR: the segregation velocity "
                                    "w_s,i = w_i - w per bin and species against gamma_dot (1 - c_i), its slope S_D "
-                                   "for light and heavy (eq. 3.3) with a bootstrap 95%% interval over tracks, "
+                                   "for light and heavy (eq. 3.3) with a bootstrap 95 % interval over tracks, "
                                    "C = S_D/(d ln R_D) (eq. 3.4) and S_D(c). Writes DIR/segregation.csv, "
                                    "DIR/segregation_asymmetry.csv, DIR/segregation.png and adds S_D, S_D_light, "
                                    "S_D_heavy, S_D_ci, C to DIR/kinematics.json (atomically; lengths in its units).")
