@@ -89,6 +89,20 @@ def to_grey(img: np.ndarray) -> np.ndarray:
     raise InputError(f"unsupported frame shape {img.shape}")
 
 
+def _grey_decode(cap) -> None:
+    """Have OpenCV return a grey (Y800) video's frames as decoded, without expanding them
+    to BGR first (a tenth of the decoding time)."""
+    import cv2
+    import struct
+
+    try:
+        fmt = struct.pack("<I", int(cap.get(cv2.CAP_PROP_CODEC_PIXEL_FORMAT)) & 0xFFFFFFFF)
+    except (struct.error, ValueError, OverflowError):
+        return
+    if fmt in (b"Y800", b"GREY", b"GRAY"):
+        cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
+
+
 def _natural_key(p: Path):
     return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.name)]
 
@@ -218,6 +232,7 @@ class Video:
 
             cap = cv2.VideoCapture(str(self.path))
             try:
+                _grey_decode(cap)
                 i = 0
                 if idx[0] > 16:  # (a seek costs OpenCV ~20 frame decodes: nearer, read on)
                     cap.set(cv2.CAP_PROP_POS_FRAMES, idx[0])
