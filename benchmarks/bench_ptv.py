@@ -32,6 +32,12 @@ from scipy.spatial import cKDTree
 D_PX = 10.0
 
 
+def _cpu() -> float:
+    """CPU seconds of this process and its finished children (user + system)."""
+    a, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + c.ru_utime + c.ru_stime
+
+
 def make_video(folder: Path, n_frames: int, tall: bool = False, trajectories: bool = True) -> dict:
     from synthetic.video import HeapVideo
     from synthetic.writers import write_video
@@ -87,6 +93,7 @@ def run_plain(video_path: Path, n: int):
     from ptv.frames import open_video
 
     tp.quiet()
+    c0 = _cpu()
     t0 = time.perf_counter()  # reading the frames counts, as it does for heap-ptv
     frames = [img for _, img in open_video(video_path, f"0:{n}").frames()]
     # a dense layer: separation below the diameter (the default d + 1 would drop 3 in 4 beads)
@@ -99,16 +106,19 @@ def run_plain(video_path: Path, n: int):
         note = "tp.link(search_range=0.6 d, adaptive_stop=0.1 d) (plain raised SubnetOversizeException)"
     tr = tp.filter_stubs(tr, 3)
     dt = time.perf_counter() - t0
+    run_plain.cpu = _cpu() - c0
     return tr.reset_index(drop=True), dt, note
 
 
 def run_ptv(video_path: Path, n: int, out: Path, workers: int = 2):
     from ptv.pipeline import TrackParams, track
 
+    c0 = _cpu()
     t0 = time.perf_counter()
     track(video_path, D_PX, out, surface="auto", frames=f"0:{n}",
           params=TrackParams(D_PX, workers=workers), progress=False)
     dt = time.perf_counter() - t0
+    run_ptv.cpu = _cpu() - c0
     return pd.read_csv(out / "tracks.csv.gz"), dt, json.loads((out / "kinematics.json").read_text())
 
 
@@ -161,6 +171,10 @@ def main(argv=None):
     print(f"{'plain trackpy batch + link':<44}{n / t_plain:>10.2f}{n_plain:>10d}{a_plain:>10.4f}{e_plain:>10.4f}")
     print(f"  plain linking: {note}")
     print(f"speed ratio heap-ptv / plain = {t_plain / t_ptv:.2f}x")
+    c_ptv, c_plain = run_ptv.cpu, run_plain.cpu
+    print(f"CPU per frame: heap-ptv {c_ptv / n * 1e3:.1f} ms (all processes), plain {c_plain / n * 1e3:.1f} ms; "
+          f"on two otherwise idle cores at most {2 * c_plain / c_ptv:.2f}x "
+          f"(plain CPU / (heap-ptv CPU / 2); the wall-clock ratio above depends on the load)")
     print(f"heap-ptv kinematics: us_inlet {kin['us_inlet']:.3f} (truth {truth['us_inlet_px_per_frame']}), "
           f"delta {kin['delta']:.1f} ({truth['delta_px']}), k {kin['k']:.2f} ({truth['k']}), "
           f"rise {kin['rise_velocity']:.4f} ({truth['rise_velocity_px_per_frame']:.4f})")
