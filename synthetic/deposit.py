@@ -39,7 +39,7 @@ from heapseg.errors import InputError, check_fraction, check_nonnegative, check_
 from heapseg.geometry import Surface, box_below_surface, box_x_norm
 
 from .packing import pack_discs
-from .render import MATERIALS, RenderStyle, optics_truth, render_frame
+from .render import MATERIALS, RenderStyle, check_shape, optics_truth, render_frame
 
 __all__ = ["DepositScene", "Deposit", "make_deposit", "as_profile", "logistic_profile", "model_profile",
            "default_surface", "realised_fraction"]
@@ -231,12 +231,7 @@ class DepositScene:
     sampling: str = "random"
 
     def __post_init__(self):
-        try:
-            h, w = (int(v) for v in self.shape)
-        except (TypeError, ValueError):
-            raise InputError(f"shape must be (height, width), got {self.shape!r}") from None
-        if h < 16 or w < 16:
-            raise InputError(f"shape must be at least 16x16 pixels, got {self.shape!r}")
+        h, w = check_shape(self.shape, minimum=16)
         object.__setattr__(self, "shape", (h, w))
         object.__setattr__(self, "surface", tuple(float(v) for v in np.asarray(self.surface, float).ravel()))
         surf = Surface.from_points(self.surface)

@@ -329,7 +329,7 @@ def render_particles(shape, x, y, diameter, light, *, heavy_material="steel", li
     bead brightness jitter (``style.albedo_jitter``).
     """
     style = style or RenderStyle()
-    h, w = _check_shape(shape)
+    h, w = check_shape(shape)
     x, y, d, lt = _check_particles(x, y, diameter, light)
     mh, ml = _check_materials(style, heavy_material, light_material)
     lvec = style.light
@@ -394,14 +394,16 @@ def render_particles(shape, x, y, diameter, light, *, heavy_material="steel", li
     return frame.reshape(h, w)
 
 
-def _check_shape(shape):
+def check_shape(shape, minimum: int = 1) -> tuple[int, int]:
+    """``(height, width)`` as ints, each at least ``minimum`` pixels, else InputError."""
     try:
         h, w = (int(v) for v in shape)
     except (TypeError, ValueError):
         raise InputError(f"shape must be (height, width), got {shape!r}") from None
-    if h <= 0 or w <= 0:
-        raise InputError(f"shape must be positive (height, width), got {shape!r}")
+    if h < minimum or w < minimum:
+        raise InputError(f"shape must be at least {minimum}x{minimum} pixels, got {shape!r}")
     return h, w
+
 
 
 def illumination(shape, style: RenderStyle) -> np.ndarray:
@@ -411,7 +413,7 @@ def illumination(shape, style: RenderStyle) -> np.ndarray:
     frame along ``gradient_deg``, times ``1 - vignette * rho^2`` with ``rho`` the
     distance from the frame centre over the half diagonal.  Cached (read-only).
     """
-    h, w = _check_shape(shape)
+    h, w = check_shape(shape)
     return _illumination(h, w, float(style.gradient), float(style.gradient_deg), float(style.vignette))
 
 

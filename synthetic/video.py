@@ -65,6 +65,7 @@ from heapseg.errors import InputError, check_fraction, check_nonnegative, check_
 from heapseg.geometry import Surface
 
 from .flow import FlowParams, FrameState, HeapFlow, normal_velocity, velocity
+from .render import check_shape
 
 __all__ = ["HeapVideo", "write_trajectories", "trajectory_frame", "realised_kinematics", "TRAJECTORY_COLUMNS"]
 
@@ -140,12 +141,7 @@ class HeapVideo:
     seed: int = 0
 
     def __post_init__(self):
-        try:
-            h, w = (int(v) for v in self.shape)
-        except (TypeError, ValueError):
-            raise InputError(f"shape must be (height, width), got {self.shape!r}") from None
-        if h < 16 or w < 16:
-            raise InputError(f"shape must be at least 16x16 pixels, got {self.shape!r}")
+        h, w = check_shape(self.shape, minimum=16)
         object.__setattr__(self, "shape", (h, w))
         if int(self.n_frames) != self.n_frames or self.n_frames < 1:
             raise InputError(f"n_frames must be a positive integer, got {self.n_frames!r}")
