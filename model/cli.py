@@ -1,4 +1,5 @@
-"""Command line for ``model``: ``heap-model predict`` (and compare / fit)."""
+"""Command line for ``model``: ``heap-model predict | compare | fit`` (parsing only; the work is in
+:mod:`model.predict`, :mod:`model.compare` and :mod:`model.fit`)."""
 
 from __future__ import annotations
 
@@ -42,18 +43,74 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--nx", type=int, default=None, help="march steps to x/L = 0.99 (default 40; steps adapt to the local error)")
     pr.add_argument("--nz", type=int, default=None, help="finite-volume cells across the layer (default: chosen from Pe and Lambda for a deposit error < 2e-3, 160 at the paper's cases)")
     pr.add_argument("--out", required=True, help="output folder DIR")
-    _add_task2(sub)
+    _add_compare(sub)
+    _add_fit(sub)
     return p
 
 
-def _add_task2(sub):
-    try:
-        from . import compare as _c  # noqa: F401
-    except ImportError:
-        return
-    from .compare import add_compare_parser, add_fit_parser
-    add_compare_parser(sub)
-    add_fit_parser(sub)
+def _add_compare(sub):
+    p = sub.add_parser(
+        "compare", help="compare a measured deposit profile with the model built from measured kinematics",
+        description="Predict the deposit from the kinematics JSON (delta, D, L, q from PTV unless overridden; "
+                    "S_D from --sd, eq. 3.4 with --density-ratio, or the JSON's species measurement) and "
+                    "compare it with DEP.csv. Writes DIR/comparison.csv, comparison.json, comparison.png. "
+                    "Overrides are in SI units; Pe and Lambda are dimensionless, so a px,frame JSON is used in "
+                    "its own units unless an SI override forces conversion (needs px_size and fps in it).")
+    p.add_argument("--deposit", required=True, help="deposit CSV with x_norm,c_light[,stderr]")
+    p.add_argument("--kinematics", required=True, help="kinematics JSON (units, delta, D, L, q[, k, S_D, diameter])")
+    p.add_argument("--density-ratio", type=_num, help="R_D = rho_heavy/rho_light: S_D from eq. 3.4")
+    p.add_argument("--diameter", type=_num, help="particle diameter d (m) for eq. 3.4")
+    p.add_argument("--sd", type=_num, help="segregation length S_D (m)")
+    p.add_argument("--diffusivity", type=_num, help="D (m^2/s)")
+    p.add_argument("--depth", type=_num, help="flowing-layer depth delta (m)")
+    p.add_argument("--length", type=_num, help="flowing-layer length L (m)")
+    p.add_argument("--feed-rate", type=_num, help="2D feed rate q (m^2/s)")
+    p.add_argument("--c0", type=_num, help="inlet light concentration (default 0.5)")
+    p.add_argument("--k", type=_num, help="velocity-profile exponent (default: JSON's k, else 2.3)")
+    p.add_argument("--out", required=True, help="output folder DIR")
+
+
+def _add_fit(sub):
+    p = sub.add_parser(
+        "fit", help="least-squares fit of Lambda (and Pe) to a measured deposit profile",
+        description="Fit Lambda (and Pe unless --pe) of the model to DEP.csv by weighted least squares "
+                    "(weights 1/stderr^2 when the CSV has a stderr column), with 95 % confidence intervals. "
+                    "With delta and L (from --kinematics or --depth/--length) also reports S_D = Lambda "
+                    "delta^2/L. Writes DIR/fit.json and DIR/fit.png.")
+    p.add_argument("--deposit", required=True, help="deposit CSV with x_norm,c_light[,stderr]")
+    p.add_argument("--pe", type=_num, help="fix Pe (fit Lambda only)")
+    p.add_argument("--kinematics", help="kinematics JSON: delta and L for S_D (its units), k")
+    p.add_argument("--depth", type=_num, help="delta (m) for S_D")
+    p.add_argument("--length", type=_num, help="L (m) for S_D")
+    p.add_argument("--c0", type=_num, default=0.5, help="inlet light concentration (default 0.5)")
+    p.add_argument("--k", type=_num, help="velocity-profile exponent (default: JSON's k, else 2.3)")
+    p.add_argument("--out", required=True, help="output folder DIR")
+
+
+def _compare(args) -> int:
+    from .compare import compare
+
+    r = compare(args.deposit, args.kinematics, args.out, density_ratio=args.density_ratio,
+                diameter=args.diameter, sd=args.sd, diffusivity=args.diffusivity, depth=args.depth,
+                length=args.length, feed_rate=args.feed_rate, c0=args.c0, k=args.k)
+    print(f"Pe = {r['pe']:.4g}, Lambda = {r['lambda']:.4g} (S_D {r['inputs']['S_D']['source']}); "
+          f"RMS = {r['rms']:.4f}, max |diff| = {r['max_abs']:.4f}; minimum theory x/L = "
+          f"{r['theory_min']['x_norm']:.3f}, data x/L = {r['data_min']['x_norm']:.3f}")
+    return 0
+
+
+def _fit(args) -> int:
+    from .fit import fit
+
+    r = fit(args.deposit, args.out, pe=args.pe, kinematics=args.kinematics, depth=args.depth,
+            length=args.length, c0=args.c0, k=args.k)
+    pe_txt = (f"Pe = {r['pe']:.4g} [{r['pe_ci'][0]:.4g}, {r['pe_ci'][1]:.4g}]" if r["pe_ci"]
+              else f"Pe = {r['pe']:.4g} (given)")
+    print(f"Lambda = {r['lambda']:.4g} [{r['lambda_ci'][0]:.4g}, {r['lambda_ci'][1]:.4g}], {pe_txt} (95 %)"
+          + (f", S_D = {r['sd']:.4g} {r['sd_unit']}" if r.get("sd") is not None else ""))
+    if r["poorly_constrained"]:
+        print("warning: poorly constrained fit: " + "; ".join(r["reasons"]))
+    return 0
 
 
 def _main(argv=None):
@@ -70,7 +127,7 @@ def _main(argv=None):
         print(line)
         print(f"wrote {args.out}/deposit.csv, field.npz, parameters.json, prediction.png")
         return 0
-    return args.func(args)
+    return _compare(args) if args.cmd == "compare" else _fit(args)
 
 
 def main(argv=None) -> int:

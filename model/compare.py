@@ -22,7 +22,6 @@ long as every input is in them.  SI overrides are only combined with a
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 from pathlib import Path
@@ -37,8 +36,7 @@ from .kinematics import exponential
 from .params import C_SEGREGATION, lambda_, peclet, segregation_length
 from .solver import solve
 
-__all__ = ["load_deposit", "load_kinematics", "resolve_inputs", "compare",
-           "add_compare_parser", "add_fit_parser"]
+__all__ = ["load_deposit", "load_kinematics", "resolve_inputs", "compare"]
 
 
 # --- file readers ----------------------------------------------------------------
@@ -290,57 +288,3 @@ def comparison_figure(sol, dep, result):
             bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9))
     ax.grid(alpha=0.3)
     return fig
-
-
-# --- argparse ---------------------------------------------------------------------------
-
-def _float(text):
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-
-
-def add_compare_parser(sub):
-    p = sub.add_parser(
-        "compare", help="compare a measured deposit profile with the model built from measured kinematics",
-        description="Predict the deposit from the kinematics JSON (delta, D, L, q from PTV unless overridden; "
-                    "S_D from --sd, eq. 3.4 with --density-ratio, or the JSON's species measurement) and "
-                    "compare it with DEP.csv. Writes DIR/comparison.csv, comparison.json, comparison.png. "
-                    "Overrides are in SI units; Pe and Lambda are dimensionless, so a px,frame JSON is used in "
-                    "its own units unless an SI override forces conversion (needs px_size and fps in it).")
-    p.add_argument("--deposit", required=True, help="deposit CSV with x_norm,c_light[,stderr]")
-    p.add_argument("--kinematics", required=True, help="kinematics JSON (units, delta, D, L, q[, k, S_D, diameter])")
-    p.add_argument("--density-ratio", type=_float, help="R_D = rho_heavy/rho_light: S_D from eq. 3.4")
-    p.add_argument("--diameter", type=_float, help="particle diameter d (m) for eq. 3.4")
-    p.add_argument("--sd", type=_float, help="segregation length S_D (m)")
-    p.add_argument("--diffusivity", type=_float, help="D (m^2/s)")
-    p.add_argument("--depth", type=_float, help="flowing-layer depth delta (m)")
-    p.add_argument("--length", type=_float, help="flowing-layer length L (m)")
-    p.add_argument("--feed-rate", type=_float, help="2D feed rate q (m^2/s)")
-    p.add_argument("--c0", type=_float, help="inlet light concentration (default 0.5)")
-    p.add_argument("--k", type=_float, help="velocity-profile exponent (default: JSON's k, else 2.3)")
-    p.add_argument("--out", required=True, help="output folder DIR")
-    p.set_defaults(func=_run_compare)
-
-
-def _run_compare(args):
-    r = compare(args.deposit, args.kinematics, args.out, density_ratio=args.density_ratio,
-                diameter=args.diameter, sd=args.sd, diffusivity=args.diffusivity, depth=args.depth,
-                length=args.length, feed_rate=args.feed_rate, c0=args.c0, k=args.k)
-    print(f"Pe = {r['pe']:.4g}, Lambda = {r['lambda']:.4g} (S_D {r['inputs']['S_D']['source']}); "
-          f"RMS = {r['rms']:.4f}, max |diff| = {r['max_abs']:.4f}; minimum theory x/L = "
-          f"{r['theory_min']['x_norm']:.3f}, data x/L = {r['data_min']['x_norm']:.3f}")
-    return 0
-
-
-def add_fit_parser(sub):
-    from .fit import add_fit_arguments
-
-    p = sub.add_parser(
-        "fit", help="least-squares fit of Lambda (and Pe) to a measured deposit profile",
-        description="Fit Lambda (and Pe unless --pe) of the model to DEP.csv by weighted least squares "
-                    "(weights 1/stderr^2 when the CSV has a stderr column), with 95 % confidence intervals. "
-                    "With delta and L (from --kinematics or --depth/--length) also reports S_D = Lambda "
-                    "delta^2/L. Writes DIR/fit.json and DIR/fit.png.")
-    add_fit_arguments(p)

@@ -20,11 +20,11 @@ import numpy as np
 from heapseg.errors import InputError, check_fraction, check_positive
 from heapseg.io import output_dir, save_figure, write_json
 
-from .compare import _float, load_deposit, load_kinematics, resolve_inputs  # noqa: F401
+from .compare import load_deposit, load_kinematics
 from .kinematics import exponential
 from .solver import solve, x_steps
 
-__all__ = ["fit_deposit", "fit", "add_fit_arguments"]
+__all__ = ["fit_deposit", "fit"]
 
 _LAM_BOUNDS = (1e-3, 20.0)
 _PE_BOUNDS = (1.0, 5000.0)
@@ -213,27 +213,3 @@ def fit_figure(sol, dep, r):
     ax.legend(loc="lower left", frameon=False)
     ax.grid(alpha=0.3)
     return fig
-
-
-def add_fit_arguments(p):
-    p.add_argument("--deposit", required=True, help="deposit CSV with x_norm,c_light[,stderr]")
-    p.add_argument("--pe", type=_float, help="fix Pe (fit Lambda only)")
-    p.add_argument("--kinematics", help="kinematics JSON: delta and L for S_D (its units), k")
-    p.add_argument("--depth", type=_float, help="delta (m) for S_D")
-    p.add_argument("--length", type=_float, help="L (m) for S_D")
-    p.add_argument("--c0", type=_float, default=0.5, help="inlet light concentration (default 0.5)")
-    p.add_argument("--k", type=_float, help="velocity-profile exponent (default: JSON's k, else 2.3)")
-    p.add_argument("--out", required=True, help="output folder DIR")
-    p.set_defaults(func=_run_fit)
-
-
-def _run_fit(args):
-    r = fit(args.deposit, args.out, pe=args.pe, kinematics=args.kinematics, depth=args.depth,
-            length=args.length, c0=args.c0, k=args.k)
-    pe_txt = (f"Pe = {r['pe']:.4g} [{r['pe_ci'][0]:.4g}, {r['pe_ci'][1]:.4g}]" if r["pe_ci"]
-              else f"Pe = {r['pe']:.4g} (given)")
-    print(f"Lambda = {r['lambda']:.4g} [{r['lambda_ci'][0]:.4g}, {r['lambda_ci'][1]:.4g}], {pe_txt} (95 %)"
-          + (f", S_D = {r['sd']:.4g} {r['sd_unit']}" if r.get("sd") is not None else ""))
-    if r["poorly_constrained"]:
-        print("warning: poorly constrained fit: " + "; ".join(r["reasons"]))
-    return 0
