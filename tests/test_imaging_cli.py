@@ -9,7 +9,7 @@ import pytest
 
 from imaging import deposit_profile, read_grey
 from imaging.cli import main
-from imaging.fakebed import box_truth, render_bed
+from fakebed import box_truth, render_bed
 
 SHAPE = (240, 480)
 SURF = (30.0, 40.0, 450.0, 180.0)

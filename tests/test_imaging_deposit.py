@@ -1,7 +1,7 @@
 """The deposit measurement end to end on imaging's own disc beds (exact truth counted from the drawing).
 
 The accuracy tests on the ``synthetic`` package's rendered beads are in
-``test_imaging_synthetic.py``; these use :mod:`imaging.fakebed` (discs of two grey
+``test_imaging_synthetic.py``; these use :mod:`fakebed` (tests/fakebed.py) (discs of two grey
 levels drawn with cv2.circle, a 15 % illumination gradient, camera noise and a
 ±10 % size spread), so they check the method independently of that renderer.
 """
@@ -12,7 +12,7 @@ import pytest
 from heapseg.errors import InputError
 from heapseg.geometry import Surface
 from imaging import deposit_profile, measure_deposit
-from imaging.fakebed import box_truth, render_bed
+from fakebed import box_truth, render_bed
 
 SHAPE = (300, 600)
 SURF = (40.0, 40.0, 560.0, 200.0)

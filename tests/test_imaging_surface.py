@@ -8,7 +8,7 @@ import pytest
 from heapseg.errors import InputError
 from heapseg.geometry import Surface
 from imaging import detect_surface, measure_deposit
-from imaging.fakebed import render_bed
+from fakebed import render_bed
 
 
 @pytest.mark.parametrize("surf, seed", [((40.0, 40.0, 560.0, 200.0), 1),     # 17.1 deg

@@ -1,6 +1,7 @@
-"""A tiny disc-bed renderer with exact truth, for imaging's own tests and demos.
+"""A tiny disc-bed renderer with exact truth, for the imaging tests.
 
-Independent of the ``synthetic`` package (which ``imaging`` may not import): a
+Independent of the ``synthetic`` package (a second, simpler renderer, so imaging is not only
+tested on images made by one renderer): a
 dense, jittered hexagonal packing of discs below a straight free surface,
 heavy (dark, with a specular spot) or light (bright) with probability given by
 a light-fraction function of x_norm, drawn 4x supersampled with
