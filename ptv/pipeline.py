@@ -14,6 +14,7 @@ import gzip
 import json
 import math
 import sys
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +28,7 @@ from heapseg.io import output_dir, write_json
 from .fields import Bins, FieldAccumulator, kinematics_from
 from .frames import open_video
 from .link import LinkParams, StreamLinker
-from .locate import FEATURE_COLUMNS, LocateParams, band_strips, label_species, learn_species, locate_frame
+from .locate import LocateParams, band_strips, label_species, learn_species, locate_frame
 from .surface import check_surface_in_frame, detect_surface, fit_rise, surface_offset, to_rising_frame
 
 __all__ = ["TrackParams", "track", "kinematics", "track_video", "load_tracks"]
@@ -46,10 +47,7 @@ class TrackParams:
     above : float
         Height of the band above the surface, diameters.
     chunk : int
-        Unused (kept for compatibility).
-    block : int
-        Most frames a worker decodes in one contiguous pass (one seek each); a
-        video shorter than ``workers * block`` is cut into one block per worker.
+        Frames per worker job.
     workers : int
         Locating processes (0: locate in the main process).
     polarity : str
@@ -66,7 +64,6 @@ class TrackParams:
     depth: float = 14.0
     above: float = 2.0
     chunk: int = 64
-    block: int = 128
     workers: int = 2
     polarity: str = "bright"
     search_range: float | None = None
@@ -84,79 +81,6 @@ def _locate_job(frames, lp, crops, background=None):
 def _read_locate_job(video, indices, lp, crops, background=None):
     """Worker job: decode ``indices`` of ``video`` itself and locate (no frames through pipes)."""
     return _locate_job(video.frames(indices), lp, crops, background)
-
-
-def _stream_worker(video, lp, background, crop_of, inq, outq):
-    """Worker process: for each block of indices from ``inq`` decode the frames (one
-    contiguous read, so one seek a block) and locate each in ``crop_of(i)`` (the band
-    where the main process's latest surface estimate puts it); stream every frame's
-    features back as a compact array (``x, y, mass, appearance``), in order."""
-    try:
-        while True:
-            indices = inq.get()
-            if indices is None:
-                break
-            for i, img in video.frames(indices):
-                f = locate_frame(img, lp, background=background, strips=crop_of(i))
-                outq.put((i, f[FEATURE_COLUMNS].to_numpy(np.float64)))
-    except BaseException as exc:  # noqa: BLE001 -- reported to the main process
-        outq.put(("error", exc))
-
-
-def _stream_workers(video, rest, n_w, block, lp, bg, crop_of, handle):
-    """Locate the frames ``rest`` in ``n_w`` worker processes and ``handle`` them in order.
-
-    ``rest`` is cut into contiguous blocks (a short video: one per worker; a long one:
-    blocks of at most ``block`` frames dealt round-robin), each decoded by one worker in one
-    pass (a seek costs OpenCV ~20 frame decodes).  At most ``n_w + 1`` blocks are dealt
-    ahead of the one being linked, so at most that many blocks of features wait in the
-    queues (memory flat)."""
-    import multiprocessing as mp
-    import queue as _q
-
-    size = max(1, min(block, -(-len(rest) // n_w)))
-    blocks = [rest[a:a + size] for a in range(0, len(rest), size)]
-    n_w = min(n_w, len(blocks))
-    ctx = mp.get_context("fork")
-    inqs = [ctx.Queue() for _ in range(n_w)]
-    outqs = [ctx.Queue() for _ in range(n_w)]
-    procs = [ctx.Process(target=_stream_worker, args=(video, lp, bg, crop_of, inqs[k], outqs[k]), daemon=True)
-             for k in range(n_w)]
-    for pr in procs:
-        pr.start()
-    dealt = 0
-
-    def deal(upto):
-        nonlocal dealt
-        while dealt < min(upto, len(blocks)):
-            inqs[dealt % n_w].put(blocks[dealt])
-            dealt += 1
-
-    try:
-        for j, blk in enumerate(blocks):
-            deal(j + n_w + 1)
-            w = j % n_w
-            for _ in blk:
-                while True:
-                    try:
-                        item = outqs[w].get(timeout=1.0)
-                        break
-                    except _q.Empty:
-                        if not procs[w].is_alive():
-                            raise InputError("a locating worker process died (out of memory?)") from None
-                if item[0] == "error":
-                    raise item[1]
-                i, a = item
-                handle(i, pd.DataFrame(a, columns=FEATURE_COLUMNS))
-        for q in inqs:
-            q.put(None)
-    finally:
-        for pr in procs:
-            if pr.is_alive():
-                pr.join(timeout=0.5)
-            if pr.is_alive():
-                pr.terminate()
-                pr.join()
 
 
 def _load_background(path, shape):
@@ -256,13 +180,9 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
     rise = 0.0
     bar = tqdm(total=len(video), desc="tracking", unit="frame", file=sys.stderr, disable=None if progress else True)
     raw = open(raw_path, "wb") if raw_path is not None else None
-    import multiprocessing as mp
-
-    est = mp.RawArray("d", [0.0, 0.0, -1.0])  # cur_offset, rise, last frame handled
 
     def handle(i, f):
         nonlocal cur_offset, rise
-        est[2] = i
         cur = surface.shifted(-cur_offset / math.cos(surface.alpha))
         xs, zs = cur.to_surface(f["x"].to_numpy(), f["y"].to_numpy())
         keep = (zs > -p.depth * d) & (zs < p.above * d) & (xs > -p.above * d) & (xs < surface.length + p.above * d)
@@ -275,7 +195,6 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
             if math.isfinite(v):
                 rise = v
                 cur_offset = c + v * i
-                est[0], est[1] = cur_offset, rise
         names, conf = label_species(f["appearance"].to_numpy(), species_model)
         f = f.assign(species=names, species_conf=np.round(conf, 4))
         linker.grid.surface = cur
@@ -295,23 +214,48 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
     try:
         for (i, _), f in zip(first, feats0):
             handle(i, f)
+        pending = []
 
-        def crop_of(i):
-            # where the surface will be at frame i: the latest estimate moved on at the fitted
-            # rise (``est`` is shared with the worker processes)
-            last = est[2] if est[2] >= 0 else i
-            off = est[0] + est[1] * max(0.0, i - last)
-            s = surface.shifted(-off / math.cos(surface.alpha))
-            return _strips_for(s, shape, d, p.depth, p.above + 1)
+        def crops_for(indices):
+            out = []
+            last = frames_done[-1] if frames_done else indices[0]
+            for i in indices:
+                # where the surface will be: the current estimate moved on at the fitted rise
+                off = cur_offset + rise * max(0, i - last)
+                s = surface.shifted(-off / math.cos(surface.alpha))
+                out.append(_strips_for(s, shape, d, p.depth, p.above + 1))
+            return out
 
         rest = list(video.indices)[len(first):]
+        # at most p.chunk frames a job; a short video is cut into 2 jobs per worker of equal
+        # length, so that no worker idles at the end (each job costs its worker a seek)
         n_w = max(1, p.workers)
-        if p.workers and p.workers > 0 and len(rest) > 1:
-            it.close()  # the workers decode their own frames
-            _stream_workers(video, rest, n_w, p.block, lp, bg, crop_of, handle)
-        else:
-            for j, f in _locate_job(it, lp, (crop_of(i) for i in rest), bg):
-                handle(j, f)
+        size = max(1, min(p.chunk, max(16, -(-len(rest) // (2 * n_w)))))
+        n_jobs = -(-len(rest) // size)
+        size = -(-len(rest) // n_jobs) if n_jobs else size
+        jobs = [rest[a:a + size] for a in range(0, len(rest), size)]
+        ex = None
+        if p.workers and p.workers > 0 and len(jobs) > 1:
+            import multiprocessing as mp
+
+            ex = ProcessPoolExecutor(p.workers, mp_context=mp.get_context("fork"))
+        try:
+            if ex is None:
+                for j, f in _locate_job(it, lp, (c for job in jobs for c in crops_for(job)), bg):
+                    handle(j, f)
+            else:
+                it.close()  # the workers decode their own frames
+                for job in jobs:
+                    pending.append(ex.submit(_read_locate_job, video, job, lp, crops_for(job), bg))
+                    while len(pending) > p.workers + 1:
+                        for j, f in pending.pop(0).result():
+                            handle(j, f)
+                for fut in pending:
+                    for j, f in fut.result():
+                        handle(j, f)
+        finally:
+            if ex is not None:
+                ex.shutdown(cancel_futures=True)
         for rows in linker.close():
             write(rows)
     finally:
