@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from numba import njit
 
 from heapseg.errors import InputError
 from heapseg.geometry import Surface
@@ -256,7 +257,9 @@ class PredictiveLinker:
     """Vectorised frame-to-frame linker around predicted positions (``memory = 0``).
 
     Has the part of :class:`trackpy.linking.Linker`'s interface that
-    :class:`StreamLinker` uses: ``init_level``, ``next_level``, ``particle_ids``.
+    :class:`StreamLinker` uses: ``init_level``, ``next_level``, ``particle_ids``;
+    after ``next_level``, ``source`` holds, for each new feature, the row of the
+    previous level it continues (-1: a new track).
     """
 
     def __init__(self, search_range, predictor=None):
@@ -268,6 +271,7 @@ class PredictiveLinker:
         self._pos = np.zeros((0, 2))
         self._t = None
         self._next = 0
+        self.source = np.zeros(0, np.int64)
 
     def init_level(self, coords, t, extra_data=None):
         coords = np.asarray(coords, float).reshape(-1, 2)
@@ -276,6 +280,7 @@ class PredictiveLinker:
         self._pos, self._t = coords, t
         self._ids = np.arange(len(coords), dtype=np.int64)
         self._next = len(coords)
+        self.source = np.full(len(coords), -1, np.int64)
 
     @property
     def particle_ids(self):
@@ -289,46 +294,32 @@ class PredictiveLinker:
         return np.array(list(self.predictor(t1, [_Pt(p, self._t) for p in self._pos])), float)
 
     def next_level(self, coords, t, extra_data=None):
-        from scipy.spatial import cKDTree
+        """Link ``coords`` (m, 2) at time ``t`` to the previous level.
 
-        new = np.asarray(coords, float).reshape(-1, 2)
-        m = len(new)
-        ids = np.full(m, -1, np.int64)
-        R = self.search_range
-        if m and len(self._pos):
-            pred = self._predict(t)
-            tn, tp_ = cKDTree(new), cKDTree(pred)
-            d1, j1 = tn.query(pred, k=1, distance_upper_bound=R)
-            e1, i1 = tp_.query(new, k=1, distance_upper_bound=R)
-            n = len(pred)
-            ok = np.isfinite(d1)
-            src = np.flatnonzero(ok)
-            mutual = src[i1[j1[src]] == src]
-            ids[j1[mutual]] = self._ids[mutual]
-            used_src = np.zeros(n, bool)
-            used_src[mutual] = True
-            # the rest: candidate pairs within R among unmatched, by increasing distance
-            rest_s = np.flatnonzero(~used_src)
-            rest_d = np.flatnonzero(ids < 0)
-            if len(rest_s) and len(rest_d):
-                sdm = cKDTree(pred[rest_s]).sparse_distance_matrix(cKDTree(new[rest_d]), R,
-                                                                   output_type="ndarray")
-                order = np.argsort(sdm["v"], kind="stable")
-                taken_s = np.zeros(len(rest_s), bool)
-                taken_d = np.zeros(len(rest_d), bool)
-                for a, b in zip(sdm["i"][order].tolist(), sdm["j"][order].tolist()):
-                    if taken_s[a] or taken_d[b]:
-                        continue
-                    taken_s[a] = taken_d[b] = True
-                    ids[rest_d[b]] = self._ids[rest_s[a]]
-        born = ids < 0
-        ids[born] = np.arange(self._next, self._next + born.sum())
-        self._next += int(born.sum())
-        self._ids, self._pos, self._t = ids, new, t
+        Mutual nearest neighbours of the predicted and the new positions within the
+        search range are linked; the remaining candidates within the range are then
+        linked by increasing distance, each used once (compiled: :func:`_assign`)."""
+        new = np.ascontiguousarray(np.asarray(coords, float).reshape(-1, 2))
+        if len(new) and len(self._pos):
+            pred = np.ascontiguousarray(self._predict(t), dtype=float)
+            src = _assign(pred, new, self.search_range)
+        else:
+            src = np.full(len(new), -1, np.int64)
+        ids = np.where(src >= 0, self._ids[np.maximum(src, 0)] if len(self._ids) else -1, -1)
+        born = src < 0
+        nb = int(born.sum())
+        ids[born] = np.arange(self._next, self._next + nb)
+        self._next += nb
+        self._ids, self._pos, self._t, self.source = ids, new, t, src
 
 
 class StreamLinker:
     """Link frames one at a time; emit stub-filtered rows in frame order.
+
+    Two equivalent interfaces: :meth:`feed` / :meth:`close` take and return
+    DataFrames; :meth:`feed_array` / :meth:`close_array` take positions and a float
+    data array and return float arrays ``(frame, particle, x, y, *data)`` (much
+    cheaper per frame).  One linker uses one of them.
 
     Parameters
     ----------
@@ -351,19 +342,19 @@ class StreamLinker:
         self._Linker = Linker
         self.linker = None
         self.n_seed = n_seed if params.predict else 0
-        self._seed_buf: list[tuple[int, pd.DataFrame]] = []
-        self._pending: deque = deque()
+        self._seed_buf: list = []   # (frame, xy, payload) before the predictor is seeded
+        self._pending: deque = deque()  # (frame, ids, xy, payload) awaiting the stub decision
         self._count = np.zeros(4096, np.int32)  # detections per track id (ids are 0, 1, 2, ...)
-        self._prev = None  # (ids, xy) of the previous frame
+        self._prev = None  # (ids, xy, frame) of the previous frame
+        self._mode = None  # "frame" (DataFrames) or "array"
         self.n_links = 0
 
     def _start(self):
         if self.p.predict:
-            v0, n0 = seed_velocity([f[["x", "y"]].to_numpy(float) for _, f in self._seed_buf],
-                                   self.grid, self.p.diameter_px)
+            v0, n0 = seed_velocity([xy for _, xy, _ in self._seed_buf], self.grid, self.p.diameter_px)
             # the histogram peak is the displacement between *selected* frames; the
             # predictor works per frame of the file (a frame step S moves beads S times as far)
-            fr = [fr_ for fr_, _ in self._seed_buf]
+            fr = [fr_ for fr_, _, _ in self._seed_buf]
             gap = float(np.median(np.diff(fr))) if len(fr) > 1 else 1.0
             v0 = v0 / max(gap, 1.0)
             self.predictor = FlowPredictor(self.grid, v0, n0, self.p.ema)
@@ -374,22 +365,64 @@ class StreamLinker:
                                        predictor=self.predictor,
                                        adaptive_stop=0.1 * self.p.diameter_px, adaptive_step=0.9)
 
+    def _set_mode(self, mode):
+        if self._mode is None:
+            self._mode = mode
+        elif self._mode != mode:
+            raise InputError("StreamLinker: feed() and feed_array() cannot be mixed on one linker")
+
     def feed(self, frame: int, feats: pd.DataFrame) -> list[pd.DataFrame]:
         """Add one frame's features (``x, y`` plus any columns); return finished rows."""
+        self._set_mode("frame")
+        return self._feed(frame, feats[["x", "y"]].to_numpy(float), feats)
+
+    def feed_array(self, frame: int, xy: np.ndarray, data: np.ndarray | None = None) -> list[np.ndarray]:
+        """Add one frame's features as arrays; return finished rows as arrays.
+
+        Parameters
+        ----------
+        frame : int
+            Frame index (increasing from call to call).
+        xy : (n, 2) float array
+            Image positions, pixels.
+        data : (n, k) float array, optional
+            Per-feature values carried along (e.g. mass, species code).
+
+        Returns
+        -------
+        list of (r, 4 + k) float64 arrays, columns ``frame, particle, x, y, *data``:
+        the rows of the frames whose stub decision is now known (frame order,
+        rows of tracks shorter than ``min_length`` dropped).
+        """
+        self._set_mode("array")
+        xy = np.asarray(xy, dtype=np.float64)
+        if xy.ndim != 2 or xy.shape[1] != 2:
+            raise InputError(f"feed_array: xy must have shape (n, 2), got {xy.shape}")
+        if data is None:
+            data = np.zeros((len(xy), 0))
+        data = np.asarray(data, dtype=np.float64)
+        if data.ndim == 1:
+            data = data[:, None]
+        if data.ndim != 2 or len(data) != len(xy):
+            raise InputError(f"feed_array: data must have shape ({len(xy)}, k), got {data.shape}")
+        if not np.isfinite(xy).all():
+            raise InputError("feed_array: xy must be finite")
+        return self._feed(frame, xy, data)
+
+    def _feed(self, frame, xy, payload):
         out = []
         if self.linker is None:
-            self._seed_buf.append((frame, feats))
+            self._seed_buf.append((frame, xy, payload))
             if len(self._seed_buf) <= self.n_seed:
                 return out
             self._start()
             buf, self._seed_buf = self._seed_buf, []
-            for fr, ft in buf:
-                out.extend(self._link(fr, ft))
+            for fr, xy_, pl in buf:
+                out.extend(self._link(fr, xy_, pl))
             return out
-        return self._link(frame, feats)
+        return self._link(frame, xy, payload)
 
-    def _link(self, frame, feats):
-        xy = feats[["x", "y"]].to_numpy(float)
+    def _link(self, frame, xy, payload):
         if self.linker.hash is None or self.linker.ndim is None:
             if len(xy) == 0:
                 return []
@@ -402,10 +435,14 @@ class StreamLinker:
         # update the predictor with this frame's linked displacements
         if self._prev is not None and len(ids):
             pid, pxy, pframe = self._prev
-            common, ia, ib = np.intersect1d(pid, ids, assume_unique=True, return_indices=True)
-            if common.size:
+            if isinstance(self.linker, PredictiveLinker):
+                ib = np.flatnonzero(self.linker.source >= 0)  # features that continue a track
+                ia = self.linker.source[ib]
+            else:
+                _, ia, ib = np.intersect1d(pid, ids, assume_unique=True, return_indices=True)
+            if ib.size:
                 disp = (xy[ib] - pxy[ia]) / max(1, frame - pframe)
-                self.n_links += common.size
+                self.n_links += ib.size
                 if self.predictor is not None:
                     self.predictor.update(pxy[ia], disp)
         self._prev = (ids, xy, frame)
@@ -413,40 +450,49 @@ class StreamLinker:
             top = int(ids.max()) + 1
             if top > len(self._count):
                 self._count = np.concatenate([self._count, np.zeros(max(top, len(self._count)), np.int32)])
-            np.add.at(self._count, ids, 1)
-        rows = feats.reset_index(drop=True).copy()
-        rows.insert(0, "particle", ids)
-        rows.insert(0, "frame", frame)
-        self._pending.append(rows)
+            self._count[ids] += 1  # ids are unique within a frame
+        self._pending.append((frame, ids, xy, payload))
         return self._release(final=False)
 
-    def _release(self, final: bool) -> list[pd.DataFrame]:
+    def _release(self, final: bool) -> list:
         out = []
         window = self.p.min_length + self.p.memory
         while self._pending and (final or len(self._pending) >= window):
-            rows = self._pending.popleft()
-            cnt = self._count[rows["particle"].to_numpy(np.int64)]
-            out.append(rows[cnt >= self.p.min_length])
+            frame, ids, xy, payload = self._pending.popleft()
+            keep = self._count[ids] >= self.p.min_length
+            if isinstance(payload, pd.DataFrame):
+                rows = payload.reset_index(drop=True)[keep]
+                rows.insert(0, "particle", ids[keep])
+                rows.insert(0, "frame", frame)
+                out.append(rows)
+            else:
+                k = payload.shape[1]
+                rows = np.empty((int(keep.sum()), 4 + k))
+                rows[:, 0] = frame
+                rows[:, 1] = ids[keep]
+                rows[:, 2:4] = xy[keep]
+                rows[:, 4:] = payload[keep]
+                out.append(rows)
         return out
 
-    def close(self) -> list[pd.DataFrame]:
-        """Flush everything still buffered."""
+    def close(self) -> list:
+        """Flush everything still buffered (DataFrames; arrays after :meth:`feed_array`)."""
         out = []
         if self.linker is None and self._seed_buf:
             self.n_seed = len(self._seed_buf) - 1
             buf, self._seed_buf = self._seed_buf, []
-            if len(buf) >= 2 or not self.p.predict:
-                self._start()
-                for fr, ft in buf:
-                    out.extend(self._link(fr, ft))
-            else:
+            if not (len(buf) >= 2 or not self.p.predict):
                 self.p = LinkParams(**{**self.p.__dict__, "predict": False})
-                self._start()
-                for fr, ft in buf:
-                    out.extend(self._link(fr, ft))
+            self._start()
+            for fr, xy, pl in buf:
+                out.extend(self._link(fr, xy, pl))
         out.extend(self._release(final=True))
         return out
 
+    def close_array(self) -> list[np.ndarray]:
+        """Flush everything still buffered, as arrays (see :meth:`feed_array`)."""
+        self._set_mode("array")
+        return self.close()
 
 def link_frames(features: pd.DataFrame, params: LinkParams, surface: Surface,
                 zmin: float | None = None, zmax: float | None = None) -> pd.DataFrame:
@@ -466,3 +512,127 @@ def link_frames(features: pd.DataFrame, params: LinkParams, surface: Surface,
     if not parts:
         return pd.DataFrame(columns=["frame", "particle"] + [c for c in features.columns if c != "frame"])
     return pd.concat(parts, ignore_index=True)
+
+
+# --- compiled assignment (numba; cached on disk after first use) -----------------------
+
+@njit(cache=True)
+def _bins(pts, x0, y0, h, nx, ny):
+    """Points sorted into square cells of side ``h`` (CSR: ``start`` per cell, ``order``)."""
+    n = pts.shape[0]
+    cell = np.empty(n, np.int64)
+    start = np.zeros(nx * ny + 1, np.int64)
+    for i in range(n):
+        cx = min(max(int((pts[i, 0] - x0) / h), 0), nx - 1)
+        cy = min(max(int((pts[i, 1] - y0) / h), 0), ny - 1)
+        cell[i] = cx * ny + cy
+        start[cell[i] + 1] += 1
+    for c in range(nx * ny):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(n, np.int64)
+    for i in range(n):
+        order[fill[cell[i]]] = i
+        fill[cell[i]] += 1
+    return start, order
+
+
+@njit(cache=True)
+def _nearest(q, pts, start, order, x0, y0, h, nx, ny, r2):
+    """Index of the nearest of ``pts`` to each of ``q`` at squared distance < ``r2`` (else -1).
+
+    The strict bound is that of :meth:`scipy.spatial.cKDTree.query` with
+    ``distance_upper_bound``."""
+    m = q.shape[0]
+    out = np.full(m, -1, np.int64)
+    for i in range(m):
+        cx = min(max(int((q[i, 0] - x0) / h), 0), nx - 1)
+        cy = min(max(int((q[i, 1] - y0) / h), 0), ny - 1)
+        best = r2
+        for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
+                c = ax * ny + ay
+                for k in range(start[c], start[c + 1]):
+                    j = order[k]
+                    dx = pts[j, 0] - q[i, 0]
+                    dy = pts[j, 1] - q[i, 1]
+                    d2 = dx * dx + dy * dy
+                    if d2 < best:
+                        best = d2
+                        out[i] = j
+    return out
+
+
+@njit(cache=True)
+def _assign(pred, new, r):
+    """Source (row of ``pred``) of each row of ``new``, -1 for none.
+
+    The rule of :meth:`PredictiveLinker.next_level`: mutual nearest neighbours within
+    ``r`` (strictly) are linked; the remaining predictions and features are then
+    linked pairwise by increasing distance among all pairs within ``r`` (inclusive,
+    as :meth:`scipy.spatial.cKDTree.sparse_distance_matrix`), each used once."""
+    n, m = pred.shape[0], new.shape[0]
+    src = np.full(m, -1, np.int64)
+    if n == 0 or m == 0:
+        return src
+    x0 = min(pred[:, 0].min(), new[:, 0].min())
+    y0 = min(pred[:, 1].min(), new[:, 1].min())
+    x1 = max(pred[:, 0].max(), new[:, 0].max())
+    y1 = max(pred[:, 1].max(), new[:, 1].max())
+    h = max(r, 1e-9)
+    # cells of side >= r: all neighbours within r are in the 3 x 3 block around a point;
+    # coarser cells when the points are sparse over a large area (bounded memory)
+    while (int((x1 - x0) / h) + 1) * (int((y1 - y0) / h) + 1) > 8 * (n + m) + 4096:
+        h *= 2.0
+    nx = int((x1 - x0) / h) + 1
+    ny = int((y1 - y0) / h) + 1
+    r2 = r * r
+    sn, on = _bins(new, x0, y0, h, nx, ny)
+    sp, op = _bins(pred, x0, y0, h, nx, ny)
+    j1 = _nearest(pred, new, sn, on, x0, y0, h, nx, ny, r2)
+    i1 = _nearest(new, pred, sp, op, x0, y0, h, nx, ny, r2)
+    used = np.zeros(n, np.bool_)
+    for s in range(n):
+        j = j1[s]
+        if j >= 0 and i1[j] == s:
+            src[j] = s
+            used[s] = True
+    # candidate pairs among the rest (two passes: count, then fill)
+    npair = 0
+    for rep in range(2):
+        if rep == 1:
+            ps = np.empty(npair, np.int64)
+            pj = np.empty(npair, np.int64)
+            pd2 = np.empty(npair, np.float64)
+            npair = 0
+        for s in range(n):
+            if used[s]:
+                continue
+            cx = min(max(int((pred[s, 0] - x0) / h), 0), nx - 1)
+            cy = min(max(int((pred[s, 1] - y0) / h), 0), ny - 1)
+            for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
+                for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
+                    c = ax * ny + ay
+                    for k in range(sn[c], sn[c + 1]):
+                        j = on[k]
+                        if src[j] >= 0:
+                            continue
+                        dx = new[j, 0] - pred[s, 0]
+                        dy = new[j, 1] - pred[s, 1]
+                        d2 = dx * dx + dy * dy
+                        if d2 <= r2:
+                            if rep == 1:
+                                ps[npair] = s
+                                pj[npair] = j
+                                pd2[npair] = d2
+                            npair += 1
+    if npair == 0:
+        return src
+    order = np.argsort(pd2, kind="mergesort")
+    for k in order:
+        s, j = ps[k], pj[k]
+        if used[s] or src[j] >= 0:
+            continue
+        used[s] = True
+        src[j] = s
+    return src
