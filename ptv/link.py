@@ -128,14 +128,13 @@ def seed_velocity(frames_xy: list[np.ndarray], grid: _Grid, d: float, max_disp: 
     ncell = grid.nx * grid.nz
     nb = int(np.ceil(max_disp / (bin_frac * d)))
     edges = np.linspace(-max_disp, max_disp, 2 * nb + 1)
-    hist = np.zeros((grid.nx, 2 * nb, 2 * nb))
-    hist_z = np.zeros((ncell, 2 * nb, 2 * nb))
+    nbin = 2 * nb
+    hist_z = np.zeros(ncell * nbin * nbin)
     for a, b in zip(frames_xy[:-1], frames_xy[1:]):
         if len(a) == 0 or len(b) == 0:
             continue
-        pairs = cKDTree(a).query_ball_tree(cKDTree(b), max_disp)
-        ia = np.repeat(np.arange(len(a)), [len(p) for p in pairs])
-        ib = np.fromiter((j for p in pairs for j in p), int, count=len(ia))
+        pairs = cKDTree(a).sparse_distance_matrix(cKDTree(b), max_disp, output_type="ndarray")
+        ia, ib = pairs["i"].astype(np.intp), pairs["j"].astype(np.intp)
         if ia.size == 0:
             continue
         disp = b[ib] - a[ia]
@@ -145,10 +144,10 @@ def seed_velocity(frames_xy: list[np.ndarray], grid: _Grid, d: float, max_disp: 
         down = disp @ t >= -0.15 * d
         ia, ib, disp = ia[down], ib[down], disp[down]
         cell = grid.index(a[ia, 0], a[ia, 1])
-        for c in np.unique(cell):
-            sel = cell == c
-            h, _, _ = np.histogram2d(disp[sel, 0], disp[sel, 1], bins=(edges, edges))
-            hist_z[c] += h
+        bx, by = _hist_bin(disp[:, 0], edges), _hist_bin(disp[:, 1], edges)
+        ok = (bx >= 0) & (by >= 0)
+        hist_z += np.bincount(((cell * nbin + bx) * nbin + by)[ok], minlength=hist_z.size)
+    hist_z = hist_z.reshape(ncell, nbin, nbin)
     # smooth each histogram a little and take its peak
     import cv2
 
@@ -165,8 +164,16 @@ def seed_velocity(frames_xy: list[np.ndarray], grid: _Grid, d: float, max_disp: 
         i, j = np.unravel_index(int(np.argmax(h)), h.shape)
         v[c] = centres[i], centres[j]
         n[c] = hist_z[c].sum()
-    del hist
     return v, n
+
+
+def _hist_bin(x: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Bin of each ``x`` as :func:`numpy.histogram2d` assigns it (``[e_k, e_k+1)``, the last
+    bin closed), -1 outside the edges."""
+    k = np.searchsorted(edges, x, side="right") - 1
+    k[x == edges[-1]] -= 1
+    k[(k < 0) | (k >= len(edges) - 1)] = -1
+    return k
 
 
 class FlowPredictor:
@@ -213,17 +220,28 @@ class FlowPredictor:
         dt = np.array([t1 - p.t for p in points], dtype=float)
         return self.predict_array(pos, dt)
 
+    def cells_of(self, pos: np.ndarray) -> np.ndarray:
+        """Grid cells of ``pos`` (n, 2); the last answer is reused for the same array and surface."""
+        m = getattr(self, "_memo", None)
+        if m is not None and m[0] is pos and m[1] is self.grid.surface:
+            return m[2]
+        c = self.grid.index(pos[:, 0], pos[:, 1])
+        self._memo = (pos, self.grid.surface, c)
+        return c
+
     def predict_array(self, pos: np.ndarray, dt) -> np.ndarray:
         """Predicted positions of ``pos`` (n, 2) after ``dt`` frames (scalar or (n,))."""
-        c = self.grid.index(pos[:, 0], pos[:, 1])
+        c = self.cells_of(pos)
         dt = np.broadcast_to(np.asarray(dt, float), (len(pos),))
         return pos + self._vfilled[c] * dt[:, None]
 
-    def update(self, xy0: np.ndarray, disp: np.ndarray):
-        """Blend the mean linked displacement per cell (per frame) into the field."""
+    def update(self, xy0: np.ndarray, disp: np.ndarray, cells: np.ndarray | None = None):
+        """Blend the mean linked displacement per cell (per frame) into the field.
+
+        ``cells``: the grid cells of ``xy0`` if already known (:meth:`cells_of`)."""
         if len(disp) == 0:
             return
-        c = self.grid.index(xy0[:, 0], xy0[:, 1])
+        c = self.grid.index(xy0[:, 0], xy0[:, 1]) if cells is None else cells
         ncell = len(self.n)
         cnt = np.bincount(c, minlength=ncell)
         has = cnt > 0
@@ -253,6 +271,14 @@ class _Pt:
         self.pos, self.t = pos, t
 
 
+def _as_xy(coords) -> np.ndarray:
+    """``coords`` as a C-contiguous (n, 2) float array (the same object when it is one)."""
+    a = np.asarray(coords, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 2:
+        a = a.reshape(-1, 2)
+    return np.ascontiguousarray(a)
+
+
 class PredictiveLinker:
     """Vectorised frame-to-frame linker around predicted positions (``memory = 0``).
 
@@ -274,7 +300,7 @@ class PredictiveLinker:
         self.source = np.zeros(0, np.int64)
 
     def init_level(self, coords, t, extra_data=None):
-        coords = np.asarray(coords, float).reshape(-1, 2)
+        coords = _as_xy(coords)
         self.ndim = 2
         self.hash = True
         self._pos, self._t = coords, t
@@ -299,7 +325,7 @@ class PredictiveLinker:
         Mutual nearest neighbours of the predicted and the new positions within the
         search range are linked; the remaining candidates within the range are then
         linked by increasing distance, each used once (compiled: :func:`_assign`)."""
-        new = np.ascontiguousarray(np.asarray(coords, float).reshape(-1, 2))
+        new = _as_xy(coords)
         if len(new) and len(self._pos):
             pred = np.ascontiguousarray(self._predict(t), dtype=float)
             src = _assign(pred, new, self.search_range)
@@ -444,7 +470,7 @@ class StreamLinker:
                 disp = (xy[ib] - pxy[ia]) / max(1, frame - pframe)
                 self.n_links += ib.size
                 if self.predictor is not None:
-                    self.predictor.update(pxy[ia], disp)
+                    self.predictor.update(pxy[ia], disp, self.predictor.cells_of(pxy)[ia])
         self._prev = (ids, xy, frame)
         if len(ids):
             top = int(ids.max()) + 1
