@@ -115,3 +115,94 @@ def test_no_particles_is_an_error():
         link_frames(pd.DataFrame(columns=["frame", "x", "y"]), LinkParams(D), Surface(0, 0, 10, 1))
     with pytest.raises(InputError):
         LinkParams(D, engine="magic")
+
+
+def _assign_brute(pred, new, r):
+    """The assignment rule of PredictiveLinker, written out on the full distance matrix."""
+    src = np.full(len(new), -1)
+    if len(pred) == 0 or len(new) == 0:
+        return src
+    d2 = ((pred[:, None, :] - new[None, :, :]) ** 2).sum(-1)
+    near = np.where(d2 < r * r, d2, np.inf)
+    j1 = np.where(np.isfinite(near.min(1)), near.argmin(1), -1)
+    i1 = np.where(np.isfinite(near.min(0)), near.argmin(0), -1)
+    used = np.zeros(len(pred), bool)
+    for s, j in enumerate(j1):
+        if j >= 0 and i1[j] == s:
+            src[j], used[s] = s, True
+    pairs = sorted((d2[s, j], s, j) for s in range(len(pred)) for j in range(len(new))
+                   if not used[s] and src[j] < 0 and d2[s, j] <= r * r)
+    for _, s, j in pairs:
+        if not used[s] and src[j] < 0:
+            src[j], used[s] = s, True
+    return src
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_compiled_assignment_follows_the_rule(seed):
+    from ptv.link import _assign
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(0, 300))
+    # dense: many predictions compete for the same features (the greedy stage matters)
+    pred = rng.uniform(0, 60, (n, 2))
+    new = np.concatenate([pred + rng.normal(0, 1.5, (n, 2)), rng.uniform(0, 60, (n // 5, 2))])
+    new = new[rng.permutation(len(new))][: int(rng.integers(len(new) // 2, len(new) + 1))]
+    if seed == 5:  # a few points spread over a huge area (coarse cells)
+        pred = np.concatenate([pred, [[1e6, -1e6], [3e6, 2e6]]])
+        new = np.concatenate([new, [[1e6 + 1, -1e6], [3e6, 2e6 + 50]]])
+    got = _assign(np.ascontiguousarray(pred), np.ascontiguousarray(new), 3.0)
+    want = _assign_brute(pred, new, 3.0)
+    np.testing.assert_array_equal(got, want)
+    assert len(got) == len(new)
+    assert (np.bincount(got[got >= 0], minlength=1) <= 1).all()   # a prediction links at most once
+    assert len(_assign(pred, np.zeros((0, 2)), 3.0)) == 0
+    assert (_assign(np.zeros((0, 2)), new, 3.0) == -1).all()
+
+
+@pytest.mark.parametrize("engine", ["fast", "trackpy"])
+def test_feed_array_gives_the_dataframe_links(shear, engine):
+    from ptv.link import StreamLinker
+
+    feats, truth, light, surf = shear
+    p = LinkParams(D, engine=engine)
+    ref = link_frames(feats, p, surf)
+    _, zs = surf.to_surface(feats["x"].to_numpy(), feats["y"].to_numpy())
+    sl = StreamLinker(p, surf, float(zs.min()), float(zs.max()) + 1)
+    parts, released = [], []
+    for fr, f in feats.groupby("frame", sort=True):
+        out = sl.feed_array(int(fr), f[["x", "y"]].to_numpy(), f[["mass", "tid"]].to_numpy(float))
+        released.append(len(out))
+        parts.extend(out)
+    parts.extend(sl.close_array())
+    got = np.concatenate(parts)
+    assert got.shape == (len(ref), 6)
+    assert np.all(np.diff(got[:, 0]) >= 0)                       # frame order
+    np.testing.assert_array_equal(got[:, :4], ref[["frame", "particle", "x", "y"]].to_numpy(float))
+    np.testing.assert_array_equal(got[:, 4:], ref[["mass", "tid"]].to_numpy(float))
+    # rows come out min_length frames late (the predictor's seed frames first)
+    assert sum(released) == feats.frame.nunique() - (p.min_length - 1)
+    # against the truth: consecutive detections of a track are the same bead
+    o = np.lexsort((got[:, 0], got[:, 1]))
+    g = got[o]
+    same = g[1:, 1] == g[:-1, 1]
+    assert same.sum() > 0.9 * (len(feats) - feats.frame.eq(0).sum())
+    assert ((g[1:, 5] == g[:-1, 5]) & (g[1:, 5] >= 0))[same].mean() >= 0.99
+    assert np.bincount(g[:, 1].astype(int))[np.unique(g[:, 1].astype(int))].min() >= 3
+
+
+def test_feed_array_bad_input():
+    from heapseg.errors import InputError
+    from ptv.link import StreamLinker
+
+    surf = Surface(0, 0, 100, 0)
+    sl = StreamLinker(LinkParams(D), surf, -50, 10)
+    with pytest.raises(InputError):
+        sl.feed_array(0, np.zeros((3, 3)), np.zeros((3, 1)))
+    with pytest.raises(InputError):
+        sl.feed_array(0, np.zeros((3, 2)), np.zeros((2, 1)))
+    with pytest.raises(InputError):
+        sl.feed_array(0, np.full((3, 2), np.nan), np.zeros((3, 1)))
+    sl.feed_array(0, np.zeros((3, 2)), np.zeros((3, 1)))
+    with pytest.raises(InputError):
+        sl.feed(1, pd.DataFrame({"x": [0.0], "y": [0.0]}))
