@@ -1,0 +1,258 @@
+"""Numba kernels of :mod:`ptv.locate`: band pass, frame statistics, local maxima, close pairs.
+
+Each kernel is one pass over a window that replaces several whole-array NumPy/OpenCV
+operations (and their float temporaries) of the straightforward implementation
+(:func:`ptv.locate._reference_locate`), with the same results:
+
+- :func:`band_pass` -- ``max(sign (smooth - bg), 0)`` and, in the same pass, the frame
+  statistics' samples (the positive band-passed pixels on a stride-2 grid, the signed
+  smoothed grey levels on a stride-4 grid, over the columns a strip owns);
+- :func:`order_stats` -- two neighbouring order statistics of a sample (histogram then a
+  sort of one or two bins: linear time), from which :func:`percentile` rebuilds
+  ``np.percentile`` exactly;
+- :func:`maxima` -- pixels above the threshold equal to the maximum of a footprint around
+  them (:func:`trackpy.find.grey_dilation`'s rule, as ``cv2.dilate``), one per plateau
+  (of two maxima at most ``r`` apart the later in raster order is dropped), outside the
+  border margin;
+- :func:`refine_image` -- the image the centroids are taken on, ``max(s - dark, 0) + 1e-3``;
+- :func:`close_pairs_keep` -- of two features closer than the separation the weaker is
+  dropped (trackpy's ``where_close``), on a grid of cells instead of a k-d tree.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def band_pass(smooth, bg, sign, a, b, bp, pos, npos, samp, nsamp):
+    """``bp[:] = max(sign * (smooth - bg), 0)`` (float32, as NumPy); returns ``(vmax, npos, nsamp)``.
+
+    Appends to ``pos`` (from ``npos``) the positive values of ``bp[::2, a:b:2]`` and to
+    ``samp`` (from ``nsamp``) the values of ``sign * smooth[::4, a:b:4]``.
+    """
+    h, w = smooth.shape
+    s = np.float32(sign)
+    z = np.float32(0.0)
+    cmax = np.zeros(w, np.float32)  # column maxima: a reduction the compiler vectorises
+    for i in range(h):
+        for j in range(w):
+            v = s * (smooth[i, j] - bg[i, j])
+            v = v if v > z else z
+            bp[i, j] = v
+            cmax[j] = v if v > cmax[j] else cmax[j]
+        if i % 2 == 0:
+            for j in range(a, b, 2):
+                v = bp[i, j]
+                pos[npos] = v  # branch-free compaction of the positive values
+                npos += v > z
+        if i % 4 == 0:
+            for j in range(a, b, 4):
+                samp[nsamp] = s * smooth[i, j]
+                nsamp += 1
+    vmax = z
+    for j in range(w):
+        vmax = cmax[j] if cmax[j] > vmax else vmax
+    return vmax, npos, nsamp
+
+
+@njit(cache=True, nogil=True)
+def order_stats(x, k):
+    """``(s[k], s[k + 1])`` of the sorted ``x`` (``s[k + 1]`` clipped to the last), without a full sort."""
+    n = x.size
+    k1 = min(k + 1, n - 1)
+    lo = x[0]
+    hi = x[0]
+    for i in range(n):
+        v = x[i]
+        if v < lo:
+            lo = v
+        if v > hi:
+            hi = v
+    if not hi > lo:
+        return lo, lo
+    nb = max(16, min(65536, n // 8))
+    scale = (nb - 1) / (np.float64(hi) - np.float64(lo))
+    cnt = np.zeros(nb + 1, np.int64)
+    for i in range(n):
+        cnt[int((np.float64(x[i]) - lo) * scale)] += 1
+    # bins holding ranks k and k1
+    c = 0
+    bk = -1
+    bk1 = -1
+    start = 0
+    for q in range(nb + 1):
+        if bk < 0 and c + cnt[q] > k:
+            bk = q
+            start = c
+        if c + cnt[q] > k1:
+            bk1 = q
+            break
+        c += cnt[q]
+    m = 0
+    for q in range(bk, bk1 + 1):
+        m += cnt[q]
+    buf = np.empty(m, x.dtype)
+    m = 0
+    for i in range(n):
+        q = int((np.float64(x[i]) - lo) * scale)
+        if q >= bk and q <= bk1:
+            buf[m] = x[i]
+            m += 1
+    buf.sort()
+    return buf[k - start], buf[k1 - start]
+
+
+def percentile(x: np.ndarray, p: float):
+    """``np.percentile(x, p)`` (linear method, float32 or float64 ``x``), bit for bit, in linear time."""
+    n = x.size
+    v = (n - 1) * np.true_divide(p, 100)
+    k = int(np.floor(v))
+    g = float(v - k)
+    a, b = order_stats(x, k)
+    a, b = x.dtype.type(a), x.dtype.type(b)
+    # NumPy's _lerp, in the sample's dtype
+    d = b - a
+    return b - d * (1 - g) if g >= 0.5 else a + d * g
+
+
+@njit(cache=True, nogil=True)
+def maxima(bp, thr, margin, dy, dx, r, mark, out):
+    """Local maxima of ``bp`` into ``out[:n]`` (row, col; raster order); returns ``n``.
+
+    A pixel ``(i, j)`` with ``margin <= i < h - margin`` (likewise ``j``) is a maximum when
+    ``bp[i, j] > thr`` and no pixel at the offsets ``(dy, dx)`` (the footprint, inside the
+    image) is larger.  Of two maxima at most ``r`` apart (Euclidean) the later in raster
+    order is dropped (also when the earlier one is itself dropped).  ``mark`` (uint8,
+    the shape of ``bp``, zeros) is scratch.
+    """
+    h, w = bp.shape
+    nf = dy.size
+    rf = 0  # footprint half-size
+    for q in range(nf):
+        rf = max(rf, abs(dy[q]), abs(dx[q]))
+    r2 = r * r
+    n = 0
+    m = margin
+    nc = w - 2 * m
+    if nc <= 0 or m < 1:
+        return 0
+    pre = np.zeros(nc, np.uint8)
+    for i in range(m, h - m):
+        # vectorised pre-test: above the threshold and not below a 4-neighbour (the
+        # 4-neighbours belong to every elliptic footprint); 1D views index from 0
+        c = bp[i, m:w - m]
+        lft = bp[i, m - 1:w - m - 1]
+        rgt = bp[i, m + 1:w - m + 1]
+        up = bp[i - 1, m:w - m]
+        dn = bp[i + 1, m:w - m]
+        for k in range(nc):
+            v = c[k]
+            pre[k] = (v > thr) & (v >= lft[k]) & (v >= rgt[k]) & (v >= up[k]) & (v >= dn[k])
+        for k in range(nc):
+            if not pre[k]:
+                continue
+            j = k + m
+            v = c[k]
+            ok = True
+            if i >= rf and i < h - rf and j >= rf and j < w - rf:  # footprint inside
+                for q in range(nf):
+                    if bp[i + dy[q], j + dx[q]] > v:
+                        ok = False
+                        break
+            else:
+                for q in range(nf):
+                    ii = i + dy[q]
+                    jj = j + dx[q]
+                    if ii >= 0 and ii < h and jj >= 0 and jj < w and bp[ii, jj] > v:
+                        ok = False
+                        break
+            if not ok:
+                continue
+            # a plateau: an earlier maximum within r drops this one (it stays marked)
+            dup = False
+            for ii in range(max(margin, i - r), i + 1):
+                e = i - ii
+                for jj in range(max(margin, j - r), min(w - margin, j + r + 1)):
+                    if ii == i and jj >= j:
+                        break
+                    f = jj - j
+                    if mark[ii, jj] and e * e + f * f <= r2:
+                        dup = True
+                        break
+                if dup:
+                    break
+            mark[i, j] = 1
+            if not dup:
+                out[n, 0] = i
+                out[n, 1] = j
+                n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def refine_image(smooth, sign, dark, out):
+    """``out[:] = max(sign * smooth - dark, 0) + 1e-3`` (float32, as NumPy)."""
+    h, w = smooth.shape
+    s = np.float32(sign)
+    z = np.float32(0.0)
+    eps = np.float32(1e-3)
+    for i in range(h):
+        for j in range(w):
+            v = s * smooth[i, j] - dark
+            if v < z:
+                v = z
+            out[i, j] = v + eps
+
+
+@njit(cache=True, nogil=True)
+def close_pairs_keep(x, y, mass, sep):
+    """Boolean keep-mask: for every pair closer than ``sep`` (``<=``), ``i < j``, drop ``j``
+    if ``mass[i] >= mass[j]`` else ``i`` (:func:`scipy.spatial.cKDTree.query_pairs` order)."""
+    n = x.size
+    keep = np.ones(n, np.bool_)
+    if n < 2:
+        return keep
+    x0 = x.min()
+    y0 = y.min()
+    cs = sep if sep > 0 else 1.0
+    nx = int((x.max() - x0) / cs) + 1
+    ny = int((y.max() - y0) / cs) + 1
+    cell = np.empty(n, np.int64)
+    for i in range(n):
+        cell[i] = int((y[i] - y0) / cs) * nx + int((x[i] - x0) / cs)
+    head = np.zeros(nx * ny + 1, np.int64)
+    cnt = np.zeros(nx * ny, np.int64)
+    for i in range(n):
+        cnt[cell[i]] += 1
+    acc = 0
+    for c in range(nx * ny):
+        head[c] = acc
+        acc += cnt[c]
+    head[nx * ny] = acc
+    order = np.empty(n, np.int64)  # counting sort by cell
+    fill = head[:nx * ny].copy()
+    for i in range(n):
+        order[fill[cell[i]]] = i
+        fill[cell[i]] += 1
+    s2 = sep * sep
+    for i in range(n):
+        ci = cell[i]
+        cy = ci // nx
+        cx = ci - cy * nx
+        for gy in range(max(0, cy - 1), min(ny, cy + 2)):
+            for gx in range(max(0, cx - 1), min(nx, cx + 2)):
+                c = gy * nx + gx
+                for t in range(head[c], head[c + 1]):
+                    j = order[t]
+                    if j <= i:
+                        continue
+                    ddx = x[i] - x[j]
+                    ddy = y[i] - y[j]
+                    if ddx * ddx + ddy * ddy <= s2:
+                        if mass[i] >= mass[j]:
+                            keep[j] = False
+                        else:
+                            keep[i] = False
+    return keep
