@@ -10,8 +10,8 @@ operations (and their float temporaries) of the straightforward implementation
 - :func:`order_stats` -- two neighbouring order statistics of a sample (histogram then a
   sort of one or two bins: linear time), from which :func:`percentile` rebuilds
   ``np.percentile`` exactly;
-- :func:`maxima` -- pixels above the threshold equal to the maximum of a footprint around
-  them (:func:`trackpy.find.grey_dilation`'s rule, as ``cv2.dilate``), one per plateau
+- :func:`candidates`, :func:`maxima` -- pixels above the threshold equal to the maximum
+  of a footprint around them (:func:`trackpy.find.grey_dilation`'s rule, as ``cv2.dilate``), one per plateau
   (of two maxima at most ``r`` apart the later in raster order is dropped), outside the
   border margin;
 - :func:`refine_image` -- the image the centroids are taken on, ``max(s - dark, 0) + 1e-3``;
@@ -118,14 +118,49 @@ def percentile(x: np.ndarray, p: float):
 
 
 @njit(cache=True, nogil=True)
-def maxima(bp, thr, margin, dy, dx, r, mark, out):
-    """Local maxima of ``bp`` into ``out[:n]`` (row, col; raster order); returns ``n``.
+def candidates(bp, thr, m, cand):
+    """Flat indices (raster order) into ``cand`` of the pixels ``m <= i < h - m``,
+    ``m <= j < w - m`` (``m >= 1``) above ``thr`` and not below any 4-neighbour (the
+    4-neighbours belong to every elliptic footprint); returns their number.
 
-    A pixel ``(i, j)`` with ``margin <= i < h - margin`` (likewise ``j``) is a maximum when
-    ``bp[i, j] > thr`` and no pixel at the offsets ``(dy, dx)`` (the footprint, inside the
-    image) is larger.  Of two maxima at most ``r`` apart (Euclidean) the later in raster
-    order is dropped (also when the earlier one is itself dropped).  ``mark`` (uint8,
-    the shape of ``bp``, zeros) is scratch.
+    The test runs on row views indexed from 0 (the compiler vectorises it); the
+    compaction skips eight pixels at a time (candidates are rare).
+    """
+    h, w = bp.shape
+    nc = w - 2 * m
+    if nc <= 0 or m < 1:
+        return 0
+    nw = (nc + 7) // 8
+    p = np.zeros(8 * nw, np.uint8)
+    p8 = p.view(np.uint64)
+    n = 0
+    for i in range(m, h - m):
+        c = bp[i, m:w - m]
+        lft = bp[i, m - 1:w - m - 1]
+        rgt = bp[i, m + 1:w - m + 1]
+        up = bp[i - 1, m:w - m]
+        dn = bp[i + 1, m:w - m]
+        for k in range(nc):
+            v = c[k]
+            p[k] = (v > thr) & (v >= lft[k]) & (v >= rgt[k]) & (v >= up[k]) & (v >= dn[k])
+        for q in range(nw):
+            if p8[q] != 0:
+                for k in range(8 * q, 8 * q + 8):
+                    if p[k]:
+                        cand[n] = i * w + k + m
+                        n += 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def maxima(bp, cand, ncand, margin, dy, dx, r, mark, out):
+    """Local maxima of ``bp`` among the ``cand[:ncand]`` (from :func:`candidates`) into
+    ``out[:n]`` (row, col; raster order); returns ``n``.
+
+    A candidate ``(i, j)`` is a maximum when no pixel at the offsets ``(dy, dx)`` (the
+    footprint, inside the image) is larger.  Of two maxima at most ``r`` apart
+    (Euclidean) the later in raster order is dropped (also when the earlier one is
+    itself dropped).  ``mark`` (uint8, the shape of ``bp``, zeros) is scratch.
     """
     h, w = bp.shape
     nf = dy.size
@@ -134,60 +169,43 @@ def maxima(bp, thr, margin, dy, dx, r, mark, out):
         rf = max(rf, abs(dy[q]), abs(dx[q]))
     r2 = r * r
     n = 0
-    m = margin
-    nc = w - 2 * m
-    if nc <= 0 or m < 1:
-        return 0
-    pre = np.zeros(nc, np.uint8)
-    for i in range(m, h - m):
-        # vectorised pre-test: above the threshold and not below a 4-neighbour (the
-        # 4-neighbours belong to every elliptic footprint); 1D views index from 0
-        c = bp[i, m:w - m]
-        lft = bp[i, m - 1:w - m - 1]
-        rgt = bp[i, m + 1:w - m + 1]
-        up = bp[i - 1, m:w - m]
-        dn = bp[i + 1, m:w - m]
-        for k in range(nc):
-            v = c[k]
-            pre[k] = (v > thr) & (v >= lft[k]) & (v >= rgt[k]) & (v >= up[k]) & (v >= dn[k])
-        for k in range(nc):
-            if not pre[k]:
-                continue
-            j = k + m
-            v = c[k]
-            ok = True
-            if i >= rf and i < h - rf and j >= rf and j < w - rf:  # footprint inside
-                for q in range(nf):
-                    if bp[i + dy[q], j + dx[q]] > v:
-                        ok = False
-                        break
-            else:
-                for q in range(nf):
-                    ii = i + dy[q]
-                    jj = j + dx[q]
-                    if ii >= 0 and ii < h and jj >= 0 and jj < w and bp[ii, jj] > v:
-                        ok = False
-                        break
-            if not ok:
-                continue
-            # a plateau: an earlier maximum within r drops this one (it stays marked)
-            dup = False
-            for ii in range(max(margin, i - r), i + 1):
-                e = i - ii
-                for jj in range(max(margin, j - r), min(w - margin, j + r + 1)):
-                    if ii == i and jj >= j:
-                        break
-                    f = jj - j
-                    if mark[ii, jj] and e * e + f * f <= r2:
-                        dup = True
-                        break
-                if dup:
+    for t in range(ncand):
+        i = cand[t] // w
+        j = cand[t] - i * w
+        v = bp[i, j]
+        ok = True
+        if i >= rf and i < h - rf and j >= rf and j < w - rf:  # footprint inside
+            for q in range(nf):
+                if bp[i + dy[q], j + dx[q]] > v:
+                    ok = False
                     break
-            mark[i, j] = 1
-            if not dup:
-                out[n, 0] = i
-                out[n, 1] = j
-                n += 1
+        else:
+            for q in range(nf):
+                ii = i + dy[q]
+                jj = j + dx[q]
+                if ii >= 0 and ii < h and jj >= 0 and jj < w and bp[ii, jj] > v:
+                    ok = False
+                    break
+        if not ok:
+            continue
+        # a plateau: an earlier maximum within r drops this one (it stays marked)
+        dup = False
+        for ii in range(max(margin, i - r), i + 1):
+            e = i - ii
+            for jj in range(max(margin, j - r), min(w - margin, j + r + 1)):
+                if ii == i and jj >= j:
+                    break
+                f = jj - j
+                if mark[ii, jj] and e * e + f * f <= r2:
+                    dup = True
+                    break
+            if dup:
+                break
+        mark[i, j] = 1
+        if not dup:
+            out[n, 0] = i
+            out[n, 1] = j
+            n += 1
     return n
 
 
@@ -204,6 +222,37 @@ def refine_image(smooth, sign, dark, out):
             if v < z:
                 v = z
             out[i, j] = v + eps
+
+
+@njit(cache=True, nogil=True)
+def collect(c, rc, r0, c0, lo, hi, far, sm, out, n):
+    """Append refined features of a window to ``out`` (rows x, y, mass, appearance; full-frame
+    coordinates) from column ``n``; returns the new count.
+
+    ``c``: :func:`trackpy.refine.refine_com_arr` rows (y, x, mass) of the peaks ``rc`` (row,
+    col).  A centroid farther than ``far`` from its peak pixel is put back on the peak (a dim
+    bead beside bright ones pulled towards them); only features with ``lo <= x < hi`` (the
+    columns the window owns) are kept; the appearance is ``sm`` at the rounded centre.
+    """
+    h, w = sm.shape
+    for t in range(c.shape[0]):
+        cy = c[t, 0]
+        cx = c[t, 1]
+        if not np.hypot(cx - rc[t, 1], cy - rc[t, 0]) <= far:
+            cx = np.float64(rc[t, 1])
+            cy = np.float64(rc[t, 0])
+        x = cx + c0
+        if not (x >= lo and x < hi):
+            continue
+        y = cy + r0
+        xi = min(max(int(np.rint(x - c0)), 0), w - 1)
+        yi = min(max(int(np.rint(y - r0)), 0), h - 1)
+        out[0, n] = x
+        out[1, n] = y
+        out[2, n] = c[t, 2]
+        out[3, n] = sm[yi, xi]
+        n += 1
+    return n
 
 
 @njit(cache=True, nogil=True)

@@ -226,20 +226,26 @@ def _locate_windows(img, params, background, strips, mask):
             vmax = max(vmax, float(vm))
             bps.append(bp)
         if vmax <= 0:
-            parts.append(np.zeros((0, 5)))
+            parts.append(np.zeros((4, 0)))
             continue
         # as trackpy: the percentile of the positive band-passed pixels, floored at 1e-6 max
         thr = max(float(_percentile_or(pos[:n_pos], p.percentile, 0.0)), 1e-6 * vmax)
         # the dark level of the smoothed raw image (its 5th percentile) for the centroids
         dark = np.float32(_percentile_or(samp[:n_samp], 5, 0.0))
-        fs = []
-        for k, (bp, (r0, c0, lo, hi, a, b, sm, bg)) in enumerate(zip(bps, win)):
-            rc = np.empty(((bp.size + 1) // 2, 2), np.int64)
+        peaks = []
+        for bp in bps:
             # (compared in float32, as NumPy compares a float32 array with a Python float)
-            n = _peaks.maxima(bp, np.float32(thr), rad + 1, fdy, fdx, fr, np.zeros(bp.shape, np.uint8), rc)
-            if n == 0:
+            cand = np.empty(bp.size, np.int64)
+            nc = _peaks.candidates(bp, np.float32(thr), rad + 1, cand)
+            rc = np.empty((nc, 2), np.int64)
+            n = _peaks.maxima(bp, cand, nc, rad + 1, fdy, fdx, fr, np.zeros(bp.shape, np.uint8), rc)
+            peaks.append(rc[:n])
+        # rows x, y, mass, appearance (full frame), in the order of the windows
+        a = np.empty((4, sum(len(rc) for rc in peaks)))
+        n = 0
+        for rc, bp, (r0, c0, lo, hi, _a, _b, sm, _bg) in zip(peaks, bps, win):
+            if not len(rc):
                 continue
-            rc = rc[:n]
             if p.refine_raw:
                 # centroids on the smoothed raw image above its dark level, not the band-passed
                 # one (see _ref_candidates: unbiased displacements in dense layers)
@@ -251,51 +257,43 @@ def _locate_windows(img, params, background, strips, mask):
                 warnings.simplefilter("ignore")
                 c = refine_com_arr(ri, ri, rad, rc.astype(float), max_iterations=2, engine="numba",
                                    characterize=False)
-            cy, cx = c[:, 0], c[:, 1]  # (y, x, mass): trackpy's column order
-            # a dim bead beside bright ones can be pulled towards them: keep the peak pixel then
-            far = ~(np.hypot(cx - rc[:, 1], cy - rc[:, 0]) <= 0.2 * p.diameter_px)
-            cx[far], cy[far] = rc[far, 1], rc[far, 0]
-            x = cx + c0
-            own = (x >= lo) & (x < hi)
-            x, y = x[own], cy[own] + r0
             # appearance: the smoothed grey level at the rounded centre (a Gaussian-weighted
             # mean over about the central third of the bead), from the feature's own window
-            xi = np.clip(np.rint(x - c0).astype(np.intp), 0, sm.shape[1] - 1)
-            yi = np.clip(np.rint(y - r0).astype(np.intp), 0, sm.shape[0] - 1)
-            fs.append(np.c_[x, y, c[own, 2], sm[yi, xi]])
-        a = np.concatenate(fs) if fs else np.zeros((0, 4))
-        if len(a):
+            n = _peaks.collect(c, rc, r0, c0, float(lo), float(hi), 0.2 * p.diameter_px, sm, a, n)
+        a = a[:, :n]
+        if n:
             # of refined features closer than the separation the stronger (trackpy's where_close),
             # then those above minmass_frac of the 90th-percentile mass (of the strong features:
             # a frame mostly of empty background does not lower the bar for noise)
-            a = a[_peaks.close_pairs_keep(a[:, 0], a[:, 1], a[:, 2], float(p.sep))]
-            ref = float(_percentile_or(a[:, 2], 90, 0.0))
-            a = a[a[:, 2] > p.minmass_frac * ref]
+            a = a[:, _peaks.close_pairs_keep(a[0], a[1], a[2], float(p.sep))]
+            ref = float(_percentile_or(a[2], 90, 0.0))
+            a = a[:, a[2] > p.minmass_frac * ref]
         parts.append(a)
     feats = parts[0] if len(parts) == 1 else _merge_dark(parts[0], parts[1], 0.8 * p.diameter_px)
-    if mask is not None and len(feats):
-        xi = np.clip(np.rint(feats[:, 0]).astype(np.intp), 0, mask.shape[1] - 1)
-        yi = np.clip(np.rint(feats[:, 1]).astype(np.intp), 0, mask.shape[0] - 1)
-        feats = feats[mask[yi, xi]]
-    if not len(feats):
+    if mask is not None and feats.shape[1]:
+        xi = np.clip(np.rint(feats[0]).astype(np.intp), 0, mask.shape[1] - 1)
+        yi = np.clip(np.rint(feats[1]).astype(np.intp), 0, mask.shape[0] - 1)
+        feats = feats[:, mask[yi, xi]]
+    if not feats.shape[1]:
         return pd.DataFrame(columns=FEATURE_COLUMNS)
-    return pd.DataFrame({"x": feats[:, 0], "y": feats[:, 1], "mass": feats[:, 2], "appearance": feats[:, 3]})
+    # one float64 block, each column contiguous
+    return pd.DataFrame(np.ascontiguousarray(feats).T, columns=FEATURE_COLUMNS, copy=False)
 
 
 def _merge_dark(bright: np.ndarray, dark: np.ndarray, dist: float) -> np.ndarray:
     """Bright features, plus the dark ones farther than ``dist`` from every bright one
-    (rows ``x, y, ...``).
+    (arrays of rows ``x, y, ...``, one column a feature).
 
     In a dense layer the band-passed inverse image also peaks in the dark gaps between
     bright beads (about 0.58 d from three bead centres); a dark bead among bright ones
     has its bright neighbours a diameter away.
     """
-    if len(dark) == 0 or len(bright) == 0:
-        return bright if len(dark) == 0 else dark
+    if dark.shape[1] == 0 or bright.shape[1] == 0:
+        return bright if dark.shape[1] == 0 else dark
     from scipy.spatial import cKDTree
 
-    dd, _ = cKDTree(bright[:, :2]).query(dark[:, :2])
-    return np.concatenate([bright, dark[dd > dist]])
+    dd, _ = cKDTree(bright[:2].T).query(dark[:2].T)
+    return np.concatenate([bright, dark[:, dd > dist]], axis=1)
 
 
 def band_strips(surface, shape, zmin: float, zmax: float, xmin: float, xmax: float,
