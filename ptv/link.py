@@ -98,10 +98,13 @@ class _Grid:
         self.nz = max(1, int(np.ceil((zmax - zmin) / self.hz)))
 
     def index(self, x, y):
-        xs, zs = self.surface.to_surface(x, y)
-        i = np.clip(((xs - self.x0) / self.hx).astype(int), 0, self.nx - 1)
-        j = np.clip(((zs - self.z0) / self.hz).astype(int), 0, self.nz - 1)
-        return i * self.nz + j
+        """Cell (``i * nz + j``) of image points ``x, y``; points outside go to the edge cells."""
+        s = self.surface
+        t, n = s.tangent, s.normal
+        x = np.ascontiguousarray(np.atleast_1d(x), dtype=np.float64)
+        y = np.ascontiguousarray(np.atleast_1d(y), dtype=np.float64)
+        return _cell_index(x, y, float(s.x0), float(s.y0), float(t[0]), float(t[1]), float(n[0]), float(n[1]),
+                           float(self.x0), float(self.hx), self.nx, float(self.z0), float(self.hz), self.nz)
 
 
 def seed_velocity(frames_xy: list[np.ndarray], grid: _Grid, d: float, max_disp: float | None = None,
@@ -242,24 +245,28 @@ class FlowPredictor:
         if len(disp) == 0:
             return
         c = self.grid.index(xy0[:, 0], xy0[:, 1]) if cells is None else cells
-        ncell = len(self.n)
-        cnt = np.bincount(c, minlength=ncell)
-        has = cnt > 0
-        mean = np.zeros((ncell, 2))
-        for k in range(2):
-            mean[has, k] = np.bincount(c, weights=disp[:, k], minlength=ncell)[has] / cnt[has]
-        new = has & (self.n == 0)
-        old = has & (self.n > 0)
-        self.v[new] = mean[new]
-        self.v[old] = (1 - self.ema) * self.v[old] + self.ema * mean[old]
-        self.n += cnt
+        # per cell: v <- mean (first data) or (1 - ema) v + ema mean (compiled, in place)
+        first = _blend(np.ascontiguousarray(c, dtype=np.int64), np.ascontiguousarray(disp, dtype=np.float64),
+                       self.v, self.n, self._vfilled, float(self.ema))
+        self._refresh(first)
+
+    def update_source(self, src: np.ndarray, xy: np.ndarray, pxy: np.ndarray, gap: int) -> int:
+        """:meth:`update` from a linked frame pair: feature ``j`` of ``xy`` continues row
+        ``src[j]`` of ``pxy`` (-1: none), ``gap`` frames earlier.  Returns the number of links."""
+        cells = self.cells_of(pxy)
+        nl, first = _blend_source(np.ascontiguousarray(src, dtype=np.int64), xy, pxy, cells, float(gap),
+                                  self.v, self.n, self._vfilled, float(self.ema))
+        if nl:
+            self._refresh(first)
+        return int(nl)
+
+    def _refresh(self, first: bool):
         self._updates = getattr(self, "_updates", 0) + 1
         # the gap filling (interpolation into empty cells) is refreshed when cells gain
-        # their first data and every few frames otherwise
-        if new.any() or self._updates % 5 == 0:
+        # their first data and every few frames otherwise (between refreshes the cells
+        # with data were copied into the filled field by _blend_sums)
+        if first or self._updates % 5 == 0:
             self._fill()
-        else:
-            self._vfilled[has] = self.v[has]
 
 
 class _Pt:
@@ -461,16 +468,20 @@ class StreamLinker:
         # update the predictor with this frame's linked displacements
         if self._prev is not None and len(ids):
             pid, pxy, pframe = self._prev
+            gap = max(1, frame - pframe)
             if isinstance(self.linker, PredictiveLinker):
-                ib = np.flatnonzero(self.linker.source >= 0)  # features that continue a track
-                ia = self.linker.source[ib]
+                # the linker knows the previous row each feature continues
+                src = self.linker.source
+                if self.predictor is not None:
+                    self.n_links += self.predictor.update_source(src, xy, pxy, gap)
+                else:
+                    self.n_links += int(np.count_nonzero(src >= 0))
             else:
                 _, ia, ib = np.intersect1d(pid, ids, assume_unique=True, return_indices=True)
-            if ib.size:
-                disp = (xy[ib] - pxy[ia]) / max(1, frame - pframe)
-                self.n_links += ib.size
-                if self.predictor is not None:
-                    self.predictor.update(pxy[ia], disp, self.predictor.cells_of(pxy)[ia])
+                if ib.size:
+                    self.n_links += ib.size
+                    if self.predictor is not None:
+                        self.predictor.update(pxy[ia], (xy[ib] - pxy[ia]) / gap)
         self._prev = (ids, xy, frame)
         if len(ids):
             top = int(ids.max()) + 1
@@ -564,32 +575,6 @@ def _bins(pts, x0, y0, h, nx, ny):
 
 
 @njit(cache=True)
-def _nearest(q, pts, start, order, x0, y0, h, nx, ny, r2):
-    """Index of the nearest of ``pts`` to each of ``q`` at squared distance < ``r2`` (else -1).
-
-    The strict bound is that of :meth:`scipy.spatial.cKDTree.query` with
-    ``distance_upper_bound``."""
-    m = q.shape[0]
-    out = np.full(m, -1, np.int64)
-    for i in range(m):
-        cx = min(max(int((q[i, 0] - x0) / h), 0), nx - 1)
-        cy = min(max(int((q[i, 1] - y0) / h), 0), ny - 1)
-        best = r2
-        for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
-            for ay in range(max(cy - 1, 0), min(cy + 2, ny)):
-                c = ax * ny + ay
-                for k in range(start[c], start[c + 1]):
-                    j = order[k]
-                    dx = pts[j, 0] - q[i, 0]
-                    dy = pts[j, 1] - q[i, 1]
-                    d2 = dx * dx + dy * dy
-                    if d2 < best:
-                        best = d2
-                        out[i] = j
-    return out
-
-
-@njit(cache=True)
 def _assign(pred, new, r):
     """Source (row of ``pred``) of each row of ``new``, -1 for none.
 
@@ -601,10 +586,13 @@ def _assign(pred, new, r):
     src = np.full(m, -1, np.int64)
     if n == 0 or m == 0:
         return src
-    x0 = min(pred[:, 0].min(), new[:, 0].min())
-    y0 = min(pred[:, 1].min(), new[:, 1].min())
-    x1 = max(pred[:, 0].max(), new[:, 0].max())
-    y1 = max(pred[:, 1].max(), new[:, 1].max())
+    x0, y0, x1, y1 = np.inf, np.inf, -np.inf, -np.inf
+    for pts in (pred, new):
+        for i in range(pts.shape[0]):
+            x0 = min(x0, pts[i, 0])
+            x1 = max(x1, pts[i, 0])
+            y0 = min(y0, pts[i, 1])
+            y1 = max(y1, pts[i, 1])
     h = max(r, 1e-9)
     # cells of side >= r: all neighbours within r are in the 3 x 3 block around a point;
     # coarser cells when the points are sparse over a large area (bounded memory)
@@ -614,9 +602,30 @@ def _assign(pred, new, r):
     ny = int((y1 - y0) / h) + 1
     r2 = r * r
     sn, on = _bins(new, x0, y0, h, nx, ny)
-    sp, op = _bins(pred, x0, y0, h, nx, ny)
-    j1 = _nearest(pred, new, sn, on, x0, y0, h, nx, ny, r2)
-    i1 = _nearest(new, pred, sp, op, x0, y0, h, nx, ny, r2)
+    # nearest feature of each prediction and nearest prediction of each feature, both
+    # strictly within r (cKDTree.query's distance_upper_bound), from one scan of the pairs
+    j1 = np.full(n, -1, np.int64)
+    i1 = np.full(m, -1, np.int64)
+    bj = np.full(m, r2)
+    for s in range(n):
+        px, py = pred[s, 0], pred[s, 1]
+        cx = min(max(int((px - x0) / h), 0), nx - 1)
+        cy = min(max(int((py - y0) / h), 0), ny - 1)
+        best = r2
+        ylo, yhi = max(cy - 1, 0), min(cy + 1, ny - 1)
+        for ax in range(max(cx - 1, 0), min(cx + 2, nx)):
+            # cells (ax, ylo..yhi) are consecutive in the CSR order
+            for k in range(sn[ax * ny + ylo], sn[ax * ny + yhi + 1]):
+                j = on[k]
+                dx = new[j, 0] - px
+                dy = new[j, 1] - py
+                d2 = dx * dx + dy * dy
+                if d2 < best:
+                    best = d2
+                    j1[s] = j
+                if d2 < bj[j]:
+                    bj[j] = d2
+                    i1[j] = s
     used = np.zeros(n, np.bool_)
     for s in range(n):
         j = j1[s]
@@ -662,3 +671,71 @@ def _assign(pred, new, r):
         used[s] = True
         src[j] = s
     return src
+
+
+@njit(cache=True)
+def _cell_index(x, y, sx0, sy0, t0, t1, n0, n1, gx0, hx, nx, gz0, hz, nz):
+    """:meth:`_Grid.index`: surface-frame coordinates (:meth:`Surface.to_surface`), then cells."""
+    out = np.empty(x.shape[0], np.int64)
+    for k in range(x.shape[0]):
+        dx = x[k] - sx0
+        dy = y[k] - sy0
+        xs = dx * t0 + dy * t1
+        zs = dx * n0 + dy * n1
+        i = min(max(int((xs - gx0) / hx), 0), nx - 1)
+        j = min(max(int((zs - gz0) / hz), 0), nz - 1)
+        out[k] = i * nz + j
+    return out
+
+
+@njit(cache=True)
+def _blend_sums(cnt, s, v, n, vfilled, ema):
+    """Per cell with data: v <- mean (first data) or (1 - ema) v + ema mean; n += count;
+    the filled field takes the new v.  In place; True if a cell got its first data."""
+    first = False
+    for q in range(n.shape[0]):
+        if cnt[q] == 0:
+            continue
+        for a in range(2):
+            m = s[q, a] / cnt[q]
+            if n[q] == 0:
+                v[q, a] = m
+            else:
+                v[q, a] = (1 - ema) * v[q, a] + ema * m
+            vfilled[q, a] = v[q, a]
+        if n[q] == 0:
+            first = True
+        n[q] += cnt[q]
+    return first
+
+
+@njit(cache=True)
+def _blend(c, disp, v, n, vfilled, ema):
+    """:meth:`FlowPredictor.update`: displacements ``disp`` starting in cells ``c``."""
+    cnt = np.zeros(n.shape[0], np.int64)
+    s = np.zeros((n.shape[0], 2))
+    for k in range(c.shape[0]):
+        cnt[c[k]] += 1
+        s[c[k], 0] += disp[k, 0]
+        s[c[k], 1] += disp[k, 1]
+    return _blend_sums(cnt, s, v, n, vfilled, ema)
+
+
+@njit(cache=True)
+def _blend_source(src, xy, pxy, cprev, gap, v, n, vfilled, ema):
+    """:meth:`FlowPredictor.update_source`: the links ``src`` of ``xy`` to ``pxy`` (cells ``cprev``)."""
+    cnt = np.zeros(n.shape[0], np.int64)
+    s = np.zeros((n.shape[0], 2))
+    nl = 0
+    for j in range(src.shape[0]):
+        i = src[j]
+        if i < 0:
+            continue
+        q = cprev[i]
+        cnt[q] += 1
+        s[q, 0] += (xy[j, 0] - pxy[i, 0]) / gap
+        s[q, 1] += (xy[j, 1] - pxy[i, 1]) / gap
+        nl += 1
+    if nl == 0:
+        return 0, False
+    return nl, _blend_sums(cnt, s, v, n, vfilled, ema)
