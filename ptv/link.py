@@ -235,6 +235,8 @@ class FlowPredictor:
     def predict_array(self, pos: np.ndarray, dt) -> np.ndarray:
         """Predicted positions of ``pos`` (n, 2) after ``dt`` frames (scalar or (n,))."""
         c = self.cells_of(pos)
+        if np.ndim(dt) == 0:
+            return _shift(np.ascontiguousarray(pos, dtype=np.float64), self._vfilled, c, float(dt))
         dt = np.broadcast_to(np.asarray(dt, float), (len(pos),))
         return pos + self._vfilled[c] * dt[:, None]
 
@@ -440,6 +442,7 @@ class StreamLinker:
             raise InputError(f"feed_array: data must have shape ({len(xy)}, k), got {data.shape}")
         if not np.isfinite(xy).all():
             raise InputError("feed_array: xy must be finite")
+        xy, data = np.ascontiguousarray(xy), np.ascontiguousarray(data)
         return self._feed(frame, xy, data)
 
     def _feed(self, frame, xy, payload):
@@ -496,20 +499,14 @@ class StreamLinker:
         window = self.p.min_length + self.p.memory
         while self._pending and (final or len(self._pending) >= window):
             frame, ids, xy, payload = self._pending.popleft()
-            keep = self._count[ids] >= self.p.min_length
+            keep = self._count[ids] >= self.p.min_length  # the stub filter
             if isinstance(payload, pd.DataFrame):
                 rows = payload.reset_index(drop=True)[keep]
                 rows.insert(0, "particle", ids[keep])
                 rows.insert(0, "frame", frame)
                 out.append(rows)
             else:
-                k = payload.shape[1]
-                rows = np.empty((int(keep.sum()), 4 + k))
-                rows[:, 0] = frame
-                rows[:, 1] = ids[keep]
-                rows[:, 2:4] = xy[keep]
-                rows[:, 4:] = payload[keep]
-                out.append(rows)
+                out.append(_rows(float(frame), ids, xy, payload, keep))
         return out
 
     def close(self) -> list:
@@ -739,3 +736,35 @@ def _blend_source(src, xy, pxy, cprev, gap, v, n, vfilled, ema):
     if nl == 0:
         return 0, False
     return nl, _blend_sums(cnt, s, v, n, vfilled, ema)
+
+
+@njit(cache=True)
+def _shift(pos, vfilled, c, dt):
+    """``pos + vfilled[c] * dt`` (:meth:`FlowPredictor.predict_array`, scalar ``dt``)."""
+    out = np.empty_like(pos)
+    for i in range(pos.shape[0]):
+        out[i, 0] = pos[i, 0] + vfilled[c[i], 0] * dt
+        out[i, 1] = pos[i, 1] + vfilled[c[i], 1] * dt
+    return out
+
+
+@njit(cache=True)
+def _rows(frame, ids, xy, data, keep):
+    """Released rows ``frame, particle, x, y, *data`` of the features with ``keep``."""
+    m = 0
+    for i in range(keep.shape[0]):
+        m += keep[i]
+    k = data.shape[1]
+    out = np.empty((m, 4 + k))
+    r = 0
+    for i in range(keep.shape[0]):
+        if not keep[i]:
+            continue
+        out[r, 0] = frame
+        out[r, 1] = ids[i]
+        out[r, 2] = xy[i, 0]
+        out[r, 3] = xy[i, 1]
+        for q in range(k):
+            out[r, 4 + q] = data[i, q]
+        r += 1
+    return out
