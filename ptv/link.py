@@ -203,17 +203,7 @@ class FlowPredictor:
             return
         g = self.grid
         v = self.v.reshape(g.nx, g.nz, 2).copy()
-        okg = ok.reshape(g.nx, g.nz)
-        for i in range(g.nx):
-            js = np.flatnonzero(okg[i])
-            if js.size:
-                for k in range(2):
-                    v[i, :, k] = np.interp(np.arange(g.nz), js, v[i, js, k])
-        colok = okg.any(axis=1)
-        ii = np.flatnonzero(colok)
-        for j in range(g.nz):
-            for k in range(2):
-                v[:, j, k] = np.interp(np.arange(g.nx), ii, v[ii, j, k])
+        _fill_gaps(v, ok.reshape(g.nx, g.nz))
         self._vfilled = v.reshape(-1, 2)
 
     def __call__(self, t1, points):
@@ -768,3 +758,30 @@ def _rows(frame, ids, xy, data, keep):
             out[r, 4 + q] = data[i, q]
         r += 1
     return out
+
+
+@njit(cache=True)
+def _fill_gaps(v, okg):
+    """:meth:`FlowPredictor._fill` in place on ``v`` (nx, nz, 2): linear interpolation
+    (:func:`numpy.interp`, constant beyond the ends) along zs within each column with
+    data, then along xs between those columns."""
+    nx, nz = okg.shape
+    xz = np.arange(nz).astype(np.float64)
+    for i in range(nx):
+        js = np.flatnonzero(okg[i])
+        if js.size:
+            xp = js.astype(np.float64)
+            fp = np.empty(js.size)
+            for k in range(2):
+                for q in range(js.size):
+                    fp[q] = v[i, js[q], k]
+                v[i, :, k] = np.interp(xz, xp, fp)
+    ii = np.flatnonzero(okg.sum(axis=1) > 0)
+    xx = np.arange(nx).astype(np.float64)
+    xp = ii.astype(np.float64)
+    fp = np.empty(ii.size)
+    for j in range(nz):
+        for k in range(2):
+            for q in range(ii.size):
+                fp[q] = v[ii[q], j, k]
+            v[:, j, k] = np.interp(xx, xp, fp)

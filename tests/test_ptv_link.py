@@ -206,3 +206,28 @@ def test_feed_array_bad_input():
     sl.feed_array(0, np.zeros((3, 2)), np.zeros((3, 1)))
     with pytest.raises(InputError):
         sl.feed(1, pd.DataFrame({"x": [0.0], "y": [0.0]}))
+
+
+def test_predictor_gap_filling_is_interpolation_along_zs_then_xs():
+    from ptv.link import _fill_gaps
+
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        nx, nz = rng.integers(2, 15, 2)
+        v = rng.normal(0, 3, (nx, nz, 2))
+        okg = rng.random((nx, nz)) < rng.uniform(0.05, 0.9)
+        okg[rng.integers(nx), rng.integers(nz)] = True
+        want = v.copy()
+        for i in range(nx):                       # along zs within a column with data
+            js = np.flatnonzero(okg[i])
+            for k in range(2):
+                if js.size:
+                    want[i, :, k] = np.interp(np.arange(nz), js, want[i, js, k])
+        ii = np.flatnonzero(okg.any(axis=1))      # then along xs between those columns
+        for j in range(nz):
+            for k in range(2):
+                want[:, j, k] = np.interp(np.arange(nx), ii, want[ii, j, k])
+        got = v.copy()
+        _fill_gaps(got, okg)
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(got[okg], v[okg])   # cells with data keep their value
