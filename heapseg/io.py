@@ -115,11 +115,16 @@ def write_json(path, data, indent: int = 2) -> None:
         tmp.write_text(json.dumps(to_jsonable(data), indent=indent) + "\n")
 
 
-def save_figure(fig, path, dpi: int = 150) -> None:
-    """Save a matplotlib figure atomically and close it."""
+def save_figure(fig, path, dpi: int = 150, tight: bool = True) -> None:
+    """Save a matplotlib figure atomically and close it.
+
+    ``tight`` crops to the drawn content (``bbox_inches="tight"``, which draws the
+    figure twice); figures whose layout is already set may pass ``False``.
+    """
     import matplotlib.pyplot as plt
 
     path = Path(path)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=dpi, bbox_inches="tight", format=path.suffix.lstrip(".") or "png")
+        fig.savefig(tmp, dpi=dpi, bbox_inches="tight" if tight else None,
+                    format=path.suffix.lstrip(".") or "png")
     plt.close(fig)

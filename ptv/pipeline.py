@@ -1,11 +1,11 @@
 """``ptv.track`` (video -> tracks + kinematics folder) and ``ptv.kinematics`` (tracks -> kinematics).
 
-Streaming: the main process reads chunks of frames and hands them to a pool of
-two worker processes that band-pass and locate (cropped to a band around the
-current surface); the main process follows the surface, labels species and links
-frame by frame (:class:`ptv.link.StreamLinker`), writing stub-filtered rows to a
-temporary gzip CSV as they come.  At most a few chunks are in flight, so memory
-does not grow with the number of frames.
+Streaming: a thread of the main process decodes the video once, sequentially, into a
+small ring of shared frames; two worker processes band-pass and locate them (in strips
+of a band around the current surface, :mod:`ptv.stream`); the main process follows
+the surface, labels species and links frame by frame (:class:`ptv.link.StreamLinker`),
+appending stub-filtered rows to a temporary file as they come.  At most the ring's
+frames are in flight, so memory does not grow with the number of frames.
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ import gzip
 import json
 import math
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +28,7 @@ from .fields import Bins, FieldAccumulator, kinematics_from
 from .frames import open_video
 from .link import LinkParams, StreamLinker
 from .locate import LocateParams, band_strips, label_species, learn_species, locate_frame
+from .stream import features_array, locate_stream
 from .surface import check_surface_in_frame, detect_surface, fit_rise, surface_offset, to_rising_frame
 
 __all__ = ["TrackParams", "track", "kinematics", "track_video", "load_tracks"]
@@ -70,17 +70,6 @@ class TrackParams:
     min_length: int = 3
     predict: bool = True
     background: str | None = None
-
-
-def _locate_job(frames, lp, crops, background=None):
-    """Locate in ``frames`` (iterable of (index, image)), each in its band's strips."""
-    return [(i, locate_frame(img, lp, background=background, strips=crop))
-            for (i, img), crop in zip(frames, crops)]
-
-
-def _read_locate_job(video, indices, lp, crops, background=None):
-    """Worker job: decode ``indices`` of ``video`` itself and locate (no frames through pipes)."""
-    return _locate_job(video.frames(indices), lp, crops, background)
 
 
 def _load_background(path, shape):
@@ -174,20 +163,24 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
 
     linker = StreamLinker(LinkParams(d, search_range=p.search_range, min_length=p.min_length, predict=p.predict),
                           surface, -p.depth * d, p.above * d)
+    feed, close = _array_linking(linker)
     frames_done, offsets = [], []
     n_rows = 0
     cur_offset = 0.0
     rise = 0.0
     bar = tqdm(total=len(video), desc="tracking", unit="frame", file=sys.stderr, disable=None if progress else True)
     raw = open(raw_path, "wb") if raw_path is not None else None
+    thr = species_model.threshold
 
     def handle(i, f):
+        """One located frame (an (n, 4) array x, y, mass, appearance): follow the surface,
+        keep the band, label species, link; save the rows the linker releases."""
         nonlocal cur_offset, rise
         cur = surface.shifted(-cur_offset / math.cos(surface.alpha))
-        xs, zs = cur.to_surface(f["x"].to_numpy(), f["y"].to_numpy())
+        xs, zs = cur.to_surface(f[:, 0], f[:, 1])
         keep = (zs > -p.depth * d) & (zs < p.above * d) & (xs > -p.above * d) & (xs < surface.length + p.above * d)
-        f = f[keep].reset_index(drop=True)
-        off = surface_offset(f["x"].to_numpy(), f["y"].to_numpy(), surface, d)
+        f = f[keep]
+        off = surface_offset(f[:, 0], f[:, 1], surface, d)
         frames_done.append(i)
         offsets.append(off)
         if len(offsets) >= 10 and len(offsets) % 10 == 0:
@@ -195,70 +188,47 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
             if math.isfinite(v):
                 rise = v
                 cur_offset = c + v * i
-        names, conf = label_species(f["appearance"].to_numpy(), species_model)
-        f = f.assign(species=names, species_conf=np.round(conf, 4))
+        _, conf = label_species(f[:, 3], species_model)
         linker.grid.surface = cur
-        for rows in linker.feed(i, f):
+        for rows in feed(i, f[:, :2], np.c_[(f[:, 3] > thr).astype(float), np.round(conf, 4)]):
             write(rows)
         bar.update(1)
 
     def write(rows):
+        """Released rows: frame, particle, x, y, is_bright_species, species_conf."""
         nonlocal n_rows
         if raw is not None and len(rows):
-            np.save(raw, np.c_[rows["frame"].to_numpy(float), rows["particle"].to_numpy(float),
-                               rows["x"].to_numpy(float), rows["y"].to_numpy(float),
-                               (rows["species"].to_numpy() == species_model.bright).astype(float),
-                               rows["species_conf"].to_numpy(float)])
+            np.save(raw, rows)
         n_rows += len(rows)
+
+    last_strips = []
+
+    def strips_for(i):
+        """The band's strips where the surface will be at frame i: the current estimate
+        moved on at the fitted rise (the previous strips if that band leaves the frame)."""
+        last = frames_done[-1] if frames_done else i
+        off = cur_offset + rise * max(0, i - last)
+        s = surface.shifted(-off / math.cos(surface.alpha))
+        try:
+            st = _strips_for(s, shape, d, p.depth, p.above + 1)
+        except InputError:
+            if not last_strips:
+                raise
+            return last_strips[0]
+        last_strips[:] = [st]
+        return st
 
     try:
         for (i, _), f in zip(first, feats0):
+            handle(i, features_array(f))
+        # one sequential decoder, frames shared with the locating workers (ptv.stream)
+        n_w = p.workers if len(video) - len(first) > 2 * max(1, p.workers) else 0
+        for i, f in locate_stream(it, shape, first[0][1].dtype, lp, bg, n_w, strips_for):
             handle(i, f)
-        pending = []
-
-        def crops_for(indices):
-            out = []
-            last = frames_done[-1] if frames_done else indices[0]
-            for i in indices:
-                # where the surface will be: the current estimate moved on at the fitted rise
-                off = cur_offset + rise * max(0, i - last)
-                s = surface.shifted(-off / math.cos(surface.alpha))
-                out.append(_strips_for(s, shape, d, p.depth, p.above + 1))
-            return out
-
-        rest = list(video.indices)[len(first):]
-        # at most p.chunk frames a job; a short video is cut into 2 jobs per worker of equal
-        # length, so that no worker idles at the end (each job costs its worker a seek)
-        n_w = max(1, p.workers)
-        size = max(1, min(p.chunk, max(16, -(-len(rest) // (2 * n_w)))))
-        n_jobs = -(-len(rest) // size)
-        size = -(-len(rest) // n_jobs) if n_jobs else size
-        jobs = [rest[a:a + size] for a in range(0, len(rest), size)]
-        ex = None
-        if p.workers and p.workers > 0 and len(jobs) > 1:
-            import multiprocessing as mp
-
-            ex = ProcessPoolExecutor(p.workers, mp_context=mp.get_context("fork"))
-        try:
-            if ex is None:
-                for j, f in _locate_job(it, lp, (c for job in jobs for c in crops_for(job)), bg):
-                    handle(j, f)
-            else:
-                it.close()  # the workers decode their own frames
-                for job in jobs:
-                    pending.append(ex.submit(_read_locate_job, video, job, lp, crops_for(job), bg))
-                    while len(pending) > p.workers + 1:
-                        for j, f in pending.pop(0).result():
-                            handle(j, f)
-                for fut in pending:
-                    for j, f in fut.result():
-                        handle(j, f)
-        finally:
-            if ex is not None:
-                ex.shutdown(cancel_futures=True)
-        for rows in linker.close():
+        for rows in close():
             write(rows)
     finally:
+        it.close()
         bar.close()
         if raw is not None:
             raw.close()
@@ -267,6 +237,24 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
     return {"surface": surface, "frames": frames_done, "offsets": offsets,
             "species_model": species_model, "n_frames": len(frames_done), "n_links": linker.n_links,
             "n_rows": n_rows}
+
+
+def _array_linking(linker):
+    """``feed(i, xy, data) -> [rows]`` and ``close() -> [rows]`` of a StreamLinker on arrays
+    (rows: ``frame, particle, x, y, *data``)."""
+    if hasattr(linker, "feed_array"):
+        return linker.feed_array, linker.close_array
+    cols = ["_d%d" % k for k in range(2)]
+
+    def conv(out):
+        return [np.c_[r["frame"].to_numpy(float), r["particle"].to_numpy(float), r["x"].to_numpy(float),
+                      r["y"].to_numpy(float), r[cols].to_numpy(float)] for r in out]
+
+    def feed(i, xy, data):
+        return conv(linker.feed(i, pd.DataFrame({"x": xy[:, 0], "y": xy[:, 1], cols[0]: data[:, 0],
+                                                 cols[1]: data[:, 1]})))
+
+    return feed, lambda: conv(linker.close())
 
 
 def _units(fps, px_size):

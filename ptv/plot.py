@@ -75,7 +75,7 @@ def plot_kinematics(kin, summary: dict, path) -> None:
     a.set_ylim(-1.6, 0.1)
     a.set_title("(d) normal velocity, rising frame (eq. 3.2)")
     fig.subplots_adjust(left=0.08, right=0.97, bottom=0.07, top=0.95, wspace=0.3, hspace=0.3)
-    save_figure(fig, path)
+    save_figure(fig, path, tight=False)  # layout set by subplots_adjust
 
 
 def plot_diffusion(kin, summary: dict, path) -> None:
@@ -111,4 +111,4 @@ def plot_diffusion(kin, summary: dict, path) -> None:
     a.set_ylabel(f"D ({du})")
     a.set_title("D against local shear (Figure 9)")
     fig.subplots_adjust(left=0.08, right=0.98, bottom=0.14, top=0.9, wspace=0.28)
-    save_figure(fig, path)
+    save_figure(fig, path, tight=False)  # layout set by subplots_adjust

@@ -1,0 +1,168 @@
+"""Locate a streamed video on all cores: one decoder, a shared ring of frames, locating workers.
+
+A video is decoded once, sequentially (no seeks: a seek in an inter-coded or FFV1 file
+costs tens of frame decodes), by a thread of the calling process; OpenCV releases the
+GIL while it decodes.  Each decoded frame is copied into a slot of a fixed ring of
+frames in shared memory (anonymous ``mmap``, inherited by forked workers), and its
+slot number is queued for the locating workers, which take frames as they become free
+and send back small feature arrays.  The caller receives ``(index, features)`` in frame
+order while the next frames are being decoded and located.
+
+Memory is the ring (``slots`` frames) plus the results waiting to be put in order
+(at most ``slots`` frames' features): flat in the length of the video.
+"""
+
+from __future__ import annotations
+
+import mmap
+import queue
+import threading
+from typing import Callable, Iterable, Iterator
+
+import numpy as np
+
+from heapseg.errors import InputError
+
+__all__ = ["locate_stream", "features_array"]
+
+#: columns of the feature arrays: centre (pixels, full frame), band-passed mass, appearance.
+COLUMNS = ("x", "y", "mass", "appearance")
+
+
+def features_array(feats) -> np.ndarray:
+    """A feature table of :func:`ptv.locate.locate_frame` as an ``(n, 4)`` float array."""
+    return np.column_stack([feats[c].to_numpy(float) for c in COLUMNS]) if len(feats) else np.zeros((0, 4))
+
+
+def _locate_one(img, lp, background, strips):
+    from .locate import locate_frame
+
+    return features_array(locate_frame(img, lp, background=background, strips=strips))
+
+
+def _worker(tasks, results, ring, lp, background):
+    """Locating process: (slot, index, strips) in, (index, slot, features) out."""
+    while True:
+        job = tasks.get()
+        if job is None:
+            return
+        slot, i, strips = job
+        try:
+            res = _locate_one(ring[slot], lp, background, strips)
+        except InputError as exc:
+            results.put(("input-error", i, slot, str(exc)))
+            continue
+        except Exception as exc:  # noqa: BLE001 -- reported to the caller, which raises
+            results.put(("error", i, slot, f"{type(exc).__name__}: {exc}"))
+            continue
+        results.put(("ok", i, slot, res))
+
+
+def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: int = 2,
+                  strips_for: Callable[[int], list] | None = None,
+                  slots: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
+    """Locate every frame of ``frames``; yield ``(index, features)`` in order.
+
+    Parameters
+    ----------
+    frames : iterable of (index, image)
+        The decoded frames (e.g. :meth:`ptv.frames.Video.frames`), all of ``shape``
+        and ``dtype``; consumed by a background thread.
+    shape, dtype
+        Frame shape (rows, cols) and dtype.
+    lp : ptv.locate.LocateParams
+    background : ndarray, optional
+        Static background subtracted before locating.
+    workers : int
+        Locating processes (forked; 0: locate in this process, in the caller's thread).
+    strips_for : callable, optional
+        ``strips_for(index)`` gives the band's strips for that frame
+        (:func:`ptv.locate.band_strips`); called when the frame is decoded, so it may
+        follow an estimate the caller updates meanwhile.  None: the whole frame.
+    slots : int, optional
+        Frames in the shared ring (default ``4 * workers + 4``).
+
+    Yields
+    ------
+    (index, features) with features an ``(n, 4)`` array of :data:`COLUMNS`.
+    """
+    if workers <= 0:
+        for i, img in frames:
+            yield i, _locate_one(img, lp, background, strips_for(i) if strips_for else None)
+        return
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    dtype = np.dtype(dtype)
+    n_slots = int(slots or 4 * workers + 4)
+    nbytes = int(np.prod(shape)) * dtype.itemsize
+    buf = mmap.mmap(-1, n_slots * nbytes)  # anonymous, shared with forked children
+    ring = np.frombuffer(buf, dtype=dtype).reshape(n_slots, *shape)
+    tasks, results = ctx.SimpleQueue(), ctx.Queue()
+    procs = [ctx.Process(target=_worker, args=(tasks, results, ring, lp, background), daemon=True)
+             for _ in range(workers)]
+    for pr in procs:
+        pr.start()
+    free: queue.Queue = queue.Queue()
+    for s in range(n_slots):
+        free.put(s)
+    order: queue.Queue = queue.Queue()  # indices in dispatch order; None at the end
+    stop = threading.Event()
+
+    def decode():
+        try:
+            for i, img in frames:
+                while True:
+                    if stop.is_set():
+                        return
+                    try:
+                        s = free.get(timeout=0.1)
+                        break
+                    except queue.Empty:
+                        continue
+                if img.shape != ring.shape[1:]:
+                    raise InputError(f"frame {i} is {img.shape[1]}x{img.shape[0]}, the video's first "
+                                     f"frames are {shape[1]}x{shape[0]}")
+                ring[s] = img
+                strips = strips_for(i) if strips_for else None
+                order.put(i)
+                tasks.put((s, i, strips))
+        except BaseException as exc:  # noqa: BLE001 -- re-raised in the caller's thread
+            order.put(exc)
+            return
+        order.put(None)
+
+    th = threading.Thread(target=decode, name="heapseg-decode", daemon=True)
+    th.start()
+    done: dict = {}
+    try:
+        while True:
+            i = order.get()
+            if i is None:
+                break
+            if isinstance(i, BaseException):
+                raise i
+            while i not in done:
+                status, j, s, res = results.get()
+                free.put(s)
+                if status == "input-error":
+                    raise InputError(res)
+                if status != "ok":
+                    raise RuntimeError(f"locating frame {j} failed: {res}")
+                done[j] = res
+            yield i, done.pop(i)
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        for _ in procs:
+            tasks.put(None)
+        for pr in procs:
+            pr.join(timeout=5)
+            if pr.is_alive():
+                pr.terminate()
+        results.close()
+        del ring
+        try:
+            buf.close()
+        except BufferError:  # a view still alive somewhere: the mapping goes with the process
+            pass

@@ -1,0 +1,101 @@
+"""ptv.stream: one decoder, a shared ring of frames, locating workers; results in frame order."""
+
+import threading
+
+import numpy as np
+import pytest
+
+from heapseg.errors import InputError
+from ptv.locate import LocateParams, locate_frame
+from ptv.stream import features_array, locate_stream
+from synthetic.render import render_frame
+
+
+def _frames(n, seed=0, shape=(120, 200), d=10.0):
+    """n frames of beads on a square lattice, moved by one pixel per frame (known centres)."""
+    rng = np.random.default_rng(seed)
+    gx, gy = np.meshgrid(np.arange(15, shape[1] - 15, 1.1 * d), np.arange(15, shape[0] - 15, 1.1 * d))
+    x0, y0 = gx.ravel() + rng.uniform(-1, 1, gx.size), gy.ravel() + rng.uniform(-1, 1, gx.size)
+    out = []
+    for i in range(n):
+        img = render_frame(shape, x0 + 0.5 * i, y0, d, np.zeros(x0.size, bool), rng=i,
+                           ids=np.arange(x0.size))
+        out.append((i, img))
+    return out, (x0, y0)
+
+
+@pytest.fixture(scope="module")
+def video():
+    return _frames(24)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_parallel_equals_serial_and_in_order(video, workers):
+    frames, _ = video
+    lp = LocateParams(10.0)
+    serial = {i: features_array(locate_frame(img, lp)) for i, img in frames}
+    got = list(locate_stream(iter(frames), frames[0][1].shape, frames[0][1].dtype, lp, workers=workers,
+                             slots=3))
+    assert [i for i, _ in got] == [i for i, _ in frames]  # frame order, although workers race
+    for i, f in got:
+        assert f.shape == serial[i].shape and f.shape[0] > 50
+        np.testing.assert_array_equal(f, serial[i])
+
+
+def test_features_are_the_beads(video):
+    """The streamed features are the rendered beads (centres within 0.2 px)."""
+    frames, (x0, y0) = video
+    for i, f in locate_stream(iter(frames), frames[0][1].shape, np.uint8, LocateParams(10.0), workers=2):
+        tx = x0 + 0.5 * i
+        dist = np.hypot(f[:, 0, None] - tx[None], f[:, 1, None] - y0[None]).min(axis=1)
+        assert np.median(dist) < 0.2
+
+
+def test_strips_follow_the_callback(video):
+    """strips_for(i) is asked per frame; features stay inside that frame's strip."""
+    frames, _ = video
+    asked = []
+
+    def strips_for(i):
+        asked.append(i)
+        lo = 20 + 4 * i
+        return [(0, 120, lo - 20, lo + 80, lo, lo + 60)]
+
+    for i, f in locate_stream(iter(frames), (120, 200), np.uint8, LocateParams(10.0), workers=2,
+                              strips_for=strips_for):
+        lo = 20 + 4 * i
+        assert len(f) and f[:, 0].min() >= lo and f[:, 0].max() < lo + 60
+    assert sorted(asked) == [i for i, _ in frames]
+
+
+def test_worker_error_is_raised_not_hung(video):
+    frames, _ = video
+
+    def bad(i):
+        return [(0, 120, 0, 200, 0, 200)] if i < 5 else "not strips"
+
+    with pytest.raises(RuntimeError, match="locating frame"):
+        list(locate_stream(iter(frames), (120, 200), np.uint8, LocateParams(10.0), workers=2,
+                           strips_for=bad))
+
+
+def test_frame_of_another_shape_is_an_input_error(video):
+    frames, _ = video
+    odd = frames[:4] + [(4, np.zeros((100, 200), np.uint8))]
+    with pytest.raises(InputError, match="frame 4 is 200x100"):
+        list(locate_stream(iter(odd), (120, 200), np.uint8, LocateParams(10.0), workers=2))
+
+
+def test_consumer_stopping_early_cleans_up(video):
+    """Breaking out of the loop stops the decoder thread and the workers."""
+    frames, _ = video
+    before = threading.active_count()
+    it = locate_stream(iter(frames * 10), (120, 200), np.uint8, LocateParams(10.0), workers=2, slots=2)
+    for k, (i, f) in enumerate(it):
+        if k == 3:
+            break
+    it.close()
+    import multiprocessing as mp
+
+    assert not [p for p in mp.active_children() if p.is_alive()]
+    assert threading.active_count() <= before
