@@ -1,0 +1,156 @@
+"""ptv.locate's fast path (numba kernels of ptv._peaks) against the straightforward
+implementation (ptv.locate._reference_locate: NumPy, OpenCV dilation, cKDTree) and against
+the true bead positions of a rendered heap frame."""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from heapseg.geometry import Surface
+from ptv import _peaks
+from ptv.locate import LocateParams, _ref_maxima, _reference_locate, locate_frame
+
+D = 10.0
+
+
+@pytest.fixture(scope="module")
+def heap_frame():
+    """One rendered frame of the default synthetic heap (1000x540, d = 10 px, ~2800 beads),
+    its true bead centres, the strips the pipeline locates in and a static background."""
+    from synthetic.video import HeapVideo
+
+    v = HeapVideo(n_frames=2, seed=5)
+    st = list(v.states(0, 2))[1]
+    img = v.render(st)
+    from ptv.pipeline import _strips_for
+
+    s = v.surface_at(1)
+    s = s if isinstance(s, Surface) else Surface.from_points(s)
+    strips = _strips_for(s, img.shape, D, 14, 3)
+    rng = np.random.default_rng(1)
+    bg = rng.normal(0, 3, img.shape).astype(np.float32)
+    return img, np.c_[st.x, st.y], strips, bg
+
+
+def _agree(a, b):
+    """Fraction of reference features ``a`` with a feature of ``b`` within 0.01 px (and the
+    same appearance), and the relative count difference."""
+    assert list(a.columns) == list(b.columns) == ["x", "y", "mass", "appearance"]
+    assert len(a) > 0
+    if len(b) == 0:
+        return 0.0, 1.0
+    dd, ii = cKDTree(b[["x", "y"]].to_numpy()).query(a[["x", "y"]].to_numpy())
+    same = (dd < 0.01) & np.isclose(a["appearance"].to_numpy(), b["appearance"].to_numpy()[ii], atol=1e-4)
+    return same.mean(), abs(len(a) - len(b)) / len(a)
+
+
+@pytest.mark.parametrize("polarity", ["bright", "dark", "both"])
+def test_fast_path_equals_reference_in_strips(heap_frame, polarity):
+    img, _, strips, bg = heap_frame
+    lp = LocateParams(D, polarity=polarity)
+    for background in (None, bg):
+        a = _reference_locate(img, lp, background=background, strips=strips)
+        b = locate_frame(img, lp, background=background, strips=strips)
+        same, dn = _agree(a, b)
+        assert len(a) > 500
+        assert same >= 0.995 and dn <= 0.005, (polarity, background is None, same, dn)
+        # the mass (the minimum-mass cut) and the order of the features are the reference's
+        n = min(len(a), len(b))
+        assert np.mean(np.isclose(a["mass"].to_numpy()[:n], b["mass"].to_numpy()[:n], rtol=1e-6)) >= 0.99
+
+
+@pytest.mark.parametrize("case", ["full", "crop+mask", "uint16", "float", "separation", "not-raw"])
+def test_fast_path_equals_reference_windows(heap_frame, case):
+    img, _, strips, _ = heap_frame
+    lp = LocateParams(D)
+    kw = {}
+    if case == "crop+mask":
+        mask = np.zeros(img.shape, bool)
+        mask[100:400, 200:900] = True
+        kw = dict(crop=(60, 450, 150, 950), mask=mask)
+    elif case == "uint16":
+        img = img.astype(np.uint16) * 200
+    elif case == "float":
+        img = img.astype(float) / 255.0
+    elif case == "separation":  # a footprint wider than the border margin (r = 10 > 6)
+        lp = LocateParams(D, separation=2 * D, percentile=30.0)
+    elif case == "not-raw":
+        lp = LocateParams(D, refine_raw=False, noise_size=0.0)
+    a = _reference_locate(img, lp, **kw)
+    b = locate_frame(img, lp, **kw)
+    same, dn = _agree(a, b)
+    assert same >= 0.995 and dn <= 0.005, (case, same, dn)
+    if case == "crop+mask":
+        assert b["x"].between(200, 900).all() and b["y"].between(100, 400).all()
+
+
+def test_fast_path_finds_the_true_beads(heap_frame):
+    """Against the truth: the beads of the band found, each once, sub-pixel centres."""
+    img, xy, strips, _ = heap_frame
+    f = locate_frame(img, LocateParams(D), strips=strips)
+    dd, ii = cKDTree(xy).query(f[["x", "y"]].to_numpy())
+    assert len(f) > 1500
+    assert np.mean(dd < 0.3 * D) > 0.99                    # (almost) no false features
+    assert len(np.unique(ii[dd < 0.3 * D])) == np.sum(dd < 0.3 * D)  # no bead twice
+    assert np.median(dd) < 0.3                             # px, d = 10 px beads with noise and blur
+    assert f[["x", "y", "mass", "appearance"]].dtypes.eq(np.float64).all()
+
+
+def test_blank_frame_has_no_features():
+    f = locate_frame(np.full((60, 80), 7, np.uint8), LocateParams(D), strips=[(0, 60, 0, 80, 0.0, 80.0)])
+    assert len(f) == 0 and list(f.columns) == ["x", "y", "mass", "appearance"]
+    assert len(locate_frame(np.zeros((60, 80), np.uint8), LocateParams(D, polarity="both"))) == 0
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_percentile_is_numpys(dtype):
+    rng = np.random.default_rng(0)
+    for t in range(300):
+        n = int(rng.integers(1, 3000))
+        x = (rng.random(n) * 10 ** rng.uniform(-3, 3)).astype(dtype)
+        if t % 3 == 0:
+            x = np.round(x, 1).astype(dtype)  # heavy ties
+        if t % 7 == 0:
+            x[:] = x[0]
+        for p in (5, 50, 90, 37.5):
+            a, b = np.percentile(x, p), _peaks.percentile(x, p)
+            assert a == b and a.dtype == b.dtype, (n, p, a, b)
+
+
+@pytest.mark.parametrize("sep", [2.5, 7.0, 20.0])
+def test_maxima_are_the_dilation_rule(sep):
+    """Local maxima with plateaus (quantised values) and thresholds: the same pixels as
+    OpenCV dilation + the k-d tree plateau rule of the reference."""
+    import cv2
+
+    from ptv.locate import _footprint
+
+    rng = np.random.default_rng(int(sep * 10))
+    for t in range(20):
+        h, w = rng.integers(15, 90, 2)
+        img = cv2.GaussianBlur(rng.random((h, w)).astype(np.float32), (0, 0), 1.5)
+        img = np.round(img * rng.choice([20, 200, 5000])).astype(np.float32)  # plateaus
+        thr = float(np.percentile(img, rng.uniform(0, 90)))
+        margin = int(rng.integers(1, 8))
+        ref = _ref_maxima(img, sep, margin, 50.0, thr)
+        r, dy, dx = _footprint(sep)
+        cand = np.empty(img.size, np.int64)
+        nc = _peaks.candidates(img, np.float32(thr), margin, cand)
+        rc = np.empty((nc, 2), np.int64)
+        n = _peaks.maxima(img, cand, nc, margin, dy, dx, r, np.zeros(img.shape, np.uint8), rc)
+        assert np.array_equal(rc[:n], ref), (sep, t)
+
+
+def test_close_pairs_are_where_close():
+    """Of two features closer than the separation the weaker is dropped (every pair, ties
+    to the first), as the reference's cKDTree.query_pairs rule."""
+    rng = np.random.default_rng(3)
+    for t in range(30):
+        n = int(rng.integers(0, 400))
+        x, y = rng.uniform(0, 100, n), rng.uniform(0, 60, n)
+        mass = np.round(rng.uniform(0, 5, n))  # ties
+        sep = float(rng.uniform(0.5, 9))
+        keep = np.ones(n, bool)
+        for i, j in sorted(cKDTree(np.c_[x, y]).query_pairs(sep)):
+            keep[j if mass[i] >= mass[j] else i] = False
+        assert np.array_equal(_peaks.close_pairs_keep(x, y, mass, sep), keep)
