@@ -1,0 +1,158 @@
+"""Benchmark: per-frame particle locating of ``ptv.locate.locate_frame`` (the numba fast path)
+against its straightforward implementation (``ptv.locate._reference_locate``, the code before
+the kernels of ``ptv._peaks``) and against plain ``trackpy.locate`` on the full frame; same
+frames, same process, CPU time (``time.process_time``: the machine is shared).
+
+Both ptv paths locate in the column strips of the band around the surface that
+``ptv.track`` uses (``ptv.pipeline._strips_for``, surface detected on the first frame);
+``trackpy.locate`` runs as a user would call it (``diameter = 11``, ``separation = 0.7 d``,
+numba engine) on the whole frame.  Printed: CPU ms/frame and ratios, the agreement of the
+fast path with the reference (features at the same position within 0.01 px, count
+difference), and against the truth (when known) the recall of the beads inside the band,
+the fraction of features on a true bead and the median centre error.
+
+    python benchmarks/bench_locate.py [--video /tmp/bw/short/video.avi] [--frames 200] [--repeat 2]
+
+Without ``--video`` the frames are rendered in memory (``synthetic.video.HeapVideo``, the
+default 1000x540 heap with d = 10 px).  With ``--video DIR/video.avi`` the truth is read
+from ``DIR/trajectories.csv.gz`` if present.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.spatial import cKDTree
+
+D_PX = 10.0
+
+
+def load(video: str | None, n: int):
+    """Frames (list of uint8 arrays) and truth (list of DataFrames with x, y, xs, zs, or None)."""
+    if video is None:
+        from synthetic.video import HeapVideo
+
+        v = HeapVideo(n_frames=n, D=0.05, seed=7)
+        frames, truth = [], []
+        for st in v.states(0, n):
+            frames.append(v.render(st))
+            truth.append(pd.DataFrame({"x": st.x.copy(), "y": st.y.copy(), "xs": st.xs.copy(), "zs": st.zs.copy()}))
+        return frames, truth, v.truth()["L_px"] if "L_px" in v.truth() else None
+    from ptv.frames import open_video
+
+    frames = [img for _, img in open_video(video, f"0:{n}").frames()]
+    traj = Path(video).with_name("trajectories.csv.gz")
+    if not traj.exists():
+        return frames, None, None
+    t = pd.read_csv(traj)
+    return frames, [g for _, g in t[t.frame < len(frames)].groupby("frame")], None
+
+
+def cpu_ms(fn, frames, repeat: int):
+    """Best-of-``repeat`` CPU ms/frame of ``fn`` over ``frames`` and its last outputs."""
+    fn(frames[0])  # compile / warm up
+    best, out = np.inf, None
+    for _ in range(repeat):
+        t = time.process_time()
+        out = [fn(img) for img in frames]
+        best = min(best, (time.process_time() - t) / len(frames) * 1e3)
+    return best, out
+
+
+def agreement(ref, new):
+    """Fraction of reference features with a new one within 0.01 px; total |count difference|."""
+    n = same = dn = 0
+    for a, b in zip(ref, new):
+        n += len(a)
+        dn += abs(len(a) - len(b))
+        if len(a) and len(b):
+            dd, _ = cKDTree(b[["x", "y"]].to_numpy()).query(a[["x", "y"]].to_numpy())
+            same += int(np.sum(dd < 0.01))
+    return same / max(n, 1), dn, n
+
+
+def accuracy(feats, truth, band):
+    """Recall of true beads inside the band, fraction of features on a true bead, median error (px)."""
+    rec, prec, err = [], [], []
+    for f, t in zip(feats, truth):
+        if not len(f):
+            continue
+        xy = t[["x", "y"]].to_numpy()
+        fx = f[["x", "y"]].to_numpy()
+        dd, _ = cKDTree(xy).query(fx)
+        prec.append(np.mean(dd < 0.3 * D_PX))
+        err.append(dd[dd < 0.3 * D_PX])
+        inside = band(t)
+        if inside.any():
+            d2, _ = cKDTree(fx).query(xy[inside])
+            rec.append(np.mean(d2 < 0.3 * D_PX))
+    return float(np.mean(rec)), float(np.mean(prec)), float(np.median(np.concatenate(err)))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--video", default=None, help="video file (default: render frames in memory)")
+    ap.add_argument("--frames", type=int, default=200, help="number of frames (default 200)")
+    ap.add_argument("--repeat", type=int, default=2, help="timing repeats, best taken (default 2)")
+    ap.add_argument("--no-trackpy", action="store_true", help="skip plain trackpy.locate (slow)")
+    a = ap.parse_args(argv)
+
+    import trackpy as tp
+
+    from ptv.locate import LocateParams, _reference_locate, locate_frame
+    from ptv.pipeline import _strips_for
+    from ptv.surface import detect_surface
+
+    tp.quiet()
+    frames, truth, _ = load(a.video, a.frames)
+    lp = LocateParams(D_PX)
+    f0 = locate_frame(frames[0], lp)
+    surf = detect_surface([f0[["x", "y"]].to_numpy()], frames[0].shape, D_PX)
+    strips = _strips_for(surf, frames[0].shape, D_PX, 14, 3)
+    print(f"{len(frames)} frames {frames[0].shape[1]}x{frames[0].shape[0]}, d = {D_PX:g} px, "
+          f"{len(strips)} strips covering {sum((s[1] - s[0]) * (s[3] - s[2]) for s in strips) / frames[0].size:.0%} of the frame")
+
+    rows = {}
+    t_new, new = cpu_ms(lambda im: locate_frame(im, lp, strips=strips), frames, a.repeat)
+    t_ref, ref = cpu_ms(lambda im: _reference_locate(im, lp, strips=strips), frames, a.repeat)
+    rows["ptv locate_frame (fast, strips)"] = (t_new, new)
+    rows["ptv _reference_locate (strips)"] = (t_ref, ref)
+    if not a.no_trackpy:
+        def plain(im):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                return tp.locate(im, 11, separation=0.7 * D_PX, engine="numba")
+        rows["trackpy.locate (full frame)"] = cpu_ms(plain, frames, 1)
+
+    print(f"\n{'method':36s} {'CPU ms/frame':>13s} {'vs fast':>8s} {'features/frame':>15s}")
+    for name, (t, out) in rows.items():
+        print(f"{name:36s} {t:13.2f} {t / t_new:7.2f}x {np.mean([len(o) for o in out]):15.0f}")
+    same, dn, n = agreement(ref, new)
+    print(f"\nfast vs reference: {same:.4%} of {n} reference features within 0.01 px, "
+          f"count difference {dn} ({dn / max(n, 1):.4%}); speed-up {t_ref / t_new:.2f}x")
+    exact = sum(len(x) == len(y) and np.array_equal(x.to_numpy(float), y.to_numpy(float)) for x, y in zip(ref, new))
+    print(f"frames with bit-identical feature tables: {exact} / {len(frames)}")
+
+    if truth is not None:
+        L = surf.length
+
+        def band(t):  # beads of the band the strips cover (surface of frame 0), away from its ends
+            xs, zs = surf.to_surface(t["x"].to_numpy(), t["y"].to_numpy())
+            return (zs > -13 * D_PX) & (zs < -0.5 * D_PX) & (xs > D_PX) & (xs < L - D_PX)
+
+        print(f"\naccuracy against the truth ({'in-memory render' if a.video is None else a.video}):")
+        print(f"{'method':36s} {'recall(band)':>12s} {'on a bead':>10s} {'median err px':>14s}")
+        for name, (_, out) in rows.items():
+            r, p, e = accuracy(out, truth, band)
+            print(f"{name:36s} {r:12.4f} {p:10.4f} {e:14.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
