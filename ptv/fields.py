@@ -357,9 +357,15 @@ class FieldAccumulator:
         if stop is not None:
             start &= fs < stop
         i_all = np.flatnonzero(start)
+        n_key = len(key)
         for lag in range(1, self.max_lag + 1):
-            j = np.searchsorted(key, key[i_all] + lag)
-            j = np.minimum(j, len(key) - 1)
+            # a track without gaps has its detection `lag` frames on `lag` rows on (keys are
+            # particle-major, frame-minor); only rows where that fails need a search
+            j = np.minimum(i_all + lag, n_key - 1)
+            miss = key[j] != key[i_all] + lag
+            if miss.any():
+                jm = np.minimum(np.searchsorted(key, key[i_all[miss]] + lag), n_key - 1)
+                j[miss] = jm
             ok = key[j] == key[i_all] + lag
             i, jj = i_all[ok], j[ok]
             dx, dzv = x[jj] - x[i], z[jj] - z[i]

@@ -521,26 +521,28 @@ def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, o
     Pairs up to ``acc.max_lag`` frames apart straddle blocks, so the last
     ``max_lag`` frames of a block are kept for the next.  Returns the number of tracks.
     """
-    pending = None
-    ids = set()
+    cols = ("frame", "particle", "xs", "zs")
+    pending = None  # the four columns as arrays, frame-ordered
+    ids = np.zeros(0, np.int64)
     lag = acc.max_lag
     for ch in chunks:
         if on_chunk is not None:
             on_chunk(ch)
-        ids.update(np.unique(ch["particle"].to_numpy()).tolist())
-        t = ch[["frame", "particle", "xs", "zs"]]
+        a = [ch[c].to_numpy() for c in cols]
         if step != 1:
-            t = t.assign(frame=t["frame"] // step)
-        pending = t if pending is None else pd.concat([pending, t], ignore_index=True)
+            a[0] = a[0] // step
+        ids = np.union1d(ids, a[1])
+        pending = a if pending is None else [np.concatenate([p_, a_]) for p_, a_ in zip(pending, a)]
         while True:
-            f = pending["frame"].to_numpy()
-            lo, hi = int(f.min()), int(f.max())
+            f = pending[0]
+            lo, hi = int(f[0]), int(f[-1])
             if hi - lo < block + lag:
                 break
-            acc.add(pending[f < lo + block + lag], first=lo, stop=lo + block)
-            pending = pending[f >= lo + block].reset_index(drop=True)
-    if pending is not None and len(pending):
-        acc.add(pending, first=int(pending["frame"].min()))
+            cut, keep = np.searchsorted(f, [lo + block + lag, lo + block])
+            acc.add(pd.DataFrame(dict(zip(cols, (v[:cut] for v in pending)))), first=lo, stop=lo + block)
+            pending = [v[keep:] for v in pending]
+    if pending is not None and len(pending[0]):
+        acc.add(pd.DataFrame(dict(zip(cols, pending))), first=int(pending[0][0]))
     return len(ids)
 
 
