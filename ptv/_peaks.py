@@ -42,15 +42,17 @@ def band_pass(smooth, bg, sign, a, b, bp, pos, npos, samp, nsamp):
             v = v if v > z else z
             bp[i, j] = v
             cmax[j] = v if v > cmax[j] else cmax[j]
-        if i % 2 == 0:
-            for j in range(a, b, 2):
-                v = bp[i, j]
-                pos[npos] = v  # branch-free compaction of the positive values
-                npos += v > z
-        if i % 4 == 0:
-            for j in range(a, b, 4):
-                samp[nsamp] = s * smooth[i, j]
-                nsamp += 1
+    for i in range(0, h, 2):
+        row = bp[i, a:b]
+        for j in range(0, row.size, 2):
+            v = row[j]
+            pos[npos] = v  # branch-free compaction of the positive values
+            npos += np.int64(v > z)
+    for i in range(0, h, 4):
+        row = smooth[i, a:b]
+        for j in range(0, row.size, 4):
+            samp[nsamp] = s * row[j]
+            nsamp += 1
     vmax = z
     for j in range(w):
         vmax = cmax[j] if cmax[j] > vmax else vmax
@@ -153,14 +155,17 @@ def candidates(bp, thr, m, cand):
 
 
 @njit(cache=True, nogil=True)
-def maxima(bp, cand, ncand, margin, dy, dx, r, mark, out):
+def maxima(bp, cand, ncand, margin, dy, dx, r, mark, out, always=True):
     """Local maxima of ``bp`` among the ``cand[:ncand]`` (from :func:`candidates`) into
     ``out[:n]`` (row, col; raster order); returns ``n``.
 
     A candidate ``(i, j)`` is a maximum when no pixel at the offsets ``(dy, dx)`` (the
     footprint, inside the image) is larger.  Of two maxima at most ``r`` apart
     (Euclidean) the later in raster order is dropped (also when the earlier one is
-    itself dropped).  ``mark`` (uint8, the shape of ``bp``, zeros) is scratch.
+    itself dropped).  ``mark`` (uint8, the shape of ``bp``, zeros) is scratch, left zeroed.  Two maxima
+    in each other's footprint are equal: unless ``always`` (the disc of radius ``r`` is not
+    inside the footprint), the plateau search runs only for a maximum with an equal
+    footprint pixel.
     """
     h, w = bp.shape
     nf = dy.size
@@ -174,23 +179,29 @@ def maxima(bp, cand, ncand, margin, dy, dx, r, mark, out):
         j = cand[t] - i * w
         v = bp[i, j]
         ok = True
+        tie = always
         if i >= rf and i < h - rf and j >= rf and j < w - rf:  # footprint inside
             for q in range(nf):
-                if bp[i + dy[q], j + dx[q]] > v:
+                u = bp[i + dy[q], j + dx[q]]
+                if u > v:
                     ok = False
                     break
+                tie |= u == v
         else:
             for q in range(nf):
                 ii = i + dy[q]
                 jj = j + dx[q]
-                if ii >= 0 and ii < h and jj >= 0 and jj < w and bp[ii, jj] > v:
-                    ok = False
-                    break
+                if ii >= 0 and ii < h and jj >= 0 and jj < w:
+                    u = bp[ii, jj]
+                    if u > v:
+                        ok = False
+                        break
+                    tie |= u == v
         if not ok:
             continue
         # a plateau: an earlier maximum within r drops this one (it stays marked)
         dup = False
-        for ii in range(max(margin, i - r), i + 1):
+        for ii in range(max(margin, i - r), i + 1 if tie else i - r):
             e = i - ii
             for jj in range(max(margin, j - r), min(w - margin, j + r + 1)):
                 if ii == i and jj >= j:
@@ -206,6 +217,8 @@ def maxima(bp, cand, ncand, margin, dy, dx, r, mark, out):
             out[n, 0] = i
             out[n, 1] = j
             n += 1
+    for t in range(ncand):  # leave mark zeroed
+        mark[cand[t] // w, cand[t] % w] = 0
     return n
 
 

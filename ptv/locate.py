@@ -25,6 +25,7 @@ two-Gaussian fit, whose posterior is the confidence) or from reference images.
 from __future__ import annotations
 
 import math
+import threading
 import warnings
 from dataclasses import dataclass, field
 
@@ -163,23 +164,44 @@ def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray |
 
 
 def _footprint(sep: float):
-    """Radius and (dy, dx) offsets of the local-maximum disc of diameter ``sep``
-    (OpenCV's elliptic structuring element, as :func:`_ref_maxima` dilates with)."""
+    """Radius, (dy, dx) offsets of the local-maximum disc of diameter ``sep`` (OpenCV's
+    elliptic structuring element, as :func:`_ref_maxima` dilates with) and whether the
+    plateau search must always run (the radius-``r`` disc is not inside that footprint)."""
     import cv2
 
     r = max(1, int(sep) // 2)
-    dy, dx = np.nonzero(cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    fp = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)).astype(bool)
+    dy, dx = np.nonzero(fp)
     dy, dx = dy - r, dx - r
     keep = (dy != 0) | (dx != 0)
     # nearest first: a pixel on a slope fails at its first (larger) neighbour
     order = np.argsort(dy[keep] ** 2 + dx[keep] ** 2, kind="stable")
-    return r, dy[keep][order].astype(np.int64), dx[keep][order].astype(np.int64)
+    # is the plateau disc (radius r) inside the footprint?  then two maxima closer than r are equal
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    inside = bool(np.all(fp[yy ** 2 + xx ** 2 <= r * r]))
+    return r, dy[keep][order].astype(np.int64), dx[keep][order].astype(np.int64), not inside
 
 
 def _percentile_or(x: np.ndarray, p: float, default):
     from ._peaks import percentile
 
     return percentile(x, p) if x.size else default
+
+
+_SCRATCH = threading.local()
+
+
+def _scratch(name: str, k: int, shape: tuple, dtype) -> np.ndarray:
+    """Window ``k``'s scratch array ``name`` of this thread, reused from frame to frame while
+    its shape holds (fresh arrays of a few hundred kB cost page faults every frame).
+    ``"mark"`` arrays start zeroed (and :func:`ptv._peaks.maxima` leaves them zeroed)."""
+    d = getattr(_SCRATCH, "d", None)
+    if d is None:
+        d = _SCRATCH.d = {}
+    a = d.get((name, k))
+    if a is None or a.shape != shape or a.dtype != dtype:
+        a = d[(name, k)] = np.zeros(shape, dtype) if name == "mark" else np.empty(shape, dtype)
+    return a
 
 
 def _locate_windows(img, params, background, strips, mask):
@@ -193,16 +215,20 @@ def _locate_windows(img, params, background, strips, mask):
     p = params
     box = int(round(p.diameter_px)) | 1
     rad = max(1, int(round(0.5 * p.diameter_px)))  # centroid radius; border margin rad + 1
-    fr, fdy, fdx = _footprint(p.sep)
+    fr, fdy, fdx, always = _footprint(p.sep)
     win = []
-    for r0, r1, c0, c1, lo, hi in strips:
-        f = img[r0:r1, c0:c1].astype(np.float32)
-        if not f.size:
+    for k, (r0, r1, c0, c1, lo, hi) in enumerate(strips):
+        src = img[r0:r1, c0:c1]
+        if not src.size:
             continue
+        f = _scratch("f", k, src.shape, np.float32)
+        np.copyto(f, src, casting="unsafe")  # = astype(float32)
         if background is not None:
             f -= background[r0:r1, c0:c1].astype(np.float32, copy=False)
-        smooth = cv2.GaussianBlur(f, (0, 0), p.noise_size) if p.noise_size > 0 else f
-        bg = cv2.blur(f, (box, box), borderType=cv2.BORDER_REFLECT)
+        smooth = f
+        if p.noise_size > 0:
+            smooth = cv2.GaussianBlur(f, (0, 0), p.noise_size, dst=_scratch("smooth", k, f.shape, np.float32))
+        bg = cv2.blur(f, (box, box), dst=_scratch("bg", k, f.shape, np.float32), borderType=cv2.BORDER_REFLECT)
         w = f.shape[1]
         # the columns this strip owns (for the frame statistics: every pixel counted once)
         a = min(w, max(0, int(math.ceil(lo)) - c0))
@@ -220,8 +246,8 @@ def _locate_windows(img, params, background, strips, mask):
         n_pos = n_samp = 0
         vmax = 0.0
         bps = []
-        for r0, c0, lo, hi, a, b, sm, bg in win:
-            bp = np.empty_like(sm)
+        for k, (r0, c0, lo, hi, a, b, sm, bg) in enumerate(win):
+            bp = _scratch("bp", k, sm.shape, np.float32)
             vm, n_pos, n_samp = _peaks.band_pass(sm, bg, sign, a, b, bp, pos, n_pos, samp, n_samp)
             vmax = max(vmax, float(vm))
             bps.append(bp)
@@ -233,23 +259,23 @@ def _locate_windows(img, params, background, strips, mask):
         # the dark level of the smoothed raw image (its 5th percentile) for the centroids
         dark = np.float32(_percentile_or(samp[:n_samp], 5, 0.0))
         peaks = []
-        for bp in bps:
+        for k, bp in enumerate(bps):
             # (compared in float32, as NumPy compares a float32 array with a Python float)
-            cand = np.empty(bp.size, np.int64)
+            cand = _scratch("cand", k, (bp.size,), np.int64)
             nc = _peaks.candidates(bp, np.float32(thr), rad + 1, cand)
             rc = np.empty((nc, 2), np.int64)
-            n = _peaks.maxima(bp, cand, nc, rad + 1, fdy, fdx, fr, np.zeros(bp.shape, np.uint8), rc)
+            n = _peaks.maxima(bp, cand, nc, rad + 1, fdy, fdx, fr, _scratch("mark", k, bp.shape, np.uint8), rc, always)
             peaks.append(rc[:n])
         # rows x, y, mass, appearance (full frame), in the order of the windows
         a = np.empty((4, sum(len(rc) for rc in peaks)))
         n = 0
-        for rc, bp, (r0, c0, lo, hi, _a, _b, sm, _bg) in zip(peaks, bps, win):
+        for k, (rc, bp, (r0, c0, lo, hi, _a, _b, sm, _bg)) in enumerate(zip(peaks, bps, win)):
             if not len(rc):
                 continue
             if p.refine_raw:
                 # centroids on the smoothed raw image above its dark level, not the band-passed
                 # one (see _ref_candidates: unbiased displacements in dense layers)
-                ri = np.empty_like(sm)
+                ri = _scratch("ri", k, sm.shape, np.float32)
                 _peaks.refine_image(sm, sign, dark, ri)
             else:
                 ri = bp

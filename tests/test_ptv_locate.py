@@ -133,12 +133,13 @@ def test_maxima_are_the_dilation_rule(sep):
         thr = float(np.percentile(img, rng.uniform(0, 90)))
         margin = int(rng.integers(1, 8))
         ref = _ref_maxima(img, sep, margin, 50.0, thr)
-        r, dy, dx = _footprint(sep)
+        r, dy, dx, always = _footprint(sep)
         cand = np.empty(img.size, np.int64)
         nc = _peaks.candidates(img, np.float32(thr), margin, cand)
         rc = np.empty((nc, 2), np.int64)
-        n = _peaks.maxima(img, cand, nc, margin, dy, dx, r, np.zeros(img.shape, np.uint8), rc)
-        assert np.array_equal(rc[:n], ref), (sep, t)
+        for alw in {always, True}:  # (the shortcut on ties, and the search always run)
+            n = _peaks.maxima(img, cand, nc, margin, dy, dx, r, np.zeros(img.shape, np.uint8), rc, alw)
+            assert np.array_equal(rc[:n], ref), (sep, t, alw)
 
 
 def test_close_pairs_are_where_close():
