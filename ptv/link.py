@@ -432,7 +432,8 @@ class StreamLinker:
             raise InputError(f"feed_array: data must have shape ({len(xy)}, k), got {data.shape}")
         if not np.isfinite(xy).all():
             raise InputError("feed_array: xy must be finite")
-        xy, data = np.ascontiguousarray(xy), np.ascontiguousarray(data)
+        # own copies: the rows wait min_length frames, the caller may reuse its buffers
+        xy, data = np.array(xy, order="C"), np.array(data, order="C")
         return self._feed(frame, xy, data)
 
     def _feed(self, frame, xy, payload):

@@ -170,8 +170,11 @@ def test_feed_array_gives_the_dataframe_links(shear, engine):
     _, zs = surf.to_surface(feats["x"].to_numpy(), feats["y"].to_numpy())
     sl = StreamLinker(p, surf, float(zs.min()), float(zs.max()) + 1)
     parts, released = [], []
+    bxy, bdata = np.empty((len(feats), 2)), np.empty((len(feats), 2))   # buffers reused every frame
     for fr, f in feats.groupby("frame", sort=True):
-        out = sl.feed_array(int(fr), f[["x", "y"]].to_numpy(), f[["mass", "tid"]].to_numpy(float))
+        n = len(f)
+        bxy[:n], bdata[:n] = f[["x", "y"]].to_numpy(), f[["mass", "tid"]].to_numpy(float)
+        out = sl.feed_array(int(fr), bxy[:n], bdata[:n])
         released.append(len(out))
         parts.extend(out)
     parts.extend(sl.close_array())
