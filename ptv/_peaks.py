@@ -25,6 +25,55 @@ import numpy as np
 from numba import njit
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _reflect(i, n):
+    """OpenCV's BORDER_REFLECT index (``fedcba|abcdef|fedcba``), for ``-n <= i < 2n``."""
+    if i < 0:
+        return -i - 1
+    if i >= n:
+        return 2 * n - i - 1
+    return i
+
+
+@njit(cache=True, nogil=True)
+def box_mean(src, k, out):
+    """``out[:] = cv2.blur(src.astype(float32), (k, k), borderType=cv2.BORDER_REFLECT)`` for an
+    integer image (uint8, uint16) at least ``k`` pixels each way, bit for bit.
+
+    OpenCV sums float32 pixels in double and scales once, so for integer-valued pixels the
+    box mean is ``float32(S * (1 / k**2))`` of the exact integer box sum ``S``: running column
+    sums (int32, vectorised), then per row a prefix sum and differences ``k`` apart.
+    """
+    h, w = src.shape
+    r = k // 2
+    scale = 1.0 / (k * k)
+    wp = w + 2 * r
+    vp = np.zeros(wp, np.int32)
+    cs = vp[r:r + w]  # column sums over rows i - r .. i + r (reflected), in place in the padded row
+    for d in range(-r, r + 1):
+        row = src[_reflect(d, h)]
+        for j in range(w):
+            cs[j] += np.int32(row[j])
+    ps = np.zeros(wp + 1, np.int32)
+    for i in range(h):
+        for d in range(r):
+            vp[r - 1 - d] = cs[_reflect(-1 - d, w)]
+            vp[w + r + d] = cs[_reflect(w + d, w)]
+        c = np.int32(0)
+        for j in range(wp):
+            c += vp[j]
+            ps[j + 1] = c
+        hi = ps[k:k + w]
+        o = out[i]
+        for j in range(w):
+            o[j] = np.float32((hi[j] - ps[j]) * scale)
+        if i + 1 < h:
+            add = src[_reflect(i + r + 1, h)]
+            sub = src[_reflect(i - r, h)]
+            for j in range(w):
+                cs[j] += np.int32(add[j]) - np.int32(sub[j])
+
+
 @njit(cache=True, nogil=True)
 def band_pass(smooth, bg, sign, a, b, bp, pos, npos, samp, nsamp):
     """``bp[:] = max(sign * (smooth - bg), 0)`` (float32, as NumPy); returns ``(vmax, npos, nsamp)``.

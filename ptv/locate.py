@@ -24,6 +24,7 @@ two-Gaussian fit, whose posterior is the confidence) or from reference images.
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import warnings
@@ -163,6 +164,7 @@ def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray |
     return _locate_windows(img, params, background, strips, mask)
 
 
+@functools.lru_cache(maxsize=16)
 def _footprint(sep: float):
     """Radius, (dy, dx) offsets of the local-maximum disc of diameter ``sep`` (OpenCV's
     elliptic structuring element, as :func:`_ref_maxima` dilates with) and whether the
@@ -228,7 +230,11 @@ def _locate_windows(img, params, background, strips, mask):
         smooth = f
         if p.noise_size > 0:
             smooth = cv2.GaussianBlur(f, (0, 0), p.noise_size, dst=_scratch("smooth", k, f.shape, np.float32))
-        bg = cv2.blur(f, (box, box), dst=_scratch("bg", k, f.shape, np.float32), borderType=cv2.BORDER_REFLECT)
+        bg = _scratch("bg", k, f.shape, np.float32)
+        if background is None and src.dtype in (np.uint8, np.uint16) and min(src.shape) >= box:
+            _peaks.box_mean(src, box, bg)  # = the cv2.blur below, bit for bit, twice as fast
+        else:
+            cv2.blur(f, (box, box), dst=bg, borderType=cv2.BORDER_REFLECT)
         w = f.shape[1]
         # the columns this strip owns (for the frame statistics: every pixel counted once)
         a = min(w, max(0, int(math.ceil(lo)) - c0))

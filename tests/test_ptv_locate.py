@@ -155,3 +155,18 @@ def test_close_pairs_are_where_close():
         for i, j in sorted(cKDTree(np.c_[x, y]).query_pairs(sep)):
             keep[j if mass[i] >= mass[j] else i] = False
         assert np.array_equal(_peaks.close_pairs_keep(x, y, mass, sep), keep)
+
+
+def test_box_mean_is_opencv_blur():
+    """The integer box mean equals cv2.blur of the float image (BORDER_REFLECT), bit for bit."""
+    import cv2
+
+    rng = np.random.default_rng(4)
+    for t in range(60):
+        k = int(rng.choice([3, 5, 9, 11, 21]))
+        h, w = rng.integers(k, 90, 2)
+        dt = (np.uint8, np.uint16)[t % 2]
+        u = rng.integers(0, np.iinfo(dt).max + 1, (h, 2 * w)).astype(dt)[:, ::2]  # a strided view
+        out = np.empty(u.shape, np.float32)
+        _peaks.box_mean(u, k, out)
+        assert np.array_equal(out, cv2.blur(u.astype(np.float32), (k, k), borderType=cv2.BORDER_REFLECT)), (k, h, w, dt)
