@@ -22,7 +22,11 @@ ambiguous.  The linker therefore predicts where each particle will be:
 3. **Stream** (:class:`StreamLinker`): frames go in one at a time; rows come out
    in frame order after a delay of ``min_length`` frames, by when it is known
    whether the row's track is a stub (shorter than ``min_length``), which is
-   dropped.  Memory is flat in the number of frames.
+   dropped.  Memory is flat in the number of frames.  :meth:`StreamLinker.feed_array`
+   takes and returns plain float arrays (no pandas per frame); with the default
+   ``"fast"`` engine the assignment, the predictor update and the row assembly are
+   compiled loops (numba, cached on disk after the first use), a fraction of a
+   millisecond per frame of a few thousand features (``benchmarks/bench_link.py``).
 """
 
 from __future__ import annotations
@@ -63,9 +67,9 @@ class LinkParams:
     engine : {"fast", "trackpy"}
         ``"trackpy"``: :class:`trackpy.linking.Linker` with the predictor (subnets solved
         exactly, adaptive search).  ``"fast"``: :class:`PredictiveLinker`, the same
-        prediction with a vectorised assignment -- mutual nearest neighbours of the
+        prediction with a compiled assignment -- mutual nearest neighbours of the
         predicted and the new positions, and the few remaining candidates within the
-        search range assigned by increasing distance; about ten times faster.
+        search range assigned by increasing distance; tens of times faster.
     """
 
     diameter_px: float
@@ -372,6 +376,7 @@ class StreamLinker:
         self._count = np.zeros(4096, np.int32)  # detections per track id (ids are 0, 1, 2, ...)
         self._prev = None  # (ids, xy, frame) of the previous frame
         self._mode = None  # "frame" (DataFrames) or "array"
+        self._k = None  # data columns of feed_array
         self.n_links = 0
 
     def _start(self):
@@ -430,6 +435,10 @@ class StreamLinker:
             data = data[:, None]
         if data.ndim != 2 or len(data) != len(xy):
             raise InputError(f"feed_array: data must have shape ({len(xy)}, k), got {data.shape}")
+        if self._k is None:
+            self._k = data.shape[1]
+        elif data.shape[1] != self._k:
+            raise InputError(f"feed_array: data has {data.shape[1]} columns, earlier frames had {self._k}")
         if not np.isfinite(xy).all():
             raise InputError("feed_array: xy must be finite")
         # own copies: the rows wait min_length frames, the caller may reuse its buffers

@@ -208,6 +208,8 @@ def test_feed_array_bad_input():
         sl.feed_array(0, np.full((3, 2), np.nan), np.zeros((3, 1)))
     sl.feed_array(0, np.zeros((3, 2)), np.zeros((3, 1)))
     with pytest.raises(InputError):
+        sl.feed_array(1, np.zeros((3, 2)), np.zeros((3, 2)))
+    with pytest.raises(InputError):
         sl.feed(1, pd.DataFrame({"x": [0.0], "y": [0.0]}))
 
 
