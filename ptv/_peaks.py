@@ -110,24 +110,28 @@ def band_pass(smooth, bg, sign, a, b, bp, pos, npos, samp, nsamp):
 
 @njit(cache=True, nogil=True)
 def order_stats(x, k):
-    """``(s[k], s[k + 1])`` of the sorted ``x`` (``s[k + 1]`` clipped to the last), without a full sort."""
+    """``(s[k], s[k + 1])`` of the sorted ``x`` (``s[k + 1]`` clipped to the last), without a full
+    sort: a histogram of ``x`` over its range (bins monotonic in the value), then a sort of
+    the one or two bins holding ranks ``k`` and ``k + 1``."""
     n = x.size
     k1 = min(k + 1, n - 1)
     lo = x[0]
     hi = x[0]
     for i in range(n):
         v = x[i]
-        if v < lo:
-            lo = v
-        if v > hi:
-            hi = v
+        lo = v if v < lo else lo
+        hi = v if v > hi else hi
     if not hi > lo:
         return lo, lo
     nb = max(16, min(65536, n // 8))
     scale = (nb - 1) / (np.float64(hi) - np.float64(lo))
-    cnt = np.zeros(nb + 1, np.int64)
+    lo64 = np.float64(lo)
+    key = np.empty(n, np.int32)
     for i in range(n):
-        cnt[int((np.float64(x[i]) - lo) * scale)] += 1
+        key[i] = np.int32((np.float64(x[i]) - lo64) * scale)
+    cnt = np.zeros(nb + 1, np.int32)
+    for i in range(n):
+        cnt[key[i]] += 1
     # bins holding ranks k and k1
     c = 0
     bk = -1
@@ -147,7 +151,7 @@ def order_stats(x, k):
     buf = np.empty(m, x.dtype)
     m = 0
     for i in range(n):
-        q = int((np.float64(x[i]) - lo) * scale)
+        q = key[i]
         if q >= bk and q <= bk1:
             buf[m] = x[i]
             m += 1
