@@ -210,7 +210,6 @@ def _locate_windows(img, params, background, strips, mask):
     """:func:`locate_frame` over windows ``(r0, r1, c0, c1, x_lo, x_hi)`` with the frame's
     thresholds (see ``strips`` there); one DataFrame built at the end."""
     import cv2
-    from trackpy.refine import refine_com_arr
 
     from . import _peaks
 
@@ -274,24 +273,9 @@ def _locate_windows(img, params, background, strips, mask):
             peaks.append(rc[:n])
         # rows x, y, mass, appearance (full frame), in the order of the windows
         a = np.empty((4, sum(len(rc) for rc in peaks)))
-        n = 0
-        for k, (rc, bp, (r0, c0, lo, hi, _a, _b, sm, _bg)) in enumerate(zip(peaks, bps, win)):
-            if not len(rc):
-                continue
-            if p.refine_raw:
-                # centroids on the smoothed raw image above its dark level, not the band-passed
-                # one (see _ref_candidates: unbiased displacements in dense layers)
-                ri = _scratch("ri", k, sm.shape, np.float32)
-                _peaks.refine_image(sm, sign, dark, ri)
-            else:
-                ri = bp
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                c = refine_com_arr(ri, ri, rad, rc.astype(float), max_iterations=2, engine="numba",
-                                   characterize=False)
-            # appearance: the smoothed grey level at the rounded centre (a Gaussian-weighted
-            # mean over about the central third of the bead), from the feature's own window
-            n = _peaks.collect(c, rc, r0, c0, float(lo), float(hi), 0.2 * p.diameter_px, sm, a, n)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            n = _refine_windows(peaks, bps, win, p, sign, dark, rad, a)
         a = a[:, :n]
         if n:
             # of refined features closer than the separation the stronger (trackpy's where_close),
@@ -310,6 +294,32 @@ def _locate_windows(img, params, background, strips, mask):
         return pd.DataFrame(columns=FEATURE_COLUMNS)
     # one float64 block, each column contiguous
     return pd.DataFrame(np.ascontiguousarray(feats).T, columns=FEATURE_COLUMNS, copy=False)
+
+
+def _refine_windows(peaks, bps, win, p, sign, dark, rad, a) -> int:
+    """Refine the peaks of every window with :func:`trackpy.refine.refine_com_arr` and append
+    the owned features to ``a`` (rows x, y, mass, appearance); returns their number."""
+    from trackpy.refine import refine_com_arr
+
+    from . import _peaks
+
+    n = 0
+    for k, (rc, bp, (r0, c0, lo, hi, _a, _b, sm, _bg)) in enumerate(zip(peaks, bps, win)):
+        if not len(rc):
+            continue
+        if p.refine_raw:
+            # centroids on the smoothed raw image above its dark level, not the band-passed
+            # one (see _ref_candidates: unbiased displacements in dense layers)
+            ri = _scratch("ri", k, sm.shape, np.float32)
+            _peaks.refine_image(sm, sign, dark, ri)
+        else:
+            ri = bp
+        c = refine_com_arr(ri, ri, rad, rc.astype(float), max_iterations=2, engine="numba",
+                           characterize=False)
+        # appearance: the smoothed grey level at the rounded centre (a Gaussian-weighted
+        # mean over about the central third of the bead), from the feature's own window
+        n = _peaks.collect(c, rc, r0, c0, float(lo), float(hi), 0.2 * p.diameter_px, sm, a, n)
+    return n
 
 
 def _merge_dark(bright: np.ndarray, dark: np.ndarray, dist: float) -> np.ndarray:
