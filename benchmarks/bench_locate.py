@@ -1,7 +1,8 @@
 """Benchmark: per-frame particle locating of ``ptv.locate.locate_frame`` (the numba fast path)
 against its straightforward implementation (``ptv.locate._reference_locate``, the code before
 the kernels of ``ptv._peaks``) and against plain ``trackpy.locate`` on the full frame; same
-frames, same process, CPU time (``time.process_time``: the machine is shared).
+frames, same process, CPU time (``time.process_time``: the machine is shared); also
+``ptv.locate.locate_array`` (the same features as an array, no DataFrame).
 
 Both ptv paths locate in the column strips of the band around the surface that
 ``ptv.track`` uses (``ptv.pipeline._strips_for``, surface detected on the first frame);
@@ -105,7 +106,7 @@ def main(argv=None) -> int:
 
     import trackpy as tp
 
-    from ptv.locate import LocateParams, _reference_locate, locate_frame
+    from ptv.locate import LocateParams, _reference_locate, locate_array, locate_frame
     from ptv.pipeline import _strips_for
     from ptv.surface import detect_surface
 
@@ -122,6 +123,7 @@ def main(argv=None) -> int:
     t_new, new = cpu_ms(lambda im: locate_frame(im, lp, strips=strips), frames, a.repeat)
     t_ref, ref = cpu_ms(lambda im: _reference_locate(im, lp, strips=strips), frames, a.repeat)
     rows["ptv locate_frame (fast, strips)"] = (t_new, new)
+    t_arr, _ = cpu_ms(lambda im: locate_array(im, lp, strips=strips), frames, a.repeat)
     rows["ptv _reference_locate (strips)"] = (t_ref, ref)
     if not a.no_trackpy:
         def plain(im):
@@ -133,6 +135,7 @@ def main(argv=None) -> int:
     print(f"\n{'method':36s} {'CPU ms/frame':>13s} {'vs fast':>8s} {'features/frame':>15s}")
     for name, (t, out) in rows.items():
         print(f"{name:36s} {t:13.2f} {t / t_new:7.2f}x {np.mean([len(o) for o in out]):15.0f}")
+    print(f"{'ptv locate_array (no DataFrame)':36s} {t_arr:13.2f} {t_arr / t_new:7.2f}x")
     same, dn, n = agreement(ref, new)
     print(f"\nfast vs reference: {same:.4%} of {n} reference features within 0.01 px, "
           f"count difference {dn} ({dn / max(n, 1):.4%}); speed-up {t_ref / t_new:.2f}x")

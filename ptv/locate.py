@@ -35,7 +35,7 @@ import pandas as pd
 
 from heapseg.errors import InputError, check_positive
 
-__all__ = ["LocateParams", "SpeciesModel", "bandpass", "locate_frame", "disc_mean",
+__all__ = ["LocateParams", "SpeciesModel", "bandpass", "locate_frame", "locate_array", "disc_mean",
            "learn_species", "species_from_references", "label_species", "band_mask", "band_strips"]
 
 #: ``x, y``: centre (raw-image centroid); ``mass`` (band-passed); ``appearance``: the species feature.
@@ -155,13 +155,31 @@ def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray |
     implementation, kept for tests and benchmarks), with the whole-array passes fused in
     the numba kernels of :mod:`ptv._peaks`; the result is the same.
     """
-    if strips is None:
-        rows, cols = img.shape[:2]
-        r0, r1, c0, c1 = (0, rows, 0, cols) if crop is None else (int(v) for v in crop)
-        r0, c0 = max(0, r0), max(0, c0)
-        r1, c1 = min(rows, max(r0, r1)), min(cols, max(c0, c1))
-        strips = [(r0, r1, c0, c1, float(c0), float(c1))]  # one window owning all its columns
-    return _locate_windows(img, params, background, strips, mask)
+    feats = _locate_windows(img, params, background, _windows(img, crop, strips), mask)
+    if not feats.shape[1]:
+        return pd.DataFrame(columns=FEATURE_COLUMNS)
+    # one float64 block, each column contiguous
+    return pd.DataFrame(np.ascontiguousarray(feats).T, columns=FEATURE_COLUMNS, copy=False)
+
+
+def locate_array(img: np.ndarray, params: LocateParams, background: np.ndarray | None = None,
+                 crop: tuple | None = None, mask: np.ndarray | None = None,
+                 strips: list | None = None) -> np.ndarray:
+    """:func:`locate_frame` as an ``(n, 4)`` float64 array, columns ``x, y, mass, appearance``
+    (:data:`FEATURE_COLUMNS`), without building a DataFrame (streaming pipelines)."""
+    return np.ascontiguousarray(_locate_windows(img, params, background, _windows(img, crop, strips), mask).T)
+
+
+def _windows(img, crop, strips) -> list:
+    """The windows of :func:`_locate_windows`: ``strips``, or one window (``crop`` or the
+    frame) owning all its columns."""
+    if strips is not None:
+        return strips
+    rows, cols = img.shape[:2]
+    r0, r1, c0, c1 = (0, rows, 0, cols) if crop is None else (int(v) for v in crop)
+    r0, c0 = max(0, r0), max(0, c0)
+    r1, c1 = min(rows, max(r0, r1)), min(cols, max(c0, c1))
+    return [(r0, r1, c0, c1, float(c0), float(c1))]
 
 
 @functools.lru_cache(maxsize=16)
@@ -208,7 +226,7 @@ def _scratch(name: str, k: int, shape: tuple, dtype) -> np.ndarray:
 
 def _locate_windows(img, params, background, strips, mask):
     """:func:`locate_frame` over windows ``(r0, r1, c0, c1, x_lo, x_hi)`` with the frame's
-    thresholds (see ``strips`` there); one DataFrame built at the end."""
+    thresholds (see ``strips`` there): a ``(4, n)`` float64 array, rows :data:`FEATURE_COLUMNS`."""
     import cv2
 
     from . import _peaks
@@ -290,10 +308,7 @@ def _locate_windows(img, params, background, strips, mask):
         xi = np.clip(np.rint(feats[0]).astype(np.intp), 0, mask.shape[1] - 1)
         yi = np.clip(np.rint(feats[1]).astype(np.intp), 0, mask.shape[0] - 1)
         feats = feats[:, mask[yi, xi]]
-    if not feats.shape[1]:
-        return pd.DataFrame(columns=FEATURE_COLUMNS)
-    # one float64 block, each column contiguous
-    return pd.DataFrame(np.ascontiguousarray(feats).T, columns=FEATURE_COLUMNS, copy=False)
+    return feats
 
 
 def _refine_windows(peaks, bps, win, p, sign, dark, rad, a) -> int:

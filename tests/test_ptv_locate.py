@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 
 from heapseg.geometry import Surface
 from ptv import _peaks
-from ptv.locate import LocateParams, _ref_maxima, _reference_locate, locate_frame
+from ptv.locate import LocateParams, _ref_maxima, _reference_locate, locate_array, locate_frame
 
 D = 10.0
 
@@ -57,6 +57,9 @@ def test_fast_path_equals_reference_in_strips(heap_frame, polarity):
         # the mass (the minimum-mass cut) and the order of the features are the reference's
         n = min(len(a), len(b))
         assert np.mean(np.isclose(a["mass"].to_numpy()[:n], b["mass"].to_numpy()[:n], rtol=1e-6)) >= 0.99
+        # the array form is the same table
+        arr = locate_array(img, lp, background=background, strips=strips)
+        assert arr.shape == (len(b), 4) and arr.flags.c_contiguous and np.array_equal(arr, b.to_numpy())
 
 
 @pytest.mark.parametrize("case", ["full", "crop+mask", "uint16", "float", "separation", "not-raw"])
@@ -99,6 +102,7 @@ def test_fast_path_finds_the_true_beads(heap_frame):
 def test_blank_frame_has_no_features():
     f = locate_frame(np.full((60, 80), 7, np.uint8), LocateParams(D), strips=[(0, 60, 0, 80, 0.0, 80.0)])
     assert len(f) == 0 and list(f.columns) == ["x", "y", "mass", "appearance"]
+    assert locate_array(np.full((60, 80), 7, np.uint8), LocateParams(D)).shape == (0, 4)
     assert len(locate_frame(np.zeros((60, 80), np.uint8), LocateParams(D, polarity="both"))) == 0
 
 
