@@ -147,6 +147,9 @@ def main(argv=None):
     ap.add_argument("--long-frames", type=int, default=500,
                     help="frames of the long video for a second throughput comparison (0: skip)")
     ap.add_argument("--workdir", default=None, help="folder for the synthetic videos (kept; default a temp dir)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="time each pipeline this many times, alternating, and keep each one's fastest run "
+                         "(a shared machine's load otherwise decides the ratio)")
     args = ap.parse_args(argv)
     work = Path(args.workdir or tempfile.mkdtemp(prefix="bench_ptv_"))
     mem_n = [int(v) for v in args.memory_frames.split(",") if v]
@@ -158,8 +161,12 @@ def main(argv=None):
     # warm-up: imports and numba compilation of both pipelines happen outside the timings
     run_ptv(video, 12, work / "out_warm")
     run_plain(video, 3)
-    tr_ptv, t_ptv, kin = run_ptv(video, n, work / "out_ptv")
-    tr_plain, t_plain, note = run_plain(video, n)
+    t_ptv = t_plain = math.inf
+    for _ in range(max(1, args.repeat)):
+        tr_ptv, t, kin = run_ptv(video, n, work / "out_ptv")
+        t_ptv = min(t_ptv, t)
+        tr_plain, t, note = run_plain(video, n)
+        t_plain = min(t_plain, t)
     a_ptv, n_ptv = score(tr_ptv, traj)
     a_plain, n_plain = score(tr_plain, traj)
     e_ptv, e_plain = us_error(tr_ptv, truth), us_error(tr_plain, truth)
@@ -184,10 +191,16 @@ def main(argv=None):
     if args.long_frames:
         nl = args.long_frames
         lv = work / "long" / "video.avi"
-        _, tl_ptv, _ = run_ptv(lv, nl, work / "out_long")
-        _, tl_plain, _ = run_plain(lv, nl)
-        print(f"\nlong video, {nl} frames of 1000x720 px: heap-ptv {nl / tl_ptv:.2f} frames/s, "
-              f"plain {nl / tl_plain:.2f} frames/s, ratio {tl_plain / tl_ptv:.2f}x")
+        lt = json.loads((work / "long" / "truth.json").read_text())
+        tl_ptv = tl_plain = math.inf
+        for _ in range(max(1, args.repeat)):
+            trl_ptv, t, _ = run_ptv(lv, nl, work / "out_long")
+            tl_ptv = min(tl_ptv, t)
+            trl_plain, t, _ = run_plain(lv, nl)
+            tl_plain = min(tl_plain, t)
+        print(f"\nlong video, {nl} frames of 1000x720 px (rising surface): heap-ptv {nl / tl_ptv:.2f} frames/s, "
+              f"plain {nl / tl_plain:.2f} frames/s, ratio {tl_plain / tl_ptv:.2f}x; "
+              f"u_s RMS heap-ptv {us_error(trl_ptv, lt):.4f}, plain {us_error(trl_plain, lt):.4f}")
     if mem_n:
         for m in mem_n:
             r, c = peak_memory(work / "long" / "video.avi", m, work / f"out_mem_{m}")

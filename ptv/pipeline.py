@@ -139,6 +139,9 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
     first = []
     for _ in range(min(5, len(video))):
         first.append(next(it))
+    # the reader is closed before the workers are forked (no decoder threads in the parent at
+    # fork time); the rest is read by a new one, opened in the decoding thread
+    it.close()
     bg = _load_background(p.background, shape)
     feats0 = [locate_frame(img, lp, background=bg) for _, img in first]
     if sum(len(f) for f in feats0) == 0:
@@ -163,7 +166,7 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
 
     linker = StreamLinker(LinkParams(d, search_range=p.search_range, min_length=p.min_length, predict=p.predict),
                           surface, -p.depth * d, p.above * d)
-    feed, close = _array_linking(linker)
+    feed, close = linker.feed_array, linker.close_array
     frames_done, offsets = [], []
     n_rows = 0
     cur_offset = 0.0
@@ -223,6 +226,7 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
             handle(i, features_array(f))
         # one sequential decoder, frames shared with the locating workers (ptv.stream)
         n_w = p.workers if len(video) - len(first) > 2 * max(1, p.workers) else 0
+        it = video.frames(list(video.indices)[len(first):])
         for i, f in locate_stream(it, shape, first[0][1].dtype, lp, bg, n_w, strips_for):
             handle(i, f)
         for rows in close():
@@ -237,24 +241,6 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
     return {"surface": surface, "frames": frames_done, "offsets": offsets,
             "species_model": species_model, "n_frames": len(frames_done), "n_links": linker.n_links,
             "n_rows": n_rows}
-
-
-def _array_linking(linker):
-    """``feed(i, xy, data) -> [rows]`` and ``close() -> [rows]`` of a StreamLinker on arrays
-    (rows: ``frame, particle, x, y, *data``)."""
-    if hasattr(linker, "feed_array"):
-        return linker.feed_array, linker.close_array
-    cols = ["_d%d" % k for k in range(2)]
-
-    def conv(out):
-        return [np.c_[r["frame"].to_numpy(float), r["particle"].to_numpy(float), r["x"].to_numpy(float),
-                      r["y"].to_numpy(float), r[cols].to_numpy(float)] for r in out]
-
-    def feed(i, xy, data):
-        return conv(linker.feed(i, pd.DataFrame({"x": xy[:, 0], "y": xy[:, 1], cols[0]: data[:, 0],
-                                                 cols[1]: data[:, 1]})))
-
-    return feed, lambda: conv(linker.close())
 
 
 def _units(fps, px_size):
