@@ -35,9 +35,9 @@ def features_array(feats) -> np.ndarray:
 
 
 def _locate_one(img, lp, background, strips):
-    from .locate import locate_frame
+    from .locate import locate_array
 
-    return features_array(locate_frame(img, lp, background=background, strips=strips))
+    return locate_array(img, lp, background=background, strips=strips)
 
 
 def _worker(tasks, results, ring, lp, background):
