@@ -1,10 +1,12 @@
 """Locating particles in one frame with trackpy, and labelling their species.
 
 Each frame is (optionally) background-subtracted and cropped to the flowing-layer
-mask, band-passed with OpenCV (a Gaussian of ``noise_size`` minus a box mean of one
-diameter, the same filter as :func:`trackpy.bandpass` but several times faster);
-local maxima are found by OpenCV dilation (the rule of :func:`trackpy.find.grey_dilation`)
-and refined to sub-pixel centroids by trackpy's numba :func:`trackpy.refine.refine_com`.
+mask (or to column strips of the band around the surface), band-passed (an OpenCV
+Gaussian of ``noise_size`` minus a box mean of one diameter, the same filter as
+:func:`trackpy.bandpass` but several times faster); local maxima follow the rule of
+:func:`trackpy.find.grey_dilation` (a pixel equal to the maximum of a disc of
+diameter ``separation`` around it, above a percentile of the band-passed image) and
+are refined to sub-pixel centroids by trackpy's numba :func:`trackpy.refine.refine_com_arr`.
 Bright particles (ceramic, glass) are local maxima of the band-passed image; dark
 steel beads (dark with a small specular highlight) are local maxima of the
 band-passed *inverse* image, where the blurred highlight is a small dip that
