@@ -174,3 +174,19 @@ def test_box_mean_is_opencv_blur():
         out = np.empty(u.shape, np.float32)
         _peaks.box_mean(u, k, out)
         assert np.array_equal(out, cv2.blur(u.astype(np.float32), (k, k), borderType=cv2.BORDER_REFLECT)), (k, h, w, dt)
+
+
+def test_threads_do_not_share_scratch(heap_frame):
+    """The kernels release the GIL and the scratch buffers are per thread: frames located
+    concurrently in threads give the sequential result."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    img, _, strips, _ = heap_frame
+    lp = LocateParams(D)
+    imgs = [img, np.ascontiguousarray(img[:, ::-1]), np.ascontiguousarray(img[::-1]), 255 - img]
+    seq = [locate_frame(im, lp, strips=strips) for im in imgs]
+    with ThreadPoolExecutor(4) as ex:
+        for _ in range(3):
+            par = list(ex.map(lambda im: locate_frame(im, lp, strips=strips), imgs))
+            for a, b in zip(seq, par):
+                assert np.array_equal(a.to_numpy(), b.to_numpy())
