@@ -213,17 +213,28 @@ def _percentile_or(x: np.ndarray, p: float, default):
 _SCRATCH = threading.local()
 
 
-def _scratch(name: str, k: int, shape: tuple, dtype) -> np.ndarray:
-    """Window ``k``'s scratch array ``name`` of this thread, reused from frame to frame while
-    its shape holds (fresh arrays of a few hundred kB cost page faults every frame).
-    ``"mark"`` arrays start zeroed (and :func:`ptv._peaks.maxima` leaves them zeroed)."""
+class _Scratch:
+    """Scratch arrays of one window shape: the float image, smoothed image, box mean,
+    band pass, centroid image (float32), candidate indices (int64) and plateau marks
+    (uint8, zeroed; :func:`ptv._peaks.maxima` leaves them zeroed)."""
+
+    def __init__(self, shape):
+        self.shape = shape
+        self.f, self.smooth, self.bg, self.bp, self.ri = (np.empty(shape, np.float32) for _ in range(5))
+        self.cand = np.empty(shape[0] * shape[1], np.int64)
+        self.mark = np.zeros(shape, np.uint8)
+
+
+def _scratch(k: int, shape: tuple) -> _Scratch:
+    """Window ``k``'s scratch arrays of this thread, reused from frame to frame while its
+    shape holds (fresh arrays of a few hundred kB cost page faults every frame)."""
     d = getattr(_SCRATCH, "d", None)
     if d is None:
         d = _SCRATCH.d = {}
-    a = d.get((name, k))
-    if a is None or a.shape != shape or a.dtype != dtype:
-        a = d[(name, k)] = np.zeros(shape, dtype) if name == "mark" else np.empty(shape, dtype)
-    return a
+    sc = d.get(k)
+    if sc is None or sc.shape != shape:
+        sc = d[k] = _Scratch(shape)
+    return sc
 
 
 def _locate_windows(img, params, background, strips, mask):
@@ -242,14 +253,15 @@ def _locate_windows(img, params, background, strips, mask):
         src = img[r0:r1, c0:c1]
         if not src.size:
             continue
-        f = _scratch("f", k, src.shape, np.float32)
+        sc = _scratch(k, src.shape)
+        f = sc.f
         np.copyto(f, src, casting="unsafe")  # = astype(float32)
         if background is not None:
             f -= background[r0:r1, c0:c1].astype(np.float32, copy=False)
         smooth = f
         if p.noise_size > 0:
-            smooth = cv2.GaussianBlur(f, (0, 0), p.noise_size, dst=_scratch("smooth", k, f.shape, np.float32))
-        bg = _scratch("bg", k, f.shape, np.float32)
+            smooth = cv2.GaussianBlur(f, (0, 0), p.noise_size, dst=sc.smooth)
+        bg = sc.bg
         if background is None and src.dtype in (np.uint8, np.uint16) and min(src.shape) >= box:
             _peaks.box_mean(src, box, bg)  # = the cv2.blur below, bit for bit, twice as fast
         else:
@@ -258,9 +270,9 @@ def _locate_windows(img, params, background, strips, mask):
         # the columns this strip owns (for the frame statistics: every pixel counted once)
         a = min(w, max(0, int(math.ceil(lo)) - c0))
         b = min(w, max(0, int(math.ceil(hi)) - c0))
-        win.append((r0, c0, lo, hi, a, b, smooth, bg))
-    npos = sum(((sm.shape[0] + 1) // 2) * ((b - a + 1) // 2) for *_, a, b, sm, _bg in win)
-    nsamp = sum(((sm.shape[0] + 3) // 4) * ((b - a + 3) // 4) for *_, a, b, sm, _bg in win)
+        win.append((r0, c0, lo, hi, a, b, smooth, bg, sc))
+    npos = sum(((sm.shape[0] + 1) // 2) * ((b - a + 1) // 2) for *_, a, b, sm, _bg, _sc in win)
+    nsamp = sum(((sm.shape[0] + 3) // 4) * ((b - a + 3) // 4) for *_, a, b, sm, _bg, _sc in win)
     parts = []
     for sign, pol in ((1, ("bright", "both")), (-1, ("dark", "both"))):
         if p.polarity not in pol:
@@ -271,8 +283,8 @@ def _locate_windows(img, params, background, strips, mask):
         n_pos = n_samp = 0
         vmax = 0.0
         bps = []
-        for k, (r0, c0, lo, hi, a, b, sm, bg) in enumerate(win):
-            bp = _scratch("bp", k, sm.shape, np.float32)
+        for r0, c0, lo, hi, a, b, sm, bg, sc in win:
+            bp = sc.bp
             vm, n_pos, n_samp = _peaks.band_pass(sm, bg, sign, a, b, bp, pos, n_pos, samp, n_samp)
             vmax = max(vmax, float(vm))
             bps.append(bp)
@@ -284,12 +296,12 @@ def _locate_windows(img, params, background, strips, mask):
         # the dark level of the smoothed raw image (its 5th percentile) for the centroids
         dark = np.float32(_percentile_or(samp[:n_samp], 5, 0.0))
         peaks = []
-        for k, bp in enumerate(bps):
+        for bp, w in zip(bps, win):
             # (compared in float32, as NumPy compares a float32 array with a Python float)
-            cand = _scratch("cand", k, (bp.size,), np.int64)
+            cand = w[-1].cand
             nc = _peaks.candidates(bp, np.float32(thr), rad + 1, cand)
             rc = np.empty((nc, 2), np.int64)
-            n = _peaks.maxima(bp, cand, nc, rad + 1, fdy, fdx, fr, _scratch("mark", k, bp.shape, np.uint8), rc, always)
+            n = _peaks.maxima(bp, cand, nc, rad + 1, fdy, fdx, fr, w[-1].mark, rc, always)
             peaks.append(rc[:n])
         # rows x, y, mass, appearance (full frame), in the order of the windows
         a = np.empty((4, sum(len(rc) for rc in peaks)))
@@ -321,13 +333,13 @@ def _refine_windows(peaks, bps, win, p, sign, dark, rad, a) -> int:
     from . import _peaks
 
     n = 0
-    for k, (rc, bp, (r0, c0, lo, hi, _a, _b, sm, _bg)) in enumerate(zip(peaks, bps, win)):
+    for rc, bp, (r0, c0, lo, hi, _a, _b, sm, _bg, sc) in zip(peaks, bps, win):
         if not len(rc):
             continue
         if p.refine_raw:
             # centroids on the smoothed raw image above its dark level, not the band-passed
             # one (see _ref_candidates: unbiased displacements in dense layers)
-            ri = _scratch("ri", k, sm.shape, np.float32)
+            ri = sc.ri
             _peaks.refine_image(sm, sign, dark, ri)
         else:
             ri = bp
