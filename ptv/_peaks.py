@@ -324,30 +324,33 @@ def collect(c, rc, r0, c0, lo, hi, far, sm, out, n):
 @njit(cache=True, nogil=True)
 def close_pairs_keep(x, y, mass, sep):
     """Boolean keep-mask: for every pair closer than ``sep`` (``<=``), ``i < j``, drop ``j``
-    if ``mass[i] >= mass[j]`` else ``i`` (:func:`scipy.spatial.cKDTree.query_pairs` order)."""
+    if ``mass[i] >= mass[j]`` else ``i`` (:func:`scipy.spatial.cKDTree.query_pairs` order),
+    on a grid of ``sep``-sized cells (each pair found once: the same cell, the cell to the
+    right and the three below)."""
     n = x.size
     keep = np.ones(n, np.bool_)
     if n < 2:
         return keep
     x0 = x.min()
     y0 = y.min()
+    ex = x.max() - x0
+    ey = y.max() - y0
     cs = sep if sep > 0 else 1.0
-    nx = int((x.max() - x0) / cs) + 1
-    ny = int((y.max() - y0) / cs) + 1
-    cell = np.empty(n, np.int64)
+    while (ex / cs + 1) * (ey / cs + 1) > 4 * n + 4096:  # cells no smaller than sep, not too many
+        cs *= 2.0
+    nx = int(ex / cs) + 1
+    ny = int(ey / cs) + 1
+    nc = nx * ny
+    cell = np.empty(n, np.int32)
+    head = np.zeros(nc + 1, np.int32)
     for i in range(n):
-        cell[i] = int((y[i] - y0) / cs) * nx + int((x[i] - x0) / cs)
-    head = np.zeros(nx * ny + 1, np.int64)
-    cnt = np.zeros(nx * ny, np.int64)
-    for i in range(n):
-        cnt[cell[i]] += 1
-    acc = 0
-    for c in range(nx * ny):
-        head[c] = acc
-        acc += cnt[c]
-    head[nx * ny] = acc
-    order = np.empty(n, np.int64)  # counting sort by cell
-    fill = head[:nx * ny].copy()
+        c = int((y[i] - y0) / cs) * nx + int((x[i] - x0) / cs)
+        cell[i] = c
+        head[c + 1] += 1
+    for c in range(nc):
+        head[c + 1] += head[c]
+    order = np.empty(n, np.int32)
+    fill = head[:nc].copy()
     for i in range(n):
         order[fill[cell[i]]] = i
         fill[cell[i]] += 1
@@ -356,18 +359,30 @@ def close_pairs_keep(x, y, mass, sep):
         ci = cell[i]
         cy = ci // nx
         cx = ci - cy * nx
-        for gy in range(max(0, cy - 1), min(ny, cy + 2)):
-            for gx in range(max(0, cx - 1), min(nx, cx + 2)):
-                c = gy * nx + gx
-                for t in range(head[c], head[c + 1]):
-                    j = order[t]
-                    if j <= i:
-                        continue
-                    ddx = x[i] - x[j]
-                    ddy = y[i] - y[j]
-                    if ddx * ddx + ddy * ddy <= s2:
-                        if mass[i] >= mass[j]:
-                            keep[j] = False
-                        else:
-                            keep[i] = False
+        xi = x[i]
+        yi = y[i]
+        # each unordered pair once: this cell (later entries), the right cell, the three below
+        for g in range(5):
+            if g == 0:
+                gx, gy = cx, cy
+            elif g == 1:
+                gx, gy = cx + 1, cy
+            else:
+                gx, gy = cx + g - 3, cy + 1
+            if gx < 0 or gx >= nx or gy >= ny:
+                continue
+            c = gy * nx + gx
+            t0 = head[c]
+            for t in range(t0, head[c + 1]):
+                j = order[t]
+                if g == 0 and j <= i:
+                    continue
+                dx = xi - x[j]
+                dy = yi - y[j]
+                if dx * dx + dy * dy <= s2:
+                    lo_, hi_ = (i, j) if i < j else (j, i)
+                    if mass[lo_] >= mass[hi_]:
+                        keep[hi_] = False
+                    else:
+                        keep[lo_] = False
     return keep

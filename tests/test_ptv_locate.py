@@ -154,7 +154,9 @@ def test_close_pairs_are_where_close():
         n = int(rng.integers(0, 400))
         x, y = rng.uniform(0, 100, n), rng.uniform(0, 60, n)
         mass = np.round(rng.uniform(0, 5, n))  # ties
-        sep = float(rng.uniform(0.5, 9))
+        sep = float(rng.choice([rng.uniform(0.5, 9), 1e-3, 0.0]))  # (tiny: coarser cells)
+        if t % 5 == 0 and n:
+            x[: n // 3], y[: n // 3] = x[0], y[0]  # coincident points
         keep = np.ones(n, bool)
         for i, j in sorted(cKDTree(np.c_[x, y]).query_pairs(sep)):
             keep[j if mass[i] >= mass[j] else i] = False
