@@ -115,9 +115,18 @@ def order_stats(x, k):
     the one or two bins holding ranks ``k`` and ``k + 1``."""
     n = x.size
     k1 = min(k + 1, n - 1)
-    lo = x[0]
-    hi = x[0]
-    for i in range(n):
+    # range, 16 lanes at a time (the compiler vectorises the lanes, not a scalar reduction)
+    l16 = np.full(16, x[0])
+    h16 = np.full(16, x[0])
+    m16 = n - n % 16
+    for i in range(0, m16, 16):
+        for q in range(16):
+            v = x[i + q]
+            l16[q] = v if v < l16[q] else l16[q]
+            h16[q] = v if v > h16[q] else h16[q]
+    lo = l16.min()
+    hi = h16.max()
+    for i in range(m16, n):
         v = x[i]
         lo = v if v < lo else lo
         hi = v if v > hi else hi
@@ -148,13 +157,13 @@ def order_stats(x, k):
     m = 0
     for q in range(bk, bk1 + 1):
         m += cnt[q]
-    buf = np.empty(m, x.dtype)
+    buf = np.empty(m + 1, x.dtype)
     m = 0
-    for i in range(n):
-        q = key[i]
-        if q >= bk and q <= bk1:
-            buf[m] = x[i]
-            m += 1
+    span = np.uint32(bk1 - bk)
+    for i in range(n):  # branch-free compaction (a branch here is taken at random)
+        buf[m] = x[i]
+        m += np.uint32(key[i] - bk) <= span
+    buf = buf[:m]
     buf.sort()
     return buf[k - start], buf[k1 - start]
 
