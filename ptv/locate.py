@@ -42,6 +42,7 @@ __all__ = ["LocateParams", "SpeciesModel", "bandpass", "locate_frame", "locate_a
 
 #: ``x, y``: centre (raw-image centroid); ``mass`` (band-passed); ``appearance``: the species feature.
 FEATURE_COLUMNS = ["x", "y", "mass", "appearance"]
+_COLUMNS_INDEX = pd.Index(FEATURE_COLUMNS)  # (immutable, shared: building it costs 3/4 of a DataFrame)
 
 
 @dataclass(frozen=True)
@@ -161,7 +162,7 @@ def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray |
     if not feats.shape[1]:
         return pd.DataFrame(columns=FEATURE_COLUMNS)
     # one float64 block, each column contiguous
-    return pd.DataFrame(np.ascontiguousarray(feats).T, columns=FEATURE_COLUMNS, copy=False)
+    return pd.DataFrame(np.ascontiguousarray(feats).T, columns=_COLUMNS_INDEX, copy=False)
 
 
 def locate_array(img: np.ndarray, params: LocateParams, background: np.ndarray | None = None,
