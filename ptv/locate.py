@@ -37,6 +37,8 @@ import pandas as pd
 
 from heapseg.errors import InputError, check_positive
 
+from . import _peaks
+
 __all__ = ["LocateParams", "SpeciesModel", "bandpass", "locate_frame", "locate_array", "disc_mean",
            "learn_species", "species_from_references", "label_species", "band_mask", "band_strips"]
 
@@ -206,9 +208,7 @@ def _footprint(sep: float):
 
 
 def _percentile_or(x: np.ndarray, p: float, default):
-    from ._peaks import percentile
-
-    return percentile(x, p) if x.size else default
+    return _peaks.percentile(x, p) if x.size else default
 
 
 _SCRATCH = threading.local()
@@ -242,8 +242,6 @@ def _locate_windows(img, params, background, strips, mask):
     """:func:`locate_frame` over windows ``(r0, r1, c0, c1, x_lo, x_hi)`` with the frame's
     thresholds (see ``strips`` there): a ``(4, n)`` float64 array, rows :data:`FEATURE_COLUMNS`."""
     import cv2
-
-    from . import _peaks
 
     p = params
     box = int(round(p.diameter_px)) | 1
@@ -330,8 +328,6 @@ def _refine_windows(peaks, bps, win, p, sign, dark, rad, a) -> int:
     """Refine the peaks of every window with :func:`trackpy.refine.refine_com_arr` and append
     the owned features to ``a`` (rows x, y, mass, appearance); returns their number."""
     from trackpy.refine import refine_com_arr
-
-    from . import _peaks
 
     n = 0
     for rc, bp, (r0, c0, lo, hi, _a, _b, sm, _bg, sc) in zip(peaks, bps, win):
