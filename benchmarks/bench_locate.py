@@ -1,7 +1,8 @@
 """Benchmark: per-frame particle locating of ``ptv.locate.locate_frame`` (the numba fast path)
 against its straightforward implementation (``ptv.locate._reference_locate``, the code before
 the kernels of ``ptv._peaks``) and against plain ``trackpy.locate`` on the full frame; same
-frames, same process, CPU time (``time.process_time``: the machine is shared); also
+frames, same process, CPU time (``time.process_time``, the methods interleaved frame by
+frame: the machine is shared); also
 ``ptv.locate.locate_array`` (the same features as an array, no DataFrame).
 
 Both ptv paths locate in the column strips of the band around the surface that
@@ -55,14 +56,24 @@ def load(video: str | None, n: int):
     return frames, [g for _, g in t[t.frame < len(frames)].groupby("frame")], None
 
 
-def cpu_ms(fn, frames, repeat: int):
-    """Best-of-``repeat`` CPU ms/frame of ``fn`` over ``frames`` and its last outputs."""
-    fn(frames[0])  # compile / warm up
-    best, out = np.inf, None
+def cpu_ms(fns: dict, frames, repeat: int):
+    """CPU ms/frame of each function of ``fns`` over ``frames``, interleaved frame by frame (so
+    that load from other processes falls on all alike; best of ``repeat`` passes), and the
+    outputs of the last pass."""
+    for fn in fns.values():
+        fn(frames[0])  # compile / warm up
+    best = {k: np.inf for k in fns}
+    out = {}
     for _ in range(repeat):
-        t = time.process_time()
-        out = [fn(img) for img in frames]
-        best = min(best, (time.process_time() - t) / len(frames) * 1e3)
+        tot = dict.fromkeys(fns, 0.0)
+        out = {k: [] for k in fns}
+        for img in frames:
+            for k, fn in fns.items():
+                t = time.process_time()
+                out[k].append(fn(img))
+                tot[k] += time.process_time() - t
+        for k in fns:
+            best[k] = min(best[k], tot[k] / len(frames) * 1e3)
     return best, out
 
 
@@ -119,19 +130,20 @@ def main(argv=None) -> int:
     print(f"{len(frames)} frames {frames[0].shape[1]}x{frames[0].shape[0]}, d = {D_PX:g} px, "
           f"{len(strips)} strips covering {sum((s[1] - s[0]) * (s[3] - s[2]) for s in strips) / frames[0].size:.0%} of the frame")
 
-    rows = {}
-    t_new, new = cpu_ms(lambda im: locate_frame(im, lp, strips=strips), frames, a.repeat)
-    t_ref, ref = cpu_ms(lambda im: _reference_locate(im, lp, strips=strips), frames, a.repeat)
-    rows["ptv locate_frame (fast, strips)"] = (t_new, new)
-    t_arr, _ = cpu_ms(lambda im: locate_array(im, lp, strips=strips), frames, a.repeat)
-    rows["ptv _reference_locate (strips)"] = (t_ref, ref)
+    fns = {"ptv locate_frame (fast, strips)": lambda im: locate_frame(im, lp, strips=strips),
+           "ptv _reference_locate (strips)": lambda im: _reference_locate(im, lp, strips=strips),
+           "ptv locate_array (no DataFrame)": lambda im: locate_array(im, lp, strips=strips)}
     if not a.no_trackpy:
         def plain(im):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 return tp.locate(im, 11, separation=0.7 * D_PX, engine="numba")
-        rows["trackpy.locate (full frame)"] = cpu_ms(plain, frames, 1)
-
+        fns["trackpy.locate (full frame)"] = plain
+    ms, outs = cpu_ms(fns, frames, a.repeat)
+    t_new, new = ms["ptv locate_frame (fast, strips)"], outs["ptv locate_frame (fast, strips)"]
+    t_ref, ref = ms["ptv _reference_locate (strips)"], outs["ptv _reference_locate (strips)"]
+    rows = {k: (ms[k], outs[k]) for k in fns if k != "ptv locate_array (no DataFrame)"}
+    t_arr = ms["ptv locate_array (no DataFrame)"]
     print(f"\n{'method':36s} {'CPU ms/frame':>13s} {'vs fast':>8s} {'features/frame':>15s}")
     for name, (t, out) in rows.items():
         print(f"{name:36s} {t:13.2f} {t / t_new:7.2f}x {np.mean([len(o) for o in out]):15.0f}")
