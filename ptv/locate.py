@@ -247,11 +247,23 @@ def _locate_windows(img, params, background, strips, mask):
     box = int(round(p.diameter_px)) | 1
     rad = max(1, int(round(0.5 * p.diameter_px)))  # centroid radius; border margin rad + 1
     fr, fdy, fdx, always = _footprint(p.sep)
-    win = []
+    signs = [sg for sg, pol in ((1, ("bright", "both")), (-1, ("dark", "both"))) if p.polarity in pol]
+    geo = []
     for k, (r0, r1, c0, c1, lo, hi) in enumerate(strips):
+        h, w = img[r0:r1, c0:c1].shape[:2]
+        if h and w:
+            # the columns this strip owns (for the frame statistics: every pixel counted once)
+            a = min(w, max(0, int(math.ceil(lo)) - c0))
+            b = min(w, max(0, int(math.ceil(hi)) - c0))
+            geo.append((k, r0, r1, c0, c1, lo, hi, a, b))
+    npos = sum(((r1 - r0 + 1) // 2) * ((b - a + 1) // 2) for _k, r0, r1, _c0, _c1, _lo, _hi, a, b in geo)
+    nsamp = sum(((r1 - r0 + 3) // 4) * ((b - a + 3) // 4) for _k, r0, r1, _c0, _c1, _lo, _hi, a, b in geo)
+    pos = np.empty(npos, np.float32)
+    samp = np.empty(nsamp, np.float32)
+    win = []
+    first = [0.0, 0, 0]  # vmax, n_pos, n_samp of the first polarity's band pass
+    for k, r0, r1, c0, c1, lo, hi, a, b in geo:
         src = img[r0:r1, c0:c1]
-        if not src.size:
-            continue
         sc = _scratch(k, src.shape)
         f = sc.f
         np.copyto(f, src, casting="unsafe")  # = astype(float32)
@@ -265,28 +277,22 @@ def _locate_windows(img, params, background, strips, mask):
             _peaks.box_mean(src, box, bg)  # = the cv2.blur below, bit for bit, twice as fast
         else:
             cv2.blur(f, (box, box), dst=bg, borderType=cv2.BORDER_REFLECT)
-        w = f.shape[1]
-        # the columns this strip owns (for the frame statistics: every pixel counted once)
-        a = min(w, max(0, int(math.ceil(lo)) - c0))
-        b = min(w, max(0, int(math.ceil(hi)) - c0))
+        if signs:  # the first polarity's band pass now, while the window is in the cache
+            vm, first[1], first[2] = _peaks.band_pass(smooth, bg, signs[0], a, b, sc.bp, pos, first[1], samp, first[2])
+            first[0] = max(first[0], float(vm))
         win.append((r0, c0, lo, hi, a, b, smooth, bg, sc))
-    npos = sum(((sm.shape[0] + 1) // 2) * ((b - a + 1) // 2) for *_, a, b, sm, _bg, _sc in win)
-    nsamp = sum(((sm.shape[0] + 3) // 4) * ((b - a + 3) // 4) for *_, a, b, sm, _bg, _sc in win)
     parts = []
-    for sign, pol in ((1, ("bright", "both")), (-1, ("dark", "both"))):
-        if p.polarity not in pol:
-            continue
+    for sign in signs:
         # band pass of every window, with the frame's samples for the thresholds
-        pos = np.empty(npos, np.float32)
-        samp = np.empty(nsamp, np.float32)
-        n_pos = n_samp = 0
-        vmax = 0.0
-        bps = []
-        for r0, c0, lo, hi, a, b, sm, bg, sc in win:
-            bp = sc.bp
-            vm, n_pos, n_samp = _peaks.band_pass(sm, bg, sign, a, b, bp, pos, n_pos, samp, n_samp)
-            vmax = max(vmax, float(vm))
-            bps.append(bp)
+        bps = [w[-1].bp for w in win]
+        if sign == signs[0]:
+            vmax, n_pos, n_samp = first
+        else:
+            n_pos = n_samp = 0
+            vmax = 0.0
+            for (r0, c0, lo, hi, a, b, sm, bg, sc), bp in zip(win, bps):
+                vm, n_pos, n_samp = _peaks.band_pass(sm, bg, sign, a, b, bp, pos, n_pos, samp, n_samp)
+                vmax = max(vmax, float(vm))
         if vmax <= 0:
             parts.append(np.zeros((4, 0)))
             continue
