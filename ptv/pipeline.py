@@ -14,6 +14,7 @@ import gzip
 import json
 import math
 import sys
+from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -227,8 +228,9 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
         # one sequential decoder, frames shared with the locating workers (ptv.stream)
         n_w = p.workers if len(video) - len(first) > 2 * max(1, p.workers) else 0
         it = video.frames(list(video.indices)[len(first):])
-        for i, f in locate_stream(it, shape, first[0][1].dtype, lp, bg, n_w, strips_for):
-            handle(i, f)
+        with closing(locate_stream(it, shape, first[0][1].dtype, lp, bg, n_w, strips_for)) as stream:
+            for i, f in stream:
+                handle(i, f)
         for rows in close():
             write(rows)
     finally:

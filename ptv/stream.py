@@ -42,8 +42,14 @@ def _locate_one(img, lp, background, strips):
 
 def _worker(tasks, results, ring, lp, background):
     """Locating process: (slot, index, strips) in, (index, slot, features) out."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the caller's: it stops the workers
     while True:
-        job = tasks.get()
+        try:
+            job = tasks.get()
+        except (EOFError, OSError):  # the caller is gone
+            return
         if job is None:
             return
         slot, i, strips = job
