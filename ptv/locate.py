@@ -300,20 +300,11 @@ def _locate_windows(img, params, background, strips, mask):
         thr = max(float(_percentile_or(pos[:n_pos], p.percentile, 0.0)), 1e-6 * vmax)
         # the dark level of the smoothed raw image (its 5th percentile) for the centroids
         dark = np.float32(_percentile_or(samp[:n_samp], 5, 0.0))
-        peaks = []
-        for bp, w in zip(bps, win):
-            # (compared in float32, as NumPy compares a float32 array with a Python float)
-            cand = w[-1].cand
-            nc = _peaks.candidates(bp, np.float32(thr), rad + 1, cand)
-            rc = np.empty((nc, 2), np.int64)
-            n = _peaks.maxima(bp, cand, nc, rad + 1, fdy, fdx, fr, w[-1].mark, rc, always)
-            peaks.append(rc[:n])
-        # rows x, y, mass, appearance (full frame), in the order of the windows
-        a = np.empty((4, sum(len(rc) for rc in peaks)))
+        # (compared in float32, as NumPy compares a float32 array with a Python float)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            n = _refine_windows(peaks, bps, win, p, sign, dark, rad, a)
-        a = a[:, :n]
+            a = _window_features(bps, win, p, sign, np.float32(thr), dark, rad, (fr, fdy, fdx, always))
+        n = a.shape[1]
         if n:
             # of refined features closer than the separation the stronger (trackpy's where_close),
             # then those above minmass_frac of the 90th-percentile mass (of the strong features:
@@ -330,15 +321,21 @@ def _locate_windows(img, params, background, strips, mask):
     return feats
 
 
-def _refine_windows(peaks, bps, win, p, sign, dark, rad, a) -> int:
-    """Refine the peaks of every window with :func:`trackpy.refine.refine_com_arr` and append
-    the owned features to ``a`` (rows x, y, mass, appearance); returns their number."""
+def _window_features(bps, win, p, sign, thr, dark, rad, footprint) -> np.ndarray:
+    """Features of every window, one window at a time (its arrays still in the cache): local
+    maxima of its band pass above ``thr``, centroids by :func:`trackpy.refine.refine_com_arr`,
+    the features it owns.  Returns rows x, y, mass, appearance (full frame), windows in order."""
     from trackpy.refine import refine_com_arr
 
-    n = 0
-    for rc, bp, (r0, c0, lo, hi, _a, _b, sm, _bg, sc) in zip(peaks, bps, win):
-        if not len(rc):
+    fr, fdy, fdx, always = footprint
+    out = []
+    for bp, (r0, c0, lo, hi, _a, _b, sm, _bg, sc) in zip(bps, win):
+        nc = _peaks.candidates(bp, thr, rad + 1, sc.cand)
+        rc = np.empty((nc, 2), np.int64)
+        n = _peaks.maxima(bp, sc.cand, nc, rad + 1, fdy, fdx, fr, sc.mark, rc, always)
+        if not n:
             continue
+        rc = rc[:n]
         if p.refine_raw:
             # centroids on the smoothed raw image above its dark level, not the band-passed
             # one (see _ref_candidates: unbiased displacements in dense layers)
@@ -350,8 +347,9 @@ def _refine_windows(peaks, bps, win, p, sign, dark, rad, a) -> int:
                            characterize=False)
         # appearance: the smoothed grey level at the rounded centre (a Gaussian-weighted
         # mean over about the central third of the bead), from the feature's own window
-        n = _peaks.collect(c, rc, r0, c0, float(lo), float(hi), 0.2 * p.diameter_px, sm, a, n)
-    return n
+        f = np.empty((4, n))
+        out.append(f[:, :_peaks.collect(c, rc, r0, c0, float(lo), float(hi), 0.2 * p.diameter_px, sm, f, 0)])
+    return np.concatenate(out, axis=1) if out else np.zeros((4, 0))
 
 
 def _merge_dark(bright: np.ndarray, dark: np.ndarray, dist: float) -> np.ndarray:
