@@ -1,8 +1,8 @@
 """Benchmark: per-frame particle locating of ``ptv.locate.locate_frame`` (the numba fast path)
 against its straightforward implementation (``ptv.locate._reference_locate``, the code before
 the kernels of ``ptv._peaks``) and against plain ``trackpy.locate`` on the full frame; same
-frames, same process, CPU time (``time.process_time``, the methods interleaved frame by
-frame: the machine is shared); also
+frames, same process, CPU time (``time.process_time``, the methods interleaved in blocks
+of 10 frames: the machine is shared); also
 ``ptv.locate.locate_array`` (the same features as an array, no DataFrame).
 
 Both ptv paths locate in the column strips of the band around the surface that
@@ -56,10 +56,11 @@ def load(video: str | None, n: int):
     return frames, [g for _, g in t[t.frame < len(frames)].groupby("frame")], None
 
 
-def cpu_ms(fns: dict, frames, repeat: int):
-    """CPU ms/frame of each function of ``fns`` over ``frames``, interleaved frame by frame (so
-    that load from other processes falls on all alike; best of ``repeat`` passes), and the
-    outputs of the last pass."""
+def cpu_ms(fns: dict, frames, repeat: int, block: int = 10):
+    """CPU ms/frame of each function of ``fns`` over ``frames``, interleaved in blocks of
+    ``block`` frames (so that load from other processes falls on all alike, while each runs
+    as in a loop of its own between switches; best of ``repeat`` passes), and the outputs
+    of the last pass."""
     for fn in fns.values():
         fn(frames[0])  # compile / warm up
     best = {k: np.inf for k in fns}
@@ -67,10 +68,10 @@ def cpu_ms(fns: dict, frames, repeat: int):
     for _ in range(repeat):
         tot = dict.fromkeys(fns, 0.0)
         out = {k: [] for k in fns}
-        for img in frames:
+        for s in range(0, len(frames), block):
             for k, fn in fns.items():
                 t = time.process_time()
-                out[k].append(fn(img))
+                out[k].extend(fn(img) for img in frames[s:s + block])
                 tot[k] += time.process_time() - t
         for k in fns:
             best[k] = min(best[k], tot[k] / len(frames) * 1e3)
