@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from numba import njit
 
 from heapseg.errors import InputError, check_positive
 
@@ -338,7 +339,6 @@ class FieldAccumulator:
 
     def add(self, tracks: pd.DataFrame, first: int | None = None, stop: int | None = None) -> None:
         """Count the pairs whose earlier frame is in ``[first, stop)`` (default: all)."""
-        nx, nz = len(self.xe) - 1, len(self.ze) - 1
         if len(tracks) < 2:
             return
         p = tracks["particle"].to_numpy(np.int64)
@@ -356,31 +356,13 @@ class FieldAccumulator:
             start &= fs >= first
         if stop is not None:
             start &= fs < stop
-        i_all = np.flatnonzero(start)
-        n_key = len(key)
-        for lag in range(1, self.max_lag + 1):
-            # a track without gaps has its detection `lag` frames on `lag` rows on (keys are
-            # particle-major, frame-minor); only rows where that fails need a search
-            j = np.minimum(i_all + lag, n_key - 1)
-            miss = key[j] != key[i_all] + lag
-            if miss.any():
-                jm = np.minimum(np.searchsorted(key, key[i_all[miss]] + lag), n_key - 1)
-                j[miss] = jm
-            ok = key[j] == key[i_all] + lag
-            i, jj = i_all[ok], j[ok]
-            dx, dzv = x[jj] - x[i], z[jj] - z[i]
-            if lag == 1:
-                ix, iz, good = self._bin(0.5 * (x[i] + x[jj]), 0.5 * (z[i] + z[jj]))
-                kk = ix[good] * nz + iz[good]
-                u, w = dx[good] / self.dt, dzv[good] / self.dt
-                for c, v in enumerate((None, u, u * u, w, w * w)):
-                    self.f[c] += np.bincount(kk, weights=v, minlength=nx * nz).reshape(nx, nz)
-                self.n_disp += int(good.sum())
-            ix, iz, good = self._bin(x[i], z[i])
-            kk = ix[good] * nz + iz[good]
-            dz = dzv[good]
-            for c, v in enumerate((None, dz, dz * dz)):
-                self.m[lag - 1, c] += np.bincount(kk, weights=v, minlength=nx * nz).reshape(nx, nz)
+        xe, ze = np.asarray(self.xe, float), np.asarray(self.ze, float)
+        f_add = np.zeros_like(self.f)
+        m_add = np.zeros_like(self.m)
+        self.n_disp += _pair_sums(key, np.ascontiguousarray(x, float), np.ascontiguousarray(z, float),
+                                  start, xe, ze, self.dt, self.max_lag, f_add, m_add)
+        self.f += f_add
+        self.m += m_add
 
     def field(self) -> pd.DataFrame:
         """Binned ``u, w`` with standard errors and counts (the :func:`bin_fields` columns)."""
@@ -532,3 +514,59 @@ def compute_kinematics(tracks: pd.DataFrame, d: float, dt: float = 1.0, bins: Bi
     acc = FieldAccumulator(d, bins, x_range, dt, max_lag)
     acc.add(tracks)
     return kinematics_from(acc, bins)
+
+
+@njit(cache=True, nogil=True)
+def _bin_of(edges, v):
+    """``searchsorted(edges, v, side="right") - 1`` (-1 or len(edges) - 1 when outside)."""
+    return np.searchsorted(edges, v, side="right") - 1
+
+
+@njit(cache=True, nogil=True)
+def _pair_sums(key, x, z, start, xe, ze, dt, max_lag, f, m):
+    """Sums of :meth:`FieldAccumulator.add` over the pairs of one window (compiled).
+
+    ``key`` is sorted, particle-major and frame-minor, with a particle's keys at most
+    ``max_lag`` apart never reaching the next particle's.  For every row ``i`` with
+    ``start[i]`` and every lag, the row ``j`` with ``key[j] == key[i] + lag`` (if the track
+    has it) lies within the next ``lag`` rows.  Lag 1 adds ``n, Su, Su2, Sw, Sw2`` to ``f``
+    at the bin of the pair's midpoint; every lag adds ``n, SdZ, SdZ2`` to ``m[lag - 1]`` at
+    the bin of the start point.  Returns the number of lag-1 pairs binned.
+    """
+    n = key.shape[0]
+    nx, nz = xe.shape[0] - 1, ze.shape[0] - 1
+    n_disp = 0
+    for i in range(n):
+        if not start[i]:
+            continue
+        ix0 = _bin_of(xe, x[i])
+        iz0 = _bin_of(ze, z[i])
+        inside0 = ix0 >= 0 and ix0 < nx and iz0 >= 0 and iz0 < nz
+        j = i + 1
+        for lag in range(1, max_lag + 1):
+            target = key[i] + lag
+            while j < n and key[j] < target:
+                j += 1
+            if j >= n:
+                break
+            if key[j] != target:
+                continue
+            dx = x[j] - x[i]
+            dzv = z[j] - z[i]
+            if lag == 1:
+                ix = _bin_of(xe, 0.5 * (x[i] + x[j]))
+                iz = _bin_of(ze, 0.5 * (z[i] + z[j]))
+                if ix >= 0 and ix < nx and iz >= 0 and iz < nz:
+                    u = dx / dt
+                    w = dzv / dt
+                    f[0, ix, iz] += 1.0
+                    f[1, ix, iz] += u
+                    f[2, ix, iz] += u * u
+                    f[3, ix, iz] += w
+                    f[4, ix, iz] += w * w
+                    n_disp += 1
+            if inside0:
+                m[lag - 1, 0, ix0, iz0] += 1.0
+                m[lag - 1, 1, ix0, iz0] += dzv
+                m[lag - 1, 2, ix0, iz0] += dzv * dzv
+    return n_disp

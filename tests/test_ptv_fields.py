@@ -96,3 +96,51 @@ def test_units_scale_linearly():
     assert b["delta"] == pytest.approx(a["delta"] * px, rel=1e-6)
     assert b["k"] == pytest.approx(a["k"], rel=1e-6)
     assert b["D"] == pytest.approx(a["D"] * px * px * fps, rel=1e-6)
+
+
+def test_accumulator_pair_sums_equal_a_direct_count():
+    """FieldAccumulator.add (compiled pair search) against a direct statement of its sums:
+    tracks with gaps, unsorted rows, a window [first, stop), points outside the bins."""
+    from ptv.fields import FieldAccumulator
+
+    rng = np.random.default_rng(5)
+    rows = []
+    for pid in range(60):
+        f0 = int(rng.integers(0, 30))
+        frames = np.arange(f0, f0 + int(rng.integers(3, 40)))
+        frames = frames[rng.random(frames.size) > 0.15]  # gaps
+        x = rng.uniform(-20, 260) + np.cumsum(rng.normal(2, 1, frames.size))
+        z = rng.uniform(-75, 8) + np.cumsum(rng.normal(0, 0.5, frames.size))
+        rows += [(int(f), pid, a, b) for f, a, b in zip(frames, x, z)]
+    tr = pd.DataFrame(rows, columns=["frame", "particle", "xs", "zs"]).sample(frac=1, random_state=1)
+    d, dt, first, stop, lag_max = 10.0, 0.5, 8, 50, 8
+    acc = FieldAccumulator(d, Bins(), (0.0, 240.0), dt, lag_max)
+    acc.add(tr, first=first, stop=stop)
+
+    nx, nz = len(acc.xe) - 1, len(acc.ze) - 1
+    f = np.zeros((5, nx, nz))
+    m = np.zeros((lag_max, 3, nx, nz))
+
+    def cell(xv, zv):
+        ix = int(np.searchsorted(acc.xe, xv, side="right")) - 1
+        iz = int(np.searchsorted(acc.ze, zv, side="right")) - 1
+        return (ix, iz) if 0 <= ix < nx and 0 <= iz < nz else None
+
+    pos = {(r.particle, r.frame): (r.xs, r.zs) for r in tr.itertuples()}
+    n_disp = 0
+    for (pid, fr), (x0, z0) in pos.items():
+        if not first <= fr < stop:
+            continue
+        for lag in range(1, lag_max + 1):
+            if (pid, fr + lag) not in pos:
+                continue
+            x1, z1 = pos[(pid, fr + lag)]
+            if lag == 1 and (c := cell(0.5 * (x0 + x1), 0.5 * (z0 + z1))):
+                u, w = (x1 - x0) / dt, (z1 - z0) / dt
+                f[:, c[0], c[1]] += (1, u, u * u, w, w * w)
+                n_disp += 1
+            if c0 := cell(x0, z0):
+                m[lag - 1, :, c0[0], c0[1]] += (1, z1 - z0, (z1 - z0) ** 2)
+    assert n_disp > 300 and acc.n_disp == n_disp
+    np.testing.assert_allclose(acc.f, f, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(acc.m, m, rtol=1e-12, atol=1e-9)
