@@ -10,7 +10,6 @@ frames are in flight, so memory does not grow with the number of frames.
 
 from __future__ import annotations
 
-import gzip
 import json
 import math
 import sys
@@ -30,6 +29,7 @@ from .frames import open_video
 from .link import LinkParams, StreamLinker
 from .locate import LocateParams, band_strips, label_species, learn_species, locate_frame
 from .stream import features_array, locate_stream
+from .tracks_csv import CsvWriter
 from .surface import check_surface_in_frame, detect_surface, fit_rise, surface_offset, to_rising_frame
 
 __all__ = ["TrackParams", "track", "kinematics", "track_video", "load_tracks"]
@@ -326,7 +326,7 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
                                     "species": raw["species"].to_numpy(),
                                     "species_conf": np.round(raw["species_conf"].to_numpy(), 4)})
 
-        writer = _CsvWriter(tmp / "tracks.csv.gz", background=p.workers > 0,
+        writer = CsvWriter(tmp / "tracks.csv.gz", background=p.workers > 0,
                             decimals={"x": 3, "y": 3, "xs": dec, "zs": dec, "species_conf": 4})
         try:
             summary = _kinematics_to(tmp, tracks_chunks(), meta, bins, on_chunk=writer.write)
@@ -334,147 +334,6 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
             writer.close()
         raw_path.unlink()
     return summary
-
-
-def _csv_part(path: Path, k: int, chunk: pd.DataFrame, decimals: dict | None = None) -> None:
-    """One chunk as one gzip member (members concatenate to a valid gzip file).
-
-    With ``decimals`` (column -> decimals for the float columns; the others integers or
-    strings) the text is built by :func:`_format_rows`, a few times faster than
-    :meth:`pandas.DataFrame.to_csv`; the values read back are the same."""
-    with gzip.open(path.parent / f".{path.name}.part{k:07d}", "wb", compresslevel=1) as fh:
-        if k == 0:
-            fh.write((",".join(chunk.columns) + "\n").encode())
-        floats = [c for c in chunk.columns if decimals and c in decimals]
-        if decimals is not None and all(np.isfinite(chunk[c].to_numpy(float)).all() for c in floats):
-            kinds = [("f", chunk[c].to_numpy(float), decimals[c]) if c in decimals
-                     else (("i" if chunk[c].dtype.kind in "iu" else "s"), chunk[c].to_numpy(), 0)
-                     for c in chunk.columns]
-            fh.write(_format_rows(kinds))
-        else:
-            # values are rounded beforehand (tracks_chunks): shortest repr, no per-value formatting
-            fh.write(chunk.to_csv(index=False, header=False, lineterminator="\n").encode())
-
-
-def _format_rows(cols) -> bytes:
-    """CSV body (no header) of columns, vectorised over rows: ``cols`` is a list of
-    ``(kind, values, decimals)`` with kind ``"i"`` (integers), ``"f"`` (floats written
-    with ``decimals`` fixed decimals) or ``"s"`` (strings from a small set).  Every
-    character is placed by array indexing: no per-value formatting."""
-    n = len(cols[0][1])
-    if n == 0:
-        return b""
-    parts = []  # per field: (length per row, filler(buf, start))
-    for kind, v, dec in cols:
-        if kind == "s":
-            cats, code = np.unique(np.asarray(v).astype(str), return_inverse=True)
-            enc = [c.encode() for c in cats]
-            lens = np.array([len(e) for e in enc], np.int64)[code]
-            parts.append((lens, ("s", enc, code)))
-            continue
-        if kind == "i":
-            q = np.asarray(v).astype(np.int64)
-            dec = 0
-        else:
-            q = np.rint(np.asarray(v, float) * 10.0 ** dec).astype(np.int64)
-        neg = q < 0
-        a = np.abs(q)
-        ip, fp = np.divmod(a, 10 ** dec) if dec else (a, None)
-        nd = np.ones(n, np.int64)  # digits of the integer part
-        t = ip // 10
-        while t.any():
-            nd += t > 0
-            t //= 10
-        lens = neg + nd + (dec + 1 if dec else 0)
-        parts.append((lens, ("n", neg, ip, nd, fp, dec)))
-    # row layout: fields joined by ',' and ended by '\n'
-    row_len = sum(p[0] for p in parts) + len(parts)
-    end = np.cumsum(row_len)
-    start = end - row_len
-    trash = int(end[-1])  # writes of digits a value does not have go to one spare byte
-    buf = np.empty(trash + 1, np.uint8)
-    pos = start.copy()
-    for k, (lens, spec) in enumerate(parts):
-        if spec[0] == "s":
-            _, enc, code = spec
-            for c, e in enumerate(enc):
-                sel = code == c
-                p = pos[sel]
-                for j, ch in enumerate(e):
-                    buf[p + j] = ch
-        else:
-            _, neg, ip, nd, fp, dec = spec
-            buf[pos[neg]] = ord("-")
-            p = pos + neg
-            last = p + nd - 1
-            t = ip.copy()
-            for j in range(int(nd.max())):
-                t, r = np.divmod(t, 10)
-                buf[np.where(j < nd, last - j, trash)] = 48 + r
-            if dec:
-                dot = p + nd
-                buf[dot] = ord(".")
-                t = fp.copy()
-                for j in range(dec):
-                    t, r = np.divmod(t, 10)
-                    buf[dot + dec - j] = 48 + r
-        pos = pos + lens
-        buf[pos] = ord(",") if k < len(parts) - 1 else ord("\n")
-        pos = pos + 1
-    return buf[:trash].tobytes()
-
-
-def _csv_worker(path, queue, decimals):
-    while True:
-        item = queue.get()
-        if item is None:
-            break
-        _csv_part(Path(path), *item, decimals)
-
-
-class _CsvWriter:
-    """Write frame-ordered chunks of a gzip CSV; text formatting (the slow part) is done by
-    ``n_proc`` forked processes, each chunk a gzip member, concatenated in order at the end.
-    Bounded queues keep memory flat."""
-
-    def __init__(self, path, background: bool = True, n_proc: int = 2, decimals: dict | None = None):
-        self.path = Path(path)
-        self.decimals = decimals
-        self.k = 0
-        self.procs, self.queues = [], []
-        if background:
-            import multiprocessing as mp
-
-            ctx = mp.get_context("fork")
-            for _ in range(n_proc):
-                q = ctx.Queue(maxsize=2)
-                pr = ctx.Process(target=_csv_worker, args=(str(self.path), q, decimals), daemon=True)
-                pr.start()
-                self.procs.append(pr)
-                self.queues.append(q)
-
-    def write(self, chunk: pd.DataFrame) -> None:
-        if self.procs:
-            self.queues[self.k % len(self.queues)].put((self.k, chunk))
-        else:
-            _csv_part(self.path, self.k, chunk, self.decimals)
-        self.k += 1
-
-    def close(self) -> None:
-        for q in self.queues:
-            q.put(None)
-        for pr in self.procs:
-            pr.join()
-        if any(pr.exitcode != 0 for pr in self.procs):
-            raise InputError(f"could not write {self.path} (disk full?)")
-        import shutil
-
-        with open(self.path, "wb") as out:
-            for k in range(self.k):
-                part = self.path.parent / f".{self.path.name}.part{k:07d}"
-                with open(part, "rb") as fh:
-                    shutil.copyfileobj(fh, out)
-                part.unlink()
 
 
 def _iter_raw(path, species_model, rows_per_chunk: int = 50_000):
@@ -519,7 +378,7 @@ def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, o
         a = [ch[c].to_numpy() for c in cols]
         if step != 1:
             a[0] = a[0] // step
-        ids = np.union1d(ids, a[1])
+        ids = np.union1d(ids, np.unique(a[1]))  # (unique first: hashing, then a small sort)
         pending = a if pending is None else [np.concatenate([p_, a_]) for p_, a_ in zip(pending, a)]
         while True:
             f = pending[0]

@@ -167,8 +167,4 @@ def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: 
             if pr.is_alive():
                 pr.terminate()
         results.close()
-        del ring
-        try:
-            buf.close()
-        except BufferError:  # a view still alive somewhere: the mapping goes with the process
-            pass
+        # the shared mapping is released with the last view of it (ring, decode)

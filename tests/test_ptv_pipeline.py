@@ -295,7 +295,7 @@ def test_vectorised_csv_reads_back_the_same_values(tmp_path):
     to_csv fallback (non-finite values) gives the same columns."""
     import gzip
 
-    from ptv.pipeline import _csv_part
+    from ptv.tracks_csv import csv_part as _csv_part
 
     rng = np.random.default_rng(3)
     n = 5000
