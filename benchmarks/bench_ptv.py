@@ -122,6 +122,18 @@ def run_ptv(video_path: Path, n: int, out: Path, workers: int = 2):
     return pd.read_csv(out / "tracks.csv.gz"), dt, json.loads((out / "kinematics.json").read_text())
 
 
+def fastest(video_path: Path, n: int, out: Path, repeat: int):
+    """Both pipelines timed ``repeat`` times, alternately; each one's fastest run
+    ``(tracks, seconds, extra)`` (the tracks are the same in every run)."""
+    best_ptv = best_plain = (None, math.inf, None)
+    for _ in range(max(1, repeat)):
+        r = run_ptv(video_path, n, out)
+        best_ptv = r if r[1] < best_ptv[1] else best_ptv
+        r = run_plain(video_path, n)
+        best_plain = r if r[1] < best_plain[1] else best_plain
+    return best_ptv, best_plain
+
+
 def peak_memory(video_path: Path, n: int, out: Path) -> tuple[float, float]:
     """Peak resident memory (MB) of a fresh process running ``ptv.track`` on n frames.
 
@@ -161,12 +173,7 @@ def main(argv=None):
     # warm-up: imports and numba compilation of both pipelines happen outside the timings
     run_ptv(video, 12, work / "out_warm")
     run_plain(video, 3)
-    t_ptv = t_plain = math.inf
-    for _ in range(max(1, args.repeat)):
-        tr_ptv, t, kin = run_ptv(video, n, work / "out_ptv")
-        t_ptv = min(t_ptv, t)
-        tr_plain, t, note = run_plain(video, n)
-        t_plain = min(t_plain, t)
+    (tr_ptv, t_ptv, kin), (tr_plain, t_plain, note) = fastest(video, n, work / "out_ptv", args.repeat)
     a_ptv, n_ptv = score(tr_ptv, traj)
     a_plain, n_plain = score(tr_plain, traj)
     e_ptv, e_plain = us_error(tr_ptv, truth), us_error(tr_plain, truth)
@@ -192,12 +199,7 @@ def main(argv=None):
         nl = args.long_frames
         lv = work / "long" / "video.avi"
         lt = json.loads((work / "long" / "truth.json").read_text())
-        tl_ptv = tl_plain = math.inf
-        for _ in range(max(1, args.repeat)):
-            trl_ptv, t, _ = run_ptv(lv, nl, work / "out_long")
-            tl_ptv = min(tl_ptv, t)
-            trl_plain, t, _ = run_plain(lv, nl)
-            tl_plain = min(tl_plain, t)
+        (trl_ptv, tl_ptv, _), (trl_plain, tl_plain, _) = fastest(lv, nl, work / "out_long", args.repeat)
         print(f"\nlong video, {nl} frames of 1000x720 px (rising surface): heap-ptv {nl / tl_ptv:.2f} frames/s, "
               f"plain {nl / tl_plain:.2f} frames/s, ratio {tl_plain / tl_ptv:.2f}x; "
               f"u_s RMS heap-ptv {us_error(trl_ptv, lt):.4f}, plain {us_error(trl_plain, lt):.4f}")
