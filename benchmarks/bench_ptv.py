@@ -10,7 +10,7 @@ plain tracks are analysed with the same ``ptv.fields`` code, in the true surface
 frame, so only tracking differs).  Peak memory of ``ptv.track`` is measured in fresh
 subprocesses for two video lengths.
 
-    python benchmarks/bench_ptv.py [--frames 100] [--memory-frames 100,1000] [--workdir DIR]
+    python benchmarks/bench_ptv.py [--frames 200] [--long-frames 500] [--repeat 2] [--memory-frames 100,300,1000] [--workdir DIR]
 """
 
 from __future__ import annotations
@@ -155,11 +155,11 @@ def peak_memory(video_path: Path, n: int, out: Path) -> tuple[float, float]:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=200, help="frames for the throughput comparison")
-    ap.add_argument("--memory-frames", default="100,1000", help="video lengths for the peak-memory check")
+    ap.add_argument("--memory-frames", default="100,300,1000", help="video lengths for the peak-memory check")
     ap.add_argument("--long-frames", type=int, default=500,
                     help="frames of the long video for a second throughput comparison (0: skip)")
     ap.add_argument("--workdir", default=None, help="folder for the synthetic videos (kept; default a temp dir)")
-    ap.add_argument("--repeat", type=int, default=1,
+    ap.add_argument("--repeat", type=int, default=2,
                     help="time each pipeline this many times, alternating, and keep each one's fastest run "
                          "(a shared machine's load otherwise decides the ratio)")
     args = ap.parse_args(argv)
