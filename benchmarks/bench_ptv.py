@@ -126,11 +126,15 @@ def fastest(video_path: Path, n: int, out: Path, repeat: int):
     """Both pipelines timed ``repeat`` times, alternately; each one's fastest run
     ``(tracks, seconds, extra)`` (the tracks are the same in every run)."""
     best_ptv = best_plain = (None, math.inf, None)
+    cpu = {}
     for _ in range(max(1, repeat)):
         r = run_ptv(video_path, n, out)
-        best_ptv = r if r[1] < best_ptv[1] else best_ptv
+        if r[1] < best_ptv[1]:
+            best_ptv, cpu["ptv"] = r, run_ptv.cpu
         r = run_plain(video_path, n)
-        best_plain = r if r[1] < best_plain[1] else best_plain
+        if r[1] < best_plain[1]:
+            best_plain, cpu["plain"] = r, run_plain.cpu
+    run_ptv.cpu, run_plain.cpu = cpu["ptv"], cpu["plain"]  # the CPU of the runs reported
     return best_ptv, best_plain
 
 
