@@ -149,7 +149,13 @@ def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: 
             if isinstance(i, BaseException):
                 raise i
             while i not in done:
-                status, j, s, res = results.get()
+                try:
+                    status, j, s, res = results.get(timeout=2.0)
+                except queue.Empty:
+                    dead = [pr.exitcode for pr in procs if not pr.is_alive()]
+                    if dead:  # killed (out of memory?) or crashed: never wait for it
+                        raise RuntimeError(f"a locating worker died (exit code {dead[0]})") from None
+                    continue
                 free.put(s)
                 if status == "input-error":
                     raise InputError(res)

@@ -99,3 +99,23 @@ def test_consumer_stopping_early_cleans_up(video):
 
     assert not [p for p in mp.active_children() if p.is_alive()]
     assert threading.active_count() <= before
+
+
+def test_a_killed_worker_is_an_error_not_a_hang(video):
+    """A worker that dies (out of memory, a crash) stops the stream with an error."""
+    import os
+    import signal
+
+    frames, _ = video
+
+    def strips_for(i):
+        if i == 3:  # called in the decoding thread of the caller's process
+            import multiprocessing as mp
+
+            for p in mp.active_children():
+                os.kill(p.pid, signal.SIGKILL)
+        return None
+
+    with pytest.raises(RuntimeError, match="worker died"):
+        list(locate_stream(iter(frames * 4), (120, 200), np.uint8, LocateParams(10.0), workers=2,
+                           strips_for=strips_for))
