@@ -47,8 +47,6 @@ class TrackParams:
         Depth of the analysed band below the surface, diameters.
     above : float
         Height of the band above the surface, diameters.
-    chunk : int
-        Frames per worker job.
     workers : int
         Locating processes (0: locate in the main process).
     polarity : str
@@ -64,7 +62,6 @@ class TrackParams:
     diameter_px: float
     depth: float = 14.0
     above: float = 2.0
-    chunk: int = 64
     workers: int = 2
     polarity: str = "bright"
     search_range: float | None = None
@@ -100,24 +97,6 @@ def _strips_for(surface: Surface, shape, d, depth, above, n: int = 4):
     if not st:
         raise InputError("the band around the surface lies outside the frame")
     return st
-
-
-def _crop_for(surface: Surface, shape, d, depth, above):
-    """Bounding box (r0, r1, c0, c1) of the band ``-depth d <= zs <= above d`` (plus a margin)."""
-    xs = np.array([-above * d, surface.length + above * d])
-    corners = []
-    for z in (above * d, -depth * d):
-        x, y = surface.to_image(xs, np.array([z, z]))
-        corners.append(np.c_[x, y])
-    c = np.concatenate(corners)
-    m = 2 * d
-    r0 = int(max(0, math.floor(c[:, 1].min() - m)))
-    r1 = int(min(shape[0], math.ceil(c[:, 1].max() + m)))
-    c0 = int(max(0, math.floor(c[:, 0].min() - m)))
-    c1 = int(min(shape[1], math.ceil(c[:, 0].max() + m)))
-    if r1 - r0 < 3 or c1 - c0 < 3:
-        raise InputError("the band around the surface lies outside the frame")
-    return (r0, r1, c0, c1)
 
 
 def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path=None, progress: bool = True):
@@ -167,7 +146,6 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
 
     linker = StreamLinker(LinkParams(d, search_range=p.search_range, min_length=p.min_length, predict=p.predict),
                           surface, -p.depth * d, p.above * d)
-    feed, close = linker.feed_array, linker.close_array
     frames_done, offsets = [], []
     n_rows = 0
     cur_offset = 0.0
@@ -194,7 +172,7 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
                 cur_offset = c + v * i
         _, conf = label_species(f[:, 3], species_model)
         linker.grid.surface = cur
-        for rows in feed(i, f[:, :2], np.c_[(f[:, 3] > thr).astype(float), np.round(conf, 4)]):
+        for rows in linker.feed_array(i, f[:, :2], np.c_[(f[:, 3] > thr).astype(float), np.round(conf, 4)]):
             write(rows)
         bar.update(1)
 
@@ -231,7 +209,7 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
         with closing(locate_stream(it, shape, first[0][1].dtype, lp, bg, n_w, strips_for)) as stream:
             for i, f in stream:
                 handle(i, f)
-        for rows in close():
+        for rows in linker.close_array():
             write(rows)
     finally:
         it.close()

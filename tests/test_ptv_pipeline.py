@@ -247,6 +247,22 @@ def test_background_subtraction_option(heap, tmp_path, capsys):
     assert "--background" in capsys.readouterr().err
 
 
+def _crop_for(surface, shape, d, depth, above):
+    """Bounding box (r0, r1, c0, c1) of the band ``-depth d <= zs <= above d`` (plus a margin)."""
+    xs = np.array([-above * d, surface.length + above * d])
+    corners = []
+    for z in (above * d, -depth * d):
+        x, y = surface.to_image(xs, np.array([z, z]))
+        corners.append(np.c_[x, y])
+    c = np.concatenate(corners)
+    m = 2 * d
+    r0 = int(max(0, math.floor(c[:, 1].min() - m)))
+    r1 = int(min(shape[0], math.ceil(c[:, 1].max() + m)))
+    c0 = int(max(0, math.floor(c[:, 0].min() - m)))
+    c1 = int(min(shape[1], math.ceil(c[:, 0].max() + m)))
+    return (r0, r1, c0, c1)
+
+
 @pytest.mark.parametrize("polarity", ["bright", "both"])
 def test_strips_locate_the_same_features_as_one_window(heap, polarity):
     """Locating in column strips of the band (each cropped to its rows) finds the features
@@ -256,7 +272,7 @@ def test_strips_locate_the_same_features_as_one_window(heap, polarity):
     from heapseg.geometry import Surface
     from ptv.frames import open_video
     from ptv.locate import LocateParams, locate_frame
-    from ptv.pipeline import _crop_for, _strips_for
+    from ptv.pipeline import _strips_for
 
     root, v, truth = heap
     s = Surface.from_points(truth["surface"])
