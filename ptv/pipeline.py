@@ -27,8 +27,8 @@ from heapseg.io import output_dir, write_json
 from .fields import Bins, FieldAccumulator, kinematics_from
 from .frames import open_video
 from .link import LinkParams, StreamLinker
-from .locate import LocateParams, band_strips, label_species, learn_species, locate_frame
-from .stream import features_array, locate_stream
+from .locate import LocateParams, band_strips, label_species, learn_species, locate_array
+from .stream import locate_stream
 from .tracks_csv import CsvWriter
 from .surface import check_surface_in_frame, detect_surface, fit_rise, surface_offset, to_rising_frame
 
@@ -123,21 +123,21 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
     # fork time); the rest is read by a new one, opened in the decoding thread
     it.close()
     bg = _load_background(p.background, shape)
-    feats0 = [locate_frame(img, lp, background=bg) for _, img in first]
+    feats0 = [locate_array(img, lp, background=bg) for _, img in first]  # (n, 4): x, y, mass, appearance
     if sum(len(f) for f in feats0) == 0:
         raise InputError(f"no particles found with --diameter-px {d:g} (check the diameter and the video)")
     if isinstance(surface, str):
         if surface != "auto":
             raise InputError(f"--surface must be X0,Y0,X1,Y1 or auto, got {surface!r}")
-        surface = detect_surface([f[["x", "y"]].to_numpy() for f in feats0], shape, d)
+        surface = detect_surface([f[:, :2] for f in feats0], shape, d)
     else:
         check_surface_in_frame(surface, shape)
     # species threshold learned from the first frames, within the band
     app = []
     for f in feats0:
-        xs, zs = surface.to_surface(f["x"].to_numpy(), f["y"].to_numpy())
+        xs, zs = surface.to_surface(f[:, 0], f[:, 1])
         sel = (zs > -p.depth * d) & (zs < p.above * d)
-        app.append(f["appearance"].to_numpy()[sel])
+        app.append(f[sel, 3])
     app = np.concatenate(app)
     if app.size < 10:
         raise InputError("no particles found in the flowing layer below the surface "
@@ -202,7 +202,7 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
 
     try:
         for (i, _), f in zip(first, feats0):
-            handle(i, features_array(f))
+            handle(i, f)
         # one sequential decoder, frames shared with the locating workers (ptv.stream)
         n_w = p.workers if len(video) - len(first) > 2 * max(1, p.workers) else 0
         it = video.frames(list(video.indices)[len(first):])
@@ -295,14 +295,14 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
 
         def tracks_chunks():
             """The saved rows in the rising frame and output units, a few frames at a time."""
-            for raw in _iter_raw(raw_path, res["species_model"]):
-                xs, zs = to_rising_frame(raw["x"].to_numpy(), raw["y"].to_numpy(), raw["frame"].to_numpy(),
-                                         s, vv, -vv * f0)
-                yield pd.DataFrame({"frame": raw["frame"].to_numpy(), "particle": raw["particle"].to_numpy(),
-                                    "x": np.round(raw["x"].to_numpy(), 3), "y": np.round(raw["y"].to_numpy(), 3),
+            sm = res["species_model"]
+            for a in _iter_raw(raw_path):
+                xs, zs = to_rising_frame(a[:, 2], a[:, 3], a[:, 0], s, vv, -vv * f0)
+                yield pd.DataFrame({"frame": a[:, 0].astype(np.int64), "particle": a[:, 1].astype(np.int64),
+                                    "x": np.round(a[:, 2], 3), "y": np.round(a[:, 3], 3),
                                     "xs": np.round(xs * Lu, dec), "zs": np.round(zs * Lu, dec),
-                                    "species": raw["species"].to_numpy(),
-                                    "species_conf": np.round(raw["species_conf"].to_numpy(), 4)})
+                                    "species": np.where(a[:, 4] > 0.5, sm.bright, sm.dark),
+                                    "species_conf": np.round(a[:, 5], 4)})
 
         writer = CsvWriter(tmp / "tracks.csv.gz", background=p.workers > 0,
                             decimals={"x": 3, "y": 3, "xs": dec, "zs": dec, "species_conf": 4})
@@ -314,16 +314,10 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
     return summary
 
 
-def _iter_raw(path, species_model, rows_per_chunk: int = 50_000):
-    """Rows :func:`track_video` saved (a sequence of per-frame float arrays), in chunks."""
+def _iter_raw(path, rows_per_chunk: int = 50_000):
+    """Rows :func:`track_video` saved (a sequence of per-frame float arrays ``frame,
+    particle, x, y, is_bright_species, species_conf``), concatenated into chunks."""
     buf, n = [], 0
-
-    def emit(parts):
-        a = np.concatenate(parts)
-        return pd.DataFrame({"frame": a[:, 0].astype(np.int64), "particle": a[:, 1].astype(np.int64),
-                             "x": a[:, 2], "y": a[:, 3],
-                             "species": np.where(a[:, 4] > 0.5, species_model.bright, species_model.dark),
-                             "species_conf": a[:, 5]})
 
     with open(path, "rb") as fh:
         while True:
@@ -334,10 +328,10 @@ def _iter_raw(path, species_model, rows_per_chunk: int = 50_000):
             buf.append(a)
             n += len(a)
             if n >= rows_per_chunk:
-                yield emit(buf)
+                yield np.concatenate(buf)
                 buf, n = [], 0
     if buf:
-        yield emit(buf)
+        yield np.concatenate(buf)
 
 
 def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, on_chunk=None) -> int:

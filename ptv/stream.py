@@ -23,15 +23,7 @@ import numpy as np
 
 from heapseg.errors import InputError
 
-__all__ = ["locate_stream", "features_array"]
-
-#: columns of the feature arrays: centre (pixels, full frame), band-passed mass, appearance.
-COLUMNS = ("x", "y", "mass", "appearance")
-
-
-def features_array(feats) -> np.ndarray:
-    """A feature table of :func:`ptv.locate.locate_frame` as an ``(n, 4)`` float array."""
-    return np.column_stack([feats[c].to_numpy(float) for c in COLUMNS]) if len(feats) else np.zeros((0, 4))
+__all__ = ["locate_stream"]
 
 
 def _locate_one(img, lp, background, strips):
@@ -90,7 +82,7 @@ def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: 
 
     Yields
     ------
-    (index, features) with features an ``(n, 4)`` array of :data:`COLUMNS`.
+    (index, features) with features an ``(n, 4)`` array of :data:`ptv.locate.FEATURE_COLUMNS`.
     """
     if workers <= 0:
         for i, img in frames:

@@ -7,7 +7,7 @@ import pytest
 
 from heapseg.errors import InputError
 from ptv.locate import LocateParams, locate_frame
-from ptv.stream import features_array, locate_stream
+from ptv.stream import locate_stream
 from synthetic.render import render_frame
 
 
@@ -33,7 +33,7 @@ def video():
 def test_parallel_equals_serial_and_in_order(video, workers):
     frames, _ = video
     lp = LocateParams(10.0)
-    serial = {i: features_array(locate_frame(img, lp)) for i, img in frames}
+    serial = {i: locate_frame(img, lp)[['x', 'y', 'mass', 'appearance']].to_numpy(float) for i, img in frames}
     got = list(locate_stream(iter(frames), frames[0][1].shape, frames[0][1].dtype, lp, workers=workers,
                              slots=3))
     assert [i for i, _ in got] == [i for i, _ in frames]  # frame order, although workers race
