@@ -10,6 +10,7 @@ frames are in flight, so memory does not grow with the number of frames.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import sys
@@ -68,6 +69,10 @@ class TrackParams:
     min_length: int = 3
     predict: bool = True
     background: str | None = None
+
+
+#: frames between the surface estimate and the frame whose band it places (ptv.stream's lag)
+LAG = 16
 
 
 def _load_background(path, shape):
@@ -174,6 +179,7 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
         linker.grid.surface = cur
         for rows in linker.feed_array(i, f[:, :2], np.c_[(f[:, 3] > thr).astype(float), np.round(conf, 4)]):
             write(rows)
+        states[len(frames_done)] = (cur_offset, rise, i)
         bar.update(1)
 
     def write(rows):
@@ -183,14 +189,20 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
             np.save(raw, rows)
         n_rows += len(rows)
 
+    # the surface estimate after the n-th handled frame, kept until the frame LAG later needs it
+    states = {}
+    calls = itertools.count()
     last_strips = []
 
     def strips_for(i):
-        """The band's strips where the surface will be at frame i: the current estimate
-        moved on at the fitted rise (the previous strips if that band leaves the frame)."""
-        last = frames_done[-1] if frames_done else i
-        off = cur_offset + rise * max(0, i - last)
-        s = surface.shifted(-off / math.cos(surface.alpha))
+        """The band's strips where the surface will be at frame i: the estimate as it stood
+        LAG frames earlier (``ptv.stream``: so the band does not depend on timing), moved on
+        at its rise; the previous strips if that band leaves the frame."""
+        # the k-th streamed frame waits for streamed frame k - LAG (ptv.stream), so the
+        # first len(first) + k - LAG + 1 frames are handled; the setup frames at least
+        n = len(first) + max(0, next(calls) - LAG + 1)
+        off0, v, last = states.pop(n) if n > len(first) else states[n]
+        s = surface.shifted(-(off0 + v * max(0, i - last)) / math.cos(surface.alpha))
         try:
             st = _strips_for(s, shape, d, p.depth, p.above + 1)
         except InputError:
@@ -206,7 +218,7 @@ def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path
         # one sequential decoder, frames shared with the locating workers (ptv.stream)
         n_w = p.workers if len(video) - len(first) > 2 * max(1, p.workers) else 0
         it = video.frames(list(video.indices)[len(first):])
-        with closing(locate_stream(it, shape, first[0][1].dtype, lp, bg, n_w, strips_for)) as stream:
+        with closing(locate_stream(it, shape, first[0][1].dtype, lp, bg, n_w, strips_for, LAG)) as stream:
             for i, f in stream:
                 handle(i, f)
         for rows in linker.close_array():

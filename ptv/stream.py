@@ -57,7 +57,7 @@ def _worker(tasks, results, ring, lp, background):
 
 
 def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: int = 2,
-                  strips_for: Callable[[int], list] | None = None,
+                  strips_for: Callable[[int], list] | None = None, lag: int = 0,
                   slots: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
     """Locate every frame of ``frames``; yield ``(index, features)`` in order.
 
@@ -75,8 +75,12 @@ def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: 
         Locating processes (forked; 0: locate in this process, in the caller's thread).
     strips_for : callable, optional
         ``strips_for(index)`` gives the band's strips for that frame
-        (:func:`ptv.locate.band_strips`); called when the frame is decoded, so it may
-        follow an estimate the caller updates meanwhile.  None: the whole frame.
+        (:func:`ptv.locate.band_strips`); None: the whole frame.  Called in frame order,
+        and for the k-th frame only once the caller has finished with frame ``k - lag``
+        (asked for the one after it), so it may follow an estimate the caller updates
+        as it goes: taken as of frame ``k - lag``, the strips do not depend on timing.
+    lag : int
+        See ``strips_for`` (0: call it without waiting, as soon as a frame is decoded).
     slots : int, optional
         Frames in the shared ring (default ``4 * workers + 4``).
 
@@ -84,7 +88,7 @@ def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: 
     ------
     (index, features) with features an ``(n, 4)`` array of :data:`ptv.locate.FEATURE_COLUMNS`.
     """
-    if workers <= 0:
+    if workers <= 0:  # (every earlier frame is finished when the next is located)
         for i, img in frames:
             yield i, _locate_one(img, lp, background, strips_for(i) if strips_for else None)
         return
@@ -106,10 +110,12 @@ def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: 
         free.put(s)
     order: queue.Queue = queue.Queue()  # indices in dispatch order; None at the end
     stop = threading.Event()
+    finished = [0]  # frames the caller is done with
+    progress = threading.Condition()
 
     def decode():
         try:
-            for i, img in frames:
+            for k, (i, img) in enumerate(frames):
                 while True:
                     if stop.is_set():
                         return
@@ -122,6 +128,11 @@ def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: 
                     raise InputError(f"frame {i} is {img.shape[1]}x{img.shape[0]}, the video's first "
                                      f"frames are {shape[1]}x{shape[0]}")
                 ring[s] = img
+                with progress:
+                    while lag and finished[0] <= k - lag:
+                        if stop.is_set():
+                            return
+                        progress.wait(0.1)
                 strips = strips_for(i) if strips_for else None
                 order.put(i)
                 tasks.put((s, i, strips))
@@ -155,6 +166,9 @@ def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: 
                     raise RuntimeError(f"locating frame {j} failed: {res}")
                 done[j] = res
             yield i, done.pop(i)
+            with progress:
+                finished[0] += 1
+                progress.notify()
     finally:
         stop.set()
         th.join(timeout=5)

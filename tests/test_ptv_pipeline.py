@@ -339,3 +339,20 @@ def test_vectorised_csv_reads_back_the_same_values(tmp_path):
             assert np.allclose(half[c].to_numpy()[ok], np.round(df[c].to_numpy(), k)[ok], rtol=0, atol=0.51 * 10.0**-k)
     assert back.loc[1, "x"] == -0.001 and back.loc[2, "x"] == 1000.0 and back.loc[3, "x"] == 0.0
     assert gzip.open(path, "rt").readline().strip() == "frame,particle,x,zs,species,species_conf"
+
+
+def test_tracks_do_not_depend_on_the_workers_or_their_timing(heap, tmp_path):
+    """The band each frame is located in follows the surface estimate as it stood a fixed
+    number of frames earlier, not whenever the frame happened to be decoded: two runs with
+    two workers and one in a single process write the same tracks."""
+    import gzip
+
+    root, _, _ = heap
+    texts = []
+    for k, workers in enumerate(("2", "2", "0")):
+        out = tmp_path / f"o{k}"
+        assert main(["track", str(root / "video.avi"), "--diameter-px", "10", "--surface", "auto",
+                     "--frames", "0:40", "--workers", workers, "--out", str(out)]) == 0
+        texts.append(gzip.open(out / "tracks.csv.gz").read())
+    assert len(texts[0]) > 100_000
+    assert texts[0] == texts[1] == texts[2]

@@ -119,3 +119,21 @@ def test_a_killed_worker_is_an_error_not_a_hang(video):
     with pytest.raises(RuntimeError, match="worker died"):
         list(locate_stream(iter(frames * 4), (120, 200), np.uint8, LocateParams(10.0), workers=2,
                            strips_for=strips_for))
+
+
+def test_strips_wait_for_the_frame_lag_before(video):
+    """With a lag, strips_for for the k-th frame runs only once the caller has finished
+    frame k - lag (so the caller's estimate as of that frame is ready), in frame order."""
+    frames, _ = video
+    finished = []
+    seen = []
+
+    def strips_for(i):
+        seen.append((i, len(finished)))
+        return None
+
+    for i, f in locate_stream(iter(frames), (120, 200), np.uint8, LocateParams(10.0), workers=2,
+                              strips_for=strips_for, lag=3):
+        finished.append(i)
+    assert [i for i, _ in seen] == [i for i, _ in frames]
+    assert all(n_done >= k - 3 + 1 for k, (_, n_done) in enumerate(seen))
