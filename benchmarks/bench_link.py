@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 
 from heapseg.geometry import Surface
-from ptv.link import LinkParams, StreamLinker
+from heapseg.ptv.link import LinkParams, StreamLinker
 
 
 def load_features(work: Path, n_frames: int, seed: int = 0):

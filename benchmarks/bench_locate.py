@@ -38,7 +38,7 @@ D_PX = 10.0
 def load(video: str | None, n: int):
     """Frames (list of uint8 arrays) and truth (list of DataFrames with x, y, xs, zs, or None)."""
     if video is None:
-        from synthetic.video import HeapVideo
+        from heapseg.synthetic.video import HeapVideo
 
         v = HeapVideo(n_frames=n, D=0.05, seed=7)
         frames, truth = [], []
@@ -46,7 +46,7 @@ def load(video: str | None, n: int):
             frames.append(v.render(st))
             truth.append(pd.DataFrame({"x": st.x.copy(), "y": st.y.copy(), "xs": st.xs.copy(), "zs": st.zs.copy()}))
         return frames, truth, v.truth()["L_px"] if "L_px" in v.truth() else None
-    from ptv.frames import open_video
+    from heapseg.ptv.frames import open_video
 
     frames = [img for _, img in open_video(video, f"0:{n}").frames()]
     traj = Path(video).with_name("trajectories.csv.gz")
@@ -118,9 +118,9 @@ def main(argv=None) -> int:
 
     import trackpy as tp
 
-    from ptv.locate import LocateParams, _reference_locate, locate_array, locate_frame
-    from ptv.pipeline import _strips_for
-    from ptv.surface import detect_surface
+    from heapseg.ptv.locate import LocateParams, _reference_locate, locate_array, locate_frame
+    from heapseg.ptv.pipeline import _strips_for
+    from heapseg.ptv.surface import detect_surface
 
     tp.quiet()
     frames, truth, _ = load(a.video, a.frames)

@@ -39,8 +39,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.integrate import solve_ivp
 
-from model import exponential, solve
-from model.solver import DEFAULT_Z_CLUSTER, z_faces
+from heapseg.model import exponential, solve
+from heapseg.model.solver import DEFAULT_Z_CLUSTER, z_faces
 
 
 # ---------------------------------------------------------------------------

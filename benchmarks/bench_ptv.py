@@ -39,8 +39,8 @@ def _cpu() -> float:
 
 
 def make_video(folder: Path, n_frames: int, tall: bool = False, trajectories: bool = True) -> dict:
-    from synthetic.video import HeapVideo
-    from synthetic.writers import write_video
+    from heapseg.synthetic.video import HeapVideo
+    from heapseg.synthetic.writers import write_video
 
     folder.mkdir(parents=True, exist_ok=True)
     if (folder / "truth.json").exists():
@@ -75,7 +75,7 @@ def score(tracks: pd.DataFrame, traj: pd.DataFrame) -> float:
 def us_error(tracks_xy: pd.DataFrame, truth: dict) -> float:
     """RMS error of u_s(x) over u_s0, tracks analysed in the true rising surface frame."""
     from heapseg.geometry import Surface
-    from ptv.fields import Bins, compute_kinematics
+    from heapseg.ptv.fields import Bins, compute_kinematics
 
     s = Surface.from_points(truth["surface"])
     xs, zs = s.to_surface(tracks_xy["x"].to_numpy(), tracks_xy["y"].to_numpy())
@@ -90,7 +90,7 @@ def us_error(tracks_xy: pd.DataFrame, truth: dict) -> float:
 def run_plain(video_path: Path, n: int):
     import trackpy as tp
 
-    from ptv.frames import open_video
+    from heapseg.ptv.frames import open_video
 
     tp.quiet()
     c0 = _cpu()
@@ -111,7 +111,7 @@ def run_plain(video_path: Path, n: int):
 
 
 def run_ptv(video_path: Path, n: int, out: Path, workers: int = 2):
-    from ptv.pipeline import TrackParams, track
+    from heapseg.ptv.pipeline import TrackParams, track
 
     c0 = _cpu()
     t0 = time.perf_counter()
@@ -146,7 +146,7 @@ def peak_memory(video_path: Path, n: int, out: Path) -> tuple[float, float]:
     largest child (which includes what they share with the main process at fork).
     """
     code = (f"import resource, sys; sys.path.insert(0, {str(Path(__file__).resolve().parents[1])!r});"
-            f"from ptv.pipeline import track;"
+            f"from heapseg.ptv.pipeline import track;"
             f"track({str(video_path)!r}, {D_PX}, {str(out)!r}, frames='0:{n}', progress=False);"
             f"hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1];"
             f"c = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss;"

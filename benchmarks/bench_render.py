@@ -23,8 +23,8 @@ import time
 import cv2
 import numpy as np
 
-from synthetic.packing import pack_discs
-from synthetic.render import MATERIALS, RenderStyle, _shade, finish_frame, render_frame
+from heapseg.synthetic.packing import pack_discs
+from heapseg.synthetic.render import MATERIALS, RenderStyle, _shade, finish_frame, render_frame
 
 
 def beads(n_target=3000, seed=0):

@@ -13,9 +13,9 @@ import time
 import tracemalloc
 from pathlib import Path
 
-from synthetic.flow import HeapFlow
-from synthetic.video import HeapVideo
-from synthetic.writers import write_video
+from heapseg.synthetic.flow import HeapFlow
+from heapseg.synthetic.video import HeapVideo
+from heapseg.synthetic.writers import write_video
 
 
 def per_frame(fn, n):

@@ -1,7 +1,9 @@
 """heapseg: granular density-segregation experiments on a quasi-2D bounded heap.
 
-The distribution installs four scientific packages -- ``model``, ``synthetic``,
-``imaging`` and ``ptv`` -- and this small package, which holds
+The distribution installs one top-level package, ``heapseg``, holding four
+scientific packages -- ``heapseg.model``, ``heapseg.synthetic``,
+``heapseg.imaging`` and ``heapseg.ptv`` (their sources sit at the top of the
+source tree, mapped into this namespace by ``pyproject.toml``) -- and
 
 * ``heapseg.errors`` and ``heapseg.io``: leaf utilities (one-line user errors,
   atomic output) that every package may import; they import nothing of the

@@ -49,7 +49,7 @@ def _main(argv=None) -> int:
         report = run_experiment(args.experiment, args.out, fit=not args.no_fit)
     else:
         exp_dir = args.out / "experiment"
-        cmd = [sys.executable, "-m", "synthetic", "experiment", "--out", str(exp_dir), "--seed", str(args.seed)]
+        cmd = [sys.executable, "-m", "heapseg.synthetic", "experiment", "--out", str(exp_dir), "--seed", str(args.seed)]
         print(f"[heapseg] synthetic experiment -> {exp_dir}", file=sys.stderr, flush=True)
         if subprocess.run(cmd).returncode != 0:
             raise InputError("step 'synthetic experiment' failed (see the message above)")

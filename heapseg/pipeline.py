@@ -69,7 +69,7 @@ def build_steps(exp: Experiment, out: Path, fit: bool = True) -> list[Step]:
                 args += ["--columns", _csv(d.columns)]
         if exp.px_size:
             args += ["--px-size", f"{exp.px_size:g}"]
-        steps.append(Step("imaging profile", "imaging", ("profile", *args), d.image, dep_dir))
+        steps.append(Step("imaging profile", "heapseg.imaging", ("profile", *args), d.image, dep_dir))
     if exp.video is not None:
         v = exp.video
         args = [str(v.path), "--diameter-px", f"{v.diameter_px:g}",
@@ -80,14 +80,14 @@ def build_steps(exp: Experiment, out: Path, fit: bool = True) -> list[Step]:
             args += ["--px-size", f"{exp.px_size:g}"]
         if v.frames:
             args += ["--frames", str(v.frames)]
-        steps.append(Step("ptv track", "ptv", ("track", *args), v.path, ptv_dir))
+        steps.append(Step("ptv track", "heapseg.ptv", ("track", *args), v.path, ptv_dir))
         seg = [str(ptv_dir)]
         if exp.density_ratio:
             seg += ["--density-ratio", f"{exp.density_ratio:.6g}"]
         if exp.diameter:
             # the diameter in the length unit of the kinematics: metres with a pixel size
             seg += ["--diameter", f"{(exp.diameter if exp.px_size else v.diameter_px):.6g}"]
-        steps.append(Step("ptv segregation", "ptv", ("segregation", *seg), ptv_dir / "tracks.csv.gz", ptv_dir))
+        steps.append(Step("ptv segregation", "heapseg.ptv", ("segregation", *seg), ptv_dir / "tracks.csv.gz", ptv_dir))
     if exp.deposit is not None and exp.video is not None:
         cmp = ["compare", "--deposit", str(dep_dir / "deposit.csv"),
                "--kinematics", str(ptv_dir / "kinematics.json"), "--c0", f"{exp.c0:g}",
@@ -96,9 +96,9 @@ def build_steps(exp: Experiment, out: Path, fit: bool = True) -> list[Step]:
             cmp += ["--density-ratio", f"{exp.density_ratio:.6g}", "--diameter", f"{exp.diameter:g}"]
         if exp.feed_rate:
             cmp += ["--feed-rate", f"{exp.feed_rate:g}"]
-        steps.append(Step("model compare", "model", tuple(cmp), dep_dir / "deposit.csv", out / "compare"))
+        steps.append(Step("model compare", "heapseg.model", tuple(cmp), dep_dir / "deposit.csv", out / "compare"))
     if exp.deposit is not None and fit:
-        steps.append(Step("model fit", "model",
+        steps.append(Step("model fit", "heapseg.model",
                           ("fit", "--deposit", str(dep_dir / "deposit.csv"), "--out", str(out / "fit")),
                           dep_dir / "deposit.csv", out / "fit"))
     return steps

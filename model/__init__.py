@@ -2,7 +2,7 @@
 
 Public API::
 
-    from model import solve, HeapParameters, exponential, measured, plug_flow
+    from heapseg.model import solve, HeapParameters, exponential, measured, plug_flow
     sol = solve(pe=189, lam=0.21)          # steady c(x, z) and the deposit
     sol.x, sol.z, sol.c, sol.deposit
 

@@ -93,10 +93,10 @@ def _interp_profile(x, c, what):
 def model_profile(pe: float = 189.0, lam: float = 0.21, c0: float = 0.5):
     """The deposit predicted by ``model.solve(pe, lam, c0)`` (paper §4; glass–steel default)."""
     try:
-        import model
+        from heapseg import model
         solve = getattr(model, "solve", None)
         if solve is None:
-            from model.solver import solve
+            from heapseg.model.solver import solve
     except ImportError as exc:  # pragma: no cover - model is part of the project
         raise InputError(f"the model package is not available: {exc}") from None
     sol = solve(pe, lam, c0)

@@ -2,8 +2,8 @@
 
 API (for ``synthetic/__init__.py`` and ``cli.py``)::
 
-    from synthetic.video import HeapVideo, write_trajectories
-    from synthetic.writers import write_video
+    from heapseg.synthetic.video import HeapVideo, write_trajectories
+    from heapseg.synthetic.writers import write_video
 
     video = HeapVideo()                      # defaults: 540x1000, 400 frames, d = 10 px,
                                              # u_s0 = 4 px/frame, delta = 80 px, k = 2.3, alpha = 20 deg

@@ -12,10 +12,12 @@ import cv2
 import pandas as pd
 import pytest
 
-import imaging.cli
-import model.cli
-from synthetic.deposit import DepositScene, make_deposit, model_profile
-from synthetic.render import RenderStyle
+from heapseg import imaging
+import heapseg.imaging.cli  # noqa: F401
+from heapseg import model
+import heapseg.model.cli  # noqa: F401
+from heapseg.synthetic.deposit import DepositScene, make_deposit, model_profile
+from heapseg.synthetic.render import RenderStyle
 
 # kinematics of a glass-steel heap (SI); D and S_D are set from the target Pe and Lambda
 DELTA, LENGTH, Q = 0.024, 0.31, 0.0035

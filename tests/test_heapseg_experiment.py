@@ -60,7 +60,7 @@ def test_load_experiment_rejects_bad_files(tmp_path, bad, fragment):
 
 
 def test_failed_step_names_step_and_file(tmp_path):
-    step = Step("model predict", "model", ("predict", "--pe", "-1", "--lambda", "0.2", "--out", str(tmp_path / "o")),
+    step = Step("model predict", "heapseg.model", ("predict", "--pe", "-1", "--lambda", "0.2", "--out", str(tmp_path / "o")),
                 tmp_path / "input.csv", tmp_path / "o")
     with pytest.raises(StepFailed) as err:
         _run(step, log=open("/dev/null", "w"))

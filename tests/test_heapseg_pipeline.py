@@ -6,7 +6,7 @@ import shutil
 import pytest
 
 from heapseg.cli import main as heapseg_main
-from synthetic.experiment import ExperimentSetup, write_experiment
+from heapseg.synthetic.experiment import ExperimentSetup, write_experiment
 
 
 @pytest.fixture(scope="module")

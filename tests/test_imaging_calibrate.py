@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from heapseg.errors import InputError
-from imaging.calibrate import fit_mixtures, two_point
-from imaging.profile import column_weights, make_bin_edges, profile_table
+from heapseg.imaging.calibrate import fit_mixtures, two_point
+from heapseg.imaging.profile import column_weights, make_bin_edges, profile_table
 
 
 def _columns(c, gain, phi=0.88, i_heavy=40.0, i_light=200.0, bg=100.0):

@@ -7,8 +7,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from imaging import deposit_profile, read_grey
-from imaging.cli import main
+from heapseg.imaging import deposit_profile, read_grey
+from heapseg.imaging.cli import main
 from fakebed import box_truth, render_bed
 
 SHAPE = (240, 480)

@@ -11,7 +11,7 @@ import pytest
 
 from heapseg.errors import InputError
 from heapseg.geometry import Surface
-from imaging import deposit_profile, measure_deposit
+from heapseg.imaging import deposit_profile, measure_deposit
 from fakebed import box_truth, render_bed
 
 SHAPE = (300, 600)

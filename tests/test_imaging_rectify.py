@@ -5,8 +5,8 @@ import pytest
 
 from heapseg.errors import InputError
 from heapseg.geometry import Surface
-from imaging.box import box_from_corners, box_from_surface, check_box_in_image
-from imaging.rectify import box_rectifier
+from heapseg.imaging.box import box_from_corners, box_from_surface, check_box_in_image
+from heapseg.imaging.rectify import box_rectifier
 
 BOX = [[20.3, 30.7], [250.6, 110.2], [250.6, 150.9], [20.3, 71.4]]
 

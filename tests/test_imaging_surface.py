@@ -7,7 +7,7 @@ import pytest
 
 from heapseg.errors import InputError
 from heapseg.geometry import Surface
-from imaging import detect_surface, measure_deposit
+from heapseg.imaging import detect_surface, measure_deposit
 from fakebed import render_bed
 
 

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from heapseg.geometry import Surface
-from imaging import detect_surface, measure_deposit
-from synthetic.deposit import DepositScene, default_surface, make_deposit, realised_fraction
-from synthetic.render import RenderStyle
+from heapseg.imaging import detect_surface, measure_deposit
+from heapseg.synthetic.deposit import DepositScene, default_surface, make_deposit, realised_fraction
+from heapseg.synthetic.render import RenderStyle
 
 STYLE = dataclasses.replace(RenderStyle.experiment(), gradient=0.15)
 
@@ -117,8 +117,8 @@ def test_heap_imaging_profile_on_heap_synth_deposit_output(tmp_path):
 
     import pandas as pd
 
-    from imaging.cli import main as imaging_main
-    from synthetic.cli import main as synth_main
+    from heapseg.imaging.cli import main as imaging_main
+    from heapseg.synthetic.cli import main as synth_main
 
     syn = tmp_path / "syn"
     assert synth_main(["deposit", "--out", str(syn), "--seed", "5", "--bit-depth", "16", "--gradient", "0.15"]) == 0

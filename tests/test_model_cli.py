@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from model.cli import main
+from heapseg.model.cli import main
 
 
 def test_predict_dimensionless_writes_four_files(tmp_path, capsys):
@@ -83,6 +83,6 @@ def test_unwritable_out(tmp_path, capsys):
 
 
 def test_python_m_model_help():
-    r = subprocess.run([sys.executable, "-m", "model", "predict", "--help"], capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-m", "heapseg.model", "predict", "--help"], capture_output=True, text=True)
     assert r.returncode == 0
     assert "(m^2/s)" in r.stdout and "--lambda" in r.stdout and "eq. 3.4" in r.stdout

@@ -7,10 +7,10 @@ import pandas as pd
 import pytest
 
 from heapseg.errors import InputError
-from model import solve
-from model.cli import main
-from model.compare import compare, load_kinematics, resolve_inputs
-from model.fit import fit, fit_deposit
+from heapseg.model import solve
+from heapseg.model.cli import main
+from heapseg.model.compare import compare, load_kinematics, resolve_inputs
+from heapseg.model.fit import fit, fit_deposit
 
 DELTA, L, Q = 0.024, 0.40, 0.0035
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from heapseg.errors import InputError
-from model import HeapParameters, lambda_, peclet, segregation_length
+from heapseg.model import HeapParameters, lambda_, peclet, segregation_length
 
 # Figure 10 caption: R_D, q (m^2/s), S_D (mm), D (mm^2/s), L (m), delta (m), Pe, Lambda
 FIG10 = [

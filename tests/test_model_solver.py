@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from heapseg.errors import InputError
-from model import exponential, measured, plug_flow, solve
-from model.solver import default_resolution, x_steps
+from heapseg.model import exponential, measured, plug_flow, solve
+from heapseg.model.solver import default_resolution, x_steps
 
 
 def _step_ends(sol):

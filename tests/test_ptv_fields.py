@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ptv.fields import Bins, compute_kinematics, displacements, w_model
+from heapseg.ptv.fields import Bins, compute_kinematics, displacements, w_model
 
 D_PX = 10.0          # particle diameter, px
 US0, DELTA, K, L = 4.0, 80.0, 2.3, 600.0
@@ -101,7 +101,7 @@ def test_units_scale_linearly():
 def test_accumulator_pair_sums_equal_a_direct_count():
     """FieldAccumulator.add (compiled pair search) against a direct statement of its sums:
     tracks with gaps, unsorted rows, a window [first, stop), points outside the bins."""
-    from ptv.fields import FieldAccumulator
+    from heapseg.ptv.fields import FieldAccumulator
 
     rng = np.random.default_rng(5)
     rows = []

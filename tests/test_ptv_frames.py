@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from heapseg.errors import InputError
-from ptv.frames import FrameRange, open_video
+from heapseg.ptv.frames import FrameRange, open_video
 
 
 def _write_folder(tmp_path, n=5, dtype=np.uint16):
@@ -105,8 +105,8 @@ def test_real_mp4_and_locate_link(shared_data):
     import pandas as pd
 
     from heapseg.geometry import Surface
-    from ptv.link import LinkParams, link_frames
-    from ptv.locate import LocateParams, locate_frame
+    from heapseg.ptv.link import LinkParams, link_frames
+    from heapseg.ptv.locate import LocateParams, locate_frame
 
     v = open_video(shared_data / "discs.mp4", "0:6")
     assert v.fps == pytest.approx(30.0) and v.shape == (960, 1280) and v.info.n_total == 60

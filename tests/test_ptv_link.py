@@ -8,8 +8,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from heapseg.geometry import Surface
-from ptv.link import LinkParams, link_frames
-from ptv.locate import LocateParams, label_species, learn_species, locate_frame
+from heapseg.ptv.link import LinkParams, link_frames
+from heapseg.ptv.locate import LocateParams, label_species, learn_species, locate_frame
 
 D = 8.0
 
@@ -29,7 +29,7 @@ def _layer(nx=40, nz=10, seed=0):
 
 def _shear_video(n_frames=12, us=0.5, k=2.3, delta_d=7.0, seed=0):
     """Frames of a shear flow u = us d exp(k z/delta) (rows never wrap), with exact positions."""
-    from synthetic.render import RenderStyle, render_frame
+    from heapseg.synthetic.render import RenderStyle, render_frame
 
     x, z, diam, light = _layer(seed=seed)
     top = 3 * D
@@ -70,7 +70,7 @@ def test_locate_finds_dense_beads_and_species(shear):
 
 
 def test_locate_dark_polarity_on_inverted_image(shear):
-    from synthetic.render import RenderStyle, render_frame
+    from heapseg.synthetic.render import RenderStyle, render_frame
 
     x, z, diam, light = _layer(seed=3)
     img = render_frame((140, 360), x + D, 3 * D - z, diam, light, style=RenderStyle.experiment())
@@ -94,7 +94,7 @@ def test_predictive_linking_at_half_a_diameter_per_frame(shear, engine):
 
 
 def test_seed_velocity_recovers_profile_without_linking(shear):
-    from ptv.link import _Grid, seed_velocity
+    from heapseg.ptv.link import _Grid, seed_velocity
 
     feats, truth, light, surf = shear
     grid = _Grid(surf, D, 8.0, 1.0, -10 * D, D)
@@ -140,7 +140,7 @@ def _assign_brute(pred, new, r):
 
 @pytest.mark.parametrize("seed", range(6))
 def test_compiled_assignment_follows_the_rule(seed):
-    from ptv.link import _assign
+    from heapseg.ptv.link import _assign
 
     rng = np.random.default_rng(seed)
     n = int(rng.integers(0, 300))
@@ -162,7 +162,7 @@ def test_compiled_assignment_follows_the_rule(seed):
 
 @pytest.mark.parametrize("engine", ["fast", "trackpy"])
 def test_feed_array_gives_the_dataframe_links(shear, engine):
-    from ptv.link import StreamLinker
+    from heapseg.ptv.link import StreamLinker
 
     feats, truth, light, surf = shear
     p = LinkParams(D, engine=engine)
@@ -196,7 +196,7 @@ def test_feed_array_gives_the_dataframe_links(shear, engine):
 
 def test_feed_array_bad_input():
     from heapseg.errors import InputError
-    from ptv.link import StreamLinker
+    from heapseg.ptv.link import StreamLinker
 
     surf = Surface(0, 0, 100, 0)
     sl = StreamLinker(LinkParams(D), surf, -50, 10)
@@ -214,7 +214,7 @@ def test_feed_array_bad_input():
 
 
 def test_predictor_gap_filling_is_interpolation_along_zs_then_xs():
-    from ptv.link import _fill_gaps
+    from heapseg.ptv.link import _fill_gaps
 
     rng = np.random.default_rng(4)
     for _ in range(50):

@@ -7,8 +7,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from heapseg.geometry import Surface
-from ptv import _peaks
-from ptv.locate import LocateParams, _ref_maxima, _reference_locate, locate_array, locate_frame
+from heapseg.ptv import _peaks
+from heapseg.ptv.locate import LocateParams, _ref_maxima, _reference_locate, locate_array, locate_frame
 
 D = 10.0
 
@@ -17,12 +17,12 @@ D = 10.0
 def heap_frame():
     """One rendered frame of the default synthetic heap (1000x540, d = 10 px, ~2800 beads),
     its true bead centres, the strips the pipeline locates in and a static background."""
-    from synthetic.video import HeapVideo
+    from heapseg.synthetic.video import HeapVideo
 
     v = HeapVideo(n_frames=2, seed=5)
     st = list(v.states(0, 2))[1]
     img = v.render(st)
-    from ptv.pipeline import _strips_for
+    from heapseg.ptv.pipeline import _strips_for
 
     s = v.surface_at(1)
     s = s if isinstance(s, Surface) else Surface.from_points(s)
@@ -127,7 +127,7 @@ def test_maxima_are_the_dilation_rule(sep):
     OpenCV dilation + the k-d tree plateau rule of the reference."""
     import cv2
 
-    from ptv.locate import _footprint
+    from heapseg.ptv.locate import _footprint
 
     rng = np.random.default_rng(int(sep * 10))
     for t in range(20):

@@ -12,16 +12,16 @@ import pandas as pd
 import pytest
 from scipy.spatial import cKDTree
 
-from ptv.cli import main
-from ptv.fields import Bins, compute_kinematics
+from heapseg.ptv.cli import main
+from heapseg.ptv.fields import Bins, compute_kinematics
 
 N_FRAMES = 80
 
 
 @pytest.fixture(scope="module")
 def heap(tmp_path_factory):
-    from synthetic.video import HeapVideo
-    from synthetic.writers import write_video
+    from heapseg.synthetic.video import HeapVideo
+    from heapseg.synthetic.writers import write_video
 
     root = tmp_path_factory.mktemp("heap")
     v = HeapVideo(n_frames=N_FRAMES, D=0.05, seed=4)
@@ -270,9 +270,9 @@ def test_strips_locate_the_same_features_as_one_window(heap, polarity):
     thousandths of a pixel (the frame's dark level is taken over the band's pixels only),
     the same appearance (but where the rounded centre moves a pixel); and each bead once although strips overlap."""
     from heapseg.geometry import Surface
-    from ptv.frames import open_video
-    from ptv.locate import LocateParams, locate_frame
-    from ptv.pipeline import _strips_for
+    from heapseg.ptv.frames import open_video
+    from heapseg.ptv.locate import LocateParams, locate_frame
+    from heapseg.ptv.pipeline import _strips_for
 
     root, v, truth = heap
     s = Surface.from_points(truth["surface"])
@@ -311,7 +311,7 @@ def test_vectorised_csv_reads_back_the_same_values(tmp_path):
     to_csv fallback (non-finite values) gives the same columns."""
     import gzip
 
-    from ptv.tracks_csv import csv_part as _csv_part
+    from heapseg.ptv.tracks_csv import csv_part as _csv_part
 
     rng = np.random.default_rng(3)
     n = 5000

@@ -21,7 +21,7 @@ import pandas as pd
 import pytest
 
 from heapseg.errors import InputError
-from ptv.segregation import (SegregationWarning, asymmetry_curve, density_constant,
+from heapseg.ptv.segregation import (SegregationWarning, asymmetry_curve, density_constant,
                              detection_probability, measure_segregation, run_segregation,
                              summary_line)
 
@@ -174,7 +174,7 @@ def test_concentration_dependent_sd():
     hv = a[(a.species == "heavy") & (a.n_bins >= 2)].sort_values("one_minus_c")
     assert hv.slope.iloc[-1] < hv.slope.iloc[0] < 0  # heavy slope steeper among many light
     # the model accepts Lambda(c) = S_D(c) L / delta^2 (eq. 4.2) as a callable of c
-    from model import solve
+    from heapseg.model import solve
 
     sol = solve(pe=100.0, lam=r.lam_of_c)
     assert sol.deposit_mean() == pytest.approx(0.5, abs=5e-3)  # steady deposit conserves the feed
@@ -213,7 +213,7 @@ def test_run_segregation_folder_si_units(tmp_path, capsys):
     assert "mm" in line and "C = " in line and "NOT" not in line
     assert not list(tmp_path.glob(".heapseg-tmp-*"))
     # the command line: same numbers, one line; bad input -> one-line error, exit 2
-    from ptv.cli import main
+    from heapseg.ptv.cli import main
 
     capsys.readouterr()
     assert main(["segregation", str(tmp_path), "--density-ratio", "1.88", "--diameter", str(8 * px)]) == 0
@@ -252,7 +252,7 @@ def test_bad_input(tmp_path, segregating):
 
 def _heap_video(n_frames, sd, **kw):
     """A small streamed HeapVideo: d = 6 px, delta = 8 d, u_s = 0.4 d/frame, L = 400 px."""
-    from synthetic.video import HeapVideo
+    from heapseg.synthetic.video import HeapVideo
 
     a = math.radians(20.0)
     L = 400.0
@@ -316,10 +316,10 @@ def test_species_labels_steel_against_ceramic(tmp_path):
     """ptv's species labels agree with the truth on >= 98 % of the tracks (issue 6)."""
     from scipy.spatial import cKDTree
 
-    from ptv.pipeline import TrackParams, track
-    from ptv.segregation import _track_species
-    from synthetic.video import HeapVideo
-    from synthetic.writers import write_video
+    from heapseg.ptv.pipeline import TrackParams, track
+    from heapseg.ptv.segregation import _track_species
+    from heapseg.synthetic.video import HeapVideo
+    from heapseg.synthetic.writers import write_video
 
     d = 10.0
     a = math.tan(math.radians(20.0))
@@ -376,9 +376,9 @@ def test_tracked_synthetic_video_end_to_end(tmp_path):
     (the interval shrinks as 1/(S_D sqrt(duration)), docs/segregation.md).  Measured:
     tracked 1.74 px [1.51, 2.03], exact trajectories 1.74 [1.52, 1.98].
     """
-    from ptv.pipeline import TrackParams, track
-    from synthetic.video import HeapVideo
-    from synthetic.writers import write_video
+    from heapseg.ptv.pipeline import TrackParams, track
+    from heapseg.synthetic.video import HeapVideo
+    from heapseg.synthetic.writers import write_video
 
     n0, n1, sd, d = 300, 750, 2.0, 10.0
     a = math.radians(20.0)

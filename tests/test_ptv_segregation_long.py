@@ -16,11 +16,11 @@ import math
 import pytest
 
 from heapseg.geometry import Surface
-from ptv.cli import main as ptv_main
-from ptv.pipeline import TrackParams, track
-from ptv.segregation import measure_segregation
-from synthetic.video import HeapVideo
-from synthetic.writers import write_video
+from heapseg.ptv.cli import main as ptv_main
+from heapseg.ptv.pipeline import TrackParams, track
+from heapseg.ptv.segregation import measure_segregation
+from heapseg.synthetic.video import HeapVideo
+from heapseg.synthetic.writers import write_video
 
 from test_ptv_segregation import truth_tracks
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from heapseg.errors import InputError
-from ptv.locate import LocateParams, locate_frame
-from ptv.stream import locate_stream
-from synthetic.render import render_frame
+from heapseg.ptv.locate import LocateParams, locate_frame
+from heapseg.ptv.stream import locate_stream
+from heapseg.synthetic.render import render_frame
 
 
 def _frames(n, seed=0, shape=(120, 200), d=10.0):

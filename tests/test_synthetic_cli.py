@@ -9,8 +9,8 @@ import pandas as pd
 import pytest
 
 from heapseg.experiment import load_experiment
-from synthetic.cli import main
-from synthetic.experiment import dumps_toml
+from heapseg.synthetic.cli import main
+from heapseg.synthetic.experiment import dumps_toml
 
 SMALL = ["--width", "400", "--height", "300", "--surface", "20,20,380,150", "--delta", "30",
          "--box-height", "40", "--bins", "10"]

@@ -9,9 +9,9 @@ from scipy.integrate import trapezoid
 from scipy.spatial import cKDTree
 
 from heapseg.errors import InputError
-from synthetic.deposit import DepositScene, as_profile, logistic_profile, make_deposit
-from synthetic.packing import pack_discs
-from synthetic.render import RenderStyle
+from heapseg.synthetic.deposit import DepositScene, as_profile, logistic_profile, make_deposit
+from heapseg.synthetic.packing import pack_discs
+from heapseg.synthetic.render import RenderStyle
 
 FAST = RenderStyle(supersample=1)
 
@@ -148,7 +148,7 @@ def test_profile_sources(tmp_path):
 
 def test_model_profile_deposit():
     """A model.solve deposit becomes the bed: light-poor upstream, light-rich at the wall."""
-    from synthetic.deposit import model_profile
+    from heapseg.synthetic.deposit import model_profile
 
     prof = model_profile(189, 0.21)
     x = np.linspace(0, 1, 2001)
@@ -170,7 +170,7 @@ def test_stratified_sampling_matches_expected_count_to_a_bead_or_two():
     within 2 beads, while independent draws scatter binomially (sd sqrt(n c (1-c)))."""
     import numpy as np
 
-    from synthetic.deposit import DepositScene, logistic_profile, make_deposit
+    from heapseg.synthetic.deposit import DepositScene, logistic_profile, make_deposit
 
     prof = logistic_profile(0.5, 0.15)
     strat = make_deposit(DepositScene(seed=3, sampling="stratified"), prof).truth

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from heapseg.errors import InputError
-from synthetic.render import (MATERIALS, Material, RenderStyle, centroid_offset, highlight_offset,
+from heapseg.synthetic.render import (MATERIALS, Material, RenderStyle, centroid_offset, highlight_offset,
                               light_direction, optics_truth, render_frame, render_particles)
 
 SHAPE = (200, 320)

@@ -15,10 +15,10 @@ import pandas as pd
 import pytest
 
 from heapseg.errors import InputError
-from synthetic.flow import HeapFlow, normal_velocity, velocity
-from synthetic.render import RenderStyle
-from synthetic.video import TRAJECTORY_COLUMNS, HeapVideo, write_trajectories
-from synthetic.writers import png_name, write_frames, write_video
+from heapseg.synthetic.flow import HeapFlow, normal_velocity, velocity
+from heapseg.synthetic.render import RenderStyle
+from heapseg.synthetic.video import TRAJECTORY_COLUMNS, HeapVideo, write_trajectories
+from heapseg.synthetic.writers import png_name, write_frames, write_video
 
 ALPHA = math.radians(20.0)
 
@@ -358,7 +358,7 @@ def test_bad_parameters_are_one_line_input_errors():
 
 def test_realised_kinematics_recovers_imposed_d_and_sd_without_relaxation():
     """The truth-side estimator returns D and ±S_D when the motion is exactly the imposed one."""
-    from synthetic.video import realised_kinematics
+    from heapseg.synthetic.video import realised_kinematics
 
     v = small(n_frames=120, relax=False, D=0.05, sd=0.5, seed=9)
     r = realised_kinematics(v, lag=5)
@@ -375,7 +375,7 @@ def test_realised_kinematics_recovers_imposed_d_and_sd_without_relaxation():
 
 def test_relaxed_video_realises_imposed_d_and_sd():
     """With relaxation on (the default) the exact trajectories still show D and ±S_D (§3d, eq. 3.3)."""
-    from synthetic.video import realised_kinematics
+    from heapseg.synthetic.video import realised_kinematics
 
     v = HeapVideo(n_frames=300, D=0.056, sd=0.5, seed=1)
     r = realised_kinematics(v, lag=10)
@@ -398,7 +398,7 @@ def test_beads_keep_their_brightness_between_frames():
     """Bead-to-bead brightness jitter is a property of the bead, not redrawn every frame."""
     import numpy as np
 
-    from synthetic.render import RenderStyle, render_particles
+    from heapseg.synthetic.render import RenderStyle, render_particles
 
     x, y = np.array([20.0, 60.0]), np.array([20.0, 20.0])
     style = RenderStyle(albedo_jitter=0.2)
