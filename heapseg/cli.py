@@ -13,11 +13,11 @@ import subprocess
 import sys
 from pathlib import Path
 
-from heapseg.errors import InputError, run_cli
+from heapseg.errors import CliParser, InputError, run_cli
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = CliParser(
         prog="heapseg",
         description="Run the whole heap-segregation analysis on one experiment: deposit "
                     "concentration c_l(x) from the still (heap-imaging), kinematics and "

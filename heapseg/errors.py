@@ -13,11 +13,14 @@ import argparse
 import math
 import os
 import sys
+import warnings
 from pathlib import Path
 from typing import Callable, Sequence
 
 __all__ = [
     "InputError",
+    "HeapsegWarning",
+    "CliParser",
     "run_cli",
     "require_file",
     "check_positive",
@@ -37,6 +40,24 @@ class InputError(ValueError):
     """A problem with the user's input, reported as one line without traceback."""
 
 
+class HeapsegWarning(UserWarning):
+    """Something the user should know about a result that is still written.
+
+    Under :func:`run_cli` each is printed as one line ``prog: warning: message``.
+    """
+
+
+class CliParser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``prog: error: message (see 'prog --help')``, exit 2.
+
+    The usage block is not printed before the message (``--help`` shows it).
+    Sub-command parsers made with ``add_subparsers`` inherit the class.
+    """
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())} (see '{self.prog} --help')\n")
+
+
 def run_cli(main: Callable[[Sequence[str] | None], int | None], argv=None, prog: str | None = None) -> int:
     """Run a CLI ``main(argv)`` turning user errors into a one-line message.
 
@@ -46,9 +67,25 @@ def run_cli(main: Callable[[Sequence[str] | None], int | None], argv=None, prog:
     """
     prog = prog or Path(sys.argv[0]).name
     debug = os.environ.get("HEAPSEG_DEBUG", "") not in ("", "0")
+    shown = warnings.showwarning
+
+    def one_line_warning(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, HeapsegWarning):
+            print(f"{prog}: warning: {' '.join(str(message).split())}", file=sys.stderr, flush=True)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    warnings.showwarning = one_line_warning
     try:
         rc = main(argv)
         return int(rc or 0)
+    except MemoryError as exc:  # a resource limit the library did not foresee: still the input's size
+        if debug:
+            raise
+        detail = f" ({_one_line(exc)})" if str(exc) else ""
+        print(f"{prog}: error: not enough memory for this input{detail}; reduce its size or resolution",
+              file=sys.stderr)
+        return 2
     except SystemExit as exc:  # argparse errors and explicit exits
         code = exc.code
         return code if isinstance(code, int) else (0 if code is None else 2)
@@ -66,6 +103,8 @@ def run_cli(main: Callable[[Sequence[str] | None], int | None], argv=None, prog:
         print(f"{prog}: internal error: {type(exc).__name__}: {_one_line(exc)} "
               f"(set HEAPSEG_DEBUG=1 for a traceback)", file=sys.stderr)
         return 1
+    finally:
+        warnings.showwarning = shown
 
 
 def _one_line(exc: BaseException) -> str:

@@ -33,17 +33,44 @@ os.umask(_UMASK)
 __all__ = ["output_dir", "atomic_path", "write_json", "save_figure", "to_jsonable"]
 
 
-def _prepare_out(out) -> Path:
+def _prepare_out(out) -> tuple[Path, Path | None]:
+    """Create ``out`` if needed; return it and the topmost folder this call created (or None).
+
+    A file where the folder (or one of its parents) should be, or a folder that
+    cannot be created or written, is an :class:`InputError` naming the path.
+    """
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out is not a folder: {out}")
+    for p in (out, *out.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise InputError(f"output folder {out}: {p} is a file, not a folder")
+            break
+    created = None
+    for p in reversed((out, *out.parents)):
+        if not p.exists():
+            created = p
+            break
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"cannot create output folder {out}: {exc.strerror or exc}") from None
     if not os.access(out, os.W_OK | os.X_OK):
+        _remove_created(created)
         raise InputError(f"output folder is not writable: {out}")
-    return out
+    return out, created
+
+
+def _remove_created(created: Path | None) -> None:
+    """Remove the folders :func:`_prepare_out` created, if nothing else was put in them."""
+    if created is None:
+        return
+    for root, dirs, files in os.walk(created, topdown=False):
+        if files:
+            return
+        try:
+            os.rmdir(root)
+        except OSError:
+            return
 
 
 @contextlib.contextmanager
@@ -52,15 +79,19 @@ def output_dir(out):
 
     On normal exit every file (and sub-folder) written in the temporary folder
     is renamed into ``out``, replacing files of the same name; on an exception
-    the temporary folder is removed and ``out`` is left exactly as it was.
+    the temporary folder is removed and ``out`` is left exactly as it was --
+    a folder that did not exist before is removed again, so a failed command
+    leaves no empty output folder behind.  ``out`` naming a file is an
+    :class:`InputError`.
     """
-    out = _prepare_out(out)
+    out, created = _prepare_out(out)
     tmp = Path(tempfile.mkdtemp(prefix=".heapseg-tmp-", dir=out))
     os.chmod(tmp, 0o777 & ~_UMASK)
     try:
         yield tmp
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        _remove_created(created)
         raise
     try:
         for item in sorted(tmp.iterdir()):
@@ -76,7 +107,9 @@ def output_dir(out):
 def atomic_path(path):
     """Yield a temporary path beside ``path``; rename it to ``path`` on success."""
     path = Path(path)
-    _prepare_out(path.parent if str(path.parent) else Path("."))
+    if path.is_dir():
+        raise InputError(f"{path} is a folder, not a file")
+    _, created = _prepare_out(path.parent if str(path.parent) else Path("."))
     fd, tmpname = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
     os.close(fd)
     tmp = Path(tmpname)
@@ -85,6 +118,7 @@ def atomic_path(path):
         yield tmp
     except BaseException:
         tmp.unlink(missing_ok=True)
+        _remove_created(created)
         raise
     os.replace(tmp, path)
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from heapseg.errors import InputError, float_list, positive_float, positive_int, run_cli
+from heapseg.errors import CliParser, InputError, float_list, positive_float, positive_int, run_cli
 
 DESCRIPTION = """\
 Light-particle concentration c_l(x) of the deposit in a heap image (Xiao et al. 2016, §2b):
@@ -41,13 +41,6 @@ example:
 """
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors (``prog: error: message``; see --help for usage)."""
-
-    def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
 def _mixture(text: str):
     path, sep, c = text.rpartition("=")
     if not sep or not path:
@@ -66,9 +59,9 @@ def _surface(text: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="heap-imaging", description=DESCRIPTION,
+    p = CliParser(prog="heap-imaging", description=DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     q = sub.add_parser("profile", help="deposit light-concentration profile c_l(x) from a heap image",
                        description=DESCRIPTION, epilog=PROFILE_EPILOG,

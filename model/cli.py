@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from heapseg.errors import run_cli
+from heapseg.errors import CliParser, run_cli
 
 PREDICT_HELP = """\
 Solve the steady segregation model (Xiao et al. 2016, eq. 4.2) and write
@@ -23,7 +23,7 @@ def _num(text):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="heap-model", description="Continuum model of density segregation on a bounded heap.")
+    p = CliParser(prog="heap-model", description="Continuum model of density segregation on a bounded heap.")
     sub = p.add_subparsers(dest="cmd", required=True)
     pr = sub.add_parser("predict", help="solve one case and write deposit, field, parameters and figure",
                         description=PREDICT_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from heapseg.errors import float_list, fraction, positive_float, run_cli
+from heapseg.errors import CliParser, float_list, fraction, positive_float, run_cli
 
 
 def _bins_args(p):
@@ -25,7 +25,7 @@ def _surface(text):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="heap-ptv", description=(
+    ap = CliParser(prog="heap-ptv", description=(
         "Particle tracking velocimetry in the flowing layer of a bounded heap (paper §2b, §3): "
         "u(x,z), u_s(x), delta, k, w(z), q, rise velocity and diffusivity D."))
     sub = ap.add_subparsers(dest="cmd", required=True)
