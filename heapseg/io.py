@@ -20,7 +20,9 @@ import json
 import math
 import os
 import shutil
+import sys
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +32,8 @@ from .errors import InputError
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 
-__all__ = ["output_dir", "atomic_path", "write_json", "save_figure", "to_jsonable"]
+__all__ = ["output_dir", "atomic_path", "write_json", "save_figure", "to_jsonable", "read_image",
+           "quiet_native_stderr"]
 
 
 def _prepare_out(out) -> tuple[Path, Path | None]:
@@ -162,3 +165,82 @@ def save_figure(fig, path, dpi: int = 150, tight: bool = True) -> None:
         fig.savefig(tmp, dpi=dpi, bbox_inches="tight" if tight else None,
                     format=path.suffix.lstrip(".") or "png")
     plt.close(fig)
+
+
+# --- reading images quietly ------------------------------------------------------
+
+#: FFmpeg's own log lines ("[h264 @ 0x...] ...") are not what the user should see: the
+#: readers report truncated or corrupt files themselves (one line).  A value the user set wins.
+os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+
+_STDERR_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def quiet_native_stderr():
+    """Silence what C libraries (libpng, libtiff, libjpeg) print on file descriptor 2.
+
+    Only in the main thread (a redirect there cannot swallow another thread's
+    message); elsewhere a no-op.  Python's ``sys.stderr`` is flushed first.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    with _STDERR_LOCK:
+        try:
+            sys.stderr.flush()
+            saved = os.dup(2)
+        except (OSError, ValueError, AttributeError):
+            yield
+            return
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 2)
+            os.close(devnull)
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+
+
+def _truncated(path: Path) -> str | None:
+    """Why a PNG or JPEG file is visibly cut short (no end marker), else None."""
+    suffix = path.suffix.lower()
+    if suffix not in (".png", ".jpg", ".jpeg"):
+        return None
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(8)
+            f.seek(max(0, size - 64))
+            tail = f.read()
+    except OSError:
+        return None
+    if suffix == ".png" and head.startswith(b"\x89PNG") and b"IEND" not in tail:
+        return "truncated PNG (no IEND chunk at the end)"
+    if suffix in (".jpg", ".jpeg") and head.startswith(b"\xff\xd8") and b"\xff\xd9" not in tail.rstrip(b"\x00")[-2:]:
+        return "truncated JPEG (no end-of-image marker)"
+    return None
+
+
+def read_image(path, what: str = "image"):
+    """Read one image file as OpenCV does (``IMREAD_UNCHANGED``), or raise a one-line InputError.
+
+    A truncated PNG/JPEG is refused before it is decoded (libjpeg would return a
+    partly grey picture), and the decoders' own messages are not shown.
+    """
+    import cv2
+
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{what} not found: {p}")
+    if not p.is_file():
+        raise InputError(f"{what} is not a file: {p}")
+    why = _truncated(p)
+    if why:
+        raise InputError(f"{what}: cannot read image {p}: {why}")
+    with quiet_native_stderr():
+        a = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if a is None:
+        raise InputError(f"{what}: cannot read image {p} (not an image OpenCV can decode, or corrupt)")
+    return a

@@ -32,10 +32,13 @@ from scipy.ndimage import gaussian_filter1d
 
 from heapseg.errors import InputError
 
-__all__ = ["Calibration", "two_point", "fit_mixtures", "MIN_CONTRAST"]
+__all__ = ["Calibration", "two_point", "fit_mixtures", "out_of_range", "MIN_CONTRAST", "MIN_CONTRAST_FULL_SCALE"]
 
 #: smallest accepted |I_l - I_h| relative to the mean reference grey level
 MIN_CONTRAST = 0.05
+#: smallest accepted |I_l - I_h| as a fraction of full scale (grey levels are fractions of full
+#: scale when :func:`imaging.measure_deposit` calibrates: 0.01 is 2.5 levels of an 8-bit image)
+MIN_CONTRAST_FULL_SCALE = 0.01
 
 
 @dataclass(frozen=True)
@@ -86,7 +89,7 @@ class Calibration:
             "mode": self.mode,
             "formula": ("s = sum over the bin's columns of (I - I_heavy) / sum of (I_light - I_heavy); "
                         + ("c_light = s" if self.curve is None else "c_light = polyval(curve, s)")),
-            "units": "grey levels of the input image",
+            "units": "fractions of full scale (grey level / (2^bits - 1) of each image's own bit depth)",
             "i_heavy_mean": float(np.mean(self.i_heavy)),
             "i_light_mean": float(np.mean(self.i_light)),
             "i_heavy_range": [float(np.min(self.i_heavy)), float(np.max(self.i_heavy))],
@@ -101,7 +104,7 @@ class Calibration:
 
 
 def two_point(heavy_cols, light_cols, *, mode: str = "columns", ref_smooth: float = 0.0,
-              light_darker: bool = False) -> Calibration:
+              light_darker: bool = False, full_scale: bool = False) -> Calibration:
     """Two-reference calibration from the references' rectified column means.
 
     Parameters
@@ -118,12 +121,15 @@ def two_point(heavy_cols, light_cols, *, mode: str = "columns", ref_smooth: floa
         The light particles are the darker species (the paper's light glass or
         ceramic beads are brighter than steel, so by default a light reference
         darker than the heavy one is treated as swapped references).
+    full_scale : bool
+        The grey levels are fractions of full scale: the contrast must also
+        reach ``MIN_CONTRAST_FULL_SCALE``.
 
     Raises
     ------
     InputError
-        References not clearly different (relative contrast < 5 %), or in the
-        wrong order.
+        References not clearly different (relative contrast < 5 %, or below
+        ``MIN_CONTRAST_FULL_SCALE`` of full scale), or in the wrong order.
     """
     h = np.asarray(heavy_cols, dtype=float).ravel()
     l = np.asarray(light_cols, dtype=float).ravel()
@@ -134,10 +140,13 @@ def two_point(heavy_cols, light_cols, *, mode: str = "columns", ref_smooth: floa
     mh, ml = float(h.mean()), float(l.mean())
     scale = max(abs(mh), abs(ml), 1e-300)
     rel = abs(ml - mh) / scale
-    if rel < MIN_CONTRAST:
+    if rel < MIN_CONTRAST or (full_scale and abs(ml - mh) < MIN_CONTRAST_FULL_SCALE):
         raise InputError(
-            f"heavy and light references are not clearly different (mean grey {mh:.4g} vs {ml:.4g}, "
-            f"{100 * rel:.1f} % < {100 * MIN_CONTRAST:.0f} %): check --heavy-ref and --light-ref")
+            f"heavy and light references are not clearly different: too little contrast to calibrate (mean grey {mh:.4g} vs {ml:.4g}"
+            + (" of full scale" if full_scale else "")
+            + f", {100 * rel:.1f} % apart; at least {100 * MIN_CONTRAST:.0f} %"
+            + (f" and {MIN_CONTRAST_FULL_SCALE:g} of full scale" if full_scale else "")
+            + "): check that they are the pure heavy and pure light beds, exposed like the deposit")
     if (ml < mh) and not light_darker:
         raise InputError(
             f"light reference is darker than the heavy one (mean grey {ml:.4g} < {mh:.4g}): references swapped? "
@@ -208,3 +217,50 @@ def fit_mixtures(cal: Calibration, points, degree: int | None = None) -> Calibra
     rms = float(np.sqrt(np.mean((np.polyval(curve, s_all) - c_all) ** 2)))
     mixtures = [{"c": c, "s": s, "grey": g} for s, c, g in by_c]
     return Calibration(cal.mode, cal.i_heavy, cal.i_light, curve=curve, mixtures=mixtures, fit_rms=rms)
+
+
+def out_of_range(strip, heavy, light, edges, *, per_column: bool = True, q: float = 0.005):
+    """Per bin, the fraction of the deposit's rectified pixels outside the references' range.
+
+    The range of bin k is the ``q`` to ``1 - q`` quantile interval of the heavy
+    and light references' rectified samples in the bin's columns (pooled): a
+    deposit made of the same beads under the same light has about ``2 q`` of
+    its pixels outside it, while a changed exposure, a covered box or a wrong
+    bit depth puts a large part of them outside.
+
+    Parameters
+    ----------
+    strip : ndarray (h, w)
+        The rectified deposit.
+    heavy, light : ndarray
+        The rectified references (same width as ``strip``) when ``per_column``;
+        otherwise any samples of them (one interval for all bins).
+    edges : ndarray
+        Bin edges in x_norm.
+
+    Returns
+    -------
+    (fraction per bin, overall fraction)
+    """
+    from .profile import column_weights
+
+    strip = np.asarray(strip, dtype=float)
+    width = strip.shape[1]
+    owner = np.argmax(column_weights(width, edges), axis=0)       # the bin holding most of each column
+    nb = len(edges) - 1
+    frac = np.zeros(nb)
+    out_total = n_total = 0
+    if not per_column:
+        lo, hi = np.quantile(np.r_[np.ravel(heavy), np.ravel(light)], [q, 1 - q])
+    for k in range(nb):
+        cols = owner == k
+        if not cols.any():
+            continue
+        d = strip[:, cols]
+        if per_column:
+            lo, hi = np.quantile(np.r_[heavy[:, cols].ravel(), light[:, cols].ravel()], [q, 1 - q])
+        n_out = int(np.count_nonzero((d < lo) | (d > hi)))
+        frac[k] = n_out / d.size
+        out_total += n_out
+        n_total += d.size
+    return frac, (out_total / n_total if n_total else 0.0)

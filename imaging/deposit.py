@@ -3,17 +3,18 @@
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 from scipy.ndimage import gaussian_filter
 
-from heapseg.errors import InputError
+from heapseg.errors import HeapsegWarning, InputError
 from heapseg.geometry import Surface
 
 from .box import box_alpha_deg, box_from_corners, box_from_surface, check_box_in_image
-from .calibrate import Calibration, fit_mixtures, two_point
+from .calibrate import Calibration, fit_mixtures, out_of_range, two_point
 from .io import GreyImage, as_grey
 from .profile import column_weights, make_bin_edges, profile_table
 from .rectify import Rectifier, box_rectifier
@@ -23,6 +24,13 @@ __all__ = ["DepositResult", "measure_deposit", "deposit_profile"]
 
 #: the deposit's grey-level texture must reach this fraction of the references' (else "no particles")
 MIN_TEXTURE_RATIO = 0.2
+
+#: fraction of a bin's rectified pixels outside the references' grey-level interval above
+#: which the profile comes with a warning, and above which it is refused (see calibrate.out_of_range)
+OUTSIDE_WARN = 0.10
+OUTSIDE_REFUSE = 0.30
+#: a bin's calibrated c_light_raw beyond [-C_RAW_SLACK, 1 + C_RAW_SLACK] is warned about
+C_RAW_SLACK = 0.1
 
 
 @dataclass(frozen=True)
@@ -57,6 +65,11 @@ class DepositResult:
         Metres per pixel.
     sources : dict
         Where image and references came from (file names, bit depth, frames).
+    check : dict
+        Calibration sanity (``deposit.json`` "calibration_check"): per bin the
+        fraction of the deposit's rectified pixels outside the references'
+        grey-level interval (``outside_fraction_bins``), their overall fraction,
+        the thresholds, and any warning given.
     """
 
     profile: pd.DataFrame
@@ -72,6 +85,7 @@ class DepositResult:
     edges: np.ndarray
     px_size: float | None = None
     sources: dict = field(default_factory=dict)
+    check: dict = field(default_factory=dict)
 
     @property
     def length_px(self) -> float:
@@ -113,6 +127,7 @@ class DepositResult:
             "px_size_m": self.px_size,
             "L_m": None if self.px_size is None else self.length_px * self.px_size,
             "mean_c_light": float(np.average(self.profile["c_light_raw"], weights=self.profile["n_px"])),
+            "calibration_check": self.check,
             "sources": self.sources,
         }
         return out
@@ -124,7 +139,19 @@ def _texture_std(strip: np.ndarray, sigma: float) -> float:
 
 
 def _source(g: GreyImage) -> dict:
-    return {"file": g.source, "bit_depth": g.bit_depth, "n_frames": g.n_frames, "shape": list(g.data.shape)}
+    return {"file": g.source, "bit_depth": g.bit_depth, "full_scale": g.full_scale, "n_frames": g.n_frames,
+            "shape": list(g.data.shape), "channels": g.channels, "colour": g.colour}
+
+
+def _check_colour(images: list[tuple[str, GreyImage]]) -> None:
+    """Colour converts to grey one way for every image: real colour cannot meet grey files."""
+    colour = [(n, g) for n, g in images if g.colour]
+    grey = [(n, g) for n, g in images if g.channels == 1]
+    if colour and grey:
+        (cn, cg), (gn, gg) = colour[0], grey[0]
+        raise InputError(f"{cn} {cg.source} is in colour but {gn} {gg.source} is grey: colour cannot be converted "
+                         f"to the grey of another camera setting; give every image of the measurement in colour "
+                         f"or every one in grey")
 
 
 def _parse_surface(surface):
@@ -189,6 +216,15 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
     img = as_grey(image, "image")
     href = as_grey(heavy_ref, "--heavy-ref")
     lref = as_grey(light_ref, "--light-ref")
+    mix = []
+    for k, item in enumerate(mixtures or []):
+        try:
+            mimg, mc = item
+        except (TypeError, ValueError):
+            raise InputError(f"mixture {k}: expected (image, light fraction)") from None
+        mix.append((as_grey(mimg, f"mixture {k}"), mc))
+    _check_colour([("image", img), ("--heavy-ref", href), ("--light-ref", lref)]
+                  + [(f"mixture {k}", m) for k, (m, _) in enumerate(mix)])
     shape = img.data.shape
     if calibration not in ("columns", "mean"):
         raise InputError(f"--calibration must be 'columns' or 'mean', got {calibration!r}")
@@ -225,7 +261,7 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
 
     # --- rectification (item 3) --------------------------------------------------
     rect = box_rectifier(b, oversample=oversample)
-    strip = rect.warp(img.data)
+    strip = rect.warp(img.normalised)          # each image on its own full scale (bit depth)
     box_w = float(b[1, 0] - b[0, 0])
     box_h = float(b[3, 1] - b[0, 1])
     length_px = float(math.hypot(*(b[1] - b[0])))
@@ -234,15 +270,15 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
     # --- calibration (item 4) -----------------------------------------------------
     tex_sigma = rect.samples_per_px[0]          # one image pixel, in samples: removes camera noise only
     if calibration == "columns":
-        sh, sl = rect.warp(href.data), rect.warp(lref.data)
+        sh, sl = rect.warp(href.normalised), rect.warp(lref.normalised)
         cal = two_point(sh.mean(axis=0), sl.mean(axis=0), mode="columns", ref_smooth=ref_smooth,
-                        light_darker=light_darker)
+                        light_darker=light_darker, full_scale=True)
         ref_tex = min(_texture_std(sh, tex_sigma), _texture_std(sl, tex_sigma))
     else:
         def region(r):
-            return rect.warp(r.data) if r.data.shape == shape else r.data
+            return rect.warp(r.normalised) if r.data.shape == shape else r.normalised
         sh, sl = region(href), region(lref)
-        cal = two_point(sh, sl, mode="mean", light_darker=light_darker)
+        cal = two_point(sh, sl, mode="mean", light_darker=light_darker, full_scale=True)
         ref_tex = min(_texture_std(sh, tex_sigma if sh.shape != href.data.shape else 1.0),
                       _texture_std(sl, tex_sigma if sl.shape != lref.data.shape else 1.0))
     dep_tex = _texture_std(strip, tex_sigma)
@@ -254,18 +290,13 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
     dl = np.broadcast_to(cal.i_light, strip.shape[1:]) - ih
     with np.errstate(divide="ignore", invalid="ignore"):      # display only: per sample, linear
         s_strip = np.where(np.abs(dl) > 1e-12, (strip - ih) / np.where(np.abs(dl) > 1e-12, dl, 1.0), np.nan)
-    if mixtures:
+    if mix:
         pts = []
-        for k, item in enumerate(mixtures):
-            try:
-                mimg, mc = item
-            except (TypeError, ValueError):
-                raise InputError(f"mixture {k}: expected (image, light fraction)") from None
-            mg = as_grey(mimg, f"mixture {k}")
+        for mg, mc in mix:
             if calibration == "columns" and mg.data.shape != shape:
                 raise InputError(f"mixture {mg.source} is {mg.data.shape[1]}x{mg.data.shape[0]} px, "
                                  f"the image {shape[1]}x{shape[0]} px")
-            ms = rect.warp(mg.data) if mg.data.shape == shape else mg.data
+            ms = rect.warp(mg.normalised) if mg.data.shape == shape else mg.normalised
             cols = ms.mean(axis=0)
             if calibration == "columns":       # contrast-weighted, as the profile's bins
                 s_k = float(np.sum(cols - cal.i_heavy) / np.sum(cal.i_light - cal.i_heavy))
@@ -277,11 +308,56 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
     # --- the profile (item 5) ------------------------------------------------------
     prof = profile_table(strip, cal, edges, box_height_px=box_h, box_width_px=box_w, length_px=length_px,
                          px_size=px_size, n_blocks=n_blocks)
+
+    # --- calibration sanity: is the deposit inside what the references span? ----------------
+    frac, overall = out_of_range(strip, sh, sl, edges, per_column=calibration == "columns" or sh.shape == strip.shape)
+    check = {"outside_fraction_bins": [float(v) for v in frac], "outside_fraction": float(overall),
+             "what": "fraction of the deposit's rectified pixels outside the references' grey-level interval "
+                     "(0.5-99.5 % quantiles of both references, per bin)",
+             "warn_above": OUTSIDE_WARN, "refuse_above": OUTSIDE_REFUSE, "warning": None}
+    k = int(np.argmax(frac))
+    where = f"{100 * frac[k]:.0f} % in bin {k} (x_norm {edges[k]:.2f}-{edges[k + 1]:.2f}), {100 * overall:.0f} % overall"
+    hint = (f"mean deposit grey {strip.mean():.3f} vs references {float(np.mean(cal.i_heavy)):.3f} (heavy) and "
+            f"{float(np.mean(cal.i_light)):.3f} (light), fractions of full scale")
+    if frac[k] > OUTSIDE_REFUSE:
+        raise InputError(f"image {img.source}: the deposit's grey levels are outside the references' range ({where} "
+                         f"of the box's pixels; {hint}): check that exposure, gain and lighting are those of the "
+                         f"references, that nothing covers the box (lens cap, hand, label) and that the box lies "
+                         f"in the bed")
+    # texture bin by bin: a flat card over part of the box has grey levels inside the range
+    owner = np.argmax(column_weights(strip.shape[1], edges), axis=0)
+    sm = gaussian_filter(strip, tex_sigma)
+    if sh.shape == strip.shape and sl.shape == strip.shape:
+        smh, sml = gaussian_filter(sh, tex_sigma), gaussian_filter(sl, tex_sigma)
+    for kb in range(len(edges) - 1):
+        cols = owner == kb
+        if not cols.any():
+            continue
+        ref_b = (min(float(np.std(smh[:, cols])), float(np.std(sml[:, cols])))
+                 if sh.shape == strip.shape and sl.shape == strip.shape else ref_tex)
+        if float(np.std(sm[:, cols])) < MIN_TEXTURE_RATIO * ref_b:
+            raise InputError(f"image {img.source}: no particles in bin {kb} of the box (x_norm {edges[kb]:.2f}-"
+                             f"{edges[kb + 1]:.2f}; grey-level texture {float(np.std(sm[:, cols])):.3g} vs {ref_b:.3g} "
+                             f"in the references): check that nothing covers that part of the box and that the "
+                             f"box lies in the bed")
+    raw = prof["c_light_raw"].to_numpy()
+    bad_c = np.nonzero((raw < -C_RAW_SLACK) | (raw > 1 + C_RAW_SLACK))[0]
+    msgs = []
+    if frac[k] > OUTSIDE_WARN:
+        msgs.append(f"{where} of the box's pixels lie outside the references' grey-level range")
+    if bad_c.size:
+        j = int(bad_c[np.argmax(np.abs(raw[bad_c] - 0.5))])
+        msgs.append(f"c_light_raw = {raw[j]:.2f} in bin {j} ({bad_c.size} bins outside "
+                    f"[{-C_RAW_SLACK:g}, {1 + C_RAW_SLACK:g}])")
+    if msgs:
+        check["warning"] = (f"image {img.source}: " + "; ".join(msgs) + ": c_light there is extrapolated beyond "
+                            f"the references (check exposure and lighting against them)")
+        warnings.warn(check["warning"], HeapsegWarning, stacklevel=2)
     sources = {"image": _source(img), "heavy_ref": _source(href), "light_ref": _source(lref)}
     return DepositResult(profile=prof, box=b, rectifier=rect, calibration=cal, alpha_deg=float(alpha),
                          surface=surf if isinstance(surf, Surface) else None, surface_source=surf_src,
-                         strip=strip, c_strip=cal.concentration(s_strip), image=img.data, edges=edges,
-                         px_size=px_size, sources=sources)
+                         strip=strip, c_strip=cal.concentration(s_strip), image=img.normalised, edges=edges,
+                         px_size=px_size, sources=sources, check=check)
 
 
 def deposit_profile(image, heavy_ref, light_ref, **kwargs) -> pd.DataFrame:

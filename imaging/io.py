@@ -1,30 +1,51 @@
 """Reading heap images: stills, and videos or image stacks averaged frame by frame.
 
 Every reader returns a 2-D ``float64`` array of grey levels in the file's own
-units (0-255 for 8-bit, 0-65535 for 16-bit): the linear calibration of
-:mod:`imaging.calibrate` cancels the scale, so 8- and 16-bit versions of one
-picture give the same profile.  Colour is converted to grey with OpenCV's
-luminance weights (colour arrays are taken as OpenCV's BGR order).
+units (0-255 for 8-bit, 0-65535 for 16-bit) together with the file's full
+scale (:attr:`GreyImage.full_scale`, 2^bits - 1).  :func:`imaging.measure_deposit`
+divides each image by its **own** full scale before calibrating, so a 16-bit
+still with 8-bit references gives the same profile as all 8-bit.  Float arrays
+are taken as fractions of full scale when they lie in [0, 1], else as 8-bit
+(<= 255) or 16-bit (<= 65535) grey levels.
+
+Colour (3 or 4 channels, OpenCV's BGR[A] order; alpha is ignored) is converted
+to grey with one rule for every image, the luma weights
+0.299 R + 0.587 G + 0.114 B in floating point.  A colour file whose channels
+are equal (a grey picture saved as RGB) is grey; :attr:`GreyImage.colour` says
+whether an image really had colour, and the deposit measurement refuses to mix
+real colour with grey references (no conversion could make them agree).
 
 A video (any container OpenCV's ``VideoCapture`` opens), a multi-page TIFF or a
 folder of numbered images is averaged over its frames, which are read one at a
-time (memory stays flat however long the recording).  This is how the paper
-measures the deposit "during steady filling": the bed is static, so the mean
-frame is the bed with the camera noise averaged out.
+time (memory stays flat however long the recording).  All frames must agree in
+size, bit depth and channels (else an error naming the first that differs); a
+video that decodes fewer frames than its header announces is averaged over the
+frames that decode, with a warning.  This is how the paper measures the deposit
+"during steady filling": the bed is static, so the mean frame is the bed with
+the camera noise averaged out.
 """
 
 from __future__ import annotations
 
 import sys
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from heapseg.errors import InputError
+from heapseg.errors import HeapsegWarning, InputError
+from heapseg.io import quiet_native_stderr, read_image
 
-__all__ = ["GreyImage", "read_grey", "as_grey", "iter_frames", "VIDEO_SUFFIXES", "IMAGE_SUFFIXES"]
+__all__ = ["GreyImage", "read_grey", "as_grey", "iter_frames", "frame_kind", "VIDEO_SUFFIXES", "IMAGE_SUFFIXES",
+           "LUMA_BGR"]
+
+#: grey = LUMA_BGR @ (B, G, R): ITU-R BT.601 luma, the weights of OpenCV's COLOR_BGR2GRAY
+LUMA_BGR = np.array([0.114, 0.587, 0.299])
+
+#: channels differing by less than this fraction of full scale (mean |difference|) are grey
+GREY_TOLERANCE = 0.002
 
 VIDEO_SUFFIXES = {".avi", ".mp4", ".mov", ".mkv", ".wmv", ".mpg", ".mpeg", ".m4v", ".webm", ".cine"}
 IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".pgm", ".ppm", ".pnm", ".webp", ".jp2"}
@@ -44,23 +65,69 @@ class GreyImage:
         Bits per sample of the input (8, 16, 32 or 64 for float arrays).
     n_frames : int
         Number of frames averaged (1 for a still).
+    full_scale : float
+        The file's largest grey level (2^bits - 1; 1.0 for float data in [0, 1]).
+    channels : int
+        Channels of the file (1 grey, 3 BGR, 4 BGRA).
+    colour : bool
+        The file had colour (channels not all equal).
     """
 
     data: np.ndarray
     source: str
     bit_depth: int
     n_frames: int
+    full_scale: float = 255.0
+    channels: int = 1
+    colour: bool = False
+
+    @property
+    def normalised(self) -> np.ndarray:
+        """Grey levels as fractions of the file's full scale (what is calibrated)."""
+        return self.data / self.full_scale
 
 
-def _to_grey(a: np.ndarray, what: str) -> np.ndarray:
+def _full_scale(a: np.ndarray) -> float:
+    if a.dtype.kind in "ui":
+        return float(np.iinfo(a.dtype).max)
+    if a.dtype.kind == "b":
+        return 1.0
+    hi = float(np.nanmax(a)) if a.size else 1.0
+    for fs in (1.0, 255.0, 65535.0):
+        if hi <= fs:
+            return fs
+    return hi
+
+
+def frame_kind(a: np.ndarray) -> str:
+    """``"16-bit colour 480x240 px"``: what a raw frame is, for messages."""
     a = np.asarray(a)
+    ch = a.shape[2] if a.ndim == 3 else 1
+    kind = {1: "grey", 3: "colour", 4: "colour+alpha"}.get(ch, f"{ch}-channel")
+    depth = f"{8 * a.dtype.itemsize}-bit" + (" float" if a.dtype.kind == "f" else "")
+    return f"{depth} {kind} {a.shape[1]}x{a.shape[0]} px" if a.ndim >= 2 else f"array of shape {a.shape}"
+
+
+def _signature(a: np.ndarray) -> tuple:
+    return (a.shape, a.dtype.str)
+
+
+def _is_colour(a: np.ndarray, full_scale: float) -> bool:
+    """Channels 0..2 differ (beyond GREY_TOLERANCE of full scale, mean |difference|)."""
+    c = a[:, :, :3].astype(np.float32)
+    diff = max(float(np.mean(np.abs(c[:, :, 0] - c[:, :, 1]))), float(np.mean(np.abs(c[:, :, 1] - c[:, :, 2]))))
+    return diff > GREY_TOLERANCE * full_scale
+
+
+def _to_grey(a: np.ndarray, what: str) -> tuple[np.ndarray, bool]:
+    """(grey float64 array, had colour) of a raw image array."""
+    a = np.asarray(a)
+    colour = False
     if a.ndim == 3 and a.shape[2] == 1:
         a = a[:, :, 0]
     if a.ndim == 3 and a.shape[2] in (3, 4):
-        code = cv2.COLOR_BGR2GRAY if a.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
-        if a.dtype not in (np.uint8, np.uint16, np.float32):
-            a = a.astype(np.float32)
-        a = cv2.cvtColor(a, code)
+        colour = _is_colour(a, _full_scale(a))
+        a = a[:, :, :3].astype(np.float64) @ LUMA_BGR     # one rule for every image (alpha ignored)
     if a.ndim != 2:
         raise InputError(f"{what}: expected a 2-D grey or colour image, got an array of shape {a.shape}")
     if a.shape[0] < 2 or a.shape[1] < 2:
@@ -68,7 +135,7 @@ def _to_grey(a: np.ndarray, what: str) -> np.ndarray:
     out = a.astype(np.float64)
     if not np.all(np.isfinite(out)):
         raise InputError(f"{what}: image contains NaN or infinite values")
-    return out
+    return out, colour
 
 
 def as_grey(image, what: str = "image") -> GreyImage:
@@ -76,8 +143,10 @@ def as_grey(image, what: str = "image") -> GreyImage:
     if isinstance(image, GreyImage):
         return image
     if isinstance(image, np.ndarray):
-        depth = {1: 8, 2: 16}.get(image.dtype.itemsize, 8 * image.dtype.itemsize)
-        return GreyImage(_to_grey(image, what), "<array>", depth, 1)
+        depth = 8 * image.dtype.itemsize
+        g, colour = _to_grey(image, what)
+        return GreyImage(g, "<array>", depth, 1, _full_scale(image), image.shape[2] if image.ndim == 3 else 1,
+                         colour)
     if isinstance(image, (str, Path)):
         return read_grey(image, what)
     raise InputError(f"{what}: expected an image array or a file path, got {type(image).__name__}")
@@ -89,32 +158,37 @@ def _depth(a: np.ndarray) -> int:
 
 def iter_frames(path, what: str = "image"):
     """Yield the frames of a video, multi-page TIFF or image folder one at a time (raw arrays)."""
+    for _, a in _iter_named(path, what):
+        yield a
+
+
+def _iter_named(path, what: str):
+    """Yield ``(label, raw array)``: label names the frame in messages (file, page or frame number)."""
     p = Path(path)
     if not p.exists():
         raise InputError(f"{what} not found: {p}")
     if p.is_dir():
-        files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+        files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES and f.is_file())
         if not files:
             raise InputError(f"{what}: folder {p} holds no images")
         for f in files:
-            a = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
-            if a is None:
-                raise InputError(f"{what}: cannot read image {f}")
-            yield a
+            yield f"frame {f.name}", read_image(f, what)
         return
     suffix = p.suffix.lower()
     if suffix in (".tif", ".tiff"):
-        try:
-            n = cv2.imcount(str(p))
-        except cv2.error:
-            n = 0
+        with quiet_native_stderr():
+            try:
+                n = cv2.imcount(str(p))
+            except cv2.error:
+                n = 0
         if n < 1:
             raise InputError(f"{what}: cannot read image {p}")
         for i in range(n):
-            ok, mats = cv2.imreadmulti(str(p), i, 1, flags=cv2.IMREAD_UNCHANGED)
+            with quiet_native_stderr():
+                ok, mats = cv2.imreadmulti(str(p), i, 1, flags=cv2.IMREAD_UNCHANGED)
             if not ok or not mats:
-                raise InputError(f"{what}: cannot read page {i} of {p}")
-            yield mats[0]
+                raise InputError(f"{what}: cannot read page {i} of {p} (truncated or corrupt TIFF)")
+            yield f"page {i}", mats[0]
         return
     if suffix == ".cine":
         try:
@@ -123,29 +197,31 @@ def iter_frames(path, what: str = "image"):
         except Exception as exc:  # noqa: BLE001 -- any reader failure is the file's fault
             raise InputError(f"{what}: cannot read video {p}: {exc}") from None
         for i in range(len(frames)):
-            yield np.asarray(frames[i])
+            yield f"frame {i}", np.asarray(frames[i])
         return
     if suffix in VIDEO_SUFFIXES:
         cap = cv2.VideoCapture(str(p))
         if not cap.isOpened():
-            raise InputError(f"{what}: cannot open video {p}")
+            raise InputError(f"{what}: cannot open video {p} (not a video, or truncated or corrupt)")
         try:
+            expected = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
             count = 0
             while True:
                 ok, frame = cap.read()
                 if not ok:
                     break
+                yield f"frame {count}", frame
                 count += 1
-                yield frame
             if count == 0:
                 raise InputError(f"{what}: video {p} has no readable frames")
+            if expected > count:
+                warnings.warn(f"{what}: video {p} is truncated or corrupt: decoding stopped at frame {count} "
+                              f"of the {expected} its header announces; averaged the {count} frames that decode",
+                              HeapsegWarning, stacklevel=2)
         finally:
             cap.release()
         return
-    a = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if a is None:
-        raise InputError(f"{what}: cannot read image {p} (not an image OpenCV can decode)")
-    yield a
+    yield "image", read_image(p, what)
 
 
 def read_grey(path, what: str = "image", progress: bool = True) -> GreyImage:
@@ -159,28 +235,39 @@ def read_grey(path, what: str = "image", progress: bool = True) -> GreyImage:
         Name used in error messages (e.g. ``"--heavy-ref"``).
     progress : bool
         Show a tqdm bar on stderr for multi-frame inputs (off when not a tty).
+
+    Raises
+    ------
+    InputError
+        Unreadable or truncated file, or frames that differ in size, bit depth
+        or channels (the message names the first that differs).
     """
     p = Path(path)
     if not p.exists():
         raise InputError(f"{what} not found: {p}")
-    frames = iter_frames(p, what)
+    frames = _iter_named(p, what)
     multi = p.is_dir() or p.suffix.lower() in VIDEO_SUFFIXES | {".tif", ".tiff"}
     if multi and progress:
         from tqdm import tqdm
         frames = tqdm(frames, desc=f"averaging {p.name}", unit="frame", file=sys.stderr, disable=None, leave=False)
     total = None
     n = 0
-    depth = 8
-    for raw in frames:
-        g = _to_grey(raw, f"{what} ({p})")
+    depth, full, channels, colour = 8, 255.0, 1, False
+    first = sig = first_kind = None
+    for label, raw in frames:
+        raw = np.asarray(raw)
         if total is None:
-            total = np.zeros_like(g)
-            depth = _depth(np.asarray(raw))
-        elif g.shape != total.shape:
-            raise InputError(f"{what}: frame {n} of {p} is {g.shape[1]}x{g.shape[0]} px, "
-                             f"the first was {total.shape[1]}x{total.shape[0]}")
-        total += g
+            first, sig, first_kind = label, _signature(raw), frame_kind(raw)
+            depth, full = _depth(raw), _full_scale(raw)
+            channels = raw.shape[2] if raw.ndim == 3 else 1
+        elif _signature(raw) != sig:
+            raise InputError(f"{what}: {label} of {p} is {frame_kind(raw)}, {first} is {first_kind}: "
+                             f"all frames must agree in size, bit depth and channels")
+        g, col = _to_grey(raw, f"{what} ({p})")
+        colour = colour or col
+        total = g if total is None else total + g
         n += 1
     if total is None:
         raise InputError(f"{what}: no frames in {p}")
-    return GreyImage(total / n, str(p), depth, n)
+    return GreyImage(total / n, str(p), depth, n, full, channels, colour)
+
