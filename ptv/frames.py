@@ -6,18 +6,31 @@ pims.  Frames come out as 2D grey arrays keeping the file's bit depth (uint8
 or uint16); colour is converted to grey.  A :class:`FrameRange` selects
 ``start:stop:step``.  The frame rate is read from the container where it has
 one (OpenCV containers, cine headers), else ``None``.
+
+Hostile inputs: every frame must have the first frame's size, bit depth and
+channels (PNG headers of a folder and the pages of a TIFF are checked when the
+video is opened, every frame again as it is read; the error names the first
+frame that differs).  ``--frames`` reaching past the end is an error.  A video
+that stops decoding before the frames its header announces is reported with a
+:class:`heapseg.errors.HeapsegWarning` naming the frame where decoding
+stopped, and :attr:`Video.frames_decoded` / :meth:`Video.decode_report` tell
+which frames were actually read (for ``kinematics.json``).  Decoder chatter
+(FFmpeg, libpng) is silenced; truncated PNG/JPEG frames are refused by name.
 """
 
 from __future__ import annotations
 
 import re
+import struct
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
 import numpy as np
 
-from heapseg.errors import InputError
+from heapseg.errors import HeapsegWarning, InputError
+from heapseg.io import read_image
 
 __all__ = ["FrameRange", "VideoInfo", "Video", "open_video", "to_grey"]
 
@@ -55,8 +68,17 @@ class FrameRange:
         step = vals[2] if len(vals) == 3 and vals[2] is not None else 1
         return cls(start, stop, step)
 
-    def indices(self, n_total: int) -> range:
-        stop = n_total if self.stop is None else min(self.stop, n_total)
+    def indices(self, n_total: int, what: str = "the video") -> range:
+        """The selected frame indices of a video of ``n_total`` frames.
+
+        Raises InputError when the range reaches past the last frame.
+        """
+        if self.start >= n_total or (self.stop is not None and self.stop > n_total):
+            stop = "" if self.stop is None else self.stop
+            raise InputError(f"--frames {self.start}:{stop}{'' if self.step == 1 else f':{self.step}'} reaches past "
+                             f"the end of {what}, which has {n_total} frames (0-{n_total - 1}); "
+                             f"use an end of at most {n_total}, or leave it out ({self.start}:)")
+        stop = n_total if self.stop is None else self.stop
         return range(self.start, stop, self.step)
 
 
@@ -107,6 +129,36 @@ def _natural_key(p: Path):
     return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.name)]
 
 
+_PNG_COLOUR = {0: "grey", 2: "colour", 3: "palette colour", 4: "grey+alpha", 6: "colour+alpha"}
+
+
+def _png_header(p: Path):
+    """(width, height, bit depth, colour type) from a PNG's IHDR, or None if not a PNG."""
+    try:
+        with open(p, "rb") as f:
+            head = f.read(26)
+    except OSError:
+        return None
+    if len(head) < 26 or not head.startswith(b"\x89PNG\r\n\x1a\n") or head[12:16] != b"IHDR":
+        return None
+    w, h = struct.unpack(">II", head[16:24])
+    return w, h, head[24], head[25]
+
+
+def _png_kind(hdr) -> str:
+    w, h, depth, ct = hdr
+    return f"{depth}-bit {_PNG_COLOUR.get(ct, f'type-{ct}')} {w}x{h} px"
+
+
+def frame_kind(a: np.ndarray) -> str:
+    """``"16-bit grey 480x240 px"``: what a raw frame is, for messages."""
+    a = np.asarray(a)
+    ch = a.shape[2] if a.ndim == 3 else 1
+    kind = {1: "grey", 3: "colour", 4: "colour+alpha"}.get(ch, f"{ch}-channel")
+    depth = f"{8 * a.dtype.itemsize}-bit" + (" float" if a.dtype.kind == "f" else "")
+    return f"{depth} {kind} {a.shape[1]}x{a.shape[0]} px" if a.ndim >= 2 else f"array of shape {a.shape}"
+
+
 class Video:
     """A streamed video.  Use :func:`open_video`; iterate with :meth:`frames`.
 
@@ -132,6 +184,7 @@ class Video:
                 raise InputError(f"video folder has no images: {self.path}")
             self._files = files
             n_total, fps = len(files), None
+            self._check_folder_headers(files)
             first = self._read_image(files[0])
         else:
             ext = self.path.suffix.lower()
@@ -155,6 +208,17 @@ class Video:
                     with tifffile.TiffFile(str(self.path)) as tf:
                         n_total = len(tf.pages)
                         first = tf.pages[0].asarray() if n_total else None
+                        sig0 = (tuple(tf.pages[0].shape), str(tf.pages[0].dtype)) if n_total else None
+                        for i in range(1, n_total):
+                            page = tf.pages[i]
+                            sig = (tuple(page.shape), str(page.dtype))
+                            if sig != sig0:
+                                raise InputError(
+                                    f"video {self.path}: page {i} is {sig[1]} of shape {sig[0]}, page 0 is "
+                                    f"{sig0[1]} of shape {sig0[0]}: all frames must agree in size, bit depth "
+                                    f"and channels")
+                except InputError:
+                    raise
                 except Exception as exc:  # noqa: BLE001
                     raise InputError(f"cannot read TIFF {self.path}: {exc}") from None
                 fps = None
@@ -166,7 +230,8 @@ class Video:
                 ok, first = cap.read() if cap.isOpened() else (False, None)
                 if not ok:
                     cap.release()
-                    raise InputError(f"cannot read video (not a video, or empty): {self.path}")
+                    raise InputError(f"cannot read video (not a video, empty, or truncated before its first "
+                                     f"frame): {self.path}")
                 n_total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
                 fps = float(cap.get(cv2.CAP_PROP_FPS) or 0) or None
                 cap.release()
@@ -174,11 +239,20 @@ class Video:
                     n_total = self._count_cv2()
             if not n_total or first is None:
                 raise InputError(f"video has no frames: {self.path}")
+        first = np.asarray(first)
         grey = to_grey(first)
+        # OpenCV may hand a grey video's frames over as decoded (grey) or expanded to BGR
+        # (_grey_decode): there the grey frames are compared
+        self._first_sig = (grey.shape, grey.dtype.str) if kind == "video" else (first.shape, first.dtype.str)
+        self._first_kind = frame_kind(grey if kind == "video" else first)
         if grey.dtype not in (np.uint8, np.uint16):
             grey = grey.astype(np.float32)
         self.info = VideoInfo(str(self.path), kind, int(n_total), tuple(grey.shape), str(grey.dtype), fps)
-        self.indices = self.range.indices(self.info.n_total)
+        self.indices = self.range.indices(self.info.n_total, str(self.path))
+        #: file indices of the frames read so far (all calls of :meth:`frames`)
+        self.decoded: set = set()
+        #: file index of the frame where decoding stopped early (truncated or corrupt video), else None
+        self.truncated_at: int | None = None
         if len(self.indices) == 0:
             raise InputError(f"--frames {self.range.start}:{self.range.stop}:{self.range.step} "
                              f"selects no frames of {self.path} ({n_total} frames)")
@@ -196,12 +270,48 @@ class Video:
 
     @staticmethod
     def _read_image(p: Path) -> np.ndarray:
-        import cv2
+        return read_image(p, "video frame")
 
-        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise InputError(f"cannot read image {p}")
-        return img
+    def _check_folder_headers(self, files) -> None:
+        """PNG frames of a folder: size, bit depth and colour type as the first (headers only)."""
+        h0 = _png_header(files[0])
+        if h0 is None:
+            return
+        for i, f in enumerate(files[1:], 1):
+            h = _png_header(f)
+            if h is not None and h != h0:
+                raise InputError(f"video folder {self.path}: frame {i} ({f.name}) is {_png_kind(h)}, frame 0 "
+                                 f"({files[0].name}) is {_png_kind(h0)}: all frames must agree in size, bit depth "
+                                 f"and channels")
+
+    def _checked(self, i: int, img: np.ndarray) -> np.ndarray:
+        """The frame as grey, after checking it is of the first frame's kind."""
+        img = np.asarray(img)
+        if self.info.kind == "video":
+            img = to_grey(img)
+        if (img.shape, img.dtype.str) != self._first_sig:
+            name = f" ({self._files[i].name})" if self._files is not None else ""
+            raise InputError(f"video {self.path}: frame {i}{name} is {frame_kind(img)}, the first frame is "
+                             f"{self._first_kind}: all frames must agree in size, bit depth and channels")
+        self.decoded.add(i)
+        return to_grey(img)
+
+    @property
+    def frames_decoded(self) -> int:
+        """How many distinct frames have been read (what the measurement used)."""
+        return len(self.decoded)
+
+    def decode_report(self) -> dict:
+        """What was asked for and what was read, for ``kinematics.json``.
+
+        ``frames_expected`` (selected by --frames), ``frames_decoded``, the first
+        and last frame read, ``truncated_at`` (where decoding stopped early, or
+        None) and ``n_total`` (frames the file announces).
+        """
+        d = sorted(self.decoded)
+        return {"frames_expected": len(self.indices), "frames_decoded": len(d),
+                "first_frame": d[0] if d else None, "last_frame": d[-1] if d else None,
+                "truncated_at": self.truncated_at, "n_total": self.info.n_total}
 
     def __len__(self) -> int:
         return len(self.indices)
@@ -244,9 +354,11 @@ class Video:
                     if i in want:
                         ok, img = cap.read()
                         if not ok:
+                            self._stopped(i)
                             break
-                        yield i, to_grey(img)
+                        yield i, self._checked(i, img)
                     elif not cap.grab():
+                        self._stopped(i)
                         break
                     i += 1
             finally:
@@ -256,19 +368,33 @@ class Video:
 
             with tifffile.TiffFile(str(self.path)) as tf:
                 for i in idx:
-                    yield i, to_grey(tf.pages[i].asarray())
+                    try:
+                        page = tf.pages[i].asarray()
+                    except Exception as exc:  # noqa: BLE001 -- a damaged page is the file's fault
+                        raise InputError(f"video {self.path}: cannot read page {i} (truncated or corrupt TIFF: "
+                                         f"{exc})") from None
+                    yield i, self._checked(i, page)
         elif kind == "cine":
             import pims
 
             c = pims.open(str(self.path))
             try:
                 for i in idx:
-                    yield i, to_grey(np.asarray(c[i]))
+                    yield i, self._checked(i, np.asarray(c[i]))
             finally:
                 c.close()
         else:
             for i in idx:
-                yield i, to_grey(self._read_image(self._files[i]))
+                yield i, self._checked(i, self._read_image(self._files[i]))
+
+    def _stopped(self, i: int) -> None:
+        """Decoding failed at file frame ``i`` before the selection's end: warn once."""
+        if self.truncated_at is None or i < self.truncated_at:
+            self.truncated_at = i
+            n_ok = sum(1 for j in self.indices if j < i)
+            warnings.warn(f"video {self.path} is truncated or corrupt: decoding stopped at frame {i} of the "
+                          f"{self.info.n_total} its header announces; using the {n_ok} selected frames before it",
+                          HeapsegWarning, stacklevel=3)
 
     def chunks(self, size: int = 32) -> Iterator[list[tuple[int, np.ndarray]]]:
         """Yield lists of at most ``size`` ``(index, frame)`` pairs."""

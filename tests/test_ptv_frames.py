@@ -22,7 +22,9 @@ def _write_folder(tmp_path, n=5, dtype=np.uint16):
 
 def test_frame_range_parse():
     assert FrameRange.parse("2:10:3").indices(100) == range(2, 10, 3)
-    assert FrameRange.parse(":5").indices(3) == range(0, 3)
+    with pytest.raises(InputError, match="reaches past the end"):   # never silently cut short
+        FrameRange.parse(":5").indices(3)
+    assert FrameRange.parse(":3").indices(3) == range(0, 3)
     assert FrameRange.parse(None).indices(4) == range(4)
     for bad in ("5", "a:b", "4:2", "0:5:0"):
         with pytest.raises(InputError):
@@ -86,7 +88,7 @@ def test_bad_inputs(tmp_path):
     with pytest.raises(InputError, match="no images"):
         open_video(tmp_path / "none")
     folder, _ = _write_folder(tmp_path, n=3)
-    with pytest.raises(InputError, match="selects no frames"):
+    with pytest.raises(InputError, match="reaches past the end.*has 3 frames"):
         open_video(folder, "5:9")
 
 
