@@ -37,18 +37,57 @@ are relative to the file.  A minimal example::
 
 ``[deposit]`` may give ``box = [[x, y] x 4]`` (upstream-top, downstream-top,
 downstream-bottom, upstream-bottom) instead of ``surface``/``below``/``height``.
+``[model]`` and ``[truth]`` (written by ``heap-synth experiment``) are
+informational and kept in :attr:`Experiment.extra`.
+
+Validation (:func:`load_experiment`, before any step runs; every message is in
+the file's own terms, e.g. ``[camera] px_size``):
+
+* keys and sections: an unknown one is an error that suggests the nearest
+  valid name; required sections and keys present; numbers are numbers, paths
+  are strings, ``surface`` is ``"auto"`` or 4 numbers, ``box`` 4 points,
+  ``bins`` a positive integer, ``frames`` ``"A:B[:S]"``;
+* files: the images, references and video exist;
+* physics: ``density_light < density_heavy``; magnitudes in SI (densities in
+  kg/m^3, lengths in m, ``feed_rate`` in m^2/s, > 0); ``[particles] diameter
+  / [camera] px_size`` within a factor 1.5 of ``[video] diameter_px``; a
+  surface line at least 20 px (and 3 diameters) long, rising less than 60°,
+  inside the image it is drawn on.
 """
 
 from __future__ import annotations
 
+import difflib
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import InputError, require_file
 
-__all__ = ["Experiment", "DepositSetup", "VideoSetup", "load_experiment"]
+__all__ = ["Experiment", "DepositSetup", "VideoSetup", "load_experiment", "SCHEMA"]
+
+#: the keys each section may hold (``""``: top level).  Sections in INFO_SECTIONS are free-form.
+SCHEMA = {
+    "": ("name", "camera", "particles", "flow", "deposit", "video", "model", "truth"),
+    "camera": ("px_size", "fps"),
+    "particles": ("diameter", "light", "heavy", "density_light", "density_heavy", "c0", "size_spread"),
+    "flow": ("feed_rate",),
+    "deposit": ("image", "heavy_ref", "light_ref", "surface", "below", "height", "box", "columns", "bins"),
+    "video": ("path", "diameter_px", "surface", "frames"),
+}
+INFO_SECTIONS = ("model", "truth")
+
+#: plausible SI magnitudes (outside them the value is almost surely in another unit)
+DENSITY_RANGE = (100.0, 25000.0)        # kg/m^3
+DIAMETER_RANGE = (1e-5, 0.05)           # m
+PX_SIZE_RANGE = (1e-7, 1e-2)            # m per pixel
+FEED_RATE_MAX = 0.1                     # m^2/s (the paper: 1.1e-4 .. 3.5e-3)
+DIAMETER_PX_FACTOR = 1.5                # diameter/px_size vs diameter_px
+MIN_SURFACE_PX = 20.0                   # shortest surface line, pixels
+MIN_SURFACE_DIAMETERS = 3.0             # ... and bead diameters
+MAX_SURFACE_DEG = 60.0                  # steepest surface line
 
 
 @dataclass(frozen=True)
@@ -98,88 +137,288 @@ class Experiment:
         return None
 
 
-def _num(table, key, where, positive=True, required=False):
-    if key not in table:
-        if required:
-            raise InputError(f"{where}: missing key '{key}'")
-        return None
-    v = table[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise InputError(f"{where}: '{key}' must be a finite number, got {v!r}")
-    if positive and v <= 0:
-        raise InputError(f"{where}: '{key}' must be > 0, got {v!r}")
-    return float(v)
+class _Checker:
+    """Reads values out of the parsed TOML with messages naming ``[section] key``."""
 
+    def __init__(self, path: Path):
+        self.path = path
 
-def _surface(v, where):
-    if v is None or v == "auto":
+    def fail(self, text: str):
+        raise InputError(f"{self.path}: {text}")
+
+    @staticmethod
+    def name(sec: str, key: str | None = None) -> str:
+        if not sec:
+            return key or "(top level)"
+        return f"[{sec}]" if key is None else f"[{sec}] {key}"
+
+    def keys(self, table: dict, sec: str) -> None:
+        allowed = SCHEMA[sec]
+        for key in table:
+            if key in allowed:
+                continue
+            near = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
+            if not sec and isinstance(table[key], dict):
+                what = f"unknown section [{key}]" + (f" (did you mean [{near[0]}]?)" if near else "")
+                valid = ", ".join(f"[{k}]" for k in allowed if k != "name")
+            else:
+                what = f"unknown key {self.name(sec, key)}" + (f" (did you mean {near[0]}?)" if near else "")
+                valid = ", ".join(allowed)
+            self.fail(f"{what}; valid {'sections' if what.startswith('unknown section') else 'keys'}: {valid}")
+
+    def table(self, data: dict, sec: str, required: bool = False, why: str = "") -> dict | None:
+        if sec not in data:
+            if required:
+                self.fail(f"missing section [{sec}]{why}")
+            return None
+        t = data[sec]
+        if not isinstance(t, dict):
+            self.fail(f"{sec} must be a section [{sec}], got {t!r}")
+        self.keys(t, sec)
+        return t
+
+    def num(self, t: dict | None, sec: str, key: str, *, required=False, why="", positive=True,
+            lo=None, hi=None, unit="", hint="") -> float | None:
+        if t is None or key not in t:
+            if required:
+                self.fail(f"missing {self.name(sec, key)}{why}")
+            return None
+        v = t[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            self.fail(f"{self.name(sec, key)} must be a finite number{f' ({unit})' if unit else ''}, got {v!r}")
+        v = float(v)
+        if positive and v <= 0:
+            self.fail(f"{self.name(sec, key)} must be > 0{f' ({unit})' if unit else ''}, got {v:g}")
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            rng = (f"between {lo:g} and {hi:g}" if lo is not None and hi is not None
+                   else (f"at least {lo:g}" if lo is not None else f"at most {hi:g}"))
+            self.fail(f"{self.name(sec, key)} = {v:g} is not plausible: expected {rng}{f' {unit}' if unit else ''}"
+                      f"{f' ({hint})' if hint else ''}")
         return v
-    try:
-        flat = [float(t) for t in (v if not isinstance(v[0], (list, tuple)) else [a for p in v for a in p])]
-    except (TypeError, ValueError, IndexError):
+
+    def string(self, t: dict, sec: str, key: str, required=False) -> str | None:
+        if key not in t:
+            if required:
+                self.fail(f"missing {self.name(sec, key)}")
+            return None
+        v = t[key]
+        if not isinstance(v, str) or not v.strip():
+            self.fail(f"{self.name(sec, key)} must be a non-empty string, got {v!r}")
+        return v
+
+    def file(self, base: Path, t: dict, sec: str, key: str, check: bool, folder_ok: bool = False) -> Path:
+        p = base / self.string(t, sec, key, required=True)
+        if check:
+            if not p.exists():
+                self.fail(f"{self.name(sec, key)}: file not found: {p}")
+            if not folder_ok and not p.is_file():
+                self.fail(f"{self.name(sec, key)}: not a file: {p}")
+        return p
+
+    def surface(self, t: dict, sec: str, default=None):
+        v = t.get("surface", default)
+        if v is None or v == "auto":
+            return v
         flat = []
-    if len(flat) != 4 or not all(math.isfinite(t) for t in flat):
-        raise InputError(f"{where}: 'surface' must be \"auto\" or [x0, y0, x1, y1], got {v!r}")
-    return tuple(flat)
+        if isinstance(v, list):
+            try:
+                flat = [a for q in v for a in (q if isinstance(q, list) else [q])]
+            except TypeError:
+                flat = []
+        ok = len(flat) == 4 and all(isinstance(a, (int, float)) and not isinstance(a, bool)
+                                    and math.isfinite(a) for a in flat)
+        if not ok:
+            self.fail(f"{self.name(sec, 'surface')} must be \"auto\" or [x0, y0, x1, y1] (pixels), got {v!r}")
+        return tuple(float(a) for a in flat)
+
+    def check_line(self, sec: str, key: str, pts, diameter_px=None, size=None) -> None:
+        """A surface line (or a box's top edge): long enough, not too steep, inside the image."""
+        x0, y0, x1, y1 = pts
+        length = math.hypot(x1 - x0, y1 - y0)
+        need = max(MIN_SURFACE_PX, MIN_SURFACE_DIAMETERS * (diameter_px or 0.0))
+        if length < need:
+            self.fail(f"{self.name(sec, key)} is a line {length:.3g} px long; a free surface needs at least "
+                      f"{need:g} px" + (f" ({MIN_SURFACE_DIAMETERS:g} bead diameters)" if diameter_px else "")
+                      + ": check the two points (x0, y0, x1, y1 in pixels)")
+        if x1 <= x0:
+            self.fail(f"{self.name(sec, key)}: the downstream point must lie right of the upstream one "
+                      f"(x0 = {x0:g}, x1 = {x1:g}); give the upstream (feed) end first")
+        ang = math.degrees(math.atan2(abs(y1 - y0), x1 - x0))
+        if ang > MAX_SURFACE_DEG:
+            self.fail(f"{self.name(sec, key)} rises {ang:.0f} degrees; a heap's free surface lies at its repose "
+                      f"angle (below {MAX_SURFACE_DEG:g} degrees): check the points (x0, y0, x1, y1 in pixels)")
+        if size is not None:
+            w, h = size
+            bad = [(x, y) for x, y in ((x0, y0), (x1, y1)) if not (-0.5 <= x <= w - 0.5 and -0.5 <= y <= h - 0.5)]
+            if bad:
+                self.fail(f"{self.name(sec, key)}: point ({bad[0][0]:g}, {bad[0][1]:g}) lies outside the "
+                          f"{w}x{h} px image")
 
 
-def load_experiment(path) -> Experiment:
-    """Read and validate an experiment TOML file; paths resolved relative to it."""
+def _image_size(path: Path):
+    """(width, height) of an image, video or folder of frames, or None if it cannot be told cheaply."""
+    try:
+        import cv2
+
+        if path.is_dir():
+            files = sorted(f for f in path.iterdir() if f.is_file() and f.suffix.lower() in
+                           (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp"))
+            return _image_size(files[0]) if files else None
+        suffix = path.suffix.lower()
+        if suffix == ".png":
+            with open(path, "rb") as f:
+                head = f.read(24)
+            if head.startswith(b"\x89PNG") and head[12:16] == b"IHDR":
+                return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+            return None
+        if suffix in (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg"):
+            cap = cv2.VideoCapture(str(path))
+            try:
+                if not cap.isOpened():
+                    return None
+                w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+            finally:
+                cap.release()
+            return (w, h) if w > 0 and h > 0 else None
+        if suffix in (".tif", ".tiff", ".jpg", ".jpeg", ".bmp"):
+            from .io import quiet_native_stderr
+
+            with quiet_native_stderr():
+                a = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            return None if a is None else (a.shape[1], a.shape[0])
+    except (OSError, ValueError, ImportError):
+        return None
+    return None
+
+
+_FRAMES = re.compile(r"^\s*(\d*)\s*:\s*(\d*)\s*(?::\s*(\d+)\s*)?$")
+
+
+def load_experiment(path, check_files: bool = True) -> Experiment:
+    """Read and validate an experiment TOML file; paths resolved relative to it.
+
+    Everything is checked before any step of the chain runs (see the module
+    docstring): unknown keys (with the nearest valid one), required sections
+    and types, the files (``check_files``), and the physical plausibility of
+    the description.  Raises :class:`InputError` with a message in the file's
+    terms (``[camera] px_size``).
+    """
     path = require_file(path, "experiment file")
     try:
         data = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: not a valid TOML file ({exc})") from None
     base = path.parent
-    cam = data.get("camera", {})
-    par = data.get("particles", {})
-    flow = data.get("flow", {})
-    where = str(path)
+    ck = _Checker(path)
+    ck.keys(data, "")
+    if "deposit" not in data and "video" not in data:
+        ck.fail("needs a [deposit] or a [video] section (nothing to analyse)")
+    has_video = "video" in data
+    cam = ck.table(data, "camera", required=True, why=" (px_size, metres per pixel"
+                   + (", and fps, frames per second)" if has_video else ")"))
+    par = ck.table(data, "particles") or {}
+    flow = ck.table(data, "flow") or {}
+    name = data.get("name", path.stem)
+    if not isinstance(name, str):
+        ck.fail(f"name must be a string, got {name!r}")
+
+    px_size = ck.num(cam, "camera", "px_size", required=True, why=" (metres per pixel)", lo=PX_SIZE_RANGE[0],
+                     hi=PX_SIZE_RANGE[1], unit="m per pixel", hint="metres, not mm or um")
+    fps = ck.num(cam, "camera", "fps", required=has_video, why=" (frames per second, needed with [video])",
+                 hi=1e7, unit="frames per second")
+    diameter = ck.num(par, "particles", "diameter", lo=DIAMETER_RANGE[0], hi=DIAMETER_RANGE[1], unit="m",
+                      hint="metres, not mm")
+    rho_l = ck.num(par, "particles", "density_light", lo=DENSITY_RANGE[0], hi=DENSITY_RANGE[1], unit="kg/m^3",
+                   hint="kg/m^3, not g/cm^3")
+    rho_h = ck.num(par, "particles", "density_heavy", lo=DENSITY_RANGE[0], hi=DENSITY_RANGE[1], unit="kg/m^3",
+                   hint="kg/m^3, not g/cm^3")
+    if (rho_l is None) != (rho_h is None):
+        ck.fail("give both [particles] density_light and density_heavy, or neither")
+    if rho_l is not None and rho_l >= rho_h:
+        ck.fail(f"[particles] density_light = {rho_l:g} must be smaller than density_heavy = {rho_h:g} kg/m^3"
+                + (": light and heavy given in the wrong order?" if rho_l > rho_h else
+                   " (equal densities do not segregate by density)"))
+    c0 = ck.num(par, "particles", "c0", positive=False, lo=0.0, hi=1.0, unit="(light volume fraction)")
+    ck.num(par, "particles", "size_spread", positive=False, lo=0.0, hi=1.0)
+    light = ck.string(par, "particles", "light") or "light"
+    heavy = ck.string(par, "particles", "heavy") or "heavy"
+    feed_rate = None
+    if "feed_rate" in flow:
+        v = flow["feed_rate"]
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v <= 0:
+            ck.fail(f"[flow] feed_rate must be > 0 (the 2D feed rate q into the heap, m^2/s), got {v:g}")
+        feed_rate = ck.num(flow, "flow", "feed_rate", hi=FEED_RATE_MAX, unit="m^2/s",
+                           hint="the 2D feed rate in m^2/s, not cm^2/s")
+
+    video = None
+    if has_video:
+        v = ck.table(data, "video")
+        vpath = ck.file(base, v, "video", "path", check_files, folder_ok=True)
+        dpx = ck.num(v, "video", "diameter_px", required=True, why=" (bead diameter in pixels)", lo=2.0, hi=500.0,
+                     unit="px")
+        if diameter is not None:
+            expect = diameter / px_size
+            if not 1 / DIAMETER_PX_FACTOR <= dpx / expect <= DIAMETER_PX_FACTOR:
+                ck.fail(f"[video] diameter_px = {dpx:g} but [particles] diameter / [camera] px_size = "
+                        f"{diameter:g} / {px_size:g} = {expect:.3g} px: check [camera] px_size (metres per "
+                        f"pixel) and [particles] diameter (metres)")
+        vsurf = ck.surface(v, "video", "auto")
+        if vsurf != "auto":
+            ck.check_line("video", "surface", vsurf, dpx, _image_size(vpath) if check_files else None)
+        frames = v.get("frames")
+        if frames is not None:
+            m = _FRAMES.match(frames) if isinstance(frames, str) else None
+            if m is None:
+                ck.fail(f"[video] frames must be a string \"A:B\" or \"A:B:S\" (frame numbers), got {frames!r}")
+            a, b, st = m.group(1), m.group(2), m.group(3)
+            if (b and int(b) <= int(a or 0)) or (st is not None and int(st) == 0):
+                ck.fail(f"[video] frames = {frames!r}: need A < B and a step S > 0")
+        video = VideoSetup(path=vpath, diameter_px=dpx, surface=vsurf, frames=frames)
 
     deposit = None
     if "deposit" in data:
-        d = data["deposit"]
-        w = f"{where} [deposit]"
-        for key in ("image", "heavy_ref", "light_ref"):
-            if key not in d:
-                raise InputError(f"{w}: missing key '{key}'")
+        d = ck.table(data, "deposit")
+        files = {k: ck.file(base, d, "deposit", k, check_files) for k in ("image", "heavy_ref", "light_ref")}
+        size = _image_size(files["image"]) if check_files else None
         box = d.get("box")
-        surface = _surface(d.get("surface"), w)
-        if box is None and surface is None:
-            raise InputError(f"{w}: give either 'box' or 'surface' with 'below' and 'height'")
-        if box is None and ("below" not in d or "height" not in d):
-            raise InputError(f"{w}: 'surface' needs 'below' and 'height' (pixels)")
+        surface = ck.surface(d, "deposit")
+        dpx = video.diameter_px if video is not None else (diameter / px_size if diameter else None)
+        if box is not None:
+            okb = (isinstance(box, list) and len(box) == 4 and all(
+                isinstance(q, list) and len(q) == 2 and all(isinstance(a, (int, float)) and not isinstance(a, bool)
+                                                            and math.isfinite(a) for a in q) for q in box))
+            if not okb:
+                ck.fail(f"[deposit] box must be 4 points [[x, y], ...] (upstream-top, downstream-top, "
+                        f"downstream-bottom, upstream-bottom; pixels), got {box!r}")
+            box = tuple(tuple(float(a) for a in q) for q in box)
+            ck.check_line("deposit", "box (its top edge)", (*box[0], *box[1]), dpx, size)
+            if box[3][1] <= box[0][1] or box[2][1] <= box[1][1]:
+                ck.fail("[deposit] box: the bottom corners (3rd and 4th points) must lie below the top ones")
+        elif surface is None:
+            ck.fail("[deposit] needs either box or surface (with below and height)")
+        below = ck.num(d, "deposit", "below", required=box is None, why=" (pixels, vertical, surface to the "
+                       "box's top edge)", positive=False, lo=0.0, unit="px")
+        height = ck.num(d, "deposit", "height", required=box is None, why=" (pixels, vertical box height)",
+                        unit="px")
+        if box is None and surface != "auto":
+            ck.check_line("deposit", "surface", surface, dpx, size)
+            if size is not None and max(surface[1], surface[3]) + below + height > size[1] - 0.5:
+                ck.fail(f"[deposit] surface, below = {below:g} and height = {height:g} put the box's bottom at "
+                        f"y = {max(surface[1], surface[3]) + below + height:g} px, below the {size[1]} px high image")
+        columns = d.get("columns")
+        if columns is not None:
+            if not (isinstance(columns, list) and len(columns) == 2 and all(
+                    isinstance(a, (int, float)) and not isinstance(a, bool) for a in columns)
+                    and columns[1] > columns[0]):
+                ck.fail(f"[deposit] columns must be [xa, xb] with xa < xb (pixels), got {columns!r}")
+            columns = tuple(float(a) for a in columns)
         bins = d.get("bins", 20)
-        if not isinstance(bins, int) or bins < 1:
-            raise InputError(f"{w}: 'bins' must be a positive integer, got {bins!r}")
-        deposit = DepositSetup(
-            image=base / d["image"], heavy_ref=base / d["heavy_ref"], light_ref=base / d["light_ref"],
-            surface=surface, below=_num(d, "below", w, positive=False), height=_num(d, "height", w),
-            box=tuple(tuple(map(float, p)) for p in box) if box is not None else None,
-            columns=tuple(map(float, d["columns"])) if "columns" in d else None, bins=bins)
+        if isinstance(bins, bool) or not isinstance(bins, int) or bins < 1:
+            ck.fail(f"[deposit] bins must be a positive integer, got {bins!r}")
+        deposit = DepositSetup(image=files["image"], heavy_ref=files["heavy_ref"], light_ref=files["light_ref"],
+                               surface=surface, below=below, height=height, box=box, columns=columns, bins=bins)
 
-    video = None
-    if "video" in data:
-        v = data["video"]
-        w = f"{where} [video]"
-        if "path" not in v:
-            raise InputError(f"{w}: missing key 'path'")
-        video = VideoSetup(path=base / v["path"], diameter_px=_num(v, "diameter_px", w, required=True),
-                           surface=_surface(v.get("surface", "auto"), w), frames=v.get("frames"))
-
-    if deposit is None and video is None:
-        raise InputError(f"{where}: needs a [deposit] or a [video] section (nothing to analyse)")
-
-    c0 = _num(par, "c0", f"{where} [particles]", positive=False)
-    if c0 is not None and not 0 <= c0 <= 1:
-        raise InputError(f"{where} [particles]: 'c0' must be in [0, 1], got {c0}")
     return Experiment(
-        source=path, name=str(data.get("name", path.stem)),
-        px_size=_num(cam, "px_size", f"{where} [camera]"), fps=_num(cam, "fps", f"{where} [camera]"),
-        diameter=_num(par, "diameter", f"{where} [particles]"),
-        density_light=_num(par, "density_light", f"{where} [particles]"),
-        density_heavy=_num(par, "density_heavy", f"{where} [particles]"),
-        c0=0.5 if c0 is None else c0, feed_rate=_num(flow, "feed_rate", f"{where} [flow]"),
-        light=str(par.get("light", "light")), heavy=str(par.get("heavy", "heavy")),
-        deposit=deposit, video=video,
-        extra={k: v for k, v in data.items() if k not in ("camera", "particles", "flow", "deposit", "video", "name")})
+        source=path, name=name, px_size=px_size, fps=fps, diameter=diameter, density_light=rho_l,
+        density_heavy=rho_h, c0=0.5 if c0 is None else c0, feed_rate=feed_rate, light=light, heavy=heavy,
+        deposit=deposit, video=video, extra={k: data[k] for k in INFO_SECTIONS if k in data})

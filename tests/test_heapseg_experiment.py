@@ -1,7 +1,10 @@
-"""Experiment description parsing and the chain's step list (heapseg.experiment, heapseg.pipeline)."""
+"""Experiment description parsing and validation, and the chain's step list (heapseg.experiment,
+heapseg.pipeline; issue 15 item 4: validated before any step runs, messages in TOML terms)."""
 
 import textwrap
 
+import cv2
+import numpy as np
 import pytest
 
 from heapseg.errors import InputError
@@ -31,6 +34,17 @@ diameter_px = 10.0
 
 
 def _write(tmp_path, text):
+    """The TOML plus the files it names (1000x540 stills, a 3-frame video)."""
+    img = np.zeros((540, 1000), np.uint8)
+    for name in ("deposit.png", "h.png", "l.png"):
+        if not (tmp_path / name).exists():
+            cv2.imwrite(str(tmp_path / name), img)
+    if not (tmp_path / "video.avi").exists():
+        vw = cv2.VideoWriter(str(tmp_path / "video.avi"), cv2.VideoWriter_fourcc(*"FFV1"), 30, (1000, 540),
+                             isColor=False)
+        for _ in range(3):
+            vw.write(img)
+        vw.release()
     p = tmp_path / "experiment.toml"
     p.write_text(textwrap.dedent(text))
     return p
@@ -53,10 +67,39 @@ def test_load_experiment_resolves_paths_and_ratio(tmp_path):
     (GOOD.replace('below = 40.0\n', ''), "below"),
     ("name = 'x'\n", "nothing to analyse"),
     ("name = \n", "not a valid TOML"),
+    # issue 15: unknown keys name the key and the nearest valid one
+    (GOOD.replace("px_size = 3.0e-4", "pxsize = 3.0e-4"), r"unknown key \[camera\] pxsize \(did you mean px_size\?\)"),
+    (GOOD.replace("[particles]", "[particle]"), r"unknown section \[particle\] \(did you mean \[particles\]\?\)"),
+    (GOOD, None),
+    (GOOD.replace("below = 40.0", "bellow = 40.0"), r"\[deposit\] bellow \(did you mean below\?\)"),
+    # required sections and types
+    (GOOD.replace("[camera]\npx_size = 3.0e-4\nfps = 400.0\n", ""), r"missing section \[camera\]"),
+    (GOOD.replace("fps = 400.0", ""), r"missing \[camera\] fps"),
+    (GOOD.replace("px_size = 3.0e-4", 'px_size = "0.3 mm"'), r"\[camera\] px_size must be a finite number"),
+    (GOOD.replace("diameter_px = 10.0", ""), r"missing \[video\] diameter_px"),
+    (GOOD.replace('image = "deposit.png"', 'image = "nowhere.png"'), r"\[deposit\] image: file not found"),
+    (GOOD.replace('[video]\n', '[video]\nframes = "40:10"\n'), r"\[video\] frames"),
+    # physical plausibility
+    (GOOD.replace("2580.0", "9000.0"), r"density_light = 9000 must be smaller than density_heavy = 7840.*wrong order"),
+    (GOOD.replace("density_light = 2580.0", "density_light = 2.58"), r"density_light = 2.58 is not plausible.*g/cm\^3"),
+    (GOOD.replace("[900.0, 371.0]", "[100.01, 80.0]").replace("[100.0, 80.0, 900.0, 371.0]", "[100.0, 80.0, 100.01, 80.0]"),
+     r"\[deposit\] surface is a line 0.01 px long"),
+    (GOOD.replace("[100.0, 80.0, 900.0, 371.0]", "[900.0, 371.0, 100.0, 80.0]"), r"upstream .* first"),
+    (GOOD.replace("[100.0, 80.0, 900.0, 371.0]", "[100.0, 80.0, 1900.0, 371.0]"), r"outside the 1000x540 px image"),
+    (GOOD.replace("height = 120.0", "height = 400.0"), r"below the 540 px high image"),
+    (GOOD.replace("px_size = 3.0e-4", "px_size = 1.0e-4"), r"diameter_px = 10 but \[particles\] diameter / \[camera\] px_size"),
+    (GOOD.replace("px_size = 3.0e-4", "px_size = 0.3"), r"\[camera\] px_size = 0.3 is not plausible"),
+    (GOOD + "[flow]\nfeed_rate = -0.0035\n", r"\[flow\] feed_rate must be > 0"),
+    (GOOD + "[flow]\nfeed_rate = 35.0\n", r"\[flow\] feed_rate = 35 is not plausible.*cm\^2/s"),
 ])
 def test_load_experiment_rejects_bad_files(tmp_path, bad, fragment):
-    with pytest.raises(InputError, match=fragment):
+    if fragment is None:                      # (the unchanged file is accepted)
         load_experiment(_write(tmp_path, bad))
+        return
+    with pytest.raises(InputError, match=fragment) as err:
+        load_experiment(_write(tmp_path, bad))
+    msg = str(err.value)
+    assert "\n" not in msg and "--" not in msg.split(": ", 1)[1]    # one line, TOML terms, no CLI flags
 
 
 def test_failed_step_names_step_and_file(tmp_path):
