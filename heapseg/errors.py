@@ -65,7 +65,7 @@ def run_cli(main: Callable[[Sequence[str] | None], int | None], argv=None, prog:
     other expected failures (missing files, bad values), 1 for an
     unexpected internal error (still one line unless ``HEAPSEG_DEBUG`` is set).
     """
-    prog = prog or Path(sys.argv[0]).name
+    prog = prog or _prog_of(main)
     debug = os.environ.get("HEAPSEG_DEBUG", "") not in ("", "0")
     shown = warnings.showwarning
 
@@ -105,6 +105,19 @@ def run_cli(main: Callable[[Sequence[str] | None], int | None], argv=None, prog:
         return 1
     finally:
         warnings.showwarning = shown
+
+
+#: console-script names of the packages' CLIs (the ``prog`` when run_cli is not told one)
+_PROGS = {"heapseg.model": "heap-model", "heapseg.ptv": "heap-ptv", "heapseg.imaging": "heap-imaging",
+          "heapseg.synthetic": "heap-synth", "heapseg": "heapseg"}
+
+
+def _prog_of(main) -> str:
+    mod = getattr(main, "__module__", "") or ""
+    for pkg in sorted(_PROGS, key=len, reverse=True):
+        if mod == pkg or mod.startswith(pkg + "."):
+            return _PROGS[pkg]
+    return Path(sys.argv[0]).name
 
 
 def _one_line(exc: BaseException) -> str:

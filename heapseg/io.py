@@ -46,7 +46,8 @@ def _prepare_out(out) -> tuple[Path, Path | None]:
     for p in (out, *out.parents):
         if p.exists():
             if not p.is_dir():
-                raise InputError(f"output folder {out}: {p} is a file, not a folder")
+                raise InputError(f"--out {out} is a file, not a folder" if p == out else
+                                 f"--out {out}: {p} is a file, not a folder")
             break
     created = None
     for p in reversed((out, *out.parents)):

@@ -11,9 +11,20 @@ from heapseg.io import output_dir, save_figure, write_json
 from .kinematics import exponential
 from .params import HeapParameters
 from .plot import prediction_figure
-from .solver import solve
+from .solver import NX_MAX, NZ_AUTO_MAX, NZ_MAX, solve
 
 __all__ = ["predict"]
+
+
+def _resolution(value, name: str, lo: int, hi: int, what: str) -> int:
+    """An integer resolution within [lo, hi], else a one-line InputError stating the limit."""
+    try:
+        v = int(value)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{name} must be an integer, got {value!r}") from None
+    if v != value or not lo <= v <= hi:
+        raise InputError(f"{name} must be an integer between {lo} and {hi} ({what}), got {value!r}")
+    return v
 
 
 def predict(out, *, pe=None, lam=None, density_ratio=None, diameter=None, feed_rate=None,
@@ -53,11 +64,18 @@ def predict(out, *, pe=None, lam=None, density_ratio=None, diameter=None, feed_r
         params["pe_source"] = "2 q delta / (D L)"
         params["lambda_source"] = "S_D L / delta^2"
     kw = {}
+    # resolution limits up front: a huge --nz is a user error with the limit, not a MemoryError
     if nx is not None:
-        kw["nx"] = nx
+        kw["nx"] = _resolution(nx, "--nx", 2, NX_MAX, "march steps")
     if nz is not None:
-        kw["nz"] = nz
-    sol = solve(pe, lam, c0=c0, kinematics=exponential(k), **kw)
+        kw["nz"] = _resolution(nz, "--nz", 8, NZ_MAX, f"cells across the layer; the automatic choice is at most "
+                                                       f"{NZ_AUTO_MAX}")
+    try:
+        sol = solve(pe, lam, c0=c0, kinematics=exponential(k), **kw)
+    except InputError as exc:
+        if "did not converge" in str(exc) or "too sharp" in str(exc):
+            raise InputError(f"{exc}; try a larger --nz (up to {NZ_MAX}) or --nx (up to {NX_MAX})") from None
+        raise
     params.update({"c0": c0, "k": k, "kinematics": "exponential (eq. 3.1)",
                    "nx_stations": int(sol.x.size), "nz": int(sol.z.size),
                    "deposit_mean": sol.deposit_mean()})

@@ -61,6 +61,8 @@ __all__ = ["Solution", "solve", "x_steps", "default_resolution", "DEFAULT_NX", "
 DEFAULT_NX = 40      # longest march steps from x = 0 to 0.99 (adaptive steps are shorter)
 DEFAULT_NZ = 160     # least finite-volume cells across the layer (see default_resolution)
 NZ_AUTO_MAX = 1024   # most cells the automatic rule picks
+NZ_MAX = 4096        # most cells accepted (the march reserves (2 nx + 40001) x nz floats: 1.3 GB at nx = 40)
+NX_MAX = 5000        # most march steps accepted
 N_BOTTOM_SPLIT = 4      # bottom cell 2^-4 of the regular one (inlet boundary layer of the deposit)
 BOTTOM_GROWTH = 1.25    # geometric growth of the bottom-zone cells
 DEFAULT_Z_CLUSTER = 0.5  # cells 3x finer at bottom and top than in the middle
@@ -316,10 +318,10 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
     nz = auto_nz if nz is None else nz
     dmax = auto_dmax if dmax is None else dmax
     nx, nz = int(nx), int(nz)
-    if nx < 2:
-        raise InputError(f"nx must be >= 2, got {nx}")
-    if nz < 8:
-        raise InputError(f"nz must be >= 8, got {nz}")
+    if not 2 <= nx <= NX_MAX:
+        raise InputError(f"nx must be between 2 and {NX_MAX} march steps, got {nx}")
+    if not 8 <= nz <= NZ_MAX:
+        raise InputError(f"nz must be between 8 and {NZ_MAX} cells (memory grows with nz), got {nz}")
     tab = _lam_table(lam)
     if xs is None:
         xs = x_steps(nx, heap=kin.heap)
@@ -335,10 +337,11 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
     xo, co, dep, w, m_end, ns, worst = _kernel.march(
         pe, tab, d["U"], d["dzc"], wf, d["Gc"], gb, wb, kin.heap, c0, xs, tol, maxit, dmax, cap)
     if worst == -1:
-        raise InputError(f"model did not converge for pe={pe}, lam={lam!r}; "
-                         "increase nx/nz")
+        raise InputError(f"model did not converge for Pe = {pe:.4g}, Lambda = {lam!r} "
+                         "(Newton iteration limit reached)")
     if worst == -2:
-        raise InputError("model: deposit too sharp for max_refine extra steps; raise max_refine or dmax")
+        raise InputError(f"model: the deposit front at Pe = {pe:.4g}, Lambda = {lam!r} is too sharp to resolve "
+                         f"within the solver's step limit ({max_refine} extra steps)")
     x, c, dep, w = xo[:ns].copy(), co[:ns].copy(), dep[:ns].copy(), w[:ns].copy()
     if kin.heap:
         a_end = 1.0 - xs[-1]
