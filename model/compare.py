@@ -42,28 +42,63 @@ __all__ = ["load_deposit", "load_kinematics", "resolve_inputs", "compare"]
 # --- file readers ----------------------------------------------------------------
 
 def load_deposit(path) -> pd.DataFrame:
-    """Read a deposit profile CSV with columns ``x_norm, c_light[, stderr]``."""
+    """Read a deposit profile CSV with columns ``x_norm, c_light[, stderr]``, checked.
+
+    Rows whose x_norm or c_light is missing, text or infinite are dropped with a
+    warning that counts them (an error when fewer than 3 rows or under half the
+    table remain).  c_light must be a light fraction: values outside [0, 1] by
+    more than the measurement noise (0.05) are an error (a table in percent is
+    named as such).  A stderr column with gaps is ignored with a warning; a
+    stderr <= 0 is an error.
+    """
+    import warnings
+
+    from heapseg.errors import HeapsegWarning
+
+    noise = 0.05
     p = require_file(path, "deposit file")
     try:
         df = pd.read_csv(p)
     except Exception as exc:  # noqa: BLE001 -- any parse failure is the user's file
-        raise InputError(f"cannot read deposit file {p}: {exc}") from None
+        raise InputError(f"cannot read deposit file {p}: {' '.join(str(exc).split())}") from None
     for col in ("x_norm", "c_light"):
         if col not in df.columns:
             raise InputError(f"deposit file {p} has no column {col!r} (columns: {', '.join(map(str, df.columns))})")
     keep = ["x_norm", "c_light"] + (["stderr"] if "stderr" in df.columns else [])
-    df = df[keep].apply(pd.to_numeric, errors="coerce")
-    df = df.dropna(subset=["x_norm", "c_light"])
+    n_all = len(df)
+    df = df[keep].apply(pd.to_numeric, errors="coerce").replace([np.inf, -np.inf], np.nan)
+    bad = df[["x_norm", "c_light"]].isna().any(axis=1).to_numpy()
+    if bad.any():
+        lines = [int(i) + 2 for i in np.nonzero(bad)[0]]          # file lines (header is line 1)
+        shown = ", ".join(map(str, lines[:5])) + (", ..." if len(lines) > 5 else "")
+        what = (f"{int(bad.sum())} of {n_all} rows have a missing, non-numeric or infinite x_norm or c_light "
+                f"(lines {shown})")
+        if n_all - int(bad.sum()) < max(3, 0.5 * n_all):
+            raise InputError(f"deposit file {p}: {what}; too few rows remain")
+        warnings.warn(f"deposit file {p}: dropped {what}", HeapsegWarning, stacklevel=2)
+        df = df[~bad]
     if len(df) < 3:
         raise InputError(f"deposit file {p}: need at least 3 rows with finite x_norm and c_light")
     if (df.x_norm < -1e-9).any() or (df.x_norm > 1 + 1e-9).any():
         raise InputError(f"deposit file {p}: x_norm must lie in [0, 1]")
+    c = df["c_light"]
+    if (c < -noise).any() or (c > 1 + noise).any():
+        j = int(np.argmax(np.abs(c.to_numpy() - 0.5)))
+        if c.min() >= -noise and 1 + noise < c.max() <= 100 + noise:
+            raise InputError(f"deposit file {p}: c_light goes up to {c.max():.4g}: it looks like a percentage; give "
+                             f"light fractions in [0, 1]")
+        raise InputError(f"deposit file {p}: c_light = {c.iloc[j]:.4g} at x_norm = {df.x_norm.iloc[j]:.4g} is not a "
+                         f"light fraction (values must lie in [0, 1], within {noise:g} for noise)")
     if "stderr" in df.columns:
         s = df["stderr"]
         if s.isna().all():
             df = df.drop(columns="stderr")
         elif (s.dropna() <= 0).any():
             raise InputError(f"deposit file {p}: stderr must be > 0 where given")
+        elif s.isna().any():
+            warnings.warn(f"deposit file {p}: stderr is missing in {int(s.isna().sum())} of {len(s)} rows; the "
+                          f"stderr column is ignored (unweighted)", HeapsegWarning, stacklevel=2)
+            df = df.drop(columns="stderr")
     return df.sort_values("x_norm").reset_index(drop=True)
 
 
