@@ -219,14 +219,17 @@ def fit_mixtures(cal: Calibration, points, degree: int | None = None) -> Calibra
     return Calibration(cal.mode, cal.i_heavy, cal.i_light, curve=curve, mixtures=mixtures, fit_rms=rms)
 
 
-def out_of_range(strip, heavy, light, edges, *, per_column: bool = True, q: float = 0.005):
+def out_of_range(strip, heavy, light, edges, *, per_column: bool = True, q: float = 0.005,
+                 margin: float = 0.05):
     """Per bin, the fraction of the deposit's rectified pixels outside the references' range.
 
     The range of bin k is the ``q`` to ``1 - q`` quantile interval of the heavy
-    and light references' rectified samples in the bin's columns (pooled): a
-    deposit made of the same beads under the same light has about ``2 q`` of
-    its pixels outside it, while a changed exposure, a covered box or a wrong
-    bit depth puts a large part of them outside.
+    and light references' rectified samples in the bin's columns (pooled),
+    widened on both sides by ``margin`` times the references' mean contrast
+    (so that a small exposure drift of a few grey levels on flat-coloured beads
+    is not counted): a deposit made of the same beads under the same light has
+    about ``2 q`` of its pixels outside it or fewer, while a changed exposure, a
+    covered box or a wrong bit depth puts a large part of them outside.
 
     Parameters
     ----------
@@ -245,20 +248,21 @@ def out_of_range(strip, heavy, light, edges, *, per_column: bool = True, q: floa
     from .profile import column_weights
 
     strip = np.asarray(strip, dtype=float)
+    pad = margin * abs(float(np.mean(light)) - float(np.mean(heavy)))
     width = strip.shape[1]
     owner = np.argmax(column_weights(width, edges), axis=0)       # the bin holding most of each column
     nb = len(edges) - 1
     frac = np.zeros(nb)
     out_total = n_total = 0
     if not per_column:
-        lo, hi = np.quantile(np.r_[np.ravel(heavy), np.ravel(light)], [q, 1 - q])
+        lo, hi = np.quantile(np.r_[np.ravel(heavy), np.ravel(light)], [q, 1 - q]) + np.array([-pad, pad])
     for k in range(nb):
         cols = owner == k
         if not cols.any():
             continue
         d = strip[:, cols]
         if per_column:
-            lo, hi = np.quantile(np.r_[heavy[:, cols].ravel(), light[:, cols].ravel()], [q, 1 - q])
+            lo, hi = np.quantile(np.r_[heavy[:, cols].ravel(), light[:, cols].ravel()], [q, 1 - q]) + np.array([-pad, pad])
         n_out = int(np.count_nonzero((d < lo) | (d > hi)))
         frac[k] = n_out / d.size
         out_total += n_out

@@ -313,7 +313,7 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
     frac, overall = out_of_range(strip, sh, sl, edges, per_column=calibration == "columns" or sh.shape == strip.shape)
     check = {"outside_fraction_bins": [float(v) for v in frac], "outside_fraction": float(overall),
              "what": "fraction of the deposit's rectified pixels outside the references' grey-level interval "
-                     "(0.5-99.5 % quantiles of both references, per bin)",
+                     "(0.5-99.5 % quantiles of both references per bin, widened by 5 % of their contrast)",
              "warn_above": OUTSIDE_WARN, "refuse_above": OUTSIDE_REFUSE, "warning": None}
     k = int(np.argmax(frac))
     where = f"{100 * frac[k]:.0f} % in bin {k} (x_norm {edges[k]:.2f}-{edges[k + 1]:.2f}), {100 * overall:.0f} % overall"
