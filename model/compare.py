@@ -84,7 +84,7 @@ def load_deposit(path) -> pd.DataFrame:
     c = df["c_light"]
     if (c < -noise).any() or (c > 1 + noise).any():
         j = int(np.argmax(np.abs(c.to_numpy() - 0.5)))
-        if c.min() >= -noise and 1 + noise < c.max() <= 100 + noise:
+        if c.min() >= -noise and c.max() <= 100 + noise and (c > 1 + noise).mean() > 0.5:
             raise InputError(f"deposit file {p}: c_light goes up to {c.max():.4g}: it looks like a percentage; give "
                              f"light fractions in [0, 1]")
         raise InputError(f"deposit file {p}: c_light = {c.iloc[j]:.4g} at x_norm = {df.x_norm.iloc[j]:.4g} is not a "
