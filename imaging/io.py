@@ -11,7 +11,8 @@ are taken as fractions of full scale when they lie in [0, 1], else as 8-bit
 Colour (3 or 4 channels, OpenCV's BGR[A] order; alpha is ignored) is converted
 to grey with one rule for every image, the luma weights
 0.299 R + 0.587 G + 0.114 B in floating point.  A colour file whose channels
-are equal (a grey picture saved as RGB) is grey; :attr:`GreyImage.colour` says
+agree within GREY_TOLERANCE (a grey picture saved as RGB, a compressed video of
+a grey scene) is grey; :attr:`GreyImage.colour` says
 whether an image really had colour, and the deposit measurement refuses to mix
 real colour with grey references (no conversion could make them agree).
 
@@ -44,8 +45,10 @@ __all__ = ["GreyImage", "read_grey", "as_grey", "iter_frames", "frame_kind", "VI
 #: grey = LUMA_BGR @ (B, G, R): ITU-R BT.601 luma, the weights of OpenCV's COLOR_BGR2GRAY
 LUMA_BGR = np.array([0.114, 0.587, 0.299])
 
-#: channels differing by less than this fraction of full scale (mean |difference|) are grey
-GREY_TOLERANCE = 0.002
+#: channels differing by less than this fraction of full scale (mean |difference|) are grey: a grey
+#: picture saved as RGB, a faint cast, or an MPEG-4 video of a grey scene (1.2 %: chroma offset);
+#: a warm cast B, G, R x 0.7, 0.9, 1.0 differs by 4.5 %
+GREY_TOLERANCE = 0.03
 
 VIDEO_SUFFIXES = {".avi", ".mp4", ".mov", ".mkv", ".wmv", ".mpg", ".mpeg", ".m4v", ".webm", ".cine"}
 IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".pgm", ".ppm", ".pnm", ".webp", ".jp2"}
