@@ -92,7 +92,8 @@ def run_cli(main: Callable[[Sequence[str] | None], int | None], argv=None, prog:
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130
-    except (InputError, FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
+    except (InputError, FileNotFoundError, FileExistsError, IsADirectoryError, NotADirectoryError,
+            PermissionError) as exc:
         if debug:
             raise
         print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)

@@ -52,7 +52,7 @@ the file's own terms, e.g. ``[camera] px_size``):
   kg/m^3, lengths in m, ``feed_rate`` in m^2/s, > 0); ``[particles] diameter
   / [camera] px_size`` within a factor 1.5 of ``[video] diameter_px``; a
   surface line at least 20 px (and 3 diameters) long, rising less than 60°,
-  inside the image it is drawn on.
+  inside the image it is drawn on; ``[video] frames`` within the video.
 """
 
 from __future__ import annotations
@@ -291,6 +291,32 @@ def _image_size(path: Path):
     return None
 
 
+def _frame_count(path: Path):
+    """Frames a video, TIFF stack or folder announces, or None if it cannot be told cheaply."""
+    try:
+        if path.is_dir():
+            return sum(1 for f in path.iterdir() if f.is_file() and f.suffix.lower() in
+                       (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp"))
+        suffix = path.suffix.lower()
+        if suffix in (".tif", ".tiff"):
+            import tifffile
+
+            with tifffile.TiffFile(str(path)) as tf:
+                return len(tf.pages)
+        if suffix in (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg"):
+            import cv2
+
+            cap = cv2.VideoCapture(str(path))
+            try:
+                n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0) if cap.isOpened() else 0
+            finally:
+                cap.release()
+            return n if n > 0 else None
+    except Exception:  # noqa: BLE001 -- unreadable here: the tracking step reports it
+        return None
+    return None
+
+
 _FRAMES = re.compile(r"^\s*(\d*)\s*:\s*(\d*)\s*(?::\s*(\d+)\s*)?$")
 
 
@@ -373,6 +399,10 @@ def load_experiment(path, check_files: bool = True) -> Experiment:
             a, b, st = m.group(1), m.group(2), m.group(3)
             if (b and int(b) <= int(a or 0)) or (st is not None and int(st) == 0):
                 ck.fail(f"[video] frames = {frames!r}: need A < B and a step S > 0")
+            n = _frame_count(vpath) if check_files else None
+            if n is not None and (int(a or 0) >= n or (b and int(b) > n)):
+                ck.fail(f"[video] frames = {frames!r} reaches past the end of {vpath.name}, which has {n} frames "
+                        f"(0-{n - 1}): use an end of at most {n}")
         video = VideoSetup(path=vpath, diameter_px=dpx, surface=vsurf, frames=frames)
 
     deposit = None

@@ -111,7 +111,8 @@ def box_rectifier(box, oversample: float = 2.0, width: int | None = None, height
     w = int(width) if width is not None else max(2, int(math.ceil(bw * oversample - 1e-9)))
     h = int(height) if height is not None else max(2, int(math.ceil(bh * oversample - 1e-9)))
     if w < 1 or h < 1 or w * h > MAX_SAMPLES:
-        raise InputError(f"rectified strip of {w}x{h} samples is impossible or too large")
+        raise InputError(f"rectified strip of {w}x{h} samples is impossible or too large (at most "
+                         f"{MAX_SAMPLES:,} samples: {oversample:g} samples per pixel of a {bw:.0f}x{bh:.0f} px box)")
     src = np.float32([box[0], box[1], box[3]])          # UT, DT, UB
     dst = np.float32([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5]])
     matrix = np.asarray(cv2.getAffineTransform(src, dst), dtype=float)   # float32 corners: ~1e-5 px

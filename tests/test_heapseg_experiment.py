@@ -79,6 +79,7 @@ def test_load_experiment_resolves_paths_and_ratio(tmp_path):
     (GOOD.replace("diameter_px = 10.0", ""), r"missing \[video\] diameter_px"),
     (GOOD.replace('image = "deposit.png"', 'image = "nowhere.png"'), r"\[deposit\] image: file not found"),
     (GOOD.replace('[video]\n', '[video]\nframes = "40:10"\n'), r"\[video\] frames"),
+    (GOOD.replace('[video]\n', '[video]\nframes = "1:10"\n'), r"\[video\] frames = '1:10' reaches past the end of video.avi, which has 3 frames"),
     # physical plausibility
     (GOOD.replace("2580.0", "9000.0"), r"density_light = 9000 must be smaller than density_heavy = 7840.*wrong order"),
     (GOOD.replace("density_light = 2580.0", "density_light = 2.58"), r"density_light = 2.58 is not plausible.*g/cm\^3"),
