@@ -21,7 +21,8 @@ uneven illumination.  Pixels and frames throughout unless stated; image x right,
 commands:
   deposit     a still of the segregated fixed bed, pure heavy / light references, truth.json
   video       a video of steady heap flow (eqs. 3.1-3.3), trajectories.csv.gz, truth.json
-  experiment  a complete small experiment (deposit stills, video, truth.json, experiment.toml)"""
+  experiment  a complete small experiment (deposit stills, video, truth.json, experiment.toml)
+  dem         a DEM heap in LAMMPS (optional extra heapseg[dem]) as an experiment folder with truth"""
 
 EPILOG = """\
 examples:
@@ -29,6 +30,7 @@ examples:
   heap-synth deposit --out dep/ --profile model:189,0.21 --light glass --seed 3
   heap-synth deposit --out dep/ --profile prediction.csv --bit-depth 16
   heap-synth video --out vid/ --frames 200 --format tiff --D 0.06 --sd 1.0
+  heap-synth dem --out dem/ --density-ratio 3.04 --seconds 2
 """
 
 MATERIALS = ("steel", "glass", "ceramic", "hd_ceramic")
@@ -161,7 +163,7 @@ def _floats(text, n, what):
 def _build_parser():
     p = _Parser(prog="heap-synth", description=DESCRIPTION, epilog=EPILOG,
                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="command", metavar="{deposit,video,experiment}", parser_class=_Parser)
+    sub = p.add_subparsers(dest="command", metavar="{deposit,video,experiment,dem}", parser_class=_Parser)
 
     d = sub.add_parser("deposit", help="deposit still + references + truth.json",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -243,7 +245,54 @@ writes DIR/deposit.png heavy_ref.png light_ref.png video.avi|video.tiff|video/ t
     g.add_argument("--px-size", type=positive_float, default=3.0e-4, help="pixel size, m/px (default 3e-4)")
     g.add_argument("--fps", type=positive_float, default=400.0, help="frame rate, 1/s (default 400)")
     g.add_argument("--diameter", type=positive_float, default=10.0, help="bead diameter, px (default 10)")
+    _add_dem(sub)
     return p
+
+
+def _add_dem(sub):
+    e = sub.add_parser("dem", help="DEM heap (LAMMPS) rendered as an experiment folder with truth",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description="A quasi-2D bounded heap of discs simulated in LAMMPS with the paper's contact "
+                                   "model (section 2a: linear spring-dashpot, linear tangential spring with Coulomb "
+                                   "friction, t_c = 1 ms, e = 0.9, mu = 0.2, dt = t_c/40, +-10 % diameters, d = 3 mm, "
+                                   "width 60 d), fed at the left until the flow is steady, then filmed: trajectories, "
+                                   "a rendered video, a deposit still with references, and the truth computed from "
+                                   "the exact trajectories by the paper's definitions.  Needs the optional extra: "
+                                   "pip install 'heapseg[dem]'.",
+                       epilog="""\
+writes DIR/trajectories.parquet  frame,id,x,y,species,diameter_px,xs,zs,flowing (px) + x_m,y_m,d_m (SI, y up)
+       DIR/video.avi deposit.png heavy_ref.png light_ref.png
+       DIR/truth.json {"video": ..., "deposit": ..., "dem": ...}   DIR/experiment.toml (heapseg run)
+""")
+    g = e.add_argument_group("dem")
+    g.add_argument("--out", required=True, metavar="DIR", help="output folder (written atomically)")
+    g.add_argument("--density-ratio", type=positive_float, default=3.04,
+                   help="R_D = rho_heavy/rho_light; heavy is steel (default 3.04, glass-steel)")
+    g.add_argument("--feed-rate", type=positive_float, default=0.0035,
+                   help="nominal 2D feed rate q = v_r' L, m^2/s (default 0.0035); the realised q is measured")
+    g.add_argument("--c0", type=fraction, default=0.5, help="light fraction of the feed (default 0.5)")
+    g.add_argument("--seconds", type=positive_float, default=2.0, help="steady window filmed, s (default 2)")
+    g.add_argument("--spinup", type=nonnegative_float, default=2.5,
+                   help="simulated time before the window, s (default 2.5)")
+    g.add_argument("--fps", type=positive_float, default=400.0, help="frame rate, 1/s (default 400)")
+    g.add_argument("--seed", type=_nonneg_int, default=0, help="seed (default 0)")
+    g.add_argument("--npz", metavar="FILE", help="also write a compact copy of the trajectories (test data)")
+
+
+def _dem(args):
+    from .dem import DemSetup, load_lammps, write_dem_experiment
+
+    setup = DemSetup(density_ratio=args.density_ratio, feed_rate=args.feed_rate, c0=args.c0,
+                     seconds=args.seconds, spinup=args.spinup, fps=args.fps, seed=args.seed)
+    load_lammps()
+    truth = write_dem_experiment(args.out, setup, npz=args.npz)
+    rt = truth["dem"]["runtime"]
+    v = truth["video"]["si"]
+    print(f"heap-synth: wrote {args.out}: video.avi ({truth['video']['n_frames']} frames), deposit.png, "
+          f"heavy_ref.png, light_ref.png, trajectories.parquet, truth.json, experiment.toml "
+          f"(DEM {rt['dem_s']:.0f} s; alpha {v['alpha_deg']:.1f} deg, delta {v['delta'] / v['diameter']:.1f} d, "
+          f"S_D {v['S_D'] * 1e3:.3f} mm, D {v['D'] * 1e6:.2f} mm^2/s)", file=sys.stderr)
+    return 0
 
 
 def _deposit(args):
@@ -328,7 +377,7 @@ def _main(argv=None):
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
-    return {"deposit": _deposit, "video": _video, "experiment": _experiment}[args.command](args)
+    return {"deposit": _deposit, "video": _video, "experiment": _experiment, "dem": _dem}[args.command](args)
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,361 @@
+"""Ground truth of a DEM heap by the paper's definitions, from the exact trajectories.
+
+Input: the recorded frames of a DEM run as one table ``frame, id, x, y, d, light``
+(SI, lab frame, y up, x from the left wall; ``synthetic.dem`` writes it) and the
+heap's geometry.  Everything is plain numpy/pandas:
+
+* the free surface: per frame, the top of the material (second-highest bead top
+  of each 2 d wide column) fitted by a line over the analysed length; one repose
+  angle alpha for the window, the surface's height rising linearly at v_r (§2a:
+  the surface rises vertically at v_r, normal to itself at v_r' = v_r cos alpha);
+* streamwise x along the surface from the feed-zone edge x0 (the paper's W'_F, here
+  2.5 feed-zone widths from the left wall), z normal to it, z = 0 on the surface;
+  the layer length L runs from x0 to the right wall (L = (W - x0)/cos alpha);
+* u(x, z), w(x, z): bin averages of the frame-to-frame displacements (lab
+  displacement along the tangent; normal displacement minus v_r', the rising
+  frame), per bin of the start position;
+* u_s(x): ln u of the upper layer (u > u_max/4) fitted linearly in z and read
+  at z = 0; delta(x): the depth where u falls to 0.1 u_s (the paper's 10 % rule);
+  k: the collapse ln(u/u_s) = k z / delta_mean (eq. 3.1); q = v_r' L;
+* D: the long-lag mean-square non-affine normal displacement, <dZ^2> = 2 D dt
+  (§3d): dZ over a lag minus the mean dZ of the particles that started in the
+  same (x, z) bin, for beads starting in the interior of the layer (one d from its
+  top and bottom); D is the plateau of <dZ^2>/(2 dt) at lags beyond the strain
+  correlation time (0.1-0.3 s here), and the same per 1 d depth slab against
+  gamma_dot d^2 (Figure 9);
+* w_s,i = w_i - w per bin (w: the area-weighted mean of both species) against
+  gamma_dot (1 - c_i), gamma_dot = du/dz of the binned profile; S_D,l, S_D,h are
+  the slopes through the origin (Figure 7a, eq. 3.3), S_D = (|S_D,l| + |S_D,h|)/2;
+* the deposit c_l(x): the light area fraction of the beads that left the flowing
+  layer through z = -delta, by the streamwise position where they left.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+
+from heapseg.errors import InputError
+
+__all__ = ["HeapGeometry", "fit_surface", "surface_coords", "kinematics_truth", "diffusion_truth",
+           "segregation_truth", "deposit_truth", "heap_truth"]
+
+
+class HeapGeometry:
+    """Width W, mean diameter d, analysis start x0 (m) and the frame interval dt (s)."""
+
+    def __init__(self, width: float, diameter: float, x0: float, dt: float):
+        self.width, self.d, self.x0, self.dt = float(width), float(diameter), float(x0), float(dt)
+
+    def as_dict(self):
+        return {"width": self.width, "diameter": self.d, "x0": self.x0, "dt": self.dt}
+
+
+def _column_tops(x, y, d_bead, lo, hi, width):
+    edges = np.arange(lo, hi + 1e-12, width)
+    top = y + 0.5 * d_bead
+    idx = np.digitize(x, edges) - 1
+    xc, yc = [], []
+    for b in range(len(edges) - 1):
+        t = np.sort(top[idx == b])
+        if t.size >= 3:
+            xc.append(0.5 * (edges[b] + edges[b + 1]))
+            yc.append(t[-2])
+    return np.array(xc), np.array(yc)
+
+
+def fit_surface(traj: pd.DataFrame, geo: HeapGeometry) -> dict:
+    """Free surface of the window: alpha, the height at x0 per frame and its linear rise."""
+    d = geo.d
+    lo, hi = geo.x0, geo.width - d
+    frames, slopes, heights = [], [], []
+    for f, g in traj.groupby("frame", sort=True):
+        xc, yc = _column_tops(g["x"].to_numpy(), g["y"].to_numpy(), g["d"].to_numpy(), lo, hi, 2 * d)
+        if xc.size < 4:
+            continue
+        keep = np.ones(xc.size, bool)
+        for _ in range(3):
+            b, a = np.polyfit(xc[keep], yc[keep], 1)
+            res = yc - (a + b * xc)
+            keep = np.abs(res) < max(1.5 * d, 2.5 * np.std(res[keep]))
+        b, a = np.polyfit(xc[keep], yc[keep], 1)
+        frames.append(f)
+        slopes.append(b)
+        heights.append(a + b * geo.x0)
+    if len(frames) < 2:
+        raise InputError("too few frames to fit the free surface")
+    frames, slopes, heights = np.array(frames), np.array(slopes), np.array(heights)
+    slope = float(np.median(slopes))
+    alpha = math.atan(-slope)
+    # heights with the common slope, then the linear rise
+    t = frames * geo.dt
+    vr, h0 = np.polyfit(t, heights, 1)
+    resid = heights - (h0 + vr * t)
+    return {"alpha": alpha, "alpha_deg": math.degrees(alpha), "slope": slope, "h0": float(h0),
+            "vertical_rise": float(vr), "rise_velocity": float(vr * math.cos(alpha)),
+            "height_rms": float(np.std(resid)), "frames": frames.tolist(), "heights": heights.tolist(),
+            "alpha_deg_per_frame_sd": float(np.degrees(np.std(np.arctan(-slopes)))),
+            "L": float((geo.width - geo.x0) / math.cos(alpha))}
+
+
+def surface_coords(x, y, frame, surf: dict, geo: HeapGeometry):
+    """(xs, zs) of lab points in the frame of the surface at ``frame`` (xs from x0 along it, zs up)."""
+    a = surf["alpha"]
+    h = surf["h0"] + surf["vertical_rise"] * np.asarray(frame) * geo.dt
+    dx, dy = np.asarray(x) - geo.x0, np.asarray(y) - h
+    return dx * math.cos(a) - dy * math.sin(a), dx * math.sin(a) + dy * math.cos(a)
+
+
+def _displacements(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, lag: int = 1) -> pd.DataFrame:
+    """Per bead and frame f: its position in the surface frame of f and its displacement to f + lag."""
+    a = surf["alpha"]
+    t_vec = np.array([math.cos(a), -math.sin(a)])
+    n_vec = np.array([math.sin(a), math.cos(a)])
+    cur = traj[["frame", "id", "x", "y", "d", "light"]]
+    nxt = traj[["frame", "id", "x", "y"]].assign(frame=traj["frame"] - lag)
+    m = cur.merge(nxt, on=["frame", "id"], suffixes=("", "_1"))
+    dx, dy = m["x_1"].to_numpy() - m["x"].to_numpy(), m["y_1"].to_numpy() - m["y"].to_numpy()
+    xs, zs = surface_coords(m["x"].to_numpy(), m["y"].to_numpy(), m["frame"].to_numpy(), surf, geo)
+    return pd.DataFrame({"frame": m["frame"].to_numpy(), "id": m["id"].to_numpy(), "xs": xs, "zs": zs,
+                         "d": m["d"].to_numpy(), "light": m["light"].to_numpy(bool),
+                         "dt_": dx * t_vec[0] + dy * t_vec[1], "dn_": dx * n_vec[0] + dy * n_vec[1]})
+
+
+def _bin(v, edges):
+    i = np.digitize(v, edges) - 1
+    return np.where((i >= 0) & (i < len(edges) - 1), i, -1)
+
+
+def kinematics_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, bin_x_d: float = 4.0,
+                     bin_z_d: float = 0.5, z_min_d: float = 14.0, x_max: float = 0.8):
+    """u, w, c_l by bins and the §3 kinematics (u_s(x), delta(x), k, q, v_r').
+
+    Returns ``(summary, field, profiles)`` in SI units.
+    """
+    d, dt, L = geo.d, geo.dt, surf["L"]
+    disp = _displacements(traj, surf, geo, 1)
+    vr_n = surf["rise_velocity"]
+    u = disp["dt_"].to_numpy() / dt
+    w = disp["dn_"].to_numpy() / dt - vr_n           # rising frame
+    xe = np.arange(0.0, L + 1e-9, bin_x_d * d)
+    ze = np.arange(-z_min_d * d, 0.0 + 1e-9, bin_z_d * d)
+    ix, iz = _bin(disp["xs"].to_numpy(), xe), _bin(disp["zs"].to_numpy(), ze)
+    ok = (ix >= 0) & (iz >= 0)
+    nz = len(ze) - 1
+    key = ix[ok] * nz + iz[ok]
+    nb = (len(xe) - 1) * nz
+    area = disp["d"].to_numpy()[ok] ** 2
+    light = disp["light"].to_numpy()[ok]
+    cnt = np.bincount(key, minlength=nb)
+    su = np.bincount(key, weights=u[ok], minlength=nb)
+    sw = np.bincount(key, weights=w[ok], minlength=nb)
+    sa = np.bincount(key, weights=area, minlength=nb)
+    sal = np.bincount(key, weights=area * light, minlength=nb)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        field = pd.DataFrame({
+            "ix": np.repeat(np.arange(len(xe) - 1), nz), "iz": np.tile(np.arange(nz), len(xe) - 1),
+            "x": np.repeat(0.5 * (xe[:-1] + xe[1:]), nz), "z": np.tile(0.5 * (ze[:-1] + ze[1:]), len(xe) - 1),
+            "n": cnt, "u": su / cnt, "w": sw / cnt, "c_light": sal / sa})
+    rows = []
+    for xv, col in field.groupby("x", sort=True):
+        col = col[col["n"] >= 20].sort_values("z", ascending=False)
+        if len(col) < 4:
+            continue
+        uu, zz, nn = col["u"].to_numpy(), col["z"].to_numpy(), col["n"].to_numpy(float)
+        umax = uu.max()
+        top = (uu > 0.25 * umax) & (zz > zz[np.argmax(uu)] - 6 * d)
+        if top.sum() < 2 or not umax > 0:
+            continue
+        c = np.polyfit(zz[top], np.log(uu[top]), 1, w=np.sqrt(nn[top]))
+        us = float(math.exp(c[1]))
+        thr, delta = 0.1 * us, float("nan")
+        for i in range(int(np.argmax(uu)), len(uu) - 1):
+            if uu[i] >= thr > uu[i + 1]:
+                delta = -(zz[i] + (uu[i] - thr) / (uu[i] - uu[i + 1]) * (zz[i + 1] - zz[i]))
+                break
+        # q(x) = integral of u dz over the layer
+        q_x = float(np.sum(np.clip(uu, 0, None)) * bin_z_d * d)
+        rows.append({"x": float(xv), "u_s": us, "delta": delta, "q_x": q_x, "n": int(nn.sum())})
+    prof = pd.DataFrame(rows)
+    if len(prof) < 3:
+        raise InputError("too few streamwise bins with flow to measure the kinematics")
+    sel = prof[(prof["x"] <= x_max * L)].dropna()
+    b, a = np.polyfit(sel["x"], sel["u_s"], 1, w=np.sqrt(sel["n"]))
+    delta_mean = float(np.average(sel["delta"], weights=sel["n"]))
+    # k from the collapse ln(u/u_s) = k z/delta over -delta < z < 0 (eq. 3.1)
+    m = field.merge(prof[["x", "u_s"]], on="x")
+    m = m[(m["n"] >= 20) & (m["x"] <= x_max * L) & (m["z"] > -delta_mean) & (m["u"] > 0)]
+    zeta, y = m["z"].to_numpy() / delta_mean, np.log(m["u"].to_numpy() / m["u_s"].to_numpy())
+    k = float(np.sum(m["n"] * zeta * y) / np.sum(m["n"] * zeta * zeta))
+    summary = {
+        "us_inlet": float(a), "us_slope": float(b), "L_us_zero": float(-a / b) if b < 0 else None,
+        "delta": delta_mean, "k": k, "L": L, "rise_velocity": vr_n,
+        "vertical_rise": surf["vertical_rise"], "q": vr_n * L,
+        "q_inlet_integral": float(np.interp(0.0, prof["x"], prof["q_x"])),
+        "alpha_deg": surf["alpha_deg"],
+        "us_rms_rel_to_linear": float(np.sqrt(np.mean((sel["u_s"] - (a + b * sel["x"])) ** 2)) / a),
+    }
+    return summary, field, prof
+
+
+def diffusion_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict, field: pd.DataFrame,
+                    lags=None, x_max: float = 0.8, slab_d: float = 1.0,
+                    max_lag_s: float = 0.3) -> dict:
+    """D from the long-lag non-affine <dZ^2> = 2 D dt (§3d), and D against gamma_dot d^2 (Figure 9)."""
+    d, dt, L = geo.d, geo.dt, surf["L"]
+    delta = kin["delta"]
+    nfr = int(traj["frame"].max() - traj["frame"].min())
+    if lags is None:
+        # lags up to max_lag_s (0.3 s: the strain-correlation time 1/gamma_dot of the layer's interior is
+        # ~0.1-0.3 s here) and at most a third of the window
+        top = min(int(round(max_lag_s / dt)), nfr // 3)
+        lags = sorted({max(1, int(round(top * f))) for f in
+                       (0.01, 0.02, 0.04, 0.07, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)})
+    xe = np.arange(0.0, L + 1e-9, 4 * d)
+    ze = np.arange(-delta, 1e-9, 0.5 * d)
+    slabs = np.arange(-delta, 1e-9, slab_d * d)
+    out = {"lag": [], "msd": [], "n": []}
+    by_slab = {s: [] for s in range(len(slabs) - 1)}
+    for lag in lags:
+        disp = _displacements(traj, surf, geo, lag)
+        xs, zs, dn = disp["xs"].to_numpy(), disp["zs"].to_numpy(), disp["dn_"].to_numpy()
+        ix, iz = _bin(xs, xe), _bin(zs, ze)
+        ok = (ix >= 0) & (iz >= 0) & (xs < x_max * L)
+        key = ix[ok] * (len(ze) - 1) + iz[ok]
+        nb = (len(xe) - 1) * (len(ze) - 1)
+        c = np.bincount(key, minlength=nb)
+        s = np.bincount(key, weights=dn[ok], minlength=nb)
+        mean = np.where(c > 0, s / np.maximum(c, 1), 0.0)
+        dz = dn[ok] - mean[key]
+        good = c[key] >= 5
+        zz = zs[ok]
+        inner = good & (zz > -delta + d) & (zz < -d)
+        out["lag"].append(lag * dt)
+        out["msd"].append(float(np.mean(dz[inner] ** 2)) if inner.any() else float("nan"))
+        out["n"].append(int(inner.sum()))
+        sb = _bin(zz, slabs)
+        for b in by_slab:
+            mm = good & (sb == b)
+            by_slab[b].append(float(np.mean(dz[mm] ** 2)) if mm.sum() > 20 else float("nan"))
+    lag_s, msd = np.array(out["lag"]), np.array(out["msd"])
+
+    def long_lag(y):
+        # <dZ^2>/(2 dt) rises from the ballistic regime and levels off once dt exceeds the strain
+        # correlation time; at still longer lags the reflecting top and the absorbing bed bend it down.
+        # D is its plateau: the mean of the ratio over the lags where it is within 5 % of its maximum.
+        r = np.asarray(y) / (2 * lag_s)
+        ok = np.isfinite(r)
+        if ok.sum() < 2:
+            return float("nan"), float("nan")
+        rmax = np.max(r[ok])
+        sel = ok & (r >= 0.95 * rmax)
+        return float(np.mean(r[sel])), float(lag_s[ok][np.argmax(r[ok])])
+
+    D, lag_peak = long_lag(msd)
+    # gamma_dot per slab: du/dz of the x-averaged binned profile
+    fl = field[(field["n"] >= 20) & (field["x"] <= x_max * L)]
+    prof = fl.groupby("z").apply(lambda g: np.average(g["u"], weights=g["n"]), include_groups=False).sort_index()
+    zp, up = prof.index.to_numpy(), prof.to_numpy()
+    dudz = np.gradient(up, zp)
+    rows = []
+    for b, vals in by_slab.items():
+        Db, _ = long_lag(np.array(vals))
+        zm = 0.5 * (slabs[b] + slabs[b + 1])
+        g = float(np.interp(zm, zp, dudz))
+        rows.append({"z": zm, "gamma_dot": g, "gd2": g * d * d, "D": Db})
+    ratio = msd / (2 * lag_s)
+    return {"D": D, "lag_of_max_s": lag_peak, "msd": [[float(a), float(b)] for a, b in zip(lag_s, msd)],
+            "msd_over_2t": ratio.tolist(), "definition": "plateau of <dZ^2>/(2 dt): mean over the lags within "
+            "5 % of its maximum, lags up to 0.3 s", "by_depth": rows}
+
+
+def segregation_truth(field: pd.DataFrame, traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict,
+                      x_max: float = 0.8, min_n: int = 30) -> dict:
+    """w_s,i = w_i - w per bin against gamma_dot (1 - c_i); S_D,l, S_D,h (Figure 7a, eq. 3.3)."""
+    d, dt, L = geo.d, geo.dt, surf["L"]
+    disp = _displacements(traj, surf, geo, 1)
+    w = disp["dn_"].to_numpy() / dt
+    xe = np.arange(0.0, L + 1e-9, 4 * d)
+    delta = kin["delta"]
+    ze = np.arange(-14 * d, 1e-9, 0.5 * d)
+    ix, iz = _bin(disp["xs"].to_numpy(), xe), _bin(disp["zs"].to_numpy(), ze)
+    nz = len(ze) - 1
+    ok = (ix >= 0) & (iz >= 0)
+    key = ix[ok] * nz + iz[ok]
+    nb = (len(xe) - 1) * nz
+    lt = disp["light"].to_numpy()[ok]
+    a = disp["d"].to_numpy()[ok] ** 2
+    res = {}
+    sums = {}
+    for name, m in (("light", lt), ("heavy", ~lt)):
+        sums[name] = (np.bincount(key[m], minlength=nb), np.bincount(key[m], weights=w[ok][m], minlength=nb),
+                      np.bincount(key[m], weights=a[m], minlength=nb))
+    n_l, s_l, a_l = sums["light"]
+    n_h, s_h, a_h = sums["heavy"]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w_l, w_h = s_l / n_l, s_h / n_h
+        c_l = a_l / (a_l + a_h)
+        w_mix = c_l * w_l + (1 - c_l) * w_h
+    # shear rate du/dz of the binned u in each column (eq. 3.1's gamma_dot = du/dz)
+    u = field.sort_values(["ix", "iz"])["u"].to_numpy().reshape(len(xe) - 1, nz)
+    zc = 0.5 * (ze[:-1] + ze[1:])
+    gam = np.gradient(np.nan_to_num(u), zc, axis=1).ravel()
+    xc = np.repeat(0.5 * (xe[:-1] + xe[1:]), nz)
+    zcc = np.tile(zc, len(xe) - 1)
+    inside = (xc < x_max * L) & (zcc > -delta + 0.5 * d) & (zcc < -0.5 * d)
+    table = []
+    for name, n_i, w_i, c_i in (("light", n_l, w_l, c_l), ("heavy", n_h, w_h, 1 - c_l)):
+        m = inside & (n_i >= min_n) & ((n_l + n_h) >= 2 * min_n) & np.isfinite(w_i) & (c_i > 0.05) & (c_i < 0.95)
+        X = gam[m] * (1 - c_i[m])
+        Y = (w_i - w_mix)[m]
+        wt = n_i[m].astype(float)
+        sd = float(np.sum(wt * X * Y) / np.sum(wt * X * X)) if m.any() else float("nan")
+        res[name] = sd
+        table.append(pd.DataFrame({"species": name, "x": xc[m], "z": zcc[m], "gamma_1mc": X, "w_s": Y, "n": n_i[m]}))
+    return {"S_D_light": res["light"], "S_D_heavy": res["heavy"],
+            "S_D": 0.5 * (abs(res["light"]) + abs(res["heavy"])), "points": pd.concat(table, ignore_index=True)}
+
+
+def deposit_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict, n_bins: int = 20) -> dict:
+    """c_l(x) of the beads that left the flowing layer through z = -delta during the window."""
+    d, L, delta = geo.d, surf["L"], kin["delta"]
+    xs, zs = surface_coords(traj["x"].to_numpy(), traj["y"].to_numpy(), traj["frame"].to_numpy(), surf, geo)
+    t = pd.DataFrame({"id": traj["id"].to_numpy(), "frame": traj["frame"].to_numpy(), "xs": xs, "zs": zs,
+                      "a": traj["d"].to_numpy() ** 2, "light": traj["light"].to_numpy(bool)})
+    t = t.sort_values(["id", "frame"])
+    above = t["zs"].to_numpy() > -delta
+    first = t.groupby("id").head(1)
+    last = t.groupby("id").tail(1)
+    # beads that were in the layer at some frame and ended below it
+    ids_in = set(t.loc[above, "id"])
+    ended = last[last["zs"] < -delta - 0.5 * d]
+    ids = [i for i in ended["id"] if i in ids_in]
+    lastin = t[above & t["id"].isin(ids)].groupby("id").tail(1)
+    edges = np.linspace(0, 1, n_bins + 1)
+    xn = lastin["xs"].to_numpy() / L
+    b = _bin(xn, edges)
+    ok = b >= 0
+    aw = lastin["a"].to_numpy()[ok]
+    lw = lastin["light"].to_numpy()[ok]
+    A = np.bincount(b[ok], weights=aw, minlength=n_bins)
+    Al = np.bincount(b[ok], weights=aw * lw, minlength=n_bins)
+    N = np.bincount(b[ok], minlength=n_bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = Al / A
+    _ = first
+    return {"bin_edges": edges.tolist(), "bin_centres": (0.5 * (edges[:-1] + edges[1:])).tolist(),
+            "c_light": c.tolist(), "n": N.tolist(), "n_deposited": int(ok.sum()),
+            "mean_c_light": float(np.nansum(Al) / np.nansum(A)) if A.sum() else float("nan")}
+
+
+def heap_truth(traj: pd.DataFrame, geo: HeapGeometry) -> dict:
+    """All of the above, SI units."""
+    surf = fit_surface(traj, geo)
+    kin, field, prof = kinematics_truth(traj, surf, geo)
+    diff = diffusion_truth(traj, surf, geo, kin, field)
+    seg = segregation_truth(field, traj, surf, geo, kin)
+    dep = deposit_truth(traj, surf, geo, kin)
+    return {"surface": surf, "kinematics": kin, "field": field, "profiles": prof, "diffusion": diff,
+            "segregation": seg, "deposit": dep}
