@@ -13,6 +13,8 @@ experiment folder in the layout of ``heap-synth experiment`` so that
                            all heavy / all light
     truth.json             "video", "deposit" (keys of heap-synth experiment) and "dem"
                            (run parameters, runtime, the §3 truth in SI)
+    dem_kinematics.json    the DEM truth as a kinematics JSON (heap-model compare --kinematics)
+    dem_field.csv          the binned u, w, c_l of the truth; dem_segregation_points.csv: Figure 7a points
     experiment.toml        read by heapseg run
 
 The truth is computed from the exact trajectories by the paper's definitions
@@ -239,12 +241,13 @@ def _video_truth(T: dict, setup: DemSetup, geo: HeapGeometry, cam: Camera, n_fra
                "S_D": seg["S_D"], "S_D_light": seg["S_D_light"], "S_D_heavy": seg["S_D_heavy"], "q": kin["q"],
                "diameter": geo.d, "k": kin["k"], "alpha_deg": surf["alpha_deg"]},
         "definitions": {
-            "surface": "top of the material (second-highest bead top per 2 d column) fitted by a line per frame; "
+            "surface": "top envelope (highest centre + d/2 per 2 d column), median about a line per frame; "
                        "one alpha for the window, height rising linearly (vertical_rise)",
             "x0": "feed-zone edge: 2.5 feed-zone widths from the left wall; L from x0 to the right wall",
             "u_s, delta": "u_s(x): ln u of the upper layer fitted in z, at z = 0; delta: u = 0.1 u_s",
             "D": "long-lag <dZ^2> = 2 D dt of the non-affine normal displacement (start-bin mean removed)",
-            "S_D": "slopes of w_i - w against du/dz (1 - c_i) over bins, (|S_D,l| + |S_D,h|)/2",
+            "S_D": "slopes of w_i - w against du/dz (1 - c_i) over bins, (|S_D,l| + |S_D,h|)/2; w_i from "
+                   "displacements over 0.08 s (the drift; dem.segregation.by_lag has shorter lags)",
             "q": "v_r' L",
         },
     }
@@ -375,6 +378,7 @@ def _write_folder(tmp: Path, df: pd.DataFrame, setup: DemSetup, meta: dict, prog
         "profiles": T["profiles"].to_dict(orient="list"),
         "diffusion": {k: v for k, v in diff.items()},
         "segregation": {"S_D_light": seg["S_D_light"], "S_D_heavy": seg["S_D_heavy"], "S_D": seg["S_D"],
+                        "lag_s": seg["lag_s"], "by_lag": seg["by_lag"],
                         "S_D_over_d": seg["S_D"] / geo.d,
                         "C": seg["S_D"] / (geo.d * math.log(setup.density_ratio)) if setup.density_ratio != 1 else None,
                         "n_points": int(len(seg["points"]))},
@@ -384,6 +388,7 @@ def _write_folder(tmp: Path, df: pd.DataFrame, setup: DemSetup, meta: dict, prog
     }
     truth = {"video": vtruth, "deposit": dtruth, "dem": dem}
     write_json(tmp / "truth.json", truth)
+    write_json(tmp / "dem_kinematics.json", dem_kinematics(truth))
     seg["points"].to_csv(tmp / "dem_segregation_points.csv", index=False)
     T["field"].to_csv(tmp / "dem_field.csv", index=False)
     if write_parquet:
@@ -394,6 +399,16 @@ def _write_folder(tmp: Path, df: pd.DataFrame, setup: DemSetup, meta: dict, prog
     from .experiment import dumps_toml
     (tmp / "experiment.toml").write_text(dumps_toml(_toml(setup, vtruth, dtruth, kin, n_frames)))
     return truth
+
+
+def dem_kinematics(truth: dict) -> dict:
+    """The DEM truth as a kinematics JSON (the keys of heap-ptv's kinematics.json, SI) for heap-model compare."""
+    v = truth["video"]["si"]
+    return {"units": "m,s", "source": "DEM truth (exact trajectories)", "alpha_deg": v["alpha_deg"],
+            "delta": v["delta"], "k": v["k"], "us_inlet": v["us_inlet"], "us_slope": v["us_slope"], "L": v["L"],
+            "q": v["q"], "rise_velocity": v["rise_velocity"], "D": v["D"], "S_D": v["S_D"],
+            "S_D_light": v["S_D_light"], "S_D_heavy": v["S_D_heavy"], "diameter": v["diameter"],
+            "n_frames": truth["video"]["n_frames"]}
 
 
 def run_meta(setup: DemSetup, run) -> dict:

@@ -25,7 +25,12 @@ heap's geometry.  Everything is plain numpy/pandas:
   gamma_dot d^2 (Figure 9);
 * w_s,i = w_i - w per bin (w: the area-weighted mean of both species) against
   gamma_dot (1 - c_i), gamma_dot = du/dz of the binned profile; S_D,l, S_D,h are
-  the slopes through the origin (Figure 7a, eq. 3.3), S_D = (|S_D,l| + |S_D,h|)/2;
+  the slopes through the origin (Figure 7a, eq. 3.3), S_D = (|S_D,l| + |S_D,h|)/2.
+  The normal velocities are displacements over a lag binned at their start; over
+  one frame they are the bin-averaged velocities, which still hold the diffusive
+  flux; at lags beyond the strain-correlation time they are the drift that the
+  model separates from diffusion, and S_D levels off (about +35 % over one frame
+  here).  The truth is the long-lag value (0.08 s); ``by_lag`` has the rest;
 * the deposit c_l(x): the light area fraction of the beads that left the flowing
   layer through z = -delta, by the streamwise position where they left.
 """
@@ -53,43 +58,51 @@ class HeapGeometry:
         return {"width": self.width, "diameter": self.d, "x0": self.x0, "dt": self.dt}
 
 
-def _column_tops(x, y, d_bead, lo, hi, width):
+def _column_tops(x, y, d_bead, lo, hi, width, d_mean):
+    """Per column of ``width``: the highest bead centre plus half a mean diameter (the visible top)."""
     edges = np.arange(lo, hi + 1e-12, width)
-    top = y + 0.5 * d_bead
     idx = np.digitize(x, edges) - 1
     xc, yc = [], []
     for b in range(len(edges) - 1):
-        t = np.sort(top[idx == b])
-        if t.size >= 3:
+        yy = y[idx == b]
+        if yy.size >= 3:
             xc.append(0.5 * (edges[b] + edges[b + 1]))
-            yc.append(t[-2])
+            yc.append(yy.max() + 0.5 * d_mean)
     return np.array(xc), np.array(yc)
 
 
 def fit_surface(traj: pd.DataFrame, geo: HeapGeometry) -> dict:
-    """Free surface of the window: alpha, the height at x0 per frame and its linear rise."""
+    """Free surface of the window: alpha, the height at x0 per frame and its linear rise.
+
+    The top of the material in a frame is the top envelope: the highest bead
+    centre plus d/2 in each 2 d wide column (the convention of
+    ``docs/conventions.md``: z = 0 on the visible top of the topmost beads).
+    alpha is the median over frames of a line fitted to the envelope (columns
+    more than 1.5 d off the line dropped); the height of a frame is the median of
+    its envelope about the line of slope alpha (robust to single saltating beads),
+    and the heights are fitted linearly in time (v_r).
+    """
     d = geo.d
     lo, hi = geo.x0, geo.width - d
-    frames, slopes, heights = [], [], []
+    tops = []
     for f, g in traj.groupby("frame", sort=True):
-        xc, yc = _column_tops(g["x"].to_numpy(), g["y"].to_numpy(), g["d"].to_numpy(), lo, hi, 2 * d)
-        if xc.size < 4:
-            continue
+        xc, yc = _column_tops(g["x"].to_numpy(), g["y"].to_numpy(), g["d"].to_numpy(), lo, hi, 2 * d, d)
+        if xc.size >= 4:
+            tops.append((f, xc, yc))
+    if len(tops) < 2:
+        raise InputError("too few frames to fit the free surface")
+    slopes = []
+    for f, xc, yc in tops:
         keep = np.ones(xc.size, bool)
         for _ in range(3):
             b, a = np.polyfit(xc[keep], yc[keep], 1)
-            res = yc - (a + b * xc)
-            keep = np.abs(res) < max(1.5 * d, 2.5 * np.std(res[keep]))
-        b, a = np.polyfit(xc[keep], yc[keep], 1)
-        frames.append(f)
-        slopes.append(b)
-        heights.append(a + b * geo.x0)
-    if len(frames) < 2:
-        raise InputError("too few frames to fit the free surface")
-    frames, slopes, heights = np.array(frames), np.array(slopes), np.array(heights)
+            keep = np.abs(yc - (a + b * xc)) < 1.5 * d
+        slopes.append(np.polyfit(xc[keep], yc[keep], 1)[0])
+    slopes = np.array(slopes)
     slope = float(np.median(slopes))
     alpha = math.atan(-slope)
-    # heights with the common slope, then the linear rise
+    frames = np.array([f for f, _, _ in tops])
+    heights = np.array([np.median(yc - slope * (xc - geo.x0)) for _, xc, yc in tops])
     t = frames * geo.dt
     vr, h0 = np.polyfit(t, heights, 1)
     resid = heights - (h0 + vr * t)
@@ -97,7 +110,9 @@ def fit_surface(traj: pd.DataFrame, geo: HeapGeometry) -> dict:
             "vertical_rise": float(vr), "rise_velocity": float(vr * math.cos(alpha)),
             "height_rms": float(np.std(resid)), "frames": frames.tolist(), "heights": heights.tolist(),
             "alpha_deg_per_frame_sd": float(np.degrees(np.std(np.arctan(-slopes)))),
-            "L": float((geo.width - geo.x0) / math.cos(alpha))}
+            "L": float((geo.width - geo.x0) / math.cos(alpha)),
+            "definition": "top envelope (highest centre + d/2 per 2 d column); alpha: median of per-frame "
+                          "fits; height: median of the envelope about the line, fitted linearly in time"}
 
 
 def surface_coords(x, y, frame, surf: dict, geo: HeapGeometry):
@@ -272,11 +287,15 @@ def diffusion_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict
 
 
 def segregation_truth(field: pd.DataFrame, traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict,
-                      x_max: float = 0.8, min_n: int = 30) -> dict:
-    """w_s,i = w_i - w per bin against gamma_dot (1 - c_i); S_D,l, S_D,h (Figure 7a, eq. 3.3)."""
+                      x_max: float = 0.8, min_n: int = 30, lag: int = 1) -> dict:
+    """w_s,i = w_i - w per bin against gamma_dot (1 - c_i); S_D,l, S_D,h (Figure 7a, eq. 3.3).
+
+    Normal velocities are displacements over ``lag`` frames binned at their start
+    (exact positions: no localisation noise to bias the drift).
+    """
     d, dt, L = geo.d, geo.dt, surf["L"]
-    disp = _displacements(traj, surf, geo, 1)
-    w = disp["dn_"].to_numpy() / dt
+    disp = _displacements(traj, surf, geo, lag)
+    w = disp["dn_"].to_numpy() / (lag * dt)
     xe = np.arange(0.0, L + 1e-9, 4 * d)
     delta = kin["delta"]
     ze = np.arange(-14 * d, 1e-9, 0.5 * d)
@@ -350,12 +369,25 @@ def deposit_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict, 
             "mean_c_light": float(np.nansum(Al) / np.nansum(A)) if A.sum() else float("nan")}
 
 
-def heap_truth(traj: pd.DataFrame, geo: HeapGeometry) -> dict:
+def heap_truth(traj: pd.DataFrame, geo: HeapGeometry, seg_lag_s: float = 0.08) -> dict:
     """All of the above, SI units."""
     surf = fit_surface(traj, geo)
     kin, field, prof = kinematics_truth(traj, surf, geo)
     diff = diffusion_truth(traj, surf, geo, kin, field)
-    seg = segregation_truth(field, traj, surf, geo, kin)
+    # S_D by the lag of the displacements: one frame gives the bin-averaged velocity (the flux velocity,
+    # which holds the diffusive flux -D dln(c_i)/dz); beyond the strain-correlation time it is the drift
+    # that eq. 4.2 separates from diffusion.  The truth is the long-lag value (0.08 s, where it levels off).
+    nfr = int(traj["frame"].max() - traj["frame"].min())
+    long_lag = max(1, min(int(round(seg_lag_s / geo.dt)), nfr // 3))
+    lags = sorted({l for l in (1, 2, 4, 8, 16, 32, 64) if l < long_lag} | {long_lag})
+    by_lag = []
+    for lag in lags:
+        r = segregation_truth(field, traj, surf, geo, kin, lag=lag)
+        by_lag.append({"lag_s": lag * geo.dt, "S_D_light": r["S_D_light"], "S_D_heavy": r["S_D_heavy"],
+                       "S_D": r["S_D"]})
+    seg = r
+    seg["by_lag"] = by_lag
+    seg["lag_s"] = long_lag * geo.dt
     dep = deposit_truth(traj, surf, geo, kin)
     return {"surface": surf, "kinematics": kin, "field": field, "profiles": prof, "diffusion": diff,
             "segregation": seg, "deposit": dep}
