@@ -276,6 +276,9 @@ writes DIR/trajectories.parquet  frame,id,x,y,species,diameter_px,xs,zs,flowing 
                    help="simulated time before the window, s (default 2.5)")
     g.add_argument("--fps", type=positive_float, default=400.0, help="frame rate, 1/s (default 400)")
     g.add_argument("--seed", type=_nonneg_int, default=0, help="seed (default 0)")
+    g.add_argument("--light-look", choices=("ceramic", "glass", "hd_ceramic", "auto"), default="ceramic",
+                   help="look of the light beads in the images (default ceramic, the paper's PTV pair; auto: "
+                        "the Table 1 material nearest in density); the physics is set by --density-ratio")
     g.add_argument("--npz", metavar="FILE", help="also write a compact copy of the trajectories (test data)")
 
 
@@ -283,7 +286,8 @@ def _dem(args):
     from .dem import DemSetup, load_lammps, write_dem_experiment
 
     setup = DemSetup(density_ratio=args.density_ratio, feed_rate=args.feed_rate, c0=args.c0,
-                     seconds=args.seconds, spinup=args.spinup, fps=args.fps, seed=args.seed)
+                     seconds=args.seconds, spinup=args.spinup, fps=args.fps, seed=args.seed,
+                     light_material=args.light_look)
     load_lammps()
     truth = write_dem_experiment(args.out, setup, npz=args.npz)
     rt = truth["dem"]["runtime"]

@@ -69,8 +69,12 @@ class DemSetup:
         Simulated time before the window (s): filling to steady flow.
     diameter_px : float
         Bead diameter in the video (sets px_size = d / diameter_px).
-    light_material : str or None
-        Look of the light beads; default from the density (:func:`light_material_for`).
+    light_material : str
+        Look of the light beads: ``"ceramic"`` (default: the pair of the paper's PTV
+        images, Figure 2b, which heap-ptv labels reliably), ``"glass"``, ``"hd_ceramic"``,
+        or ``"auto"`` (the Table 1 material nearest in density, :func:`light_material_for`).
+        The look does not change the physics.  Under this lighting heap-ptv finds only
+        ~6 % of the rendered glass beads (docs/dem.md), so glass is not the default.
     light_elevation_deg : float
         Elevation of the light above the image plane (90 = frontal), from the upper left.
     width_d : float
@@ -85,7 +89,7 @@ class DemSetup:
     seed: int = 0
     spinup: float = 2.5
     diameter_px: float = 10.0
-    light_material: str | None = None
+    light_material: str = "ceramic"
     light_elevation_deg: float = 70.0
     width_d: float = 60.0
     bins: int = 20
@@ -94,6 +98,8 @@ class DemSetup:
         check_positive(self.diameter_px, "--diameter")
         if not 0 < self.light_elevation_deg <= 90:
             raise InputError(f"light elevation must be in (0, 90] degrees, got {self.light_elevation_deg!r}")
+        if self.light_material not in ("auto", *_LOOKS):
+            raise InputError(f"light look must be auto, glass, ceramic or hd_ceramic, got {self.light_material!r}")
         self.params  # validates the physics
 
     @property
@@ -108,7 +114,9 @@ class DemSetup:
 
     @property
     def light_look(self) -> str:
-        return self.light_material or light_material_for(self.density_ratio)
+        if self.light_material == "auto":
+            return light_material_for(self.density_ratio)
+        return self.light_material
 
 
 # --- trajectories --------------------------------------------------------------------------
@@ -445,7 +453,7 @@ def render_dem_folder(trajectories, out, setup: DemSetup | None = None, progress
     df, meta = read_trajectories(trajectories)
     if setup is None:
         s = dict(meta.get("setup", {}))
-        setup = DemSetup(**{k: v for k, v in s.items() if k in DemSetup.__dataclass_fields__})
+        setup = DemSetup(**{k: v for k, v in s.items() if k in DemSetup.__dataclass_fields__ and v is not None})
     if frames is not None:
         keep = np.unique(df["frame"])[frames]
         df = df[df["frame"].isin(keep)].copy()

@@ -183,9 +183,19 @@ def test_surface_velocity_against_dem(case):
 
 
 def test_layer_depth_against_dem(case):
-    v, kin = case["truth"]["video"]["si"], case["kin"]
-    err = _rel(kin["delta"], v["delta"])
+    """delta(x) by the 10 % rule over the layer where it is defined (x < 0.8 L), mean relative error.
+
+    (kinematics.json's delta_mean also averages the columns at the wall, where u_s -> 0 and delta
+    shrinks; the DEM's mean is over x < 0.8 L.  Both numbers are in docs/dem.md.)"""
+    truth, kin = case["truth"], case["kin"]
+    prof = pd.read_csv(case["root"] / "ptv" / "profiles.csv").dropna(subset=["delta"])
+    t = pd.DataFrame(truth["dem"]["profiles"]).dropna(subset=["delta"])
+    L = truth["video"]["si"]["L"]
+    p = prof[prof["x"] < 0.8 * L]
+    true = np.interp(p["x"], t["x"], t["delta"])
+    err = float(np.average(p["delta"] / true - 1, weights=p["n"]))
     assert abs(err) < 0.10, err
+    assert abs(_rel(kin["delta"], truth["video"]["si"]["delta"])) < 0.2
 
 
 def test_diffusivity_against_dem(case):
