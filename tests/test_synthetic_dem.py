@@ -177,6 +177,7 @@ def _rel(measured, true):
 
 
 def test_surface_velocity_against_dem(case):
+    """u_s(0) within 5 % (measured -1.8 % here; -8.5 % on the 2 s default run, see docs/dem.md)."""
     v, kin = case["truth"]["video"]["si"], case["kin"]
     err = _rel(kin["us_inlet"], v["us_inlet"])
     assert abs(err) < 0.05, err
@@ -208,8 +209,13 @@ def test_diffusivity_against_dem(case):
 
 
 def test_segregation_length_against_dem(case):
+    """S_D (issue target 25 %, measured -17 %) and the signs; the truth inside heap-ptv's 95 % interval
+    (on 0.6 s of video that interval is about +-55 %: the 25 % agreement is partly luck of the window)."""
     v, kin = case["truth"]["video"]["si"], case["kin"]
     assert kin["S_D_light"] > 0 > kin["S_D_heavy"]
+    assert v["S_D_light"] > 0 > v["S_D_heavy"]
+    lo, hi = kin["S_D_ci"]
+    assert lo < v["S_D"] < hi, (lo, v["S_D"], hi)
     err = _rel(kin["S_D"], v["S_D"])
     assert abs(err) < 0.25, err
 
