@@ -1,39 +1,50 @@
-"""Benchmark: model.solve against scipy.integrate.solve_ivp method-of-lines solutions.
+"""Benchmark: model.solve against scipy.integrate.solve_ivp solutions of the same equations.
 
-Two alternatives, the same equations (paper eq. 4.2 with the kinematics 3.1-3.2
-and the boundary conditions 4.3), both handed to ``scipy.integrate.solve_ivp``:
+The alternative the issue names (always run): **a scipy BDF march in x with a
+dense Jacobian** -- the z discretisation (finite volumes on model.solve's own
+clustered cells, central fluxes, the no-flux condition 4.3 at the surface and
+the zero segregation + diffusion flux across the bottom half cell with
+advective outflow, as in model.solve) as an ODE system in x, integrated from
+x = 0 to 0.99 by ``solve_ivp(method="BDF", rtol=1e-6, atol=1e-9)`` without
+``jac_sparsity`` (dense finite-difference Jacobian), on 200 cells.
 
-1. **Time-dependent method of lines** -- the straightforward alternative, and
-   the way the paper solves eq. 4.2: discretise x and z on a 2D grid (nodes in
-   x, clustered towards the inlet as x ~ xi^2, second-order upwind differences
-   of d(u c)/dx; finite volumes in z on model.solve's own clustered cells,
-   central fluxes, the no-flux condition 4.3 at the surface, and at the bottom
-   the zero segregation + diffusion flux across the half cell with advective
-   outflow, as in model.solve), then
-   integrate dc/dt from c = c0 with BDF (sparse ``jac_sparsity``) until the
-   deposit stops changing: it is integrated to t = T and to t = 2T and T is
-   doubled until the two deposits agree to 1e-4.
-2. **x-marching method of lines** -- a stronger baseline that uses the same
-   insight as model.solve (the steady equation is parabolic in x): the same
-   z discretisation as an ODE in x, integrated from x = 0 to 0.99 by
-   ``solve_ivp`` (BDF, tridiagonal ``jac_sparsity``).
+Both are scored on the deposit c(x, -1) for 0 <= x <= 0.99 against a
+converged reference: model.solve on 768 cells with 40x tighter x steps, itself
+checked against an independent scipy solution (central fluxes, 800 cells,
+banded Jacobian, rtol 1e-9); the printed ratio is the baseline's time over
+model.solve's (best of repeated runs, both on one core: BLAS threads are set
+to 1 before numpy loads, the model is single-threaded).  It also times the
+whole processes ``heap-model predict`` and ``heap-model fit`` (fresh
+interpreters, numba cache warm).
 
-All are scored on the deposit c(x, -1) for 0 <= x <= 0.99 against a
-grid-converged model.solve reference.  Each baseline's grid is refined until
-its error is no worse than model.solve's at defaults ("matched accuracy"),
-and the wall times are compared; if the finest grid tried is still less
-accurate, the printed ratio is a lower bound.  Run::
+``--all`` adds the two older, slower alternatives (minutes):
 
-    python benchmarks/bench_model.py [--pe 189 --lambda 0.21] [--budget 300]
+1. *time-dependent method of lines* -- how the paper solves eq. 4.2: a 2D grid
+   (x nodes clustered to the inlet as xi^2, second-order upwind d(u c)/dx),
+   integrated in time with BDF and a sparse ``jac_sparsity`` until the deposit
+   stops changing (to 1e-4 between t = T and 2T);
+2. *x-marching method of lines with a tridiagonal jac_sparsity*,
+   each refined until its error is no worse than model.solve's.
 
-(default: the paper's Figure 10 glass-steel case; 3-4 minutes, nearly all
-of it the time-dependent baseline).
+Run::
+
+    python benchmarks/bench_model.py [--pe 189 --lambda 0.21] [--all [--budget 300]]
 """
 
 from __future__ import annotations
 
+import os
+
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
 import argparse
+import json
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
@@ -177,15 +188,43 @@ def mol_x_march(pe, lam, c0=0.5, k=2.3, nz=100, x_end=0.99, rtol=1e-6, atol=1e-9
     return xs, dep
 
 
+def bdf_x_march_dense(pe, lam, c0=0.5, k=2.3, nz=200, x_end=0.99, rtol=1e-6, atol=1e-9,
+                      sparse=False):
+    """The issue's alternative: the z discretisation as an ODE in x, solve_ivp BDF,
+    dense finite-difference Jacobian (``sparse=True``: tridiagonal jac_sparsity)."""
+    op = _ZOperator(pe, lam, nz, k)
+    U = op.U
+
+    def rhs(x, c):
+        a = 1.0 - x
+        return (U * c - op.divergence(c, a)) / (a * U)
+
+    kw = {"jac_sparsity": sp.diags([1.0, 1.0, 1.0], [-1, 0, 1], shape=(nz, nz))} if sparse else {}
+    xs = np.r_[0.0, np.geomspace(1e-6, 0.01, 100)[:-1], np.linspace(0.01, x_end, 500)]
+    sol = solve_ivp(rhs, (0.0, x_end), np.full(nz, c0), method="BDF", t_eval=xs,
+                    rtol=rtol, atol=atol, **kw)
+    if not sol.success:
+        raise RuntimeError(sol.message)
+    dep = op.bottom(sol.y[0], 1.0 - xs)
+    dep[0] = c0
+    return xs, dep
+
+
 # ---------------------------------------------------------------------------
 
 def _timeit(fn, repeat):
+    """Best CPU time (process_time) of ``repeat`` runs: single-threaded code on a
+    shared machine -- wall time would charge other jobs' load to whichever run is
+    longer.  The wall time of the same runs is kept in _timeit.wall."""
     best = np.inf
+    wall = np.inf
     out = None
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, w = time.process_time(), time.perf_counter()
         out = fn()
-        best = min(best, time.perf_counter() - t)
+        best = min(best, time.process_time() - t)
+        wall = min(wall, time.perf_counter() - w)
+    _timeit.wall = wall
     return best, out
 
 
@@ -222,31 +261,85 @@ def _matched(label, grids, run, err, t_model, e_model, budget):
     return best
 
 
-def run_case(pe, lam, budget):
-    ref = solve(pe, lam, nx=320, nz=1280, dmax=5e-6, max_refine=100000)
+def _reference(pe, lam):
+    """Converged deposit: model.solve on 768 cells, 40x tighter x steps."""
+    from heapseg.model.solver import default_resolution
+
+    _, dmax = default_resolution(pe, lam)
+    return solve(pe, lam, nx=160, nz=768, dmax=dmax / 40, max_refine=200000)
+
+
+def _process_times(repeat=3):
+    """Wall time of whole `heap-model predict` and `heap-model fit` processes."""
+    exe = [sys.executable, "-m", "heapseg.model"]
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        # a measured-looking deposit: the model's Figure 10 case, 50 bins, noise 0.03
+        sol = solve(189.0, 0.21)
+        rng = np.random.default_rng(0)
+        x = (np.arange(50) + 0.5) / 50
+        c = np.clip(sol.deposit_at(x) + 0.03 * rng.standard_normal(50), 0, 1)
+        dep = tmp / "deposit.csv"
+        dep.write_text("x_norm,c_light,stderr\n" + "".join(f"{a:.6g},{b:.6g},0.03\n" for a, b in zip(x, c)))
+        cmds = {"predict": exe + ["predict", "--pe", "189", "--lambda", "0.21", "--out", str(tmp / "p")],
+                "fit": exe + ["fit", "--deposit", str(dep), "--out", str(tmp / "f")]}
+        for name, cmd in cmds.items():
+            subprocess.run(cmd, check=True, capture_output=True)       # warm the numba cache
+            best = np.inf
+            for _ in range(repeat):
+                t = time.perf_counter()
+                subprocess.run(cmd, check=True, capture_output=True)
+                best = min(best, time.perf_counter() - t)
+            out[name] = best
+        fit = json.loads((tmp / "f" / "fit.json").read_text())
+    return out, fit
+
+
+def run_case(pe, lam, budget, all_baselines=False, repeat=10):
+    t0 = time.perf_counter()
+    ref = _reference(pe, lam)
+    t_ref = time.perf_counter() - t0
 
     def err(x, d):
         k = x <= 0.99
         return float(np.max(np.abs(d[k] - ref.deposit_at(x[k]))))
 
-    solve(pe, lam)  # compile (cached on disk after the first run)
-    t_model, s = _timeit(lambda: solve(pe, lam), 20)
-    e_model = err(s.x, s.deposit)
-    print(f"\nPe = {pe:g}, Lambda = {lam:g}; deposit error on 0 <= x <= 0.99 vs converged reference")
-    print(f"model.solve (defaults, nz={s.z.size}, {s.x.size} stations): {t_model * 1e3:8.2f} ms   "
-          f"max error {e_model:.2e}   mass balance error {abs(s.deposit_mean() - 0.5):.1e}")
+    # independent check of the reference: scipy, central fluxes, 800 cells, banded Jacobian
+    xc, dc = bdf_x_march_dense(pe, lam, nz=800, rtol=1e-9, atol=1e-12, sparse=True)
+    e_check = err(xc, dc)
+    print(f"\nPe = {pe:g}, Lambda = {lam:g}; deposit error on 0 <= x <= 0.99 against the converged reference "
+          f"(model.solve, {ref.z.size} cells, {ref.x.size} stations, {t_ref:.1f} s; an independent scipy "
+          f"solution on 800 cells differs from it by {e_check:.1e})")
 
-    print("1. time-dependent method of lines (2D grid, solve_ivp BDF to steady state) -- "
-          "the straightforward alternative:")
+    solve(pe, lam)  # compile (cached on disk after the first run)
+    t_model, s = _timeit(lambda: solve(pe, lam), repeat * 3)
+    w_model = _timeit.wall
+    e_model = err(s.x, s.deposit)
+    print("times: best CPU time of repeated runs (wall time of the best run in brackets), one core")
+    print(f"model.solve (defaults, nz={s.z.size}, {s.x.size} stations): {t_model * 1e3:8.2f} ms "
+          f"({w_model * 1e3:.2f})   "
+          f"max error {e_model:.2e}   mass balance error {abs(s.deposit_mean() - 0.5):.1e}")
+    t_bdf, (x, d) = _timeit(lambda: bdf_x_march_dense(pe, lam, nz=200), max(3, repeat // 2))
+    e_bdf = err(x, d)
+    print(f"scipy BDF march in x, dense Jacobian, 200 cells, rtol 1e-6: {t_bdf * 1e3:8.1f} ms "
+          f"({_timeit.wall * 1e3:.1f})   "
+          f"max error {e_bdf:.2e}")
+    tag = "equal or better accuracy" if e_model <= e_bdf else "model LESS accurate"
+    print(f"speed-up model.solve vs scipy BDF march: {t_bdf / t_model:6.1f}x   [{tag}: "
+          f"{e_model:.1e} vs {e_bdf:.1e}]", flush=True)
+    out = {"ratio": t_bdf / t_model, "e_model": e_model, "e_bdf": e_bdf}
+    if not all_baselines:
+        return out
+    print("1. time-dependent method of lines (2D grid, solve_ivp BDF to steady state):")
     grids = [(512, 160), (768, 192), (1024, 224)]
     td = _matched("nx, nz =", grids, lambda g: mol_time_dependent(pe, lam, nx=g[0], nz=g[1]),
                   err, t_model, e_model, budget)
-    print("2. x-marching method of lines (solve_ivp BDF in x) -- a stronger baseline:")
+    print("2. x-marching method of lines (solve_ivp BDF in x, tridiagonal jac_sparsity):")
     xm = _matched("nz =", [64, 96, 128, 160, 192, 256, 320, 384, 512, 640, 768, 1024],
                   lambda g: mol_x_march(pe, lam, nz=g),
                   err, t_model, e_model, budget)
-    out = {}
-    for name, r in (("time-dependent MOL", td), ("x-marching MOL", xm)):
+    for name, r in (("time-dependent MOL", td), ("x-marching MOL (sparse)", xm)):
         if r is None:
             print(f"{name}: no successful run")
             continue
@@ -262,12 +355,19 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pe", type=float, action="append", help="Pe (repeat with --lambda for more cases)")
     ap.add_argument("--lambda", dest="lam", type=float, action="append")
+    ap.add_argument("--all", action="store_true", help="also the two older, slower baselines (minutes)")
     ap.add_argument("--budget", type=float, default=300.0,
-                    help="seconds of runs per baseline and case before it stops refining (default 300)")
+                    help="with --all: seconds of runs per baseline and case before it stops refining")
+    ap.add_argument("--no-process", action="store_true", help="skip the heap-model process timings")
     args = ap.parse_args(argv)
     cases = list(zip(args.pe, args.lam)) if args.pe else [(189.0, 0.21)]
     for pe, lam in cases:
-        run_case(pe, lam, args.budget)
+        run_case(pe, lam, args.budget, all_baselines=args.all)
+    if not args.no_process:
+        t, fit = _process_times()
+        print(f"\nwhole process (fresh interpreter, warm numba cache, best of 3): "
+              f"heap-model predict {t['predict']:.2f} s, heap-model fit {t['fit']:.2f} s "
+              f"(fit: Lambda {fit['lambda']:.3g}, Pe {fit['pe']:.3g}, {fit['nfev']} optimizer evaluations)")
 
 
 if __name__ == "__main__":

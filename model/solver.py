@@ -45,6 +45,7 @@ rule over the stations agrees with it to ~1e-6 at defaults.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Callable, Union
@@ -59,7 +60,7 @@ from .kinematics import Kinematics, exponential
 __all__ = ["Solution", "solve", "x_steps", "default_resolution", "DEFAULT_NX", "DEFAULT_NZ"]
 
 DEFAULT_NX = 40      # longest march steps from x = 0 to 0.99 (adaptive steps are shorter)
-DEFAULT_NZ = 160     # least finite-volume cells across the layer (see default_resolution)
+DEFAULT_NZ = 64      # least finite-volume cells across the layer (see default_resolution)
 NZ_AUTO_MAX = 1024   # most cells the automatic rule picks
 N_BOTTOM_SPLIT = 4      # bottom cell 2^-4 of the regular one (inlet boundary layer of the deposit)
 BOTTOM_GROWTH = 1.25    # geometric growth of the bottom-zone cells
@@ -190,13 +191,14 @@ def z_faces(nz: int, cluster: float = 0.0, bottom_split: int = N_BOTTOM_SPLIT,
     return z
 
 
-# default_resolution: cells needed for a deposit error <~ 1.4e-3 (the spec
-# is 2e-3), measured against grid-converged solutions at these nodes
+# default_resolution: cells needed for a deposit error <~ 1e-3 (the spec is
+# 2e-3) with the fourth-order fluxes, measured against converged solutions
+# (768 cells, 40x tighter x steps) at these nodes
 _RES_PE = np.array([50.0, 190.0, 500.0])
-_RES_LAM = np.array([0.05, 0.21, 0.5])
-_RES_NZ = np.array([[160.0, 160.0, 160.0],     # Pe = 50
-                    [160.0, 160.0, 336.0],     # Pe = 190
-                    [160.0, 432.0, 704.0]])    # Pe = 500
+_RES_LAM = np.array([0.05, 0.21, 0.5, 2.0])
+_RES_NZ = np.array([[64.0, 64.0, 64.0, 64.0],        # Pe = 50
+                    [64.0, 80.0, 112.0, 208.0],      # Pe = 190
+                    [112.0, 208.0, 320.0, 432.0]])   # Pe = 500
 
 
 def default_resolution(pe: float, lam: LamLike) -> tuple[int, float]:
@@ -204,29 +206,30 @@ def default_resolution(pe: float, lam: LamLike) -> tuple[int, float]:
 
     How many cells the deposit needs depends on how sharp the interior
     segregation front (width ~ 1/(Pe Lam h)) and the diffusive layers
-    (~ sqrt(x/Pe)) are.  The rule is a table of the cells needed for a
-    deposit error of ~1.4e-3 (the accuracy spec is 2e-3), measured against
-    grid-converged solutions::
+    (~ sqrt(x/Pe)) are.  The rule is a table of the cells the fourth-order
+    fluxes (``order4``, the default) need for a deposit error of ~1e-3 or less
+    (the accuracy spec is 2e-3), measured against converged solutions::
 
-                    Lam = 0.05   0.21   0.5 (and above)
-        Pe =  50          160    160    160
-        Pe = 190          160    160    336
-        Pe = 500          160    432    704
+                    Lam = 0.05   0.21   0.5    2 (and above)
+        Pe =  50           64     64     64     64
+        Pe = 190           64     80    112    208
+        Pe = 500          112    208    320    432
 
-    interpolated bilinearly in (log Pe, log Lam), Lam clamped to
-    [0.05, 0.5] (with c0 = 0.5 fewer cells would do for Lam ~ 2, but with
-    c0 = 0.2 the front reaches the bottom late, at x ~ 0.8, and needs
-    them), Pe below 50 as 50, above 500 extrapolated as a power of Pe
-    along the 190-500 slope (not verified there); rounded up to a multiple
-    of 16 and capped at 1024 (beyond Pe ~ 1000 pass nz explicitly for the
-    accuracy you need).  Calibrated on the exponential heap kinematics.  The x-step bound is
+    interpolated bilinearly in (log Pe, log Lam), Lam clamped to [0.05, 2],
+    Pe below 50 as 50, above 500 extrapolated as a power of Pe along the
+    190-500 slope (not verified there); rounded up to a multiple of 16 and
+    capped at 1024 (beyond Pe ~ 1000 pass nz explicitly for the accuracy you
+    need).  Strong segregation needs more cells than with the old
+    second-order rule's Lambda-independence above 0.5 suggested, because its
+    fronts are too sharp for the fourth-order correction, which switches off
+    there.  Calibrated on the exponential heap kinematics.  The x-step bound is
 
         dmax = 1.2e-4 * min(2.5, max(1, 1.25 |Lam|))
 
     (the x-step error matters where the front reaches the bottom late,
     small Lam; for strong segregation the column-max indicator is dominated
     by the interior front, which the deposit hardly feels).  The paper's
-    Figure 10 cases (Pe ~ 190, Lam <= 0.21) get nz = 160, dmax = 1.2e-4.
+    Figure 10 cases (Pe ~ 190, Lam <= 0.21) get nz = 64-80, dmax = 1.2e-4.
     A callable Lambda(c) counts with its largest |value| on [0, 1].
     """
     if callable(lam):
@@ -246,6 +249,41 @@ def default_resolution(pe: float, lam: LamLike) -> tuple[int, float]:
     return nz, dmax
 
 
+@functools.lru_cache(maxsize=32)
+def _x_steps_default(nx: int, heap: bool) -> np.ndarray:
+    return x_steps(nx, heap=heap)     # shared: never written (the kernel only reads it)
+
+
+_GRIDS: dict = {}
+
+
+def _grid(kin: Kinematics, nz: int, z_cluster: float):
+    """Finite-volume coefficients and the fourth-order correction's arrays
+    (cached for the parametric kinematics: the fit solves the same grid often)."""
+    key = None
+    if kin.name in ("exponential", "plug"):
+        key = (kin.name, kin.heap, tuple(sorted(kin.params.items())), nz, float(z_cluster))
+        hit = _GRIDS.get(key)
+        if hit is not None:
+            return hit
+    d = kin.discretise(nz, z_faces(nz, z_cluster))
+    d["wf"] = -kin.da * d["Wf"]
+    aux = np.zeros((2, nz + 1))
+    zc = d["z"]
+    hw = np.diff(d["zf"])
+    fz = kin.shape(zc)
+    eps = 1e-6
+    # u-weighting of the cell values: kap = f'/f at the centres (c_bar correction)
+    kap = (kin.shape(zc + eps) - kin.shape(zc - eps)) / (2 * eps) / fz
+    aux[0, 1:nz - 1] = kap[1:-1] * hw[1:-1] ** 2 / 12.0 / (zc[2:] - zc[:-2])
+    aux[1, :] = kin.shear_shape(d["zf"])      # shear shape g at the face points
+    if key is not None:
+        if len(_GRIDS) > 64:
+            _GRIDS.clear()
+        _GRIDS[key] = (d, aux)       # shared: only read (solve copies what it returns)
+    return d, aux
+
+
 def _lam_table(lam, name="lam") -> np.ndarray:
     if callable(lam):
         cg = np.linspace(0.0, 1.0, _N_LAM_TABLE)
@@ -260,10 +298,10 @@ def _lam_table(lam, name="lam") -> np.ndarray:
 
 
 def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
-          nx: int = DEFAULT_NX, nz: int | None = None, *, tol: float = 1e-8,
+          nx: int = DEFAULT_NX, nz: int | None = None, *, tol: float = 1e-6,
           maxit: int = 40, dmax: float | None = None,
           max_refine: int = 20000, z_cluster: float = DEFAULT_Z_CLUSTER,
-          xs: np.ndarray | None = None) -> Solution:
+          xs: np.ndarray | None = None, order4: bool = True) -> Solution:
     """Steady concentration field and deposit of the bounded-heap model.
 
     Parameters
@@ -283,11 +321,12 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
         March steps between x = 0 and x = 0.99 (heap) or 1 (chute).
     nz : int, optional
         Cells across the layer; default from :func:`default_resolution`
-        (160 for Pe <= 190, more for larger Pe and Lambda).
+        (64-80 for the paper's Figure 10 cases, more for larger Pe and Lambda).
     tol : float
         Newton tolerance on the concentration update (max over the column);
-        Newton converges quadratically, so the state left after an update
-        below ``tol`` is ~tol^2 from the stage solution.
+        Newton converges quadratically (with ``order4`` superlinearly: the
+        u-weighting correction is lagged, rate ~ k dz/24), so the state left
+        after an update below ``tol`` is <~ 1e-2 tol from the stage solution.
     dmax : float, optional
         Default from :func:`default_resolution` (3e-4 for Pe <= 190).
         Step-error bound: the SDIRK stage value may depart from the linear
@@ -300,6 +339,11 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
         the layer (see :func:`z_faces`); 0 gives uniform cells.
     xs : array, optional
         Explicit step ends (increasing, from 0, < 1 on the heap); overrides nx.
+    order4 : bool
+        Fourth-order face fluxes in z where fronts are resolved (default; see
+        :mod:`model._kernel`); False: the second-order hybrid fluxes alone.  A
+        march that fails with them (fronts far sharper than the cells) is
+        redone with the second-order fluxes.
 
     Returns
     -------
@@ -322,18 +366,24 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
         raise InputError(f"nz must be >= 8, got {nz}")
     tab = _lam_table(lam)
     if xs is None:
-        xs = x_steps(nx, heap=kin.heap)
+        xs = _x_steps_default(nx, kin.heap)
     else:
         xs = np.asarray(xs, dtype=float)
         if xs[0] != 0.0 or np.any(np.diff(xs) <= 0) or (kin.heap and xs[-1] >= 1.0) or xs[-1] > 1.0:
             raise InputError("xs must increase from 0 (and stay < 1 on the heap)")
-    d = kin.discretise(nz, z_faces(nz, z_cluster))
-    wf = -kin.da * d["Wf"]                  # w~ at faces (eq. 3.2 / continuity)
+    d, aux = _grid(kin, nz, z_cluster)
+    wf = d["wf"]                            # w~ at faces (eq. 3.2 / continuity)
     wb = float(wf[0])                       # -1/2 on the heap
     gb = d["gb"]                            # int of g over the bottom half cell
     cap = 2 * (xs.size - 1) + 1 + 2 * max_refine
     xo, co, dep, w, m_end, ns, worst = _kernel.march(
-        pe, tab, d["U"], d["dzc"], wf, d["Gc"], gb, wb, kin.heap, c0, xs, tol, maxit, dmax, cap)
+        pe, tab, d["U"], d["dzc"], wf, d["Gc"], gb, wb, kin.heap, c0, xs, tol, maxit, dmax, cap,
+        aux, bool(order4))
+    if worst < 0 and order4:
+        # fronts far sharper than the cells: the monotone second-order fluxes alone
+        xo, co, dep, w, m_end, ns, worst = _kernel.march(
+            pe, tab, d["U"], d["dzc"], wf, d["Gc"], gb, wb, kin.heap, c0, xs, tol, maxit, dmax, cap,
+            aux, False)
     if worst == -1:
         raise InputError(f"model did not converge for pe={pe}, lam={lam!r}; "
                          "increase nx/nz")
@@ -349,6 +399,6 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
         dep = np.r_[dep, cbar]
         w = np.r_[w, a_end]
         c = np.vstack([c, c[-1:]])
-    return Solution(x=x, z=d["z"], c=np.ascontiguousarray(c.T), deposit=dep, weights=w,
+    return Solution(x=x, z=d["z"].copy(), c=np.ascontiguousarray(c.T), deposit=dep, weights=w,
                     pe=pe, lam=lam, c0=c0, kinematics=kin, newton_iterations=int(worst),
-                    zf=d["zf"])
+                    zf=d["zf"].copy())

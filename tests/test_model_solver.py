@@ -5,7 +5,7 @@ import pytest
 
 from heapseg.errors import InputError
 from heapseg.model import exponential, measured, plug_flow, solve
-from heapseg.model.solver import default_resolution, x_steps
+from heapseg.model.solver import DEFAULT_NZ, default_resolution, x_steps
 
 
 def _step_ends(sol):
@@ -137,12 +137,13 @@ def test_default_accuracy_other_inlet_concentrations(c0):
 
 
 def test_default_resolution_rule():
-    # the paper's Figure 10 cases keep the base grid (a few ms); sharper
-    # problems get more cells, never fewer than 160
+    # the paper's Figure 10 cases get a coarse grid (a few ms); sharper
+    # problems get more cells, never fewer than DEFAULT_NZ
     for pe, lam in [(189.0, 0.21), (189.0, 0.12), (192.0, 0.04), (187.5, 0.188)]:
-        assert default_resolution(pe, lam)[0] == 160
-    assert default_resolution(500.0, 0.5)[0] > default_resolution(189.0, 0.5)[0] > 160
-    assert default_resolution(10.0, 0.0)[0] == 160
+        assert DEFAULT_NZ <= default_resolution(pe, lam)[0] <= 80
+    assert default_resolution(500.0, 0.5)[0] > default_resolution(189.0, 0.5)[0] > DEFAULT_NZ
+    assert default_resolution(500.0, 2.0)[0] > default_resolution(500.0, 0.5)[0]
+    assert default_resolution(10.0, 0.0)[0] == DEFAULT_NZ
     assert default_resolution(2e4, 1.0)[0] == 1024      # extrapolation is capped
     # a callable Lambda(c) counts with its largest |value|
     assert default_resolution(500.0, lambda c: 0.2 + 0.3 * c) == default_resolution(500.0, 0.5)
