@@ -36,14 +36,82 @@ def _model(x, pe, lam, c0, k, nz, xs):
     return sol.deposit_at(x)
 
 
+class _LSQ:
+    """Result of :func:`_least_squares` (the fields of scipy's OptimizeResult used here)."""
+
+    def __init__(self, x, fun, jac, nfev, success, message):
+        self.x, self.fun, self.jac, self.nfev, self.success, self.message = x, fun, jac, nfev, success, message
+
+
+def _least_squares(fun, x0, lo, hi, diff_step=1e-4, max_iter=60, tol=1e-8):
+    """Bounded Levenberg-Marquardt for the one or two log-parameters of the fit.
+
+    Forward-difference Jacobian (relative step ``diff_step``, as scipy's
+    least_squares), steps clipped to the bounds; stops when the step or the
+    relative cost decrease falls below ``tol``.  A few lines instead of
+    importing scipy.optimize (a fifth of `heap-model fit`'s start-up).
+    """
+    x = np.clip(np.asarray(x0, float), lo, hi)
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    nfev = 0
+
+    def jac_at(x, r):
+        nonlocal nfev
+        J = np.empty((r.size, x.size))
+        for i in range(x.size):
+            h = diff_step * max(1.0, abs(x[i]))
+            xp = x.copy()
+            xp[i] = x[i] + h if x[i] + h <= hi[i] else x[i] - h
+            J[:, i] = (fun(xp) - r) / (xp[i] - x[i])
+            nfev += 1
+        return J
+
+    r = fun(x)
+    nfev += 1
+    cost = float(r @ r)
+    mu = 1e-3
+    success, message = False, "maximum number of iterations reached"
+    J = jac_at(x, r)
+    for _ in range(max_iter):
+        g = J.T @ r
+        A = J.T @ J
+        d = np.diag(A).copy()
+        d[d <= 0] = 1.0
+        improved = False
+        for _ in range(30):
+            try:
+                step = -np.linalg.solve(A + mu * np.diag(d), g)
+            except np.linalg.LinAlgError:
+                mu *= 10.0
+                continue
+            xn = np.clip(x + step, lo, hi)
+            rn = fun(xn)
+            nfev += 1
+            cn = float(rn @ rn)
+            if cn < cost:
+                improved = True
+                break
+            mu *= 4.0
+        if not improved:
+            success, message = True, "no further decrease of the cost"
+            break
+        dx = float(np.max(np.abs(xn - x)))
+        dc = (cost - cn) / max(cost, 1e-300)
+        x, r, cost = xn, rn, cn
+        mu = max(mu / 3.0, 1e-12)
+        J = jac_at(x, r)
+        if dx < tol * (1.0 + float(np.max(np.abs(x)))) or dc < tol:
+            success, message = True, "converged"
+            break
+    return _LSQ(x, r, J, nfev, success, message)
+
+
 def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> dict:
     """Fit Lambda (and Pe unless given) to deposit samples ``c`` at ``x``.
 
     Returns a dict with ``lambda``, ``pe``, ``lambda_ci``, ``pe_ci`` (95 %),
     ``chi2_red``, ``correlation``, ``poorly_constrained`` and ``reasons``.
     """
-    from scipy.optimize import least_squares
-
     x = np.asarray(x, float)
     c = np.asarray(c, float)
     c0 = check_fraction(c0, "--c0")
@@ -86,7 +154,7 @@ def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> 
     th0 = [math.log(best[1])] + ([] if fix_pe else [math.log(best[2])])
     lo = [math.log(_LAM_BOUNDS[0])] + ([] if fix_pe else [math.log(_PE_BOUNDS[0])])
     hi = [math.log(_LAM_BOUNDS[1])] + ([] if fix_pe else [math.log(_PE_BOUNDS[1])])
-    res = least_squares(resid, th0, bounds=(lo, hi), diff_step=1e-4, x_scale=1.0, method="trf")
+    res = _least_squares(resid, th0, lo, hi, diff_step=1e-4)
     th = res.x
     lam, pe_fit = unpack(th)
     n = x.size
