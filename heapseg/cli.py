@@ -4,6 +4,8 @@
                                               comparison with theory, report
     heapseg demo --out DIR                    make a synthetic experiment with
                                               heap-synth, then run the chain on it
+    heapseg batch CAMPAIGN --out DIR          every experiment of a campaign on Dask
+                                              distributed (heapseg/batch.py)
 """
 
 from __future__ import annotations
@@ -38,13 +40,33 @@ def _parser() -> argparse.ArgumentParser:
                                    "chain on it into OUT/results.")
     d.add_argument("--out", type=Path, default=Path("demo"), help="output folder (default: demo)")
     d.add_argument("--seed", type=int, default=1, help="random seed of the synthetic experiment")
+    b = sub.add_parser("batch", help="run a campaign of experiments on Dask distributed",
+                       description="Run every experiment of CAMPAIGN (a folder of experiment TOMLs, or a "
+                                   "campaign TOML with experiments = [...]) into OUT/<name> on Dask: a "
+                                   "LocalCluster by default, or --scheduler. Failures are reported per "
+                                   "experiment; writes OUT/campaign.csv and OUT/campaign.png; a re-run skips "
+                                   "experiments whose results are complete. Exit status 1 if any failed.")
+    b.add_argument("campaign", type=Path, help="campaign folder or campaign TOML")
+    b.add_argument("--out", type=Path, required=True, help="output folder")
+    b.add_argument("--scheduler", help="address of a running Dask scheduler, tcp://host:port "
+                                       "(default: a LocalCluster on this machine)")
+    b.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (default 2)")
+    b.add_argument("--no-fit", action="store_true", help="skip the least-squares fit of Pe and Lambda")
     return p
 
 
 def _main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    if args.command == "batch":
+        from heapseg.batch import run_campaign
+
+        rows = run_campaign(args.campaign, args.out, scheduler=args.scheduler, workers=args.workers,
+                            fit=not args.no_fit)
+        print(f"campaign: {args.out / 'campaign.csv'}")
+        print(f"          {args.out / 'campaign.png'}")
+        return 0 if all(r["status"] == "ok" for r in rows) else 1
     from heapseg.pipeline import run_experiment
 
-    args = _parser().parse_args(argv)
     if args.command == "run":
         report = run_experiment(args.experiment, args.out, fit=not args.no_fit)
     else:
