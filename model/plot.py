@@ -25,10 +25,16 @@ def prediction_figure(sol, title: str | None = None):
     """
     fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(6.4, 5.2), sharex=True,
                                    gridspec_kw={"height_ratios": [1.0, 1.0], "hspace": 0.12})
-    k = sol.x <= 1.0
+    # the field resampled onto a uniform (x, z) raster and drawn as one image:
+    # the look of a 40-level contourf at a fraction of its drawing time
+    xg = np.linspace(0.0, 1.0, 481)
+    zg = np.linspace(-1.0, 0.0, 161)
+    cx = np.array([np.interp(xg, sol.x, row) for row in sol.c])           # (nz, 481)
+    cz = np.array([np.interp(zg, sol.z, col) for col in cx.T]).T          # (161, 481)
     levels = np.linspace(0.0, 1.0, 41)
-    cf = ax0.contourf(sol.x[k], sol.z, np.clip(sol.c[:, k], 0, 1), levels=levels, cmap="jet",
-                      vmin=0.0, vmax=1.0)
+    cmap = plt.get_cmap("jet", levels.size - 1)
+    cf = ax0.imshow(np.clip(cz, 0, 1), origin="lower", extent=(0.0, 1.0, -1.0, 0.0), aspect="auto",
+                    cmap=cmap, vmin=0.0, vmax=1.0, interpolation="nearest")
     ax0.set_ylabel(r"$z/\delta$")
     ax0.set_ylim(-1.0, 0.0)
     ax0.set_yticks([-1.0, -0.5, 0.0])
