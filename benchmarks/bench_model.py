@@ -40,6 +40,7 @@ for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse
 import json
+import resource
 import subprocess
 import sys
 import tempfile
@@ -286,12 +287,16 @@ def _process_times(repeat=3):
                 "fit": exe + ["fit", "--deposit", str(dep), "--out", str(tmp / "f")]}
         for name, cmd in cmds.items():
             subprocess.run(cmd, check=True, capture_output=True)       # warm the numba cache
-            best = np.inf
+            best, best_cpu = np.inf, np.inf
             for _ in range(repeat):
+                r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
                 t = time.perf_counter()
                 subprocess.run(cmd, check=True, capture_output=True)
                 best = min(best, time.perf_counter() - t)
+                r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+                best_cpu = min(best_cpu, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime))
             out[name] = best
+            out[name + "_cpu"] = best_cpu
         fit = json.loads((tmp / "f" / "fit.json").read_text())
     return out, fit
 
@@ -365,8 +370,9 @@ def main(argv=None):
         run_case(pe, lam, args.budget, all_baselines=args.all)
     if not args.no_process:
         t, fit = _process_times()
-        print(f"\nwhole process (fresh interpreter, warm numba cache, best of 3): "
-              f"heap-model predict {t['predict']:.2f} s, heap-model fit {t['fit']:.2f} s "
+        print(f"\nwhole process (fresh interpreter, warm numba cache, best of 3; wall, CPU in brackets): "
+              f"heap-model predict {t['predict']:.2f} s ({t['predict_cpu']:.2f}), "
+              f"heap-model fit {t['fit']:.2f} s ({t['fit_cpu']:.2f}) "
               f"(fit: Lambda {fit['lambda']:.3g}, Pe {fit['pe']:.3g}, {fit['nfev']} optimizer evaluations)")
 
 

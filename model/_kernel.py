@@ -1,8 +1,9 @@
 """Compiled inner loop of the steady march (numba; cached on disk after first use).
 
 Finite volumes in z, an L-stable two-stage SDIRK (Alexander 1977, order 2,
-stiffly accurate) in x, one Newton iteration loop with a tridiagonal (Thomas)
-solve per stage.  The state marched is the streamwise flux per cell,
+stiffly accurate) in x, one Newton iteration loop with a banded solve per
+stage (tridiagonal Thomas for the second-order fluxes, pentadiagonal with the
+fourth-order correction of :func:`_fluxes4`).  The state marched is the streamwise flux per cell,
 m_j = a(x) U_j c_j (conservative form of eq. 4.2); see :mod:`model.solver`.
 
 Face flux (seg + diffusion + w advection) between cells L (below) and R:
@@ -68,6 +69,7 @@ def _face(cl, cr, wf, hf, pe, dz, tab):
     central, hence second order, where fronts are resolved.  This is the
     Scharfetter-Gummel idea, A = (Q/2) coth(Q/2), with a sharper switch
     (SG adds O(Q^2) numerical diffusion).  Symmetric under the species swap.
+    (With ``order4`` the fluxes come from :func:`_fluxes4` instead.)
     """
     cm = 0.5 * (cl + cr)
     lam, dlam = _lam(cm, tab)
@@ -264,7 +266,7 @@ def _stage(c, rhs, a, coef, aU, nz, dz, pe, wf, gc, gb, wb, tab, tol, maxit,
     the fluxes of the returned ``c``, updated linearly from the last Jacobian
     evaluation (no extra flux evaluation), and ``res[0]`` its bottom value c(-1).
     With ``order4`` the face fluxes carry the fourth-order correction of
-    :func:`_correct` and the Newton matrix is pentadiagonal."""
+    :func:`_fluxes4` and the Newton matrix is pentadiagonal."""
     cb = w4[0]
     dll = w4[1]
     drr = w4[2]

@@ -16,15 +16,17 @@ Discretisation
   cell: the streamwise flux m_j = int_cell u~ c dz = a(x) U_j c_j.  Interior
   face fluxes use the secant speed of the nonlinear flux w c + Lam h c (1-c)
   with a smooth hybrid of central and upwind differencing (see
-  :mod:`model._kernel`): second order where a front is resolved, monotone
-  (no over/undershoot) where it is not, at any Pe.
+  :mod:`model._kernel`): monotone (no over/undershoot) where a front is not
+  resolved, at any Pe; where it is resolved, a fourth-order correction
+  (4-cell face values and gradients of the plain cell averages, the shear at
+  the face point) makes the scheme fourth order in z (``order4``, default).
 * Top (z = 0): w~ = 0 and the no-flux condition (4.3): nothing crosses.
 * Bottom (z = -1): segregation and diffusion fluxes cancel (4.3); material
   leaves by advection only, flux w~(-1) c(-1) with w~(-1) = -1/2 on the heap.
   The boundary value c(-1), which is the deposit, follows from the zero
   flux across the bottom half cell: logit c(-1) = logit c_0 - Pe Lam int h dz.
 * x: two-stage L-stable SDIRK (order 2), each stage a Newton iteration with
-  a tridiagonal (Thomas) solve.  The longest steps are uniform in a
+  a pentadiagonal (tridiagonal without ``order4``) banded solve.  The longest steps are uniform in a
   stretched s = -ln(1 - x), so the march runs right up to the wall where
   u~ -> 0 (Delta x ~ (1 - x) Delta s); within them the step adapts to an
   error indicator (stage value against the linear interpolant of the step's
