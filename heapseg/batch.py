@@ -126,12 +126,16 @@ def _f(v):
     return v if math.isfinite(v) else None
 
 
-def _expected(toml: Path) -> list[str]:
+def _expected(toml: Path, fit: bool) -> list[str]:
     """Result files a complete run of this experiment leaves (relative to its folder)."""
     from .experiment import load_experiment
 
     exp = load_experiment(toml)
     files = []
+    if exp.deposit is not None:
+        files.append("deposit/deposit.csv")
+        if fit:
+            files.append("fit/fit.json")
     if exp.video is not None:
         files.append("ptv/kinematics.json")
     if exp.deposit is not None and exp.video is not None:
@@ -199,7 +203,7 @@ def run_one(toml: str, out: str, name: str, fit: bool = True) -> dict:
     with open(out / "batch.log", "w") as log, contextlib.redirect_stderr(log):
         try:
             run_experiment(toml, out, fit=fit, log=log)
-            missing = [f for f in _expected(toml) if not (out / f).is_file()]
+            missing = [f for f in _expected(toml, fit) if not (out / f).is_file()]
             if missing:
                 status, error = "failed", f"finished without {', '.join(missing)}"
         except Exception as exc:  # noqa: BLE001 -- one experiment's failure is its row's
@@ -218,11 +222,9 @@ def _done(toml: Path, out: Path, fit: bool) -> dict | None:
     if not mark or mark.get("status") != "ok" or mark.get("fit") != fit:
         return None
     try:
-        if mark.get("sha256") != _sha(toml) or not all((out / f).is_file() for f in _expected(toml)):
+        if mark.get("sha256") != _sha(toml) or not all((out / f).is_file() for f in _expected(toml, fit)):
             return None
     except (OSError, InputError):
-        return None
-    if fit and not (out / "fit" / "fit.json").is_file() and mark["row"].get("lambda_fit") is not None:
         return None
     return mark.get("row")
 

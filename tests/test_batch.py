@@ -9,6 +9,7 @@ the finished experiments and retry only the failed one.
 """
 
 import csv
+import hashlib
 import json
 import shutil
 import tomllib
@@ -106,3 +107,27 @@ def test_campaign_toml_and_bad_campaigns(tmp_path, capsys):
     assert heapseg_main(["batch", str(empty), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "no experiment TOML" in err and err.count("\n") == 1
+
+
+def test_done_needs_status_hash_and_files(tmp_path):
+    """What a re-run counts as complete: status ok, the same TOML, the result files there."""
+    from heapseg.batch import _done
+    from heapseg.io import write_json
+
+    toml = tmp_path / "e.toml"
+    toml.write_text('[video]\npath = "v.avi"\ndiameter_px = 10\n')
+    out = tmp_path / "out"
+    (out / "ptv").mkdir(parents=True)
+    (out / "ptv" / "kinematics.json").write_text("{}")
+    sha = hashlib.sha256(toml.read_bytes()).hexdigest()
+    write_json(out / "batch.json", {"status": "ok", "sha256": sha, "fit": True, "row": {"name": "e"}})
+    assert _done(toml, out, True) == {"name": "e"}
+    assert _done(toml, out, False) is None                       # run with other options
+    (out / "ptv" / "kinematics.json").unlink()
+    assert _done(toml, out, True) is None                        # a result file is gone
+    (out / "ptv" / "kinematics.json").write_text("{}")
+    toml.write_text('[video]\npath = "w.avi"\ndiameter_px = 10\n')
+    assert _done(toml, out, True) is None                        # the experiment changed
+    write_json(out / "batch.json", {"status": "failed", "sha256": sha, "fit": True, "row": {}})
+    toml.write_text('[video]\npath = "v.avi"\ndiameter_px = 10\n')
+    assert _done(toml, out, True) is None                        # failed runs are retried
