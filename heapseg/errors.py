@@ -160,3 +160,37 @@ def float_list(n: int | None = None):
         return vals
     conv.__name__ = f"list of {n} numbers" if n else "number list"
     return conv
+
+
+# --- library parameter names -> command-line flags -------------------------------------
+
+def to_flags(message: str, names) -> str:
+    """``message`` (a library error naming Python parameters, e.g. ``diameter_px``) in a CLI's
+    terms (``--diameter-px``).
+
+    ``names`` maps parameter -> flag (or is an iterable of parameters, each flag
+    ``--`` + the name with dashes).  A name with an underscore or a digit is replaced
+    wherever it stands as a word; a plain word (``fps``, ``frames``) only where it names the
+    parameter: before ``must``, ``:``, ``,``, ``and``/``or`` or at the end."""
+    import re
+
+    if not isinstance(names, dict):
+        names = {n: "--" + n.replace("_", "-") for n in names}
+    for name, flag in sorted(names.items(), key=lambda kv: -len(kv[0])):
+        tail = "" if re.search(r"[_\d]", name) else r"(?= must|:|,| and | or |$)"
+        message = re.sub(rf"(?<![\w.-]){re.escape(name)}(?![\w-]){tail}", flag, message)
+    return message
+
+
+def cli_terms(names):
+    """Decorator for a CLI's ``_main``: :class:`InputError` messages with :func:`to_flags`."""
+    def wrap(fn):
+        def inner(*a, **kw):
+            try:
+                return fn(*a, **kw)
+            except InputError as exc:
+                raise type(exc)(to_flags(str(exc), names)) from None
+        inner.__name__ = fn.__name__
+        inner.__doc__ = fn.__doc__
+        return inner
+    return wrap

@@ -2,10 +2,15 @@
 
 Public API
 ----------
-track(video, diameter_px, out, surface="auto", fps=None, px_size=None, frames=None, bins=Bins())
-    Video -> kinematics folder (tracks.csv.gz, field.csv, profiles.csv, kinematics.json, figures).
-kinematics(folder, bins=Bins())
-    Recompute the fields of a track folder with other bins.
+track_frames(video, diameter_px, surface="auto", fps=None, px_size=None, ...) -> tracks DataFrame
+    Locate and link a video in memory (trackpy's frame, particle, x, y plus xs, zs, species,
+    species_conf); made by a Tracker, which takes frames one by one.
+kinematics(tracks, bins=Bins()) -> Kinematics
+    Fields, profiles, delta, k, q, rise velocity and D of a tracks table.
+track(video, diameter_px, out, ...) / rebin(folder, bins)
+    The same written into a folder (tracks.parquet, field.csv, profiles.csv, kinematics.json,
+    figures), streamed with flat memory; re-bin a folder's tracks.
+load_tracks(folder) -> (tracks, summary)
 compute_kinematics(tracks, d, dt, bins)
     The same from an in-memory tracks table (unit-agnostic); FieldAccumulator +
     kinematics_from for streams of track chunks.
@@ -20,12 +25,12 @@ from .fields import (Bins, FieldAccumulator, Kinematics, bin_fields, compute_kin
 from .frames import FrameRange, open_video
 from .link import LinkParams, StreamLinker, link_frames
 from .locate import LocateParams, learn_species, label_species, locate_frame
-from .pipeline import TrackParams, kinematics, load_tracks, track
+from .pipeline import TrackParams, Tracker, kinematics, load_tracks, read_tracks, rebin, track, track_frames
 from .segregation import (SegregationResult, SegregationWarning, asymmetry_curve, density_constant,
                           detection_probability, measure_segregation, run_segregation)
 from .surface import detect_surface, fit_rise
 
-__all__ = ["track", "kinematics", "load_tracks", "TrackParams", "compute_kinematics", "Kinematics", "Bins",
+__all__ = ["track_frames", "Tracker", "kinematics", "track", "rebin", "load_tracks", "read_tracks", "TrackParams", "compute_kinematics", "Kinematics", "Bins",
            "FieldAccumulator", "kinematics_from", "u_model", "w_model",
            "displacements", "bin_fields", "surface_profiles", "fit_surface_velocity", "fit_k", "flow_rate",
            "diffusion", "open_video", "FrameRange", "LocateParams", "locate_frame", "learn_species",

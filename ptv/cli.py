@@ -8,7 +8,11 @@ from __future__ import annotations
 
 import argparse
 
-from heapseg.errors import float_list, fraction, positive_float, run_cli
+from heapseg.errors import cli_terms, float_list, fraction, positive_float, run_cli
+
+#: library parameters (named in its errors) -> this CLI's flags
+FLAGS = ("diameter_px", "px_size", "fps", "frames", "surface", "background", "polarity", "workers",
+         "density_ratio", "diameter")
 
 
 def _bins_args(p):
@@ -30,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
         "u(x,z), u_s(x), delta, k, w(z), q, rise velocity and diffusivity D."))
     sub = ap.add_subparsers(dest="cmd", required=True)
     t = sub.add_parser("track", help="locate, link and measure the kinematics of a video",
-                       description="Track particles in VIDEO and write tracks.csv.gz, field.csv, profiles.csv, "
+                       description="Track particles in VIDEO and write tracks.parquet, field.csv, profiles.csv, "
                                    "kinematics.json, kinematics.png, diffusion.png into --out (atomically). "
                                    "With --fps and --px-size all results are in metres and seconds, "
                                    "otherwise in pixels and frames (kinematics.json 'units' says which).")
@@ -73,6 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+@cli_terms(FLAGS)
 def _main(argv=None):
     args = build_parser().parse_args(argv)
     if args.cmd == "segregation":
@@ -89,9 +94,9 @@ def _main(argv=None):
                   params=TrackParams(args.diameter_px, depth=args.depth, workers=max(0, args.workers),
                                      polarity=args.polarity, background=args.background))
     else:
-        from .pipeline import kinematics
+        from .pipeline import rebin
 
-        s = kinematics(args.dir, bins)
+        s = rebin(args.dir, bins)
     u = s["units"]
     print(f"units {u}: alpha {s['alpha_deg']:.2f} deg, u_s(0) {s['us_inlet']:.4g}, L {s['L']:.4g}, "
           f"delta {s['delta']:.4g}, k {s['k']:.3g}, q {s['q']:.4g}, rise {s['rise_velocity']:.4g}, "

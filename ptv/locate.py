@@ -83,9 +83,9 @@ class LocateParams:
     refine_raw: bool = True
 
     def __post_init__(self):
-        check_positive(self.diameter_px, "--diameter-px")
+        check_positive(self.diameter_px, "diameter_px")
         if self.diameter_px < 2:
-            raise InputError(f"--diameter-px must be >= 2 pixels, got {self.diameter_px}")
+            raise InputError(f"diameter_px must be >= 2 pixels, got {self.diameter_px}")
         if self.polarity not in ("bright", "dark", "both"):
             raise InputError(f"polarity must be bright, dark or both, got {self.polarity!r}")
 

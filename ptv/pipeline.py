@@ -1,21 +1,27 @@
-"""``ptv.track`` (video -> tracks + kinematics folder) and ``ptv.kinematics`` (tracks -> kinematics).
+"""Tracking a heap video: the notebook API and ``heap-ptv track``.
+
+- :class:`Tracker` follows the surface, keeps the band below it, labels species and links,
+  frame by frame (frames or located features fed in order);
+- :func:`track_frames` runs one over a video and returns the tracks table;
+- :func:`kinematics` turns a tracks table into a :class:`ptv.fields.Kinematics`;
+- :func:`track` is the writer: the same, streamed, into a folder (``tracks.parquet``,
+  ``field.csv``, ``profiles.csv``, ``diffusion.csv``, ``kinematics.json``, figures).
 
 Streaming: a thread of the main process decodes the video once, sequentially, into a
-small ring of shared frames; two worker processes band-pass and locate them (in strips
-of a band around the current surface, :mod:`ptv.stream`); the main process follows
-the surface, labels species and links frame by frame (:class:`ptv.link.StreamLinker`),
-appending stub-filtered rows to a temporary file as they come.  At most the ring's
-frames are in flight, so memory does not grow with the number of frames.
+small ring of shared frames; worker processes band-pass and locate them (in strips
+of a band around the current surface, :mod:`ptv.stream`); the main process feeds the
+features to the :class:`Tracker`, whose released rows :func:`track` appends to a
+temporary file as they come.  At most the ring's frames are in flight, so memory does
+not grow with the number of frames.
 """
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 import sys
 from contextlib import closing
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -25,15 +31,15 @@ from heapseg.errors import InputError, check_positive
 from heapseg.geometry import Surface
 from heapseg.io import output_dir, write_json
 
-from .fields import Bins, FieldAccumulator, kinematics_from
+from .fields import Bins, FieldAccumulator, Kinematics, kinematics_from
 from .frames import open_video
 from .link import LinkParams, StreamLinker
 from .locate import LocateParams, band_strips, label_species, learn_species, locate_array
 from .stream import locate_stream
-from .tracks_csv import CsvWriter
 from .surface import check_surface_in_frame, detect_surface, fit_rise, surface_offset, to_rising_frame
 
-__all__ = ["TrackParams", "track", "kinematics", "track_video", "load_tracks"]
+__all__ = ["TrackParams", "Tracker", "track_frames", "kinematics", "track", "write_kinematics", "write_tracks",
+           "read_tracks", "load_tracks", "rebin", "TRACK_COLUMNS"]
 
 
 @dataclass(frozen=True)
@@ -85,10 +91,10 @@ def _load_background(path, shape):
 
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
-        raise InputError(f"--background: cannot read image {path}")
+        raise InputError(f"background: cannot read image {path}")
     img = to_grey(img).astype(np.float32)
     if img.shape != tuple(shape):
-        raise InputError(f"--background: image is {img.shape[1]}x{img.shape[0]}, frames are {shape[1]}x{shape[0]}")
+        raise InputError(f"background: image is {img.shape[1]}x{img.shape[0]}, frames are {shape[1]}x{shape[0]}")
     return img
 
 
@@ -104,246 +110,483 @@ def _strips_for(surface: Surface, shape, d, depth, above, n: int = 4):
     return st
 
 
-def track_video(video, p: TrackParams, surface: Surface | str = "auto", raw_path=None, progress: bool = True):
-    """Locate and link a video, streaming; append the linked rows to ``raw_path``.
+class Tracker:
+    """Surface following, band, species labelling and linking, one frame at a time.
 
-    ``raw_path`` receives one float array (``frame, particle, x, y, is_bright_species,
-    species_conf``) per released frame, written with :func:`numpy.save` one after
-    another (read back by ``_iter_raw``).
+    Feed it frames (:meth:`feed`) or located features (:meth:`add_features`) in frame
+    order; the first ``n_setup`` frames are located on the whole frame and set it up
+    (the surface, unless given, is detected on them; the species threshold is learned
+    on their features in the band); every later frame is located only in column strips
+    of the band around the surface as estimated ``LAG`` frames earlier
+    (:meth:`strips_for`), so the tracks do not depend on how frames are scheduled.
+    :meth:`close` releases the last rows; :meth:`tracks` is the table.
 
-    Returns a dict with ``surface`` (reference, frame of the first selected frame),
-    ``frames`` and ``offsets`` (surface height above the reference per frame),
-    ``species_model``, ``n_frames``, ``n_links``.
+    Parameters
+    ----------
+    params : TrackParams
+    shape : (rows, cols)
+        Frame shape.
+    surface : "auto", Surface or (x0, y0, x1, y1)
+        The free surface at the first frame (upstream point first).
+    background : ndarray, optional
+        Static background (grey, ``shape``) subtracted before locating.
+    sink : callable, optional
+        Called with each block of released rows (an ``(n, 6)`` float array ``frame,
+        particle, x, y, is_bright_species, species_conf``); default: kept in memory.
+    n_setup : int
+        Frames the surface detection and the species threshold are learned on.
+
+    Examples
+    --------
+    >>> tr = Tracker(TrackParams(10.0), video.shape)          # doctest: +SKIP
+    >>> for i, img in video.frames():                           # doctest: +SKIP
+    ...     tr.feed(i, img)
+    >>> tracks = tr.tracks()                                    # doctest: +SKIP
     """
-    from tqdm import tqdm
 
-    lp = LocateParams(p.diameter_px, polarity=p.polarity)
-    d = p.diameter_px
-    shape = video.shape
-    it = video.frames()
-    first = []
-    for _ in range(min(5, len(video))):
-        first.append(next(it))
-    # the reader is closed before the workers are forked (no decoder threads in the parent at
-    # fork time); the rest is read by a new one, opened in the decoding thread
-    it.close()
-    bg = _load_background(p.background, shape)
-    feats0 = [locate_array(img, lp, background=bg) for _, img in first]  # (n, 4): x, y, mass, appearance
-    if sum(len(f) for f in feats0) == 0:
-        raise InputError(f"no particles found with --diameter-px {d:g} (check the diameter and the video)")
-    if isinstance(surface, str):
-        if surface != "auto":
-            raise InputError(f"--surface must be X0,Y0,X1,Y1 or auto, got {surface!r}")
-        surface = detect_surface([f[:, :2] for f in feats0], shape, d)
-    else:
-        check_surface_in_frame(surface, shape)
-    # species threshold learned from the first frames, within the band
-    app = []
-    for f in feats0:
-        xs, zs = surface.to_surface(f[:, 0], f[:, 1])
-        sel = (zs > -p.depth * d) & (zs < p.above * d)
-        app.append(f[sel, 3])
-    app = np.concatenate(app)
-    if app.size < 10:
-        raise InputError("no particles found in the flowing layer below the surface "
-                         "(check --surface and --diameter-px)")
-    species_model = learn_species(app)
+    def __init__(self, params: TrackParams, shape, surface="auto", background=None, sink=None,
+                 n_setup: int = 5):
+        self.p = params
+        self.lp = LocateParams(params.diameter_px, polarity=params.polarity)
+        self.shape = tuple(shape)
+        if not isinstance(surface, (str, Surface)):
+            surface = Surface.from_points(surface)
+        if isinstance(surface, str) and surface != "auto":
+            raise InputError(f"surface must be (x0, y0, x1, y1) or 'auto', got {surface!r}")
+        self._surface_arg = surface
+        self.background = background
+        self.n_setup = max(1, int(n_setup))
+        self._sink = sink
+        self._rows: list[np.ndarray] = []
+        self._pending: list[tuple[int, np.ndarray]] = []
+        self.surface: Surface | None = None
+        self.species_model = None
+        self.linker = None
+        self.frames: list[int] = []     # handled frames
+        self.offsets: list[float] = []  # surface height above the reference per handled frame
+        self._cur_offset = 0.0
+        self._rise = 0.0
+        self._states: dict = {}  # surface estimate after the n-th handled frame (until LAG later)
+        self._calls = 0
+        self._last_strips = None
+        self._n_first = 0
+        self.n_rows = 0
+        self.closed = False
 
-    linker = StreamLinker(LinkParams(d, search_range=p.search_range, min_length=p.min_length, predict=p.predict),
-                          surface, -p.depth * d, p.above * d)
-    frames_done, offsets = [], []
-    n_rows = 0
-    cur_offset = 0.0
-    rise = 0.0
-    bar = tqdm(total=len(video), desc="tracking", unit="frame", file=sys.stderr, disable=None if progress else True)
-    raw = open(raw_path, "wb") if raw_path is not None else None
-    thr = species_model.threshold
+    # -- state --------------------------------------------------------------------
+    @property
+    def ready(self) -> bool:
+        """Set up (surface and species model known): later frames are located in the band."""
+        return self.linker is not None
 
-    def handle(i, f):
-        """One located frame (an (n, 4) array x, y, mass, appearance): follow the surface,
-        keep the band, label species, link; save the rows the linker releases."""
-        nonlocal cur_offset, rise
-        cur = surface.shifted(-cur_offset / math.cos(surface.alpha))
+    @property
+    def n_links(self) -> int:
+        return self.linker.n_links if self.linker is not None else 0
+
+    # -- feeding ------------------------------------------------------------------
+    def locate(self, i: int, img: np.ndarray) -> np.ndarray:
+        """Features ``(n, 4)`` (x, y, mass, appearance) of frame ``i``: the whole frame
+        while setting up, then the band's strips (:meth:`strips_for`)."""
+        if img.shape != self.shape:
+            raise InputError(f"frame {i} is {img.shape[1]}x{img.shape[0]}, expected {self.shape[1]}x{self.shape[0]}")
+        strips = self.strips_for(i) if self.ready else None
+        return locate_array(img, self.lp, background=self.background, strips=strips)
+
+    def feed(self, i: int, img: np.ndarray) -> None:
+        """Locate frame ``i`` (grey image) and track it."""
+        self.add_features(i, self.locate(i, img))
+
+    def add_features(self, i: int, f: np.ndarray) -> None:
+        """Track frame ``i`` from its located features (an ``(n, 4)`` array)."""
+        if self.closed:
+            raise InputError("this Tracker is closed")
+        if self.ready:
+            self._handle(i, f)
+            return
+        self._pending.append((i, f))
+        if len(self._pending) >= self.n_setup:
+            self._setup()
+
+    def _setup(self) -> None:
+        p, d = self.p, self.p.diameter_px
+        feats0 = [f for _, f in self._pending]
+        if sum(len(f) for f in feats0) == 0:
+            raise InputError(f"no particles found with diameter_px {d:g} (check the diameter and the video)")
+        surface = self._surface_arg
+        if isinstance(surface, str):
+            surface = detect_surface([f[:, :2] for f in feats0], self.shape, d)
+        else:
+            check_surface_in_frame(surface, self.shape)
+        # species threshold learned from the first frames, within the band
+        app = []
+        for f in feats0:
+            xs, zs = surface.to_surface(f[:, 0], f[:, 1])
+            sel = (zs > -p.depth * d) & (zs < p.above * d)
+            app.append(f[sel, 3])
+        app = np.concatenate(app)
+        if app.size < 10:
+            raise InputError("no particles found in the flowing layer below the surface "
+                             "(check surface and diameter_px)")
+        self.surface = surface
+        self.species_model = learn_species(app)
+        self.linker = StreamLinker(LinkParams(d, search_range=p.search_range, min_length=p.min_length,
+                                              predict=p.predict), surface, -p.depth * d, p.above * d)
+        pending, self._pending = self._pending, []
+        self._n_first = len(pending)
+        for i, f in pending:
+            self._handle(i, f)
+
+    def _handle(self, i: int, f: np.ndarray) -> None:
+        """One located frame: follow the surface, keep the band, label species, link; pass on
+        the rows the linker releases."""
+        p, d, surface = self.p, self.p.diameter_px, self.surface
+        cur = surface.shifted(-self._cur_offset / math.cos(surface.alpha))
         xs, zs = cur.to_surface(f[:, 0], f[:, 1])
         keep = (zs > -p.depth * d) & (zs < p.above * d) & (xs > -p.above * d) & (xs < surface.length + p.above * d)
         f = f[keep]
         off = surface_offset(f[:, 0], f[:, 1], surface, d)
-        frames_done.append(i)
-        offsets.append(off)
-        if len(offsets) >= 10 and len(offsets) % 10 == 0:
-            v, _, c = fit_rise(frames_done[-200:], offsets[-200:])
+        self.frames.append(i)
+        self.offsets.append(off)
+        if len(self.offsets) >= 10 and len(self.offsets) % 10 == 0:
+            v, _, c = fit_rise(self.frames[-200:], self.offsets[-200:])
             if math.isfinite(v):
-                rise = v
-                cur_offset = c + v * i
-        _, conf = label_species(f[:, 3], species_model)
-        linker.grid.surface = cur
-        for rows in linker.feed_array(i, f[:, :2], np.c_[(f[:, 3] > thr).astype(float), np.round(conf, 4)]):
-            write(rows)
-        states[len(frames_done)] = (cur_offset, rise, i)
-        bar.update(1)
+                self._rise = v
+                self._cur_offset = c + v * i
+        _, conf = label_species(f[:, 3], self.species_model)
+        self.linker.grid.surface = cur
+        is_bright = (f[:, 3] > self.species_model.threshold).astype(float)
+        for rows in self.linker.feed_array(i, f[:, :2], np.c_[is_bright, np.round(conf, 4)]):
+            self._emit(rows)
+        self._states[len(self.frames)] = (self._cur_offset, self._rise, i)
 
-    def write(rows):
-        """Released rows: frame, particle, x, y, is_bright_species, species_conf."""
-        nonlocal n_rows
-        if raw is not None and len(rows):
-            np.save(raw, rows)
-        n_rows += len(rows)
+    def _emit(self, rows: np.ndarray) -> None:
+        if len(rows):
+            self.n_rows += len(rows)
+            if self._sink is not None:
+                self._sink(rows)
+            else:
+                self._rows.append(rows)
 
-    # the surface estimate after the n-th handled frame, kept until the frame LAG later needs it
-    states = {}
-    calls = itertools.count()
-    last_strips = []
-
-    def strips_for(i):
-        """The band's strips where the surface will be at frame i: the estimate as it stood
-        LAG frames earlier (``ptv.stream``: so the band does not depend on timing), moved on
-        at its rise; the previous strips if that band leaves the frame."""
-        # the k-th streamed frame waits for streamed frame k - LAG (ptv.stream), so the
-        # first len(first) + k - LAG + 1 frames are handled; the setup frames at least
-        n = len(first) + max(0, next(calls) - LAG + 1)
-        off0, v, last = states.pop(n) if n > len(first) else states[n]
+    def strips_for(self, i: int) -> list:
+        """The band's strips where the surface will be at frame ``i``, the next frame to
+        locate: the estimate as it stood LAG frames earlier (:mod:`ptv.stream`: so the band
+        does not depend on timing), moved on at its rise; the previous strips if that band
+        leaves the frame.  Call once per frame, in frame order, after set-up."""
+        p, d, surface = self.p, self.p.diameter_px, self.surface
+        # the k-th frame after set-up is located once frame k - LAG is handled (ptv.stream), so
+        # the first n_first + k - LAG + 1 frames are handled; the set-up frames at least
+        k = self._calls
+        self._calls += 1
+        n = self._n_first + max(0, k - LAG + 1)
+        off0, v, last = self._states.pop(n) if n > self._n_first else self._states[n]
         s = surface.shifted(-(off0 + v * max(0, i - last)) / math.cos(surface.alpha))
         try:
-            st = _strips_for(s, shape, d, p.depth, p.above + 1)
+            st = _strips_for(s, self.shape, d, p.depth, p.above + 1)
         except InputError:
-            if not last_strips:
+            if self._last_strips is None:
                 raise
-            return last_strips[0]
-        last_strips[:] = [st]
+            return self._last_strips
+        self._last_strips = st
         return st
 
+    def close(self) -> None:
+        """Flush the linker (the last frames' rows); set up first if fewer than ``n_setup``
+        frames came.  Raises :class:`InputError` if nothing could be tracked."""
+        if self.closed:
+            return
+        if not self.ready:
+            if not self._pending:
+                raise InputError("no frames to track")
+            self._setup()
+        for rows in self.linker.close_array():
+            self._emit(rows)
+        self.closed = True
+        if self.n_rows == 0:
+            raise InputError(f"no particles could be tracked with diameter_px {self.p.diameter_px:g}")
+
+    # -- results --------------------------------------------------------------------
+    def raw_rows(self) -> np.ndarray:
+        """The released rows kept in memory (no ``sink``): ``(n, 6)`` float array."""
+        return np.concatenate(self._rows) if self._rows else np.zeros((0, 6))
+
+    def meta(self, fps=None, px_size=None, frame_step: int = 1, video: str | None = None) -> dict:
+        """The tracking summary (``kinematics.json``'s tracking part): surface, rise fitted on
+        all frames, units, species model."""
+        si, Lu, Tu = _units(fps, px_size)
+        s = self.surface
+        d = self.p.diameter_px
+        v_px, v_err, _ = fit_rise(self.frames, self.offsets)
+        return {"units": "m,s" if si else "px,frame", "alpha_deg": s.alpha_deg, "surface": s.points,
+                "surface_L": s.length * Lu, "diameter": d * Lu, "diameter_px": float(d),
+                "fps": fps, "px_size": px_size, "frame_step": int(frame_step),
+                "rise_velocity": v_px * Lu / Tu if math.isfinite(v_px) else float("nan"),
+                "rise_velocity_err": v_err * Lu / Tu if math.isfinite(v_err) else float("nan"),
+                "vertical_rise_velocity": v_px / math.cos(s.alpha) * Lu / Tu if math.isfinite(v_px) else float("nan"),
+                "n_frames": len(self.frames), "species_model": self.species_model.to_dict(),
+                "video": video}
+
+    def table(self, raw: np.ndarray, meta: dict) -> pd.DataFrame:
+        """Released rows -> the tracks table (:data:`TRACK_COLUMNS`): image x, y (px), the
+        rising surface frame xs, zs (z = 0 on the surface, rising at v_r'; output units), the
+        species name and its confidence."""
+        s, sm = self.surface, self.species_model
+        Lu = float(meta["px_size"]) if meta.get("px_size") else 1.0
+        v = _rise_px(meta)
+        f0 = float(self.frames[0])
+        xs, zs = to_rising_frame(raw[:, 2], raw[:, 3], raw[:, 0], s, v, -v * f0)
+        return pd.DataFrame({"frame": raw[:, 0].astype(np.int64), "particle": raw[:, 1].astype(np.int64),
+                             "x": raw[:, 2], "y": raw[:, 3], "xs": xs * Lu, "zs": zs * Lu,
+                             "species": pd.Categorical(np.where(raw[:, 4] > 0.5, sm.bright, sm.dark),
+                                                       categories=sorted({sm.bright, sm.dark})),
+                             "species_conf": raw[:, 5].astype(np.float32)})
+
+    def tracks(self, fps=None, px_size=None, frame_step: int = 1) -> pd.DataFrame:
+        """Close and return the tracks table; ``DataFrame.attrs["heapseg"]`` holds :meth:`meta`."""
+        self.close()
+        meta = self.meta(fps, px_size, frame_step)
+        t = self.table(self.raw_rows(), meta)
+        t.attrs["heapseg"] = meta
+        return t
+
+
+#: columns of the tracks table (trackpy's frame, particle, x, y; heapseg's surface frame and species)
+TRACK_COLUMNS = ["frame", "particle", "x", "y", "xs", "zs", "species", "species_conf"]
+
+
+def _rise_px(meta: dict) -> float:
+    """The rise velocity of ``meta`` back in px/frame (0 if unknown)."""
+    v = meta.get("rise_velocity")
+    if v is None or not math.isfinite(float(v)):
+        return 0.0
+    if meta.get("units") == "m,s":
+        return float(v) / float(meta["px_size"]) / float(meta["fps"])
+    return float(v)
+
+
+def _run(video, tracker: Tracker, workers: int, progress: bool = True) -> Tracker:
+    """Stream ``video`` through ``tracker``: the first frames in this process, the rest
+    decoded by one thread and located by ``workers`` processes (:mod:`ptv.stream`)."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(video), desc="tracking", unit="frame", file=sys.stderr, disable=None if progress else True)
+    it = video.frames()
+    n_first = 0
     try:
-        for (i, _), f in zip(first, feats0):
-            handle(i, f)
-        # one sequential decoder, frames shared with the locating workers (ptv.stream)
-        n_w = p.workers if len(video) - len(first) > 2 * max(1, p.workers) else 0
-        it = video.frames(list(video.indices)[len(first):])
-        with closing(locate_stream(it, shape, first[0][1].dtype, lp, bg, n_w, strips_for, LAG)) as stream:
-            for i, f in stream:
-                handle(i, f)
-        for rows in linker.close_array():
-            write(rows)
+        for i, img in it:
+            tracker.feed(i, img)
+            n_first += 1
+            bar.update(1)
+            if tracker.ready or n_first >= tracker.n_setup:
+                break
+        # the reader is closed before the workers start (no decoder threads in the parent when
+        # they are forked); the rest is read by a new one, opened in the decoding thread
+        it.close()
+        rest = list(video.indices)[n_first:]
+        if rest:
+            n_w = workers if len(rest) > 2 * max(1, workers) else 0
+            it = video.frames(rest)
+            with closing(locate_stream(it, video.shape, _dtype_of(video), tracker.lp, tracker.background,
+                                       n_w, tracker.strips_for, LAG)) as stream:
+                for i, f in stream:
+                    tracker.add_features(i, f)
+                    bar.update(1)
+        tracker.close()
     finally:
         it.close()
         bar.close()
-        if raw is not None:
-            raw.close()
-    if n_rows == 0:
-        raise InputError(f"no particles could be tracked with --diameter-px {d:g}")
-    return {"surface": surface, "frames": frames_done, "offsets": offsets,
-            "species_model": species_model, "n_frames": len(frames_done), "n_links": linker.n_links,
-            "n_rows": n_rows}
+    return tracker
+
+
+def _dtype_of(video):
+    info = getattr(video, "info", None)
+    return np.dtype(info.dtype) if info is not None else np.dtype(getattr(video, "dtype", np.uint8))
+
+
+class _ArrayVideo:
+    """A sequence of frames in memory (an ``(n, rows, cols)`` array or a list of images) as a video."""
+
+    def __init__(self, frames):
+        from .frames import FrameRange, to_grey
+
+        imgs = [to_grey(np.asarray(f)) for f in frames]
+        if not imgs:
+            raise InputError("video: no frames")
+        self._imgs = imgs
+        self.shape = tuple(imgs[0].shape)
+        self.dtype = imgs[0].dtype
+        self.indices = range(len(imgs))
+        self.range = FrameRange()
+
+    def __len__(self):
+        return len(self._imgs)
+
+    def frames(self, indices=None):
+        def gen():
+            for i in (self.indices if indices is None else indices):
+                yield i, self._imgs[i]
+        return gen()
+
+
+def _as_video(video, frames=None):
+    if isinstance(video, (str, Path)):
+        return open_video(video, frames)
+    if hasattr(video, "frames") and hasattr(video, "shape") and hasattr(video, "indices"):
+        return video
+    if frames is not None:
+        raise InputError("frames: only for a video file; slice the array instead")
+    return _ArrayVideo(video)
+
+
+def track_frames(video, diameter_px: float, surface="auto", *, fps: float | None = None,
+                 px_size: float | None = None, frames: str | None = None, depth: float = 14.0,
+                 above: float = 2.0, polarity: str = "bright", background=None, workers: int = 2,
+                 search_range: float | None = None, min_length: int = 3, progress: bool = False,
+                 params: TrackParams | None = None) -> pd.DataFrame:
+    """Locate and link the particles of a heap video: the tracks table, in memory.
+
+    Parameters
+    ----------
+    video : path-like, Video, or sequence of images
+        A video file / TIFF stack / ``.cine`` / folder of images, an opened
+        :class:`ptv.frames.Video`, or frames in memory (``(n, rows, cols)`` array).
+    diameter_px : float
+        Particle diameter, pixels.
+    surface : "auto" or (x0, y0, x1, y1)
+        The free surface at the first frame, upstream (feed-zone) point first.
+    fps, px_size : float, optional
+        Frame rate (1/s) and pixel size (m/px): both given -> ``xs, zs`` in metres.
+    frames : str, optional
+        ``"A:B[:S]"`` of a video file.
+    depth, above : float
+        The band analysed: ``depth`` diameters below the surface to ``above`` above it.
+    polarity : {"bright", "dark", "both"}
+    background : ndarray or path, optional
+        Static background image subtracted before locating.
+    workers : int
+        Locating processes (0: in this process).
+    search_range, min_length
+        Linking radius (pixels, default 0.35 d) and stub filter (detections).
+    params : TrackParams, optional
+        All of the above at once (then ``diameter_px`` and the band options are ignored).
+
+    Returns
+    -------
+    DataFrame
+        ``frame, particle, x, y`` (trackpy's columns, image pixels), ``xs, zs`` (the rising
+        surface frame: x down the slope from the upstream point, z normal to the surface,
+        0 on it; metres with ``fps``/``px_size``, else pixels), ``species`` and
+        ``species_conf`` (posterior probability of the label).  ``attrs["heapseg"]`` holds
+        the tracking summary (surface, rise velocity, units, species model) that
+        :func:`kinematics` needs.
+    """
+    check_positive(diameter_px if params is None else params.diameter_px, "diameter_px")
+    _units(fps, px_size)
+    v = _as_video(video, frames)
+    p = params or TrackParams(float(diameter_px), depth=depth, above=above, workers=max(0, int(workers)),
+                              polarity=polarity, search_range=search_range, min_length=min_length,
+                              background=background if not isinstance(background, np.ndarray) else None)
+    _check_length(v, p)
+    bg = background if isinstance(background, np.ndarray) else _load_background(p.background, v.shape)
+    if bg is not None and bg.shape != tuple(v.shape):
+        raise InputError(f"background: image is {bg.shape[1]}x{bg.shape[0]}, frames are {v.shape[1]}x{v.shape[0]}")
+    tr = _run(v, Tracker(p, v.shape, surface, background=None if bg is None else bg.astype(np.float32)),
+              p.workers, progress)
+    t = tr.tracks(fps, px_size, v.range.step)
+    t.attrs["heapseg"]["video"] = str(getattr(v, "path", "")) or None
+    return t
+
+
+def _check_length(video, p: TrackParams) -> None:
+    if len(video) < max(3, p.min_length):
+        raise InputError(f"frames: need at least {max(3, p.min_length)} frames to link and measure "
+                         f"velocities, got {len(video)}")
 
 
 def _units(fps, px_size):
     if fps is not None:
-        check_positive(fps, "--fps")
+        check_positive(fps, "fps")
     if px_size is not None:
-        check_positive(px_size, "--px-size")
+        check_positive(px_size, "px_size")
     if (fps is None) != (px_size is None):
-        raise InputError("give both --fps and --px-size (SI units) or neither (pixels and frames)")
+        raise InputError("give both fps and px_size (SI units) or neither (pixels and frames)")
     si = fps is not None
     return si, (float(px_size) if si else 1.0), (1.0 / float(fps) if si else 1.0)
 
 
-def track(video_path, diameter_px: float, out, surface="auto", fps: float | None = None,
-          px_size: float | None = None, frames: str | None = None, bins: Bins = Bins(),
-          params: TrackParams | None = None, progress: bool = True) -> dict:
-    """Track a heap video and write the kinematics folder atomically.
+# --- kinematics from tracks --------------------------------------------------------
+
+def kinematics(tracks: pd.DataFrame, bins: Bins = Bins(), meta: dict | None = None) -> Kinematics:
+    """Fields, profiles, delta, k, q, rise and D (paper §3) of a tracks table, in memory.
 
     Parameters
     ----------
-    video_path : path-like
-        Video file, TIFF stack, ``.cine`` or folder of numbered images.
-    diameter_px : float
-        Particle diameter in pixels.
-    out : path-like
-        Output folder: ``tracks.csv.gz, field.csv, profiles.csv, kinematics.json,
-        kinematics.png, diffusion.png``.
-    surface : "auto" or (x0, y0, x1, y1)
-        The free surface at the first selected frame, upstream point first.
-    fps, px_size : float, optional
-        Frame rate (1/s) and pixel size (m/px): both given -> SI units.
-    frames : str, optional
-        ``"A:B[:S]"``.
+    tracks : DataFrame
+        From :func:`track_frames` (or :func:`load_tracks`): ``frame, particle, xs, zs``.
     bins : Bins
-        Bin sizes for the fields, diameters.
+        Bin sizes, diameters.
+    meta : dict, optional
+        The tracking summary (``units``, ``diameter``, ``surface_L``, ``fps``,
+        ``frame_step``); default ``tracks.attrs["heapseg"]``.
 
     Returns
     -------
-    The kinematics summary (as written to ``kinematics.json``).
+    Kinematics
+        ``summary`` is what ``kinematics.json`` holds (the tracking summary, the
+        measured kinematics, ``n_tracks``, ``bins``, units); ``field``, ``profiles``,
+        ``diffusion``... the tables.
     """
-    check_positive(diameter_px, "--diameter-px")
-    si, Lu, Tu = _units(fps, px_size)
-    video = open_video(video_path, frames)
-    p0 = params or TrackParams(float(diameter_px))
-    if len(video) < max(3, p0.min_length):
-        raise InputError(f"--frames: need at least {max(3, p0.min_length)} frames to link and measure "
-                         f"velocities, got {len(video)}")
-    if not isinstance(surface, str):
-        surface = Surface.from_points(surface)
-    p = params or TrackParams(float(diameter_px))
-    step = video.range.step
-    with output_dir(out) as tmp:
-        raw_path = tmp / ".raw_tracks.npy"
-        res = track_video(video, p, surface, raw_path=raw_path, progress=progress)
-        s = res["surface"]
-        # rise normal to the surface per frame of the file, fitted on all frames
-        v_px, v_err, _ = fit_rise(res["frames"], res["offsets"])
-        meta = {"units": "m,s" if si else "px,frame", "alpha_deg": s.alpha_deg, "surface": s.points,
-                "surface_L": s.length * Lu, "diameter": diameter_px * Lu, "diameter_px": float(diameter_px),
-                "fps": fps, "px_size": px_size, "frame_step": step,
-                "rise_velocity": v_px * Lu / Tu if math.isfinite(v_px) else float("nan"),
-                "rise_velocity_err": v_err * Lu / Tu if math.isfinite(v_err) else float("nan"),
-                "vertical_rise_velocity": v_px / math.cos(s.alpha) * Lu / Tu if math.isfinite(v_px) else float("nan"),
-                "n_frames": res["n_frames"], "species_model": res["species_model"].to_dict(),
-                "video": str(video_path)}
-        # z = 0 on the (given or detected) surface at the first frame, rising at v_r'
-        f0 = float(res["frames"][0])
-        vv = v_px if math.isfinite(v_px) else 0.0
+    meta = meta if meta is not None else tracks.attrs.get("heapseg")
+    if meta is None:
+        raise InputError("tracks carry no tracking summary (attrs['heapseg']): pass meta=, or use "
+                         "heapseg.ptv.compute_kinematics(tracks, d, dt, bins)")
+    for k in ("units", "surface_L", "diameter"):
+        if k not in meta:
+            raise InputError(f"meta lacks {k!r}: not a heapseg tracking summary")
+    missing = [c for c in ("frame", "particle", "xs", "zs") if c not in tracks.columns]
+    if missing:
+        raise InputError(f"tracks: missing column(s) {', '.join(missing)}")
+    t = tracks[["frame", "particle", "xs", "zs"]]
+    if not t["frame"].is_monotonic_increasing:
+        t = t.sort_values("frame", kind="stable")
 
-        # a thousandth of a pixel in the output length unit
-        dec = 3 + max(0, int(math.ceil(-math.log10(Lu)))) if Lu < 1 else 3
+    def chunks(n=200_000):
+        for a in range(0, len(t), n):
+            yield t.iloc[a:a + n]
 
-        def tracks_chunks():
-            """The saved rows in the rising frame and output units, a few frames at a time."""
-            sm = res["species_model"]
-            for a in _iter_raw(raw_path):
-                xs, zs = to_rising_frame(a[:, 2], a[:, 3], a[:, 0], s, vv, -vv * f0)
-                yield pd.DataFrame({"frame": a[:, 0].astype(np.int64), "particle": a[:, 1].astype(np.int64),
-                                    "x": np.round(a[:, 2], 3), "y": np.round(a[:, 3], 3),
-                                    "xs": np.round(xs * Lu, dec), "zs": np.round(zs * Lu, dec),
-                                    "species": np.where(a[:, 4] > 0.5, sm.bright, sm.dark),
-                                    "species_conf": np.round(a[:, 5], 4)})
-
-        writer = CsvWriter(tmp / "tracks.csv.gz", background=p.workers > 0,
-                            decimals={"x": 3, "y": 3, "xs": dec, "zs": dec, "species_conf": 4})
-        try:
-            summary = _kinematics_to(tmp, tracks_chunks(), meta, bins, on_chunk=writer.write)
-        finally:
-            writer.close()
-        raw_path.unlink()
-    return summary
+    return _kinematics_of(chunks(), meta, bins)
 
 
-def _iter_raw(path, rows_per_chunk: int = 50_000):
-    """Rows :func:`track_video` saved (a sequence of per-frame float arrays ``frame,
-    particle, x, y, is_bright_species, species_conf``), concatenated into chunks."""
-    buf, n = [], 0
+def _kinematics_of(chunks, meta: dict, bins: Bins, on_chunk=None) -> Kinematics:
+    """:class:`Kinematics` of frame-ordered track chunks (memory flat), summary complete."""
+    d = meta["diameter"]
+    step = int(meta.get("frame_step", 1) or 1)
+    # tracks are indexed by file frame; with a step S consecutive detections are S frames apart
+    dt = step * (1.0 / meta["fps"] if meta.get("fps") else 1.0)
+    acc = FieldAccumulator(d, bins, (0.0, meta["surface_L"]), dt)
+    n_tracks = _accumulate(chunks, acc, step, on_chunk=on_chunk)
+    if n_tracks == 0:
+        raise InputError("no tracks: nothing was linked")
+    kin = kinematics_from(acc, bins)
+    summary = dict(meta)
+    summary.update(kin.summary)
+    summary["n_tracks"] = int(n_tracks)
+    summary["bins"] = {"dx_d": bins.dx, "dz_d": bins.dz, "depth_d": bins.z_min}
+    summary["length_unit"] = "m" if meta["units"] == "m,s" else "px"
+    summary["time_unit"] = "s" if meta["units"] == "m,s" else "frame"
+    return replace(kin, summary=summary)
 
-    with open(path, "rb") as fh:
-        while True:
-            try:
-                a = np.load(fh)
-            except (EOFError, ValueError):
-                break
-            buf.append(a)
-            n += len(a)
-            if n >= rows_per_chunk:
-                yield np.concatenate(buf)
-                buf, n = [], 0
-    if buf:
-        yield np.concatenate(buf)
+
+def write_kinematics(folder, kin: Kinematics) -> None:
+    """``field.csv, profiles.csv, diffusion.csv, kinematics.json, kinematics.png,
+    diffusion.png`` of ``kin`` into ``folder`` (not atomically: see :func:`heapseg.io.output_dir`)."""
+    from .plot import plot_diffusion, plot_kinematics
+
+    folder = Path(folder)
+    kin.field.drop(columns=["ix", "iz"], errors="ignore").to_csv(folder / "field.csv", index=False)
+    kin.profiles.to_csv(folder / "profiles.csv", index=False)
+    kin.diffusion.to_csv(folder / "diffusion.csv", index=False)
+    write_json(folder / "kinematics.json", kin.summary)
+    _plot_both(kin, kin.summary, folder, plot_kinematics, plot_diffusion)
 
 
 def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, on_chunk=None) -> int:
@@ -364,7 +607,7 @@ def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, o
             a[0] = a[0] // step
         ids = np.union1d(ids, np.unique(a[1]))  # (unique first: hashing, then a small sort)
         pending = a if pending is None else [np.concatenate([p_, a_]) for p_, a_ in zip(pending, a)]
-        while True:
+        while len(pending[0]):
             f = pending[0]
             lo, hi = int(f[0]), int(f[-1])
             if hi - lo < block + lag:
@@ -377,40 +620,15 @@ def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, o
     return len(ids)
 
 
-def _kinematics_to(folder: Path, chunks, meta: dict, bins: Bins, on_chunk=None) -> dict:
-    from .plot import plot_diffusion, plot_kinematics
-
-    d = meta["diameter"]
-    step = int(meta.get("frame_step", 1) or 1)
-    # tracks are indexed by file frame; with a step S consecutive detections are S frames apart
-    dt = step * (1.0 / meta["fps"] if meta.get("fps") else 1.0)
-    acc = FieldAccumulator(d, bins, (0.0, meta["surface_L"]), dt)
-    n_tracks = _accumulate(chunks, acc, step, on_chunk=on_chunk)
-    if n_tracks == 0:
-        raise InputError("no tracks: nothing was linked")
-    kin = kinematics_from(acc, bins)
-    summary = dict(meta)
-    summary.update(kin.summary)
-    summary["n_tracks"] = int(n_tracks)
-    summary["bins"] = {"dx_d": bins.dx, "dz_d": bins.dz, "depth_d": bins.z_min}
-    summary["length_unit"] = "m" if meta["units"] == "m,s" else "px"
-    summary["time_unit"] = "s" if meta["units"] == "m,s" else "frame"
-    kin.field.drop(columns=["ix", "iz"]).to_csv(folder / "field.csv", index=False)
-    kin.profiles.to_csv(folder / "profiles.csv", index=False)
-    kin.diffusion.to_csv(folder / "diffusion.csv", index=False)
-    write_json(folder / "kinematics.json", summary)
-    _plot_both(kin, summary, folder, plot_kinematics, plot_diffusion)
-    return summary
-
-
 def _plot_both(kin, summary, folder: Path, plot_kinematics, plot_diffusion) -> None:
-    """The two figures, the second drawn in a forked process meanwhile (both cores)."""
+    """The two figures; the second drawn in a forked process meanwhile (both cores) where
+    forking is safe (no other thread in this process: not in a Jupyter kernel), else in turn."""
     import multiprocessing as mp
+    import threading
 
-    try:
+    ctx = None
+    if threading.active_count() == 1 and "fork" in mp.get_all_start_methods():
         ctx = mp.get_context("fork")
-    except ValueError:
-        ctx = None
     if ctx is None:
         plot_kinematics(kin, summary, folder / "kinematics.png")
         plot_diffusion(kin, summary, folder / "diffusion.png")
@@ -425,9 +643,130 @@ def _plot_both(kin, summary, folder: Path, plot_kinematics, plot_diffusion) -> N
         raise InputError(f"could not write {folder / 'diffusion.png'}")
 
 
+# --- the tracks file ------------------------------------------------------------------
+
+TRACKS_FILE = "tracks.parquet"
+
+
+def _tracks_schema(species: list[str]):
+    import pyarrow as pa
+
+    return pa.schema([("frame", pa.int64()), ("particle", pa.int64()), ("x", pa.float64()),
+                      ("y", pa.float64()), ("xs", pa.float64()), ("zs", pa.float64()),
+                      ("species", pa.dictionary(pa.int8(), pa.string())), ("species_conf", pa.float32())])
+
+
+class TracksWriter:
+    """``tracks.parquet`` written chunk by chunk (one row group each; zstd): memory flat."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self._w = None
+
+    def write(self, chunk: pd.DataFrame) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        table = pa.Table.from_pandas(chunk[TRACK_COLUMNS], preserve_index=False)
+        table = table.cast(_tracks_schema([]))
+        if self._w is None:
+            self._w = pq.ParquetWriter(self.path, table.schema, compression="zstd")
+        self._w.write_table(table)
+
+    def close(self) -> None:
+        if self._w is not None:
+            self._w.close()
+            self._w = None
+
+
+def write_tracks(path, tracks: pd.DataFrame) -> None:
+    """Write a tracks table as ``tracks.parquet`` (typed columns, zstd)."""
+    w = TracksWriter(path)
+    try:
+        for a in range(0, max(len(tracks), 1), 500_000):
+            w.write(tracks.iloc[a:a + 500_000])
+    finally:
+        w.close()
+
+
+def track(video_path, diameter_px: float, out, surface="auto", fps: float | None = None,
+          px_size: float | None = None, frames: str | None = None, bins: Bins = Bins(),
+          params: TrackParams | None = None, progress: bool = True) -> dict:
+    """Track a heap video and write the kinematics folder atomically (``heap-ptv track``).
+
+    The work is that of :func:`track_frames` and :func:`kinematics`, streamed: the
+    linked rows go to a temporary file as they come, then to ``tracks.parquet`` and the
+    field accumulators a few frames at a time, so memory does not grow with the video.
+
+    Parameters
+    ----------
+    video_path : path-like
+        Video file, TIFF stack, ``.cine`` or folder of numbered images.
+    diameter_px : float
+        Particle diameter in pixels.
+    out : path-like
+        Output folder: ``tracks.parquet, field.csv, profiles.csv, diffusion.csv,
+        kinematics.json, kinematics.png, diffusion.png``.
+    surface : "auto" or (x0, y0, x1, y1)
+        The free surface at the first selected frame, upstream point first.
+    fps, px_size : float, optional
+        Frame rate (1/s) and pixel size (m/px): both given -> SI units.
+    frames : str, optional
+        ``"A:B[:S]"``.
+    bins : Bins
+        Bin sizes for the fields, diameters.
+    params : TrackParams, optional
+
+    Returns
+    -------
+    The kinematics summary (as written to ``kinematics.json``).
+    """
+    check_positive(diameter_px, "diameter_px")
+    _units(fps, px_size)
+    video = open_video(video_path, frames)
+    p = params or TrackParams(float(diameter_px))
+    _check_length(video, p)
+    bg = _load_background(p.background, video.shape)
+    with output_dir(out) as tmp:
+        raw_path = tmp / ".raw_tracks.npy"
+        with open(raw_path, "wb") as raw:
+            tr = Tracker(p, video.shape, surface, background=bg, sink=lambda rows: np.save(raw, rows))
+            _run(video, tr, p.workers, progress)
+        meta = tr.meta(fps, px_size, video.range.step, str(video_path))
+        writer = TracksWriter(tmp / TRACKS_FILE)
+        try:
+            kin = _kinematics_of((tr.table(a, meta) for a in _iter_raw(raw_path)), meta, bins,
+                                 on_chunk=writer.write)
+        finally:
+            writer.close()
+        raw_path.unlink()
+        write_kinematics(tmp, kin)
+    return kin.summary
+
+
+def _iter_raw(path, rows_per_chunk: int = 50_000):
+    """Rows a :class:`Tracker` sink saved (a sequence of float arrays ``frame, particle, x, y,
+    is_bright_species, species_conf``), concatenated into chunks."""
+    buf, n = [], 0
+
+    with open(path, "rb") as fh:
+        while True:
+            try:
+                a = np.load(fh)
+            except (EOFError, ValueError):
+                break
+            buf.append(a)
+            n += len(a)
+            if n >= rows_per_chunk:
+                yield np.concatenate(buf)
+                buf, n = [], 0
+    if buf:
+        yield np.concatenate(buf)
+
+
 def _folder_files(folder) -> tuple[Path, dict]:
     folder = Path(folder)
-    tp, kp = folder / "tracks.csv.gz", folder / "kinematics.json"
+    tp, kp = folder / TRACKS_FILE, folder / "kinematics.json"
     for f in (tp, kp):
         if not f.is_file():
             raise InputError(f"not a heap-ptv track folder (missing {f.name}): {folder}")
@@ -438,21 +777,30 @@ def _folder_files(folder) -> tuple[Path, dict]:
     return tp, meta
 
 
-def load_tracks(folder) -> tuple[pd.DataFrame, dict]:
-    """Read ``tracks.csv.gz`` and ``kinematics.json`` of a ``heap-ptv track`` folder (in memory)."""
-    tp, meta = _folder_files(folder)
+def read_tracks(path, columns=None) -> pd.DataFrame:
+    """``tracks.parquet`` as a DataFrame (in one call)."""
+    import pyarrow.parquet as pq
+
     try:
-        tracks = pd.read_csv(tp)
-    except (ValueError, OSError) as exc:
-        raise InputError(f"cannot read {tp}: {exc}") from None
+        return pq.read_table(path, columns=columns).to_pandas()
+    except (OSError, ValueError) as exc:  # pyarrow's errors derive from these
+        raise InputError(f"cannot read {path}: {exc}") from None
+
+
+def load_tracks(folder) -> tuple[pd.DataFrame, dict]:
+    """Read ``tracks.parquet`` and ``kinematics.json`` of a ``heap-ptv track`` folder (in
+    memory); the summary is also the table's ``attrs["heapseg"]`` (for :func:`kinematics`)."""
+    tp, meta = _folder_files(folder)
+    tracks = read_tracks(tp)
+    tracks.attrs["heapseg"] = meta
     return tracks, meta
 
 
-def kinematics(folder, bins: Bins = Bins()) -> dict:
-    """Recompute fields, profiles and ``kinematics.json`` of a track folder with other bins.
+def rebin(folder, bins: Bins = Bins()) -> dict:
+    """Recompute fields, profiles and ``kinematics.json`` of a track folder with other bins
+    (``heap-ptv fields``); the tracks are streamed from ``tracks.parquet`` by row group."""
+    import pyarrow.parquet as pq
 
-    The tracks are streamed from ``tracks.csv.gz`` (frame-ordered) in chunks.
-    """
     tp, meta = _folder_files(folder)
     base = dict(meta)  # keeps what others added (e.g. the segregation results); kinematics are replaced
     for k in ("units", "surface_L", "diameter"):
@@ -461,9 +809,13 @@ def kinematics(folder, bins: Bins = Bins()) -> dict:
 
     def chunks():
         try:
-            yield from pd.read_csv(tp, usecols=["frame", "particle", "xs", "zs"], chunksize=200_000)
-        except (ValueError, OSError) as exc:
+            f = pq.ParquetFile(tp)
+            for b in f.iter_batches(batch_size=200_000, columns=["frame", "particle", "xs", "zs"]):
+                yield b.to_pandas()
+        except (OSError, ValueError) as exc:
             raise InputError(f"cannot read {tp}: {exc}") from None
 
+    kin = _kinematics_of(chunks(), base, bins)
     with output_dir(folder) as tmp:
-        return _kinematics_to(tmp, chunks(), base, bins)
+        write_kinematics(tmp, kin)
+    return kin.summary

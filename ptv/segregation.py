@@ -590,7 +590,8 @@ def summary_line(res: SegregationResult, units: str = "px,frame", C: float | Non
 # --------------------------------------------------------------------------- folder level
 
 def read_track_folder(folder):
-    """Read ``tracks.csv.gz`` and ``kinematics.json`` of a ``heap-ptv track`` folder.
+    """Read ``tracks.parquet`` (or an older folder's ``tracks.csv.gz``) and ``kinematics.json``
+    of a ``heap-ptv track`` folder.
 
     Returns ``(tracks, kin, dt)`` with ``dt`` the time per frame in the time unit
     of the kinematics.
@@ -598,15 +599,24 @@ def read_track_folder(folder):
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"not a folder: {folder}")
-    tpath = require_file(folder / "tracks.csv.gz", "tracks file")
+    legacy = folder / "tracks.csv.gz"
+    tpath = folder / "tracks.parquet"
+    if not tpath.is_file() and legacy.is_file():
+        tpath = legacy
+    tpath = require_file(tpath, "tracks file")
     kpath = require_file(folder / "kinematics.json", "kinematics file")
     try:
         kin = json.loads(kpath.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InputError(f"{kpath}: not valid JSON ({exc})") from None
     try:
-        tracks = pd.read_csv(tpath)
-    except Exception as exc:  # noqa: BLE001 -- corrupt gzip/CSV
+        if tpath.suffix == ".parquet":
+            import pyarrow.parquet as pq
+
+            tracks = pq.read_table(tpath).to_pandas()
+        else:
+            tracks = pd.read_csv(tpath)
+    except Exception as exc:  # noqa: BLE001 -- corrupt file
         raise InputError(f"{tpath}: cannot read ({type(exc).__name__}: {exc})") from None
     units = str(kin.get("units", "px,frame"))
     if units.endswith(",s"):

@@ -14,6 +14,7 @@ from scipy.spatial import cKDTree
 
 from heapseg.ptv.cli import main
 from heapseg.ptv.fields import Bins, compute_kinematics
+from heapseg.ptv.pipeline import read_tracks
 
 N_FRAMES = 80
 
@@ -49,14 +50,17 @@ def _truth_ids(tracks, traj):
 
 def test_outputs_and_keys(tracked):
     out, k = tracked
-    for name in ("tracks.csv.gz", "field.csv", "profiles.csv", "kinematics.json", "kinematics.png", "diffusion.png"):
+    for name in ("tracks.parquet", "field.csv", "profiles.csv", "kinematics.json", "kinematics.png", "diffusion.png"):
         assert (out / name).is_file(), name
     for key in ("units", "alpha_deg", "delta", "k", "us_inlet", "us_slope", "L", "q", "rise_velocity", "D",
                 "n_frames", "n_tracks"):
         assert key in k and k[key] is not None, key
     assert k["units"] == "px,frame" and k["n_frames"] == N_FRAMES
-    t = pd.read_csv(out / "tracks.csv.gz", nrows=5)
+    t = read_tracks(out / "tracks.parquet")
     assert list(t.columns) == ["frame", "particle", "x", "y", "xs", "zs", "species", "species_conf"]
+    assert [str(t[c].dtype) for c in ("frame", "particle", "x", "species", "species_conf")] == \
+        ["int64", "int64", "float64", "category", "float32"]
+    assert t["frame"].is_monotonic_increasing
     f = pd.read_csv(out / "field.csv", nrows=2)
     assert {"x", "z", "u", "w", "n", "u_err", "w_err"} <= set(f.columns)
     assert list(pd.read_csv(out / "profiles.csv", nrows=1).columns)[:2] == ["x", "u_s"]
@@ -66,7 +70,7 @@ def test_outputs_and_keys(tracked):
 def test_linking_and_species(heap, tracked):
     root, v, truth = heap
     out, _ = tracked
-    tracks = pd.read_csv(out / "tracks.csv.gz")
+    tracks = read_tracks(out / "tracks.parquet")
     traj = pd.read_csv(root / "trajectories.csv.gz")
     tracks["tid"] = _truth_ids(tracks, traj)
     assert (tracks["tid"] < 0).mean() < 0.005
@@ -123,7 +127,7 @@ def test_diffusivity(heap, tracked):
 
 
 def test_fields_recompute_reproduces_streamed_kinematics(tracked, tmp_path):
-    """Re-binning tracks.csv.gz (read in chunks) with the same bins gives the same numbers."""
+    """Re-binning tracks.parquet (read by row group) with the same bins gives the same numbers."""
     import shutil
 
     out, k = tracked
@@ -217,7 +221,7 @@ def test_fields_on_a_folder_without_tracks(tmp_path, capsys):
     (tmp_path / "kinematics.json").write_text("{}")
     assert main(["fields", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert "tracks.csv.gz" in err and len(err.splitlines()) == 1
+    assert "tracks.parquet" in err and len(err.splitlines()) == 1
 
 
 def test_too_few_frames(heap, tmp_path, capsys):
@@ -305,54 +309,59 @@ def test_strips_locate_the_same_features_as_one_window(heap, polarity):
     assert nn[:, 1].min() >= lp.sep
 
 
-def test_vectorised_csv_reads_back_the_same_values(tmp_path):
-    """tracks.csv.gz chunks formatted character by character (no per-value formatting)
-    read back by pandas as the rounded values, signs, integers and species; the
-    to_csv fallback (non-finite values) gives the same columns."""
-    import gzip
-
-    from heapseg.ptv.tracks_csv import csv_part as _csv_part
-
-    rng = np.random.default_rng(3)
-    n = 5000
-    df = pd.DataFrame({"frame": rng.integers(0, 100000, n), "particle": rng.integers(0, 10**9, n),
-                       "x": np.round(rng.uniform(-5, 2000, n), 3), "zs": np.round(rng.normal(0, 1e-2, n), 7),
-                       "species": np.where(rng.random(n) < 0.3, "light", "heavy"),
-                       "species_conf": np.round(rng.uniform(0.5, 1, n), 4)})
-    df.loc[:3, "x"] = [0.0, -0.001, 999.9995, 1e-12]
-    df.loc[:1, "frame"] = [0, 7]
-    dec = {"x": 3, "zs": 7, "species_conf": 4}
-    path = tmp_path / "t.csv.gz"
-    _csv_part(path, 0, df, dec)
-    _csv_part(path, 1, df.assign(x=df["x"].where(df.index != 5, np.nan)), dec)  # fallback
-    with open(path, "wb") as out:
-        for k in range(2):
-            out.write((tmp_path / f".t.csv.gz.part{k:07d}").read_bytes())
-    back = pd.read_csv(path)
-    assert list(back.columns) == list(df.columns) and len(back) == 2 * n
-    for half in (back.iloc[:n].reset_index(drop=True), back.iloc[n:].reset_index(drop=True)):
-        assert (half["frame"].to_numpy() == df["frame"].to_numpy()).all()
-        assert (half["particle"].to_numpy() == df["particle"].to_numpy()).all()
-        assert (half["species"].to_numpy() == df["species"].to_numpy()).all()
-        for c, k in dec.items():
-            ok = np.isfinite(half[c].to_numpy())
-            assert np.allclose(half[c].to_numpy()[ok], np.round(df[c].to_numpy(), k)[ok], rtol=0, atol=0.51 * 10.0**-k)
-    assert back.loc[1, "x"] == -0.001 and back.loc[2, "x"] == 1000.0 and back.loc[3, "x"] == 0.0
-    assert gzip.open(path, "rt").readline().strip() == "frame,particle,x,zs,species,species_conf"
-
-
 def test_tracks_do_not_depend_on_the_workers_or_their_timing(heap, tmp_path):
     """The band each frame is located in follows the surface estimate as it stood a fixed
     number of frames earlier, not whenever the frame happened to be decoded: two runs with
     two workers and one in a single process write the same tracks."""
-    import gzip
-
     root, _, _ = heap
     texts = []
     for k, workers in enumerate(("2", "2", "0")):
         out = tmp_path / f"o{k}"
         assert main(["track", str(root / "video.avi"), "--diameter-px", "10", "--surface", "auto",
                      "--frames", "0:40", "--workers", workers, "--out", str(out)]) == 0
-        texts.append(gzip.open(out / "tracks.csv.gz").read())
-    assert len(texts[0]) > 100_000
-    assert texts[0] == texts[1] == texts[2]
+        texts.append(read_tracks(out / "tracks.parquet"))
+    assert len(texts[0]) > 20_000
+    pd.testing.assert_frame_equal(texts[0], texts[1])
+    pd.testing.assert_frame_equal(texts[0], texts[2])
+
+
+def test_track_frames_in_memory_is_what_track_writes(heap, tmp_path):
+    """The notebook path (a video in memory, a Tracker fed frame by frame, kinematics in
+    memory) gives the rows and numbers the writer puts in the folder."""
+    from heapseg.ptv import Tracker, TrackParams, kinematics, open_video, track_frames
+
+    root, _, _ = heap
+    out = tmp_path / "o"
+    assert main(["track", str(root / "video.avi"), "--diameter-px", "10", "--surface", "auto",
+                 "--frames", "0:30", "--out", str(out)]) == 0
+    on_disk = read_tracks(out / "tracks.parquet")
+    video = open_video(root / "video.avi", "0:30")
+    frames = np.stack([img for _, img in video.frames()])
+    mem = track_frames(frames, diameter_px=10, surface="auto", workers=0)
+    pd.testing.assert_frame_equal(mem, on_disk)
+    # a Tracker fed one frame at a time, as a notebook loop would
+    tr = Tracker(TrackParams(10.0), frames.shape[1:])
+    for i, img in enumerate(frames):
+        tr.feed(i, img)
+    pd.testing.assert_frame_equal(tr.tracks(), on_disk)
+    k = kinematics(mem)
+    kf = json.loads((out / "kinematics.json").read_text())
+    for key in ("us_inlet", "delta", "k", "q", "D", "L", "rise_velocity", "n_tracks"):
+        assert k.summary[key] == pytest.approx(kf[key], rel=1e-9), key
+    assert {"x", "z", "u", "w"} <= set(k.field.columns)
+
+
+def test_library_errors_name_the_parameter_and_the_cli_the_flag(heap, capsys):
+    """A Python caller reads the parameter it passed (diameter_px), a CLI user the flag."""
+    from heapseg.errors import InputError
+    from heapseg.ptv import track_frames
+
+    root, _, _ = heap
+    with pytest.raises(InputError, match=r"^diameter_px must be > 0") as err:
+        track_frames(root / "video.avi", diameter_px=-1)
+    assert "--" not in str(err.value)
+    with pytest.raises(InputError, match=r"both fps and px_size"):
+        track_frames(root / "video.avi", diameter_px=10, fps=400.0)
+    assert main(["track", str(root / "video.avi"), "--diameter-px", "-1", "--surface", "auto",
+                 "--out", "/nonexistent/x"]) == 2
+    assert "--diameter-px must be > 0" in capsys.readouterr().err

@@ -332,7 +332,7 @@ def test_species_labels_steel_against_ceramic(tmp_path):
                 stop=340, bed="none", progress=False)
     track(tmp_path / "video.tif", d, tmp_path / "trk", surface=video.surface_at(300).points,
           params=TrackParams(d, polarity="both"), progress=False)
-    tr = pd.read_csv(tmp_path / "trk" / "tracks.csv.gz")
+    tr = pd.read_parquet(tmp_path / "trk" / "tracks.parquet")
     tj = pd.read_csv(tmp_path / "traj.csv.gz")
     tj["frame"] -= 300  # the video file starts at frame 300
     true_sp = np.full(len(tr), None, dtype=object)
