@@ -5,7 +5,12 @@ from __future__ import annotations
 
 import argparse
 
-from heapseg.errors import run_cli
+from heapseg.errors import cli_terms, run_cli
+
+#: library parameters (named in its errors) -> this CLI's flags
+FLAGS = {"density_ratio": "--density-ratio", "diameter": "--diameter", "sd": "--sd", "diffusivity": "--diffusivity",
+         "depth": "--depth", "length": "--length", "feed_rate": "--feed-rate", "c0": "--c0", "k": "--k",
+         "pe": "--pe", "lam": "--lambda", "deposit": "--deposit", "kinematics": "--kinematics"}
 
 PREDICT_HELP = """\
 Solve the steady segregation model (Xiao et al. 2016, eq. 4.2) and write
@@ -88,11 +93,13 @@ def _add_fit(sub):
 
 
 def _compare(args) -> int:
-    from .compare import compare
+    from .compare import compare, write_comparison
 
-    r = compare(args.deposit, args.kinematics, args.out, density_ratio=args.density_ratio,
-                diameter=args.diameter, sd=args.sd, diffusivity=args.diffusivity, depth=args.depth,
-                length=args.length, feed_rate=args.feed_rate, c0=args.c0, k=args.k)
+    cmp = compare(args.deposit, args.kinematics, density_ratio=args.density_ratio,
+                  diameter=args.diameter, sd=args.sd, diffusivity=args.diffusivity, depth=args.depth,
+                  length=args.length, feed_rate=args.feed_rate, c0=args.c0, k=args.k)
+    write_comparison(args.out, cmp)
+    r = cmp.to_dict()
     print(f"Pe = {r['pe']:.4g}, Lambda = {r['lambda']:.4g} (S_D {r['inputs']['S_D']['source']}); "
           f"RMS = {r['rms']:.4f}, max |diff| = {r['max_abs']:.4f}; minimum theory x/L = "
           f"{r['theory_min']['x_norm']:.3f}, data x/L = {r['data_min']['x_norm']:.3f}")
@@ -100,10 +107,12 @@ def _compare(args) -> int:
 
 
 def _fit(args) -> int:
-    from .fit import fit
+    from .fit import fit, write_fit
 
-    r = fit(args.deposit, args.out, pe=args.pe, kinematics=args.kinematics, depth=args.depth,
+    f = fit(args.deposit, pe=args.pe, kinematics=args.kinematics, depth=args.depth,
             length=args.length, c0=args.c0, k=args.k)
+    write_fit(args.out, f)
+    r = f.to_dict()
     pe_txt = (f"Pe = {r['pe']:.4g} [{r['pe_ci'][0]:.4g}, {r['pe_ci'][1]:.4g}]" if r["pe_ci"]
               else f"Pe = {r['pe']:.4g} (given)")
     print(f"Lambda = {r['lambda']:.4g} [{r['lambda_ci'][0]:.4g}, {r['lambda_ci'][1]:.4g}], {pe_txt} (95 %)"
@@ -113,6 +122,7 @@ def _fit(args) -> int:
     return 0
 
 
+@cli_terms(FLAGS)
 def _main(argv=None):
     args = build_parser().parse_args(argv)
     if args.cmd == "predict":

@@ -1,6 +1,8 @@
 """``heap-model compare``: a measured deposit profile against the model's prediction.
 
-Inputs are files only: the deposit CSV (``x_norm,c_light[,stderr]``, from
+:func:`compare` is a function of data (a deposit DataFrame, a kinematics summary) returning
+a :class:`Comparison`; :func:`write_comparison` writes it (the CLI's files).  As files the
+inputs are the deposit CSV (``x_norm,c_light[,stderr]``, from
 ``heap-imaging profile``) and the kinematics JSON (from ``heap-ptv track``:
 ``units``, ``delta``, ``D``, ``L``, ``q`` and optionally ``k``, ``diameter``,
 ``S_D``).  Every input of the prediction is recorded with its source:
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +39,8 @@ from .kinematics import exponential
 from .params import C_SEGREGATION, lambda_, peclet, segregation_length
 from .solver import solve
 
-__all__ = ["load_deposit", "load_kinematics", "resolve_inputs", "compare"]
+__all__ = ["load_deposit", "load_kinematics", "resolve_inputs", "compare", "Comparison", "write_comparison",
+           "deposit_table", "kinematics_dict"]
 
 
 # --- file readers ----------------------------------------------------------------
@@ -211,14 +215,111 @@ def _smoothed_argmin(x, c, width=5):
     return float(x[i]), float(cs[i])
 
 
-def compare(deposit, kinematics, out, **overrides) -> dict:
-    """Run the comparison and write comparison.csv/json/png into ``out``."""
-    dep = load_deposit(deposit)
-    kin = load_kinematics(kinematics)
+def deposit_table(deposit) -> pd.DataFrame:
+    """A deposit profile: a path (read by :func:`load_deposit`) or a DataFrame with
+    ``x_norm, c_light[, stderr]`` (checked the same way)."""
+    if not isinstance(deposit, pd.DataFrame):
+        return load_deposit(deposit)
+    for col in ("x_norm", "c_light"):
+        if col not in deposit.columns:
+            raise InputError(f"deposit has no column {col!r} (columns: {', '.join(map(str, deposit.columns))})")
+    keep = ["x_norm", "c_light"] + (["stderr"] if "stderr" in deposit.columns else [])
+    df = deposit[keep].apply(pd.to_numeric, errors="coerce").dropna(subset=["x_norm", "c_light"])
+    if len(df) < 3:
+        raise InputError("deposit: need at least 3 rows with finite x_norm and c_light")
+    if (df.x_norm < -1e-9).any() or (df.x_norm > 1 + 1e-9).any():
+        raise InputError("deposit: x_norm must lie in [0, 1]")
+    if "stderr" in df.columns:
+        if df["stderr"].isna().all():
+            df = df.drop(columns="stderr")
+        elif (df["stderr"].dropna() <= 0).any():
+            raise InputError("deposit: stderr must be > 0 where given")
+    return df.sort_values("x_norm").reset_index(drop=True)
+
+
+def kinematics_dict(kinematics) -> dict:
+    """Kinematics as the dict of ``kinematics.json``: a path (:func:`load_kinematics`), a
+    mapping, or an object with a ``summary`` mapping (``heapseg.ptv.Kinematics``)."""
+    if isinstance(kinematics, (str, Path)):
+        return load_kinematics(kinematics)
+    summary = getattr(kinematics, "summary", kinematics)
+    if not isinstance(summary, dict):
+        raise InputError("kinematics must be a kinematics.json path, a dict or a Kinematics with .summary")
+    kin = dict(summary)
+    if kin.get("units") not in ("m,s", "px,frame"):
+        raise InputError(f"kinematics: 'units' must be \"m,s\" or \"px,frame\", got {kin.get('units')!r}")
+    kin.setdefault("_path", "kinematics")
+    return kin
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """A measured deposit against the model built from the kinematics (paper Fig. 10).
+
+    ``inputs`` holds every input of the prediction with its value, unit and source
+    (``measured``, ``given``, ``eq. 3.4``, ``default``); ``table`` is the deposit at the
+    measured x with the theory beside it; ``solution`` the model's :class:`Solution`.
+    """
+
+    pe: float
+    lam: float
+    c0: float
+    rms: float
+    max_abs: float
+    bias: float
+    n_points: int
+    theory_min: dict
+    data_min: dict
+    units: str
+    inputs: dict
+    kinematics_model: str
+    table: pd.DataFrame = field(repr=False)
+    solution: object = field(repr=False)
+    deposit: pd.DataFrame = field(repr=False)
+    deposit_source: str = "DataFrame"
+    kinematics_source: str = "kinematics"
+    conversion: str | None = None
+    units_note: str = ""
+
+    def to_dict(self) -> dict:
+        """The numbers as ``comparison.json`` holds them."""
+        d = {"pe": self.pe, "lambda": self.lam, "c0": self.c0, "rms": self.rms, "max_abs": self.max_abs,
+             "bias": self.bias, "n_points": self.n_points, "theory_min": self.theory_min,
+             "data_min": self.data_min, "units": self.units, "units_note": self.units_note,
+             "inputs": self.inputs, "deposit_file": self.deposit_source,
+             "kinematics_file": self.kinematics_source, "kinematics_model": self.kinematics_model}
+        if self.conversion:
+            d["conversion"] = self.conversion
+        return d
+
+    def figure(self):
+        """Deposit against theory (paper Fig. 10, right column): a matplotlib Figure."""
+        return comparison_figure(self.solution, self.deposit, self.to_dict())
+
+
+def compare(deposit, kinematics, **overrides) -> Comparison:
+    """The model's deposit from the measured kinematics against a measured deposit.
+
+    Parameters
+    ----------
+    deposit : DataFrame or path
+        ``x_norm, c_light[, stderr]`` (``heap-imaging profile``'s ``deposit.csv``).
+    kinematics : Kinematics, dict or path
+        ``heapseg.ptv.kinematics(...)``, its ``summary`` or ``kinematics.json``.
+    **overrides
+        Of :func:`resolve_inputs`: ``density_ratio, diameter, sd, diffusivity, depth,
+        length, feed_rate, c0, k``.
+
+    Returns
+    -------
+    Comparison
+    """
+    dep = deposit_table(deposit)
+    kin = kinematics_dict(kinematics)
     res = resolve_inputs(kin, **overrides)
     pe, lam = res["pe"], res["lambda"]
     if lam < 0:
-        raise InputError("Lambda < 0: --density-ratio must be >= 1 (heavy / light)")
+        raise InputError("Lambda < 0: density_ratio must be >= 1 (heavy / light)")
     c0 = res["inputs"]["c0"]["value"]
     kinematics_model, kmodel = _kinematics_model(kin, res["inputs"]["k"])
     sol = solve(pe, lam, c0=c0, kinematics=kmodel)
@@ -226,29 +327,29 @@ def compare(deposit, kinematics, out, **overrides) -> dict:
     cm = dep.c_light.to_numpy()
     ct = sol.deposit_at(x)
     diff = cm - ct
-    rms = float(np.sqrt(np.mean(diff ** 2)))
     it = int(np.argmin(sol.deposit))
     xd, cd = _smoothed_argmin(x, cm)
-    result = {
-        "pe": pe, "lambda": lam, "c0": c0,
-        "rms": rms, "max_abs": float(np.max(np.abs(diff))), "bias": float(np.mean(diff)),
-        "n_points": int(x.size),
-        "theory_min": {"x_norm": float(sol.x[it]), "c_light": float(sol.deposit[it])},
-        "data_min": {"x_norm": xd, "c_light": cd, "method": "minimum of a 5-point running mean"},
-        "units": res["units"], "units_note": res["units_note"], "inputs": res["inputs"],
-        "deposit_file": str(deposit), "kinematics_file": str(kinematics),
-        "kinematics_model": kinematics_model,
-    }
-    if "conversion" in res:
-        result["conversion"] = res["conversion"]
     table = pd.DataFrame({"x_norm": x, "c_measured": cm, "c_theory": ct})
     if "stderr" in dep.columns:
         table["stderr"] = dep["stderr"].to_numpy()
+    return Comparison(
+        pe=pe, lam=lam, c0=c0, rms=float(np.sqrt(np.mean(diff ** 2))), max_abs=float(np.max(np.abs(diff))),
+        bias=float(np.mean(diff)), n_points=int(x.size),
+        theory_min={"x_norm": float(sol.x[it]), "c_light": float(sol.deposit[it])},
+        data_min={"x_norm": xd, "c_light": cd, "method": "minimum of a 5-point running mean"},
+        units=res["units"], inputs=res["inputs"], kinematics_model=kinematics_model, table=table,
+        solution=sol, deposit=dep,
+        deposit_source=str(deposit) if not isinstance(deposit, pd.DataFrame) else "DataFrame",
+        kinematics_source=str(kin.get("_path", "kinematics")),
+        conversion=res.get("conversion"), units_note=res["units_note"])
+
+
+def write_comparison(out, cmp: Comparison) -> None:
+    """``comparison.csv``, ``comparison.json`` and ``comparison.png`` into ``out``, atomically."""
     with output_dir(out) as tmp:
-        table.to_csv(tmp / "comparison.csv", index=False)
-        write_json(tmp / "comparison.json", result)
-        save_figure(comparison_figure(sol, dep, result), tmp / "comparison.png")
-    return result
+        cmp.table.to_csv(tmp / "comparison.csv", index=False)
+        write_json(tmp / "comparison.json", cmp.to_dict())
+        save_figure(cmp.figure(), tmp / "comparison.png")
 
 
 def _inputs_text(result) -> str:

@@ -14,17 +14,19 @@ smooth function of the parameters.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
+import pandas as pd
 
 from heapseg.errors import InputError, check_fraction, check_positive
 from heapseg.io import output_dir, save_figure, write_json
 
-from .compare import load_deposit, load_kinematics
+from .compare import deposit_table, kinematics_dict
 from .kinematics import exponential
 from .solver import solve, x_steps
 
-__all__ = ["fit_deposit", "fit"]
+__all__ = ["fit_deposit", "fit", "Fit", "write_fit"]
 
 _LAM_BOUNDS = (1e-3, 20.0)
 _PE_BOUNDS = (1.0, 5000.0)
@@ -141,27 +143,103 @@ def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> 
     }
 
 
-def fit(deposit, out, *, pe=None, kinematics=None, depth=None, length=None, c0=0.5, k=None) -> dict:
-    """Fit a deposit CSV and write DIR/fit.json and DIR/fit.png."""
-    dep = load_deposit(deposit)
+@dataclass(frozen=True)
+class Fit:
+    """Least-squares Lambda (and Pe) of a deposit profile, with 95 % intervals.
+
+    ``result`` is :func:`fit_deposit`'s dict plus ``sd`` (S_D = Lambda delta^2 / L when
+    delta and L are known) as ``fit.json`` holds it; ``inputs`` the fixed inputs
+    (``c0``, ``k``, ``delta``, ``L``, ``pe`` when fixed) with their sources;
+    ``solution`` the model at the optimum.
+    """
+
+    result: dict
+    inputs: dict
+    solution: object = field(repr=False)
+    deposit: pd.DataFrame = field(repr=False)
+
+    @property
+    def lam(self) -> float:
+        return self.result["lambda"]
+
+    @property
+    def pe(self) -> float:
+        return self.result["pe"]
+
+    @property
+    def lam_ci(self):
+        return self.result["lambda_ci"]
+
+    @property
+    def pe_ci(self):
+        return self.result["pe_ci"]
+
+    @property
+    def sd(self):
+        return self.result.get("sd")
+
+    @property
+    def poorly_constrained(self) -> bool:
+        return self.result["poorly_constrained"]
+
+    def to_dict(self) -> dict:
+        """The numbers as ``fit.json`` holds them."""
+        return dict(self.result)
+
+    def figure(self):
+        return fit_figure(self.solution, self.deposit, self.result)
+
+
+def fit(deposit, *, pe=None, kinematics=None, depth=None, length=None, c0=0.5, k=None) -> Fit:
+    """Fit Lambda (and Pe unless given) of the model to a deposit profile.
+
+    Parameters
+    ----------
+    deposit : DataFrame or path
+        ``x_norm, c_light[, stderr]``.
+    pe : float, optional
+        Fix Pe (fit Lambda only).
+    kinematics : Kinematics, dict or path, optional
+        delta and L (for S_D, in its units) and k.
+    depth, length : float, optional
+        delta and L (m) instead.
+    c0, k : float
+        Inlet light concentration; velocity-profile exponent (default: the kinematics' k, else 2.3).
+    """
+    dep = deposit_table(deposit)
     delta = L = None
     unit = "m"
+    inputs = {"c0": {"value": check_fraction(c0, "c0"), "source": "given"}}
     if kinematics is not None:
-        kin = load_kinematics(kinematics)
+        kin = kinematics_dict(kinematics)
+        src = kin.get("_path", "kinematics")
         unit = "m" if kin["units"] == "m,s" else "px"
         d_, L_ = kin.get("delta"), kin.get("L")
         delta = float(d_) if d_ is not None and np.isfinite(float(d_)) else None
         L = float(L_) if L_ is not None and np.isfinite(float(L_)) else None
+        for key, v in (("delta", delta), ("L", L)):
+            if v is not None:
+                inputs[key] = {"value": v, "unit": unit, "source": f"measured ({src})"}
         if k is None and kin.get("k") is not None and np.isfinite(float(kin["k"])):
             k = float(kin["k"])
+            inputs["k"] = {"value": k, "source": f"measured ({src})"}
     if depth is not None or length is not None:
         if kinematics is not None and unit == "px":
-            raise InputError("--depth/--length (SI) cannot be combined with a px,frame kinematics file")
+            raise InputError("depth/length (SI) cannot be combined with a px,frame kinematics")
         if depth is not None:
-            delta = check_positive(depth, "--depth")
+            delta = check_positive(depth, "depth")
+            inputs["delta"] = {"value": delta, "unit": "m", "source": "given"}
         if length is not None:
-            L = check_positive(length, "--length")
-    k = 2.3 if k is None else check_positive(k, "--k")
+            L = check_positive(length, "length")
+            inputs["L"] = {"value": L, "unit": "m", "source": "given"}
+    if k is None:
+        k = 2.3
+        inputs["k"] = {"value": k, "source": "default"}
+    else:
+        k = check_positive(k, "k")
+        inputs.setdefault("k", {"value": k, "source": "given"})
+    if pe is not None:
+        inputs["pe"] = {"value": check_positive(pe, "pe"), "source": "given"}
     r = fit_deposit(dep.x_norm, dep.c_light, dep["stderr"] if "stderr" in dep.columns else None,
                     pe=pe, c0=c0, k=k)
     if delta and L:
@@ -172,13 +250,17 @@ def fit(deposit, out, *, pe=None, kinematics=None, depth=None, length=None, c0=0
         r["delta"], r["L"] = delta, L
     else:
         r["sd"] = None
-        r["sd_note"] = "delta and L unknown (give --kinematics or --depth and --length)"
-    r["deposit_file"] = str(deposit)
+        r["sd_note"] = "delta and L unknown (give kinematics, or depth and length)"
+    r["deposit_file"] = str(deposit) if not isinstance(deposit, pd.DataFrame) else "DataFrame"
     sol = solve(r["pe"], r["lambda"], c0=r["c0"], kinematics=exponential(k))
+    return Fit(result=r, inputs=inputs, solution=sol, deposit=dep)
+
+
+def write_fit(out, f: Fit) -> None:
+    """``fit.json`` and ``fit.png`` into ``out``, atomically."""
     with output_dir(out) as tmp:
-        write_json(tmp / "fit.json", r)
-        save_figure(fit_figure(sol, dep, r), tmp / "fit.png")
-    return r
+        write_json(tmp / "fit.json", f.to_dict())
+        save_figure(f.figure(), tmp / "fit.png")
 
 
 def fit_figure(sol, dep, r):

@@ -9,7 +9,7 @@ import pytest
 from heapseg.errors import InputError
 from heapseg.model import solve
 from heapseg.model.cli import main
-from heapseg.model.compare import compare, load_kinematics, resolve_inputs
+from heapseg.model.compare import compare, load_kinematics, resolve_inputs, write_comparison
 from heapseg.model.fit import fit, fit_deposit
 
 DELTA, L, Q = 0.024, 0.40, 0.0035
@@ -35,7 +35,9 @@ def _case(tmp_path, pe, lam, sigma=0.03, nbins=50, seed=0, c0=0.5, name="dep.csv
 
 def test_compare_with_true_parameters(tmp_path):
     dep, kin, D, sd = _case(tmp_path, 189.0, 0.21)
-    r = compare(dep, kin, tmp_path / "out")
+    cmp = compare(dep, kin)
+    write_comparison(tmp_path / "out", cmp)
+    r = cmp.to_dict()
     assert r["pe"] == pytest.approx(189.0) and r["lambda"] == pytest.approx(0.21)
     assert r["rms"] <= 0.04 and r["max_abs"] < 0.15
     assert abs(r["theory_min"]["x_norm"] - r["data_min"]["x_norm"]) < 0.1
@@ -52,11 +54,11 @@ def test_compare_with_true_parameters(tmp_path):
 
 def test_compare_sources_and_overrides(tmp_path):
     dep, kin, D, sd = _case(tmp_path, 189.0, 0.21)
-    r = compare(dep, kin, tmp_path / "o1", density_ratio=3.04)
+    r = compare(dep, kin, density_ratio=3.04).to_dict()
     assert r["inputs"]["S_D"]["source"] == "eq. 3.4"
     assert r["inputs"]["S_D"]["value"] == pytest.approx(0.081 * 0.003 * np.log(3.04))
     assert r["inputs"]["diameter"]["source"] == "measured"
-    r = compare(dep, kin, tmp_path / "o2", sd=0.29e-3, depth=0.023, c0=0.5)
+    r = compare(dep, kin, sd=0.29e-3, depth=0.023, c0=0.5).to_dict()
     assert r["inputs"]["S_D"]["source"] == "given" and r["inputs"]["delta"]["source"] == "given"
     assert r["lambda"] == pytest.approx(0.29e-3 * L / 0.023 ** 2)
     assert r["inputs"]["c0"]["source"] == "given"
@@ -86,14 +88,14 @@ def test_compare_bad_inputs(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"units": "m,s", "delta": DELTA, "L": L, "D": D, "S_D": sd}))
     with pytest.raises(InputError, match="'q'.*--feed-rate"):
-        compare(dep, bad, tmp_path / "x")
+        compare(dep, bad)
     bad.write_text(json.dumps({"units": "furlongs", "delta": 1}))
     with pytest.raises(InputError, match="units"):
         load_kinematics(bad)
     nosd = tmp_path / "nosd.json"
     nosd.write_text(json.dumps({"units": "m,s", "delta": DELTA, "L": L, "q": Q, "D": D}))
     with pytest.raises(InputError, match="segregation length"):
-        compare(dep, nosd, tmp_path / "x")
+        compare(dep, nosd)
     csv = tmp_path / "wrong.csv"
     csv.write_text("x,c\n0,1\n")
     rc = main(["compare", "--deposit", str(csv), "--kinematics", str(kin), "--out", str(tmp_path / "y")])
@@ -141,11 +143,37 @@ def test_compare_uses_a_measured_profile_when_given(tmp_path):
     k["profile"] = {"z_over_delta": z.tolist(), "u_over_us": np.exp(2.3 * z).tolist()}
     kin2 = tmp_path / "kin_profile.json"
     kin2.write_text(json.dumps(k))
-    a = compare(dep, kin, tmp_path / "a")
-    b = compare(dep, kin2, tmp_path / "b")
-    assert b["kinematics_model"].startswith("measured profile")
-    assert abs(a["rms"] - b["rms"]) < 2e-3      # e^{kz} samples reproduce the exponential model
+    a = compare(dep, kin)
+    b = compare(dep, kin2)
+    assert b.kinematics_model.startswith("measured profile")
+    assert abs(a.rms - b.rms) < 2e-3      # e^{kz} samples reproduce the exponential model
     k["profile"] = {"z_over_delta": [0, 1], "u_over_us": [1, 1]}
     kin2.write_text(json.dumps(k))
     with pytest.raises(InputError, match="kin_profile.json: profile"):
-        compare(dep, kin2, tmp_path / "c")
+        compare(dep, kin2)
+
+
+def test_compare_and_fit_are_functions_of_data(tmp_path):
+    """In memory: a deposit DataFrame and a kinematics dict (or an object with .summary, as
+    heapseg.ptv.kinematics returns) give the numbers the files give; nothing is written."""
+    from types import SimpleNamespace
+
+    from heapseg import model
+
+    dep, kin, D, sd = _case(tmp_path, 189.0, 0.21, seed=6)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    df = pd.read_csv(dep)
+    summary = json.loads(kin.read_text())
+    a = model.compare(df, SimpleNamespace(summary=summary))
+    b = model.compare(dep, kin)
+    assert a.pe == pytest.approx(189.0) and a.lam == pytest.approx(0.21)
+    assert a.rms == b.rms and a.inputs["q"] == b.inputs["q"] == {"value": Q, "unit": "m^2/s", "source": "measured"}
+    assert list(a.table.columns[:3]) == ["x_norm", "c_measured", "c_theory"]
+    assert a.solution.deposit_at(np.array([0.5]))[0] == pytest.approx(a.table.c_theory.iloc[np.argmin(abs(a.table.x_norm - 0.5))], abs=0.05)
+    f = model.fit(df, kinematics=summary, pe=189.0)
+    assert f.lam == pytest.approx(0.21, rel=0.15) and f.pe == 189.0
+    assert f.sd == pytest.approx(sd, rel=0.15) and f.inputs["pe"]["source"] == "given"
+    assert f.inputs["delta"]["value"] == DELTA
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+    with pytest.raises(InputError, match="x_norm"):
+        model.compare(df.rename(columns={"x_norm": "x"}), summary)
