@@ -13,3 +13,15 @@ source tree, mapped into this namespace by ``pyproject.toml``) -- and
 """
 
 __version__ = "0.1.0"
+
+__all__ = ["run_experiment", "Results", "__version__"]
+
+
+def __getattr__(name):
+    # heapseg.run_experiment / heapseg.Results, imported on first use (heapseg.errors and
+    # heapseg.io, which every package imports, must not pull in the whole chain)
+    if name in ("run_experiment", "Results", "StepFailed"):
+        from . import pipeline
+
+        return getattr(pipeline, name)
+    raise AttributeError(f"module 'heapseg' has no attribute {name!r}")

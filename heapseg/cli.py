@@ -9,11 +9,10 @@
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 from pathlib import Path
 
-from heapseg.errors import InputError, run_cli
+from heapseg.errors import run_cli
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -27,8 +26,9 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run the chain on an experiment description (TOML)",
                        description="Run the chain on EXPERIMENT (a TOML file; see heapseg/experiment.py "
-                                   "for its keys). Each step writes into its own sub-folder of --out; "
-                                   "if a step fails the earlier steps' results are kept.")
+                                   "for its keys). Each step writes into its own sub-folder of --out. The run "
+                                   "is written beside --out and replaces it only when every step succeeded: "
+                                   "a failure leaves an existing --out as it was.")
     r.add_argument("experiment", type=Path, help="experiment description, TOML")
     r.add_argument("--out", type=Path, required=True, help="output folder")
     r.add_argument("--no-fit", action="store_true", help="skip the least-squares fit of Pe and Lambda")
@@ -46,14 +46,14 @@ def _main(argv=None) -> int:
 
     args = _parser().parse_args(argv)
     if args.command == "run":
-        report = run_experiment(args.experiment, args.out, fit=not args.no_fit)
+        report = run_experiment(args.experiment, args.out, fit=not args.no_fit).report
     else:
+        from heapseg.synthetic.experiment import ExperimentSetup, write_experiment
+
         exp_dir = args.out / "experiment"
-        cmd = [sys.executable, "-m", "heapseg.synthetic", "experiment", "--out", str(exp_dir), "--seed", str(args.seed)]
         print(f"[heapseg] synthetic experiment -> {exp_dir}", file=sys.stderr, flush=True)
-        if subprocess.run(cmd).returncode != 0:
-            raise InputError("step 'synthetic experiment' failed (see the message above)")
-        report = run_experiment(exp_dir / "experiment.toml", args.out / "results")
+        write_experiment(exp_dir, ExperimentSetup(seed=args.seed))
+        report = run_experiment(exp_dir / "experiment.toml", args.out / "results").report
     print(f"report: {report}")
     print(f"        {report.with_suffix('.html')}")
     return 0

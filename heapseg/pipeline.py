@@ -1,18 +1,23 @@
-"""The whole chain on one experiment: deposit profile, PTV, segregation, comparison.
+"""The whole chain on one experiment: deposit profile, PTV, segregation, comparison, fit.
 
-This is the one thin place that ties the packages together.  Each step is the
-package's own command (``heap-imaging profile``, ``heap-ptv track``,
-``heap-ptv segregation``, ``heap-model compare`` / ``fit``) run on the files
-the previous steps wrote, each into its own sub-folder of the output, so the
-steps' outputs are exactly what a user would get running them by hand and a
-failure keeps everything earlier steps wrote.  The report is written last.
+This is the one thin place that ties the packages together.  Each step is a library
+call with typed parameters taken from the :class:`~heapseg.experiment.Experiment`
+(no subprocess, no argument strings): :func:`heapseg.imaging.measure_deposit`,
+:func:`heapseg.ptv.track` (streamed, memory flat in video length),
+:func:`heapseg.ptv.run_segregation` (with the inlet fraction ``c0`` as the feed
+calibration of the species detection efficiencies), :func:`heapseg.model.compare`
+and :func:`heapseg.model.fit`.  Each writes what its command would into its own
+sub-folder.  The whole run is written into a staging folder beside ``OUT``, which
+replaces ``OUT`` only once every step and the report succeeded: a failure raises
+:class:`StepFailed` naming the step and its input and leaves an existing ``OUT`` as it
+was (and no ``OUT`` where there was none).
 
 Output layout::
 
     OUT/deposit/   deposit.csv, deposit.json, deposit.png        (imaging)
-    OUT/ptv/       tracks.csv.gz, field.csv, profiles.csv,
+    OUT/ptv/       tracks.parquet, field.csv, profiles.csv, diffusion.csv,
                    kinematics.json, kinematics.png, diffusion.png,
-                   segregation.csv, segregation.png              (ptv)
+                   segregation.csv, segregation_asymmetry.csv, segregation.png  (ptv)
     OUT/compare/   comparison.csv, comparison.json, comparison.png (model)
     OUT/fit/       fit.json, fit.png                             (model)
     OUT/report.md, OUT/report.html
@@ -20,10 +25,14 @@ Output layout::
 
 from __future__ import annotations
 
-import subprocess
+import os
+import shutil
 import sys
-import threading
+import tempfile
 import time
+import tomllib
+import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,122 +40,233 @@ from .errors import InputError
 from .experiment import Experiment, load_experiment
 from .report import write_report
 
-__all__ = ["StepFailed", "run_experiment", "build_steps", "Step"]
+__all__ = ["StepFailed", "Results", "run_experiment"]
 
 
 class StepFailed(InputError):
-    """A step of the chain failed; the message names the step and its input file."""
+    """A step of the chain failed; the message names the step and its input."""
+
+    def __init__(self, step: str, input, message: str):
+        self.step, self.input = step, input
+        super().__init__(f"step '{step}' failed on {input}: {message}")
 
 
 @dataclass(frozen=True)
-class Step:
-    name: str          # e.g. "ptv track"
-    module: str        # python -m <module>
-    args: tuple        # command-line arguments
-    input: Path        # the file the step reads (named in errors)
-    out: Path          # the folder it writes
+class Results:
+    """Every step's results of :func:`run_experiment` (None for a step not run).
+
+    Attributes
+    ----------
+    experiment : Experiment
+    out : Path
+        The output folder.
+    deposit : heapseg.imaging.DepositResult
+        The deposit profile (``deposit.profile``: ``x_norm, c_light, stderr, ...``).
+    kinematics : heapseg.ptv.Kinematics
+        Fields, profiles and the summary of ``ptv/kinematics.json`` (before segregation).
+    segregation : heapseg.ptv.SegregationResult
+    comparison : heapseg.model.Comparison
+    fit : heapseg.model.Fit
+    report : Path
+        ``OUT/report.md`` (``report.html`` beside it).
+    """
+
+    experiment: Experiment
+    out: Path
+    deposit: object = None
+    kinematics: object = None
+    segregation: object = None
+    comparison: object = None
+    fit: object = None
+    report: Path | None = None
+
+    @property
+    def tracks(self):
+        """The tracks table (read from ``OUT/ptv/tracks.parquet``)."""
+        if self.kinematics is None:
+            return None
+        from heapseg.ptv.pipeline import read_tracks
+
+        return read_tracks(self.out / "ptv" / "tracks.parquet")
 
 
-def _csv(values) -> str:
-    return ",".join(f"{float(v):.6g}" for v in values)
+def _raw_table(exp: Experiment, name: str) -> dict:
+    """A table of the TOML as written (keys the parsed Experiment may not carry)."""
+    try:
+        return tomllib.loads(Path(exp.source).read_text()).get(name, {}) or {}
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+        return {}
 
 
-def build_steps(exp: Experiment, out: Path, fit: bool = True) -> list[Step]:
-    """The commands the chain runs for ``exp``, in order."""
-    out = Path(out)
-    steps: list[Step] = []
+@contextmanager
+def _step(name: str, input, log):
+    print(f"[heapseg] {name}: {input} ...", file=log, flush=True)
+    t0 = time.perf_counter()
+    try:
+        yield
+    except StepFailed:
+        raise
+    except InputError as exc:
+        raise StepFailed(name, input, " ".join(str(exc).split())) from exc
+    except (OSError, ValueError, RuntimeError, MemoryError) as exc:
+        raise StepFailed(name, input, f"{type(exc).__name__}: {' '.join(str(exc).split())}") from exc
+    print(f"[heapseg] {name}: done in {time.perf_counter() - t0:.1f} s", file=log, flush=True)
+
+
+def _deposit_step(exp: Experiment, folder: Path):
+    from heapseg.imaging import deposit_figure, measure_deposit
+    from heapseg.io import output_dir, save_figure, write_json
+
+    d = exp.deposit
+    kw = {"box": [list(p) for p in d.box]} if d.box is not None else {
+        "surface": d.surface, "below": d.below, "height": d.height,
+        "columns": list(d.columns) if d.columns is not None else None}
+    res = measure_deposit(d.image, d.heavy_ref, d.light_ref, bins=d.bins, px_size=exp.px_size, **kw)
+    with output_dir(folder) as tmp:
+        res.profile.to_csv(tmp / "deposit.csv", index=False)
+        write_json(tmp / "deposit.json", res.to_json())
+        save_figure(deposit_figure(res), tmp / "deposit.png")
+    return res
+
+
+def _video_params(exp: Experiment):
+    """TrackParams from the experiment: diameter, and polarity / background where given."""
+    from heapseg.ptv import TrackParams
+
+    v = exp.video
+    raw = _raw_table(exp, "video")
+    polarity = getattr(v, "polarity", None) or raw.get("polarity") or "bright"
+    background = getattr(v, "background", None) or raw.get("background")
+    if background is not None:
+        background = Path(exp.source).parent / background
+        if not background.is_file():
+            raise InputError(f"background image not found: {background}")
+    return TrackParams(float(v.diameter_px), polarity=str(polarity),
+                       background=None if background is None else str(background))
+
+
+def _c_feed(exp: Experiment):
+    """The inlet light fraction for the segregation step's detection-efficiency calibration:
+    ``c0`` when the experiment file states it (a measured feed, not the default 0.5)."""
+    if "c0" not in _raw_table(exp, "particles"):
+        return None
+    return exp.c0 if 0.0 < exp.c0 < 1.0 else None
+
+
+def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
+    from heapseg import model, ptv
+
+    r: dict = {}
     dep_dir, ptv_dir = out / "deposit", out / "ptv"
+    dep_df = None
     if exp.deposit is not None:
-        d = exp.deposit
-        args = [str(d.image), "--heavy-ref", str(d.heavy_ref), "--light-ref", str(d.light_ref),
-                "--bins", str(d.bins), "--out", str(dep_dir)]
-        if d.box is not None:
-            args += ["--box", _csv(v for p in d.box for v in p)]
-        else:
-            args += ["--surface", d.surface if d.surface == "auto" else _csv(d.surface),
-                     "--below", f"{d.below:g}", "--height", f"{d.height:g}"]
-            if d.columns is not None:
-                args += ["--columns", _csv(d.columns)]
-        if exp.px_size:
-            args += ["--px-size", f"{exp.px_size:g}"]
-        steps.append(Step("imaging profile", "heapseg.imaging", ("profile", *args), d.image, dep_dir))
+        with _step("imaging profile", exp.deposit.image, log):
+            r["deposit"] = _deposit_step(exp, dep_dir)
+        dep_df = r["deposit"].profile[[c for c in ("x_norm", "c_light", "stderr") if c in r["deposit"].profile]]
+        dep_df = dep_df.copy()
+        dep_df.attrs["source"] = "deposit/deposit.csv"
     if exp.video is not None:
         v = exp.video
-        args = [str(v.path), "--diameter-px", f"{v.diameter_px:g}",
-                "--surface", v.surface if v.surface == "auto" else _csv(v.surface), "--out", str(ptv_dir)]
-        if exp.fps:
-            args += ["--fps", f"{exp.fps:g}"]
-        if exp.px_size:
-            args += ["--px-size", f"{exp.px_size:g}"]
-        if v.frames:
-            args += ["--frames", str(v.frames)]
-        steps.append(Step("ptv track", "heapseg.ptv", ("track", *args), v.path, ptv_dir))
-        seg = [str(ptv_dir)]
-        if exp.density_ratio:
-            seg += ["--density-ratio", f"{exp.density_ratio:.6g}"]
-        if exp.diameter:
+        with _step("ptv track", v.path, log):
+            r["kinematics"] = ptv.track(v.path, v.diameter_px, ptv_dir, surface=v.surface, fps=exp.fps,
+                                        px_size=exp.px_size, frames=v.frames, params=_video_params(exp),
+                                        progress=True, _return_kinematics=True)
+        with _step("ptv segregation", "ptv/tracks.parquet", log):
             # the diameter in the length unit of the kinematics: metres with a pixel size
-            seg += ["--diameter", f"{(exp.diameter if exp.px_size else v.diameter_px):.6g}"]
-        steps.append(Step("ptv segregation", "heapseg.ptv", ("segregation", *seg), ptv_dir / "tracks.csv.gz", ptv_dir))
-    if exp.deposit is not None and exp.video is not None:
-        cmp = ["compare", "--deposit", str(dep_dir / "deposit.csv"),
-               "--kinematics", str(ptv_dir / "kinematics.json"), "--c0", f"{exp.c0:g}",
-               "--out", str(out / "compare")]
-        if exp.density_ratio and exp.diameter and exp.px_size:
-            cmp += ["--density-ratio", f"{exp.density_ratio:.6g}", "--diameter", f"{exp.diameter:g}"]
-        if exp.feed_rate:
-            cmp += ["--feed-rate", f"{exp.feed_rate:g}"]
-        steps.append(Step("model compare", "heapseg.model", tuple(cmp), dep_dir / "deposit.csv", out / "compare"))
-    if exp.deposit is not None and fit:
-        steps.append(Step("model fit", "heapseg.model",
-                          ("fit", "--deposit", str(dep_dir / "deposit.csv"), "--out", str(out / "fit")),
-                          dep_dir / "deposit.csv", out / "fit"))
-    return steps
+            diameter = (exp.diameter if exp.px_size else v.diameter_px) if exp.diameter else None
+            with warnings.catch_warnings(record=True) as caught:  # one line each in the log
+                warnings.simplefilter("always", ptv.SegregationWarning)
+                r["segregation"] = ptv.run_segregation(ptv_dir, density_ratio=exp.density_ratio,
+                                                       diameter=diameter, c_feed=_c_feed(exp))
+            for w in caught:
+                print(f"[heapseg] ptv segregation: warning: {w.message}", file=log, flush=True)
+    if dep_df is not None and exp.video is not None:
+        with _step("model compare", "deposit/deposit.csv, ptv/kinematics.json", log):
+            from heapseg.model.compare import load_kinematics
+
+            kin = load_kinematics(ptv_dir / "kinematics.json")  # with the segregation step's S_D
+            kin["_path"] = "ptv/kinematics.json"
+            over = {"c0": exp.c0}
+            if exp.density_ratio and exp.diameter and exp.px_size:
+                over.update(density_ratio=exp.density_ratio, diameter=exp.diameter)
+            if exp.feed_rate:
+                over["feed_rate"] = exp.feed_rate
+            r["comparison"] = model.compare(dep_df, kin, **over)
+            model.write_comparison(out / "compare", r["comparison"])
+    if dep_df is not None and fit:
+        with _step("model fit", "deposit/deposit.csv", log):
+            r["fit"] = model.fit(dep_df, c0=exp.c0)
+            model.write_fit(out / "fit", r["fit"])
+    return r
 
 
-def _run(step: Step, log) -> None:
-    """Run one step as ``python -m module args``; stderr passes through, its last line is kept."""
-    cmd = [sys.executable, "-m", step.module, *step.args]
-    print(f"[heapseg] {step.name}: {' '.join(step.args[:2])} ...", file=log, flush=True)
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.PIPE)
-    tail: list[str] = []
-
-    def pump(src, dst, keep):
-        buf = b""
-        for chunk in iter(lambda: src.read1(4096) if hasattr(src, "read1") else src.read(4096), b""):
-            dst.write(chunk.decode(errors="replace"))
-            dst.flush()
-            if keep:
-                buf = (buf + chunk)[-4096:]
-        if keep:
-            tail.extend(buf.decode(errors="replace").replace("\r", "\n").splitlines())
-
-    threads = [threading.Thread(target=pump, args=(proc.stderr, sys.stderr, True)),
-               threading.Thread(target=pump, args=(proc.stdout, log, False))]
-    for t in threads:
-        t.start()
-    rc = proc.wait()
-    for t in threads:
-        t.join()
-    if rc != 0:
-        last = next((line.strip() for line in reversed(tail) if line.strip()), f"exit status {rc}")
-        # the step's own message is "prog: error: what"; keep the "what"
-        what = last.split("error: ", 1)[-1]
-        raise StepFailed(f"step '{step.name}' failed on {step.input}: {what}")
-    print(f"[heapseg] {step.name}: done in {time.perf_counter() - t0:.1f} s -> {step.out}", file=log, flush=True)
+def _prepare(out: Path) -> tuple[Path, Path | None]:
+    """The parent folder of ``out`` (created if need be) and the first folder created, if any."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"out is a file, not a folder: {out}")
+    parent = out.absolute().parent
+    created = None
+    if not parent.exists():
+        created = parent
+        while not created.parent.exists():
+            created = created.parent
+        try:
+            parent.mkdir(parents=True)
+        except OSError as exc:
+            raise InputError(f"cannot create output folder {parent}: {exc.strerror or exc}") from None
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"cannot write beside the output folder: {parent} is not writable")
+    return parent, created
 
 
-def run_experiment(experiment, out, fit: bool = True, log=None) -> Path:
+def run_experiment(experiment, out, fit: bool = True, log=None) -> Results:
     """Run the chain on an experiment TOML file (or parsed :class:`Experiment`).
 
-    Returns the path of the Markdown report.  Raises :class:`StepFailed` naming
-    the failing step and its input file; earlier steps' outputs are kept.
+    Parameters
+    ----------
+    experiment : path or Experiment
+    out : path
+        Output folder (replaced as a whole when the run succeeds).
+    fit : bool
+        Also fit Pe and Lambda to the deposit.
+    log : file, optional
+        Progress lines (default stderr).
+
+    Returns
+    -------
+    Results
+        Every step's results; ``results.report`` is ``OUT/report.md``.
+
+    Raises
+    ------
+    StepFailed
+        Naming the failing step and its input; ``OUT`` is left as it was.
     """
     log = log or sys.stderr
     exp = experiment if isinstance(experiment, Experiment) else load_experiment(experiment)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    for step in build_steps(exp, out, fit=fit):
-        _run(step, log)
-    return write_report(exp, out)
+    parent, created = _prepare(out)
+    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-", dir=parent))
+    try:
+        r = _run_steps(exp, stage, fit, log)
+        write_report(exp, stage)
+        os.chmod(stage, 0o777 & ~_umask())
+        if out.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
+            os.replace(out, old / "out")
+            os.replace(stage, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(stage, out)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        if created is not None:
+            shutil.rmtree(created, ignore_errors=True)
+        raise
+    return Results(experiment=exp, out=out, report=out / "report.md", **r)
+
+
+def _umask() -> int:
+    m = os.umask(0)
+    os.umask(m)
+    return m

@@ -237,6 +237,13 @@ def deposit_table(deposit) -> pd.DataFrame:
     return df.sort_values("x_norm").reset_index(drop=True)
 
 
+def _source(deposit) -> str:
+    """Where a deposit came from: its path, or a DataFrame's ``attrs["source"]``."""
+    if isinstance(deposit, pd.DataFrame):
+        return str(deposit.attrs.get("source", "DataFrame"))
+    return str(deposit)
+
+
 def kinematics_dict(kinematics) -> dict:
     """Kinematics as the dict of ``kinematics.json``: a path (:func:`load_kinematics`), a
     mapping, or an object with a ``summary`` mapping (``heapseg.ptv.Kinematics``)."""
@@ -339,7 +346,7 @@ def compare(deposit, kinematics, **overrides) -> Comparison:
         data_min={"x_norm": xd, "c_light": cd, "method": "minimum of a 5-point running mean"},
         units=res["units"], inputs=res["inputs"], kinematics_model=kinematics_model, table=table,
         solution=sol, deposit=dep,
-        deposit_source=str(deposit) if not isinstance(deposit, pd.DataFrame) else "DataFrame",
+        deposit_source=_source(deposit),
         kinematics_source=str(kin.get("_path", "kinematics")),
         conversion=res.get("conversion"), units_note=res["units_note"])
 

@@ -22,7 +22,7 @@ import pandas as pd
 from heapseg.errors import InputError, check_fraction, check_positive
 from heapseg.io import output_dir, save_figure, write_json
 
-from .compare import deposit_table, kinematics_dict
+from .compare import _source, deposit_table, kinematics_dict
 from .kinematics import exponential
 from .solver import solve, x_steps
 
@@ -251,7 +251,7 @@ def fit(deposit, *, pe=None, kinematics=None, depth=None, length=None, c0=0.5, k
     else:
         r["sd"] = None
         r["sd_note"] = "delta and L unknown (give kinematics, or depth and length)"
-    r["deposit_file"] = str(deposit) if not isinstance(deposit, pd.DataFrame) else "DataFrame"
+    r["deposit_file"] = _source(deposit)
     sol = solve(r["pe"], r["lambda"], c0=r["c0"], kinematics=exponential(k))
     return Fit(result=r, inputs=inputs, solution=sol, deposit=dep)
 

@@ -691,7 +691,7 @@ def write_tracks(path, tracks: pd.DataFrame) -> None:
 
 def track(video_path, diameter_px: float, out, surface="auto", fps: float | None = None,
           px_size: float | None = None, frames: str | None = None, bins: Bins = Bins(),
-          params: TrackParams | None = None, progress: bool = True) -> dict:
+          params: TrackParams | None = None, progress: bool = True, _return_kinematics: bool = False) -> dict:
     """Track a heap video and write the kinematics folder atomically (``heap-ptv track``).
 
     The work is that of :func:`track_frames` and :func:`kinematics`, streamed: the
@@ -741,7 +741,7 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
             writer.close()
         raw_path.unlink()
         write_kinematics(tmp, kin)
-    return kin.summary
+    return kin if _return_kinematics else kin.summary
 
 
 def _iter_raw(path, rows_per_chunk: int = 50_000):

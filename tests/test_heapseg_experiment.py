@@ -6,7 +6,7 @@ import pytest
 
 from heapseg.errors import InputError
 from heapseg.experiment import load_experiment
-from heapseg.pipeline import StepFailed, Step, _run, build_steps
+from heapseg.pipeline import _c_feed, _video_params
 
 GOOD = """
 name = "test"
@@ -41,10 +41,19 @@ def test_load_experiment_resolves_paths_and_ratio(tmp_path):
     assert exp.deposit.image == tmp_path / "deposit.png"
     assert exp.density_ratio == pytest.approx(7840 / 2580)
     assert exp.video.surface == "auto"
-    names = [s.name for s in build_steps(exp, tmp_path / "out")]
-    assert names == ["imaging profile", "ptv track", "ptv segregation", "model compare", "model fit"]
-    track = build_steps(exp, tmp_path / "out")[1]
-    assert "--fps" in track.args and "--px-size" in track.args
+    # typed parameters of the steps: the video's diameter, default polarity, no c0 stated
+    p = _video_params(exp)
+    assert p.diameter_px == 10.0 and p.polarity == "bright" and p.background is None
+    assert _c_feed(exp) is None
+
+
+def test_polarity_background_and_c0_reach_the_steps(tmp_path):
+    (tmp_path / "bg.png").write_bytes(b"")
+    text = GOOD.replace("diameter_px = 10.0", 'diameter_px = 10.0\npolarity = "both"\nbackground = "bg.png"')
+    exp = load_experiment(_write(tmp_path, text.replace("density_heavy = 7840.0", "density_heavy = 7840.0\nc0 = 0.3")))
+    p = _video_params(exp)
+    assert p.polarity == "both" and p.background == str(tmp_path / "bg.png")
+    assert _c_feed(exp) == 0.3
 
 
 @pytest.mark.parametrize("bad, fragment", [
@@ -57,12 +66,3 @@ def test_load_experiment_resolves_paths_and_ratio(tmp_path):
 def test_load_experiment_rejects_bad_files(tmp_path, bad, fragment):
     with pytest.raises(InputError, match=fragment):
         load_experiment(_write(tmp_path, bad))
-
-
-def test_failed_step_names_step_and_file(tmp_path):
-    step = Step("model predict", "heapseg.model", ("predict", "--pe", "-1", "--lambda", "0.2", "--out", str(tmp_path / "o")),
-                tmp_path / "input.csv", tmp_path / "o")
-    with pytest.raises(StepFailed) as err:
-        _run(step, log=open("/dev/null", "w"))
-    msg = str(err.value)
-    assert "model predict" in msg and "input.csv" in msg and "\n" not in msg
