@@ -3,9 +3,14 @@
 A video is decoded once, sequentially (no seeks: a seek in an inter-coded or FFV1 file
 costs tens of frame decodes), by a thread of the calling process; OpenCV releases the
 GIL while it decodes.  Each decoded frame is copied into a slot of a fixed ring of
-frames in shared memory (anonymous ``mmap``, inherited by forked workers), and its
-slot number is queued for the locating workers, which take frames as they become free
-and send back small feature arrays.  The caller receives ``(index, features)`` in frame
+frames in shared memory (:class:`multiprocessing.shared_memory.SharedMemory`, which the
+workers attach by name), and its slot number is queued for the locating workers, which
+take frames as they become free and send back small feature arrays.
+
+The workers are started with ``spawn`` (the default on macOS and Windows, and the safe
+one inside a threaded process such as a Jupyter kernel) unless ``fork`` is available and
+safe: the calling process runs no other thread.  Forked workers start at once; spawned
+ones import heapseg first (about a second, once per stream).  The caller receives ``(index, features)`` in frame
 order while the next frames are being decoded and located.
 
 Memory is the ring (``slots`` frames) plus the results waiting to be put in order
@@ -14,7 +19,6 @@ Memory is the ring (``slots`` frames) plus the results waiting to be put in orde
 
 from __future__ import annotations
 
-import mmap
 import queue
 import threading
 from typing import Callable, Iterable, Iterator
@@ -23,7 +27,7 @@ import numpy as np
 
 from heapseg.errors import InputError
 
-__all__ = ["locate_stream"]
+__all__ = ["locate_stream", "choose_start_method"]
 
 
 def _locate_one(img, lp, background, strips):
@@ -32,11 +36,39 @@ def _locate_one(img, lp, background, strips):
     return locate_array(img, lp, background=background, strips=strips)
 
 
-def _worker(tasks, results, ring, lp, background):
+def choose_start_method(requested: str | None = None) -> str:
+    """``requested``, else ``fork`` where it exists and is safe (this process runs no other
+    thread: forking a threaded process may copy a held lock), else ``spawn``."""
+    import multiprocessing as mp
+
+    if requested is not None:
+        if requested not in mp.get_all_start_methods():
+            raise InputError(f"start_method must be one of {', '.join(mp.get_all_start_methods())}, "
+                             f"got {requested!r}")
+        return requested
+    if "fork" in mp.get_all_start_methods() and threading.active_count() == 1:
+        return "fork"
+    return "spawn"
+
+
+def _worker(tasks, results, ring_name, shape, dtype, lp, background):
     """Locating process: (slot, index, strips) in, (index, slot, features) out."""
     import signal
+    from multiprocessing import shared_memory
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the caller's: it stops the workers
+    # (a worker shares the caller's resource tracker, fork or spawn: attaching registers the
+    # name once more in the same set, and the caller's unlink clears it)
+    shm = shared_memory.SharedMemory(name=ring_name)
+    ring = np.ndarray(shape, dtype=dtype, buffer=shm.buf)
+    try:
+        _serve(tasks, results, ring, lp, background)
+    finally:
+        del ring
+        shm.close()
+
+
+def _serve(tasks, results, ring, lp, background):
     while True:
         try:
             job = tasks.get()
@@ -58,7 +90,7 @@ def _worker(tasks, results, ring, lp, background):
 
 def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: int = 2,
                   strips_for: Callable[[int], list] | None = None, lag: int = 0,
-                  slots: int | None = None) -> Iterator[tuple[int, np.ndarray]]:
+                  slots: int | None = None, start_method: str | None = None) -> Iterator[tuple[int, np.ndarray]]:
     """Locate every frame of ``frames``; yield ``(index, features)`` in order.
 
     Parameters
@@ -72,7 +104,7 @@ def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: 
     background : ndarray, optional
         Static background subtracted before locating.
     workers : int
-        Locating processes (forked; 0: locate in this process, in the caller's thread).
+        Locating processes (0: locate in this process, in the caller's thread).
     strips_for : callable, optional
         ``strips_for(index)`` gives the band's strips for that frame
         (:func:`ptv.locate.band_strips`); None: the whole frame.  Called in frame order,
@@ -83,6 +115,8 @@ def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: 
         See ``strips_for`` (0: call it without waiting, as soon as a frame is decoded).
     slots : int, optional
         Frames in the shared ring (default ``4 * workers + 4``).
+    start_method : {"fork", "spawn", "forkserver"}, optional
+        How the workers are started (default :func:`choose_start_method`: fork only where safe).
 
     Yields
     ------
@@ -93,18 +127,28 @@ def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: 
             yield i, _locate_one(img, lp, background, strips_for(i) if strips_for else None)
         return
     import multiprocessing as mp
+    from multiprocessing import shared_memory
 
-    ctx = mp.get_context("fork")
+    ctx = mp.get_context(choose_start_method(start_method))
     dtype = np.dtype(dtype)
     n_slots = int(slots or 4 * workers + 4)
-    nbytes = int(np.prod(shape)) * dtype.itemsize
-    buf = mmap.mmap(-1, n_slots * nbytes)  # anonymous, shared with forked children
-    ring = np.frombuffer(buf, dtype=dtype).reshape(n_slots, *shape)
+    rshape = (n_slots, *shape)
+    shm = shared_memory.SharedMemory(create=True, size=max(1, int(np.prod(rshape)) * dtype.itemsize))
+    ring = np.ndarray(rshape, dtype=dtype, buffer=shm.buf)
     tasks, results = ctx.SimpleQueue(), ctx.Queue()
-    procs = [ctx.Process(target=_worker, args=(tasks, results, ring, lp, background), daemon=True)
+    procs = [ctx.Process(target=_worker, args=(tasks, results, shm.name, rshape, dtype, lp, background), daemon=True)
              for _ in range(workers)]
-    for pr in procs:
-        pr.start()
+    try:
+        for pr in procs:
+            pr.start()
+    except BaseException:
+        for pr in procs:
+            if pr.is_alive():
+                pr.terminate()
+        del ring
+        shm.close()
+        shm.unlink()
+        raise
     free: queue.Queue = queue.Queue()
     for s in range(n_slots):
         free.put(s)
@@ -179,4 +223,9 @@ def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: 
             if pr.is_alive():
                 pr.terminate()
         results.close()
-        # the shared mapping is released with the last view of it (ring, decode)
+        del ring
+        try:
+            shm.close()
+        except BufferError:  # a view still held by the (stopped) decoding thread
+            pass
+        shm.unlink()

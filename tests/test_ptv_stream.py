@@ -137,3 +137,38 @@ def test_strips_wait_for_the_frame_lag_before(video):
         finished.append(i)
     assert [i for i, _ in seen] == [i for i, _ in frames]
     assert all(n_done >= k - 3 + 1 for k, (_, n_done) in enumerate(seen))
+
+
+@pytest.mark.parametrize("method", ["spawn", "fork"])
+def test_parallel_path_under_each_start_method(video, method):
+    """The workers attach the shared ring by name: spawned workers (macOS, Windows, Jupyter)
+    give the serial result, as forked ones do, and are gone afterwards."""
+    import multiprocessing as mp
+
+    if method not in mp.get_all_start_methods():
+        pytest.skip(f"no {method} on this platform")
+    frames, _ = video
+    frames = frames[:10]
+    lp = LocateParams(10.0)
+    got = dict(locate_stream(iter(frames), frames[0][1].shape, frames[0][1].dtype, lp, workers=2,
+                             start_method=method, slots=3))
+    assert sorted(got) == [i for i, _ in frames]
+    for i, img in frames:
+        np.testing.assert_array_equal(got[i], locate_frame(img, lp)[["x", "y", "mass", "appearance"]].to_numpy(float))
+    assert not [p for p in mp.active_children() if p.is_alive()]
+
+
+def test_start_method_is_fork_only_without_other_threads():
+    from heapseg.ptv.stream import choose_start_method as start_method
+
+    ev = threading.Event()
+    th = threading.Thread(target=ev.wait)
+    th.start()
+    try:
+        assert start_method() == "spawn"  # a threaded process (a Jupyter kernel): never fork
+    finally:
+        ev.set()
+        th.join()
+    assert start_method("spawn") == "spawn"
+    with pytest.raises(InputError, match="start_method"):
+        start_method("teleport")
