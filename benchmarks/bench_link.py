@@ -17,6 +17,12 @@ correctly linked displacements against the truth, and the links shared with trac
 rows per frame, took 4.5 ms/frame here at commit 5760bc2; ``git show 5760bc2:ptv/link.py``.)
 
     python benchmarks/bench_link.py [--frames 200] [--tp-frames 40] [--workdir DIR]
+    python benchmarks/bench_link.py --kernels
+
+``--kernels``: each compiled helper of ``ptv.link`` against the NumPy it replaces
+(``np.bincount(weights=)``, ``np.interp``, fancy indexing, ``np.column_stack``) on
+inputs of a frame's size (1500 features, the 13 x 16 predictor grid of the default
+heap), best of 7, with a check that the results are equal.
 """
 
 from __future__ import annotations
@@ -129,12 +135,104 @@ def cpu(fn, *args, repeat=3):
     return best, res
 
 
+def _best_us(fn, rep=200):
+    fn()
+    ts = []
+    for _ in range(7):
+        t = time.perf_counter()
+        for _ in range(rep):
+            fn()
+        ts.append((time.perf_counter() - t) / rep)
+    return min(ts) * 1e6
+
+
+def kernels() -> int:
+    """The compiled helpers of ptv.link against their NumPy one-liners, same inputs."""
+    from heapseg.ptv import link as L
+
+    rng = np.random.default_rng(0)
+    n, nx, nz = 1500, 13, 16
+    nc = nx * nz
+    c = rng.integers(0, nc, n).astype(np.int64)
+    disp, pos, vf = rng.normal(size=(n, 2)), rng.random((n, 2)) * 1000, rng.normal(size=(nc, 2))
+
+    def blend_np(c, disp, v, cnt_n, vfilled, ema):
+        cnt = np.bincount(c, minlength=len(cnt_n))
+        sx = np.bincount(c, weights=disp[:, 0], minlength=len(cnt_n))
+        sy = np.bincount(c, weights=disp[:, 1], minlength=len(cnt_n))
+        has = cnt > 0
+        m = np.c_[sx[has], sy[has]] / cnt[has, None]
+        new = cnt_n[has] == 0
+        v[has] = np.where(new[:, None], m, (1 - ema) * v[has] + ema * m)
+        vfilled[has] = v[has]
+        cnt_n[has] += cnt[has]
+        return bool(new.any())
+
+    def fill_np(v, okg):
+        xz = np.arange(okg.shape[1], dtype=float)
+        for i in range(okg.shape[0]):
+            js = np.flatnonzero(okg[i])
+            if js.size:
+                for k in range(2):
+                    v[i, :, k] = np.interp(xz, js.astype(float), v[i, js, k])
+        ii = np.flatnonzero(okg.any(axis=1))
+        xx = np.arange(okg.shape[0], dtype=float)
+        for j in range(okg.shape[1]):
+            for k in range(2):
+                v[:, j, k] = np.interp(xx, ii.astype(float), v[ii, j, k])
+
+    def rows_np(frame, ids, xy, data, keep):
+        return np.column_stack([np.full(int(keep.sum()), frame), ids[keep], xy[keep], data[keep]])
+
+    s = Surface(10.0, 75.0, 990.0, 400.0)
+    g = L._Grid(s, 10.0, 8.0, 1.0, -140.0, 20.0)
+
+    def index_np(x, y):
+        t, nn = s.tangent, s.normal
+        dx, dy = x - s.x0, y - s.y0
+        i = np.clip(((dx * t[0] + dy * t[1] - g.x0) / g.hx).astype(np.int64), 0, g.nx - 1)
+        j = np.clip(((dx * nn[0] + dy * nn[1] - g.z0) / g.hz).astype(np.int64), 0, g.nz - 1)
+        return i * g.nz + j
+
+    v1, n1, f1 = np.zeros((nc, 2)), np.zeros(nc), np.zeros((nc, 2))
+    v2, n2, f2 = v1.copy(), n1.copy(), f1.copy()
+    same_blend = all(L._blend(c, disp, v1, n1, f1, 0.2) == blend_np(c, disp, v2, n2, f2, 0.2)
+                     and np.array_equal(v1, v2) for _ in range(3))
+    vg, ok = rng.normal(size=(nx, nz, 2)), rng.random((nx, nz)) < 0.6
+    a, b = vg.copy(), vg.copy()
+    L._fill_gaps(a, ok)
+    fill_np(b, ok)
+    ids, data, keep = np.arange(n, dtype=np.int64), rng.random((n, 2)), rng.random(n) < 0.9
+    x, y = pos[:, 0].copy(), pos[:, 1].copy()
+    rows = [
+        ("_blend vs np.bincount(weights=)", _best_us(lambda: L._blend(c, disp, v1, n1, f1, 0.2)),
+         _best_us(lambda: blend_np(c, disp, v2, n2, f2, 0.2)), same_blend),
+        ("_fill_gaps vs np.interp per row", _best_us(lambda: L._fill_gaps(vg.copy(), ok)),
+         _best_us(lambda: fill_np(vg.copy(), ok)), np.array_equal(a, b)),
+        ("_shift vs pos + v[c] * dt", _best_us(lambda: L._shift(pos, vf, c, 1.0)),
+         _best_us(lambda: pos + vf[c] * 1.0), np.array_equal(L._shift(pos, vf, c, 1.0), pos + vf[c])),
+        ("_rows vs np.column_stack", _best_us(lambda: L._rows(3.0, ids, pos, data, keep)),
+         _best_us(lambda: rows_np(3.0, ids, pos, data, keep)),
+         np.array_equal(L._rows(3.0, ids, pos, data, keep), rows_np(3.0, ids, pos, data, keep))),
+        ("_cell_index vs NumPy", _best_us(lambda: g.index(x, y)), _best_us(lambda: index_np(x, y)),
+         np.array_equal(g.index(x, y), index_np(x, y))),
+    ]
+    print(f"{n} features, {nx}x{nz} cells; microseconds per call (best of 7):")
+    print(f"{'helper vs what it replaces':36s} {'compiled':>9s} {'NumPy':>9s} {'gain':>6s} {'equal':>6s}")
+    for name, t_fast, t_np, same in rows:
+        print(f"{name:36s} {t_fast:9.1f} {t_np:9.1f} {t_np / t_fast:5.1f}x {str(bool(same)):>6s}")
+    return 0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=200, help="frames linked (the synthetic video's length)")
     ap.add_argument("--tp-frames", type=int, default=40, help="frames linked with trackpy's Linker")
     ap.add_argument("--workdir", default=None, help="folder of the synthetic video (bench_ptv layout: DIR/short)")
+    ap.add_argument("--kernels", action="store_true", help="time the compiled helpers against their NumPy one-liners")
     args = ap.parse_args(argv)
+    if args.kernels:
+        return kernels()
     work = Path(args.workdir or tempfile.mkdtemp(prefix="bench_link_"))
     truth, s0, feeds = load_features(work, args.frames)
     d = float(truth["diameter_px"])

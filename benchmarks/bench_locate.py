@@ -1,9 +1,13 @@
 """Benchmark: per-frame particle locating of ``ptv.locate.locate_frame`` (the numba fast path)
-against its straightforward implementation (``ptv.locate._reference_locate``, the code before
-the kernels of ``ptv._peaks``) and against plain ``trackpy.locate`` on the full frame; same
-frames, same process, CPU time (``time.process_time``, the methods interleaved in blocks
-of 10 frames: the machine is shared); also
-``ptv.locate.locate_array`` (the same features as an array, no DataFrame).
+against its straightforward implementation (``tests/reference/locate_reference.py``, the code
+before the kernels of ``ptv._peaks``, now the tests' oracle) and against plain ``trackpy.locate``
+on the same strips of the band and on the full frame; same frames, same process, CPU time
+(``time.process_time``, the methods interleaved in blocks of 10 frames: the machine is
+shared); also ``ptv.locate.locate_array`` (the same features as an array, no DataFrame).
+
+``--kernels``: each numba kernel of ``ptv._peaks`` against the NumPy/OpenCV/cKDTree code it
+replaces, on the same strip of a frame (best of 7 timings, with a check that the results
+are equal): the measurement that justifies keeping each kernel.
 
 Both ptv paths locate in the column strips of the band around the surface that
 ``ptv.track`` uses (``ptv.pipeline._strips_for``, surface detected on the first frame);
@@ -31,6 +35,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the reference implementation
 
 D_PX = 10.0
 
@@ -114,11 +120,13 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=200, help="number of frames (default 200)")
     ap.add_argument("--repeat", type=int, default=2, help="timing repeats, best taken (default 2)")
     ap.add_argument("--no-trackpy", action="store_true", help="skip plain trackpy.locate (slow)")
+    ap.add_argument("--kernels", action="store_true", help="time each ptv._peaks kernel against the NumPy it replaces")
     a = ap.parse_args(argv)
 
     import trackpy as tp
 
-    from heapseg.ptv.locate import LocateParams, _reference_locate, locate_array, locate_frame
+    from heapseg.ptv.locate import LocateParams, locate_array, locate_frame
+    from reference.locate_reference import _reference_locate
     from heapseg.ptv.pipeline import _strips_for
     from heapseg.ptv.surface import detect_surface
 
@@ -131,6 +139,8 @@ def main(argv=None) -> int:
     print(f"{len(frames)} frames {frames[0].shape[1]}x{frames[0].shape[0]}, d = {D_PX:g} px, "
           f"{len(strips)} strips covering {sum((s[1] - s[0]) * (s[3] - s[2]) for s in strips) / frames[0].size:.0%} of the frame")
 
+    if a.kernels:
+        return kernels(frames[0], strips, lp)
     fns = {"ptv locate_frame (fast, strips)": lambda im: locate_frame(im, lp, strips=strips),
            "ptv _reference_locate (strips)": lambda im: _reference_locate(im, lp, strips=strips),
            "ptv locate_array (no DataFrame)": lambda im: locate_array(im, lp, strips=strips)}
@@ -139,6 +149,17 @@ def main(argv=None) -> int:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 return tp.locate(im, 11, separation=0.7 * D_PX, engine="numba")
+        def same_strips(im):
+            # trackpy.locate on each strip window of the band, the features each strip owns
+            parts = []
+            for r0, r1, c0, c1, lo, hi in strips:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    f = tp.locate(im[r0:r1, c0:c1], 11, separation=0.7 * D_PX, engine="numba")
+                f = f.assign(x=f["x"] + c0, y=f["y"] + r0)
+                parts.append(f[(f["x"] >= lo) & (f["x"] < hi)])
+            return pd.concat(parts, ignore_index=True)
+        fns["trackpy.locate (same strips)"] = same_strips
         fns["trackpy.locate (full frame)"] = plain
     ms, outs = cpu_ms(fns, frames, a.repeat)
     t_new, new = ms["ptv locate_frame (fast, strips)"], outs["ptv locate_frame (fast, strips)"]
@@ -167,6 +188,108 @@ def main(argv=None) -> int:
         for name, (_, out) in rows.items():
             r, p, e = accuracy(out, truth, band)
             print(f"{name:36s} {r:12.4f} {p:10.4f} {e:14.3f}")
+    return 0
+
+
+def _best_us(fn, rep=20):
+    fn()
+    ts = []
+    for _ in range(7):
+        t = time.perf_counter()
+        for _ in range(rep):
+            fn()
+        ts.append((time.perf_counter() - t) / rep)
+    return min(ts) * 1e6
+
+
+def kernels(img, strips, lp) -> int:
+    """Each kernel of ptv._peaks against the NumPy/OpenCV/cKDTree code it replaces, on the
+    largest strip of ``img``; prints microseconds per call and the ratio."""
+    import cv2
+    from scipy.spatial import cKDTree as KD
+
+    from heapseg.ptv import _peaks
+    from heapseg.ptv.locate import _footprint, _percentile_or
+    from reference.locate_reference import _ref_maxima
+
+    r0, r1, c0, c1, lo, hi = max(strips, key=lambda s: (s[1] - s[0]) * (s[3] - s[2]))
+    src = np.ascontiguousarray(img[r0:r1, c0:c1])
+    h, w = src.shape
+    f = src.astype(np.float32)
+    box = int(round(lp.diameter_px)) | 1
+    smooth = cv2.GaussianBlur(f, (0, 0), lp.noise_size)
+    bg = cv2.blur(f, (box, box), borderType=cv2.BORDER_REFLECT)
+    out = np.empty_like(f)
+    rows = []
+
+    def row(name, fast, ref, same):
+        rows.append((name, _best_us(fast), _best_us(ref), same))
+
+    row("box_mean vs cv2.blur", lambda: _peaks.box_mean(src, box, out),
+        lambda: cv2.blur(f, (box, box), dst=out, borderType=cv2.BORDER_REFLECT),
+        (_peaks.box_mean(src, box, out), np.array_equal(out, bg))[1])
+    a, b = 0, w
+    pos, samp, bp = np.empty(h * w, np.float32), np.empty(h * w, np.float32), np.empty_like(f)
+
+    def bp_ref():
+        p = np.maximum(smooth - bg, 0)
+        q = p[::2, a:b:2]
+        return p, q[q > 0], smooth[::4, a:b:4].ravel(), float(p.max())
+    vm, npos, ns = _peaks.band_pass(smooth, bg, 1, a, b, bp, pos, 0, samp, 0)
+    ref = bp_ref()
+    row("band_pass (+ samples) vs NumPy", lambda: _peaks.band_pass(smooth, bg, 1, a, b, bp, pos, 0, samp, 0), bp_ref,
+        np.array_equal(bp, ref[0]) and np.array_equal(pos[:npos], ref[1]) and np.array_equal(samp[:ns], ref[2]))
+    x = pos[:npos].copy()
+    row("percentile: np.partition vs np.percentile", lambda: _percentile_or(x, 50.0, 0.0),
+        lambda: np.percentile(x, 50.0), _percentile_or(x, 50.0, 0.0) == np.percentile(x, 50.0))
+    thr = np.float32(_percentile_or(x, lp.percentile, 0.0))
+    rad = max(1, int(round(0.5 * lp.diameter_px)))
+    fr, fdy, fdx, always = _footprint(lp.sep)
+    cand, mark, rc = np.empty(h * w, np.int64), np.zeros((h, w), np.uint8), np.empty((h * w, 2), np.int64)
+
+    def fast_max():
+        nc = _peaks.candidates(bp, thr, rad + 1, cand)
+        return _peaks.maxima(bp, cand, nc, rad + 1, fdy, fdx, fr, mark, rc, always)
+    n = fast_max()
+    refm = _ref_maxima(bp, lp.sep, rad + 1, lp.percentile, float(thr))
+    row("candidates + maxima vs cv2.dilate + cKDTree", fast_max,
+        lambda: _ref_maxima(bp, lp.sep, rad + 1, lp.percentile, float(thr)), np.array_equal(rc[:n], refm))
+    dark = np.float32(5.0)
+    ri = np.empty_like(f)
+    row("refine_image vs NumPy", lambda: _peaks.refine_image(smooth, 1, dark, ri),
+        lambda: np.maximum(smooth - dark, 0) + np.float32(1e-3),
+        (_peaks.refine_image(smooth, 1, dark, ri), np.array_equal(ri, np.maximum(smooth - dark, 0) + np.float32(1e-3)))[1])
+    rng = np.random.default_rng(0)
+    fx, fy = rc[:n, 1] + rng.uniform(-0.5, 0.5, n), rc[:n, 0] + rng.uniform(-0.5, 0.5, n)
+    mass = rng.uniform(1, 10, n)
+
+    def pairs_ref():
+        keep = np.ones(n, bool)
+        pr = KD(np.c_[fx, fy]).query_pairs(lp.sep, output_type="ndarray")
+        if len(pr):
+            keep[np.where(mass[pr[:, 0]] >= mass[pr[:, 1]], pr[:, 1], pr[:, 0])] = False
+        return keep
+    row("close_pairs_keep vs cKDTree.query_pairs", lambda: _peaks.close_pairs_keep(fx, fy, mass, float(lp.sep)),
+        pairs_ref, np.array_equal(_peaks.close_pairs_keep(fx, fy, mass, float(lp.sep)), pairs_ref()))
+    c = np.c_[fy, fx, mass]
+    fo = np.empty((4, n))
+
+    def collect_ref():
+        cy, cx = c[:, 0].copy(), c[:, 1].copy()
+        far = ~(np.hypot(cx - rc[:n, 1], cy - rc[:n, 0]) <= 2.0)
+        cx[far], cy[far] = rc[:n, 1][far], rc[:n, 0][far]
+        xx = cx + c0
+        own = (xx >= lo) & (xx < hi)
+        xi = np.clip(np.rint(cx[own]).astype(int), 0, w - 1)
+        yi = np.clip(np.rint(cy[own]).astype(int), 0, h - 1)
+        return np.stack([xx[own], cy[own] + r0, c[own, 2], smooth[yi, xi]])
+    m = _peaks.collect(c, rc[:n], r0, c0, float(lo), float(hi), 2.0, smooth, fo, 0)
+    row("collect vs NumPy", lambda: _peaks.collect(c, rc[:n], r0, c0, float(lo), float(hi), 2.0, smooth, fo, 0),
+        collect_ref, np.array_equal(fo[:, :m], collect_ref()))
+    print(f"strip {w}x{h} px, {n} maxima; microseconds per call (best of 7):")
+    print(f"{'kernel vs what it replaces':46s} {'kernel':>9s} {'NumPy':>9s} {'gain':>6s} {'equal':>6s}")
+    for name, t_fast, t_ref, same in rows:
+        print(f"{name:46s} {t_fast:9.1f} {t_ref:9.1f} {t_ref / t_fast:5.1f}x {str(bool(same)):>6s}")
     return 0
 
 

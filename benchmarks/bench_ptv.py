@@ -119,7 +119,7 @@ def run_ptv(video_path: Path, n: int, out: Path, workers: int = 2):
           params=TrackParams(D_PX, workers=workers), progress=False)
     dt = time.perf_counter() - t0
     run_ptv.cpu = _cpu() - c0
-    return pd.read_csv(out / "tracks.csv.gz"), dt, json.loads((out / "kinematics.json").read_text())
+    return pd.read_parquet(out / "tracks.parquet"), dt, json.loads((out / "kinematics.json").read_text())
 
 
 def fastest(video_path: Path, n: int, out: Path, repeat: int):

@@ -2,19 +2,21 @@
 
 Each kernel is one pass over a window that replaces several whole-array NumPy/OpenCV
 operations (and their float temporaries) of the straightforward implementation
-(:func:`ptv.locate._reference_locate`), with the same results:
+(``tests/reference/locate_reference.py``), with the same results; each is kept because
+``benchmarks/bench_locate.py --kernels`` measures it clearly faster than that NumPy/OpenCV
+on the same input (numbers in README.md):
+
+- :func:`box_mean` -- ``cv2.blur`` of an integer image, bit for bit;
 
 - :func:`band_pass` -- ``max(sign (smooth - bg), 0)`` and, in the same pass, the frame
   statistics' samples (the positive band-passed pixels on a stride-2 grid, the signed
   smoothed grey levels on a stride-4 grid, over the columns a strip owns);
-- :func:`order_stats` -- two neighbouring order statistics of a sample (histogram then a
-  sort of one or two bins: linear time), from which :func:`percentile` rebuilds
-  ``np.percentile`` exactly;
 - :func:`candidates`, :func:`maxima` -- pixels above the threshold equal to the maximum
   of a footprint around them (:func:`trackpy.find.grey_dilation`'s rule, as ``cv2.dilate``), one per plateau
   (of two maxima at most ``r`` apart the later in raster order is dropped), outside the
   border margin;
 - :func:`refine_image` -- the image the centroids are taken on, ``max(s - dark, 0) + 1e-3``;
+- :func:`collect` -- refined centroids to features (peak fallback, owned columns, appearance);
 - :func:`close_pairs_keep` -- of two features closer than the separation the weaker is
   dropped (trackpy's ``where_close``), on a grid of cells instead of a k-d tree.
 """
@@ -106,79 +108,6 @@ def band_pass(smooth, bg, sign, a, b, bp, pos, npos, samp, nsamp):
     for j in range(w):
         vmax = cmax[j] if cmax[j] > vmax else vmax
     return vmax, npos, nsamp
-
-
-@njit(cache=True, nogil=True)
-def order_stats(x, k):
-    """``(s[k], s[k + 1])`` of the sorted ``x`` (``s[k + 1]`` clipped to the last), without a full
-    sort: a histogram of ``x`` over its range (bins monotonic in the value), then a sort of
-    the one or two bins holding ranks ``k`` and ``k + 1``."""
-    n = x.size
-    k1 = min(k + 1, n - 1)
-    # range, 16 lanes at a time (the compiler vectorises the lanes, not a scalar reduction)
-    l16 = np.full(16, x[0])
-    h16 = np.full(16, x[0])
-    m16 = n - n % 16
-    for i in range(0, m16, 16):
-        for q in range(16):
-            v = x[i + q]
-            l16[q] = v if v < l16[q] else l16[q]
-            h16[q] = v if v > h16[q] else h16[q]
-    lo = l16.min()
-    hi = h16.max()
-    for i in range(m16, n):
-        v = x[i]
-        lo = v if v < lo else lo
-        hi = v if v > hi else hi
-    if not hi > lo:
-        return lo, lo
-    nb = max(16, min(65536, n // 8))
-    scale = (nb - 1) / (np.float64(hi) - np.float64(lo))
-    lo64 = np.float64(lo)
-    key = np.empty(n, np.int32)
-    for i in range(n):
-        key[i] = np.int32((np.float64(x[i]) - lo64) * scale)
-    cnt = np.zeros(nb + 1, np.int32)
-    for i in range(n):
-        cnt[key[i]] += 1
-    # bins holding ranks k and k1
-    c = 0
-    bk = -1
-    bk1 = -1
-    start = 0
-    for q in range(nb + 1):
-        if bk < 0 and c + cnt[q] > k:
-            bk = q
-            start = c
-        if c + cnt[q] > k1:
-            bk1 = q
-            break
-        c += cnt[q]
-    m = 0
-    for q in range(bk, bk1 + 1):
-        m += cnt[q]
-    buf = np.empty(m + 1, x.dtype)
-    m = 0
-    span = np.uint32(bk1 - bk)
-    for i in range(n):  # branch-free compaction (a branch here is taken at random)
-        buf[m] = x[i]
-        m += np.uint32(key[i] - bk) <= span
-    buf = buf[:m]
-    buf.sort()
-    return buf[k - start], buf[k1 - start]
-
-
-def percentile(x: np.ndarray, p: float):
-    """``np.percentile(x, p)`` (linear method, float32 or float64 ``x``), bit for bit, in linear time."""
-    n = x.size
-    v = (n - 1) * np.true_divide(p, 100)
-    k = int(np.floor(v))
-    g = float(v - k)
-    a, b = order_stats(x, k)
-    a, b = x.dtype.type(a), x.dtype.type(b)
-    # NumPy's _lerp, in the sample's dtype
-    d = b - a
-    return b - d * (1 - g) if g >= 0.5 else a + d * g
 
 
 @njit(cache=True, nogil=True)

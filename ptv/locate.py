@@ -13,15 +13,16 @@ band-passed *inverse* image, where the blurred highlight is a small dip that
 :func:`trackpy.locate`'s centroid refinement averages over.  ``polarity="both"``
 locates on both and merges features closer than half a diameter.
 
-The per-pixel passes (band pass, frame statistics, local-maximum test, plateaus, close
-pairs) run in the numba kernels of :mod:`ptv._peaks`; :func:`_reference_locate` is the
-same algorithm written with whole-array NumPy/OpenCV/cKDTree operations, kept as the
-reference the fast path is tested and benchmarked against.
+The per-pixel passes (box mean, band pass with the frame statistics' samples, local-maximum
+test, plateaus, centroid image, close pairs) run in the numba kernels of :mod:`ptv._peaks`;
+the same algorithm written with whole-array NumPy/OpenCV/cKDTree operations is the test
+oracle ``tests/reference/locate_reference.py`` (same result; ``benchmarks/bench_locate.py``
+measures both, and ``trackpy.locate`` on the same strips).
 
-The species of a feature comes from its appearance: the mean grey level in a disc
-of half the radius around its centre (:func:`disc_mean`), split in two classes by a
-threshold learned from the data (:func:`learn_species`: Otsu, refined by a
-two-Gaussian fit, whose posterior is the confidence) or from reference images.
+The species of a feature comes from its appearance: the smoothed grey level at its
+rounded centre (a Gaussian-weighted mean over about the central third of the bead),
+split in two classes by a threshold learned from the data (:func:`learn_species`: Otsu,
+refined by a two-Gaussian fit, whose posterior is the confidence).
 """
 
 from __future__ import annotations
@@ -39,8 +40,8 @@ from heapseg.errors import InputError, check_positive
 
 from . import _peaks
 
-__all__ = ["LocateParams", "SpeciesModel", "bandpass", "locate_frame", "locate_array", "disc_mean",
-           "learn_species", "species_from_references", "label_species", "band_mask", "band_strips"]
+__all__ = ["LocateParams", "SpeciesModel", "locate_frame", "locate_array", "learn_species", "label_species",
+           "band_strips"]
 
 #: ``x, y``: centre (raw-image centroid); ``mass`` (band-passed); ``appearance``: the species feature.
 FEATURE_COLUMNS = ["x", "y", "mass", "appearance"]
@@ -100,30 +101,6 @@ class LocateParams:
         return 0.7 * self.diameter_px if self.separation is None else float(self.separation)
 
 
-def bandpass(img: np.ndarray, diameter_px: float, noise_size: float = 1.0) -> np.ndarray:
-    """Gaussian(noise_size) minus box mean over one diameter, negatives clipped (float32)."""
-    import cv2
-
-    f = img.astype(np.float32, copy=False)
-    box = int(round(diameter_px)) | 1
-    smooth = cv2.GaussianBlur(f, (0, 0), noise_size) if noise_size > 0 else f
-    bg = cv2.blur(f, (box, box), borderType=cv2.BORDER_REFLECT)
-    out = smooth - bg
-    np.maximum(out, 0, out=out)
-    return out
-
-
-def disc_mean(img: np.ndarray, x, y, radius: float) -> np.ndarray:
-    """Mean grey level in a disc-like box of ``radius`` around each (x, y)."""
-    import cv2
-
-    r = max(1, int(round(radius)))
-    m = cv2.blur(img.astype(np.float32, copy=False), (2 * r + 1, 2 * r + 1), borderType=cv2.BORDER_REFLECT)
-    xi = np.clip(np.rint(np.asarray(x)).astype(int), 0, img.shape[1] - 1)
-    yi = np.clip(np.rint(np.asarray(y)).astype(int), 0, img.shape[0] - 1)
-    return m[yi, xi].astype(float)
-
-
 def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray | None = None,
                  crop: tuple | None = None, mask: np.ndarray | None = None,
                  strips: list | None = None) -> pd.DataFrame:
@@ -152,13 +129,14 @@ def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray |
     Returns
     -------
     DataFrame with ``x, y`` (pixels, full frame), ``mass`` and ``appearance``
-    (mean raw grey level in a disc of half the radius: the species feature).
+    (the smoothed grey level at the rounded centre: the species feature).
 
     Notes
     -----
-    The steps are those of :func:`_reference_locate` (the straightforward NumPy/OpenCV
-    implementation, kept for tests and benchmarks), with the whole-array passes fused in
-    the numba kernels of :mod:`ptv._peaks`; the result is the same.
+    The steps are those of the straightforward NumPy/OpenCV implementation
+    (``tests/reference/locate_reference.py``, the oracle of the tests and benchmarks),
+    with the whole-array passes fused in the numba kernels of :mod:`ptv._peaks`; the
+    result is the same.
     """
     feats = _locate_windows(img, params, background, _windows(img, crop, strips), mask)
     if not feats.shape[1]:
@@ -190,7 +168,7 @@ def _windows(img, crop, strips) -> list:
 @functools.lru_cache(maxsize=16)
 def _footprint(sep: float):
     """Radius, (dy, dx) offsets of the local-maximum disc of diameter ``sep`` (OpenCV's
-    elliptic structuring element, as :func:`_ref_maxima` dilates with) and whether the
+    elliptic structuring element, as the reference's ``cv2.dilate``) and whether the
     plateau search must always run (the radius-``r`` disc is not inside that footprint)."""
     import cv2
 
@@ -208,7 +186,21 @@ def _footprint(sep: float):
 
 
 def _percentile_or(x: np.ndarray, p: float, default):
-    return _peaks.percentile(x, p) if x.size else default
+    """``np.percentile(x, p)`` (linear method, in ``x``'s dtype) bit for bit, from one
+    :func:`numpy.partition` of the two order statistics it interpolates (``np.percentile``
+    itself costs 5-20x more on these samples: ``benchmarks/bench_locate.py --kernels``);
+    ``default`` for an empty ``x``."""
+    n = x.size
+    if n == 0:
+        return default
+    v = (n - 1) * np.true_divide(p, 100)
+    k = int(np.floor(v))
+    g = float(v - k)
+    k1 = min(k + 1, n - 1)
+    part = np.partition(x, [k, k1] if k1 > k else k)
+    a, b = x.dtype.type(part[k]), x.dtype.type(part[k1])
+    d = b - a  # NumPy's _lerp, in the sample's dtype
+    return b - d * (1 - g) if g >= 0.5 else a + d * g
 
 
 _SCRATCH = threading.local()
@@ -338,7 +330,9 @@ def _window_features(bps, win, p, sign, thr, dark, rad, footprint) -> np.ndarray
         rc = rc[:n]
         if p.refine_raw:
             # centroids on the smoothed raw image above its dark level, not the band-passed
-            # one (see _ref_candidates: unbiased displacements in dense layers)
+            # one: the box-mean background of the band pass includes the neighbours (static
+            # relative to a moving bead), which pulls centroids back and shrinks displacements
+            # by ~15 % in dense layers; the raw centroid follows the bead
             ri = sc.ri
             _peaks.refine_image(sm, sign, dark, ri)
         else:
@@ -408,26 +402,7 @@ def band_strips(surface, shape, zmin: float, zmax: float, xmin: float, xmax: flo
     return out
 
 
-def band_mask(shape, surface, above_px: float, below_px: float) -> tuple[np.ndarray, tuple]:
-    """Mask of the band ``-below_px <= zs <= above_px`` around a surface, and its crop box.
-
-    The band covers the surface's streamwise extent widened by ``above_px``.
-    Returns ``(mask, (r0, r1, c0, c1))``.
-    """
-    rows, cols = shape
-    yy, xx = np.mgrid[0:rows, 0:cols]
-    xs, zs = surface.to_surface(xx, yy)
-    m = (zs <= above_px) & (zs >= -below_px) & (xs >= -above_px) & (xs <= surface.length + above_px)
-    if not m.any():
-        raise InputError("the flowing-layer mask around the surface is empty: surface outside the frame?")
-    r = np.flatnonzero(m.any(axis=1))
-    c = np.flatnonzero(m.any(axis=0))
-    return m, (int(r[0]), int(r[-1]) + 1, int(c[0]), int(c[-1]) + 1)
-
-
 # --- species ---------------------------------------------------------------------
-
-
 
 @dataclass(frozen=True)
 class SpeciesModel:
@@ -494,18 +469,6 @@ def learn_species(appearance, bright: str = "light", dark: str = "heavy", n_iter
     return SpeciesModel(thr, tuple(mu), tuple(sg), tuple(wt), bright, dark)
 
 
-def species_from_references(bright_values, dark_values, bright: str = "light", dark: str = "heavy") -> SpeciesModel:
-    """Species model from appearances measured on reference images of each pure species."""
-    b = np.asarray(bright_values, float)
-    d = np.asarray(dark_values, float)
-    if b.size < 2 or d.size < 2:
-        raise InputError("reference images: need at least 2 particles of each species")
-    mu = (float(d.mean()), float(b.mean()))
-    sg = (float(d.std()) + 1e-6, float(b.std()) + 1e-6)
-    thr = (mu[0] * sg[1] + mu[1] * sg[0]) / (sg[0] + sg[1])
-    return SpeciesModel(thr, mu, sg, (0.5, 0.5), bright, dark)
-
-
 def label_species(appearance, model: SpeciesModel) -> tuple[np.ndarray, np.ndarray]:
     """Species names and confidences (posterior probability of the chosen class)."""
     v = np.asarray(appearance, dtype=float)
@@ -520,248 +483,3 @@ def label_species(appearance, model: SpeciesModel) -> tuple[np.ndarray, np.ndarr
     conf = np.where(is_bright, p[:, 1], p[:, 0])
     names = np.where(is_bright, model.bright, model.dark)
     return names, conf
-
-
-# --- reference implementation ---------------------------------------------------
-
-def _ref_threshold(samples, vmax: float, percentile: float) -> float:
-    """trackpy's local-maximum threshold: the ``percentile`` of the positive band-passed
-    pixels (``samples``: a sub-sample of them), floored at 1e-6 of the maximum."""
-    pos = samples[samples > 0]
-    return max(float(np.percentile(pos, percentile)) if pos.size else 0.0, 1e-6 * vmax)
-
-
-def _ref_maxima(bp: np.ndarray, sep: float, margin: int, percentile: float, thr: float | None = None) -> np.ndarray:
-    """Integer (row, col) local maxima of ``bp`` at least ``sep/2`` apart (OpenCV dilation).
-
-    The same rule as :func:`trackpy.find.grey_dilation` (a pixel equal to the maximum of
-    a disc of diameter ``sep`` around it, above the ``percentile`` of the image), at a
-    fraction of the cost.  ``thr`` overrides the percentile threshold (strips of a frame
-    share the frame's).
-    """
-    import cv2
-    from scipy.spatial import cKDTree
-
-    r = max(1, int(sep) // 2)
-    fp = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-    dil = cv2.dilate(bp, fp)
-    if thr is None:
-        # as trackpy: the percentile of the positive band-passed pixels
-        thr = _ref_threshold(bp[::2, ::2], float(bp.max()), percentile)
-    cand = np.flatnonzero(bp.ravel() > thr)
-    cand = cand[bp.ravel()[cand] == dil.ravel()[cand]]
-    rr, cc = np.divmod(cand, bp.shape[1])
-    inside = ((rr >= margin) & (rr < bp.shape[0] - margin) & (cc >= margin) & (cc < bp.shape[1] - margin))
-    rc = np.c_[rr[inside], cc[inside]]
-    if len(rc) > 1:  # flat tops give several equal maxima: keep one per plateau
-        pairs = cKDTree(rc).query_pairs(r, output_type="ndarray")
-        if len(pairs):
-            drop = np.zeros(len(rc), bool)
-            drop[np.maximum(pairs[:, 0], pairs[:, 1])] = True
-            rc = rc[~drop]
-    return rc
-
-
-def _ref_dark_level(samples) -> np.float32:
-    """Dark level of the smoothed raw image (its 5th percentile) for the centroids."""
-    return np.float32(np.percentile(samples, 5))
-
-
-def _ref_candidates(bp: np.ndarray, p: LocateParams, smooth: np.ndarray | None, thr: float | None = None,
-                dark: np.float32 | None = None):
-    """Refined centroids ``(cx, cy, mass, rc)`` of the maxima of ``bp`` (window coordinates).
-
-    The centroid is taken on the lightly smoothed raw image above its dark level (``smooth``),
-    not on the band-passed one: the box-mean background of the band pass includes the
-    neighbours (static relative to a moving bead), which pulls centroids back and shrinks
-    measured displacements by ~15 % in dense layers; the raw centroid follows the bead.
-    """
-    from trackpy.refine import refine_com_arr
-
-    r = max(1, int(round(0.5 * p.diameter_px)))
-    rc = _ref_maxima(bp, p.sep, r + 1, p.percentile, thr)
-    if len(rc) == 0:
-        z = np.zeros(0)
-        return z, z, z, np.zeros((0, 2), int)
-    if smooth is None:
-        sm = bp
-    else:
-        sm = smooth - (_ref_dark_level(smooth[::4, ::4]) if dark is None else dark)
-        np.maximum(sm, 0, out=sm)
-        sm += np.float32(1e-3)  # never an all-zero window (numba refine divides by its mass)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        c = refine_com_arr(sm, sm, r, rc.astype(float), max_iterations=2, engine="numba", characterize=False)
-    cy, cx = c[:, 0].copy(), c[:, 1].copy()  # (y, x, mass): trackpy's column order
-    # a dim bead beside bright ones can be pulled towards them: keep the peak pixel then
-    far = ~(np.hypot(cx - rc[:, 1], cy - rc[:, 0]) <= 0.2 * p.diameter_px)
-    cx[far], cy[far] = rc[far, 1], rc[far, 0]
-    # integrated brightness above the dark level (refine_com's mass): separates beads from noise
-    return cx, cy, c[:, 2].copy(), rc
-
-
-def _ref_select_idx(x, y, mass, p: LocateParams) -> np.ndarray:
-    """Indices of the features kept: of refined features closer than the separation the
-    stronger (trackpy's ``where_close``), then those above ``minmass_frac`` of the
-    90th-percentile mass."""
-    from scipy.spatial import cKDTree
-
-    idx = np.arange(len(x))
-    if len(x) > 1:
-        pairs = cKDTree(np.c_[x, y]).query_pairs(p.sep, output_type="ndarray")
-        if len(pairs):
-            drop = np.zeros(len(x), bool)
-            weak = np.where(mass[pairs[:, 0]] >= mass[pairs[:, 1]], pairs[:, 1], pairs[:, 0])
-            drop[weak] = True
-            idx = idx[~drop]
-    m = mass[idx]
-    # relative to the strong features (the 90th percentile), so that a frame mostly of
-    # empty background does not lower the bar for noise
-    ref = float(np.percentile(m, 90)) if len(m) else 0.0
-    return idx[m > p.minmass_frac * ref]
-
-
-def _ref_select(f: pd.DataFrame, p: LocateParams) -> pd.DataFrame:
-    """:func:`_select_idx` on a feature table."""
-    keep = _ref_select_idx(f["x"].to_numpy(float), f["y"].to_numpy(float), f["mass"].to_numpy(float), p)
-    return f.iloc[keep].reset_index(drop=True)
-
-
-def _ref_locate_on(bp: np.ndarray, p: LocateParams, smooth: np.ndarray | None = None) -> pd.DataFrame:
-    """Maxima of the band-passed image, centroids refined with :func:`trackpy.refine.refine_com`
-    (see :func:`_candidates`), close pairs and weak features dropped (:func:`_select`)."""
-    empty = pd.DataFrame(columns=["x", "y", "mass"])
-    if not bp.size or float(bp.max()) <= 0:
-        return empty
-    cx, cy, mass, _ = _ref_candidates(bp, p, smooth)
-    if len(cx) == 0:
-        return empty
-    return _ref_select(pd.DataFrame({"x": cx, "y": cy, "mass": mass}), p)
-
-
-def _ref_merge_dark(bright: pd.DataFrame, dark: pd.DataFrame, dist: float) -> pd.DataFrame:
-    """Bright features, plus the dark ones farther than ``dist`` from every bright one.
-
-    In a dense layer the band-passed inverse image also peaks in the dark gaps between
-    bright beads (about 0.58 d from three bead centres); a dark bead among bright ones
-    has its bright neighbours a diameter away.
-    """
-    if len(dark) == 0 or len(bright) == 0:
-        return bright if len(dark) == 0 else dark
-    from scipy.spatial import cKDTree
-
-    dd, _ = cKDTree(bright[["x", "y"]].to_numpy()).query(dark[["x", "y"]].to_numpy())
-    return pd.concat([bright, dark[dd > dist]], ignore_index=True)
-
-
-
-
-def _reference_locate(img: np.ndarray, params: LocateParams, background: np.ndarray | None = None,
-                 crop: tuple | None = None, mask: np.ndarray | None = None,
-                 strips: list | None = None) -> pd.DataFrame:
-    """The straightforward implementation of :func:`locate_frame` (NumPy, OpenCV, cKDTree), kept
-    as the reference its fast path is tested and benchmarked against: same arguments, same result."""
-    if strips is not None:
-        return _ref_locate_strips(img, params, background, strips, mask)
-    r0 = c0 = 0
-    if crop is not None:
-        r0, r1, c0, c1 = crop
-        img = img[r0:r1, c0:c1]
-        if background is not None:
-            background = background[r0:r1, c0:c1]
-    f = img.astype(np.float32)
-    if background is not None:
-        f = f - background.astype(np.float32)
-    import cv2
-
-    parts = []
-    smooth = cv2.GaussianBlur(f, (0, 0), params.noise_size) if params.noise_size > 0 else f
-    box = int(round(params.diameter_px)) | 1
-    bg = cv2.blur(f, (box, box), borderType=cv2.BORDER_REFLECT)
-    if params.polarity in ("bright", "both"):
-        bp = np.maximum(smooth - bg, 0)  # = bandpass(f): Gaussian minus box mean
-        parts.append(_ref_locate_on(bp, params, smooth if params.refine_raw else None))
-    if params.polarity in ("dark", "both"):
-        bp = np.maximum(bg - smooth, 0)  # = bandpass(-f)
-        parts.append(_ref_locate_on(bp, params, -smooth if params.refine_raw else None))
-    feats = parts[0] if len(parts) == 1 else _ref_merge_dark(parts[0], parts[1], 0.8 * params.diameter_px)
-    return _ref_finish(feats, smooth, r0, c0, mask)
-
-
-def _ref_finish(feats, smooth, r0, c0, mask):
-    """Appearance, full-frame coordinates and the mask of located features (window coordinates)."""
-    if len(feats):
-        f = smooth
-        # appearance: the smoothed grey level at the centre (a Gaussian-weighted mean over
-        # about the central third of the bead)
-        xi = np.clip(np.rint(feats["x"].to_numpy(float)).astype(int), 0, f.shape[1] - 1)
-        yi = np.clip(np.rint(feats["y"].to_numpy(float)).astype(int), 0, f.shape[0] - 1)
-        feats = feats.assign(appearance=smooth[yi, xi].astype(float))
-        feats["x"] = feats["x"].astype(float) + c0
-        feats["y"] = feats["y"].astype(float) + r0
-        if mask is not None:
-            xi = np.clip(np.rint(feats["x"]).astype(int), 0, mask.shape[1] - 1)
-            yi = np.clip(np.rint(feats["y"]).astype(int), 0, mask.shape[0] - 1)
-            feats = feats[mask[yi, xi]]
-    else:
-        feats = pd.DataFrame(columns=FEATURE_COLUMNS)
-    return feats[FEATURE_COLUMNS].reset_index(drop=True)
-
-
-def _ref_locate_strips(img, params, background, strips, mask):
-    """:func:`locate_frame` over column strips with shared thresholds (see ``strips`` there)."""
-    import cv2
-
-    box = int(round(params.diameter_px)) | 1
-    win = []
-    for r0, r1, c0, c1, lo, hi in strips:
-        f = img[r0:r1, c0:c1].astype(np.float32)
-        if background is not None:
-            f = f - background[r0:r1, c0:c1].astype(np.float32)
-        smooth = cv2.GaussianBlur(f, (0, 0), params.noise_size) if params.noise_size > 0 else f
-        bg = cv2.blur(f, (box, box), borderType=cv2.BORDER_REFLECT)
-        # the columns this strip owns (for the frame statistics: every pixel counted once)
-        a, b = max(0, int(math.ceil(lo)) - c0), max(0, int(math.ceil(hi)) - c0)
-        win.append((r0, c0, lo, hi, a, b, smooth, bg))
-    parts = []
-    for sign, pol in ((1, ("bright", "both")), (-1, ("dark", "both"))):
-        if params.polarity not in pol:
-            continue
-        bps = [np.maximum(sm - bg, 0) if sign > 0 else np.maximum(bg - sm, 0) for *_, sm, bg in win]
-        vmax = max((float(bp.max()) for bp in bps if bp.size), default=0.0)
-        if vmax <= 0:
-            parts.append(pd.DataFrame(columns=["x", "y", "mass", "_s"]))
-            continue
-        thr = _ref_threshold(np.concatenate([bp[::2, w[4]:w[5]:2].ravel() for bp, w in zip(bps, win)]),
-                         vmax, params.percentile)
-        dark = None
-        if params.refine_raw:
-            dark = _ref_dark_level(np.concatenate([(sign * w[6][::4, w[4]:w[5]:4]).ravel() for w in win]))
-        fs = []
-        for k, (bp, w) in enumerate(zip(bps, win)):
-            r0, c0, lo, hi = w[:4]
-            cx, cy, mass, _ = _ref_candidates(bp, params, sign * w[6] if params.refine_raw else None, thr, dark)
-            x = cx + c0
-            own = (x >= lo) & (x < hi)
-            fs.append(np.c_[x[own], cy[own] + r0, mass[own], np.full(int(own.sum()), k)])
-        a = np.concatenate(fs) if fs else np.zeros((0, 4))
-        a = a[_ref_select_idx(a[:, 0], a[:, 1], a[:, 2], params)]
-        parts.append(pd.DataFrame(a, columns=["x", "y", "mass", "_s"]))
-    feats = parts[0] if len(parts) == 1 else _ref_merge_dark(parts[0], parts[1], 0.8 * params.diameter_px)
-    if not len(feats):
-        return pd.DataFrame(columns=FEATURE_COLUMNS)
-    # appearance from each feature's own strip (window coordinates there)
-    app = np.empty(len(feats))
-    sidx = feats["_s"].to_numpy().astype(int)
-    for k in np.unique(sidx):
-        r0, c0, *_, sm, _bg = win[k]
-        sel = sidx == k
-        xi = np.clip(np.rint(feats["x"].to_numpy(float)[sel] - c0).astype(int), 0, sm.shape[1] - 1)
-        yi = np.clip(np.rint(feats["y"].to_numpy(float)[sel] - r0).astype(int), 0, sm.shape[0] - 1)
-        app[sel] = sm[yi, xi]
-    feats = feats.assign(x=feats["x"].astype(float), y=feats["y"].astype(float), appearance=app)
-    if mask is not None:
-        xi = np.clip(np.rint(feats["x"]).astype(int), 0, mask.shape[1] - 1)
-        yi = np.clip(np.rint(feats["y"]).astype(int), 0, mask.shape[0] - 1)
-        feats = feats[mask[yi, xi]]
-    return feats[FEATURE_COLUMNS].reset_index(drop=True)

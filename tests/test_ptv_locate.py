@@ -1,5 +1,5 @@
 """ptv.locate's fast path (numba kernels of ptv._peaks) against the straightforward
-implementation (ptv.locate._reference_locate: NumPy, OpenCV dilation, cKDTree) and against
+implementation (tests/reference/locate_reference.py: NumPy, OpenCV dilation, cKDTree) and against
 the true bead positions of a rendered heap frame."""
 
 import numpy as np
@@ -8,7 +8,8 @@ from scipy.spatial import cKDTree
 
 from heapseg.geometry import Surface
 from heapseg.ptv import _peaks
-from heapseg.ptv.locate import LocateParams, _ref_maxima, _reference_locate, locate_array, locate_frame
+from heapseg.ptv.locate import LocateParams, _percentile_or, locate_array, locate_frame
+from reference.locate_reference import _ref_maxima, _reference_locate
 
 D = 10.0
 
@@ -117,7 +118,7 @@ def test_percentile_is_numpys(dtype):
         if t % 7 == 0:
             x[:] = x[0]
         for p in (5, 50, 90, 37.5):
-            a, b = np.percentile(x, p), _peaks.percentile(x, p)
+            a, b = np.percentile(x, p), _percentile_or(x, p, None)
             assert a == b and a.dtype == b.dtype, (n, p, a, b)
 
 
