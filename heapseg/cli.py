@@ -12,7 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from heapseg.errors import run_cli
+from heapseg.errors import cli_terms, run_cli
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -41,6 +41,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+@cli_terms({"out": "--out"})
 def _main(argv=None) -> int:
     from heapseg.pipeline import run_experiment
 

@@ -203,7 +203,7 @@ def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
 def _prepare(out: Path) -> tuple[Path, Path | None]:
     """The parent folder of ``out`` (created if need be) and the first folder created, if any."""
     if out.exists() and not out.is_dir():
-        raise InputError(f"out is a file, not a folder: {out}")
+        raise InputError(f"out: {out} is a file, not a folder")
     parent = out.absolute().parent
     created = None
     if not parent.exists():

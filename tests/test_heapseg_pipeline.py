@@ -114,7 +114,7 @@ def test_out_naming_a_file_is_a_one_line_error(experiment, tmp_path, capsys):
     f.write_text("x")
     assert heapseg_main(["run", str(experiment / "experiment.toml"), "--out", str(f)]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "not a folder" in err and f.read_text() == "x"
+    assert len(err.splitlines()) == 1 and "--out" in err and "not a folder" in err and f.read_text() == "x"
 
 
 def test_run_beside_a_user_model_py_runs_heapsegs_model(experiment, tmp_path):
