@@ -135,21 +135,16 @@ def cpu(fn, *args, repeat=3):
     return best, res
 
 
-def _best_us(fn, rep=200):
-    fn()
-    ts = []
-    for _ in range(7):
-        t = time.perf_counter()
-        for _ in range(rep):
-            fn()
-        ts.append((time.perf_counter() - t) / rep)
-    return min(ts) * 1e6
-
-
 def kernels() -> int:
     """The compiled helpers of ptv.link against their NumPy one-liners, same inputs."""
+    import functools
+
     from heapseg.ptv import link as L
 
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_locate import _best_us
+
+    _best_us = functools.partial(_best_us, rep=200)  # noqa: F811 -- calls of a few microseconds
     rng = np.random.default_rng(0)
     n, nx, nz = 1500, 13, 16
     nc = nx * nz
