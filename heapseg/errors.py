@@ -189,7 +189,8 @@ def cli_terms(names):
             try:
                 return fn(*a, **kw)
             except InputError as exc:
-                raise type(exc)(to_flags(str(exc), names)) from None
+                exc.args = (to_flags(str(exc), names),)  # same exception (and type), in the CLI's terms
+                raise
         inner.__name__ = fn.__name__
         inner.__doc__ = fn.__doc__
         return inner

@@ -368,7 +368,12 @@ def _run(video, tracker: Tracker, workers: int, progress: bool = True) -> Tracke
     decoded by one thread and located by ``workers`` processes (:mod:`ptv.stream`)."""
     from tqdm import tqdm
 
-    bar = tqdm(total=len(video), desc="tracking", unit="frame", file=sys.stderr, disable=None if progress else True)
+    mi, tqdm.monitor_interval = tqdm.monitor_interval, 0  # no monitor thread: with one, forking the
+    try:                                                  # workers would not be safe (ptv.stream)
+        bar = tqdm(total=len(video), desc="tracking", unit="frame", file=sys.stderr,
+                   disable=None if progress else True)
+    finally:
+        tqdm.monitor_interval = mi
     it = video.frames()
     n_first = 0
     try:
