@@ -10,6 +10,7 @@ showing a traceback.  Set ``HEAPSEG_DEBUG=1`` to see the traceback anyway.
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
 import sys
@@ -238,13 +239,12 @@ def to_flags(message: str, names) -> str:
 def cli_terms(names):
     """Decorator for a CLI's ``_main``: :class:`InputError` messages with :func:`to_flags`."""
     def wrap(fn):
+        @functools.wraps(fn)  # keeps __module__: run_cli names the CLI (heap-ptv, ...) from it
         def inner(*a, **kw):
             try:
                 return fn(*a, **kw)
             except InputError as exc:
                 exc.args = (to_flags(str(exc), names),)  # same exception (and type), in the CLI's terms
                 raise
-        inner.__name__ = fn.__name__
-        inner.__doc__ = fn.__doc__
         return inner
     return wrap

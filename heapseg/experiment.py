@@ -75,7 +75,7 @@ SCHEMA = {
     "particles": ("diameter", "light", "heavy", "density_light", "density_heavy", "c0", "size_spread"),
     "flow": ("feed_rate",),
     "deposit": ("image", "heavy_ref", "light_ref", "surface", "below", "height", "box", "columns", "bins"),
-    "video": ("path", "diameter_px", "surface", "frames"),
+    "video": ("path", "diameter_px", "surface", "frames", "polarity", "background"),
 }
 INFO_SECTIONS = ("model", "truth")
 
@@ -403,6 +403,11 @@ def load_experiment(path, check_files: bool = True) -> Experiment:
             if n is not None and (int(a or 0) >= n or (b and int(b) > n)):
                 ck.fail(f"[video] frames = {frames!r} reaches past the end of {vpath.name}, which has {n} frames "
                         f"(0-{n - 1}): use an end of at most {n}")
+        polarity = v.get("polarity")
+        if polarity is not None and polarity not in ("bright", "dark", "both"):
+            ck.fail(f"[video] polarity must be \"bright\", \"dark\" or \"both\", got {polarity!r}")
+        if "background" in v:
+            ck.file(base, v, "video", "background", check_files)
         video = VideoSetup(path=vpath, diameter_px=dpx, surface=vsurf, frames=frames)
 
     deposit = None
