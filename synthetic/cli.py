@@ -216,6 +216,7 @@ writes DIR/video.avi (8-bit FFV1, lossless) | video.tiff (multi-page) | video/fr
     g.add_argument("--sd", type=nonnegative_float, default=0.0, help="segregation length S_D, px (default 0)")
     g.add_argument("--c-light", type=fraction, default=0.5, help="light fraction of the inflow (default 0.5)")
     g.add_argument("--no-relax", action="store_true", help="do not push overlapping beads apart each frame")
+    _add_memory(g)
 
     e = sub.add_parser("experiment", help="complete small synthetic experiment",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -243,7 +244,28 @@ writes DIR/deposit.png heavy_ref.png light_ref.png video.avi|video.tiff|video/ t
     g.add_argument("--px-size", type=positive_float, default=3.0e-4, help="pixel size, m/px (default 3e-4)")
     g.add_argument("--fps", type=positive_float, default=400.0, help="frame rate, 1/s (default 400)")
     g.add_argument("--diameter", type=positive_float, default=10.0, help="bead diameter, px (default 10)")
+    _add_memory(g)
     return p
+
+
+def _add_memory(g):
+    """Options of the grains' velocity memory (AR(1) fluctuation velocity, synthetic.flow)."""
+    m = g.add_mutually_exclusive_group()
+    m.add_argument("--tau", type=nonnegative_float, metavar="FRAMES",
+                   help="correlation time of the fluctuation velocity, frames (0: a fresh step every frame)")
+    m.add_argument("--tau-s", type=nonnegative_float, metavar="SECONDS",
+                   help="the same in seconds (times --fps)")
+    m.add_argument("--tau-strain", type=positive_float, metavar="STRAIN",
+                   help="correlation strain: tau = STRAIN/gamma_dot at each bead (default 0.5)")
+    g.add_argument("--streamwise", type=nonnegative_float, default=0.0,
+                   help="streamwise fluctuation diffusivity, multiple of D (default 0)")
+
+
+def _memory(args) -> dict:
+    """HeapVideo keywords of the velocity-memory options."""
+    tau = args.tau if args.tau is not None else (args.tau_s * args.fps if args.tau_s is not None else None)
+    return {"tau": tau, "tau_strain": args.tau_strain if args.tau_strain is not None else 0.5,
+            "streamwise": args.streamwise}
 
 
 def _deposit(args):
@@ -296,7 +318,7 @@ def _video(args):
                       size_spread=args.spread, us_inlet=args.us_inlet, delta=args.delta, k=args.k, D=args.D,
                       sd=args.sd, c_light=args.c_light, fps=args.fps, px_size=args.px_size,
                       heavy_material=args.heavy, light_material=args.light, style=_style(args, video=True),
-                      relax=not args.no_relax, seed=args.seed)
+                      relax=not args.no_relax, seed=args.seed, **_memory(args))
     name = {"avi": "video.avi", "tiff": "video.tiff", "png": "video"}[args.format]
     truth = video.truth(trajectories="trajectories.csv.gz")
     truth["path"] = name
@@ -314,7 +336,7 @@ def _experiment(args):
 
     setup = ExperimentSetup(case=args.case, n_frames=args.frames, video_format=args.format, px_size=args.px_size,
                             fps=args.fps, diameter_px=args.diameter, profile=args.profile, seed=args.seed,
-                            bit_depth=args.bit_depth)
+                            bit_depth=args.bit_depth, **_memory(args))
     write_experiment(args.out, setup)
     print(f"heap-synth: wrote {args.out}: deposit.png, heavy_ref.png, light_ref.png, "
           f"{ {'avi': 'video.avi', 'tiff': 'video.tiff', 'png': 'video/'}[args.format] }, "

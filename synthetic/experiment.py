@@ -163,6 +163,10 @@ class ExperimentSetup:
         Seed of everything.
     bit_depth : int
         8 or 16 (AVI holds 8 bits only).
+    tau, tau_strain, streamwise : float
+        Velocity memory of the grains (see :class:`synthetic.video.HeapVideo`):
+        correlation time in frames (None: ``tau_strain / gamma_dot``; 0: none),
+        correlation strain, streamwise fluctuation factor.
     """
 
     case: str = "ceramic-steel"
@@ -175,6 +179,9 @@ class ExperimentSetup:
     seed: int = 0
     bit_depth: int = 8
     c0: float = 0.5
+    tau: float | None = None
+    tau_strain: float = 0.5
+    streamwise: float = 0.0
 
     def __post_init__(self):
         if self.case not in CASES:
@@ -287,7 +294,8 @@ def write_experiment(out, setup: ExperimentSetup | None = None, progress: bool =
     video = HeapVideo(n_frames=int(setup.n_frames), diameter_px=d, us_inlet=kin["us_inlet"],
                       delta=kin["delta"], k=kin["k"], D=kin["D"], sd=kin["sd"], c_light=setup.c0,
                       fps=setup.fps, px_size=setup.px_size, heavy_material=pc.heavy, light_material=pc.light,
-                      style=style, seed=setup.seed)
+                      style=style, tau=setup.tau, tau_strain=setup.tau_strain, streamwise=setup.streamwise,
+                      seed=setup.seed)
     vname = {"avi": "video.avi", "tiff": "video.tiff", "png": "video"}[setup.video_format]
     vtruth = video.truth(trajectories="trajectories.csv.gz")
     # The video's heap is shorter than the paper's (L = L_px * px_size), so its Pe and Lambda

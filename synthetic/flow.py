@@ -12,8 +12,17 @@ along it from the feed-zone edge and ``zs`` along its upward normal
   ``w = q/(L(1 - e^-k)) (exp(k zs/delta) - 1)`` (eq. 3.2, rising frame) and
   ``q = u_s0 delta (1 - e^-k)/k`` so that ``w(-delta) = -q/L = -v_r'``,
 
-plus, optionally, a random walk normal to the surface,
-``dz = sqrt(2 D dt) N(0, 1)`` (§3d), and the segregation velocity of eq. 3.3,
+plus, optionally, a fluctuation velocity normal to the surface (and, with
+``streamwise > 0``, along it) with *memory*: an AR(1) (discrete
+Ornstein-Uhlenbeck) process per particle, ``v_{n+1} = a v_n + sqrt(1 - a^2) s xi``,
+``a = exp(-1/tau)``, stationary variance ``s^2 = 2 D (1 - a)/(1 + a)``, so that
+the long-time diffusivity is exactly ``D = s^2 (1 + a)/(2 (1 - a))`` (§3d) and
+``<dZ^2>(n) = 2 D n [1 - 2 a (1 - a^n)/(n (1 - a^2))]`` (ballistic for
+``n << tau``, diffusive for ``n >> tau``).  ``tau`` is the correlation time in
+frames; by default (``tau=None``) it is a strain ``tau_strain`` (0.5) over the
+local shear rate, ``tau = tau_strain / gamma_dot`` (capped at ``tau_max``), as
+in a dense sheared layer (physics.md, "How real grains move").  ``tau = 0`` is
+a fresh random step every frame, ``dz = sqrt(2 D dt) N(0, 1)``.  And the segregation velocity of eq. 3.3,
 ``w_s = +S_D gamma (1 - c_l)`` for light and ``-S_D gamma c_l`` for heavy
 particles (``gamma = k u/delta``, ``c_l`` the local light fraction counted from
 the flowing particles on a coarse ``(xs, zs)`` grid).  Positions are advanced
@@ -53,7 +62,7 @@ Approximations (documented in the truth):
   Relaxation also cages the random walk; with ``D > 0`` the walk amplitude is
   adapted (``HeapFlow.walk_scale``, ~1.1) so that the mean-square non-affine
   normal displacement over 10 frames is ``2 D * 10``.
-* Measured on the default video (400 frames, D = 0.056 px^2/frame,
+* Measured without memory (tau = 0) on the default video (400 frames, D = 0.056 px^2/frame,
   S_D = 0.5 px, seed 1, from the exact trajectories; see
   :func:`synthetic.video.realised_kinematics`, lag 10): the mean streamwise
   displacement is within 0.5 % of eq. 3.1 in every delta/8 bin of depth, the
@@ -84,7 +93,22 @@ from scipy.spatial import cKDTree
 
 from heapseg.geometry import Surface
 
-__all__ = ["FlowParams", "HeapFlow", "FrameState", "velocity", "normal_velocity"]
+__all__ = ["FlowParams", "HeapFlow", "FrameState", "velocity", "normal_velocity", "ar1_msd", "ar1_diffusivity"]
+
+
+def ar1_diffusivity(var: float, tau: float) -> float:
+    """Long-time D of an AR(1) velocity of stationary variance ``var`` and correlation
+    time ``tau`` frames: ``var (1 + a) / (2 (1 - a))``, ``a = exp(-1/tau)`` (0 for tau = 0)."""
+    a = math.exp(-1.0 / tau) if tau > 0 else 0.0
+    return var * (1.0 + a) / (2.0 * (1.0 - a))
+
+
+def ar1_msd(n, D: float, tau: float):
+    """``<dZ^2>(n)`` of the AR(1) displacement of long-time diffusivity D, lag n frames:
+    ``2 D n [1 - 2 a (1 - a^n) / (n (1 - a^2))]``."""
+    n = np.asarray(n, dtype=float)
+    a = math.exp(-1.0 / tau) if tau > 0 else 0.0
+    return 2.0 * D * n * (1.0 - 2.0 * a * (1.0 - a ** n) / (np.maximum(n, 1e-300) * (1.0 - a * a)))
 
 
 @dataclass(frozen=True)
@@ -126,6 +150,16 @@ class FlowParams:
     relax_normal : float
         Factor (0..1) on the component of the relaxation push normal to the
         surface; small values keep the realised normal diffusivity close to ``D``.
+    tau : float or None
+        Correlation time of the fluctuation velocity, frames (0: fresh steps, no
+        memory).  ``None``: ``tau_strain / gamma_dot`` at the particle's position.
+    tau_strain : float
+        Correlation strain (``tau gamma_dot``) when ``tau`` is None.
+    tau_max : float
+        Upper bound of the strain-based ``tau`` (gamma_dot -> 0 at the wall), frames.
+    streamwise : float
+        Streamwise fluctuation diffusivity as a multiple of ``D`` (same ``tau``;
+        0: none).
     seed : int
         Seed of all random draws (diameters, species, noise).
     """
@@ -146,7 +180,27 @@ class FlowParams:
     bed_overlap: float = 0.75
     relax_normal: float = 0.3
     relax_meanfree: bool = True
+    tau: float | None = None
+    tau_strain: float = 0.5
+    tau_max: float = 100.0
+    streamwise: float = 0.0
     seed: int = 0
+
+    def corr_time(self, xs, zs):
+        """Correlation time of the fluctuation velocity at ``(xs, zs)``, frames."""
+        xs = np.asarray(xs, dtype=float)
+        if self.tau is not None:
+            return np.full(xs.shape, float(self.tau))
+        gamma = self.k / self.delta * velocity(self, xs, zs)
+        with np.errstate(divide="ignore"):
+            return np.minimum(self.tau_strain / np.maximum(gamma, 1e-300), self.tau_max)
+
+    def ar_coef(self, xs, zs):
+        """``a = exp(-1/tau)`` and the stationary std ``s = sqrt(2 D (1-a)/(1+a))`` per point."""
+        tau = self.corr_time(xs, zs)
+        with np.errstate(divide="ignore"):
+            a = np.where(tau > 0, np.exp(-1.0 / np.maximum(tau, 1e-300)), 0.0)
+        return a, np.sqrt(2.0 * self.D * (1.0 - a) / (1.0 + a))
 
     # --- derived quantities (pixels, frames) --------------------------------
     @property
@@ -313,9 +367,24 @@ class HeapFlow:
         fl = flowing
         self.f_ids, self.f_x, self.f_y, self.f_d, self.f_light = ids[fl], x[fl], y[fl], d[fl], light[fl]
         self.b_ids, self.b_x, self.b_y, self.b_d, self.b_light = ids[~fl], x[~fl], y[~fl], d[~fl], light[~fl]
+        self.f_vn, self.f_vt = self._stationary_velocities(surf, self.f_x, self.f_y, 0)
         if p.relax:
             for _ in range(3):
                 self._relax(surf)
+
+    def _stationary_velocities(self, surf: Surface, x, y, frame: int):
+        """Fluctuation velocities (normal, streamwise) of new particles, drawn from the
+        stationary AR(1) distribution (own stream ``[seed, 3, frame]``: the kinematic
+        stream of ``tau = 0`` is unchanged)."""
+        p = self.p
+        if p.D <= 0 or x.size == 0:
+            return np.zeros(x.size), np.zeros(x.size)
+        rng = np.random.default_rng([p.seed, 3, int(frame)])
+        xs, zs = surf.to_surface(x, y)
+        a, sig = p.ar_coef(xs, zs)
+        vn = np.where(a > 0, sig * rng.standard_normal(x.size), 0.0)
+        vt = np.where(a > 0, math.sqrt(p.streamwise) * sig * rng.standard_normal(x.size), 0.0)
+        return vn, vt
 
     # --- one frame ---------------------------------------------------------------
     def state(self) -> FrameState:
@@ -372,17 +441,26 @@ class HeapFlow:
         wn = normal_velocity(p, zs) + p.rise_normal
         dif = np.zeros_like(u)
         seg = np.zeros_like(u)
+        ut = np.zeros_like(u)
         if p.D > 0 and rng is not None:
-            dif = self.walk_scale * math.sqrt(2.0 * p.D) * rng.standard_normal(u.size)
+            # AR(1) fluctuation velocity: v <- a v + sqrt(1 - a^2) s xi (tau = 0: a = 0,
+            # s = sqrt(2 D), the fresh step of earlier versions, same draws)
+            a, sig = p.ar_coef(xs, zs)
+            b = np.sqrt(1.0 - a * a) * sig
+            self.f_vn = a * self.f_vn + b * rng.standard_normal(u.size)
+            dif = self.walk_scale * self.f_vn
+            if p.streamwise > 0:
+                self.f_vt = a * self.f_vt + math.sqrt(p.streamwise) * b * rng.standard_normal(u.size)
+                ut = self.walk_scale * self.f_vt
         if p.sd > 0:
             gamma = p.k / p.delta * u                      # shear rate, gamma = du/dz = (k/delta) u
             cl = self.local_light_fraction(xs, zs, surf)
             seg = np.where(self.f_light, p.sd * gamma * (1.0 - cl), -p.sd * gamma * cl)   # eq. 3.3
         t, n = surf.tangent, surf.normal
         dn = wn + dif + seg
-        dx = u * t[0] + dn * n[0]
-        dy = u * t[1] + dn * n[1]
-        return dx, dy, {"u": u, "w_lab": wn, "diffusion": dif, "segregation": seg}
+        dx = (u + ut) * t[0] + dn * n[0]
+        dy = (u + ut) * t[1] + dn * n[1]
+        return dx, dy, {"u": u, "w_lab": wn, "diffusion": dif, "segregation": seg, "streamwise": ut}
 
     def step(self) -> None:
         """Advance the particle set by one frame."""
@@ -429,8 +507,9 @@ class HeapFlow:
                     setattr(self, "b_" + name, np.concatenate([b, f[to_bed]]))
                 setattr(self, "f_" + name, f[~drop])
             self.f_cum = self.f_cum[~drop]
+            self.f_vn, self.f_vt = self.f_vn[~drop], self.f_vt[~drop]
         if adapt:
-            self._adapt_walk(s1)
+            self._adapt_walk(s1, lag=10 if p.tau == 0 else 40)
         self.frame = n0 + 1
 
     def _adapt_walk(self, surf: Surface, lag: int = 10, gain: float = 0.05) -> None:
@@ -454,8 +533,15 @@ class HeapFlow:
         if j0.size < 50:
             return
         msd = float(np.mean((self.f_cum[j1] - cum0[j0]) ** 2))
+        # with memory the target is the AR(1) mean-square displacement at this lag
+        # (ballistic part included), for each bead's correlation time where it is now
+        target = 2.0 * p.D * lag
+        if p.tau is None or p.tau > 0:
+            a, _ = p.ar_coef(*surf.to_surface(self.f_x[j1], self.f_y[j1]))
+            g = 1.0 - 2.0 * a * (1.0 - a ** lag) / (lag * (1.0 - a * a))
+            target *= float(np.mean(g))
         if msd > 0:
-            self.walk_scale = float(np.clip(self.walk_scale * (2.0 * p.D * lag / msd) ** (0.5 * gain), 0.3, 3.0))
+            self.walk_scale = float(np.clip(self.walk_scale * (target / msd) ** (0.5 * gain), 0.3, 3.0))
 
     def _inflow(self, s0: Surface, s1: Surface, rng) -> None:
         p = self.p
@@ -477,6 +563,9 @@ class HeapFlow:
             self.f_d = np.concatenate([self.f_d, d])
             self.f_light = np.concatenate([self.f_light, light])
             self.f_cum = np.concatenate([self.f_cum, np.zeros(x.size)])
+            vn, vt = self._stationary_velocities(s1, x, y, self.frame + 1)
+            self.f_vn = np.concatenate([self.f_vn, vn])
+            self.f_vt = np.concatenate([self.f_vt, vt])
 
     def _relax(self, surf: Surface, iterations: int = 2) -> None:
         """Push apart flowing pairs (and flowing-bed pairs) that overlap too much."""

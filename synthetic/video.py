@@ -117,6 +117,14 @@ class HeapVideo:
         uneven illumination).
     relax : bool
         Push overlapping beads apart each frame (see :mod:`synthetic.flow`).
+    tau : float or None
+        Correlation time of the grains' fluctuation velocity (AR(1), velocity
+        memory), frames; 0 = a fresh random step every frame; ``None`` (default):
+        the physical ``tau_strain / gamma_dot`` at each bead (capped at 100 frames).
+    tau_strain : float
+        Correlation strain used when ``tau`` is None (default 0.5).
+    streamwise : float
+        Streamwise fluctuation diffusivity as a multiple of ``D`` (default 0).
     seed : int
         Seed of everything random.
     """
@@ -138,6 +146,9 @@ class HeapVideo:
     light_material: str = "ceramic"
     style: object = None
     relax: bool = True
+    tau: float | None = None
+    tau_strain: float = 0.5
+    streamwise: float = 0.0
     seed: int = 0
 
     def __post_init__(self):
@@ -157,6 +168,10 @@ class HeapVideo:
         check_nonnegative(self.D, "D")
         check_nonnegative(self.sd, "sd")
         check_fraction(self.c_light, "c_light")
+        if self.tau is not None:
+            check_nonnegative(self.tau, "tau")
+        check_positive(self.tau_strain, "tau_strain")
+        check_nonnegative(self.streamwise, "streamwise")
         check_positive(self.fps, "fps")
         check_positive(self.px_size, "px_size")
         if check_positive(self.delta, "delta") < 2 * self.diameter_px:
@@ -215,7 +230,8 @@ class HeapVideo:
         return FlowParams(surface=Surface.from_points(self.surface), shape=self.shape,
                           diameter=self.diameter_px, size_spread=self.size_spread,
                           us_inlet=self.us_inlet, delta=self.delta, k=self.k, D=self.D,
-                          sd=self.sd, c_light=self.c_light, relax=self.relax, seed=self.seed)
+                          sd=self.sd, c_light=self.c_light, relax=self.relax, tau=self.tau,
+                          tau_strain=self.tau_strain, streamwise=self.streamwise, seed=self.seed)
 
     def surface_at(self, frame) -> Surface:
         """The exact free surface (top of the material) at frame ``frame``."""
@@ -293,7 +309,15 @@ class HeapVideo:
             # xs of a lab-fixed point (the bed) in the frame of the vertically rising surface
             # grows by v_r sin(alpha) per frame; d(xs)/dt of a flowing bead is u + this
             "xs_drift_px_per_frame": fp.rise_vertical * math.sin(surf.alpha),
+            # long-time D of the AR(1) fluctuation velocity (imposed; the relaxation of
+            # overlaps changes it a little: realised_kinematics measures it)
             "D_px2_per_frame": float(self.D),
+            "tau_frames": None if self.tau is None else float(self.tau),
+            "tau_strain": None if self.tau is not None else float(self.tau_strain),
+            "tau_inlet_surface_frames": float(fp.corr_time(0.0, fp.z_top)),
+            "ar1_a_inlet_surface": (math.exp(-1.0 / float(fp.corr_time(0.0, fp.z_top)))
+                                    if float(fp.corr_time(0.0, fp.z_top)) > 0 else 0.0),
+            "streamwise_D_factor": float(self.streamwise),
             "S_D_px": float(self.sd),
             "c_light_inlet": float(self.c_light),
             "heavy_material": self.heavy_material,
@@ -309,7 +333,11 @@ class HeapVideo:
                 "u": "lab velocity along the surface tangent: us_inlet*(1 - xs/L)*exp(k*zs/delta)  (eq. 3.1)",
                 "w": "normal velocity in the rising frame: q/(L(1-exp(-k)))*(exp(k*zs/delta) - 1) (eq. 3.2); "
                      "lab normal velocity = w + rise_velocity",
-                "diffusion": "normal random walk, variance 2*D per frame",
+                "diffusion": "normal fluctuation velocity v, AR(1): v' = a v + sqrt(1-a^2) s xi, a = exp(-1/tau), "
+                             "s^2 = 2 D (1-a)/(1+a); long-time D = s^2 (1+a)/(2(1-a)); "
+                             "<dZ^2>(n) = 2 D n [1 - 2a(1-a^n)/(n(1-a^2))]; tau = tau_frames, or "
+                             "tau_strain/gamma (capped at 100 frames) when tau_frames is null; tau = 0: "
+                             "a fresh step of variance 2 D per frame",
                 "segregation": "normal velocity +S_D*gamma*(1-c_light) light, -S_D*gamma*c_light heavy, "
                                "gamma = k*u/delta, c_light local (coarse grid of flowing beads)",
                 "deposit": "a bead whose centre falls below zs = -delta (or reaches the wall) is static forever",
@@ -454,7 +482,7 @@ def write_trajectories(video: HeapVideo, path, *, start: int = 0, stop: int | No
     return Path(path)
 
 
-def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = None, *, lag: int = 10,
+def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = None, *, lag: int | None = None,
                         x_range=(0.0, 0.8), progress: bool = False) -> dict:
     """What the particles actually did, measured from the exact trajectories.
 
@@ -465,10 +493,14 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
     paper uses, on flowing particles with ``x_range[0] L < xs < x_range[1] L``
     and centres at least one diameter inside the layer:
 
-    * ``D_px2_per_frame``: ``<dZ^2>/(2 lag)`` of the non-affine normal
-      displacement over ``lag`` frames (displacement minus the kinematic
-      ``w + v_r'`` of eq. 3.2 summed along the path, the mean of each
-      delta/8 bin of starting depth subtracted), §3d;
+    * ``msd``: ``[[n, <dZ^2>(n)], ...]`` of the non-affine normal displacement
+      over ``n`` frames (displacement minus the kinematic ``w + v_r'`` of eq. 3.2
+      summed along the path, the mean of each delta/8 bin of starting depth
+      subtracted), §3d, for n = 1, 2, 5, 10, 20, ... up to ``lag`` (default:
+      160 frames or a third of the frame range);
+    * ``D_px2_per_frame``: the long-time slope ``(<dZ^2>(n2) - <dZ^2>(n1))/(2 (n2 - n1))``
+      of the two longest lags (with velocity memory, ``<dZ^2>/(2 n)`` at short
+      lags is smaller than D);
     * ``S_D_light_px``, ``S_D_heavy_px``: slopes through the origin of the
       per-frame species velocity relative to the mixture, ``w_i - w`` (the
       mean non-affine normal velocity of each grid cell in that frame subtracted),
@@ -480,14 +512,17 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
 
     s0, s1 = video._range(start, stop)
     fp = video.flow_params
+    if lag is None:
+        lag = max(2, min(160, (s1 - s0) // 3))
     lag = int(lag)
+    lags = [n for n in (1, 2, 5, 10, 20, 40, 80, 160, 320, 640) if n < lag] + [lag]
     if lag < 1 or s1 - s0 <= lag:
         raise InputError(f"lag must be >= 1 and shorter than the frame range, got {lag}")
     x_lo, x_hi = x_range[0] * fp.L, x_range[1] * fp.L
     z_lo, z_hi = -fp.delta + fp.diameter, fp.z_top - fp.diameter
     cum = np.zeros(1024)
     ring = []                       # (ids, cum, zs, xs) of flowing particles, last lag+1 frames
-    dz2 = {}                        # depth bin -> list of lagged displacements
+    dz2 = {n: {} for n in lags}     # lag -> depth bin -> list of lagged displacements
     seg = {"light": [0.0, 0.0], "heavy": [0.0, 0.0]}   # sum X (w_i - w), sum X^2
     u_sum = [0.0, 0.0]
     flow = HeapFlow(fp)
@@ -537,20 +572,33 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
         ring.append((ids1.copy(), cum[ids1].copy(), zs1, xs1))
         if len(ring) > lag + 1:
             ring.pop(0)
-        if len(ring) == lag + 1:
-            a_ids, a_cum, a_zs, a_xs = ring[0]
+        for n_lag in lags:
+            if len(ring) < n_lag + 1:
+                continue
+            a_ids, a_cum, a_zs, a_xs = ring[-1 - n_lag]
             _, j0, j1 = np.intersect1d(a_ids, ids1, assume_unique=True, return_indices=True)
             ok = (a_xs[j0] > x_lo) & (a_xs[j0] < x_hi) & (a_zs[j0] > z_lo) & (a_zs[j0] < z_hi)
             d = cum[ids1[j1]][ok] - a_cum[j0][ok]
             b = np.floor(-a_zs[j0][ok] / fp.delta * 8).astype(int)
             for k in np.unique(b):
-                dz2.setdefault(int(k), []).append(d[b == k])
-    msd, nsum = 0.0, 0
-    for vals in dz2.values():
-        v = np.concatenate(vals)
-        if v.size > 1:
-            msd += np.sum((v - v.mean()) ** 2)
-            nsum += v.size
+                dz2[n_lag].setdefault(int(k), []).append(d[b == k])
+    curve = []
+    nsum = 0
+    for n_lag in lags:
+        m2, cnt = 0.0, 0
+        for vals in dz2[n_lag].values():
+            v = np.concatenate(vals)
+            if v.size > 1:
+                m2 += np.sum((v - v.mean()) ** 2)
+                cnt += v.size
+        if cnt:
+            curve.append([n_lag, m2 / cnt])
+        if n_lag == lag:
+            nsum = cnt
+    D_long = None
+    if len(curve) >= 2:
+        (n1, m1), (n2, m2) = curve[-2], curve[-1]
+        D_long = (m2 - m1) / (2.0 * (n2 - n1))
     sd_fit = {name: (a / b if b > 0 else None) for name, (a, b) in seg.items()}
     # the fits give S_D,light = +S_D and, with the regressor -gamma c_l, S_D,heavy = -S_D
     sd_fit["heavy"] = -sd_fit["heavy"] if sd_fit["heavy"] is not None else None
@@ -558,7 +606,8 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
         "units": "px,frame",
         "lag_frames": lag,
         "frames": [s0, s1],
-        "D_px2_per_frame": msd / max(nsum, 1) / (2.0 * lag) if nsum else None,
+        "D_px2_per_frame": D_long,
+        "msd": curve,
         "S_D_light_px": sd_fit["light"],
         "S_D_heavy_px": sd_fit["heavy"],
         "u_ratio": u_sum[0] / u_sum[1] if u_sum[1] > 0 else None,

@@ -95,9 +95,10 @@ def test_inflow_matches_flux_and_mass_balance():
 
 
 def test_diffusion_variance_is_2D():
-    """With D set, the non-affine normal displacement per frame has variance 2 D Δt (§3d)."""
+    """With D set and no memory (tau = 0), the non-affine normal displacement per frame
+    has variance 2 D Δt (§3d)."""
     D = 0.05
-    v = HeapVideo(n_frames=80, relax=False, D=D, seed=3)
+    v = HeapVideo(n_frames=80, relax=False, D=D, tau=0.0, seed=3)
     fp = v.flow_params
     resid = []
     for prev, st, i0, i1 in pairs(v, 0, 80):
@@ -112,6 +113,47 @@ def test_diffusion_variance_is_2D():
     assert abs(r.mean()) < 4 * math.sqrt(2 * D / n)
     # sampling error of a variance: sqrt(2/n) relative; 5 of them
     assert r.var() / 2 == pytest.approx(D, rel=5 * math.sqrt(2 / n))
+
+
+@pytest.mark.parametrize("tau", [10.0, 25.0])
+def test_velocity_memory_is_ar1_with_long_time_D(tau):
+    """With velocity memory the non-affine normal velocity is AR(1): lag-one
+    autocorrelation a = exp(-1/tau), stationary variance 2 D (1 - a)/(1 + a), so the
+    long-time D = s^2 (1 + a)/(2 (1 - a)) is the D set; and the mean-square non-affine
+    displacement of the beads follows 2 D n [1 - 2a(1 - a^n)/(n(1 - a^2))]
+    (computed here from the exact positions, independently of synthetic.flow)."""
+    D = 0.05
+    v = HeapVideo(n_frames=100, relax=False, D=D, tau=tau, streamwise=1.0, seed=4)
+    fp = v.flow_params
+    a = math.exp(-1.0 / tau)
+    prev_v, vv, cum = {}, [], {}
+    pairs_v, start = [], {}
+    stream = []
+    for prev, st, i0, i1 in pairs(v, 0, 100):
+        ut, wn = decompose(prev, st, i0, i1)
+        xs, zs = prev.xs[i0], prev.zs[i0]
+        stream.append(ut - velocity(fp, xs, zs))
+        r = wn - normal_velocity(fp, zs) - fp.rise_normal
+        inner = (zs < fp.z_top - 3.0) & (zs > -fp.delta + 3.0)
+        for pid, val, ok in zip(prev.ids[i0], r, inner):
+            if ok:
+                vv.append(val)
+                if pid in prev_v:
+                    pairs_v.append((prev_v[pid], val))
+            prev_v[pid] = val if ok else np.nan
+            cum[pid] = cum.get(pid, 0.0) + val
+            start.setdefault(pid, prev.frame)
+    vv = np.asarray(vv)
+    pv = np.asarray([p for p in pairs_v if np.isfinite(p[0])])
+    rho = np.corrcoef(pv[:, 0], pv[:, 1])[0, 1]
+    n = len(pv)
+    assert rho == pytest.approx(a, abs=5 / math.sqrt(n))
+    s2 = 2 * D * (1 - a) / (1 + a)
+    assert vv.var() == pytest.approx(s2, rel=0.1)
+    assert vv.var() * (1 + a) / (2 * (1 - a)) == pytest.approx(D, rel=0.1)
+    # the streamwise fluctuation has the same variance (streamwise = 1)
+    st_all = np.concatenate(stream)
+    assert st_all.var() == pytest.approx(s2, rel=0.15)
 
 
 def _segregation_slopes(v, start, stop, z_exclude_top):
@@ -360,7 +402,7 @@ def test_realised_kinematics_recovers_imposed_d_and_sd_without_relaxation():
     """The truth-side estimator returns D and ±S_D when the motion is exactly the imposed one."""
     from heapseg.synthetic.video import realised_kinematics
 
-    v = small(n_frames=120, relax=False, D=0.05, sd=0.5, seed=9)
+    v = small(n_frames=120, relax=False, D=0.05, sd=0.5, tau=0.0, seed=9)
     r = realised_kinematics(v, lag=5)
     # D: ~1e4 lagged samples, relative sampling error ~1.5 %; depth-bin means remove the segregation drift
     assert r["D_px2_per_frame"] == pytest.approx(0.05, rel=0.08)
@@ -377,7 +419,7 @@ def test_relaxed_video_realises_imposed_d_and_sd():
     """With relaxation on (the default) the exact trajectories still show D and ±S_D (§3d, eq. 3.3)."""
     from heapseg.synthetic.video import realised_kinematics
 
-    v = HeapVideo(n_frames=300, D=0.056, sd=0.5, seed=1)
+    v = HeapVideo(n_frames=300, D=0.056, sd=0.5, tau=0.0, seed=1)
     r = realised_kinematics(v, lag=10)
     # ~1.3e5 lagged samples: sampling error ~1-2 %; the walk is adapted to the 10-frame MSD (flow.py)
     assert r["D_px2_per_frame"] == pytest.approx(0.056, rel=0.05)
@@ -390,7 +432,7 @@ def test_relaxed_video_realises_imposed_d_and_sd():
     assert 0.5 * (r["S_D_light_px"] - r["S_D_heavy_px"]) == pytest.approx(0.5, abs=0.15)
     assert r["u_ratio"] == pytest.approx(1.0, abs=0.01)
     # without segregation, none appears (within the same scatter)
-    r0 = realised_kinematics(HeapVideo(n_frames=300, D=0.056, seed=2), lag=10)
+    r0 = realised_kinematics(HeapVideo(n_frames=300, D=0.056, tau=0.0, seed=2), lag=10)
     assert abs(0.5 * (r0["S_D_light_px"] - r0["S_D_heavy_px"])) < 0.15
 
 
