@@ -24,6 +24,7 @@ Building blocks (also used by the species-resolved analysis):
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,7 +33,7 @@ from numba import njit
 
 from heapseg.errors import InputError, check_positive
 
-__all__ = ["Bins", "displacements", "bin_edges", "bin_fields", "surface_profiles",
+__all__ = ["Bins", "DiffusionWarning", "MAX_LAG_FRAMES", "lag_grid", "plateau_window", "displacements", "bin_edges", "bin_fields", "surface_profiles",
            "fit_surface_velocity", "fit_k", "flow_rate", "diffusion", "w_model", "u_model",
            "compute_kinematics", "Kinematics", "FieldAccumulator", "kinematics_from"]
 
@@ -282,23 +283,44 @@ def flow_rate(field: pd.DataFrame, d: float, bins: Bins = Bins(), min_n: int = 5
     return pd.DataFrame(rows, columns=["x", "q"])
 
 
+#: default longest lag of the MSD, frames (``--max-lag`` overrides, in seconds)
+MAX_LAG_FRAMES = 256
+
+
+def lag_grid(max_lag: int) -> np.ndarray:
+    """Lags (frames) at which the MSD is accumulated: 1..8, then ~1.19x apart up to ``max_lag``."""
+    max_lag = max(1, int(max_lag))
+    lags = set(range(1, min(8, max_lag) + 1))
+    v = 8.0
+    while v < max_lag:
+        v *= 2 ** 0.25
+        lags.add(min(int(round(v)), max_lag))
+    return np.array(sorted(lags), dtype=np.int64)
+
+
+class DiffusionWarning(UserWarning):
+    """The mean-square displacement never became diffusive within the video."""
+
+
 def diffusion(tracks: pd.DataFrame, field_w: pd.DataFrame | None, d: float, delta: float, k: float,
-              dt: float = 1.0, bins: Bins = Bins(), max_lag: int = 8, min_n: int = 30,
+              dt: float = 1.0, bins: Bins = Bins(), max_lag: int | None = None, min_n: int = 30,
               x_range=None) -> tuple[dict, pd.DataFrame]:
-    """Normal diffusivity from the non-affine mean-square displacement (§3d).
+    """Normal diffusivity from the non-affine mean-square displacement where it is diffusive (§3d).
 
-    For lags ``τ = 1 .. max_lag`` frames, the normal displacements ``ΔZ`` of particles
-    have the local mean binned motion -- the mean ``ΔZ`` of their own (x, z) start bin
-    at that lag -- subtracted; ``<ΔZ²>(τ)`` over the interior of the layer (one
-    diameter from the free surface and from the bed, where the reflecting top and the
-    absorbing bed shorten excursions) is fitted by ``2 D τ dt + c`` (the intercept
-    absorbs the location noise, ``c ≈ 2σ²``).  The same fit per 1-d slab of the layer
-    gives D against the local ``γ̇ d²``, ``γ̇ = ∂u/∂z = (k/δ) u`` with the x-averaged
-    binned u at that depth (Figure 9).
+    ``<ΔZ²>(Δt)`` is accumulated at lags from one frame to ``max_lag`` frames (default
+    :data:`MAX_LAG_FRAMES`, ~1.19x apart, :func:`lag_grid`).  Non-affine: the mean motion of
+    the particle's own start bin and species is subtracted, with a linear regression on the
+    start position inside the bin (the mean normal velocity varies across a bin, eq. 3.2,
+    which at long lags would otherwise add ``(w' Δz Δt)²/12``); start bins whose mean path
+    reaches the bottom of the layer within the lag (deposited particles stop) are left out.
+    With velocity memory the motion is ballistic (``∝ Δt²``) for ``Δt`` below the correlation
+    time and only then ``2 D Δt``: the local slope ``d<ΔZ²>/dΔt / 2`` is followed up the lags
+    and D is the fit ``2 D Δt + c`` over the window where it has levelled off (``c``: location
+    noise ``2σ²`` minus the ballistic deficit).  When the slope still rises at the longest lag
+    with enough pairs, the plateau was not reached: the value is a lower bound and a
+    one-line warning says so (see :meth:`FieldAccumulator.diffusion`).
 
-    Returns ``(summary, by_depth)``: summary has ``D``, ``D_err``, ``noise_var``
-    (the intercept), ``msd`` (list of ``[τ dt, <ΔZ²>]``); ``by_depth`` has
-    ``z, gamma_dot, gd2, D, D_err, n``.
+    Returns ``(summary, by_depth)`` as :meth:`FieldAccumulator.diffusion`.
     """
     if x_range is None:
         xs = tracks["xs"].to_numpy(float)
@@ -306,6 +328,78 @@ def diffusion(tracks: pd.DataFrame, field_w: pd.DataFrame | None, d: float, delt
     acc = FieldAccumulator(d, bins, x_range, dt, max_lag)
     acc.add(tracks)
     return acc.diffusion(delta, k, field_w, min_n=min_n)
+
+
+def _species_codes(values, table: dict) -> np.ndarray:
+    """Small integer code per species label (0 or 1), stable across calls through ``table``."""
+    if values is None:
+        return None
+    out = np.zeros(len(values), np.int64)
+    lab = pd.Series(values).fillna("").astype(str).to_numpy()
+    for name in pd.unique(lab):
+        if name not in table:
+            table[name] = min(len(table), 1)
+        out[lab == name] = table[name]
+    return out
+
+
+def _local_slopes(t, y, h):
+    """Slope of ``y`` against ``h`` by least squares over the lags ``t`` within a factor 1.5 of each lag."""
+    out = np.full(t.size, np.nan)
+    for i in range(t.size):
+        m = (t >= t[i] / 1.5) & (t <= t[i] * 1.5)
+        if m.sum() >= 2:
+            out[i] = np.polyfit(h[m], y[m], 1)[0]
+    return out
+
+
+def plateau_window(t, msd, tol: float = 0.1, H=None):
+    """Where ``<ΔZ²>(Δt)`` has become diffusive.
+
+    The local slope ``s(Δt)`` (over lags within a factor 1.5) is compared with the slope
+    ``s_end`` over the last factor two of lags: the window starts at the shortest lag from
+    which every local slope is at least ``(1 - tol) s_end``.  The plateau is *reached* when the
+    slope over the last factor two agrees within ``tol`` with that over the factor two before
+    (so a slope still rising at the end is recognised), and the window spans a factor >= 2.
+
+    ``H`` (default ``2 t``) is the time the MSD is linear in when diffusive (``2 D H``... with
+    ``H = 2 t`` the slopes are D); slopes are ``d<ΔZ²>/dH`` over lags ``t`` within a factor 1.5.
+
+    Returns ``(i0, i1, reached, local_slopes)``: the window is ``t[i0:i1]`` (``i1`` before the
+    end when the local slope falls by more than ``tol`` below its running maximum: long lags
+    biased low by tracks leaving the view or by confined excursions).
+    """
+    t = np.asarray(t, float)
+    msd = np.asarray(msd, float)
+    h = 2.0 * t if H is None else np.asarray(H, float)
+    s = _local_slopes(t, msd, h)
+    if t.size < 4:
+        return 0, False, s
+    # a slope that falls well below its running maximum at long lags is not diffusion but a
+    # bias of the long lags (tracks that leave the view are those that moved up, into the
+    # faster flow; excursions confined by the free surface or by the species' segregation
+    # drift): the curve is cut there
+    run = np.fmax.accumulate(np.nan_to_num(s, nan=-np.inf))
+    drop = np.nonzero(np.isfinite(s) & (s < (1 - tol) * run) & (t > 4 * t[0]))[0]
+    if drop.size:
+        n_keep = max(int(drop[0]), 2)
+        if n_keep < 4:
+            return 0, n_keep, False, s
+        i0, i1, reached, _ = plateau_window(t[:n_keep], msd[:n_keep], tol, h[:n_keep])
+        return i0, i1, reached, s
+    te = t[-1]
+    last = t >= te / 2
+    prev = (t >= te / 4) & (t <= te / 2)
+    s_end = np.polyfit(h[last], msd[last], 1)[0] if last.sum() >= 2 else np.nan
+    s_prev = np.polyfit(h[prev], msd[prev], 1)[0] if prev.sum() >= 2 else np.nan
+    ok = np.isfinite(s) & (s >= (1 - tol) * s_end)
+    i0 = t.size - 1
+    while i0 > 0 and ok[i0 - 1]:
+        i0 -= 1
+    i0 = min(i0, int(np.searchsorted(t, te / 2)))
+    reached = bool(np.isfinite(s_end) and np.isfinite(s_prev) and s_end > 0
+                   and abs(s_end - s_prev) <= tol * s_end and te / t[i0] >= 2)
+    return i0, t.size, reached, s
 
 
 class FieldAccumulator:
@@ -317,19 +411,53 @@ class FieldAccumulator:
     ``z`` from ``-bins.z_min d`` to ``d/2`` in steps of ``bins.dz d``.
 
     Sums kept: for lag 1, per (x, z) bin of the mid-point, ``n, Σu, Σu², Σw, Σw²``
-    (eq. 3.1-3.2 fields); for lags ``1 .. max_lag``, per (x, z) bin of the start point,
-    ``n, ΣΔZ, ΣΔZ²`` (§3d).  The non-affine MSD of a bin is its variance of ΔZ about the
-    bin's own mean -- the local mean binned motion subtracted.
+    (eq. 3.1-3.2 fields; ``u = Δxs/Δt - x_drift``: xs is measured from the feed-zone edge,
+    which slides along the surface at ``x_drift = v_r sin α`` as the surface rises
+    vertically, while u is the material's velocity, zero in the bed); for the lags of
+    :func:`lag_grid` up to ``max_lag`` frames, per species (column ``species`` when
+    present) and (x, z) bin of the start point, ``n, ΣΔZ, ΣΔZ², Σζ, Σζ², ΣζΔZ`` with ζ the
+    start position relative to the bin centre (§3d).  The non-affine MSD of a bin is the
+    residual variance of ΔZ about its regression on ζ.  Also a histogram of the detections'
+    ``zs`` per species near the surface (0.05 d bins, ``-3 d .. +1.5 d``, ``x`` in the first
+    three quarters of the range) for locating z = 0 (:func:`surface_level`).
     """
 
-    def __init__(self, d: float, bins: Bins, x_range, dt: float = 1.0, max_lag: int = 8):
-        self.d, self.bins, self.dt, self.max_lag = float(d), bins, float(dt), int(max_lag)
+    def __init__(self, d: float, bins: Bins, x_range, dt: float = 1.0, max_lag: int | None = None,
+                 x_drift: float = 0.0):
+        self.d, self.bins, self.dt = float(d), bins, float(dt)
+        self.max_lag = int(MAX_LAG_FRAMES if max_lag is None else max(1, int(max_lag)))
+        self.lags = lag_grid(self.max_lag)
+        self.x_drift = float(x_drift) if x_drift is not None and math.isfinite(x_drift) else 0.0
         self.xe = bin_edges(float(x_range[0]), float(x_range[1]), bins.dx * d)
         self.ze = bin_edges(-bins.z_min * d, 0.5 * d, bins.dz * d)
         nx, nz = len(self.xe) - 1, len(self.ze) - 1
-        self.f = np.zeros((5, nx, nz))                  # n, Su, Su2, Sw, Sw2
-        self.m = np.zeros((self.max_lag, 3, nx, nz))    # n, S, S2 per lag
+        self.f = np.zeros((5, nx, nz))                          # n, Su, Su2, Sw, Sw2
+        self.m = np.zeros((self.lags.size, 6, 2, nx, nz))       # n, S, S2, Sz, Szz, SzS per lag, species
+        self.he = np.arange(-3.0, 1.5 + 1e-9, 0.05) * d         # detection-height histogram edges
+        self.h = np.zeros((2, self.he.size - 1))
+        self.x_hist = (float(x_range[0]), float(x_range[0]) + 0.75 * (float(x_range[1]) - float(x_range[0])))
+        self._species = {}
         self.n_disp = 0
+        self.frames = [None, None]
+
+    @classmethod
+    def from_meta(cls, meta: dict, bins: Bins) -> "FieldAccumulator":
+        """The accumulator of a ``heap-ptv track`` folder's ``kinematics.json`` metadata.
+
+        Uses ``diameter, surface_L, fps, frame_step``, ``max_lag_s`` (seconds, the
+        ``--max-lag`` option) and ``xs_drift`` (length per time unit, the feed-zone edge's
+        slide along the surface).
+        """
+        step = int(meta.get("frame_step", 1) or 1)
+        dt = step * (1.0 / meta["fps"] if meta.get("fps") else 1.0)
+        ml = meta.get("max_lag_s")
+        max_lag = None
+        if ml is not None:
+            if not meta.get("fps"):
+                raise InputError("--max-lag is in seconds: give --fps (and --px-size) too")
+            max_lag = max(2, int(round(float(ml) * float(meta["fps"]) / step)))
+        return cls(meta["diameter"], bins, (0.0, meta["surface_L"]), dt, max_lag,
+                   x_drift=float(meta.get("xs_drift") or 0.0))
 
     def _bin(self, x, z):
         ix = np.searchsorted(self.xe, x, side="right") - 1
@@ -351,16 +479,27 @@ class FieldAccumulator:
         fs = f[o]
         x = tracks["xs"].to_numpy(float)[o]
         z = tracks["zs"].to_numpy(float)[o]
+        sp = _species_codes(tracks["species"].to_numpy() if "species" in tracks.columns else None,
+                            self._species)
+        sp = np.zeros(len(key), np.int64) if sp is None else sp[o]
         start = np.ones(len(key), bool)
         if first is not None:
             start &= fs >= first
         if stop is not None:
             start &= fs < stop
+        if start.any():
+            lo, hi = int(fs[start].min()), int(fs[start].max())
+            self.frames = [lo if self.frames[0] is None else min(self.frames[0], lo),
+                           hi if self.frames[1] is None else max(self.frames[1], hi)]
+        # detection heights near the surface (each detection once: those of this window's range)
+        hx = start & (x >= self.x_hist[0]) & (x <= self.x_hist[1])
+        for c in (0, 1):
+            self.h[c] += np.histogram(z[hx & (sp == c)], self.he)[0]
         xe, ze = np.asarray(self.xe, float), np.asarray(self.ze, float)
         f_add = np.zeros_like(self.f)
         m_add = np.zeros_like(self.m)
-        self.n_disp += _pair_sums(key, np.ascontiguousarray(x, float), np.ascontiguousarray(z, float),
-                                  start, xe, ze, self.dt, self.max_lag, f_add, m_add)
+        self.n_disp += _pair_sums(key, np.ascontiguousarray(x, float), np.ascontiguousarray(z, float), sp,
+                                  start, xe, ze, self.dt, self.x_drift, self.lags, f_add, m_add)
         self.f += f_add
         self.m += m_add
 
@@ -381,67 +520,172 @@ class FieldAccumulator:
         df = pd.DataFrame(out)
         return df[["x", "z", "u", "u_err", "w", "w_err", "n", "ix", "iz"]].sort_values(["ix", "iz"]).reset_index(drop=True)
 
+    def _residual(self):
+        """Per (lag, species, x, z) group: residual sum of squares of ΔZ about its regression
+        on the start position in the bin, its degrees of freedom and the mean ΔZ."""
+        n, s1, s2, sz, szz, szs = (self.m[:, i] for i in range(6))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            nn = np.maximum(n, 1)
+            sxx = szz - sz * sz / nn
+            sxy = szs - sz * s1 / nn
+            syy = s2 - s1 * s1 / nn
+            reg = np.where(sxx > 1e-12 * self.d ** 2, sxy * sxy / np.maximum(sxx, 1e-300), 0.0)
+            ss = np.maximum(syy - reg, 0.0)
+            mean = s1 / nn
+            var = syy / np.maximum(n - 1, 1)
+        dof = np.where(n >= 4, n - 2, 0)
+        return np.where(n >= 4, ss, 0.0), dof, mean, var, np.where(n >= 4, sxx, 0.0), np.where(n >= 4, sxy, 0.0)
+
     def diffusion(self, delta: float, k: float, field: pd.DataFrame | None = None,
-                  min_n: int = 30) -> tuple[dict, pd.DataFrame]:
-        """D from ``<ΔZ²>(τ) = 2 D τ dt + c`` (see :func:`diffusion`)."""
+                  min_n: int = 30, min_pairs: int = 400, x_max: float = 0.75,
+                  warn: bool = True) -> tuple[dict, pd.DataFrame]:
+        """D where ``<ΔZ²>(Δt)`` is diffusive (see :func:`diffusion`).
+
+        The global D uses start bins in the interior of the layer (more than a diameter
+        below the surface; at each lag the mean path plus and minus two rms staying below
+        the top row, ``-d/2``, and a diameter above ``-δ``: the free surface reflects and
+        the bed absorbs excursions) in the first
+        ``x_max`` of the streamwise range (downstream the shear rate, and so the
+        fluctuations' decorrelation, vanish at the wall).  Lags count when they hold at
+        least ``min_pairs`` pairs.
+
+        Returns ``(summary, by_depth)``.  ``summary``: ``D``, ``D_err``, ``noise_var``
+        (the intercept), ``msd`` (``[Δt, <ΔZ²>, pairs]`` rows), ``D_window`` (``[Δt_0,
+        Δt_1]``), ``D_window_strain`` (the same times the mean shear rate of the bins used),
+        ``D_plateau`` (bool), ``D_warning`` (one line or None), ``D_local`` (the local
+        ``d<ΔZ²>/dΔt / 2`` per lag).  ``by_depth``: ``z, gamma_dot, gd2, D, D_err, n,
+        plateau`` (Figure 9, the same estimator per 1-d slab).
+        """
         d = self.d
         zc = 0.5 * (self.ze[:-1] + self.ze[1:])
-        n, s1, s2 = self.m[:, 0], self.m[:, 1], self.m[:, 2]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            # per-bin sum of squared deviations about the bin mean, unbiased (n/(n-1))
-            ssd = np.where(n >= 3, (s2 - s1 * s1 / np.maximum(n, 1)) * n / np.maximum(n - 1, 1), 0.0)
-        good = n >= 3
-        layer = (zc > -delta) & (zc < 0)
-        inner = (zc > -delta + d) & (zc < -d)
-        taus = self.dt * np.arange(1, self.max_lag + 1)
-
-        def msd_of(zmask):
-            pts = []
-            for li in range(self.max_lag):
-                g = good[li] & zmask[None, :]
-                cnt = float(n[li][g].sum())
-                if cnt < min_n:
-                    continue
-                msd = float(ssd[li][g].sum() / cnt)
-                pts.append((taus[li], msd, msd * math.sqrt(2.0 / cnt), int(cnt)))
-            return pts
-
-        def fit(pts):
-            if len(pts) < 2:
-                return float("nan"), float("nan"), float("nan")
-            t = np.array([p[0] for p in pts])
-            y = np.array([p[1] for p in pts])
-            e = np.array([max(p[2], 1e-30) for p in pts])
-            A = np.c_[2 * t, np.ones(t.size)] / e[:, None]
-            coef, *_ = np.linalg.lstsq(A, y / e, rcond=None)
-            cov = np.linalg.pinv(A.T @ A)
-            return float(coef[0]), float(math.sqrt(max(cov[0, 0], 0))), float(coef[1])
-
-        pts = msd_of(inner if (good[0] & inner[None, :]).any() else layer)
-        D, D_err, c = fit(pts)
-        # per depth (1 d slabs of the layer) against the local shear rate
-        u_of_z = None
-        if field is not None and len(field):
+        xc = 0.5 * (self.xe[:-1] + self.xe[1:])
+        ss, dof, mean, var, sxx, sxy = self._residual()
+        taus = self.dt * self.lags.astype(float)
+        x_ok = xc <= self.xe[0] + x_max * (self.xe[-1] - self.xe[0])
+        # the mean path (plus two rms) of a start bin stays a diameter above the layer bottom
+        rms = np.sqrt(np.maximum(var, 0.0))
+        alive = zc[None, None, None, :] + mean - 2.0 * rms > -delta + d
+        # and (two rms) below the top row, where the free surface reflects excursions
+        alive &= zc[None, None, None, :] + mean + 2.0 * rms < -0.5 * d
+        # ... and its streamwise path stays short of the end of the analysed range (the wall or
+        # the edge of the view): a track that leaves ends, and the ones that stay would be
+        # those that went down (slower, u ~ exp(kz/delta)), a selection on the very excursion
+        # measured.  Margin: 2 d plus the streamwise spread of two rms of depth, (k/delta) u
+        # 2 rms t.
+        nf, su = self.f[0], self.f[1]
+        u_bin = np.maximum(np.where(nf > 0, su / np.maximum(nf, 1), 0.0), 0.0)[None, None]
+        kk = k if math.isfinite(k) else 2.3
+        tt4 = taus[:, None, None, None]
+        alive &= (xc[None, None, :, None] + u_bin * tt4 * (1.0 + kk / delta * 2.0 * rms)
+                  < self.xe[-1] - 2 * d)
+        gam_of_z = None
+        if field is not None and len(field) and math.isfinite(k):
             prof = field.groupby("z").apply(lambda g: np.average(g["u"], weights=g["n"]),
                                             include_groups=False).sort_index()
-            u_of_z = (prof.index.to_numpy(float), prof.to_numpy(float))
+            gam_of_z = (prof.index.to_numpy(float), k / delta * prof.to_numpy(float))
+
+        def curve(zmask):
+            g0 = alive & x_ok[None, None, :, None] & zmask[None, None, None, :] & (dof > 0)
+            cnt0 = np.where(g0, dof, 0).sum(axis=(1, 2, 3))
+            need = max(min_pairs, min_n, 0.02 * cnt0[0])
+            # one set of start bins for every lag of the curve -- those still valid at its
+            # longest lag -- so that the curve's composition does not change with the lag
+            # (a D that varies in the layer would otherwise bend it); the longest lag is the
+            # longest at which that set still holds enough pairs
+            last = 0
+            for e in range(taus.size - 1, -1, -1):
+                if cnt0[e] >= need:
+                    last = e + 1
+                    break
+            if last == 0:
+                return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)
+            g = g0[last - 1][None] & (dof > 0)
+            cnt_g = np.where(g, dof, 0)
+            cnt = cnt_g.sum(axis=(1, 2, 3))
+            tot = np.where(g, ss, 0.0).sum(axis=(1, 2, 3))
+            # the mean flow stretches the layer normal to the surface (dw/dz > 0, eq. 3.2, and the
+            # species' segregation drift varies with depth too): neighbours that start dz0 apart
+            # end (1 + beta) dz0 apart, beta from the regression of dZ on the start height in the
+            # bins.  A diffusive spread grows as 2 D H(t) (linearised flow
+            # map), so the MSD is fitted against that "stretched time" H instead of 2 t.
+            # (the segregation drift, strong where the species' concentration changes fastest,
+            # converges each species towards its side of the layer: beta < 0 there).  beta per
+            # species and depth row (pooled along x), H averaged with the rows' pair counts.
+            bxy = np.where(g, sxy, 0.0).sum(axis=3)[:last]                  # (lag, species, z)
+            bxx = np.where(g, sxx, 0.0).sum(axis=3)[:last]
+            beta = np.where(bxx > 0, bxy / np.maximum(bxx, 1e-300), 0.0)
+            tt = np.r_[0.0, taus[:last]]
+            # noise injected at s is stretched by J(t, s) = J(t, 0)/J(s, 0) (a 1-D flow map), so
+            # <dZ^2> = 2 D J(t)^2 int_0^t ds / J(s)^2 with J = 1 + beta
+            J = np.maximum(1.0 + np.concatenate([np.zeros((1,) + beta.shape[1:]), beta]), 0.05)
+            inv = J ** -2
+            Hr = 2.0 * J[1:] ** 2 * np.cumsum(0.5 * (inv[1:] + inv[:-1]) * np.diff(tt)[:, None, None], axis=0)
+            wr = cnt_g.sum(axis=3)[:last].astype(float)
+            H = (Hr * wr).sum(axis=(1, 2)) / np.maximum(wr.sum(axis=(1, 2)), 1e-300)
+            return taus[:last], tot[:last] / cnt[:last], cnt[:last], H
+
+        def fit(t, y, c):
+            """``y = D t + c`` (t: the stretched time H, which is 2 Δt without stretching)."""
+            if t.size < 2:
+                return float("nan"), float("nan"), float("nan")
+            e = y * np.sqrt(2.0 / np.maximum(c, 1)) + 1e-30
+            A = np.c_[t, np.ones(t.size)] / e[:, None]
+            coef, *_ = np.linalg.lstsq(A, y / e, rcond=None)
+            cov = np.linalg.pinv(A.T @ A)
+            # the lags share tracks: scale the formal error by the scatter of the residuals
+            chi = float(np.sum(((A @ coef) - y / e) ** 2) / max(t.size - 2, 1))
+            return float(coef[0]), float(math.sqrt(max(cov[0, 0], 0) * max(chi, 1.0))), float(coef[1])
+
+        def estimate(zmask):
+            t, y, c, H = curve(zmask)
+            if t.size < 2:
+                return dict(D=float("nan"), D_err=float("nan"), c=float("nan"), t=t, y=y, cnt=c, H=H,
+                            i0=0, i1=t.size, reached=False, slopes=np.full(t.size, np.nan))
+            i0, i1, reached, slopes = plateau_window(t, y, H=H)
+            D, D_err, c0 = fit(H[i0:i1], y[i0:i1], c[i0:i1])
+            return dict(D=D, D_err=D_err, c=c0, t=t, y=y, cnt=c, H=H, i0=i0, i1=i1, reached=reached,
+                        slopes=slopes)
+
+        inner = (zc > -delta + d) & (zc < -d)
+        est = estimate(inner if inner.any() else (zc > -delta) & (zc < 0))
+        t, y = est["t"], est["y"]
+        gmean = float("nan")
+        if gam_of_z is not None:
+            sel = inner if inner.any() else (zc > -delta) & (zc < 0)
+            gmean = float(np.mean(np.interp(zc[sel], *gam_of_z)))
+        window = ([float(t[est["i0"]]), float(t[est["i1"] - 1])] if t.size and est["i1"] > est["i0"]
+                  else [float("nan"), float("nan")])
+        msg = None
+        if not est["reached"]:
+            tl = window[1]
+            msg = (f"D not measured where the motion is diffusive: <dZ^2>/(2 dt) still rising at the longest "
+                   f"lag with enough pairs ({tl:.3g} time units{'' if not math.isfinite(gmean) else f', strain {gmean * tl:.2g}'}); "
+                   "the reported D is a lower bound -- use a longer video (or a larger --max-lag)")
+            if warn:
+                warnings.warn(msg, DiffusionWarning, stacklevel=3)
+        # per depth (1 d slabs of the layer) against the local shear rate (Figure 9)
         depth_edges = bin_edges(-delta, 0.0, max(self.bins.dz, 1.0) * d)
         rows = []
         for b in range(len(depth_edges) - 1):
             zm = (zc >= depth_edges[b]) & (zc < depth_edges[b + 1])
-            p_b = msd_of(zm)
-            if len(p_b) < 2:
+            e_b = estimate(zm)
+            if not math.isfinite(e_b["D"]):
                 continue
-            Db, Db_err, _ = fit(p_b)
             zmid = 0.5 * (depth_edges[b] + depth_edges[b + 1])
             gamma = float("nan")
-            if u_of_z is not None and u_of_z[0].size >= 2 and math.isfinite(k):
+            if gam_of_z is not None and gam_of_z[0].size >= 2:
                 # gamma_dot = du/dz = (k/delta) u for the exponential profile (eq. 3.1)
-                gamma = float(k / delta * np.interp(zmid, *u_of_z))
-            rows.append({"z": zmid, "gamma_dot": gamma, "gd2": gamma * d * d, "D": Db, "D_err": Db_err,
-                         "n": int(sum(p[3] for p in p_b))})
-        summary = {"D": D, "D_err": D_err, "noise_var": c, "msd": [[p[0], p[1]] for p in pts]}
-        return summary, pd.DataFrame(rows, columns=["z", "gamma_dot", "gd2", "D", "D_err", "n"])
+                gamma = float(np.interp(zmid, *gam_of_z))
+            rows.append({"z": zmid, "gamma_dot": gamma, "gd2": gamma * d * d, "D": e_b["D"], "D_err": e_b["D_err"],
+                         "n": int(e_b["cnt"][0]) if e_b["cnt"].size else 0, "plateau": e_b["reached"]})
+        summary = {"D": est["D"], "D_err": est["D_err"], "noise_var": est["c"],
+                   "msd": [[float(a), float(b), int(c)] for a, b, c in zip(t, y, est["cnt"])],
+                   "D_local": [float(v) for v in est["slopes"]],
+                   "msd_stretched_time": [float(v) for v in est["H"]],
+                   "D_window": window,
+                   "D_window_strain": [gmean * w for w in window] if math.isfinite(gmean) else None,
+                   "D_plateau": bool(est["reached"]), "D_warning": msg}
+        return summary, pd.DataFrame(rows, columns=["z", "gamma_dot", "gd2", "D", "D_err", "n", "plateau"])
 
 
 @dataclass(frozen=True)
@@ -483,12 +727,15 @@ def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinemati
                "rise_velocity_from_q": (qfit / fit["L"] if math.isfinite(fit["L"]) and fit["L"] > 0
                                         else float("nan")),
                "D": dsum["D"], "D_err": dsum["D_err"], "D_noise_var": dsum["noise_var"], "msd": dsum["msd"],
+               "D_local": dsum["D_local"], "D_window": dsum["D_window"], "D_window_strain": dsum["D_window_strain"],
+               "D_plateau": dsum["D_plateau"], "D_warning": dsum["D_warning"], "D_max_lag": acc.max_lag * acc.dt,
                "n_displacements": int(acc.n_disp)}
     return Kinematics(summary, field, profiles, collapse, ddepth, flow)
 
 
 def compute_kinematics(tracks: pd.DataFrame, d: float, dt: float = 1.0, bins: Bins = Bins(),
-                       L_surface: float | None = None, max_lag: int = 8) -> Kinematics:
+                       L_surface: float | None = None, max_lag: int | None = None,
+                       x_drift: float = 0.0) -> Kinematics:
     """All of §3 from an in-memory tracks table in the rising surface frame.
 
     Parameters
@@ -503,6 +750,11 @@ def compute_kinematics(tracks: pd.DataFrame, d: float, dt: float = 1.0, bins: Bi
     L_surface : float, optional
         Length of the analysed surface; bins cover ``0 <= x <= L_surface`` (default:
         the streamwise extent of the tracks).
+    max_lag : int, optional
+        Longest lag of the MSD, frames (default :data:`MAX_LAG_FRAMES`).
+    x_drift : float
+        Slide of the feed-zone edge along the surface per time unit (``v_r sin α``),
+        subtracted from ``Δxs/Δt`` (see :class:`FieldAccumulator`).
     """
     if len(tracks) == 0:
         raise InputError("no tracks: nothing was linked")
@@ -511,7 +763,7 @@ def compute_kinematics(tracks: pd.DataFrame, d: float, dt: float = 1.0, bins: Bi
     else:
         xs = tracks["xs"].to_numpy(float)
         x_range = (float(np.floor(xs.min() / (bins.dx * d)) * bins.dx * d), float(xs.max()))
-    acc = FieldAccumulator(d, bins, x_range, dt, max_lag)
+    acc = FieldAccumulator(d, bins, x_range, dt, max_lag, x_drift=x_drift)
     acc.add(tracks)
     return kinematics_from(acc, bins)
 
@@ -523,18 +775,20 @@ def _bin_of(edges, v):
 
 
 @njit(cache=True, nogil=True)
-def _pair_sums(key, x, z, start, xe, ze, dt, max_lag, f, m):
+def _pair_sums(key, x, z, sp, start, xe, ze, dt, x_drift, lags, f, m):
     """Sums of :meth:`FieldAccumulator.add` over the pairs of one window (compiled).
 
     ``key`` is sorted, particle-major and frame-minor, with a particle's keys at most
-    ``max_lag`` apart never reaching the next particle's.  For every row ``i`` with
+    ``lags[-1]`` apart never reaching the next particle's.  For every row ``i`` with
     ``start[i]`` and every lag, the row ``j`` with ``key[j] == key[i] + lag`` (if the track
     has it) lies within the next ``lag`` rows.  Lag 1 adds ``n, Su, Su2, Sw, Sw2`` to ``f``
-    at the bin of the pair's midpoint; every lag adds ``n, SdZ, SdZ2`` to ``m[lag - 1]`` at
-    the bin of the start point.  Returns the number of lag-1 pairs binned.
+    at the bin of the pair's midpoint (``u = dx/dt - x_drift``); every lag adds ``n, SdZ,
+    SdZ2, Sζ, Sζ², SζdZ`` to ``m[lag index, :, species]`` at the bin of the start point (ζ:
+    start height above the bin centre).  Returns the number of lag-1 pairs binned.
     """
     n = key.shape[0]
     nx, nz = xe.shape[0] - 1, ze.shape[0] - 1
+    nl = lags.shape[0]
     n_disp = 0
     for i in range(n):
         if not start[i]:
@@ -542,8 +796,13 @@ def _pair_sums(key, x, z, start, xe, ze, dt, max_lag, f, m):
         ix0 = _bin_of(xe, x[i])
         iz0 = _bin_of(ze, z[i])
         inside0 = ix0 >= 0 and ix0 < nx and iz0 >= 0 and iz0 < nz
+        zeta = 0.0
+        if inside0:
+            zeta = z[i] - 0.5 * (ze[iz0] + ze[iz0 + 1])
+        s = sp[i]
         j = i + 1
-        for lag in range(1, max_lag + 1):
+        for li in range(nl):
+            lag = lags[li]
             target = key[i] + lag
             while j < n and key[j] < target:
                 j += 1
@@ -557,7 +816,7 @@ def _pair_sums(key, x, z, start, xe, ze, dt, max_lag, f, m):
                 ix = _bin_of(xe, 0.5 * (x[i] + x[j]))
                 iz = _bin_of(ze, 0.5 * (z[i] + z[j]))
                 if ix >= 0 and ix < nx and iz >= 0 and iz < nz:
-                    u = dx / dt
+                    u = dx / dt - x_drift
                     w = dzv / dt
                     f[0, ix, iz] += 1.0
                     f[1, ix, iz] += u
@@ -566,7 +825,10 @@ def _pair_sums(key, x, z, start, xe, ze, dt, max_lag, f, m):
                     f[4, ix, iz] += w * w
                     n_disp += 1
             if inside0:
-                m[lag - 1, 0, ix0, iz0] += 1.0
-                m[lag - 1, 1, ix0, iz0] += dzv
-                m[lag - 1, 2, ix0, iz0] += dzv * dzv
+                m[li, 0, s, ix0, iz0] += 1.0
+                m[li, 1, s, ix0, iz0] += dzv
+                m[li, 2, s, ix0, iz0] += dzv * dzv
+                m[li, 3, s, ix0, iz0] += zeta
+                m[li, 4, s, ix0, iz0] += zeta * zeta
+                m[li, 5, s, ix0, iz0] += zeta * dzv
     return n_disp
