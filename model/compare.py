@@ -117,6 +117,12 @@ def resolve_inputs(kin: dict, *, density_ratio=None, diameter=None, sd=None, dif
         if v is not None:
             overrides[key] = check_positive(v, names[key])
     vals = {key: _num(kin, key) for key in _SI_SCALE}
+    # q is the feed rate, q = v_r' L (§2a): from the measured rise when it is not given;
+    # the flux integral u dz of the layer (kinematics "q") is the cross-check
+    rise = _num(kin, "rise_velocity")
+    q_integral = vals["q"]
+    vals["q"] = rise * vals["L"] if rise is not None and rise > 0 and vals["L"] else q_integral
+    q_src = "v_r' L (measured rise)" if rise is not None and rise > 0 and vals["L"] else "integral u dz"
     si_override = any(v is not None for v in overrides.values())
     note = None
     if units == "px,frame" and si_override:
@@ -128,6 +134,8 @@ def resolve_inputs(kin: dict, *, density_ratio=None, diameter=None, sd=None, dif
         for key, (a, b) in _SI_SCALE.items():
             if vals[key] is not None:
                 vals[key] *= px ** a * fps ** b
+        if q_integral is not None:
+            q_integral *= px ** 2 * fps
         units = "m,s"
         note = f"kinematics converted from px,frame to SI with px_size={px} m/px, fps={fps} 1/s"
     lu, tu = ("m", "s") if units == "m,s" else ("px", "frame")
@@ -138,8 +146,18 @@ def resolve_inputs(kin: dict, *, density_ratio=None, diameter=None, sd=None, dif
             inputs[key] = {"value": overrides[key], "unit": unit_of[key], "source": "given"}
         elif vals[key] is not None and vals[key] > 0:
             inputs[key] = {"value": vals[key], "unit": unit_of[key], "source": "measured"}
+            if key == "q":
+                inputs[key]["method"] = q_src
         else:
             raise InputError(f"{path} has no valid {key!r}; give {names[key]}")
+    q_warning = None
+    if q_integral is not None and q_integral > 0:
+        inputs["q_integral"] = {"value": q_integral, "unit": unit_of["q"], "source": "measured",
+                                "method": "integral u dz (cross-check)"}
+        rel = inputs["q"]["value"] / q_integral - 1.0
+        if abs(rel) > 0.10:
+            q_warning = (f"q used ({inputs['q'].get('method', inputs['q']['source'])}) = {inputs['q']['value']:.4g} differs from the "
+                         f"layer's flux integral u dz = {q_integral:.4g} by {rel:+.0%} (> 10 %)")
     # S_D: --sd, else eq. 3.4 from --density-ratio, else the species measurement
     if overrides["S_D"] is not None:
         inputs["S_D"] = {"value": overrides["S_D"], "unit": unit_of["S_D"], "source": "given"}
@@ -179,6 +197,11 @@ def resolve_inputs(kin: dict, *, density_ratio=None, diameter=None, sd=None, dif
                          "all inputs are in the units listed"}
     if note:
         out["conversion"] = note
+    if q_warning:
+        import warnings
+
+        out["q_warning"] = q_warning
+        warnings.warn(q_warning, UserWarning, stacklevel=2)
     return out
 
 

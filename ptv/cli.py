@@ -7,6 +7,7 @@ Only parses arguments and calls :mod:`ptv.pipeline`.
 from __future__ import annotations
 
 import argparse
+import sys
 
 from heapseg.errors import float_list, fraction, positive_float, run_cli
 
@@ -47,6 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--polarity", choices=("bright", "dark", "both"), default="bright",
                    help="beads brighter than their surroundings (default), darker, or both kinds")
     t.add_argument("--workers", type=int, default=2, help="locating processes (default 2; 0 = in the main process)")
+    t.add_argument("--max-lag", type=positive_float, default=None, metavar="SECONDS",
+                   help="longest lag of the MSD for D, seconds (needs --fps; default 256 frames)")
     t.add_argument("--out", required=True, help="output folder")
     _bins_args(t)
     f = sub.add_parser("fields", help="recompute fields, profiles and kinematics.json from a track folder",
@@ -87,7 +90,8 @@ def _main(argv=None):
         s = track(args.video, args.diameter_px, args.out, surface=args.surface, fps=args.fps,
                   px_size=args.px_size, frames=args.frames, bins=bins,
                   params=TrackParams(args.diameter_px, depth=args.depth, workers=max(0, args.workers),
-                                     polarity=args.polarity, background=args.background))
+                                     polarity=args.polarity, background=args.background),
+                  max_lag=args.max_lag)
     else:
         from .pipeline import kinematics
 
@@ -96,6 +100,8 @@ def _main(argv=None):
     print(f"units {u}: alpha {s['alpha_deg']:.2f} deg, u_s(0) {s['us_inlet']:.4g}, L {s['L']:.4g}, "
           f"delta {s['delta']:.4g}, k {s['k']:.3g}, q {s['q']:.4g}, rise {s['rise_velocity']:.4g}, "
           f"D {s['D']:.4g}, {s['n_tracks']} tracks in {s['n_frames']} frames")
+    if s.get("D_warning"):
+        print(f"heap-ptv: warning: {s['D_warning']}", file=sys.stderr)
     return 0
 
 

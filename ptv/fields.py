@@ -374,7 +374,7 @@ def plateau_window(t, msd, tol: float = 0.1, H=None):
     h = 2.0 * t if H is None else np.asarray(H, float)
     s = _local_slopes(t, msd, h)
     if t.size < 4:
-        return 0, False, s
+        return 0, t.size, False, s
     # a slope that falls well below its running maximum at long lags is not diffusion but a
     # bias of the long lags (tracks that leave the view are those that moved up, into the
     # faster flow; excursions confined by the free surface or by the species' segregation

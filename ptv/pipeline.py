@@ -31,7 +31,7 @@ from .link import LinkParams, StreamLinker
 from .locate import LocateParams, band_strips, label_species, learn_species, locate_array
 from .stream import locate_stream
 from .tracks_csv import CsvWriter
-from .surface import check_surface_in_frame, detect_surface, fit_rise, surface_offset, to_rising_frame
+from .surface import check_surface_in_frame, detect_surface, fit_rise, slide_rate, surface_offset, to_rising_frame
 
 __all__ = ["TrackParams", "track", "kinematics", "track_video", "load_tracks"]
 
@@ -248,7 +248,7 @@ def _units(fps, px_size):
 
 def track(video_path, diameter_px: float, out, surface="auto", fps: float | None = None,
           px_size: float | None = None, frames: str | None = None, bins: Bins = Bins(),
-          params: TrackParams | None = None, progress: bool = True) -> dict:
+          params: TrackParams | None = None, progress: bool = True, max_lag: float | None = None) -> dict:
     """Track a heap video and write the kinematics folder atomically.
 
     Parameters
@@ -297,7 +297,10 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
                 "rise_velocity_err": v_err * Lu / Tu if math.isfinite(v_err) else float("nan"),
                 "vertical_rise_velocity": v_px / math.cos(s.alpha) * Lu / Tu if math.isfinite(v_px) else float("nan"),
                 "n_frames": res["n_frames"], "species_model": res["species_model"].to_dict(),
-                "video": str(video_path)}
+                "video": str(video_path),
+                # the feed-zone edge's slide along the surface (ptv.surface.to_rising_frame); --max-lag, s
+                "xs_drift": slide_rate(v_px if math.isfinite(v_px) else 0.0, s) * Lu / Tu,
+                "max_lag_s": max_lag}
         # z = 0 on the (given or detected) surface at the first frame, rising at v_r'
         f0 = float(res["frames"][0])
         vv = v_px if math.isfinite(v_px) else 0.0
@@ -352,14 +355,14 @@ def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, o
     Pairs up to ``acc.max_lag`` frames apart straddle blocks, so the last
     ``max_lag`` frames of a block are kept for the next.  Returns the number of tracks.
     """
-    cols = ("frame", "particle", "xs", "zs")
-    pending = None  # the four columns as arrays, frame-ordered
+    cols = ("frame", "particle", "xs", "zs", "species")  # species: per-species MSD (ptv.fields)
+    pending = None  # the columns as arrays, frame-ordered
     ids = np.zeros(0, np.int64)
     lag = acc.max_lag
     for ch in chunks:
         if on_chunk is not None:
             on_chunk(ch)
-        a = [ch[c].to_numpy() for c in cols]
+        a = [ch[c].to_numpy() if c in ch.columns else np.zeros(len(ch), np.int8) for c in cols]
         if step != 1:
             a[0] = a[0] // step
         ids = np.union1d(ids, np.unique(a[1]))  # (unique first: hashing, then a small sort)
@@ -383,8 +386,7 @@ def _kinematics_to(folder: Path, chunks, meta: dict, bins: Bins, on_chunk=None) 
     d = meta["diameter"]
     step = int(meta.get("frame_step", 1) or 1)
     # tracks are indexed by file frame; with a step S consecutive detections are S frames apart
-    dt = step * (1.0 / meta["fps"] if meta.get("fps") else 1.0)
-    acc = FieldAccumulator(d, bins, (0.0, meta["surface_L"]), dt)
+    acc = FieldAccumulator.from_meta(meta, bins)
     n_tracks = _accumulate(chunks, acc, step, on_chunk=on_chunk)
     if n_tracks == 0:
         raise InputError("no tracks: nothing was linked")
@@ -461,7 +463,8 @@ def kinematics(folder, bins: Bins = Bins()) -> dict:
 
     def chunks():
         try:
-            yield from pd.read_csv(tp, usecols=["frame", "particle", "xs", "zs"], chunksize=200_000)
+            yield from pd.read_csv(tp, usecols=lambda c: c in ("frame", "particle", "xs", "zs", "species"),
+                                   chunksize=200_000)
         except (ValueError, OSError) as exc:
             raise InputError(f"cannot read {tp}: {exc}") from None
 

@@ -90,23 +90,37 @@ def plot_diffusion(kin, summary: dict, path) -> None:
     du = "mm²/s" if si else f"{lu}²/{tu}"                # D and γ̇d²
     dscale = 1e6 if si else 1.0
     fig, ax = _fig(1, 2, figsize=(10, 4))
-    msd = np.array(summary.get("msd") or [], float).reshape(-1, 2)
+    rows = [r[:2] for r in (summary.get("msd") or [])]
+    msd = np.array(rows, float).reshape(-1, 2)
     a = ax[0]
     if len(msd):
-        a.plot(msd[:, 0] * ts, msd[:, 1] * ls ** 2, "o", label="PTV")
+        # MSD/(2 dt): levels off at D where the motion is diffusive (ballistic below the
+        # correlation time); the local slope and the fitted window of ptv.fields
+        a.semilogx(msd[:, 0] * ts, msd[:, 1] / (2 * msd[:, 0]) * dscale, "o", mfc="none",
+                   label=r"$\langle \Delta Z^2\rangle / 2\Delta t$")
+        loc = np.array(summary.get("D_local") or [], float)
+        if loc.size == len(msd):
+            a.semilogx(msd[:, 0] * ts, loc * dscale, ".-", label="local slope")
         D = summary.get("D", float("nan"))
-        c = summary.get("D_noise_var") or 0.0
-        if math.isfinite(D):
-            tt = np.linspace(0, msd[:, 0].max(), 20)
-            a.plot(tt * ts, (2 * D * tt + c) * ls ** 2, "k-", label=f"2DΔt + c, D = {D * dscale:.3g} {du}")
-        a.legend()
+        win = summary.get("D_window") or [float("nan")] * 2
+        if D is not None and math.isfinite(D):
+            a.axhline(D * dscale, color="k", lw=1,
+                      label=f"D = {D * dscale:.3g} {du}" + ("" if summary.get("D_plateau") else " (lower bound)"))
+        if all(w is not None and math.isfinite(w) for w in win):
+            a.axvspan(win[0] * ts, win[1] * ts, color="0.9", zorder=0, label="window")
+        a.legend(fontsize=8)
     a.set_xlabel(f"Δt ({tu_d})")
-    a.set_ylabel(rf"$\langle \Delta Z^2 \rangle$ ({lu_d}²)")
-    a.set_title("non-affine mean-square normal displacement")
+    a.set_ylabel(f"D ({du})")
+    a.set_title("non-affine MSD / 2Δt")
     a = ax[1]
     dd = kin.diffusion
     if len(dd):
-        a.errorbar(dd["gd2"] * dscale, dd["D"] * dscale, yerr=dd["D_err"] * dscale, fmt="o")
+        pl = dd["plateau"].to_numpy(bool) if "plateau" in dd else np.ones(len(dd), bool)
+        for m, mfc, lab in ((pl, None, "diffusive"), (~pl, "none", "lower bound")):
+            if m.any():
+                a.errorbar(dd["gd2"][m] * dscale, dd["D"][m] * dscale, yerr=dd["D_err"][m] * dscale, fmt="o",
+                           mfc=mfc, color="C0", label=lab)
+        a.legend(fontsize=8)
     a.set_xlabel(rf"$\dot\gamma d^2$ ({du})")
     a.set_ylabel(f"D ({du})")
     a.set_title("D against local shear (Figure 9)")

@@ -58,6 +58,7 @@ __all__ = [
     "SegregationWarning",
     "detection_probability",
     "measure_segregation",
+    "correlation_time",
     "asymmetry_curve",
     "density_constant",
     "read_track_folder",
@@ -127,6 +128,8 @@ class SegregationResult:
     warning: str | None = None
     delta: float = float("nan")
     L: float = float("nan")
+    bin_lag: int = 1
+    tau: float | None = None
 
     def sd_of_c(self, c):
         """Segregation length as a function of the local light concentration.
@@ -159,6 +162,7 @@ class SegregationResult:
             "S_D_n_boot": self.n_boot, "S_D_warning": self.warning,
             "detection_probability": self.efficiency,
             "Lambda": self.lam,
+            "S_D_bin_lag_frames": self.bin_lag, "S_D_correlation_time_frames": self.tau,
         }
 
 
@@ -234,7 +238,64 @@ def _samples(tracks: pd.DataFrame, lag: int, bin_lag: int = 1):
     ok &= okh
     i = np.nonzero(ok)[0]
     j, h = j[ok], h[ok]
-    return uniq, codes[i], x[h], z[h], (x[j] - x[i]), (z[j] - z[i])
+    # normal position from frame t - bin_lag (independent of the displacement's errors and,
+    # with bin_lag beyond the correlation time, of the velocity that brought the particle
+    # there); streamwise position at the start t (the layer moves ~u bin_lag meanwhile)
+    return uniq, codes[i], x[i], z[h], (x[j] - x[i]), (z[j] - z[i])
+
+
+def correlation_time(tracks: pd.DataFrame, max_lag: int = 80) -> float:
+    """Correlation time of the normal fluctuation velocity, frames, from the tracks.
+
+    One-frame normal velocities about the mean of their species and depth slab (a tenth of
+    the tracks' depth range); their autocovariance ``C(m)`` along tracks for ``m >= 2``
+    (location noise enters only ``m = 0, 1``), less its long-lag level (the slow spread of
+    mean velocities within a slab), is fitted by ``C(2) e^{-(m-2)/τ}`` (an
+    Ornstein-Uhlenbeck velocity) over the lags where it exceeds a fifth of ``C(2)``.
+    0 when ``C(2)`` is not above its sampling error (fresh steps).
+    """
+    cols = ["particle", "frame", "zs"] + (["species"] if "species" in tracks.columns else [])
+    t = tracks[cols].dropna(subset=["particle", "frame", "zs"]).sort_values(["particle", "frame"], kind="stable")
+    pid = pd.factorize(t["particle"].to_numpy(), sort=True)[0].astype(np.int64)
+    fr = t["frame"].to_numpy().astype(np.int64)
+    z = t["zs"].to_numpy(float)
+    if len(z) < 200:
+        return 0.0
+    nxt = np.r_[(pid[1:] == pid[:-1]) & (fr[1:] == fr[:-1] + 1), False]
+    v = np.where(nxt, np.r_[z[1:] - z[:-1], 0.0], np.nan)
+    lo, hi = np.nanquantile(z, [0.05, 0.95])
+    slab = np.clip(((z - lo) / max(hi - lo, 1e-9) * 10).astype(int), 0, 9)
+    if "species" in t.columns:
+        slab = slab + 10 * (t["species"].to_numpy() == "light")
+    ok = np.isfinite(v)
+    mean = np.bincount(slab[ok], weights=v[ok], minlength=20) / np.maximum(np.bincount(slab[ok], minlength=20), 1)
+    v = v - mean[slab]
+    span = int(fr.max() - fr.min() + max_lag + 2)
+    key = pid * span + (fr - fr.min())
+    C, se = [], []
+    for m in range(2, max_lag + 1):
+        j = np.minimum(np.searchsorted(key, key + m), len(key) - 1)
+        good = (key[j] == key + m) & ok & np.isfinite(v[j])
+        if good.sum() < 200:
+            break
+        prod = v[good] * v[j[good]]
+        C.append(float(prod.mean()))
+        se.append(float(prod.std() / math.sqrt(good.sum())))
+    if len(C) < 8:
+        return 0.0
+    C = np.asarray(C)
+    tail = C[int(0.75 * len(C)):]
+    c_inf = float(np.median(tail))
+    Cc = C - c_inf
+    if not Cc[0] > 3 * se[0]:
+        return 0.0
+    m = np.arange(2, 2 + len(C), dtype=float)
+    use = np.nonzero(Cc > 0.2 * Cc[0])[0]
+    use = use[use == np.arange(use.size)]             # the leading run only
+    if use.size < 2:
+        return 0.5
+    slope = np.polyfit(m[use] - 2, np.log(Cc[use] / Cc[0]), 1)[0]
+    return float(-1.0 / slope) if slope < 0 else float(max_lag)
 
 
 # --------------------------------------------------------------------------- core
@@ -253,7 +314,7 @@ def _wls_origin(X, y, wt):
 
 def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
                         dx: float | None = None, dz: float | None = None,
-                        lag: int = 1, bin_lag: int = 1, c_feed: float | None = None,
+                        lag: int = 1, bin_lag: int | str = "auto", c_feed: float | None = None,
                         efficiency: dict | None = None, c_min: float = 0.05,
                         min_count: int = 30, skip_top: int = 1, shear: str = "fit",
                         n_boot: int = 300, conf: float = 0.95,
@@ -276,9 +337,16 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
         (about one diameter, delta being 7-8.5 d).
     lag : int
         Frames between the two positions of a displacement.
-    bin_lag : int
+    bin_lag : int or "auto"
         The displacement from frame t to t + lag is binned at the particle's
-        position in frame ``t - bin_lag``.  With ``bin_lag = 0`` (binning at the
+        normal position in frame ``t - bin_lag`` (streamwise: at t).  ``"auto"``
+        (default): ``ceil(3 tau)``, tau the correlation time of the normal
+        fluctuation velocity measured on the tracks (:func:`correlation_time`; 1 for
+        fresh steps).  With correlated steps a particle's velocity remembers how it
+        reached its bin: in the concentration gradient of its species the binned
+        velocity then includes the diffusive counter-flux ``-D d ln n_i/dz``, which
+        in steady state cancels the segregation drift; three correlation times
+        earlier the memory is e^-3.  With ``bin_lag = 0`` (binning at the
         start point) a localisation noise sigma biases the drift of species i by
         ``+sigma**2 / (lag dt) * d ln(n_i)/dz`` (the start error enters both the
         bin and the displacement), which inflates S_D by 25 % for sigma = 0.05 d
@@ -349,6 +417,16 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
         if not (sp_track == sp).any():
             raise InputError(f"tracks: no track labelled '{sp}'; segregation needs both species "
                              "(column 'species' must hold 'light'/'heavy')")
+    tau_c = None
+    if isinstance(bin_lag, str):
+        if bin_lag != "auto":
+            raise InputError(f"bin_lag must be a number of frames or 'auto', got {bin_lag!r}")
+        # correlated steps: the velocity of a particle binned where it is now still carries
+        # the velocity that brought it there -- in a concentration gradient the species'
+        # diffusive counter-flux, which cancels its segregation drift in steady state.  Bin
+        # at a position three correlation times earlier, when that memory is gone (e^-3).
+        tau_c = correlation_time(tracks)
+        bin_lag = max(1, int(math.ceil(3.0 * tau_c)))
     bin_lag = int(bin_lag)
     if bin_lag < 0:
         raise InputError(f"bin_lag must be >= 0, got {bin_lag}")
@@ -526,7 +604,7 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
         significant=sig, bins=bins,
         efficiency={"light": float(full["p"][0]), "heavy": float(full["p"][1]), "method": eff_mode},
         n_tracks=int(T), n_samples=int(inside.sum()), n_boot=int(n_boot), conf=float(conf),
-        warning=msg, delta=delta, L=L)
+        warning=msg, delta=delta, L=L, bin_lag=bin_lag, tau=tau_c)
 
 
 def asymmetry_curve(result: SegregationResult, edges=(0.05, 0.25, 0.45, 0.65, 0.85, 0.95)) -> pd.DataFrame:

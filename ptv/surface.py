@@ -12,8 +12,10 @@ one frame, how far the envelope lies above the reference surface (along its
 normal); :func:`fit_rise` fits those offsets linearly in time, giving the
 normal rise velocity ``v_r'`` (§2a: ``v_r' = v_r cos(alpha)``).  The kinematics
 use the frame rising with the surface (the model's frame): ``xs`` along the
-surface, ``zs`` along its normal with ``zs = (p - P0).n - v_r' t`` (so a bed
-particle, at rest in the lab, moves at ``w = -v_r'``).
+surface from the feed-zone edge *where it is now* (it slides along the surface at
+``v_r sin(alpha)`` as the surface rises vertically), ``zs`` along its normal with
+``zs = (p - P0).n - v_r' t`` (so a bed particle, at rest in the lab, moves at
+``w = -v_r'`` and, once the slide is subtracted from the streamwise velocity, ``u = 0``).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import numpy as np
 from heapseg.errors import InputError
 from heapseg.geometry import Surface
 
-__all__ = ["detect_surface", "surface_offset", "fit_rise", "check_surface_in_frame", "to_rising_frame"]
+__all__ = ["detect_surface", "surface_offset", "fit_rise", "check_surface_in_frame", "to_rising_frame", "slide_rate"]
 
 
 def _envelope(x, y, surface: Surface, d: float, strip: float = 2.0):
@@ -147,8 +149,20 @@ def fit_rise(frames, offsets) -> tuple[float, float, float]:
 def to_rising_frame(x, y, frame, surface: Surface, rise_px_per_frame: float, offset0: float = 0.0):
     """Image positions -> rising surface frame ``(xs, zs)``, pixels.
 
-    ``zs = (p - P0).n - (offset0 + v_r' frame)``: measured from the surface at that frame.
+    ``zs = (p - P0).n - h``, ``h = offset0 + v_r' frame`` the rise normal to the surface at
+    that frame; ``xs = (p - P0).t + h tan(alpha)``: the surface rises *vertically* (a bounded
+    heap: its ends stay in the same columns), so the feed-zone edge, x = 0, slides down along
+    the surface by ``v_r sin(alpha) = v_r' tan(alpha)`` per frame and x is measured from
+    where it is now.  A point fixed in the lab (the bed) therefore has ``dxs/dt = v_r'
+    tan(alpha)``: the kinematics subtract that slide from the streamwise velocity
+    (``ptv.fields.FieldAccumulator``, ``x_drift``), so bed grains are still.
     """
     xs, zs = surface.to_surface(x, y)
     v = 0.0 if not math.isfinite(rise_px_per_frame) else rise_px_per_frame
-    return xs, zs - (offset0 + v * np.asarray(frame, float))
+    h = offset0 + v * np.asarray(frame, float)
+    return xs + h * math.tan(surface.alpha), zs - h
+
+
+def slide_rate(rise_normal: float, surface: Surface) -> float:
+    """``v_r sin(alpha) = v_r' tan(alpha)``: the feed-zone edge's slide along the surface."""
+    return float(rise_normal) * math.tan(surface.alpha) if math.isfinite(rise_normal) else 0.0

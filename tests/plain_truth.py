@@ -52,3 +52,40 @@ def plain_long_time_D(tracks: pd.DataFrame, delta: float, d: float, lags=(120, 2
         out[n] = (float(np.mean(disp ** 2)), int(good.sum()))
     (n1, (m1, _)), (n2, (m2, c2)) = list(out.items())[:2]
     return (m2 - m1) / (2.0 * (n2 - n1)), out
+
+
+def plain_sd(tracks: pd.DataFrame, kin: dict, nx: int = 6, nz: int = 10, skip_top: int = 1):
+    """S_D from exact trajectories, written plainly (paper §1, eq. 3.3): per bin of an own
+    ``nx x nz`` grid over ``0 < x < L_view`` and ``-delta < z < 0`` (bins by the start of each
+    one-frame step), the light fraction ``c`` of the steps, the species' mean normal velocity
+    ``w_i`` and the mixture's ``w = c w_l + (1 - c) w_h``; ``w_s,i = w_i - w`` regressed through
+    the origin on ``gamma (1 - c_i)``, ``gamma = (k/delta) u_s(x) e^{kz/delta}`` of the true
+    kinematics.  The top ``skip_top`` rows of bins are left out (the reflecting top).
+    Returns ``(S_D, S_D_light, S_D_heavy)``."""
+    t = tracks.sort_values(["particle", "frame"])
+    p, f = t["particle"].to_numpy(), t["frame"].to_numpy()
+    x, z = t["xs"].to_numpy(float), t["zs"].to_numpy(float)
+    light = t["species"].to_numpy() == "light"
+    nxt = np.r_[(p[1:] == p[:-1]) & (f[1:] == f[:-1] + 1), False]
+    w = np.r_[z[1:] - z[:-1], 0.0]
+    delta, k = kin["delta"], kin["k"]
+    L = kin.get("L_view", kin["L"])
+    ix = np.floor(x / L * nx).astype(int)
+    iz = np.floor((z + delta) / delta * nz).astype(int)
+    ok = nxt & (ix >= 0) & (ix < nx) & (iz >= 0) & (iz < nz - skip_top)
+    df = pd.DataFrame({"b": ix[ok] * nz + iz[ok], "light": light[ok], "w": w[ok], "x": x[ok], "z": z[ok]})
+    num, den = {True: 0.0, False: 0.0}, {True: 0.0, False: 0.0}
+    for _, g in df.groupby("b"):
+        gl, gh = g[g.light], g[~g.light]
+        if len(gl) < 50 or len(gh) < 50:
+            continue
+        c = len(gl) / len(g)
+        wm = c * gl.w.mean() + (1 - c) * gh.w.mean()
+        us = max(kin["us_inlet"] + kin["us_slope"] * g.x.mean(), 0.0)
+        gam = k / delta * us * np.exp(k * g.z.mean() / delta)
+        for is_l, gi, ci in ((True, gl, c), (False, gh, 1 - c)):
+            X = gam * (1 - ci)
+            num[is_l] += len(gi) * X * (gi.w.mean() - wm)
+            den[is_l] += len(gi) * X * X
+    sl, sh = num[True] / den[True], num[False] / den[False]
+    return 0.5 * (sl - sh), sl, sh
