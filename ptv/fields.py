@@ -33,7 +33,7 @@ from numba import njit
 
 from heapseg.errors import InputError, check_positive
 
-__all__ = ["Bins", "DiffusionWarning", "MAX_LAG_FRAMES", "lag_grid", "plateau_window", "displacements", "bin_edges", "bin_fields", "surface_profiles",
+__all__ = ["Bins", "DiffusionWarning", "surface_level", "MAX_LAG_FRAMES", "lag_grid", "plateau_window", "displacements", "bin_edges", "bin_fields", "surface_profiles",
            "fit_surface_velocity", "fit_k", "flow_rate", "diffusion", "w_model", "u_model",
            "compute_kinematics", "Kinematics", "FieldAccumulator", "kinematics_from"]
 
@@ -437,6 +437,7 @@ class FieldAccumulator:
         self.h = np.zeros((2, self.he.size - 1))
         self.x_hist = (float(x_range[0]), float(x_range[0]) + 0.75 * (float(x_range[1]) - float(x_range[0])))
         self._species = {}
+        self.z0_from_grains = True
         self.n_disp = 0
         self.frames = [None, None]
 
@@ -688,6 +689,62 @@ class FieldAccumulator:
         return summary, pd.DataFrame(rows, columns=["z", "gamma_dot", "gd2", "D", "D_err", "n", "plateau"])
 
 
+def surface_level(acc: "FieldAccumulator") -> dict:
+    """Where z = 0 is, from the tracked grains themselves (issue 11, item 5).
+
+    The paper's z = 0 is the free surface, the top of the top layer of grains.  The
+    centres of the top layer sit half a diameter below it; the detected ones are moved by
+    the species' centroid offset under oblique light (a steel highlight pulls the
+    intensity centroid towards the light, matte beads shift less).  Per species, the
+    histogram of detected heights ``zs`` (first three quarters of the streamwise range,
+    0.05 d bins, lightly smoothed by [1, 2, 1]): its main body (walked up from the maximum
+    while above a tenth of it), the top layer's peak (the largest value within 1.5 d below
+    the body's top) and the height where the density falls to half that peak above it --
+    the top-layer centres (location noise sigma puts it ~1.2 sigma high).  The species'
+    offset is ``edge + d/2`` (zero when its detected top layer sits where it should).  Both species' top layers lie at the same height, so this calibrates each
+    species' centroid offset normal to the surface on the flowing layer itself.
+
+    Returns ``{"offset": count-weighted mean offset, "by_species": {code: offset},
+    "counts": {code: n}}`` in the length unit of the tracks (offsets NaN without data).
+    """
+    d = acc.d
+    zc = 0.5 * (acc.he[:-1] + acc.he[1:])
+    step = zc[1] - zc[0]
+    out, cnt = {}, {}
+    for c in (0, 1):
+        h = acc.h[c]
+        n = float(h.sum())
+        if n < 200:
+            continue
+        hs = np.convolve(h, [0.25, 0.5, 0.25], mode="same")
+        m = int(np.argmax(hs))
+        # the main body of the distribution, walked up from its maximum until it falls below
+        # a tenth (spurious features above the surface, e.g. dark gaps between the top
+        # beads, are separated from it by such a gap)
+        e = m
+        while e + 1 < hs.size and hs[e + 1] >= 0.1 * hs[m]:
+            e += 1
+        # the top layer: the largest value within 1.5 d below that top; its upper half-height
+        lo = max(0, e - int(round(1.5 * d / step)))
+        i = lo + int(np.argmax(hs[lo:e + 1]))
+        half = 0.5 * hs[i]
+        j = i
+        while j + 1 < hs.size and hs[j + 1] >= half:
+            j += 1
+        if j + 1 >= hs.size:
+            continue
+        edge = zc[j] + (hs[j] - half) / max(hs[j] - hs[j + 1], 1e-30) * step
+        out[c] = float(edge + 0.5 * d)
+        cnt[c] = n
+    names = {v: k for k, v in acc._species.items()}
+    if not out:
+        return {"offset": float("nan"), "by_species": {}, "counts": {}}
+    tot = sum(cnt.values())
+    mean = sum(out[c] * cnt[c] for c in out) / tot
+    return {"offset": float(mean), "by_species": {str(names.get(c, c)): v for c, v in out.items()},
+            "counts": {str(names.get(c, c)): int(v) for c, v in cnt.items()}}
+
+
 @dataclass(frozen=True)
 class Kinematics:
     """Everything :func:`compute_kinematics` measures (lengths/times in ``units``)."""
@@ -707,6 +764,12 @@ def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinemati
     if acc.n_disp == 0:
         raise InputError("no linked displacements in the flowing layer (nothing was tracked?)")
     field = acc.field()
+    # z = 0 on the top of the top layer of grains, located from the grains tracked: the
+    # bins' heights are moved by the detected top layer's offset (species centroid offsets)
+    level = surface_level(acc) if acc.z0_from_grains else {"offset": float("nan"), "by_species": {}, "counts": {}}
+    z0 = level["offset"] if math.isfinite(level["offset"]) else 0.0
+    if z0:
+        field = field.assign(z=field["z"] - z0)
     profiles = surface_profiles(field, d)
     if len(profiles) == 0:
         raise InputError("no flowing layer found in the tracks (no column with a velocity profile)")
@@ -729,7 +792,10 @@ def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinemati
                "D": dsum["D"], "D_err": dsum["D_err"], "D_noise_var": dsum["noise_var"], "msd": dsum["msd"],
                "D_local": dsum["D_local"], "D_window": dsum["D_window"], "D_window_strain": dsum["D_window_strain"],
                "D_plateau": dsum["D_plateau"], "D_warning": dsum["D_warning"], "D_max_lag": acc.max_lag * acc.dt,
-               "n_displacements": int(acc.n_disp)}
+               "n_displacements": int(acc.n_disp),
+               "z0_offset": z0, "z0_offset_species": level["by_species"],
+               "z0_method": ("top layer of the tracked grains (centre peak + d/2), per species"
+                             if acc.z0_from_grains else "the given or detected surface line")}
     return Kinematics(summary, field, profiles, collapse, ddepth, flow)
 
 

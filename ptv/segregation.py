@@ -314,7 +314,7 @@ def _wls_origin(X, y, wt):
 
 def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
                         dx: float | None = None, dz: float | None = None,
-                        lag: int = 1, bin_lag: int | str = "auto", c_feed: float | None = None,
+                        lag: int = 1, bin_lag: int | str = 1, c_feed: float | None = None,
                         efficiency: dict | None = None, c_min: float = 0.05,
                         min_count: int = 30, skip_top: int = 1, shear: str = "fit",
                         n_boot: int = 300, conf: float = 0.95,
@@ -339,14 +339,16 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
         Frames between the two positions of a displacement.
     bin_lag : int or "auto"
         The displacement from frame t to t + lag is binned at the particle's
-        normal position in frame ``t - bin_lag`` (streamwise: at t).  ``"auto"``
-        (default): ``ceil(3 tau)``, tau the correlation time of the normal
+        normal position in frame ``t - bin_lag`` (streamwise: at t), default 1.
+        ``"auto"``: ``ceil(3 tau)``, tau the correlation time of the normal
         fluctuation velocity measured on the tracks (:func:`correlation_time`; 1 for
         fresh steps).  With correlated steps a particle's velocity remembers how it
         reached its bin: in the concentration gradient of its species the binned
-        velocity then includes the diffusive counter-flux ``-D d ln n_i/dz``, which
-        in steady state cancels the segregation drift; three correlation times
-        earlier the memory is e^-3.  With ``bin_lag = 0`` (binning at the
+        velocity then includes part of the diffusive counter-flux ``-D d ln n_i/dz``.
+        Measured, the longer bin lag does not remove that bias and adds its own (the
+        particle leaves the bin meanwhile): S_D 0.38 of 0.6 with ``"auto"`` (51
+        frames) against 0.51 with 1 on exact trajectories with the physical memory
+        (docs/segregation.md), so 1 stays the default.  With ``bin_lag = 0`` (binning at the
         start point) a localisation noise sigma biases the drift of species i by
         ``+sigma**2 / (lag dt) * d ln(n_i)/dz`` (the start error enters both the
         bin and the displacement), which inflates S_D by 25 % for sigma = 0.05 d

@@ -60,11 +60,20 @@ def tracked(base: Path, tau: float) -> Path:
         out.mkdir(parents=True, exist_ok=True)
         v = make_video(tau)
         write_video(v, out / "video.avi", "avi", trajectories=out / "traj.csv.gz", start=N0, stop=N1,
-                    bed="once", progress=False)
-        track(out / "video.avi", D_PX, out / "trk", surface=v.surface_at(N0).points,
+                    bed="none", progress=False)
+        track(out / "video.avi", D_PX, out / "trk", surface=view_surface(v).points,
               params=TrackParams(D_PX, polarity="both"), progress=False)
 
     return _locked(base, f"hard_tau{tau:g}", build)
+
+
+def view_surface(video, frame=N0):
+    """The exact surface at ``frame``, cut at 10 px from the image's right edge (the view)."""
+    from heapseg.geometry import Surface
+
+    s0 = video.surface_at(frame)
+    x_end = video.shape[1] - 10.0
+    return Surface(s0.x0, s0.y0, x_end, float(s0.y_at(x_end)))
 
 
 def exact_tracks(video, start=N0, stop=N1, zmin_d=2.0):

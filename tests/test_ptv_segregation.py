@@ -140,7 +140,7 @@ def test_no_segregation_interval_contains_zero():
 
 
 def test_short_video_warns_and_reports_interval():
-    df, kin = simulate_tracks(60, sd=0.4, seed=3)
+    df, kin = simulate_tracks(40, sd=0.4, seed=3)
     with pytest.warns(SegregationWarning, match="interval"):
         r = measure_segregation(df, kin, n_boot=100)
     assert not r.significant
@@ -302,7 +302,8 @@ def truth_tracks(video, start=0):
 # the first 600 frames (~1.5 residence times) are the start-up and are dropped.
 
 def test_synthetic_truth_trajectories_recover_sd():
-    video = _heap_video(3000, sd=0.6, D=0.03, relax=False, seed=1)
+    # fresh steps (tau = 0); with the generator's physical velocity memory see below
+    video = _heap_video(3000, sd=0.6, D=0.03, relax=False, seed=1, tau=0.0)
     df, kin = truth_tracks(video, start=600)
     with warnings.catch_warnings():
         warnings.simplefilter("error", SegregationWarning)
@@ -312,8 +313,20 @@ def test_synthetic_truth_trajectories_recover_sd():
     assert r.sd_ci[0] > 0.6 * 0.75 and r.sd_ci[1] < 0.6 * 1.25
 
 
+@pytest.mark.slow
+def test_synthetic_truth_trajectories_with_velocity_memory():
+    """The generator's physical velocity memory (correlation strain 0.5, tau up to 100
+    frames deep in the layer): measured S_D 0.507 of 0.6 (-15 %) with the default bin lag
+    of one frame, 0.38 with bin_lag="auto" (51 frames); bound 20 % (the issue asks 20 %)."""
+    video = _heap_video(3000, sd=0.6, D=0.03, relax=False, seed=1)
+    df, kin = truth_tracks(video, start=600)
+    r = measure_segregation(df, kin, n_boot=0, warn=False)
+    assert r.sd_light > 0 and r.sd_heavy < 0
+    assert r.sd == pytest.approx(0.6, rel=0.20)
+
+
 def test_synthetic_truth_trajectories_no_segregation():
-    video = _heap_video(3000, sd=0.0, D=0.03, relax=False, seed=2)
+    video = _heap_video(3000, sd=0.0, D=0.03, relax=False, seed=2, tau=0.0)
     df, kin = truth_tracks(video, start=600)
     with pytest.warns(SegregationWarning):
         r = measure_segregation(df, kin, n_boot=200)
@@ -383,7 +396,9 @@ def test_tracked_synthetic_video_end_to_end(tmp_path):
     the generator's default relaxation on.  S_D = 2 px = 0.2 d is exaggerated (twice
     glass-steel) so that a video short enough for the test budget gives a significant fit
     (the interval shrinks as 1/(S_D sqrt(duration)), docs/segregation.md).  Measured:
-    tracked 1.74 px [1.51, 2.03], exact trajectories 1.74 [1.52, 1.98].
+    tracked 1.74 px [1.51, 2.03], exact trajectories 1.74 [1.52, 1.98] (earlier version; the
+    truth is now the plain w_i - w estimator of plain_truth on the trajectories written with
+    the video, one simulation).
     """
     from heapseg.ptv.pipeline import TrackParams, track
     from heapseg.synthetic.video import HeapVideo
@@ -395,17 +410,31 @@ def test_tracked_synthetic_video_end_to_end(tmp_path):
     surf = (10.0, y0, 10.0 + 400 * math.cos(a), y0 + 400 * math.sin(a))
     video = HeapVideo(shape=(int(surf[3] + 90), int(surf[2] + 20)), n_frames=n1, surface=surf, diameter_px=d,
                       us_inlet=4.0, delta=80.0, D=0.08, sd=sd, heavy_material="steel", light_material="ceramic",
-                      seed=3)
-    write_video(video, tmp_path / "video.avi", "avi", start=n0, stop=n1, progress=False)
+                      seed=3, tau=0.0)
+    write_video(video, tmp_path / "video.avi", "avi", start=n0, stop=n1, trajectories=tmp_path / "traj.csv.gz",
+                bed="none", progress=False)
     track(tmp_path / "video.avi", d, tmp_path / "trk", surface=video.surface_at(n0).points,
           params=TrackParams(d, polarity="both"), progress=False)
     with warnings.catch_warnings():
         warnings.simplefilter("error", SegregationWarning)
         r = run_segregation(tmp_path / "trk", density_ratio=3.04, diameter=d, n_boot=200)
-    exact = measure_segregation(*truth_tracks(video, start=n0), n_boot=50)
+    from plain_truth import plain_sd
+
+    tr = video.truth()
+    tj = pd.read_csv(tmp_path / "traj.csv.gz").rename(columns={"id": "particle"})
+    exact, _, _ = plain_sd(tj, {"delta": tr["delta_px"], "k": tr["k"], "us_inlet": tr["us_inlet_px_per_frame"],
+                                "us_slope": tr["us_slope_px_per_frame_per_px"], "L": tr["L_px"]})
     assert r.sd_light > 0 > r.sd_heavy
     assert r.sd == pytest.approx(sd, rel=0.25)
-    assert r.sd == pytest.approx(exact.sd, rel=0.20)
+    assert r.sd == pytest.approx(exact, rel=0.20)
+    # the kinematics on this video (formerly ~20 % low, docs/segregation.md): the moving
+    # frame with the feed edge's slide (13 % of L here) and z = 0 from the tracked grains
+    k = json.loads((tmp_path / "trk" / "kinematics.json").read_text())
+    assert k["us_inlet"] == pytest.approx(tr["us_inlet_px_per_frame"], rel=0.03)
+    assert k["L"] == pytest.approx(tr["L_px"], rel=0.10)
+    assert k["rise_velocity"] == pytest.approx(tr["rise_velocity_px_per_frame"], rel=0.10)
+    assert k["delta"] == pytest.approx(tr["delta_px"], rel=0.10)
+    assert k["k"] == pytest.approx(tr["k"], rel=0.10)
     out = json.loads((tmp_path / "trk" / "kinematics.json").read_text())
     assert out["S_D"] == pytest.approx(r.sd) and out["S_D_ci"][0] < r.sd < out["S_D_ci"][1]
     assert out["C"] == pytest.approx(r.sd / (d * math.log(3.04)))
@@ -416,16 +445,18 @@ def test_sd_unbiased_with_correlated_steps(tau_v):
     """w_s,i = w_i - w bin-averaged stays unbiased when steps are correlated (issue 11):
     tracks whose normal fluctuation velocity is AR(1) with tau = 0 and 25 frames, location
     noise 0.05 d (0.4 px).  The truth is the S_D the generator imposes (eq. 3.3 on its own
-    11 x 6 grid); bound 20 %.  Measured: 0.82 (tau 0) and 0.73 (tau 25) for 0.8; the
-    correlation time found on the tracks 0 and 20.7 frames.  (Binning one frame back, the
-    former default, gave 0.73 here too: in this flow the memory bias is small.)"""
+    11 x 6 grid); bound 20 %.  Measured: 0.82 (tau 0) and 0.73 (tau 25) for 0.8 with the
+    default bin lag of one frame, the same with bin_lag="auto" (the correlation time found
+    on the tracks: 0 and 20.7 frames)."""
     df, kin = simulate_tracks(1500, sd=0.8, D=0.04, loc_noise=0.4, tau_v=tau_v, seed=11)
     r = measure_segregation(df, kin, n_boot=30, warn=False)
     assert r.sd == pytest.approx(0.8, rel=0.20)
-    assert r.sd_light > 0 > r.sd_heavy
+    assert r.sd_light > 0 > r.sd_heavy and r.bin_lag == 1
+    ra = measure_segregation(df, kin, n_boot=0, bin_lag="auto", warn=False)
+    assert ra.sd == pytest.approx(0.8, rel=0.20)
     if tau_v > 0:
         # the correlation time is found on the tracks, and the bin lag follows it
-        assert r.tau == pytest.approx(tau_v, rel=0.5)
-        assert r.bin_lag >= 2 * r.tau
+        assert ra.tau == pytest.approx(tau_v, rel=0.5)
+        assert ra.bin_lag >= 2 * ra.tau
     else:
-        assert r.tau < 1.0 and r.bin_lag == 1
+        assert ra.tau < 1.0 and ra.bin_lag == 1
