@@ -437,7 +437,9 @@ class FieldAccumulator:
         self.h = np.zeros((2, self.he.size - 1))
         self.x_hist = (float(x_range[0]), float(x_range[0]) + 0.75 * (float(x_range[1]) - float(x_range[0])))
         self._species = {}
-        self.z0_from_grains = True
+        #: locate z = 0 on the tracked grains' top layer (surface_level); on for tracked
+        #: videos (from_meta), off by default for in-memory tracks of point particles
+        self.z0_from_grains = False
         self.n_disp = 0
         self.frames = [None, None]
 
@@ -457,8 +459,10 @@ class FieldAccumulator:
             if not meta.get("fps"):
                 raise InputError("--max-lag is in seconds: give --fps (and --px-size) too")
             max_lag = max(2, int(round(float(ml) * float(meta["fps"]) / step)))
-        return cls(meta["diameter"], bins, (0.0, meta["surface_L"]), dt, max_lag,
-                   x_drift=float(meta.get("xs_drift") or 0.0))
+        acc = cls(meta["diameter"], bins, (0.0, meta["surface_L"]), dt, max_lag,
+                  x_drift=float(meta.get("xs_drift") or 0.0))
+        acc.z0_from_grains = True
+        return acc
 
     def _bin(self, x, z):
         ix = np.searchsorted(self.xe, x, side="right") - 1
@@ -801,7 +805,7 @@ def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinemati
 
 def compute_kinematics(tracks: pd.DataFrame, d: float, dt: float = 1.0, bins: Bins = Bins(),
                        L_surface: float | None = None, max_lag: int | None = None,
-                       x_drift: float = 0.0) -> Kinematics:
+                       x_drift: float = 0.0, z0_from_grains: bool = False) -> Kinematics:
     """All of §3 from an in-memory tracks table in the rising surface frame.
 
     Parameters
@@ -821,6 +825,9 @@ def compute_kinematics(tracks: pd.DataFrame, d: float, dt: float = 1.0, bins: Bi
     x_drift : float
         Slide of the feed-zone edge along the surface per time unit (``v_r sin α``),
         subtracted from ``Δxs/Δt`` (see :class:`FieldAccumulator`).
+    z0_from_grains : bool
+        Locate z = 0 on the top layer of the tracked grains (:func:`surface_level`; what
+        ``heap-ptv track`` does); off for point particles without a packed top layer.
     """
     if len(tracks) == 0:
         raise InputError("no tracks: nothing was linked")
@@ -830,6 +837,7 @@ def compute_kinematics(tracks: pd.DataFrame, d: float, dt: float = 1.0, bins: Bi
         xs = tracks["xs"].to_numpy(float)
         x_range = (float(np.floor(xs.min() / (bins.dx * d)) * bins.dx * d), float(xs.max()))
     acc = FieldAccumulator(d, bins, x_range, dt, max_lag, x_drift=x_drift)
+    acc.z0_from_grains = bool(z0_from_grains)
     acc.add(tracks)
     return kinematics_from(acc, bins)
 

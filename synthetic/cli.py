@@ -256,7 +256,8 @@ def _add_memory(g):
     m.add_argument("--tau-s", type=nonnegative_float, metavar="SECONDS",
                    help="the same in seconds (times --fps)")
     m.add_argument("--tau-strain", type=positive_float, metavar="STRAIN",
-                   help="correlation strain: tau = STRAIN/gamma_dot at each bead (default 0.5)")
+                   help="correlation strain: tau = STRAIN/gamma_dot at each bead (the video's default, "
+                        "0.5; experiment: default --tau 0)")
     g.add_argument("--streamwise", type=nonnegative_float, default=0.0,
                    help="streamwise fluctuation diffusivity, multiple of D (default 0)")
 
@@ -334,9 +335,12 @@ def _video(args):
 def _experiment(args):
     from .experiment import ExperimentSetup, write_experiment
 
+    mem = _memory(args)
+    if args.tau is None and args.tau_s is None and args.tau_strain is None:
+        mem["tau"] = 0.0   # the demo default: fresh steps (see ExperimentSetup)
     setup = ExperimentSetup(case=args.case, n_frames=args.frames, video_format=args.format, px_size=args.px_size,
                             fps=args.fps, diameter_px=args.diameter, profile=args.profile, seed=args.seed,
-                            bit_depth=args.bit_depth, **_memory(args))
+                            bit_depth=args.bit_depth, **mem)
     write_experiment(args.out, setup)
     print(f"heap-synth: wrote {args.out}: deposit.png, heavy_ref.png, light_ref.png, "
           f"{ {'avi': 'video.avi', 'tiff': 'video.tiff', 'png': 'video/'}[args.format] }, "

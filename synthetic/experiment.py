@@ -165,8 +165,10 @@ class ExperimentSetup:
         8 or 16 (AVI holds 8 bits only).
     tau, tau_strain, streamwise : float
         Velocity memory of the grains (see :class:`synthetic.video.HeapVideo`):
-        correlation time in frames (None: ``tau_strain / gamma_dot``; 0: none),
-        correlation strain, streamwise fluctuation factor.
+        correlation time in frames (None: ``tau_strain / gamma_dot``, the physical
+        memory; 0, the default here: fresh steps -- the demo's 40 frames are far too
+        short for the MSD to become diffusive with memory, and ``heap-ptv`` would
+        report D only as a lower bound), correlation strain, streamwise fluctuation factor.
     """
 
     case: str = "ceramic-steel"
@@ -179,7 +181,7 @@ class ExperimentSetup:
     seed: int = 0
     bit_depth: int = 8
     c0: float = 0.5
-    tau: float | None = None
+    tau: float | None = 0.0
     tau_strain: float = 0.5
     streamwise: float = 0.0
 
