@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from heapseg.errors import float_list, fraction, positive_float, run_cli
+from heapseg.errors import InputError, float_list, fraction, positive_float, run_cli
 
 
 def _bins_args(p):
@@ -87,6 +87,8 @@ def _main(argv=None):
         # values checked by the library (one-line InputError naming the option)
         from .pipeline import TrackParams, track
 
+        if args.max_lag is not None and args.fps is None:
+            raise InputError("--max-lag is in seconds: give --fps (and --px-size) too")
         s = track(args.video, args.diameter_px, args.out, surface=args.surface, fps=args.fps,
                   px_size=args.px_size, frames=args.frames, bins=bins,
                   params=TrackParams(args.diameter_px, depth=args.depth, workers=max(0, args.workers),

@@ -215,3 +215,20 @@ def test_too_short_video_is_reported():
     assert not s["D_plateau"]
     assert "\n" not in s["D_warning"]
     assert s["D"] < 0.8 * 0.05
+
+
+def test_max_lag_option_in_seconds():
+    """--max-lag (seconds) sets the longest MSD lag in frames; without a frame rate it is refused."""
+    from heapseg.errors import InputError
+    from heapseg.ptv.cli import main
+    from heapseg.ptv.fields import FieldAccumulator
+
+    meta = {"diameter": 0.003, "surface_L": 0.4, "fps": 400.0, "frame_step": 2, "max_lag_s": 0.2,
+            "xs_drift": 0.001}
+    acc = FieldAccumulator.from_meta(meta, Bins())
+    assert acc.max_lag == 40 and acc.lags[-1] == 40 and acc.dt == pytest.approx(2 / 400)
+    assert acc.x_drift == 0.001 and acc.z0_from_grains
+    with pytest.raises(InputError, match="--fps"):
+        FieldAccumulator.from_meta({"diameter": 10, "surface_L": 400, "max_lag_s": 0.2}, Bins())
+    assert main(["track", "nonexistent.avi", "--diameter-px", "10", "--surface", "auto", "--max-lag", "0.2",
+                 "--out", "x"]) == 2
