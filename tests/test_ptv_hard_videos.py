@@ -17,7 +17,7 @@ the video -- never heapseg.ptv.  Measured (this code; tau = 0 / 10 / 25):
 | L | 10 % | +4.4 % | +4.8 % | -2.3 % |
 | delta | 10 % | -3.7 % | -3.8 % | -3.4 % |
 | k | 10 % | -5.4 % | -5.5 % | -5.6 % |
-| S_D / plain truth | 20 % | -9 % | -4 % | |
+| S_D / plain truth | 20 % | -9 % | -4 % | -12 % |
 | D / set | 15 % asked | -3 %, plateau | -39 %, no plateau (flagged) | -41 %, no plateau (flagged) |
 
 D on the tracked videos does NOT meet the issue's 15 % at tau > 0: tracks in a 440 px
