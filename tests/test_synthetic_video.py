@@ -450,3 +450,26 @@ def test_beads_keep_their_brightness_between_frames():
     c = render_particles((40, 80), x, y, 12.0, True, style=style, rng=1, ids=[9, 5])
     assert not np.array_equal(a, c)                # swapping ids swaps the brightness
     np.testing.assert_allclose(a[:, :40], c[:, 40:], atol=1e-6)
+
+
+def test_cli_velocity_memory_options(tmp_path):
+    """heap-synth video --tau / --tau-s / --tau-strain reach the truth (frames; seconds times --fps)."""
+    import json
+
+    from heapseg.synthetic.cli import main
+
+    for opt, want in ((["--tau", "10"], 10.0), (["--tau-s", "0.05", "--fps", "400"], 20.0)):
+        out = tmp_path / f"v{want:g}"
+        assert main(["video", "--out", str(out), "--frames", "2", "--width", "320", "--height", "200",
+                     "--diameter", "8", "--delta", "40", "--us-inlet", "3", "--D", "0.05", *opt]) == 0
+        t = json.loads((out / "truth.json").read_text())["video"]
+        assert t["tau_frames"] == pytest.approx(want) and t["tau_strain"] is None
+    out = tmp_path / "strain"
+    assert main(["video", "--out", str(out), "--frames", "2", "--width", "320", "--height", "200",
+                 "--diameter", "8", "--delta", "40", "--us-inlet", "3", "--D", "0.05", "--tau-strain", "1.0"]) == 0
+    t = json.loads((out / "truth.json").read_text())["video"]
+    assert t["tau_frames"] is None and t["tau_strain"] == 1.0
+    # tau at the inlet surface = strain / gamma_dot, gamma_dot = k u / delta at the top centres
+    g = t["k"] / t["delta_px"] * t["us_inlet_px_per_frame"] * math.exp(t["k"] * t["z_top_px"] / t["delta_px"])
+    assert t["tau_inlet_surface_frames"] == pytest.approx(1.0 / g)
+    assert main(["video", "--out", str(tmp_path / "bad"), "--tau", "1", "--tau-strain", "1"]) == 2
