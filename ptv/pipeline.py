@@ -36,7 +36,7 @@ from .frames import open_video
 from .link import LinkParams, StreamLinker
 from .locate import LocateParams, band_strips, label_species, learn_species, locate_array
 from .stream import locate_stream
-from .surface import check_surface_in_frame, detect_surface, fit_rise, surface_offset, to_rising_frame
+from .surface import check_surface_in_frame, detect_surface, fit_rise, slide_rate, surface_offset, to_rising_frame
 
 __all__ = ["TrackParams", "Tracker", "track_frames", "kinematics", "track", "write_kinematics", "write_tracks",
            "read_tracks", "load_tracks", "rebin", "TRACK_COLUMNS"]
@@ -309,9 +309,10 @@ class Tracker:
         """The released rows kept in memory (no ``sink``): ``(n, 6)`` float array."""
         return np.concatenate(self._rows) if self._rows else np.zeros((0, 6))
 
-    def meta(self, fps=None, px_size=None, frame_step: int = 1, video: str | None = None) -> dict:
+    def meta(self, fps=None, px_size=None, frame_step: int = 1, video: str | None = None,
+             max_lag: float | None = None) -> dict:
         """The tracking summary (``kinematics.json``'s tracking part): surface, rise fitted on
-        all frames, units, species model."""
+        all frames, units, species model; ``max_lag`` (s) bounds the MSD lags of D."""
         si, Lu, Tu = _units(fps, px_size)
         s = self.surface
         d = self.p.diameter_px
@@ -323,7 +324,10 @@ class Tracker:
                 "rise_velocity_err": v_err * Lu / Tu if math.isfinite(v_err) else float("nan"),
                 "vertical_rise_velocity": v_px / math.cos(s.alpha) * Lu / Tu if math.isfinite(v_px) else float("nan"),
                 "n_frames": len(self.frames), "species_model": self.species_model.to_dict(),
-                "video": video}
+                "video": video,
+                # the feed-zone edge's slide along the surface (ptv.surface.to_rising_frame)
+                "xs_drift": slide_rate(v_px if math.isfinite(v_px) else 0.0, s) * Lu / Tu,
+                "max_lag_s": max_lag}
 
     def table(self, raw: np.ndarray, meta: dict) -> pd.DataFrame:
         """Released rows -> the tracks table (:data:`TRACK_COLUMNS`): image x, y (px), the
@@ -520,7 +524,8 @@ def _units(fps, px_size):
 
 # --- kinematics from tracks --------------------------------------------------------
 
-def kinematics(tracks: pd.DataFrame, bins: Bins = Bins(), meta: dict | None = None) -> Kinematics:
+def kinematics(tracks: pd.DataFrame, bins: Bins = Bins(), meta: dict | None = None,
+               max_lag: float | None = None) -> Kinematics:
     """Fields, profiles, delta, k, q, rise and D (paper §3) of a tracks table, in memory.
 
     Parameters
@@ -532,6 +537,9 @@ def kinematics(tracks: pd.DataFrame, bins: Bins = Bins(), meta: dict | None = No
     meta : dict, optional
         The tracking summary (``units``, ``diameter``, ``surface_L``, ``fps``,
         ``frame_step``); default ``tracks.attrs["heapseg"]``.
+    max_lag : float, optional
+        Longest lag of the mean-square displacement used for D, seconds (needs ``fps``);
+        default: up to 256 frames, until MSD/(2 dt) levels off (:mod:`ptv.fields`).
 
     Returns
     -------
@@ -544,13 +552,15 @@ def kinematics(tracks: pd.DataFrame, bins: Bins = Bins(), meta: dict | None = No
     if meta is None:
         raise InputError("tracks carry no tracking summary (attrs['heapseg']): pass meta=, or use "
                          "heapseg.ptv.compute_kinematics(tracks, d, dt, bins)")
+    if max_lag is not None:  # seconds: the longest MSD lag for D (ptv.fields)
+        meta = {**meta, "max_lag_s": float(max_lag)}
     for k in ("units", "surface_L", "diameter"):
         if k not in meta:
             raise InputError(f"meta lacks {k!r}: not a heapseg tracking summary")
     missing = [c for c in ("frame", "particle", "xs", "zs") if c not in tracks.columns]
     if missing:
         raise InputError(f"tracks: missing column(s) {', '.join(missing)}")
-    t = tracks[["frame", "particle", "xs", "zs"]]
+    t = tracks[[c for c in ("frame", "particle", "xs", "zs", "species") if c in tracks.columns]]
     if not t["frame"].is_monotonic_increasing:
         t = t.sort_values("frame", kind="stable")
 
@@ -563,11 +573,9 @@ def kinematics(tracks: pd.DataFrame, bins: Bins = Bins(), meta: dict | None = No
 
 def _kinematics_of(chunks, meta: dict, bins: Bins, on_chunk=None) -> Kinematics:
     """:class:`Kinematics` of frame-ordered track chunks (memory flat), summary complete."""
-    d = meta["diameter"]
     step = int(meta.get("frame_step", 1) or 1)
     # tracks are indexed by file frame; with a step S consecutive detections are S frames apart
-    dt = step * (1.0 / meta["fps"] if meta.get("fps") else 1.0)
-    acc = FieldAccumulator(d, bins, (0.0, meta["surface_L"]), dt)
+    acc = FieldAccumulator.from_meta(meta, bins)
     n_tracks = _accumulate(chunks, acc, step, on_chunk=on_chunk)
     if n_tracks == 0:
         raise InputError("no tracks: nothing was linked")
@@ -600,14 +608,14 @@ def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, o
     Pairs up to ``acc.max_lag`` frames apart straddle blocks, so the last
     ``max_lag`` frames of a block are kept for the next.  Returns the number of tracks.
     """
-    cols = ("frame", "particle", "xs", "zs")
-    pending = None  # the four columns as arrays, frame-ordered
+    cols = ("frame", "particle", "xs", "zs", "species")  # species: per-species MSD (ptv.fields)
+    pending = None  # the columns as arrays, frame-ordered
     ids = np.zeros(0, np.int64)
     lag = acc.max_lag
     for ch in chunks:
         if on_chunk is not None:
             on_chunk(ch)
-        a = [ch[c].to_numpy() for c in cols]
+        a = [ch[c].to_numpy() if c in ch.columns else np.zeros(len(ch), np.int8) for c in cols]
         if step != 1:
             a[0] = a[0] // step
         ids = np.union1d(ids, np.unique(a[1]))  # (unique first: hashing, then a small sort)
@@ -696,7 +704,8 @@ def write_tracks(path, tracks: pd.DataFrame) -> None:
 
 def track(video_path, diameter_px: float, out, surface="auto", fps: float | None = None,
           px_size: float | None = None, frames: str | None = None, bins: Bins = Bins(),
-          params: TrackParams | None = None, progress: bool = True, _return_kinematics: bool = False) -> dict:
+          params: TrackParams | None = None, progress: bool = True, max_lag: float | None = None,
+          _return_kinematics: bool = False) -> dict:
     """Track a heap video and write the kinematics folder atomically (``heap-ptv track``).
 
     The work is that of :func:`track_frames` and :func:`kinematics`, streamed: the
@@ -737,7 +746,7 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
         with open(raw_path, "wb") as raw:
             tr = Tracker(p, video.shape, surface, background=bg, sink=lambda rows: np.save(raw, rows))
             _run(video, tr, p.workers, progress)
-        meta = tr.meta(fps, px_size, video.range.step, str(video_path))
+        meta = tr.meta(fps, px_size, video.range.step, str(video_path), max_lag=max_lag)
         writer = TracksWriter(tmp / TRACKS_FILE)
         try:
             kin = _kinematics_of((tr.table(a, meta) for a in _iter_raw(raw_path)), meta, bins,
@@ -815,7 +824,7 @@ def rebin(folder, bins: Bins = Bins()) -> dict:
     def chunks():
         try:
             f = pq.ParquetFile(tp)
-            for b in f.iter_batches(batch_size=200_000, columns=["frame", "particle", "xs", "zs"]):
+            for b in f.iter_batches(batch_size=200_000, columns=["frame", "particle", "xs", "zs", "species"]):
                 yield b.to_pandas()
         except (OSError, ValueError) as exc:
             raise InputError(f"cannot read {tp}: {exc}") from None

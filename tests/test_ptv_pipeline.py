@@ -25,7 +25,7 @@ def heap(tmp_path_factory):
     from heapseg.synthetic.writers import write_video
 
     root = tmp_path_factory.mktemp("heap")
-    v = HeapVideo(n_frames=N_FRAMES, D=0.05, seed=4)
+    v = HeapVideo(n_frames=N_FRAMES, D=0.05, seed=4, tau=0.0)  # fresh steps; memory: test_ptv_hard_videos
     write_video(v, root / "video.avi", "avi", trajectories=root / "trajectories.csv.gz", progress=False)
     return root, v, v.truth()
 
