@@ -79,6 +79,27 @@ class Material:
         Exponent ``a``: the ring peaks at ``r/R = sqrt(a / (a + 1))``.
     transmit : float
         Fraction of the background seen through the bead (glass).
+    caustic : float
+        Peak of a bright caustic spot on the side away from the light (a clear
+        ball lens focusing the light), Gaussian of sigma ``caustic_width * R``
+        centred at ``-0.6 R (l_x, l_y)`` (the bead centre under frontal light).
+    refract : float
+        With ``RenderStyle.backdrop``: the transmitted backdrop is seen at
+        ``centre + refract * (pixel - centre)`` (a ball lens: negative = the
+        backdrop behind the bead inverted and shrunk).  0 = straight through.
+    texture : float
+        Relative amplitude of a fixed pattern of each bead (bubbles,
+        striations, surface wear): three plane waves of wavelength
+        ``texture_scale * R`` at random angles and phases per bead.
+    mark, mark_kind, mark_width : float, str, float
+        A dark marking (paint, a coloured band seen grey by the camera): the
+        intensity is multiplied by ``1 - mark`` inside a band of half-width
+        ``mark_width * R`` through the centre at a random angle per bead
+        (``"band"``), or inside a dot of radius ``mark_width * R`` at a random
+        place within ``0.45 R`` of the centre (``"dot"``).
+
+    The last five fields are off (0) by default: the four looks of
+    :data:`MATERIALS` do not use them.  :func:`centroid_offset` ignores them.
     """
 
     albedo: float
@@ -88,6 +109,21 @@ class Material:
     rim: float = 0.0
     rim_power: float = 2.0
     transmit: float = 0.0
+    # --- further looks (synthetic.looks); all off by default, so the four paper looks
+    # above render bit for bit as before
+    caustic: float = 0.0
+    caustic_width: float = 0.2
+    refract: float = 0.0
+    texture: float = 0.0
+    texture_scale: float = 0.4
+    mark: float = 0.0
+    mark_kind: str = "band"
+    mark_width: float = 0.3
+
+    @property
+    def has_extras(self) -> bool:
+        """True when the look uses a caustic, refraction, texture or marking."""
+        return bool(self.caustic or self.refract or self.texture or self.mark)
 
 
 #: The four bead species of the paper's Table 1.
@@ -152,6 +188,11 @@ class RenderStyle:
         2 brings that to ~0.01 px at about twice the cost.
     materials : dict
         Material table; defaults to :data:`MATERIALS`.
+    backdrop : numpy.ndarray, optional
+        ``(height, width)`` grey levels 0..1 of what lies behind the beads
+        (replaces the uniform ``background`` where no bead is, and is what a
+        transmitting bead shows, refracted by ``Material.refract``).  Must have
+        the frame's shape.  None (default): the uniform ``background``.
     """
 
     background: float = 0.06
@@ -165,6 +206,7 @@ class RenderStyle:
     albedo_jitter: float = 0.0
     supersample: int = 1
     materials: dict = field(default_factory=lambda: dict(MATERIALS), compare=False, hash=False)
+    backdrop: object = field(default=None, compare=False, hash=False, repr=False)
 
     def __post_init__(self):
         if not 0.0 <= float(self.background) <= 1.0:
@@ -285,6 +327,76 @@ def _shade(dx, dy, radius, mat: Material, light, half, background, albedo_scale=
     return cov, inten
 
 
+_N_BEAD_PARAMS = 9  # per-bead random numbers of the extra looks: 3 x (angle, phase), mark angle, dot (r, phi)
+
+
+def _bead_params(n: int, gen, ids) -> np.ndarray:
+    """``(n, 9)`` uniforms in [0, 1) per bead for textures and markings: a fixed function of
+    ``ids`` when given (a bead keeps its pattern from frame to frame), else drawn from ``gen``."""
+    if ids is not None:
+        z = np.asarray(ids, dtype=np.uint64).ravel()
+        cols = []
+        with np.errstate(over="ignore"):
+            for j in range(_N_BEAD_PARAMS):
+                v = z * np.uint64(_N_BEAD_PARAMS + 1) + np.uint64(0x632BE59BD9B4E019 + 7919 * j)
+                v = (v ^ (v >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+                v = (v ^ (v >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+                v = v ^ (v >> np.uint64(31))
+                cols.append((v >> np.uint64(11)).astype(np.float64) / float(1 << 53))
+        return np.stack(cols, axis=1).astype(np.float32)
+    return gen.random((n, _N_BEAD_PARAMS), dtype=np.float32)
+
+
+def _look_terms(inten, dx, dy, radius, mat: Material, light, pb, transmitted=None):
+    """Add the extra look terms of ``mat`` (caustic, transmitted backdrop, texture, marking)
+    to ``inten`` (pixels at offsets ``dx, dy`` from their bead's centre; ``pb`` the bead's
+    :func:`_bead_params` per pixel, last axis 9).  Returns the new intensity."""
+    ux = dx / radius
+    uy = dy / radius
+    if transmitted is not None:
+        inten = inten + np.float32(mat.transmit) * transmitted
+    if mat.caustic:
+        cx, cy = -0.6 * float(light[0]), -0.6 * float(light[1])
+        g = ((ux - np.float32(cx)) ** 2 + (uy - np.float32(cy)) ** 2) * np.float32(-0.5 / mat.caustic_width ** 2)
+        inten = inten + np.float32(mat.caustic) * np.exp(g)
+    if mat.texture:
+        k = np.float32(2.0 * np.pi / mat.texture_scale)
+        t = 0.0
+        for j in range(3):
+            ang = pb[..., 2 * j] * np.float32(np.pi)
+            ph = pb[..., 2 * j + 1] * np.float32(2.0 * np.pi)
+            t = t + np.cos(k * (ux * np.cos(ang) + uy * np.sin(ang)) + ph)
+        inten = inten * (1.0 + np.float32(mat.texture / 3.0) * t)
+    if mat.mark:
+        w = np.float32(mat.mark_width)
+        if mat.mark_kind == "dot":
+            rho = np.float32(0.45) * np.sqrt(pb[..., 7])
+            phi = pb[..., 8] * np.float32(2.0 * np.pi)
+            dist = np.hypot(ux - rho * np.cos(phi), uy - rho * np.sin(phi))
+        else:
+            ang = pb[..., 6] * np.float32(np.pi)
+            dist = np.abs(uy * np.cos(ang) - ux * np.sin(ang))
+        m = np.clip((w - dist) / np.float32(0.1) + np.float32(0.5), 0.0, 1.0)  # soft edge 0.1 R
+        inten = inten * (1.0 - np.float32(mat.mark) * m)
+    return inten.astype(np.float32, copy=False)
+
+
+def _sample(img: np.ndarray, x, y) -> np.ndarray:
+    """Bilinear sample of ``img`` at ``(x, y)`` (pixel centres at integers), edges clamped."""
+    h, w = img.shape
+    x = np.clip(x, 0.0, w - 1.0)
+    y = np.clip(y, 0.0, h - 1.0)
+    x0 = np.minimum(np.floor(x).astype(np.intp), w - 2) if w > 1 else np.zeros(np.shape(x), np.intp)
+    y0 = np.minimum(np.floor(y).astype(np.intp), h - 2) if h > 1 else np.zeros(np.shape(y), np.intp)
+    fx = (x - x0).astype(np.float32)
+    fy = (y - y0).astype(np.float32)
+    x1 = np.minimum(x0 + 1, w - 1)
+    y1 = np.minimum(y0 + 1, h - 1)
+    top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
+    bot = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
+    return (top * (1 - fy) + bot * fy).astype(np.float32)
+
+
 def _check_particles(x, y, diameter, light):
     x = np.asarray(x, dtype=np.float64).ravel()
     y = np.asarray(y, dtype=np.float64).ravel()
@@ -344,6 +456,15 @@ def render_particles(shape, x, y, diameter, light, *, heavy_material="steel", li
         jitter = (1.0 + style.albedo_jitter * gen.standard_normal(x.size)).astype(np.float32)
     else:
         jitter = np.ones(x.size, dtype=np.float32)
+    backdrop = None
+    if style.backdrop is not None:
+        backdrop = np.asarray(style.backdrop, dtype=np.float32)
+        if backdrop.shape != (h, w):
+            raise InputError(f"style.backdrop must have the frame's shape {(h, w)}, got {backdrop.shape}")
+    pbead = None
+    if x.size and (mh.has_extras or ml.has_extras):  # (drawn only for the extra looks)
+        gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(0 if rng is None else rng)
+        pbead = _bead_params(x.size, gen, ids)
 
     npx = h * w
     flats, covs, ints = [], [], []
@@ -372,25 +493,42 @@ def render_particles(shape, x, y, diameter, light, *, heavy_material="steel", li
                 valid = ((r2 < (rad[:, None, None] + reach) ** 2)
                          & ((jx >= 0) & (jx < w))[:, None, :] & ((iy >= 0) & (iy < h))[:, :, None])
                 pi, ri, ci = np.nonzero(valid)  # shade only the pixels a bead covers
+                extra = mat.has_extras or (backdrop is not None and mat.transmit)
+                bg_shade = 0.0 if (backdrop is not None and mat.transmit) else bg
                 if ss == 1:
-                    cov, inten = _shade(dx[pi, ci], dy[pi, ri], rad[pi], mat, lvec, half,
-                                        bg, jitter[sel][pi])
-                    ci_ = cov * inten
+                    pdx, pdy, prad = dx[pi, ci], dy[pi, ri], rad[pi]
+                    cov, inten = _shade(pdx, pdy, prad, mat, lvec, half, bg_shade, jitter[sel][pi])
                 else:  # ss x ss sub-samples per pixel, ramp of width 1/ss each
-                    cov, inten = _shade(dx[pi, ci][None, :] + sub_x, dy[pi, ri][None, :] + sub_y,
-                                        rad[pi][None, :], mat, lvec, half, bg, jitter[sel][pi][None, :],
+                    pdx, pdy, prad = dx[pi, ci][None, :] + sub_x, dy[pi, ri][None, :] + sub_y, rad[pi][None, :]
+                    cov, inten = _shade(pdx, pdy, prad, mat, lvec, half, bg_shade, jitter[sel][pi][None, :],
                                         ramp=float(ss))
+                if extra:
+                    trans = None
+                    if backdrop is not None and mat.transmit:
+                        k = np.float32(mat.refract) if mat.refract else np.float32(1.0)
+                        trans = _sample(backdrop, cx[pi] + k * pdx,
+                                        cy[pi] + k * pdy)
+                    pb = pbead[sel][pi] if pbead is not None else np.zeros((pi.size, _N_BEAD_PARAMS), np.float32)
+                    if ss > 1:
+                        pb = pb[None, :, :]
+                    inten = _look_terms(inten, pdx, pdy, prad, mat, lvec, pb, trans)
+                if ss == 1:
+                    ci_ = cov * inten
+                else:
                     ci_ = (cov * inten).mean(axis=0)
                     cov = cov.mean(axis=0)
                 flats.append(iy[pi, ri] * w + jx[pi, ci])
                 covs.append(cov)
                 ints.append(ci_)
     if not flats:
-        return np.full((h, w), bg, dtype=np.float32)
+        return np.full((h, w), bg, dtype=np.float32) if backdrop is None else backdrop.copy()
     flat = np.concatenate(flats)
     csum = np.bincount(flat, weights=np.concatenate(covs), minlength=npx).astype(np.float32)
     isum = np.bincount(flat, weights=np.concatenate(ints), minlength=npx).astype(np.float32)
-    frame = np.float32(bg) * (1.0 - np.minimum(csum, 1.0)) + isum / np.maximum(csum, 1.0)
+    if backdrop is None:
+        frame = np.float32(bg) * (1.0 - np.minimum(csum, 1.0)) + isum / np.maximum(csum, 1.0)
+    else:
+        frame = backdrop.ravel() * (1.0 - np.minimum(csum, 1.0)) + isum / np.maximum(csum, 1.0)
     return frame.reshape(h, w)
 
 
