@@ -542,6 +542,37 @@ def _em2(z: np.ndarray, n_iter: int = 200, shrink: float = 0.2, tol: float = 1e-
     return params, wt, resp
 
 
+def _separation(z: np.ndarray, seed: int = 0) -> tuple[float, float]:
+    """Do the beads form two classes?  Cross-fitted: a two-class mixture fitted to one half
+    gives a discriminant direction; the other half, projected on it, gets a 1D two-Gaussian
+    fit (:func:`ptv.locate.learn_species`), whose components give Ashman's D
+    ``|mu1 - mu0| / sqrt((s0^2 + s1^2) / 2)`` and the overlap (mean smaller posterior); the
+    worse of the two halves is returned.  A split of one continuous class (bead size,
+    highlight position) overfits the direction on one half and does not carry to the other;
+    a unimodal projection fits two overlapping components (small D)."""
+    from .locate import learn_species
+
+    half = np.random.default_rng(seed).permutation(len(z)) % 2
+    ds, ovs = [], []
+    for a in (0, 1):
+        za, zb = z[half == a], z[half != a]
+        params, _, _ = _em2(za)
+        ci = 0.5 * (params[0][1] + params[1][1])
+        v = zb @ (ci @ (params[1][0] - params[0][0]))
+        try:
+            m = learn_species(v)
+        except InputError:
+            return 0.0, 0.5
+        mu, sg, wt = np.asarray(m.mu), np.asarray(m.sigma), np.asarray(m.weight)
+        ds.append(float(abs(mu[1] - mu[0]) / math.sqrt(0.5 * (sg[0] ** 2 + sg[1] ** 2))))
+        lp = -0.5 * ((v[:, None] - mu) / sg) ** 2 + np.log(wt / sg)
+        lp -= lp.max(axis=1, keepdims=True)
+        post = np.exp(lp)
+        post /= post.sum(axis=1, keepdims=True)
+        ovs.append(float(np.mean(post.min(axis=1))))
+    return min(ds), max(ovs)
+
+
 #: Fraction of the synthetic looks (synthetic.looks, at located positions) on which the
 #: rule "the brighter class is the light species" held: 7 of 10 (it fails for clear glass
 #: over a dark backdrop, and for a dark-banded light bead against a plain heavy one).
@@ -618,16 +649,8 @@ def learn_unsupervised(features, c0: float | None = None, near_inlet=None, diame
     lum = [float((params[c][0] * scale + center)[bright_feat].mean()) for c in (0, 1)]
     if lum[0] > lum[1]:
         params, wt, resp = params[::-1], wt[::-1], resp[:, ::-1]
-    # separation along the discriminant: Ashman's D of the two projected classes
     lab = resp[:, 1] > 0.5
-    ci = 0.5 * (params[0][1] + params[1][1])
-    proj = z @ (ci @ (params[1][0] - params[0][0]))
-    if lab.sum() >= 2 and (~lab).sum() >= 2:
-        s0, s1 = proj[~lab].std(), proj[lab].std()
-        ashman = float(abs(proj[lab].mean() - proj[~lab].mean()) / math.sqrt(0.5 * (s0 ** 2 + s1 ** 2) + 1e-300))
-    else:
-        ashman = 0.0
-    overlap = float(np.mean(resp.min(axis=1)))
+    ashman, overlap = _separation(z)
     separated = bool(ashman >= min_d and overlap <= max_overlap and min(wt) >= 0.03)
     problems = []
     if not separated:

@@ -1,0 +1,377 @@
+"""Species labels from pure references and without them (issue 16), on looks held out of tuning.
+
+The classifier (heapseg.ptv.species) was developed on synthetic.looks.TUNING_LOOKS only; the
+HELD_OUT_LOOKS (clear glass over bright and dark backdrops, frontal and oblique light, a
+dark-banded ceramic against a plain one, a dotted coloured bead against oblique steel) test it.
+Truth: every rendered bead's species; located beads are matched to the nearest true centre.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.spatial import cKDTree
+
+from heapseg.errors import InputError
+from heapseg.ptv import species as S
+from heapseg.ptv.locate import LocateParams, locate_array, locate_frame
+from heapseg.synthetic.looks import (HELD_OUT_LOOKS, LOOK_MATERIALS, LOOKS, TUNING_LOOKS, look_style,
+                                     make_backdrop, render_mixed, render_pure)
+from heapseg.synthetic.render import MATERIALS, RenderStyle, light_direction, render_frame
+
+D = 10.0
+# Looks on which the located beads are labelled.  The locator (ptv.locate, polarity "both") is
+# not this module's: at d = 10 px it finds only 15-50 % of the glass beads in mixed beds, and
+# over a bright backdrop (clear glass) under half of all beads with 50-60 % of its detections
+# between beads (docs/species.md).  On those two looks the labels are tested at the true centres
+# and for calibration (never confidently wrong), not for accuracy on the locator's detections.
+LOCATOR_OK = tuple(k for k in LOOKS if k not in ("steel-clearglass-bright-oblique",
+                                                 "steel-clearglass-bright-frontal"))
+
+
+def test_tuning_and_held_out_split():
+    assert set(TUNING_LOOKS) | set(HELD_OUT_LOOKS) == set(LOOKS)
+    assert not set(TUNING_LOOKS) & set(HELD_OUT_LOOKS)
+    assert len(HELD_OUT_LOOKS) >= 4
+    # the headline pair of the paper (Fig. 10 top) is in both sets, in different guises
+    assert any(LOOKS[k].light == "clear_glass" for k in HELD_OUT_LOOKS)
+    assert any(LOOKS[k].light == "clear_glass" for k in TUNING_LOOKS)
+
+
+@functools.lru_cache(maxsize=None)
+def _refs(look):
+    return render_pure(look, "heavy", seed=11), render_pure(look, "light", seed=12)
+
+
+@functools.lru_cache(maxsize=None)
+def _mixed(look, seed=21, c_light=0.5):
+    return render_mixed(look, seed=seed, c_light=c_light)
+
+
+def _interior(img, x, y, m=D):
+    return (x > m) & (x < img.shape[1] - 1 - m) & (y > m) & (y < img.shape[0] - 1 - m)
+
+
+def _true_features(img, x, y, seed, shifted=True):
+    """Features at the true centres plus a localisation error of 0.05 d (sigma)."""
+    rng = np.random.default_rng(seed)
+    keep = _interior(img, x, y)
+    xx = x[keep] + 0.05 * D * rng.standard_normal(keep.sum())
+    yy = y[keep] + 0.05 * D * rng.standard_normal(keep.sum())
+    f = S.features_shifted(img, xx, yy, D) if shifted else S.features_at(img, xx, yy, D)
+    return f, keep
+
+
+@functools.lru_cache(maxsize=None)
+def _located(look, seed=21):
+    """Mixed frame located with the video's locator; features and truth of the matched beads."""
+    img, x, y, lt = _mixed(look, seed)
+    a = locate_array(img, LocateParams(D, polarity="both"))
+    dd, j = cKDTree(np.c_[x, y]).query(a[:, :2])
+    ok = (dd < 0.3 * D) & _interior(img, a[:, 0], a[:, 1])
+    return img, a[ok], lt[j[ok]]
+
+
+@functools.lru_cache(maxsize=None)
+def _trained(look):
+    (h, *_), (l, *_) = _refs(look)
+    return S.train_from_references(h, l, D, locate_params=LocateParams(D, polarity="both"))
+
+
+# --- the new looks -----------------------------------------------------------------
+
+def test_paper_looks_use_no_extra_terms():
+    # the four looks of the paper keep the original shading model (the extra terms are off)
+    assert not any(m.has_extras for m in MATERIALS.values())
+    assert LOOK_MATERIALS["clear_glass"].has_extras
+
+
+def _one_bead(mat_name, style, x=20.3, y=19.6, d=24.0, seed=0, ids=None):
+    if mat_name not in style.materials:
+        style = style.with_(materials=dict(LOOK_MATERIALS))
+    return render_frame((40, 40), [x], [y], d, True, light_material=mat_name, style=style, rng=seed,
+                        ids=ids).astype(float)
+
+
+def test_clear_glass_caustic_lies_opposite_the_light():
+    # light from the upper left (azimuth 225 deg: -x, -y); the caustic is a bright spot on the
+    # lower right half of the bead, the highlight towards the light
+    az = 225.0
+    st = RenderStyle(light_dir=light_direction(az, 45.0))
+    img = _one_bead("clear_glass", st)
+    mat = LOOK_MATERIALS["clear_glass"]
+    from dataclasses import replace
+
+    no_caustic = _one_bead("clear_glass", st.with_(materials={**LOOK_MATERIALS,
+                                                              "clear_glass": replace(mat, caustic=0.0)}))
+    diff = img - no_caustic
+    yy, xx = np.mgrid[0:40, 0:40]
+    w = np.clip(diff, 0, None)
+    cx, cy = (w * xx).sum() / w.sum() - 20.3, (w * yy).sum() / w.sum() - 19.6
+    lx, ly, _ = light_direction(az, 45.0)
+    # offset -0.6 R (l_x, l_y) with R = 12 px (pixel-centre rendering blurs it by < 0.5 px)
+    assert cx == pytest.approx(-0.6 * 12 * lx, abs=0.6)
+    assert cy == pytest.approx(-0.6 * 12 * ly, abs=0.6)
+    assert cx * lx + cy * ly < 0
+
+
+def test_clear_glass_shows_its_backdrop():
+    dark = look_style("steel-clearglass-dark-frontal", (40, 40), noise_sigma=0.0, blur_sigma=0.0,
+                      gradient=0.0, vignette=0.0, albedo_jitter=0.0)
+    bright = dark.with_(background=0.7, backdrop=np.full((40, 40), 0.7, np.float32))
+    a = _one_bead("clear_glass", dark)
+    b = _one_bead("clear_glass", bright)
+    ring = (np.hypot(*np.mgrid[0:40, 0:40][::-1] - np.array([20.3, 19.6])[:, None, None]) < 6)
+    # transmits 0.75 of the backdrop: the bead's centre is brighter by ~0.75 * (0.7 - bg)
+    gain = (b[ring].mean() - a[ring].mean()) / 255.0 / (0.7 - dark.background)
+    assert gain == pytest.approx(0.75, abs=0.08)
+    # a steel bead does not transmit: the backdrop does not change it (inside its disc)
+    s_dark = render_frame((40, 40), [20.3], [19.6], 24.0, False, style=dark, rng=0).astype(float)
+    s_bright = render_frame((40, 40), [20.3], [19.6], 24.0, False, style=bright, rng=0).astype(float)
+    assert np.abs(s_bright[ring] - s_dark[ring]).max() <= 1
+
+
+def test_backdrop_texture_seen_inverted_through_the_lens():
+    # a backdrop bright on the left half only: through a ball lens (refract < 0) the bead's left
+    # part shows the right (dark) side, the reverse of what lies around it
+    st = RenderStyle(background=0.0)
+    bd = np.zeros((40, 40), np.float32)
+    bd[:, :20] = 0.8
+    img = _one_bead("clear_glass", st.with_(backdrop=bd))
+    left = img[17:23, 12:17].mean()
+    right = img[17:23, 24:29].mean()
+    assert right > left + 40  # grey levels (8 bit)
+    assert img[5, 2] == pytest.approx(0.8 * 255, abs=1)  # around the bead: the backdrop itself
+
+
+def test_marked_bead_has_a_dark_band_and_texture_is_fixed_per_bead():
+    st = RenderStyle()
+    plain = _one_bead("ceramic", st)
+    marked = _one_bead("marked_ceramic", st)
+    inside = np.hypot(*np.mgrid[0:40, 0:40][::-1] - np.array([20.3, 19.6])[:, None, None]) < 9
+    dark = (plain - marked)[inside]
+    # a band of half-width 0.22 R through the centre: about 2 * 0.22 / pi ~ 14-30 % of the disc, darkened by ~0.6
+    frac = np.mean(dark > 0.3 * plain[inside])
+    assert 0.1 < frac < 0.45
+    # with persistent ids the pattern is the same in every frame, and differs between beads
+    g = LOOK_MATERIALS["clear_glass"]
+    assert g.texture > 0
+    a = _one_bead("clear_glass", st, ids=[7], seed=1)
+    b = _one_bead("clear_glass", st, ids=[7], seed=2)
+    c = _one_bead("clear_glass", st, ids=[8], seed=1)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_backdrop_shape_is_checked():
+    with pytest.raises(InputError, match="backdrop"):
+        render_frame((30, 30), [10.0], [10.0], 8.0, True, style=RenderStyle(backdrop=np.zeros((5, 5))))
+    assert make_backdrop((20, 30), 0.3, 0.1, seed=1).shape == (20, 30)
+
+
+# --- features ------------------------------------------------------------------------
+
+def test_features_of_a_uniform_image_and_bit_depth():
+    img = np.full((40, 40), 100, np.uint8)
+    f = S.features_at(img, [20.0, 15.5], [20.0, 18.2], D)
+    assert f.shape == (2, len(S.FEATURE_NAMES))
+    np.testing.assert_allclose(f[:, :7], 100 / 255, atol=1e-6)  # profile, percentiles
+    np.testing.assert_allclose(f[:, 7:], 0.0, atol=1e-6)        # std, texture, asymmetry
+    img8 = _mixed("steel-glass")[0]
+    f8 = S.features_at(img8, [40.0, 80.3], [40.0, 60.7], D)
+    f16 = S.features_at(img8.astype(np.uint16) * 257, [40.0, 80.3], [40.0, 60.7], D)
+    np.testing.assert_allclose(f16, f8, atol=1e-5)
+    with pytest.raises(InputError):
+        S.features_at(img8, [1.0, 2.0], [1.0], D)
+
+
+# --- with references ---------------------------------------------------------------
+
+@pytest.mark.parametrize("look", list(LOOKS))
+def test_references_label_every_look_at_the_bead_centres(look):
+    """>= 97 % correct on every look (held out or not) from the pure references, beads at their
+    centres with a 0.05 d localisation error."""
+    (h, hx, hy), (l, lx, ly) = _refs(look)
+    clf = S.fit_classifier(_true_features(h, hx, hy, 1)[0], _true_features(l, lx, ly, 2)[0], D)
+    assert clf.cv_accuracy >= 0.97
+    accs = []
+    for seed in (21, 22):
+        img, x, y, lt = _mixed(look, seed)
+        f, keep = _true_features(img, x, y, seed)
+        lab, conf = clf.predict(f)
+        accs.append(np.mean((lab == "light") == lt[keep]))
+        assert np.all((conf >= 0.5) & (conf <= clf.max_conf))
+    assert min(accs) >= 0.97, accs
+
+
+@pytest.mark.parametrize("look", LOCATOR_OK)
+def test_references_label_located_beads(look):
+    """The whole chain: references located like the video, labels on the located beads."""
+    clf = _trained(look)
+    assert clf.cv_accuracy >= 0.97
+    assert min(clf.n_train) >= 100
+    img, a, truth = _located(look)
+    assert len(a) >= 100
+    lab, conf = clf.predict(S.features_shifted(img, a[:, 0], a[:, 1], D))
+    assert np.mean((lab == "light") == truth) >= 0.97
+
+
+def test_confidence_is_calibrated_on_held_out_looks():
+    """Pooled over the held-out looks (located beads, where the locator also fails), no
+    confidence bin is more confident than its accuracy allows, and 0.99+ means >= 99 %."""
+    conf, cor = [], []
+    for look in HELD_OUT_LOOKS:
+        clf = _trained(look)
+        img, a, truth = _located(look)
+        lab, c = clf.predict(S.features_shifted(img, a[:, 0], a[:, 1], D))
+        conf.append(c)
+        cor.append((lab == "light") == truth)
+    conf, cor = np.concatenate(conf), np.concatenate(cor)
+    table = S.reliability_table(conf, cor)
+    for row in table:
+        if row["n"] >= 30:
+            c = row["mean_conf"]
+            # binomial: accuracy below the claimed confidence by more than 3 sigma + 1 % = overconfident
+            assert row["accuracy"] >= c - 3 * math.sqrt(c * (1 - c) / row["n"]) - 0.01, row
+    hi = conf >= 0.99
+    assert hi.sum() >= 200 and cor[hi].mean() >= 0.99
+    # reference beads out of fold: the same table on the training data
+    rel = _trained("steel-clearglass-bright-frontal").meta["reliability"]
+    assert sum(r["n"] for r in rel) == sum(_trained("steel-clearglass-bright-frontal").n_train)
+
+
+def test_indistinguishable_references_give_honest_chance_labels():
+    # two references of the same look: nothing separates them; cross-validation says so and
+    # the calibrated confidence stays near 0.5
+    h1, *_ = render_pure("steel-ceramic", "light", seed=31)
+    h2, *_ = render_pure("steel-ceramic", "light", seed=32)
+    clf = S.train_from_references(h1, h2, D)
+    assert 0.3 <= clf.cv_accuracy <= 0.7
+    img, x, y, _ = _mixed("steel-ceramic")
+    _, conf = clf.predict(S.features_shifted(img, x[_interior(img, x, y)], y[_interior(img, x, y)], D))
+    assert np.median(conf) < 0.7
+
+
+def test_train_from_reference_files_and_videos(tmp_path):
+    import cv2
+
+    (h, *_), (l, *_) = _refs("steel-ceramic")
+    cv2.imwrite(str(tmp_path / "heavy.png"), h)
+    cv2.imwrite(str(tmp_path / "light.png"), l)
+    a = S.train_from_references(tmp_path / "heavy.png", str(tmp_path / "light.png"), D)
+    b = S.train_from_references(h, l, D)
+    assert a.n_train == b.n_train and a.cv_accuracy == b.cv_accuracy
+    # a short video (a stack of frames): more beads
+    h2, *_ = render_pure("steel-ceramic", "heavy", seed=13)
+    c = S.train_from_references(np.stack([h, h2]), [l], D)
+    assert c.n_train[0] > b.n_train[0] and c.n_train[1] == b.n_train[1]
+    d = c.to_dict()
+    assert d["kind"] == "references" and d["cv_accuracy"] >= 0.97 and d["features"] == list(S.FEATURE_NAMES)
+    with pytest.raises(InputError, match="not found"):
+        S.train_from_references(tmp_path / "missing.png", l, D)
+    with pytest.raises(InputError, match="beads found"):
+        S.train_from_references(np.zeros((40, 40), np.uint8), l, D)
+
+
+# --- without references ------------------------------------------------------------
+
+@pytest.mark.parametrize("look", list(LOOKS))
+def test_unsupervised_is_right_or_warns(look):
+    """Without references: >= 95 % correct, or a one-line SpeciesWarning naming the problem."""
+    for seed in (21, 22):
+        img, a, truth = _located(look, seed) if look in LOCATOR_OK else (None, None, None)
+        if img is None:
+            img, x, y, lt = _mixed(look, seed)
+            f, keep = _true_features(img, x, y, seed, shifted=False)
+            truth = lt[keep]
+        else:
+            f = S.features_at(img, a[:, 0], a[:, 1], D)
+        with warnings.catch_warnings(record=True) as w:
+            warnings.simplefilter("always")
+            clf, checks = S.learn_unsupervised(f, c0=0.5, diameter_px=D)
+        msgs = [str(m.message) for m in w if issubclass(m.category, S.SpeciesWarning)]
+        lab, conf = clf.predict(f)
+        acc = np.mean((lab == "light") == truth)
+        assert acc >= 0.95 or msgs, (look, acc)
+        assert all("\n" not in m for m in msgs)
+        assert len(msgs) == len(checks["problems"])
+        # calibrated: the mean confidence does not exceed the accuracy by more than 5 %
+        # (an unverified identity is part of the confidence)
+        assert conf.mean() <= acc + 0.05 or checks["identity_verified"] is False
+
+
+def test_unsupervised_flags_the_issue_failure():
+    # the issue: "89 % labelled light, truth 50 %, confidence 0.999".  A bed whose beads are
+    # nearly all one species labelled against c0 = 0.5: the fraction check fails
+    img, x, y, lt = render_mixed("steel-ceramic", c_light=0.9, seed=5)
+    f, keep = _true_features(img, x, y, 5, shifted=False)
+    with pytest.warns(S.SpeciesWarning, match="disagrees with c0"):
+        clf, checks = S.learn_unsupervised(f, c0=0.5, bright="light")
+    assert checks["c0_ok"] is False and checks["light_fraction"] > 0.8
+    # a pure bed: one class, nothing separates
+    (h, hx, hy), _ = _refs("steel-ceramic")
+    f, _ = _true_features(h, hx, hy, 3, shifted=False)
+    with pytest.warns(S.SpeciesWarning, match="do not separate"):
+        _, checks = S.learn_unsupervised(f, bright="light")
+    assert not checks["separated"]
+
+
+def test_unsupervised_identity_from_c0_and_from_the_caller():
+    # clear glass over a dark backdrop under frontal light is darker than steel: the
+    # brightness rule names the classes the wrong way round.  A feed with c0 = 0.25 settles it.
+    img, x, y, lt = render_mixed("steel-clearglass-dark-frontal", c_light=0.25, seed=8)
+    f, keep = _true_features(img, x, y, 8, shifted=False)
+    truth = lt[keep]
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        clf, checks = S.learn_unsupervised(f, c0=0.25)
+    assert checks["identity_verified"] and checks["identity"].startswith("from c0")
+    assert checks["ok"] and not [m for m in w if issubclass(m.category, S.SpeciesWarning)]
+    lab, conf = clf.predict(f)
+    assert np.mean((lab == "light") == truth) >= 0.95
+    # 50:50 and no word from the caller: unverified, warned, and the confidence says so
+    img, x, y, lt = _mixed("steel-clearglass-dark-frontal")
+    f, keep = _true_features(img, x, y, 9, shifted=False)
+    with pytest.warns(S.SpeciesWarning, match="unverified"):
+        clf, checks = S.learn_unsupervised(f, c0=0.5)
+    _, conf = clf.predict(f)
+    assert conf.max() <= 0.7 + 1e-9
+    # the caller knows the glass is the darker bead here
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", S.SpeciesWarning)
+        clf, checks = S.learn_unsupervised(f, c0=0.5, bright="heavy")
+    lab, conf = clf.predict(f)
+    assert np.mean((lab == "light") == lt[keep]) >= 0.95 and conf.max() > 0.9
+
+
+# --- applying it to frames and tracks -------------------------------------------------
+
+def test_label_frame_and_label_tracks():
+    clf = _trained("steel-clearglass-dark-frontal")
+    frames = [_mixed("steel-clearglass-dark-frontal", s)[0] for s in (21, 22)]
+    feats = [locate_frame(img, LocateParams(D, polarity="both")) for img in frames]
+    out = S.label_frame(frames[0], feats[0], clf)
+    assert list(out.columns[:4]) == list(feats[0].columns)
+    assert set(out["species"]) <= {"heavy", "light"}
+    np.testing.assert_allclose(out["species_conf"], np.where(out["p_light"] > 0.5, out["p_light"],
+                                                             1 - out["p_light"]))
+    lab, conf = clf.predict(S.features_shifted(frames[0], feats[0]["x"], feats[0]["y"], D))
+    assert np.array_equal(out["species"].to_numpy(), lab)
+    tracks = pd.concat([f.assign(frame=i, particle=np.arange(len(f))) for i, f in enumerate(feats)],
+                       ignore_index=True)
+    lt = S.label_tracks(tracks, frames, clf)
+    np.testing.assert_allclose(lt.loc[lt["frame"] == 0, "species_conf"].to_numpy(), out["species_conf"].to_numpy())
+    assert lt["species"].notna().all()
+    # frames it does not hold keep no label
+    part = S.label_tracks(tracks, {1: frames[1]}, clf)
+    assert part.loc[part["frame"] == 0, "species"].isna().all()
+    assert part.loc[part["frame"] == 1, "species"].notna().all()
+    empty = S.label_frame(frames[0], feats[0].iloc[:0], clf)
+    assert len(empty) == 0 and "species" in empty
+    with pytest.raises(InputError, match="column"):
+        S.label_frame(frames[0], pd.DataFrame({"a": [1.0]}), clf)
