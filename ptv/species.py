@@ -23,8 +23,10 @@ and a pure light bed (same lighting, same bead size) are located with the same l
 Gaussian per class, covariance shrunk towards the pooled one) is fitted in a few NumPy
 lines.  Its accuracy is k-fold cross-validated; the out-of-fold log-likelihood ratios
 calibrate the confidence (Platt scaling with Platt's smoothed targets, so separable
-references do not give an infinitely steep map), capped at ``1 - 1/(2 n)`` for ``n``
-reference beads (a data set of ``n`` beads cannot vouch for more).  A bead whose
+references do not give an infinitely steep map), capped by what the out-of-fold beads
+vouch for: the Laplace estimate ``1 - (k + 1) / (m + 2)`` of the accuracy of the ``m``
+beads calibrated at 0.99 or more (``k`` of them wrong; when ``m >= 20``), and never
+above ``1 - 1/(2 n)`` for ``n`` reference beads.  A bead whose
 features lie far outside both reference classes (squared Mahalanobis distance beyond
 the 99.9 % quantile of the reference beads' own) gets confidence 0.5: the references do
 not describe it.
@@ -389,10 +391,17 @@ def fit_classifier(heavy_features, light_features, diameter_px: float, *, k: int
     del zs
     # atypical: beyond the 99.9 % quantile of the class's own beads, widened by a third
     d2_max = tuple(float(1.33 * np.quantile(d2[y == c, c], 0.999)) for c in (0, 1))
-    max_conf = 1.0 - 1.0 / (2.0 * len(y))
-    p = np.clip(1 / (1 + np.exp(-np.clip(a * s_oof + b, -500, 500))), 1 - max_conf, max_conf)
+    # the cap: what the out-of-fold beads can vouch for.  Of the m beads calibrated at 0.99 or
+    # more, k were wrong: the Laplace estimate 1 - (k + 1) / (m + 2) of their accuracy bounds
+    # the confidence (when m >= 20), and never more than 1 - 1/(2n)
+    p = 1 / (1 + np.exp(-np.clip(a * s_oof + b, -500, 500)))
     conf = np.where(p > 0.5, p, 1 - p)
     correct = (p > 0.5) == (y == 1)
+    top = conf >= 0.99
+    max_conf = 1.0 - 1.0 / (2.0 * len(y))
+    if top.sum() >= 20:
+        max_conf = min(max_conf, 1.0 - (np.sum(~correct[top]) + 1.0) / (top.sum() + 2.0))
+    conf = np.minimum(conf, max_conf)
     meta = {"cv_folds": int(k), "shrink": float(shrink),
             "reliability": reliability_table(conf, correct)}
     return SpeciesClassifier(float(diameter_px), center, scale, tuple(params), (a, b), float(max_conf),

@@ -280,29 +280,44 @@ def test_train_from_reference_files_and_videos(tmp_path):
 
 # --- without references ------------------------------------------------------------
 
+def _unsup(f, **kw):
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        clf, checks = S.learn_unsupervised(f, diameter_px=D, **kw)
+    msgs = [str(m.message) for m in w if issubclass(m.category, S.SpeciesWarning)]
+    assert all("\n" not in m for m in msgs)
+    assert len(msgs) == len(checks["problems"])
+    return clf, checks, msgs
+
+
 @pytest.mark.parametrize("look", list(LOOKS))
 def test_unsupervised_is_right_or_warns(look):
     """Without references: >= 95 % correct, or a one-line SpeciesWarning naming the problem."""
     for seed in (21, 22):
-        img, a, truth = _located(look, seed) if look in LOCATOR_OK else (None, None, None)
-        if img is None:
+        if look in LOCATOR_OK:
+            img, a, truth = _located(look, seed)
+            f = S.features_at(img, a[:, 0], a[:, 1], D)
+        else:
             img, x, y, lt = _mixed(look, seed)
             f, keep = _true_features(img, x, y, seed, shifted=False)
             truth = lt[keep]
-        else:
-            f = S.features_at(img, a[:, 0], a[:, 1], D)
-        with warnings.catch_warnings(record=True) as w:
-            warnings.simplefilter("always")
-            clf, checks = S.learn_unsupervised(f, c0=0.5, diameter_px=D)
-        msgs = [str(m.message) for m in w if issubclass(m.category, S.SpeciesWarning)]
+        # which class is light, left to the brightness rule: named as unverified, priced in
+        clf, checks, msgs = _unsup(f, c0=0.5)
+        assert any("unverified" in m for m in msgs)
+        _, conf = clf.predict(f)
+        # (the rule held on 7 of the 10 looks: on the others every label is swapped, so no
+        # label may claim more than 0.7)
+        assert conf.max() <= S.IDENTITY_PRIOR + 1e-9
+        # the caller says which species is the brighter (as the experimenter knows): now the
+        # separation and c0 checks alone must catch what goes wrong
+        lum = f[:, :3].mean(axis=1)
+        bright = "light" if lum[truth].mean() > lum[~truth].mean() else "heavy"
+        clf, checks, msgs = _unsup(f, c0=0.5, bright=bright)
         lab, conf = clf.predict(f)
         acc = np.mean((lab == "light") == truth)
         assert acc >= 0.95 or msgs, (look, acc)
-        assert all("\n" not in m for m in msgs)
-        assert len(msgs) == len(checks["problems"])
-        # calibrated: the mean confidence does not exceed the accuracy by more than 5 %
-        # (an unverified identity is part of the confidence)
-        assert conf.mean() <= acc + 0.05 or checks["identity_verified"] is False
+        if not msgs:  # calibrated when nothing is flagged
+            assert conf.mean() <= acc + 0.02, (look, conf.mean(), acc)
 
 
 def test_unsupervised_flags_the_issue_failure():
