@@ -184,21 +184,45 @@ def _qda_terms(z, params):
     return np.column_stack(d2), np.column_stack(ll)
 
 
-def _platt(s: np.ndarray, t: np.ndarray, n_iter: int = 100) -> tuple[float, float]:
-    """Platt scaling ``p = 1 / (1 + exp(-(a s + b)))`` with Platt's smoothed targets (Newton)."""
+def _platt(s: np.ndarray, t: np.ndarray, n_iter: int = 100, intercept: bool = False) -> tuple[float, float]:
+    """Platt scaling ``p = 1 / (1 + exp(-(a s + b)))`` with Platt's smoothed targets (Newton).
+
+    By default ``b = 0``: the classes have equal prior weight (the mixture's fraction is not
+    the references'), and with separable references the intercept is not identified -- any
+    boundary in the gap between the classes fits, and a fitted one lands anywhere in it,
+    far from the discriminant's own ``s = 0``."""
     n1, n0 = float(t.sum()), float((1 - t).sum())
     tt = np.where(t > 0, (n1 + 1) / (n1 + 2), 1 / (n0 + 2))
     a, b = 1.0 / max(float(np.std(s)), 1e-9), 0.0
     for _ in range(n_iter):
         p = 1 / (1 + np.exp(-np.clip(a * s + b, -500, 500)))
-        g = np.array([np.sum((p - tt) * s), np.sum(p - tt)])
         w = p * (1 - p) + 1e-12
-        h = np.array([[np.sum(w * s * s), np.sum(w * s)], [np.sum(w * s), np.sum(w)]]) + 1e-9 * np.eye(2)
-        step = np.linalg.solve(h, g)
+        if intercept:
+            g = np.array([np.sum((p - tt) * s), np.sum(p - tt)])
+            h = np.array([[np.sum(w * s * s), np.sum(w * s)], [np.sum(w * s), np.sum(w)]]) + 1e-9 * np.eye(2)
+            step = np.linalg.solve(h, g)
+        else:
+            step = np.array([np.sum((p - tt) * s) / (np.sum(w * s * s) + 1e-12), 0.0])
         a, b = a - step[0], b - step[1]
         if np.max(np.abs(step)) < 1e-10 * (1 + abs(a) + abs(b)):
             break
     return float(a), float(b)
+
+
+def _platt_margin(s: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Platt calibration of out-of-fold scores with the boundary in the middle of the gap.
+
+    When the classes' scores separate (the 99th percentile of the heavy beads' below the
+    1st of the light beads'), the intercept is not identified by the fit -- any boundary
+    in the gap fits -- so the boundary is put at the gap's middle (the largest margin to
+    both classes: beads of a mixed bed, shifted by their neighbours, cross it least) and
+    only the slope is fitted about it.  Otherwise the ordinary two-parameter Platt fit."""
+    lo, hi = float(np.quantile(s[y == 0], 0.99)), float(np.quantile(s[y == 1], 0.01))
+    if hi <= lo:
+        return _platt(s, y.astype(float), intercept=True)
+    mid = 0.5 * (lo + hi)
+    a, _ = _platt(s - mid, y.astype(float))
+    return a, -a * mid
 
 
 def _folds(y: np.ndarray, k: int, seed: int) -> np.ndarray:
@@ -385,7 +409,7 @@ def fit_classifier(heavy_features, light_features, diameter_px: float, *, k: int
         par = _qda_params(z[tr & (y == 0)], z[tr & (y == 1)], shrink)
         s_oof[~tr] = SpeciesClassifier.score(_with(probe, par), fs[~tr])
     cv_acc = float(np.mean((s_oof > 0) == (y == 1)))
-    a, b = _platt(s_oof, y.astype(float))
+    a, b = _platt_margin(s_oof, y)
     params = _qda_params(z[y == 0], z[y == 1], shrink)
     _, d2, _ = _with(probe, params)._terms(fs)
     del zs
