@@ -44,6 +44,7 @@ tracker calling it frame by frame); :func:`label_tracks` to a whole tracks table
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -111,25 +112,81 @@ def features_at(frame: np.ndarray, x, y, diameter_px: float) -> np.ndarray:
     n = x.size
     if n == 0:
         return np.zeros((0, len(FEATURE_NAMES)))
+    g = _grid(rad)
     f = img.astype(np.float32) * np.float32(1.0 / _full_scale(img))
+    out = np.empty((n, len(FEATURE_NAMES)))
+    x32, y32 = x.astype(np.float32)[:, None], y.astype(np.float32)[:, None]
+    ni, nr = g.n_inner, g.prof_inner.shape[1]
+    for i in range(0, n, _CHUNK):  # cv2.remap maps must have < 32767 rows; chunks bound memory
+        s = cv2.remap(f, x32[i:i + _CHUNK] + g.dx, y32[i:i + _CHUNK] + g.dy, cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_REPLICATE)              # (m, K), samples ordered by radius
+        o = out[i:i + _CHUNK]
+        lin = s @ g.weights          # ring means, inner mean, radial profile, cos / sin harmonics
+        o[:, 0:4] = lin[:, 0:4]                                     # centre, ring1, ring2, rim
+        si = s[:, :ni]                                              # inside 0.85 R (a prefix)
+        # 10th / 95th percentiles (linear interpolation, as numpy.percentile)
+        part = np.partition(si, g.kth, axis=1)
+        o[:, 6] = part[:, g.kth[0]] + g.frac[0] * (part[:, g.kth[1]] - part[:, g.kth[0]])
+        o[:, 4] = part[:, g.kth[2]] + g.frac[1] * (part[:, g.kth[3]] - part[:, g.kth[2]])
+        o[:, 5] = si.max(axis=1)
+        m1 = lin[:, 4:5]
+        dev = si - m1                                               # (centred: no cancellation)
+        var = np.einsum("ij,ij->i", dev, dev).astype(np.float64) / ni
+        o[:, 7] = np.sqrt(var)
+        # texture: what the radial profile (the mean at each radius) does not explain; the
+        # residuals of one radius sum to zero, so their mean square is var - var_r(prof_r)
+        dp = (lin[:, 5:5 + nr] - m1).astype(np.float64)
+        o[:, 8] = np.sqrt(np.maximum(var - np.einsum("ij,ij->i", dp, dp) / nr, 0.0))
+        # asymmetry: amplitude of the first angular harmonic in 0.3-0.85 R
+        o[:, 9] = np.hypot(lin[:, 5 + nr], lin[:, 6 + nr])
+    return out
+
+
+_CHUNK = 30000
+
+
+@dataclass(frozen=True)
+class _Grid:
+    dx: np.ndarray          # (1, K) sample offsets, px (float32)
+    dy: np.ndarray
+    weights: np.ndarray     # (K, 4 + 1 + n_radii_inside + 2): the linear features
+    n_inner: int
+    kth: tuple
+    frac: tuple
+    prof_inner: np.ndarray
+
+
+@functools.lru_cache(maxsize=32)
+def _grid(rad: float) -> _Grid:
+    """The polar sampling grid of :func:`features_at` for bead radius ``rad`` and the weight
+    matrices that turn its samples into features (samples ordered by radius, then angle)."""
     ang = (np.arange(_N_ANG) + 0.5) * (2 * np.pi / _N_ANG)
-    rr = np.repeat(_RADII, _N_ANG) * rad                     # (K,)
-    aa = np.tile(ang, _RADII.size)
-    mx = (x[:, None] + rr * np.cos(aa)).astype(np.float32)   # (n, K)
-    my = (y[:, None] + rr * np.sin(aa)).astype(np.float32)
-    s = cv2.remap(f, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
     ru = np.repeat(_RADII, _N_ANG)
-    rings = [s[:, (ru >= a) & (ru < b)].mean(axis=1) for a, b in _RINGS]
-    inner = ru <= _INNER
-    si = s[:, inner]
-    p10, p95 = np.percentile(si, [10, 95], axis=1)
-    # texture: what the radial profile (the mean at each radius) does not explain
-    prof = s.reshape(n, _RADII.size, _N_ANG).mean(axis=2)
-    resid = (s.reshape(n, _RADII.size, _N_ANG) - prof[:, :, None]).reshape(n, -1)[:, inner]
-    mid = (ru >= 0.3) & (ru <= _INNER)
-    harm = np.abs((s[:, mid] * np.exp(1j * aa[mid])).mean(axis=1))
-    return np.column_stack([rings[0], rings[1], rings[2], rings[3], p95, si.max(axis=1), p10,
-                            si.std(axis=1), resid.std(axis=1), harm])
+    aa = np.tile(ang, _RADII.size)
+    rings = np.zeros((ru.size, 4), np.float32)
+    for k, (a, b) in enumerate(_RINGS):
+        sel = (ru >= a) & (ru < b)
+        rings[sel, k] = 1.0 / sel.sum()
+    n_inner = int(np.sum(ru <= _INNER))
+    assert np.all(ru[:n_inner] <= _INNER)
+    pos = [0.10 * (n_inner - 1), 0.95 * (n_inner - 1)]
+    kth = (int(math.floor(pos[0])), min(int(math.floor(pos[0])) + 1, n_inner - 1),
+           int(math.floor(pos[1])), min(int(math.floor(pos[1])) + 1, n_inner - 1))
+    frac = (pos[0] - math.floor(pos[0]), pos[1] - math.floor(pos[1]))
+    nr = n_inner // _N_ANG
+    prof = np.zeros((n_inner, nr))
+    for r in range(nr):
+        prof[r * _N_ANG:(r + 1) * _N_ANG, r] = 1.0 / _N_ANG
+    mid = ((ru >= 0.3) & (ru <= _INNER))[:n_inner]
+    cos_mid = np.where(mid, np.cos(aa[:n_inner]), 0.0) / mid.sum()
+    sin_mid = np.where(mid, np.sin(aa[:n_inner]), 0.0) / mid.sum()
+    inner = np.zeros(ru.size)
+    inner[:n_inner] = 1.0 / n_inner
+    pad = np.zeros((ru.size - n_inner, 1))
+    w = np.column_stack([rings, inner, np.vstack([prof, np.zeros((ru.size - n_inner, nr))]),
+                         np.r_[cos_mid, pad[:, 0]], np.r_[sin_mid, pad[:, 0]]]).astype(np.float32)
+    return _Grid((ru * rad * np.cos(aa))[None, :].astype(np.float32), (ru * rad * np.sin(aa))[None, :].astype(np.float32),
+                 w, n_inner, kth, frac, prof)
 
 
 #: Offsets (units of the diameter) at which :func:`features_shifted` measures each bead: the
@@ -791,11 +848,13 @@ def label_tracks(tracks: pd.DataFrame, frames, classifier: SpeciesClassifier,
     for c in ("frame", "x", "y"):
         if c not in tracks.columns:
             raise InputError(f"label_tracks: tracks need column '{c}'")
-    out = tracks.copy()
-    out["species"] = pd.Series(np.full(len(out), None, object), index=out.index)
-    out["species_conf"] = np.nan
-    out["p_light"] = np.nan
-    groups = out.groupby("frame").indices
+    d = classifier.diameter_px if diameter_px is None else diameter_px
+    if not (d and math.isfinite(d)):
+        raise InputError("label_tracks: the bead diameter is unknown (pass diameter_px)")
+    x = tracks["x"].to_numpy(float)
+    y = tracks["y"].to_numpy(float)
+    p = np.full(len(tracks), np.nan)
+    groups = tracks.groupby("frame").indices
     if hasattr(frames, "frames") and callable(frames.frames):
         it = frames.frames()
     elif isinstance(frames, dict):
@@ -804,11 +863,8 @@ def label_tracks(tracks: pd.DataFrame, frames, classifier: SpeciesClassifier,
         it = enumerate(frames)
     for i, img in it:
         idx = groups.get(i)
-        if idx is None:
-            continue
-        lab = label_frame(img, out.iloc[idx][["x", "y"]], classifier, diameter_px)
-        cols = [out.columns.get_loc(c) for c in ("species", "species_conf", "p_light")]
-        out.iloc[idx, cols[0]] = lab["species"].to_numpy()
-        out.iloc[idx, cols[1]] = lab["species_conf"].to_numpy()
-        out.iloc[idx, cols[2]] = lab["p_light"].to_numpy()
-    return out
+        if idx is not None and len(idx):
+            p[idx] = classifier.p_light(features_shifted(img, x[idx], y[idx], d))
+    light = p > 0.5
+    species = np.where(np.isnan(p), None, np.where(light, classifier.names[1], classifier.names[0]))
+    return tracks.assign(species=species, species_conf=np.where(light, p, 1 - p), p_light=p)

@@ -1,0 +1,108 @@
+"""S_D of a glass-steel synthetic video with segregation, with the reference-trained species labels.
+
+    .venv/bin/python benchmarks/species_sd.py OUT_DIR [LOOK] [N1]
+
+A streamed HeapVideo (as tests/test_ptv_segregation_long.py: 3300 frames, the first 300
+start-up; S_D = 1 px = 0.1 d, the paper's glass-steel ratio) rendered in a glass-steel look of
+synthetic.looks (clear glass, default over a dark backdrop under frontal light), written as a
+lossless TIFF stack, tracked by heapseg.ptv.track (its own labels: learn_species on one
+appearance number), then relabelled frame by frame with ptv.species (a classifier trained on
+pure heavy and pure light reference images of the same look, full frames) and analysed with
+measure_segregation.  Prints per-detection label accuracy against the truth (nearest true bead
+within 0.3 d), and S_D with both labellings and from the exact trajectories.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from heapseg.geometry import Surface
+from heapseg.ptv import species as S
+from heapseg.ptv.frames import open_video
+from heapseg.ptv.locate import LocateParams
+from heapseg.ptv.pipeline import TrackParams, load_tracks, track
+from heapseg.ptv.segregation import measure_segregation
+from heapseg.synthetic.looks import LOOKS, look_style, render_pure
+from heapseg.synthetic.video import HeapVideo
+from heapseg.synthetic.writers import write_video
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from test_ptv_segregation import truth_tracks  # noqa: E402
+
+N0, SD, D = 300, 1.0, 10.0
+
+
+def label_accuracy(tracks, video, start):
+    """Fraction of tracked rows whose label matches the nearest true bead (within 0.3 d)."""
+    by_frame = tracks.groupby("frame").indices
+    ok = n = 0
+    for st in video.states(start, video.n_frames):
+        idx = by_frame.get(st.frame - start)
+        if idx is None:
+            continue
+        sub = tracks.iloc[idx]
+        dd, j = cKDTree(np.c_[st.x, st.y]).query(sub[["x", "y"]].to_numpy(float))
+        m = dd < 0.3 * D
+        ok += int(np.sum((sub["species"].to_numpy()[m] == "light") == st.light[j[m]]))
+        n += int(m.sum())
+    return ok / max(n, 1), n
+
+
+def main(out, look="steel-clearglass-dark-frontal", n1=3300):
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    lk = LOOKS[look]
+    shape = (580, 560)
+    style = look_style(look, shape, seed=101)
+    video = HeapVideo.fitting(n1, shape=shape, x1=1600.0, diameter_px=D, us_inlet=4.0, delta=80.0, D=0.08,
+                              sd=SD, heavy_material=lk.heavy, light_material=lk.light, style=style, seed=3)
+    t = time.time()
+    tif = out / "video.tiff"
+    if not tif.exists():
+        write_video(video, tif, "tiff", start=N0, stop=n1, progress=False)
+    print(f"rendered {n1 - N0} frames in {time.time() - t:.0f} s", flush=True)
+    s0 = video.surface_at(N0)
+    x_end = shape[1] - 10.0
+    trk = out / "trk"
+    t = time.time()
+    if not (trk / "kinematics.json").exists():
+        track(tif, D, trk, surface=Surface(s0.x0, s0.y0, x_end, float(s0.y_at(x_end))).points,
+              params=TrackParams(D, polarity="both"), progress=False)
+    print(f"tracked in {time.time() - t:.0f} s", flush=True)
+    tracks, kin = load_tracks(trk)
+    res = {"look": look, "n_frames": n1 - N0, "sd_set_px": SD}
+    exact = measure_segregation(*truth_tracks(video, start=N0), n_boot=50, warn=False)
+    res["exact"] = {"sd": exact.sd, "sd_light": exact.sd_light, "sd_heavy": exact.sd_heavy}
+    acc, n = label_accuracy(tracks, video, N0)
+    base = measure_segregation(tracks, kin, n_boot=50, warn=False, c_feed=0.5)
+    res["tracker_labels"] = {"accuracy": acc, "n": n, "light_fraction": float(np.mean(tracks["species"] == "light")),
+                             "sd": base.sd, "sd_light": base.sd_light, "sd_heavy": base.sd_heavy,
+                             "sd_ci": list(base.sd_ci)}
+    print("tracker labels", res["tracker_labels"], flush=True)
+    # pure references: full frames of the same look and size, another backdrop realisation
+    hs = [render_pure(look, "heavy", shape=shape, seed=s)[0] for s in (41, 43)]
+    ls = [render_pure(look, "light", shape=shape, seed=s)[0] for s in (42, 44)]
+    clf = S.train_from_references(hs, ls, D, locate_params=LocateParams(D, polarity="both"))
+    t = time.time()
+    rel = S.label_tracks(tracks, open_video(tif), clf)
+    print(f"relabelled in {time.time() - t:.0f} s", flush=True)
+    acc, n = label_accuracy(rel, video, N0)
+    mine = measure_segregation(rel, kin, n_boot=50, warn=False, c_feed=0.5)
+    res["species_labels"] = {"cv_accuracy": clf.cv_accuracy, "n_train": list(clf.n_train), "accuracy": acc, "n": n,
+                             "light_fraction": float(np.mean(rel["species"] == "light")),
+                             "median_conf": float(rel["species_conf"].median()),
+                             "sd": mine.sd, "sd_light": mine.sd_light, "sd_heavy": mine.sd_heavy,
+                             "sd_ci": list(mine.sd_ci)}
+    print("species labels", res["species_labels"], flush=True)
+    (out / "result.json").write_text(json.dumps(res, indent=1, default=float))
+    print(json.dumps(res, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:2], *(sys.argv[2:3]), *(int(v) for v in sys.argv[3:4]))
