@@ -57,7 +57,8 @@ from heapseg.errors import InputError, check_positive
 
 __all__ = ["FEATURE_NAMES", "SHIFTS", "IDENTITY_PRIOR", "SpeciesWarning", "SpeciesClassifier", "features_at", "features_shifted",
            "reference_features",
-           "fit_classifier", "train_from_references", "learn_unsupervised", "label_frame", "label_tracks",
+           "fit_classifier", "train_from_references", "learn_unsupervised", "label_frame", "label_positions",
+           "label_tracks", "track_p_light", "draw_track_species",
            "reliability_table"]
 
 #: The appearance features of :func:`features_at`, in column order.
@@ -829,12 +830,49 @@ def label_frame(frame: np.ndarray, features_df: pd.DataFrame, classifier: Specie
     for c in ("x", "y"):
         if c not in features_df.columns:
             raise InputError(f"label_frame: features need column '{c}'")
-    x = features_df["x"].to_numpy(float)
-    y = features_df["y"].to_numpy(float)
-    p = classifier.p_light(features_shifted(frame, x, y, d)) if len(x) else np.zeros(0)
+    lab, conf, p = label_positions(frame, features_df["x"].to_numpy(float), features_df["y"].to_numpy(float),
+                                   classifier, d)
+    return features_df.assign(species=lab, species_conf=conf, p_light=p)
+
+
+def label_positions(frame: np.ndarray, x, y, classifier: SpeciesClassifier,
+                    diameter_px: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`label_frame` on position arrays (a streaming tracker's ``(n, 4)`` located rows):
+    ``(species, species_conf, p_light)`` arrays."""
+    d = classifier.diameter_px if diameter_px is None else diameter_px
+    if not (d and math.isfinite(d)):
+        raise InputError("label_positions: the bead diameter is unknown (pass diameter_px)")
+    x = np.asarray(x, float).ravel()
+    p = classifier.p_light(features_shifted(frame, x, y, d)) if x.size else np.zeros(0)
     light = p > 0.5
-    return features_df.assign(species=np.where(light, classifier.names[1], classifier.names[0]),
-                              species_conf=np.where(light, p, 1 - p), p_light=p)
+    return np.where(light, classifier.names[1], classifier.names[0]), np.where(light, p, 1 - p), p
+
+
+def track_p_light(tracks: pd.DataFrame) -> pd.Series:
+    """Probability that each track is a light bead: the mean of its rows' ``p_light``.
+
+    The mean, not the product of the rows' odds: the frames of one bead are not independent
+    looks at it (the same bead, the same neighbours, the same lighting), so multiplying them
+    would claim a certainty the references never tested.
+    """
+    for c in ("particle", "p_light"):
+        if c not in tracks.columns:
+            raise InputError(f"track_p_light: tracks need column '{c}' (from label_frame / label_tracks)")
+    return tracks.groupby("particle")["p_light"].mean()
+
+
+def draw_track_species(tracks: pd.DataFrame, rng=None) -> pd.DataFrame:
+    """One random labelling of the tracks: each track light with probability :func:`track_p_light`.
+
+    For a segregation bootstrap that includes the labelling uncertainty: redraw the labels in
+    every bootstrap replicate.  Returns ``tracks`` with ``species`` replaced (the same label
+    on every row of a track) and ``species_conf`` set to 1.
+    """
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    pt = track_p_light(tracks)
+    light = pd.Series(gen.random(len(pt)) < pt.fillna(0.5).to_numpy(), index=pt.index)
+    lt = light.reindex(tracks["particle"]).to_numpy()
+    return tracks.assign(species=np.where(lt, "light", "heavy"), species_conf=1.0)
 
 
 def label_tracks(tracks: pd.DataFrame, frames, classifier: SpeciesClassifier,

@@ -390,3 +390,35 @@ def test_label_frame_and_label_tracks():
     assert len(empty) == 0 and "species" in empty
     with pytest.raises(InputError, match="column"):
         S.label_frame(frames[0], pd.DataFrame({"a": [1.0]}), clf)
+
+
+def test_label_positions_and_track_label_draws():
+    clf = _trained("steel-ceramic")
+    img, x, y, lt = _mixed("steel-ceramic")
+    keep = _interior(img, x, y)
+    lab, conf, p = S.label_positions(img, x[keep], y[keep], clf)
+    assert np.mean((lab == "light") == lt[keep]) >= 0.97
+    np.testing.assert_allclose(conf, np.maximum(p, 1 - p))
+    # a tracks table of two frames of the same beads; per-track probability is the mean of the rows
+    tr = pd.DataFrame({"frame": np.r_[np.zeros(keep.sum()), np.ones(keep.sum())].astype(int),
+                       "particle": np.r_[np.arange(keep.sum()), np.arange(keep.sum())],
+                       "x": np.r_[x[keep], x[keep]], "y": np.r_[y[keep], y[keep]]})
+    lab_t = S.label_tracks(tr, [img, img], clf)
+    pt = S.track_p_light(lab_t)
+    np.testing.assert_allclose(pt.to_numpy(), p)
+    # draws: the same label on every row of a track, light as often as p says
+    draws = np.array([(S.draw_track_species(lab_t, rng=k).groupby("particle")["species"].first() == "light")
+                      .to_numpy() for k in range(40)])
+    one = S.draw_track_species(lab_t, rng=0)
+    assert (one.groupby("particle")["species"].nunique() == 1).all()
+    # uncertain tracks flip between draws, confident ones do not
+    flip = draws.mean(axis=0)
+    sure = (p > 0.995) | (p < 0.005)
+    minority = np.where(p[sure] > 0.5, 1 - flip[sure], flip[sure])
+    assert minority.mean() <= 0.01           # expected <= 0.005
+    unsure = (p > 0.2) & (p < 0.8)
+    if unsure.any():
+        assert np.all((flip[unsure] > 0) & (flip[unsure] < 1))  # P(no flip in 40) < 1e-4
+    assert abs(flip.mean() - p.mean()) < 0.02
+    with pytest.raises(InputError, match="p_light"):
+        S.track_p_light(tr)
