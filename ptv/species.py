@@ -404,6 +404,9 @@ class SpeciesClassifier:
         for k in ("cv_folds", "reliability", "checks"):
             if k in self.meta:
                 out[k] = self.meta[k]
+        if "reliability" in out:  # (empty bins: None, not NaN, in JSON)
+            out["reliability"] = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                                   for k, v in r.items()} for r in out["reliability"]]
         return out
 
 
@@ -427,8 +430,10 @@ def fit_classifier(heavy_features, light_features, diameter_px: float, *, k: int
 
     Parameters
     ----------
-    heavy_features, light_features : array_like, shape (n, len(FEATURE_NAMES))
-        Features (:func:`features_at`) of beads of each pure species.
+    heavy_features, light_features : array_like, shape (n, F) or (n, S, F)
+        Features of beads of each pure species: :func:`features_at`, or
+        :func:`features_shifted` (the class models are fitted at the located positions, the
+        first offset; the out-of-fold scores use every offset, as labelling does).
     diameter_px : float
     k : int
         Folds of the stratified cross-validation (accuracy and calibration data).
@@ -457,7 +462,6 @@ def fit_classifier(heavy_features, light_features, diameter_px: float, *, k: int
     scale = f.std(axis=0)
     scale = np.where(scale > 1e-9, scale, 1.0)
     z = (f - center) / scale
-    zs = (fs - center) / scale
     probe = SpeciesClassifier(float(diameter_px), center, scale, (), (1.0, 0.0), 1.0, (np.inf, np.inf),
                               float("nan"), (0, 0))
     folds = _folds(y, k, seed)
@@ -466,11 +470,9 @@ def fit_classifier(heavy_features, light_features, diameter_px: float, *, k: int
         tr = folds != j
         par = _qda_params(z[tr & (y == 0)], z[tr & (y == 1)], shrink)
         s_oof[~tr] = SpeciesClassifier.score(_with(probe, par), fs[~tr])
-    cv_acc = float(np.mean((s_oof > 0) == (y == 1)))
     a, b = _platt_margin(s_oof, y)
     params = _qda_params(z[y == 0], z[y == 1], shrink)
     _, d2, _ = _with(probe, params)._terms(fs)
-    del zs
     # atypical: beyond the 99.9 % quantile of the class's own beads, widened by a third
     d2_max = tuple(float(1.33 * np.quantile(d2[y == c, c], 0.999)) for c in (0, 1))
     # the cap: what the out-of-fold beads can vouch for.  Of the m beads calibrated at 0.99 or
@@ -479,6 +481,7 @@ def fit_classifier(heavy_features, light_features, diameter_px: float, *, k: int
     p = 1 / (1 + np.exp(-np.clip(a * s_oof + b, -500, 500)))
     conf = np.where(p > 0.5, p, 1 - p)
     correct = (p > 0.5) == (y == 1)
+    cv_acc = float(np.mean(correct))  # out of fold, with the calibrated boundary
     top = conf >= 0.99
     max_conf = 1.0 - 1.0 / (2.0 * len(y))
     if top.sum() >= 20:
