@@ -58,7 +58,7 @@ from heapseg.errors import InputError, check_positive
 __all__ = ["FEATURE_NAMES", "SHIFTS", "IDENTITY_PRIOR", "SpeciesWarning", "SpeciesClassifier", "features_at", "features_shifted",
            "reference_features",
            "fit_classifier", "train_from_references", "learn_unsupervised", "label_frame", "label_positions",
-           "label_tracks", "track_p_light", "draw_track_species",
+           "label_tracks", "track_p_light", "track_species", "draw_track_species",
            "reliability_table"]
 
 #: The appearance features of :func:`features_at`, in column order.
@@ -862,6 +862,19 @@ def track_p_light(tracks: pd.DataFrame) -> pd.Series:
         if c not in tracks.columns:
             raise InputError(f"track_p_light: tracks need column '{c}' (from label_frame / label_tracks)")
     return tracks.groupby("particle")["p_light"].mean()
+
+
+def track_species(tracks: pd.DataFrame) -> pd.DataFrame:
+    """One label per track from :func:`track_p_light`, on every row of the track.
+
+    Rows without ``p_light`` (frames that were not labelled: a tracker may label every
+    k-th frame only) get their track's label.  ``species_conf`` is the track's
+    ``max(p, 1 - p)``; tracks with no labelled row get NaN and no species.
+    """
+    pt = track_p_light(tracks).reindex(tracks["particle"]).to_numpy()
+    light = pt > 0.5
+    species = np.where(np.isnan(pt), None, np.where(light, "light", "heavy"))
+    return tracks.assign(species=species, species_conf=np.where(light, pt, 1 - pt))
 
 
 def draw_track_species(tracks: pd.DataFrame, rng=None) -> pd.DataFrame:

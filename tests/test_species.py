@@ -422,3 +422,38 @@ def test_label_positions_and_track_label_draws():
     assert abs(flip.mean() - p.mean()) < 0.02
     with pytest.raises(InputError, match="p_light"):
         S.track_p_light(tr)
+
+
+def test_segregation_of_a_glass_steel_video_with_reference_labels():
+    """S_D of a glass-steel video with segregation (set S_D = 1 px = 0.1 d, the paper's
+    glass-steel ratio), the exact trajectories labelled by the reference-trained classifier from
+    the rendered frames: the same S_D as with the true labels, within 25 % of the set value,
+    light up and heavy down.  (The full chain with tracking: benchmarks/species_sd.py.)"""
+    from test_ptv_segregation import truth_tracks
+
+    from heapseg.ptv.segregation import measure_segregation
+    from heapseg.synthetic.video import HeapVideo
+
+    look = "steel-clearglass-dark-frontal"
+    lk = LOOKS[look]
+    shape, n0, n1 = (360, 400), 200, 450
+    video = HeapVideo.fitting(n1, shape=shape, x1=1200.0, diameter_px=D, us_inlet=4.0, delta=60.0, D=0.08,
+                              sd=1.0, heavy_material=lk.heavy, light_material=lk.light,
+                              style=look_style(look, shape, seed=101), seed=3)
+    df, kin = truth_tracks(video, start=n0)
+    # what a camera sees: bead centres inside the frame
+    df = df[(df["x"] >= 0) & (df["x"] <= shape[1] - 1) & (df["y"] >= 0) & (df["y"] <= shape[0] - 1)]
+    heavy = [render_pure(look, "heavy", shape=shape, seed=41)[0]]
+    light = [render_pure(look, "light", shape=shape, seed=42)[0]]
+    clf = S.train_from_references(heavy, light, D, locate_params=LocateParams(D, polarity="both"))
+    # every 5th frame labelled (as a tracker may), one label per track from its labelled rows
+    frames = {st.frame: video.render(st) for st in video.states(n0, n1) if st.frame % 5 == 0}
+    rel = S.track_species(S.label_tracks(df.drop(columns=["species", "species_conf"]), frames, clf))
+    rel = rel[rel["species"].notna()]   # tracks seen on no labelled frame
+    assert len(rel) >= 0.97 * len(df)
+    assert np.mean(rel["species"].to_numpy() == df.loc[rel.index, "species"].to_numpy()) >= 0.99
+    true = measure_segregation(df, kin, n_boot=20, warn=False, c_feed=0.5)
+    mine = measure_segregation(rel, kin, n_boot=20, warn=False, c_feed=0.5)
+    assert mine.sd_light > 0 > mine.sd_heavy
+    assert mine.sd == pytest.approx(true.sd, rel=0.05)
+    assert mine.sd == pytest.approx(1.0, rel=0.25)
