@@ -9,6 +9,7 @@ import pandas as pd
 import pytest
 
 from heapseg.model.cli import main
+from reference.figure10 import fig10_windows
 
 
 def test_predict_dimensionless_writes_four_files(tmp_path, capsys):
@@ -20,9 +21,10 @@ def test_predict_dimensionless_writes_four_files(tmp_path, capsys):
     dep = pd.read_csv(out / "deposit.csv")
     assert list(dep.columns) == ["x_norm", "c_light"]
     assert dep.x_norm.iloc[0] == 0 and dep.x_norm.iloc[-1] == 1
-    # the deposit dips to ~0.32 near x = 0.65 (paper Fig. 10 top row) and conserves c0
-    i = dep.c_light.idxmin()
-    assert 0.55 < dep.x_norm[i] < 0.75 and 0.28 < dep.c_light[i] < 0.36
+    # the written deposit meets the Figure 10 windows (tests/reference/figure10.py: Pe x 2
+    # or Lambda x 1.3 fail them) and conserves c0
+    ok = fig10_windows(dep.x_norm.to_numpy(), dep.c_light.to_numpy())
+    assert all(ok.values()), ok
     assert abs(np.trapezoid(dep.c_light, dep.x_norm) - 0.5) < 1e-4
     f = np.load(out / "field.npz")
     assert f["c"].shape == (f["z"].size, f["x"].size)

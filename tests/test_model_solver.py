@@ -6,6 +6,7 @@ import pytest
 from heapseg.errors import InputError
 from heapseg.model import exponential, measured, plug_flow, solve
 from heapseg.model.solver import default_resolution, x_steps
+from reference.figure10 import fig10_windows
 
 
 def _step_ends(sol):
@@ -38,10 +39,18 @@ def test_light_rises_and_deposit_dips_then_rises():
     top, bottom = sol.c[-1], sol.c[0]
     mid = (sol.x > 0.3) & (sol.x < 0.6)
     assert np.all(top[mid] > 0.9) and np.all(bottom[mid] < 0.45)
-    i = np.argmin(sol.deposit)
-    # paper Fig. 10 top: minimum ~0.3 at x ~ 0.6, light-rich (-> 1) at the wall
-    assert 0.5 < sol.x[i] < 0.75 and 0.25 < sol.deposit[i] < 0.4
-    assert sol.deposit_at(0.95) > 0.97
+    ok = fig10_windows(sol.x, sol.deposit)
+    assert all(ok.values()), ok
+    assert sol.deposit_at(0.95) > 0.99
+
+
+@pytest.mark.parametrize("pe, lam", [(378.0, 0.21), (94.5, 0.21), (189.0, 0.273), (189.0, 0.1615),
+                                     (226.8, 0.21), (157.5, 0.21), (189.0, 0.231), (189.0, 0.191)])
+def test_figure10_windows_reject_wrong_parameters(pe, lam):
+    """The windows above discriminate: D halved or doubled, D or S_D off by 10-30 %
+    (Pe x 1.2 or / 1.2, Lambda x 1.1 or / 1.1 and x 1.3 or / 1.3) fail at least one."""
+    sol = solve(pe, lam)
+    assert not all(fig10_windows(sol.x, sol.deposit).values())
 
 
 def test_species_swap_gives_one_minus_c():
