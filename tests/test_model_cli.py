@@ -34,19 +34,33 @@ def test_predict_dimensionless_writes_four_files(tmp_path, capsys):
 
 
 def test_predict_physical_inputs(tmp_path, capsys):
+    """SI inputs of the paper's Figure 10 top row: the CLI's Pe and Lambda are the
+    library's (HeapParameters, checked against the paper's table in test_model_params)
+    and the paper's printed Pe = 189, Lambda = 0.21 to the rounding of its inputs."""
+    from heapseg.model import HeapParameters
+
     out = tmp_path / "o"
     rc = main(["predict", "--density-ratio", "3.04", "--diameter", "0.003", "--feed-rate", "0.0035",
                "--diffusivity", "2.24e-6", "--length", "0.40", "--depth", "0.024", "--out", str(out)])
     assert rc == 0
     p = json.loads((out / "parameters.json").read_text())
-    assert p["sd_source"] == "eq. 3.4" and p["sd_m"] == pytest.approx(0.270e-3, abs=1e-6)
-    assert p["pe"] == pytest.approx(187.5) and p["lambda"] == pytest.approx(0.270e-3 * 0.4 / 0.024 ** 2, rel=1e-3)
-    assert "Pe = 187.5" in capsys.readouterr().out
+    hp = HeapParameters(3.04, 0.003, 0.0035, 2.24e-6, 0.40, 0.024)
+    assert p["sd_source"] == "eq. 3.4" and p["sd_m"] == pytest.approx(0.27e-3, abs=0.005e-3)  # paper Fig. 12
+    assert p["pe"] == pytest.approx(hp.pe, rel=1e-12) and p["lambda"] == pytest.approx(hp.lam, rel=1e-12)
+    assert p["pe"] == pytest.approx(189, rel=0.02)
+    assert f"Pe = {p['pe']:.4g}" in capsys.readouterr().out
+    # the deposit is the solver's at those Pe and Lambda
+    dep = pd.read_csv(out / "deposit.csv")
+    from heapseg.model import solve
+
+    ref = solve(hp.pe, hp.lam)
+    np.testing.assert_allclose(dep.c_light, ref.deposit, atol=1e-12)
     rc = main(["predict", "--density-ratio", "3.04", "--diameter", "0.003", "--feed-rate", "0.0035",
                "--diffusivity", "2.24e-6", "--length", "0.40", "--depth", "0.024", "--sd", "0.29e-3",
                "--c0", "0.2", "--k", "2.0", "--out", str(out)])
     p = json.loads((out / "parameters.json").read_text())
-    assert rc == 0 and p["sd_source"] == "given" and p["lambda"] == pytest.approx(0.29e-3 * 0.4 / 0.024 ** 2)
+    assert rc == 0 and p["sd_source"] == "given"
+    assert p["lambda"] == pytest.approx(0.21, abs=0.01)    # the paper's Lambda with its S_D = 0.29 mm
     assert p["c0"] == 0.2 and p["k"] == 2.0
 
 

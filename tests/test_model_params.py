@@ -46,22 +46,39 @@ def test_figure10_pe_lambda_within_the_papers_rounding(case):
     assert hp.sd_source == "given"
 
 
-def test_segregation_length_eq34():
-    # 0.081 * 3 mm * ln 3.04 = 0.270 mm (the paper's S_D for Fig. 12)
-    assert segregation_length(3e-3, 3.04) == pytest.approx(0.270e-3, abs=0.5e-6)
-    assert segregation_length(3e-3, 1.88) == pytest.approx(0.081 * 3e-3 * math.log(1.88))
-    hp = HeapParameters(3.04, 3e-3, 0.0027, 1.96e-6, 0.40, 0.024)
-    assert hp.sd == pytest.approx(0.270e-3, abs=0.5e-6) and hp.sd_source == "eq. 3.4"
-    assert hp.lam == pytest.approx(hp.sd * 0.40 / 0.024 ** 2)
-    assert hp.pe == pytest.approx(2 * 0.0027 * 0.024 / (1.96e-6 * 0.40))
+# S_D from eq. 3.4 against the paper's own numbers (not against the formula restated):
+# Fig. 12 gives S_D = 0.27 mm for glass-steel (R_D = 3.04) at d = 3 mm; §3c gives
+# S_D,l = 0.150 mm, S_D,h = -0.151 mm for ceramic-steel (R_D = 1.88); Fig. 10 prints
+# 0.05 mm for HD ceramic-steel (R_D = 1.24).  The printed values are measured S_D, to
+# which eq. 3.4 is a fit (C = 0.081 over 20 cases), so they agree to its rounding.
+@pytest.mark.parametrize("density_ratio, sd_paper_mm, tol_mm", [
+    (3.04, 0.27, 0.005), (1.88, 0.1505, 0.005), (1.24, 0.05, 0.005),
+])
+def test_segregation_length_eq34_against_the_papers_values(density_ratio, sd_paper_mm, tol_mm):
+    assert segregation_length(3e-3, density_ratio) == pytest.approx(sd_paper_mm * 1e-3, abs=tol_mm * 1e-3)
+    hp = HeapParameters(density_ratio, 3e-3, 0.0035, 2.24e-6, 0.40, 0.024)
+    assert hp.sd == segregation_length(3e-3, density_ratio) and hp.sd_source == "eq. 3.4"
+
+
+def test_segregation_length_limits():
+    # no density difference, no segregation; S_D grows with d and with R_D, and is odd in ln R_D
+    # (swapping the species' roles flips its sign)
     assert segregation_length(3e-3, 1.0) == 0.0
+    assert segregation_length(4e-3, 3.04) > segregation_length(3e-3, 3.04) > segregation_length(3e-3, 1.88) > 0
+    assert segregation_length(3e-3, 1 / 3.04) == pytest.approx(-segregation_length(3e-3, 3.04))
 
 
 def test_callable_sd_gives_callable_lambda():
-    hp = HeapParameters(3.04, 3e-3, 0.0035, 2.24e-6, 0.40, 0.024, sd=lambda c: 0.25e-3 + 0.09e-3 * c)
+    """A callable S_D(c) gives a callable Lambda(c) that agrees, at each c, with the
+    constant-S_D parameters built with S_D(c) (the constant path is checked against the
+    paper's Figure 10 table above)."""
+    sd = lambda c: 0.25e-3 + 0.09e-3 * c  # noqa: E731
+    hp = HeapParameters(3.04, 3e-3, 0.0035, 2.24e-6, 0.40, 0.024, sd=sd)
     lam = hp.lam
     assert callable(lam)
-    np.testing.assert_allclose(lam(np.array([0.0, 1.0])), np.array([0.25e-3, 0.34e-3]) * 0.40 / 0.024 ** 2)
+    cs = np.array([0.0, 0.3, 1.0])
+    const = [HeapParameters(3.04, 3e-3, 0.0035, 2.24e-6, 0.40, 0.024, sd=float(sd(c))).lam for c in cs]
+    np.testing.assert_allclose(lam(cs), const, rtol=1e-12)
 
 
 @pytest.mark.parametrize("kw, name", [
