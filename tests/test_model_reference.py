@@ -20,6 +20,7 @@ The oracle is run on 400 and 800 intervals and Richardson-extrapolated; its own 
 estimate is asserted to be small against the tolerance, so a failure is the solver's.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -38,6 +39,7 @@ X_OUT = np.r_[0.0, np.geomspace(1e-3, 0.99, 300)]
 CMP = (X_OUT > 0.02) & (X_OUT <= 0.99)   # the deposit's sqrt(x) inlet start is excluded
 
 
+@functools.lru_cache(maxsize=None)   # the Figure 10 case is used twice
 def _oracle(pe, lam, c0=0.5, n=400, **kw):
     coarse = heap_reference(pe, lam, c0, n=n, x_out=X_OUT, **kw)
     fine = heap_reference(pe, lam, c0, n=2 * n, x_out=X_OUT, **kw)

@@ -113,7 +113,7 @@ def test_default_grid_accuracy_figure10_case():
     assert err[k].max() < 2e-3, err[k].max()
 
 
-@pytest.mark.parametrize("pe", [50.0, 189.0, 500.0])
+@pytest.mark.parametrize("pe", [50.0, 189.0, pytest.param(500.0, marks=pytest.mark.slow)])
 def test_default_accuracy_sweep(pe):
     """Defaults (nz, dmax from default_resolution) against a solve on twice
     the cells with 4x tighter x steps and a 2x denser step schedule, for
@@ -132,6 +132,7 @@ def test_default_accuracy_sweep(pe):
         assert err < 1.5e-3, (pe, lam, err)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("c0", [0.2, 0.8])
 def test_default_accuracy_other_inlet_concentrations(c0):
     """As above for c0 = 0.2, 0.8 (Figure 12), where the front meets the
