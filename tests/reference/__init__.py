@@ -1,0 +1,1 @@
+"""Reference implementations (test oracles) of the package's fast paths."""
