@@ -70,7 +70,7 @@ def test_oracle_diffusion_matches_the_heat_equation_series():
             continue   # the discontinuity is smeared over a few nodes at first
         series = 0.5 - np.sum(2 * np.sin(m * np.pi / 2) / (m * np.pi) * np.cos(m * np.pi * (r.z + 1))
                               * np.exp(-2 * (m * np.pi) ** 2 * xq / pe), axis=0)
-        assert np.abs(r.c[:, j] - series).max() < 2e-4, xq
+        assert np.abs(r.c[:, j] - series).max() < 5e-5, xq    # measured 4.2e-6 ... 2.7e-8
     # and D enters with the right factor: the same march at 2 Pe is far off
     r2 = chute_reference(2 * pe, 0.0, step, n=400, x_out=x_out)
     assert np.abs(r2.c[:, -1] - r.c[:, -1]).max() > 0.05
@@ -176,7 +176,7 @@ def test_solve_plug_flow_relaxes_to_the_segregation_diffusion_balance(pe, lam, s
     sol = solve(pe, lam, c0=c0, kinematics=plug_flow(shear), nx=200, nz=320)
     exact = _balance_profile(pe * lam * shear, c0, sol.z)
     col = sol.c[:, -1]
-    assert np.abs(col - exact).max() < 1e-3
+    assert np.abs(col - exact).max() < 3e-4       # measured 6.4e-5, 1.2e-5
     # steady by x = 1 (the analytic profile is the x -> infinity state)
     assert np.abs(sol.field_at([0.9])[:, 0] - col).max() < 1e-3
     # the interface thickness is 1/(Pe Lam h): with D halved it would be half as thick
