@@ -167,7 +167,8 @@ def test_compare_and_fit_are_functions_of_data(tmp_path):
     a = model.compare(df, SimpleNamespace(summary=summary))
     b = model.compare(dep, kin)
     assert a.pe == pytest.approx(189.0) and a.lam == pytest.approx(0.21)
-    assert a.rms == b.rms and a.inputs["q"] == b.inputs["q"] == {"value": Q, "unit": "m^2/s", "source": "measured"}
+    assert a.rms == b.rms and a.inputs["q"] == b.inputs["q"]
+    assert {k: a.inputs["q"][k] for k in ("value", "unit", "source")} == {"value": Q, "unit": "m^2/s", "source": "measured"}
     assert list(a.table.columns[:3]) == ["x_norm", "c_measured", "c_theory"]
     assert a.solution.deposit_at(np.array([0.5]))[0] == pytest.approx(a.table.c_theory.iloc[np.argmin(abs(a.table.x_norm - 0.5))], abs=0.05)
     f = model.fit(df, kinematics=summary, pe=189.0)

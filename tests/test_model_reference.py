@@ -210,16 +210,18 @@ def test_solve_deposit_matches_the_oracle(pe, lam, c0):
 
 def test_solve_field_matches_the_oracle_figure10_top():
     """The whole c(x, z), not only its bottom row: columns at x = 0.1 ... 0.8 within 3e-3
-    (measured 0.6-1.3e-3), on the oracle's nodes between the solver's outermost cell centres."""
+    (measured 0.3-0.85e-3 with the default 80 cells), at the solver's cell centres."""
     ref_dep, _, coarse, fine = _oracle(189.0, 0.21)
     sol = solve(189.0, 0.21)
-    inside = (coarse.z > sol.z[0]) & (coarse.z < sol.z[-1])
     for xq in (0.1, 0.3, 0.5, 0.8):
         i = int(np.argmin(np.abs(X_OUT - xq)))
         ref_col, ref_col_err = richardson(coarse.c[:, i], fine.c[::2, i])
         assert ref_col_err.max() < REF_TOL
-        col = np.interp(coarse.z, sol.z, sol.field_at([X_OUT[i]])[:, 0])
-        assert np.abs(col - ref_col)[inside].max() < 3e-3, xq
+        # compared on the solver's own cells: the oracle's 400 intervals interpolate far more
+        # finely than the solver's (clustered, 64-160) cells would
+        col = sol.field_at([X_OUT[i]])[:, 0]
+        ref_on_cells = np.interp(sol.z, coarse.z, ref_col)
+        assert np.abs(col - ref_on_cells).max() < 3e-3, xq
 
 
 def test_solve_callable_lambda_matches_the_oracle():
