@@ -240,7 +240,7 @@ def resolve_inputs(kin: dict, *, density_ratio=None, diameter=None, sd=None, dif
         import warnings
 
         out["q_warning"] = q_warning
-        warnings.warn(q_warning, UserWarning, stacklevel=2)
+        warnings.warn(q_warning, HeapsegWarning, stacklevel=2)
     return out
 
 

@@ -107,8 +107,6 @@ def _main(argv=None):
     print(f"units {u}: alpha {s['alpha_deg']:.2f} deg, u_s(0) {s['us_inlet']:.4g}, L {s['L']:.4g}, "
           f"delta {s['delta']:.4g}, k {s['k']:.3g}, q {s['q']:.4g}, rise {s['rise_velocity']:.4g}, "
           f"D {s['D']:.4g}, {s['n_tracks']} tracks in {s['n_frames']} frames")
-    if s.get("D_warning"):
-        print(f"heap-ptv: warning: {s['D_warning']}", file=sys.stderr)
     return 0
 
 

@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 from numba import njit
 
-from heapseg.errors import InputError, check_positive
+from heapseg.errors import HeapsegWarning, InputError, check_positive
 
 __all__ = ["Bins", "DiffusionWarning", "surface_level", "MAX_LAG_FRAMES", "lag_grid", "plateau_window", "displacements", "bin_edges", "bin_fields", "surface_profiles",
            "fit_surface_velocity", "fit_k", "flow_rate", "diffusion", "w_model", "u_model",
@@ -298,8 +298,12 @@ def lag_grid(max_lag: int) -> np.ndarray:
     return np.array(sorted(lags), dtype=np.int64)
 
 
-class DiffusionWarning(UserWarning):
+class DiffusionWarning(HeapsegWarning):
     """The mean-square displacement never became diffusive within the video."""
+
+
+class GeometryWarning(HeapsegWarning):
+    """The measured flow runs against the surface line (a misplaced or reversed line)."""
 
 
 def diffusion(tracks: pd.DataFrame, field_w: pd.DataFrame | None, d: float, delta: float, k: float,
@@ -665,7 +669,7 @@ class FieldAccumulator:
             tl = window[1]
             msg = (f"D not measured where the motion is diffusive: <dZ^2>/(2 dt) still rising at the longest "
                    f"lag with enough pairs ({tl:.3g} time units{'' if not math.isfinite(gmean) else f', strain {gmean * tl:.2g}'}); "
-                   "the reported D is a lower bound -- use a longer video (or a larger --max-lag)")
+                   "the reported D is a lower bound -- use a longer video (or a longer maximum lag)")
             if warn:
                 warnings.warn(msg, DiffusionWarning, stacklevel=3)
         # per depth (1 d slabs of the layer) against the local shear rate (Figure 9)
@@ -776,6 +780,10 @@ def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinemati
         field = field.assign(z=field["z"] - z0)
     profiles = surface_profiles(field, d)
     if len(profiles) == 0:
+        ok = field["n"] >= 10 if "n" in field.columns else slice(None)
+        if len(field) and np.nanmedian(field.loc[ok, "u"]) < 0:
+            raise InputError("no flowing layer found: the tracked grains move towards x = 0, against the "
+                             "surface line; give the surface upstream (feed-zone) point first")
         raise InputError("no flowing layer found in the tracks (no column with a velocity profile)")
     fit = fit_surface_velocity(profiles)
     delta = float(np.nanmean(profiles["delta"])) if profiles["delta"].notna().any() else float("nan")
@@ -786,6 +794,14 @@ def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinemati
         (b, a) = np.polyfit(flow["x"], flow["q"], 1)
         qfit = float(a)  # q at x = 0 (the inlet): q(x) = q (1 - x/L) under uniform deposition
     dsum, ddepth = acc.diffusion(delta if math.isfinite(delta) else 8 * d, k, field)
+    geometry_warning = None
+    if (math.isfinite(qfit) and qfit <= 0) or (math.isfinite(fit["us_inlet"]) and fit["us_inlet"] <= 0):
+        # eq. 3.1: u > 0 down the slope from the feed-zone edge; q <= 0 means the surface line
+        # is reversed or not on the free surface, and every number below is in the wrong frame
+        geometry_warning = (f"the measured flow runs against the surface line (q = {qfit:.3g}, u_s(0) = "
+                            f"{fit['us_inlet']:.3g}): check that the surface is given upstream (feed-zone) "
+                            "point first and lies on the free surface")
+        warnings.warn(geometry_warning, GeometryWarning, stacklevel=2)
     summary = {"delta": delta, "delta_x_std": float(np.nanstd(profiles["delta"])), "k": k,
                "us_inlet": fit["us_inlet"], "us_slope": fit["us_slope"], "L": fit["L"], "q": qfit,
                "q_from_us": (fit["us_inlet"] * delta * (1 - math.exp(-k)) / k
@@ -796,7 +812,7 @@ def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinemati
                "D": dsum["D"], "D_err": dsum["D_err"], "D_noise_var": dsum["noise_var"], "msd": dsum["msd"],
                "D_local": dsum["D_local"], "D_window": dsum["D_window"], "D_window_strain": dsum["D_window_strain"],
                "D_plateau": dsum["D_plateau"], "D_warning": dsum["D_warning"], "D_max_lag": acc.max_lag * acc.dt,
-               "n_displacements": int(acc.n_disp),
+               "n_displacements": int(acc.n_disp), "geometry_warning": geometry_warning,
                "z0_offset": z0, "z0_offset_species": level["by_species"],
                "z0_method": ("top layer of the tracked grains (centre peak + d/2), per species"
                              if acc.z0_from_grains else "the given or detected surface line")}

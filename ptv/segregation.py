@@ -51,7 +51,7 @@ import numpy as np
 import pandas as pd
 from scipy import sparse
 
-from heapseg.errors import InputError, check_positive, require_file
+from heapseg.errors import HeapsegWarning, InputError, check_positive, require_file
 
 __all__ = [
     "SegregationResult",
@@ -70,7 +70,7 @@ SPECIES = ("light", "heavy")
 C_PAPER = 0.081  # eq. (3.4)
 
 
-class SegregationWarning(UserWarning):
+class SegregationWarning(HeapsegWarning):
     """The fit is not significant (video too short or layer too thin)."""
 
 

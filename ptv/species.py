@@ -53,7 +53,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from heapseg.errors import InputError, check_positive
+from heapseg.errors import HeapsegWarning, InputError, check_positive
 
 __all__ = ["FEATURE_NAMES", "SHIFTS", "IDENTITY_PRIOR", "SpeciesWarning", "SpeciesClassifier", "features_at", "features_shifted",
            "reference_features",
@@ -71,7 +71,7 @@ _RINGS = ((0.0, 0.30), (0.30, 0.60), (0.60, 0.90), (0.90, 1.10))  # centre, ring
 _INNER = 0.85  # highlight / texture / marks are measured inside this radius
 
 
-class SpeciesWarning(UserWarning):
+class SpeciesWarning(HeapsegWarning):
     """Species labels that cannot be trusted (one line naming the problem)."""
 
 

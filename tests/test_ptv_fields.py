@@ -232,3 +232,16 @@ def test_max_lag_option_in_seconds():
         FieldAccumulator.from_meta({"diameter": 10, "surface_L": 400, "max_lag_s": 0.2}, Bins())
     assert main(["track", "nonexistent.avi", "--diameter-px", "10", "--surface", "auto", "--max-lag", "0.2",
                  "--out", "x"]) == 2
+
+
+def test_flow_against_the_surface_line_is_refused():
+    """A surface line given the wrong way round (wall first) makes the flow run towards
+    x = 0: a one-line error that says so, never a silent negative q (issue 15)."""
+    from heapseg.errors import InputError
+
+    t = _flow_tracks(n=1500, frames=25, D=0.0, seed=2)
+    good = compute_kinematics(t, D_PX, 1.0, Bins(), L_surface=L).summary
+    assert good["q"] > 0 and good["geometry_warning"] is None
+    rev = t.assign(xs=L - t["xs"])      # the same flow seen from a reversed line
+    with pytest.raises(InputError, match="against the surface line; give the surface upstream"):
+        compute_kinematics(rev, D_PX, 1.0, Bins(), L_surface=L)
