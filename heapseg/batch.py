@@ -130,7 +130,7 @@ def _expected(toml: Path, fit: bool) -> list[str]:
     """Result files a complete run of this experiment leaves (relative to its folder)."""
     from .experiment import load_experiment
 
-    exp = load_experiment(toml)
+    exp = load_experiment(toml, check_files=False)  # which steps ran, not whether inputs still exist
     files = []
     if exp.deposit is not None:
         files.append("deposit/deposit.csv")

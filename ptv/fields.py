@@ -669,7 +669,8 @@ class FieldAccumulator:
             tl = window[1]
             msg = (f"D not measured where the motion is diffusive: <dZ^2>/(2 dt) still rising at the longest "
                    f"lag with enough pairs ({tl:.3g} time units{'' if not math.isfinite(gmean) else f', strain {gmean * tl:.2g}'}); "
-                   "the reported D is a lower bound -- use a longer video (or a longer maximum lag)")
+                   "the reported D is not reliable (a lower bound while the MSD is still ballistic; it read 45 % high on "
+                   "a confined DEM layer) -- use a longer video (or a longer maximum lag)")
             if warn:
                 warnings.warn(msg, DiffusionWarning, stacklevel=3)
         # per depth (1 d slabs of the layer) against the local shear rate (Figure 9)

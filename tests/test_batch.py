@@ -115,7 +115,8 @@ def test_done_needs_status_hash_and_files(tmp_path):
     from heapseg.io import write_json
 
     toml = tmp_path / "e.toml"
-    toml.write_text('[video]\npath = "v.avi"\ndiameter_px = 10\n')
+    cam = '[camera]\npx_size = 3e-4\nfps = 400.0\n'
+    toml.write_text(cam + '[video]\npath = "v.avi"\ndiameter_px = 10\n')
     out = tmp_path / "out"
     (out / "ptv").mkdir(parents=True)
     (out / "ptv" / "kinematics.json").write_text("{}")
@@ -126,8 +127,8 @@ def test_done_needs_status_hash_and_files(tmp_path):
     (out / "ptv" / "kinematics.json").unlink()
     assert _done(toml, out, True) is None                        # a result file is gone
     (out / "ptv" / "kinematics.json").write_text("{}")
-    toml.write_text('[video]\npath = "w.avi"\ndiameter_px = 10\n')
+    toml.write_text(cam + '[video]\npath = "w.avi"\ndiameter_px = 10\n')
     assert _done(toml, out, True) is None                        # the experiment changed
     write_json(out / "batch.json", {"status": "failed", "sha256": sha, "fit": True, "row": {}})
-    toml.write_text('[video]\npath = "v.avi"\ndiameter_px = 10\n')
+    toml.write_text(cam + '[video]\npath = "v.avi"\ndiameter_px = 10\n')
     assert _done(toml, out, True) is None                        # failed runs are retried

@@ -62,8 +62,10 @@ def _warned(capfd, rc, *fragments):
     """Exit 0 and a one-line ``prog: warning:`` naming the problem; no chatter."""
     err = capfd.readouterr().err
     assert rc == 0, err
-    warn = [ln for ln in err.splitlines() if ": warning: " in ln]
+    # the warning about this input is one line (others, e.g. a short clip's D, may follow)
+    warn = [ln for ln in err.splitlines() if ": warning: " in ln and fragments[0] in ln]
     assert len(warn) == 1, err
+    assert all(ln.startswith(("heap-", "heapseg")) for ln in err.splitlines() if ln.strip()), err
     for frag in fragments:
         assert frag in warn[0], (frag, warn[0])
     for junk in CHATTER:

@@ -77,7 +77,7 @@ def test_segregation_length(hard):
     from heapseg.ptv.segregation import measure_segregation
 
     tau, v, tr, out, k = hard
-    tracks = pd.read_csv(out / "trk" / "tracks.csv.gz")
+    tracks = pd.read_parquet(out / "trk" / "tracks.parquet")
     r = measure_segregation(tracks, k, n_boot=0, warn=False)
     tj = pd.read_csv(out / "traj.csv.gz").rename(columns={"id": "particle"})
     exact, _, _ = plain_sd(tj, {"delta": tr["delta_px"], "k": tr["k"], "us_inlet": tr["us_inlet_px_per_frame"],

@@ -200,12 +200,19 @@ def test_layer_depth_against_dem(case):
 
 
 def test_diffusivity_against_dem(case):
-    """Target (issue 13): 20 %.  The current estimator fits <dZ^2> over the first 8 frames, shorter than
-    the strain-correlation time of a DEM layer (0.1-0.3 s here), so it sees the ballistic rise and
-    underestimates D; asserted here: right order and an underestimate, not worse than a factor 3."""
+    """Target (issue 13): 20 %, NOT met.  The DEM layer's <dZ^2> never levels off within the
+    tracks heap-ptv keeps (it saturates: the layer is a few d deep and long tracks leave the view),
+    so the diffusive-window estimator (ptv.fields) fits the crossover's slope and reads high
+    (measured +45 % on the shipped case, with the old 1-8 frame fit -53 %).  What is asserted is
+    the honest report: either within 20 % at a plateau, or flagged as not diffusive with a
+    warning -- and then still within a factor 2."""
     v, kin = case["truth"]["video"]["si"], case["kin"]
     ratio = kin["D"] / v["D"]
-    assert 0.33 < ratio < 1.2, ratio
+    if kin["D_plateau"]:
+        assert abs(ratio - 1) < 0.2, ratio
+    else:
+        assert kin["D_warning"] and "not measured where the motion is diffusive" in kin["D_warning"]
+        assert 0.5 < ratio < 2.0, ratio
 
 
 def test_segregation_length_against_dem(case):
