@@ -32,7 +32,7 @@ from .errors import InputError
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 
-__all__ = ["output_dir", "atomic_path", "write_json", "save_figure", "to_jsonable", "read_image",
+__all__ = ["output_dir", "atomic_path", "write_json", "save_figure", "to_jsonable", "read_image", "frame_kind",
            "quiet_native_stderr"]
 
 
@@ -245,3 +245,14 @@ def read_image(path, what: str = "image"):
     if a is None:
         raise InputError(f"{what}: cannot read image {p} (not an image OpenCV can decode, or corrupt)")
     return a
+
+
+def frame_kind(a) -> str:
+    """``"16-bit colour 480x240 px"``: what a raw frame is, for messages (imaging and ptv)."""
+    import numpy as np
+
+    a = np.asarray(a)
+    ch = a.shape[2] if a.ndim == 3 else 1
+    kind = {1: "grey", 3: "colour", 4: "colour+alpha"}.get(ch, f"{ch}-channel")
+    depth = f"{8 * a.dtype.itemsize}-bit" + (" float" if a.dtype.kind == "f" else "")
+    return f"{depth} {kind} {a.shape[1]}x{a.shape[0]} px" if a.ndim >= 2 else f"array of shape {a.shape}"

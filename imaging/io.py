@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 
 from heapseg.errors import HeapsegWarning, InputError
-from heapseg.io import quiet_native_stderr, read_image
+from heapseg.io import frame_kind, quiet_native_stderr, read_image
 
 __all__ = ["GreyImage", "read_grey", "as_grey", "iter_frames", "frame_kind", "VIDEO_SUFFIXES", "IMAGE_SUFFIXES",
            "LUMA_BGR"]
@@ -101,14 +101,6 @@ def _full_scale(a: np.ndarray) -> float:
             return fs
     return hi
 
-
-def frame_kind(a: np.ndarray) -> str:
-    """``"16-bit colour 480x240 px"``: what a raw frame is, for messages."""
-    a = np.asarray(a)
-    ch = a.shape[2] if a.ndim == 3 else 1
-    kind = {1: "grey", 3: "colour", 4: "colour+alpha"}.get(ch, f"{ch}-channel")
-    depth = f"{8 * a.dtype.itemsize}-bit" + (" float" if a.dtype.kind == "f" else "")
-    return f"{depth} {kind} {a.shape[1]}x{a.shape[0]} px" if a.ndim >= 2 else f"array of shape {a.shape}"
 
 
 def _signature(a: np.ndarray) -> tuple:

@@ -30,7 +30,7 @@ from typing import Iterator
 import numpy as np
 
 from heapseg.errors import HeapsegWarning, InputError
-from heapseg.io import read_image
+from heapseg.io import frame_kind, read_image
 
 __all__ = ["FrameRange", "VideoInfo", "Video", "open_video", "to_grey"]
 
@@ -149,14 +149,6 @@ def _png_kind(hdr) -> str:
     w, h, depth, ct = hdr
     return f"{depth}-bit {_PNG_COLOUR.get(ct, f'type-{ct}')} {w}x{h} px"
 
-
-def frame_kind(a: np.ndarray) -> str:
-    """``"16-bit grey 480x240 px"``: what a raw frame is, for messages."""
-    a = np.asarray(a)
-    ch = a.shape[2] if a.ndim == 3 else 1
-    kind = {1: "grey", 3: "colour", 4: "colour+alpha"}.get(ch, f"{ch}-channel")
-    depth = f"{8 * a.dtype.itemsize}-bit" + (" float" if a.dtype.kind == "f" else "")
-    return f"{depth} {kind} {a.shape[1]}x{a.shape[0]} px" if a.ndim >= 2 else f"array of shape {a.shape}"
 
 
 class Video:
