@@ -26,6 +26,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from heapseg import _jitnotice
+
+_jitnotice.install()  # a cold cache (first run after install) says on stderr that it compiles
+
 
 @njit(cache=True, nogil=True, inline="always")
 def _reflect(i, n):
@@ -233,7 +237,7 @@ def collect(c, rc, r0, c0, lo, hi, far, sm, out, n):
     """Append refined features of a window to ``out`` (rows x, y, mass, appearance; full-frame
     coordinates) from column ``n``; returns the new count.
 
-    ``c``: :func:`trackpy.refine.refine_com_arr` rows (y, x, mass) of the peaks ``rc`` (row,
+    ``c``: :func:`refine_com` rows (y, x, mass) of the peaks ``rc`` (row,
     col).  A centroid farther than ``far`` from its peak pixel is put back on the peak (a dim
     bead beside bright ones pulled towards them); only features with ``lo <= x < hi`` (the
     columns the window owns) are kept; the appearance is ``sm`` at the rounded centre.
@@ -324,3 +328,74 @@ def close_pairs_keep(x, y, mass, sep):
                     else:
                         keep[lo_] = False
     return keep
+
+
+def com_mask(radius: int):
+    """The ``(dy, dx)`` offsets (int16, from the window's corner) of the centroid disc of
+    ``radius``: :func:`trackpy.masks.binary_mask` (``(y/r)^2 + (x/r)^2 <= 1``), raster order."""
+    p = np.arange(-radius, radius + 1)
+    yy, xx = np.meshgrid(p, p, indexing="ij")
+    m = (yy / radius) ** 2 + (xx / radius) ** 2 <= 1
+    my, mx = np.nonzero(m)
+    return my.astype(np.int16), mx.astype(np.int16)
+
+
+@njit(cache=True, nogil=True)
+def refine_com(image, radius, coords, max_iterations, shift_thresh, mask_y, mask_x, out):
+    """Centroids (rows y, x, mass into ``out``, float64) of the features at the integer
+    ``coords`` (rows y, x) over the disc :func:`com_mask` of ``radius``.
+
+    The same arithmetic, in the same order and types, as trackpy's numba
+    ``_numba_refine_2D`` (:func:`trackpy.refine.refine_com_arr` with ``characterize=False``):
+    the centre of mass of the disc; while it is ``shift_thresh`` or more off the disc's
+    centre the disc moves one pixel that way (at most ``max_iterations`` discs, never
+    outside the image).  Unlike trackpy's it is cached on disk, not compiled in every process.
+    """
+    shape_y, shape_x = image.shape
+    upper_y = shape_y - radius - 1
+    upper_x = shape_x - radius - 1
+    n_mask = mask_y.shape[0]
+    for feat in range(coords.shape[0]):
+        cy = coords[feat, 0]
+        cx = coords[feat, 1]
+        cm_iy = 0.0
+        cm_ix = 0.0
+        mass = 0.0
+        for _it in range(max_iterations):
+            cm_ny = 0.0
+            cm_nx = 0.0
+            sq_y = cy - radius
+            sq_x = cx - radius
+            mass = 0.0
+            for i in range(n_mask):
+                px = image[sq_y + mask_y[i], sq_x + mask_x[i]]
+                cm_ny += px * mask_y[i]
+                cm_nx += px * mask_x[i]
+                mass += px
+            cm_ny /= mass
+            cm_nx /= mass
+            cm_iy = cm_ny - radius + cy
+            cm_ix = cm_nx - radius + cx
+            off_y = cm_ny - radius
+            off_x = cm_nx - radius
+            if abs(off_y) < shift_thresh and abs(off_x) < shift_thresh:
+                break
+            if off_y > shift_thresh:
+                cy += 1
+            elif off_y < -shift_thresh:
+                cy -= 1
+            if off_x > shift_thresh:
+                cx += 1
+            elif off_x < -shift_thresh:
+                cx -= 1
+            if cy < radius:
+                cy = radius
+            if cx < radius:
+                cx = radius
+            if cy > upper_y:
+                cy = upper_y
+            if cx > upper_x:
+                cx = upper_x
+        out[feat, 0] = cm_iy
+        out[feat, 1] = cm_ix
+        out[feat, 2] = mass

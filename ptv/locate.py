@@ -6,7 +6,8 @@ Gaussian of ``noise_size`` minus a box mean of one diameter, the same filter as
 :func:`trackpy.bandpass` but several times faster); local maxima follow the rule of
 :func:`trackpy.find.grey_dilation` (a pixel equal to the maximum of a disc of
 diameter ``separation`` around it, above a percentile of the band-passed image) and
-are refined to sub-pixel centroids by trackpy's numba :func:`trackpy.refine.refine_com_arr`.
+are refined to sub-pixel centroids as by trackpy's numba :func:`trackpy.refine.refine_com_arr`
+(the same kernel, bit for bit, cached on disk: :func:`ptv._peaks.refine_com`).
 Bright particles (ceramic, glass) are local maxima of the band-passed image; dark
 steel beads (dark with a small specular highlight) are local maxima of the
 band-passed *inverse* image, where the blurred highlight is a small dip that
@@ -185,6 +186,12 @@ def _footprint(sep: float):
     return r, dy[keep][order].astype(np.int64), dx[keep][order].astype(np.int64), not inside
 
 
+@functools.lru_cache(maxsize=16)
+def _com_mask(rad: int):
+    """The centroid disc of :func:`ptv._peaks.refine_com` (trackpy's ``binary_mask``)."""
+    return _peaks.com_mask(rad)
+
+
 def _percentile_or(x: np.ndarray, p: float, default):
     """``np.percentile(x, p)`` (linear method, in ``x``'s dtype) bit for bit, from one
     :func:`numpy.partition` of the two order statistics it interpolates (``np.percentile``
@@ -315,11 +322,11 @@ def _locate_windows(img, params, background, strips, mask):
 
 def _window_features(bps, win, p, sign, thr, dark, rad, footprint) -> np.ndarray:
     """Features of every window, one window at a time (its arrays still in the cache): local
-    maxima of its band pass above ``thr``, centroids by :func:`trackpy.refine.refine_com_arr`,
+    maxima of its band pass above ``thr``, centroids by :func:`ptv._peaks.refine_com` (trackpy's
+    :func:`trackpy.refine.refine_com_arr`),
     the features it owns.  Returns rows x, y, mass, appearance (full frame), windows in order."""
-    from trackpy.refine import refine_com_arr
-
     fr, fdy, fdx, always = footprint
+    my, mx = _com_mask(rad)
     out = []
     for bp, (r0, c0, lo, hi, _a, _b, sm, _bg, sc) in zip(bps, win):
         nc = _peaks.candidates(bp, thr, rad + 1, sc.cand)
@@ -337,8 +344,10 @@ def _window_features(bps, win, p, sign, thr, dark, rad, footprint) -> np.ndarray
             _peaks.refine_image(sm, sign, dark, ri)
         else:
             ri = bp
-        c = refine_com_arr(ri, ri, rad, rc.astype(float), max_iterations=2, engine="numba",
-                           characterize=False)
+        # trackpy's refine_com_arr(ri, ri, rad, rc, max_iterations=2, engine="numba",
+        # characterize=False), bit for bit, from a kernel cached on disk
+        c = np.empty((n, 3))
+        _peaks.refine_com(ri, rad, rc, 2, 0.6, my, mx, c)
         # appearance: the smoothed grey level at the rounded centre (a Gaussian-weighted
         # mean over about the central third of the bead), from the feature's own window
         f = np.empty((4, n))
