@@ -19,21 +19,43 @@ measure_segregation(tracks, kin, dt=1) / run_segregation(folder, density_ratio, 
     Species segregation velocity and S_D (paper Figure 7a, eq. 3.3) with a bootstrap CI over tracks.
 """
 
-from .fields import (Bins, FieldAccumulator, Kinematics, bin_fields, compute_kinematics, diffusion,
-                     displacements, fit_k, fit_surface_velocity, flow_rate, kinematics_from, surface_profiles,
-                     u_model, w_model)
-from .frames import FrameRange, open_video
-from .link import LinkParams, StreamLinker, link_frames
-from .locate import LocateParams, learn_species, label_species, locate_frame
-from .pipeline import TrackParams, Tracker, kinematics, load_tracks, read_tracks, rebin, track, track_frames
-from .segregation import (SegregationResult, SegregationWarning, asymmetry_curve, density_constant,
-                          detection_probability, measure_segregation, run_segregation)
-from .surface import detect_surface, fit_rise
+# The names are imported on first use (PEP 562): ``heap-ptv track`` loads what tracking
+# needs, not the segregation analysis (scipy.sparse) or what the other commands use.
+_WHERE = {
+    "fields": ("Bins", "FieldAccumulator", "Kinematics", "bin_fields", "compute_kinematics", "diffusion",
+               "displacements", "fit_k", "fit_surface_velocity", "flow_rate", "kinematics_from",
+               "surface_profiles", "u_model", "w_model"),
+    "frames": ("FrameRange", "open_video"),
+    "link": ("LinkParams", "StreamLinker", "link_frames"),
+    "locate": ("LocateParams", "learn_species", "label_species", "locate_frame"),
+    "pipeline": ("TrackParams", "Tracker", "kinematics", "load_tracks", "read_tracks", "rebin", "track",
+                 "track_frames"),
+    "segregation": ("SegregationResult", "SegregationWarning", "asymmetry_curve", "density_constant",
+                    "detection_probability", "measure_segregation", "run_segregation"),
+    "surface": ("detect_surface", "fit_rise"),
+}
+_MODULE_OF = {name: mod for mod, names in _WHERE.items() for name in names}
 
-__all__ = ["track_frames", "Tracker", "kinematics", "track", "rebin", "load_tracks", "read_tracks", "TrackParams", "compute_kinematics", "Kinematics", "Bins",
+__all__ = ["track_frames", "Tracker", "kinematics", "track", "rebin", "load_tracks", "read_tracks", "TrackParams",
+           "compute_kinematics", "Kinematics", "Bins",
            "FieldAccumulator", "kinematics_from", "u_model", "w_model",
            "displacements", "bin_fields", "surface_profiles", "fit_surface_velocity", "fit_k", "flow_rate",
            "diffusion", "open_video", "FrameRange", "LocateParams", "locate_frame", "learn_species",
            "label_species", "LinkParams", "StreamLinker", "link_frames", "detect_surface", "fit_rise",
            "measure_segregation", "run_segregation", "SegregationResult", "SegregationWarning",
            "asymmetry_curve", "density_constant", "detection_probability"]
+
+
+def __getattr__(name):
+    mod = _MODULE_OF.get(name)
+    if mod is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(f"{__name__}.{mod}"), name)
+    globals()[name] = value  # (the next access is a plain attribute)
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -362,13 +362,10 @@ class StreamLinker:
     """
 
     def __init__(self, params: LinkParams, surface: Surface, zmin: float, zmax: float, n_seed: int = 4):
-        from trackpy.linking import Linker
-
         self.p = params
         d = params.diameter_px
         self.grid = _Grid(surface, d, params.cell_x, params.cell_z, zmin, zmax)
         self.predictor = None
-        self._Linker = Linker
         self.linker = None
         self.n_seed = n_seed if params.predict else 0
         self._seed_buf: list = []   # (frame, xy, payload) before the predictor is seeded
@@ -390,10 +387,11 @@ class StreamLinker:
             self.predictor = FlowPredictor(self.grid, v0, n0, self.p.ema)
         if self.p.engine == "fast" and self.p.memory == 0:
             self.linker = PredictiveLinker(self.p.radius, self.predictor)
-        else:
-            self.linker = self._Linker(self.p.radius, memory=self.p.memory,
-                                       predictor=self.predictor,
-                                       adaptive_stop=0.1 * self.p.diameter_px, adaptive_step=0.9)
+        else:  # (trackpy imported only for this engine: the default path never loads it)
+            from trackpy.linking import Linker
+
+            self.linker = Linker(self.p.radius, memory=self.p.memory, predictor=self.predictor,
+                                 adaptive_stop=0.1 * self.p.diameter_px, adaptive_step=0.9)
 
     def _set_mode(self, mode):
         if self._mode is None:
