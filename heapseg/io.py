@@ -32,7 +32,7 @@ from .errors import InputError
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 
-__all__ = ["output_dir", "atomic_path", "write_json", "save_figure", "to_jsonable", "read_image",
+__all__ = ["output_dir", "atomic_path", "write_json", "agg_figure", "save_figure", "to_jsonable", "read_image",
            "quiet_native_stderr"]
 
 
@@ -153,19 +153,36 @@ def write_json(path, data, indent: int = 2) -> None:
         tmp.write_text(json.dumps(to_jsonable(data), indent=indent) + "\n")
 
 
+def agg_figure(figsize=None, **kwargs):
+    """A :class:`matplotlib.figure.Figure` with an Agg canvas, made without pyplot.
+
+    pyplot (its backend selection, figure manager and GUI hooks) costs about half a second
+    to import, more than drawing a figure; a figure made here is drawn and saved by Agg
+    alone (:func:`save_figure`), and leaves the user's pyplot backend untouched.
+    ``kwargs`` go to ``Figure`` (``layout="constrained"``, ``dpi``, ...).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, **kwargs)
+    FigureCanvasAgg(fig)
+    return fig
+
+
 def save_figure(fig, path, dpi: int = 150, tight: bool = True) -> None:
     """Save a matplotlib figure atomically and close it.
 
     ``tight`` crops to the drawn content (``bbox_inches="tight"``, which draws the
-    figure twice); figures whose layout is already set may pass ``False``.
+    figure twice); figures whose layout is already set may pass ``False``.  A figure made
+    without pyplot (``matplotlib.figure.Figure``) is saved without importing pyplot.
     """
-    import matplotlib.pyplot as plt
-
     path = Path(path)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=dpi, bbox_inches="tight" if tight else None,
                     format=path.suffix.lstrip(".") or "png")
-    plt.close(fig)
+    plt = sys.modules.get("matplotlib.pyplot")  # a pyplot figure implies pyplot is loaded
+    if plt is not None:
+        plt.close(fig)
 
 
 # --- reading images quietly ------------------------------------------------------

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import matplotlib
+import numpy as np
+from matplotlib.gridspec import GridSpec
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.gridspec import GridSpec  # noqa: E402
+from heapseg.io import agg_figure
 
 __all__ = ["deposit_figure"]
 
@@ -35,7 +33,7 @@ def deposit_figure(result, title: str | None = None, truth=None):
     rows, cols = img.shape
     prof = result.profile
     box = result.box
-    fig = plt.figure(figsize=(7.2, 8.4), constrained_layout=True)
+    fig = agg_figure((7.2, 8.4), layout="constrained")  # (without pyplot)
     gs = GridSpec(3, 1, figure=fig, height_ratios=[rows / cols * 1.0 + 0.05, 0.42, 0.62])
 
     # (a) the original with the box and the surface

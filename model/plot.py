@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from heapseg.io import agg_figure
 
 __all__ = ["prediction_figure"]
 
@@ -23,8 +22,8 @@ def prediction_figure(sol, title: str | None = None):
     -------
     matplotlib.figure.Figure
     """
-    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(6.4, 5.2), sharex=True,
-                                   gridspec_kw={"height_ratios": [1.0, 1.0], "hspace": 0.12})
+    fig = agg_figure((6.4, 5.2))  # (without pyplot)
+    ax0, ax1 = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [1.0, 1.0], "hspace": 0.12})
     # the field resampled onto a uniform (x, z) raster and drawn as one image:
     # the look of a 40-level contourf at a fraction of its drawing time
     xg = np.linspace(0.0, 1.0, 481)
@@ -32,7 +31,7 @@ def prediction_figure(sol, title: str | None = None):
     cx = np.array([np.interp(xg, sol.x, row) for row in sol.c])           # (nz, 481)
     cz = np.array([np.interp(zg, sol.z, col) for col in cx.T]).T          # (161, 481)
     levels = np.linspace(0.0, 1.0, 41)
-    cmap = plt.get_cmap("jet", levels.size - 1)
+    cmap = matplotlib.colormaps["jet"].resampled(levels.size - 1)  # = pyplot.get_cmap("jet", 40)
     cf = ax0.imshow(np.clip(cz, 0, 1), origin="lower", extent=(0.0, 1.0, -1.0, 0.0), aspect="auto",
                     cmap=cmap, vmin=0.0, vmax=1.0, interpolation="nearest")
     ax0.set_ylabel(r"$z/\delta$")

@@ -635,9 +635,13 @@ def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, o
 
 def _plot_both(kin, summary, folder: Path, plot_kinematics, plot_diffusion) -> None:
     """The two figures; the second drawn in a forked process meanwhile (both cores) where
-    forking is safe (no other thread in this process: not in a Jupyter kernel), else in turn."""
+    forking is safe (no other thread in this process: not in a Jupyter kernel), else in turn.
+    Matplotlib (without pyplot: :mod:`ptv.plot`) is imported before the fork, once for both."""
     import multiprocessing as mp
     import threading
+
+    from matplotlib.backends import backend_agg  # noqa: F401
+    from matplotlib import figure  # noqa: F401
 
     ctx = None
     if threading.active_count() == 1 and "fork" in mp.get_all_start_methods():

@@ -6,18 +6,15 @@ import math
 
 import numpy as np
 
-from heapseg.io import save_figure
+from heapseg.io import agg_figure, save_figure
 
 __all__ = ["plot_kinematics", "plot_diffusion"]
 
 
-def _fig(*a, **k):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt.subplots(*a, **k)
+def _fig(nrows, ncols, figsize):
+    """A figure and its axes, without pyplot (:func:`heapseg.io.agg_figure`); drawn once, by Agg."""
+    fig = agg_figure(figsize)
+    return fig, fig.subplots(nrows, ncols)
 
 
 def plot_kinematics(kin, summary: dict, path) -> None:
@@ -33,7 +30,7 @@ def plot_kinematics(kin, summary: dict, path) -> None:
                label=f"fit, L = {summary['L']:.4g} {lu}")
     a.set_xlabel(f"x ({lu})")
     a.set_ylabel(f"$u_s$ ({lu}/{tu})")
-    a.set_title("(a) surface velocity")
+    a.set_title("(a) surface velocity", y=1.0)
     a.legend()
     a = ax[0, 1]
     a.plot(pr["x"], pr["delta"] / summary["diameter"], "o", ms=4)
@@ -44,7 +41,7 @@ def plot_kinematics(kin, summary: dict, path) -> None:
     a.set_xlabel(f"x ({lu})")
     a.set_ylabel(r"$\delta / d$")
     a.set_ylim(bottom=0)
-    a.set_title(r"(b) flowing-layer depth, $u(-\delta) = 0.1\,u_s$")
+    a.set_title(r"(b) flowing-layer depth, $u(-\delta) = 0.1\,u_s$", y=1.0)
     a = ax[1, 0]
     c = kin.collapse
     if len(c):
@@ -59,7 +56,7 @@ def plot_kinematics(kin, summary: dict, path) -> None:
     a.set_ylabel(r"$z / \bar\delta$")
     a.set_xlim(0, 1.3)
     a.set_ylim(-1.6, 0.1)
-    a.set_title("(c) normalised streamwise profiles (eq. 3.1)")
+    a.set_title("(c) normalised streamwise profiles (eq. 3.1)", y=1.0)
     a = ax[1, 1]
     f = kin.field
     L, q, delta = summary.get("L"), summary.get("q"), summary.get("delta")
@@ -73,7 +70,7 @@ def plot_kinematics(kin, summary: dict, path) -> None:
     a.set_xlabel(r"$w L / q$")
     a.set_ylabel(r"$z / \bar\delta$")
     a.set_ylim(-1.6, 0.1)
-    a.set_title("(d) normal velocity, rising frame (eq. 3.2)")
+    a.set_title("(d) normal velocity, rising frame (eq. 3.2)", y=1.0)
     fig.subplots_adjust(left=0.08, right=0.97, bottom=0.07, top=0.95, wspace=0.3, hspace=0.3)
     save_figure(fig, path, tight=False)  # layout set by subplots_adjust
 
@@ -111,7 +108,7 @@ def plot_diffusion(kin, summary: dict, path) -> None:
         a.legend(fontsize=8)
     a.set_xlabel(f"Δt ({tu_d})")
     a.set_ylabel(f"D ({du})")
-    a.set_title("non-affine MSD / 2Δt")
+    a.set_title("non-affine MSD / 2Δt", y=1.0)
     a = ax[1]
     dd = kin.diffusion
     if len(dd):
@@ -123,6 +120,6 @@ def plot_diffusion(kin, summary: dict, path) -> None:
         a.legend(fontsize=8)
     a.set_xlabel(rf"$\dot\gamma d^2$ ({du})")
     a.set_ylabel(f"D ({du})")
-    a.set_title("D against local shear (Figure 9)")
+    a.set_title("D against local shear (Figure 9)", y=1.0)
     fig.subplots_adjust(left=0.08, right=0.98, bottom=0.14, top=0.9, wspace=0.28)
     save_figure(fig, path, tight=False)  # layout set by subplots_adjust

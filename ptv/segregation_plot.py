@@ -2,13 +2,9 @@
 
 from __future__ import annotations
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from heapseg.io import save_figure  # noqa: E402
+from heapseg.io import agg_figure, save_figure
 
 __all__ = ["plot_segregation"]
 
@@ -31,7 +27,8 @@ def plot_segregation(res, path=None, units: str = "px,frame", C=None):
     """
     length, time = _unit_labels(units)
     scale, lunit = (1e3, "mm") if length == "m" else (1.0, length)
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(9.6, 4.0), gridspec_kw={"width_ratios": [1.35, 1]})
+    fig = agg_figure((9.6, 4.0))  # (without pyplot)
+    ax, ax2 = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.35, 1]})
     b = res.bins
     xmax = 0.0
     for s, slope, ci in (("light", res.sd_light, res.sd_light_ci), ("heavy", res.sd_heavy, res.sd_heavy_ci)):
@@ -83,5 +80,5 @@ def plot_segregation(res, path=None, units: str = "px,frame", C=None):
     ax2.legend(fontsize=7, frameon=False, loc="best")
     fig.tight_layout()
     if path is not None:
-        save_figure(fig, path)
+        save_figure(fig, path, tight=False)  # layout set by tight_layout: drawn once
     return fig
