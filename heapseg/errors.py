@@ -59,6 +59,20 @@ class CliParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())} (see '{self.prog} --help')\n")
 
 
+def _fast_exit() -> None:
+    """Skip the garbage collector's passes over every object at interpreter exit.
+
+    After a command the process holds numpy, pandas, numba and matplotlib (millions of
+    objects); the collections of interpreter shutdown cost 0.5-1 s of a few-second command.
+    ``gc.freeze`` in an ``atexit`` handler (run after the command's output is written, before
+    the shutdown) exempts them; memory goes back to the system at exit anyway.
+    """
+    import atexit
+    import gc
+
+    atexit.register(gc.freeze)
+
+
 def run_cli(main: Callable[[Sequence[str] | None], int | None], argv=None, prog: str | None = None) -> int:
     """Run a CLI ``main(argv)`` turning user errors into a one-line message.
 
@@ -68,6 +82,8 @@ def run_cli(main: Callable[[Sequence[str] | None], int | None], argv=None, prog:
     """
     prog = prog or _prog_of(main)
     debug = os.environ.get("HEAPSEG_DEBUG", "") not in ("", "0")
+    if argv is None:  # a command-line process (not a call from Python): see _fast_exit
+        _fast_exit()
     shown = warnings.showwarning
 
     def one_line_warning(message, category, filename, lineno, file=None, line=None):
