@@ -98,9 +98,15 @@ wrap(pl, "_run", "locate + link")
 wrap(pl.Tracker, "feed", "first frames (main process)")
 wrap(pl, "_kinematics_of", "kinematics + tracks.parquet")
 wrap(pl, "_plot_both", "figures")
-main(sys.argv[1:])
-T["total"] = [time.perf_counter() - t0, time.process_time() - c0]
-print(json.dumps(T), file=sys.stderr)
+import atexit
+def report():  # (after the command's own exit handlers: registered before them)
+    print(json.dumps(T), file=sys.stderr, flush=True)
+atexit.register(report)
+sys.argv[0] = "heap-ptv"
+try:
+    main()  # as the console script calls it (argv from sys.argv: the command line's exit path)
+finally:
+    T["total"] = [time.perf_counter() - t0, time.process_time() - c0]
 """
 
 PLAIN = r"""
