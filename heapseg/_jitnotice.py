@@ -28,7 +28,10 @@ def _prog() -> str:
 def _say() -> None:
     if _state["said"]:
         return
-    _state["said"] = True  # (forked workers inherit it: one line per run)
+    _state["said"] = True  # (forked workers inherit it)
+    mp = sys.modules.get("multiprocessing")
+    if mp is not None and mp.parent_process() is not None:
+        return  # a worker (spawned ones start afresh): its parent speaks for the run, one line
     msg = MESSAGE.format(prog=_prog())
     tq = sys.modules.get("tqdm")  # a progress bar on stderr: write above it, not into it
     try:
