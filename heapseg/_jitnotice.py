@@ -15,7 +15,7 @@ import sys
 __all__ = ["install", "MESSAGE"]
 
 #: what the user reads (the time measured on a two-core machine: benchmarks/bench_startup.py --cold)
-MESSAGE = "{prog}: compiling kernels (first run after install, ~30 s; cached for later runs)"
+MESSAGE = "{prog}: compiling kernels (first run after install, up to ~30 s; cached for later runs)"
 
 _state = {"installed": False, "said": False}
 
