@@ -38,7 +38,7 @@ from .locate import LocateParams, band_strips, label_species, learn_species, loc
 from .stream import locate_stream
 from .surface import check_surface_in_frame, detect_surface, fit_rise, slide_rate, surface_offset, to_rising_frame
 
-__all__ = ["TrackParams", "Tracker", "track_frames", "kinematics", "track", "write_kinematics", "write_tracks",
+__all__ = ["TrackParams", "Tracker", "track_frames", "train_species", "kinematics", "track", "write_kinematics", "write_tracks",
            "read_tracks", "load_tracks", "rebin", "TRACK_COLUMNS"]
 
 
@@ -132,9 +132,24 @@ class Tracker:
         Static background (grey, ``shape``) subtracted before locating.
     sink : callable, optional
         Called with each block of released rows (an ``(n, 6)`` float array ``frame,
-        particle, x, y, is_bright_species, species_conf``); default: kept in memory.
+        particle, x, y, is_bright_species, species_conf``; with a ``classifier``
+        ``frame, particle, x, y, p_light, species_conf``, NaN on unlabelled frames);
+        default: kept in memory.
     n_setup : int
         Frames the surface detection and the species threshold are learned on.
+    classifier : ptv.species.SpeciesClassifier, optional
+        Reference-trained species classifier (:func:`ptv.species.train_from_references`):
+        the band's beads of every ``label_every``-th frame are labelled with it
+        (:func:`ptv.species.label_positions`) and every row of a track gets the track's
+        label (the mean ``p_light`` of its labelled rows, :meth:`track_labels`).  None:
+        the appearance threshold learned on the first frames, checked by
+        :func:`ptv.species.learn_unsupervised` (one :class:`SpeciesWarning` line when the
+        classes do not separate or disagree with ``c0``).
+    c0 : float, optional
+        Light fraction of the feed, for the check without references.
+    label_every : int
+        Label every k-th frame (with a ``classifier``); ``k <= min_length`` puts a
+        labelled frame in every gap-free track.
 
     Examples
     --------
@@ -145,7 +160,7 @@ class Tracker:
     """
 
     def __init__(self, params: TrackParams, shape, surface="auto", background=None, sink=None,
-                 n_setup: int = 5):
+                 n_setup: int = 5, classifier=None, c0: float | None = None, label_every: int = 1):
         self.p = params
         self.lp = LocateParams(params.diameter_px, polarity=params.polarity)
         self.shape = tuple(shape)
@@ -161,6 +176,13 @@ class Tracker:
         self._pending: list[tuple[int, np.ndarray]] = []
         self.surface: Surface | None = None
         self.species_model = None
+        self.classifier = classifier
+        self.c0 = c0
+        self.label_every = max(1, int(label_every))
+        self.species_checks = None
+        self._images: dict = {}  # frame -> grey image, for the species features (popped when handled)
+        self._pl_sum = np.zeros(0)  # per particle: summed p_light and labelled rows (track_labels)
+        self._pl_n = np.zeros(0)
         self.linker = None
         self.frames: list[int] = []     # handled frames
         self.offsets: list[float] = []  # surface height above the reference per handled frame
@@ -192,9 +214,20 @@ class Tracker:
         strips = self.strips_for(i) if self.ready else None
         return locate_array(img, self.lp, background=self.background, strips=strips)
 
+    def wants_image(self, i: int) -> bool:
+        """Whether frame ``i``'s image is needed for the species labels (safe from another thread)."""
+        return self.classifier is not None and i % self.label_every == 0
+
+    def keep_image(self, i: int, img: np.ndarray) -> None:
+        """Hold frame ``i``'s image until it is handled (the species features are measured on it)."""
+        self._images[i] = np.array(img, copy=True)
+
     def feed(self, i: int, img: np.ndarray) -> None:
         """Locate frame ``i`` (grey image) and track it."""
-        self.add_features(i, self.locate(i, img))
+        f = self.locate(i, img)
+        if not self.ready or self.wants_image(i):
+            self.keep_image(i, img)
+        self.add_features(i, f)
 
     def add_features(self, i: int, f: np.ndarray) -> None:
         """Track frame ``i`` from its located features (an ``(n, 4)`` array)."""
@@ -229,12 +262,62 @@ class Tracker:
                              "(check surface and diameter_px)")
         self.surface = surface
         self.species_model = learn_species(app)
+        if self.classifier is None:
+            self._check_unsupervised(feats0)
         self.linker = StreamLinker(LinkParams(d, search_range=p.search_range, min_length=p.min_length,
                                               predict=p.predict), surface, -p.depth * d, p.above * d)
         pending, self._pending = self._pending, []
         self._n_first = len(pending)
         for i, f in pending:
             self._handle(i, f)
+        if self.classifier is None:
+            self._images.clear()
+
+    def _check_unsupervised(self, feats0) -> None:
+        """Without references: :func:`ptv.species.learn_unsupervised` on the set-up frames' band
+        beads (separation of the two appearance classes; the labelled light fraction near the
+        inlet, x_s < 0.2 L, against ``c0``), and the same c0 check of the threshold labels that
+        are used; one :class:`ptv.species.SpeciesWarning` line when a check fails."""
+        import warnings
+
+        from .species import SpeciesWarning, features_at, learn_unsupervised
+
+        p, d, s = self.p, self.p.diameter_px, self.surface
+        fs, inlet, app = [], [], []
+        for (i, f) in self._pending:
+            img = self._images.get(i)
+            if img is None:
+                continue
+            xs, zs = s.to_surface(f[:, 0], f[:, 1])
+            sel = (zs > -p.depth * d) & (zs < p.above * d) & (xs > 0) & (xs < s.length)
+            fs.append(features_at(img, f[sel, 0], f[sel, 1], d))
+            inlet.append(xs[sel] < 0.2 * s.length)
+            app.append(f[sel, 3])
+        if not fs:
+            return
+        fs, inlet, app = np.concatenate(fs), np.concatenate(inlet), np.concatenate(app)
+        try:
+            _, checks = learn_unsupervised(fs, c0=self.c0, near_inlet=inlet if inlet.any() else None,
+                                           diameter_px=d, warn=False)
+        except InputError as exc:  # too few beads: nothing to check
+            self.species_checks = {"ok": None, "problems": [str(exc)]}
+            return
+        checks = {k: v for k, v in checks.items()}
+        # the labels actually used: the appearance threshold (brighter = light)
+        problems = [q for q in checks["problems"] if not q.startswith("which class is light")]
+        if self.c0 is not None and inlet.any():
+            frac = float(np.mean(app[inlet] > self.species_model.threshold))
+            tol = max(0.06, 3.0 * math.sqrt(self.c0 * (1 - self.c0) / int(inlet.sum())))
+            checks["threshold_light_fraction"] = frac
+            if abs(frac - self.c0) > tol:
+                problems.append(f"the threshold labels' light fraction near the inlet {frac:.2f} disagrees with "
+                                f"c0 {self.c0:.2f} (tolerance {tol:.2f})")
+        checks["warning"] = None
+        if problems:
+            checks["warning"] = ("species labels without references may be wrong: " + "; ".join(problems)
+                                 + "; give pure heavy/light reference images (--heavy-ref/--light-ref)")
+            warnings.warn(checks["warning"], SpeciesWarning, stacklevel=2)
+        self.species_checks = checks
 
     def _handle(self, i: int, f: np.ndarray) -> None:
         """One located frame: follow the surface, keep the band, label species, link; pass on
@@ -252,10 +335,21 @@ class Tracker:
             if math.isfinite(v):
                 self._rise = v
                 self._cur_offset = c + v * i
-        _, conf = label_species(f[:, 3], self.species_model)
         self.linker.grid.surface = cur
-        is_bright = (f[:, 3] > self.species_model.threshold).astype(float)
-        for rows in self.linker.feed_array(i, f[:, :2], np.c_[is_bright, np.round(conf, 4)]):
+        if self.classifier is not None:
+            img = self._images.pop(i, None)
+            if img is not None:  # a labelled frame: p_light and its confidence per bead
+                from .species import label_positions
+
+                _, conf, pl = label_positions(img, f[:, 0], f[:, 1], self.classifier)
+                data = np.c_[pl, np.round(conf, 4)]
+            else:
+                data = np.full((len(f), 2), np.nan)
+        else:
+            _, conf = label_species(f[:, 3], self.species_model)
+            is_bright = (f[:, 3] > self.species_model.threshold).astype(float)
+            data = np.c_[is_bright, np.round(conf, 4)]
+        for rows in self.linker.feed_array(i, f[:, :2], data):
             self._emit(rows)
         self._states[len(self.frames)] = (self._cur_offset, self._rise, i)
 
@@ -323,11 +417,41 @@ class Tracker:
                 "rise_velocity": v_px * Lu / Tu if math.isfinite(v_px) else float("nan"),
                 "rise_velocity_err": v_err * Lu / Tu if math.isfinite(v_err) else float("nan"),
                 "vertical_rise_velocity": v_px / math.cos(s.alpha) * Lu / Tu if math.isfinite(v_px) else float("nan"),
-                "n_frames": len(self.frames), "species_model": self.species_model.to_dict(),
+                "n_frames": len(self.frames), "species_model": self._species_summary(),
                 "video": video,
                 # the feed-zone edge's slide along the surface (ptv.surface.to_rising_frame)
                 "xs_drift": slide_rate(v_px if math.isfinite(v_px) else 0.0, s) * Lu / Tu,
                 "max_lag_s": max_lag}
+
+    def _species_summary(self) -> dict:
+        """``kinematics.json["species_model"]``: the classifier's :meth:`to_dict` (``cv_accuracy``,
+        bead counts, reliability table) with the labelling cadence, or the threshold model with
+        the unsupervised checks."""
+        if self.classifier is not None:
+            out = self.classifier.to_dict()
+            n_lab = int((self._pl_n > 0).sum())
+            out.update(label_every=self.label_every, labels="per track: mean p_light of its labelled rows",
+                       tracks_labelled=n_lab, rows_dropped_unlabelled=int(getattr(self, "_n_unlabelled", 0)))
+            return out
+        out = {"kind": "threshold", **self.species_model.to_dict()}
+        if self.species_checks is not None:
+            out["checks"] = self.species_checks
+            out["warning"] = self.species_checks.get("warning")
+        return out
+
+    def track_labels(self, raw: np.ndarray) -> None:
+        """Accumulate the released rows' ``p_light`` per track (with a ``classifier``; call on
+        every block of rows once, before :meth:`table`)."""
+        if self.classifier is None or not len(raw):
+            return
+        pid = raw[:, 1].astype(np.int64)
+        ok = np.isfinite(raw[:, 4])
+        n = int(pid.max()) + 1
+        if n > len(self._pl_sum):
+            self._pl_sum = np.r_[self._pl_sum, np.zeros(n - len(self._pl_sum))]
+            self._pl_n = np.r_[self._pl_n, np.zeros(n - len(self._pl_n))]
+        self._pl_sum += np.bincount(pid[ok], raw[ok, 4], minlength=len(self._pl_sum))
+        self._pl_n += np.bincount(pid[ok], minlength=len(self._pl_n))
 
     def table(self, raw: np.ndarray, meta: dict) -> pd.DataFrame:
         """Released rows -> the tracks table (:data:`TRACK_COLUMNS`): image x, y (px), the
@@ -337,6 +461,17 @@ class Tracker:
         Lu = float(meta["px_size"]) if meta.get("px_size") else 1.0
         v = _rise_px(meta)
         f0 = float(self.frames[0])
+        if self.classifier is not None:  # one label per track: the mean p_light of its labelled rows
+            pid = raw[:, 1].astype(np.int64)
+            n = self._pl_n[pid] if len(self._pl_n) else np.zeros(len(raw))
+            seen = n > 0
+            self._n_unlabelled = getattr(self, "_n_unlabelled", 0) + int((~seen).sum())
+            raw, pid = raw[seen], pid[seen]
+            pl = self._pl_sum[pid] / self._pl_n[pid]
+            raw = raw.copy()
+            raw[:, 4] = pl > 0.5
+            raw[:, 5] = np.round(np.where(pl > 0.5, pl, 1 - pl), 4)
+            sm = replace(sm, bright="light", dark="heavy")
         xs, zs = to_rising_frame(raw[:, 2], raw[:, 3], raw[:, 0], s, v, -v * f0)
         return pd.DataFrame({"frame": raw[:, 0].astype(np.int64), "particle": raw[:, 1].astype(np.int64),
                              "x": raw[:, 2], "y": raw[:, 3], "xs": xs * Lu, "zs": zs * Lu,
@@ -347,8 +482,11 @@ class Tracker:
     def tracks(self, fps=None, px_size=None, frame_step: int = 1) -> pd.DataFrame:
         """Close and return the tracks table; ``DataFrame.attrs["heapseg"]`` holds :meth:`meta`."""
         self.close()
+        raw = self.raw_rows()
+        self.track_labels(raw)
         meta = self.meta(fps, px_size, frame_step)
-        t = self.table(self.raw_rows(), meta)
+        t = self.table(raw, meta)
+        meta["species_model"] = self._species_summary()  # (with the rows of unlabelled tracks dropped)
         t.attrs["heapseg"] = meta
         return t
 
@@ -394,7 +532,15 @@ def _run(video, tracker: Tracker, workers: int, progress: bool = True) -> Tracke
         if rest:
             n_w = workers if len(rest) > 2 * max(1, workers) else 0
             it = video.frames(rest)
-            with closing(locate_stream(it, video.shape, _dtype_of(video), tracker.lp, tracker.background,
+            src = it
+            if tracker.classifier is not None:
+                def src_gen(it=it):  # (the decoding thread) the images the labels are measured on
+                    for i, img in it:
+                        if tracker.wants_image(i):
+                            tracker.keep_image(i, img)
+                        yield i, img
+                src = src_gen()
+            with closing(locate_stream(src, video.shape, _dtype_of(video), tracker.lp, tracker.background,
                                        n_w, tracker.strips_for, LAG)) as stream:
                 for i, f in stream:
                     tracker.add_features(i, f)
@@ -450,7 +596,8 @@ def track_frames(video, diameter_px: float, surface="auto", *, fps: float | None
                  px_size: float | None = None, frames: str | None = None, depth: float = 14.0,
                  above: float = 2.0, polarity: str = "bright", background=None, workers: int = 2,
                  search_range: float | None = None, min_length: int = 3, progress: bool = False,
-                 params: TrackParams | None = None) -> pd.DataFrame:
+                 params: TrackParams | None = None, heavy_ref=None, light_ref=None, c0: float | None = None,
+                 label_every: int = 1) -> pd.DataFrame:
     """Locate and link the particles of a heap video: the tracks table, in memory.
 
     Parameters
@@ -477,6 +624,15 @@ def track_frames(video, diameter_px: float, surface="auto", *, fps: float | None
         Linking radius (pixels, default 0.35 d) and stub filter (detections).
     params : TrackParams, optional
         All of the above at once (then ``diameter_px`` and the band options are ignored).
+    heavy_ref, light_ref : image, stack of frames or path, optional
+        Stills or short videos of a pure heavy and a pure light bed (same lighting and bead
+        size): the species are labelled by a classifier trained on them
+        (:func:`train_species`; its cross-validated accuracy in ``attrs["heapseg"]["species_model"]``).
+        Without them: the appearance threshold, checked (one ``SpeciesWarning`` line on failure).
+    c0 : float, optional
+        Light fraction of the feed (the check without references).
+    label_every : int
+        With references, label every k-th frame (each track takes its labelled rows' mean).
 
     Returns
     -------
@@ -498,11 +654,34 @@ def track_frames(video, diameter_px: float, surface="auto", *, fps: float | None
     bg = background if isinstance(background, np.ndarray) else _load_background(p.background, v.shape)
     if bg is not None and bg.shape != tuple(v.shape):
         raise InputError(f"background: image is {bg.shape[1]}x{bg.shape[0]}, frames are {v.shape[1]}x{v.shape[0]}")
-    tr = _run(v, Tracker(p, v.shape, surface, background=None if bg is None else bg.astype(np.float32)),
+    bg = None if bg is None else bg.astype(np.float32)
+    clf = train_species(heavy_ref, light_ref, p, bg)
+    tr = _run(v, Tracker(p, v.shape, surface, background=bg, classifier=clf, c0=c0, label_every=label_every),
               p.workers, progress)
     t = tr.tracks(fps, px_size, v.range.step)
     t.attrs["heapseg"]["video"] = str(getattr(v, "path", "")) or None
     return t
+
+
+def train_species(heavy_ref, light_ref, params: TrackParams, background=None):
+    """The reference-trained species classifier for a video tracked with ``params``
+    (:func:`ptv.species.train_from_references`: the references' beads located with the video's
+    locator settings, minus the video's background when the references have its size); None
+    without references.  Both or neither must be given."""
+    if heavy_ref is None and light_ref is None:
+        return None
+    if heavy_ref is None or light_ref is None:
+        raise InputError("give both heavy_ref and light_ref (pure heavy and pure light reference images) or neither")
+    from .species import _ref_frames, train_from_references
+
+    h, lt = _ref_frames(heavy_ref, 10), _ref_frames(light_ref, 10)
+    if not h or not lt:
+        raise InputError("heavy_ref/light_ref: a reference has no frames")
+    bg = background
+    if bg is not None and any(fr.shape != bg.shape for fr in h + lt):
+        bg = None  # references of another size (e.g. the deposit's): located without it
+    d = params.diameter_px
+    return train_from_references(h, lt, d, locate_params=LocateParams(d, polarity=params.polarity), background=bg)
 
 
 def _check_length(video, p: TrackParams) -> None:
@@ -705,6 +884,7 @@ def write_tracks(path, tracks: pd.DataFrame) -> None:
 def track(video_path, diameter_px: float, out, surface="auto", fps: float | None = None,
           px_size: float | None = None, frames: str | None = None, bins: Bins = Bins(),
           params: TrackParams | None = None, progress: bool = True, max_lag: float | None = None,
+          heavy_ref=None, light_ref=None, c0: float | None = None, label_every: int = 1,
           _return_kinematics: bool = False) -> dict:
     """Track a heap video and write the kinematics folder atomically (``heap-ptv track``).
 
@@ -730,6 +910,8 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
     bins : Bins
         Bin sizes for the fields, diameters.
     params : TrackParams, optional
+    heavy_ref, light_ref, c0, label_every :
+        Species labelling, as in :func:`track_frames`.
 
     Returns
     -------
@@ -741,11 +923,16 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
     p = params or TrackParams(float(diameter_px))
     _check_length(video, p)
     bg = _load_background(p.background, video.shape)
+    clf = train_species(heavy_ref, light_ref, p, bg)
     with output_dir(out) as tmp:
         raw_path = tmp / ".raw_tracks.npy"
         with open(raw_path, "wb") as raw:
-            tr = Tracker(p, video.shape, surface, background=bg, sink=lambda rows: np.save(raw, rows))
+            tr = Tracker(p, video.shape, surface, background=bg, sink=lambda rows: np.save(raw, rows),
+                         classifier=clf, c0=c0, label_every=label_every)
             _run(video, tr, p.workers, progress)
+        if clf is not None:  # one label per track: its labelled rows' p_light, first
+            for a in _iter_raw(raw_path):
+                tr.track_labels(a)
         meta = tr.meta(fps, px_size, video.range.step, str(video_path), max_lag=max_lag)
         writer = TracksWriter(tmp / TRACKS_FILE)
         try:
@@ -754,6 +941,8 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
         finally:
             writer.close()
         raw_path.unlink()
+        if clf is not None:  # (the rows of tracks seen on no labelled frame were dropped meanwhile)
+            kin.summary["species_model"] = tr._species_summary()
         write_kinematics(tmp, kin)
     return kin if _return_kinematics else kin.summary
 
