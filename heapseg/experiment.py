@@ -34,6 +34,8 @@ are relative to the file.  A minimal example::
     diameter_px = 10.0
     surface = [100.0, 80.0, 900.0, 371.0]   # at the first frame; or "auto"
     frames = "0:400"        # optional A:B[:S]
+    # heavy_ref = "heavy_video_ref.png"   # optional pair: species references for the video
+    # light_ref = "light_video_ref.png"   # (default: the deposit's heavy_ref/light_ref)
 
 ``[deposit]`` may give ``box = [[x, y] x 4]`` (upstream-top, downstream-top,
 downstream-bottom, upstream-bottom) instead of ``surface``/``below``/``height``.
@@ -75,7 +77,7 @@ SCHEMA = {
     "particles": ("diameter", "light", "heavy", "density_light", "density_heavy", "c0", "size_spread"),
     "flow": ("feed_rate",),
     "deposit": ("image", "heavy_ref", "light_ref", "surface", "below", "height", "box", "columns", "bins"),
-    "video": ("path", "diameter_px", "surface", "frames", "polarity", "background"),
+    "video": ("path", "diameter_px", "surface", "frames", "polarity", "background", "heavy_ref", "light_ref"),
 }
 INFO_SECTIONS = ("model", "truth")
 
@@ -408,6 +410,13 @@ def load_experiment(path, check_files: bool = True) -> Experiment:
             ck.fail(f"[video] polarity must be \"bright\", \"dark\" or \"both\", got {polarity!r}")
         if "background" in v:
             ck.file(base, v, "video", "background", check_files)
+        # species references for the video (default: the deposit's): both or neither
+        if ("heavy_ref" in v) != ("light_ref" in v):
+            ck.fail(f"[video] give both heavy_ref and light_ref or neither (got only "
+                    f"{'heavy_ref' if 'heavy_ref' in v else 'light_ref'})")
+        for key in ("heavy_ref", "light_ref"):
+            if key in v:
+                ck.file(base, v, "video", key, check_files, folder_ok=True)
         video = VideoSetup(path=vpath, diameter_px=dpx, surface=vsurf, frames=frames)
 
     deposit = None

@@ -145,6 +145,18 @@ def _video_params(exp: Experiment):
                        background=None if background is None else str(background))
 
 
+def _species_refs(exp: Experiment):
+    """The species references for the video: ``[video] heavy_ref/light_ref`` when given, else the
+    deposit's (pure heavy and light beds in the same lighting and bead size), else none."""
+    raw = _raw_table(exp, "video")
+    if raw.get("heavy_ref") and raw.get("light_ref"):
+        base = Path(exp.source).parent
+        return base / raw["heavy_ref"], base / raw["light_ref"]
+    if exp.deposit is not None:
+        return exp.deposit.heavy_ref, exp.deposit.light_ref
+    return None, None
+
+
 def _c_feed(exp: Experiment):
     """The inlet light fraction for the segregation step's detection-efficiency calibration:
     ``c0`` when the experiment file states it (a measured feed, not the default 0.5)."""
@@ -168,9 +180,18 @@ def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
     if exp.video is not None:
         v = exp.video
         with _step("ptv track", v.path, log):
-            r["kinematics"] = ptv.track(v.path, v.diameter_px, ptv_dir, surface=v.surface, fps=exp.fps,
-                                        px_size=exp.px_size, frames=v.frames, params=_video_params(exp),
-                                        progress=True, _return_kinematics=True)
+            from heapseg.ptv.species import SpeciesWarning
+
+            heavy_ref, light_ref = _species_refs(exp)
+            with warnings.catch_warnings(record=True) as caught:  # one line each in the log
+                warnings.simplefilter("always", SpeciesWarning)
+                r["kinematics"] = ptv.track(v.path, v.diameter_px, ptv_dir, surface=v.surface, fps=exp.fps,
+                                            px_size=exp.px_size, frames=v.frames, params=_video_params(exp),
+                                            progress=True, heavy_ref=heavy_ref, light_ref=light_ref,
+                                            c0=_c_feed(exp), _return_kinematics=True)
+            for w in caught:
+                if issubclass(w.category, SpeciesWarning):
+                    print(f"[heapseg] ptv track: warning: {w.message}", file=log, flush=True)
         with _step("ptv segregation", "ptv/tracks.parquet", log):
             # the diameter in the length unit of the kinematics: metres with a pixel size
             diameter = (exp.diameter if exp.px_size else v.diameter_px) if exp.diameter else None

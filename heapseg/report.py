@@ -78,12 +78,30 @@ def _rows(out: Path) -> list[tuple[str, str, str]]:
     return rows
 
 
+def _species_row(out: Path):
+    """How the species were labelled: the reference classifier's cross-validated accuracy, or
+    the unchecked/unsupervised threshold."""
+    sm = _load(out / "ptv" / "kinematics.json").get("species_model")
+    if not sm:
+        return None
+    if sm.get("kind") == "references" and sm.get("cv_accuracy") is not None:
+        n = sm.get("n_train", {})
+        return ("species labelling accuracy (cross-validated on the references)",
+                f"{100 * float(sm['cv_accuracy']):.2f} % ({n.get('heavy', '?')} heavy / {n.get('light', '?')} "
+                f"light reference beads)", "")
+    ok = "checks failed (see note)" if sm.get("warning") else "checks passed"
+    return ("species labelling accuracy", f"unknown: no references, appearance threshold ({ok})", "")
+
+
 def _warnings(out: Path) -> list[str]:
     """Caveats the steps recorded (an insignificant S_D, a poorly constrained fit)."""
     notes = []
     seg = _load(out / "ptv" / "kinematics.json").get("segregation", {})
     if seg.get("S_D_warning"):
         notes.append(str(seg["S_D_warning"]))
+    sm = _load(out / "ptv" / "kinematics.json").get("species_model", {})
+    if sm.get("warning"):
+        notes.append(str(sm["warning"]))
     fit = _load(out / "fit" / "fit.json")
     if fit.get("poorly_constrained"):
         notes.append("poorly constrained fit: " + "; ".join(map(str, fit.get("reasons", []))))
@@ -95,6 +113,9 @@ def write_report(exp, out) -> Path:
     out = Path(out)
     figs = [(rel, cap) for rel, cap in FIGURES if (out / rel).exists()]
     rows = _rows(out)
+    sp = _species_row(out)
+    if sp is not None:
+        rows.append(sp)
     setup = [("experiment file", str(exp.source)), ("pixel size", _fmt(exp.px_size) + " m"),
              ("frame rate", _fmt(exp.fps) + " frames/s"), ("bead diameter d", _fmt(exp.diameter) + " m"),
              ("species", f"{exp.light} (light) / {exp.heavy} (heavy)"),

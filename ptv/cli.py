@@ -13,7 +13,7 @@ from heapseg.errors import CliParser, InputError, cli_terms, float_list, fractio
 
 #: library parameters (named in its errors) -> this CLI's flags
 FLAGS = ("diameter_px", "px_size", "fps", "frames", "surface", "background", "polarity", "workers",
-         "density_ratio", "diameter", "max_lag")
+         "density_ratio", "diameter", "max_lag", "heavy_ref", "light_ref", "label_every")
 
 
 def _bins_args(p):
@@ -51,6 +51,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="static background image (same size as the frames) subtracted before locating")
     t.add_argument("--polarity", choices=("bright", "dark", "both"), default="bright",
                    help="beads brighter than their surroundings (default), darker, or both kinds")
+    t.add_argument("--heavy-ref", default=None, metavar="IMG",
+                   help="still or short video of a pure heavy bed (same lighting and bead size): with --light-ref, "
+                        "the species are labelled by a classifier trained on them (cross-validated accuracy in "
+                        "kinematics.json species_model)")
+    t.add_argument("--light-ref", default=None, metavar="IMG", help="still or short video of a pure light bed")
+    t.add_argument("--label-every", type=int, default=3, metavar="K",
+                   help="with references, label the beads of every K-th frame; each track takes the mean of its "
+                        "labelled rows (default 3)")
+    t.add_argument("--feed-light-fraction", type=fraction, default=None, dest="c0",
+                   help="light fraction of the feed c0: without references, the labels near the inlet are checked "
+                        "against it")
     t.add_argument("--workers", type=int, default=2, help="locating processes (default 2; 0 = in the main process)")
     t.add_argument("--max-lag", type=positive_float, default=None, metavar="SECONDS",
                    help="longest lag of the MSD for D, seconds (needs --fps; default 256 frames)")
@@ -94,11 +105,25 @@ def _main(argv=None):
 
         if args.max_lag is not None and args.fps is None:
             raise InputError("--max-lag is in seconds: give --fps (and --px-size) too")
-        s = track(args.video, args.diameter_px, args.out, surface=args.surface, fps=args.fps,
-                  px_size=args.px_size, frames=args.frames, bins=bins,
-                  params=TrackParams(args.diameter_px, depth=args.depth, workers=max(0, args.workers),
-                                     polarity=args.polarity, background=args.background),
-                  max_lag=args.max_lag)
+        if (args.heavy_ref is None) != (args.light_ref is None):
+            raise InputError("give both --heavy-ref and --light-ref or neither")
+        if args.label_every < 1:
+            raise InputError(f"--label-every must be >= 1, got {args.label_every}")
+        import warnings
+
+        from .species import SpeciesWarning
+
+        with warnings.catch_warnings(record=True) as caught:  # one line each
+            warnings.simplefilter("always", SpeciesWarning)
+            s = track(args.video, args.diameter_px, args.out, surface=args.surface, fps=args.fps,
+                      px_size=args.px_size, frames=args.frames, bins=bins,
+                      params=TrackParams(args.diameter_px, depth=args.depth, workers=max(0, args.workers),
+                                         polarity=args.polarity, background=args.background),
+                      max_lag=args.max_lag, heavy_ref=args.heavy_ref, light_ref=args.light_ref, c0=args.c0,
+                      label_every=args.label_every)
+        for w in caught:
+            if issubclass(w.category, SpeciesWarning):
+                print(f"heap-ptv: warning: {w.message}", file=sys.stderr)
     else:
         from .pipeline import rebin
 
@@ -107,6 +132,9 @@ def _main(argv=None):
     print(f"units {u}: alpha {s['alpha_deg']:.2f} deg, u_s(0) {s['us_inlet']:.4g}, L {s['L']:.4g}, "
           f"delta {s['delta']:.4g}, k {s['k']:.3g}, q {s['q']:.4g}, rise {s['rise_velocity']:.4g}, "
           f"D {s['D']:.4g}, {s['n_tracks']} tracks in {s['n_frames']} frames")
+    sm = s.get("species_model") or {}
+    if sm.get("cv_accuracy") is not None:
+        print(f"species: reference-trained, cross-validated accuracy {sm['cv_accuracy']:.4f}")
     if s.get("D_warning"):
         print(f"heap-ptv: warning: {s['D_warning']}", file=sys.stderr)
     return 0

@@ -597,7 +597,7 @@ def track_frames(video, diameter_px: float, surface="auto", *, fps: float | None
                  above: float = 2.0, polarity: str = "bright", background=None, workers: int = 2,
                  search_range: float | None = None, min_length: int = 3, progress: bool = False,
                  params: TrackParams | None = None, heavy_ref=None, light_ref=None, c0: float | None = None,
-                 label_every: int = 1) -> pd.DataFrame:
+                 label_every: int = 3) -> pd.DataFrame:
     """Locate and link the particles of a heap video: the tracks table, in memory.
 
     Parameters
@@ -884,7 +884,7 @@ def write_tracks(path, tracks: pd.DataFrame) -> None:
 def track(video_path, diameter_px: float, out, surface="auto", fps: float | None = None,
           px_size: float | None = None, frames: str | None = None, bins: Bins = Bins(),
           params: TrackParams | None = None, progress: bool = True, max_lag: float | None = None,
-          heavy_ref=None, light_ref=None, c0: float | None = None, label_every: int = 1,
+          heavy_ref=None, light_ref=None, c0: float | None = None, label_every: int = 3,
           _return_kinematics: bool = False) -> dict:
     """Track a heap video and write the kinematics folder atomically (``heap-ptv track``).
 
