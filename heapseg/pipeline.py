@@ -192,6 +192,8 @@ def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
             for w in caught:
                 if issubclass(w.category, SpeciesWarning):
                     print(f"[heapseg] ptv track: warning: {w.message}", file=log, flush=True)
+                else:  # the others as they were
+                    warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
         with _step("ptv segregation", "ptv/tracks.parquet", log):
             # the diameter in the length unit of the kinematics: metres with a pixel size
             diameter = (exp.diameter if exp.px_size else v.diameter_px) if exp.diameter else None

@@ -109,21 +109,13 @@ def _main(argv=None):
             raise InputError("give both --heavy-ref and --light-ref or neither")
         if args.label_every < 1:
             raise InputError(f"--label-every must be >= 1, got {args.label_every}")
-        import warnings
-
-        from .species import SpeciesWarning
-
-        with warnings.catch_warnings(record=True) as caught:  # one line each
-            warnings.simplefilter("always", SpeciesWarning)
-            s = track(args.video, args.diameter_px, args.out, surface=args.surface, fps=args.fps,
-                      px_size=args.px_size, frames=args.frames, bins=bins,
-                      params=TrackParams(args.diameter_px, depth=args.depth, workers=max(0, args.workers),
-                                         polarity=args.polarity, background=args.background),
-                      max_lag=args.max_lag, heavy_ref=args.heavy_ref, light_ref=args.light_ref, c0=args.c0,
-                      label_every=args.label_every)
-        for w in caught:
-            if issubclass(w.category, SpeciesWarning):
-                print(f"heap-ptv: warning: {w.message}", file=sys.stderr)
+        # (warnings, e.g. the species check's, are printed one line each by run_cli)
+        s = track(args.video, args.diameter_px, args.out, surface=args.surface, fps=args.fps,
+                  px_size=args.px_size, frames=args.frames, bins=bins,
+                  params=TrackParams(args.diameter_px, depth=args.depth, workers=max(0, args.workers),
+                                     polarity=args.polarity, background=args.background),
+                  max_lag=args.max_lag, heavy_ref=args.heavy_ref, light_ref=args.light_ref, c0=args.c0,
+                  label_every=args.label_every)
     else:
         from .pipeline import rebin
 

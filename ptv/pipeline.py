@@ -336,8 +336,8 @@ class Tracker:
                 self._rise = v
                 self._cur_offset = c + v * i
         self.linker.grid.surface = cur
+        img = self._images.pop(i, None)  # (held for this frame only)
         if self.classifier is not None:
-            img = self._images.pop(i, None)
             if img is not None:  # a labelled frame: p_light and its confidence per bead
                 from .species import label_positions
 
