@@ -25,7 +25,9 @@ from heapseg.synthetic.experiment import ExperimentSetup, write_experiment
 @pytest.fixture(scope="module")
 def campaign(tmp_path_factory):
     root = tmp_path_factory.mktemp("campaign")
-    write_experiment(root / "gs", ExperimentSetup(case="glass-steel", n_frames=6, seed=3), progress=False)
+    # 9 frames: with reference-trained labels (balanced glass/steel) 6 frames give too few pairs per
+    # species for D; more than 9 would start locating processes, which a Dask worker (daemonic) cannot
+    write_experiment(root / "gs", ExperimentSetup(case="glass-steel", n_frames=9, seed=3), progress=False)
     write_experiment(root / "cs", ExperimentSetup(case="ceramic-steel", n_frames=6, seed=4), progress=False)
     bad = root / "broken"
     bad.mkdir()
