@@ -505,6 +505,12 @@ def _rise_px(meta: dict) -> float:
     return float(v)
 
 
+def _daemonic() -> bool:
+    import multiprocessing as mp
+
+    return bool(mp.current_process().daemon)
+
+
 def _run(video, tracker: Tracker, workers: int, progress: bool = True) -> Tracker:
     """Stream ``video`` through ``tracker``: the first frames in this process, the rest
     decoded by one thread and located by ``workers`` processes (:mod:`ptv.stream`)."""
@@ -531,6 +537,8 @@ def _run(video, tracker: Tracker, workers: int, progress: bool = True) -> Tracke
         rest = list(video.indices)[n_first:]
         if rest:
             n_w = workers if len(rest) > 2 * max(1, workers) else 0
+            if n_w and _daemonic():
+                n_w = 0  # a daemonic process (a Dask or multiprocessing-pool worker) may not start children
             it = video.frames(rest)
             src = it
             if tracker.classifier is not None:

@@ -365,3 +365,31 @@ def test_library_errors_name_the_parameter_and_the_cli_the_flag(heap, capsys):
     assert main(["track", str(root / "video.avi"), "--diameter-px", "-1", "--surface", "auto",
                  "--out", "/nonexistent/x"]) == 2
     assert "--diameter-px must be > 0" in capsys.readouterr().err
+
+
+def _track_in_daemon(path, q):
+    from heapseg.ptv import track_frames
+
+    try:
+        q.put(track_frames(path, diameter_px=10, surface="auto", frames="0:30", workers=2))
+    except Exception as exc:  # noqa: BLE001 -- reported to the test
+        q.put(exc)
+
+
+def test_tracking_inside_a_daemonic_worker_locates_in_process(heap):
+    """A Dask worker (or a multiprocessing pool worker) is daemonic and may not start
+    processes: tracking there locates in its own process and gives the same tracks."""
+    import multiprocessing as mp
+
+    from heapseg.ptv import track_frames
+
+    root, _, _ = heap
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    p = ctx.Process(target=_track_in_daemon, args=(str(root / "video.avi"), q), daemon=True)
+    p.start()
+    got = q.get(timeout=300)
+    p.join(30)
+    assert not isinstance(got, Exception), got
+    ref = track_frames(root / "video.avi", diameter_px=10, surface="auto", frames="0:30", workers=0)
+    pd.testing.assert_frame_equal(got, ref)
