@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from heapseg.errors import InputError, check_fraction, check_positive, require_file
+from heapseg.errors import HeapsegWarning, InputError, check_fraction, check_positive, require_file
 from heapseg.io import output_dir, save_figure, write_json
 
 from .kinematics import exponential
@@ -56,8 +56,6 @@ def load_deposit(path) -> pd.DataFrame:
     stderr <= 0 is an error.
     """
     import warnings
-
-    from heapseg.errors import HeapsegWarning
 
     noise = 0.05
     p = require_file(path, "deposit file")
