@@ -13,7 +13,6 @@ import pytest
 from scipy.spatial import cKDTree
 
 from heapseg.ptv.cli import main
-from heapseg.ptv.fields import Bins, compute_kinematics
 from heapseg.ptv.pipeline import read_tracks
 
 N_FRAMES = 80
@@ -107,6 +106,23 @@ def test_kinematics_within_bounds(heap, tracked):
     assert k["q"] == pytest.approx(truth["q_px2_per_frame"], rel=0.10)
 
 
+def _plain_normal_D(t, delta, d, lags=(4, 16)):
+    """Normal diffusivity of exact trajectories, written here (issue 17: never by ptv): the
+    displacement over n frames minus the mean displacement of grains starting in the same
+    d/2 slab, for starts in the layer's interior; D = (M(n2) - M(n1)) / (2 (n2 - n1))."""
+    t = t.sort_values(["particle", "frame"]).reset_index(drop=True)
+    m = {}
+    for n in lags:
+        later = t.assign(frame=t["frame"] - n)[["particle", "frame", "zs"]]
+        j = t.merge(later, on=["particle", "frame"], suffixes=("", "_n"))
+        j = j[(j["zs"] < -2 * d) & (j["zs"] > -delta + 2 * d)]
+        dz = j["zs_n"] - j["zs"]
+        slab = np.floor(j["zs"] / (0.5 * d))
+        m[n] = float(np.mean((dz - dz.groupby(slab).transform("mean")) ** 2))
+    (n1, n2) = lags
+    return (m[n2] - m[n1]) / (2.0 * (n2 - n1))
+
+
 def test_diffusivity(heap, tracked):
     """D from tracks against D measured the same way on the exact rendered trajectories.
 
@@ -120,7 +136,7 @@ def test_diffusivity(heap, tracked):
     xs, zs = s.to_surface(traj["x"].to_numpy(), traj["y"].to_numpy())
     t = pd.DataFrame({"frame": traj["frame"], "particle": traj["id"], "xs": xs,
                       "zs": zs - truth["rise_velocity_px_per_frame"] * traj["frame"].to_numpy()})
-    d_exact = compute_kinematics(t, 10.0, 1.0, Bins(), L_surface=s.length).summary["D"]
+    d_exact = _plain_normal_D(t, truth["delta_px"], 10.0)
     assert 0.6 * truth["D_px2_per_frame"] < d_exact < 1.05 * truth["D_px2_per_frame"]
     assert k["D"] == pytest.approx(d_exact, rel=0.20)
     assert k["D"] == pytest.approx(truth["D_px2_per_frame"], rel=0.20)  # the issue's bound, on the set value
