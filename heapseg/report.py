@@ -94,9 +94,18 @@ def _species_row(out: Path):
 
 
 def _warnings(out: Path) -> list[str]:
-    """Caveats the steps recorded (an insignificant S_D, a poorly constrained fit)."""
+    """Caveats the steps recorded (D without a plateau, a misplaced surface line, q's cross-check,
+    an insignificant S_D, the species checks, a poorly constrained fit)."""
     notes = []
-    seg = _load(out / "ptv" / "kinematics.json").get("segregation", {})
+    kin = _load(out / "ptv" / "kinematics.json")
+    for key in ("D_warning", "geometry_warning"):  # D without a diffusive plateau; a misplaced line
+        if kin.get(key):
+            notes.append(str(kin[key]))
+    cmp = _load(out / "compare" / "comparison.json")
+    qw = cmp.get("q_warning") or (cmp.get("inputs") or {}).get("q_warning")
+    if qw:                                        # feed rate vs the layer's flux integral
+        notes.append(str(qw))
+    seg = kin.get("segregation", {})
     if seg.get("S_D_warning"):
         notes.append(str(seg["S_D_warning"]))
     sm = _load(out / "ptv" / "kinematics.json").get("species_model", {})
