@@ -108,7 +108,7 @@ def _warnings(out: Path) -> list[str]:
     seg = kin.get("segregation", {})
     if seg.get("S_D_warning"):
         notes.append(str(seg["S_D_warning"]))
-    sm = _load(out / "ptv" / "kinematics.json").get("species_model", {})
+    sm = kin.get("species_model", {})
     if sm.get("warning"):
         notes.append(str(sm["warning"]))
     fit = _load(out / "fit" / "fit.json")

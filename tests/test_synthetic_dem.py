@@ -201,18 +201,16 @@ def test_layer_depth_against_dem(case):
 
 def test_diffusivity_against_dem(case):
     """Target (issue 13): 20 %, NOT met.  The DEM layer's <dZ^2> never levels off within the
-    tracks heap-ptv keeps (it saturates: the layer is a few d deep and long tracks leave the view),
-    so the diffusive-window estimator (ptv.fields) fits the crossover's slope and reads high
-    (measured +45 % on the shipped case, with the old 1-8 frame fit -53 %).  What is asserted is
-    the honest report: either within 20 % at a plateau, or flagged as not diffusive with a
-    warning -- and then still within a factor 2."""
+    tracks heap-ptv keeps (it saturates: the layer is a few d deep and long tracks leave the
+    view), so the diffusive-window estimator (ptv.fields) fits the crossover's slope and reads
+    high: measured +45 % on the shipped case (the old 1-8 frame fit: -53 %).  Asserted: the
+    estimator says so (no plateau, a warning) rather than reporting a confident number, and the
+    value stays where it was measured, 0.8-1.8x the DEM's (a D estimator x0.5 fails this)."""
     v, kin = case["truth"]["video"]["si"], case["kin"]
     ratio = kin["D"] / v["D"]
-    if kin["D_plateau"]:
-        assert abs(ratio - 1) < 0.2, ratio
-    else:
-        assert kin["D_warning"] and "not measured where the motion is diffusive" in kin["D_warning"]
-        assert 0.5 < ratio < 2.0, ratio
+    assert kin["D_plateau"] is False
+    assert kin["D_warning"] and "not measured where the motion is diffusive" in kin["D_warning"]
+    assert 0.8 < ratio < 1.8, ratio
 
 
 def test_segregation_length_against_dem(case):
