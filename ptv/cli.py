@@ -7,7 +7,6 @@ Only parses arguments and calls :mod:`ptv.pipeline`.
 from __future__ import annotations
 
 import argparse
-import sys
 
 from heapseg.errors import CliParser, InputError, cli_terms, float_list, fraction, positive_float, run_cli
 

@@ -9,7 +9,7 @@ import argparse
 import math
 import sys
 
-from heapseg.errors import (InputError, finite_float, float_list, fraction, nonnegative_float, positive_float,
+from heapseg.errors import (InputError, float_list, fraction, nonnegative_float, positive_float,
                             positive_int, run_cli)
 
 DESCRIPTION = """\

@@ -29,9 +29,8 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -218,7 +217,7 @@ def _truth_tables(df: pd.DataFrame, geo: HeapGeometry):
 def _video_truth(T: dict, setup: DemSetup, geo: HeapGeometry, cam: Camera, n_frames: int, style) -> dict:
     from .render import optics_truth
 
-    px, fps = setup.px_size, setup.params.fps
+    px = setup.px_size
     ff = setup.params.frame_dt            # the real frame interval (whole DEM steps)
     kin, surf, diff, seg = T["kinematics"], T["surface"], T["diffusion"], T["segregation"]
     s_pt = _image_surface(surf, geo, cam, 0)

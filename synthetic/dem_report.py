@@ -14,7 +14,6 @@ against gamma_dot d^2 (Figure 9) of the DEM with heapseg's S_D and D.
 from __future__ import annotations
 
 import json
-import math
 import sys
 from pathlib import Path
 
