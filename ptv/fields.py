@@ -331,6 +331,7 @@ def diffusion(tracks: pd.DataFrame, field_w: pd.DataFrame | None, d: float, delt
         x_range = (float(np.floor(xs.min() / (bins.dx * d)) * bins.dx * d), float(xs.max()))
     acc = FieldAccumulator(d, bins, x_range, dt, max_lag)
     acc.add(tracks)
+    acc.add_residual(tracks)
     return acc.diffusion(delta, k, field_w, min_n=min_n)
 
 
@@ -358,52 +359,49 @@ def _local_slopes(t, y, h):
 
 
 def plateau_window(t, msd, tol: float = 0.1, H=None):
-    """Where ``<ΔZ²>(Δt)`` has become diffusive.
+    """Where ``<ΔZ²>(Δt)`` is diffusive: the lags around the largest local slope.
 
-    The local slope ``s(Δt)`` (over lags within a factor 1.5) is compared with the slope
-    ``s_end`` over the last factor two of lags: the window starts at the shortest lag from
-    which every local slope is at least ``(1 - tol) s_end``.  The plateau is *reached* when the
-    slope over the last factor two agrees within ``tol`` with that over the factor two before
-    (so a slope still rising at the end is recognised), and the window spans a factor >= 2.
+    The local slope ``s(Δt)`` (over lags within a factor 1.5) rises through the ballistic
+    crossover (velocity memory), levels off where the motion is diffusive and, at long
+    lags, may fall again (excursions confined by the free surface, the bed or a species'
+    drift; tracks that leave the view).  The curve is cut where ``s`` falls more than
+    ``tol`` below its running maximum; the window is the run of lags around the largest
+    slope of what is left on which ``s`` stays within ``tol/2`` of it.  The plateau is
+    *reached* when that window spans a factor >= 2 in lag and does not end at the last lag
+    while the slope is still rising (``s`` at the end of the curve more than ``tol/2``
+    above its value a factor two earlier).
 
-    ``H`` (default ``2 t``) is the time the MSD is linear in when diffusive (``2 D H``... with
-    ``H = 2 t`` the slopes are D); slopes are ``d<ΔZ²>/dH`` over lags ``t`` within a factor 1.5.
+    ``H`` (default ``2 t``) is the time the MSD is linear in when diffusive; slopes are
+    ``d<ΔZ²>/dH``.
 
-    Returns ``(i0, i1, reached, local_slopes)``: the window is ``t[i0:i1]`` (``i1`` before the
-    end when the local slope falls by more than ``tol`` below its running maximum: long lags
-    biased low by tracks leaving the view or by confined excursions).
+    Returns ``(i0, i1, reached, local_slopes)``: the window is ``t[i0:i1]``.
     """
     t = np.asarray(t, float)
     msd = np.asarray(msd, float)
     h = 2.0 * t if H is None else np.asarray(H, float)
     s = _local_slopes(t, msd, h)
-    if t.size < 4:
+    if t.size < 4 or not np.isfinite(s).any():
         return 0, t.size, False, s
-    # a slope that falls well below its running maximum at long lags is not diffusion but a
-    # bias of the long lags (tracks that leave the view are those that moved up, into the
-    # faster flow; excursions confined by the free surface or by the species' segregation
-    # drift): the curve is cut there
     run = np.fmax.accumulate(np.nan_to_num(s, nan=-np.inf))
     drop = np.nonzero(np.isfinite(s) & (s < (1 - tol) * run) & (t > 4 * t[0]))[0]
-    if drop.size:
-        n_keep = max(int(drop[0]), 2)
-        if n_keep < 4:
-            return 0, n_keep, False, s
-        i0, i1, reached, _ = plateau_window(t[:n_keep], msd[:n_keep], tol, h[:n_keep])
-        return i0, i1, reached, s
-    te = t[-1]
-    last = t >= te / 2
-    prev = (t >= te / 4) & (t <= te / 2)
-    s_end = np.polyfit(h[last], msd[last], 1)[0] if last.sum() >= 2 else np.nan
-    s_prev = np.polyfit(h[prev], msd[prev], 1)[0] if prev.sum() >= 2 else np.nan
-    ok = np.isfinite(s) & (s >= (1 - tol) * s_end)
-    i0 = t.size - 1
+    n_keep = max(int(drop[0]), 2) if drop.size else t.size
+    sk = np.where(np.isfinite(s[:n_keep]), s[:n_keep], -np.inf)
+    im = int(np.argmax(sk))
+    ok = sk >= (1 - 0.5 * tol) * sk[im]
+    i0, i1 = im, im + 1
     while i0 > 0 and ok[i0 - 1]:
         i0 -= 1
-    i0 = min(i0, int(np.searchsorted(t, te / 2)))
-    reached = bool(np.isfinite(s_end) and np.isfinite(s_prev) and s_end > 0
-                   and abs(s_end - s_prev) <= tol * s_end and te / t[i0] >= 2)
-    return i0, t.size, reached, s
+    while i1 < n_keep and ok[i1]:
+        i1 += 1
+    if i1 - i0 < 2:  # at least two lags to fit
+        i1 = min(n_keep, i0 + 2)
+        i0 = max(0, i1 - 2)
+    rising = False
+    if i1 == t.size:  # the window runs to the end of the curve: still rising there?
+        back = int(np.searchsorted(t, t[-1] / 2))
+        rising = bool(np.isfinite(s[back]) and sk[-1] > (1 + 0.5 * tol) * s[back])
+    reached = bool(sk[im] > 0 and t[i1 - 1] / t[i0] >= 2 and not rising)
+    return i0, i1, reached, s
 
 
 class FieldAccumulator:
@@ -437,6 +435,9 @@ class FieldAccumulator:
         nx, nz = len(self.xe) - 1, len(self.ze) - 1
         self.f = np.zeros((5, nx, nz))                          # n, Su, Su2, Sw, Sw2
         self.m = np.zeros((self.lags.size, 6, 2, nx, nz))       # n, S, S2, Sz, Szz, SzS per lag, species
+        self.fw = np.zeros((2, 2, nx, nz))                      # n, Sw of lag-1 pairs per species
+        self.r = np.zeros((self.lags.size, 3, 2, nx, nz))       # n, Sr, Sr2 of the residual path (add_residual)
+        self._wbar = None
         self.he = np.arange(-3.0, 1.5 + 1e-9, 0.05) * d         # detection-height histogram edges
         self.h = np.zeros((2, self.he.size - 1))
         self.x_hist = (float(x_range[0]), float(x_range[0]) + 0.75 * (float(x_range[1]) - float(x_range[0])))
@@ -507,10 +508,80 @@ class FieldAccumulator:
         xe, ze = np.asarray(self.xe, float), np.asarray(self.ze, float)
         f_add = np.zeros_like(self.f)
         m_add = np.zeros_like(self.m)
+        fw_add = np.zeros_like(self.fw)
         self.n_disp += _pair_sums(key, np.ascontiguousarray(x, float), np.ascontiguousarray(z, float), sp,
-                                  start, xe, ze, self.dt, self.x_drift, self.lags, f_add, m_add)
+                                  start, xe, ze, self.dt, self.x_drift, self.lags, f_add, m_add, fw_add)
         self.f += f_add
         self.m += m_add
+        self.fw += fw_add
+
+    def species_mean_w(self, min_n: int = 10) -> np.ndarray:
+        """Mean normal velocity ``w_i(x, z)`` of each species' lag-1 pairs, ``(2, nx, nz)``
+        (eq. 3.2 plus the species' segregation velocity, eq. 3.3); the mixture's where a
+        species has fewer than ``min_n`` pairs in a bin, 0 where the bin is empty.  Fixed
+        at the first call (after the :meth:`add` pass)."""
+        if self._wbar is None:
+            n, sw = self.f[0], self.f[3]
+            mix = np.where(n > 0, sw / np.maximum(n, 1), 0.0)
+            ns, sws = self.fw
+            self._wbar = np.where(ns >= min_n, sws / np.maximum(ns, 1), mix[None])
+        return self._wbar
+
+    def _flowing_bins(self, crit: float = 0.1) -> np.ndarray:
+        """``(nx, nz)``: bins whose mean ``u`` is at least ``crit`` times the largest of their
+        column (the flowing layer, as delta is defined, §3b)."""
+        n, su = self.f[0], self.f[1]
+        u = np.where(n >= 5, su / np.maximum(n, 1), 0.0)
+        top = u.max(axis=1, keepdims=True)
+        return (u >= crit * top) & (top > 0)
+
+    def add_residual(self, tracks: pd.DataFrame, first: int | None = None, stop: int | None = None) -> None:
+        """Second pass for D: sums of the non-affine normal path, pairs starting in ``[first, stop)``.
+
+        Every step between consecutive detections of a track has its species' mean
+        normal velocity at the step's mid-point subtracted (:meth:`species_mean_w`,
+        the bin clipped into the grid), ``r = ΔZ - w_i(x, z) Δt``; the non-affine
+        displacement over a lag is the sum of ``r`` along the path (§3d: the mean
+        motion -- the flow of eq. 3.2 and the segregation of eq. 3.3 -- removed where
+        the grain *is*, not where it started, so that the mean flow's stretching and
+        the species' drift towards their side of the layer do not enter the spread).
+        Sums ``n, Σ, Σ²`` per lag, species and start bin.  Call after every :meth:`add`.
+        """
+        if len(tracks) < 2:
+            return
+        wbar = self.species_mean_w()
+        p = tracks["particle"].to_numpy(np.int64)
+        f = tracks["frame"].to_numpy(np.int64)
+        f0 = int(f.min())
+        span = int(f.max()) - f0 + self.max_lag + 1
+        key = p * span + (f - f0)
+        o = np.argsort(key, kind="stable")
+        key, fs = key[o], f[o]
+        x = tracks["xs"].to_numpy(float)[o]
+        z = tracks["zs"].to_numpy(float)[o]
+        sp = _species_codes(tracks["species"].to_numpy() if "species" in tracks.columns else None,
+                            self._species)
+        sp = np.zeros(len(key), np.int64) if sp is None else sp[o]
+        same = np.r_[p[o][1:] == p[o][:-1], False]
+        gap = np.r_[np.diff(fs), 0]
+        nx, nz = len(self.xe) - 1, len(self.ze) - 1
+        ixm = np.clip(np.searchsorted(self.xe, x + 0.5 * np.r_[np.diff(x), 0.0], side="right") - 1, 0, nx - 1)
+        izm = np.clip(np.searchsorted(self.ze, z + 0.5 * np.r_[np.diff(z), 0.0], side="right") - 1, 0, nz - 1)
+        resid = np.where(same, np.r_[np.diff(z), 0.0] - wbar[sp, ixm, izm] * gap * self.dt, 0.0)
+        cum = np.r_[0.0, np.cumsum(resid)[:-1]]     # path before each row (differences within a track)
+        # a path ends where the grain leaves the flowing layer (a step whose bin is not
+        # flowing: deposited grains stop, and the bottom would otherwise absorb the spread)
+        brk = same & ~self._flowing_bins()[ixm, izm]
+        nbrk = np.r_[0, np.cumsum(brk)[:-1]]
+        start = np.ones(len(key), bool)
+        if first is not None:
+            start &= fs >= first
+        if stop is not None:
+            start &= fs < stop
+        r_add = np.zeros_like(self.r)
+        _residual_sums(key, x, z, sp, start, cum, nbrk, np.asarray(self.xe, float), np.asarray(self.ze, float),
+                       self.lags, r_add)
+        self.r += r_add
 
     def field(self) -> pd.DataFrame:
         """Binned ``u, w`` with standard errors and counts (the :func:`bin_fields` columns)."""
@@ -547,7 +618,7 @@ class FieldAccumulator:
 
     def diffusion(self, delta: float, k: float, field: pd.DataFrame | None = None,
                   min_n: int = 30, min_pairs: int = 400, x_max: float = 0.75,
-                  warn: bool = True) -> tuple[dict, pd.DataFrame]:
+                  warn: bool = True, min_share: float = 0.25) -> tuple[dict, pd.DataFrame]:
         """D where ``<ΔZ²>(Δt)`` is diffusive (see :func:`diffusion`).
 
         The global D uses start bins in the interior of the layer (more than a diameter
@@ -569,6 +640,15 @@ class FieldAccumulator:
         zc = 0.5 * (self.ze[:-1] + self.ze[1:])
         xc = 0.5 * (self.xe[:-1] + self.xe[1:])
         ss, dof, mean, var, sxx, sxy = self._residual()
+        # with the second pass (add_residual) the spread is that of the path about the
+        # species' mean motion where the grain is: already non-affine, no stretching correction
+        lagrangian = bool(self.r[:, 0].sum() > 0)
+        if lagrangian:
+            rn, r1, r2 = (self.r[:, i] for i in range(3))
+            ok_r = rn >= 4
+            ss = np.where(ok_r, np.maximum(r2 - r1 * r1 / np.maximum(rn, 1), 0.0), 0.0)
+            dof = np.where(ok_r, rn - 1, 0)
+            sxy = np.zeros_like(sxy)
         taus = self.dt * self.lags.astype(float)
         x_ok = xc <= self.xe[0] + x_max * (self.xe[-1] - self.xe[0])
         # the mean path (plus two rms) of a start bin stays a diameter above the layer bottom
@@ -593,21 +673,21 @@ class FieldAccumulator:
                                             include_groups=False).sort_index()
             gam_of_z = (prof.index.to_numpy(float), k / delta * prof.to_numpy(float))
 
-        def curve(zmask):
+        def candidates(zmask):
+            """Longest-lag indices (+1) whose start-bin set holds enough pairs, longest first."""
             g0 = alive & x_ok[None, None, :, None] & zmask[None, None, None, :] & (dof > 0)
             cnt0 = np.where(g0, dof, 0).sum(axis=(1, 2, 3))
             need = max(min_pairs, min_n, 0.02 * cnt0[0])
+            # the set valid at lag e keeps this share of the interior's one-frame pairs
+            share = np.array([np.where(g0[e][None] & (dof[:1] > 0), dof[:1], 0).sum() for e in range(taus.size)])
+            share = share / max(float(cnt0[0]), 1.0)
+            return [e + 1 for e in range(taus.size - 1, -1, -1) if cnt0[e] >= need], share
+
+        def curve(zmask, last):
+            g0 = alive & x_ok[None, None, :, None] & zmask[None, None, None, :] & (dof > 0)
             # one set of start bins for every lag of the curve -- those still valid at its
             # longest lag -- so that the curve's composition does not change with the lag
-            # (a D that varies in the layer would otherwise bend it); the longest lag is the
-            # longest at which that set still holds enough pairs
-            last = 0
-            for e in range(taus.size - 1, -1, -1):
-                if cnt0[e] >= need:
-                    last = e + 1
-                    break
-            if last == 0:
-                return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)
+            # (a D that varies in the layer would otherwise bend it)
             g = g0[last - 1][None] & (dof > 0)
             cnt_g = np.where(g, dof, 0)
             cnt = cnt_g.sum(axis=(1, 2, 3))
@@ -646,14 +726,35 @@ class FieldAccumulator:
             return float(coef[0]), float(math.sqrt(max(cov[0, 0], 0) * max(chi, 1.0))), float(coef[1])
 
         def estimate(zmask):
-            t, y, c, H = curve(zmask)
-            if t.size < 2:
-                return dict(D=float("nan"), D_err=float("nan"), c=float("nan"), t=t, y=y, cnt=c, H=H,
-                            i0=0, i1=t.size, reached=False, slopes=np.full(t.size, np.nan))
-            i0, i1, reached, slopes = plateau_window(t, y, H=H)
-            D, D_err, c0 = fit(H[i0:i1], y[i0:i1], c[i0:i1])
-            return dict(D=D, D_err=D_err, c=c0, t=t, y=y, cnt=c, H=H, i0=i0, i1=i1, reached=reached,
-                        slopes=slopes)
+            # the curve's longest lag: the longest whose set of start bins still stands for the
+            # layer (keeps min_share of its one-frame pairs: the sets valid at the longest lags
+            # shrink to the slowest bins, against the bed and near the inlet, where the spread
+            # is confined) and on which the MSD reached its diffusive plateau; failing that, the
+            # longest representative one (reported as not reached)
+            lasts, share = candidates(zmask)
+            best = None
+            # representative sets first, then (if none gives a curve) any
+            order = [e for e in lasts if share[e - 1] >= min_share] + [e for e in lasts if share[e - 1] < min_share]
+            for last in order:
+                if best is not None and share[last - 1] < min_share:
+                    break
+                t, y, c, H = curve(zmask, last)
+                if t.size < 2:
+                    continue
+                i0, i1, reached, slopes = plateau_window(t, y, H=H)
+                e = dict(t=t, y=y, cnt=c, H=H, i0=i0, i1=i1, reached=reached, slopes=slopes)
+                if best is None:
+                    best = e
+                if reached:
+                    best = e
+                    break
+            if best is None:
+                t = np.zeros(0)
+                return dict(D=float("nan"), D_err=float("nan"), c=float("nan"), t=t, y=t, cnt=t, H=t,
+                            i0=0, i1=0, reached=False, slopes=t)
+            D, D_err, c0 = fit(best["H"][best["i0"]:best["i1"]], best["y"][best["i0"]:best["i1"]],
+                               best["cnt"][best["i0"]:best["i1"]])
+            return dict(best, D=D, D_err=D_err, c=c0)
 
         inner = (zc > -delta + d) & (zc < -d)
         est = estimate(inner if inner.any() else (zc > -delta) & (zc < 0))
@@ -664,15 +765,6 @@ class FieldAccumulator:
             gmean = float(np.mean(np.interp(zc[sel], *gam_of_z)))
         window = ([float(t[est["i0"]]), float(t[est["i1"] - 1])] if t.size and est["i1"] > est["i0"]
                   else [float("nan"), float("nan")])
-        msg = None
-        if not est["reached"]:
-            tl = window[1]
-            msg = (f"D not measured where the motion is diffusive: <dZ^2>/(2 dt) still rising at the longest "
-                   f"lag with enough pairs ({tl:.3g} time units{'' if not math.isfinite(gmean) else f', strain {gmean * tl:.2g}'}); "
-                   "the reported D is not reliable (a lower bound while the MSD is still ballistic; it read 45 % high on "
-                   "a confined DEM layer) -- use a longer video (or a longer maximum lag)")
-            if warn:
-                warnings.warn(msg, DiffusionWarning, stacklevel=3)
         # per depth (1 d slabs of the layer) against the local shear rate (Figure 9)
         depth_edges = bin_edges(-delta, 0.0, max(self.bins.dz, 1.0) * d)
         rows = []
@@ -688,14 +780,48 @@ class FieldAccumulator:
                 gamma = float(np.interp(zmid, *gam_of_z))
             rows.append({"z": zmid, "gamma_dot": gamma, "gd2": gamma * d * d, "D": e_b["D"], "D_err": e_b["D_err"],
                          "n": int(e_b["cnt"][0]) if e_b["cnt"].size else 0, "plateau": e_b["reached"]})
-        summary = {"D": est["D"], "D_err": est["D_err"], "noise_var": est["c"],
+        by_depth = pd.DataFrame(rows, columns=["z", "gamma_dot", "gd2", "D", "D_err", "n", "plateau"])
+        # the layer's D: the average over its depth (§3d: "the spatial average of the diffusion
+        # coefficient over the entire flowing layer"), each interior 1 d slab weighted by its
+        # depth, not by how many grains were tracked there (detection and track length vary
+        # with depth; D grows with the shear rate, Figure 9).  Slabs whose MSD levelled off count;
+        # the plateau is reached when they are at least half the interior slabs.
+        slab_in = by_depth[(by_depth["z"] > -delta + d) & (by_depth["z"] < -d)]
+        good = slab_in[slab_in["plateau"].astype(bool)]
+        n_slab = int(len(slab_in))
+        reached = bool(n_slab > 0 and len(good) >= 0.5 * n_slab)
+        if reached:
+            D_layer = float(good["D"].mean())
+            D_layer_err = float(np.sqrt(np.sum(good["D_err"].to_numpy() ** 2)) / len(good))
+            how = "depth average of the interior 1 d slabs"
+        elif est["reached"] or not n_slab:
+            # too few pairs per slab (a short clip): the pooled interior curve, which has more
+            D_layer, D_layer_err, reached = est["D"], est["D_err"], bool(est["reached"])
+            how = "pooled interior start bins (too few slabs levelled off)"
+        else:
+            D_layer = float(slab_in["D"].mean())
+            D_layer_err = float(np.sqrt(np.sum(slab_in["D_err"].to_numpy() ** 2)) / n_slab)
+            how = "depth average of the interior 1 d slabs (not levelled off)"
+        msg = None
+        if not reached:
+            tl = window[1]
+            msg = (f"D not measured where the motion is diffusive: <dZ^2>/(2 dt) still rising at the longest "
+                   f"lag with enough pairs in {n_slab - len(good)} of {n_slab} depth slabs ({tl:.3g} time units"
+                   f"{'' if not math.isfinite(gmean) else f', strain {gmean * tl:.2g}'}); the reported D is a lower "
+                   "bound while the MSD is still ballistic -- use a longer video (or a longer maximum lag)")
+            if warn:
+                warnings.warn(msg, DiffusionWarning, stacklevel=3)
+        summary = {"D": D_layer, "D_err": D_layer_err, "noise_var": est["c"],
+                   "D_pooled": est["D"], "D_slabs": [int(len(good)), n_slab],
                    "msd": [[float(a), float(b), int(c)] for a, b, c in zip(t, y, est["cnt"])],
                    "D_local": [float(v) for v in est["slopes"]],
                    "msd_stretched_time": [float(v) for v in est["H"]],
                    "D_window": window,
                    "D_window_strain": [gmean * w for w in window] if math.isfinite(gmean) else None,
-                   "D_plateau": bool(est["reached"]), "D_warning": msg}
-        return summary, pd.DataFrame(rows, columns=["z", "gamma_dot", "gd2", "D", "D_err", "n", "plateau"])
+                   "D_plateau": reached, "D_warning": msg,
+                   "D_method": (how + "; path residual about the species' mean w(x, z) where the grain is"
+                                if lagrangian else how + "; start-bin regression with the stretched time (one pass)")}
+        return summary, by_depth
 
 
 def surface_level(acc: "FieldAccumulator") -> dict:
@@ -813,6 +939,7 @@ def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinemati
                "D": dsum["D"], "D_err": dsum["D_err"], "D_noise_var": dsum["noise_var"], "msd": dsum["msd"],
                "D_local": dsum["D_local"], "D_window": dsum["D_window"], "D_window_strain": dsum["D_window_strain"],
                "D_plateau": dsum["D_plateau"], "D_warning": dsum["D_warning"], "D_max_lag": acc.max_lag * acc.dt,
+               "D_method": dsum["D_method"], "D_pooled": dsum["D_pooled"], "D_slabs": dsum["D_slabs"],
                "n_displacements": int(acc.n_disp), "geometry_warning": geometry_warning,
                "z0_offset": z0, "z0_offset_species": level["by_species"],
                "z0_method": ("top layer of the tracked grains (centre peak + d/2), per species"
@@ -856,6 +983,7 @@ def compute_kinematics(tracks: pd.DataFrame, d: float, dt: float = 1.0, bins: Bi
     acc = FieldAccumulator(d, bins, x_range, dt, max_lag, x_drift=x_drift)
     acc.z0_from_grains = bool(z0_from_grains)
     acc.add(tracks)
+    acc.add_residual(tracks)
     return kinematics_from(acc, bins)
 
 
@@ -866,7 +994,7 @@ def _bin_of(edges, v):
 
 
 @njit(cache=True, nogil=True)
-def _pair_sums(key, x, z, sp, start, xe, ze, dt, x_drift, lags, f, m):
+def _pair_sums(key, x, z, sp, start, xe, ze, dt, x_drift, lags, f, m, fw):
     """Sums of :meth:`FieldAccumulator.add` over the pairs of one window (compiled).
 
     ``key`` is sorted, particle-major and frame-minor, with a particle's keys at most
@@ -914,6 +1042,8 @@ def _pair_sums(key, x, z, sp, start, xe, ze, dt, x_drift, lags, f, m):
                     f[2, ix, iz] += u * u
                     f[3, ix, iz] += w
                     f[4, ix, iz] += w * w
+                    fw[0, s, ix, iz] += 1.0
+                    fw[1, s, ix, iz] += w
                     n_disp += 1
             if inside0:
                 m[li, 0, s, ix0, iz0] += 1.0
@@ -923,3 +1053,37 @@ def _pair_sums(key, x, z, sp, start, xe, ze, dt, x_drift, lags, f, m):
                 m[li, 4, s, ix0, iz0] += zeta * zeta
                 m[li, 5, s, ix0, iz0] += zeta * dzv
     return n_disp
+
+
+@njit(cache=True, nogil=True)
+def _residual_sums(key, x, z, sp, start, cum, nbrk, xe, ze, lags, r):
+    """Sums of :meth:`FieldAccumulator.add_residual` (compiled; ``key`` sorted as in
+    :func:`_pair_sums`): for every start row and lag, the path ``cum[j] - cum[i]`` added to
+    ``r[lag index, :, species, start bin]`` as ``n, Σ, Σ²`` unless the path left the
+    flowing layer in between (``nbrk`` changed)."""
+    n = key.shape[0]
+    nx, nz = xe.shape[0] - 1, ze.shape[0] - 1
+    nl = lags.shape[0]
+    for i in range(n):
+        if not start[i]:
+            continue
+        ix0 = _bin_of(xe, x[i])
+        iz0 = _bin_of(ze, z[i])
+        if not (ix0 >= 0 and ix0 < nx and iz0 >= 0 and iz0 < nz):
+            continue
+        s = sp[i]
+        j = i + 1
+        for li in range(nl):
+            target = key[i] + lags[li]
+            while j < n and key[j] < target:
+                j += 1
+            if j >= n:
+                break
+            if key[j] != target:
+                continue
+            if nbrk[j] != nbrk[i]:
+                break
+            v = cum[j] - cum[i]
+            r[li, 0, s, ix0, iz0] += 1.0
+            r[li, 1, s, ix0, iz0] += v
+            r[li, 2, s, ix0, iz0] += v * v

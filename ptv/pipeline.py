@@ -755,17 +755,24 @@ def kinematics(tracks: pd.DataFrame, bins: Bins = Bins(), meta: dict | None = No
         for a in range(0, len(t), n):
             yield t.iloc[a:a + n]
 
-    return _kinematics_of(chunks(), meta, bins)
+    return _kinematics_of(chunks(), meta, bins, again=chunks)
 
 
-def _kinematics_of(chunks, meta: dict, bins: Bins, on_chunk=None) -> Kinematics:
-    """:class:`Kinematics` of frame-ordered track chunks (memory flat), summary complete."""
+def _kinematics_of(chunks, meta: dict, bins: Bins, on_chunk=None, again=None) -> Kinematics:
+    """:class:`Kinematics` of frame-ordered track chunks (memory flat), summary complete.
+
+    ``again()`` yields the same chunks a second time: the pass that sums the non-affine
+    path for D about the species' mean velocity field of the first (§3d,
+    :meth:`FieldAccumulator.add_residual`).
+    """
     step = int(meta.get("frame_step", 1) or 1)
     # tracks are indexed by file frame; with a step S consecutive detections are S frames apart
     acc = FieldAccumulator.from_meta(meta, bins)
     n_tracks = _accumulate(chunks, acc, step, on_chunk=on_chunk)
     if n_tracks == 0:
         raise InputError("no tracks: nothing was linked")
+    if again is not None:
+        _accumulate(again(), acc, step, add=acc.add_residual)
     kin = kinematics_from(acc, bins)
     summary = dict(meta)
     summary.update(kin.summary)
@@ -789,8 +796,8 @@ def write_kinematics(folder, kin: Kinematics) -> None:
     _plot_both(kin, kin.summary, folder, plot_kinematics, plot_diffusion)
 
 
-def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, on_chunk=None) -> int:
-    """Feed frame-ordered track chunks to ``acc`` in blocks of frames; memory flat.
+def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, on_chunk=None, add=None) -> int:
+    """Feed frame-ordered track chunks to ``acc`` (``add``, default ``acc.add``) in blocks of frames; memory flat.
 
     Pairs up to ``acc.max_lag`` frames apart straddle blocks, so the last
     ``max_lag`` frames of a block are kept for the next.  Returns the number of tracks.
@@ -799,6 +806,7 @@ def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, o
     pending = None  # the columns as arrays, frame-ordered
     ids = np.zeros(0, np.int64)
     lag = acc.max_lag
+    add = acc.add if add is None else add
     for ch in chunks:
         if on_chunk is not None:
             on_chunk(ch)
@@ -813,10 +821,10 @@ def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, o
             if hi - lo < block + lag:
                 break
             cut, keep = np.searchsorted(f, [lo + block + lag, lo + block])
-            acc.add(pd.DataFrame(dict(zip(cols, (v[:cut] for v in pending)))), first=lo, stop=lo + block)
+            add(pd.DataFrame(dict(zip(cols, (v[:cut] for v in pending)))), first=lo, stop=lo + block)
             pending = [v[keep:] for v in pending]
     if pending is not None and len(pending[0]):
-        acc.add(pd.DataFrame(dict(zip(cols, pending))), first=int(pending[0][0]))
+        add(pd.DataFrame(dict(zip(cols, pending))), first=int(pending[0][0]))
     return len(ids)
 
 
@@ -949,7 +957,8 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
         writer = TracksWriter(tmp / TRACKS_FILE)
         try:
             kin = _kinematics_of((tr.table(a, meta) for a in _iter_raw(raw_path)), meta, bins,
-                                 on_chunk=writer.write)
+                                 on_chunk=writer.write,
+                                 again=lambda: _table_again(tr, raw_path, meta))
         finally:
             writer.close()
         raw_path.unlink()
@@ -957,6 +966,15 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
             kin.summary["species_model"] = tr._species_summary()
         write_kinematics(tmp, kin)
     return kin if _return_kinematics else kin.summary
+
+
+def _table_again(tr: Tracker, raw_path, meta: dict):
+    """The tracks table of the saved rows once more (the second pass for D), leaving the
+    tracker's count of unlabelled rows as the first pass left it."""
+    n = getattr(tr, "_n_unlabelled", 0)
+    for a in _iter_raw(raw_path):
+        yield tr.table(a, meta)
+    tr._n_unlabelled = n
 
 
 def _iter_raw(path, rows_per_chunk: int = 50_000):
@@ -1030,7 +1048,7 @@ def rebin(folder, bins: Bins = Bins()) -> dict:
         except (OSError, ValueError) as exc:
             raise InputError(f"cannot read {tp}: {exc}") from None
 
-    kin = _kinematics_of(chunks(), base, bins)
+    kin = _kinematics_of(chunks(), base, bins, again=chunks)
     with output_dir(folder) as tmp:
         write_kinematics(tmp, kin)
     return kin.summary

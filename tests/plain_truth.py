@@ -89,3 +89,43 @@ def plain_sd(tracks: pd.DataFrame, kin: dict, nx: int = 6, nz: int = 10, skip_to
             den[is_l] += len(gi) * X * X
     sl, sh = num[True] / den[True], num[False] / den[False]
     return 0.5 * (sl - sh), sl, sh
+
+
+def plain_diffusive_D(tracks: pd.DataFrame, delta: float, d: float, lags=(2, 5, 10, 20, 40, 80, 160),
+                      dx_d: float = 4.0, dz_d: float = 0.4, x_max: float | None = None, min_pairs: int = 500):
+    """D where the non-affine normal path is diffusive, written plainly (§3d, eq. 4.2's D).
+
+    Each one-frame step of a track has the mean step of its species in its ``dx_d d x dz_d d``
+    bin (of the step's start) subtracted; the residuals are summed along the track (a path
+    ends at a step that is not ``flowing``, when that column exists).  ``M(n)`` is the mean
+    square of that path over ``n`` frames for starts inside the layer (``-delta + d < z <
+    -d``, ``x < x_max``); D is the largest slope ``(M(n2) - M(n1)) / (2 (n2 - n1))`` between
+    consecutive lags with at least ``min_pairs`` pairs: the diffusive regime lies between the
+    ballistic crossover of the velocity memory (slope still rising) and the confinement of
+    the layer's top, bottom and the species' drift at long lags (slope falling).
+    Returns ``(D, curve)`` with ``curve`` a list of ``(n, M(n), pairs)``."""
+    t = tracks.sort_values(["particle", "frame"])
+    p, f = t["particle"].to_numpy(), t["frame"].to_numpy()
+    x, z = t["xs"].to_numpy(float), t["zs"].to_numpy(float)
+    sp = (t["species"].astype(str).to_numpy() == "light").astype(np.int64)
+    fl = t["flowing"].to_numpy(bool) if "flowing" in t.columns else np.ones(len(t), bool)
+    step = np.r_[(p[1:] == p[:-1]) & (f[1:] == f[:-1] + 1), False]
+    dz = np.r_[z[1:] - z[:-1], 0.0]
+    key = (np.floor(x / (dx_d * d)).astype(np.int64) * 100_000 + np.floor(z / (dz_d * d)).astype(np.int64)) * 2 + sp
+    ok = step & fl
+    mean = pd.Series(dz[ok]).groupby(key[ok]).mean()
+    r = np.where(ok, dz - mean.reindex(key).fillna(0.0).to_numpy(), 0.0)
+    cum = np.r_[0.0, np.cumsum(r)[:-1]]
+    ends = np.r_[0, np.cumsum(~ok)[:-1]]          # paths end at a missing or non-flowing step
+    kf = p.astype(np.int64) * (int(f.max()) + 10) + f
+    inside = (z > -delta + d) & (z < -d) & fl
+    if x_max is not None:
+        inside &= x < x_max
+    curve = []
+    for n in lags:
+        j = np.minimum(np.searchsorted(kf, kf + n), len(kf) - 1)
+        good = inside & (kf[j] == kf + n) & (ends[j] == ends)
+        if good.sum() >= min_pairs:
+            curve.append((n, float(np.mean((cum[j][good] - cum[good]) ** 2)), int(good.sum())))
+    slopes = [(b[1] - a[1]) / (2.0 * (b[0] - a[0])) for a, b in zip(curve[:-1], curve[1:])]
+    return (max(slopes) if slopes else float("nan")), curve

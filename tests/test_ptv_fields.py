@@ -182,26 +182,18 @@ def memory_case(request):
 
 def test_diffusivity_with_velocity_memory(memory_case):
     """With grains that keep their fluctuation velocity over tau frames, D is measured where
-    the MSD has levelled off.  Measured (320 frames, noise 0.15 px): -10 % at tau = 0, -24 %
-    at tau = 10; at tau = 25 the plateau is not reached in 320 frames (-28 %) and the value
-    is flagged as a lower bound.  Bound 30 % (NOT the issue's 15 %: the correction for the
-    stretching of the layer by dw/dz, eq. 3.2, is approximate, docs/ptv.md).  The former
+    the MSD has levelled off.  Measured (320 frames, noise 0.15 px): -2 %, -4 % and -11 % at
+    tau = 0, 10 and 25, the plateau reached each time (at tau = 25 on the pooled interior
+    curve: too few of the 1 d slabs level off in 320 frames).  Bound 15 % (the issue's).  The former
     fixed 1-8 frame fit reads 0.92x, 0.29x and 0.13x of D here at tau = 0, 10 and 25."""
     tau, tr, s = memory_case
     truth = _plain_D(tr)
     assert truth == pytest.approx(0.05, rel=0.15)      # the generator does what it says
     assert len(s["msd"]) > 10 and all(len(r) == 3 for r in s["msd"])
-    if tau <= 10:
-        assert s["D_plateau"] and s["D_warning"] is None
-        assert s["D"] == pytest.approx(truth, rel=0.30)
-        # the window starts beyond the correlation time (the ballistic part is left out)
-        assert s["D_window"][0] >= 1.5 * tau
-    else:
-        # either diffusive and right, or reported as a lower bound that is below the truth
-        if s["D_plateau"]:
-            assert s["D"] == pytest.approx(truth, rel=0.30)
-        else:
-            assert s["D_warning"] and s["D"] < truth
+    assert s["D_plateau"] and s["D_warning"] is None
+    assert s["D"] == pytest.approx(truth, rel=0.15)
+    # the window starts beyond the correlation time (the ballistic part is left out)
+    assert s["D_window"][0] >= 1.5 * tau
 
 
 def test_too_short_video_is_reported():
