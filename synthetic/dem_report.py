@@ -123,7 +123,7 @@ def comparison_figure(exp, results, out_png, out_json=None) -> dict:
     # Figure 9
     a = ax[2]
     bd = pd.DataFrame(dem["diffusion"]["by_depth"])
-    a.plot(bd["gd2"] * 1e6, bd["D"] * 1e6, "o-", color="tab:red", label="DEM, per 1 d slab (long lag)")
+    a.plot(bd["gd2"] * 1e6, bd["D"] * 1e6, "o-", color="tab:red", label="DEM, per 1 d slab (diffusive slope)")
     a.axhline(dem["diffusion"]["D"] * 1e6, color="tab:red", lw=1, ls=":", label=f"DEM layer D = {dem['diffusion']['D'] * 1e6:.2f}")
     if kin.get("D") is not None:
         a.axhline(kin["D"] * 1e6, color="tab:blue", ls="--", label=f"heapseg D = {kin['D'] * 1e6:.2f}")

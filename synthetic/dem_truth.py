@@ -17,12 +17,18 @@ heap's geometry.  Everything is plain numpy/pandas:
 * u_s(x): ln u of the upper layer (u > u_max/4) fitted linearly in z and read
   at z = 0; delta(x): the depth where u falls to 0.1 u_s (the paper's 10 % rule);
   k: the collapse ln(u/u_s) = k z / delta_mean (eq. 3.1); q = v_r' L;
-* D: the long-lag mean-square non-affine normal displacement, <dZ^2> = 2 D dt
-  (§3d): dZ over a lag minus the mean dZ of the particles that started in the
-  same (x, z) bin, for beads starting in the interior of the layer (one d from its
-  top and bottom); D is the plateau of <dZ^2>/(2 dt) at lags beyond the strain
-  correlation time (0.1-0.3 s here), and the same per 1 d depth slab against
-  gamma_dot d^2 (Figure 9);
+* D: the mean-square non-affine normal path, <dZ^2> = 2 D dt + const (§3d): each
+  frame-to-frame normal step minus the mean step of its species in its (x, z) bin
+  (the mean motion, eq. 3.2 and the species' drift of eq. 3.3, removed where the bead
+  is), summed along the bead's path while it stays in the flowing layer, for beads
+  starting in its interior (one d from its top and bottom); D is the slope of
+  <dZ^2> where it is linear in dt -- the largest slope between consecutive lags: it
+  rises through the ballistic crossover (velocity memory) and falls again where the
+  layer's top and bottom confine the excursions -- and the same per 1 d depth slab
+  against gamma_dot d^2 (Figure 9).  Also recorded: the older definition, the plateau
+  of <dZ^2>/(2 dt) of the displacement about its start bin's mean (``D_ratio_plateau``,
+  ~40 % lower here: with memory the ratio approaches the slope only as 1 - tau/dt,
+  and the confinement bends it down first);
 * w_s,i = w_i - w per bin (w: the area-weighted mean of both species) against
   gamma_dot (1 - c_i), gamma_dot = du/dz of the binned profile; S_D,l, S_D,h are
   the slopes through the origin (Figure 7a, eq. 3.3), S_D = (|S_D,l| + |S_D,h|)/2.
@@ -44,7 +50,7 @@ import pandas as pd
 
 from heapseg.errors import InputError
 
-__all__ = ["HeapGeometry", "fit_surface", "surface_coords", "kinematics_truth", "diffusion_truth",
+__all__ = ["HeapGeometry", "fit_surface", "surface_coords", "kinematics_truth", "diffusion_truth", "path_diffusion",
            "segregation_truth", "deposit_truth", "heap_truth"]
 
 
@@ -268,7 +274,11 @@ def diffusion_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict
         sel = ok & (r >= 0.95 * rmax)
         return float(np.mean(r[sel])), float(lag_s[ok][np.argmax(r[ok])])
 
-    D, lag_peak = long_lag(msd)
+    D_ratio, lag_peak = long_lag(msd)
+    path_lags = sorted({max(1, int(round(v))) for v in np.geomspace(1, max(2, lags[-1]), 12)})
+    path = path_diffusion(traj, surf, geo, delta, path_lags, x_max * L,
+                          slabs=list(zip(slabs[:-1], slabs[1:])))
+    D = path["D"]
     # gamma_dot per slab: du/dz of the x-averaged binned profile
     fl = field[(field["n"] >= 20) & (field["x"] <= x_max * L)]
     prof = fl.groupby("z").apply(lambda g: np.average(g["u"], weights=g["n"]), include_groups=False).sort_index()
@@ -279,11 +289,61 @@ def diffusion_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict
         Db, _ = long_lag(np.array(vals))
         zm = 0.5 * (slabs[b] + slabs[b + 1])
         g = float(np.interp(zm, zp, dudz))
-        rows.append({"z": zm, "gamma_dot": g, "gd2": g * d * d, "D": Db})
+        rows.append({"z": zm, "gamma_dot": g, "gd2": g * d * d, "D": path["by_slab"][b], "D_ratio_plateau": Db})
     ratio = msd / (2 * lag_s)
-    return {"D": D, "lag_of_max_s": lag_peak, "msd": [[float(a), float(b)] for a, b in zip(lag_s, msd)],
-            "msd_over_2t": ratio.tolist(), "definition": "plateau of <dZ^2>/(2 dt): mean over the lags within "
-            "5 % of its maximum, lags up to 0.3 s", "by_depth": rows}
+    return {"D": D, "msd_path": path["msd"],
+            "definition": ("slope of the mean-square non-affine normal path (steps minus the species' mean step "
+                           "of their bin, summed while in the layer) where it is linear in dt: the largest slope "
+                           "between consecutive lags"),
+            "D_ratio_plateau": D_ratio, "lag_of_max_s": lag_peak,
+            "msd": [[float(a), float(b)] for a, b in zip(lag_s, msd)],
+            "msd_over_2t": ratio.tolist(), "definition_ratio": "plateau of <dZ^2>/(2 dt) of the displacement "
+            "about its start bin's mean: mean over the lags within 5 % of its maximum, lags up to 0.3 s",
+            "by_depth": rows}
+
+
+def path_diffusion(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, delta: float, lags, x_max_m: float,
+                   slabs=None, bin_x_d: float = 4.0, bin_z_d: float = 0.5, min_pairs: int = 500) -> dict:
+    """D from the non-affine normal path (see the module docstring): ``{"D", "msd", "by_slab"}``.
+
+    ``msd``: ``[lag_s, <dZ^2>, pairs]`` rows of the interior starts; ``by_slab``: per depth
+    slab ``[lo, hi)`` of ``slabs`` (start heights), its D (NaN without two lags of pairs).
+    """
+    d, dt = geo.d, geo.dt
+    t = traj[["frame", "id", "x", "y", "light"]].sort_values(["id", "frame"])
+    fr, ids = t["frame"].to_numpy(np.int64), t["id"].to_numpy(np.int64)
+    xs, zs = surface_coords(t["x"].to_numpy(), t["y"].to_numpy(), fr, surf, geo)
+    a = surf["alpha"]
+    n_vec = np.array([math.sin(a), math.cos(a)])
+    step = np.r_[(ids[1:] == ids[:-1]) & (fr[1:] == fr[:-1] + 1), False]
+    dn = np.r_[np.diff(t["x"].to_numpy()) * n_vec[0] + np.diff(t["y"].to_numpy()) * n_vec[1], 0.0]
+    in_layer = (zs > -delta) & (zs < 0.5 * d) & (xs >= 0)
+    ok = step & in_layer
+    key = ((np.floor(xs / (bin_x_d * d)).astype(np.int64) * 10_000 + np.floor(zs / (bin_z_d * d)).astype(np.int64)) * 2
+           + t["light"].to_numpy(bool).astype(np.int64))
+    mean = pd.Series(dn[ok]).groupby(key[ok]).mean()
+    r = np.where(ok, dn - mean.reindex(key).fillna(0.0).to_numpy(), 0.0)
+    cum = np.r_[0.0, np.cumsum(r)[:-1]]
+    ends = np.r_[0, np.cumsum(~ok)[:-1]]          # a path ends when the bead leaves the layer
+    kf = ids * (int(fr.max()) + 10) + fr
+    start = (xs < x_max_m) & in_layer
+    inner = start & (zs > -delta + d) & (zs < -d)
+
+    def slope_max(mask):
+        rows = []
+        for lag in lags:
+            j = np.minimum(np.searchsorted(kf, kf + lag), len(kf) - 1)
+            good = mask & (kf[j] == kf + lag) & (ends[j] == ends)
+            if good.sum() >= min_pairs:
+                rows.append([lag * dt, float(np.mean((cum[j][good] - cum[good]) ** 2)), int(good.sum())])
+        sl = [(b[1] - a_[1]) / (2.0 * (b[0] - a_[0])) for a_, b in zip(rows[:-1], rows[1:])]
+        return (max(sl) if sl else float("nan")), rows
+
+    D, rows = slope_max(inner)
+    by_slab = []
+    for lo, hi in (slabs if slabs is not None else []):
+        by_slab.append(slope_max(start & (zs >= lo) & (zs < hi))[0])
+    return {"D": D, "msd": rows, "by_slab": by_slab}
 
 
 def segregation_truth(field: pd.DataFrame, traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict,

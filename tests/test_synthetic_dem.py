@@ -200,17 +200,20 @@ def test_layer_depth_against_dem(case):
 
 
 def test_diffusivity_against_dem(case):
-    """Target (issue 13): 20 %, NOT met.  The DEM layer's <dZ^2> never levels off within the
-    tracks heap-ptv keeps (it saturates: the layer is a few d deep and long tracks leave the
-    view), so the diffusive-window estimator (ptv.fields) fits the crossover's slope and reads
-    high: measured +45 % on the shipped case (the old 1-8 frame fit: -53 %).  Asserted: the
-    estimator says so (no plateau, a warning) rather than reporting a confident number, and the
-    value stays where it was measured, 0.8-1.8x the DEM's (a D estimator x0.5 fails this)."""
+    """D within 20 % of the DEM's (issue 13), the plateau reached.  Both are the slope of the
+    mean-square non-affine normal path where it is linear in the lag -- the DEM's from every
+    bead's exact path (synthetic.dem_truth.path_diffusion), heap-ptv's the depth average of its
+    1 d slabs (ptv.fields).  Measured +11 % on the shipped case.  (The older definitions read
+    otherwise: the DEM's plateau of <dZ^2>/(2 dt) about the start bin's mean is 2 % lower than
+    its path D here, and heap-ptv's estimate pooled over its tracked grains +45 %: the tracked
+    grains are the upper layer's, where D is largest, Figure 9.)"""
     v, kin = case["truth"]["video"]["si"], case["kin"]
-    ratio = kin["D"] / v["D"]
-    assert kin["D_plateau"] is False
-    assert kin["D_warning"] and "not measured where the motion is diffusive" in kin["D_warning"]
-    assert 0.8 < ratio < 1.8, ratio
+    assert kin["D_plateau"] is True and not kin["D_warning"]
+    assert abs(_rel(kin["D"], v["D"])) < 0.20, _rel(kin["D"], v["D"])
+    # Figure 9: D grows with the shear rate, in the DEM and as measured
+    bd = pd.read_csv(case["root"] / "ptv" / "diffusion.csv")
+    bd = bd[bd["plateau"].astype(bool)].sort_values("gd2")
+    assert np.corrcoef(bd["gd2"], bd["D"])[0, 1] > 0.8
 
 
 def test_segregation_length_against_dem(case):
