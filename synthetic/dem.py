@@ -57,15 +57,14 @@ def light_material_for(density_ratio: float) -> str:
 
 
 @dataclass(frozen=True)
-class DemSetup:
-    """Options of ``heap-synth dem`` (SI units unless stated).
+class DemSetup(DemParams):
+    """Options of ``heap-synth dem``: the heap's physics (:class:`DemParams`, SI units) and
+    how it is filmed.
 
     Parameters
     ----------
-    density_ratio, feed_rate, c0, seconds, fps, seed
-        R_D, nominal q (m^2/s), inlet light fraction, filmed window (s), frame rate, seed.
-    spinup : float
-        Simulated time before the window (s): filling to steady flow.
+    density_ratio, feed_rate, c0, seconds, spinup, fps, seed, width_d, ...
+        The heap (:class:`DemParams`).
     diameter_px : float
         Bead diameter in the video (sets px_size = d / diameter_px).
     light_material : str
@@ -76,40 +75,31 @@ class DemSetup:
         ~6 % of the rendered glass beads (docs/dem.md), so glass is not the default.
     light_elevation_deg : float
         Elevation of the light above the image plane (90 = frontal), from the upper left.
-    width_d : float
-        Heap width in diameters.
+    bins : int
+        Streamwise bins of the deposit truth.
     """
 
-    density_ratio: float = 3.04
-    feed_rate: float = 0.0035
-    c0: float = 0.5
-    seconds: float = 2.0
-    fps: float = 400.0
-    seed: int = 0
-    spinup: float = 2.5
     diameter_px: float = 10.0
     light_material: str = "ceramic"
     light_elevation_deg: float = 70.0
-    width_d: float = 60.0
     bins: int = 20
 
     def __post_init__(self):
+        super().__post_init__()  # the physics
         check_positive(self.diameter_px, "--diameter")
         if not 0 < self.light_elevation_deg <= 90:
             raise InputError(f"light elevation must be in (0, 90] degrees, got {self.light_elevation_deg!r}")
         if self.light_material not in ("auto", *_LOOKS):
             raise InputError(f"light look must be auto, glass, ceramic or hd_ceramic, got {self.light_material!r}")
-        self.params  # validates the physics
 
     @property
     def params(self) -> DemParams:
-        return DemParams(density_ratio=self.density_ratio, feed_rate=self.feed_rate, c0=self.c0,
-                         spinup=self.spinup, seconds=self.seconds, fps=self.fps, seed=self.seed,
-                         width_d=self.width_d)
+        """The physics alone (what LAMMPS is given)."""
+        return DemParams(**{f: getattr(self, f) for f in DemParams.__dataclass_fields__})
 
     @property
     def px_size(self) -> float:
-        return self.params.diameter / self.diameter_px
+        return self.diameter / self.diameter_px
 
     @property
     def light_look(self) -> str:

@@ -141,7 +141,7 @@ class DemParams:
     density_ratio: float = 3.04
     feed_rate: float = 0.0035
     c0: float = 0.5
-    spinup: float = 1.5
+    spinup: float = 2.5
     seconds: float = 2.0
     fps: float = 400.0
     seed: int = 0
