@@ -351,7 +351,7 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
                     f"[{-C_RAW_SLACK:g}, {1 + C_RAW_SLACK:g}])")
     if msgs:
         check["warning"] = (f"image {img.source}: " + "; ".join(msgs) + ": c_light there is extrapolated beyond "
-                            f"the references (check exposure and lighting against them)")
+                            "the references (check exposure and lighting against them)")
         warnings.warn(check["warning"], HeapsegWarning, stacklevel=2)
     sources = {"image": _source(img), "heavy_ref": _source(href), "light_ref": _source(lref)}
     return DepositResult(profile=prof, box=b, rectifier=rect, calibration=cal, alpha_deg=float(alpha),

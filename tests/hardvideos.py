@@ -14,7 +14,6 @@ the tests, never from ``heapseg.ptv``.
 from __future__ import annotations
 
 import fcntl
-import math
 from pathlib import Path
 
 import numpy as np

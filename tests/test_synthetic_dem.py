@@ -13,7 +13,6 @@ them, the others wait for the result).
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 import time
