@@ -44,8 +44,11 @@ Definitions the truth relies on
   ``default_rng([seed, 2, n])``.  ``frames(start=k)`` simulates (without
   rendering, ~1.5 ms/frame) from frame 0 and yields exactly the k-th frame.
 * With the default relaxation of overlaps the realised D and S_D match the
-  imposed ones within a few per cent plus sampling scatter (numbers in
-  :mod:`synthetic.flow`); ``truth(realised=True)`` measures them.
+  imposed ones within a few per cent plus sampling scatter for fresh steps
+  (tau = 0, numbers in :mod:`synthetic.flow`); with velocity memory the relaxation
+  cages the persistent walk and the realised D is well below the parameter (about
+  -25 % at tau = 10 and -40 % at tau = 25 frames).  ``truth(realised=True)`` measures
+  them; compare D with what the grains did, not with the parameter.
 """
 
 from __future__ import annotations
@@ -309,8 +312,10 @@ class HeapVideo:
             # xs of a lab-fixed point (the bed) in the frame of the vertically rising surface
             # grows by v_r sin(alpha) per frame; d(xs)/dt of a flowing bead is u + this
             "xs_drift_px_per_frame": fp.rise_vertical * math.sin(surf.alpha),
-            # long-time D of the AR(1) fluctuation velocity (imposed; the relaxation of
-            # overlaps changes it a little: realised_kinematics measures it)
+            # long-time D of the AR(1) fluctuation velocity (imposed).  The relaxation of
+            # overlaps changes it: a little for fresh steps (tau = 0), a lot with memory,
+            # whose persistent walk it cages (-25 % / -40 % at tau = 10 / 25 frames on the
+            # tests' hard videos); truth(realised=True) measures what the grains did
             "D_px2_per_frame": float(self.D),
             "tau_frames": None if self.tau is None else float(self.tau),
             "tau_strain": None if self.tau is not None else float(self.tau_strain),
@@ -501,6 +506,13 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
     * ``D_px2_per_frame``: the long-time slope ``(<dZ^2>(n2) - <dZ^2>(n1))/(2 (n2 - n1))``
       of the two longest lags (with velocity memory, ``<dZ^2>/(2 n)`` at short
       lags is smaller than D);
+    * ``msd_path``, ``D_path_px2_per_frame``: the exact non-affine path -- each step
+      minus the imposed kinematics *and* the imposed segregation drift, i.e. the
+      fluctuation the walk, the relaxation and the reflection left -- ``[[n, <dZ^2>(n),
+      pairs], ...]``, and its diffusive D, the largest slope between consecutive lags
+      (eq. 4.2's D; with velocity memory the relaxation cages the persistent walk and
+      this is well below the parameter ``D``: 0.053, 0.039, 0.029 px^2/frame for
+      D = 0.05 at tau = 0, 10, 25 frames in ``tests/hardvideos.py``);
     * ``S_D_light_px``, ``S_D_heavy_px``: slopes through the origin of the
       per-frame species velocity relative to the mixture, ``w_i - w`` (the
       mean non-affine normal velocity of each grid cell in that frame subtracted),
@@ -521,7 +533,9 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
     x_lo, x_hi = x_range[0] * fp.L, x_range[1] * fp.L
     z_lo, z_hi = -fp.delta + fp.diameter, fp.z_top - fp.diameter
     cum = np.zeros(1024)
-    ring = []                       # (ids, cum, zs, xs) of flowing particles, last lag+1 frames
+    cum_p = np.zeros(1024)          # the non-affine path without the segregation drift
+    ring = []                       # (ids, cum, zs, xs, cum_p) of flowing particles, last lag+1 frames
+    path2 = {n: [0.0, 0.0, 0] for n in lags}   # lag -> sum, sum of squares, count of the path
     dz2 = {n: {} for n in lags}     # lag -> depth bin -> list of lagged displacements
     seg = {"light": [0.0, 0.0], "heavy": [0.0, 0.0]}   # sum X (w_i - w), sum X^2
     u_sum = [0.0, 0.0]
@@ -537,8 +551,9 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
         c0 = flow.local_light_fraction(xs0, zs0, surf)
         if cum.size <= flow._next_id + 1000:
             cum = np.concatenate([cum, np.zeros(cum.size + flow._next_id)])
+            cum_p = np.concatenate([cum_p, np.zeros(cum_p.size + flow._next_id)])
         if not ring:
-            ring.append((ids0, cum[ids0].copy(), zs0, xs0))
+            ring.append((ids0, cum[ids0].copy(), zs0, xs0, cum_p[ids0].copy()))
         flow.step()
         _, i0, i1 = np.intersect1d(ids0, flow.f_ids, assume_unique=True, return_indices=True)
         # particles that deposited in this step moved with the kinematics too
@@ -551,6 +566,13 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
         cum[ids0[i0]] += na
         inside = (xs > x_lo) & (xs < x_hi) & (zs > z_lo) & (zs < z_hi)
         uk = velocity(fp, xs, zs)
+        # the path without the imposed segregation drift either (eq. 3.3, as HeapFlow applied
+        # it): the fluctuation the relaxation and the reflection left, summed
+        drift = np.zeros_like(na)
+        if fp.sd > 0:
+            g_k = fp.k / fp.delta * uk
+            drift = np.where(light0[i0], fp.sd * g_k * (1.0 - c0[i0]), -fp.sd * g_k * c0[i0])
+        cum_p[ids0[i0]] += na - drift
         u_sum[0] += ut[inside].sum()
         u_sum[1] += uk[inside].sum()
         gamma = fp.k / fp.delta * uk
@@ -569,16 +591,20 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
             seg[name][1] += np.sum(xv[m] ** 2)
         ids1 = flow.f_ids
         xs1, zs1 = fp.surface_at(flow.frame).to_surface(flow.f_x, flow.f_y)
-        ring.append((ids1.copy(), cum[ids1].copy(), zs1, xs1))
+        ring.append((ids1.copy(), cum[ids1].copy(), zs1, xs1, cum_p[ids1].copy()))
         if len(ring) > lag + 1:
             ring.pop(0)
         for n_lag in lags:
             if len(ring) < n_lag + 1:
                 continue
-            a_ids, a_cum, a_zs, a_xs = ring[-1 - n_lag]
+            a_ids, a_cum, a_zs, a_xs, a_cp = ring[-1 - n_lag]
             _, j0, j1 = np.intersect1d(a_ids, ids1, assume_unique=True, return_indices=True)
             ok = (a_xs[j0] > x_lo) & (a_xs[j0] < x_hi) & (a_zs[j0] > z_lo) & (a_zs[j0] < z_hi)
             d = cum[ids1[j1]][ok] - a_cum[j0][ok]
+            dp = cum_p[ids1[j1]][ok] - a_cp[j0][ok]
+            path2[n_lag][0] += float(dp.sum())
+            path2[n_lag][1] += float((dp * dp).sum())
+            path2[n_lag][2] += int(dp.size)
             b = np.floor(-a_zs[j0][ok] / fp.delta * 8).astype(int)
             for k in np.unique(b):
                 dz2[n_lag].setdefault(int(k), []).append(d[b == k])
@@ -599,6 +625,10 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
     if len(curve) >= 2:
         (n1, m1), (n2, m2) = curve[-2], curve[-1]
         D_long = (m2 - m1) / (2.0 * (n2 - n1))
+    # the diffusive D of the path: the largest slope of its mean square between lags
+    path_curve = [[n, (q2 - q1 * q1 / c) / c, c] for n, (q1, q2, c) in path2.items() if c >= 200]
+    slopes = [(b[1] - a[1]) / (2.0 * (b[0] - a[0])) for a, b in zip(path_curve[:-1], path_curve[1:])]
+    D_path = max(slopes) if slopes else None
     sd_fit = {name: (a / b if b > 0 else None) for name, (a, b) in seg.items()}
     # the fits give S_D,light = +S_D and, with the regressor -gamma c_l, S_D,heavy = -S_D
     sd_fit["heavy"] = -sd_fit["heavy"] if sd_fit["heavy"] is not None else None
@@ -608,6 +638,8 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
         "frames": [s0, s1],
         "D_px2_per_frame": D_long,
         "msd": curve,
+        "D_path_px2_per_frame": D_path,
+        "msd_path": path_curve,
         "S_D_light_px": sd_fit["light"],
         "S_D_heavy_px": sd_fit["heavy"],
         "u_ratio": u_sum[0] / u_sum[1] if u_sum[1] > 0 else None,

@@ -415,6 +415,27 @@ def test_realised_kinematics_recovers_imposed_d_and_sd_without_relaxation():
     assert r["D_px2_per_frame"] < 0.002
 
 
+def test_path_d_is_the_imposed_d_without_relaxation_and_caged_with_it():
+    """The exact non-affine path (steps minus the imposed kinematics and segregation drift):
+    without relaxation its diffusive slope is the AR(1) parameter D (the walk is all there
+    is), with relaxation and memory the persistent walk is caged and it is well below D --
+    which is why the D tests compare with what the grains did, not with the parameter."""
+    from heapseg.synthetic.video import realised_kinematics
+
+    import dataclasses
+
+    import hardvideos as hv
+
+    v = hv.make_video(25.0)          # tau = 25 frames, D = 0.05, the rendered hard video's flow
+    free = realised_kinematics(dataclasses.replace(v, relax=False), hv.N0, hv.N1, lag=160)
+    # measured 0.0466: the AR(1) slope at 80-160 frames is 1 - e^-3.2 = 96 % of D, and the
+    # reflecting top and the depositing bottom trim the longest excursions
+    assert free["D_path_px2_per_frame"] == pytest.approx(0.05, rel=0.10)
+    caged = realised_kinematics(v, hv.N0, hv.N1, lag=160)
+    # measured 0.0339, -27 %
+    assert caged["D_path_px2_per_frame"] < 0.85 * free["D_path_px2_per_frame"]
+
+
 def test_relaxed_video_realises_imposed_d_and_sd():
     """With relaxation on (the default) the exact trajectories still show D and ±S_D (§3d, eq. 3.3)."""
     from heapseg.synthetic.video import realised_kinematics
