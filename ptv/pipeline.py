@@ -796,7 +796,7 @@ def write_kinematics(folder, kin: Kinematics) -> None:
     _plot_both(kin, kin.summary, folder, plot_kinematics, plot_diffusion)
 
 
-def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, on_chunk=None, add=None) -> int:
+def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 256, on_chunk=None, add=None) -> int:
     """Feed frame-ordered track chunks to ``acc`` (``add``, default ``acc.add``) in blocks of frames; memory flat.
 
     Pairs up to ``acc.max_lag`` frames apart straddle blocks, so the last
