@@ -125,6 +125,11 @@ def comparison_figure(exp, results, out_png, out_json=None) -> dict:
     bd = pd.DataFrame(dem["diffusion"]["by_depth"])
     a.plot(bd["gd2"] * 1e6, bd["D"] * 1e6, "o-", color="tab:red", label="DEM, per 1 d slab (diffusive slope)")
     a.axhline(dem["diffusion"]["D"] * 1e6, color="tab:red", lw=1, ls=":", label=f"DEM layer D = {dem['diffusion']['D'] * 1e6:.2f}")
+    dcsv = results / "ptv" / "diffusion.csv"
+    if dcsv.is_file():
+        hb = pd.read_csv(dcsv)
+        hb = hb[np.isfinite(hb["D"]) & np.isfinite(hb["gd2"])]
+        a.plot(hb["gd2"] * 1e6, hb["D"] * 1e6, "s--", color="tab:blue", ms=4, label="heapseg, per 1 d slab")
     if kin.get("D") is not None:
         a.axhline(kin["D"] * 1e6, color="tab:blue", ls="--", label=f"heapseg D = {kin['D'] * 1e6:.2f}")
     a.set(xlabel=r"$\dot\gamma d^2$ (mm$^2$/s)", ylabel="D (mm$^2$/s)", title="diffusion (Figure 9)")

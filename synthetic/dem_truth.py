@@ -335,14 +335,16 @@ def path_diffusion(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, delta: flo
             j = np.minimum(np.searchsorted(kf, kf + lag), len(kf) - 1)
             good = mask & (kf[j] == kf + lag) & (ends[j] == ends)
             if good.sum() >= min_pairs:
-                rows.append([lag * dt, float(np.mean((cum[j][good] - cum[good]) ** 2)), int(good.sum())])
+                # the variance: paths that start near the bed and stay in the layer are the ones
+                # that went up (the others deposited), a mean that is not spread
+                rows.append([lag * dt, float(np.var(cum[j][good] - cum[good])), int(good.sum())])
         sl = [(b[1] - a_[1]) / (2.0 * (b[0] - a_[0])) for a_, b in zip(rows[:-1], rows[1:])]
         return (max(sl) if sl else float("nan")), rows
 
     D, rows = slope_max(inner)
     by_slab = []
     for lo, hi in (slabs if slabs is not None else []):
-        by_slab.append(slope_max(start & (zs >= lo) & (zs < hi))[0])
+        by_slab.append(slope_max(start & (zs >= max(lo, -delta + 0.5 * d)) & (zs < hi))[0])
     return {"D": D, "msd": rows, "by_slab": by_slab}
 
 

@@ -154,6 +154,11 @@ def test_dem_truth_is_a_steady_heap_flow(case):
     # D levels off at long lags (the ratio <dZ^2>/2dt is flat within 5 % around its maximum)
     ratio = np.array(dem["diffusion"]["msd_over_2t"])
     assert ratio[-1] > 0.6 * ratio.max() and ratio[0] < 0.5 * ratio.max()
+    # Figure 9: the path D of the slabs rises with gamma_dot d^2 (paper: D ~ gamma_dot d^2), and
+    # the layer's D lies inside their range
+    bd = pd.DataFrame(dem["diffusion"]["by_depth"]).dropna(subset=["D", "gd2"])
+    assert len(bd) >= 5 and np.corrcoef(bd["gd2"], bd["D"])[0, 1] > 0.8
+    assert bd["D"].min() < dem["diffusion"]["D"] < bd["D"].max()
 
 
 def test_dem_deposit_conserves_the_inlet_fraction(case):
