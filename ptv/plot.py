@@ -99,16 +99,19 @@ def plot_diffusion(kin, summary: dict, path) -> None:
         if loc.size == len(msd):
             a.semilogx(msd[:, 0] * ts, loc * dscale, ".-", label="local slope")
         D = summary.get("D", float("nan"))
+        Dp = summary.get("D_pooled")
         win = summary.get("D_window") or [float("nan")] * 2
+        if Dp is not None and math.isfinite(Dp) and Dp != D:
+            a.axhline(Dp * dscale, color="k", lw=1, ls="--", label=f"this curve's fit: {Dp * dscale:.3g} {du}")
         if D is not None and math.isfinite(D):
-            a.axhline(D * dscale, color="k", lw=1,
-                      label=f"D = {D * dscale:.3g} {du}" + ("" if summary.get("D_plateau") else " (lower bound)"))
+            a.axhline(D * dscale, color="k", lw=1.2,
+                      label=f"layer D = {D * dscale:.3g} {du}" + ("" if summary.get("D_plateau") else " (lower bound)"))
         if all(w is not None and math.isfinite(w) for w in win):
             a.axvspan(win[0] * ts, win[1] * ts, color="0.9", zorder=0, label="window")
         a.legend(fontsize=8)
     a.set_xlabel(f"Δt ({tu_d})")
     a.set_ylabel(f"D ({du})")
-    a.set_title("non-affine MSD / 2Δt", y=1.0)
+    a.set_title("non-affine path, pooled interior (§3d)", y=1.0)
     a = ax[1]
     dd = kin.diffusion
     if len(dd):
@@ -117,6 +120,9 @@ def plot_diffusion(kin, summary: dict, path) -> None:
             if m.any():
                 a.errorbar(dd["gd2"][m] * dscale, dd["D"][m] * dscale, yerr=dd["D_err"][m] * dscale, fmt="o",
                            mfc=mfc, color="C0", label=lab)
+        D = summary.get("D")
+        if D is not None and math.isfinite(D):
+            a.axhline(D * dscale, color="k", lw=1.2, label="layer D (depth average)")
         a.legend(fontsize=8)
     a.set_xlabel(rf"$\dot\gamma d^2$ ({du})")
     a.set_ylabel(f"D ({du})")
