@@ -1,10 +1,13 @@
 """Species labelling on every synthetic look: the numbers of docs/species.md.
 
-    .venv/bin/python benchmarks/species_looks.py > /tmp/species_looks.md
+    .venv/bin/python benchmarks/species_looks.py [POLARITY] > /tmp/species_looks.md
+
+POLARITY is the locator's (default "any": centres of radial symmetry; "both" was the
+locator of the first version of these tables).
 
 Per look (synthetic.looks.LOOKS; d = 10 px, RenderStyle.experiment noise/blur/illumination):
 pure references (150 x 220 px, ~290 beads each) -> ptv.species.train_from_references with the
-locator at polarity "both"; two mixed 50:50 beds (150 x 300 px, ~480 beads) -> labels at the
+locator at polarity POLARITY; two mixed 50:50 beds (150 x 300 px, ~480 beads) -> labels at the
 located beads matched to a true centre within 0.3 d, and at the true centres (+ 0.05 d
 localisation noise); the unsupervised fallback (learn_unsupervised, c0 = 0.5) on the same beads.
 """
@@ -22,7 +25,7 @@ from heapseg.ptv.locate import LocateParams, locate_array
 from heapseg.synthetic.looks import LOOKS, TUNING_LOOKS, render_mixed, render_pure
 
 D = 10.0
-LP = LocateParams(D, polarity="both")
+LP = LocateParams(D, polarity=sys.argv[1] if len(sys.argv) > 1 else "any")
 
 
 def interior(img, x, y):

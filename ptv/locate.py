@@ -13,6 +13,9 @@ steel beads (dark with a small specular highlight) are local maxima of the
 band-passed *inverse* image, where the blurred highlight is a small dip that
 :func:`trackpy.locate`'s centroid refinement averages over.  ``polarity="both"``
 locates on both and merges features closer than half a diameter.
+``polarity="any"`` does not assume a polarity: the centres are the peaks of a radial-symmetry
+vote of the edges (:func:`symmetry_map`), for beads that are neither a bright nor a dark blob
+(clear glass: a bright rim around what lies behind it; beads over a bright backdrop).
 
 The per-pixel passes (box mean, band pass with the frame statistics' samples, local-maximum
 test, plateaus, centroid image, close pairs) run in the numba kernels of :mod:`ptv._peaks`;
@@ -41,8 +44,11 @@ from heapseg.errors import InputError, check_positive
 
 from . import _peaks
 
-__all__ = ["LocateParams", "SpeciesModel", "locate_frame", "locate_array", "learn_species", "label_species",
-           "band_strips"]
+__all__ = ["POLARITIES", "LocateParams", "SpeciesModel", "locate_frame", "locate_array", "symmetry_map",
+           "learn_species", "label_species", "band_strips"]
+
+#: The values of :attr:`LocateParams.polarity`.
+POLARITIES = ("bright", "dark", "both", "any")
 
 #: ``x, y``: centre (raw-image centroid); ``mass`` (band-passed); ``appearance``: the species feature.
 FEATURE_COLUMNS = ["x", "y", "mass", "appearance"]
@@ -57,11 +63,15 @@ class LocateParams:
     ----------
     diameter_px : float
         Particle diameter in pixels (the trackpy feature size is the next odd integer).
-    polarity : {"bright", "dark", "both"}
+    polarity : {"bright", "dark", "both", "any"}
         Bright particles, dark particles, or both: bright features plus dark ones at
         least 0.8 d from any bright one (dark beads darker than the background among
         bright ones).  Under frontal light steel beads are grey with a central highlight,
-        brighter than the gaps, and ``"bright"`` finds both species.
+        brighter than the gaps, and ``"bright"`` finds both species.  ``"any"``: no
+        polarity, the centres of radial symmetry of the edges (:func:`symmetry_map`):
+        clear glass (a bright rim, the backdrop inside), beads over a bright backdrop
+        (where ``"both"`` takes the bright gaps for beads).  ``minmass_frac``,
+        ``noise_size``, ``percentile`` and ``refine_raw`` do not apply to it.
     minmass_frac : float
         Features with a band-passed mass below this fraction of the 90th percentile
         of the frame's masses are discarded (noise, gaps between beads).
@@ -88,8 +98,8 @@ class LocateParams:
         check_positive(self.diameter_px, "diameter_px")
         if self.diameter_px < 2:
             raise InputError(f"diameter_px must be >= 2 pixels, got {self.diameter_px}")
-        if self.polarity not in ("bright", "dark", "both"):
-            raise InputError(f"polarity must be bright, dark or both, got {self.polarity!r}")
+        if self.polarity not in POLARITIES:
+            raise InputError(f"polarity must be bright, dark, both or any, got {self.polarity!r}")
 
     @property
     def size(self) -> int:
@@ -243,6 +253,8 @@ def _locate_windows(img, params, background, strips, mask):
     import cv2
 
     p = params
+    if p.polarity == "any":
+        return _locate_symmetric(img, p, background, strips, mask)
     box = int(round(p.diameter_px)) | 1
     rad = max(1, int(round(0.5 * p.diameter_px)))  # centroid radius; border margin rad + 1
     fr, fdy, fdx, always = _footprint(p.sep)
@@ -353,6 +365,130 @@ def _window_features(bps, win, p, sign, thr, dark, rad, footprint) -> np.ndarray
         f = np.empty((4, n))
         out.append(f[:, :_peaks.collect(c, rc, r0, c0, float(lo), float(hi), 0.2 * p.diameter_px, sm, f, 0)])
     return np.concatenate(out, axis=1) if out else np.zeros((4, 0))
+
+
+# --- polarity "any": centres of radial symmetry -------------------------------------
+
+#: Vote radii of :func:`symmetry_map`, in units of the bead radius.
+_SYM_SCALES = (0.9, 1.0)
+_SYM_GRAD_FRAC = 0.05   # edge pixels: gradient above this fraction of the 99th percentile
+_SYM_SIGMA = 0.25       # smoothing of the votes, in bead radii
+_SYM_PEAK_FRAC = 0.3    # peaks above this fraction of the 90th percentile of the frame's peaks
+
+
+def _sym_gradients(img, background, noise_size):
+    import cv2
+
+    f = img.astype(np.float32)
+    if background is not None:
+        f = f - background.astype(np.float32, copy=False)
+    if noise_size > 0:
+        f = cv2.GaussianBlur(f, (0, 0), noise_size)
+    gx = cv2.Sobel(f, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(f, cv2.CV_32F, 0, 1, ksize=3)
+    return f, gx, gy, np.hypot(gx, gy)
+
+
+def _sym_votes(gx, gy, mag, thr, radius_px):
+    """The vote map of :func:`symmetry_map` from gradients, edge threshold ``thr``."""
+    import cv2
+
+    h, w = mag.shape
+    yy, xx = np.nonzero(mag > thr)
+    m = mag[yy, xx]
+    ux, uy = gx[yy, xx] / m, gy[yy, xx] / m
+    acc = np.zeros(h * w)
+    for s in _SYM_SCALES:
+        for sg in (1.0, -1.0):  # both ways along the gradient: no polarity
+            px = xx + sg * s * radius_px * ux
+            py = yy + sg * s * radius_px * uy
+            x0 = np.floor(px).astype(np.intp)
+            y0 = np.floor(py).astype(np.intp)
+            fx, fy = px - x0, py - y0
+            for dx, dy, wt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)),
+                               (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
+                xi, yi = x0 + dx, y0 + dy
+                ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+                acc += np.bincount(yi[ok] * w + xi[ok], wt[ok], minlength=h * w)
+    return cv2.GaussianBlur(acc.reshape(h, w).astype(np.float32), (0, 0), _SYM_SIGMA * radius_px)
+
+
+def symmetry_map(img: np.ndarray, diameter_px: float, background: np.ndarray | None = None,
+                 noise_size: float = 1.0) -> np.ndarray:
+    """Radial-symmetry vote map of a grey frame: high at the centres of round beads of any look.
+
+    Every edge pixel (gradient magnitude above 5 % of the frame's 99th percentile, after a
+    Gaussian of ``noise_size``) casts one vote at 0.9 R and at R (R = d/2) along its gradient,
+    *both ways* (a fast radial-symmetry transform, Loy & Zelinsky 2003, with orientation votes
+    only and no polarity), splatted bilinearly and smoothed by a Gaussian of R/4.  A bead's
+    outline -- dark steel against bright gaps, a bright ceramic disc, or the bright rim of a
+    clear glass bead around the backdrop it shows -- votes for its centre; the gaps between
+    beads get few votes.  Counting votes, not gradient magnitude, makes a faint bead next to
+    bright ones peak as high as they do.
+    """
+    d = check_positive(diameter_px, "diameter_px")
+    _f, gx, gy, mag = _sym_gradients(np.asarray(img), background, noise_size)
+    thr = _SYM_GRAD_FRAC * float(np.percentile(mag, 99)) if mag.size else 0.0
+    return _sym_votes(gx, gy, mag, max(thr, 1e-12), 0.5 * d)
+
+
+def _locate_symmetric(img, p, background, strips, mask):
+    """:func:`_locate_windows` for ``polarity="any"``: peaks of :func:`symmetry_map` in each
+    window (the edge threshold and the peak threshold are the frame's, over the windows
+    together), sub-pixel by a parabola through the peak and its four neighbours; ``mass`` is
+    the vote at the peak, ``appearance`` the grey level at the rounded centre smoothed by a
+    Gaussian of 0.2 d."""
+    import cv2
+
+    rad = max(1, int(round(0.5 * p.diameter_px)))
+    fr = max(1, int(p.sep) // 2)
+    foot = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * fr + 1, 2 * fr + 1))
+    grads = []
+    for r0, r1, c0, c1, lo, hi in strips:
+        sub = img[r0:r1, c0:c1]
+        if sub.size == 0:
+            continue
+        bg = None if background is None else background[r0:r1, c0:c1]
+        grads.append(((r0, c0, lo, hi), sub, _sym_gradients(sub, bg, p.noise_size)))
+    if not grads:
+        return np.zeros((4, 0))
+    allmag = np.concatenate([g[2][3].ravel() for g in grads])
+    thr = max(_SYM_GRAD_FRAC * float(np.percentile(allmag, 99)), 1e-12)
+    scale = np.float32(1.0)  # appearance in the image's units, as the other polarities
+    out = []
+    for (r0, c0, lo, hi), sub, (f, gx, gy, mag) in grads:
+        S = _sym_votes(gx, gy, mag, thr, 0.5 * p.diameter_px)
+        h, w = S.shape
+        peak = (S >= cv2.dilate(S, foot)) & (S > 0)
+        m = rad + 1  # border margin, as the other polarities
+        peak[:m] = False
+        peak[h - m:] = False
+        peak[:, :m] = False
+        peak[:, w - m:] = False
+        yy, xx = np.nonzero(peak)
+        c, lft, rgt = S[yy, xx], S[yy, xx - 1], S[yy, xx + 1]
+        up, dn = S[yy - 1, xx], S[yy + 1, xx]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ox = np.clip(0.5 * (lft - rgt) / np.minimum(lft - 2 * c + rgt, -1e-12), -0.5, 0.5)
+            oy = np.clip(0.5 * (up - dn) / np.minimum(up - 2 * c + dn, -1e-12), -0.5, 0.5)
+        x = xx + ox + c0
+        y = yy + oy + r0
+        own = (x >= lo) & (x < hi)
+        if background is not None:
+            raw = sub.astype(np.float32) - background[r0:r1, c0:c1].astype(np.float32)
+        else:
+            raw = sub.astype(np.float32)
+        app = cv2.GaussianBlur(raw, (0, 0), 0.2 * p.diameter_px)[yy, xx] * scale
+        out.append(np.vstack([x, y, c, app])[:, own])
+    feats = np.concatenate(out, axis=1)
+    if feats.shape[1]:
+        ref = float(np.percentile(feats[2], 90))
+        feats = feats[:, feats[2] > _SYM_PEAK_FRAC * ref]
+    if mask is not None and feats.shape[1]:
+        xi = np.clip(np.rint(feats[0]).astype(np.intp), 0, mask.shape[1] - 1)
+        yi = np.clip(np.rint(feats[1]).astype(np.intp), 0, mask.shape[0] - 1)
+        feats = feats[:, mask[yi, xi]]
+    return feats.astype(np.float64)
 
 
 def _merge_dark(bright: np.ndarray, dark: np.ndarray, dist: float) -> np.ndarray:
