@@ -95,6 +95,14 @@ LOOKS: dict[str, Look] = {
     "hdceramic-markedceramic": Look("hd_ceramic", "marked_ceramic", azimuth_deg=250.0, elevation_deg=55.0),
     "steel-colouredot-oblique": Look("steel", "coloured_dot", azimuth_deg=160.0, elevation_deg=40.0,
                                      backdrop_level=0.3, backdrop_contrast=0.1),
+    # added with the polarity-free locator (ptv.locate polarity "any") and never used to choose
+    # its settings: the first runs on them are the numbers reported (docs/species.md)
+    "steel-clearglass-grey-oblique": Look("steel", "clear_glass", azimuth_deg=120.0, elevation_deg=40.0,
+                                          backdrop_level=0.35, backdrop_contrast=0.12, backdrop_scale_px=5.0),
+    "hdceramic-clearglass-bright-frontal": Look("hd_ceramic", "clear_glass", backdrop_level=0.7,
+                                                backdrop_contrast=0.1, backdrop_scale_px=8.0),
+    "steel-coloured-bright-oblique": Look("steel", "coloured", azimuth_deg=30.0, elevation_deg=50.0,
+                                          backdrop_level=0.6, backdrop_contrast=0.1),
 }
 
 #: Looks the species classifier's features and settings were chosen on.

@@ -25,13 +25,12 @@ from heapseg.synthetic.looks import (HELD_OUT_LOOKS, LOOK_MATERIALS, LOOKS, TUNI
 from heapseg.synthetic.render import MATERIALS, RenderStyle, light_direction, render_frame
 
 D = 10.0
-# Looks on which the located beads are labelled.  The locator (ptv.locate, polarity "both") is
-# not this module's: at d = 10 px it finds only 15-50 % of the glass beads in mixed beds, and
-# over a bright backdrop (clear glass) under half of all beads with 50-60 % of its detections
-# between beads (docs/species.md).  On those two looks the labels are tested at the true centres
-# and for calibration (never confidently wrong), not for accuracy on the locator's detections.
-LOCATOR_OK = tuple(k for k in LOOKS if k not in ("steel-clearglass-bright-oblique",
-                                                 "steel-clearglass-bright-frontal"))
+# The locator of the videos with these looks: polarity "any" (centres of radial symmetry).  The
+# bright/dark band-pass locator ("both") finds 12-50 % of the clear-glass beads (a bright rim
+# around the backdrop, not a blob) and, over a bright backdrop, takes the gaps for beads
+# (docs/species.md).  Its settings were chosen on render seed 21; the tests use seed 31.
+LP = LocateParams(D, polarity="any")
+SEED = 31
 
 
 def test_tuning_and_held_out_split():
@@ -68,10 +67,10 @@ def _true_features(img, x, y, seed, shifted=True):
 
 
 @functools.lru_cache(maxsize=None)
-def _located(look, seed=21):
+def _located(look, seed=SEED):
     """Mixed frame located with the video's locator; features and truth of the matched beads."""
     img, x, y, lt = _mixed(look, seed)
-    a = locate_array(img, LocateParams(D, polarity="both"))
+    a = locate_array(img, LP)
     dd, j = cKDTree(np.c_[x, y]).query(a[:, :2])
     ok = (dd < 0.3 * D) & _interior(img, a[:, 0], a[:, 1])
     return img, a[ok], lt[j[ok]]
@@ -80,7 +79,7 @@ def _located(look, seed=21):
 @functools.lru_cache(maxsize=None)
 def _trained(look):
     (h, *_), (l, *_) = _refs(look)
-    return S.train_from_references(h, l, D, locate_params=LocateParams(D, polarity="both"))
+    return S.train_from_references(h, l, D, locate_params=LP)
 
 
 # --- the new looks -----------------------------------------------------------------
@@ -209,9 +208,37 @@ def test_references_label_every_look_at_the_bead_centres(look):
     assert min(accs) >= 0.97, accs
 
 
-@pytest.mark.parametrize("look", LOCATOR_OK)
+GLASS_LOOKS = tuple(k for k in LOOKS if LOOKS[k].light in ("clear_glass", "glass"))
+
+
+@pytest.mark.parametrize("look", GLASS_LOOKS)
+def test_locator_finds_glass_as_well_as_steel(look):
+    """Polarity "any" finds >= 95 % of the glass beads (rims around the backdrop) and of the
+    beads of the other species under frontal light (>= 85 % under oblique light, where a dark
+    steel bead's shadowed side has no edge), with few detections off the beads; the band-pass
+    "both" locator finds 12-50 % of the glass on the same beds."""
+    img, x, y, lt = _mixed(look, SEED)
+    inside = _interior(img, x, y)
+    rec = {}
+    for pol in ("any", "both"):
+        a = locate_array(img, LocateParams(D, polarity=pol))
+        dd, _ = cKDTree(a[:, :2]).query(np.c_[x, y])
+        rec[pol] = (np.mean(dd[inside & ~lt] < 0.3 * D), np.mean(dd[inside & lt] < 0.3 * D))
+        if pol == "any":
+            dd, _ = cKDTree(np.c_[x, y]).query(a[:, :2])
+            off = np.mean(dd[_interior(img, a[:, 0], a[:, 1])] >= 0.3 * D)
+    heavy, light = rec["any"]
+    frontal = LOOKS[look].elevation_deg == 90.0
+    assert light >= 0.95, rec
+    assert heavy >= (0.95 if frontal else 0.85), rec
+    assert off <= (0.08 if frontal else 0.3), off
+    assert light >= rec["both"][1], rec
+
+
+@pytest.mark.parametrize("look", list(LOOKS))
 def test_references_label_located_beads(look):
-    """The whole chain: references located like the video, labels on the located beads."""
+    """The whole chain on every look, tuning and held out: references located like the video,
+    >= 97 % right on the located beads."""
     clf = _trained(look)
     assert clf.cv_accuracy >= 0.97
     assert min(clf.n_train) >= 100
@@ -293,19 +320,14 @@ def _unsup(f, **kw):
 @pytest.mark.parametrize("look", list(LOOKS))
 def test_unsupervised_is_right_or_warns(look):
     """Without references: >= 95 % correct, or a one-line SpeciesWarning naming the problem."""
-    for seed in (21, 22):
-        if look in LOCATOR_OK:
-            img, a, truth = _located(look, seed)
-            f = S.features_at(img, a[:, 0], a[:, 1], D)
-        else:
-            img, x, y, lt = _mixed(look, seed)
-            f, keep = _true_features(img, x, y, seed, shifted=False)
-            truth = lt[keep]
+    for seed in (SEED, SEED + 1):
+        img, a, truth = _located(look, seed)
+        f = S.features_at(img, a[:, 0], a[:, 1], D)
         # which class is light, left to the brightness rule: named as unverified, priced in
         clf, checks, msgs = _unsup(f, c0=0.5)
         assert any("unverified" in m for m in msgs)
         _, conf = clf.predict(f)
-        # (the rule held on 7 of the 10 looks: on the others every label is swapped, so no
+        # (the rule held on 10 of the 13 looks: on the others every label is swapped, so no
         # label may claim more than 0.7)
         assert conf.max() <= S.IDENTITY_PRIOR + 1e-9
         # the caller says which species is the brighter (as the experimenter knows): now the
@@ -369,7 +391,7 @@ def test_unsupervised_identity_from_c0_and_from_the_caller():
 def test_label_frame_and_label_tracks():
     clf = _trained("steel-clearglass-dark-frontal")
     frames = [_mixed("steel-clearglass-dark-frontal", s)[0] for s in (21, 22)]
-    feats = [locate_frame(img, LocateParams(D, polarity="both")) for img in frames]
+    feats = [locate_frame(img, LP) for img in frames]
     out = S.label_frame(frames[0], feats[0], clf)
     assert list(out.columns[:4]) == list(feats[0].columns)
     assert set(out["species"]) <= {"heavy", "light"}
@@ -445,7 +467,7 @@ def test_segregation_of_a_glass_steel_video_with_reference_labels():
     df = df[(df["x"] >= 0) & (df["x"] <= shape[1] - 1) & (df["y"] >= 0) & (df["y"] <= shape[0] - 1)]
     heavy = [render_pure(look, "heavy", shape=shape, seed=41)[0]]
     light = [render_pure(look, "light", shape=shape, seed=42)[0]]
-    clf = S.train_from_references(heavy, light, D, locate_params=LocateParams(D, polarity="both"))
+    clf = S.train_from_references(heavy, light, D, locate_params=LP)
     # every 5th frame labelled (as a tracker may), one label per track from its labelled rows
     frames = {st.frame: video.render(st) for st in video.states(n0, n1) if st.frame % 5 == 0}
     rel = S.track_species(S.label_tracks(df.drop(columns=["species", "species_conf"]), frames, clf))
