@@ -472,12 +472,16 @@ class Tracker:
             raw[:, 4] = pl > 0.5
             raw[:, 5] = np.round(np.where(pl > 0.5, pl, 1 - pl), 4)
             sm = replace(sm, bright="light", dark="heavy")
+            p_light = pl
+        else:  # the threshold's posterior (not calibrated: the species_model checks say so)
+            p_light = np.where((raw[:, 4] > 0.5) == (sm.bright == "light"), raw[:, 5], 1 - raw[:, 5])
         xs, zs = to_rising_frame(raw[:, 2], raw[:, 3], raw[:, 0], s, v, -v * f0)
         return pd.DataFrame({"frame": raw[:, 0].astype(np.int64), "particle": raw[:, 1].astype(np.int64),
                              "x": raw[:, 2], "y": raw[:, 3], "xs": xs * Lu, "zs": zs * Lu,
                              "species": pd.Categorical(np.where(raw[:, 4] > 0.5, sm.bright, sm.dark),
                                                        categories=sorted({sm.bright, sm.dark})),
-                             "species_conf": raw[:, 5].astype(np.float32)})
+                             "species_conf": raw[:, 5].astype(np.float32),
+                             "p_light": np.asarray(p_light, np.float32)})
 
     def tracks(self, fps=None, px_size=None, frame_step: int = 1) -> pd.DataFrame:
         """Close and return the tracks table; ``DataFrame.attrs["heapseg"]`` holds :meth:`meta`."""
@@ -492,7 +496,7 @@ class Tracker:
 
 
 #: columns of the tracks table (trackpy's frame, particle, x, y; heapseg's surface frame and species)
-TRACK_COLUMNS = ["frame", "particle", "x", "y", "xs", "zs", "species", "species_conf"]
+TRACK_COLUMNS = ["frame", "particle", "x", "y", "xs", "zs", "species", "species_conf", "p_light"]
 
 
 def _rise_px(meta: dict) -> float:
@@ -857,7 +861,8 @@ def _tracks_schema(species: list[str]):
 
     return pa.schema([("frame", pa.int64()), ("particle", pa.int64()), ("x", pa.float64()),
                       ("y", pa.float64()), ("xs", pa.float64()), ("zs", pa.float64()),
-                      ("species", pa.dictionary(pa.int8(), pa.string())), ("species_conf", pa.float32())])
+                      ("species", pa.dictionary(pa.int8(), pa.string())), ("species_conf", pa.float32()),
+                      ("p_light", pa.float32())])
 
 
 class TracksWriter:

@@ -49,7 +49,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import sparse
 
 from heapseg.errors import HeapsegWarning, InputError, check_positive, require_file
 
@@ -175,6 +174,27 @@ def _track_species(tracks: pd.DataFrame) -> pd.Series:
     score = np.where(lab == "light", conf, np.where(lab == "heavy", -conf, 0.0))
     tot = pd.Series(score, index=tracks.index).groupby(tracks["particle"]).sum()
     return pd.Series(np.where(tot > 0, "light", np.where(tot < 0, "heavy", "")), index=tot.index)
+
+
+def _track_p_light(tracks: pd.DataFrame, sp_track: pd.Series) -> pd.Series:
+    """Per track, the probability that it is light: the mean of its rows' ``p_light``
+    (calibrated by the labeller, ``ptv.species``) where given, else its label (1 light,
+    0 heavy, NaN unlabelled)."""
+    hard = pd.Series(np.where(sp_track == "light", 1.0, np.where(sp_track == "heavy", 0.0, np.nan)),
+                     index=sp_track.index)
+    if "p_light" not in tracks.columns:
+        return hard
+    pl = pd.to_numeric(tracks["p_light"], errors="coerce").clip(0.0, 1.0)
+    q = pl.groupby(tracks["particle"]).mean().reindex(sp_track.index)
+    return q.where(q.notna(), hard)
+
+
+def _entries(t, b, B: int, vals: list):
+    """Sums of ``vals`` per (track, bin) pair present: ``(track, bin, [sums])``."""
+    key = np.asarray(t, np.int64) * B + np.asarray(b, np.int64)
+    uk, inv = np.unique(key, return_inverse=True)
+    return (uk // B).astype(np.intp), (uk % B).astype(np.intp), [np.bincount(inv, v, minlength=len(uk))
+                                                                  for v in vals]
 
 
 def _check_tracks(tracks) -> pd.DataFrame:
@@ -435,7 +455,8 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
     uniq, code, x, z, ddx, ddz = _samples(tracks, lag, bin_lag)
     if len(code) == 0:
         raise InputError(f"tracks: no displacement over {lag} frame(s); tracks too short")
-    s_idx = _species_code(sp_track.reindex(uniq).to_numpy())[code]
+    q_t = _track_p_light(tracks, sp_track).reindex(uniq).to_numpy(float)  # P(light) per track
+    s_idx = np.where(np.isfinite(q_t), 0, -1)[code]  # (-1: unlabelled, left out)
     u = ddx / (lag * dt)
     w = ddz / (lag * dt)
 
@@ -452,75 +473,116 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
         raise InputError("tracks: no displacement inside the flowing layer (0<x<L, -delta<z<0)")
     b = ix * nzb + iz
     B = nxb * nzb
-    g = (b * 2 + s_idx)[inside]
-    tcode = code[inside]
     T = len(uniq)
-    G = 2 * B
     # fitted shear rate gamma_dot = (k/delta) u_s(x) e^{k z/delta}   (eqs. 3.1, 3.3)
     us = np.clip(us0 + us1 * x[inside], 0.0, None)
     gam = kk / delta * us * np.exp(kk * z[inside] / delta)
     wi, ui = w[inside], u[inside]
 
-    def mat(vals):
-        return sparse.csr_matrix((vals, (tcode, g)), shape=(T, G))
-
-    M = [mat(np.ones_like(wi)), mat(wi), mat(wi * wi), mat(gam), mat(ui)]
+    # per (track, bin) sums of the samples: count, w, w^2, gamma_dot, u
+    e_t, e_b, E = _entries(code[inside], b[inside], B, [np.ones_like(wi), wi, wi * wi, gam, ui])
     # concentration from detections (positions), not from displacement pairs, whose
     # number goes as p_i**2 for a per-frame detection probability p_i
     tcode_d = pd.Index(uniq).get_indexer(tracks["particle"].to_numpy())
     xd, zd = tracks["xs"].to_numpy(float), tracks["zs"].to_numpy(float)
     ixd = np.searchsorted(xe, xd, side="right") - 1
     izd = np.searchsorted(ze, zd, side="right") - 1
-    sd_idx = np.where(tcode_d >= 0, _species_code(sp_track.reindex(uniq).to_numpy())[np.maximum(tcode_d, 0)], -1)
-    ok_d = (tcode_d >= 0) & (ixd >= 0) & (ixd < nxb) & (izd >= 0) & (izd < nzb) & (sd_idx >= 0)
-    gd = (ixd * nzb + izd) * 2 + sd_idx
-    M_det = sparse.csr_matrix((np.ones(int(ok_d.sum())), (tcode_d[ok_d], gd[ok_d])), shape=(T, G))
+    lab_d = np.isfinite(q_t[np.maximum(tcode_d, 0)])
+    ok_d = (tcode_d >= 0) & (ixd >= 0) & (ixd < nxb) & (izd >= 0) & (izd < nzb) & lab_d
+    d_t, d_b, (E_det,) = _entries(tcode_d[ok_d], (ixd * nzb + izd)[ok_d], B, [np.ones(int(ok_d.sum()))])
 
     # detection probability per track (gaps) as per-track sums, resampled with tracks
     g_fr = tracks.groupby("particle")["frame"]
     span_t = (g_fr.max() - g_fr.min() + 1).reindex(uniq).to_numpy(float)
     obs_t = g_fr.size().reindex(uniq).to_numpy(float)
-    sp_t = sp_track.reindex(uniq).to_numpy()
+    qt = np.nan_to_num(q_t)
+    lab_t = np.isfinite(q_t).astype(float)
+    # label uncertainty: which tracks are light is known only as a probability q (p_light).
+    # Hard labels (q = 0 or 1, e.g. no p_light column): the plain per-species sums.  Otherwise
+    # (a) q is read as the probability under equal priors (the references' balance) and moved to
+    # each bin's own light fraction of the detections (a few fixed-point steps), and (b) the
+    # species means are the least-squares solution of E[w] = q w_l + (1 - q) w_h over the bin's
+    # samples, the counts are the sums of q: unbiased for calibrated q, where the means of the
+    # labelled groups are mixtures biased towards each other.  The bootstrap over tracks then
+    # carries the labelling uncertainty: the fewer sure labels, the wider the interval.
+    soft = bool(np.any((qt > 0) & (qt < 1)))
+    logit_q = np.log(np.clip(qt, 1e-12, 1.0)) - np.log(np.clip(1.0 - qt, 1e-12, 1.0))
     eff_mode = "given" if efficiency is not None else ("inlet flux, c_feed=%g" % c_feed if c_feed is not None
                                                       else "gaps inside tracks")
     if c_feed is not None and not 0.0 < float(c_feed) < 1.0:
         raise InputError(f"c_feed must be in (0, 1), got {c_feed}")
 
+    def bin_q(r):
+        """q per entry of the samples and of the detections, moved to the bin's light fraction."""
+        qs, qd = qt[e_t], qt[d_t]
+        if not soft:
+            return qs, qd
+        rd = r[d_t] * E_det
+        for _ in range(4):
+            c = (np.bincount(d_b, rd * qd, minlength=B) + 0.5) / (np.bincount(d_b, rd, minlength=B) + 1.0)
+            lc = np.log(c) - np.log1p(-c)
+            sure_s, sure_d = (qt[e_t] == 0) | (qt[e_t] == 1), (qt[d_t] == 0) | (qt[d_t] == 1)
+            qs = np.where(sure_s, qt[e_t], 1.0 / (1.0 + np.exp(-(logit_q[e_t] + lc[e_b]))))
+            qd = np.where(sure_d, qt[d_t], 1.0 / (1.0 + np.exp(-(logit_q[d_t] + lc[d_b]))))
+        return qs, qd
+
+    def per_species(rs, qs, vals):
+        """(B, 2) species means of ``vals`` (per-entry sums) given P(light) ``qs`` per entry."""
+        cnt = rs * E[0]
+        a = np.bincount(e_b, cnt * qs * qs, minlength=B)
+        bb = np.bincount(e_b, cnt * qs * (1 - qs), minlength=B)
+        c = np.bincount(e_b, cnt * (1 - qs) ** 2, minlength=B)
+        n = np.stack([np.bincount(e_b, cnt * qs, minlength=B), np.bincount(e_b, cnt * (1 - qs), minlength=B)], 1)
+        out = []
+        for v in vals:
+            m = np.stack([np.bincount(e_b, rs * v * qs, minlength=B),
+                          np.bincount(e_b, rs * v * (1 - qs), minlength=B)], 1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                hard = m / n
+                det = a * c - bb * bb
+                dec = np.stack([(c * m[:, 0] - bb * m[:, 1]) / det, (a * m[:, 1] - bb * m[:, 0]) / det], 1)
+            out.append(np.where((bb > 0)[:, None], dec, hard))
+        return n, out, (a, bb, c)
+
     def evaluate(r):
         """All bin quantities and fits for track weights r (length T)."""
-        S = [np.asarray(m.T @ r).reshape(B, 2) for m in M]
-        n, sw, sw2, sg, su = S
-        nd = np.asarray(M_det.T @ r).reshape(B, 2)
+        qs, qd = bin_q(r)
+        rs = r[e_t]
+        n, (wm, m2, ui_b), abc = per_species(rs, qs, [E[1], E[2], E[4]])
+        n_all = np.bincount(e_b, rs * E[0], minlength=B)
+        sg = np.bincount(e_b, rs * E[3], minlength=B)
+        su = np.bincount(e_b, rs * E[4], minlength=B)
+        rd = r[d_t] * E_det
+        nd = np.stack([np.bincount(d_b, rd * qd, minlength=B), np.bincount(d_b, rd * (1 - qd), minlength=B)], 1)
         if efficiency is not None:
             p = np.array([float(efficiency["light"]), float(efficiency["heavy"])])
         else:
-            p = np.array([np.sum(r * obs_t * (sp_t == s)) / max(np.sum(r * span_t * (sp_t == s)), 1e-300)
-                          for s in SPECIES])
+            p = np.array([np.sum(r * obs_t * qs_) / max(np.sum(r * span_t * qs_), 1e-300)
+                          for qs_ in (qt * lab_t, (1 - qt) * lab_t)])
         with np.errstate(invalid="ignore", divide="ignore"):
             nn = nd / p  # detections corrected for the detection probability
             if c_feed is not None and efficiency is None:
                 # inlet column: light share of the flux sum(u) must be c_feed
-                ubin = np.nan_to_num(su / n)  # mean u per bin and species
+                ubin = np.nan_to_num(ui_b)  # mean u per bin and species
                 fl = (ubin * nd).reshape(nxb, nzb, 2)[0].sum(axis=0)  # (2,) flux of detections
                 ratio = (fl[0] / fl[1]) * (1 - c_feed) / c_feed  # = p_l / p_h
                 p = np.array([ratio, 1.0])
                 nn = nd / p
             cl = nn[:, 0] / (nn[:, 0] + nn[:, 1])
-            wm = sw / n
-            var = sw2 / n - wm ** 2
+            var = m2 - wm ** 2
             w_mix = cl * wm[:, 0] + (1 - cl) * wm[:, 1]
             if shear == "binned":
                 # gamma_dot = du/dz of the binned mixture velocity, per streamwise column
-                um = (su.sum(axis=1) / n.sum(axis=1)).reshape(nxb, nzb)
+                um = (su / n_all).reshape(nxb, nzb)
                 gb = (np.gradient(um, dz_eff, axis=1) if nzb > 1 else np.full_like(um, np.nan)).ravel()
             else:
-                gb = (sg[:, 0] + sg[:, 1]) / (n[:, 0] + n[:, 1])
+                gb = sg / n_all
             ws = wm - w_mix[:, None]
             c_i = np.stack([cl, 1 - cl], axis=1)
             X = gb[:, None] * (1 - c_i)
-            u_mix, u_i = su.sum(axis=1) / n.sum(axis=1), su / n
+            u_mix, u_i = su / n_all, ui_b
         return dict(n=n, cl=cl, wm=wm, var=var, w_mix=w_mix, gb=gb, ws=ws, c_i=c_i, X=X, p=p,
-                    u=u_mix, ui=u_i)
+                    u=u_mix, ui=u_i, abc=abc)
 
     full = evaluate(np.ones(T))
     n, cl = full["n"], full["cl"]
@@ -532,6 +594,10 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
     # weights: inverse variance of w_s,i = c_j (w_i - w_j), held fixed in the bootstrap
     with np.errstate(invalid="ignore", divide="ignore"):
         v_diff = full["var"][:, 0] / n[:, 0] + full["var"][:, 1] / n[:, 1]
+        a_, b_, c_ = full["abc"]  # soft labels: the variance of the least-squares difference
+        vl, vh = np.clip(full["var"][:, 0], 0, None), np.clip(full["var"][:, 1], 0, None)
+        v_soft = (c_ * vl + a_ * vh + 2 * b_ * np.sqrt(vl * vh)) / (a_ * c_ - b_ * b_)
+        v_diff = np.where(b_ > 0, v_soft, v_diff)
         se_ws = full["c_i"][:, ::-1] * np.sqrt(v_diff)[:, None]
         wt = np.where(used, 1.0 / np.maximum(se_ws, 1e-300) ** 2, 0.0)
     wt = np.nan_to_num(wt)

@@ -56,9 +56,12 @@ def test_outputs_and_keys(tracked):
         assert key in k and k[key] is not None, key
     assert k["units"] == "px,frame" and k["n_frames"] == N_FRAMES
     t = read_tracks(out / "tracks.parquet")
-    assert list(t.columns) == ["frame", "particle", "x", "y", "xs", "zs", "species", "species_conf"]
-    assert [str(t[c].dtype) for c in ("frame", "particle", "x", "species", "species_conf")] == \
-        ["int64", "int64", "float64", "category", "float32"]
+    assert list(t.columns) == ["frame", "particle", "x", "y", "xs", "zs", "species", "species_conf", "p_light"]
+    assert [str(t[c].dtype) for c in ("frame", "particle", "x", "species", "species_conf", "p_light")] == \
+        ["int64", "int64", "float64", "category", "float32", "float32"]
+    # p_light is the probability of the row's label being light: conf or 1 - conf
+    np.testing.assert_allclose(t["p_light"], np.where(t["species"] == "light", t["species_conf"],
+                                                      1 - t["species_conf"]), atol=1e-6)
     assert t["frame"].is_monotonic_increasing
     f = pd.read_csv(out / "field.csv", nrows=2)
     assert {"x", "z", "u", "w", "n", "u_err", "w_err"} <= set(f.columns)
