@@ -374,6 +374,7 @@ _SYM_SCALES = (0.9, 1.0)
 _SYM_GRAD_FRAC = 0.05   # edge pixels: gradient above this fraction of the 99th percentile
 _SYM_SIGMA = 0.25       # smoothing of the votes, in bead radii
 _SYM_PEAK_FRAC = 0.3    # peaks above this fraction of the 90th percentile of the frame's peaks
+_SYM_SAT = 0.25         # a vote weighs min(1, gradient / (this fraction of the 99th percentile))
 
 
 def _sym_gradients(img, background, noise_size):
@@ -390,13 +391,15 @@ def _sym_gradients(img, background, noise_size):
 
 
 def _sym_votes(gx, gy, mag, thr, radius_px):
-    """The vote map of :func:`symmetry_map` from gradients, edge threshold ``thr``."""
+    """The vote map of :func:`symmetry_map` from gradients, edge threshold ``thr`` (the
+    weights saturate at ``thr * _SYM_SAT / _SYM_GRAD_FRAC``)."""
     import cv2
 
     h, w = mag.shape
     yy, xx = np.nonzero(mag > thr)
     m = mag[yy, xx]
     ux, uy = gx[yy, xx] / m, gy[yy, xx] / m
+    sat = np.minimum(1.0, m / (thr * (_SYM_SAT / _SYM_GRAD_FRAC)))
     acc = np.zeros(h * w)
     for s in _SYM_SCALES:
         for sg in (1.0, -1.0):  # both ways along the gradient: no polarity
@@ -409,7 +412,7 @@ def _sym_votes(gx, gy, mag, thr, radius_px):
                                (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
                 xi, yi = x0 + dx, y0 + dy
                 ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
-                acc += np.bincount(yi[ok] * w + xi[ok], wt[ok], minlength=h * w)
+                acc += np.bincount(yi[ok] * w + xi[ok], (wt * sat)[ok], minlength=h * w)
     return cv2.GaussianBlur(acc.reshape(h, w).astype(np.float32), (0, 0), _SYM_SIGMA * radius_px)
 
 
