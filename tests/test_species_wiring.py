@@ -76,8 +76,11 @@ def test_references_label_the_tracked_glass_steel_beads(glass_steel, every):
     assert sm["kind"] == "references" and sm["cv_accuracy"] >= 0.97
     assert sm["n_train"]["heavy"] > 100 and sm["n_train"]["light"] > 100
     assert sm["reliability"] and sm["label_every"] == every
-    # one label per track
+    # one label per track, and its calibrated probability of being light on every row
     assert (t.groupby("particle")["species"].nunique() == 1).all()
+    assert (t.groupby("particle")["p_light"].nunique() == 1).all()
+    np.testing.assert_array_equal(t["p_light"] > 0.5, t["species"] == "light")
+    np.testing.assert_allclose(t["species_conf"], np.maximum(t["p_light"], 1 - t["p_light"]), atol=1e-4)
 
 
 def test_without_references_the_wrong_labels_come_with_one_warning_line(glass_steel):

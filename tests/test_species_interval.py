@@ -1,0 +1,86 @@
+"""Issue 16 item 4: the segregation interval includes the labelling uncertainty.
+
+Tracks from the segregation simulator of ``test_ptv_segregation`` (set S_D = 0.4 px, exact
+species known).  Labels are degraded as a calibrated labeller would degrade them: each track's
+label is flipped with probability 0.2, independently of its species and motion, and its
+``p_light`` says so (0.8 for a track labelled light, 0.2 for one labelled heavy: the
+probability under equal priors, which is how ``ptv.species`` reports it).
+"""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from heapseg.ptv.segregation import measure_segregation
+from test_ptv_segregation import simulate_tracks
+
+N_BOOT = 100
+
+
+@pytest.fixture(scope="module")
+def runs():
+    df, kin = simulate_tracks(3000, sd=0.4, seed=1)
+    is_light = df["species"].to_numpy() == "light"
+    pids = df["particle"].unique()
+    flip_t = pd.Series(np.random.default_rng(5).random(len(pids)) < 0.2, index=pids)
+    flip = flip_t.reindex(df["particle"]).to_numpy()
+    lab = np.where(flip, ~is_light, is_light)
+    degraded = df.assign(species=np.where(lab, "light", "heavy"), species_conf=0.8)
+    kw = dict(n_boot=N_BOOT, c_feed=0.5, warn=False)
+    return {
+        "exact": measure_segregation(df, kin, **kw),
+        # the same true labels, stated with near certainty in p_light
+        "confident": measure_segregation(df.assign(p_light=np.where(is_light, 0.999, 0.001)), kin, **kw),
+        # the degraded labels, without p_light: taken as certain
+        "hard": measure_segregation(degraded, kin, **kw),
+        # the degraded labels with their calibrated p_light
+        "soft": measure_segregation(degraded.assign(p_light=np.where(lab, 0.8, 0.2)), kin, **kw),
+        "flip_rate": float(flip_t.mean()),
+    }
+
+
+def _width(r):
+    return r.sd_ci[1] - r.sd_ci[0]
+
+
+def test_uncertain_labels_widen_the_interval_and_it_still_covers_the_truth(runs):
+    ex, soft = runs["exact"], runs["soft"]
+    assert 0.15 < runs["flip_rate"] < 0.25
+    assert ex.sd == pytest.approx(0.4, rel=0.12)
+    # wider: the labels carry less information than exact ones
+    assert _width(soft) > 1.3 * _width(ex)
+    # and still around the truth: the set S_D and what the exact labels measure
+    assert soft.sd_ci[0] < 0.4 < soft.sd_ci[1]
+    assert soft.sd_ci[0] < ex.sd < soft.sd_ci[1]
+    assert soft.sd == pytest.approx(ex.sd, rel=0.15)
+    assert soft.sd_light > 0 > soft.sd_heavy
+    # the light fraction in the layer is the truth's too, not pulled towards 1/2
+    used = ex.bins["used"] & (ex.bins["species"] == "light")
+    cl_ex = ex.bins.loc[used, "c_light"].to_numpy()
+    cl_soft = soft.bins.set_index(["x", "z", "species"]).loc[
+        ex.bins.loc[used].set_index(["x", "z", "species"]).index, "c_light"].to_numpy()
+    assert np.std(cl_ex) > 0.05                                  # a gradient to preserve
+    assert np.sqrt(np.mean((cl_soft - cl_ex) ** 2)) < 0.05
+
+
+def test_degraded_labels_taken_as_certain_miss_the_truth(runs):
+    # what the interval had before p_light: 20 % wrong labels pull S_D down by ~40 % and the
+    # interval, as narrow as with exact labels, excludes the truth
+    hard = runs["hard"]
+    assert hard.sd < 0.75 * runs["exact"].sd
+    assert hard.sd_ci[1] < 0.4
+
+
+def test_confident_labels_leave_the_interval_unchanged(runs):
+    ex, conf = runs["exact"], runs["confident"]
+    assert conf.sd == pytest.approx(ex.sd, rel=0.02)
+    assert _width(conf) == pytest.approx(_width(ex), rel=0.1)
+
+
+def test_hard_labels_give_the_estimator_of_hard_labels():
+    # p_light of 0/1 is the same as no p_light (no soft path)
+    df, kin = simulate_tracks(600, sd=0.4, seed=3)
+    a = measure_segregation(df, kin, n_boot=20, warn=False, c_feed=0.5)
+    b = measure_segregation(df.assign(p_light=np.where(df["species"] == "light", 1.0, 0.0)), kin,
+                            n_boot=20, warn=False, c_feed=0.5)
+    assert a.sd == b.sd and a.sd_ci == b.sd_ci
