@@ -678,7 +678,7 @@ IDENTITY_PRIOR = 0.7
 def learn_unsupervised(features, c0: float | None = None, near_inlet=None, diameter_px: float = float("nan"), *,
                        bright: str | None = None, min_d: float = 3.0, max_overlap: float = 0.02,
                        max_conf: float = 0.99, identity_prior: float = IDENTITY_PRIOR,
-                       warn: bool = True) -> tuple[SpeciesClassifier, dict]:
+                       min_brightness_d: float = 2.0, warn: bool = True) -> tuple[SpeciesClassifier, dict]:
     """Two-class labelling of a video's own bead features, with checks; warns when they fail.
 
     Parameters
@@ -711,6 +711,12 @@ def learn_unsupervised(features, c0: float | None = None, near_inlet=None, diame
         synthetic looks support when the checks pass (docs/species.md).
     identity_prior : float
         Probability that the unverified identity rule is right (:data:`IDENTITY_PRIOR`).
+    min_brightness_d : float
+        When the identity is the assumed rule (``bright`` not given, not settled by ``c0``),
+        the two classes' mean grey level over the bead must differ by at least this d'
+        (difference over the RMS of their spreads); with ``bright`` given, their order must be
+        sure (3 standard errors); else "which class is light cannot be told by brightness" is
+        a problem.
     warn : bool
         Issue one :class:`SpeciesWarning` line per failed check.
 
@@ -719,8 +725,8 @@ def learn_unsupervised(features, c0: float | None = None, near_inlet=None, diame
     (SpeciesClassifier, dict)
         The classifier (``kind="unsupervised"``, ``cv_accuracy`` NaN) and the checks:
         ``ashman_d``, ``overlap``, ``weights``, ``separated``, ``light_fraction``,
-        ``c0``, ``c0_tolerance``, ``c0_ok``, ``identity``, ``identity_verified``, ``ok``,
-        ``problems``.
+        ``c0``, ``c0_tolerance``, ``c0_ok``, ``brightness_d``, ``brightness_ok``, ``identity``,
+        ``identity_verified``, ``ok``, ``problems``.
     """
     f = np.asarray(features, float)
     if f.ndim != 2 or f.shape[1] != len(FEATURE_NAMES):
@@ -781,6 +787,26 @@ def learn_unsupervised(features, c0: float | None = None, near_inlet=None, diame
         if not c0_ok:
             problems.append(f"the labelled light fraction near the inlet {frac:.2f} disagrees with c0 {c0:.2f} "
                             f"(tolerance {tol:.2f}; a species-dependent detection rate also does this)")
+    # the brightness rule needs the classes to differ in brightness: d' of the mean grey level over
+    # the bead between the two fitted classes (clear glass over a dark backdrop and steel: 0.1-0.5
+    # on the synthetic looks, where the rule fails; 3.5-12 where the classes differ)
+    lum_b = f[:, bright_feat].mean(axis=1)
+    if lab.any() and (~lab).any():
+        bd = float(abs(lum_b[lab].mean() - lum_b[~lab].mean())
+                   / max(math.sqrt(0.5 * (lum_b[lab].var() + lum_b[~lab].var())), 1e-12))
+    else:
+        bd = 0.0
+    # (when the caller says which is brighter, only the order of the two means must be sure:
+    # their difference at least 3 standard errors)
+    n1, n0 = max(int(lab.sum()), 1), max(int((~lab).sum()), 1)
+    t_b = float(abs(lum_b[lab].mean() - lum_b[~lab].mean())
+                / max(math.sqrt(lum_b[lab].var() / n1 + lum_b[~lab].var() / n0), 1e-12)) if lab.any() and (~lab).any() else 0.0
+    brightness_ok = bool(t_b >= 3.0) if bright is not None else bool(bd >= min_brightness_d)
+    checks.update(brightness_d=bd, brightness_ok=brightness_ok)
+    if not identity.startswith("from c0") and not brightness_ok:
+        problems.append(f"which class is light cannot be told by brightness: the two classes are about equally "
+                        f"bright (mean grey {lum_b[~lab].mean():.2f} and {lum_b[lab].mean():.2f} of full scale, "
+                        f"d' {bd:.2f}" + (f" < {min_brightness_d:g})" if bright is None else f", {t_b:.1f} standard errors)"))
     if not verified:
         problems.append("which class is light is unverified (assumed: the brighter; clear glass over a dark "
                         "backdrop or a marked light bead breaks this), confidence at most "

@@ -342,6 +342,29 @@ def test_unsupervised_is_right_or_warns(look):
             assert conf.mean() <= acc + 0.02, (look, conf.mean(), acc)
 
 
+@pytest.mark.parametrize("look, equal", [("steel-clearglass-dark-frontal", True),
+                                         ("steel-clearglass-dark-oblique", True),
+                                         ("steel-ceramic", False), ("steel-glass", False),
+                                         ("steel-clearglass-bright-oblique", False)])
+def test_unsupervised_says_when_brightness_cannot_tell_which_class_is_light(look, equal):
+    """Clear glass over a dark backdrop is about as bright as steel (and the rule 'brighter =
+    light' swaps every label there): one line says the identity cannot be told by brightness;
+    where the classes differ in brightness it stays quiet (and the rule holds)."""
+    img, a, truth = _located(look)
+    f = S.features_at(img, a[:, 0], a[:, 1], D)
+    clf, checks, msgs = _unsup(f)
+    hit = [m for m in msgs if "cannot be told by brightness" in m]
+    assert len(hit) == (1 if equal else 0), msgs
+    assert (checks["brightness_d"] < 2.0) == equal
+    assert checks["brightness_ok"] is (not equal)
+    if not equal:  # and the rule holds there
+        lab, _ = clf.predict(f)
+        assert np.mean((lab == "light") == truth) >= 0.95
+    # a c0 far from 1/2 settles the identity instead: no brightness problem then
+    _, checks, msgs = _unsup(f, c0=0.25)
+    assert not [m for m in msgs if "cannot be told by brightness" in m]
+
+
 def test_unsupervised_flags_the_issue_failure():
     # the issue: "89 % labelled light, truth 50 %, confidence 0.999".  A bed whose beads are
     # nearly all one species labelled against c0 = 0.5: the fraction check fails
