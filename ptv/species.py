@@ -668,7 +668,7 @@ def _separation(z: np.ndarray, seed: int = 0) -> tuple[float, float]:
 
 
 #: Fraction of the synthetic looks (synthetic.looks, at located positions) on which the
-#: rule "the brighter class is the light species" held: 7 of 10 (it fails for clear glass
+#: rule "the brighter class is the light species" held: 7 of 10, 10 of 13 with the later looks (it fails for clear glass
 #: over a dark backdrop, and for a dark-banded light bead against a plain heavy one).
 #: Without references, and unless ``c0`` or the caller settles which class is which, the
 #: unsupervised confidence includes this chance that the identity is wrong.
