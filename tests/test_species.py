@@ -235,6 +235,31 @@ def test_locator_finds_glass_as_well_as_steel(look):
     assert light >= rec["both"][1], rec
 
 
+def test_polarity_any_on_an_empty_textured_backdrop_needs_the_background():
+    """Above a bed (the heap's free surface), a textured backdrop has bead-sized blobs that the
+    polarity-free locator finds; with the static background subtracted it finds none there,
+    and still the beads."""
+    from heapseg.synthetic.looks import _look
+    from heapseg.synthetic.packing import pack_discs
+
+    lk, shape = _look("steel-clearglass-bright-frontal"), (150, 300)
+    p = pack_discs((D / 2, D / 2, shape[1] - D / 2, shape[0] - D / 2), D, rng=SEED)
+    keep = p.y > 60                                   # rows 0-60: only the backdrop
+    x, y, dia = p.x[keep], p.y[keep], p.diameter[keep]
+    lt = np.random.default_rng(SEED).random(len(x)) < 0.5
+    style = look_style(lk, shape, seed=SEED + 1000)
+    img = render_frame(shape, x, y, dia, lt, heavy_material=lk.heavy, light_material=lk.light, style=style, rng=1)
+    bg = np.mean([render_frame(shape, x[:0], y[:0], dia[:0], lt[:0], heavy_material=lk.heavy,
+                               light_material=lk.light, style=style, rng=s).astype(float) for s in range(4)], axis=0)
+    beads = _interior(img, x, y) & (y > 60 + D)
+    for bgi, empty_ok in ((None, False), (bg, True)):
+        a = locate_array(img, LP, background=bgi)
+        empty = int(np.sum(a[:, 1] < 60 - D))
+        assert (empty == 0) == empty_ok, empty
+        dd, _ = cKDTree(a[:, :2]).query(np.c_[x, y])
+        assert np.mean(dd[beads] < 0.3 * D) >= 0.9
+
+
 @pytest.mark.parametrize("look", list(LOOKS))
 def test_references_label_located_beads(look):
     """The whole chain on every look, tuning and held out: references located like the video,
