@@ -190,3 +190,25 @@ def test_report_shows_the_species_warning_without_references(tmp_path):
                           heavy="steel", density_ratio=None, c0=0.5)
     md = write_report(exp, tmp_path).read_text()
     assert msg in md and "no references" in md
+
+
+def test_polarity_any_tracks_glass_as_well_as_steel(glass_steel):
+    """The tracker with the polarity-free locator and references: glass beads are found as often
+    as steel ones (the band-pass "both" misses a third or more of each on this look), and
+    labelled right."""
+    video, states, frames, heavy, light = glass_steel
+    t = track_frames(frames, D, surface=video.surface, polarity="any", workers=0, c0=0.5,
+                     heavy_ref=heavy, light_ref=light)
+    got, true = _matched(t, states)
+    assert np.mean(got == true) >= 0.97
+    rec = {True: [], False: []}
+    for st in states:
+        g = t[t["frame"] == st.frame]
+        if not len(g):
+            continue
+        dd, _ = cKDTree(g[["x", "y"]].to_numpy()).query(np.c_[st.x, st.y])
+        near = dd < 1.5 * D  # the beads of the tracked band
+        for sp in (True, False):
+            rec[sp].append(np.mean(dd[near & (st.light == sp)] < 0.3 * D))
+    glass, steel = np.mean(rec[True]), np.mean(rec[False])
+    assert glass >= 0.8 and steel >= 0.8 and abs(glass - steel) <= 0.1, (glass, steel)
