@@ -141,7 +141,7 @@ class Tracker:
         Reference-trained species classifier (:func:`ptv.species.train_from_references`):
         the band's beads of every ``label_every``-th frame are labelled with it
         (:func:`ptv.species.label_positions`) and every row of a track gets the track's
-        label (the mean ``p_light`` of its labelled rows, :meth:`track_labels`).  None:
+        label (the mean log-odds of ``p_light`` over its labelled rows, :meth:`track_labels`).  None:
         the appearance threshold learned on the first frames, checked by
         :func:`ptv.species.learn_unsupervised` (one :class:`SpeciesWarning` line when the
         classes do not separate or disagree with ``c0``).
@@ -181,7 +181,7 @@ class Tracker:
         self.label_every = max(1, int(label_every))
         self.species_checks = None
         self._images: dict = {}  # frame -> grey image, for the species features (popped when handled)
-        self._pl_sum = np.zeros(0)  # per particle: summed p_light and labelled rows (track_labels)
+        self._pl_sum = np.zeros(0)  # per particle: summed log-odds of p_light and labelled rows (track_labels)
         self._pl_n = np.zeros(0)
         self.linker = None
         self.frames: list[int] = []     # handled frames
@@ -430,7 +430,7 @@ class Tracker:
         if self.classifier is not None:
             out = self.classifier.to_dict()
             n_lab = int((self._pl_n > 0).sum())
-            out.update(label_every=self.label_every, labels="per track: mean p_light of its labelled rows",
+            out.update(label_every=self.label_every, labels="per track: mean log-odds of p_light over its labelled rows",
                        tracks_labelled=n_lab, rows_dropped_unlabelled=int(getattr(self, "_n_unlabelled", 0)))
             return out
         out = {"kind": "threshold", **self.species_model.to_dict()}
@@ -450,7 +450,10 @@ class Tracker:
         if n > len(self._pl_sum):
             self._pl_sum = np.r_[self._pl_sum, np.zeros(n - len(self._pl_sum))]
             self._pl_n = np.r_[self._pl_n, np.zeros(n - len(self._pl_n))]
-        self._pl_sum += np.bincount(pid[ok], raw[ok, 4], minlength=len(self._pl_sum))
+        # a track's p_light: its rows' mean log-odds (a row shrunk towards 0.5 as atypical does
+        # not drag a track whose other rows are sure; consistently unsure rows stay unsure)
+        pr = np.clip(raw[ok, 4], 1e-6, 1 - 1e-6)
+        self._pl_sum += np.bincount(pid[ok], np.log(pr / (1 - pr)), minlength=len(self._pl_sum))
         self._pl_n += np.bincount(pid[ok], minlength=len(self._pl_n))
 
     def table(self, raw: np.ndarray, meta: dict) -> pd.DataFrame:
@@ -461,13 +464,13 @@ class Tracker:
         Lu = float(meta["px_size"]) if meta.get("px_size") else 1.0
         v = _rise_px(meta)
         f0 = float(self.frames[0])
-        if self.classifier is not None:  # one label per track: the mean p_light of its labelled rows
+        if self.classifier is not None:  # one label per track: the mean log-odds of its labelled rows
             pid = raw[:, 1].astype(np.int64)
             n = self._pl_n[pid] if len(self._pl_n) else np.zeros(len(raw))
             seen = n > 0
             self._n_unlabelled = getattr(self, "_n_unlabelled", 0) + int((~seen).sum())
             raw, pid = raw[seen], pid[seen]
-            pl = self._pl_sum[pid] / self._pl_n[pid]
+            pl = 1.0 / (1.0 + np.exp(-self._pl_sum[pid] / self._pl_n[pid]))
             raw = raw.copy()
             raw[:, 4] = pl > 0.5
             raw[:, 5] = np.round(np.where(pl > 0.5, pl, 1 - pl), 4)

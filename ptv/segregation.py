@@ -107,6 +107,12 @@ class SegregationResult:
         ``w_s_se``, ``X = gamma_dot (1 - c_i)`` and ``used`` (the bins of the fit).
     efficiency : dict
         Detection probability per species and how it was measured.
+    sd_corrected : float
+        S_D with the labels' stated uncertainty corrected for (the species means from
+        ``E[w] = q w_l + (1 - q) w_h``, ``q`` a track's ``p_light``; docs/segregation.md);
+        equal to ``sd`` when every label is sure (NaN without ``p_light``).
+    label_error : float
+        The labels' expected fraction wrong, ``mean min(q, 1 - q)`` over the tracks.
     """
 
     sd: float
@@ -129,6 +135,8 @@ class SegregationResult:
     L: float = float("nan")
     bin_lag: int = 1
     tau: float | None = None
+    sd_corrected: float = float("nan")
+    label_error: float = 0.0
 
     def sd_of_c(self, c):
         """Segregation length as a function of the local light concentration.
@@ -162,6 +170,7 @@ class SegregationResult:
             "detection_probability": self.efficiency,
             "Lambda": self.lam,
             "S_D_bin_lag_frames": self.bin_lag, "S_D_correlation_time_frames": self.tau,
+            "S_D_label_corrected": self.sd_corrected, "S_D_label_error": self.label_error,
         }
 
 
@@ -495,25 +504,29 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
     g_fr = tracks.groupby("particle")["frame"]
     span_t = (g_fr.max() - g_fr.min() + 1).reindex(uniq).to_numpy(float)
     obs_t = g_fr.size().reindex(uniq).to_numpy(float)
-    qt = np.nan_to_num(q_t)
+    q_soft = np.nan_to_num(q_t)
+    q_hard = (q_soft > 0.5).astype(float)
     lab_t = np.isfinite(q_t).astype(float)
     # label uncertainty: which tracks are light is known only as a probability q (p_light).
-    # Hard labels (q = 0 or 1, e.g. no p_light column): the plain per-species sums.  Otherwise
-    # (a) q is read as the probability under equal priors (the references' balance) and moved to
-    # each bin's own light fraction of the detections (a few fixed-point steps), and (b) the
-    # species means are the least-squares solution of E[w] = q w_l + (1 - q) w_h over the bin's
-    # samples, the counts are the sums of q: unbiased for calibrated q, where the means of the
-    # labelled groups are mixtures biased towards each other.  The bootstrap over tracks then
-    # carries the labelling uncertainty: the fewer sure labels, the wider the interval.
-    soft = bool(np.any((qt > 0) & (qt < 1)))
-    logit_q = np.log(np.clip(qt, 1e-12, 1.0)) - np.log(np.clip(1.0 - qt, 1e-12, 1.0))
+    # The estimate uses the labels (q > 1/2) as before.  With uncertain labels (0 < q < 1) a
+    # second estimator takes q at its word: (a) q is read as the probability under equal priors
+    # (the references' balance) and moved to each bin's own light fraction of the detections
+    # (a few fixed-point steps), and (b) the species means are the least-squares solution of
+    # E[w] = q w_l + (1 - q) w_h over the bin's samples, the counts the sums of q: unbiased for
+    # calibrated q, where the means of the labelled groups are mixtures pulled towards each
+    # other.  Both run on the same bootstrap replicates and the interval spans both: wider
+    # the less sure the labels, around the truth when q is calibrated, and not moved by q
+    # that is too modest (underconfident labels would make (b) over-correct).
+    soft_any = bool(np.any((q_soft > 0) & (q_soft < 1)))
+    logit_q = np.log(np.clip(q_soft, 1e-12, 1.0)) - np.log(np.clip(1.0 - q_soft, 1e-12, 1.0))
     eff_mode = "given" if efficiency is not None else ("inlet flux, c_feed=%g" % c_feed if c_feed is not None
                                                       else "gaps inside tracks")
     if c_feed is not None and not 0.0 < float(c_feed) < 1.0:
         raise InputError(f"c_feed must be in (0, 1), got {c_feed}")
 
-    def bin_q(r):
+    def bin_q(r, soft):
         """q per entry of the samples and of the detections, moved to the bin's light fraction."""
+        qt = q_soft if soft else q_hard
         qs, qd = qt[e_t], qt[d_t]
         if not soft:
             return qs, qd
@@ -542,13 +555,15 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
                 det = a * c - bb * bb
                 dec = np.stack([(c * m[:, 0] - bb * m[:, 1]) / det, (a * m[:, 1] - bb * m[:, 0]) / det], 1)
             out.append(np.where((bb > 0)[:, None], dec, hard))
-        return n, out, (a, bb, c)
+        return n, out
 
-    def evaluate(r):
-        """All bin quantities and fits for track weights r (length T)."""
-        qs, qd = bin_q(r)
+    def evaluate(r, soft=False):
+        """All bin quantities and fits for track weights r (length T); ``soft``: with the
+        labels' probabilities q rather than the labels."""
+        qt = q_soft if soft else q_hard
+        qs, qd = bin_q(r, soft)
         rs = r[e_t]
-        n, (wm, m2, ui_b), abc = per_species(rs, qs, [E[1], E[2], E[4]])
+        n, (wm, m2, ui_b) = per_species(rs, qs, [E[1], E[2], E[4]])
         n_all = np.bincount(e_b, rs * E[0], minlength=B)
         sg = np.bincount(e_b, rs * E[3], minlength=B)
         su = np.bincount(e_b, rs * E[4], minlength=B)
@@ -582,7 +597,7 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
             X = gb[:, None] * (1 - c_i)
             u_mix, u_i = su / n_all, ui_b
         return dict(n=n, cl=cl, wm=wm, var=var, w_mix=w_mix, gb=gb, ws=ws, c_i=c_i, X=X, p=p,
-                    u=u_mix, ui=u_i, abc=abc)
+                    u=u_mix, ui=u_i)
 
     full = evaluate(np.ones(T))
     n, cl = full["n"], full["cl"]
@@ -594,10 +609,6 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
     # weights: inverse variance of w_s,i = c_j (w_i - w_j), held fixed in the bootstrap
     with np.errstate(invalid="ignore", divide="ignore"):
         v_diff = full["var"][:, 0] / n[:, 0] + full["var"][:, 1] / n[:, 1]
-        a_, b_, c_ = full["abc"]  # soft labels: the variance of the least-squares difference
-        vl, vh = np.clip(full["var"][:, 0], 0, None), np.clip(full["var"][:, 1], 0, None)
-        v_soft = (c_ * vl + a_ * vh + 2 * b_ * np.sqrt(vl * vh)) / (a_ * c_ - b_ * b_)
-        v_diff = np.where(b_ > 0, v_soft, v_diff)
         se_ws = full["c_i"][:, ::-1] * np.sqrt(v_diff)[:, None]
         wt = np.where(used, 1.0 / np.maximum(se_ws, 1e-300) ** 2, 0.0)
     wt = np.nan_to_num(wt)
@@ -623,16 +634,24 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
         return np.array([s_l, s_h, (s_l - s_h) / 2, coef[0], coef[1]])
 
     est = fits(full)
+    est_soft = fits(evaluate(np.ones(T), soft=True)) if soft_any else est
     rng = np.random.default_rng(seed)
     boot = np.empty((int(n_boot), 5))
+    boot_soft = np.empty((int(n_boot), 5))
     for r_i in range(int(n_boot)):
         r = np.bincount(rng.integers(0, T, size=T), minlength=T).astype(float)
         boot[r_i] = fits(evaluate(r))
+        boot_soft[r_i] = fits(evaluate(r, soft=True)) if soft_any else boot[r_i]
     a = (1 - conf) / 2
     if n_boot >= 20:
         lo, hi = np.nanquantile(boot, [a, 1 - a], axis=0)
+        if soft_any:  # the interval spans both estimators (labels, and their probabilities)
+            lo_s, hi_s = np.nanquantile(boot_soft, [a, 1 - a], axis=0)
+            lo, hi = np.fmin(lo, lo_s), np.fmax(hi, hi_s)
     else:
         lo = hi = np.full(5, np.nan)
+    lab_ok = np.isfinite(q_t)
+    label_error = float(np.mean(np.minimum(q_t[lab_ok], 1 - q_t[lab_ok]))) if lab_ok.any() else 0.0
 
     sd_ci = (float(lo[2]), float(hi[2]))
     sig = bool(np.isfinite(est[2]) and (sd_ci[0] > 0 or sd_ci[1] < 0)
@@ -672,7 +691,9 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
         significant=sig, bins=bins,
         efficiency={"light": float(full["p"][0]), "heavy": float(full["p"][1]), "method": eff_mode},
         n_tracks=int(T), n_samples=int(inside.sum()), n_boot=int(n_boot), conf=float(conf),
-        warning=msg, delta=delta, L=L, bin_lag=bin_lag, tau=tau_c)
+        warning=msg, delta=delta, L=L, bin_lag=bin_lag, tau=tau_c,
+        sd_corrected=float(est_soft[2]) if ("p_light" in tracks.columns or soft_any) else float("nan"),
+        label_error=label_error)
 
 
 def asymmetry_curve(result: SegregationResult, edges=(0.05, 0.25, 0.45, 0.65, 0.85, 0.95)) -> pd.DataFrame:

@@ -44,23 +44,20 @@ def _width(r):
 
 
 def test_uncertain_labels_widen_the_interval_and_it_still_covers_the_truth(runs):
-    ex, soft = runs["exact"], runs["soft"]
+    ex, soft, hard = runs["exact"], runs["soft"], runs["hard"]
     assert 0.15 < runs["flip_rate"] < 0.25
     assert ex.sd == pytest.approx(0.4, rel=0.12)
+    # the estimate is still that of the labels; the interval spans the labels' uncertainty
+    assert soft.sd == hard.sd
+    assert soft.label_error == pytest.approx(0.2, abs=1e-6)
     # wider: the labels carry less information than exact ones
     assert _width(soft) > 1.3 * _width(ex)
-    # and still around the truth: the set S_D and what the exact labels measure
+    # and around the truth: the set S_D and what the exact labels measure
     assert soft.sd_ci[0] < 0.4 < soft.sd_ci[1]
     assert soft.sd_ci[0] < ex.sd < soft.sd_ci[1]
-    assert soft.sd == pytest.approx(ex.sd, rel=0.15)
+    # the estimate corrected for the stated uncertainty is the exact labels' one
+    assert soft.sd_corrected == pytest.approx(ex.sd, rel=0.15)
     assert soft.sd_light > 0 > soft.sd_heavy
-    # the light fraction in the layer is the truth's too, not pulled towards 1/2
-    used = ex.bins["used"] & (ex.bins["species"] == "light")
-    cl_ex = ex.bins.loc[used, "c_light"].to_numpy()
-    cl_soft = soft.bins.set_index(["x", "z", "species"]).loc[
-        ex.bins.loc[used].set_index(["x", "z", "species"]).index, "c_light"].to_numpy()
-    assert np.std(cl_ex) > 0.05                                  # a gradient to preserve
-    assert np.sqrt(np.mean((cl_soft - cl_ex) ** 2)) < 0.05
 
 
 def test_degraded_labels_taken_as_certain_miss_the_truth(runs):
@@ -73,8 +70,10 @@ def test_degraded_labels_taken_as_certain_miss_the_truth(runs):
 
 def test_confident_labels_leave_the_interval_unchanged(runs):
     ex, conf = runs["exact"], runs["confident"]
-    assert conf.sd == pytest.approx(ex.sd, rel=0.02)
+    assert conf.sd == ex.sd
+    assert conf.sd_corrected == pytest.approx(ex.sd, rel=0.02)
     assert _width(conf) == pytest.approx(_width(ex), rel=0.1)
+    assert np.isnan(ex.sd_corrected) and ex.label_error == 0.0
 
 
 def test_hard_labels_give_the_estimator_of_hard_labels():
