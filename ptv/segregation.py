@@ -186,15 +186,19 @@ def _track_species(tracks: pd.DataFrame) -> pd.Series:
 
 
 def _track_p_light(tracks: pd.DataFrame, sp_track: pd.Series) -> pd.Series:
-    """Per track, the probability that it is light: the mean of its rows' ``p_light``
-    (calibrated by the labeller, ``ptv.species``) where given, else its label (1 light,
-    0 heavy, NaN unlabelled)."""
+    """Per track, the probability that it is light: from its rows' ``p_light`` (calibrated by
+    the labeller, ``ptv.species``) where given -- the mean log-odds, as the tracker forms a
+    track's label; exactly 0 or 1 when every row says so -- else its label (1 light, 0 heavy,
+    NaN unlabelled)."""
     hard = pd.Series(np.where(sp_track == "light", 1.0, np.where(sp_track == "heavy", 0.0, np.nan)),
                      index=sp_track.index)
     if "p_light" not in tracks.columns:
         return hard
     pl = pd.to_numeric(tracks["p_light"], errors="coerce").clip(0.0, 1.0)
-    q = pl.groupby(tracks["particle"]).mean().reindex(sp_track.index)
+    pc = pl.clip(1e-6, 1 - 1e-6)
+    g = pd.DataFrame({"lo": np.log(pc / (1 - pc)), "p": pl}).groupby(tracks["particle"].to_numpy())
+    q = 1.0 / (1.0 + np.exp(-g["lo"].mean()))
+    q = q.mask(g["p"].min() == 1.0, 1.0).mask(g["p"].max() == 0.0, 0.0).reindex(sp_track.index)
     return q.where(q.notna(), hard)
 
 
