@@ -11,11 +11,13 @@ pure heavy and pure light reference images of the same look, full frames) and an
 measure_segregation.  Prints per-detection label accuracy against the truth (nearest true bead
 within 0.3 d), and S_D with both labellings and from the exact trajectories.
 
-    .venv/bin/python benchmarks/species_sd.py OUT_DIR LOOK N1 wired [POLARITY]
+    .venv/bin/python benchmarks/species_sd.py OUT_DIR LOOK N1 wired [POLARITY [bg]]
 
 The wired chain instead: ``track(..., heavy_ref=, light_ref=, c0=0.5)`` with the locator at
 POLARITY (default "any"), i.e. the tracker's own reference-trained labels and ``p_light``
 per row, then measure_segregation (whose interval includes the labelling uncertainty).
+``bg``: subtract the static background (the empty cell: the look's backdrop rendered without
+beads, mean of four noise draws), as ``heap-ptv track --background`` does.
 """
 
 from __future__ import annotations
@@ -110,7 +112,7 @@ def main(out, look="steel-clearglass-dark-frontal", n1=3300):
     print(json.dumps(res, indent=1, default=float))
 
 
-def main_wired(out, look, n1, polarity="any"):
+def main_wired(out, look, n1, polarity="any", bg=""):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     lk = LOOKS[look]
@@ -127,30 +129,42 @@ def main_wired(out, look, n1, polarity="any"):
     x_end = shape[1] - 10.0
     hs = [render_pure(look, "heavy", shape=shape, seed=s)[0] for s in (41, 43)]
     ls = [render_pure(look, "light", shape=shape, seed=s)[0] for s in (42, 44)]
-    trk = out / f"trk-{polarity}"
+    background = None
+    if bg == "bg":
+        import cv2
+
+        from heapseg.synthetic.render import render_frame
+        e = np.zeros(0)
+        b = np.mean([render_frame(shape, e, e, e, e.astype(bool), heavy_material=lk.heavy,
+                                  light_material=lk.light, style=style, rng=k).astype(float) for k in range(4)], axis=0)
+        background = out / "background.png"
+        cv2.imwrite(str(background), np.clip(np.rint(b), 0, 255).astype(np.uint8))
+    trk = out / f"trk-{polarity}{'-bg' if background else ''}"
     t = time.time()
     if not (trk / "kinematics.json").exists():
         track(tif, D, trk, surface=Surface(s0.x0, s0.y0, x_end, float(s0.y_at(x_end))).points,
-              params=TrackParams(D, polarity=polarity), progress=False, heavy_ref=hs, light_ref=ls, c0=0.5)
+              params=TrackParams(D, polarity=polarity, background=str(background) if background else None), progress=False,
+              heavy_ref=hs, light_ref=ls, c0=0.5)
     print(f"tracked with references in {time.time() - t:.0f} s", flush=True)
     tracks, kin = load_tracks(trk)
     exact = measure_segregation(*truth_tracks(video, start=N0), n_boot=50, warn=False, c_feed=0.5)
     acc, n = label_accuracy(tracks, video, N0)
     soft = measure_segregation(tracks, kin, n_boot=100, warn=False, c_feed=0.5)
     hard = measure_segregation(tracks.drop(columns=["p_light"]), kin, n_boot=100, warn=False, c_feed=0.5)
-    res = {"look": look, "polarity": polarity, "n_frames": n1 - N0, "sd_set_px": SD, "rows": len(tracks),
+    res = {"look": look, "polarity": polarity, "background": bool(background), "n_frames": n1 - N0, "sd_set_px": SD, "rows": len(tracks),
            "matched_rows": n, "accuracy": acc, "light_fraction": float(np.mean(tracks["species"] == "light")),
            "species_model": {k: kin["species_model"].get(k) for k in ("kind", "cv_accuracy", "n_train", "max_conf")},
            "exact": {"sd": exact.sd, "sd_ci": list(exact.sd_ci)},
            "with_p_light": {"sd": soft.sd, "sd_light": soft.sd_light, "sd_heavy": soft.sd_heavy,
-                            "sd_ci": list(soft.sd_ci)},
+                            "sd_ci": list(soft.sd_ci), "sd_corrected": soft.sd_corrected,
+                            "label_error": soft.label_error},
            "labels_as_certain": {"sd": hard.sd, "sd_ci": list(hard.sd_ci)}}
-    (out / f"result-wired-{polarity}.json").write_text(json.dumps(res, indent=1, default=float))
+    (out / f"result-wired-{polarity}{'-bg' if background else ''}.json").write_text(json.dumps(res, indent=1, default=float))
     print(json.dumps(res, indent=1, default=float))
 
 
 if __name__ == "__main__":
     if len(sys.argv) > 4 and sys.argv[4] == "wired":
-        main_wired(sys.argv[1], sys.argv[2], int(sys.argv[3]), *(sys.argv[5:6]))
+        main_wired(sys.argv[1], sys.argv[2], int(sys.argv[3]), *(sys.argv[5:7]))
     else:
         main(*sys.argv[1:2], *(sys.argv[2:3]), *(int(v) for v in sys.argv[3:4]))

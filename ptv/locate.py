@@ -452,14 +452,14 @@ def _locate_symmetric(img, p, background, strips, mask):
         if sub.size == 0:
             continue
         bg = None if background is None else background[r0:r1, c0:c1]
-        grads.append(((r0, c0, lo, hi), sub, _sym_gradients(sub, bg, p.noise_size)))
+        grads.append(((r0, c0, lo, hi), sub, bg, _sym_gradients(sub, bg, p.noise_size)))
     if not grads:
         return np.zeros((4, 0))
-    allmag = np.concatenate([g[2][3].ravel() for g in grads])
+    allmag = np.concatenate([g[3][3].ravel() for g in grads])
     thr = max(_SYM_GRAD_FRAC * float(np.percentile(allmag, 99)), 1e-12)
     scale = np.float32(1.0)  # appearance in the image's units, as the other polarities
     out = []
-    for (r0, c0, lo, hi), sub, (f, gx, gy, mag) in grads:
+    for (r0, c0, lo, hi), sub, bg, (f, gx, gy, mag) in grads:
         S = _sym_votes(gx, gy, mag, thr, 0.5 * p.diameter_px)
         h, w = S.shape
         peak = (S >= cv2.dilate(S, foot)) & (S > 0)
@@ -477,10 +477,7 @@ def _locate_symmetric(img, p, background, strips, mask):
         x = xx + ox + c0
         y = yy + oy + r0
         own = (x >= lo) & (x < hi)
-        if background is not None:
-            raw = sub.astype(np.float32) - background[r0:r1, c0:c1].astype(np.float32)
-        else:
-            raw = sub.astype(np.float32)
+        raw = sub.astype(np.float32) if bg is None else sub.astype(np.float32) - bg.astype(np.float32)
         app = cv2.GaussianBlur(raw, (0, 0), 0.2 * p.diameter_px)[yy, xx] * scale
         out.append(np.vstack([x, y, c, app])[:, own])
     feats = np.concatenate(out, axis=1)

@@ -235,6 +235,24 @@ def test_locator_finds_glass_as_well_as_steel(look):
     assert light >= rec["both"][1], rec
 
 
+def test_polarity_any_in_strips_and_with_a_background_finds_what_the_whole_frame_does():
+    # the tracker locates column strips of the band (ptv.locate.band_strips), with margins
+    img, x, y, lt = _mixed("steel-clearglass-bright-oblique", SEED)
+    bg = np.full(img.shape, 20.0, np.float32)
+    h, w = img.shape
+    m = int(2 * D)
+    strips = [(0, h, 0, w // 2 + m, 0.0, float(w // 2)), (10, h, w // 2 - m, w, float(w // 2), float(w))]
+    whole = locate_array(img, LP, background=bg)
+    parts = locate_array(img, LP, background=bg, strips=strips)
+    right = parts[:, 0] >= w // 2
+    assert np.all(parts[right, 1] >= 10 + 0.5 * D)   # (the second strip starts at row 10)
+    inside = whole[:, 1] > 10 + 2 * D
+    dd, _ = cKDTree(parts[:, :2]).query(whole[inside, :2])
+    assert np.mean(dd < 0.01) >= 0.97
+    n_parts = int(np.sum(parts[:, 1] > 10 + 2 * D))
+    assert abs(n_parts - int(inside.sum())) <= 0.03 * n_parts + 3
+
+
 def test_polarity_any_on_an_empty_textured_backdrop_needs_the_background():
     """Above a bed (the heap's free surface), a textured backdrop has bead-sized blobs that the
     polarity-free locator finds; with the static background subtracted it finds none there,
