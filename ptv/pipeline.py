@@ -655,7 +655,7 @@ def track_frames(video, diameter_px: float, surface="auto", *, fps: float | None
         ``frame, particle, x, y`` (trackpy's columns, image pixels), ``xs, zs`` (the rising
         surface frame: x down the slope from the upstream point, z normal to the surface,
         0 on it; metres with ``fps``/``px_size``, else pixels), ``species`` and
-        ``species_conf`` (posterior probability of the label).  ``attrs["heapseg"]`` holds
+        ``species_conf`` (posterior probability of the label) and ``p_light`` (probability of being light).  ``attrs["heapseg"]`` holds
         the tracking summary (surface, rise velocity, units, species model) that
         :func:`kinematics` needs.
     """
