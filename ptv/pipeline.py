@@ -141,7 +141,7 @@ class Tracker:
         Reference-trained species classifier (:func:`ptv.species.train_from_references`):
         the band's beads of every ``label_every``-th frame are labelled with it
         (:func:`ptv.species.label_positions`) and every row of a track gets the track's
-        label (the mean ``p_light`` of its labelled rows, :meth:`track_labels`).  None:
+        label (the mean log-odds of ``p_light`` over its labelled rows, :meth:`track_labels`).  None:
         the appearance threshold learned on the first frames, checked by
         :func:`ptv.species.learn_unsupervised` (one :class:`SpeciesWarning` line when the
         classes do not separate or disagree with ``c0``).
@@ -181,7 +181,7 @@ class Tracker:
         self.label_every = max(1, int(label_every))
         self.species_checks = None
         self._images: dict = {}  # frame -> grey image, for the species features (popped when handled)
-        self._pl_sum = np.zeros(0)  # per particle: summed p_light and labelled rows (track_labels)
+        self._pl_sum = np.zeros(0)  # per particle: summed log-odds of p_light and labelled rows (track_labels)
         self._pl_n = np.zeros(0)
         self.linker = None
         self.frames: list[int] = []     # handled frames
@@ -430,7 +430,7 @@ class Tracker:
         if self.classifier is not None:
             out = self.classifier.to_dict()
             n_lab = int((self._pl_n > 0).sum())
-            out.update(label_every=self.label_every, labels="per track: mean p_light of its labelled rows",
+            out.update(label_every=self.label_every, labels="per track: mean log-odds of p_light over its labelled rows",
                        tracks_labelled=n_lab, rows_dropped_unlabelled=int(getattr(self, "_n_unlabelled", 0)))
             return out
         out = {"kind": "threshold", **self.species_model.to_dict()}
@@ -450,7 +450,10 @@ class Tracker:
         if n > len(self._pl_sum):
             self._pl_sum = np.r_[self._pl_sum, np.zeros(n - len(self._pl_sum))]
             self._pl_n = np.r_[self._pl_n, np.zeros(n - len(self._pl_n))]
-        self._pl_sum += np.bincount(pid[ok], raw[ok, 4], minlength=len(self._pl_sum))
+        # a track's p_light: its rows' mean log-odds (a row shrunk towards 0.5 as atypical does
+        # not drag a track whose other rows are sure; consistently unsure rows stay unsure)
+        pr = np.clip(raw[ok, 4], 1e-6, 1 - 1e-6)
+        self._pl_sum += np.bincount(pid[ok], np.log(pr / (1 - pr)), minlength=len(self._pl_sum))
         self._pl_n += np.bincount(pid[ok], minlength=len(self._pl_n))
 
     def table(self, raw: np.ndarray, meta: dict) -> pd.DataFrame:
@@ -461,23 +464,27 @@ class Tracker:
         Lu = float(meta["px_size"]) if meta.get("px_size") else 1.0
         v = _rise_px(meta)
         f0 = float(self.frames[0])
-        if self.classifier is not None:  # one label per track: the mean p_light of its labelled rows
+        if self.classifier is not None:  # one label per track: the mean log-odds of its labelled rows
             pid = raw[:, 1].astype(np.int64)
             n = self._pl_n[pid] if len(self._pl_n) else np.zeros(len(raw))
             seen = n > 0
             self._n_unlabelled = getattr(self, "_n_unlabelled", 0) + int((~seen).sum())
             raw, pid = raw[seen], pid[seen]
-            pl = self._pl_sum[pid] / self._pl_n[pid]
+            pl = 1.0 / (1.0 + np.exp(-self._pl_sum[pid] / self._pl_n[pid]))
             raw = raw.copy()
             raw[:, 4] = pl > 0.5
             raw[:, 5] = np.round(np.where(pl > 0.5, pl, 1 - pl), 4)
             sm = replace(sm, bright="light", dark="heavy")
+            p_light = pl
+        else:  # the threshold's posterior (not calibrated: the species_model checks say so)
+            p_light = np.where((raw[:, 4] > 0.5) == (sm.bright == "light"), raw[:, 5], 1 - raw[:, 5])
         xs, zs = to_rising_frame(raw[:, 2], raw[:, 3], raw[:, 0], s, v, -v * f0)
         return pd.DataFrame({"frame": raw[:, 0].astype(np.int64), "particle": raw[:, 1].astype(np.int64),
                              "x": raw[:, 2], "y": raw[:, 3], "xs": xs * Lu, "zs": zs * Lu,
                              "species": pd.Categorical(np.where(raw[:, 4] > 0.5, sm.bright, sm.dark),
                                                        categories=sorted({sm.bright, sm.dark})),
-                             "species_conf": raw[:, 5].astype(np.float32)})
+                             "species_conf": raw[:, 5].astype(np.float32),
+                             "p_light": np.asarray(p_light, np.float32)})
 
     def tracks(self, fps=None, px_size=None, frame_step: int = 1) -> pd.DataFrame:
         """Close and return the tracks table; ``DataFrame.attrs["heapseg"]`` holds :meth:`meta`."""
@@ -492,7 +499,7 @@ class Tracker:
 
 
 #: columns of the tracks table (trackpy's frame, particle, x, y; heapseg's surface frame and species)
-TRACK_COLUMNS = ["frame", "particle", "x", "y", "xs", "zs", "species", "species_conf"]
+TRACK_COLUMNS = ["frame", "particle", "x", "y", "xs", "zs", "species", "species_conf", "p_light"]
 
 
 def _rise_px(meta: dict) -> float:
@@ -648,7 +655,7 @@ def track_frames(video, diameter_px: float, surface="auto", *, fps: float | None
         ``frame, particle, x, y`` (trackpy's columns, image pixels), ``xs, zs`` (the rising
         surface frame: x down the slope from the upstream point, z normal to the surface,
         0 on it; metres with ``fps``/``px_size``, else pixels), ``species`` and
-        ``species_conf`` (posterior probability of the label).  ``attrs["heapseg"]`` holds
+        ``species_conf`` (posterior probability of the label) and ``p_light`` (probability of being light).  ``attrs["heapseg"]`` holds
         the tracking summary (surface, rise velocity, units, species model) that
         :func:`kinematics` needs.
     """
@@ -865,7 +872,8 @@ def _tracks_schema(species: list[str]):
 
     return pa.schema([("frame", pa.int64()), ("particle", pa.int64()), ("x", pa.float64()),
                       ("y", pa.float64()), ("xs", pa.float64()), ("zs", pa.float64()),
-                      ("species", pa.dictionary(pa.int8(), pa.string())), ("species_conf", pa.float32())])
+                      ("species", pa.dictionary(pa.int8(), pa.string())), ("species_conf", pa.float32()),
+                      ("p_light", pa.float32())])
 
 
 class TracksWriter:

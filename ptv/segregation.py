@@ -49,7 +49,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import sparse
 
 from heapseg.errors import HeapsegWarning, InputError, check_positive, require_file
 
@@ -108,6 +107,12 @@ class SegregationResult:
         ``w_s_se``, ``X = gamma_dot (1 - c_i)`` and ``used`` (the bins of the fit).
     efficiency : dict
         Detection probability per species and how it was measured.
+    sd_corrected : float
+        S_D with the labels' stated uncertainty corrected for (the species means from
+        ``E[w] = q w_l + (1 - q) w_h``, ``q`` a track's ``p_light``; docs/segregation.md);
+        equal to ``sd`` when every label is sure (NaN without ``p_light``).
+    label_error : float
+        The labels' expected fraction wrong, ``mean min(q, 1 - q)`` over the tracks.
     """
 
     sd: float
@@ -130,6 +135,8 @@ class SegregationResult:
     L: float = float("nan")
     bin_lag: int = 1
     tau: float | None = None
+    sd_corrected: float = float("nan")
+    label_error: float = 0.0
 
     def sd_of_c(self, c):
         """Segregation length as a function of the local light concentration.
@@ -163,6 +170,7 @@ class SegregationResult:
             "detection_probability": self.efficiency,
             "Lambda": self.lam,
             "S_D_bin_lag_frames": self.bin_lag, "S_D_correlation_time_frames": self.tau,
+            "S_D_label_corrected": self.sd_corrected, "S_D_label_error": self.label_error,
         }
 
 
@@ -175,6 +183,31 @@ def _track_species(tracks: pd.DataFrame) -> pd.Series:
     score = np.where(lab == "light", conf, np.where(lab == "heavy", -conf, 0.0))
     tot = pd.Series(score, index=tracks.index).groupby(tracks["particle"]).sum()
     return pd.Series(np.where(tot > 0, "light", np.where(tot < 0, "heavy", "")), index=tot.index)
+
+
+def _track_p_light(tracks: pd.DataFrame, sp_track: pd.Series) -> pd.Series:
+    """Per track, the probability that it is light: from its rows' ``p_light`` (calibrated by
+    the labeller, ``ptv.species``) where given -- the mean log-odds, as the tracker forms a
+    track's label; exactly 0 or 1 when every row says so -- else its label (1 light, 0 heavy,
+    NaN unlabelled)."""
+    hard = pd.Series(np.where(sp_track == "light", 1.0, np.where(sp_track == "heavy", 0.0, np.nan)),
+                     index=sp_track.index)
+    if "p_light" not in tracks.columns:
+        return hard
+    pl = pd.to_numeric(tracks["p_light"], errors="coerce").clip(0.0, 1.0)
+    pc = pl.clip(1e-6, 1 - 1e-6)
+    g = pd.DataFrame({"lo": np.log(pc / (1 - pc)), "p": pl}).groupby(tracks["particle"].to_numpy())
+    q = 1.0 / (1.0 + np.exp(-g["lo"].mean()))
+    q = q.mask(g["p"].min() == 1.0, 1.0).mask(g["p"].max() == 0.0, 0.0).reindex(sp_track.index)
+    return q.where(q.notna(), hard)
+
+
+def _entries(t, b, B: int, vals: list):
+    """Sums of ``vals`` per (track, bin) pair present: ``(track, bin, [sums])``."""
+    key = np.asarray(t, np.int64) * B + np.asarray(b, np.int64)
+    uk, inv = np.unique(key, return_inverse=True)
+    return (uk // B).astype(np.intp), (uk % B).astype(np.intp), [np.bincount(inv, v, minlength=len(uk))
+                                                                  for v in vals]
 
 
 def _check_tracks(tracks) -> pd.DataFrame:
@@ -435,7 +468,8 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
     uniq, code, x, z, ddx, ddz = _samples(tracks, lag, bin_lag)
     if len(code) == 0:
         raise InputError(f"tracks: no displacement over {lag} frame(s); tracks too short")
-    s_idx = _species_code(sp_track.reindex(uniq).to_numpy())[code]
+    q_t = _track_p_light(tracks, sp_track).reindex(uniq).to_numpy(float)  # P(light) per track
+    s_idx = np.where(np.isfinite(q_t), 0, -1)[code]  # (-1: unlabelled, left out)
     u = ddx / (lag * dt)
     w = ddz / (lag * dt)
 
@@ -452,73 +486,120 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
         raise InputError("tracks: no displacement inside the flowing layer (0<x<L, -delta<z<0)")
     b = ix * nzb + iz
     B = nxb * nzb
-    g = (b * 2 + s_idx)[inside]
-    tcode = code[inside]
     T = len(uniq)
-    G = 2 * B
     # fitted shear rate gamma_dot = (k/delta) u_s(x) e^{k z/delta}   (eqs. 3.1, 3.3)
     us = np.clip(us0 + us1 * x[inside], 0.0, None)
     gam = kk / delta * us * np.exp(kk * z[inside] / delta)
     wi, ui = w[inside], u[inside]
 
-    def mat(vals):
-        return sparse.csr_matrix((vals, (tcode, g)), shape=(T, G))
-
-    M = [mat(np.ones_like(wi)), mat(wi), mat(wi * wi), mat(gam), mat(ui)]
+    # per (track, bin) sums of the samples: count, w, w^2, gamma_dot, u
+    e_t, e_b, E = _entries(code[inside], b[inside], B, [np.ones_like(wi), wi, wi * wi, gam, ui])
     # concentration from detections (positions), not from displacement pairs, whose
     # number goes as p_i**2 for a per-frame detection probability p_i
     tcode_d = pd.Index(uniq).get_indexer(tracks["particle"].to_numpy())
     xd, zd = tracks["xs"].to_numpy(float), tracks["zs"].to_numpy(float)
     ixd = np.searchsorted(xe, xd, side="right") - 1
     izd = np.searchsorted(ze, zd, side="right") - 1
-    sd_idx = np.where(tcode_d >= 0, _species_code(sp_track.reindex(uniq).to_numpy())[np.maximum(tcode_d, 0)], -1)
-    ok_d = (tcode_d >= 0) & (ixd >= 0) & (ixd < nxb) & (izd >= 0) & (izd < nzb) & (sd_idx >= 0)
-    gd = (ixd * nzb + izd) * 2 + sd_idx
-    M_det = sparse.csr_matrix((np.ones(int(ok_d.sum())), (tcode_d[ok_d], gd[ok_d])), shape=(T, G))
+    lab_d = np.isfinite(q_t[np.maximum(tcode_d, 0)])
+    ok_d = (tcode_d >= 0) & (ixd >= 0) & (ixd < nxb) & (izd >= 0) & (izd < nzb) & lab_d
+    d_t, d_b, (E_det,) = _entries(tcode_d[ok_d], (ixd * nzb + izd)[ok_d], B, [np.ones(int(ok_d.sum()))])
 
     # detection probability per track (gaps) as per-track sums, resampled with tracks
     g_fr = tracks.groupby("particle")["frame"]
     span_t = (g_fr.max() - g_fr.min() + 1).reindex(uniq).to_numpy(float)
     obs_t = g_fr.size().reindex(uniq).to_numpy(float)
-    sp_t = sp_track.reindex(uniq).to_numpy()
+    q_soft = np.nan_to_num(q_t)
+    q_hard = (q_soft > 0.5).astype(float)
+    lab_t = np.isfinite(q_t).astype(float)
+    # label uncertainty: which tracks are light is known only as a probability q (p_light).
+    # The estimate uses the labels (q > 1/2) as before.  With uncertain labels (0 < q < 1) a
+    # second estimator takes q at its word: (a) q is read as the probability under equal priors
+    # (the references' balance) and moved to each bin's own light fraction of the detections
+    # (a few fixed-point steps), and (b) the species means are the least-squares solution of
+    # E[w] = q w_l + (1 - q) w_h over the bin's samples, the counts the sums of q: unbiased for
+    # calibrated q, where the means of the labelled groups are mixtures pulled towards each
+    # other.  Both run on the same bootstrap replicates and the interval spans both: wider
+    # the less sure the labels, around the truth when q is calibrated, and not moved by q
+    # that is too modest (underconfident labels would make (b) over-correct).
+    soft_any = bool(np.any((q_soft > 0) & (q_soft < 1)))
+    logit_q = np.log(np.clip(q_soft, 1e-12, 1.0)) - np.log(np.clip(1.0 - q_soft, 1e-12, 1.0))
     eff_mode = "given" if efficiency is not None else ("inlet flux, c_feed=%g" % c_feed if c_feed is not None
                                                       else "gaps inside tracks")
     if c_feed is not None and not 0.0 < float(c_feed) < 1.0:
         raise InputError(f"c_feed must be in (0, 1), got {c_feed}")
 
-    def evaluate(r):
-        """All bin quantities and fits for track weights r (length T)."""
-        S = [np.asarray(m.T @ r).reshape(B, 2) for m in M]
-        n, sw, sw2, sg, su = S
-        nd = np.asarray(M_det.T @ r).reshape(B, 2)
+    def bin_q(r, soft):
+        """q per entry of the samples and of the detections, moved to the bin's light fraction."""
+        qt = q_soft if soft else q_hard
+        qs, qd = qt[e_t], qt[d_t]
+        if not soft:
+            return qs, qd
+        rd = r[d_t] * E_det
+        for _ in range(4):
+            c = (np.bincount(d_b, rd * qd, minlength=B) + 0.5) / (np.bincount(d_b, rd, minlength=B) + 1.0)
+            lc = np.log(c) - np.log1p(-c)
+            sure_s, sure_d = (qt[e_t] == 0) | (qt[e_t] == 1), (qt[d_t] == 0) | (qt[d_t] == 1)
+            qs = np.where(sure_s, qt[e_t], 1.0 / (1.0 + np.exp(-(logit_q[e_t] + lc[e_b]))))
+            qd = np.where(sure_d, qt[d_t], 1.0 / (1.0 + np.exp(-(logit_q[d_t] + lc[d_b]))))
+        return qs, qd
+
+    def per_species(rs, qs, vals):
+        """(B, 2) species means of ``vals`` (per-entry sums) given P(light) ``qs`` per entry."""
+        cnt = rs * E[0]
+        a = np.bincount(e_b, cnt * qs * qs, minlength=B)
+        bb = np.bincount(e_b, cnt * qs * (1 - qs), minlength=B)
+        c = np.bincount(e_b, cnt * (1 - qs) ** 2, minlength=B)
+        n = np.stack([np.bincount(e_b, cnt * qs, minlength=B), np.bincount(e_b, cnt * (1 - qs), minlength=B)], 1)
+        out = []
+        for v in vals:
+            m = np.stack([np.bincount(e_b, rs * v * qs, minlength=B),
+                          np.bincount(e_b, rs * v * (1 - qs), minlength=B)], 1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                hard = m / n
+                det = a * c - bb * bb
+                dec = np.stack([(c * m[:, 0] - bb * m[:, 1]) / det, (a * m[:, 1] - bb * m[:, 0]) / det], 1)
+            out.append(np.where((bb > 0)[:, None], dec, hard))
+        return n, out
+
+    def evaluate(r, soft=False):
+        """All bin quantities and fits for track weights r (length T); ``soft``: with the
+        labels' probabilities q rather than the labels."""
+        qt = q_soft if soft else q_hard
+        qs, qd = bin_q(r, soft)
+        rs = r[e_t]
+        n, (wm, m2, ui_b) = per_species(rs, qs, [E[1], E[2], E[4]])
+        n_all = np.bincount(e_b, rs * E[0], minlength=B)
+        sg = np.bincount(e_b, rs * E[3], minlength=B)
+        su = np.bincount(e_b, rs * E[4], minlength=B)
+        rd = r[d_t] * E_det
+        nd = np.stack([np.bincount(d_b, rd * qd, minlength=B), np.bincount(d_b, rd * (1 - qd), minlength=B)], 1)
         if efficiency is not None:
             p = np.array([float(efficiency["light"]), float(efficiency["heavy"])])
         else:
-            p = np.array([np.sum(r * obs_t * (sp_t == s)) / max(np.sum(r * span_t * (sp_t == s)), 1e-300)
-                          for s in SPECIES])
+            p = np.array([np.sum(r * obs_t * qs_) / max(np.sum(r * span_t * qs_), 1e-300)
+                          for qs_ in (qt * lab_t, (1 - qt) * lab_t)])
         with np.errstate(invalid="ignore", divide="ignore"):
             nn = nd / p  # detections corrected for the detection probability
             if c_feed is not None and efficiency is None:
                 # inlet column: light share of the flux sum(u) must be c_feed
-                ubin = np.nan_to_num(su / n)  # mean u per bin and species
+                ubin = np.nan_to_num(ui_b)  # mean u per bin and species
                 fl = (ubin * nd).reshape(nxb, nzb, 2)[0].sum(axis=0)  # (2,) flux of detections
                 ratio = (fl[0] / fl[1]) * (1 - c_feed) / c_feed  # = p_l / p_h
                 p = np.array([ratio, 1.0])
                 nn = nd / p
             cl = nn[:, 0] / (nn[:, 0] + nn[:, 1])
-            wm = sw / n
-            var = sw2 / n - wm ** 2
+            var = m2 - wm ** 2
             w_mix = cl * wm[:, 0] + (1 - cl) * wm[:, 1]
             if shear == "binned":
                 # gamma_dot = du/dz of the binned mixture velocity, per streamwise column
-                um = (su.sum(axis=1) / n.sum(axis=1)).reshape(nxb, nzb)
+                um = (su / n_all).reshape(nxb, nzb)
                 gb = (np.gradient(um, dz_eff, axis=1) if nzb > 1 else np.full_like(um, np.nan)).ravel()
             else:
-                gb = (sg[:, 0] + sg[:, 1]) / (n[:, 0] + n[:, 1])
+                gb = sg / n_all
             ws = wm - w_mix[:, None]
             c_i = np.stack([cl, 1 - cl], axis=1)
             X = gb[:, None] * (1 - c_i)
-            u_mix, u_i = su.sum(axis=1) / n.sum(axis=1), su / n
+            u_mix, u_i = su / n_all, ui_b
         return dict(n=n, cl=cl, wm=wm, var=var, w_mix=w_mix, gb=gb, ws=ws, c_i=c_i, X=X, p=p,
                     u=u_mix, ui=u_i)
 
@@ -557,16 +638,24 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
         return np.array([s_l, s_h, (s_l - s_h) / 2, coef[0], coef[1]])
 
     est = fits(full)
+    est_soft = fits(evaluate(np.ones(T), soft=True)) if soft_any else est
     rng = np.random.default_rng(seed)
     boot = np.empty((int(n_boot), 5))
+    boot_soft = np.empty((int(n_boot), 5))
     for r_i in range(int(n_boot)):
         r = np.bincount(rng.integers(0, T, size=T), minlength=T).astype(float)
         boot[r_i] = fits(evaluate(r))
+        boot_soft[r_i] = fits(evaluate(r, soft=True)) if soft_any else boot[r_i]
     a = (1 - conf) / 2
     if n_boot >= 20:
         lo, hi = np.nanquantile(boot, [a, 1 - a], axis=0)
+        if soft_any:  # the interval spans both estimators (labels, and their probabilities)
+            lo_s, hi_s = np.nanquantile(boot_soft, [a, 1 - a], axis=0)
+            lo, hi = np.fmin(lo, lo_s), np.fmax(hi, hi_s)
     else:
         lo = hi = np.full(5, np.nan)
+    lab_ok = np.isfinite(q_t)
+    label_error = float(np.mean(np.minimum(q_t[lab_ok], 1 - q_t[lab_ok]))) if lab_ok.any() else 0.0
 
     sd_ci = (float(lo[2]), float(hi[2]))
     sig = bool(np.isfinite(est[2]) and (sd_ci[0] > 0 or sd_ci[1] < 0)
@@ -606,7 +695,9 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
         significant=sig, bins=bins,
         efficiency={"light": float(full["p"][0]), "heavy": float(full["p"][1]), "method": eff_mode},
         n_tracks=int(T), n_samples=int(inside.sum()), n_boot=int(n_boot), conf=float(conf),
-        warning=msg, delta=delta, L=L, bin_lag=bin_lag, tau=tau_c)
+        warning=msg, delta=delta, L=L, bin_lag=bin_lag, tau=tau_c,
+        sd_corrected=float(est_soft[2]) if ("p_light" in tracks.columns or soft_any) else float("nan"),
+        label_error=label_error)
 
 
 def asymmetry_curve(result: SegregationResult, edges=(0.05, 0.25, 0.45, 0.65, 0.85, 0.95)) -> pd.DataFrame:

@@ -25,13 +25,12 @@ from heapseg.synthetic.looks import (HELD_OUT_LOOKS, LOOK_MATERIALS, LOOKS, TUNI
 from heapseg.synthetic.render import MATERIALS, RenderStyle, light_direction, render_frame
 
 D = 10.0
-# Looks on which the located beads are labelled.  The locator (ptv.locate, polarity "both") is
-# not this module's: at d = 10 px it finds only 15-50 % of the glass beads in mixed beds, and
-# over a bright backdrop (clear glass) under half of all beads with 50-60 % of its detections
-# between beads (docs/species.md).  On those two looks the labels are tested at the true centres
-# and for calibration (never confidently wrong), not for accuracy on the locator's detections.
-LOCATOR_OK = tuple(k for k in LOOKS if k not in ("steel-clearglass-bright-oblique",
-                                                 "steel-clearglass-bright-frontal"))
+# The locator of the videos with these looks: polarity "any" (centres of radial symmetry).  The
+# bright/dark band-pass locator ("both") finds 12-50 % of the clear-glass beads (a bright rim
+# around the backdrop, not a blob) and, over a bright backdrop, takes the gaps for beads
+# (docs/species.md).  Its settings were chosen on render seed 21; the tests use seed 31.
+LP = LocateParams(D, polarity="any")
+SEED = 31
 
 
 def test_tuning_and_held_out_split():
@@ -68,10 +67,10 @@ def _true_features(img, x, y, seed, shifted=True):
 
 
 @functools.lru_cache(maxsize=None)
-def _located(look, seed=21):
+def _located(look, seed=SEED):
     """Mixed frame located with the video's locator; features and truth of the matched beads."""
     img, x, y, lt = _mixed(look, seed)
-    a = locate_array(img, LocateParams(D, polarity="both"))
+    a = locate_array(img, LP)
     dd, j = cKDTree(np.c_[x, y]).query(a[:, :2])
     ok = (dd < 0.3 * D) & _interior(img, a[:, 0], a[:, 1])
     return img, a[ok], lt[j[ok]]
@@ -80,7 +79,7 @@ def _located(look, seed=21):
 @functools.lru_cache(maxsize=None)
 def _trained(look):
     (h, *_), (l, *_) = _refs(look)
-    return S.train_from_references(h, l, D, locate_params=LocateParams(D, polarity="both"))
+    return S.train_from_references(h, l, D, locate_params=LP)
 
 
 # --- the new looks -----------------------------------------------------------------
@@ -209,9 +208,80 @@ def test_references_label_every_look_at_the_bead_centres(look):
     assert min(accs) >= 0.97, accs
 
 
-@pytest.mark.parametrize("look", LOCATOR_OK)
+GLASS_LOOKS = tuple(k for k in LOOKS if LOOKS[k].light in ("clear_glass", "glass"))
+
+
+@pytest.mark.parametrize("look", GLASS_LOOKS)
+def test_locator_finds_glass_as_well_as_steel(look):
+    """Polarity "any" finds >= 95 % of the glass beads (rims around the backdrop) and of the
+    beads of the other species under frontal light (>= 85 % under oblique light, where a dark
+    steel bead's shadowed side has no edge), with few detections off the beads; the band-pass
+    "both" locator finds 12-50 % of the glass on the same beds."""
+    img, x, y, lt = _mixed(look, SEED)
+    inside = _interior(img, x, y)
+    rec = {}
+    for pol in ("any", "both"):
+        a = locate_array(img, LocateParams(D, polarity=pol))
+        dd, _ = cKDTree(a[:, :2]).query(np.c_[x, y])
+        rec[pol] = (np.mean(dd[inside & ~lt] < 0.3 * D), np.mean(dd[inside & lt] < 0.3 * D))
+        if pol == "any":
+            dd, _ = cKDTree(np.c_[x, y]).query(a[:, :2])
+            off = np.mean(dd[_interior(img, a[:, 0], a[:, 1])] >= 0.3 * D)
+    heavy, light = rec["any"]
+    frontal = LOOKS[look].elevation_deg == 90.0
+    assert light >= 0.95, rec
+    assert heavy >= (0.95 if frontal else 0.85), rec
+    assert off <= (0.08 if frontal else 0.3), off
+    assert light >= rec["both"][1], rec
+
+
+def test_polarity_any_in_strips_and_with_a_background_finds_what_the_whole_frame_does():
+    # the tracker locates column strips of the band (ptv.locate.band_strips), with margins
+    img, x, y, lt = _mixed("steel-clearglass-bright-oblique", SEED)
+    bg = np.full(img.shape, 20.0, np.float32)
+    h, w = img.shape
+    m = int(2 * D)
+    strips = [(0, h, 0, w // 2 + m, 0.0, float(w // 2)), (10, h, w // 2 - m, w, float(w // 2), float(w))]
+    whole = locate_array(img, LP, background=bg)
+    parts = locate_array(img, LP, background=bg, strips=strips)
+    right = parts[:, 0] >= w // 2
+    assert np.all(parts[right, 1] >= 10 + 0.5 * D)   # (the second strip starts at row 10)
+    inside = whole[:, 1] > 10 + 2 * D
+    dd, _ = cKDTree(parts[:, :2]).query(whole[inside, :2])
+    assert np.mean(dd < 0.01) >= 0.97
+    n_parts = int(np.sum(parts[:, 1] > 10 + 2 * D))
+    assert abs(n_parts - int(inside.sum())) <= 0.03 * n_parts + 3
+
+
+def test_polarity_any_on_an_empty_textured_backdrop_needs_the_background():
+    """Above a bed (the heap's free surface), a textured backdrop has bead-sized blobs that the
+    polarity-free locator finds; with the static background subtracted it finds none there,
+    and still the beads."""
+    from heapseg.synthetic.looks import _look
+    from heapseg.synthetic.packing import pack_discs
+
+    lk, shape = _look("steel-clearglass-bright-frontal"), (150, 300)
+    p = pack_discs((D / 2, D / 2, shape[1] - D / 2, shape[0] - D / 2), D, rng=SEED)
+    keep = p.y > 60                                   # rows 0-60: only the backdrop
+    x, y, dia = p.x[keep], p.y[keep], p.diameter[keep]
+    lt = np.random.default_rng(SEED).random(len(x)) < 0.5
+    style = look_style(lk, shape, seed=SEED + 1000)
+    img = render_frame(shape, x, y, dia, lt, heavy_material=lk.heavy, light_material=lk.light, style=style, rng=1)
+    bg = np.mean([render_frame(shape, x[:0], y[:0], dia[:0], lt[:0], heavy_material=lk.heavy,
+                               light_material=lk.light, style=style, rng=s).astype(float) for s in range(4)], axis=0)
+    beads = _interior(img, x, y) & (y > 60 + D)
+    for bgi, empty_ok in ((None, False), (bg, True)):
+        a = locate_array(img, LP, background=bgi)
+        empty = int(np.sum(a[:, 1] < 60 - D))
+        assert (empty == 0) == empty_ok, empty
+        dd, _ = cKDTree(a[:, :2]).query(np.c_[x, y])
+        assert np.mean(dd[beads] < 0.3 * D) >= 0.9
+
+
+@pytest.mark.parametrize("look", list(LOOKS))
 def test_references_label_located_beads(look):
-    """The whole chain: references located like the video, labels on the located beads."""
+    """The whole chain on every look, tuning and held out: references located like the video,
+    >= 97 % right on the located beads."""
     clf = _trained(look)
     assert clf.cv_accuracy >= 0.97
     assert min(clf.n_train) >= 100
@@ -293,19 +363,14 @@ def _unsup(f, **kw):
 @pytest.mark.parametrize("look", list(LOOKS))
 def test_unsupervised_is_right_or_warns(look):
     """Without references: >= 95 % correct, or a one-line SpeciesWarning naming the problem."""
-    for seed in (21, 22):
-        if look in LOCATOR_OK:
-            img, a, truth = _located(look, seed)
-            f = S.features_at(img, a[:, 0], a[:, 1], D)
-        else:
-            img, x, y, lt = _mixed(look, seed)
-            f, keep = _true_features(img, x, y, seed, shifted=False)
-            truth = lt[keep]
+    for seed in (SEED, SEED + 1):
+        img, a, truth = _located(look, seed)
+        f = S.features_at(img, a[:, 0], a[:, 1], D)
         # which class is light, left to the brightness rule: named as unverified, priced in
         clf, checks, msgs = _unsup(f, c0=0.5)
         assert any("unverified" in m for m in msgs)
         _, conf = clf.predict(f)
-        # (the rule held on 7 of the 10 looks: on the others every label is swapped, so no
+        # (the rule held on 10 of the 13 looks: on the others every label is swapped, so no
         # label may claim more than 0.7)
         assert conf.max() <= S.IDENTITY_PRIOR + 1e-9
         # the caller says which species is the brighter (as the experimenter knows): now the
@@ -318,6 +383,29 @@ def test_unsupervised_is_right_or_warns(look):
         assert acc >= 0.95 or msgs, (look, acc)
         if not msgs:  # calibrated when nothing is flagged
             assert conf.mean() <= acc + 0.02, (look, conf.mean(), acc)
+
+
+@pytest.mark.parametrize("look, equal", [("steel-clearglass-dark-frontal", True),
+                                         ("steel-clearglass-dark-oblique", True),
+                                         ("steel-ceramic", False), ("steel-glass", False),
+                                         ("steel-clearglass-bright-oblique", False)])
+def test_unsupervised_says_when_brightness_cannot_tell_which_class_is_light(look, equal):
+    """Clear glass over a dark backdrop is about as bright as steel (and the rule 'brighter =
+    light' swaps every label there): one line says the identity cannot be told by brightness;
+    where the classes differ in brightness it stays quiet (and the rule holds)."""
+    img, a, truth = _located(look)
+    f = S.features_at(img, a[:, 0], a[:, 1], D)
+    clf, checks, msgs = _unsup(f)
+    hit = [m for m in msgs if "cannot be told by brightness" in m]
+    assert len(hit) == (1 if equal else 0), msgs
+    assert (checks["brightness_d"] < 2.0) == equal
+    assert checks["brightness_ok"] is (not equal)
+    if not equal:  # and the rule holds there
+        lab, _ = clf.predict(f)
+        assert np.mean((lab == "light") == truth) >= 0.95
+    # a c0 far from 1/2 settles the identity instead: no brightness problem then
+    _, checks, msgs = _unsup(f, c0=0.25)
+    assert not [m for m in msgs if "cannot be told by brightness" in m]
 
 
 def test_unsupervised_flags_the_issue_failure():
@@ -369,7 +457,7 @@ def test_unsupervised_identity_from_c0_and_from_the_caller():
 def test_label_frame_and_label_tracks():
     clf = _trained("steel-clearglass-dark-frontal")
     frames = [_mixed("steel-clearglass-dark-frontal", s)[0] for s in (21, 22)]
-    feats = [locate_frame(img, LocateParams(D, polarity="both")) for img in frames]
+    feats = [locate_frame(img, LP) for img in frames]
     out = S.label_frame(frames[0], feats[0], clf)
     assert list(out.columns[:4]) == list(feats[0].columns)
     assert set(out["species"]) <= {"heavy", "light"}
@@ -445,7 +533,7 @@ def test_segregation_of_a_glass_steel_video_with_reference_labels():
     df = df[(df["x"] >= 0) & (df["x"] <= shape[1] - 1) & (df["y"] >= 0) & (df["y"] <= shape[0] - 1)]
     heavy = [render_pure(look, "heavy", shape=shape, seed=41)[0]]
     light = [render_pure(look, "light", shape=shape, seed=42)[0]]
-    clf = S.train_from_references(heavy, light, D, locate_params=LocateParams(D, polarity="both"))
+    clf = S.train_from_references(heavy, light, D, locate_params=LP)
     # every 5th frame labelled (as a tracker may), one label per track from its labelled rows
     frames = {st.frame: video.render(st) for st in video.states(n0, n1) if st.frame % 5 == 0}
     rel = S.track_species(S.label_tracks(df.drop(columns=["species", "species_conf"]), frames, clf))

@@ -76,8 +76,11 @@ def test_references_label_the_tracked_glass_steel_beads(glass_steel, every):
     assert sm["kind"] == "references" and sm["cv_accuracy"] >= 0.97
     assert sm["n_train"]["heavy"] > 100 and sm["n_train"]["light"] > 100
     assert sm["reliability"] and sm["label_every"] == every
-    # one label per track
+    # one label per track, and its calibrated probability of being light on every row
     assert (t.groupby("particle")["species"].nunique() == 1).all()
+    assert (t.groupby("particle")["p_light"].nunique() == 1).all()
+    np.testing.assert_array_equal(t["p_light"] > 0.5, t["species"] == "light")
+    np.testing.assert_allclose(t["species_conf"], np.maximum(t["p_light"], 1 - t["p_light"]), atol=1e-4)
 
 
 def test_without_references_the_wrong_labels_come_with_one_warning_line(glass_steel):
@@ -187,3 +190,25 @@ def test_report_shows_the_species_warning_without_references(tmp_path):
                           heavy="steel", density_ratio=None, c0=0.5)
     md = write_report(exp, tmp_path).read_text()
     assert msg in md and "no references" in md
+
+
+def test_polarity_any_tracks_glass_as_well_as_steel(glass_steel):
+    """The tracker with the polarity-free locator and references: glass beads are found as often
+    as steel ones (the band-pass "both" misses a third or more of each on this look), and
+    labelled right."""
+    video, states, frames, heavy, light = glass_steel
+    t = track_frames(frames, D, surface=video.surface, polarity="any", workers=0, c0=0.5,
+                     heavy_ref=heavy, light_ref=light)
+    got, true = _matched(t, states)
+    assert np.mean(got == true) >= 0.97
+    rec = {True: [], False: []}
+    for st in states:
+        g = t[t["frame"] == st.frame]
+        if not len(g):
+            continue
+        dd, _ = cKDTree(g[["x", "y"]].to_numpy()).query(np.c_[st.x, st.y])
+        near = dd < 1.5 * D  # the beads of the tracked band
+        for sp in (True, False):
+            rec[sp].append(np.mean(dd[near & (st.light == sp)] < 0.3 * D))
+    glass, steel = np.mean(rec[True]), np.mean(rec[False])
+    assert glass >= 0.8 and steel >= 0.8 and abs(glass - steel) <= 0.1, (glass, steel)
