@@ -406,8 +406,8 @@ def load_experiment(path, check_files: bool = True) -> Experiment:
                 ck.fail(f"[video] frames = {frames!r} reaches past the end of {vpath.name}, which has {n} frames "
                         f"(0-{n - 1}): use an end of at most {n}")
         polarity = v.get("polarity")
-        if polarity is not None and polarity not in ("bright", "dark", "both"):
-            ck.fail(f"[video] polarity must be \"bright\", \"dark\" or \"both\", got {polarity!r}")
+        if polarity is not None and polarity not in ("bright", "dark", "both", "any"):
+            ck.fail(f"[video] polarity must be \"bright\", \"dark\", \"both\" or \"any\", got {polarity!r}")
         if "background" in v:
             ck.file(base, v, "video", "background", check_files)
         # species references for the video (default: the deposit's): both or neither

@@ -48,8 +48,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--frames", default=None, help="frame range A:B[:S] (0-based, B exclusive, step S)")
     t.add_argument("--background", default=None,
                    help="static background image (same size as the frames) subtracted before locating")
-    t.add_argument("--polarity", choices=("bright", "dark", "both"), default="bright",
-                   help="beads brighter than their surroundings (default), darker, or both kinds")
+    t.add_argument("--polarity", choices=("bright", "dark", "both", "any"), default="bright",
+                   help="beads brighter than their surroundings (default), darker, both kinds, or any look: "
+                        "centres of radial symmetry of the edges, for clear glass (a bright rim around what lies "
+                        "behind it) next to steel; give --background when a textured backdrop is in view")
     t.add_argument("--heavy-ref", default=None, metavar="IMG",
                    help="still or short video of a pure heavy bed (same lighting and bead size): with --light-ref, "
                         "the species are labelled by a classifier trained on them (cross-validated accuracy in "

@@ -68,6 +68,12 @@ def test_polarity_background_and_c0_reach_the_steps(tmp_path):
     p = _video_params(exp)
     assert p.polarity == "both" and p.background == str(tmp_path / "bg.png")
     assert _c_feed(exp) == 0.3
+    # "any" (radial symmetry of the edges: clear glass next to steel) reaches the tracker too;
+    # an unknown one is refused with the choices named
+    p = _video_params(load_experiment(_write(tmp_path, text.replace('polarity = "both"', 'polarity = "any"'))))
+    assert p.polarity == "any"
+    with pytest.raises(InputError, match='"any"'):
+        load_experiment(_write(tmp_path, text.replace('polarity = "both"', 'polarity = "glass"')))
 
 
 @pytest.mark.parametrize("bad, fragment", [
