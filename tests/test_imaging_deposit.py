@@ -52,7 +52,10 @@ def test_per_column_calibration_beats_mean_calibration_under_a_gradient(bed):
     e_cols = np.abs(cols.profile.c_light_raw - truth)
     e_mean = np.abs(mean.profile.c_light_raw - truth)
     # with a 15 % gradient the mean calibration is biased at the ends; per column it is not
+    # (measured: RMS 0.035, max 0.089, ends 0.046 against RMS 0.008, max 0.029, ends 0.012)
     assert e_mean.iloc[[0, 1, -2, -1]].mean() > 2 * e_cols.iloc[[0, 1, -2, -1]].mean()
+    rms_cols, rms_mean = np.sqrt(np.mean(e_cols ** 2)), np.sqrt(np.mean(e_mean ** 2))
+    assert rms_cols < 0.015 and rms_mean > 2.5 * rms_cols, (rms_cols, rms_mean)
 
 
 def test_uniform_fifty_fifty_bed_gives_one_half_in_every_bin():

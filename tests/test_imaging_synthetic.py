@@ -147,6 +147,9 @@ def test_standard_error_matches_the_scatter_about_the_requested_profile():
         z += list((p.c_light_raw - e) / p.stderr)
         n = np.asarray(tr["n_particles"])
         ratio += list(p.stderr / np.sqrt(np.maximum(e * (1 - e), 1e-3) / n))
+    # measured: RMS 1.13 over these 60 bins (1.01, 1.10, 1.27 per still; 0.82-1.37 over seeds
+    # 21-26), median stderr / binomial 0.99 (0.91-1.05 per still).  An RMS of 60 unit normals
+    # scatters by ~0.09: the bounds are ~3 of that either side of 1.1.
     rms_z = float(np.sqrt(np.mean(np.square(z))))
-    assert 0.7 < rms_z < 1.5, rms_z
-    assert 0.6 < float(np.median(ratio)) < 1.5       # and it is about the binomial error of the beads
+    assert 0.8 < rms_z < 1.4, rms_z
+    assert 0.8 < float(np.median(ratio)) < 1.2, np.median(ratio)   # about the binomial error of the beads

@@ -39,7 +39,7 @@ def test_frontal_centroid_within_0p1_px(material, ss):
     img = render_frame(SHAPE, x, y, d, True, light_material=material, style=style)
     c = _centroids(img, x, y, style.background * 255)
     err = np.hypot(c[:, 0] - x, c[:, 1] - y)
-    assert err.max() < 0.05, err.max()  # issue: within 0.1 px; measured <= 0.025 px
+    assert err.max() < 0.03, err.max()  # issue: within 0.1 px; measured 0.006-0.025 px (glass, ss 1)
     assert centroid_offset(10.0, material, style) == pytest.approx((0.0, 0.0), abs=1e-9)
 
 
@@ -53,7 +53,7 @@ def test_oblique_light_shift_matches_truth(material):
     # light from the left and a little above: the centroid moves left and up
     assert np.all(off[:, 0] < -0.1) and np.all(off[:, 1] < 0)
     measured = c - np.c_[x, y]
-    assert np.abs(measured - off).max() < 0.05
+    assert np.abs(measured - off).max() < 0.03      # measured 0.020-0.027 px
     # and the shift is real: ignoring it would be off by more than the tolerance
     assert np.abs(measured).max(axis=0)[0] > 0.1
     # the truth section written beside images states the same shift (per diameter)
