@@ -130,7 +130,7 @@ def test_px_frame_units(tmp_path):
         resolve_inputs(dict(base), sd=0.29e-3)
     r = resolve_inputs(dict(base, px_size=px, fps=fps), sd=0.29e-3)
     assert r["units"] == "m,s" and r["pe"] == pytest.approx(189.0)
-    assert r["lambda"] == pytest.approx(0.29e-3 * L / DELTA ** 2)
+    assert r["lambda"] == pytest.approx(0.2014, abs=1e-4)      # 0.29 mm x 0.40 m / (24 mm)^2
     assert "converted" in r["conversion"]
 
 

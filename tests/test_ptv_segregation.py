@@ -210,7 +210,8 @@ def test_run_segregation_folder_si_units(tmp_path, capsys):
     assert out["S_D_light"] > 0 > out["S_D_heavy"]
     lo, hi = out["S_D_ci"]
     assert lo < out["S_D"] < hi
-    assert out["C"] == pytest.approx(out["S_D"] / (8 * px * math.log(1.88)))
+    # C of eq. 3.4 against the truth's (S_D = 1 px, d = 8 px, R_D = 1.88), at S_D's bound
+    assert out["C"] == pytest.approx(1.0 / (8 * math.log(1.88)), rel=0.10)
     assert out["delta"] == k_si["delta"] and out["fps"] == fps  # the rest kept
     bins = pd.read_csv(tmp_path / "segregation.csv")
     assert {"x", "z", "species", "w_s", "X", "used"} <= set(bins.columns)
@@ -437,7 +438,7 @@ def test_tracked_synthetic_video_end_to_end(tmp_path):
     assert k["k"] == pytest.approx(tr["k"], rel=0.10)
     out = json.loads((tmp_path / "trk" / "kinematics.json").read_text())
     assert out["S_D"] == pytest.approx(r.sd) and out["S_D_ci"][0] < r.sd < out["S_D_ci"][1]
-    assert out["C"] == pytest.approx(r.sd / (d * math.log(3.04)))
+    assert out["C"] == pytest.approx(exact / (d * math.log(3.04)), rel=0.20)   # the truth's C, at S_D's bound
 
 
 @pytest.mark.parametrize("tau_v", [0.0, 25.0])

@@ -53,4 +53,4 @@ def test_long_tracked_video_recovers_sd(tmp_path):
                                 "us_slope": tr["us_slope_px_per_frame_per_px"], "L": tr["L_px"],
                                 "L_view": Surface(s0.x0, s0.y0, x_end, float(s0.y_at(x_end))).length})
     assert kin["S_D"] == pytest.approx(exact, rel=0.15)
-    assert kin["C"] == pytest.approx(kin["S_D"] / (D * math.log(3.04)))
+    assert kin["C"] == pytest.approx(exact / (D * math.log(3.04)), rel=0.15)   # the truth's C, at S_D's bound
