@@ -47,6 +47,7 @@ class Defect:
     patterns: tuple           # (regex, replacement) alternatives; the first that matches once is used
     tests: tuple              # test files to run
     extra: dict = field(default_factory=dict)
+    matches: int = 1          # how many places the pattern must match (all are patched)
 
 
 DEFECTS = [
@@ -55,7 +56,8 @@ DEFECTS = [
            ((r"_kernel\.march\(\s*\n(\s*)pe,", r"_kernel.march(\n\g<1>2.0 * pe,"),
             (r"_kernel\.march\(pe,", r"_kernel.march(2.0 * pe,")),
            ("tests/test_model_solver.py", "tests/test_model_cli.py", "tests/test_model_reference.py",
-            "tests/test_chain_theory.py", "tests/test_model_compare_fit.py")),
+            "tests/test_chain_theory.py", "tests/test_model_compare_fit.py"),
+           matches=2),          # the march and its second-order fallback
     Defect("model-SD-x1.3", "S_D x 1.3 in the model parameters (eq. 3.4, segregation_length)",
            "model/params.py",
            ((r"return C \* d \* math\.log\(r\)", "return 1.3 * C * d * math.log(r)"),),
@@ -101,10 +103,10 @@ def apply(defect: Defect, tree: Path) -> str:
     text = path.read_text()
     for pat, rep in defect.patterns:
         new, n = re.subn(pat, rep, text)
-        if n == 1:
+        if n == defect.matches:
             path.write_text(new)
             return pat
-    raise SystemExit(f"{defect.name}: none of its patterns matches {defect.file} exactly once "
+    raise SystemExit(f"{defect.name}: none of its patterns matches {defect.file} exactly {defect.matches}x "
                      "(the source changed: update the defect)")
 
 
@@ -168,13 +170,17 @@ def main(argv=None) -> int:
             rows.append((d, len(res), failed, physics, wall))
             print(f"{d.name}: {len(res)} tests run, {len(failed)} fail ({len(physics)} physics), {wall:.0f} s",
                   flush=True)
-            for k in physics[:12]:
-                print(f"    {short(k)}")
+            for k in failed:
+                print(f"    {short(k)}{'' if k in physics else '   (resolution only)'}")
     lines = ["| planted defect | tests run | fail | physics tests failing (first few) | caught |",
              "| --- | --- | --- | --- | --- |"]
     for d, n, failed, physics, _ in rows:
         shown = ", ".join(f"`{short(k)}`" for k in physics[:4]) + (f" + {len(physics) - 4} more" if len(physics) > 4 else "")
         lines.append(f"| {d.what} | {n} | {len(failed)} | {shown or '—'} | {'yes' if physics else '**no**'} |")
+    lines += ["", "Every failing test, per defect:", ""]
+    for d, n, failed, physics, wall in rows:
+        lines.append(f"- **{d.name}** ({len(failed)} of {n}, {wall:.0f} s): "
+                     + (", ".join(f"`{short(k)}`" + ("" if k in physics else " (resolution)") for k in failed) or "none"))
     table = "\n".join(lines)
     print()
     print(table)

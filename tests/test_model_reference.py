@@ -31,10 +31,12 @@ from heapseg.model import measured, plug_flow, solve
 from reference.model_reference import (Profile, chute_reference, exponential_profile,
                                        heap_reference, richardson)
 
-# model.solve's accuracy spec at default resolution is 2e-3 (docs/model.md); the
-# oracle adds at most 5e-4 (asserted in every comparison)
-DEPOSIT_TOL = 2.5e-3
-REF_TOL = 5e-4
+# model.solve at its default resolution is 2.7-3.6e-4 from the oracle on the heap cases
+# below (3.1e-4 with a callable Lambda); the bound leaves ~1.7x of that, with the oracle's
+# own error (<= 1.1e-4, asserted below 1.5e-4 in every comparison).  (The solver's
+# resolution spec, 2e-3 against a converged solve, is checked in test_model_solver.)
+DEPOSIT_TOL = 6e-4
+REF_TOL = 1.5e-4
 X_OUT = np.r_[0.0, np.geomspace(1e-3, 0.99, 300)]
 CMP = (X_OUT > 0.02) & (X_OUT <= 0.99)   # the deposit's sqrt(x) inlet start is excluded
 
@@ -176,7 +178,7 @@ def test_solve_plug_flow_relaxes_to_the_segregation_diffusion_balance(pe, lam, s
     sol = solve(pe, lam, c0=c0, kinematics=plug_flow(shear), nx=200, nz=320)
     exact = _balance_profile(pe * lam * shear, c0, sol.z)
     col = sol.c[:, -1]
-    assert np.abs(col - exact).max() < 3e-4       # measured 6.4e-5, 1.2e-5
+    assert np.abs(col - exact).max() < 1.5e-4     # measured 6.4e-5, 1.2e-5
     # steady by x = 1 (the analytic profile is the x -> infinity state)
     assert np.abs(sol.field_at([0.9])[:, 0] - col).max() < 1e-3
     # the interface thickness is 1/(Pe Lam h): with D halved it would be half as thick
@@ -209,7 +211,7 @@ def test_solve_deposit_matches_the_oracle(pe, lam, c0):
 
 
 def test_solve_field_matches_the_oracle_figure10_top():
-    """The whole c(x, z), not only its bottom row: columns at x = 0.1 ... 0.8 within 3e-3
+    """The whole c(x, z), not only its bottom row: columns at x = 0.1 ... 0.8 within 1.5e-3
     (measured 0.3-0.85e-3 with the default 80 cells), at the solver's cell centres."""
     ref_dep, _, coarse, fine = _oracle(189.0, 0.21)
     sol = solve(189.0, 0.21)
@@ -221,7 +223,7 @@ def test_solve_field_matches_the_oracle_figure10_top():
         # finely than the solver's (clustered, 64-160) cells would
         col = sol.field_at([X_OUT[i]])[:, 0]
         ref_on_cells = np.interp(sol.z, coarse.z, ref_col)
-        assert np.abs(col - ref_on_cells).max() < 3e-3, xq
+        assert np.abs(col - ref_on_cells).max() < 1.5e-3, xq
 
 
 def test_solve_callable_lambda_matches_the_oracle():
@@ -235,8 +237,8 @@ def test_solve_callable_lambda_matches_the_oracle():
 
 def test_solve_measured_profile_matches_the_oracle():
     """A non-exponential profile f = e^{2z} + (1 + z)/2 given to model.measured as 21
-    samples (PCHIP-interpolated there, exact in the oracle): deposit within 2.5e-3
-    (measured 1.2e-3); the exponential profile at the same Pe, Lambda is 0.2 away."""
+    samples (PCHIP-interpolated there, exact in the oracle): deposit within 1.5e-3
+    (measured 9.7e-4); the exponential profile at the same Pe, Lambda is 0.2 away."""
     prof = Profile(f=lambda z: np.exp(2 * z) + 0.5 * (1 + z),
                    P=lambda z: (np.exp(2 * z) - math.exp(-2)) / 2 + 0.25 * (1 + z) ** 2,
                    df=lambda z: 2 * np.exp(2 * z) + 0.5 + 0 * z)
@@ -244,5 +246,5 @@ def test_solve_measured_profile_matches_the_oracle():
     assert ref_err[CMP].max() < REF_TOL
     zs = np.linspace(-1, 0, 21)
     sol = solve(189.0, 0.21, kinematics=measured(zs, prof.f(zs)))
-    assert np.abs(sol.deposit_at(X_OUT) - ref)[CMP].max() < DEPOSIT_TOL
+    assert np.abs(sol.deposit_at(X_OUT) - ref)[CMP].max() < 1.5e-3     # + the PCHIP of 21 samples
     assert np.abs(solve(189.0, 0.21).deposit_at(X_OUT) - ref)[CMP].max() > 0.1
