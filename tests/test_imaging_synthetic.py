@@ -76,16 +76,18 @@ def test_sixteen_bit_image_gives_the_same_profile_as_its_eight_bit_version(dep16
 
 @pytest.mark.parametrize("alpha, light_material, seed", [(20.0, "ceramic", 1), (18.0, "glass", 2),
                                                         (21.0, "hd_ceramic", 3)])
-def test_auto_surface_angle_within_half_a_degree_and_auto_box_profile(alpha, light_material, seed):
+def test_auto_surface_angle_within_0p2_degree_and_auto_box_profile(alpha, light_material, seed):
     dep = make_deposit(_scene(surface=default_surface(alpha_deg=alpha, top=35.0), light_material=light_material,
                               seed=seed, box_height=50.0))
     tr = dep.truth
     surf, a = detect_surface(dep.image)
-    assert abs(a - tr["alpha_deg"]) < 0.5
-    # the line lies on the tops of the uppermost beads (the truth's surface) within half a bead
+    # measured: angle +0.117 / +0.042 / -0.010 deg; line 0.57-2.7 px below the truth at its
+    # ends; downstream end -7 / +4 / 0 px from the wall (two more seeds: within 0.02 deg, 1.9 px)
+    assert abs(a - tr["alpha_deg"]) < 0.2
+    # the line lies on the tops of the uppermost beads (the truth's surface) within 0.4 bead
     true = Surface.from_points(tr["surface"])
     for x in (true.x0, true.x1):
-        assert abs(surf.y_at(x) - true.y_at(x)) < 0.5 * tr["diameter_px"]
+        assert abs(surf.y_at(x) - true.y_at(x)) < 0.4 * tr["diameter_px"]
     assert surf.x1 == pytest.approx(true.x1, abs=tr["diameter_px"])       # the wall
     # the whole automatic chain: detected surface, box below it, compared with the truth
     # realised in that very box (counted from the drawn beads)
