@@ -88,7 +88,7 @@ def test_linking_and_species(heap, tracked):
 def test_kinematics_within_bounds(heap, tracked):
     root, v, truth = heap
     out, k = tracked
-    assert abs(k["alpha_deg"] - truth["alpha_deg"]) < 0.5
+    assert abs(k["alpha_deg"] - truth["alpha_deg"]) < 0.1      # measured +0.007 / +0.020 / +0.011 deg
     # u_s(x) against eq. 3.1 on the truth's streamwise axis (the detected surface starts
     # where the particles do, a few px from the truth's upstream point)
     p = pd.read_csv(out / "profiles.csv")
@@ -98,10 +98,16 @@ def test_kinematics_within_bounds(heap, tracked):
     x_img, y_img = s_det.to_image(p["x"].to_numpy(), 0 * p["x"].to_numpy())
     x_true, _ = s_true.to_surface(x_img, y_img)
     us_true = truth["us_inlet_px_per_frame"] * (1 - x_true / truth["L_px"])
-    assert np.sqrt(np.mean((p["u_s"] - us_true) ** 2)) / truth["us_inlet_px_per_frame"] < 0.03
+    # measured (video seeds 4 / 5 / 6): RMS 1.0 / 1.5 / 1.0 % of u_s0; mean relative error where
+    # u_s > 0.2 u_s0 +1.8 / +1.6 / +1.1 %.  The RMS alone would let a u_s 5 % low through (its
+    # RMS is 1.7-2.1 % of u_s0, u_s falling to 0), the mean relative error does not (-3.3 to -3.9 %).
+    assert np.sqrt(np.mean((p["u_s"] - us_true) ** 2)) / truth["us_inlet_px_per_frame"] < 0.025
+    fast = us_true > 0.2 * truth["us_inlet_px_per_frame"]
+    assert abs(np.mean(p["u_s"][fast] / us_true[fast] - 1)) < 0.025
+    # delta -6.4 / -4.1 / -3.0 %, k -6.4 / -3.5 / -2.8 %, rise -6.7 / -4.1 / -6.7 %
     assert k["delta"] == pytest.approx(truth["delta_px"], rel=0.10)
     assert k["k"] == pytest.approx(truth["k"], rel=0.10)
-    assert k["rise_velocity"] == pytest.approx(truth["rise_velocity_px_per_frame"], rel=0.15)
+    assert k["rise_velocity"] == pytest.approx(truth["rise_velocity_px_per_frame"], rel=0.10)
     assert k["L"] == pytest.approx(truth["L_px"], rel=0.05)
     assert k["q"] == pytest.approx(truth["q_px2_per_frame"], rel=0.10)
 
