@@ -27,8 +27,13 @@ DATA = Path(__file__).parent / "data" / "dem" / "dem_case.npz"
 
 
 def _shared_case(tmp_path_factory):
-    """Render + track + segregation + deposit profile once per test session (across xdist workers)."""
-    root = tmp_path_factory.getbasetemp().parent / "dem_case_shared"
+    """Render + track + segregation + deposit profile once per test session (across xdist workers).
+
+    The folder is this session's: under xdist the workers' basetemps share the session's
+    parent; without xdist the basetemp's parent is /tmp/pytest-of-USER itself, shared by every
+    session ever run, so a result of older code would be reused and the tests could not fail."""
+    base = tmp_path_factory.getbasetemp()
+    root = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "dem_case_shared"
     done = root / "done.json"
     lock = root.with_suffix(".lock")
     for _ in range(1200):
