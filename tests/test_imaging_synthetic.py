@@ -76,16 +76,18 @@ def test_sixteen_bit_image_gives_the_same_profile_as_its_eight_bit_version(dep16
 
 @pytest.mark.parametrize("alpha, light_material, seed", [(20.0, "ceramic", 1), (18.0, "glass", 2),
                                                         (21.0, "hd_ceramic", 3)])
-def test_auto_surface_angle_within_half_a_degree_and_auto_box_profile(alpha, light_material, seed):
+def test_auto_surface_angle_within_0p2_degree_and_auto_box_profile(alpha, light_material, seed):
     dep = make_deposit(_scene(surface=default_surface(alpha_deg=alpha, top=35.0), light_material=light_material,
                               seed=seed, box_height=50.0))
     tr = dep.truth
     surf, a = detect_surface(dep.image)
-    assert abs(a - tr["alpha_deg"]) < 0.5
-    # the line lies on the tops of the uppermost beads (the truth's surface) within half a bead
+    # measured: angle +0.117 / +0.042 / -0.010 deg; line 0.57-2.7 px below the truth at its
+    # ends; downstream end -7 / +4 / 0 px from the wall (two more seeds: within 0.02 deg, 1.9 px)
+    assert abs(a - tr["alpha_deg"]) < 0.2
+    # the line lies on the tops of the uppermost beads (the truth's surface) within 0.4 bead
     true = Surface.from_points(tr["surface"])
     for x in (true.x0, true.x1):
-        assert abs(surf.y_at(x) - true.y_at(x)) < 0.5 * tr["diameter_px"]
+        assert abs(surf.y_at(x) - true.y_at(x)) < 0.4 * tr["diameter_px"]
     assert surf.x1 == pytest.approx(true.x1, abs=tr["diameter_px"])       # the wall
     # the whole automatic chain: detected surface, box below it, compared with the truth
     # realised in that very box (counted from the drawn beads)
@@ -147,6 +149,9 @@ def test_standard_error_matches_the_scatter_about_the_requested_profile():
         z += list((p.c_light_raw - e) / p.stderr)
         n = np.asarray(tr["n_particles"])
         ratio += list(p.stderr / np.sqrt(np.maximum(e * (1 - e), 1e-3) / n))
+    # measured: RMS 1.13 over these 60 bins (1.01, 1.10, 1.27 per still; 0.82-1.37 over seeds
+    # 21-26), median stderr / binomial 0.99 (0.91-1.05 per still).  An RMS of 60 unit normals
+    # scatters by ~0.09: the bounds are ~3 of that either side of 1.1.
     rms_z = float(np.sqrt(np.mean(np.square(z))))
-    assert 0.7 < rms_z < 1.5, rms_z
-    assert 0.6 < float(np.median(ratio)) < 1.5       # and it is about the binomial error of the beads
+    assert 0.8 < rms_z < 1.4, rms_z
+    assert 0.8 < float(np.median(ratio)) < 1.2, np.median(ratio)   # about the binomial error of the beads
