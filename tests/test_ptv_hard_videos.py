@@ -29,6 +29,7 @@ generator's parameter 0.05: the overlap relaxation cages a persistent walk.
 """
 
 import json
+import os
 
 import pandas as pd
 import pytest
@@ -40,7 +41,11 @@ from plain_truth import plain_diffusive_D, plain_sd
 @pytest.fixture(scope="module", params=[0.0, 10.0, 25.0], ids=lambda t: f"tau{t:g}")
 def hard(request, tmp_path_factory):
     tau = request.param
-    base = tmp_path_factory.getbasetemp().parent / "hardvideos"
+    # this session's folder: under xdist the workers' basetemps share the session's parent;
+    # without xdist that parent is /tmp/pytest-of-USER itself, shared by every session ever run
+    # (older code's results would be reused and the tests could not fail)
+    tmp = tmp_path_factory.getbasetemp()
+    base = (tmp.parent if os.environ.get("PYTEST_XDIST_WORKER") else tmp) / "hardvideos"
     out = hv.tracked(base, tau)
     v = hv.make_video(tau)
     return tau, v, v.truth(), out, json.loads((out / "trk" / "kinematics.json").read_text())
