@@ -71,8 +71,9 @@ class DemSetup(DemParams):
         Look of the light beads: ``"ceramic"`` (default: the pair of the paper's PTV
         images, Figure 2b, which heap-ptv labels reliably), ``"glass"``, ``"hd_ceramic"``,
         or ``"auto"`` (the Table 1 material nearest in density, :func:`light_material_for`).
-        The look does not change the physics.  Under this lighting heap-ptv finds only
-        ~6 % of the rendered glass beads (docs/dem.md), so glass is not the default.
+        The look does not change the physics.  Under this lighting heap-ptv's default locator
+        finds ~8 % of the rendered glass beads, ``--polarity any`` 98 % but with u_s 9 % high
+        (docs/dem.md), so glass is not the default.
     light_elevation_deg : float
         Elevation of the light above the image plane (90 = frontal), from the upper left.
     bins : int
