@@ -475,23 +475,25 @@ class FieldAccumulator:
         ok = (ix >= 0) & (ix < len(self.xe) - 1) & (iz >= 0) & (iz < len(self.ze) - 1)
         return ix, iz, ok
 
-    def add(self, tracks: pd.DataFrame, first: int | None = None, stop: int | None = None) -> None:
-        """Count the pairs whose earlier frame is in ``[first, stop)`` (default: all)."""
-        if len(tracks) < 2:
-            return
+    def _sorted(self, tracks: pd.DataFrame):
+        """Rows sorted particle-major, frame-minor: ``key, frame, xs, zs, species code, particle``
+        (a particle's keys at most ``max_lag`` apart never reach the next particle's)."""
         p = tracks["particle"].to_numpy(np.int64)
         f = tracks["frame"].to_numpy(np.int64)
         f0 = int(f.min())
         span = int(f.max()) - f0 + self.max_lag + 1
         key = p * span + (f - f0)
         o = np.argsort(key, kind="stable")
-        key = key[o]
-        fs = f[o]
-        x = tracks["xs"].to_numpy(float)[o]
-        z = tracks["zs"].to_numpy(float)[o]
         sp = _species_codes(tracks["species"].to_numpy() if "species" in tracks.columns else None,
                             self._species)
         sp = np.zeros(len(key), np.int64) if sp is None else sp[o]
+        return (key[o], f[o], tracks["xs"].to_numpy(float)[o], tracks["zs"].to_numpy(float)[o], sp, p[o])
+
+    def add(self, tracks: pd.DataFrame, first: int | None = None, stop: int | None = None) -> None:
+        """Count the pairs whose earlier frame is in ``[first, stop)`` (default: all)."""
+        if len(tracks) < 2:
+            return
+        key, fs, x, z, sp, _ = self._sorted(tracks)
         start = np.ones(len(key), bool)
         if first is not None:
             start &= fs >= first
@@ -550,19 +552,8 @@ class FieldAccumulator:
         if len(tracks) < 2:
             return
         wbar = self.species_mean_w()
-        p = tracks["particle"].to_numpy(np.int64)
-        f = tracks["frame"].to_numpy(np.int64)
-        f0 = int(f.min())
-        span = int(f.max()) - f0 + self.max_lag + 1
-        key = p * span + (f - f0)
-        o = np.argsort(key, kind="stable")
-        key, fs = key[o], f[o]
-        x = tracks["xs"].to_numpy(float)[o]
-        z = tracks["zs"].to_numpy(float)[o]
-        sp = _species_codes(tracks["species"].to_numpy() if "species" in tracks.columns else None,
-                            self._species)
-        sp = np.zeros(len(key), np.int64) if sp is None else sp[o]
-        same = np.r_[p[o][1:] == p[o][:-1], False]
+        key, fs, x, z, sp, ps = self._sorted(tracks)
+        same = np.r_[ps[1:] == ps[:-1], False]
         gap = np.r_[np.diff(fs), 0]
         nx, nz = len(self.xe) - 1, len(self.ze) - 1
         ixm = np.clip(np.searchsorted(self.xe, x + 0.5 * np.r_[np.diff(x), 0.0], side="right") - 1, 0, nx - 1)
