@@ -62,7 +62,8 @@ def label_accuracy(tracks, video, start):
     return ok / max(n, 1), n
 
 
-def main(out, look="steel-clearglass-dark-frontal", n1=3300):
+def _rendered(out, look, n1):
+    """The glass-steel video with segregation as a TIFF stack in OUT (rendered once)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     lk = LOOKS[look]
@@ -75,6 +76,11 @@ def main(out, look="steel-clearglass-dark-frontal", n1=3300):
     if not tif.exists():
         write_video(video, tif, "tiff", start=N0, stop=n1, progress=False)
     print(f"rendered {n1 - N0} frames in {time.time() - t:.0f} s", flush=True)
+    return out, video, tif, shape
+
+
+def main(out, look="steel-clearglass-dark-frontal", n1=3300):
+    out, video, tif, shape = _rendered(out, look, n1)
     s0 = video.surface_at(N0)
     x_end = shape[1] - 10.0
     trk = out / "trk"
@@ -113,18 +119,7 @@ def main(out, look="steel-clearglass-dark-frontal", n1=3300):
 
 
 def main_wired(out, look, n1, polarity="any", bg=""):
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    lk = LOOKS[look]
-    shape = (580, 560)
-    style = look_style(look, shape, seed=101)
-    video = HeapVideo.fitting(n1, shape=shape, x1=1600.0, diameter_px=D, us_inlet=4.0, delta=80.0, D=0.08,
-                              sd=SD, heavy_material=lk.heavy, light_material=lk.light, style=style, seed=3)
-    t = time.time()
-    tif = out / "video.tiff"
-    if not tif.exists():
-        write_video(video, tif, "tiff", start=N0, stop=n1, progress=False)
-    print(f"rendered {n1 - N0} frames in {time.time() - t:.0f} s", flush=True)
+    out, video, tif, shape = _rendered(out, look, n1)
     s0 = video.surface_at(N0)
     x_end = shape[1] - 10.0
     hs = [render_pure(look, "heavy", shape=shape, seed=s)[0] for s in (41, 43)]
@@ -135,6 +130,7 @@ def main_wired(out, look, n1, polarity="any", bg=""):
 
         from heapseg.synthetic.render import render_frame
         e = np.zeros(0)
+        lk, style = LOOKS[look], look_style(look, shape, seed=101)
         b = np.mean([render_frame(shape, e, e, e, e.astype(bool), heavy_material=lk.heavy,
                                   light_material=lk.light, style=style, rng=k).astype(float) for k in range(4)], axis=0)
         background = out / "background.png"
