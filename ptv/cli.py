@@ -12,7 +12,8 @@ from heapseg.errors import CliParser, InputError, cli_terms, float_list, fractio
 
 #: library parameters (named in its errors) -> this CLI's flags
 FLAGS = ("diameter_px", "px_size", "fps", "frames", "surface", "background", "polarity", "workers",
-         "density_ratio", "diameter", "max_lag", "heavy_ref", "light_ref", "label_every")
+         "density_ratio", "diameter", "max_lag", "heavy_ref", "light_ref", "label_every",
+         "segment_frames")
 
 
 def _bins_args(p):
@@ -61,7 +62,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--feed-light-fraction", type=fraction, default=None, dest="c0",
                    help="light fraction of the feed c0: without references, the labels near the inlet are checked "
                         "against it")
-    t.add_argument("--workers", type=int, default=2, help="locating processes (default 2; 0 = in the main process)")
+    t.add_argument("--workers", type=int, default=2,
+                   help="processes (default 2; 0 = in the main process): a long video is cut into segments, each "
+                        "decoded, located and linked by one of them, then stitched; a shorter one is decoded once "
+                        "and located by them")
+    t.add_argument("--segment-frames", type=int, default=None, metavar="N",
+                   help="frames per segment of a long video (default 1000; 0 = never segment); finished segments "
+                        "are kept under OUT/.heapseg-staging, so the same command after a crash resumes")
     t.add_argument("--max-lag", type=positive_float, default=None, metavar="SECONDS",
                    help="longest lag of the MSD for D, seconds (needs --fps; default 256 frames)")
     t.add_argument("--out", required=True, help="output folder")
@@ -106,6 +113,8 @@ def _main(argv=None):
             raise InputError("--max-lag is in seconds: give --fps (and --px-size) too")
         if (args.heavy_ref is None) != (args.light_ref is None):
             raise InputError("give both --heavy-ref and --light-ref or neither")
+        if args.segment_frames is not None and args.segment_frames < 0:
+            raise InputError(f"--segment-frames must be >= 0, got {args.segment_frames}")
         if args.label_every < 1:
             raise InputError(f"--label-every must be >= 1, got {args.label_every}")
         # (warnings, e.g. the species check's, are printed one line each by run_cli)
@@ -114,7 +123,7 @@ def _main(argv=None):
                   params=TrackParams(args.diameter_px, depth=args.depth, workers=max(0, args.workers),
                                      polarity=args.polarity, background=args.background),
                   max_lag=args.max_lag, heavy_ref=args.heavy_ref, light_ref=args.light_ref, c0=args.c0,
-                  label_every=args.label_every)
+                  label_every=args.label_every, segment_frames=args.segment_frames)
     else:
         from .pipeline import rebin
 

@@ -150,6 +150,11 @@ class Tracker:
     label_every : int
         Label every k-th frame (with a ``classifier``); ``k <= min_length`` puts a
         labelled frame in every gap-free track.
+    preset : ptv.segments.Setup, optional
+        The set-up (surface, species model, checks) of another Tracker on the video's first
+        frames (:mod:`ptv.segments`): used instead of detecting and learning it here; with
+        ``preset.follow`` the surface's height at this Tracker's first frames is measured on
+        them (a segment starting later in the video).
 
     Examples
     --------
@@ -160,7 +165,8 @@ class Tracker:
     """
 
     def __init__(self, params: TrackParams, shape, surface="auto", background=None, sink=None,
-                 n_setup: int = 5, classifier=None, c0: float | None = None, label_every: int = 1):
+                 n_setup: int = 5, classifier=None, c0: float | None = None, label_every: int = 1,
+                 preset=None):
         self.p = params
         self.lp = LocateParams(params.diameter_px, polarity=params.polarity)
         self.shape = tuple(shape)
@@ -194,6 +200,7 @@ class Tracker:
         self._n_first = 0
         self.n_rows = 0
         self.closed = False
+        self._preset = preset
 
     # -- state --------------------------------------------------------------------
     @property
@@ -245,6 +252,9 @@ class Tracker:
         feats0 = [f for _, f in self._pending]
         if sum(len(f) for f in feats0) == 0:
             raise InputError(f"no particles found with diameter_px {d:g} (check the diameter and the video)")
+        if self._preset is not None:  # set up on the video's first frames elsewhere (ptv.segments)
+            self._adopt_setup(feats0)
+            return
         surface = self._surface_arg
         if isinstance(surface, str):
             surface = detect_surface([f[:, :2] for f in feats0], self.shape, d)
@@ -264,14 +274,56 @@ class Tracker:
         self.species_model = learn_species(app)
         if self.classifier is None:
             self._check_unsupervised(feats0)
+        self._start_linking()
+
+    def _start_linking(self) -> None:
+        p, d = self.p, self.p.diameter_px
         self.linker = StreamLinker(LinkParams(d, search_range=p.search_range, min_length=p.min_length,
-                                              predict=p.predict), surface, -p.depth * d, p.above * d)
+                                              predict=p.predict), self.surface, -p.depth * d, p.above * d)
         pending, self._pending = self._pending, []
         self._n_first = len(pending)
         for i, f in pending:
             self._handle(i, f)
         if self.classifier is None:
             self._images.clear()
+
+    def _adopt_setup(self, feats0) -> None:
+        """Set up from ``preset``; with ``preset.follow`` start the band where the surface is
+        now: its height above the reference, from the first frames' features (iterated, the
+        band moved each time, until it stays put: :func:`ptv.surface.surface_offset`)."""
+        pre, p, d = self._preset, self.p, self.p.diameter_px
+        self.surface, self.species_model, self.species_checks = pre.surface, pre.species_model, pre.checks
+        if pre.follow:
+            s, off = self.surface, 0.0
+            for _ in range(50):
+                cur = s.shifted(-off / math.cos(s.alpha))
+                offs = []
+                for f in feats0:
+                    xs, zs = cur.to_surface(f[:, 0], f[:, 1])
+                    keep = (zs > -p.depth * d) & (zs < p.above * d)
+                    offs.append(surface_offset(f[keep, 0], f[keep, 1], s, d))
+                new = float(np.nanmedian(offs)) if np.isfinite(offs).any() else off
+                if abs(new - off) < 0.01:
+                    break
+                off = new
+            self._cur_offset = off
+        self._start_linking()
+
+    @property
+    def setup(self):
+        """What the first frames set up (:class:`ptv.segments.Setup`), for Trackers of later segments."""
+        from .segments import Setup
+
+        return Setup(self.surface, self.species_model, self.species_checks)
+
+    def adopt(self, setup, frames, offsets, n_rows: int) -> None:
+        """Take the results of segments tracked elsewhere (:mod:`ptv.segments`): the set-up, the
+        handled frames with their surface heights and the number of rows sent to the sink;
+        the Tracker is then closed (:meth:`meta` and :meth:`table` work as after :meth:`close`)."""
+        self.surface, self.species_model, self.species_checks = setup.surface, setup.species_model, setup.checks
+        self.frames, self.offsets = [int(i) for i in frames], [float(o) for o in offsets]
+        self.n_rows = int(n_rows)
+        self.closed = True
 
     def _check_unsupervised(self, feats0) -> None:
         """Without references: :func:`ptv.species.learn_unsupervised` on the set-up frames' band
@@ -897,7 +949,7 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
           px_size: float | None = None, frames: str | None = None, bins: Bins = Bins(),
           params: TrackParams | None = None, progress: bool = True, max_lag: float | None = None,
           heavy_ref=None, light_ref=None, c0: float | None = None, label_every: int = 3,
-          _return_kinematics: bool = False) -> dict:
+          segment_frames: int | None = None, _return_kinematics: bool = False) -> dict:
     """Track a heap video and write the kinematics folder atomically (``heap-ptv track``).
 
     The work is that of :func:`track_frames` and :func:`kinematics`, streamed: the
@@ -924,6 +976,11 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
     params : TrackParams, optional
     heavy_ref, light_ref, c0, label_every :
         Species labelling, as in :func:`track_frames`.
+    segment_frames : int, optional
+        A video of more frames than this (default :data:`ptv.segments.SEGMENT_FRAMES`), or
+        long enough to give each of ``params.workers`` processes a segment, is tracked in
+        segments by that many processes, stitched, and resumable (:mod:`ptv.segments`);
+        0: always in one stream.
 
     Returns
     -------
@@ -936,12 +993,22 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
     _check_length(video, p)
     bg = _load_background(p.background, video.shape)
     clf = train_species(heavy_ref, light_ref, p, bg)
+    from . import segments as sg
+
+    segs = sg.plan(len(video), p.workers, segment_frames)
     with output_dir(out) as tmp:
         raw_path = tmp / ".raw_tracks.npy"
         with open(raw_path, "wb") as raw:
             tr = Tracker(p, video.shape, surface, background=bg, sink=lambda rows: np.save(raw, rows),
                          classifier=clf, c0=c0, label_every=label_every)
-            _run(video, tr, p.workers, progress)
+            if segs:  # in parallel segments, stitched; resumable
+                key = sg.staging_key(video_path, frames, p, segs, surface, heavy_ref=heavy_ref,
+                                     light_ref=light_ref, c0=c0, label_every=label_every)
+                sg.run_segments(video, video_path, frames, tr, p, segs, out, tmp, key=key, background=bg,
+                                classifier=clf, c0=c0, label_every=label_every, workers=p.workers,
+                                progress=progress)
+            else:
+                _run(video, tr, p.workers, progress)
         if clf is not None:  # one label per track: its labelled rows' p_light, first
             for a in _iter_raw(raw_path):
                 tr.track_labels(a)
@@ -956,6 +1023,8 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
         if clf is not None:  # (the rows of tracks seen on no labelled frame were dropped meanwhile)
             kin.summary["species_model"] = tr._species_summary()
         write_kinematics(tmp, kin)
+    if segs:
+        sg.clean_staging(out)
     return kin if _return_kinematics else kin.summary
 
 
