@@ -153,8 +153,8 @@ class Tracker:
     preset : ptv.segments.Setup, optional
         The set-up (surface, species model, checks) of another Tracker on the video's first
         frames (:mod:`ptv.segments`): used instead of detecting and learning it here; with
-        ``preset.follow`` the surface's height at this Tracker's first frames is measured on
-        them (a segment starting later in the video).
+        ``preset.follow`` (a segment starting later in the video) every frame is located in
+        the band, which starts ``preset.offset0`` above the reference surface.
 
     Examples
     --------
@@ -201,6 +201,8 @@ class Tracker:
         self.n_rows = 0
         self.closed = False
         self._preset = preset
+        if preset is not None and preset.follow:
+            self._adopt_setup()
 
     # -- state --------------------------------------------------------------------
     @property
@@ -253,7 +255,7 @@ class Tracker:
         if sum(len(f) for f in feats0) == 0:
             raise InputError(f"no particles found with diameter_px {d:g} (check the diameter and the video)")
         if self._preset is not None:  # set up on the video's first frames elsewhere (ptv.segments)
-            self._adopt_setup(feats0)
+            self._adopt_setup()
             return
         surface = self._surface_arg
         if isinstance(surface, str):
@@ -287,26 +289,15 @@ class Tracker:
         if self.classifier is None:
             self._images.clear()
 
-    def _adopt_setup(self, feats0) -> None:
-        """Set up from ``preset``; with ``preset.follow`` start the band where the surface is
-        now: its height above the reference, from the first frames' features (iterated, the
-        band moved each time, until it stays put: :func:`ptv.surface.surface_offset`)."""
-        pre, p, d = self._preset, self.p, self.p.diameter_px
+    def _adopt_setup(self, feats0=None) -> None:
+        """Set up from ``preset`` (the video's first frames, elsewhere); with ``preset.follow``
+        at once (a later segment: every frame in the band, which starts ``preset.offset0``
+        above the reference surface)."""
+        pre = self._preset
         self.surface, self.species_model, self.species_checks = pre.surface, pre.species_model, pre.checks
         if pre.follow:
-            s, off = self.surface, 0.0
-            for _ in range(50):
-                cur = s.shifted(-off / math.cos(s.alpha))
-                offs = []
-                for f in feats0:
-                    xs, zs = cur.to_surface(f[:, 0], f[:, 1])
-                    keep = (zs > -p.depth * d) & (zs < p.above * d)
-                    offs.append(surface_offset(f[keep, 0], f[keep, 1], s, d))
-                new = float(np.nanmedian(offs)) if np.isfinite(offs).any() else off
-                if abs(new - off) < 0.01:
-                    break
-                off = new
-            self._cur_offset = off
+            self._cur_offset = float(pre.offset0)
+            self._states[0] = (self._cur_offset, 0.0, 0)
         self._start_linking()
 
     @property

@@ -61,13 +61,14 @@ STAGING = ".heapseg-staging"
 @dataclass(frozen=True)
 class Setup:
     """What a :class:`ptv.pipeline.Tracker` learns on the first frames: the reference
-    surface, the species model and its checks; ``follow``: the segment starts later
-    in the video (its Tracker measures where the surface is now)."""
+    surface, the species model and its checks; ``follow``: the segment starts later in
+    the video, with the surface ``offset0`` pixels above the reference (:func:`find_offset`)."""
 
     surface: object
     species_model: object
     checks: dict | None = None
     follow: bool = False
+    offset0: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -217,12 +218,25 @@ def run_segment(job: _Job) -> dict:
         idx = list(video.indices)[seg.warm:seg.hi]
         p = replace(job.params, min_length=1, workers=0)  # every row: the stub filter is the stitch's
         part = folder / f"seg-{seg.k:05d}.npy.{os.getpid()}.part"
+        frames = video.frames(idx)
+        head = []  # the first frames, decoded before the Tracker exists (the band's start)
+        for item in frames:
+            head.append(item)
+            if len(head) >= 3:
+                break
+        setup = job.setup
+        if seg.k > 0:
+            setup = replace(setup, follow=True,
+                            offset0=find_offset([img for _, img in head], setup.surface, p, video.shape, job.background))
         try:
             with open(part, "wb") as fh:
-                tr = Tracker(p, video.shape, job.setup.surface, background=job.background,
+                tr = Tracker(p, video.shape, setup.surface, background=job.background,
                              sink=lambda rows: np.save(fh, rows), classifier=job.classifier, c0=job.c0,
-                             label_every=job.label_every, preset=replace(job.setup, follow=seg.k > 0))
-                for i, img in video.frames(idx):
+                             label_every=job.label_every, preset=setup)
+                for i, img in head:
+                    tr.feed(i, img)
+                head.clear()
+                for i, img in frames:
                     tr.feed(i, img)
                 tr.close()
             os.replace(part, folder / f"seg-{seg.k:05d}.npy")
@@ -236,6 +250,61 @@ def run_segment(job: _Job) -> dict:
             "warnings": [str(w.message) for w in caught if issubclass(w.category, HeapsegWarning)]}
     _write_atomic(folder / f"seg-{seg.k:05d}.json", json.dumps(meta))
     return meta
+
+
+def find_offset(images, surface, params, shape, background=None, tol: float = 0.25, max_iter: int = 60) -> float:
+    """Height of the surface above the reference ``surface`` (pixels along its normal) in the
+    first frames of a segment, measured as a sequential Tracker measures it: the top envelope
+    (:func:`ptv.surface.surface_offset`) of the beads located in the band's strips and kept
+    in the band, ``m(off)`` for the band placed ``off`` above the reference.
+
+    The band climbs from the reference towards ``m(off)``, at most half a diameter a step (a
+    sequential run also approaches from below: the heap rises), until ``|m(off) - off| <
+    tol``.  Detections above the surface that the band reaches (e.g. a textured backdrop)
+    make ``m(off) - off`` grow again as the band climbs past the beads' top: then the
+    position where it was smallest is taken.  Returns the median of ``m`` over ``images``
+    at the chosen band."""
+    from .locate import LocateParams, locate_array
+    from .pipeline import _strips_for
+    from .surface import surface_offset
+
+    d, lp = params.diameter_px, LocateParams(params.diameter_px, polarity=params.polarity)
+    cos = math.cos(surface.alpha)
+
+    def measure(img, off):
+        cur = surface.shifted(-off / cos)
+        try:
+            st = _strips_for(cur, shape, d, params.depth, params.above + 1)
+        except InputError:
+            return float("nan")
+        f = locate_array(img, lp, background=background, strips=st)
+        xs, zs = cur.to_surface(f[:, 0], f[:, 1])
+        keep = ((zs > -params.depth * d) & (zs < params.above * d) & (xs > -params.above * d)
+                & (xs < surface.length + params.above * d))
+        return surface_offset(f[keep, 0], f[keep, 1], surface, d)
+
+    if not images:
+        return 0.0
+    off, best = 0.0, None  # best: (|increment|, off)
+    prev = None
+    for _ in range(max_iter):
+        m = measure(images[0], off)
+        if not math.isfinite(m):
+            break
+        inc = m - off
+        if best is None or abs(inc) < best[0]:
+            best = (abs(inc), off)
+        if abs(inc) < tol:
+            break
+        if prev is not None and inc > 0 and prev > 0 and inc > prev + 2 * tol:  # climbing past the top
+            break
+        prev = inc
+        off += max(-0.5 * d, min(0.5 * d, inc))
+    if best is not None:
+        off = best[1]
+    vals = [measure(img, off) for img in images]
+    vals = [v for v in vals if math.isfinite(v)]
+    return float(np.median(vals)) if vals else off
 
 
 def _watch_parent(ppid: int) -> None:
@@ -374,8 +443,12 @@ def stitch(folder, segments: list[Segment], metas: list[dict], sink, min_length:
     for seg, meta in zip(segments, metas):
         path = folder / f"seg-{seg.k:05d}.npy"
         first = int(meta["first_frame"])
-        blocks = [a for a in _blocks(path) if len(a) and a[0, 0] >= first]
-        ids = np.concatenate([a[:, 1] for a in blocks]).astype(np.int64) if blocks else np.zeros(0, np.int64)
+        ids, last = [], None  # (the ids only: memory ~ a tenth of the segment's rows)
+        for a in _blocks(path):
+            if len(a) and a[0, 0] >= first:
+                ids.append(a[:, 1].astype(np.int64))
+                last = a
+        ids = np.concatenate(ids) if ids else np.zeros(0, np.int64)
         n_local = int(ids.max()) + 1 if ids.size else 0
         gmap = np.full(n_local, -1, np.int64)
         if seg.k > 0 and prev_last is not None and n_local:
@@ -404,7 +477,6 @@ def stitch(folder, segments: list[Segment], metas: list[dict], sink, min_length:
         used.append(seg)
         frames_ += meta["frames"]
         offsets += meta["offsets"]
-        last = blocks[-1] if blocks else None
         lf = meta["frames"][-1] if meta["frames"] else None
         if last is not None and last[0, 0] == lf:
             prev_last = (gmap[last[:, 1].astype(np.int64)], np.ascontiguousarray(last[:, 2:4]), lf)
