@@ -10,7 +10,18 @@ plain tracks are analysed with the same ``ptv.fields`` code, in the true surface
 frame, so only tracking differs).  Peak memory of ``ptv.track`` is measured in fresh
 subprocesses for two video lengths.
 
+Scaling (``--scaling``, the issue-14 split; ``--scaling-only`` skips the rest): whole
+``heap-ptv track`` processes on a 1200x500 FFV1 clip (~1900 beads, d = 10 px) at two
+lengths, each in ``--segment-frames`` segments, with 1 and 2 workers, and whole plain-trackpy
+processes (``tp.batch(processes=N)`` + ``tp.link`` + ``filter_stubs``) on the same frames.  A
+run's wall time is modelled as ``T(n) = T0 + n / R``: the *fixed cost* ``T0`` (process start,
+imports, cached-kernel loading, set-up, figures) and the *steady throughput* ``R`` come from
+the two lengths.  One instrumented in-process run splits the per-frame cost into the workers'
+decode + locate + link and the main process's serial part (stitching, kinematics,
+``tracks.parquet``), which gives the scaling model (Amdahl) for more cores.
+
     python benchmarks/bench_ptv.py [--frames 200] [--long-frames 500] [--repeat 2] [--memory-frames 100,300,1000] [--workdir DIR]
+    python benchmarks/bench_ptv.py --scaling-only [--scaling-frames 300,600] [--segment-frames 150]
 """
 
 from __future__ import annotations
@@ -156,6 +167,162 @@ def peak_memory(video_path: Path, n: int, out: Path) -> tuple[float, float]:
     return r / 1024, c / 1024
 
 
+# --- fixed cost and steady throughput, 1 and 2 workers (issue 14) ------------------------
+
+def make_clip(folder: Path, n_frames: int) -> Path:
+    """A 1200x500 FFV1 clip of ``n_frames`` (made once, kept in ``folder``)."""
+    clip = folder / f"clip_{n_frames}.avi"
+    if clip.is_file():
+        return clip
+    from heapseg.synthetic.video import HeapVideo
+    from heapseg.synthetic.writers import write_video
+
+    folder.mkdir(parents=True, exist_ok=True)
+    y0 = 50.0
+    v = HeapVideo(shape=(500, 1200), n_frames=n_frames, D=0.05, seed=7,
+                  surface=(10.0, y0, 1190.0, y0 + 1180 * math.tan(math.radians(20.0))))
+    write_video(v, clip, "avi", progress=False)
+    return clip
+
+
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def _timed(cmd, env=None):
+    """Wall and CPU seconds (the process and every descendant it waited for) of ``cmd``."""
+    c0, t0 = _children_cpu(), time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
+    if r.returncode != 0:
+        raise SystemExit(f"{' '.join(map(str, cmd[:4]))} failed:\n{r.stderr[-2000:]}")
+    return wall, cpu, r
+
+
+def _ptv_cmd(clip, n, out, workers, seg):
+    exe = Path(sys.executable).with_name("heap-ptv")
+    head = [str(exe)] if exe.exists() else [sys.executable, "-m", "heapseg.ptv"]
+    return head + ["track", str(clip), "--diameter-px", str(D_PX), "--surface", "auto", "--frames", f"0:{n}",
+                   "--workers", str(workers), "--segment-frames", str(seg), "--out", str(out)]
+
+
+PLAIN_PROCESS = r"""
+import sys, time
+import trackpy as tp
+from heapseg.ptv.frames import open_video
+tp.quiet()
+n, d, procs = int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
+frames = [img for _, img in open_video(sys.argv[1], f"0:{n}").frames()]
+f = tp.batch(frames, int(round(d)) | 1, separation=0.7 * d, processes=procs)
+try:
+    tr = tp.link(f, 0.6 * d, memory=0)
+except tp.SubnetOversizeException:
+    tr = tp.link(f, 0.6 * d, memory=0, adaptive_stop=0.1 * d)
+tr = tp.filter_stubs(tr, 3)
+print(len(f) / n)
+"""
+
+# one heap-ptv track in this process with timers around its steps (the serial share)
+PHASES = r"""
+import json, sys, time
+from heapseg.ptv import pipeline as pl, segments as sg
+T = {}
+def wrap(obj, name, label):
+    f = getattr(obj, name)
+    def g(*a, **k):
+        w, c = time.perf_counter(), time.process_time()
+        try:
+            return f(*a, **k)
+        finally:
+            v = T.setdefault(label, [0.0, 0.0])
+            v[0] += time.perf_counter() - w
+            v[1] += time.process_time() - c
+    setattr(obj, name, g)
+wrap(sg, "run_segment", "segments in the main process")
+wrap(sg, "_pool", "segments in the workers")
+wrap(sg, "stitch", "stitch")
+wrap(pl, "_kinematics_of", "kinematics + tracks.parquet")
+wrap(pl, "_plot_both", "figures")
+clip, n, out, workers, seg = sys.argv[1], int(sys.argv[2]), sys.argv[3], int(sys.argv[4]), int(sys.argv[5])
+w, c = time.perf_counter(), time.process_time()
+pl.track(clip, 10.0, out, frames=f"0:{n}", params=pl.TrackParams(10.0, workers=workers), progress=False,
+         segment_frames=seg)
+T["track (in process)"] = [time.perf_counter() - w, time.process_time() - c]
+from heapseg.ptv.frames import open_video
+w, c = time.perf_counter(), time.process_time()
+k = sum(1 for _ in open_video(clip, f"0:{n}").frames())
+T["decode only"] = [time.perf_counter() - w, time.process_time() - c]
+print(json.dumps(T))
+"""
+
+
+def _fit(n1, t1, n2, t2):
+    """``T(n) = T0 + n / R`` through two runs: (T0 s, per-frame s)."""
+    per = (t2 - t1) / (n2 - n1)
+    return t1 - n1 * per, per
+
+
+def scaling(work: Path, lengths: tuple[int, int], seg: int) -> None:
+    from heapseg.ptv.segments import OVERLAP, plan
+
+    n1, n2 = lengths
+    clip = make_clip(work / "scaling", n2)
+    for n in (n1, n2):
+        if len(plan(n, 2, seg)) < 2:
+            raise SystemExit(f"--scaling-frames {n}: needs at least two segments of --segment-frames {seg}")
+    # warm: kernels compiled and cached, files in the page cache
+    _timed(_ptv_cmd(clip, 40, work / "scaling" / "warm", 2, seg))
+    _timed([sys.executable, "-c", PLAIN_PROCESS, str(clip), "5", str(D_PX), "1"])
+    py = _timed([sys.executable, "-c", "pass"])[0]
+    imp = _timed([sys.executable, "-c", "import heapseg.ptv.pipeline, heapseg.ptv.locate, heapseg.ptv.link, "
+                                        "heapseg.ptv.segments, matplotlib.figure"])[0] - py
+    imp_tp = _timed([sys.executable, "-c", "import trackpy"])[0] - py
+    rows = []
+    for w in (1, 2):
+        t = {n: _timed(_ptv_cmd(clip, n, work / "scaling" / f"out_{w}_{n}", w, seg)) for n in (n1, n2)}
+        rows.append((f"heap-ptv track --workers {w}", w, *_fit(n1, t[n1][0], n2, t[n2][0]),
+                     *_fit(n1, t[n1][1], n2, t[n2][1])))
+    for w in (1, 2):
+        t = {n: _timed([sys.executable, "-c", PLAIN_PROCESS, str(clip), str(n), str(D_PX), str(w)]) for n in (n1, n2)}
+        rows.append((f"trackpy batch(processes={w}) + link", w, *_fit(n1, t[n1][0], n2, t[n2][0]),
+                     *_fit(n1, t[n1][1], n2, t[n2][1])))
+    print(f"\nfixed cost and steady throughput: 1200x500 FFV1 clip, d = {D_PX:g} px, runs of {n1} and {n2} frames "
+          f"as whole processes (segments of {seg} frames + {OVERLAP} warm-up), T(n) = T0 + n/R")
+    print(f"  interpreter start {py:.2f} s; imports of heap-ptv track {imp:.2f} s; import trackpy {imp_tp:.2f} s (wall)")
+    print(f"{'':<38}{'T0 wall s':>10}{'frames/s':>10}{'T0 CPU s':>10}{'CPU ms/fr':>10}")
+    for name, w, t0, per, c0, cper in rows:
+        print(f"{name:<38}{t0:>10.2f}{1 / per:>10.1f}{c0:>10.2f}{cper * 1e3:>10.1f}")
+    by = {(r[0].startswith("heap"), r[1]): r for r in rows}
+    for w in (1, 2):
+        a, b = by[(True, w)], by[(False, w)]
+        print(f"  {w} worker(s): heap-ptv / trackpy throughput {b[3] / a[3]:.2f}x, fixed cost {a[2]:.2f} vs {b[2]:.2f} s")
+    s12 = by[(True, 1)][3] / by[(True, 2)][3]
+    print(f"  heap-ptv 2 workers / 1 worker throughput: {s12:.2f}x")
+    # the serial share, one instrumented run with 2 workers
+    r = subprocess.run([sys.executable, "-c", PHASES, str(clip), str(n2), str(work / "scaling" / "phases"), "2", str(seg)],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(r.stderr[-2000:])
+    T = json.loads(r.stdout.strip().splitlines()[-1])
+    print(f"  one {n2}-frame run in process, 2 workers (wall s / main-process CPU s):")
+    for k, (wl, cp) in T.items():
+        print(f"    {k:<34}{wl:>8.2f}{cp:>8.2f}")
+    # model: per frame = serial (main) + parallel (decode + locate + link, with the warm-up share) / N
+    serial = (T.get("stitch", [0, 0])[1] + T.get("kinematics + tracks.parquet", [0, 0])[1]) / n2
+    warm = 1 + OVERLAP * (len(plan(n2, 2, seg)) - 1) / n2
+    par1 = by[(True, 1)][5] - serial  # CPU per frame of one worker, warm-up included
+    dec = T["decode only"][1] / n2
+    f = serial / (serial + par1)
+    print(f"  model (CPU per frame): decode {dec * 1e3:.1f} ms + locate/link {(par1 / warm - dec) * 1e3:.1f} ms in a "
+          f"worker (x{warm:.3f} for the warm-ups here), serial in the main process {serial * 1e3:.2f} ms "
+          f"(stitch {T.get('stitch', [0, 0])[1] / n2 * 1e3:.2f} ms); serial fraction {f:.4f}")
+    for cores in (2, 16):
+        per = serial + par1 / cores
+        print(f"    {cores:>2} cores: {1 / per:7.1f} frames/s predicted (speed-up {(serial + par1) / per:.2f}x; "
+              f"Amdahl limit {1 / f:.0f}x)")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, default=200, help="frames for the throughput comparison")
@@ -166,8 +333,17 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=2,
                     help="time each pipeline this many times, alternating, and keep each one's fastest run "
                          "(a shared machine's load otherwise decides the ratio)")
+    ap.add_argument("--scaling", action="store_true", help="also the fixed cost / throughput split, 1 and 2 workers")
+    ap.add_argument("--scaling-only", action="store_true", help="only the fixed cost / throughput split")
+    ap.add_argument("--scaling-frames", default="300,600", help="the two run lengths of the split")
+    ap.add_argument("--segment-frames", type=int, default=150, help="segment length in the split's runs")
     args = ap.parse_args(argv)
     work = Path(args.workdir or tempfile.mkdtemp(prefix="bench_ptv_"))
+    if args.scaling or args.scaling_only:
+        n1, n2 = (int(v) for v in args.scaling_frames.split(","))
+        scaling(work, (n1, n2), args.segment_frames)
+        if args.scaling_only:
+            return
     mem_n = [int(v) for v in args.memory_frames.split(",") if v]
     print(f"workdir {work}")
     truth = make_video(work / "short", args.frames)
