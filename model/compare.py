@@ -412,7 +412,7 @@ def write_comparison(out, cmp: Comparison) -> None:
     with output_dir(out) as tmp:
         cmp.table.to_csv(tmp / "comparison.csv", index=False)
         write_json(tmp / "comparison.json", cmp.to_dict())
-        save_figure(cmp.figure(), tmp / "comparison.png")
+        save_figure(cmp.figure(), tmp / "comparison.png", tight=False)  # (margins fixed below: drawn once)
 
 
 def _inputs_text(result) -> str:
@@ -429,12 +429,11 @@ def _inputs_text(result) -> str:
 
 def comparison_figure(sol, dep, result):
     """Deposit profile against theory (paper Fig. 10, right column)."""
-    import matplotlib
+    from heapseg.io import agg_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig = agg_figure((6.4, 4.2))  # (Agg without pyplot: ~0.5 s less per process)
+    fig.subplots_adjust(left=0.11, right=0.97, bottom=0.12, top=0.97)  # (fixed: saved without a tight bbox)
+    ax = fig.add_subplot()
     x = dep.x_norm.to_numpy()
     if "stderr" in dep.columns:
         ax.errorbar(x, dep.c_light, yerr=dep["stderr"].fillna(0), fmt="o", ms=3.5, color="tab:blue",

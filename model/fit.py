@@ -328,16 +328,15 @@ def write_fit(out, f: Fit) -> None:
     """``fit.json`` and ``fit.png`` into ``out``, atomically."""
     with output_dir(out) as tmp:
         write_json(tmp / "fit.json", f.to_dict())
-        save_figure(f.figure(), tmp / "fit.png")
+        save_figure(f.figure(), tmp / "fit.png", tight=False)  # (margins fixed below: drawn once)
 
 
 def fit_figure(sol, dep, r):
-    import matplotlib
+    from heapseg.io import agg_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig = agg_figure((6.4, 4.2))  # (Agg without pyplot: ~0.5 s less per process)
+    fig.subplots_adjust(left=0.11, right=0.97, bottom=0.12, top=0.97)  # (fixed: saved without a tight bbox)
+    ax = fig.add_subplot()
     if "stderr" in dep.columns:
         ax.errorbar(dep.x_norm, dep.c_light, yerr=dep["stderr"].fillna(0), fmt="o", ms=3.5,
                     color="tab:blue", elinewidth=0.8, label="measured deposit")
