@@ -129,8 +129,6 @@ def seed_velocity(frames_xy: list[np.ndarray], grid: _Grid, d: float, max_disp: 
     -------
     v : (ncells, 2) displacement per frame, pixels; n : (ncells,) support counts.
     """
-    from scipy.spatial import cKDTree
-
     max_disp = 0.9 * d if max_disp is None else max_disp
     ncell = grid.nx * grid.nz
     nb = int(np.ceil(max_disp / (bin_frac * d)))
@@ -140,8 +138,10 @@ def seed_velocity(frames_xy: list[np.ndarray], grid: _Grid, d: float, max_disp: 
     for a, b in zip(frames_xy[:-1], frames_xy[1:]):
         if len(a) == 0 or len(b) == 0:
             continue
-        pairs = cKDTree(a).sparse_distance_matrix(cKDTree(b), max_disp, output_type="ndarray")
-        ia, ib = pairs["i"].astype(np.intp), pairs["j"].astype(np.intp)
+        # every pair within max_disp (the pairs of cKDTree.sparse_distance_matrix; compiled:
+        # no scipy.spatial import, ~0.1-0.2 s of a short run)
+        ia, ib = _pairs_within(np.ascontiguousarray(a, dtype=np.float64), np.ascontiguousarray(b, dtype=np.float64),
+                               float(max_disp))
         if ia.size == 0:
             continue
         disp = b[ib] - a[ia]
@@ -172,6 +172,51 @@ def seed_velocity(frames_xy: list[np.ndarray], grid: _Grid, d: float, max_disp: 
         v[c] = centres[i], centres[j]
         n[c] = hist_z[c].sum()
     return v, n
+
+
+@njit(cache=True)
+def _pairs_within(a, b, r):
+    """Index pairs ``(i, j)`` with ``|a_i - b_j| <= r`` (points ``(n, 2)``), through square
+    cells of side ``r`` (the 3 x 3 cells around each point of ``a``)."""
+    nb = b.shape[0]
+    x0, y0 = b[:, 0].min(), b[:, 1].min()
+    nx = int((b[:, 0].max() - x0) / r) + 1
+    ny = int((b[:, 1].max() - y0) / r) + 1
+    cell = np.empty(nb, np.int64)
+    for j in range(nb):
+        cell[j] = int((b[j, 0] - x0) / r) * ny + int((b[j, 1] - y0) / r)
+    order = np.argsort(cell, kind="mergesort")
+    start = np.zeros(nx * ny + 1, np.int64)
+    for j in range(nb):
+        start[cell[j] + 1] += 1
+    for c in range(nx * ny):
+        start[c + 1] += start[c]
+    r2 = r * r
+    cap = 16 * a.shape[0] + 16
+    ia = np.empty(cap, np.int64)
+    ib = np.empty(cap, np.int64)
+    m = 0
+    for i in range(a.shape[0]):
+        fx, fy = (a[i, 0] - x0) / r, (a[i, 1] - y0) / r
+        cx, cy = int(np.floor(fx)), int(np.floor(fy))
+        for gx in range(max(cx - 1, 0), min(cx + 2, nx)):
+            for gy in range(max(cy - 1, 0), min(cy + 2, ny)):
+                c = gx * ny + gy
+                for q in range(start[c], start[c + 1]):
+                    j = order[q]
+                    dx, dy = a[i, 0] - b[j, 0], a[i, 1] - b[j, 1]
+                    if dx * dx + dy * dy <= r2:
+                        if m == cap:
+                            cap *= 2
+                            ia2 = np.empty(cap, np.int64)
+                            ib2 = np.empty(cap, np.int64)
+                            ia2[:m] = ia[:m]
+                            ib2[:m] = ib[:m]
+                            ia, ib = ia2, ib2
+                        ia[m] = i
+                        ib[m] = j
+                        m += 1
+    return ia[:m], ib[:m]
 
 
 def _hist_bin(x: np.ndarray, edges: np.ndarray) -> np.ndarray:

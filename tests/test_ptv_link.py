@@ -236,3 +236,25 @@ def test_predictor_gap_filling_is_interpolation_along_zs_then_xs():
         _fill_gaps(got, okg)
         np.testing.assert_array_equal(got, want)
         np.testing.assert_array_equal(got[okg], v[okg])   # cells with data keep their value
+
+
+def test_seed_pairs_are_those_of_a_kd_tree():
+    """ptv.link._pairs_within (the seed histogram's candidate displacements, compiled in place of
+    scipy.spatial) finds exactly cKDTree.sparse_distance_matrix's pairs: dense jittered copies,
+    strays outside the other set's extent, duplicates, a single point, a line of points."""
+    from scipy.spatial import cKDTree
+
+    from heapseg.ptv.link import _pairs_within
+
+    rng = np.random.default_rng(3)
+    a0 = rng.uniform(0, 600, (3000, 2))
+    cases = [(a0, np.r_[a0 + rng.normal(0, 4, a0.shape), rng.uniform(-80, 700, (500, 2))]),
+             (np.r_[a0[:50], a0[:50]], a0[:80]),                  # duplicates
+             (np.array([[5.0, 5.0]]), np.array([[9.0, 1.0]])),    # one pair at distance 5.66
+             (np.c_[np.arange(40.0), np.zeros(40)], np.c_[np.arange(40.0) + 0.5, np.zeros(40)]),  # a line
+             (np.array([[-500.0, -500.0], [5e3, 10.0]]), a0[:10])]  # far outside
+    for a, b in cases:
+        p = cKDTree(a).sparse_distance_matrix(cKDTree(b), 9.0, output_type="ndarray")
+        ia, ib = _pairs_within(np.ascontiguousarray(a), np.ascontiguousarray(b), 9.0)
+        assert len(ia) == len(p)
+        assert set(zip(ia.tolist(), ib.tolist())) == set(zip(p["i"].tolist(), p["j"].tolist()))
