@@ -11,7 +11,7 @@ frame, so only tracking differs).  Peak memory of ``ptv.track`` is measured in f
 subprocesses for two video lengths.
 
 Scaling (``--scaling``, the issue-14 split; ``--scaling-only`` skips the rest): whole
-``heap-ptv track`` processes on a 1200x500 FFV1 clip (~1900 beads, d = 10 px) at two
+``heap-ptv track`` processes on a 1200x600 FFV1 clip (~2000 beads, d = 10 px) at two
 lengths, each in ``--segment-frames`` segments, with 1 and 2 workers, and whole plain-trackpy
 processes (``tp.batch(processes=N)`` + ``tp.link`` + ``filter_stubs``) on the same frames.  A
 run's wall time is modelled as ``T(n) = T0 + n / R``: the *fixed cost* ``T0`` (process start,
@@ -170,7 +170,8 @@ def peak_memory(video_path: Path, n: int, out: Path) -> tuple[float, float]:
 # --- fixed cost and steady throughput, 1 and 2 workers (issue 14) ------------------------
 
 def make_clip(folder: Path, n_frames: int) -> Path:
-    """A 1200x500 FFV1 clip of ``n_frames`` (made once, kept in ``folder``)."""
+    """A 1200x600 FFV1 clip of ``n_frames`` (made once, kept in ``folder``; the surface starts
+    100 px down so that it can rise for ~900 frames)."""
     clip = folder / f"clip_{n_frames}.avi"
     if clip.is_file():
         return clip
@@ -178,8 +179,8 @@ def make_clip(folder: Path, n_frames: int) -> Path:
     from heapseg.synthetic.writers import write_video
 
     folder.mkdir(parents=True, exist_ok=True)
-    y0 = 50.0
-    v = HeapVideo(shape=(500, 1200), n_frames=n_frames, D=0.05, seed=7,
+    y0 = 100.0
+    v = HeapVideo(shape=(600, 1200), n_frames=n_frames, D=0.05, seed=7,
                   surface=(10.0, y0, 1190.0, y0 + 1180 * math.tan(math.radians(20.0))))
     write_video(v, clip, "avi", progress=False)
     return clip
@@ -291,7 +292,7 @@ def scaling(work: Path, lengths: tuple[int, int], seg: int, repeat: int = 2) -> 
         t = {n: best([sys.executable, "-c", PLAIN_PROCESS, str(clip), str(n), str(D_PX), str(w)], 1) for n in (n1, n2)}
         rows.append((f"trackpy batch(processes={w}) + link", w, *_fit(n1, t[n1][0], n2, t[n2][0]),
                      *_fit(n1, t[n1][1], n2, t[n2][1])))
-    print(f"\nfixed cost and steady throughput: 1200x500 FFV1 clip, d = {D_PX:g} px, runs of {n1} and {n2} frames "
+    print(f"\nfixed cost and steady throughput: 1200x600 FFV1 clip, d = {D_PX:g} px, runs of {n1} and {n2} frames "
           f"as whole processes (segments of {seg} frames + {OVERLAP} warm-up), T(n) = T0 + n/R")
     print(f"  interpreter start {py:.2f} s; imports of heap-ptv track {imp:.2f} s; import trackpy {imp_tp:.2f} s (wall)")
     print(f"{'':<38}{'T0 wall s':>10}{'frames/s':>10}{'T0 CPU s':>10}{'CPU ms/fr':>10}")

@@ -169,6 +169,8 @@ def _claim(folder: Path, tmp_dir) -> None:
             shutil.rmtree(old, ignore_errors=True)
     except (OSError, ValueError, KeyError, TypeError):
         pass
+    for part in folder.glob("*.part"):  # a killed worker's unfinished file
+        part.unlink(missing_ok=True)
     _write_atomic(run, json.dumps({"pid": os.getpid(), "tmp": str(tmp_dir)}))
 
 
@@ -384,20 +386,25 @@ def _pool(jobs, workers: int, bar) -> None:
     from .stream import choose_start_method
 
     ctx = mp.get_context(choose_start_method())
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx,
-                             initializer=_watch_parent, initargs=(os.getpid(),)) as ex:
+    ex = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=ctx,
+                             initializer=_watch_parent, initargs=(os.getpid(),))
+    try:
         futs = {ex.submit(run_segment, j): j for j in jobs}
         pending = set(futs)
-        try:
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_EXCEPTION)
-                for f in done:
-                    f.result()  # (raises the worker's error: InputError pickles)
-                    bar.update(futs[f].seg.hi - futs[f].seg.lo)
-        except BaseException:
-            for f in pending:
-                f.cancel()
-            raise
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_EXCEPTION)
+            for f in done:
+                f.result()  # (raises the worker's error: InputError pickles)
+                bar.update(futs[f].seg.hi - futs[f].seg.lo)
+    except BaseException:
+        # an error or Ctrl-C: do not wait for the segments in flight (the finished ones are kept)
+        procs = list(getattr(ex, "_processes", {}).values())
+        ex.shutdown(wait=False, cancel_futures=True)
+        for pr in procs:
+            if pr.is_alive():
+                pr.terminate()
+        raise
+    ex.shutdown(wait=True)
 
 
 # --- stitching ----------------------------------------------------------------------
