@@ -315,7 +315,8 @@ def scaling(work: Path, lengths: tuple[int, int], seg: int, repeat: int = 2) -> 
         print(f"    {k:<34}{wl:>8.2f}{cp:>8.2f}")
     # model: per frame = serial (main) + parallel (decode + locate + link, with the warm-up share) / N
     serial = (T.get("stitch", [0, 0])[1] + T.get("kinematics + tracks.parquet", [0, 0])[1]) / n2
-    warm = 1 + OVERLAP * (len(plan(n2, 2, seg)) - 1) / n2
+    # (the extra frames from n1 to n2 bring their segments' extra warm-ups with them)
+    warm = 1 + OVERLAP * (len(plan(n2, 2, seg)) - len(plan(n1, 2, seg))) / (n2 - n1)
     par1 = by[(True, 1)][5] - serial  # CPU per frame of one worker, warm-up included
     dec = T["decode only"][1] / n2
     f = serial / (serial + par1)
