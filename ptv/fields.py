@@ -338,6 +338,14 @@ def _species_codes(values, table: dict) -> np.ndarray:
     """Small integer code per species label (0 or 1), stable across calls through ``table``."""
     if values is None:
         return None
+    if isinstance(getattr(values, "dtype", None), pd.CategoricalDtype):  # (per category, not per row)
+        cat = pd.Categorical(values)
+        names = [str(c) for c in cat.categories] + [""]  # (code -1: missing)
+        lut = np.zeros(len(names), np.int64)
+        for c in pd.unique(cat.codes):
+            table.setdefault(names[c], min(len(table), 1))
+            lut[c] = table[names[c]]
+        return lut[cat.codes]
     out = np.zeros(len(values), np.int64)
     lab = pd.Series(values).fillna("").astype(str).to_numpy()
     for name in pd.unique(lab):
@@ -488,7 +496,7 @@ class FieldAccumulator:
         fs = f[o]
         x = tracks["xs"].to_numpy(float)[o]
         z = tracks["zs"].to_numpy(float)[o]
-        sp = _species_codes(tracks["species"].to_numpy() if "species" in tracks.columns else None,
+        sp = _species_codes(tracks["species"] if "species" in tracks.columns else None,
                             self._species)
         sp = np.zeros(len(key), np.int64) if sp is None else sp[o]
         start = np.ones(len(key), bool)

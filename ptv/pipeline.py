@@ -518,8 +518,7 @@ class Tracker:
         xs, zs = to_rising_frame(raw[:, 2], raw[:, 3], raw[:, 0], s, v, -v * f0)
         return pd.DataFrame({"frame": raw[:, 0].astype(np.int64), "particle": raw[:, 1].astype(np.int64),
                              "x": raw[:, 2], "y": raw[:, 3], "xs": xs * Lu, "zs": zs * Lu,
-                             "species": pd.Categorical(np.where(raw[:, 4] > 0.5, sm.bright, sm.dark),
-                                                       categories=sorted({sm.bright, sm.dark})),
+                             "species": _species_column(raw[:, 4] > 0.5, sm.bright, sm.dark),
                              "species_conf": raw[:, 5].astype(np.float32)})
 
     def tracks(self, fps=None, px_size=None, frame_step: int = 1) -> pd.DataFrame:
@@ -532,6 +531,14 @@ class Tracker:
         meta["species_model"] = self._species_summary()  # (with the rows of unlabelled tracks dropped)
         t.attrs["heapseg"] = meta
         return t
+
+
+def _species_column(is_bright: np.ndarray, bright: str, dark: str) -> pd.Categorical:
+    """``bright`` where ``is_bright`` else ``dark``, as a Categorical of the sorted names (built
+    from codes: no string per row)."""
+    cats = sorted({bright, dark})
+    codes = np.where(is_bright, cats.index(bright), cats.index(dark)).astype(np.int8)
+    return pd.Categorical.from_codes(codes, categories=cats)
 
 
 #: columns of the tracks table (trackpy's frame, particle, x, y; heapseg's surface frame and species)
@@ -842,10 +849,28 @@ def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, o
     pending = None  # the columns as arrays, frame-ordered
     ids = np.zeros(0, np.int64)
     lag = acc.max_lag
+    cats: list = []  # categorical species: carried as codes into these categories (no strings per row)
+
+    def column(ch, c):
+        if c not in ch.columns:
+            return np.zeros(len(ch), np.int8)
+        v = ch[c]
+        if c == "species" and isinstance(v.dtype, pd.CategoricalDtype) and (cats is not None):
+            lut = np.array([cats.index(x) if x in cats else (cats.append(x) or len(cats) - 1)
+                            for x in v.cat.categories] + [-1], np.int16)
+            return lut[v.cat.codes.to_numpy()]
+        return v.to_numpy()
+
+    def frame_of(arrays):
+        d = dict(zip(cols, arrays))
+        if d["species"].dtype == np.int16:
+            d["species"] = pd.Categorical.from_codes(d["species"], cats)
+        return pd.DataFrame(d)
+
     for ch in chunks:
         if on_chunk is not None:
             on_chunk(ch)
-        a = [ch[c].to_numpy() if c in ch.columns else np.zeros(len(ch), np.int8) for c in cols]
+        a = [column(ch, c) for c in cols]
         if step != 1:
             a[0] = a[0] // step
         ids = np.union1d(ids, np.unique(a[1]))  # (unique first: hashing, then a small sort)
@@ -856,10 +881,10 @@ def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 64, o
             if hi - lo < block + lag:
                 break
             cut, keep = np.searchsorted(f, [lo + block + lag, lo + block])
-            acc.add(pd.DataFrame(dict(zip(cols, (v[:cut] for v in pending)))), first=lo, stop=lo + block)
+            acc.add(frame_of([v[:cut] for v in pending]), first=lo, stop=lo + block)
             pending = [v[keep:] for v in pending]
     if pending is not None and len(pending[0]):
-        acc.add(pd.DataFrame(dict(zip(cols, pending))), first=int(pending[0][0]))
+        acc.add(frame_of(pending), first=int(pending[0][0]))
     return len(ids)
 
 
