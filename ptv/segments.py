@@ -154,7 +154,7 @@ def _done(folder: Path, k: int) -> dict | None:
     return meta if (folder / f"seg-{k:05d}.npy").is_file() else None
 
 
-def clean_staging(out, tmp_dir=None) -> None:
+def clean_staging(out) -> None:
     """Remove the staging area (after the outputs are in place)."""
     shutil.rmtree(Path(out) / STAGING, ignore_errors=True)
 
