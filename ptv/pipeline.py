@@ -150,6 +150,11 @@ class Tracker:
     label_every : int
         Label every k-th frame (with a ``classifier``); ``k <= min_length`` puts a
         labelled frame in every gap-free track.
+    preset : ptv.segments.Setup, optional
+        The set-up (surface, species model, checks) of another Tracker on the video's first
+        frames (:mod:`ptv.segments`): used instead of detecting and learning it here; with
+        ``preset.follow`` (a segment starting later in the video) every frame is located in
+        the band, which starts ``preset.offset0`` above the reference surface.
 
     Examples
     --------
@@ -160,7 +165,8 @@ class Tracker:
     """
 
     def __init__(self, params: TrackParams, shape, surface="auto", background=None, sink=None,
-                 n_setup: int = 5, classifier=None, c0: float | None = None, label_every: int = 1):
+                 n_setup: int = 5, classifier=None, c0: float | None = None, label_every: int = 1,
+                 preset=None):
         self.p = params
         self.lp = LocateParams(params.diameter_px, polarity=params.polarity)
         self.shape = tuple(shape)
@@ -194,6 +200,9 @@ class Tracker:
         self._n_first = 0
         self.n_rows = 0
         self.closed = False
+        self._preset = preset
+        if preset is not None and preset.follow:
+            self._adopt_setup()
 
     # -- state --------------------------------------------------------------------
     @property
@@ -245,6 +254,9 @@ class Tracker:
         feats0 = [f for _, f in self._pending]
         if sum(len(f) for f in feats0) == 0:
             raise InputError(f"no particles found with diameter_px {d:g} (check the diameter and the video)")
+        if self._preset is not None:  # set up on the video's first frames elsewhere (ptv.segments)
+            self._adopt_setup()
+            return
         surface = self._surface_arg
         if isinstance(surface, str):
             surface = detect_surface([f[:, :2] for f in feats0], self.shape, d)
@@ -264,14 +276,45 @@ class Tracker:
         self.species_model = learn_species(app)
         if self.classifier is None:
             self._check_unsupervised(feats0)
+        self._start_linking()
+
+    def _start_linking(self) -> None:
+        p, d = self.p, self.p.diameter_px
         self.linker = StreamLinker(LinkParams(d, search_range=p.search_range, min_length=p.min_length,
-                                              predict=p.predict), surface, -p.depth * d, p.above * d)
+                                              predict=p.predict), self.surface, -p.depth * d, p.above * d)
         pending, self._pending = self._pending, []
         self._n_first = len(pending)
         for i, f in pending:
             self._handle(i, f)
         if self.classifier is None:
             self._images.clear()
+
+    def _adopt_setup(self, feats0=None) -> None:
+        """Set up from ``preset`` (the video's first frames, elsewhere); with ``preset.follow``
+        at once (a later segment: every frame in the band, which starts ``preset.offset0``
+        above the reference surface)."""
+        pre = self._preset
+        self.surface, self.species_model, self.species_checks = pre.surface, pre.species_model, pre.checks
+        if pre.follow:
+            self._cur_offset = float(pre.offset0)
+            self._states[0] = (self._cur_offset, 0.0, 0)
+        self._start_linking()
+
+    @property
+    def setup(self):
+        """What the first frames set up (:class:`ptv.segments.Setup`), for Trackers of later segments."""
+        from .segments import Setup
+
+        return Setup(self.surface, self.species_model, self.species_checks)
+
+    def adopt(self, setup, frames, offsets, n_rows: int) -> None:
+        """Take the results of segments tracked elsewhere (:mod:`ptv.segments`): the set-up, the
+        handled frames with their surface heights and the number of rows sent to the sink;
+        the Tracker is then closed (:meth:`meta` and :meth:`table` work as after :meth:`close`)."""
+        self.surface, self.species_model, self.species_checks = setup.surface, setup.species_model, setup.checks
+        self.frames, self.offsets = [int(i) for i in frames], [float(o) for o in offsets]
+        self.n_rows = int(n_rows)
+        self.closed = True
 
     def _check_unsupervised(self, feats0) -> None:
         """Without references: :func:`ptv.species.learn_unsupervised` on the set-up frames' band
@@ -481,8 +524,7 @@ class Tracker:
         xs, zs = to_rising_frame(raw[:, 2], raw[:, 3], raw[:, 0], s, v, -v * f0)
         return pd.DataFrame({"frame": raw[:, 0].astype(np.int64), "particle": raw[:, 1].astype(np.int64),
                              "x": raw[:, 2], "y": raw[:, 3], "xs": xs * Lu, "zs": zs * Lu,
-                             "species": pd.Categorical(np.where(raw[:, 4] > 0.5, sm.bright, sm.dark),
-                                                       categories=sorted({sm.bright, sm.dark})),
+                             "species": _species_column(raw[:, 4] > 0.5, sm.bright, sm.dark),
                              "species_conf": raw[:, 5].astype(np.float32),
                              "p_light": np.asarray(p_light, np.float32)})
 
@@ -496,6 +538,14 @@ class Tracker:
         meta["species_model"] = self._species_summary()  # (with the rows of unlabelled tracks dropped)
         t.attrs["heapseg"] = meta
         return t
+
+
+def _species_column(is_bright: np.ndarray, bright: str, dark: str) -> pd.Categorical:
+    """``bright`` where ``is_bright`` else ``dark``, as a Categorical of the sorted names (built
+    from codes: no string per row)."""
+    cats = sorted({bright, dark})
+    codes = np.where(is_bright, cats.index(bright), cats.index(dark)).astype(np.int8)
+    return pd.Categorical.from_codes(codes, categories=cats)
 
 
 #: columns of the tracks table (trackpy's frame, particle, x, y; heapseg's surface frame and species)
@@ -814,10 +864,28 @@ def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 256, 
     ids = np.zeros(0, np.int64)
     lag = acc.max_lag
     add = acc.add if add is None else add
+    cats: list = []  # categorical species: carried as codes into these categories (no strings per row)
+
+    def column(ch, c):
+        if c not in ch.columns:
+            return np.zeros(len(ch), np.int8)
+        v = ch[c]
+        if c == "species" and isinstance(v.dtype, pd.CategoricalDtype) and (cats is not None):
+            lut = np.array([cats.index(x) if x in cats else (cats.append(x) or len(cats) - 1)
+                            for x in v.cat.categories] + [-1], np.int16)
+            return lut[v.cat.codes.to_numpy()]
+        return v.to_numpy()
+
+    def frame_of(arrays):
+        d = dict(zip(cols, arrays))
+        if d["species"].dtype == np.int16:
+            d["species"] = pd.Categorical.from_codes(d["species"], cats)
+        return pd.DataFrame(d)
+
     for ch in chunks:
         if on_chunk is not None:
             on_chunk(ch)
-        a = [ch[c].to_numpy() if c in ch.columns else np.zeros(len(ch), np.int8) for c in cols]
+        a = [column(ch, c) for c in cols]
         if step != 1:
             a[0] = a[0] // step
         ids = np.union1d(ids, np.unique(a[1]))  # (unique first: hashing, then a small sort)
@@ -828,10 +896,10 @@ def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 256, 
             if hi - lo < block + lag:
                 break
             cut, keep = np.searchsorted(f, [lo + block + lag, lo + block])
-            add(pd.DataFrame(dict(zip(cols, (v[:cut] for v in pending)))), first=lo, stop=lo + block)
+            add(frame_of([v[:cut] for v in pending]), first=lo, stop=lo + block)
             pending = [v[keep:] for v in pending]
     if pending is not None and len(pending[0]):
-        add(pd.DataFrame(dict(zip(cols, pending))), first=int(pending[0][0]))
+        add(frame_of(pending), first=int(pending[0][0]))
     return len(ids)
 
 
@@ -913,7 +981,7 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
           px_size: float | None = None, frames: str | None = None, bins: Bins = Bins(),
           params: TrackParams | None = None, progress: bool = True, max_lag: float | None = None,
           heavy_ref=None, light_ref=None, c0: float | None = None, label_every: int = 3,
-          _return_kinematics: bool = False) -> dict:
+          segment_frames: int | None = None, _return_kinematics: bool = False) -> dict:
     """Track a heap video and write the kinematics folder atomically (``heap-ptv track``).
 
     The work is that of :func:`track_frames` and :func:`kinematics`, streamed: the
@@ -940,6 +1008,11 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
     params : TrackParams, optional
     heavy_ref, light_ref, c0, label_every :
         Species labelling, as in :func:`track_frames`.
+    segment_frames : int, optional
+        A video of more frames than this (default :data:`ptv.segments.SEGMENT_FRAMES`), or
+        long enough to give each of ``params.workers`` processes a segment, is tracked in
+        segments by that many processes, stitched, and resumable (:mod:`ptv.segments`);
+        0: always in one stream.
 
     Returns
     -------
@@ -952,12 +1025,22 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
     _check_length(video, p)
     bg = _load_background(p.background, video.shape)
     clf = train_species(heavy_ref, light_ref, p, bg)
+    from . import segments as sg
+
+    segs = sg.plan(len(video), p.workers, segment_frames)
     with output_dir(out) as tmp:
         raw_path = tmp / ".raw_tracks.npy"
         with open(raw_path, "wb") as raw:
             tr = Tracker(p, video.shape, surface, background=bg, sink=lambda rows: np.save(raw, rows),
                          classifier=clf, c0=c0, label_every=label_every)
-            _run(video, tr, p.workers, progress)
+            if segs:  # in parallel segments, stitched; resumable
+                key = sg.staging_key(video_path, frames, p, segs, surface, heavy_ref=heavy_ref,
+                                     light_ref=light_ref, c0=c0, label_every=label_every)
+                sg.run_segments(video, video_path, frames, tr, p, segs, out, tmp, key=key, background=bg,
+                                classifier=clf, c0=c0, label_every=label_every, workers=p.workers,
+                                progress=progress)
+            else:
+                _run(video, tr, p.workers, progress)
         if clf is not None:  # one label per track: its labelled rows' p_light, first
             for a in _iter_raw(raw_path):
                 tr.track_labels(a)
@@ -973,6 +1056,8 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
         if clf is not None:  # (the rows of tracks seen on no labelled frame were dropped meanwhile)
             kin.summary["species_model"] = tr._species_summary()
         write_kinematics(tmp, kin)
+    if segs:
+        sg.clean_staging(out)
     return kin if _return_kinematics else kin.summary
 
 
