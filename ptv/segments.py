@@ -246,7 +246,8 @@ def run_segment(job: _Job) -> dict:
             part.unlink(missing_ok=True)
     first = video.indices[seg.lo]
     own = [j for j, i in enumerate(tr.frames) if i >= first]
-    meta = {"k": seg.k, "frames": [int(tr.frames[j]) for j in own], "offsets": [float(tr.offsets[j]) for j in own],
+    meta = {"k": seg.k, "pid": os.getpid(),
+            "frames": [int(tr.frames[j]) for j in own], "offsets": [float(tr.offsets[j]) for j in own],
             "first_frame": int(first), "warm_frame": int(video.indices[seg.warm]),
             "expected": seg.hi - seg.lo, "truncated_at": video.truncated_at,
             "warnings": [str(w.message) for w in caught if issubclass(w.category, HeapsegWarning)]}
@@ -363,7 +364,9 @@ def run_segments(video, video_path, frames, tracker, params, segments: list[Segm
     jobs = [_Job(str(video_path), frames, s, params, setup, background, classifier, c0, label_every, str(folder))
             for s in todo]
     try:
-        if workers <= 1 or len(jobs) <= 1 or _daemonic():
+        if len(jobs) > 1 and _dask_worker():
+            _on_dask(jobs, bar)   # inside a Dask task (heapseg batch): the segments are tasks too
+        elif workers <= 1 or len(jobs) <= 1 or _daemonic():
             for j in jobs:
                 run_segment(j)
                 bar.update(j.seg.hi - j.seg.lo)
@@ -377,6 +380,38 @@ def run_segments(video, video_path, frames, tracker, params, segments: list[Segm
     frames_, offsets, n_rows = stitch(folder, segments, metas, tracker._sink, params.min_length,
                                       params.diameter_px)
     tracker.adopt(setup, frames_, offsets, n_rows)
+
+
+def _dask_worker() -> bool:
+    """Whether this runs inside a Dask distributed worker's task."""
+    if "distributed" not in sys.modules:  # (a task can only run where distributed is imported)
+        return False
+    from distributed import get_worker
+
+    try:
+        get_worker()
+    except ValueError:
+        return False
+    return True
+
+
+def _on_dask(jobs, bar) -> None:
+    """The segments as tasks of the cluster this task runs on (``worker_client``: the calling
+    task leaves its slot while it waits); the staging folder must be on storage every worker
+    sees, as heapseg batch's outputs are.  An error cancels the segments still pending."""
+    from distributed import as_completed, worker_client
+
+    with worker_client() as client:
+        futs = client.map(run_segment, jobs, pure=False)
+        seg_of = {f.key: j for f, j in zip(futs, jobs)}
+        try:
+            for f in as_completed(futs):
+                f.result()
+                j = seg_of[f.key]
+                bar.update(j.seg.hi - j.seg.lo)
+        except BaseException:
+            client.cancel(futs)
+            raise
 
 
 def _pool(jobs, workers: int, bar) -> None:

@@ -117,6 +117,32 @@ def test_segmented_run_equals_the_sequential_run(runs):
     assert not [p for p in (root / "seg").iterdir() if p.name.startswith(".")]
 
 
+def _track_in_a_task(args):
+    from heapseg.ptv.cli import main as ptv_main
+
+    return ptv_main(args)
+
+
+def test_inside_a_dask_task_the_segments_are_tasks_of_the_cluster(runs):
+    """heapseg batch runs each experiment as a Dask task; a long video's segments then run as
+    tasks of the same cluster (issue 14, item 4), and the result is the segmented run's."""
+    from distributed import Client, LocalCluster, get_task_stream
+
+    root = runs
+    out = root / "dask"
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
+            Client(cl) as client:
+        with get_task_stream(client) as ts:
+            assert client.submit(_track_in_a_task, _args(root, out, 2, SEG)).result() == 0
+        names = [t["key"] if isinstance(t["key"], str) else str(t["key"]) for t in ts.data]
+    assert sum("run_segment" in n for n in names) == math.ceil(N / SEG)
+    a, b = read_tracks(root / "seg" / "tracks.parquet"), read_tracks(out / "tracks.parquet")
+    pd.testing.assert_frame_equal(a, b)
+    ka, kb = (json.loads((d / "kinematics.json").read_text()) for d in (root / "seg", out))
+    for k in KEYS:
+        assert kb[k] == pytest.approx(ka[k], rel=1e-12), k
+
+
 def _staged(out: Path) -> list[Path]:
     return sorted((out / sg.STAGING).glob("track-*/seg-*.json"))
 
