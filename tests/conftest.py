@@ -21,3 +21,15 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"real camera files not available ({SHARED_DATA} absent)")
     return SHARED_DATA
+
+
+#: modules that take longest (their own long test or module fixtures), scheduled first so that
+#: pytest-xdist's two workers finish together (longest first); the rest keep their order
+LONGEST_FIRST = ("test_ptv_segregation_long.py", "test_ptv_hard_videos.py", "test_synthetic_dem.py",
+                 "test_heapseg_pipeline.py", "test_ptv_pipeline.py", "test_batch.py", "test_ptv_segments.py",
+                 "test_species_interval.py", "test_species_wiring.py", "test_ptv_segregation.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(Path(str(item.fspath)).name, len(rank)))

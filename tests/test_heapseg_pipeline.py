@@ -17,6 +17,9 @@ import heapseg
 from heapseg.cli import main as heapseg_main
 from heapseg.synthetic.experiment import ExperimentSetup, write_experiment
 
+# one worker runs this module: its module fixtures render/track once, not once per worker
+pytestmark = pytest.mark.xdist_group("heapseg_pipeline")
+
 
 @pytest.fixture(scope="module")
 def experiment(tmp_path_factory):

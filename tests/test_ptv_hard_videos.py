@@ -51,7 +51,8 @@ def hard(request, tmp_path_factory):
     return tau, v, v.truth(), out, json.loads((out / "trk" / "kinematics.json").read_text())
 
 
-pytestmark = pytest.mark.slow
+# slow; one worker renders the three videos (no worker idles on the other's lock)
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("hard_videos")]
 
 
 def test_surface_velocity_and_z0(hard):

@@ -15,6 +15,9 @@ from scipy.spatial import cKDTree
 from heapseg.ptv.cli import main
 from heapseg.ptv.pipeline import read_tracks
 
+# one worker runs this module: its module fixtures render/track once, not once per worker
+pytestmark = pytest.mark.xdist_group("ptv_pipeline")
+
 N_FRAMES = 80
 
 

@@ -27,6 +27,9 @@ from heapseg.ptv import segments as sg
 from heapseg.ptv.cli import main
 from heapseg.ptv.pipeline import TrackParams, read_tracks
 
+# one worker runs this module: its module fixtures render/track once, not once per worker
+pytestmark = pytest.mark.xdist_group("ptv_segments")
+
 N, SEG = 120, 40
 KEYS = ("alpha_deg", "us_inlet", "us_slope", "L", "delta", "k", "q", "rise_velocity", "D")
 

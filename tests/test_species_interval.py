@@ -14,6 +14,9 @@ import pytest
 from heapseg.ptv.segregation import measure_segregation
 from test_ptv_segregation import simulate_tracks
 
+# one worker runs this module: its module fixtures render/track once, not once per worker
+pytestmark = pytest.mark.xdist_group("species_interval")
+
 N_BOOT = 100
 
 

@@ -22,6 +22,9 @@ from heapseg.synthetic.experiment import ExperimentSetup, write_experiment
 from heapseg.synthetic.looks import LOOKS, look_style, render_pure
 from heapseg.synthetic.video import HeapVideo
 
+# one worker runs this module: its module fixtures render/track once, not once per worker
+pytestmark = pytest.mark.xdist_group("species_wiring")
+
 D = 10.0
 LOOK = "steel-clearglass-dark-frontal"
 SHAPE = (300, 360)

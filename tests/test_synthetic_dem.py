@@ -22,6 +22,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+# one worker runs this module: its module fixtures render/track once, not once per worker
+pytestmark = pytest.mark.xdist_group("dem")
+
 DATA = Path(__file__).parent / "data" / "dem" / "dem_case.npz"
 
 
