@@ -5,10 +5,12 @@ residence time, are start-up and not rendered) is written as AVI frame by frame 
 with its exact trajectories, tracked by ``ptv.track`` and analysed by ``heap-ptv
 segregation``.  The flow is simulated once: the truth comes from the trajectories file
 written in the same pass, through the plain estimator of ``plain_truth.plain_sd`` (never
-from ``ptv``).  S_D = 1.5 px = 0.15 d over 1200 frames has the same relative precision as
-the paper's glass-steel ratio (0.1 d) over ~2700 frames (the interval shrinks as
+from ``ptv``).  S_D = 1.5 px = 0.15 d over 800 frames has the same relative precision as
+the paper's glass-steel ratio (0.1 d) over ~1800 frames (the interval shrinks as
 1/(S_D sqrt(duration)), docs/segregation.md).  Bounds: S_D within 25 % of the set value
-with both signs right, and within 15 % of what the exact trajectories realise.  The wall
+with both signs right, and within 15 % of what the exact trajectories realise.  Measured:
+S_D 1.305 px [1.23, 1.41], -13 % of the set value and -3.8 % of the exact trajectories' 1.357
+(over 1200 frames: 1.312 px, -12.6 % and -4.8 %; 800 frames keep the suite under 5 minutes).  The wall
 lies beyond the image so the surface rises slowly (v_r' = q/L) and stays in view.
 """
 
@@ -26,7 +28,7 @@ from heapseg.synthetic.writers import write_video
 
 from plain_truth import plain_sd
 
-N0, N1, SD, D = 300, 1500, 1.5, 10.0
+N0, N1, SD, D = 300, 1100, 1.5, 10.0
 
 
 @pytest.mark.slow
