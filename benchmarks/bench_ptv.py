@@ -40,6 +40,9 @@ import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timers import WRAP  # noqa: E402
+
 D_PX = 10.0
 
 
@@ -229,18 +232,7 @@ PHASES = r"""
 import json, sys, time
 from heapseg.ptv import pipeline as pl, segments as sg
 T = {}
-def wrap(obj, name, label):
-    f = getattr(obj, name)
-    def g(*a, **k):
-        w, c = time.perf_counter(), time.process_time()
-        try:
-            return f(*a, **k)
-        finally:
-            v = T.setdefault(label, [0.0, 0.0])
-            v[0] += time.perf_counter() - w
-            v[1] += time.process_time() - c
-    setattr(obj, name, g)
-wrap(sg, "_pool", "segments in the workers")
+""" + WRAP + r"""wrap(sg, "_pool", "segments in the workers")
 wrap(sg, "stitch", "stitch")
 wrap(pl, "_kinematics_of", "kinematics + tracks.parquet")
 wrap(pl, "_plot_both", "figures")

@@ -36,6 +36,9 @@ import tempfile
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timers import WRAP  # noqa: E402
+
 D_PX = 10.0
 N_FRAMES = 20
 
@@ -83,18 +86,7 @@ t0, c0 = time.perf_counter(), time.process_time()
 from heapseg.ptv import pipeline as pl
 from heapseg.ptv.cli import main
 T = {"imports": [time.perf_counter() - t0, time.process_time() - c0]}
-def wrap(obj, name, label):
-    f = getattr(obj, name)
-    def g(*a, **k):
-        w, c = time.perf_counter(), time.process_time()
-        try:
-            return f(*a, **k)
-        finally:
-            v = T.setdefault(label, [0.0, 0.0])
-            v[0] += time.perf_counter() - w
-            v[1] += time.process_time() - c
-    setattr(obj, name, g)
-wrap(pl, "_run", "locate + link")
+""" + WRAP + r"""wrap(pl, "_run", "locate + link")
 wrap(pl.Tracker, "feed", "first frames (main process)")
 wrap(pl, "_kinematics_of", "kinematics + tracks.parquet")
 wrap(pl, "_plot_both", "figures")
