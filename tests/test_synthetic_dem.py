@@ -109,7 +109,11 @@ def test_tiny_lammps_heap_run(tmp_path):
     # the feed: every bead owed by the nominal rate was inserted (none left waiting for room)
     expected = p.bead_rate * (p.spinup + p.seconds)
     assert abs(rt["n_inserted"] - expected) <= 2, (rt["n_inserted"], expected)
-    assert rt["n_final"] == df[df.frame == df.frame.max()].shape[0]
+    # the box is closed: no bead present when filming starts is lost by the end, and the count
+    # grows by the beads fed meanwhile
+    first, last_ids = (set(df.loc[df.frame == f, "id"]) for f in (df.frame.min(), df.frame.max()))
+    assert first <= last_ids
+    assert abs(len(last_ids) - len(first) - p.bead_rate * p.seconds) <= 2, (len(first), len(last_ids))
     # all beads inside the walls, diameters within +-10 %
     assert df["x_m"].between(0, p.width).all()
     d = df["d_m"].to_numpy()
@@ -189,7 +193,7 @@ def _rel(measured, true):
 
 
 def test_surface_velocity_against_dem(case):
-    """u_s(0) within 5 % (measured -1.8 % here; -8.5 % on the 2 s default run, see docs/dem.md)."""
+    """u_s(0) within 5 % (measured -0.3 % here; -0.8 % on the 2 s default run, see docs/dem.md)."""
     v, kin = case["truth"]["video"]["si"], case["kin"]
     err = _rel(kin["us_inlet"], v["us_inlet"])
     assert abs(err) < 0.05, err
