@@ -672,9 +672,9 @@ class FieldAccumulator:
                                             include_groups=False).sort_index()
             gam_of_z = (prof.index.to_numpy(float), k / delta * prof.to_numpy(float))
 
-        def candidates(zmask):
-            """Longest-lag indices (+1) whose start-bin set holds enough pairs, longest first."""
-            g0 = alive & x_ok[None, None, :, None] & zmask[None, None, None, :] & (dof > 0)
+        def candidates(g0):
+            """Longest-lag indices (+1) whose start-bin set (of the valid bins ``g0``) holds enough
+            pairs, longest first, and the share of the one-frame pairs each set keeps."""
             cnt0 = np.where(g0, dof, 0).sum(axis=(1, 2, 3))
             need = max(min_pairs, min_n, 0.02 * cnt0[0])
             # the set valid at lag e keeps this share of the interior's one-frame pairs
@@ -682,8 +682,7 @@ class FieldAccumulator:
             share = share / max(float(cnt0[0]), 1.0)
             return [e + 1 for e in range(taus.size - 1, -1, -1) if cnt0[e] >= need], share
 
-        def curve(zmask, last):
-            g0 = alive & x_ok[None, None, :, None] & zmask[None, None, None, :] & (dof > 0)
+        def curve(g0, last):
             # one set of start bins for every lag of the curve -- those still valid at its
             # longest lag -- so that the curve's composition does not change with the lag
             # (a D that varies in the layer would otherwise bend it)
@@ -730,14 +729,15 @@ class FieldAccumulator:
             # shrink to the slowest bins, against the bed and near the inlet, where the spread
             # is confined) and on which the MSD reached its diffusive plateau; failing that, the
             # longest representative one (reported as not reached)
-            lasts, share = candidates(zmask)
+            g0 = alive & x_ok[None, None, :, None] & zmask[None, None, None, :] & (dof > 0)
+            lasts, share = candidates(g0)
             best = None
             # representative sets first, then (if none gives a curve) any
             order = [e for e in lasts if share[e - 1] >= min_share] + [e for e in lasts if share[e - 1] < min_share]
             for last in order:
                 if best is not None and share[last - 1] < min_share:
                     break
-                t, y, c, H = curve(zmask, last)
+                t, y, c, H = curve(g0, last)
                 if t.size < 2:
                     continue
                 i0, i1, reached, slopes = plateau_window(t, y, H=H)
@@ -993,6 +993,15 @@ def _bin_of(edges, v):
 
 
 @njit(cache=True, nogil=True)
+def _seek(key, j, target):
+    """The first row from ``j`` on whose key is not below ``target`` (``key`` sorted)."""
+    n = key.shape[0]
+    while j < n and key[j] < target:
+        j += 1
+    return j
+
+
+@njit(cache=True, nogil=True)
 def _pair_sums(key, x, z, sp, start, xe, ze, dt, x_drift, lags, f, m, fw):
     """Sums of :meth:`FieldAccumulator.add` over the pairs of one window (compiled).
 
@@ -1022,8 +1031,7 @@ def _pair_sums(key, x, z, sp, start, xe, ze, dt, x_drift, lags, f, m, fw):
         for li in range(nl):
             lag = lags[li]
             target = key[i] + lag
-            while j < n and key[j] < target:
-                j += 1
+            j = _seek(key, j, target)
             if j >= n:
                 break
             if key[j] != target:
@@ -1074,8 +1082,7 @@ def _residual_sums(key, x, z, sp, start, cum, nbrk, xe, ze, lags, r):
         j = i + 1
         for li in range(nl):
             target = key[i] + lags[li]
-            while j < n and key[j] < target:
-                j += 1
+            j = _seek(key, j, target)
             if j >= n:
                 break
             if key[j] != target:
