@@ -1,5 +1,15 @@
-"""The timer wrapper the benchmarks' instrumented child processes share (source text: the
-children run it with ``exec``; it needs ``time`` imported and a dict ``T`` in their scope)."""
+"""Timing helpers the benchmarks share: the children's CPU time, and the timer wrapper their
+instrumented child processes run (``WRAP``, source text for ``exec``; it needs ``time`` imported
+and a dict ``T`` in their scope)."""
+
+import resource
+
+
+def children_cpu() -> float:
+    """User + system CPU seconds of this process's finished child processes."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
 
 #: ``wrap(obj, name, label)``: time every call of ``obj.name`` into ``T[label] = [wall, cpu]``
 WRAP = r"""

@@ -41,7 +41,7 @@ import pandas as pd
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timers import WRAP  # noqa: E402
+from _timers import WRAP, children_cpu as _children_cpu  # noqa: E402
 
 D_PX = 10.0
 
@@ -187,11 +187,6 @@ def make_clip(folder: Path, n_frames: int) -> Path:
                   surface=(10.0, y0, 1190.0, y0 + 1180 * math.tan(math.radians(20.0))))
     write_video(v, clip, "avi", progress=False)
     return clip
-
-
-def _children_cpu() -> float:
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
 
 
 def _timed(cmd, env=None):

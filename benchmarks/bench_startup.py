@@ -27,7 +27,6 @@ import argparse
 import json
 import math
 import os
-import resource
 import shutil
 import statistics
 import subprocess
@@ -37,7 +36,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timers import WRAP  # noqa: E402
+from _timers import WRAP, children_cpu as _children_cpu  # noqa: E402
 
 D_PX = 10.0
 N_FRAMES = 20
@@ -56,11 +55,6 @@ def make_clip(folder: Path) -> Path:
                   surface=(10.0, y0, 1190.0, y0 + 1180 * math.tan(math.radians(20.0))))
     write_video(v, clip, "png", progress=False)
     return clip
-
-
-def _children_cpu() -> float:
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
 
 
 def _track_cmd(clip: Path, out: Path) -> list[str]:
