@@ -33,7 +33,7 @@ def interior(img, x, y):
 
 
 def unsup(f, truth):
-    with warnings.catch_warnings(record=True) as w:
+    with warnings.catch_warnings(record=True):
         warnings.simplefilter("always")
         clf, chk = S.learn_unsupervised(f, c0=0.5, diameter_px=D)
     lab, conf = clf.predict(f)
@@ -108,7 +108,7 @@ def main():
 
     # out-of-fold reference beads: pool the per-look tables
     edges = sorted({(r["conf_lo"], r["conf_hi"]) for r in rel["ref_oof"]})
-    print(f"**Reference beads, out of fold (all looks)**\n")
+    print("**Reference beads, out of fold (all looks)**\n")
     print("| confidence | beads | mean confidence | fraction correct |")
     print("| --- | --- | --- | --- |")
     for lo, hi in edges:
