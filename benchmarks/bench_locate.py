@@ -1,16 +1,16 @@
 """Benchmark: per-frame particle locating of ``ptv.locate.locate_frame`` (the numba fast path)
 against its straightforward implementation (``tests/reference/locate_reference.py``, the code
-before the kernels of ``ptv._peaks``, now the tests' oracle) and against plain ``trackpy.locate``
+before the kernels of ``ptv._kernels``, now the tests' oracle) and against plain ``trackpy.locate``
 on the same strips of the band and on the full frame; same frames, same process, CPU time
 (``time.process_time``, the methods interleaved in blocks of 10 frames: the machine is
 shared); also ``ptv.locate.locate_array`` (the same features as an array, no DataFrame).
 
-``--kernels``: each numba kernel of ``ptv._peaks`` against the NumPy/OpenCV/cKDTree code it
+``--kernels``: each numba kernel of ``ptv._kernels`` against the NumPy/OpenCV/cKDTree code it
 replaces, on the same strip of a frame (best of 7 timings, with a check that the results
 are equal): the measurement that justifies keeping each kernel.
 
 Both ptv paths locate in the column strips of the band around the surface that
-``ptv.track`` uses (``ptv.pipeline._strips_for``, surface detected on the first frame);
+``ptv.track`` uses (``ptv.run._strips_for``, surface detected on the first frame);
 ``trackpy.locate`` runs as a user would call it (``diameter = 11``, ``separation = 0.7 d``,
 numba engine) on the whole frame.  Printed: CPU ms/frame and ratios, the agreement of the
 fast path with the reference (features at the same position within 0.01 px, count
@@ -52,7 +52,7 @@ def load(video: str | None, n: int):
             frames.append(v.render(st))
             truth.append(pd.DataFrame({"x": st.x.copy(), "y": st.y.copy(), "xs": st.xs.copy(), "zs": st.zs.copy()}))
         return frames, truth, v.truth()["L_px"] if "L_px" in v.truth() else None
-    from heapseg.ptv.frames import open_video
+    from heapseg.frames import open_video
 
     frames = [img for _, img in open_video(video, f"0:{n}").frames()]
     traj = Path(video).with_name("trajectories.csv.gz")
@@ -120,15 +120,15 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=200, help="number of frames (default 200)")
     ap.add_argument("--repeat", type=int, default=2, help="timing repeats, best taken (default 2)")
     ap.add_argument("--no-trackpy", action="store_true", help="skip plain trackpy.locate (slow)")
-    ap.add_argument("--kernels", action="store_true", help="time each ptv._peaks kernel against the NumPy it replaces")
+    ap.add_argument("--kernels", action="store_true", help="time each ptv._kernels kernel against the NumPy it replaces")
     a = ap.parse_args(argv)
 
     import trackpy as tp
 
     from heapseg.ptv.locate import LocateParams, locate_array, locate_frame
     from reference.locate_reference import _reference_locate
-    from heapseg.ptv.pipeline import _strips_for
-    from heapseg.ptv.surface import detect_surface
+    from heapseg.ptv.tracker import _strips_for
+    from heapseg.imaging.surface import detect_surface
 
     tp.quiet()
     frames, truth, _ = load(a.video, a.frames)
@@ -203,12 +203,12 @@ def _best_us(fn, rep=20):
 
 
 def kernels(img, strips, lp) -> int:
-    """Each kernel of ptv._peaks against the NumPy/OpenCV/cKDTree code it replaces, on the
+    """Each kernel of ptv._kernels against the NumPy/OpenCV/cKDTree code it replaces, on the
     largest strip of ``img``; prints microseconds per call and the ratio."""
     import cv2
     from scipy.spatial import cKDTree as KD
 
-    from heapseg.ptv import _peaks
+    from heapseg.ptv import _kernels as _peaks
     from heapseg.ptv.locate import _footprint, _percentile_or
     from reference.locate_reference import _ref_maxima
 

@@ -6,7 +6,7 @@ beads in four in a dense layer), then ``trackpy.link`` with a search range that 
 the surface speed (0.6 d here; with ``adaptive_stop`` only if plain linking raises
 ``SubnetOversizeException``) and ``filter_stubs``.  Both are scored against the synthetic truth:
 the fraction of correctly linked displacements and the RMS error of u_s(x) (the
-plain tracks are analysed with the same ``ptv.fields`` code, in the true surface
+plain tracks are analysed with the same ``kinematics`` code, in the true surface
 frame, so only tracking differs).  Peak memory of ``ptv.track`` is measured in fresh
 subprocesses for two video lengths.
 
@@ -89,7 +89,7 @@ def score(tracks: pd.DataFrame, traj: pd.DataFrame) -> float:
 def us_error(tracks_xy: pd.DataFrame, truth: dict) -> float:
     """RMS error of u_s(x) over u_s0, tracks analysed in the true rising surface frame."""
     from heapseg.geometry import Surface
-    from heapseg.ptv.fields import Bins, compute_kinematics
+    from heapseg.kinematics import Bins, compute_kinematics
 
     s = Surface.from_points(truth["surface"])
     xs, zs = s.to_surface(tracks_xy["x"].to_numpy(), tracks_xy["y"].to_numpy())
@@ -104,7 +104,7 @@ def us_error(tracks_xy: pd.DataFrame, truth: dict) -> float:
 def run_plain(video_path: Path, n: int):
     import trackpy as tp
 
-    from heapseg.ptv.frames import open_video
+    from heapseg.frames import open_video
 
     tp.quiet()
     c0 = _cpu()
@@ -125,7 +125,7 @@ def run_plain(video_path: Path, n: int):
 
 
 def run_ptv(video_path: Path, n: int, out: Path, workers: int = 2):
-    from heapseg.ptv.pipeline import TrackParams, track
+    from heapseg.ptv import TrackParams, track
 
     c0 = _cpu()
     t0 = time.perf_counter()
@@ -160,7 +160,7 @@ def peak_memory(video_path: Path, n: int, out: Path) -> tuple[float, float]:
     largest child (which includes what they share with the main process at fork).
     """
     code = (f"import resource, sys; sys.path.insert(0, {str(Path(__file__).resolve().parents[1])!r});"
-            f"from heapseg.ptv.pipeline import track;"
+            f"from heapseg.ptv.run import track;"
             f"track({str(video_path)!r}, {D_PX}, {str(out)!r}, frames='0:{n}', progress=False);"
             f"hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1];"
             f"c = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss;"
@@ -209,7 +209,7 @@ def _ptv_cmd(clip, n, out, workers, seg):
 PLAIN_PROCESS = r"""
 import sys, time
 import trackpy as tp
-from heapseg.ptv.frames import open_video
+from heapseg.frames import open_video
 tp.quiet()
 n, d, procs = int(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
 frames = [img for _, img in open_video(sys.argv[1], f"0:{n}").frames()]
@@ -236,7 +236,7 @@ w, c = time.perf_counter(), time.process_time()
 pl.track(clip, 10.0, out, frames=f"0:{n}", params=pl.TrackParams(10.0, workers=workers), progress=False,
          segment_frames=seg)
 T["track (in process)"] = [time.perf_counter() - w, time.process_time() - c]
-from heapseg.ptv.frames import open_video
+from heapseg.frames import open_video
 w, c = time.perf_counter(), time.process_time()
 k = sum(1 for _ in open_video(clip, f"0:{n}").frames())
 T["decode only"] = [time.perf_counter() - w, time.process_time() - c]
@@ -251,7 +251,7 @@ def _fit(n1, t1, n2, t2):
 
 
 def scaling(work: Path, lengths: tuple[int, int], seg: int, repeat: int = 2) -> None:
-    from heapseg.ptv.segments import OVERLAP, plan
+    from heapseg.ptv.parallel.plan import OVERLAP, plan
 
     n1, n2 = lengths
     clip = make_clip(work / "scaling", n2)
@@ -262,8 +262,8 @@ def scaling(work: Path, lengths: tuple[int, int], seg: int, repeat: int = 2) -> 
     _timed(_ptv_cmd(clip, 40, work / "scaling" / "warm", 2, seg))
     _timed([sys.executable, "-c", PLAIN_PROCESS, str(clip), "5", str(D_PX), "1"])
     py = _timed([sys.executable, "-c", "pass"])[0]
-    imp = _timed([sys.executable, "-c", "import heapseg.ptv.pipeline, heapseg.ptv.locate, heapseg.ptv.link, "
-                                        "heapseg.ptv.segments, matplotlib.figure"])[0] - py
+    imp = _timed([sys.executable, "-c", "import heapseg.ptv.run, heapseg.ptv.locate, heapseg.ptv.link, "
+                                        "heapseg.ptv.parallel, matplotlib.figure"])[0] - py
     imp_tp = _timed([sys.executable, "-c", "import trackpy"])[0] - py
     rows = []
 

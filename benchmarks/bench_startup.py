@@ -106,7 +106,7 @@ def lap(name):
     t0, c0 = t, c
 import trackpy as tp
 lap("import trackpy")
-from heapseg.ptv.frames import open_video
+from heapseg.frames import open_video
 frames = [img for _, img in open_video(sys.argv[1]).frames()]
 lap("read frames")
 tp.quiet()

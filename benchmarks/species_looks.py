@@ -6,7 +6,7 @@ POLARITY is the locator's (default "any": centres of radial symmetry; "both" was
 locator of the first version of these tables).
 
 Per look (synthetic.looks.LOOKS; d = 10 px, RenderStyle.experiment noise/blur/illumination):
-pure references (150 x 220 px, ~290 beads each) -> ptv.species.train_from_references with the
+pure references (150 x 220 px, ~290 beads each) -> species.train_from_references with the
 locator at polarity POLARITY; two mixed 50:50 beds (150 x 300 px, ~480 beads) -> labels at the
 located beads matched to a true centre within 0.3 d, and at the true centres (+ 0.05 d
 localisation noise); the unsupervised fallback (learn_unsupervised, c0 = 0.5) on the same beads.
@@ -20,7 +20,8 @@ import warnings
 import numpy as np
 from scipy.spatial import cKDTree
 
-from heapseg.ptv import species as S
+from heapseg import species as S
+from heapseg.ptv import train_from_references
 from heapseg.ptv.locate import LocateParams, locate_array
 from heapseg.synthetic.looks import LOOKS, TUNING_LOOKS, render_mixed, render_pure
 
@@ -47,7 +48,7 @@ def main():
     for name in LOOKS:
         h, hx, hy = render_pure(name, "heavy", seed=11)
         l, lx, ly = render_pure(name, "light", seed=12)
-        clf = S.train_from_references(h, l, D, locate_params=LP)
+        clf = train_from_references(h, l, D, locate_params=LP)
         # the same references with the beads at their true centres (+ 0.05 d), for labels at centres
         rng0 = np.random.default_rng(1)
         fr = []

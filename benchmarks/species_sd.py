@@ -6,7 +6,7 @@ A streamed HeapVideo (as tests/test_ptv_segregation_long.py: 3300 frames, the fi
 start-up; S_D = 1 px = 0.1 d, the paper's glass-steel ratio) rendered in a glass-steel look of
 synthetic.looks (clear glass, default over a dark backdrop under frontal light), written as a
 lossless TIFF stack, tracked by heapseg.ptv.track (its own labels: learn_species on one
-appearance number), then relabelled frame by frame with ptv.species (a classifier trained on
+appearance number), then relabelled frame by frame with species (a classifier trained on
 pure heavy and pure light reference images of the same look, full frames) and analysed with
 measure_segregation.  Prints per-detection label accuracy against the truth (nearest true bead
 within 0.3 d), and S_D with both labellings and from the exact trajectories.
@@ -31,11 +31,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from heapseg.geometry import Surface
-from heapseg.ptv import species as S
-from heapseg.ptv.frames import open_video
+from heapseg import species as S
+from heapseg.ptv import train_from_references
+from heapseg.frames import open_video
 from heapseg.ptv.locate import LocateParams
-from heapseg.ptv.pipeline import TrackParams, load_tracks, track
-from heapseg.ptv.segregation import measure_segregation
+from heapseg.ptv import TrackParams, load_tracks, track
+from heapseg.segregation import measure_segregation
 from heapseg.synthetic.looks import LOOKS, look_style, render_pure
 from heapseg.synthetic.video import HeapVideo
 from heapseg.synthetic.writers import write_video
@@ -102,7 +103,7 @@ def main(out, look="steel-clearglass-dark-frontal", n1=3300):
     # pure references: full frames of the same look and size, another backdrop realisation
     hs = [render_pure(look, "heavy", shape=shape, seed=s)[0] for s in (41, 43)]
     ls = [render_pure(look, "light", shape=shape, seed=s)[0] for s in (42, 44)]
-    clf = S.train_from_references(hs, ls, D, locate_params=LocateParams(D, polarity="both"))
+    clf = train_from_references(hs, ls, D, locate_params=LocateParams(D, polarity="both"))
     t = time.time()
     rel = S.label_tracks(tracks, open_video(tif), clf)
     print(f"relabelled in {time.time() - t:.0f} s", flush=True)

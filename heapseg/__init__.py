@@ -1,27 +1,28 @@
 """heapseg: granular density-segregation experiments on a quasi-2D bounded heap.
 
-The distribution installs one top-level package, ``heapseg``, holding four
-scientific packages -- ``heapseg.model``, ``heapseg.synthetic``,
-``heapseg.imaging`` and ``heapseg.ptv`` (their sources sit at the top of the
-source tree, mapped into this namespace by ``pyproject.toml``) -- and
+The distribution installs one top-level package, ``heapseg``, holding the scientific
+packages (their sources sit at the top of the source tree, mapped into this namespace by
+``pyproject.toml``):
 
-* ``heapseg.errors`` and ``heapseg.io``: leaf utilities (one-line user errors,
-  atomic output) that every package may import; they import nothing of the
-  four packages;
-* ``heapseg.pipeline`` (and its CLI ``heapseg``): the one thin place that ties
-  imaging, PTV and the model into a single experiment report.
+* ``heapseg.imaging``: deposit stills -> the light-particle concentration c_l(x);
+* ``heapseg.ptv``: videos -> located beads -> tracks;
+* ``heapseg.species``: which beads are light and which heavy;
+* ``heapseg.kinematics``: tracks -> fields, δ, k, q, D;
+* ``heapseg.segregation``: tracks -> the segregation velocity and S_D;
+* ``heapseg.model``: the continuum model (eq. 4.2), its fit and its comparison;
+* ``heapseg.synthetic``: test data with exact ground truth;
+
+the leaf utilities that every package may import (``heapseg.errors``, ``heapseg.io``,
+``heapseg.geometry``, ``heapseg.frames``), and the chain, the one thin place that ties
+them into an experiment report (``heapseg.experiment``, ``heapseg.chain``,
+``heapseg.batch``, ``heapseg.report``; the CLI ``heapseg``).
+
+Names are loaded on first use (``lazy_loader``; the list is ``__init__.pyi``).
 """
+
+import lazy_loader as _lazy
 
 __version__ = "0.1.0"
 
-__all__ = ["run_experiment", "Results", "__version__"]
-
-
-def __getattr__(name):
-    # heapseg.run_experiment / heapseg.Results, imported on first use (heapseg.errors and
-    # heapseg.io, which every package imports, must not pull in the whole chain)
-    if name in ("run_experiment", "Results", "StepFailed"):
-        from . import pipeline
-
-        return getattr(pipeline, name)
-    raise AttributeError(f"module 'heapseg' has no attribute {name!r}")
+__getattr__, __dir__, _all = _lazy.attach_stub(__name__, __file__)
+__all__ = [*_all, "__version__"]

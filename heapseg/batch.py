@@ -7,7 +7,7 @@ them), or a campaign TOML listing them (paths relative to it)::
     name = "glass-steel and ceramic-steel, three feed rates"
     experiments = ["gs-q22/experiment.toml", "gs-q35/experiment.toml", "cs-q36.toml"]
 
-Every experiment is one task, ``heapseg.pipeline.run_experiment(toml, OUT/<name>)``,
+Every experiment is one task, ``heapseg.chain.run_experiment(toml, OUT/<name>)``,
 on a Dask ``LocalCluster`` (worker processes, one thread each) or on the
 scheduler given as ``tcp://host:port`` (its workers must import heapseg and
 see the experiment files and OUT at the same paths: a shared file system).
@@ -193,7 +193,7 @@ def run_one(toml: str, out: str, name: str, fit: bool = True) -> dict:
     Never raises for a failing experiment: the row has status ``failed`` and
     the one-line error.  The step log goes to ``out/batch.log``.
     """
-    from .pipeline import run_experiment
+    from .chain import run_experiment
 
     toml, out = Path(toml), Path(out)
     t0 = time.perf_counter()

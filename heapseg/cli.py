@@ -66,7 +66,7 @@ def _main(argv=None) -> int:
         print(f"campaign: {args.out / 'campaign.csv'}")
         print(f"          {args.out / 'campaign.png'}")
         return 0 if all(r["status"] == "ok" for r in rows) else 1
-    from heapseg.pipeline import run_experiment
+    from heapseg.chain import run_experiment
 
     if args.command == "run":
         report = run_experiment(args.experiment, args.out, fit=not args.no_fit).report

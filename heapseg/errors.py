@@ -10,9 +10,12 @@ showing a traceback.  Set ``HEAPSEG_DEBUG=1`` to see the traceback anyway.
 from __future__ import annotations
 
 import argparse
+import atexit
 import functools
+import gc
 import math
 import os
+import re
 import sys
 import warnings
 from pathlib import Path
@@ -67,8 +70,6 @@ def _fast_exit() -> None:
     ``gc.freeze`` in an ``atexit`` handler (run after the command's output is written, before
     the shutdown) exempts them; memory goes back to the system at exit anyway.
     """
-    import atexit
-    import gc
 
     atexit.register(gc.freeze)
 
@@ -242,7 +243,6 @@ def to_flags(message: str, names) -> str:
     ``--`` + the name with dashes).  A name with an underscore or a digit is replaced
     wherever it stands as a word; a plain word (``fps``, ``frames``) only where it names the
     parameter: before ``must``, ``:``, ``,``, ``and``/``or`` or at the end."""
-    import re
 
     if not isinstance(names, dict):
         names = {n: "--" + n.replace("_", "-") for n in names}

@@ -67,6 +67,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import InputError, require_file
+from .io import quiet_native_stderr
 
 __all__ = ["Experiment", "DepositSetup", "VideoSetup", "load_experiment", "SCHEMA"]
 
@@ -283,8 +284,6 @@ def _image_size(path: Path):
                 cap.release()
             return (w, h) if w > 0 and h > 0 else None
         if suffix in (".tif", ".tiff", ".jpg", ".jpeg", ".bmp"):
-            from .io import quiet_native_stderr
-
             with quiet_native_stderr():
                 a = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
             return None if a is None else (a.shape[1], a.shape[0])

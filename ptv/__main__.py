@@ -2,6 +2,8 @@
 
 import sys
 
-from .cli import main
+from heapseg.ptv.cli import main
+
+__all__ = []
 
 sys.exit(main())

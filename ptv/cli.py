@@ -1,14 +1,31 @@
 """Command line ``heap-ptv``: ``track`` a heap video, recompute ``fields`` from saved tracks,
 measure the species ``segregation`` velocity from them.
 
-Only parses arguments and calls :mod:`ptv.pipeline`.
+Only parses arguments and calls :mod:`heapseg.ptv.run` and :mod:`heapseg.segregation`.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
 
-from heapseg.errors import CliParser, InputError, cli_terms, float_list, fraction, positive_float, run_cli
+from heapseg.errors import (
+    CliParser,
+    InputError,
+    cli_terms,
+    float_list,
+    fraction,
+    positive_float,
+    run_cli,
+)
+from heapseg.kinematics.fields import Bins
+from heapseg.ptv.run import rebin, track
+from heapseg.ptv.tracker import TrackParams
+
+__all__ = ["FLAGS", "build_parser", "main"]
 
 #: library parameters (named in its errors) -> this CLI's flags
 FLAGS = ("diameter_px", "px_size", "fps", "frames", "surface", "background", "polarity", "workers",
@@ -104,12 +121,10 @@ def _main(argv=None):
     args = build_parser().parse_args(argv)
     if args.cmd == "segregation":
         return _segregation(args)
-    from .fields import Bins
 
     bins = Bins(args.bin_x, args.bin_z, args.depth)
     if args.cmd == "track":
         # values checked by the library (one-line InputError naming the option)
-        from .pipeline import TrackParams, track
 
         if args.max_lag is not None and args.fps is None:
             raise InputError("--max-lag is in seconds: give --fps (and --px-size) too")
@@ -125,11 +140,9 @@ def _main(argv=None):
                   params=TrackParams(args.diameter_px, depth=args.depth, workers=max(0, args.workers),
                                      polarity=args.polarity, background=args.background),
                   max_lag=args.max_lag, heavy_ref=args.heavy_ref, light_ref=args.light_ref, c0=args.c0,
-                  label_every=args.label_every, segment_frames=args.segment_frames)
+                  label_every=args.label_every, segment_frames=args.segment_frames).summary
     else:
-        from .pipeline import rebin
-
-        s = rebin(args.dir, bins)
+        s = rebin(args.dir, bins).summary
     u = s["units"]
     print(f"units {u}: alpha {s['alpha_deg']:.2f} deg, u_s(0) {s['us_inlet']:.4g}, L {s['L']:.4g}, "
           f"delta {s['delta']:.4g}, k {s['k']:.3g}, q {s['q']:.4g}, rise {s['rise_velocity']:.4g}, "
@@ -141,12 +154,9 @@ def _main(argv=None):
 
 
 def _segregation(args) -> int:
-    import json
-    import sys
-    import warnings
-    from pathlib import Path
+    # (the segregation analysis is loaded only by this command: heap-ptv track does not need it)
+    from heapseg.segregation import SegregationWarning, run_segregation, summary_line
 
-    from .segregation import SegregationWarning, run_segregation, summary_line
 
     with warnings.catch_warnings(record=True) as caught:  # warnings as one line each
         warnings.simplefilter("always", SegregationWarning)

@@ -7,7 +7,7 @@ Gaussian of ``noise_size`` minus a box mean of one diameter, the same filter as
 :func:`trackpy.find.grey_dilation` (a pixel equal to the maximum of a disc of
 diameter ``separation`` around it, above a percentile of the band-passed image) and
 are refined to sub-pixel centroids as by trackpy's numba :func:`trackpy.refine.refine_com_arr`
-(the same kernel, bit for bit, cached on disk: :func:`ptv._peaks.refine_com`).
+(the same kernel, bit for bit, cached on disk: :func:`ptv._kernels.refine_com`).
 Bright particles (ceramic, glass) are local maxima of the band-passed image; dark
 steel beads (dark with a small specular highlight) are local maxima of the
 band-passed *inverse* image, where the blurred highlight is a small dip that
@@ -18,7 +18,7 @@ vote of the edges (:func:`symmetry_map`), for beads that are neither a bright no
 (clear glass: a bright rim around what lies behind it; beads over a bright backdrop).
 
 The per-pixel passes (box mean, band pass with the frame statistics' samples, local-maximum
-test, plateaus, centroid image, close pairs) run in the numba kernels of :mod:`ptv._peaks`;
+test, plateaus, centroid image, close pairs) run in the numba kernels of :mod:`ptv._kernels`;
 the same algorithm written with whole-array NumPy/OpenCV/cKDTree operations is the test
 oracle ``tests/reference/locate_reference.py`` (same result; ``benchmarks/bench_locate.py``
 measures both, and ``trackpy.locate`` on the same strips).
@@ -35,17 +35,16 @@ import functools
 import math
 import threading
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
 from heapseg.errors import InputError, check_positive
+from heapseg.ptv import _kernels
 
-from . import _peaks
-
-__all__ = ["POLARITIES", "LocateParams", "SpeciesModel", "locate_frame", "locate_array", "symmetry_map",
-           "learn_species", "label_species", "band_strips"]
+__all__ = ["POLARITIES", "FEATURE_COLUMNS", "LocateParams", "locate_frame", "locate_array", "symmetry_map",
+           "band_strips"]
 
 #: The values of :attr:`LocateParams.polarity`.
 POLARITIES = ("bright", "dark", "both", "any")
@@ -146,7 +145,7 @@ def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray |
     -----
     The steps are those of the straightforward NumPy/OpenCV implementation
     (``tests/reference/locate_reference.py``, the oracle of the tests and benchmarks),
-    with the whole-array passes fused in the numba kernels of :mod:`ptv._peaks`; the
+    with the whole-array passes fused in the numba kernels of :mod:`ptv._kernels`; the
     result is the same.
     """
     feats = _locate_windows(img, params, background, _windows(img, crop, strips), mask)
@@ -198,8 +197,8 @@ def _footprint(sep: float):
 
 @functools.lru_cache(maxsize=16)
 def _com_mask(rad: int):
-    """The centroid disc of :func:`ptv._peaks.refine_com` (trackpy's ``binary_mask``)."""
-    return _peaks.com_mask(rad)
+    """The centroid disc of :func:`ptv._kernels.refine_com` (trackpy's ``binary_mask``)."""
+    return _kernels.com_mask(rad)
 
 
 def _percentile_or(x: np.ndarray, p: float, default):
@@ -226,7 +225,7 @@ _SCRATCH = threading.local()
 class _Scratch:
     """Scratch arrays of one window shape: the float image, smoothed image, box mean,
     band pass, centroid image (float32), candidate indices (int64) and plateau marks
-    (uint8, zeroed; :func:`ptv._peaks.maxima` leaves them zeroed)."""
+    (uint8, zeroed; :func:`ptv._kernels.maxima` leaves them zeroed)."""
 
     def __init__(self, shape):
         self.shape = shape
@@ -285,11 +284,11 @@ def _locate_windows(img, params, background, strips, mask):
             smooth = cv2.GaussianBlur(f, (0, 0), p.noise_size, dst=sc.smooth)
         bg = sc.bg
         if background is None and src.dtype in (np.uint8, np.uint16) and min(src.shape) >= box:
-            _peaks.box_mean(src, box, bg)  # = the cv2.blur below, bit for bit, twice as fast
+            _kernels.box_mean(src, box, bg)  # = the cv2.blur below, bit for bit, twice as fast
         else:
             cv2.blur(f, (box, box), dst=bg, borderType=cv2.BORDER_REFLECT)
         if signs:  # the first polarity's band pass now, while the window is in the cache
-            vm, first[1], first[2] = _peaks.band_pass(smooth, bg, signs[0], a, b, sc.bp, pos, first[1], samp, first[2])
+            vm, first[1], first[2] = _kernels.band_pass(smooth, bg, signs[0], a, b, sc.bp, pos, first[1], samp, first[2])
             first[0] = max(first[0], float(vm))
         win.append((r0, c0, lo, hi, a, b, smooth, bg, sc))
     parts = []
@@ -302,7 +301,7 @@ def _locate_windows(img, params, background, strips, mask):
             n_pos = n_samp = 0
             vmax = 0.0
             for (r0, c0, lo, hi, a, b, sm, bg, sc), bp in zip(win, bps):
-                vm, n_pos, n_samp = _peaks.band_pass(sm, bg, sign, a, b, bp, pos, n_pos, samp, n_samp)
+                vm, n_pos, n_samp = _kernels.band_pass(sm, bg, sign, a, b, bp, pos, n_pos, samp, n_samp)
                 vmax = max(vmax, float(vm))
         if vmax <= 0:
             parts.append(np.zeros((4, 0)))
@@ -320,7 +319,7 @@ def _locate_windows(img, params, background, strips, mask):
             # of refined features closer than the separation the stronger (trackpy's where_close),
             # then those above minmass_frac of the 90th-percentile mass (of the strong features:
             # a frame mostly of empty background does not lower the bar for noise)
-            a = a[:, _peaks.close_pairs_keep(a[0], a[1], a[2], float(p.sep))]
+            a = a[:, _kernels.close_pairs_keep(a[0], a[1], a[2], float(p.sep))]
             ref = float(_percentile_or(a[2], 90, 0.0))
             a = a[:, a[2] > p.minmass_frac * ref]
         parts.append(a)
@@ -334,16 +333,16 @@ def _locate_windows(img, params, background, strips, mask):
 
 def _window_features(bps, win, p, sign, thr, dark, rad, footprint) -> np.ndarray:
     """Features of every window, one window at a time (its arrays still in the cache): local
-    maxima of its band pass above ``thr``, centroids by :func:`ptv._peaks.refine_com` (trackpy's
+    maxima of its band pass above ``thr``, centroids by :func:`ptv._kernels.refine_com` (trackpy's
     :func:`trackpy.refine.refine_com_arr`),
     the features it owns.  Returns rows x, y, mass, appearance (full frame), windows in order."""
     fr, fdy, fdx, always = footprint
     my, mx = _com_mask(rad)
     out = []
     for bp, (r0, c0, lo, hi, _a, _b, sm, _bg, sc) in zip(bps, win):
-        nc = _peaks.candidates(bp, thr, rad + 1, sc.cand)
+        nc = _kernels.candidates(bp, thr, rad + 1, sc.cand)
         rc = np.empty((nc, 2), np.int64)
-        n = _peaks.maxima(bp, sc.cand, nc, rad + 1, fdy, fdx, fr, sc.mark, rc, always)
+        n = _kernels.maxima(bp, sc.cand, nc, rad + 1, fdy, fdx, fr, sc.mark, rc, always)
         if not n:
             continue
         rc = rc[:n]
@@ -353,17 +352,17 @@ def _window_features(bps, win, p, sign, thr, dark, rad, footprint) -> np.ndarray
             # relative to a moving bead), which pulls centroids back and shrinks displacements
             # by ~15 % in dense layers; the raw centroid follows the bead
             ri = sc.ri
-            _peaks.refine_image(sm, sign, dark, ri)
+            _kernels.refine_image(sm, sign, dark, ri)
         else:
             ri = bp
         # trackpy's refine_com_arr(ri, ri, rad, rc, max_iterations=2, engine="numba",
         # characterize=False), bit for bit, from a kernel cached on disk
         c = np.empty((n, 3))
-        _peaks.refine_com(ri, rad, rc, 2, 0.6, my, mx, c)
+        _kernels.refine_com(ri, rad, rc, 2, 0.6, my, mx, c)
         # appearance: the smoothed grey level at the rounded centre (a Gaussian-weighted
         # mean over about the central third of the bead), from the feature's own window
         f = np.empty((4, n))
-        out.append(f[:, :_peaks.collect(c, rc, r0, c0, float(lo), float(hi), 0.2 * p.diameter_px, sm, f, 0)])
+        out.append(f[:, :_kernels.collect(c, rc, r0, c0, float(lo), float(hi), 0.2 * p.diameter_px, sm, f, 0)])
     return np.concatenate(out, axis=1) if out else np.zeros((4, 0))
 
 
@@ -549,82 +548,4 @@ def band_strips(surface, shape, zmin: float, zmax: float, xmin: float, xmax: flo
 
 # --- species ---------------------------------------------------------------------
 
-@dataclass(frozen=True)
-class SpeciesModel:
-    """Two-class appearance model: two Gaussians in the feature ``appearance``.
 
-    ``bright`` is the species name of the brighter class (``"light"`` for ceramic
-    or glass against steel), ``dark`` the other.
-    """
-
-    threshold: float
-    mu: tuple = (0.0, 1.0)        # (dark, bright) class means
-    sigma: tuple = (1.0, 1.0)
-    weight: tuple = (0.5, 0.5)
-    bright: str = "light"
-    dark: str = "heavy"
-    meta: dict = field(default_factory=dict, compare=False)
-
-    def to_dict(self) -> dict:
-        return {"threshold": self.threshold, "mu": list(self.mu), "sigma": list(self.sigma),
-                "weight": list(self.weight), "bright": self.bright, "dark": self.dark}
-
-
-def _otsu(values: np.ndarray, nbins: int = 256) -> float:
-    hist, edges = np.histogram(values, bins=nbins)
-    centres = 0.5 * (edges[1:] + edges[:-1])
-    w0 = np.cumsum(hist)
-    w1 = w0[-1] - w0
-    m0 = np.cumsum(hist * centres)
-    mt = m0[-1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        between = (mt * w0 / w0[-1] - m0) ** 2 / (w0 * w1)
-    between[~np.isfinite(between)] = -1
-    return float(centres[int(np.argmax(between))])
-
-
-def learn_species(appearance, bright: str = "light", dark: str = "heavy", n_iter: int = 30) -> SpeciesModel:
-    """Learn the two-class threshold from feature appearances (Otsu, then 2-Gaussian EM)."""
-    v = np.asarray(appearance, dtype=float)
-    v = v[np.isfinite(v)]
-    if v.size < 10:
-        raise InputError("too few particles to learn the species threshold")
-    thr = _otsu(v)
-    lo, hi = v[v <= thr], v[v > thr]
-    if lo.size < 2 or hi.size < 2:
-        s = float(np.std(v)) or 1.0
-        return SpeciesModel(thr, (thr - s, thr + s), (s, s), (0.5, 0.5), bright, dark,
-                            meta={"single_class": True})
-    mu = np.array([lo.mean(), hi.mean()])
-    sg = np.array([lo.std() + 1e-6, hi.std() + 1e-6])
-    wt = np.array([lo.size, hi.size], float) / v.size
-    for _ in range(n_iter):  # EM on a 1D two-Gaussian mixture
-        pdf = wt / sg * np.exp(-0.5 * ((v[:, None] - mu) / sg) ** 2)
-        resp = pdf / np.maximum(pdf.sum(axis=1, keepdims=True), 1e-300)
-        nk = resp.sum(axis=0) + 1e-9
-        mu = (resp * v[:, None]).sum(axis=0) / nk
-        sg = np.sqrt((resp * (v[:, None] - mu) ** 2).sum(axis=0) / nk) + 1e-6
-        wt = nk / nk.sum()
-    if mu[0] > mu[1]:
-        mu, sg, wt = mu[::-1], sg[::-1], wt[::-1]
-    # threshold where the weighted posteriors are equal, between the means
-    grid = np.linspace(mu[0], mu[1], 512)
-    pdf = wt / sg * np.exp(-0.5 * ((grid[:, None] - mu) / sg) ** 2)
-    thr = float(grid[np.argmin(np.abs(pdf[:, 0] - pdf[:, 1]))])
-    return SpeciesModel(thr, tuple(mu), tuple(sg), tuple(wt), bright, dark)
-
-
-def label_species(appearance, model: SpeciesModel) -> tuple[np.ndarray, np.ndarray]:
-    """Species names and confidences (posterior probability of the chosen class)."""
-    v = np.asarray(appearance, dtype=float)
-    mu = np.asarray(model.mu)
-    sg = np.asarray(model.sigma)
-    wt = np.asarray(model.weight)
-    z = -0.5 * ((v[:, None] - mu) / sg) ** 2 + np.log(wt / sg)
-    z -= z.max(axis=1, keepdims=True)
-    p = np.exp(z)
-    p /= p.sum(axis=1, keepdims=True)
-    is_bright = v > model.threshold
-    conf = np.where(is_bright, p[:, 1], p[:, 0])
-    names = np.where(is_bright, model.bright, model.dark)
-    return names, conf

@@ -1,7 +1,7 @@
 """The flowing-layer frame: the free surface, found or given, followed as it rises.
 
 The surface is a straight line through two image points, upstream first
-(``heapseg.geometry.Surface``).  Automatic detection (:func:`detect_surface`)
+(``heapseg.geometry.Surface``).  Automatic detection (:func:`surface_from_positions`)
 fits a line to the *top envelope* of the particle centres (the highest centre
 in each streamwise strip two diameters wide, robustly, over a few frames) and
 moves it up by half a diameter so that it lies on the visible top of the beads.
@@ -27,7 +27,8 @@ import numpy as np
 from heapseg.errors import InputError
 from heapseg.geometry import Surface
 
-__all__ = ["detect_surface", "surface_offset", "fit_rise", "check_surface_in_frame", "to_rising_frame", "slide_rate"]
+__all__ = ["surface_offset", "surface_from_positions", "check_surface_in_frame", "fit_rise", "to_rising_frame",
+           "slide_rate"]
 
 
 def _envelope(x, y, surface: Surface, d: float, strip: float = 2.0):
@@ -57,7 +58,7 @@ def surface_offset(x, y, surface: Surface, d: float, top_offset: float | None = 
     return float(np.median(zs[keep]) + top_offset)
 
 
-def detect_surface(frames_xy: list[np.ndarray], shape, d: float, top_offset: float | None = None) -> Surface:
+def surface_from_positions(frames_xy: list[np.ndarray], shape, d: float, top_offset: float | None = None) -> Surface:
     """Fit the free surface to the top envelope of located particles.
 
     Parameters
@@ -155,7 +156,7 @@ def to_rising_frame(x, y, frame, surface: Surface, rise_px_per_frame: float, off
     the surface by ``v_r sin(alpha) = v_r' tan(alpha)`` per frame and x is measured from
     where it is now.  A point fixed in the lab (the bed) therefore has ``dxs/dt = v_r'
     tan(alpha)``: the kinematics subtract that slide from the streamwise velocity
-    (``ptv.fields.FieldAccumulator``, ``x_drift``), so bed grains are still.
+    (``kinematics.FieldAccumulator``, ``x_drift``), so bed grains are still.
     """
     xs, zs = surface.to_surface(x, y)
     v = 0.0 if not math.isfinite(rise_px_per_frame) else rise_px_per_frame

@@ -31,7 +31,7 @@ _KEYS = (("us_inlet", "u_s(0)", "m/s"), ("delta", "delta", "m"), ("k", "k", ""),
 
 def compare_dem(exp, results) -> dict:
     """Errors of heapseg's measurements (RESULTS) against the DEM truth (EXP), and the model deposits."""
-    from heapseg.model import solve
+    from heapseg.model.solver import solve
 
     exp, results = Path(exp), Path(results)
     truth = json.loads(require_file(exp / "truth.json").read_text())

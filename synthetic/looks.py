@@ -14,7 +14,7 @@ entries (the renderer's optional caustic / refraction / texture / marking terms)
 and named *looks*: a heavy and a light material under one lighting
 (frontal or oblique) over one backdrop (uniform dark, or textured dark or
 bright: :func:`make_backdrop`).  :data:`TUNING_LOOKS` are the looks the
-species classifier (``heapseg.ptv.species``) was developed on;
+species classifier (``heapseg.species``) was developed on;
 :data:`HELD_OUT_LOOKS` were kept out of that and are used only to test it.
 
 :func:`render_pure` renders a pure bed of one species (a reference image);

@@ -52,7 +52,7 @@ def _locked(base: Path, name: str, build):
 
 def tracked(base: Path, tau: float) -> Path:
     """Folder with ``video.avi``, ``trajectories.csv.gz`` and the ``trk`` output of ptv.track."""
-    from heapseg.ptv.pipeline import TrackParams, track
+    from heapseg.ptv import TrackParams, track
     from heapseg.synthetic.writers import write_video
 
     def build(out):

@@ -9,7 +9,7 @@ import pytest
 
 from heapseg.errors import InputError
 from heapseg.experiment import load_experiment
-from heapseg.pipeline import _c_feed, _video_params
+from heapseg.chain import _c_feed, _video_params
 
 GOOD = """
 name = "test"

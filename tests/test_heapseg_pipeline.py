@@ -148,7 +148,7 @@ def test_c0_reaches_the_segregation_step(tmp_path, monkeypatch):
     or the default 0.5 (0.43 times the c0 = 0.3 value) it would be off by ~2x.
     """
     from heapseg.geometry import Surface
-    from heapseg.ptv import pipeline as pp
+    from heapseg.ptv import tracker as pp
 
     exp = tmp_path / "exp"
     write_experiment(exp, ExperimentSetup(n_frames=40, seed=2, c0=0.3), progress=False)

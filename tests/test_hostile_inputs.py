@@ -258,7 +258,7 @@ def test_truncated_video_is_tracked_on_the_frames_that_decode_with_a_warning(vid
 
 
 def test_frame_reader_reports_what_it_decoded(video):
-    from heapseg.ptv.frames import open_video
+    from heapseg.frames import open_video
 
     d, n_ok = video
     v = open_video(d / "cut.avi")

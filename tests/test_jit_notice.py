@@ -5,8 +5,8 @@ import os
 import subprocess
 import sys
 
-# one small kernel of ptv._peaks, called as the locating code calls it
-CODE = ("import numpy as np; from heapseg.ptv import _peaks; "
+# one small kernel of ptv._kernels, called as the locating code calls it
+CODE = ("import numpy as np; from heapseg.ptv import _kernels as _peaks; "
         "a = np.ones((8, 8), np.float32); _peaks.refine_image(a, 1, np.float32(0.5), a); "
         "assert abs(float(a[0, 0]) - 0.501) < 1e-6; print('ran')")
 
@@ -31,7 +31,7 @@ def test_cold_cache_says_it_compiles_once_warm_cache_is_silent(tmp_path):
 SPAWNED = ("import multiprocessing as mp\n"
            "def work(_):\n"
            "    import numpy as np\n"
-           "    from heapseg.ptv import _peaks\n"
+           "    from heapseg.ptv import _kernels as _peaks\n"
            "    a = np.ones((8, 8), np.float32); _peaks.refine_image(a, 1, np.float32(0.5), a)\n"
            "    return float(a[0, 0])\n"
            "if __name__ == '__main__':\n"

@@ -1,4 +1,4 @@
-"""ptv.fields on tracks with exact, known kinematics (no images): every estimator recovers its input."""
+"""kinematics on tracks with exact, known kinematics (no images): every estimator recovers its input."""
 
 import math
 
@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from heapseg.ptv.fields import Bins, compute_kinematics, displacements, w_model
+from heapseg.kinematics import Bins, compute_kinematics, displacements, w_model
 
 D_PX = 10.0          # particle diameter, px
 US0, DELTA, K, L = 4.0, 80.0, 2.3, 600.0
@@ -110,7 +110,7 @@ def test_units_scale_linearly():
 def test_accumulator_pair_sums_equal_a_direct_count():
     """FieldAccumulator.add (compiled pair search) against a direct statement of its sums:
     tracks with gaps, unsorted rows, a window [first, stop), points outside the bins."""
-    from heapseg.ptv.fields import FieldAccumulator
+    from heapseg.kinematics import FieldAccumulator
 
     rng = np.random.default_rng(5)
     rows = []
@@ -199,7 +199,7 @@ def test_diffusivity_with_velocity_memory(memory_case):
 def test_too_short_video_is_reported():
     """A clip shorter than the crossover (40 frames at tau = 25) never becomes diffusive:
     the plateau is not reached, a one-line warning says so, and the value is a lower bound."""
-    from heapseg.ptv.fields import DiffusionWarning
+    from heapseg.kinematics import DiffusionWarning
 
     tr = _flow_tracks(n=1500, frames=40, D=0.05, noise=0.15, seed=4, tau=25.0)
     with pytest.warns(DiffusionWarning, match="lower bound"):
@@ -213,7 +213,7 @@ def test_max_lag_option_in_seconds():
     """--max-lag (seconds) sets the longest MSD lag in frames; without a frame rate it is refused."""
     from heapseg.errors import InputError
     from heapseg.ptv.cli import main
-    from heapseg.ptv.fields import FieldAccumulator
+    from heapseg.kinematics import FieldAccumulator
 
     meta = {"diameter": 0.003, "surface_L": 0.4, "fps": 400.0, "frame_step": 2, "max_lag_s": 0.2,
             "xs_drift": 0.001}

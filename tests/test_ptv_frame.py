@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from heapseg.ptv.fields import Bins, compute_kinematics
+from heapseg.kinematics import Bins, compute_kinematics
 from heapseg.ptv.surface import slide_rate, to_rising_frame
 from heapseg.synthetic.video import HeapVideo
 

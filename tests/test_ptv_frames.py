@@ -1,10 +1,10 @@
-"""ptv.frames: streamed readers keep bit depth, read fps, honour ranges; real files open."""
+"""heapseg.frames: streamed readers keep bit depth, read fps, honour ranges; real files open."""
 
 import numpy as np
 import pytest
 
 from heapseg.errors import InputError
-from heapseg.ptv.frames import FrameRange, open_video
+from heapseg.frames import FrameRange, open_video
 
 
 def _write_folder(tmp_path, n=5, dtype=np.uint16):

@@ -21,7 +21,7 @@ the video -- never heapseg.ptv.  Measured (this code; tau = 0 / 10 / 25):
 | D / plain diffusive D of the exact paths | 15 % | +4 % | +4 % | -6 % |
 
 D: the path residual about each species' mean step where the grain is, summed along the
-track, and the slope of its mean square where it is linear in the lag (ptv.fields); the
+track, and the slope of its mean square where it is linear in the lag (kinematics); the
 truth is the same quantity from the exact trajectories by plain_truth.plain_diffusive_D
 (own bins; with 6 d x 0.6 d bins it reads 5-9 % higher: the binning of the mean motion is
 part of the definition).  The grains realise 0.053 / 0.039 / 0.029 px^2/frame, not the
@@ -90,7 +90,7 @@ def test_diffusivity_where_diffusive(hard):
 
 
 def test_segregation_length(hard):
-    from heapseg.ptv.segregation import measure_segregation
+    from heapseg.segregation import measure_segregation
 
     tau, v, tr, out, k = hard
     tracks = pd.read_parquet(out / "trk" / "tracks.parquet")

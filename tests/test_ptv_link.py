@@ -9,7 +9,8 @@ from scipy.spatial import cKDTree
 
 from heapseg.geometry import Surface
 from heapseg.ptv.link import LinkParams, link_frames
-from heapseg.ptv.locate import LocateParams, label_species, learn_species, locate_frame
+from heapseg.ptv.locate import LocateParams, locate_frame
+from heapseg.species import label_species, learn_species
 
 D = 8.0
 
@@ -94,7 +95,8 @@ def test_predictive_linking_at_half_a_diameter_per_frame(shear, engine):
 
 
 def test_seed_velocity_recovers_profile_without_linking(shear):
-    from heapseg.ptv.link import _Grid, seed_velocity
+    from heapseg.ptv.predict import _Grid
+    from heapseg.ptv import seed_velocity
 
     feats, truth, light, surf = shear
     grid = _Grid(surf, D, 8.0, 1.0, -10 * D, D)
@@ -214,7 +216,7 @@ def test_feed_array_bad_input():
 
 
 def test_predictor_gap_filling_is_interpolation_along_zs_then_xs():
-    from heapseg.ptv.link import _fill_gaps
+    from heapseg.ptv.predict import _fill_gaps
 
     rng = np.random.default_rng(4)
     for _ in range(50):
@@ -244,7 +246,7 @@ def test_seed_pairs_are_those_of_a_kd_tree():
     strays outside the other set's extent, duplicates, a single point, a line of points."""
     from scipy.spatial import cKDTree
 
-    from heapseg.ptv.link import _pairs_within
+    from heapseg.ptv.predict import _pairs_within
 
     rng = np.random.default_rng(3)
     a0 = rng.uniform(0, 600, (3000, 2))

@@ -1,4 +1,4 @@
-"""ptv.locate's fast path (numba kernels of ptv._peaks) against the straightforward
+"""ptv.locate's fast path (numba kernels of ptv._kernels) against the straightforward
 implementation (tests/reference/locate_reference.py: NumPy, OpenCV dilation, cKDTree) and against
 the true bead positions of a rendered heap frame."""
 
@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from heapseg.geometry import Surface
-from heapseg.ptv import _peaks
+from heapseg.ptv import _kernels as _peaks
 from heapseg.ptv.locate import LocateParams, _percentile_or, locate_array, locate_frame
 from reference.locate_reference import _ref_maxima, _reference_locate
 
@@ -23,7 +23,7 @@ def heap_frame():
     v = HeapVideo(n_frames=2, seed=5)
     st = list(v.states(0, 2))[1]
     img = v.render(st)
-    from heapseg.ptv.pipeline import _strips_for
+    from heapseg.ptv.tracker import _strips_for
 
     s = v.surface_at(1)
     s = s if isinstance(s, Surface) else Surface.from_points(s)

@@ -13,7 +13,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from heapseg.ptv.cli import main
-from heapseg.ptv.pipeline import read_tracks
+from heapseg.ptv import read_tracks
 
 # one worker runs this module: its module fixtures render/track once, not once per worker
 pytestmark = pytest.mark.xdist_group("ptv_pipeline")
@@ -302,9 +302,9 @@ def test_strips_locate_the_same_features_as_one_window(heap, polarity):
     thousandths of a pixel (the frame's dark level is taken over the band's pixels only),
     the same appearance (but where the rounded centre moves a pixel); and each bead once although strips overlap."""
     from heapseg.geometry import Surface
-    from heapseg.ptv.frames import open_video
+    from heapseg.frames import open_video
     from heapseg.ptv.locate import LocateParams, locate_frame
-    from heapseg.ptv.pipeline import _strips_for
+    from heapseg.ptv.tracker import _strips_for
 
     root, v, truth = heap
     s = Surface.from_points(truth["surface"])
@@ -356,7 +356,8 @@ def test_tracks_do_not_depend_on_the_workers_or_their_timing(heap, tmp_path):
 def test_track_frames_in_memory_is_what_track_writes(heap, tmp_path):
     """The notebook path (a video in memory, a Tracker fed frame by frame, kinematics in
     memory) gives the rows and numbers the writer puts in the folder."""
-    from heapseg.ptv import Tracker, TrackParams, kinematics, open_video, track_frames
+    from heapseg.kinematics import compute_kinematics as kinematics
+    from heapseg.ptv import Tracker, TrackParams, open_video, track_frames
 
     root, _, _ = heap
     out = tmp_path / "o"

@@ -1,4 +1,4 @@
-"""ptv._peaks.refine_com (the centroid refinement cached on disk) against its oracle,
+"""ptv._kernels.refine_com (the centroid refinement cached on disk) against its oracle,
 trackpy's numba refine_com_arr: bit for bit on the features ptv.locate really refines, and
 on hostile images (features at the border, off-centre starts that move the disc, plateaus,
 long iteration counts)."""
@@ -6,7 +6,7 @@ long iteration counts)."""
 import numpy as np
 import pytest
 
-from heapseg.ptv import _peaks
+from heapseg.ptv import _kernels as _peaks
 from heapseg.ptv.locate import LocateParams, locate_array
 
 trackpy_refine = pytest.importorskip("trackpy.refine")

@@ -1,4 +1,4 @@
-"""Long videos in parallel segments (ptv.segments): the stitched run equals the sequential one,
+"""Long videos in parallel segments (ptv.parallel): the stitched run equals the sequential one,
 and a run killed with SIGKILL resumes to the same outputs (issue 14, items 2 and 3).
 
 One 120-frame synthetic heap video (rising surface, diffusion, fresh random steps) is tracked
@@ -23,9 +23,9 @@ import pandas as pd
 import pytest
 from scipy.spatial import cKDTree
 
-from heapseg.ptv import segments as sg
+from heapseg.ptv import parallel as sg
 from heapseg.ptv.cli import main
-from heapseg.ptv.pipeline import TrackParams, read_tracks
+from heapseg.ptv import TrackParams, read_tracks
 
 # one worker runs this module: its module fixtures render/track once, not once per worker
 pytestmark = pytest.mark.xdist_group("ptv_segments")
@@ -202,7 +202,7 @@ def test_staging_key_follows_the_command(tmp_path):
     old = tmp_path / "out" / sg.STAGING / "track-0123456789abcdef"
     old.mkdir(parents=True)
     (old / "seg-00000.json").write_text("{}")
-    sg._staging(tmp_path / "out", k)
+    sg.staging._staging(tmp_path / "out", k)
     assert not old.exists() and (tmp_path / "out" / sg.STAGING / f"track-{k}").is_dir()
 
 

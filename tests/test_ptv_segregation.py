@@ -1,4 +1,4 @@
-"""Segregation velocity and S_D from species-resolved tracks (ptv.segregation, issue 6).
+"""Segregation velocity and S_D from species-resolved tracks (segregation, issue 6).
 
 The estimator is tested on tracks simulated here with the paper's kinematics
 (eq. 3.1, 3.2 in the rising frame), a known segregation velocity
@@ -21,9 +21,7 @@ import pandas as pd
 import pytest
 
 from heapseg.errors import InputError
-from heapseg.ptv.segregation import (SegregationWarning, asymmetry_curve, density_constant,
-                             detection_probability, measure_segregation, run_segregation,
-                             summary_line)
+from heapseg.segregation import SegregationWarning, asymmetry_curve, density_constant, detection_probability, measure_segregation, run_segregation, summary_line
 
 
 def simulate_tracks(n_frames=3000, sd=0.4, delta=64.0, k=2.3, L=512.0, u0=3.2, D=0.04,
@@ -339,8 +337,8 @@ def test_species_labels_steel_against_ceramic(tmp_path):
     """ptv's species labels agree with the truth on >= 98 % of the tracks (issue 6)."""
     from scipy.spatial import cKDTree
 
-    from heapseg.ptv.pipeline import TrackParams, track
-    from heapseg.ptv.segregation import _track_species
+    from heapseg.ptv import TrackParams, track
+    from heapseg.species import track_label as _track_species
     from heapseg.synthetic.video import HeapVideo
     from heapseg.synthetic.writers import write_video
 
@@ -401,7 +399,7 @@ def test_tracked_synthetic_video_end_to_end(tmp_path):
     truth is now the plain w_i - w estimator of plain_truth on the trajectories written with
     the video, one simulation).
     """
-    from heapseg.ptv.pipeline import TrackParams, track
+    from heapseg.ptv import TrackParams, track
     from heapseg.synthetic.video import HeapVideo
     from heapseg.synthetic.writers import write_video
 

@@ -22,7 +22,7 @@ import pytest
 
 from heapseg.geometry import Surface
 from heapseg.ptv.cli import main as ptv_main
-from heapseg.ptv.pipeline import TrackParams, track
+from heapseg.ptv import TrackParams, track
 from heapseg.synthetic.video import HeapVideo
 from heapseg.synthetic.writers import write_video
 

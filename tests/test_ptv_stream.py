@@ -1,4 +1,4 @@
-"""ptv.stream: one decoder, a shared ring of frames, locating workers; results in frame order."""
+"""ptv.parallel.stream: one decoder, a shared ring of frames, locating workers; results in frame order."""
 
 import threading
 
@@ -7,7 +7,7 @@ import pytest
 
 from heapseg.errors import InputError
 from heapseg.ptv.locate import LocateParams, locate_frame
-from heapseg.ptv.stream import locate_stream
+from heapseg.ptv.parallel.stream import locate_stream
 from heapseg.synthetic.render import render_frame
 
 
@@ -159,7 +159,7 @@ def test_parallel_path_under_each_start_method(video, method):
 
 
 def test_start_method_is_fork_only_without_other_threads():
-    from heapseg.ptv.stream import choose_start_method as start_method
+    from heapseg.ptv.parallel.stream import choose_start_method as start_method
 
     ev = threading.Event()
     th = threading.Thread(target=ev.wait)

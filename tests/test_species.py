@@ -1,6 +1,6 @@
 """Species labels from pure references and without them (issue 16), on looks held out of tuning.
 
-The classifier (heapseg.ptv.species) was developed on synthetic.looks.TUNING_LOOKS only; the
+The classifier (heapseg.species) was developed on synthetic.looks.TUNING_LOOKS only; the
 HELD_OUT_LOOKS (clear glass over bright and dark backdrops, frontal and oblique light, a
 dark-banded ceramic against a plain one, a dotted coloured bead against oblique steel) test it.
 Truth: every rendered bead's species; located beads are matched to the nearest true centre.
@@ -18,7 +18,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from heapseg.errors import InputError
-from heapseg.ptv import species as S
+from heapseg import species as S
+from heapseg.ptv import train_from_references
 from heapseg.ptv.locate import LocateParams, locate_array, locate_frame
 from heapseg.synthetic.looks import (HELD_OUT_LOOKS, LOOK_MATERIALS, LOOKS, TUNING_LOOKS, look_style,
                                      make_backdrop, render_mixed, render_pure)
@@ -79,7 +80,7 @@ def _located(look, seed=SEED):
 @functools.lru_cache(maxsize=None)
 def _trained(look):
     (h, *_), (l, *_) = _refs(look)
-    return S.train_from_references(h, l, D, locate_params=LP)
+    return train_from_references(h, l, D, locate_params=LP)
 
 
 # --- the new looks -----------------------------------------------------------------
@@ -320,7 +321,7 @@ def test_indistinguishable_references_give_honest_chance_labels():
     # the calibrated confidence stays near 0.5
     h1, *_ = render_pure("steel-ceramic", "light", seed=31)
     h2, *_ = render_pure("steel-ceramic", "light", seed=32)
-    clf = S.train_from_references(h1, h2, D)
+    clf = train_from_references(h1, h2, D)
     assert 0.3 <= clf.cv_accuracy <= 0.7
     img, x, y, _ = _mixed("steel-ceramic")
     _, conf = clf.predict(S.features_shifted(img, x[_interior(img, x, y)], y[_interior(img, x, y)], D))
@@ -333,19 +334,19 @@ def test_train_from_reference_files_and_videos(tmp_path):
     (h, *_), (l, *_) = _refs("steel-ceramic")
     cv2.imwrite(str(tmp_path / "heavy.png"), h)
     cv2.imwrite(str(tmp_path / "light.png"), l)
-    a = S.train_from_references(tmp_path / "heavy.png", str(tmp_path / "light.png"), D)
-    b = S.train_from_references(h, l, D)
+    a = train_from_references(tmp_path / "heavy.png", str(tmp_path / "light.png"), D)
+    b = train_from_references(h, l, D)
     assert a.n_train == b.n_train and a.cv_accuracy == b.cv_accuracy
     # a short video (a stack of frames): more beads
     h2, *_ = render_pure("steel-ceramic", "heavy", seed=13)
-    c = S.train_from_references(np.stack([h, h2]), [l], D)
+    c = train_from_references(np.stack([h, h2]), [l], D)
     assert c.n_train[0] > b.n_train[0] and c.n_train[1] == b.n_train[1]
     d = c.to_dict()
     assert d["kind"] == "references" and d["cv_accuracy"] >= 0.97 and d["features"] == list(S.FEATURE_NAMES)
     with pytest.raises(InputError, match="not found"):
-        S.train_from_references(tmp_path / "missing.png", l, D)
+        train_from_references(tmp_path / "missing.png", l, D)
     with pytest.raises(InputError, match="beads found"):
-        S.train_from_references(np.zeros((40, 40), np.uint8), l, D)
+        train_from_references(np.zeros((40, 40), np.uint8), l, D)
 
 
 # --- without references ------------------------------------------------------------
@@ -519,7 +520,7 @@ def test_segregation_of_a_glass_steel_video_with_reference_labels():
     light up and heavy down.  (The full chain with tracking: benchmarks/species_sd.py.)"""
     from test_ptv_segregation import truth_tracks
 
-    from heapseg.ptv.segregation import measure_segregation
+    from heapseg.segregation import measure_segregation
     from heapseg.synthetic.video import HeapVideo
 
     look = "steel-clearglass-dark-frontal"
@@ -533,7 +534,7 @@ def test_segregation_of_a_glass_steel_video_with_reference_labels():
     df = df[(df["x"] >= 0) & (df["x"] <= shape[1] - 1) & (df["y"] >= 0) & (df["y"] <= shape[0] - 1)]
     heavy = [render_pure(look, "heavy", shape=shape, seed=41)[0]]
     light = [render_pure(look, "light", shape=shape, seed=42)[0]]
-    clf = S.train_from_references(heavy, light, D, locate_params=LP)
+    clf = train_from_references(heavy, light, D, locate_params=LP)
     # every 5th frame labelled (as a tracker may), one label per track from its labelled rows
     frames = {st.frame: video.render(st) for st in video.states(n0, n1) if st.frame % 5 == 0}
     rel = S.track_species(S.label_tracks(df.drop(columns=["species", "species_conf"]), frames, clf))

@@ -4,14 +4,14 @@ Tracks from the segregation simulator of ``test_ptv_segregation`` (set S_D = 0.4
 species known).  Labels are degraded as a calibrated labeller would degrade them: each track's
 label is flipped with probability 0.2, independently of its species and motion, and its
 ``p_light`` says so (0.8 for a track labelled light, 0.2 for one labelled heavy: the
-probability under equal priors, which is how ``ptv.species`` reports it).
+probability under equal priors, which is how ``species`` reports it).
 """
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from heapseg.ptv.segregation import measure_segregation
+from heapseg.segregation import measure_segregation
 from test_ptv_segregation import simulate_tracks
 
 # one worker runs this module: its module fixtures render/track once, not once per worker

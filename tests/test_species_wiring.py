@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 import heapseg
 from heapseg.errors import InputError
 from heapseg.ptv import track_frames
-from heapseg.ptv.species import SpeciesWarning
+from heapseg.species import SpeciesWarning
 from heapseg.synthetic.experiment import ExperimentSetup, write_experiment
 from heapseg.synthetic.looks import LOOKS, look_style, render_pure
 from heapseg.synthetic.video import HeapVideo
@@ -172,7 +172,7 @@ def test_video_references_in_the_toml_are_checked(synth_experiment, tmp_path):
     with pytest.raises(InputError, match="both heavy_ref and light_ref"):
         load_experiment(p)
     p.write_text(toml.replace("[video]", '[video]\nheavy_ref = "light_ref.png"\nlight_ref = "heavy_ref.png"'))
-    from heapseg.pipeline import _species_refs
+    from heapseg.chain import _species_refs
 
     h, lt = _species_refs(load_experiment(p))   # the [video] pair wins over the deposit's
     assert (h.name, lt.name) == ("light_ref.png", "heavy_ref.png")

@@ -35,4 +35,4 @@ def test_track_imports_only_what_it_uses(tmp_path):
     assert "matplotlib.figure" in mods  # the figures were drawn here...
     assert not any(m.split(".")[0] in ("trackpy", "pims") for m in mods), sorted(mods)
     assert "matplotlib.pyplot" not in mods  # ...without pyplot
-    assert "heapseg.ptv.segregation" not in mods
+    assert "heapseg.segregation" not in mods

@@ -51,7 +51,8 @@ def _shared_case(tmp_path_factory):
     try:
         if not done.exists():
             from heapseg.imaging import deposit_profile
-            from heapseg.ptv import run_segregation, track
+            from heapseg.segregation import run_segregation
+            from heapseg.ptv import track
             from heapseg.synthetic.dem import render_dem_folder
 
             exp = root / "exp"
@@ -219,7 +220,7 @@ def test_diffusivity_against_dem(case):
     """D within 20 % of the DEM's (issue 13), the plateau reached.  Both are the slope of the
     mean-square non-affine normal path where it is linear in the lag -- the DEM's from every
     bead's exact path (synthetic.dem_truth.path_diffusion), heap-ptv's the depth average of its
-    1 d slabs (ptv.fields).  Measured +11 % on the shipped case.  (The older definitions read
+    1 d slabs (kinematics).  Measured +11 % on the shipped case.  (The older definitions read
     otherwise: the DEM's plateau of <dZ^2>/(2 dt) about the start bin's mean is 2 % lower than
     its path D here, and heap-ptv's estimate pooled over its tracked grains +45 %: the tracked
     grains are the upper layer's, where D is largest, Figure 9.)"""

@@ -1,5 +1,5 @@
 """The straightforward implementation of :func:`heapseg.ptv.locate.locate_frame` (NumPy, OpenCV,
-cKDTree): the oracle the numba kernels of :mod:`heapseg.ptv._peaks` are tested and benchmarked
+cKDTree): the oracle the numba kernels of :mod:`heapseg.ptv._kernels` are tested and benchmarked
 against (``tests/test_ptv_locate.py``, ``benchmarks/bench_locate.py``).  Same arguments, same result.
 
 It lived in the production module until the performance audit (issue 12); the package keeps

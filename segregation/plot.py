@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from heapseg.io import agg_figure, save_figure
+from heapseg.io import agg_figure
+from heapseg.segregation.estimate import asymmetry_curve
 
-__all__ = ["plot_segregation"]
+__all__ = ["COLOURS", "plot_segregation"]
 
 COLOURS = {"light": "#d62728", "heavy": "black"}  # the paper's red / black
 
@@ -16,18 +17,31 @@ def _unit_labels(units: str):
     return length, time
 
 
-def plot_segregation(res, path=None, units: str = "px,frame", C=None):
+def plot_segregation(res, units: str = "px,frame", C=None, fig=None):
     """Draw ``w_s,i`` per bin against ``gamma_dot (1 - c_i)`` with the fitted lines.
 
     Light in red, heavy in black, error bars one standard error per bin, the
     lines through the origin with slopes ``S_D,l`` and ``S_D,h`` and their
     bootstrap intervals in the legend; a second panel shows the local slope in
-    classes of ``1 - c_i`` with the fitted ``S_D(c)``.  Returns the figure, or saves it to
-    ``path`` (and closes it) when given.
+    classes of ``1 - c_i`` with the fitted ``S_D(c)``.
+
+    Parameters
+    ----------
+    res : SegregationResult
+    units : str
+        ``"px,frame"`` or ``"m,s"`` (lengths in mm on the axes).
+    C : float, optional
+        The density constant of eq. 3.4, shown in the title.
+    fig : matplotlib.figure.Figure, optional
+        Drawn on (two panels added); default a new figure without pyplot.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
     """
     length, time = _unit_labels(units)
     scale, lunit = (1e3, "mm") if length == "m" else (1.0, length)
-    fig = agg_figure((9.6, 4.0))  # (without pyplot)
+    fig = agg_figure((9.6, 4.0)) if fig is None else fig  # (without pyplot)
     ax, ax2 = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.35, 1]})
     b = res.bins
     xmax = 0.0
@@ -57,7 +71,6 @@ def plot_segregation(res, path=None, units: str = "px,frame", C=None):
     ax.set_xlim(left=0)
     ax.set_title("(a) " + ax.get_title(), fontsize=9)
     # (b) the local slope against 1 - c_i (the asymmetry of Figure 13, §4c)
-    from .segregation import asymmetry_curve
 
     a = asymmetry_curve(res)
     for s in ("light", "heavy"):
@@ -79,6 +92,4 @@ def plot_segregation(res, path=None, units: str = "px,frame", C=None):
     ax2.set_title(r"(b) local $S_{D,i}$ against $1 - c_i$ (Fig. 13)", fontsize=9)
     ax2.legend(fontsize=7, frameon=False, loc="best")
     fig.tight_layout()
-    if path is not None:
-        save_figure(fig, path, tight=False)  # layout set by tight_layout: drawn once
     return fig

@@ -19,27 +19,28 @@ Memory is the ring (``slots`` frames) plus the results waiting to be put in orde
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import queue
+import signal
 import threading
+from multiprocessing import shared_memory
 from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
 from heapseg.errors import InputError
+from heapseg.ptv.locate import locate_array
 
-__all__ = ["locate_stream", "choose_start_method"]
+__all__ = ["choose_start_method", "locate_stream"]
 
 
 def _locate_one(img, lp, background, strips):
-    from .locate import locate_array
-
     return locate_array(img, lp, background=background, strips=strips)
 
 
 def choose_start_method(requested: str | None = None) -> str:
     """``requested``, else ``fork`` where it exists and is safe (this process runs no other
     thread: forking a threaded process may copy a held lock), else ``spawn``."""
-    import multiprocessing as mp
 
     if requested is not None:
         if requested not in mp.get_all_start_methods():
@@ -53,8 +54,6 @@ def choose_start_method(requested: str | None = None) -> str:
 
 def _worker(tasks, results, ring_name, shape, dtype, lp, background):
     """Locating process: (slot, index, strips) in, (index, slot, features) out."""
-    import signal
-    from multiprocessing import shared_memory
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the caller's: it stops the workers
     # (a worker shares the caller's resource tracker, fork or spawn: attaching registers the
@@ -96,7 +95,7 @@ def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: 
     Parameters
     ----------
     frames : iterable of (index, image)
-        The decoded frames (e.g. :meth:`ptv.frames.Video.frames`), all of ``shape``
+        The decoded frames (e.g. :meth:`heapseg.frames.Video.frames`), all of ``shape``
         and ``dtype``; consumed by a background thread.
     shape, dtype
         Frame shape (rows, cols) and dtype.
@@ -126,8 +125,6 @@ def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: 
         for i, img in frames:
             yield i, _locate_one(img, lp, background, strips_for(i) if strips_for else None)
         return
-    import multiprocessing as mp
-    from multiprocessing import shared_memory
 
     ctx = mp.get_context(choose_start_method(start_method))
     dtype = np.dtype(dtype)
@@ -229,3 +226,7 @@ def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: 
         except BufferError:  # a view still held by the (stopped) decoding thread
             pass
         shm.unlink()
+
+
+def _daemonic() -> bool:
+    return bool(mp.current_process().daemon)

@@ -32,7 +32,7 @@ import numpy as np
 from heapseg.errors import HeapsegWarning, InputError
 from heapseg.io import frame_kind, read_image
 
-__all__ = ["FrameRange", "VideoInfo", "Video", "open_video", "to_grey"]
+__all__ = ["FrameRange", "VideoInfo", "to_grey", "Video", "open_video"]
 
 _VIDEO_EXT = {".avi", ".mp4", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg"}
 _TIFF_EXT = {".tif", ".tiff"}
@@ -115,7 +115,6 @@ def _grey_decode(cap) -> None:
     """Have OpenCV return a grey (Y800) video's frames as decoded, without expanding them
     to BGR first (a tenth of the decoding time)."""
     import cv2
-    import struct
 
     try:
         fmt = struct.pack("<I", int(cap.get(cv2.CAP_PROP_CODEC_PIXEL_FORMAT)) & 0xFFFFFFFF)

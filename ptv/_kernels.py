@@ -28,6 +28,9 @@ from numba import njit
 
 from heapseg import _jitnotice
 
+__all__ = ["box_mean", "band_pass", "candidates", "maxima", "refine_image", "collect", "close_pairs_keep",
+           "com_mask", "refine_com"]
+
 _jitnotice.install()  # a cold cache (first run after install) says on stderr that it compiles
 
 

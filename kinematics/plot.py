@@ -6,21 +6,38 @@ import math
 
 import numpy as np
 
-from heapseg.io import agg_figure, save_figure
+from heapseg.io import agg_figure
 
 __all__ = ["plot_kinematics", "plot_diffusion"]
 
 
-def _fig(nrows, ncols, figsize):
-    """A figure and its axes, without pyplot (:func:`heapseg.io.agg_figure`); drawn once, by Agg."""
-    fig = agg_figure(figsize)
+def _fig(fig, nrows, ncols, figsize):
+    """The given figure, or a new one without pyplot (:func:`heapseg.io.agg_figure`), and its
+    ``nrows x ncols`` axes (as trackpy's ``plots.make_axes`` gives an ``ax``)."""
+    if fig is None:
+        fig = agg_figure(figsize)
     return fig, fig.subplots(nrows, ncols)
 
 
-def plot_kinematics(kin, summary: dict, path) -> None:
-    """u_s(x) with its linear fit, δ(x), collapsed u/u_s vs z/δ with e^{kz/δ}, and w vs eq. 3.2."""
+def plot_kinematics(kin, summary: dict | None = None, fig=None):
+    """u_s(x) with its linear fit, δ(x), collapsed u/u_s vs z/δ with e^{kz/δ}, and w vs eq. 3.2.
+
+    Parameters
+    ----------
+    kin : Kinematics
+        From :func:`heapseg.kinematics.compute_kinematics`.
+    summary : dict, optional
+        Default ``kin.summary``.
+    fig : matplotlib.figure.Figure, optional
+        Drawn on (its four panels added); default a new figure without pyplot.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    summary = kin.summary if summary is None else summary
     lu, tu = summary.get("length_unit", "px"), summary.get("time_unit", "frame")
-    fig, ax = _fig(2, 2, figsize=(10, 8))
+    fig, ax = _fig(fig, 2, 2, figsize=(10, 8))
     pr = kin.profiles
     a = ax[0, 0]
     a.errorbar(pr["x"], pr["u_s"], yerr=pr["u_s_err"], fmt="o", ms=4, label="PTV")
@@ -72,27 +89,41 @@ def plot_kinematics(kin, summary: dict, path) -> None:
     a.set_ylim(-1.6, 0.1)
     a.set_title("(d) normal velocity, rising frame (eq. 3.2)", y=1.0)
     fig.subplots_adjust(left=0.08, right=0.97, bottom=0.07, top=0.95, wspace=0.3, hspace=0.3)
-    save_figure(fig, path, tight=False)  # layout set by subplots_adjust
+    return fig
 
 
-def plot_diffusion(kin, summary: dict, path) -> None:
+def plot_diffusion(kin, summary: dict | None = None, fig=None):
     """<ΔZ²>(Δt) with the fit 2DΔt + c, and D against γ̇d² per depth (Figure 9).
 
     SI results are drawn in the paper's units: Δt in ms, lengths in mm, D in mm²/s.
+
+    Parameters
+    ----------
+    kin : Kinematics
+        From :func:`heapseg.kinematics.compute_kinematics`.
+    summary : dict, optional
+        Default ``kin.summary``.
+    fig : matplotlib.figure.Figure, optional
+        Drawn on (its two panels added); default a new figure without pyplot.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
     """
+    summary = kin.summary if summary is None else summary
     lu, tu = summary.get("length_unit", "px"), summary.get("time_unit", "frame")
     si = lu == "m"
     ls, ts = (1e3, 1e3) if si else (1.0, 1.0)         # length and Δt display scales
     lu_d, tu_d = ("mm", "ms") if si else (lu, tu)
     du = "mm²/s" if si else f"{lu}²/{tu}"                # D and γ̇d²
     dscale = 1e6 if si else 1.0
-    fig, ax = _fig(1, 2, figsize=(10, 4))
+    fig, ax = _fig(fig, 1, 2, figsize=(10, 4))
     rows = [r[:2] for r in (summary.get("msd") or [])]
     msd = np.array(rows, float).reshape(-1, 2)
     a = ax[0]
     if len(msd):
         # MSD/(2 dt): levels off at D where the motion is diffusive (ballistic below the
-        # correlation time); the local slope and the fitted window of ptv.fields
+        # correlation time); the local slope and the fitted window of kinematics
         a.semilogx(msd[:, 0] * ts, msd[:, 1] / (2 * msd[:, 0]) * dscale, "o", mfc="none",
                    label=r"$\langle \Delta Z^2\rangle / 2\Delta t$")
         loc = np.array(summary.get("D_local") or [], float)
@@ -128,4 +159,4 @@ def plot_diffusion(kin, summary: dict, path) -> None:
     a.set_ylabel(f"D ({du})")
     a.set_title("D against local shear (Figure 9)", y=1.0)
     fig.subplots_adjust(left=0.08, right=0.98, bottom=0.14, top=0.9, wspace=0.28)
-    save_figure(fig, path, tight=False)  # layout set by subplots_adjust
+    return fig

@@ -4,7 +4,7 @@ This is the one thin place that ties the packages together.  Each step is a libr
 call with typed parameters taken from the :class:`~heapseg.experiment.Experiment`
 (no subprocess, no argument strings): :func:`heapseg.imaging.measure_deposit`,
 :func:`heapseg.ptv.track` (streamed, memory flat in video length),
-:func:`heapseg.ptv.run_segregation` (with the inlet fraction ``c0`` as the feed
+:func:`heapseg.segregation.run_segregation` (with the inlet fraction ``c0`` as the feed
 calibration of the species detection efficiencies), :func:`heapseg.model.compare`
 and :func:`heapseg.model.fit`.  Each writes what its command would into its own
 sub-folder.  The whole run is written into a staging folder beside ``OUT``, which
@@ -36,6 +36,13 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+from heapseg import model, ptv, segregation
+from heapseg.imaging import deposit_figure, measure_deposit
+from heapseg.io import output_dir, save_figure, write_json
+from heapseg.model.compare import load_kinematics
+from heapseg.ptv import TrackParams, read_tracks
+from heapseg.species import SpeciesWarning
+
 from .errors import InputError
 from .experiment import Experiment, load_experiment
 from .report import write_report
@@ -62,9 +69,9 @@ class Results:
         The output folder.
     deposit : heapseg.imaging.DepositResult
         The deposit profile (``deposit.profile``: ``x_norm, c_light, stderr, ...``).
-    kinematics : heapseg.ptv.Kinematics
+    kinematics : heapseg.kinematics.Kinematics
         Fields, profiles and the summary of ``ptv/kinematics.json`` (before segregation).
-    segregation : heapseg.ptv.SegregationResult
+    segregation : heapseg.segregation.SegregationResult
     comparison : heapseg.model.Comparison
     fit : heapseg.model.Fit
     report : Path
@@ -85,7 +92,6 @@ class Results:
         """The tracks table (read from ``OUT/ptv/tracks.parquet``)."""
         if self.kinematics is None:
             return None
-        from heapseg.ptv.pipeline import read_tracks
 
         return read_tracks(self.out / "ptv" / "tracks.parquet")
 
@@ -114,8 +120,6 @@ def _step(name: str, input, log):
 
 
 def _deposit_step(exp: Experiment, folder: Path):
-    from heapseg.imaging import deposit_figure, measure_deposit
-    from heapseg.io import output_dir, save_figure, write_json
 
     d = exp.deposit
     kw = {"box": [list(p) for p in d.box]} if d.box is not None else {
@@ -131,7 +135,6 @@ def _deposit_step(exp: Experiment, folder: Path):
 
 def _video_params(exp: Experiment):
     """TrackParams from the experiment: diameter, and polarity / background where given."""
-    from heapseg.ptv import TrackParams
 
     v = exp.video
     raw = _raw_table(exp, "video")
@@ -166,7 +169,6 @@ def _c_feed(exp: Experiment):
 
 
 def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
-    from heapseg import model, ptv
 
     r: dict = {}
     dep_dir, ptv_dir = out / "deposit", out / "ptv"
@@ -180,15 +182,13 @@ def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
     if exp.video is not None:
         v = exp.video
         with _step("ptv track", v.path, log):
-            from heapseg.ptv.species import SpeciesWarning
-
             heavy_ref, light_ref = _species_refs(exp)
             with warnings.catch_warnings(record=True) as caught:  # one line each in the log
                 warnings.simplefilter("always", SpeciesWarning)
                 r["kinematics"] = ptv.track(v.path, v.diameter_px, ptv_dir, surface=v.surface, fps=exp.fps,
                                             px_size=exp.px_size, frames=v.frames, params=_video_params(exp),
                                             progress=True, heavy_ref=heavy_ref, light_ref=light_ref,
-                                            c0=_c_feed(exp), _return_kinematics=True)
+                                            c0=_c_feed(exp))
             for w in caught:
                 if issubclass(w.category, SpeciesWarning):
                     print(f"[heapseg] ptv track: warning: {w.message}", file=log, flush=True)
@@ -198,14 +198,13 @@ def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
             # the diameter in the length unit of the kinematics: metres with a pixel size
             diameter = (exp.diameter if exp.px_size else v.diameter_px) if exp.diameter else None
             with warnings.catch_warnings(record=True) as caught:  # one line each in the log
-                warnings.simplefilter("always", ptv.SegregationWarning)
-                r["segregation"] = ptv.run_segregation(ptv_dir, density_ratio=exp.density_ratio,
-                                                       diameter=diameter, c_feed=_c_feed(exp))
+                warnings.simplefilter("always", segregation.SegregationWarning)
+                r["segregation"] = segregation.run_segregation(ptv_dir, density_ratio=exp.density_ratio,
+                                                               diameter=diameter, c_feed=_c_feed(exp))
             for w in caught:
                 print(f"[heapseg] ptv segregation: warning: {w.message}", file=log, flush=True)
     if dep_df is not None and exp.video is not None:
         with _step("model compare", "deposit/deposit.csv, ptv/kinematics.json", log):
-            from heapseg.model.compare import load_kinematics
 
             kin = load_kinematics(ptv_dir / "kinematics.json")  # with the segregation step's S_D
             kin["_path"] = "ptv/kinematics.json"

@@ -41,29 +41,21 @@ Estimator, in short (details and the experiment it needs in ``docs/segregation.m
 
 from __future__ import annotations
 
-import json
+import functools
 import math
 import warnings
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from heapseg.errors import HeapsegWarning, InputError, check_positive, require_file
+from heapseg.errors import HeapsegWarning, InputError, check_positive
+from heapseg.segregation.bootstrap import bootstrap_interval
+from heapseg.species.rule import track_label, track_p_light
 
-__all__ = [
-    "SegregationResult",
-    "SegregationWarning",
-    "detection_probability",
-    "measure_segregation",
-    "correlation_time",
-    "asymmetry_curve",
-    "density_constant",
-    "read_track_folder",
-    "run_segregation",
-    "summary_line",
-]
+__all__ = ["SPECIES", "C_PAPER", "SegregationWarning", "SegregationResult", "detection_probability",
+           "correlation_time", "measure_segregation", "asymmetry_curve", "density_constant",
+           "summary_line"]
 
 SPECIES = ("light", "heavy")
 C_PAPER = 0.081  # eq. (3.4)
@@ -176,32 +168,6 @@ class SegregationResult:
 
 # --------------------------------------------------------------------------- inputs
 
-def _track_species(tracks: pd.DataFrame) -> pd.Series:
-    """One species per track: the label with the largest summed confidence."""
-    lab = tracks["species"]
-    conf = tracks["species_conf"].fillna(1.0) if "species_conf" in tracks else pd.Series(1.0, index=tracks.index)
-    score = np.where(lab == "light", conf, np.where(lab == "heavy", -conf, 0.0))
-    tot = pd.Series(score, index=tracks.index).groupby(tracks["particle"]).sum()
-    return pd.Series(np.where(tot > 0, "light", np.where(tot < 0, "heavy", "")), index=tot.index)
-
-
-def _track_p_light(tracks: pd.DataFrame, sp_track: pd.Series) -> pd.Series:
-    """Per track, the probability that it is light: from its rows' ``p_light`` (calibrated by
-    the labeller, ``ptv.species``) where given -- the mean log-odds, as the tracker forms a
-    track's label; exactly 0 or 1 when every row says so -- else its label (1 light, 0 heavy,
-    NaN unlabelled)."""
-    hard = pd.Series(np.where(sp_track == "light", 1.0, np.where(sp_track == "heavy", 0.0, np.nan)),
-                     index=sp_track.index)
-    if "p_light" not in tracks.columns:
-        return hard
-    pl = pd.to_numeric(tracks["p_light"], errors="coerce").clip(0.0, 1.0)
-    pc = pl.clip(1e-6, 1 - 1e-6)
-    g = pd.DataFrame({"lo": np.log(pc / (1 - pc)), "p": pl}).groupby(tracks["particle"].to_numpy())
-    q = 1.0 / (1.0 + np.exp(-g["lo"].mean()))
-    q = q.mask(g["p"].min() == 1.0, 1.0).mask(g["p"].max() == 0.0, 0.0).reindex(sp_track.index)
-    return q.where(q.notna(), hard)
-
-
 def _entries(t, b, B: int, vals: list):
     """Sums of ``vals`` per (track, bin) pair present: ``(track, bin, [sums])``."""
     key = np.asarray(t, np.int64) * B + np.asarray(b, np.int64)
@@ -232,7 +198,7 @@ def detection_probability(tracks: pd.DataFrame) -> dict:
     to :func:`measure_segregation` (``c_feed``) for the inlet-flux calibration.
     """
     tracks = _check_tracks(tracks)
-    sp = _track_species(tracks)
+    sp = track_label(tracks)
     g = tracks.groupby("particle")["frame"]
     span = (g.max() - g.min() + 1).reindex(sp.index)
     obs = g.size().reindex(sp.index)
@@ -345,7 +311,298 @@ def _wls_origin(X, y, wt):
         return np.sum(wt * X * y, axis=-1) / den
 
 
-def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
+@dataclass(frozen=True)
+class _Layer:
+    """The validated kinematics and binning of :func:`measure_segregation`."""
+
+    delta: float
+    k: float
+    us0: float
+    us1: float
+    L: float
+    lag: int
+    dx: float
+    dz: float
+
+
+def _layer(tracks, kin, lag, dx, dz, conf, n_boot, shear) -> _Layer:
+    """Check the kinematics and the options; the bins' sizes (default ``L/8``, ``delta/8``)."""
+    for key in ("delta", "k", "us_inlet", "us_slope"):
+        if kin.get(key) is None or not math.isfinite(float(kin[key])):
+            raise InputError(f"kinematics: '{key}' missing or not finite")
+    delta = check_positive(kin["delta"], "kinematics delta")
+    kk = check_positive(kin["k"], "kinematics k")
+    L = kin.get("L")
+    if L is None or not math.isfinite(float(L)) or float(L) <= 0:
+        L = float(tracks["xs"].max())
+    L = float(L)
+    if not 0.0 < float(conf) < 1.0:
+        raise InputError(f"conf must be in (0, 1), got {conf}")
+    if int(n_boot) < 0:
+        raise InputError(f"n_boot must be >= 0, got {n_boot}")
+    lag = int(lag)
+    if lag < 1:
+        raise InputError(f"lag must be >= 1, got {lag}")
+    dx = L / 8 if dx is None else check_positive(dx, "dx")
+    dz = delta / 8 if dz is None else check_positive(dz, "dz")
+    if shear not in ("fit", "binned"):
+        raise InputError(f"shear must be 'fit' or 'binned', got {shear!r}")
+    return _Layer(delta, kk, float(kin["us_inlet"]), float(kin["us_slope"]), L, lag, dx, dz)
+
+
+def _bin_lag_of(tracks, bin_lag):
+    """``(bin_lag, tau)``: the bin lag in frames; with ``"auto"`` three correlation times.
+
+    Correlated steps: the velocity of a particle binned where it is now still carries the
+    velocity that brought it there -- in a concentration gradient the species' diffusive
+    counter-flux, which cancels its segregation drift in steady state.  ``"auto"`` bins at
+    a position three correlation times earlier, when that memory is gone (e^-3)."""
+    tau_c = None
+    if isinstance(bin_lag, str):
+        if bin_lag != "auto":
+            raise InputError(f"bin_lag must be a number of frames or 'auto', got {bin_lag!r}")
+        tau_c = correlation_time(tracks)
+        bin_lag = max(1, int(math.ceil(3.0 * tau_c)))
+    bin_lag = int(bin_lag)
+    if bin_lag < 0:
+        raise InputError(f"bin_lag must be >= 0, got {bin_lag}")
+    return bin_lag, tau_c
+
+
+@dataclass
+class _Design:
+    """Per (track, bin) sums of the samples and of the detections, and per-track counts:
+    everything a bootstrap replicate re-weights (by tracks)."""
+
+    nxb: int
+    nzb: int
+    B: int
+    T: int
+    xe: np.ndarray
+    ze: np.ndarray
+    dz_eff: float
+    e_t: np.ndarray     # samples: track and bin of each (track, bin) entry, sums E
+    e_b: np.ndarray
+    E: list
+    d_t: np.ndarray     # detections: track and bin of each entry, counts E_det
+    d_b: np.ndarray
+    E_det: np.ndarray
+    span_t: np.ndarray  # frames spanned and detections per track (detection probability)
+    obs_t: np.ndarray
+    q_t: np.ndarray     # P(light) per track (NaN unlabelled)
+    n_samples: int
+
+    @property
+    def q_soft(self):
+        return np.nan_to_num(self.q_t)
+
+    @property
+    def q_hard(self):
+        return (self.q_soft > 0.5).astype(float)
+
+    @property
+    def lab_t(self):
+        return np.isfinite(self.q_t).astype(float)
+
+    @property
+    def logit_q(self):
+        q = self.q_soft
+        return np.log(np.clip(q, 1e-12, 1.0)) - np.log(np.clip(1.0 - q, 1e-12, 1.0))
+
+
+def _design(tracks, lay: _Layer, bin_lag: int, sp_track, dt: float) -> _Design:
+    """The samples (displacements over ``lag`` frames binned at ``bin_lag``) and detections of
+    the flowing layer (0 < x < L, -delta < z < 0) summed per (track, bin)."""
+    uniq, code, x, z, ddx, ddz = _samples(tracks, lay.lag, bin_lag)
+    if len(code) == 0:
+        raise InputError(f"tracks: no displacement over {lay.lag} frame(s); tracks too short")
+    q_t = track_p_light(tracks, sp_track).reindex(uniq).to_numpy(float)  # P(light) per track
+    s_idx = np.where(np.isfinite(q_t), 0, -1)[code]  # (-1: unlabelled, left out)
+    u = ddx / (lay.lag * dt)
+    w = ddz / (lay.lag * dt)
+    nxb = max(1, int(round(lay.L / lay.dx)))
+    nzb = max(1, int(round(lay.delta / lay.dz)))
+    xe = np.linspace(0.0, lay.L, nxb + 1)
+    ze = np.linspace(-lay.delta, 0.0, nzb + 1)
+    ix = np.searchsorted(xe, x, side="right") - 1
+    iz = np.searchsorted(ze, z, side="right") - 1
+    inside = (ix >= 0) & (ix < nxb) & (iz >= 0) & (iz < nzb) & (s_idx >= 0)
+    if not inside.any():
+        raise InputError("tracks: no displacement inside the flowing layer (0<x<L, -delta<z<0)")
+    b = ix * nzb + iz
+    B = nxb * nzb
+    # fitted shear rate gamma_dot = (k/delta) u_s(x) e^{k z/delta}   (eqs. 3.1, 3.3)
+    us = np.clip(lay.us0 + lay.us1 * x[inside], 0.0, None)
+    gam = lay.k / lay.delta * us * np.exp(lay.k * z[inside] / lay.delta)
+    wi, ui = w[inside], u[inside]
+    # per (track, bin) sums of the samples: count, w, w^2, gamma_dot, u
+    e_t, e_b, E = _entries(code[inside], b[inside], B, [np.ones_like(wi), wi, wi * wi, gam, ui])
+    # concentration from detections (positions), not from displacement pairs, whose
+    # number goes as p_i**2 for a per-frame detection probability p_i
+    tcode_d = pd.Index(uniq).get_indexer(tracks["particle"].to_numpy())
+    xd, zd = tracks["xs"].to_numpy(float), tracks["zs"].to_numpy(float)
+    ixd = np.searchsorted(xe, xd, side="right") - 1
+    izd = np.searchsorted(ze, zd, side="right") - 1
+    lab_d = np.isfinite(q_t[np.maximum(tcode_d, 0)])
+    ok_d = (tcode_d >= 0) & (ixd >= 0) & (ixd < nxb) & (izd >= 0) & (izd < nzb) & lab_d
+    d_t, d_b, (E_det,) = _entries(tcode_d[ok_d], (ixd * nzb + izd)[ok_d], B, [np.ones(int(ok_d.sum()))])
+    # detection probability per track (gaps) as per-track sums, resampled with tracks
+    g_fr = tracks.groupby("particle")["frame"]
+    span_t = (g_fr.max() - g_fr.min() + 1).reindex(uniq).to_numpy(float)
+    obs_t = g_fr.size().reindex(uniq).to_numpy(float)
+    return _Design(nxb, nzb, B, len(uniq), xe, ze, lay.delta / nzb, e_t, e_b, E, d_t, d_b, E_det,
+                   span_t, obs_t, q_t, int(inside.sum()))
+
+
+def _bin_q(D: _Design, r, soft):
+    """q per entry of the samples and of the detections, moved to the bin's light fraction.
+
+    Label uncertainty: which tracks are light is known only as a probability q (p_light).
+    With ``soft``, q is read as the probability under equal priors (the references'
+    balance) and moved to each bin's own light fraction of the detections (a few
+    fixed-point steps)."""
+    qt = D.q_soft if soft else D.q_hard
+    qs, qd = qt[D.e_t], qt[D.d_t]
+    if not soft:
+        return qs, qd
+    logit_q = D.logit_q
+    rd = r[D.d_t] * D.E_det
+    for _ in range(4):
+        c = (np.bincount(D.d_b, rd * qd, minlength=D.B) + 0.5) / (np.bincount(D.d_b, rd, minlength=D.B) + 1.0)
+        lc = np.log(c) - np.log1p(-c)
+        sure_s, sure_d = (qt[D.e_t] == 0) | (qt[D.e_t] == 1), (qt[D.d_t] == 0) | (qt[D.d_t] == 1)
+        qs = np.where(sure_s, qt[D.e_t], 1.0 / (1.0 + np.exp(-(logit_q[D.e_t] + lc[D.e_b]))))
+        qd = np.where(sure_d, qt[D.d_t], 1.0 / (1.0 + np.exp(-(logit_q[D.d_t] + lc[D.d_b]))))
+    return qs, qd
+
+
+def _per_species(D: _Design, rs, qs, vals):
+    """(B, 2) species means of ``vals`` (per-entry sums) given P(light) ``qs`` per entry: the
+    least-squares solution of E[w] = q w_l + (1 - q) w_h over the bin's samples (unbiased
+    for calibrated q), the counts the sums of q."""
+    e_b, B = D.e_b, D.B
+    cnt = rs * D.E[0]
+    a = np.bincount(e_b, cnt * qs * qs, minlength=B)
+    bb = np.bincount(e_b, cnt * qs * (1 - qs), minlength=B)
+    c = np.bincount(e_b, cnt * (1 - qs) ** 2, minlength=B)
+    n = np.stack([np.bincount(e_b, cnt * qs, minlength=B), np.bincount(e_b, cnt * (1 - qs), minlength=B)], 1)
+    out = []
+    for v in vals:
+        m = np.stack([np.bincount(e_b, rs * v * qs, minlength=B),
+                      np.bincount(e_b, rs * v * (1 - qs), minlength=B)], 1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            hard = m / n
+            det = a * c - bb * bb
+            dec = np.stack([(c * m[:, 0] - bb * m[:, 1]) / det, (a * m[:, 1] - bb * m[:, 0]) / det], 1)
+        out.append(np.where((bb > 0)[:, None], dec, hard))
+    return n, out
+
+
+def _evaluate(D: _Design, r, soft, efficiency, c_feed, shear) -> dict:
+    """All bin quantities for track weights ``r`` (length T): counts, c_l (detections
+    corrected for the detection probabilities), species mean w, w_s,i = w_i - w (eq. 3.3),
+    the shear rate and X = γ̇ (1 - c_i); ``soft``: with the labels' probabilities."""
+    qt = D.q_soft if soft else D.q_hard
+    qs, qd = _bin_q(D, r, soft)
+    rs = r[D.e_t]
+    B, e_b, E = D.B, D.e_b, D.E
+    n, (wm, m2, ui_b) = _per_species(D, rs, qs, [E[1], E[2], E[4]])
+    n_all = np.bincount(e_b, rs * E[0], minlength=B)
+    sg = np.bincount(e_b, rs * E[3], minlength=B)
+    su = np.bincount(e_b, rs * E[4], minlength=B)
+    rd = r[D.d_t] * D.E_det
+    nd = np.stack([np.bincount(D.d_b, rd * qd, minlength=B), np.bincount(D.d_b, rd * (1 - qd), minlength=B)], 1)
+    lab_t = D.lab_t
+    if efficiency is not None:
+        p = np.array([float(efficiency["light"]), float(efficiency["heavy"])])
+    else:
+        p = np.array([np.sum(r * D.obs_t * qs_) / max(np.sum(r * D.span_t * qs_), 1e-300)
+                      for qs_ in (qt * lab_t, (1 - qt) * lab_t)])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        nn = nd / p  # detections corrected for the detection probability
+        if c_feed is not None and efficiency is None:
+            # inlet column: light share of the flux sum(u) must be c_feed
+            ubin = np.nan_to_num(ui_b)  # mean u per bin and species
+            fl = (ubin * nd).reshape(D.nxb, D.nzb, 2)[0].sum(axis=0)  # (2,) flux of detections
+            ratio = (fl[0] / fl[1]) * (1 - c_feed) / c_feed  # = p_l / p_h
+            p = np.array([ratio, 1.0])
+            nn = nd / p
+        cl = nn[:, 0] / (nn[:, 0] + nn[:, 1])
+        var = m2 - wm ** 2
+        w_mix = cl * wm[:, 0] + (1 - cl) * wm[:, 1]
+        if shear == "binned":
+            # gamma_dot = du/dz of the binned mixture velocity, per streamwise column
+            um = (su / n_all).reshape(D.nxb, D.nzb)
+            gb = (np.gradient(um, D.dz_eff, axis=1) if D.nzb > 1 else np.full_like(um, np.nan)).ravel()
+        else:
+            gb = sg / n_all
+        ws = wm - w_mix[:, None]
+        c_i = np.stack([cl, 1 - cl], axis=1)
+        X = gb[:, None] * (1 - c_i)
+    return dict(n=n, cl=cl, wm=wm, var=var, w_mix=w_mix, gb=gb, ws=ws, c_i=c_i, X=X, p=p,
+                u=su / n_all, ui=ui_b)
+
+
+def _used_and_weights(full, nzb, min_count, c_min, skip_top):
+    """Bins used per species (enough of both species, c_min < c_i < 1 - c_min, X > 0, below
+    the top ``skip_top`` rows) and their fixed weights: the inverse variance of
+    w_s,i = c_j (w_i - w_j)."""
+    n = full["n"]
+    B = len(n)
+    used = ((n >= min_count).all(axis=1)[:, None] & (full["c_i"] > c_min) & (full["c_i"] < 1 - c_min)
+            & (full["X"] > 0))
+    used &= np.isfinite(full["ws"])
+    if skip_top > 0:
+        used &= (np.arange(B) % nzb < nzb - int(skip_top))[:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v_diff = full["var"][:, 0] / n[:, 0] + full["var"][:, 1] / n[:, 1]
+        se_ws = full["c_i"][:, ::-1] * np.sqrt(v_diff)[:, None]
+        wt = np.where(used, 1.0 / np.maximum(se_ws, 1e-300) ** 2, 0.0)
+    return used, se_ws, np.nan_to_num(wt)
+
+
+def _fits(ev, wt) -> np.ndarray:
+    """``[S_D,l, S_D,h, S_D, s0, s1]``: each species' WLS slope of w_s,i on γ̇ (1 - c_i)
+    through the origin (eq. 3.3), their mean S_D = (S_D,l - S_D,h)/2, and S_D(c) = s0 +
+    s1 (c - 1/2) from the stacked WLS w_s,l = S(c) γ̇ (1 - c), w_s,h = -S(c) γ̇ c."""
+    ws = np.nan_to_num(ev["ws"])
+    X = np.nan_to_num(ev["X"])
+    s_l = _wls_origin(X[:, 0], ws[:, 0], wt[:, 0])
+    s_h = _wls_origin(X[:, 1], ws[:, 1], wt[:, 1])
+    c = np.nan_to_num(ev["cl"])
+    sign = np.array([1.0, -1.0])
+    A0 = (sign * X).ravel()
+    A1 = (sign * X * (c[:, None] - 0.5)).ravel()
+    y = ws.ravel()
+    ww = wt.ravel()
+    A = np.stack([A0, A1], axis=1)
+    ATA = A.T @ (A * ww[:, None])
+    try:
+        coef = np.linalg.solve(ATA, A.T @ (ww * y))
+    except np.linalg.LinAlgError:
+        coef = np.array([np.nan, np.nan])
+    return np.array([s_l, s_h, (s_l - s_h) / 2, coef[0], coef[1]])
+
+
+def _bins_table(D: _Design, full, used, se_ws, lay: _Layer) -> pd.DataFrame:
+    """The per-bin table of :attr:`SegregationResult.bins`."""
+    bx = (D.xe[:-1] + D.xe[1:]) / 2
+    bz = (D.ze[:-1] + D.ze[1:]) / 2
+    XX, ZZ = np.meshgrid(bx, bz, indexing="ij")
+    rows = []
+    u_fit = np.clip(lay.us0 + lay.us1 * XX.ravel(), 0, None) * np.exp(lay.k * ZZ.ravel() / lay.delta)
+    for k_s, s in enumerate(SPECIES):
+        rows.append(pd.DataFrame({
+            "x": XX.ravel(), "z": ZZ.ravel(), "species": s, "n": full["n"][:, k_s].astype(int),
+            "c_light": full["cl"], "c": full["c_i"][:, k_s], "u": full["u"], "u_i": full["ui"][:, k_s],
+            "u_fit": u_fit, "gamma_dot": full["gb"], "w_i": full["wm"][:, k_s], "w_mix": full["w_mix"],
+            "w_s": full["ws"][:, k_s], "w_s_se": se_ws[:, k_s], "X": full["X"][:, k_s],
+            "used": used[:, k_s]}))
+    bins = pd.concat(rows, ignore_index=True)
+    return bins[bins["n"] > 0].reset_index(drop=True)
+
+
+def measure_segregation(tracks: pd.DataFrame, kin, *, dt: float = 1.0,
                         dx: float | None = None, dz: float | None = None,
                         lag: int = 1, bin_lag: int | str = 1, c_feed: float | None = None,
                         efficiency: dict | None = None, c_min: float = 0.05,
@@ -359,9 +616,10 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
     tracks : DataFrame
         ``frame, particle, xs, zs, species[, species_conf]`` in the rising surface
         frame (docs/conventions.md); ``species`` is ``"light"``/``"heavy"``.
-    kin : dict
-        Kinematics (``kinematics.json``): ``delta``, ``k``, ``us_inlet``,
-        ``us_slope``, ``L`` in the length unit of the tracks.
+    kin : Kinematics or dict
+        Kinematics (:class:`heapseg.kinematics.Kinematics`, or its summary as in
+        ``kinematics.json``): ``delta``, ``k``, ``us_inlet``, ``us_slope``, ``L`` in the
+        length unit of the tracks.
     dt : float
         Time per frame in the time unit of ``kin`` (1 for ``"px,frame"``, 1/fps for
         ``"m,s"``).
@@ -425,238 +683,29 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
     """
     tracks = _check_tracks(tracks)
     dt = check_positive(dt, "dt")
-    for key in ("delta", "k", "us_inlet", "us_slope"):
-        if kin.get(key) is None or not math.isfinite(float(kin[key])):
-            raise InputError(f"kinematics: '{key}' missing or not finite")
-    delta = check_positive(kin["delta"], "kinematics delta")
-    kk = check_positive(kin["k"], "kinematics k")
-    us0, us1 = float(kin["us_inlet"]), float(kin["us_slope"])
-    L = kin.get("L")
-    if L is None or not math.isfinite(float(L)) or float(L) <= 0:
-        L = float(tracks["xs"].max())
-    L = float(L)
-    if not 0.0 < float(conf) < 1.0:
-        raise InputError(f"conf must be in (0, 1), got {conf}")
-    if int(n_boot) < 0:
-        raise InputError(f"n_boot must be >= 0, got {n_boot}")
-    lag = int(lag)
-    if lag < 1:
-        raise InputError(f"lag must be >= 1, got {lag}")
-    dx = L / 8 if dx is None else check_positive(dx, "dx")
-    dz = delta / 8 if dz is None else check_positive(dz, "dz")
-    if shear not in ("fit", "binned"):
-        raise InputError(f"shear must be 'fit' or 'binned', got {shear!r}")
-
-    sp_track = _track_species(tracks)
+    kin = kin.summary if hasattr(kin, "summary") else kin
+    lay = _layer(tracks, kin, lag, dx, dz, conf, n_boot, shear)
+    sp_track = track_label(tracks)
     for sp in SPECIES:
         if not (sp_track == sp).any():
             raise InputError(f"tracks: no track labelled '{sp}'; segregation needs both species "
                              "(column 'species' must hold 'light'/'heavy')")
-    tau_c = None
-    if isinstance(bin_lag, str):
-        if bin_lag != "auto":
-            raise InputError(f"bin_lag must be a number of frames or 'auto', got {bin_lag!r}")
-        # correlated steps: the velocity of a particle binned where it is now still carries
-        # the velocity that brought it there -- in a concentration gradient the species'
-        # diffusive counter-flux, which cancels its segregation drift in steady state.  Bin
-        # at a position three correlation times earlier, when that memory is gone (e^-3).
-        tau_c = correlation_time(tracks)
-        bin_lag = max(1, int(math.ceil(3.0 * tau_c)))
-    bin_lag = int(bin_lag)
-    if bin_lag < 0:
-        raise InputError(f"bin_lag must be >= 0, got {bin_lag}")
-    uniq, code, x, z, ddx, ddz = _samples(tracks, lag, bin_lag)
-    if len(code) == 0:
-        raise InputError(f"tracks: no displacement over {lag} frame(s); tracks too short")
-    q_t = _track_p_light(tracks, sp_track).reindex(uniq).to_numpy(float)  # P(light) per track
-    s_idx = np.where(np.isfinite(q_t), 0, -1)[code]  # (-1: unlabelled, left out)
-    u = ddx / (lag * dt)
-    w = ddz / (lag * dt)
-
-    # bins: x in [0, L], z in [-delta, 0] (the flowing layer)
-    nxb = max(1, int(round(L / dx)))
-    nzb = max(1, int(round(delta / dz)))
-    xe = np.linspace(0.0, L, nxb + 1)
-    ze = np.linspace(-delta, 0.0, nzb + 1)
-    dz_eff = delta / nzb
-    ix = np.searchsorted(xe, x, side="right") - 1
-    iz = np.searchsorted(ze, z, side="right") - 1
-    inside = (ix >= 0) & (ix < nxb) & (iz >= 0) & (iz < nzb) & (s_idx >= 0)
-    if not inside.any():
-        raise InputError("tracks: no displacement inside the flowing layer (0<x<L, -delta<z<0)")
-    b = ix * nzb + iz
-    B = nxb * nzb
-    T = len(uniq)
-    # fitted shear rate gamma_dot = (k/delta) u_s(x) e^{k z/delta}   (eqs. 3.1, 3.3)
-    us = np.clip(us0 + us1 * x[inside], 0.0, None)
-    gam = kk / delta * us * np.exp(kk * z[inside] / delta)
-    wi, ui = w[inside], u[inside]
-
-    # per (track, bin) sums of the samples: count, w, w^2, gamma_dot, u
-    e_t, e_b, E = _entries(code[inside], b[inside], B, [np.ones_like(wi), wi, wi * wi, gam, ui])
-    # concentration from detections (positions), not from displacement pairs, whose
-    # number goes as p_i**2 for a per-frame detection probability p_i
-    tcode_d = pd.Index(uniq).get_indexer(tracks["particle"].to_numpy())
-    xd, zd = tracks["xs"].to_numpy(float), tracks["zs"].to_numpy(float)
-    ixd = np.searchsorted(xe, xd, side="right") - 1
-    izd = np.searchsorted(ze, zd, side="right") - 1
-    lab_d = np.isfinite(q_t[np.maximum(tcode_d, 0)])
-    ok_d = (tcode_d >= 0) & (ixd >= 0) & (ixd < nxb) & (izd >= 0) & (izd < nzb) & lab_d
-    d_t, d_b, (E_det,) = _entries(tcode_d[ok_d], (ixd * nzb + izd)[ok_d], B, [np.ones(int(ok_d.sum()))])
-
-    # detection probability per track (gaps) as per-track sums, resampled with tracks
-    g_fr = tracks.groupby("particle")["frame"]
-    span_t = (g_fr.max() - g_fr.min() + 1).reindex(uniq).to_numpy(float)
-    obs_t = g_fr.size().reindex(uniq).to_numpy(float)
-    q_soft = np.nan_to_num(q_t)
-    q_hard = (q_soft > 0.5).astype(float)
-    lab_t = np.isfinite(q_t).astype(float)
-    # label uncertainty: which tracks are light is known only as a probability q (p_light).
-    # The estimate uses the labels (q > 1/2) as before.  With uncertain labels (0 < q < 1) a
-    # second estimator takes q at its word: (a) q is read as the probability under equal priors
-    # (the references' balance) and moved to each bin's own light fraction of the detections
-    # (a few fixed-point steps), and (b) the species means are the least-squares solution of
-    # E[w] = q w_l + (1 - q) w_h over the bin's samples, the counts the sums of q: unbiased for
-    # calibrated q, where the means of the labelled groups are mixtures pulled towards each
-    # other.  Both run on the same bootstrap replicates and the interval spans both: wider
-    # the less sure the labels, around the truth when q is calibrated, and not moved by q
-    # that is too modest (underconfident labels would make (b) over-correct).
-    soft_any = bool(np.any((q_soft > 0) & (q_soft < 1)))
-    logit_q = np.log(np.clip(q_soft, 1e-12, 1.0)) - np.log(np.clip(1.0 - q_soft, 1e-12, 1.0))
+    bin_lag, tau_c = _bin_lag_of(tracks, bin_lag)
+    D = _design(tracks, lay, bin_lag, sp_track, dt)
+    soft_any = bool(np.any((D.q_soft > 0) & (D.q_soft < 1)))
     eff_mode = "given" if efficiency is not None else ("inlet flux, c_feed=%g" % c_feed if c_feed is not None
                                                       else "gaps inside tracks")
     if c_feed is not None and not 0.0 < float(c_feed) < 1.0:
         raise InputError(f"c_feed must be in (0, 1), got {c_feed}")
-
-    def bin_q(r, soft):
-        """q per entry of the samples and of the detections, moved to the bin's light fraction."""
-        qt = q_soft if soft else q_hard
-        qs, qd = qt[e_t], qt[d_t]
-        if not soft:
-            return qs, qd
-        rd = r[d_t] * E_det
-        for _ in range(4):
-            c = (np.bincount(d_b, rd * qd, minlength=B) + 0.5) / (np.bincount(d_b, rd, minlength=B) + 1.0)
-            lc = np.log(c) - np.log1p(-c)
-            sure_s, sure_d = (qt[e_t] == 0) | (qt[e_t] == 1), (qt[d_t] == 0) | (qt[d_t] == 1)
-            qs = np.where(sure_s, qt[e_t], 1.0 / (1.0 + np.exp(-(logit_q[e_t] + lc[e_b]))))
-            qd = np.where(sure_d, qt[d_t], 1.0 / (1.0 + np.exp(-(logit_q[d_t] + lc[d_b]))))
-        return qs, qd
-
-    def per_species(rs, qs, vals):
-        """(B, 2) species means of ``vals`` (per-entry sums) given P(light) ``qs`` per entry."""
-        cnt = rs * E[0]
-        a = np.bincount(e_b, cnt * qs * qs, minlength=B)
-        bb = np.bincount(e_b, cnt * qs * (1 - qs), minlength=B)
-        c = np.bincount(e_b, cnt * (1 - qs) ** 2, minlength=B)
-        n = np.stack([np.bincount(e_b, cnt * qs, minlength=B), np.bincount(e_b, cnt * (1 - qs), minlength=B)], 1)
-        out = []
-        for v in vals:
-            m = np.stack([np.bincount(e_b, rs * v * qs, minlength=B),
-                          np.bincount(e_b, rs * v * (1 - qs), minlength=B)], 1)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                hard = m / n
-                det = a * c - bb * bb
-                dec = np.stack([(c * m[:, 0] - bb * m[:, 1]) / det, (a * m[:, 1] - bb * m[:, 0]) / det], 1)
-            out.append(np.where((bb > 0)[:, None], dec, hard))
-        return n, out
-
-    def evaluate(r, soft=False):
-        """All bin quantities and fits for track weights r (length T); ``soft``: with the
-        labels' probabilities q rather than the labels."""
-        qt = q_soft if soft else q_hard
-        qs, qd = bin_q(r, soft)
-        rs = r[e_t]
-        n, (wm, m2, ui_b) = per_species(rs, qs, [E[1], E[2], E[4]])
-        n_all = np.bincount(e_b, rs * E[0], minlength=B)
-        sg = np.bincount(e_b, rs * E[3], minlength=B)
-        su = np.bincount(e_b, rs * E[4], minlength=B)
-        rd = r[d_t] * E_det
-        nd = np.stack([np.bincount(d_b, rd * qd, minlength=B), np.bincount(d_b, rd * (1 - qd), minlength=B)], 1)
-        if efficiency is not None:
-            p = np.array([float(efficiency["light"]), float(efficiency["heavy"])])
-        else:
-            p = np.array([np.sum(r * obs_t * qs_) / max(np.sum(r * span_t * qs_), 1e-300)
-                          for qs_ in (qt * lab_t, (1 - qt) * lab_t)])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            nn = nd / p  # detections corrected for the detection probability
-            if c_feed is not None and efficiency is None:
-                # inlet column: light share of the flux sum(u) must be c_feed
-                ubin = np.nan_to_num(ui_b)  # mean u per bin and species
-                fl = (ubin * nd).reshape(nxb, nzb, 2)[0].sum(axis=0)  # (2,) flux of detections
-                ratio = (fl[0] / fl[1]) * (1 - c_feed) / c_feed  # = p_l / p_h
-                p = np.array([ratio, 1.0])
-                nn = nd / p
-            cl = nn[:, 0] / (nn[:, 0] + nn[:, 1])
-            var = m2 - wm ** 2
-            w_mix = cl * wm[:, 0] + (1 - cl) * wm[:, 1]
-            if shear == "binned":
-                # gamma_dot = du/dz of the binned mixture velocity, per streamwise column
-                um = (su / n_all).reshape(nxb, nzb)
-                gb = (np.gradient(um, dz_eff, axis=1) if nzb > 1 else np.full_like(um, np.nan)).ravel()
-            else:
-                gb = sg / n_all
-            ws = wm - w_mix[:, None]
-            c_i = np.stack([cl, 1 - cl], axis=1)
-            X = gb[:, None] * (1 - c_i)
-            u_mix, u_i = su / n_all, ui_b
-        return dict(n=n, cl=cl, wm=wm, var=var, w_mix=w_mix, gb=gb, ws=ws, c_i=c_i, X=X, p=p,
-                    u=u_mix, ui=u_i)
-
-    full = evaluate(np.ones(T))
-    n, cl = full["n"], full["cl"]
-    used = ((n >= min_count).all(axis=1)[:, None] & (full["c_i"] > c_min) & (full["c_i"] < 1 - c_min)
-            & (full["X"] > 0))
-    used &= np.isfinite(full["ws"])
-    if skip_top > 0:
-        used &= (np.arange(B) % nzb < nzb - int(skip_top))[:, None]
-    # weights: inverse variance of w_s,i = c_j (w_i - w_j), held fixed in the bootstrap
-    with np.errstate(invalid="ignore", divide="ignore"):
-        v_diff = full["var"][:, 0] / n[:, 0] + full["var"][:, 1] / n[:, 1]
-        se_ws = full["c_i"][:, ::-1] * np.sqrt(v_diff)[:, None]
-        wt = np.where(used, 1.0 / np.maximum(se_ws, 1e-300) ** 2, 0.0)
-    wt = np.nan_to_num(wt)
-
-    def fits(ev):
-        ws = np.nan_to_num(ev["ws"])
-        X = np.nan_to_num(ev["X"])
-        s_l = _wls_origin(X[:, 0], ws[:, 0], wt[:, 0])
-        s_h = _wls_origin(X[:, 1], ws[:, 1], wt[:, 1])
-        # S_D(c) = s0 + s1 (c - 1/2): stacked WLS, w_s,l = S(c) g (1-c), w_s,h = -S(c) g c
-        c = np.nan_to_num(ev["cl"])
-        sign = np.array([1.0, -1.0])
-        A0 = (sign * X).ravel()
-        A1 = (sign * X * (c[:, None] - 0.5)).ravel()
-        y = ws.ravel()
-        ww = wt.ravel()
-        A = np.stack([A0, A1], axis=1)
-        ATA = A.T @ (A * ww[:, None])
-        try:
-            coef = np.linalg.solve(ATA, A.T @ (ww * y))
-        except np.linalg.LinAlgError:
-            coef = np.array([np.nan, np.nan])
-        return np.array([s_l, s_h, (s_l - s_h) / 2, coef[0], coef[1]])
-
-    est = fits(full)
-    est_soft = fits(evaluate(np.ones(T), soft=True)) if soft_any else est
-    rng = np.random.default_rng(seed)
-    boot = np.empty((int(n_boot), 5))
-    boot_soft = np.empty((int(n_boot), 5))
-    for r_i in range(int(n_boot)):
-        r = np.bincount(rng.integers(0, T, size=T), minlength=T).astype(float)
-        boot[r_i] = fits(evaluate(r))
-        boot_soft[r_i] = fits(evaluate(r, soft=True)) if soft_any else boot[r_i]
-    a = (1 - conf) / 2
-    if n_boot >= 20:
-        lo, hi = np.nanquantile(boot, [a, 1 - a], axis=0)
-        if soft_any:  # the interval spans both estimators (labels, and their probabilities)
-            lo_s, hi_s = np.nanquantile(boot_soft, [a, 1 - a], axis=0)
-            lo, hi = np.fmin(lo, lo_s), np.fmax(hi, hi_s)
-    else:
-        lo = hi = np.full(5, np.nan)
-    lab_ok = np.isfinite(q_t)
-    label_error = float(np.mean(np.minimum(q_t[lab_ok], 1 - q_t[lab_ok]))) if lab_ok.any() else 0.0
-
+    evaluate = functools.partial(_evaluate, D, efficiency=efficiency, c_feed=c_feed, shear=shear)
+    full = evaluate(np.ones(D.T), soft=False)
+    used, se_ws, wt = _used_and_weights(full, D.nzb, min_count, c_min, skip_top)
+    est = _fits(full, wt)
+    est_soft = _fits(evaluate(np.ones(D.T), soft=True), wt) if soft_any else est
+    lo, hi = bootstrap_interval(lambda r, soft: _fits(evaluate(r, soft=soft), wt), D.T, n_boot, conf, seed,
+                                soft_any)
+    lab_ok = np.isfinite(D.q_t)
+    label_error = float(np.mean(np.minimum(D.q_t[lab_ok], 1 - D.q_t[lab_ok]))) if lab_ok.any() else 0.0
     sd_ci = (float(lo[2]), float(hi[2]))
     sig = bool(np.isfinite(est[2]) and (sd_ci[0] > 0 or sd_ci[1] < 0)
                and (sd_ci[1] - sd_ci[0]) / 2 < 0.5 * abs(est[2]))
@@ -666,36 +715,19 @@ def measure_segregation(tracks: pd.DataFrame, kin: dict, *, dt: float = 1.0,
                f"(min_count={min_count}, {c_min} < c_i < {1 - c_min}); S_D not measured")
     elif not sig:
         msg = (f"S_D not significant: {est[2]:.3g} with {conf:.0%} interval "
-               f"[{sd_ci[0]:.3g}, {sd_ci[1]:.3g}] from {T} tracks; the video is too short or "
+               f"[{sd_ci[0]:.3g}, {sd_ci[1]:.3g}] from {D.T} tracks; the video is too short or "
                "the layer too thin (see docs/segregation.md)")
     if msg and warn:
         warnings.warn(msg, SegregationWarning, stacklevel=2)
-
-    # per-bin table
-    bx = (xe[:-1] + xe[1:]) / 2
-    bz = (ze[:-1] + ze[1:]) / 2
-    XX, ZZ = np.meshgrid(bx, bz, indexing="ij")
-    rows = []
-    u_fit = np.clip(us0 + us1 * XX.ravel(), 0, None) * np.exp(kk * ZZ.ravel() / delta)
-    for k_s, s in enumerate(SPECIES):
-        rows.append(pd.DataFrame({
-            "x": XX.ravel(), "z": ZZ.ravel(), "species": s, "n": n[:, k_s].astype(int),
-            "c_light": cl, "c": full["c_i"][:, k_s], "u": full["u"], "u_i": full["ui"][:, k_s], "u_fit": u_fit,
-            "gamma_dot": full["gb"], "w_i": full["wm"][:, k_s], "w_mix": full["w_mix"],
-            "w_s": full["ws"][:, k_s], "w_s_se": se_ws[:, k_s], "X": full["X"][:, k_s],
-            "used": used[:, k_s]}))
-    bins = pd.concat(rows, ignore_index=True)
-    bins = bins[bins["n"] > 0].reset_index(drop=True)
-
     return SegregationResult(
         sd=float(est[2]), sd_light=float(est[0]), sd_heavy=float(est[1]),
         sd_ci=sd_ci, sd_light_ci=(float(lo[0]), float(hi[0])), sd_heavy_ci=(float(lo[1]), float(hi[1])),
         sd_c_coef=(float(est[3]), float(est[4])),
         sd_c_ci=((float(lo[3]), float(hi[3])), (float(lo[4]), float(hi[4]))),
-        significant=sig, bins=bins,
+        significant=sig, bins=_bins_table(D, full, used, se_ws, lay),
         efficiency={"light": float(full["p"][0]), "heavy": float(full["p"][1]), "method": eff_mode},
-        n_tracks=int(T), n_samples=int(inside.sum()), n_boot=int(n_boot), conf=float(conf),
-        warning=msg, delta=delta, L=L, bin_lag=bin_lag, tau=tau_c,
+        n_tracks=int(D.T), n_samples=D.n_samples, n_boot=int(n_boot), conf=float(conf),
+        warning=msg, delta=lay.delta, L=lay.L, bin_lag=bin_lag, tau=tau_c,
         sd_corrected=float(est_soft[2]) if ("p_light" in tracks.columns or soft_any) else float("nan"),
         label_error=label_error)
 
@@ -760,116 +792,4 @@ def summary_line(res: SegregationResult, units: str = "px,frame", C: float | Non
 
 # --------------------------------------------------------------------------- folder level
 
-def read_track_folder(folder):
-    """Read ``tracks.parquet`` (or an older folder's ``tracks.csv.gz``) and ``kinematics.json``
-    of a ``heap-ptv track`` folder.
 
-    Returns ``(tracks, kin, dt)`` with ``dt`` the time per frame in the time unit
-    of the kinematics.
-    """
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise InputError(f"not a folder: {folder}")
-    legacy = folder / "tracks.csv.gz"
-    tpath = folder / "tracks.parquet"
-    if not tpath.is_file() and legacy.is_file():
-        tpath = legacy
-    tpath = require_file(tpath, "tracks file")
-    kpath = require_file(folder / "kinematics.json", "kinematics file")
-    try:
-        kin = json.loads(kpath.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{kpath}: not valid JSON ({exc})") from None
-    try:
-        if tpath.suffix == ".parquet":
-            import pyarrow.parquet as pq
-
-            tracks = pq.read_table(tpath).to_pandas()
-        else:
-            tracks = pd.read_csv(tpath)
-    except Exception as exc:  # noqa: BLE001 -- corrupt file
-        raise InputError(f"{tpath}: cannot read ({type(exc).__name__}: {exc})") from None
-    units = str(kin.get("units", "px,frame"))
-    if units.endswith(",s"):
-        fps = kin.get("fps")
-        if fps is None or not float(fps) > 0:
-            raise InputError(f"{kpath}: units are {units!r} but 'fps' is missing")
-        dt = 1.0 / float(fps)
-    else:
-        dt = 1.0
-    step = int(kin.get("frame_step") or 1)
-    if step > 1:  # tracked with --frames A:B:S: consecutive detections are S file frames apart
-        if "frame" in tracks:
-            tracks = tracks.assign(frame=tracks["frame"] // step)
-        dt *= step
-    return tracks, kin, dt
-
-
-def _diameter_from_kin(kin):
-    units = str(kin.get("units", "px,frame"))
-    for key in ("diameter", "d", "diameter_m" if units.startswith("m") else "diameter_px"):
-        v = kin.get(key)
-        if v is not None:
-            try:
-                if float(v) > 0:
-                    return float(v)
-            except (TypeError, ValueError):
-                pass
-    if units.startswith("m") and kin.get("diameter_px") and kin.get("px_size"):
-        return float(kin["diameter_px"]) * float(kin["px_size"])
-    return None
-
-
-def run_segregation(folder, density_ratio: float | None = None, diameter: float | None = None,
-                    *, n_boot: int = 300, seed: int = 0, **kwargs) -> SegregationResult:
-    """``heap-ptv segregation DIR``: measure S_D on a ``heap-ptv track`` folder.
-
-    Writes ``DIR/segregation.csv`` (per bin and species), ``DIR/segregation_asymmetry.csv``
-    (Figure 13 classes), ``DIR/segregation.png`` (Figure 7a) and adds ``S_D``,
-    ``S_D_light``, ``S_D_heavy``, ``S_D_ci`` (``[low, high]``), ``C`` and the
-    details under ``segregation`` to ``DIR/kinematics.json``, all atomically.
-
-    Parameters
-    ----------
-    folder : path
-        Output folder of ``heap-ptv track``.
-    density_ratio : float, optional
-        ``R_D = rho_h / rho_l``; with the diameter gives ``C = S_D/(d ln R_D)``.
-    diameter : float, optional
-        Particle diameter in the length unit of the folder's kinematics (m with
-        ``--px-size``, else px); default from ``kinematics.json`` if recorded there.
-    """
-    from heapseg.io import output_dir, to_jsonable
-
-    from .segregation_plot import plot_segregation
-
-    folder = Path(folder)
-    tracks, kin, dt = read_track_folder(folder)
-    if density_ratio is not None:
-        check_positive(density_ratio, "--density-ratio")
-    if diameter is not None:
-        diameter = check_positive(diameter, "--diameter")
-    else:
-        diameter = _diameter_from_kin(kin)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", SegregationWarning)
-        res = measure_segregation(tracks, kin, dt=dt, n_boot=n_boot, seed=seed, **kwargs)
-    for wmsg in caught:
-        warnings.warn(wmsg.message, wmsg.category, stacklevel=2)
-    C = None
-    if density_ratio is not None and diameter is not None and density_ratio != 1.0:
-        C = density_constant(res.sd, diameter, density_ratio)
-    units = str(kin.get("units", "px,frame"))
-    kin2 = dict(kin)
-    kin2.update({"S_D": res.sd, "S_D_light": res.sd_light, "S_D_heavy": res.sd_heavy,
-                 "S_D_ci": list(res.sd_ci), "C": C})
-    kin2["segregation"] = dict(res.summary(), density_ratio=density_ratio, diameter=diameter,
-                               C_ci=(None if C is None else
-                                     sorted(density_constant(v, diameter, density_ratio) for v in res.sd_ci)),
-                               units=units)
-    with output_dir(folder) as tmp:
-        res.bins.to_csv(tmp / "segregation.csv", index=False)
-        asymmetry_curve(res).to_csv(tmp / "segregation_asymmetry.csv", index=False)
-        (tmp / "kinematics.json").write_text(json.dumps(to_jsonable(kin2), indent=2) + "\n")
-        plot_segregation(res, tmp / "segregation.png", units=units, C=C)
-    return res

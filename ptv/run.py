@@ -1,0 +1,362 @@
+"""Tracking a heap video: the notebook API and ``heap-ptv track``.
+
+- :class:`Tracker` follows the surface, keeps the band below it, labels species and links,
+  frame by frame (frames or located features fed in order);
+- :func:`track_frames` runs one over a video and returns the tracks table;
+- :func:`kinematics` turns a tracks table into a :class:`kinematics.Kinematics`;
+- :func:`track` is the writer: the same, streamed, into a folder (``tracks.parquet``,
+  ``field.csv``, ``profiles.csv``, ``diffusion.csv``, ``kinematics.json``, figures).
+
+Streaming: a thread of the main process decodes the video once, sequentially, into a
+small ring of shared frames; worker processes band-pass and locate them (in strips
+of a band around the current surface, :mod:`ptv.parallel.stream`); the main process feeds the
+features to the :class:`Tracker`, whose released rows :func:`track` appends to a
+temporary file as they come.  At most the ring's frames are in flight, so memory does
+not grow with the number of frames.
+"""
+
+from __future__ import annotations
+
+import sys
+from contextlib import closing
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from heapseg.errors import InputError, check_positive
+from heapseg.frames import FrameRange, open_video, to_grey  # noqa: F401 (FrameRange: re-exported by heapseg.ptv)
+from heapseg.io import output_dir
+from heapseg.kinematics.fields import Bins
+from heapseg.kinematics.io import write_kinematics
+from heapseg.kinematics.result import Kinematics, _kinematics_of
+from heapseg.ptv import parallel
+from heapseg.ptv.locate import LocateParams
+from heapseg.ptv.parallel.stream import _daemonic, locate_stream
+from heapseg.ptv.references import _ref_frames, train_from_references
+from heapseg.ptv.tracker import LAG, Tracker, TrackParams, _units
+from heapseg.ptv.tracks_io import TRACKS_FILE, TracksWriter, _folder_files, _iter_raw
+
+__all__ = ["track_frames", "train_species", "track", "rebin"]
+
+
+def _load_background(path, shape):
+    """A static background image (e.g. the empty cell), grey, the frames' shape."""
+    if path is None:
+        return None
+
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(f"background: cannot read image {path}")
+    img = to_grey(img).astype(np.float32)
+    if img.shape != tuple(shape):
+        raise InputError(f"background: image is {img.shape[1]}x{img.shape[0]}, frames are {shape[1]}x{shape[0]}")
+    return img
+
+
+def _run(video, tracker: Tracker, workers: int, progress: bool = True) -> Tracker:
+    """Stream ``video`` through ``tracker``: the first frames in this process, the rest
+    decoded by one thread and located by ``workers`` processes (:mod:`ptv.parallel.stream`)."""
+    from tqdm import tqdm
+
+    mi, tqdm.monitor_interval = tqdm.monitor_interval, 0  # no monitor thread: with one, forking the
+    try:                                                  # workers would not be safe (ptv.parallel.stream)
+        bar = tqdm(total=len(video), desc="tracking", unit="frame", file=sys.stderr,
+                   disable=None if progress else True)
+    finally:
+        tqdm.monitor_interval = mi
+    it = video.frames()
+    n_first = 0
+    try:
+        for i, img in it:
+            tracker.feed(i, img)
+            n_first += 1
+            bar.update(1)
+            if tracker.ready or n_first >= tracker.n_setup:
+                break
+        # the reader is closed before the workers start (no decoder threads in the parent when
+        # they are forked); the rest is read by a new one, opened in the decoding thread
+        it.close()
+        rest = list(video.indices)[n_first:]
+        if rest:
+            n_w = workers if len(rest) > 2 * max(1, workers) else 0
+            if n_w and _daemonic():
+                n_w = 0  # a daemonic process (a Dask or multiprocessing-pool worker) may not start children
+            it = video.frames(rest)
+            src = it
+            if tracker.classifier is not None:
+                def src_gen(it=it):  # (the decoding thread) the images the labels are measured on
+                    for i, img in it:
+                        if tracker.wants_image(i):
+                            tracker.keep_image(i, img)
+                        yield i, img
+                src = src_gen()
+            with closing(locate_stream(src, video.shape, _dtype_of(video), tracker.lp, tracker.background,
+                                       n_w, tracker.strips_for, LAG)) as stream:
+                for i, f in stream:
+                    tracker.add_features(i, f)
+                    bar.update(1)
+        tracker.close()
+    finally:
+        it.close()
+        bar.close()
+    return tracker
+
+
+def _dtype_of(video):
+    info = getattr(video, "info", None)
+    return np.dtype(info.dtype) if info is not None else np.dtype(getattr(video, "dtype", np.uint8))
+
+
+class _ArrayVideo:
+    """A sequence of frames in memory (an ``(n, rows, cols)`` array or a list of images) as a video."""
+
+    def __init__(self, frames):
+        imgs = [to_grey(np.asarray(f)) for f in frames]
+        if not imgs:
+            raise InputError("video: no frames")
+        self._imgs = imgs
+        self.shape = tuple(imgs[0].shape)
+        self.dtype = imgs[0].dtype
+        self.indices = range(len(imgs))
+        self.range = FrameRange()
+
+    def __len__(self):
+        return len(self._imgs)
+
+    def frames(self, indices=None):
+        def gen():
+            for i in (self.indices if indices is None else indices):
+                yield i, self._imgs[i]
+        return gen()
+
+
+def _as_video(video, frames=None):
+    if isinstance(video, (str, Path)):
+        return open_video(video, frames)
+    if hasattr(video, "frames") and hasattr(video, "shape") and hasattr(video, "indices"):
+        return video
+    if frames is not None:
+        raise InputError("frames: only for a video file; slice the array instead")
+    return _ArrayVideo(video)
+
+
+def track_frames(video, diameter_px: float, surface="auto", *, fps: float | None = None,
+                 px_size: float | None = None, frames: str | None = None, depth: float = 14.0,
+                 above: float = 2.0, polarity: str = "bright", background=None, workers: int = 2,
+                 search_range: float | None = None, min_length: int = 3, progress: bool = False,
+                 params: TrackParams | None = None, heavy_ref=None, light_ref=None, c0: float | None = None,
+                 label_every: int = 3) -> pd.DataFrame:
+    """Locate and link the particles of a heap video: the tracks table, in memory.
+
+    Parameters
+    ----------
+    video : path-like, Video, or sequence of images
+        A video file / TIFF stack / ``.cine`` / folder of images, an opened
+        :class:`heapseg.frames.Video`, or frames in memory (``(n, rows, cols)`` array).
+    diameter_px : float
+        Particle diameter, pixels.
+    surface : "auto" or (x0, y0, x1, y1)
+        The free surface at the first frame, upstream (feed-zone) point first.
+    fps, px_size : float, optional
+        Frame rate (1/s) and pixel size (m/px): both given -> ``xs, zs`` in metres.
+    frames : str, optional
+        ``"A:B[:S]"`` of a video file.
+    depth, above : float
+        The band analysed: ``depth`` diameters below the surface to ``above`` above it.
+    polarity : {"bright", "dark", "both"}
+    background : ndarray or path, optional
+        Static background image subtracted before locating.
+    workers : int
+        Locating processes (0: in this process).
+    search_range, min_length
+        Linking radius (pixels, default 0.35 d) and stub filter (detections).
+    params : TrackParams, optional
+        All of the above at once (then ``diameter_px`` and the band options are ignored).
+    heavy_ref, light_ref : image, stack of frames or path, optional
+        Stills or short videos of a pure heavy and a pure light bed (same lighting and bead
+        size): the species are labelled by a classifier trained on them
+        (:func:`train_species`; its cross-validated accuracy in ``attrs["heapseg"]["species_model"]``).
+        Without them: the appearance threshold, checked (one ``SpeciesWarning`` line on failure).
+    c0 : float, optional
+        Light fraction of the feed (the check without references).
+    label_every : int
+        With references, label every k-th frame (each track takes its labelled rows' mean).
+
+    Returns
+    -------
+    DataFrame
+        ``frame, particle, x, y`` (trackpy's columns, image pixels), ``xs, zs`` (the rising
+        surface frame: x down the slope from the upstream point, z normal to the surface,
+        0 on it; metres with ``fps``/``px_size``, else pixels), ``species`` and
+        ``species_conf`` (posterior probability of the label) and ``p_light`` (probability of being light).  ``attrs["heapseg"]`` holds
+        the tracking summary (surface, rise velocity, units, species model) that
+        :func:`kinematics` needs.
+    """
+    check_positive(diameter_px if params is None else params.diameter_px, "diameter_px")
+    _units(fps, px_size)
+    v = _as_video(video, frames)
+    p = params or TrackParams(float(diameter_px), depth=depth, above=above, workers=max(0, int(workers)),
+                              polarity=polarity, search_range=search_range, min_length=min_length,
+                              background=background if not isinstance(background, np.ndarray) else None)
+    _check_length(v, p)
+    bg = background if isinstance(background, np.ndarray) else _load_background(p.background, v.shape)
+    if bg is not None and bg.shape != tuple(v.shape):
+        raise InputError(f"background: image is {bg.shape[1]}x{bg.shape[0]}, frames are {v.shape[1]}x{v.shape[0]}")
+    bg = None if bg is None else bg.astype(np.float32)
+    clf = train_species(heavy_ref, light_ref, p, bg)
+    tr = _run(v, Tracker(p, v.shape, surface, background=bg, classifier=clf, c0=c0, label_every=label_every),
+              p.workers, progress)
+    t = tr.tracks(fps, px_size, v.range.step)
+    t.attrs["heapseg"]["video"] = str(getattr(v, "path", "")) or None
+    return t
+
+
+def train_species(heavy_ref, light_ref, params: TrackParams, background=None):
+    """The reference-trained species classifier for a video tracked with ``params``
+    (:func:`species.train_from_references`: the references' beads located with the video's
+    locator settings, minus the video's background when the references have its size); None
+    without references.  Both or neither must be given."""
+    if heavy_ref is None and light_ref is None:
+        return None
+    if heavy_ref is None or light_ref is None:
+        raise InputError("give both heavy_ref and light_ref (pure heavy and pure light reference images) or neither")
+    h, lt = _ref_frames(heavy_ref, 10), _ref_frames(light_ref, 10)
+    if not h or not lt:
+        raise InputError("heavy_ref/light_ref: a reference has no frames")
+    bg = background
+    if bg is not None and any(fr.shape != bg.shape for fr in h + lt):
+        bg = None  # references of another size (e.g. the deposit's): located without it
+    d = params.diameter_px
+    return train_from_references(h, lt, d, locate_params=LocateParams(d, polarity=params.polarity), background=bg)
+
+
+def _check_length(video, p: TrackParams) -> None:
+    if len(video) < max(3, p.min_length):
+        raise InputError(f"frames: need at least {max(3, p.min_length)} frames to link and measure "
+                         f"velocities, got {len(video)}")
+
+
+# --- kinematics from tracks --------------------------------------------------------
+
+
+# --- the tracks file ------------------------------------------------------------------
+
+
+def track(video_path, diameter_px: float, out, surface="auto", fps: float | None = None,
+          px_size: float | None = None, frames: str | None = None, bins: Bins = Bins(),
+          params: TrackParams | None = None, progress: bool = True, max_lag: float | None = None,
+          heavy_ref=None, light_ref=None, c0: float | None = None, label_every: int = 3,
+          segment_frames: int | None = None) -> Kinematics:
+    """Track a heap video and write the kinematics folder atomically (``heap-ptv track``).
+
+    The work is that of :func:`track_frames` and :func:`kinematics`, streamed: the
+    linked rows go to a temporary file as they come, then to ``tracks.parquet`` and the
+    field accumulators a few frames at a time, so memory does not grow with the video.
+
+    Parameters
+    ----------
+    video_path : path-like
+        Video file, TIFF stack, ``.cine`` or folder of numbered images.
+    diameter_px : float
+        Particle diameter in pixels.
+    out : path-like
+        Output folder: ``tracks.parquet, field.csv, profiles.csv, diffusion.csv,
+        kinematics.json, kinematics.png, diffusion.png``.
+    surface : "auto" or (x0, y0, x1, y1)
+        The free surface at the first selected frame, upstream point first.
+    fps, px_size : float, optional
+        Frame rate (1/s) and pixel size (m/px): both given -> SI units.
+    frames : str, optional
+        ``"A:B[:S]"``.
+    bins : Bins
+        Bin sizes for the fields, diameters.
+    params : TrackParams, optional
+    heavy_ref, light_ref, c0, label_every :
+        Species labelling, as in :func:`track_frames`.
+    segment_frames : int, optional
+        A video of more frames than this (default :data:`ptv.parallel.SEGMENT_FRAMES`), or
+        long enough to give each of ``params.workers`` processes a segment, is tracked in
+        segments by that many processes, stitched, and resumable (:mod:`ptv.parallel`);
+        0: always in one stream.
+
+    Returns
+    -------
+    Kinematics
+        What was written (its ``summary`` is ``kinematics.json``).
+    """
+    check_positive(diameter_px, "diameter_px")
+    _units(fps, px_size)
+    video = open_video(video_path, frames)
+    p = params or TrackParams(float(diameter_px))
+    _check_length(video, p)
+    bg = _load_background(p.background, video.shape)
+    clf = train_species(heavy_ref, light_ref, p, bg)
+    segs = parallel.plan(len(video), p.workers, segment_frames)
+    with output_dir(out) as tmp:
+        raw_path = tmp / ".raw_tracks.npy"
+        with open(raw_path, "wb") as raw:
+            tr = Tracker(p, video.shape, surface, background=bg, sink=lambda rows: np.save(raw, rows),
+                         classifier=clf, c0=c0, label_every=label_every)
+            if segs:  # in parallel segments, stitched; resumable
+                key = parallel.staging_key(video_path, frames, p, segs, surface, heavy_ref=heavy_ref,
+                                     light_ref=light_ref, c0=c0, label_every=label_every)
+                parallel.run_segments(video, video_path, frames, tr, p, segs, out, tmp, key=key, background=bg,
+                                classifier=clf, c0=c0, label_every=label_every, workers=p.workers,
+                                progress=progress)
+            else:
+                _run(video, tr, p.workers, progress)
+        if clf is not None:  # one label per track: its labelled rows' p_light, first
+            for a in _iter_raw(raw_path):
+                tr.track_labels(a)
+        meta = tr.meta(fps, px_size, video.range.step, str(video_path), max_lag=max_lag)
+        writer = TracksWriter(tmp / TRACKS_FILE)
+        try:
+            kin = _kinematics_of((tr.table(a, meta) for a in _iter_raw(raw_path)), meta, bins,
+                                 on_chunk=writer.write,
+                                 again=lambda: _table_again(tr, raw_path, meta))
+        finally:
+            writer.close()
+        raw_path.unlink()
+        if clf is not None:  # (the rows of tracks seen on no labelled frame were dropped meanwhile)
+            kin.summary["species_model"] = tr.species_summary()
+        write_kinematics(tmp, kin)
+    if segs:
+        parallel.clean_staging(out)
+    return kin
+
+
+def _table_again(tr: Tracker, raw_path, meta: dict):
+    """The tracks table of the saved rows once more (the second pass for D), leaving the
+    tracker's count of unlabelled rows as the first pass left it."""
+    n = tr.labeller.n_unlabelled
+    for a in _iter_raw(raw_path):
+        yield tr.table(a, meta)
+    tr.labeller.n_unlabelled = n
+
+
+def rebin(folder, bins: Bins = Bins()) -> Kinematics:
+    """Recompute fields, profiles and ``kinematics.json`` of a track folder with other bins
+    (``heap-ptv fields``); the tracks are streamed from ``tracks.parquet`` by row group."""
+    import pyarrow.parquet as pq
+
+    tp, meta = _folder_files(folder)
+    base = dict(meta)  # keeps what others added (e.g. the segregation results); kinematics are replaced
+    for k in ("units", "surface_L", "diameter"):
+        if k not in base:
+            raise InputError(f"{Path(folder) / 'kinematics.json'} lacks '{k}': not written by heap-ptv track")
+
+    def chunks():
+        try:
+            f = pq.ParquetFile(tp)
+            for b in f.iter_batches(batch_size=200_000, columns=["frame", "particle", "xs", "zs", "species"]):
+                yield b.to_pandas()
+        except (OSError, ValueError) as exc:
+            raise InputError(f"cannot read {tp}: {exc}") from None
+
+    kin = _kinematics_of(chunks(), base, bins, again=chunks)
+    with output_dir(folder) as tmp:
+        write_kinematics(tmp, kin)
+    return kin
