@@ -12,7 +12,7 @@ deposit_profile(image, heavy_ref, light_ref, *, box=None, surface=None, below=No
     -> DataFrame ``x_norm, c_light, c_light_raw, stderr, n_px[, x_m]``
 measure_deposit(...) -> DepositResult
     the same with the box, affine map, calibration, alpha_deg and rectified strip
-detect_surface(image) -> (Surface, alpha_deg)
+detect_free_surface(image) -> (Surface, alpha_deg)
     automatic free surface and repose angle
 deposit_figure(result) -> matplotlib Figure (deposit.png)
 read_grey(path) -> GreyImage
@@ -21,7 +21,7 @@ read_grey(path) -> GreyImage
 
 from .deposit import DepositResult, deposit_profile, measure_deposit
 from .io import GreyImage, read_grey
-from .surface import detect_surface
+from .surface import detect_free_surface
 
 
 def deposit_figure(result, title=None, truth=None):
@@ -31,5 +31,5 @@ def deposit_figure(result, title=None, truth=None):
     return _fig(result, title=title, truth=truth)
 
 
-__all__ = ["deposit_profile", "measure_deposit", "DepositResult", "detect_surface", "deposit_figure",
+__all__ = ["deposit_profile", "measure_deposit", "DepositResult", "detect_free_surface", "deposit_figure",
            "read_grey", "GreyImage"]

@@ -139,9 +139,9 @@ def _profile(args) -> int:
 def _surface_cmd(args) -> int:
     import json
 
-    from . import detect_surface
+    from . import detect_free_surface
 
-    s, alpha = detect_surface(args.image)
+    s, alpha = detect_free_surface(args.image)
     print(json.dumps({"surface": s.points, "alpha_deg": alpha, "L_px": s.length, "units": "px"}))
     return 0
 

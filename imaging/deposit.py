@@ -18,7 +18,7 @@ from .calibrate import Calibration, fit_mixtures, out_of_range, two_point
 from .io import GreyImage, as_grey
 from .profile import column_weights, make_bin_edges, profile_table
 from .rectify import Rectifier, box_rectifier
-from .surface import detect_surface
+from .surface import detect_free_surface
 
 __all__ = ["DepositResult", "measure_deposit", "deposit_profile"]
 
@@ -253,7 +253,7 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
             surf = "auto"
         surf_src = "given"
         if surf == "auto":
-            surf, _ = detect_surface(img)
+            surf, _ = detect_free_surface(img)
             surf_src = "detected"
         b = box_from_surface(surf, below, height, columns)
         alpha = surf.alpha_deg

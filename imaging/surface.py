@@ -35,7 +35,7 @@ from heapseg.geometry import Surface
 
 from .io import as_grey
 
-__all__ = ["detect_surface", "surface_edge"]
+__all__ = ["detect_free_surface", "surface_edge"]
 
 
 def _texture(g: np.ndarray, sigma: float) -> np.ndarray:
@@ -108,7 +108,7 @@ def _ransac_line(x, y, tol, rng, n_iter=300):
     return best
 
 
-def detect_surface(image, *, sigma: float | None = None, tol: float | None = None, seed: int = 0):
+def detect_free_surface(image, *, sigma: float | None = None, tol: float | None = None, seed: int = 0):
     """Find the free surface and the repose angle in a heap image.
 
     Parameters

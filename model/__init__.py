@@ -12,7 +12,7 @@ Public API::
 See ``docs/model.md`` for the equations and the numerical method.
 """
 
-from .kinematics import Kinematics, exponential, measured, plug_flow
+from .velocity import VelocityProfile, exponential, measured, plug_flow
 from .params import HeapParameters, lambda_, peclet, segregation_length
 from .solver import Solution, solve
 from .compare import Comparison, compare, write_comparison  # noqa: E402  (the function shadows the module name)
@@ -21,6 +21,6 @@ from .fit import Fit, fit, write_fit  # noqa: E402
 __all__ = [
     "solve", "Solution",
     "HeapParameters", "segregation_length", "peclet", "lambda_",
-    "Kinematics", "exponential", "measured", "plug_flow",
+    "VelocityProfile", "exponential", "measured", "plug_flow",
     "compare", "Comparison", "write_comparison", "fit", "Fit", "write_fit",
 ]

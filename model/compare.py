@@ -35,7 +35,7 @@ import pandas as pd
 from heapseg.errors import HeapsegWarning, InputError, check_fraction, check_positive, require_file
 from heapseg.io import output_dir, save_figure, write_json
 
-from .kinematics import exponential
+from .velocity import exponential
 from .params import C_SEGREGATION, lambda_, peclet, segregation_length
 from .solver import solve
 
@@ -249,7 +249,7 @@ def _kinematics_model(kin: dict, k_input: dict):
     else the exponential profile (eq. 3.1) with k."""
     prof = kin.get("profile")
     if isinstance(prof, dict) and "z_over_delta" in prof and "u_over_us" in prof:
-        from .kinematics import measured
+        from .velocity import measured
 
         try:
             km = measured(prof["z_over_delta"], prof["u_over_us"])

@@ -23,7 +23,7 @@ from heapseg.errors import InputError, check_fraction, check_positive
 from heapseg.io import output_dir, save_figure, write_json
 
 from .compare import _source, deposit_table, kinematics_dict
-from .kinematics import exponential
+from .velocity import exponential
 from .solver import solve, x_steps
 
 __all__ = ["fit_deposit", "fit", "Fit", "write_fit"]

@@ -57,7 +57,7 @@ import numpy as np
 from heapseg.errors import InputError, check_finite, check_fraction, check_positive
 
 from . import _kernel
-from .kinematics import Kinematics, exponential
+from .velocity import VelocityProfile, exponential
 
 __all__ = ["Solution", "solve", "x_steps", "default_resolution", "DEFAULT_NX", "DEFAULT_NZ"]
 
@@ -96,7 +96,7 @@ class Solution:
         Quadrature weights of the discrete mass balance; sum(weights) = 1
         and sum(weights * deposit) = c0 (heap kinematics).
     pe, lam, c0 : the inputs (lam may be a callable of c).
-    kinematics : the :class:`~model.kinematics.Kinematics` used.
+    kinematics : the :class:`~model.velocity.VelocityProfile` used.
     newton_iterations : worst Newton iteration count of any stage.
     """
 
@@ -108,7 +108,7 @@ class Solution:
     pe: float
     lam: LamLike
     c0: float
-    kinematics: Kinematics = field(repr=False)
+    kinematics: VelocityProfile = field(repr=False)
     newton_iterations: int = 0
     zf: np.ndarray | None = field(default=None, repr=False)
 
@@ -261,7 +261,7 @@ def _x_steps_default(nx: int, heap: bool) -> np.ndarray:
 _GRIDS: dict = {}
 
 
-def _grid(kin: Kinematics, nz: int, z_cluster: float):
+def _grid(kin: VelocityProfile, nz: int, z_cluster: float):
     """Finite-volume coefficients and the fourth-order correction's arrays
     (cached for the parametric kinematics: the fit solves the same grid often)."""
     key = None
@@ -301,7 +301,7 @@ def _lam_table(lam, name="lam") -> np.ndarray:
     return np.array([float(lam), float(lam)])
 
 
-def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
+def solve(pe, lam: LamLike, c0=0.5, kinematics: VelocityProfile | None = None,
           nx: int = DEFAULT_NX, nz: int | None = None, *, tol: float = 1e-6,
           maxit: int = 40, dmax: float | None = None,
           max_refine: int = 20000, z_cluster: float = DEFAULT_Z_CLUSTER,
@@ -319,8 +319,8 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
         here (the heavy-species view); the CLI requires Lambda >= 0.
     c0 : float
         Inlet light concentration c(0, z) in [0, 1].
-    kinematics : Kinematics, optional
-        Default :func:`model.kinematics.exponential` (k = 2.3).
+    kinematics : VelocityProfile, optional
+        Default :func:`model.velocity.exponential` (k = 2.3).
     nx : int
         March steps between x = 0 and x = 0.99 (heap) or 1 (chute).
     nz : int, optional
@@ -358,8 +358,8 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: Kinematics | None = None,
         lam = check_finite(lam, "lam")
     c0 = check_fraction(c0, "c0")
     kin = kinematics if kinematics is not None else exponential()
-    if not isinstance(kin, Kinematics):
-        raise InputError("kinematics must be a model.kinematics.Kinematics")
+    if not isinstance(kin, VelocityProfile):
+        raise InputError("kinematics must be a model.velocity.VelocityProfile")
     auto_nz, auto_dmax = default_resolution(pe, lam)
     nz = auto_nz if nz is None else nz
     dmax = auto_dmax if dmax is None else dmax

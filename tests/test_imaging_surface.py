@@ -7,7 +7,7 @@ import pytest
 
 from heapseg.errors import InputError
 from heapseg.geometry import Surface
-from heapseg.imaging import detect_surface, measure_deposit
+from heapseg.imaging import detect_free_surface, measure_deposit
 from fakebed import render_bed
 
 
@@ -17,7 +17,7 @@ from fakebed import render_bed
 def test_detected_angle_within_half_a_degree(surf, seed):
     img, _ = render_bed(0.4, shape=(300, 600), surface=surf, seed=seed, gradient=0.15, noise=3.0,
                         grey_bg=150.0 if seed == 3 else 110.0)
-    s, alpha = detect_surface(img)
+    s, alpha = detect_free_surface(img)
     true = Surface(*surf)
     assert abs(alpha - true.alpha_deg) < 0.5
     # the detected line runs along the tops of the uppermost beads: parallel to the truth,
@@ -42,4 +42,4 @@ def test_auto_surface_box_and_reported_angle():
 
 def test_uniform_image_has_no_surface():
     with pytest.raises(InputError, match="no particles|uniform"):
-        detect_surface(np.full((200, 300), 90, np.uint8))
+        detect_free_surface(np.full((200, 300), 90, np.uint8))

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from heapseg.geometry import Surface
-from heapseg.imaging import detect_surface, measure_deposit
+from heapseg.imaging import detect_free_surface, measure_deposit
 from heapseg.synthetic.deposit import DepositScene, default_surface, make_deposit, realised_fraction
 from heapseg.synthetic.render import RenderStyle
 
@@ -80,7 +80,7 @@ def test_auto_surface_angle_within_0p2_degree_and_auto_box_profile(alpha, light_
     dep = make_deposit(_scene(surface=default_surface(alpha_deg=alpha, top=35.0), light_material=light_material,
                               seed=seed, box_height=50.0))
     tr = dep.truth
-    surf, a = detect_surface(dep.image)
+    surf, a = detect_free_surface(dep.image)
     # measured: angle +0.117 / +0.042 / -0.010 deg; line 0.57-2.7 px below the truth at its
     # ends; downstream end -7 / +4 / 0 px from the wall (two more seeds: within 0.02 deg, 1.9 px)
     assert abs(a - tr["alpha_deg"]) < 0.2

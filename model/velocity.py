@@ -1,4 +1,4 @@
-"""Flowing-layer kinematics as an input to the model (paper §3a-b, eqs. 3.1-3.2).
+"""Flowing-layer velocity profile as an input to the model (paper §3a-b, eqs. 3.1-3.2).
 
 In the scaled variables of eq. 4.1 (x~ = x/L, z~ = z/delta in [-1, 0]) the
 streamwise velocity separates into an x-dependence a(x) and a shape f(z):
@@ -15,7 +15,7 @@ so on the heap (a = 1 - x) w~(-1) = -1/2: material leaves through the bottom of
 the layer at the rise velocity of the surface.  The scaled shear rate is
 h = gamma_dot delta^2 / (2 q) = a(x) g(z) with g = f'/(2F) (eq. 4.2).
 
-Three kinematics are provided:
+Three velocity profiles are provided:
 
 * :func:`exponential` (default): f = e^{k z} (eq. 3.1), k = 2.3;
   h = k^2/(2(1 - e^{-k})) (1 - x) e^{k z}.
@@ -36,11 +36,11 @@ import numpy as np
 
 from heapseg.errors import InputError, check_positive
 
-__all__ = ["Kinematics", "exponential", "measured", "plug_flow"]
+__all__ = ["VelocityProfile", "exponential", "measured", "plug_flow"]
 
 
 @dataclass(frozen=True)
-class Kinematics:
+class VelocityProfile:
     """Scaled kinematics u~(x, z), w~(x, z), h(x, z) of the flowing layer.
 
     Parameters
@@ -137,7 +137,7 @@ class Kinematics:
         return {"name": self.name, "heap": self.heap, **self.params}
 
 
-def exponential(k: float = 2.3) -> Kinematics:
+def exponential(k: float = 2.3) -> VelocityProfile:
     """The paper's exponential profile u/u_s = e^{k z/delta} (eqs. 3.1-3.2)."""
     k = check_positive(k, "k")
 
@@ -152,7 +152,7 @@ def exponential(k: float = 2.3) -> Kinematics:
     def g(z):
         return k * np.exp(k * np.asarray(z, float)) / (2.0 * F)
 
-    return Kinematics("exponential", f, P, g, heap=True, params={"k": k})
+    return VelocityProfile("exponential", f, P, g, heap=True, params={"k": k})
 
 
 def _isotonic_increasing(y: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -169,8 +169,8 @@ def _isotonic_increasing(y: np.ndarray, w: np.ndarray) -> np.ndarray:
     return np.repeat(vals, counts)
 
 
-def measured(z_samples, f_samples) -> Kinematics:
-    """Kinematics from a measured, normalised streamwise profile (PTV).
+def measured(z_samples, f_samples) -> VelocityProfile:
+    """Velocity profile from a measured, normalised streamwise profile (PTV).
 
     Parameters
     ----------
@@ -249,11 +249,11 @@ def measured(z_samples, f_samples) -> Kinematics:
     def g(zz):
         return dpch(np.clip(np.asarray(zz, float), -1.0, 0.0)) / us / (2.0 * F)
 
-    return Kinematics("measured", fshape, P, g, heap=True,
+    return VelocityProfile("measured", fshape, P, g, heap=True,
                       params={"n_samples": int(z.size), "F": F})
 
 
-def plug_flow(shear: float = 1.0) -> Kinematics:
+def plug_flow(shear: float = 1.0) -> VelocityProfile:
     """Chute plug flow: u~ = 1/2, w~ = 0, constant scaled shear h = ``shear``."""
     shear = check_positive(shear, "shear")
 
@@ -266,4 +266,4 @@ def plug_flow(shear: float = 1.0) -> Kinematics:
     def g(z):
         return np.full_like(np.asarray(z, float), shear)
 
-    return Kinematics("plug", f, P, g, heap=False, params={"shear": shear})
+    return VelocityProfile("plug", f, P, g, heap=False, params={"shear": shear})
