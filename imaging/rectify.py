@@ -85,10 +85,6 @@ class Rectifier:
         m = self.matrix
         return m[0, 0] * x + m[0, 1] * y + m[0, 2], m[1, 0] * x + m[1, 1] * y + m[1, 2]
 
-    def column_x_norm(self) -> np.ndarray:
-        """x_norm of the centre of each rectified column (0 upstream edge, 1 downstream)."""
-        return (np.arange(self.width) + 0.5) / self.width
-
 
 def box_rectifier(box, oversample: float = 2.0, width: int | None = None, height: int | None = None) -> Rectifier:
     """Affine map of ``box`` (UT, DT, DB, UB) onto a rectangle.

@@ -24,20 +24,6 @@ GAMMA = 1.0 - 1.0 / math.sqrt(2.0)
 
 
 @njit(cache=True, inline="always")
-def _bern(p):
-    """B(p) = p/(e^p - 1) and B'(p), stable for all p."""
-    if abs(p) < 1e-4:
-        return 1.0 - 0.5 * p + p * p / 12.0, -0.5 + p / 6.0
-    if p > 0.0:
-        e = math.exp(-p)
-        b = p * e / (-math.expm1(-p))
-    else:
-        b = p / math.expm1(p)
-    db = (b / p) * (1.0 - b - p)
-    return b, db
-
-
-@njit(cache=True, inline="always")
 def _lam(c, tab):
     n = tab.shape[0]
     t = c * (n - 1)
@@ -95,21 +81,6 @@ def _face(cl, cr, wf, hf, pe, dz, tab):
     return j, j_l, j_r
 
 
-@njit(cache=True)
-def _face_flux(cl, cr, wf, hf, pe, dz, tab):
-    """The face flux J of :func:`_face` without its derivatives."""
-    cm = 0.5 * (cl + cr)
-    lam, _ = _lam(cm, tab)
-    k = pe * dz
-    beta = lam * hf
-    gsum = 0.5 * (cl * (1.0 - cl) + cr * (1.0 - cr))
-    q = 0.5 * k * (wf + beta * (1.0 - cl - cr))
-    q2 = q * q
-    q4 = q2 * q2
-    A = math.sqrt(math.sqrt(math.sqrt(1.0 + q4 * q4)))
-    return wf * cm + beta * gsum - A * (cr - cl) / k
-
-
 @njit(cache=True, inline="always")
 def _bottom(c, a, pe, gb, tab):
     """Boundary value c(-1) from the zero seg+diffusion flux of eq. 4.3 across
@@ -147,17 +118,6 @@ def _fluxes(c, a, nz, dz, pe, wf, gc, gb, wb, tab, jf, dl, dr):
     jf[nz] = 0.0
     dl[nz] = 0.0
     dr[nz] = 0.0
-    return cb
-
-
-@njit(cache=True)
-def _fluxes_only(c, a, nz, dz, pe, wf, gc, gb, wb, tab, jf):
-    """Face fluxes jf[0..nz] without derivatives (the converged state)."""
-    cb, _ = _bottom(c[0], a, pe, gb, tab)
-    jf[0] = wb * cb
-    for f in range(1, nz):
-        jf[f] = _face_flux(c[f - 1], c[f], wf[f], a * gc[f - 1], pe, dz[f - 1], tab)
-    jf[nz] = 0.0
     return cb
 
 
