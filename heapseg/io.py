@@ -108,23 +108,57 @@ def output_dir(out):
 
 
 @contextlib.contextmanager
-def atomic_path(path):
-    """Yield a temporary path beside ``path``; rename it to ``path`` on success."""
+def atomic_path(path, *, folder: bool = False):
+    """Yield a temporary path beside ``path``; rename it to ``path`` on success.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file (or, with ``folder``, the folder) to write.
+    folder : bool
+        Yield an empty temporary folder instead of a file; on success it replaces
+        ``path`` (an existing folder of that name is removed first).
+
+    Yields
+    ------
+    Path
+        The temporary file or folder, in ``path``'s folder; removed on an exception.
+
+    Examples
+    --------
+    >>> with atomic_path("table.csv") as tmp:  # doctest: +SKIP
+    ...     df.to_csv(tmp, index=False)
+    """
     path = Path(path)
-    if path.is_dir():
+    if path.is_dir() and not folder:
         raise InputError(f"{path} is a folder, not a file")
     _, created = _prepare_out(path.parent if str(path.parent) else Path("."))
-    fd, tmpname = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
-    os.close(fd)
-    tmp = Path(tmpname)
-    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; results should read like any file
+    if folder:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+        os.chmod(tmp, 0o777 & ~_UMASK)
+    else:
+        fd, tmpname = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+        os.close(fd)
+        tmp = Path(tmpname)
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; results should read like any file
     try:
         yield tmp
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        if folder:
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            tmp.unlink(missing_ok=True)
         _remove_created(created)
         raise
-    os.replace(tmp, path)
+    if not folder:
+        os.replace(tmp, path)
+        return
+    try:
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        os.replace(tmp, path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)  # gone already unless the rename failed
 
 
 def to_jsonable(obj):

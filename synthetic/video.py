@@ -53,11 +53,10 @@ Definitions the truth relies on
 
 from __future__ import annotations
 
+import contextlib
 import gzip
 import math
-import os
 import sys
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
@@ -66,6 +65,7 @@ import numpy as np
 
 from heapseg.errors import InputError, check_fraction, check_nonnegative, check_positive
 from heapseg.geometry import Surface
+from heapseg.io import atomic_path
 
 from .flow import FlowParams, FrameState, HeapFlow, normal_velocity, velocity
 from .render import check_shape
@@ -419,12 +419,8 @@ class TrajectoryWriter:
         self.path = Path(path)
         if self.path.parent and not self.path.parent.is_dir():
             raise InputError(f"folder of the trajectories file does not exist: {self.path.parent}")
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
-        os.close(fd)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        self._tmp = Path(tmp)
+        self._atomic = contextlib.ExitStack()  # heapseg.io.atomic_path, closed in close()
+        self._tmp = self._atomic.enter_context(atomic_path(self.path))
         self._fh = gzip.open(self._tmp, "wt", compresslevel=4, newline="")
         self._buf, self._header, self._seen = [], True, np.empty(0, np.int64)
 
@@ -458,9 +454,9 @@ class TrajectoryWriter:
         finally:
             self._fh.close()
             if ok:
-                os.replace(self._tmp, self.path)
+                self._atomic.close()  # renamed into place
             else:
-                self._tmp.unlink(missing_ok=True)
+                self._atomic.__exit__(RuntimeError, RuntimeError("not written"), None)  # removed
 
 
 def write_trajectories(video: HeapVideo, path, *, start: int = 0, stop: int | None = None,

@@ -13,16 +13,15 @@ a failure never leaves a half-written video.
 
 from __future__ import annotations
 
-import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 from typing import Iterable
 
 import numpy as np
+from tqdm import tqdm
 
 from heapseg.errors import InputError
+from heapseg.io import atomic_path
 
 __all__ = ["FORMATS", "write_frames", "write_video", "png_name"]
 
@@ -84,7 +83,7 @@ class _TiffSink:
 class _PngSink:
     def __init__(self, path: Path):
         self.path, self.i = path, 0
-        path.mkdir()
+        path.mkdir(exist_ok=True)  # atomic_path(folder=True) made it
 
     def write(self, img):
         import cv2
@@ -94,6 +93,29 @@ class _PngSink:
 
     def close(self):
         pass
+
+
+def _write_all(frames, tmp: Path, fmt: str, fps: float, total, name: str, progress: bool, on_frame) -> int:
+    """Write every frame into the temporary ``tmp``; return how many."""
+    sink = _AviSink(tmp, fps) if fmt == "avi" else _TiffSink(tmp, total) if fmt == "tiff" else _PngSink(tmp)
+    first = None
+    n = 0
+    try:
+        for img in tqdm(frames, total=total, desc=f"writing {name}", unit="frame",
+                        file=sys.stderr, disable=None if progress else True):
+            img = _check_frame(img, first)
+            first = img if first is None else first
+            sink.write(img)
+            if on_frame is not None:
+                on_frame(n)
+            n += 1
+        sink.close()
+    finally:
+        try:
+            sink.close()
+        except Exception:  # noqa: BLE001 -- already failing; the temporary file goes anyway
+            pass
+    return n
 
 
 def write_frames(frames: Iterable[np.ndarray], path, fmt: str, *, fps: float = 30.0,
@@ -117,8 +139,6 @@ def write_frames(frames: Iterable[np.ndarray], path, fmt: str, *, fps: float = 3
     on_frame : callable, optional
         Called with the index of every frame after it was written.
     """
-    from tqdm import tqdm
-
     fmt = str(fmt).lower().lstrip(".")
     if fmt == "tif":
         fmt = "tiff"
@@ -131,32 +151,10 @@ def write_frames(frames: Iterable[np.ndarray], path, fmt: str, *, fps: float = 3
     if path.exists() and (path.is_dir() != (fmt == "png")):
         raise InputError(f"{path} exists and is a {'folder' if path.is_dir() else 'file'}; "
                          f"format {fmt} needs a {'folder' if fmt == 'png' else 'file'}")
-    tmpdir = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent))
-    tmp = tmpdir / ("frames" if fmt == "png" else f"video.{fmt}")
-    sink = _AviSink(tmp, fps) if fmt == "avi" else _TiffSink(tmp, total) if fmt == "tiff" else _PngSink(tmp)
-    first = None
-    n = 0
-    try:
-        for img in tqdm(frames, total=total, desc=f"writing {path.name}", unit="frame",
-                        file=sys.stderr, disable=None if progress else True):
-            img = _check_frame(img, first)
-            first = img if first is None else first
-            sink.write(img)
-            if on_frame is not None:
-                on_frame(n)
-            n += 1
-        sink.close()
+    with atomic_path(path, folder=fmt == "png") as tmp:
+        n = _write_all(frames, tmp, fmt, fps, total, path.name, progress, on_frame)
         if n == 0:
             raise InputError("no frames to write")
-        if fmt == "png" and path.is_dir():
-            shutil.rmtree(path)
-        os.replace(tmp, path)
-    finally:
-        try:
-            sink.close()
-        except Exception:  # noqa: BLE001 -- already failing; the temp folder goes anyway
-            pass
-        shutil.rmtree(tmpdir, ignore_errors=True)
     return path
 
 

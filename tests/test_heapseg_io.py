@@ -47,3 +47,23 @@ def test_outputs_are_readable_like_ordinary_files(tmp_path):
     finally:
         os.umask(umask)
     assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o644
+
+
+def test_atomic_path_folder_replaces_or_leaves(tmp_path):
+    from heapseg.io import atomic_path
+
+    target = tmp_path / "frames"
+    target.mkdir()
+    (target / "old.txt").write_text("old")
+    with atomic_path(target, folder=True) as tmp:
+        assert tmp.is_dir() and not any(tmp.iterdir())
+        (tmp / "new.txt").write_text("new")
+    assert sorted(p.name for p in target.iterdir()) == ["new.txt"]
+    try:
+        with atomic_path(target, folder=True) as tmp:
+            (tmp / "half.txt").write_text("x")
+            raise RuntimeError("fail")
+    except RuntimeError:
+        pass
+    assert sorted(p.name for p in target.iterdir()) == ["new.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["frames"]
