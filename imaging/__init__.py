@@ -14,7 +14,7 @@ measure_deposit(...) -> DepositResult
     the same with the box, affine map, calibration, alpha_deg and rectified strip
 detect_free_surface(image) -> (Surface, alpha_deg)
     automatic free surface and repose angle
-deposit_figure(result) -> matplotlib Figure (deposit.png)
+deposit_figure(result, fig=None) -> matplotlib Figure (deposit.png)
 read_grey(path) -> GreyImage
     a still, or a video / stack averaged frame by frame
 """
@@ -24,11 +24,11 @@ from .io import GreyImage, read_grey
 from .surface import detect_free_surface
 
 
-def deposit_figure(result, title=None, truth=None):
-    """Three-panel figure: image with box, rectified strip, profile (see :mod:`imaging.plot`)."""
-    from .plot import deposit_figure as _fig
+def deposit_figure(result, title=None, truth=None, fig=None):
+    """Three-panel figure: image with box, rectified strip, profile (see :func:`imaging.plot.deposit_figure`)."""
+    from .plot import deposit_figure as _fig  # lazy: matplotlib only when a figure is drawn
 
-    return _fig(result, title=title, truth=truth)
+    return _fig(result, title=title, truth=truth, fig=fig)
 
 
 __all__ = ["deposit_profile", "measure_deposit", "DepositResult", "detect_free_surface", "deposit_figure",

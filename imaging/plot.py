@@ -15,25 +15,37 @@ def _display_range(a):
     return (float(lo), float(hi)) if hi > lo else (float(lo), float(lo) + 1.0)
 
 
-def deposit_figure(result, title: str | None = None, truth=None):
+def deposit_figure(result, title: str | None = None, truth=None, fig=None):
     """Build the three-panel deposit figure.
 
     Parameters
     ----------
     result : imaging.deposit.DepositResult
+        The measurement to draw.
     title : str, optional
+        Figure title.
     truth : (x_norm, c) arrays, optional
         A reference profile drawn for comparison (e.g. a synthetic image's truth).
+    fig : matplotlib.figure.Figure, optional
+        An empty figure to draw the three panels into; default a new 7.2 x 8.4 in
+        constrained-layout figure drawn by Agg alone (no pyplot).
 
     Returns
     -------
     matplotlib.figure.Figure
+        ``fig``, or the new figure.
+
+    Examples
+    --------
+    >>> fig = deposit_figure(measure_deposit("deposit.png", "heavy.png", "light.png"))  # doctest: +SKIP
+    >>> save_figure(fig, "deposit.png")  # doctest: +SKIP
     """
     img = result.image
     rows, cols = img.shape
     prof = result.profile
     box = result.box
-    fig = agg_figure((7.2, 8.4), layout="constrained")  # (without pyplot)
+    if fig is None:
+        fig = agg_figure((7.2, 8.4), layout="constrained")
     gs = GridSpec(3, 1, figure=fig, height_ratios=[rows / cols * 1.0 + 0.05, 0.42, 0.62])
 
     # (a) the original with the box and the surface

@@ -33,7 +33,7 @@ import numpy as np
 import pandas as pd
 
 from heapseg.errors import HeapsegWarning, InputError, check_fraction, check_positive, require_file
-from heapseg.io import output_dir, save_figure, write_json
+from heapseg.io import agg_figure, output_dir, save_figure, write_json
 
 from .velocity import exponential
 from .params import C_SEGREGATION, lambda_, peclet, segregation_length
@@ -355,9 +355,20 @@ class Comparison:
             d["conversion"] = self.conversion
         return d
 
-    def figure(self):
-        """Deposit against theory (paper Fig. 10, right column): a matplotlib Figure."""
-        return comparison_figure(self.solution, self.deposit, self.to_dict())
+    def figure(self, ax=None):
+        """Deposit against theory (paper Fig. 10, right column).
+
+        Parameters
+        ----------
+        ax : matplotlib.axes.Axes, optional
+            Where to draw (see :func:`comparison_figure`); default a new figure.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+            The figure drawn on.
+        """
+        return comparison_figure(self.solution, self.deposit, self.to_dict(), ax=ax).figure
 
 
 def compare(deposit, kinematics, **overrides) -> Comparison:
@@ -427,13 +438,30 @@ def _inputs_text(result) -> str:
     return "\n".join(lines)
 
 
-def comparison_figure(sol, dep, result):
-    """Deposit profile against theory (paper Fig. 10, right column)."""
-    from heapseg.io import agg_figure
+def comparison_figure(sol, dep, result, ax=None):
+    """Deposit profile against theory (paper Fig. 10, right column).
 
-    fig = agg_figure((6.4, 4.2))  # (Agg without pyplot: ~0.5 s less per process)
-    fig.subplots_adjust(left=0.11, right=0.97, bottom=0.12, top=0.97)  # (fixed: saved without a tight bbox)
-    ax = fig.add_subplot()
+    Parameters
+    ----------
+    sol : Solution
+        The model's solution (its deposit is the theory line).
+    dep : DataFrame
+        The measured deposit, ``x_norm, c_light[, stderr]``.
+    result : dict
+        :meth:`Comparison.to_dict` (the inputs box and the theory's minimum).
+    ax : matplotlib.axes.Axes, optional
+        Where to draw; default the axes of a new 6.4 x 4.2 in figure drawn by Agg
+        alone (no pyplot), with margins fixed so that it is saved without a tight bbox.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        ``ax``, or the new axes (``.figure`` is its figure).
+    """
+    if ax is None:
+        fig = agg_figure((6.4, 4.2))
+        fig.subplots_adjust(left=0.11, right=0.97, bottom=0.12, top=0.97)
+        ax = fig.add_subplot()
     x = dep.x_norm.to_numpy()
     if "stderr" in dep.columns:
         ax.errorbar(x, dep.c_light, yerr=dep["stderr"].fillna(0), fmt="o", ms=3.5, color="tab:blue",
@@ -450,4 +478,4 @@ def comparison_figure(sol, dep, result):
     ax.text(0.02, 0.97, _inputs_text(result), transform=ax.transAxes, ha="left", va="top", fontsize=7.5,
             bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9))
     ax.grid(alpha=0.3)
-    return fig
+    return ax

@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from heapseg.errors import InputError, check_fraction, check_positive
-from heapseg.io import output_dir, save_figure, write_json
+from heapseg.io import agg_figure, output_dir, save_figure, write_json
 
 from .compare import _source, deposit_table, kinematics_dict
 from .velocity import exponential
@@ -254,8 +254,20 @@ class Fit:
         """The numbers as ``fit.json`` holds them."""
         return dict(self.result)
 
-    def figure(self):
-        return fit_figure(self.solution, self.deposit, self.result)
+    def figure(self, ax=None):
+        """The measured deposit with the best fit (see :func:`fit_figure`).
+
+        Parameters
+        ----------
+        ax : matplotlib.axes.Axes, optional
+            Where to draw; default a new figure.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+            The figure drawn on.
+        """
+        return fit_figure(self.solution, self.deposit, self.to_dict(), ax=ax).figure
 
 
 def fit(deposit, *, pe=None, kinematics=None, depth=None, length=None, c0=0.5, k=None) -> Fit:
@@ -331,12 +343,30 @@ def write_fit(out, f: Fit) -> None:
         save_figure(f.figure(), tmp / "fit.png", tight=False)  # (margins fixed below: drawn once)
 
 
-def fit_figure(sol, dep, r):
-    from heapseg.io import agg_figure
+def fit_figure(sol, dep, r, ax=None):
+    """Deposit profile with the best-fit model deposit and the fitted numbers.
 
-    fig = agg_figure((6.4, 4.2))  # (Agg without pyplot: ~0.5 s less per process)
-    fig.subplots_adjust(left=0.11, right=0.97, bottom=0.12, top=0.97)  # (fixed: saved without a tight bbox)
-    ax = fig.add_subplot()
+    Parameters
+    ----------
+    sol : Solution
+        The model's solution at the best fit.
+    dep : DataFrame
+        The measured deposit, ``x_norm, c_light[, stderr]``.
+    r : dict
+        :meth:`Fit.to_dict` (``fit.json``).
+    ax : matplotlib.axes.Axes, optional
+        Where to draw; default the axes of a new 6.4 x 4.2 in figure drawn by Agg
+        alone (no pyplot), with margins fixed so that it is saved without a tight bbox.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+        ``ax``, or the new axes (``.figure`` is its figure).
+    """
+    if ax is None:
+        fig = agg_figure((6.4, 4.2))
+        fig.subplots_adjust(left=0.11, right=0.97, bottom=0.12, top=0.97)
+        ax = fig.add_subplot()
     if "stderr" in dep.columns:
         ax.errorbar(dep.x_norm, dep.c_light, yerr=dep["stderr"].fillna(0), fmt="o", ms=3.5,
                     color="tab:blue", elinewidth=0.8, label="measured deposit")
@@ -361,4 +391,4 @@ def fit_figure(sol, dep, r):
     ax.set_ylabel(r"light concentration $c_l(x/L, z/\delta=-1)$")
     ax.legend(loc="lower left", frameon=False)
     ax.grid(alpha=0.3)
-    return fig
+    return ax

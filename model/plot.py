@@ -10,19 +10,31 @@ from heapseg.io import agg_figure
 __all__ = ["prediction_figure"]
 
 
-def prediction_figure(sol, title: str | None = None):
+def prediction_figure(sol, title: str | None = None, fig=None):
     """c_l contour in the flowing layer above the deposit profile c_l(x, -1).
 
     Parameters
     ----------
     sol : model.Solution
+        The solution to draw.
     title : str, optional
+        Figure title; default Pe, Lambda and c0.
+    fig : matplotlib.figure.Figure, optional
+        An empty figure to draw the two panels into; default a new 6.4 x 5.2 in
+        figure drawn by Agg alone (no pyplot).
 
     Returns
     -------
     matplotlib.figure.Figure
+        ``fig``, or the new figure.
+
+    Examples
+    --------
+    >>> fig = prediction_figure(solve(pe=189, lam=0.21))  # doctest: +SKIP
+    >>> save_figure(fig, "prediction.png")  # doctest: +SKIP
     """
-    fig = agg_figure((6.4, 5.2))  # (without pyplot)
+    if fig is None:
+        fig = agg_figure((6.4, 5.2))
     ax0, ax1 = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [1.0, 1.0], "hspace": 0.12})
     # the field resampled onto a uniform (x, z) raster and drawn as one image:
     # the look of a 40-level contourf at a fraction of its drawing time

@@ -21,8 +21,10 @@ import numpy as np
 import pandas as pd
 
 from heapseg.errors import InputError, require_file
+from heapseg.io import agg_figure, save_figure, write_json
+from heapseg.model import solve
 
-__all__ = ["compare_dem", "comparison_figure"]
+__all__ = ["compare_dem", "dem_figure", "comparison_figure"]
 
 _KEYS = (("us_inlet", "u_s(0)", "m/s"), ("delta", "delta", "m"), ("k", "k", ""), ("L", "L", "m"),
          ("q", "q", "m^2/s"), ("rise_velocity", "v_r'", "m/s"), ("D", "D", "m^2/s"),
@@ -31,8 +33,6 @@ _KEYS = (("us_inlet", "u_s(0)", "m/s"), ("delta", "delta", "m"), ("k", "k", ""),
 
 def compare_dem(exp, results) -> dict:
     """Errors of heapseg's measurements (RESULTS) against the DEM truth (EXP), and the model deposits."""
-    from heapseg.model import solve
-
     exp, results = Path(exp), Path(results)
     truth = json.loads(require_file(exp / "truth.json").read_text())
     kin = json.loads(require_file(results / "ptv" / "kinematics.json").read_text())
@@ -68,23 +68,9 @@ def compare_dem(exp, results) -> dict:
     return out
 
 
-def comparison_figure(exp, results, out_png, out_json=None) -> dict:
-    """Write the Figure 11-style comparison (see the module docstring); returns :func:`compare_dem`."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from heapseg.io import save_figure, write_json
-
-    exp, results = Path(exp), Path(results)
-    res = compare_dem(exp, results)
-    truth = json.loads((exp / "truth.json").read_text())
-    kin = json.loads((results / "ptv" / "kinematics.json").read_text())
-    dep = pd.read_csv(results / "deposit" / "deposit.csv")
+def _deposit_panel(a, res, truth, dep, results):
+    """Deposit c_l(x/L): theory with DEM and heapseg kinematics, DEM beads, heapseg imaging."""
     dem = truth["dem"]
-    d = truth["video"]["si"]["diameter"]
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4.6))
-    a = ax[0]
     a.plot(res["x_model"], res["c_model"], "k-", lw=2,
            label=f"theory, DEM kinematics (Pe = {dem['pe']:.0f}, $\\Lambda$ = {dem['lam']:.3f})")
     cmp_csv = results / "compare" / "comparison.csv"
@@ -102,8 +88,10 @@ def comparison_figure(exp, results, out_png, out_json=None) -> dict:
     a.set(xlabel="x / L", ylabel="$c_l$ at the bottom of the layer", ylim=(-0.02, 1.05),
           title="deposit (Figure 11 style)")
     a.legend(fontsize=7, loc="upper left")
-    # Figure 7a
-    a = ax[1]
+
+
+def _segregation_panel(a, exp, dem, kin):
+    """Segregation velocity against gamma_dot (1 - c_i) (Figure 7a): DEM bins and fits, heapseg's S_D."""
     pts = pd.read_csv(exp / "dem_segregation_points.csv")
     for sp, col in (("light", "tab:red"), ("heavy", "k")):
         p = pts[pts["species"] == sp]
@@ -120,8 +108,10 @@ def comparison_figure(exp, results, out_png, out_json=None) -> dict:
           title=f"segregation velocity (Figure 7a; DEM lag {seg.get('lag_s', 0) * 1e3:.0f} ms)")
     a.set_ylim(np.percentile(pts["w_s"] * 1e3, [1, 99]) * 1.3)
     a.legend(fontsize=7)
-    # Figure 9
-    a = ax[2]
+
+
+def _diffusion_panel(a, dem, kin, results):
+    """D against gamma_dot d^2 (Figure 9): DEM per slab and layer, heapseg per slab and layer."""
     bd = pd.DataFrame(dem["diffusion"]["by_depth"])
     a.plot(bd["gd2"] * 1e6, bd["D"] * 1e6, "o-", color="tab:red", label="DEM, per 1 d slab (diffusive slope)")
     a.axhline(dem["diffusion"]["D"] * 1e6, color="tab:red", lw=1, ls=":", label=f"DEM layer D = {dem['diffusion']['D'] * 1e6:.2f}")
@@ -134,10 +124,62 @@ def comparison_figure(exp, results, out_png, out_json=None) -> dict:
         a.axhline(kin["D"] * 1e6, color="tab:blue", ls="--", label=f"heapseg D = {kin['D'] * 1e6:.2f}")
     a.set(xlabel=r"$\dot\gamma d^2$ (mm$^2$/s)", ylabel="D (mm$^2$/s)", title="diffusion (Figure 9)")
     a.legend(fontsize=7)
+
+
+def dem_figure(exp, results, res: dict, fig=None):
+    """The three-panel Figure 11-style comparison (see the module docstring).
+
+    Parameters
+    ----------
+    exp, results : str or Path
+        The ``heap-synth dem`` folder and the ``heapseg run`` output folder.
+    res : dict
+        :func:`compare_dem` of the two.
+    fig : matplotlib.figure.Figure, optional
+        An empty figure to draw into; default a new 15 x 4.6 in figure drawn by Agg
+        alone (no pyplot).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        ``fig``, or the new figure.
+    """
+    exp, results = Path(exp), Path(results)
+    truth = json.loads((exp / "truth.json").read_text())
+    kin = json.loads((results / "ptv" / "kinematics.json").read_text())
+    dep = pd.read_csv(results / "deposit" / "deposit.csv")
+    dem = truth["dem"]
+    d = truth["video"]["si"]["diameter"]
+    if fig is None:
+        fig = agg_figure((15, 4.6))
+    ax = fig.subplots(1, 3)
+    _deposit_panel(ax[0], res, truth, dep, results)
+    _segregation_panel(ax[1], exp, dem, kin)
+    _diffusion_panel(ax[2], dem, kin, results)
     fig.suptitle(f"DEM heap R_D = {dem['setup']['density_ratio']:g}: theory, DEM and heapseg (d = {d * 1e3:g} mm)",
                  fontsize=10)
-    save_figure(fig, out_png)
-    plt.close(fig)
+    return fig
+
+
+def comparison_figure(exp, results, out_png, out_json=None) -> dict:
+    """Write the Figure 11-style comparison (see the module docstring).
+
+    Parameters
+    ----------
+    exp, results : str or Path
+        The ``heap-synth dem`` folder and the ``heapseg run`` output folder.
+    out_png : str or Path
+        The figure (:func:`dem_figure`), written atomically.
+    out_json : str or Path, optional
+        :func:`compare_dem` without the model curve, written atomically.
+
+    Returns
+    -------
+    dict
+        :func:`compare_dem`.
+    """
+    res = compare_dem(exp, results)
+    save_figure(dem_figure(exp, results, res), out_png)
     if out_json is not None:
         write_json(out_json, {k: v for k, v in res.items() if k not in ("x_model", "c_model")})
     return res
