@@ -213,6 +213,45 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
     -------
     DepositResult
     """
+    img, href, lref, mix = _read_inputs(image, heavy_ref, light_ref, mixtures)
+    shape = img.data.shape
+    _check_framing(img, href, lref, calibration)
+    if px_size is not None:
+        px_size = float(px_size)
+        if not (math.isfinite(px_size) and px_size > 0):
+            raise InputError(f"--px-size must be > 0 metres per pixel, got {px_size}")
+    b, alpha, surf, surf_src = _deposit_box(img, box, surface, below, height, columns)
+
+    rect = box_rectifier(b, oversample=oversample)
+    strip = rect.warp(img.normalised)          # each image on its own full scale (bit depth)
+    box_w = float(b[1, 0] - b[0, 0])
+    box_h = float(b[3, 1] - b[0, 1])
+    length_px = float(math.hypot(*(b[1] - b[0])))
+    edges = make_bin_edges(bins, bin_width, None if px_size is None else length_px * px_size, n_cols_px=box_w)
+
+    tex_sigma = rect.samples_per_px[0]          # one image pixel, in samples: removes camera noise only
+    cal, sh, sl, ref_tex = _two_point(rect, strip, img, href, lref, calibration, ref_smooth, light_darker, tex_sigma)
+    s_strip = _sample_fraction(strip, cal)
+    if mix:
+        cal = _mixture_calibration(cal, mix, rect, shape, calibration)
+
+    prof = profile_table(strip, cal, edges, box_height_px=box_h, box_width_px=box_w, length_px=length_px,
+                         px_size=px_size, n_blocks=n_blocks)
+
+    check, frac, where = _range_check(img, strip, sh, sl, edges, cal, calibration)
+    _texture_by_bin(img, strip, sh, sl, edges, tex_sigma, ref_tex)
+    check["warning"] = _extrapolation_warning(img, prof, frac, where)
+    if check["warning"]:
+        warnings.warn(check["warning"], HeapsegWarning, stacklevel=2)
+    sources = {"image": _source(img), "heavy_ref": _source(href), "light_ref": _source(lref)}
+    return DepositResult(profile=prof, box=b, rectifier=rect, calibration=cal, alpha_deg=float(alpha),
+                         surface=surf if isinstance(surf, Surface) else None, surface_source=surf_src,
+                         strip=strip, c_strip=cal.concentration(s_strip), image=img.normalised, edges=edges,
+                         px_size=px_size, sources=sources, check=check)
+
+
+def _read_inputs(image, heavy_ref, light_ref, mixtures):
+    """The deposit, the references and the mixtures as :class:`GreyImage`, all grey or all colour."""
     img = as_grey(image, "image")
     href = as_grey(heavy_ref, "--heavy-ref")
     lref = as_grey(light_ref, "--light-ref")
@@ -225,6 +264,11 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
         mix.append((as_grey(mimg, f"mixture {k}"), mc))
     _check_colour([("image", img), ("--heavy-ref", href), ("--light-ref", lref)]
                   + [(f"mixture {k}", m) for k, (m, _) in enumerate(mix)])
+    return img, href, lref, mix
+
+
+def _check_framing(img: GreyImage, href: GreyImage, lref: GreyImage, calibration: str) -> None:
+    """The calibration mode is known; per-column references have the deposit's size."""
     shape = img.data.shape
     if calibration not in ("columns", "mean"):
         raise InputError(f"--calibration must be 'columns' or 'mean', got {calibration!r}")
@@ -235,12 +279,10 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
                     f"{name} {r.source} is {r.data.shape[1]}x{r.data.shape[0]} px but the image is "
                     f"{shape[1]}x{shape[0]} px; per-column calibration needs references of the same framing "
                     f"(or use --calibration mean)")
-    if px_size is not None:
-        px_size = float(px_size)
-        if not (math.isfinite(px_size) and px_size > 0):
-            raise InputError(f"--px-size must be > 0 metres per pixel, got {px_size}")
 
-    # --- the box (item 2) -------------------------------------------------------
+
+def _deposit_box(img: GreyImage, box, surface, below, height, columns):
+    """The box corners, the surface angle, the surface used and where it came from."""
     surf = _parse_surface(surface)
     if box is not None:
         if surf is not None:
@@ -257,27 +299,25 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
             surf_src = "detected"
         b = box_from_surface(surf, below, height, columns)
         alpha = surf.alpha_deg
-    check_box_in_image(b, shape, "--box" if surf_src == "box" else "box from --surface/--below/--height")
+    check_box_in_image(b, img.data.shape, "--box" if surf_src == "box" else "box from --surface/--below/--height")
+    return b, alpha, surf, surf_src
 
-    # --- rectification (item 3) --------------------------------------------------
-    rect = box_rectifier(b, oversample=oversample)
-    strip = rect.warp(img.normalised)          # each image on its own full scale (bit depth)
-    box_w = float(b[1, 0] - b[0, 0])
-    box_h = float(b[3, 1] - b[0, 1])
-    length_px = float(math.hypot(*(b[1] - b[0])))
-    edges = make_bin_edges(bins, bin_width, None if px_size is None else length_px * px_size, n_cols_px=box_w)
 
-    # --- calibration (item 4) -----------------------------------------------------
-    tex_sigma = rect.samples_per_px[0]          # one image pixel, in samples: removes camera noise only
+def _two_point(rect: Rectifier, strip, img: GreyImage, href: GreyImage, lref: GreyImage, calibration: str,
+               ref_smooth: float, light_darker: bool, tex_sigma: float):
+    """Two-point calibration from the references; refuses a deposit without bead texture.
+
+    Returns the calibration, the (rectified) heavy and light references and their texture.
+    """
+    shape = img.data.shape
     if calibration == "columns":
         sh, sl = rect.warp(href.normalised), rect.warp(lref.normalised)
         cal = two_point(sh.mean(axis=0), sl.mean(axis=0), mode="columns", ref_smooth=ref_smooth,
                         light_darker=light_darker, full_scale=True)
         ref_tex = min(_texture_std(sh, tex_sigma), _texture_std(sl, tex_sigma))
     else:
-        def region(r):
-            return rect.warp(r.normalised) if r.data.shape == shape else r.normalised
-        sh, sl = region(href), region(lref)
+        sh = rect.warp(href.normalised) if href.data.shape == shape else href.normalised
+        sl = rect.warp(lref.normalised) if lref.data.shape == shape else lref.normalised
         cal = two_point(sh, sl, mode="mean", light_darker=light_darker, full_scale=True)
         ref_tex = min(_texture_std(sh, tex_sigma if sh.shape != href.data.shape else 1.0),
                       _texture_std(sl, tex_sigma if sl.shape != lref.data.shape else 1.0))
@@ -286,30 +326,40 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
     if dep_tex < MIN_TEXTURE_RATIO * ref_tex or dep_tex < 1e-3 * mean_grey:
         raise InputError(f"image {img.source}: no particles in the box (grey-level texture {dep_tex:.3g} vs "
                          f"{ref_tex:.3g} in the references)")
+    return cal, sh, sl, ref_tex
+
+
+def _sample_fraction(strip, cal: Calibration):
+    """The strip normalised sample by sample between the references (linear; for display)."""
     ih = np.broadcast_to(cal.i_heavy, strip.shape[1:])
     dl = np.broadcast_to(cal.i_light, strip.shape[1:]) - ih
-    with np.errstate(divide="ignore", invalid="ignore"):      # display only: per sample, linear
-        s_strip = np.where(np.abs(dl) > 1e-12, (strip - ih) / np.where(np.abs(dl) > 1e-12, dl, 1.0), np.nan)
-    if mix:
-        pts = []
-        for mg, mc in mix:
-            if calibration == "columns" and mg.data.shape != shape:
-                raise InputError(f"mixture {mg.source} is {mg.data.shape[1]}x{mg.data.shape[0]} px, "
-                                 f"the image {shape[1]}x{shape[0]} px")
-            ms = rect.warp(mg.normalised) if mg.data.shape == shape else mg.normalised
-            cols = ms.mean(axis=0)
-            if calibration == "columns":       # contrast-weighted, as the profile's bins
-                s_k = float(np.sum(cols - cal.i_heavy) / np.sum(cal.i_light - cal.i_heavy))
-            else:
-                s_k = float(cal.normalise(ms.mean())[0])
-            pts.append((s_k, float(mc), float(ms.mean())))
-        cal = fit_mixtures(cal, pts)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(np.abs(dl) > 1e-12, (strip - ih) / np.where(np.abs(dl) > 1e-12, dl, 1.0), np.nan)
 
-    # --- the profile (item 5) ------------------------------------------------------
-    prof = profile_table(strip, cal, edges, box_height_px=box_h, box_width_px=box_w, length_px=length_px,
-                         px_size=px_size, n_blocks=n_blocks)
 
-    # --- calibration sanity: is the deposit inside what the references span? ----------------
+def _mixture_calibration(cal: Calibration, mix, rect: Rectifier, shape, calibration: str) -> Calibration:
+    """The two-point calibration refined by images of mixtures of known light fraction."""
+    pts = []
+    for mg, mc in mix:
+        if calibration == "columns" and mg.data.shape != shape:
+            raise InputError(f"mixture {mg.source} is {mg.data.shape[1]}x{mg.data.shape[0]} px, "
+                             f"the image {shape[1]}x{shape[0]} px")
+        ms = rect.warp(mg.normalised) if mg.data.shape == shape else mg.normalised
+        cols = ms.mean(axis=0)
+        if calibration == "columns":       # contrast-weighted, as the profile's bins
+            s_k = float(np.sum(cols - cal.i_heavy) / np.sum(cal.i_light - cal.i_heavy))
+        else:
+            s_k = float(cal.normalise(ms.mean())[0])
+        pts.append((s_k, float(mc), float(ms.mean())))
+    return fit_mixtures(cal, pts)
+
+
+def _range_check(img: GreyImage, strip, sh, sl, edges, cal: Calibration, calibration: str):
+    """Is the deposit inside the grey levels the references span?  Refuses it far outside.
+
+    Returns the ``calibration_check`` record (its ``warning`` still None), the outside
+    fraction per bin and a description of the worst bin.
+    """
     frac, overall = out_of_range(strip, sh, sl, edges, per_column=calibration == "columns" or sh.shape == strip.shape)
     check = {"outside_fraction_bins": [float(v) for v in frac], "outside_fraction": float(overall),
              "what": "fraction of the deposit's rectified pixels outside the references' grey-level interval "
@@ -324,40 +374,43 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
                          f"of the box's pixels; {hint}): check that exposure, gain and lighting are those of the "
                          f"references, that nothing covers the box (lens cap, hand, label) and that the box lies "
                          f"in the bed")
-    # texture bin by bin: a flat card over part of the box has grey levels inside the range
+    return check, frac, where
+
+
+def _texture_by_bin(img: GreyImage, strip, sh, sl, edges, tex_sigma: float, ref_tex: float) -> None:
+    """Refuse a bin without bead texture: a flat card over part of the box has grey levels inside the range."""
     owner = np.argmax(column_weights(strip.shape[1], edges), axis=0)
     sm = gaussian_filter(strip, tex_sigma)
-    if sh.shape == strip.shape and sl.shape == strip.shape:
+    same = sh.shape == strip.shape and sl.shape == strip.shape
+    if same:
         smh, sml = gaussian_filter(sh, tex_sigma), gaussian_filter(sl, tex_sigma)
     for kb in range(len(edges) - 1):
         cols = owner == kb
         if not cols.any():
             continue
-        ref_b = (min(float(np.std(smh[:, cols])), float(np.std(sml[:, cols])))
-                 if sh.shape == strip.shape and sl.shape == strip.shape else ref_tex)
+        ref_b = min(float(np.std(smh[:, cols])), float(np.std(sml[:, cols]))) if same else ref_tex
         if float(np.std(sm[:, cols])) < MIN_TEXTURE_RATIO * ref_b:
             raise InputError(f"image {img.source}: no particles in bin {kb} of the box (x_norm {edges[kb]:.2f}-"
                              f"{edges[kb + 1]:.2f}; grey-level texture {float(np.std(sm[:, cols])):.3g} vs {ref_b:.3g} "
                              f"in the references): check that nothing covers that part of the box and that the "
                              f"box lies in the bed")
+
+
+def _extrapolation_warning(img: GreyImage, prof: pd.DataFrame, frac, where: str) -> str | None:
+    """The warning for bins calibrated beyond the references, or None."""
     raw = prof["c_light_raw"].to_numpy()
     bad_c = np.nonzero((raw < -C_RAW_SLACK) | (raw > 1 + C_RAW_SLACK))[0]
     msgs = []
-    if frac[k] > OUTSIDE_WARN:
+    if frac[int(np.argmax(frac))] > OUTSIDE_WARN:
         msgs.append(f"{where} of the box's pixels lie outside the references' grey-level range")
     if bad_c.size:
         j = int(bad_c[np.argmax(np.abs(raw[bad_c] - 0.5))])
         msgs.append(f"c_light_raw = {raw[j]:.2f} in bin {j} ({bad_c.size} bins outside "
                     f"[{-C_RAW_SLACK:g}, {1 + C_RAW_SLACK:g}])")
-    if msgs:
-        check["warning"] = (f"image {img.source}: " + "; ".join(msgs) + ": c_light there is extrapolated beyond "
-                            "the references (check exposure and lighting against them)")
-        warnings.warn(check["warning"], HeapsegWarning, stacklevel=2)
-    sources = {"image": _source(img), "heavy_ref": _source(href), "light_ref": _source(lref)}
-    return DepositResult(profile=prof, box=b, rectifier=rect, calibration=cal, alpha_deg=float(alpha),
-                         surface=surf if isinstance(surf, Surface) else None, surface_source=surf_src,
-                         strip=strip, c_strip=cal.concentration(s_strip), image=img.normalised, edges=edges,
-                         px_size=px_size, sources=sources, check=check)
+    if not msgs:
+        return None
+    return (f"image {img.source}: " + "; ".join(msgs) + ": c_light there is extrapolated beyond "
+            "the references (check exposure and lighting against them)")
 
 
 def deposit_profile(image, heavy_ref, light_ref, **kwargs) -> pd.DataFrame:

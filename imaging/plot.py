@@ -40,16 +40,24 @@ def deposit_figure(result, title: str | None = None, truth=None, fig=None):
     >>> fig = deposit_figure(measure_deposit("deposit.png", "heavy.png", "light.png"))  # doctest: +SKIP
     >>> save_figure(fig, "deposit.png")  # doctest: +SKIP
     """
-    img = result.image
-    rows, cols = img.shape
-    prof = result.profile
-    box = result.box
+    rows, cols = result.image.shape
     if fig is None:
         fig = agg_figure((7.2, 8.4), layout="constrained")
     gs = GridSpec(3, 1, figure=fig, height_ratios=[rows / cols * 1.0 + 0.05, 0.42, 0.62])
 
-    # (a) the original with the box and the surface
-    ax = fig.add_subplot(gs[0])
+    _image_panel(fig.add_subplot(gs[0]), result)
+    _strip_panel(fig.add_subplot(gs[1]), result)
+    _profile_panel(fig.add_subplot(gs[2]), result, truth)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    return fig
+
+
+def _image_panel(ax, result) -> None:
+    """(a) the original with the box, the bin edges and the surface."""
+    img = result.image
+    rows = img.shape[0]
+    box = result.box
     vmin, vmax = _display_range(img)
     ax.imshow(img, cmap="gray", vmin=vmin, vmax=vmax, interpolation="antialiased")
     poly = np.vstack([box, box[:1]])
@@ -82,8 +90,10 @@ def deposit_figure(result, title: str | None = None, truth=None, fig=None):
     ax.set_ylabel("image row y (px)")
     ax.set_title("(a) deposit image with the analysed box", fontsize=10, loc="left")
 
-    # (b) the rectified strip
-    ax = fig.add_subplot(gs[1])
+
+def _strip_panel(ax, result) -> None:
+    """(b) the rectified strip with the bin edges."""
+    box = result.box
     strip = result.strip
     svmin, svmax = _display_range(strip)
     bh = box[3, 1] - box[0, 1]
@@ -96,8 +106,10 @@ def deposit_figure(result, title: str | None = None, truth=None, fig=None):
     ax.set_ylabel("depth in box (px)")
     ax.set_title("(b) box rotated by α and sheared into a rectangle", fontsize=10, loc="left")
 
-    # (c) the profile
-    ax = fig.add_subplot(gs[2])
+
+def _profile_panel(ax, result, truth) -> None:
+    """(c) the profile c_l(x) with its standard errors (and a reference profile if given)."""
+    prof = result.profile
     x = prof["x_norm"].to_numpy()
     ax.axhline(0.5, color="0.8", lw=0.8, zorder=0)
     if truth is not None:
@@ -121,6 +133,3 @@ def deposit_figure(result, title: str | None = None, truth=None, fig=None):
         sec.set_xlabel("distance from the box's upstream edge (cm)")
     ax.legend(fontsize=8, loc="best", frameon=False)
     ax.grid(alpha=0.25)
-    if title:
-        fig.suptitle(title, fontsize=11)
-    return fig
