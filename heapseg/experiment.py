@@ -380,89 +380,107 @@ def load_experiment(path, check_files: bool = True) -> Experiment:
 
     video = None
     if has_video:
-        v = ck.table(data, "video")
-        vpath = ck.file(base, v, "video", "path", check_files, folder_ok=True)
-        dpx = ck.num(v, "video", "diameter_px", required=True, why=" (bead diameter in pixels)", lo=2.0, hi=500.0,
-                     unit="px")
-        if diameter is not None:
-            expect = diameter / px_size
-            if not 1 / DIAMETER_PX_FACTOR <= dpx / expect <= DIAMETER_PX_FACTOR:
-                ck.fail(f"[video] diameter_px = {dpx:g} but [particles] diameter / [camera] px_size = "
-                        f"{diameter:g} / {px_size:g} = {expect:.3g} px: check [camera] px_size (metres per "
-                        f"pixel) and [particles] diameter (metres)")
-        vsurf = ck.surface(v, "video", "auto")
-        if vsurf != "auto":
-            ck.check_line("video", "surface", vsurf, dpx, _image_size(vpath) if check_files else None)
-        frames = v.get("frames")
-        if frames is not None:
-            m = _FRAMES.match(frames) if isinstance(frames, str) else None
-            if m is None:
-                ck.fail(f"[video] frames must be a string \"A:B\" or \"A:B:S\" (frame numbers), got {frames!r}")
-            a, b, st = m.group(1), m.group(2), m.group(3)
-            if (b and int(b) <= int(a or 0)) or (st is not None and int(st) == 0):
-                ck.fail(f"[video] frames = {frames!r}: need A < B and a step S > 0")
-            n = _frame_count(vpath) if check_files else None
-            if n is not None and (int(a or 0) >= n or (b and int(b) > n)):
-                ck.fail(f"[video] frames = {frames!r} reaches past the end of {vpath.name}, which has {n} frames "
-                        f"(0-{n - 1}): use an end of at most {n}")
-        polarity = v.get("polarity")
-        if polarity is not None and polarity not in ("bright", "dark", "both", "any"):
-            ck.fail(f"[video] polarity must be \"bright\", \"dark\", \"both\" or \"any\", got {polarity!r}")
-        if "background" in v:
-            ck.file(base, v, "video", "background", check_files)
-        # species references for the video (default: the deposit's): both or neither
-        if ("heavy_ref" in v) != ("light_ref" in v):
-            ck.fail(f"[video] give both heavy_ref and light_ref or neither (got only "
-                    f"{'heavy_ref' if 'heavy_ref' in v else 'light_ref'})")
-        for key in ("heavy_ref", "light_ref"):
-            if key in v:
-                ck.file(base, v, "video", key, check_files, folder_ok=True)
-        video = VideoSetup(path=vpath, diameter_px=dpx, surface=vsurf, frames=frames)
-
+        video = _video_section(ck, ck.table(data, "video"), base, check_files, diameter, px_size)
     deposit = None
     if "deposit" in data:
-        d = ck.table(data, "deposit")
-        files = {k: ck.file(base, d, "deposit", k, check_files) for k in ("image", "heavy_ref", "light_ref")}
-        size = _image_size(files["image"]) if check_files else None
-        box = d.get("box")
-        surface = ck.surface(d, "deposit")
         dpx = video.diameter_px if video is not None else (diameter / px_size if diameter else None)
-        if box is not None:
-            okb = (isinstance(box, list) and len(box) == 4 and all(
-                isinstance(q, list) and len(q) == 2 and all(isinstance(a, (int, float)) and not isinstance(a, bool)
-                                                            and math.isfinite(a) for a in q) for q in box))
-            if not okb:
-                ck.fail(f"[deposit] box must be 4 points [[x, y], ...] (upstream-top, downstream-top, "
-                        f"downstream-bottom, upstream-bottom; pixels), got {box!r}")
-            box = tuple(tuple(float(a) for a in q) for q in box)
-            ck.check_line("deposit", "box (its top edge)", (*box[0], *box[1]), dpx, size)
-            if box[3][1] <= box[0][1] or box[2][1] <= box[1][1]:
-                ck.fail("[deposit] box: the bottom corners (3rd and 4th points) must lie below the top ones")
-        elif surface is None:
-            ck.fail("[deposit] needs either box or surface (with below and height)")
-        below = ck.num(d, "deposit", "below", required=box is None, why=" (pixels, vertical, surface to the "
-                       "box's top edge)", positive=False, lo=0.0, unit="px")
-        height = ck.num(d, "deposit", "height", required=box is None, why=" (pixels, vertical box height)",
-                        unit="px")
-        if box is None and surface != "auto":
-            ck.check_line("deposit", "surface", surface, dpx, size)
-            if size is not None and max(surface[1], surface[3]) + below + height > size[1] - 0.5:
-                ck.fail(f"[deposit] surface, below = {below:g} and height = {height:g} put the box's bottom at "
-                        f"y = {max(surface[1], surface[3]) + below + height:g} px, below the {size[1]} px high image")
-        columns = d.get("columns")
-        if columns is not None:
-            if not (isinstance(columns, list) and len(columns) == 2 and all(
-                    isinstance(a, (int, float)) and not isinstance(a, bool) for a in columns)
-                    and columns[1] > columns[0]):
-                ck.fail(f"[deposit] columns must be [xa, xb] with xa < xb (pixels), got {columns!r}")
-            columns = tuple(float(a) for a in columns)
-        bins = d.get("bins", 20)
-        if isinstance(bins, bool) or not isinstance(bins, int) or bins < 1:
-            ck.fail(f"[deposit] bins must be a positive integer, got {bins!r}")
-        deposit = DepositSetup(image=files["image"], heavy_ref=files["heavy_ref"], light_ref=files["light_ref"],
-                               surface=surface, below=below, height=height, box=box, columns=columns, bins=bins)
+        deposit = _deposit_section(ck, ck.table(data, "deposit"), base, check_files, dpx)
 
     return Experiment(
         source=path, name=name, px_size=px_size, fps=fps, diameter=diameter, density_light=rho_l,
         density_heavy=rho_h, c0=0.5 if c0 is None else c0, feed_rate=feed_rate, light=light, heavy=heavy,
         deposit=deposit, video=video, extra={k: data[k] for k in INFO_SECTIONS if k in data})
+
+
+def _video_section(ck: _Checker, v: dict, base: Path, check_files: bool, diameter, px_size) -> VideoSetup:
+    """The ``[video]`` section: the file, the bead diameter in pixels, surface, frames, references."""
+    vpath = ck.file(base, v, "video", "path", check_files, folder_ok=True)
+    dpx = ck.num(v, "video", "diameter_px", required=True, why=" (bead diameter in pixels)", lo=2.0, hi=500.0,
+                 unit="px")
+    if diameter is not None:
+        expect = diameter / px_size
+        if not 1 / DIAMETER_PX_FACTOR <= dpx / expect <= DIAMETER_PX_FACTOR:
+            ck.fail(f"[video] diameter_px = {dpx:g} but [particles] diameter / [camera] px_size = "
+                    f"{diameter:g} / {px_size:g} = {expect:.3g} px: check [camera] px_size (metres per "
+                    f"pixel) and [particles] diameter (metres)")
+    vsurf = ck.surface(v, "video", "auto")
+    if vsurf != "auto":
+        ck.check_line("video", "surface", vsurf, dpx, _image_size(vpath) if check_files else None)
+    frames = v.get("frames")
+    if frames is not None:
+        _check_frames(ck, frames, vpath, check_files)
+    polarity = v.get("polarity")
+    if polarity is not None and polarity not in ("bright", "dark", "both", "any"):
+        ck.fail(f"[video] polarity must be \"bright\", \"dark\", \"both\" or \"any\", got {polarity!r}")
+    if "background" in v:
+        ck.file(base, v, "video", "background", check_files)
+    # species references for the video (default: the deposit's): both or neither
+    if ("heavy_ref" in v) != ("light_ref" in v):
+        ck.fail(f"[video] give both heavy_ref and light_ref or neither (got only "
+                f"{'heavy_ref' if 'heavy_ref' in v else 'light_ref'})")
+    for key in ("heavy_ref", "light_ref"):
+        if key in v:
+            ck.file(base, v, "video", key, check_files, folder_ok=True)
+    return VideoSetup(path=vpath, diameter_px=dpx, surface=vsurf, frames=frames)
+
+
+def _check_frames(ck: _Checker, frames, vpath: Path, check_files: bool) -> None:
+    """``[video] frames = "A:B[:S]"``: well formed and inside the video."""
+    m = _FRAMES.match(frames) if isinstance(frames, str) else None
+    if m is None:
+        ck.fail(f"[video] frames must be a string \"A:B\" or \"A:B:S\" (frame numbers), got {frames!r}")
+    a, b, st = m.group(1), m.group(2), m.group(3)
+    if (b and int(b) <= int(a or 0)) or (st is not None and int(st) == 0):
+        ck.fail(f"[video] frames = {frames!r}: need A < B and a step S > 0")
+    n = _frame_count(vpath) if check_files else None
+    if n is not None and (int(a or 0) >= n or (b and int(b) > n)):
+        ck.fail(f"[video] frames = {frames!r} reaches past the end of {vpath.name}, which has {n} frames "
+                f"(0-{n - 1}): use an end of at most {n}")
+
+
+def _deposit_section(ck: _Checker, d: dict, base: Path, check_files: bool, dpx) -> DepositSetup:
+    """The ``[deposit]`` section: the three images and the box (corners, or surface, below and height)."""
+    files = {k: ck.file(base, d, "deposit", k, check_files) for k in ("image", "heavy_ref", "light_ref")}
+    size = _image_size(files["image"]) if check_files else None
+    box = d.get("box")
+    surface = ck.surface(d, "deposit")
+    if box is not None:
+        box = _check_box(ck, box, dpx, size)
+    elif surface is None:
+        ck.fail("[deposit] needs either box or surface (with below and height)")
+    below = ck.num(d, "deposit", "below", required=box is None, why=" (pixels, vertical, surface to the "
+                   "box's top edge)", positive=False, lo=0.0, unit="px")
+    height = ck.num(d, "deposit", "height", required=box is None, why=" (pixels, vertical box height)",
+                    unit="px")
+    if box is None and surface != "auto":
+        ck.check_line("deposit", "surface", surface, dpx, size)
+        if size is not None and max(surface[1], surface[3]) + below + height > size[1] - 0.5:
+            ck.fail(f"[deposit] surface, below = {below:g} and height = {height:g} put the box's bottom at "
+                    f"y = {max(surface[1], surface[3]) + below + height:g} px, below the {size[1]} px high image")
+    columns = d.get("columns")
+    if columns is not None:
+        if not (isinstance(columns, list) and len(columns) == 2 and all(
+                isinstance(a, (int, float)) and not isinstance(a, bool) for a in columns)
+                and columns[1] > columns[0]):
+            ck.fail(f"[deposit] columns must be [xa, xb] with xa < xb (pixels), got {columns!r}")
+        columns = tuple(float(a) for a in columns)
+    bins = d.get("bins", 20)
+    if isinstance(bins, bool) or not isinstance(bins, int) or bins < 1:
+        ck.fail(f"[deposit] bins must be a positive integer, got {bins!r}")
+    return DepositSetup(image=files["image"], heavy_ref=files["heavy_ref"], light_ref=files["light_ref"],
+                        surface=surface, below=below, height=height, box=box, columns=columns, bins=bins)
+
+
+def _check_box(ck: _Checker, box, dpx, size) -> tuple:
+    """``[deposit] box``: four finite points, top edge inside the image, bottom below the top."""
+    okb = (isinstance(box, list) and len(box) == 4 and all(
+        isinstance(q, list) and len(q) == 2 and all(isinstance(a, (int, float)) and not isinstance(a, bool)
+                                                    and math.isfinite(a) for a in q) for q in box))
+    if not okb:
+        ck.fail(f"[deposit] box must be 4 points [[x, y], ...] (upstream-top, downstream-top, "
+                f"downstream-bottom, upstream-bottom; pixels), got {box!r}")
+    box = tuple(tuple(float(a) for a in q) for q in box)
+    ck.check_line("deposit", "box (its top edge)", (*box[0], *box[1]), dpx, size)
+    if box[3][1] <= box[0][1] or box[2][1] <= box[1][1]:
+        ck.fail("[deposit] box: the bottom corners (3rd and 4th points) must lie below the top ones")
+    return box
