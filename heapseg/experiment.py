@@ -67,6 +67,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import InputError, require_file
+from .io import quiet_native_stderr
 
 __all__ = ["Experiment", "DepositSetup", "VideoSetup", "load_experiment", "SCHEMA"]
 
@@ -260,7 +261,7 @@ class _Checker:
 def _image_size(path: Path):
     """(width, height) of an image, video or folder of frames, or None if it cannot be told cheaply."""
     try:
-        import cv2
+        import cv2  # lazy: OpenCV (~0.3 s) only when the files are checked (check_files)
 
         if path.is_dir():
             files = sorted(f for f in path.iterdir() if f.is_file() and f.suffix.lower() in
@@ -283,8 +284,6 @@ def _image_size(path: Path):
                 cap.release()
             return (w, h) if w > 0 and h > 0 else None
         if suffix in (".tif", ".tiff", ".jpg", ".jpeg", ".bmp"):
-            from .io import quiet_native_stderr
-
             with quiet_native_stderr():
                 a = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
             return None if a is None else (a.shape[1], a.shape[0])
@@ -301,12 +300,12 @@ def _frame_count(path: Path):
                        (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp"))
         suffix = path.suffix.lower()
         if suffix in (".tif", ".tiff"):
-            import tifffile
+            import tifffile  # lazy: as cv2 above
 
             with tifffile.TiffFile(str(path)) as tf:
                 return len(tf.pages)
         if suffix in (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg"):
-            import cv2
+            import cv2  # lazy: as in _image_size
 
             cap = cv2.VideoCapture(str(path))
             try:

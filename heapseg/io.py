@@ -195,6 +195,7 @@ def agg_figure(figsize=None, **kwargs):
     alone (:func:`save_figure`), and leaves the user's pyplot backend untouched.
     ``kwargs`` go to ``Figure`` (``layout="constrained"``, ``dpi``, ...).
     """
+    # lazy: heapseg.io is imported by every command; matplotlib (~1 s) only when a figure is drawn
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -281,7 +282,7 @@ def read_image(path, what: str = "image"):
     A truncated PNG/JPEG is refused before it is decoded (libjpeg would return a
     partly grey picture), and the decoders' own messages are not shown.
     """
-    import cv2
+    import cv2  # lazy: heapseg.io is imported by every command, also those reading no image (heap-model)
 
     p = Path(path)
     if not p.exists():
@@ -300,8 +301,6 @@ def read_image(path, what: str = "image"):
 
 def frame_kind(a) -> str:
     """``"16-bit colour 480x240 px"``: what a raw frame is, for messages (imaging and ptv)."""
-    import numpy as np
-
     a = np.asarray(a)
     ch = a.shape[2] if a.ndim == 3 else 1
     kind = {1: "grey", 3: "colour", 4: "colour+alpha"}.get(ch, f"{ch}-channel")

@@ -32,6 +32,8 @@ from scipy.ndimage import gaussian_filter1d
 
 from heapseg.errors import InputError
 
+from .profile import column_weights
+
 __all__ = ["Calibration", "two_point", "fit_mixtures", "out_of_range", "MIN_CONTRAST", "MIN_CONTRAST_FULL_SCALE"]
 
 #: smallest accepted |I_l - I_h| relative to the mean reference grey level
@@ -245,8 +247,6 @@ def out_of_range(strip, heavy, light, edges, *, per_column: bool = True, q: floa
     -------
     (fraction per bin, overall fraction)
     """
-    from .profile import column_weights
-
     strip = np.asarray(strip, dtype=float)
     pad = margin * abs(float(np.mean(light)) - float(np.mean(heavy)))
     width = strip.shape[1]

@@ -6,9 +6,14 @@ Only parses arguments and calls :mod:`imaging`; see ``heap-imaging profile --hel
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 from heapseg.errors import CliParser, InputError, float_list, positive_float, positive_int, run_cli
+from heapseg.io import output_dir, save_figure, write_json
+
+from .deposit import measure_deposit
+from .surface import detect_free_surface
 
 DESCRIPTION = """\
 Light-particle concentration c_l(x) of the deposit in a heap image (Xiao et al. 2016, §2b):
@@ -105,10 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _profile(args) -> int:
-    from heapseg.io import output_dir, save_figure, write_json
-
-    from . import measure_deposit
-    from .plot import deposit_figure
+    from .plot import deposit_figure  # lazy: matplotlib (~1 s) only for the profile's figure, not `surface`/--help
 
     if args.box is not None:
         if args.below is not None or args.height is not None or args.columns is not None:
@@ -137,10 +139,6 @@ def _profile(args) -> int:
 
 
 def _surface_cmd(args) -> int:
-    import json
-
-    from . import detect_free_surface
-
     s, alpha = detect_free_surface(args.image)
     print(json.dumps({"surface": s.points, "alpha_deg": alpha, "L_px": s.length, "units": "px"}))
     return 0

@@ -35,6 +35,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from tqdm import tqdm
 
 from heapseg.errors import HeapsegWarning, InputError
 from heapseg.io import frame_kind, quiet_native_stderr, read_image
@@ -187,7 +188,7 @@ def _iter_named(path, what: str):
         return
     if suffix == ".cine":
         try:
-            import pims
+            import pims  # lazy: only .cine needs pims; heap-ptv track must start without it (test_startup_imports)
             frames = pims.open(str(p))
         except Exception as exc:  # noqa: BLE001 -- any reader failure is the file's fault
             raise InputError(f"{what}: cannot read video {p}: {exc}") from None
@@ -243,7 +244,6 @@ def read_grey(path, what: str = "image", progress: bool = True) -> GreyImage:
     frames = _iter_named(p, what)
     multi = p.is_dir() or p.suffix.lower() in VIDEO_SUFFIXES | {".tif", ".tiff"}
     if multi and progress:
-        from tqdm import tqdm
         frames = tqdm(frames, desc=f"averaging {p.name}", unit="frame", file=sys.stderr, disable=None, leave=False)
     total = None
     n = 0

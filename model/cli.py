@@ -7,6 +7,9 @@ import argparse
 
 from heapseg.errors import CliParser, cli_terms, run_cli
 
+from .compare import compare, write_comparison
+from .fit import fit, write_fit
+
 #: library parameters (named in its errors) -> this CLI's flags
 FLAGS = {"density_ratio": "--density-ratio", "diameter": "--diameter", "sd": "--sd", "diffusivity": "--diffusivity",
          "depth": "--depth", "length": "--length", "feed_rate": "--feed-rate", "c0": "--c0", "k": "--k",
@@ -93,8 +96,6 @@ def _add_fit(sub):
 
 
 def _compare(args) -> int:
-    from .compare import compare, write_comparison
-
     cmp = compare(args.deposit, args.kinematics, density_ratio=args.density_ratio,
                   diameter=args.diameter, sd=args.sd, diffusivity=args.diffusivity, depth=args.depth,
                   length=args.length, feed_rate=args.feed_rate, c0=args.c0, k=args.k)
@@ -107,8 +108,6 @@ def _compare(args) -> int:
 
 
 def _fit(args) -> int:
-    from .fit import fit, write_fit
-
     f = fit(args.deposit, pe=args.pe, kinematics=args.kinematics, depth=args.depth,
             length=args.length, c0=args.c0, k=args.k)
     write_fit(args.out, f)
@@ -126,7 +125,7 @@ def _fit(args) -> int:
 def _main(argv=None):
     args = build_parser().parse_args(argv)
     if args.cmd == "predict":
-        from .predict import predict
+        from .predict import predict  # lazy: matplotlib (model.plot) only for predict's figure
         params = predict(args.out, pe=args.pe, lam=args.lam, density_ratio=args.density_ratio,
                          diameter=args.diameter, feed_rate=args.feed_rate,
                          diffusivity=args.diffusivity, length=args.length, depth=args.depth,

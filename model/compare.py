@@ -26,18 +26,25 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from heapseg.errors import HeapsegWarning, InputError, check_fraction, check_positive, require_file
+from heapseg.errors import (
+    HeapsegWarning,
+    InputError,
+    check_fraction,
+    check_positive,
+    require_file,
+)
 from heapseg.io import agg_figure, output_dir, save_figure, write_json
 
-from .velocity import exponential
 from .params import C_SEGREGATION, lambda_, peclet, segregation_length
 from .solver import solve
+from .velocity import exponential, measured
 
 __all__ = ["load_deposit", "load_kinematics", "resolve_inputs", "compare", "Comparison", "write_comparison",
            "deposit_table", "kinematics_dict"]
@@ -55,8 +62,6 @@ def load_deposit(path) -> pd.DataFrame:
     named as such).  A stderr column with gaps is ignored with a warning; a
     stderr <= 0 is an error.
     """
-    import warnings
-
     noise = 0.05
     p = require_file(path, "deposit file")
     try:
@@ -235,8 +240,6 @@ def resolve_inputs(kin: dict, *, density_ratio=None, diameter=None, sd=None, dif
     if note:
         out["conversion"] = note
     if q_warning:
-        import warnings
-
         out["q_warning"] = q_warning
         warnings.warn(q_warning, HeapsegWarning, stacklevel=2)
     return out
@@ -249,8 +252,6 @@ def _kinematics_model(kin: dict, k_input: dict):
     else the exponential profile (eq. 3.1) with k."""
     prof = kin.get("profile")
     if isinstance(prof, dict) and "z_over_delta" in prof and "u_over_us" in prof:
-        from .velocity import measured
-
         try:
             km = measured(prof["z_over_delta"], prof["u_over_us"])
         except InputError as exc:

@@ -23,8 +23,8 @@ from heapseg.errors import InputError, check_fraction, check_positive
 from heapseg.io import agg_figure, output_dir, save_figure, write_json
 
 from .compare import _source, deposit_table, kinematics_dict
-from .velocity import exponential
 from .solver import solve, x_steps
+from .velocity import exponential
 
 __all__ = ["fit_deposit", "fit", "Fit", "write_fit"]
 

@@ -8,10 +8,10 @@ import pandas as pd
 from heapseg.errors import InputError, check_fraction, check_nonnegative, check_positive
 from heapseg.io import output_dir, save_figure, write_json
 
-from .velocity import exponential
 from .params import HeapParameters
 from .plot import prediction_figure
 from .solver import NX_MAX, NZ_AUTO_MAX, NZ_MAX, solve
+from .velocity import exponential
 
 __all__ = ["predict"]
 

@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from heapseg.model import solve
 
 from heapseg.errors import InputError, require_file
 from heapseg.io import agg_figure, save_figure, write_json
-from heapseg.model import solve
 
 __all__ = ["compare_dem", "dem_figure", "comparison_figure"]
 

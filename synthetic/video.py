@@ -62,13 +62,14 @@ from pathlib import Path
 from typing import Iterator
 
 import numpy as np
+from tqdm import tqdm
 
 from heapseg.errors import InputError, check_fraction, check_nonnegative, check_positive
 from heapseg.geometry import Surface
 from heapseg.io import atomic_path
 
 from .flow import FlowParams, FrameState, HeapFlow, normal_velocity, velocity
-from .render import check_shape
+from .render import RenderStyle, check_shape, render_frame
 
 __all__ = ["HeapVideo", "write_trajectories", "trajectory_frame", "realised_kinematics", "TRAJECTORY_COLUMNS"]
 
@@ -194,7 +195,6 @@ class HeapVideo:
                     f"n_frames: the surface (rising {fp.rise_vertical:.4f} px/frame) leaves the image "
                     f"after {max(n_max, 0)} frames; use fewer frames, a lower starting surface (HeapVideo.fitting) or a longer L")
         if self.style is not None:
-            from .render import RenderStyle
             if not isinstance(self.style, RenderStyle):
                 raise InputError("style must be a synthetic.render.RenderStyle")
 
@@ -241,7 +241,6 @@ class HeapVideo:
         return self.flow_params.surface_at(frame)
 
     def render_style(self):
-        from .render import RenderStyle
         return self.style if self.style is not None else RenderStyle.experiment()
 
     # --- generation --------------------------------------------------------------
@@ -265,7 +264,6 @@ class HeapVideo:
 
     def render(self, st: FrameState) -> np.ndarray:
         """Render one state into a camera frame (bed first, the layer on top)."""
-        from .render import render_frame
         return render_frame(self.shape, st.x, st.y, st.d, st.light,
                             heavy_material=self.heavy_material, light_material=self.light_material,
                             style=self.render_style(),
@@ -412,7 +410,7 @@ class TrajectoryWriter:
     """Append frames of trajectories to a gzip CSV, in chunks, atomically on close."""
 
     def __init__(self, video: HeapVideo, path, bed: str = "all", chunk: int = 50):
-        import pandas as pd  # noqa: F401  (fail early if missing)
+        import pandas as pd  # noqa: F401  (lazy: `import heapseg.synthetic` and heap-synth start without pandas, ~1 s)
         if bed not in ("all", "once", "none"):
             raise InputError(f"bed must be 'all', 'once' or 'none', got {bed!r}")
         self.video, self.bed, self.chunk = video, bed, chunk
@@ -434,7 +432,7 @@ class TrajectoryWriter:
             self._flush()
 
     def _flush(self):
-        import pandas as pd
+        import pandas as pd  # lazy: see __init__
         if not self._buf:
             return
         df = pd.DataFrame({k: np.concatenate([b[k] for b in self._buf]) for k in TRAJECTORY_COLUMNS})
@@ -468,8 +466,6 @@ def write_trajectories(video: HeapVideo, path, *, start: int = 0, stop: int | No
     frame's surface (px) and 1 for the flowing layer, 0 for the bed.
     Written atomically (temporary name, then rename).
     """
-    from tqdm import tqdm
-
     writer = TrajectoryWriter(video, path, bed=bed)
     ok = False
     try:
@@ -516,8 +512,6 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
       eq. 3.3; the top diameter of the layer, held at ``z_top``, is excluded;
     * ``u_ratio``: mean measured streamwise displacement over the mean of eq. 3.1.
     """
-    from tqdm import tqdm
-
     s0, s1 = video._range(start, stop)
     fp = video.flow_params
     if lag is None:
