@@ -416,7 +416,17 @@ def _extrapolation_warning(img: GreyImage, prof: pd.DataFrame, frac, where: str)
 def deposit_profile(image, heavy_ref, light_ref, **kwargs) -> pd.DataFrame:
     """The deposit profile as a DataFrame (``x_norm, c_light, c_light_raw, stderr, n_px[, x_m]``).
 
-    Same arguments as :func:`measure_deposit`, which also returns the box,
-    affine map, calibration and rectified strip.
+    Parameters
+    ----------
+    image, heavy_ref, light_ref : array or path
+        The deposit and the pure heavy and pure light references.
+    **kwargs
+        Those of :func:`measure_deposit`, which also returns the box, affine map,
+        calibration and rectified strip.
+
+    Returns
+    -------
+    DataFrame
+        One row per bin.
     """
     return measure_deposit(image, heavy_ref, light_ref, **kwargs).profile

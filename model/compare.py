@@ -420,7 +420,15 @@ def compare(deposit, kinematics, **overrides) -> Comparison:
 
 
 def write_comparison(out, cmp: Comparison) -> None:
-    """``comparison.csv``, ``comparison.json`` and ``comparison.png`` into ``out``, atomically."""
+    """``comparison.csv``, ``comparison.json`` and ``comparison.png`` into ``out``, atomically.
+
+    Parameters
+    ----------
+    out : str or Path
+        Output folder (created if needed).
+    cmp : Comparison
+        What :func:`compare` returned.
+    """
     with output_dir(out) as tmp:
         cmp.table.to_csv(tmp / "comparison.csv", index=False)
         write_json(tmp / "comparison.json", cmp.to_dict())

@@ -337,7 +337,15 @@ def fit(deposit, *, pe=None, kinematics=None, depth=None, length=None, c0=0.5, k
 
 
 def write_fit(out, f: Fit) -> None:
-    """``fit.json`` and ``fit.png`` into ``out``, atomically."""
+    """``fit.json`` and ``fit.png`` into ``out``, atomically.
+
+    Parameters
+    ----------
+    out : str or Path
+        Output folder (created if needed).
+    f : Fit
+        What :func:`fit` returned.
+    """
     with output_dir(out) as tmp:
         write_json(tmp / "fit.json", f.to_dict())
         save_figure(f.figure(), tmp / "fit.png", tight=False)  # (margins fixed below: drawn once)

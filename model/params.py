@@ -48,7 +48,28 @@ def segregation_length(d, density_ratio, C: float = C_SEGREGATION) -> float:
 
 
 def peclet(q, delta, D, L) -> float:
-    """Peclet number Pe = 2 q delta / (D L) (eq. 4.2 scaling 4.1)."""
+    """Peclet number Pe = 2 q delta / (D L) (eq. 4.2 scaling 4.1).
+
+    Parameters
+    ----------
+    q : float
+        2D feed rate, m^2/s.
+    delta : float
+        Flowing-layer depth, m.
+    D : float
+        Diffusivity, m^2/s.
+    L : float
+        Flowing-layer length, m.
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> round(peclet(q=0.0035, delta=0.024, D=1.0e-6, L=0.4), 1)
+    420.0
+    """
     q = check_positive(q, "feed_rate")
     delta = check_positive(delta, "depth")
     D = check_positive(D, "diffusivity")
@@ -57,7 +78,26 @@ def peclet(q, delta, D, L) -> float:
 
 
 def lambda_(sd, L, delta) -> float:
-    """Segregation number Lambda = S_D L / delta^2 (eq. 4.2)."""
+    """Segregation number Lambda = S_D L / delta^2 (eq. 4.2).
+
+    Parameters
+    ----------
+    sd : float
+        Segregation length S_D, m (negative for a reversed density ratio).
+    L : float
+        Flowing-layer length, m.
+    delta : float
+        Flowing-layer depth, m.
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> round(lambda_(sd=0.3e-3, L=0.4, delta=0.024), 3)
+    0.208
+    """
     sd = check_finite(sd, "sd")
     L = check_positive(L, "length")
     delta = check_positive(delta, "depth")

@@ -138,7 +138,23 @@ class VelocityProfile:
 
 
 def exponential(k: float = 2.3) -> VelocityProfile:
-    """The paper's exponential profile u/u_s = e^{k z/delta} (eqs. 3.1-3.2)."""
+    """The paper's exponential profile u/u_s = e^{k z/delta} (eqs. 3.1-3.2).
+
+    Parameters
+    ----------
+    k : float
+        Decay of the streamwise velocity with depth (> 0; 2.3 in the paper).
+
+    Returns
+    -------
+    VelocityProfile
+        Heap kinematics, ``params={"k": k}``.
+
+    Examples
+    --------
+    >>> exponential(2.3).params
+    {'k': 2.3}
+    """
     k = check_positive(k, "k")
 
     def f(z):
@@ -254,7 +270,18 @@ def measured(z_samples, f_samples) -> VelocityProfile:
 
 
 def plug_flow(shear: float = 1.0) -> VelocityProfile:
-    """Chute plug flow: u~ = 1/2, w~ = 0, constant scaled shear h = ``shear``."""
+    """Chute plug flow: u~ = 1/2, w~ = 0, constant scaled shear h = ``shear``.
+
+    Parameters
+    ----------
+    shear : float
+        The constant scaled shear rate h (> 0).
+
+    Returns
+    -------
+    VelocityProfile
+        Chute kinematics (``heap=False``), ``params={"shear": shear}``.
+    """
     shear = check_positive(shear, "shear")
 
     def f(z):

@@ -1,4 +1,4 @@
-"""More bead looks than the paper's four, for testing species labelling (issue 16).
+"""More bead looks than the paper's four, for testing species labelling.
 
 The four looks of :data:`synthetic.render.MATERIALS` are matte or simply shaded;
 real beads are not.  This module adds, as extra :class:`~synthetic.render.Material`
