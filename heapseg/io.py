@@ -108,23 +108,57 @@ def output_dir(out):
 
 
 @contextlib.contextmanager
-def atomic_path(path):
-    """Yield a temporary path beside ``path``; rename it to ``path`` on success."""
+def atomic_path(path, *, folder: bool = False):
+    """Yield a temporary path beside ``path``; rename it to ``path`` on success.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file (or, with ``folder``, the folder) to write.
+    folder : bool
+        Yield an empty temporary folder instead of a file; on success it replaces
+        ``path`` (an existing folder of that name is removed first).
+
+    Yields
+    ------
+    Path
+        The temporary file or folder, in ``path``'s folder; removed on an exception.
+
+    Examples
+    --------
+    >>> with atomic_path("table.csv") as tmp:  # doctest: +SKIP
+    ...     df.to_csv(tmp, index=False)
+    """
     path = Path(path)
-    if path.is_dir():
+    if path.is_dir() and not folder:
         raise InputError(f"{path} is a folder, not a file")
     _, created = _prepare_out(path.parent if str(path.parent) else Path("."))
-    fd, tmpname = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
-    os.close(fd)
-    tmp = Path(tmpname)
-    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; results should read like any file
+    if folder:
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+        os.chmod(tmp, 0o777 & ~_UMASK)
+    else:
+        fd, tmpname = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+        os.close(fd)
+        tmp = Path(tmpname)
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; results should read like any file
     try:
         yield tmp
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        if folder:
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            tmp.unlink(missing_ok=True)
         _remove_created(created)
         raise
-    os.replace(tmp, path)
+    if not folder:
+        os.replace(tmp, path)
+        return
+    try:
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        os.replace(tmp, path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)  # gone already unless the rename failed
 
 
 def to_jsonable(obj):
@@ -161,6 +195,7 @@ def agg_figure(figsize=None, **kwargs):
     alone (:func:`save_figure`), and leaves the user's pyplot backend untouched.
     ``kwargs`` go to ``Figure`` (``layout="constrained"``, ``dpi``, ...).
     """
+    # lazy: heapseg.io is imported by every command; matplotlib (~1 s) only when a figure is drawn
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -247,7 +282,7 @@ def read_image(path, what: str = "image"):
     A truncated PNG/JPEG is refused before it is decoded (libjpeg would return a
     partly grey picture), and the decoders' own messages are not shown.
     """
-    import cv2
+    import cv2  # lazy: heapseg.io is imported by every command, also those reading no image (heap-model)
 
     p = Path(path)
     if not p.exists():
@@ -266,8 +301,6 @@ def read_image(path, what: str = "image"):
 
 def frame_kind(a) -> str:
     """``"16-bit colour 480x240 px"``: what a raw frame is, for messages (imaging and ptv)."""
-    import numpy as np
-
     a = np.asarray(a)
     ch = a.shape[2] if a.ndim == 3 else 1
     kind = {1: "grey", 3: "colour", 4: "colour+alpha"}.get(ch, f"{ch}-channel")
