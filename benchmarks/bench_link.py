@@ -18,6 +18,7 @@ rows per frame, took 4.5 ms/frame here at commit 5760bc2; ``git show 5760bc2:ptv
 
     python benchmarks/bench_link.py [--frames 200] [--tp-frames 40] [--workdir DIR]
     python benchmarks/bench_link.py --kernels
+    (either with ``--markdown PATH``: the result table as markdown too)
 
 ``--kernels``: each compiled helper of ``ptv.link`` against the NumPy it replaces
 (``np.bincount(weights=)``, ``np.interp``, fancy indexing, ``np.column_stack``) on
@@ -36,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from _markdown import Report, add_option
 from heapseg.geometry import Surface
 from heapseg.ptv.link import LinkParams, StreamLinker
 
@@ -135,7 +137,7 @@ def cpu(fn, *args, repeat=3):
     return best, res
 
 
-def kernels() -> int:
+def kernels(markdown=None) -> int:
     """The compiled helpers of ptv.link against their NumPy one-liners, same inputs."""
     import functools
 
@@ -216,6 +218,12 @@ def kernels() -> int:
     print(f"{'helper vs what it replaces':36s} {'compiled':>9s} {'NumPy':>9s} {'gain':>6s} {'equal':>6s}")
     for name, t_fast, t_np, same in rows:
         print(f"{name:36s} {t_fast:9.1f} {t_np:9.1f} {t_np / t_fast:5.1f}x {str(bool(same)):>6s}")
+    rep = Report("bench_link.py", "Linker kernels against the NumPy they replace",
+                 f"{n} features, {nx}x{nz} predictor cells; CPU microseconds per call, best of 7.")
+    rep.table(["helper vs what it replaces", "compiled µs", "NumPy µs", "gain", "equal"],
+              [[name, f"{t_fast:.1f}", f"{t_np:.1f}", f"{t_np / t_fast:.1f}x", bool(same)]
+               for name, t_fast, t_np, same in rows])
+    rep.write(markdown)
     return 0
 
 
@@ -225,9 +233,10 @@ def main(argv=None):
     ap.add_argument("--tp-frames", type=int, default=40, help="frames linked with trackpy's Linker")
     ap.add_argument("--workdir", default=None, help="folder of the synthetic video (bench_ptv layout: DIR/short)")
     ap.add_argument("--kernels", action="store_true", help="time the compiled helpers against their NumPy one-liners")
+    add_option(ap)
     args = ap.parse_args(argv)
     if args.kernels:
-        return kernels()
+        return kernels(args.markdown)
     work = Path(args.workdir or tempfile.mkdtemp(prefix="bench_link_"))
     truth, s0, feeds = load_features(work, args.frames)
     d = float(truth["diameter_px"])
@@ -243,15 +252,25 @@ def main(argv=None):
     rows = [("feed_array", t_arr / n, a_arr), ("feed (DataFrame)", t_df / n, a_df)]
     print(f"\n{'linker':<28}{'CPU ms/frame':>14}{'links':>10}{'correct vs truth':>18}{'wrong':>8}")
     rows.append((f"trackpy Linker ({m} frames)", t_tp / m, a_tp))
+    md = []
     for name, ms, a in rows:
         sc, nl = truth_score(a)
         print(f"{name:<28}{ms * 1e3:>14.3f}{nl:>10d}{sc:>18.5f}{round((1 - sc) * nl):>8d}")
+        md.append([name, f"{ms * 1e3:.3f}", nl, f"{sc:.5f}", round((1 - sc) * nl)])
     print(f"\nspeed-up of feed_array: {t_df / t_arr:.2f}x feed, "
           f"{(t_tp / m) / (t_arr_m / m):.1f}x trackpy's Linker (on {m} frames: {t_arr_m / m * 1e3:.3f} ms/frame)")
     print(f"same track partition, feed_array and feed: {same_partition(a_arr, a_df)}")
     la, lt = links(a_arr_m), links(a_tp)
     print(f"links shared with trackpy ({m} frames): {len(la & lt) / max(1, len(la)):.5f} of feed_array's, "
           f"{len(la & lt) / max(1, len(lt)):.5f} of trackpy's")
+    rep = Report("bench_link.py", "Linking cost per frame: array path, DataFrame path, trackpy's Linker",
+                 f"{n} frames, {np.mean([len(f[1]) for f in feeds]):.0f} features/frame, d = {d:g} px; "
+                 "CPU time of this process.")
+    rep.table(["linker", "CPU ms/frame", "links", "correct vs truth", "wrong"], md)
+    rep.text(f"Speed-up of feed_array: {t_df / t_arr:.2f}x feed, {(t_tp / m) / (t_arr_m / m):.1f}x trackpy's "
+             f"Linker; links shared with trackpy ({m} frames): {len(la & lt) / max(1, len(la)):.5f} of "
+             f"feed_array's, {len(la & lt) / max(1, len(lt)):.5f} of trackpy's.")
+    rep.write(args.markdown)
     return 0
 
 

@@ -18,6 +18,8 @@ difference), and against the truth (when known) the recall of the beads inside t
 the fraction of features on a true bead and the median centre error.
 
     python benchmarks/bench_locate.py [--video /tmp/bw/short/video.avi] [--frames 200] [--repeat 2]
+    python benchmarks/bench_locate.py --kernels [--frames 1]
+    (either with ``--markdown PATH``: the result table(s) as markdown too)
 
 Without ``--video`` the frames are rendered in memory (``synthetic.video.HeapVideo``, the
 default 1000x540 heap with d = 10 px).  With ``--video DIR/video.avi`` the truth is read
@@ -37,6 +39,8 @@ import pandas as pd
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the reference implementation
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _markdown import Report, add_option  # noqa: E402
 
 D_PX = 10.0
 
@@ -121,6 +125,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=2, help="timing repeats, best taken (default 2)")
     ap.add_argument("--no-trackpy", action="store_true", help="skip plain trackpy.locate (slow)")
     ap.add_argument("--kernels", action="store_true", help="time each ptv._peaks kernel against the NumPy it replaces")
+    add_option(ap)
     a = ap.parse_args(argv)
 
     import trackpy as tp
@@ -140,7 +145,7 @@ def main(argv=None) -> int:
           f"{len(strips)} strips covering {sum((s[1] - s[0]) * (s[3] - s[2]) for s in strips) / frames[0].size:.0%} of the frame")
 
     if a.kernels:
-        return kernels(frames[0], strips, lp)
+        return kernels(frames[0], strips, lp, a.markdown)
     fns = {"ptv locate_frame (fast, strips)": lambda im: locate_frame(im, lp, strips=strips),
            "ptv _reference_locate (strips)": lambda im: _reference_locate(im, lp, strips=strips),
            "ptv locate_array (no DataFrame)": lambda im: locate_array(im, lp, strips=strips)}
@@ -175,6 +180,8 @@ def main(argv=None) -> int:
           f"count difference {dn} ({dn / max(n, 1):.4%}); speed-up {t_ref / t_new:.2f}x")
     exact = sum(len(x) == len(y) and np.array_equal(x.to_numpy(float), y.to_numpy(float)) for x, y in zip(ref, new))
     print(f"frames with bit-identical feature tables: {exact} / {len(frames)}")
+    rep.text(f"Fast path against the reference: {same:.4%} of {n} reference features within 0.01 px, "
+             f"count difference {dn}; bit-identical feature tables on {exact} of {len(frames)} frames.")
 
     if truth is not None:
         L = surf.length
@@ -185,9 +192,14 @@ def main(argv=None) -> int:
 
         print(f"\naccuracy against the truth ({'in-memory render' if a.video is None else a.video}):")
         print(f"{'method':36s} {'recall(band)':>12s} {'on a bead':>10s} {'median err px':>14s}")
+        acc = []
         for name, (_, out) in rows.items():
             r, p, e = accuracy(out, truth, band)
             print(f"{name:36s} {r:12.4f} {p:10.4f} {e:14.3f}")
+            acc.append([name, f"{r:.4f}", f"{p:.4f}", f"{e:.3f}"])
+        rep.table(["method", "recall (band)", "on a bead", "median error px"], acc,
+                  caption="Against the rendered truth:")
+    rep.write(a.markdown)
     return 0
 
 
@@ -202,7 +214,7 @@ def _best_us(fn, rep=20):
     return min(ts) * 1e6
 
 
-def kernels(img, strips, lp) -> int:
+def kernels(img, strips, lp, markdown=None) -> int:
     """Each kernel of ptv._peaks against the NumPy/OpenCV/cKDTree code it replaces, on the
     largest strip of ``img``; prints microseconds per call and the ratio."""
     import cv2
@@ -290,6 +302,12 @@ def kernels(img, strips, lp) -> int:
     print(f"{'kernel vs what it replaces':46s} {'kernel':>9s} {'NumPy':>9s} {'gain':>6s} {'equal':>6s}")
     for name, t_fast, t_ref, same in rows:
         print(f"{name:46s} {t_fast:9.1f} {t_ref:9.1f} {t_ref / t_fast:5.1f}x {str(bool(same)):>6s}")
+    rep = Report("bench_locate.py", "Locator kernels against the NumPy/OpenCV they replace",
+                 f"One strip {w}x{h} px, {n} maxima; microseconds per call, best of 7.")
+    rep.table(["kernel vs what it replaces", "kernel µs", "NumPy µs", "gain", "equal"],
+              [[name, f"{t_fast:.1f}", f"{t_ref:.1f}", f"{t_ref / t_fast:.1f}x", bool(same)]
+               for name, t_fast, t_ref, same in rows])
+    rep.write(markdown)
     return 0
 
 

@@ -28,7 +28,7 @@ interpreters, numba cache warm).
 
 Run::
 
-    python benchmarks/bench_model.py [--pe 189 --lambda 0.21] [--all [--budget 300]]
+    python benchmarks/bench_model.py [--pe 189 --lambda 0.21] [--all [--budget 300]] [--markdown PATH]
 """
 
 from __future__ import annotations
@@ -48,11 +48,15 @@ import time
 from pathlib import Path
 
 import numpy as np
+
 import scipy.sparse as sp
 from scipy.integrate import solve_ivp
 
 from heapseg.model import exponential, solve
 from heapseg.model.solver import DEFAULT_Z_CLUSTER, z_faces
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _markdown import Report, add_option  # noqa: E402
 
 
 # ---------------------------------------------------------------------------
@@ -333,7 +337,11 @@ def run_case(pe, lam, budget, all_baselines=False, repeat=10):
     tag = "equal or better accuracy" if e_model <= e_bdf else "model LESS accurate"
     print(f"speed-up model.solve vs scipy BDF march: {t_bdf / t_model:6.1f}x   [{tag}: "
           f"{e_model:.1e} vs {e_bdf:.1e}]", flush=True)
-    out = {"ratio": t_bdf / t_model, "e_model": e_model, "e_bdf": e_bdf}
+    out = {"ratio": t_bdf / t_model, "e_model": e_model, "e_bdf": e_bdf,
+           "rows": [[f"{pe:g}", f"{lam:g}", f"model.solve (defaults, {s.z.size} cells)", f"{t_model * 1e3:.2f}",
+                     f"{e_model:.1e}", "1.0x"],
+                    [f"{pe:g}", f"{lam:g}", "scipy BDF march in x, dense Jacobian, 200 cells", f"{t_bdf * 1e3:.1f}",
+                     f"{e_bdf:.1e}", f"{t_bdf / t_model:.1f}x"]]}
     if not all_baselines:
         return out
     print("1. time-dependent method of lines (2D grid, solve_ivp BDF to steady state):")
@@ -353,6 +361,8 @@ def run_case(pe, lam, budget, all_baselines=False, repeat=10):
         tag = "matched accuracy" if ok else f"NOT matched ({e:.1e} > {e_model:.1e}): ratio is a lower bound"
         print(f"speed-up model.solve vs {name} ({g}): {t / t_model:8.1f}x   [{tag}]")
         out[name] = t / t_model
+        out["rows"].append([f"{pe:g}", f"{lam:g}", f"{name} {g}", f"{t * 1e3:.1f}", f"{e:.1e}",
+                            f"{t / t_model:.1f}x" + ("" if ok else " (lower bound)")])
     return out
 
 
@@ -364,16 +374,27 @@ def main(argv=None):
     ap.add_argument("--budget", type=float, default=300.0,
                     help="with --all: seconds of runs per baseline and case before it stops refining")
     ap.add_argument("--no-process", action="store_true", help="skip the heap-model process timings")
+    add_option(ap)
     args = ap.parse_args(argv)
     cases = list(zip(args.pe, args.lam)) if args.pe else [(189.0, 0.21)]
+    rep = Report("bench_model.py", "model.solve against scipy solutions of the same equations",
+                 "Deposit error on 0 <= x <= 0.99 against a converged reference; best CPU time of repeated "
+                 "runs, one core.")
+    rows = []
     for pe, lam in cases:
-        run_case(pe, lam, args.budget, all_baselines=args.all)
+        rows += run_case(pe, lam, args.budget, all_baselines=args.all)["rows"]
+    rep.table(["Pe", "Λ", "method", "CPU ms", "max deposit error", "time / model.solve"], rows)
     if not args.no_process:
         t, fit = _process_times()
         print(f"\nwhole process (fresh interpreter, warm numba cache, best of 3; wall, CPU in brackets): "
               f"heap-model predict {t['predict']:.2f} s ({t['predict_cpu']:.2f}), "
               f"heap-model fit {t['fit']:.2f} s ({t['fit_cpu']:.2f}) "
               f"(fit: Lambda {fit['lambda']:.3g}, Pe {fit['pe']:.3g}, {fit['nfev']} optimizer evaluations)")
+        rep.table(["whole process", "wall s", "CPU s"],
+                  [["heap-model predict (Pe 189, Λ 0.21)", f"{t['predict']:.2f}", f"{t['predict_cpu']:.2f}"],
+                   ["heap-model fit (50 bins)", f"{t['fit']:.2f}", f"{t['fit_cpu']:.2f}"]],
+                  caption="Whole processes (fresh interpreter, warm numba cache, best of 3):")
+    rep.write(args.markdown)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,8 @@ decode + locate + link and the main process's serial part (stitching, kinematics
 
     python benchmarks/bench_ptv.py [--frames 200] [--long-frames 500] [--repeat 2] [--memory-frames 100,300,1000] [--workdir DIR]
     python benchmarks/bench_ptv.py --scaling-only [--scaling-frames 300,600] [--segment-frames 150]
+
+Either with ``--markdown PATH``: the result tables as markdown too (for benchmarks/README.md).
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ import pandas as pd
 from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _markdown import Report, add_option  # noqa: E402
 from _timers import WRAP, children_cpu as _children_cpu  # noqa: E402
 
 D_PX = 10.0
@@ -250,7 +253,7 @@ def _fit(n1, t1, n2, t2):
     return t1 - n1 * per, per
 
 
-def scaling(work: Path, lengths: tuple[int, int], seg: int, repeat: int = 2) -> None:
+def scaling(work: Path, lengths: tuple[int, int], seg: int, repeat: int = 2, rep: Report | None = None) -> None:
     from heapseg.ptv.segments import OVERLAP, plan
 
     n1, n2 = lengths
@@ -318,6 +321,17 @@ def scaling(work: Path, lengths: tuple[int, int], seg: int, repeat: int = 2) -> 
               f"(speed-up {(serial + w0) / per:.2f}x over one core; Amdahl limit {1 + w0 / serial:.0f}x)")
     print(f"    here, 2 workers: measured {1 / by[(True, 2)][3]:.1f} frames/s wall, "
           f"{2 / by[(True, 2)][5]:.1f} frames/s if both cores were ours (CPU); predicted {1 / (serial + par1 / 2):.1f}")
+    if rep is not None:
+        rep.table(["whole process", "fixed cost T0 wall s", "frames/s", "T0 CPU s", "CPU ms/frame"],
+                  [[name, f"{t0:.2f}", f"{1 / per:.1f}", f"{c0:.2f}", f"{cper * 1e3:.1f}"]
+                   for name, w, t0, per, c0, cper in rows],
+                  caption=f"Fixed cost and steady throughput, T(n) = T0 + n/R: 1200x600 FFV1 clip, d = {D_PX:g} px, "
+                          f"runs of {n1} and {n2} frames in segments of {seg}:")
+        rep.text(f"Scaling model (CPU per frame): decode {dec * 1e3:.1f} ms + locate/link "
+                 f"{(par1 / warm - dec) * 1e3:.1f} ms in a worker, serial {serial * 1e3:.2f} ms in the main "
+                 f"process; serial fraction {f:.4f}, so "
+                 + ", ".join(f"{1 / (serial + w0 * (1 + OVERLAP / 1000) / c):.0f} frames/s on {c} cores"
+                             for c in (1, 2, 16)) + f" (Amdahl limit {1 + w0 / serial:.0f}x).")
 
 
 def main(argv=None):
@@ -335,15 +349,18 @@ def main(argv=None):
     ap.add_argument("--scaling-frames", default="300,600", help="the two run lengths of the split")
     ap.add_argument("--segment-frames", type=int, default=150, help="segment length in the split's runs")
     ap.add_argument("--render-only", action="store_true", help="only make the scaling clip (kept in --workdir)")
+    add_option(ap)
     args = ap.parse_args(argv)
     work = Path(args.workdir or tempfile.mkdtemp(prefix="bench_ptv_"))
+    rep = Report("bench_ptv.py", "heap-ptv track against plain trackpy batch + link")
     if args.scaling or args.scaling_only or args.render_only:
         n1, n2 = (int(v) for v in args.scaling_frames.split(","))
         if args.render_only:
             print(make_clip(work / "scaling", n2))
             return
-        scaling(work, (n1, n2), args.segment_frames, args.repeat)
+        scaling(work, (n1, n2), args.segment_frames, args.repeat, rep)
         if args.scaling_only:
+            rep.write(args.markdown)
             return
     mem_n = [int(v) for v in args.memory_frames.split(",") if v]
     print(f"workdir {work}")
@@ -373,6 +390,10 @@ def main(argv=None):
     print(f"heap-ptv kinematics: us_inlet {kin['us_inlet']:.3f} (truth {truth['us_inlet_px_per_frame']}), "
           f"delta {kin['delta']:.1f} ({truth['delta_px']}), k {kin['k']:.2f} ({truth['k']}), "
           f"rise {kin['rise_velocity']:.4f} ({truth['rise_velocity_px_per_frame']:.4f})")
+    rows = [["heap-ptv track (full: + kinematics, figures)", f"{n / t_ptv:.2f}", n_ptv, f"{a_ptv:.4f}", f"{e_ptv:.4f}",
+             f"{c_ptv / n * 1e3:.1f}"],
+            ["plain trackpy batch + link", f"{n / t_plain:.2f}", n_plain, f"{a_plain:.4f}", f"{e_plain:.4f}",
+             f"{c_plain / n * 1e3:.1f}"]]
     big = max(mem_n + [args.long_frames])
     if mem_n or args.long_frames:
         make_video(work / "long", big, tall=True, trajectories=False)
@@ -384,10 +405,23 @@ def main(argv=None):
         print(f"\nlong video, {nl} frames of 1000x720 px (rising surface): heap-ptv {nl / tl_ptv:.2f} frames/s, "
               f"plain {nl / tl_plain:.2f} frames/s, ratio {tl_plain / tl_ptv:.2f}x; "
               f"u_s RMS heap-ptv {us_error(trl_ptv, lt):.4f}, plain {us_error(trl_plain, lt):.4f}")
+        rows += [[f"heap-ptv track, long video ({nl} frames 1000x720)", f"{nl / tl_ptv:.2f}", "", "",
+                  f"{us_error(trl_ptv, lt):.4f}", ""],
+                 [f"plain trackpy, long video ({nl} frames 1000x720)", f"{nl / tl_plain:.2f}", "", "",
+                  f"{us_error(trl_plain, lt):.4f}", ""]]
+    rep.table(["pipeline", "frames/s (wall)", "links", "correct", "u_s RMS", "CPU ms/frame"], rows,
+              caption=f"{n} frames of {truth['shape'][1]}x{truth['shape'][0]} px, ~{len(traj) // n} beads in view; "
+                      f"fastest of {args.repeat} alternating runs, in process. Ratio heap-ptv / plain "
+                      f"{t_plain / t_ptv:.2f}x.")
+    mem = []
     if mem_n:
         for m in mem_n:
             r, c = peak_memory(work / "long" / "video.avi", m, work / f"out_mem_{m}")
             print(f"peak memory, ptv.track on {m:>5d} frames: main {r:7.1f} MB, largest worker {c:7.1f} MB")
+            mem.append([m, f"{r:.1f}", f"{c:.1f}"])
+    if mem:
+        rep.table(["frames", "main process MB", "largest worker MB"], mem, caption="Peak memory of ptv.track:")
+    rep.write(args.markdown)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,8 @@ Compared in the same process:
 * ``loop-cv2``: ``cv2.circle`` per bead, anti-aliased flat discs without any
   shading (a lower bound for a loop that draws something).
 
-Run: ``python benchmarks/bench_render.py [--repeat N]``; prints ms/frame and ratios.
+Run: ``python benchmarks/bench_render.py [--repeat N] [--markdown PATH]``; prints ms/frame and
+ratios (``--markdown``: the same table as markdown, for benchmarks/README.md).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import time
 import cv2
 import numpy as np
 
+from _markdown import Report, add_option
 from heapseg.synthetic.packing import pack_discs
 from heapseg.synthetic.render import MATERIALS, RenderStyle, _shade, finish_frame, render_frame
 
@@ -75,6 +77,7 @@ def timeit(fn, repeat):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=7)
+    add_option(ap)
     args = ap.parse_args()
     shape = (500, 1000)
     x, y, d, light = beads()
@@ -91,6 +94,12 @@ def main():
     ref = res["loop-numpy (same shading, ss 1)"]
     for k, ms in res.items():
         print(f"  {k:34s} {ms:8.1f} ms/frame   loop-numpy / this = {ref / ms:5.1f}x")
+    rep = Report("bench_render.py", "Bead renderer against a per-bead loop",
+                 f"A {shape[1]}x{shape[0]} px frame, {x.size} beads (d = 10 px +-10 %), wall time, "
+                 f"median of {args.repeat}, one process.")
+    rep.table(["method", "ms/frame", "loop-numpy / this"],
+              [[k, f"{ms:.1f}", f"{ref / ms:.1f}x"] for k, ms in res.items()])
+    rep.write(args.markdown)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,7 @@ warm-up run (compiled kernels cached on disk).  Printed:
 - with ``--cold``: first a run with an empty kernel cache (``NUMBA_CACHE_DIR``: the first
   run after an install) and whether it said on stderr that it was compiling.
 
-    python benchmarks/bench_startup.py [--repeat 5] [--cold] [--workdir DIR]
+    python benchmarks/bench_startup.py [--repeat 5] [--cold] [--workdir DIR] [--markdown PATH]
 
 Run it on an idle machine: wall times on a shared one measure the other load too (the
 CPU times much less so).
@@ -36,6 +36,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _markdown import Report, add_option  # noqa: E402
 from _timers import WRAP, children_cpu as _children_cpu  # noqa: E402
 
 D_PX = 10.0
@@ -156,7 +157,11 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=5, help="warm runs timed (default 5)")
     ap.add_argument("--cold", action="store_true", help="first time a run with an empty kernel cache")
     ap.add_argument("--workdir", default=None, help="where the clip and outputs go (default: a temp folder)")
+    add_option(ap)
     a = ap.parse_args(argv)
+    rep = Report("bench_startup.py", "Fixed cost of heap-ptv track: a warm 20-frame run as a whole process",
+                 f"{N_FRAMES} frames 1200x500 PNG, d = {D_PX:g} px; a fresh process per run after one warm-up. "
+                 "Wall times on a shared machine include the other load; CPU times much less so.")
     work = Path(a.workdir) if a.workdir else Path(tempfile.gettempdir()) / "heapseg_bench_startup"
     work.mkdir(parents=True, exist_ok=True)
     clip = make_clip(work)
@@ -173,12 +178,16 @@ def main(argv=None):
         said = [ln for ln in r.stderr.splitlines() if "compiling" in ln]
         print(f"cold kernel cache (first run after install): wall {w:.2f} s, CPU {c:.2f} s; "
               f"stderr said: {said[0] if said else '(nothing)'}")
+        rep.text(f"Cold kernel cache (first run after install): wall {w:.2f} s, CPU {c:.2f} s.")
     timed(cmd)  # warm-up: the kernels in the cache, the files in the page cache
     runs = [timed(cmd)[:2] for _ in range(max(1, a.repeat))]
     walls, cpus = [r[0] for r in runs], [r[1] for r in runs]
     print(f"\nheap-ptv track, warm, {len(runs)} runs (process + workers):")
     print("  wall  " + "  ".join(f"{w:5.2f}" for w in walls) + f"   best {min(walls):.2f} s, median {statistics.median(walls):.2f} s")
     print("  CPU   " + "  ".join(f"{c:5.2f}" for c in cpus) + f"   best {min(cpus):.2f} s, median {statistics.median(cpus):.2f} s")
+    rep.table(["heap-ptv track, warm", "runs", "best s", "median s"],
+              [["wall", len(runs), f"{min(walls):.2f}", f"{statistics.median(walls):.2f}"],
+               ["CPU (process + workers)", len(runs), f"{min(cpus):.2f}", f"{statistics.median(cpus):.2f}"]])
 
     w0, c0, _ = timed([sys.executable, "-c", "pass"])
     w, c, r = timed([sys.executable, "-c", PHASES] + cmd[-8:])
@@ -197,6 +206,8 @@ def main(argv=None):
     print(f"  {'phase':<64} {'wall s':>7} {'CPU s':>7}  (CPU: main process)")
     for k, v in rows:
         print(f"  {k:<64} {v[0]:7.2f} {v[1]:7.2f}")
+    rep.table(["phase", "wall s", "CPU s (main process)"], [[k, f"{v[0]:.2f}", f"{v[1]:.2f}"] for k, v in rows],
+              caption=f"One instrumented run: wall {w:.2f} s, CPU {c:.2f} s:")
 
     print("\nimports of one run (python -X importtime, cumulative per top-level package):")
     groups = import_groups(clip, out)
@@ -211,6 +222,9 @@ def main(argv=None):
           f"wall {w:.2f} s, CPU {c:.2f} s, {nf:.0f} features/frame")
     for k, v in P.items():
         print(f"  {k:<64} {v[0]:7.2f} {v[1]:7.2f}")
+    rep.text(f"Plain trackpy on the same frames (import, read, tp.batch + tp.link; no kinematics, no figures), "
+             f"one process: wall {w:.2f} s, CPU {c:.2f} s.")
+    rep.write(a.markdown)
     return 0
 
 

@@ -1,6 +1,6 @@
 """Per-frame cost of a synthetic heap-flow video (kinematics, rendering, writing) and its memory.
 
-Run: ``python benchmarks/bench_video.py [--frames N]``.  Prints milliseconds per
+Run: ``python benchmarks/bench_video.py [--frames N] [--markdown PATH]``.  Prints milliseconds per
 frame for the default 540x1000 video (~3000 beads) and, as the obvious
 alternative to streaming, the peak memory of holding all frames in a list.
 """
@@ -13,6 +13,7 @@ import time
 import tracemalloc
 from pathlib import Path
 
+from _markdown import Report, add_option
 from heapseg.synthetic.flow import HeapFlow
 from heapseg.synthetic.video import HeapVideo
 from heapseg.synthetic.writers import write_video
@@ -27,6 +28,7 @@ def per_frame(fn, n):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--frames", type=int, default=100)
+    add_option(ap)
     args = ap.parse_args(argv)
     n = args.frames
     v = HeapVideo(n_frames=max(n, 2), D=0.056, sd=0.5, seed=1)
@@ -62,6 +64,16 @@ def main(argv=None):
     held = peak(lambda: list(v.frames(0, k)))
     print(f"peak memory, {k} frames: streaming {stream:.1f} MB, list of frames {held:.1f} MB "
           f"(x{held / stream:.1f}; grows with the frame count, streaming does not)")
+    rep = Report("bench_video.py", "Synthetic heap-flow video: cost per frame and memory",
+                 f"Video {v.shape[1]}x{v.shape[0]} px, {st.x.size} beads, {n} frames, wall time, one process.")
+    rep.table(["stage", "ms/frame"],
+              [["kinematics, relaxation on", f"{t_kin:.2f}"],
+               ["kinematics, relaxation off", f"{t_kin0:.2f}"],
+               ["kinematics + rendering", f"{t_all:.2f}"],
+               ["+ FFV1 AVI + trajectories", f"{t_w:.2f}"]])
+    rep.table(["frames held", "streaming MB", "list of frames MB"],
+              [[k, f"{stream:.1f}", f"{held:.1f}"]], caption=f"Peak memory (tracemalloc), {k} frames:")
+    rep.write(args.markdown)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,9 @@
 """Species labelling on every synthetic look: the numbers of docs/species.md.
 
-    .venv/bin/python benchmarks/species_looks.py [POLARITY] > /tmp/species_looks.md
+    .venv/bin/python benchmarks/species_looks.py [POLARITY] [--markdown PATH]
+
+(the tables are markdown on stdout; ``--markdown PATH`` also writes them to PATH with the
+command that made them, for benchmarks/README.md)
 
 POLARITY is the locator's (default "any": centres of radial symmetry; "both" was the
 locator of the first version of these tables).
@@ -25,7 +28,8 @@ from heapseg.ptv.locate import LocateParams, locate_array
 from heapseg.synthetic.looks import LOOKS, TUNING_LOOKS, render_mixed, render_pure
 
 D = 10.0
-LP = LocateParams(D, polarity=sys.argv[1] if len(sys.argv) > 1 else "any")
+ARGS = [a for i, a in enumerate(sys.argv[1:]) if a != "--markdown" and (i == 0 or sys.argv[i] != "--markdown")]
+LP = LocateParams(D, polarity=ARGS[0] if ARGS else "any")
 
 
 def interior(img, x, y):
@@ -123,5 +127,25 @@ def main():
     table("Unsupervised (c0 = 0.5), located beads, all looks", rel["unsup"])
 
 
+def run() -> int:
+    """main(), its stdout also written to ``--markdown PATH`` when given."""
+    import contextlib
+    import io
+
+    from _markdown import Report
+
+    if "--markdown" not in sys.argv[1:-1]:
+        return main()
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        main()
+    sys.stdout.write(buf.getvalue())
+    rep = Report("species_looks.py", "Species labelling on every synthetic look",
+                 f"Locator polarity {LP.polarity!r}; d = {D:g} px.")
+    rep.text(buf.getvalue())
+    rep.write(sys.argv[sys.argv.index("--markdown") + 1])
+    return 0
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run())

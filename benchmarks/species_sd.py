@@ -18,6 +18,8 @@ POLARITY (default "any"), i.e. the tracker's own reference-trained labels and ``
 per row, then measure_segregation (whose interval includes the labelling uncertainty).
 ``bg``: subtract the static background (the empty cell: the look's backdrop rendered without
 beads, mean of four noise draws), as ``heap-ptv track --background`` does.
+
+Either form takes ``--markdown PATH``: the result as a markdown table too (benchmarks/README.md).
 """
 
 from __future__ import annotations
@@ -116,6 +118,7 @@ def main(out, look="steel-clearglass-dark-frontal", n1=3300):
     print("species labels", res["species_labels"], flush=True)
     (out / "result.json").write_text(json.dumps(res, indent=1, default=float))
     print(json.dumps(res, indent=1, default=float))
+    return res
 
 
 def main_wired(out, look, n1, polarity="any", bg=""):
@@ -157,10 +160,35 @@ def main_wired(out, look, n1, polarity="any", bg=""):
            "labels_as_certain": {"sd": hard.sd, "sd_ci": list(hard.sd_ci)}}
     (out / f"result-wired-{polarity}{'-bg' if background else ''}.json").write_text(json.dumps(res, indent=1, default=float))
     print(json.dumps(res, indent=1, default=float))
+    return res
+
+
+def markdown(res, path) -> None:
+    """The result of either form as a markdown table (S_D in px against the set value)."""
+    from _markdown import Report
+
+    rep = Report("species_sd.py", "S_D of a glass-steel video with segregation, by labelling",
+                 f"Look {res['look']}, {res['n_frames']} frames, S_D set to {res['sd_set_px']:g} px.")
+    rows = [["exact trajectories", "", f"{res['exact']['sd']:.3f}"]]
+    for key in ("tracker_labels", "species_labels", "with_p_light", "labels_as_certain"):
+        if key in res:
+            r = res[key]
+            rows.append([key.replace("_", " "), f"{r['accuracy']:.4f}" if "accuracy" in r else "", f"{r['sd']:.3f}"])
+    if "accuracy" in res:
+        rows[1][1] = f"{res['accuracy']:.4f}"
+    rep.table(["labels", "right (per detection)", "S_D px"], rows)
+    rep.write(path)
 
 
 if __name__ == "__main__":
-    if len(sys.argv) > 4 and sys.argv[4] == "wired":
-        main_wired(sys.argv[1], sys.argv[2], int(sys.argv[3]), *(sys.argv[5:7]))
+    argv = sys.argv[1:]
+    md = None
+    if "--markdown" in argv:
+        i = argv.index("--markdown")
+        md, argv = argv[i + 1], argv[:i] + argv[i + 2:]
+    if len(argv) > 3 and argv[3] == "wired":
+        res = main_wired(argv[0], argv[1], int(argv[2]), *(argv[4:6]))
     else:
-        main(*sys.argv[1:2], *(sys.argv[2:3]), *(int(v) for v in sys.argv[3:4]))
+        res = main(*argv[0:1], *(argv[1:2]), *(int(v) for v in argv[2:3]))
+    if md:
+        markdown(res, md)
