@@ -7,6 +7,9 @@ by hand.
     rep = Report("bench_render.py", "Bead renderer against a per-bead loop", note="...")
     rep.table(["method", "ms/frame"], [["render_frame", "12.3"]])
     rep.write(args.markdown)            # no-op when the option was not given
+
+Run as a script, it copies every benchmarks/results/*.md into benchmarks/README.md
+(between its markers).
 """
 
 from __future__ import annotations
@@ -67,7 +70,7 @@ class Report:
         head = [f"### {self.title}", "", f"`{cmd}` ({machine()})", ""]
         if self.note:
             head += [self.note, ""]
-        return "\n".join(head) + "\n".join(self.parts)
+        return "\n".join(head) + "\n" + "\n".join(self.parts)   # parts end in a newline: blank lines between
 
     def write(self, path) -> None:
         if path is None:
@@ -76,3 +79,22 @@ class Report:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(self.render())
         print(f"markdown table written to {path}", file=sys.stderr)
+
+
+BEGIN, END = "<!-- tables:begin (python benchmarks/_markdown.py) -->", "<!-- tables:end -->"
+
+
+def assemble(readme: Path, results: Path) -> None:
+    """Put every ``results/*.md`` (in name order) between the markers of ``readme``."""
+    text = readme.read_text()
+    if BEGIN not in text or END not in text:
+        raise SystemExit(f"{readme}: markers {BEGIN!r} ... {END!r} missing")
+    tables = "\n".join(p.read_text().rstrip() + "\n" for p in sorted(results.glob("*.md")))
+    head, rest = text.split(BEGIN, 1)
+    readme.write_text(head + BEGIN + "\n\n" + tables + "\n" + END + rest.split(END, 1)[1])
+
+
+if __name__ == "__main__":
+    here = Path(__file__).resolve().parent
+    assemble(here / "README.md", here / "results")
+    print(f"{here / 'README.md'}: tables of {len(list((here / 'results').glob('*.md')))} runs", file=sys.stderr)

@@ -172,9 +172,16 @@ def main(argv=None) -> int:
     rows = {k: (ms[k], outs[k]) for k in fns if k != "ptv locate_array (no DataFrame)"}
     t_arr = ms["ptv locate_array (no DataFrame)"]
     print(f"\n{'method':36s} {'CPU ms/frame':>13s} {'vs fast':>8s} {'features/frame':>15s}")
+    md = []
     for name, (t, out) in rows.items():
         print(f"{name:36s} {t:13.2f} {t / t_new:7.2f}x {np.mean([len(o) for o in out]):15.0f}")
+        md.append([name, f"{t:.2f}", f"{t / t_new:.2f}x", f"{np.mean([len(o) for o in out]):.0f}"])
     print(f"{'ptv locate_array (no DataFrame)':36s} {t_arr:13.2f} {t_arr / t_new:7.2f}x")
+    md.append(["ptv locate_array (no DataFrame)", f"{t_arr:.2f}", f"{t_arr / t_new:.2f}x", ""])
+    rep = Report("bench_locate.py", "Locating per frame: fast path, its reference, trackpy.locate",
+                 f"{len(frames)} frames {frames[0].shape[1]}x{frames[0].shape[0]} px, d = {D_PX:g} px, "
+                 f"{len(strips)} strips of the band; CPU time, best of {a.repeat}, methods interleaved.")
+    rep.table(["method", "CPU ms/frame", "vs fast", "features/frame"], md)
     same, dn, n = agreement(ref, new)
     print(f"\nfast vs reference: {same:.4%} of {n} reference features within 0.01 px, "
           f"count difference {dn} ({dn / max(n, 1):.4%}); speed-up {t_ref / t_new:.2f}x")
