@@ -1,6 +1,6 @@
 """Benchmark: model.solve against scipy.integrate.solve_ivp solutions of the same equations.
 
-The alternative the issue names (always run): **a scipy BDF march in x with a
+The obvious alternative (always run): **a scipy BDF march in x with a
 dense Jacobian** -- the z discretisation (finite volumes on model.solve's own
 clustered cells, central fluxes, the no-flux condition 4.3 at the surface and
 the zero segregation + diffusion flux across the bottom half cell with
@@ -195,7 +195,7 @@ def mol_x_march(pe, lam, c0=0.5, k=2.3, nz=100, x_end=0.99, rtol=1e-6, atol=1e-9
 
 def bdf_x_march_dense(pe, lam, c0=0.5, k=2.3, nz=200, x_end=0.99, rtol=1e-6, atol=1e-9,
                       sparse=False):
-    """The issue's alternative: the z discretisation as an ODE in x, solve_ivp BDF,
+    """The obvious alternative: the z discretisation as an ODE in x, solve_ivp BDF,
     dense finite-difference Jacobian (``sparse=True``: tridiagonal jac_sparsity)."""
     op = _ZOperator(pe, lam, nz, k)
     U = op.U

@@ -10,7 +10,7 @@ plain tracks are analysed with the same ``ptv.fields`` code, in the true surface
 frame, so only tracking differs).  Peak memory of ``ptv.track`` is measured in fresh
 subprocesses for two video lengths.
 
-Scaling (``--scaling``, the issue-14 split; ``--scaling-only`` skips the rest): whole
+Scaling (``--scaling``; ``--scaling-only`` skips the rest): whole
 ``heap-ptv track`` processes on a 1200x600 FFV1 clip (~2000 beads, d = 10 px) at two
 lengths, each in ``--segment-frames`` segments, with 1 and 2 workers, and whole plain-trackpy
 processes (``tp.batch(processes=N)`` + ``tp.link`` + ``filter_stubs``) on the same frames.  A
@@ -173,7 +173,7 @@ def peak_memory(video_path: Path, n: int, out: Path) -> tuple[float, float]:
     return r / 1024, c / 1024
 
 
-# --- fixed cost and steady throughput, 1 and 2 workers (issue 14) ------------------------
+# --- fixed cost and steady throughput, 1 and 2 workers -----------------------------------
 
 def make_clip(folder: Path, n_frames: int) -> Path:
     """A 1200x600 FFV1 clip of ``n_frames`` (made once, kept in ``folder``; the surface starts

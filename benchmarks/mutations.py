@@ -1,4 +1,4 @@
-"""Planted defects: does the test suite fail for real defects? (issue 17)
+"""Planted defects: does the test suite fail for real defects?
 
 Each defect is a small edit of the source text, applied to a temporary copy of the
 tree (never to the tree itself); the selected test files are run there with the copy
