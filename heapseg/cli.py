@@ -6,6 +6,9 @@
                                               heap-synth, then run the chain on it
     heapseg batch CAMPAIGN --out DIR          every experiment of a campaign on Dask
                                               distributed (heapseg/batch.py)
+    heapseg inspect EXPERIMENT.toml --out DIR overlays of every input, inspect.html and
+                                              geometry.html, in seconds (heapseg/inspect.py)
+    heapseg geometry IMAGE_OR_VIDEO --out DIR geometry.html: click the surface, box and a bead
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from heapseg.errors import CliParser, cli_terms, run_cli
+from heapseg.errors import CliParser, cli_terms, positive_int, run_cli
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -52,12 +55,52 @@ def _parser() -> argparse.ArgumentParser:
                                        "(default: a LocalCluster on this machine)")
     b.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (default 2)")
     b.add_argument("--no-fit", action="store_true", help="skip the least-squares fit of Pe and Lambda")
+    # --- heapseg inspect / geometry (heapseg/inspect.py, heapseg/geometry_page.py) ---
+    i = sub.add_parser("inspect", help="overlays of every input with the TOML's geometry (seconds)",
+                       description="Validate EXPERIMENT as heapseg run does, then draw its inputs with the "
+                                   "geometry the TOML gives: the still with surface, box, bins and c_l per bin; "
+                                   "the references with the box; the video's first and last frames with the "
+                                   "surface as tracked, the band, the detections of a few frames by species, "
+                                   "their displacements and the detected surface. Writes OUT/*.png, "
+                                   "OUT/inspect.html and OUT/geometry.html. Exit status 1 if a problem was found.")
+    i.add_argument("experiment", type=Path, help="experiment description, TOML")
+    i.add_argument("--out", type=Path, required=True, help="output folder")
+    i.add_argument("--frames", type=positive_int, default=4, help="frames tracked at each end of the video "
+                                                                  "(default 4)")
+    g = sub.add_parser("geometry", help="geometry.html: click the surface, box and a bead on an image",
+                       description="Write OUT/geometry.html, one self-contained page (works from file://) showing "
+                                   "IMAGE (a still: [deposit] surface, below, height) or a frame of a video "
+                                   "([video] surface), where clicks give the TOML lines, diameter_px included.")
+    g.add_argument("image", type=Path, help="deposit still, or video / TIFF stack / folder of frames")
+    g.add_argument("--out", type=Path, required=True, help="output folder")
+    g.add_argument("--frame", type=int, default=0, help="video frame shown (default 0)")
     return p
+
+
+def _inspect_commands(args) -> int:
+    if args.command == "geometry":
+        from heapseg.geometry_page import image_for_page, write_geometry_page
+
+        args.out.mkdir(parents=True, exist_ok=True)
+        page = write_geometry_page(args.out / "geometry.html", [image_for_page(args.image, args.frame)])
+        print(f"geometry: {page}")
+        return 0
+    from heapseg.inspect import inspect_experiment
+
+    res = inspect_experiment(args.experiment, args.out, n_frames=args.frames)
+    for p in res.problems:
+        print(f"heapseg inspect: {p.severity}: {p.picture}: {' '.join(p.message.split())}", file=sys.stderr)
+    print(f"inspect: {res.html}  ({len(res.pictures)} pictures, {res.seconds:.1f} s)")
+    if res.geometry_html is not None:
+        print(f"         {res.geometry_html}")
+    return 0 if res.ok else 1
 
 
 @cli_terms({"out": "--out"})
 def _main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    if args.command in ("inspect", "geometry"):
+        return _inspect_commands(args)
     if args.command == "batch":
         from heapseg.batch import run_campaign
 
