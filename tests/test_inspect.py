@@ -1,0 +1,129 @@
+"""heapseg inspect: overlays of every input, validation drawn on its picture (small synthetic experiment)."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from heapseg.synthetic.experiment import dumps_toml
+
+pytestmark = pytest.mark.xdist_group("inspect")
+
+
+@pytest.fixture(scope="module")
+def small_experiment(tmp_path_factory) -> Path:
+    from heapseg.synthetic.experiment import ExperimentSetup, write_experiment
+
+    out = tmp_path_factory.mktemp("inspect") / "exp"
+    write_experiment(out, ExperimentSetup(n_frames=8, profile="logistic", seed=2), progress=False)
+    return out / "experiment.toml"
+
+
+def _variant(toml: Path, name: str, edit) -> Path:
+    data = tomllib.loads(toml.read_text())
+    edit(data)
+    p = toml.parent / name
+    p.write_text(dumps_toml(data))
+    return p
+
+
+def test_inspect_writes_every_overlay_and_one_page(small_experiment, tmp_path):
+    from heapseg.inspect import inspect_experiment
+
+    res = inspect_experiment(small_experiment, tmp_path / "out")
+    assert res.ok, [p.message for p in res.problems]
+    assert set(res.pictures) == {"deposit", "heavy_ref", "light_ref", "video_first", "video_last"}
+    for p in res.pictures.values():
+        assert p.is_file() and p.stat().st_size > 10_000
+    page = res.html.read_text()
+    # self-contained: every picture embedded, the TOML's values beside them, no external resource
+    assert page.count("data:image/png;base64,") == 5
+    assert "[deposit] surface" in page and "[video] diameter_px" in page
+    assert not re.search(r"(src|href)=['\"]https?:", page)
+    # the measured facts: species by colour with their confidence, the detected repose angle
+    f = res.facts["video_first"]
+    assert f["detections (first frame)"] > 500
+    assert "light" in f["by species"] and "heavy" in f["by species"]
+    assert float(f["mean species confidence"]) > 0.8
+    assert abs(float(res.facts["deposit"]["detected repose angle"].rstrip("°")) - 20.0) < 1.5
+    geo = res.geometry_html.read_text()
+    assert "<script src" not in geo and "http" not in geo.split("<script id=\"config\"")[0]
+    assert '"key": "deposit"' in geo and '"key": "video"' in geo
+
+
+def test_wrong_video_surface_is_flagged_on_its_picture(small_experiment, tmp_path):
+    """A [video] surface line 80 px below the beads' top passes load_experiment; inspect flags it, on the
+    first-frame picture, in the page and the command's exit status."""
+    from heapseg.cli import main
+
+    def lower(d):
+        s = d["video"]["surface"]
+        d["video"]["surface"] = [s[0], s[1] + 80.0, s[2], s[3] + 80.0]
+        d.pop("deposit")
+    bad = _variant(small_experiment, "wrong_surface.toml", lower)
+    out = tmp_path / "bad"
+    assert main(["inspect", str(bad), "--out", str(out), "--frames", "3"]) == 1
+    page = (out / "inspect.html").read_text()
+    sec = page[page.index("<section id='video_first'>"):]
+    sec = sec[:sec.index("</section>")]
+    assert re.search(r"\[video\] surface lies (7\d|8\d) px \(\d\.\d bead diameters\) below the beads", sec)
+    # drawn: the flagged line in the picture's red (the issue colour) on top of the frame
+    import cv2
+
+    img = cv2.imread(str(out / "video_first.png"))
+    red = (img[..., 2] > 220) & (img[..., 1] < 60) & (img[..., 0] < 60)
+    assert red.sum() > 2000
+
+
+def test_validation_message_of_the_run_is_drawn(small_experiment, tmp_path):
+    """What load_experiment refuses (a deposit surface point outside the image) is recorded with its source
+    and marked on the deposit picture; the other pictures are still drawn."""
+    from heapseg.inspect import inspect_experiment
+
+    def outside(d):
+        d["deposit"].pop("box")
+        d["deposit"]["surface"] = [40.0, 45.0, 1200.0, 480.0]
+        d.pop("video")
+    res = inspect_experiment(_variant(small_experiment, "outside.toml", outside), tmp_path / "o")
+    run = [p for p in res.problems if p.source == "load_experiment"]
+    assert len(run) == 1 and run[0].picture == "deposit"
+    assert "outside the 1000x720 px image" in run[0].message and run[0].points == [[1200.0, 480.0]]
+    assert not res.ok and "deposit" in res.pictures and "heavy_ref" in res.pictures
+
+
+def test_deposit_surface_in_the_air(small_experiment, tmp_path):
+    from heapseg.inspect import inspect_experiment
+
+    def up(d):
+        d["deposit"].pop("box")
+        s = d["deposit"]["surface"]
+        d["deposit"]["surface"] = [s[0], s[1] - 40.0, s[2], s[3] - 40.0]
+        d["deposit"]["below"] += 40.0
+        d.pop("video")
+    res = inspect_experiment(_variant(small_experiment, "air.toml", up), tmp_path / "a", geometry_page=False)
+    msgs = [p.message for p in res.problems if p.picture == "deposit"]
+    assert any("above the beads (in the air)" in m for m in msgs), msgs
+
+
+def test_plot_functions_make_their_own_axes(small_experiment):
+    """heapseg.plot: ax=None -> an Agg figure without pyplot; an ax given is drawn on and returned."""
+
+    import pandas as pd
+    from matplotlib.figure import Figure
+
+    from heapseg import plot
+    from heapseg.experiment import load_experiment
+
+    exp = load_experiment(small_experiment)
+    img = np.zeros((720, 1000))
+    ax = plot.geometry(img, exp.deposit)
+    assert isinstance(ax.figure, Figure) and len(ax.lines) >= 3
+    tracks = pd.DataFrame({"frame": [0, 0, 1, 1], "particle": [1, 2, 1, 2], "x": [10., 20., 12., 21.],
+                           "y": [10., 10., 11., 10.], "species": ["light", "heavy"] * 2,
+                           "species_conf": [0.9, 0.6, 0.9, 0.6]})
+    assert plot.detections(None, tracks, ax=ax) is ax
+    assert plot.geometry(img, exp.video).lines
