@@ -543,3 +543,49 @@ def _write_html(res: InspectResult, name, source: Path) -> Path:
     p = res.out / "inspect.html"
     p.write_text("".join(h))
     return p
+
+
+def measured_on_figure(exp, out) -> Path | None:
+    """``OUT/measured_on.png`` for the run's report: the deposit box the run used on the still (from
+    ``deposit/deposit.json``) and the tracks of a few frames on the first tracked frame (from
+    ``ptv/tracks.parquet``); None when the run has neither."""
+    import json
+
+    import pandas as pd
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from heapseg import imaging, plot, ptv
+
+    out = Path(out)
+    dep_json, tracks_pq = out / "deposit" / "deposit.json", out / "ptv" / "tracks.parquet"
+    panels = []
+    if exp.deposit is not None and dep_json.is_file():
+        panels.append("deposit")
+    if exp.video is not None and tracks_pq.is_file():
+        panels.append("video")
+    if not panels:
+        return None
+    fig = Figure(figsize=(8.0 * len(panels), 6.0), dpi=90)
+    FigureCanvasAgg(fig)
+    for k, what in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), k + 1)
+        if what == "deposit":
+            info = json.loads(dep_json.read_text())
+            img = imaging.read_grey(exp.deposit.image, "[deposit] image", progress=False).normalised
+            setup = _Dep(None, None, None, tuple(np.ravel(info["surface"])) if info.get("surface") else None,
+                         None, None, tuple(map(tuple, info["box"])), None, int(info.get("n_bins", exp.deposit.bins)))
+            plot.geometry(img, setup, ax=ax)
+            ax.set_title("deposit: the box measured (deposit/deposit.json)")
+        else:
+            frames = pd.read_parquet(tracks_pq, columns=["frame"])["frame"]
+            f0 = int(frames.min())
+            near = sorted(frames[frames >= f0].unique())[:4]
+            tr = pd.read_parquet(tracks_pq, filters=[("frame", "in", [int(f) for f in near])])
+            v = ptv.open_video(exp.video.path)
+            img = next(iter(v.frames([f0])))[1]
+            plot.detections(img, tr, ax=ax, frame_no=f0, magnify=3.0)
+            ax.set_title(f"video: tracks of frames {near[0]}-{near[-1]} on frame {f0} (ptv/tracks.parquet)")
+    path = out / "measured_on.png"
+    fig.savefig(path, dpi=fig.dpi)
+    return path

@@ -121,6 +121,16 @@ def write_report(exp, out) -> Path:
     """Write ``OUT/report.md`` and ``OUT/report.html`` (figures embedded); return the .md path."""
     out = Path(out)
     figs = [(rel, cap) for rel, cap in FIGURES if (out / rel).exists()]
+    try:  # what was measured on: the box on the still, tracks on one frame (heapseg/inspect.py)
+        from heapseg.inspect import measured_on_figure
+
+        if measured_on_figure(exp, out) is not None:
+            figs.insert(0, ("measured_on.png", "What was measured on: the deposit box on the still, "
+                                               "detections and tracks on one video frame"))
+    except Exception as exc:  # noqa: BLE001 -- an illustration: never fails the report
+        import warnings
+
+        warnings.warn(f"report: measured_on.png not drawn ({type(exc).__name__}: {exc})", stacklevel=2)
     rows = _rows(out)
     sp = _species_row(out)
     if sp is not None:

@@ -127,3 +127,26 @@ def test_plot_functions_make_their_own_axes(small_experiment):
                            "species_conf": [0.9, 0.6, 0.9, 0.6]})
     assert plot.detections(None, tracks, ax=ax) is ax
     assert plot.geometry(img, exp.video).lines
+
+
+def test_report_shows_what_was_measured_on(small_experiment, tmp_path):
+    """report.html's first figure: the run's box on the still, its tracks on one frame."""
+    import json
+
+    from heapseg import imaging, ptv
+    from heapseg.experiment import load_experiment
+    from heapseg.report import write_report
+
+    exp = load_experiment(small_experiment)
+    d = exp.deposit
+    (tmp_path / "deposit").mkdir()
+    (tmp_path / "ptv").mkdir()
+    r = imaging.measure_deposit(d.image, d.heavy_ref, d.light_ref, box=[list(q) for q in d.box], bins=d.bins)
+    (tmp_path / "deposit" / "deposit.json").write_text(json.dumps(r.to_json()))
+    v = ptv.open_video(exp.video.path, "0:3")
+    tr = ptv.track_frames(np.stack([f for _, f in v.frames()]), 10.0, surface=exp.video.surface, workers=0)
+    tr.attrs = {}
+    tr.to_parquet(tmp_path / "ptv" / "tracks.parquet")
+    html = write_report(exp, tmp_path).with_suffix(".html").read_text()
+    assert (tmp_path / "measured_on.png").stat().st_size > 10_000
+    assert "<h2>What was measured on" in html
