@@ -91,16 +91,6 @@ class InspectResult:
 
 # --- geometry helpers ---------------------------------------------------------------------
 
-def _public(mod, *names):
-    """The first of ``names`` the package exports (a rename behind the namespace keeps working)."""
-    for n in names:
-        try:
-            return getattr(mod, n)
-        except AttributeError:
-            continue
-    raise AttributeError(f"{mod.__name__} has none of {names}")
-
-
 def surface_offset_px(given, detected) -> float:
     """Mean distance (pixels, along the detected surface's normal; > 0: ``given`` lies below, in the
     beads) of the ``given`` line from the ``detected`` one over their common columns."""
@@ -216,7 +206,6 @@ def _fmt(v):
 
 def _deposit(res: InspectResult, exp, dep, dpx, out: Path):
     from heapseg import imaging, plot
-    from heapseg.geometry import Surface
 
     grey = imaging.read_grey(dep.image, "[deposit] image", progress=False)
     img = grey.normalised
@@ -232,7 +221,7 @@ def _deposit(res: InspectResult, exp, dep, dpx, out: Path):
     # the surface the imaging step detects, and the given line against it
     detected = alpha = None
     try:
-        detected, alpha = _public(imaging, "detect_free_surface", "detect_surface")(grey)
+        detected, alpha = imaging.detect_free_surface(grey)
         res.facts["deposit"] = {"detected surface": _fmt([detected.x0, detected.y0, detected.x1, detected.y1]),
                                 "detected repose angle": f"{alpha:.1f}°"}
     except InputError as exc:
@@ -319,7 +308,7 @@ def _video(res: InspectResult, vid, raw_video: dict, refs, out: Path, n_frames: 
     params = ptv.TrackParams(d, polarity=str(polarity), workers=0, min_length=2,
                              background=None if not bg else str(base / bg))
     loc = ptv.LocateParams(d, polarity=str(polarity) if polarity != "any" else "any")
-    from_positions = _public(ptv, "surface_from_positions", "detect_surface")
+    from_positions = ptv.surface_from_positions
 
     def detect(fs):
         xy = [ptv.locate_frame(f, loc)[["x", "y"]].to_numpy() for f in fs]
