@@ -35,6 +35,7 @@ import math
 import sys
 import time
 import tomllib
+import warnings
 from pathlib import Path
 
 from .errors import InputError, require_file
@@ -47,10 +48,14 @@ __all__ = ["COLUMNS", "load_campaign", "run_campaign", "read_row", "campaign_fig
 #: pe_fit: least squares on the deposit (heap-model fit); S_D with its 95 %
 #: interval, D, delta, q: PTV (heap-ptv track / segregation, SI units when the
 #: experiment gives px_size and fps); rms: deposit against theory (compare);
-#: R_D: rho_heavy / rho_light from the TOML.
+#: R_D: rho_heavy / rho_light from the TOML.  q_used, S_D_used, D_used, delta_used with
+#: q_source and S_D_source: the inputs that entered pe and lambda (comparison.json) and where
+#: each came from (given, measured, eq. 3.4); sd_fit: S_D = lambda_fit delta^2 / L (fit.json);
+#: warnings: every warning of the experiment's run, "; "-separated.
 COLUMNS = ["name", "status", "error", "R_D", "q", "pe", "lambda", "lambda_fit", "lambda_fit_lo",
-           "lambda_fit_hi", "pe_fit", "S_D", "S_D_lo", "S_D_hi", "D", "delta", "rms", "rms_fit",
-           "units", "seconds", "experiment"]
+           "lambda_fit_hi", "pe_fit", "sd_fit", "S_D", "S_D_lo", "S_D_hi", "D", "delta",
+           "q_used", "q_source", "S_D_used", "S_D_source", "D_used", "delta_used", "rms", "rms_fit",
+           "units", "warnings", "seconds", "experiment"]
 
 _MARK = "batch.json"
 
@@ -174,8 +179,14 @@ def read_row(out: Path, toml: Path | None = None) -> dict:
         for key, col in (("D", "D"), ("delta", "delta")):
             if row[col] is None and isinstance(inp.get(key), dict):
                 row[col] = _f(inp[key].get("value"))
+        for key in ("q", "S_D", "D", "delta"):  # what entered Pe and Lambda, and from where
+            e = inp.get(key) if isinstance(inp.get(key), dict) else {}
+            row[f"{key}_used"] = _f(e.get("value"))
+            if f"{key}_source" in row:
+                row[f"{key}_source"] = e.get("source")
     if fit:
         row["lambda_fit"], row["pe_fit"], row["rms_fit"] = _f(fit.get("lambda")), _f(fit.get("pe")), _f(fit.get("rms"))
+        row["sd_fit"] = _f(fit.get("sd"))
         ci = fit.get("lambda_ci")
         if isinstance(ci, (list, tuple)) and len(ci) == 2:
             row["lambda_fit_lo"], row["lambda_fit_hi"] = _f(ci[0]), _f(ci[1])
@@ -200,7 +211,9 @@ def run_one(toml: str, out: str, name: str, fit: bool = True) -> dict:
     status, error = "ok", None
     out.mkdir(parents=True, exist_ok=True)
     (out / _MARK).unlink(missing_ok=True)
-    with open(out / "batch.log", "w") as log, contextlib.redirect_stderr(log):
+    with open(out / "batch.log", "w") as log, contextlib.redirect_stderr(log), \
+            warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         try:
             run_experiment(toml, out, fit=fit, log=log)
             missing = [f for f in _expected(toml, fit) if not (out / f).is_file()]
@@ -211,9 +224,27 @@ def run_one(toml: str, out: str, name: str, fit: bool = True) -> dict:
             print(f"[batch] failed: {error}", file=log)
     row = read_row(out, toml)
     row.update(name=name, status=status, error=error, seconds=round(time.perf_counter() - t0, 2),
-               experiment=str(toml))
+               experiment=str(toml), warnings=_warning_text(out / "batch.log", caught))
     write_json(out / _MARK, {"status": status, "sha256": _sha(toml), "fit": fit, "row": row})
     return row
+
+
+def _warning_text(log: Path, caught) -> str | None:
+    """Every warning of a run: the step log's ``warning:`` lines and the warnings raised, once each."""
+    seen = []
+    try:
+        lines = log.read_text().splitlines()
+    except OSError:
+        lines = []
+    for line in lines:
+        if "warning: " in line:
+            seen.append(line.split("warning: ", 1)[1].strip())
+    for w in caught:
+        if issubclass(w.category, (DeprecationWarning, PendingDeprecationWarning, ResourceWarning)):
+            continue
+        seen.append(" ".join(str(w.message).split()))
+    out = list(dict.fromkeys(t for t in seen if t))
+    return "; ".join(out) or None
 
 
 def _done(toml: Path, out: Path, fit: bool) -> dict | None:
@@ -295,6 +326,9 @@ def run_campaign(campaign, out, *, scheduler: str | None = None, workers: int = 
                 msg = "ok" if row["status"] == "ok" else f"FAILED: {row['error']}"
                 print(f"[batch] {done}/{len(todo)} {keys[i]}: {msg} ({row.get('seconds') or 0:.1f} s; "
                       f"{time.perf_counter() - t0:.0f} s elapsed)", file=log, flush=True)
+                for text in (row.get("warnings") or "").split("; "):
+                    if text:
+                        print(f"[batch] {keys[i]}: warning: {text}", file=log, flush=True)
     ordered = [rows[i] for i in range(n)]
     write_csv(ordered, out / "campaign.csv")
     from .io import save_figure

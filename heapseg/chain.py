@@ -122,10 +122,7 @@ def _step(name: str, input, log):
 def _deposit_step(exp: Experiment, folder: Path):
 
     d = exp.deposit
-    kw = {"box": [list(p) for p in d.box]} if d.box is not None else {
-        "surface": d.surface, "below": d.below, "height": d.height,
-        "columns": list(d.columns) if d.columns is not None else None}
-    res = measure_deposit(d.image, d.heavy_ref, d.light_ref, bins=d.bins, px_size=exp.px_size, **kw)
+    res = measure_deposit(d.image, d.heavy_ref, d.light_ref, bins=d.bins, px_size=exp.px_size, **d.box_options())
     with output_dir(folder) as tmp:
         res.profile.to_csv(tmp / "deposit.csv", index=False)
         write_json(tmp / "deposit.json", res.to_json())
@@ -138,8 +135,8 @@ def _video_params(exp: Experiment):
 
     v = exp.video
     raw = _raw_table(exp, "video")
-    polarity = getattr(v, "polarity", None) or raw.get("polarity") or "bright"
-    background = getattr(v, "background", None) or raw.get("background")
+    polarity = v.polarity
+    background = raw.get("background")
     if background is not None:
         background = Path(exp.source).parent / background
         if not background.is_file():
@@ -166,6 +163,13 @@ def _c_feed(exp: Experiment):
     if "c0" not in _raw_table(exp, "particles"):
         return None
     return exp.c0 if 0.0 < exp.c0 < 1.0 else None
+
+
+def _kinematics_file(ptv_dir: Path) -> dict:
+    """``ptv/kinematics.json`` (with the segregation step's S_D), named as in the output folder."""
+    kin = load_kinematics(ptv_dir / "kinematics.json")
+    kin["_path"] = "ptv/kinematics.json"
+    return kin
 
 
 def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
@@ -206,18 +210,16 @@ def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
     if dep_df is not None and exp.video is not None:
         with _step("model compare", "deposit/deposit.csv, ptv/kinematics.json", log):
 
-            kin = load_kinematics(ptv_dir / "kinematics.json")  # with the segregation step's S_D
-            kin["_path"] = "ptv/kinematics.json"
-            over = {"c0": exp.c0}
-            if exp.density_ratio and exp.diameter and exp.px_size:
-                over.update(density_ratio=exp.density_ratio, diameter=exp.diameter)
-            if exp.feed_rate:
-                over["feed_rate"] = exp.feed_rate
-            r["comparison"] = model.compare(dep_df, kin, **over)
+            # the same call, with the same inputs, as the by-hand heap-model compare and the
+            # notebook recipe: the measured kinematics (with the segregation step's S_D) and
+            # the experiment's c0, feed rate, density ratio and diameter
+            r["comparison"] = model.compare(dep_df, _kinematics_file(ptv_dir), **exp.model_options())
             model.write_comparison(out / "compare", r["comparison"])
     if dep_df is not None and fit:
         with _step("model fit", "deposit/deposit.csv", log):
-            r["fit"] = model.fit(dep_df, c0=exp.c0)
+            # measured k, delta and L (S_D = Lambda delta^2 / L) when the video was tracked
+            kin = _kinematics_file(ptv_dir) if exp.video is not None else None
+            r["fit"] = model.fit(dep_df, kinematics=kin, **exp.fit_options())
             model.write_fit(out / "fit", r["fit"])
     return r
 

@@ -32,7 +32,9 @@ are relative to the file.  A minimal example::
     [video]
     path = "video.avi"
     diameter_px = 10.0
-    surface = [100.0, 80.0, 900.0, 371.0]   # at the first frame; or "auto"
+    surface = [100.0, 80.0, 900.0, 371.0]   # at the first frame; or "auto", or "none" (no heap)
+    polarity = "auto"       # locator: auto (default), bright, dark, both or any (clear glass)
+    # roi = [0.0, 0.0, 990.0, 0.0, 990.0, 700.0, 0.0, 700.0]  # optional: polygon x0,y0,x1,y1,... px
     frames = "0:400"        # optional A:B[:S]
     # heavy_ref = "heavy_video_ref.png"   # optional pair: species references for the video
     # light_ref = "light_video_ref.png"   # (default: the deposit's heavy_ref/light_ref)
@@ -78,7 +80,8 @@ SCHEMA = {
     "particles": ("diameter", "light", "heavy", "density_light", "density_heavy", "c0", "size_spread"),
     "flow": ("feed_rate",),
     "deposit": ("image", "heavy_ref", "light_ref", "surface", "below", "height", "box", "columns", "bins"),
-    "video": ("path", "diameter_px", "surface", "frames", "polarity", "background", "heavy_ref", "light_ref"),
+    "video": ("path", "diameter_px", "surface", "frames", "polarity", "background", "heavy_ref", "light_ref",
+              "roi"),
 }
 INFO_SECTIONS = ("model", "truth")
 
@@ -105,13 +108,30 @@ class DepositSetup:
     columns: tuple | None = None
     bins: int = 20
 
+    def box_options(self) -> dict:
+        """The box keywords of :func:`heapseg.imaging.deposit_profile` / ``measure_deposit``:
+        ``box`` when the file gives its corners, else ``surface, below, height, columns``."""
+        if self.box is not None:
+            return {"box": [list(p) for p in self.box]}
+        return {"surface": self.surface, "below": self.below, "height": self.height,
+                "columns": list(self.columns) if self.columns is not None else None}
+
 
 @dataclass(frozen=True)
 class VideoSetup:
+    """The ``[video]`` section.
+
+    ``surface`` is ``"auto"``, ``(x0, y0, x1, y1)`` or None (``"none"``: no heap, the image
+    frame); ``polarity`` the locator (``"auto"`` unless given); ``roi`` the vertices
+    ``((x, y), ...)`` of the polygon outside which detections are dropped (image pixels).
+    """
+
     path: Path
     diameter_px: float
-    surface: tuple | str = "auto"
+    surface: tuple | str | None = "auto"
     frames: str | None = None
+    polarity: str = "auto"
+    roi: tuple | None = None
 
 
 @dataclass(frozen=True)
@@ -138,6 +158,25 @@ class Experiment:
         if self.density_light and self.density_heavy:
             return self.density_heavy / self.density_light
         return None
+
+    def model_options(self) -> dict:
+        """The keywords of :func:`heapseg.model.compare` this experiment fixes: ``c0``, the
+        ``[flow] feed_rate`` (q) when given, and ``density_ratio`` with ``diameter`` (S_D of
+        eq. 3.4 where the measured S_D is not significant) when the densities, the diameter and
+        the pixel size (SI kinematics) are known.  ``heapseg run``, ``heapseg batch`` and the
+        notebook recipe all pass exactly these; the by-hand ``heap-model compare`` flags are
+        ``--c0``, ``--feed-rate``, ``--density-ratio`` and ``--diameter``."""
+        out = {"c0": self.c0}
+        if self.density_ratio and self.diameter and self.px_size:
+            out.update(density_ratio=self.density_ratio, diameter=self.diameter)
+        if self.feed_rate:
+            out["feed_rate"] = self.feed_rate
+        return out
+
+    def fit_options(self) -> dict:
+        """The keywords of :func:`heapseg.model.fit` this experiment fixes (``c0``); the
+        kinematics (measured k, delta, L) are passed beside them."""
+        return {"c0": self.c0}
 
 
 class _Checker:
@@ -222,6 +261,8 @@ class _Checker:
         v = t.get("surface", default)
         if v is None or v == "auto":
             return v
+        if v == "none" and sec == "video":  # no heap: track in the image frame
+            return None
         flat = []
         if isinstance(v, list):
             try:
@@ -231,7 +272,8 @@ class _Checker:
         ok = len(flat) == 4 and all(isinstance(a, (int, float)) and not isinstance(a, bool)
                                     and math.isfinite(a) for a in flat)
         if not ok:
-            self.fail(f"{self.name(sec, 'surface')} must be \"auto\" or [x0, y0, x1, y1] (pixels), got {v!r}")
+            alt = ", \"none\"" if sec == "video" else ""
+            self.fail(f"{self.name(sec, 'surface')} must be \"auto\"{alt} or [x0, y0, x1, y1] (pixels), got {v!r}")
         return tuple(float(a) for a in flat)
 
     def check_line(self, sec: str, key: str, pts, diameter_px=None, size=None) -> None:
@@ -403,14 +445,15 @@ def _video_section(ck: _Checker, v: dict, base: Path, check_files: bool, diamete
                     f"{diameter:g} / {px_size:g} = {expect:.3g} px: check [camera] px_size (metres per "
                     f"pixel) and [particles] diameter (metres)")
     vsurf = ck.surface(v, "video", "auto")
-    if vsurf != "auto":
+    if vsurf not in ("auto", None):
         ck.check_line("video", "surface", vsurf, dpx, _image_size(vpath) if check_files else None)
     frames = v.get("frames")
     if frames is not None:
         _check_frames(ck, frames, vpath, check_files)
-    polarity = v.get("polarity")
-    if polarity is not None and polarity not in ("bright", "dark", "both", "any"):
-        ck.fail(f"[video] polarity must be \"bright\", \"dark\", \"both\" or \"any\", got {polarity!r}")
+    polarity = v.get("polarity", "auto")
+    if polarity not in ("auto", "bright", "dark", "both", "any"):
+        ck.fail(f"[video] polarity must be \"auto\", \"bright\", \"dark\", \"both\" or \"any\", got {polarity!r}")
+    roi = _roi(ck, v.get("roi"))
     if "background" in v:
         ck.file(base, v, "video", "background", check_files)
     # species references for the video (default: the deposit's): both or neither
@@ -420,7 +463,22 @@ def _video_section(ck: _Checker, v: dict, base: Path, check_files: bool, diamete
     for key in ("heavy_ref", "light_ref"):
         if key in v:
             ck.file(base, v, "video", key, check_files, folder_ok=True)
-    return VideoSetup(path=vpath, diameter_px=dpx, surface=vsurf, frames=frames)
+    return VideoSetup(path=vpath, diameter_px=dpx, surface=vsurf, frames=frames, polarity=polarity, roi=roi)
+
+
+def _roi(ck: _Checker, v):
+    """``[video] roi``: ``[x0, y0, x1, y1, ...]`` or ``[[x0, y0], ...]``, at least three vertices (px)."""
+    if v is None:
+        return None
+    flat = []
+    if isinstance(v, list):
+        flat = [a for q in v for a in (q if isinstance(q, list) else [q])]
+    ok = (len(flat) >= 6 and len(flat) % 2 == 0
+          and all(isinstance(a, (int, float)) and not isinstance(a, bool) and math.isfinite(a) for a in flat))
+    if not ok:
+        ck.fail(f"[video] roi must be the polygon's vertices [x0, y0, x1, y1, x2, y2, ...] (image pixels, at "
+                f"least three), got {v!r}")
+    return tuple((float(flat[i]), float(flat[i + 1])) for i in range(0, len(flat), 2))
 
 
 def _check_frames(ck: _Checker, frames, vpath: Path, check_files: bool) -> None:

@@ -12,8 +12,9 @@ inputs are the deposit CSV (``x_norm,c_light[,stderr]``, from
 * ``"eq. 3.4"`` -- S_D = 0.081 d ln R_D from --density-ratio (and d);
 * ``"default"`` -- c0 = 0.5, k = 2.3.
 
-S_D precedence: --sd, then eq. 3.4 when --density-ratio is given, then the
-species measurement ``S_D`` in the JSON.
+S_D precedence: --sd; then the species measurement ``S_D`` in the JSON when its 95 %
+interval ``S_D_ci`` excludes zero; then eq. 3.4 when --density-ratio is given; then the
+measurement as it is (its ``method`` says it is not significant).
 
 Units: Pe = 2 q delta/(D L) and Lambda = S_D L/delta^2 are dimensionless, so
 the JSON's own units (``"m,s"`` or ``"px,frame"``) give the right numbers as
@@ -138,6 +139,21 @@ def _num(kin, key):
 
 # --- inputs with sources --------------------------------------------------------------
 
+def px_scale(kin: dict, key: str) -> float:
+    """Factor converting ``kin[key]`` from px,frame to SI with the JSON's px_size and fps."""
+    a, b = _SI_SCALE[key]
+    return (_num(kin, "px_size") or 1.0) ** a * (_num(kin, "fps") or 1.0) ** b
+
+
+def _interval(ci, scale: float = 1.0):
+    """``[lo, hi]`` as two finite floats (times ``scale``), else None."""
+    try:
+        lo, hi = (float(v) * scale for v in ci)
+    except (TypeError, ValueError):
+        return None
+    return (lo, hi) if math.isfinite(lo) and math.isfinite(hi) and lo <= hi else None
+
+
 _SI_SCALE = {  # power of (px_size, fps) converting px,frame -> m,s
     "delta": (1, 0), "L": (1, 0), "q": (2, 1), "D": (2, 1), "S_D": (1, 0), "diameter": (1, 0),
 }
@@ -200,9 +216,17 @@ def resolve_inputs(kin: dict, *, density_ratio=None, diameter=None, sd=None, dif
         if abs(rel) > 0.10:
             q_warning = (f"q used ({inputs['q'].get('method', inputs['q']['source'])}) = {inputs['q']['value']:.4g} differs from the "
                          f"layer's flux integral u dz = {q_integral:.4g} by {rel:+.0%} (> 10 %)")
-    # S_D: --sd, else eq. 3.4 from --density-ratio, else the species measurement
+    # S_D: --sd, else the species measurement when its 95 % interval excludes zero, else eq. 3.4
+    # from --density-ratio, else the measurement as it is (not significant: said so)
+    sd_ci = _interval(kin.get("S_D_ci"), px_scale(kin, "S_D") if note else 1.0)
+    sd_meas = vals["S_D"] if vals["S_D"] is not None and vals["S_D"] > 0 else None
+    significant = sd_meas is not None and sd_ci is not None and (sd_ci[0] > 0 or sd_ci[1] < 0)
     if overrides["S_D"] is not None:
         inputs["S_D"] = {"value": overrides["S_D"], "unit": unit_of["S_D"], "source": "given"}
+    elif significant:
+        inputs["S_D"] = {"value": sd_meas, "unit": unit_of["S_D"], "source": "measured",
+                         "method": "species segregation velocity (eq. 3.3), 95 % interval excludes zero",
+                         "ci": list(sd_ci)}
     elif density_ratio is not None:
         r = check_positive(density_ratio, "--density-ratio")
         if overrides["diameter"] is not None:
@@ -215,8 +239,18 @@ def resolve_inputs(kin: dict, *, density_ratio=None, diameter=None, sd=None, dif
         inputs["diameter"] = {"value": d, "unit": unit_of["diameter"], "source": dsrc}
         inputs["S_D"] = {"value": segregation_length(d, r), "unit": unit_of["S_D"], "source": "eq. 3.4",
                          "C": C_SEGREGATION}
-    elif vals["S_D"] is not None and vals["S_D"] > 0:
-        inputs["S_D"] = {"value": vals["S_D"], "unit": unit_of["S_D"], "source": "measured"}
+        if sd_meas is not None:
+            inputs["S_D"]["method"] = ("S_D = C d ln R_D: the measured S_D "
+                                       + ("has no interval" if sd_ci is None else
+                                          f"is not significant (95 % interval [{sd_ci[0]:.3g}, {sd_ci[1]:.3g}] "
+                                          "holds zero)"))
+            inputs["S_D_measured"] = {"value": sd_meas, "unit": unit_of["S_D"], "source": "measured",
+                                      "method": "not used", "ci": None if sd_ci is None else list(sd_ci)}
+    elif sd_meas is not None:
+        inputs["S_D"] = {"value": sd_meas, "unit": unit_of["S_D"], "source": "measured",
+                         "method": "species segregation velocity (eq. 3.3), " +
+                                   ("no interval" if sd_ci is None else "95 % interval holds zero: not significant"),
+                         "ci": None if sd_ci is None else list(sd_ci)}
     else:
         raise InputError(f"no segregation length: give --sd, or --density-ratio (with --diameter), "
                          f"or a kinematics file with S_D ({path} has none)")

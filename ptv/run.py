@@ -17,7 +17,8 @@ not grow with the number of frames.
 
 from __future__ import annotations
 
-import sys
+import dataclasses
+import logging
 from contextlib import closing
 from pathlib import Path
 
@@ -27,17 +28,21 @@ import pandas as pd
 from heapseg.errors import InputError, check_positive
 from heapseg.frames import FrameRange, open_video, to_grey  # noqa: F401 (FrameRange: re-exported by heapseg.ptv)
 from heapseg.io import output_dir
+from heapseg.progress import progress_bar
 from heapseg.kinematics.fields import Bins
 from heapseg.kinematics.io import write_kinematics
 from heapseg.kinematics.result import Kinematics, _kinematics_of
 from heapseg.ptv import parallel
 from heapseg.ptv.locate import LocateParams
 from heapseg.ptv.parallel.stream import _daemonic, locate_stream
+from heapseg.ptv.polarity import PolarityChoice, check_reference_counts, choose_polarity, first_frames
 from heapseg.ptv.references import _ref_frames, train_from_references
 from heapseg.ptv.tracker import LAG, Tracker, TrackParams, _units
 from heapseg.ptv.tracks_io import TRACKS_FILE, TracksWriter, _folder_files, _iter_raw
 
-__all__ = ["track_frames", "train_species", "track", "rebin"]
+__all__ = ["track_frames", "train_species", "resolve_polarity", "track", "rebin"]
+
+log = logging.getLogger("heapseg.ptv")
 
 
 def _load_background(path, shape):
@@ -59,14 +64,7 @@ def _load_background(path, shape):
 def _run(video, tracker: Tracker, workers: int, progress: bool = True) -> Tracker:
     """Stream ``video`` through ``tracker``: the first frames in this process, the rest
     decoded by one thread and located by ``workers`` processes (:mod:`ptv.parallel.stream`)."""
-    from tqdm import tqdm
-
-    mi, tqdm.monitor_interval = tqdm.monitor_interval, 0  # no monitor thread: with one, forking the
-    try:                                                  # workers would not be safe (ptv.parallel.stream)
-        bar = tqdm(total=len(video), desc="tracking", unit="frame", file=sys.stderr,
-                   disable=None if progress else True)
-    finally:
-        tqdm.monitor_interval = mi
+    bar = progress_bar(len(video), "tracking", progress=progress)  # (no monitor thread: forking stays safe)
     it = video.frames()
     n_first = 0
     try:
@@ -145,7 +143,7 @@ def _as_video(video, frames=None):
 
 def track_frames(video, diameter_px: float, surface="auto", *, fps: float | None = None,
                  px_size: float | None = None, frames: str | None = None, depth: float = 14.0,
-                 above: float = 2.0, polarity: str = "bright", background=None, workers: int = 2,
+                 above: float = 2.0, polarity: str = "auto", background=None, workers: int = 2,
                  search_range: float | None = None, min_length: int = 3, progress: bool = False,
                  params: TrackParams | None = None, heavy_ref=None, light_ref=None, c0: float | None = None,
                  label_every: int = 3) -> pd.DataFrame:
@@ -166,7 +164,11 @@ def track_frames(video, diameter_px: float, surface="auto", *, fps: float | None
         ``"A:B[:S]"`` of a video file.
     depth, above : float
         The band analysed: ``depth`` diameters below the surface to ``above`` above it.
-    polarity : {"bright", "dark", "both"}
+    polarity : {"auto", "bright", "dark", "both", "any"}
+        The locator (:class:`ptv.locate.LocateParams`): ``"auto"`` (default) chooses between
+        ``"bright"`` (blobs: ceramic, steel) and ``"any"`` (centres of radial symmetry: clear
+        glass as well) on the references, or on the first frames without them
+        (:func:`resolve_polarity`; the choice is in ``attrs["heapseg"]["polarity"]``).
     background : ndarray or path, optional
         Static background image subtracted before locating.
     workers : int
@@ -206,12 +208,46 @@ def track_frames(video, diameter_px: float, surface="auto", *, fps: float | None
     if bg is not None and bg.shape != tuple(v.shape):
         raise InputError(f"background: image is {bg.shape[1]}x{bg.shape[0]}, frames are {v.shape[1]}x{v.shape[0]}")
     bg = None if bg is None else bg.astype(np.float32)
+    p, choice = resolve_polarity(p, v, heavy_ref, light_ref, bg)
     clf = train_species(heavy_ref, light_ref, p, bg)
     tr = _run(v, Tracker(p, v.shape, surface, background=bg, classifier=clf, c0=c0, label_every=label_every),
               p.workers, progress)
     t = tr.tracks(fps, px_size, v.range.step)
     t.attrs["heapseg"]["video"] = str(getattr(v, "path", "")) or None
+    t.attrs["heapseg"]["polarity"] = _polarity_record(p, choice)
     return t
+
+
+def _polarity_record(p: TrackParams, choice: PolarityChoice | None) -> dict:
+    return choice.to_dict() if choice is not None else {"polarity": p.polarity, "basis": "given"}
+
+
+def resolve_polarity(params: TrackParams, video, heavy_ref=None, light_ref=None, background=None):
+    """``params`` with ``polarity="auto"`` replaced by the chosen locator.
+
+    Parameters
+    ----------
+    params : TrackParams
+    video : Video
+        Its first frames are used when there are no references.
+    heavy_ref, light_ref : image, stack or path, optional
+        The pure references (both or neither): the choice is made on their beads.
+    background : ndarray, optional
+
+    Returns
+    -------
+    (TrackParams, PolarityChoice or None)
+        The parameters to track with and the choice (None when the polarity was given).
+    """
+    if params.polarity != "auto":
+        return params, None
+    if heavy_ref is not None and light_ref is not None:
+        choice = choose_polarity(params.diameter_px, heavy_ref=_ref_frames(heavy_ref, 1),
+                                 light_ref=_ref_frames(light_ref, 1), background=background)
+    else:
+        choice = choose_polarity(params.diameter_px, frames=first_frames(video, 2), background=background)
+    log.info(choice.reason)
+    return dataclasses.replace(params, polarity=choice.polarity), choice
 
 
 def train_species(heavy_ref, light_ref, params: TrackParams, background=None):
@@ -230,7 +266,10 @@ def train_species(heavy_ref, light_ref, params: TrackParams, background=None):
     if bg is not None and any(fr.shape != bg.shape for fr in h + lt):
         bg = None  # references of another size (e.g. the deposit's): located without it
     d = params.diameter_px
-    return train_from_references(h, lt, d, locate_params=LocateParams(d, polarity=params.polarity), background=bg)
+    clf = train_from_references(h, lt, d, locate_params=LocateParams(d, polarity=params.polarity), background=bg)
+    n_heavy, n_light = (int(n) for n in clf.n_train)
+    check_reference_counts(n_heavy, n_light, sum(f.size for f in h), sum(f.size for f in lt), params.polarity)
+    return clf
 
 
 def _check_length(video, p: TrackParams) -> None:
@@ -293,6 +332,7 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
     p = params or TrackParams(float(diameter_px))
     _check_length(video, p)
     bg = _load_background(p.background, video.shape)
+    p, choice = resolve_polarity(p, video, heavy_ref, light_ref, bg)
     clf = train_species(heavy_ref, light_ref, p, bg)
     segs = parallel.plan(len(video), p.workers, segment_frames)
     with output_dir(out) as tmp:
@@ -322,6 +362,7 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
         raw_path.unlink()
         if clf is not None:  # (the rows of tracks seen on no labelled frame were dropped meanwhile)
             kin.summary["species_model"] = tr.species_summary()
+        kin.summary["polarity"] = _polarity_record(p, choice)
         write_kinematics(tmp, kin)
     if segs:
         parallel.clean_staging(out)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pandas as pd
@@ -12,6 +12,7 @@ from heapseg.errors import InputError, check_positive
 from heapseg.geometry import Surface
 from heapseg.ptv.link import LinkParams, StreamLinker
 from heapseg.ptv.locate import LocateParams, band_strips, locate_array
+from heapseg.ptv.polarity import choose_polarity
 from heapseg.ptv.surface import (
     check_surface_in_frame,
     fit_rise,
@@ -41,7 +42,9 @@ class TrackParams:
     workers : int
         Locating processes (0: locate in the main process).
     polarity : str
-        ``"bright"``, ``"dark"`` or ``"both"`` (see :class:`ptv.locate.LocateParams`).
+        ``"auto"`` (default: ``"bright"`` or ``"any"``, whichever finds the beads, chosen on the
+        references or on the first frame; :func:`ptv.polarity.choose_polarity`), ``"bright"``,
+        ``"dark"``, ``"both"`` or ``"any"`` (see :class:`ptv.locate.LocateParams`).
     search_range : float, optional
         Linking search radius around the prediction, pixels (default 0.35 d).
     min_length : int
@@ -54,7 +57,7 @@ class TrackParams:
     depth: float = 14.0
     above: float = 2.0
     workers: int = 2
-    polarity: str = "bright"
+    polarity: str = "auto"
     search_range: float | None = None
     min_length: int = 3
     predict: bool = True
@@ -138,7 +141,9 @@ class Tracker:
                  n_setup: int = 5, classifier=None, c0: float | None = None, label_every: int = 1,
                  preset=None, labeller=None):
         self.p = params
-        self.lp = LocateParams(params.diameter_px, polarity=params.polarity)
+        #: the choice of ``polarity="auto"`` (made on the first located frame), else None
+        self.polarity_choice = None
+        self.lp = None if params.polarity == "auto" else LocateParams(params.diameter_px, polarity=params.polarity)
         self.shape = tuple(shape)
         if not isinstance(surface, (str, Surface)):
             surface = Surface.from_points(surface)
@@ -191,6 +196,10 @@ class Tracker:
         while setting up, then the band's strips (:meth:`strips_for`)."""
         if img.shape != self.shape:
             raise InputError(f"frame {i} is {img.shape[1]}x{img.shape[0]}, expected {self.shape[1]}x{self.shape[0]}")
+        if self.lp is None:  # polarity "auto": chosen on the first frame
+            self.polarity_choice = choose_polarity(self.p.diameter_px, frames=[img], background=self.background)
+            self.p = replace(self.p, polarity=self.polarity_choice.polarity)
+            self.lp = LocateParams(self.p.diameter_px, polarity=self.p.polarity)
         strips = self.strips_for(i) if self.ready else None
         return locate_array(img, self.lp, background=self.background, strips=strips)
 

@@ -18,7 +18,8 @@ PACKAGES = {"heapseg": "heapseg", "imaging": "heapseg.imaging", "model": "heapse
             "kinematics": "heapseg.kinematics", "species": "heapseg.species",
             "segregation": "heapseg.segregation", "synthetic": "heapseg.synthetic"}
 #: heapseg itself imports nothing at run time (its names load lazily, heapseg/__init__.pyi)
-LEAF = {"heapseg", "heapseg.errors", "heapseg.io", "heapseg.geometry", "heapseg.frames", "heapseg._jitnotice"}
+LEAF = {"heapseg", "heapseg.errors", "heapseg.io", "heapseg.geometry", "heapseg.frames", "heapseg._jitnotice",
+        "heapseg.progress"}
 #: what each package may import besides the leaf utilities and itself
 ALLOWED = {
     "heapseg.model": set(),
