@@ -345,7 +345,7 @@ def write_csv(rows: list[dict], path) -> None:
         w = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore")
         w.writeheader()
         for r in rows:
-            w.writerow({c: ("" if r.get(c) is None else (f"{r[c]:.6g}" if isinstance(r[c], float) else r[c]))
+            w.writerow({c: ("" if r.get(c) is None else (repr(float(r[c])) if isinstance(r[c], float) else r[c]))
                         for c in COLUMNS})
 
 

@@ -193,6 +193,9 @@ def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
                                             px_size=exp.px_size, frames=v.frames, params=_video_params(exp),
                                             progress=True, heavy_ref=heavy_ref, light_ref=light_ref,
                                             c0=_c_feed(exp))
+            pol = r["kinematics"].summary.get("polarity") or {}
+            if pol.get("reason"):  # polarity "auto": which locator, and why
+                print(f"[heapseg] ptv track: {pol['reason']}", file=log, flush=True)
             for w in caught:
                 if issubclass(w.category, SpeciesWarning):
                     print(f"[heapseg] ptv track: warning: {w.message}", file=log, flush=True)

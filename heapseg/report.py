@@ -28,23 +28,28 @@ FIGURES = [
 NUMBERS = [
     ("ptv/kinematics.json", "alpha_deg", "repose angle alpha", "deg"),
     ("ptv/kinematics.json", "us_inlet", "surface velocity at x = 0, u_s(0)", "velocity"),
-    ("ptv/kinematics.json", "L", "flowing-layer length L (where u_s = 0)", "length"),
-    ("ptv/kinematics.json", "delta", "mean layer depth delta", "length"),
-    ("ptv/kinematics.json", "k", "exponential profile constant k (eq. 3.1)", ""),
-    ("ptv/kinematics.json", "q", "2D flow rate q", "area_rate"),
-    ("ptv/kinematics.json", "rise_velocity", "surface rise velocity v_r'", "velocity"),
-    ("ptv/kinematics.json", "D", "diffusivity D", "area_rate"),
-    ("ptv/kinematics.json", "S_D", "segregation length S_D", "length"),
-    ("ptv/kinematics.json", "S_D_ci", "S_D 95 % interval", "length"),
+    ("ptv/kinematics.json", "L", "flowing-layer length L (where u_s = 0), measured", "length"),
+    ("ptv/kinematics.json", "delta", "mean layer depth delta, measured", "length"),
+    ("ptv/kinematics.json", "k", "exponential profile constant k (eq. 3.1), measured", ""),
+    ("ptv/kinematics.json", "q", "2D flow rate q, measured (flux integral of u dz)", "area_rate"),
+    ("ptv/kinematics.json", "rise_velocity", "surface rise velocity v_r', measured", "velocity"),
+    ("ptv/kinematics.json", "D", "diffusivity D, measured", "area_rate"),
+    ("ptv/kinematics.json", "S_D", "segregation length S_D, measured (eq. 3.3)", "length"),
+    ("ptv/kinematics.json", "S_D_ci", "measured S_D, 95 % interval", "length"),
     ("ptv/kinematics.json", "C", "C = S_D / (d ln R_D) (eq. 3.4: 0.081)", ""),
-    ("compare/comparison.json", "pe", "Peclet number Pe = 2 q delta / (D L)", ""),
-    ("compare/comparison.json", "lambda", "Lambda = S_D L / delta^2", ""),
-    ("compare/comparison.json", "rms", "RMS(measured - theory)", ""),
-    ("compare/comparison.json", "max_abs", "max abs(measured - theory)", ""),
+]
+
+#: the model's inputs as comparison.json lists them: (key, label)
+MODEL_INPUTS = [("q", "q"), ("delta", "delta"), ("D", "D"), ("L", "L"), ("S_D", "S_D"), ("k", "k"),
+                ("c0", "c0")]
+
+FIT_NUMBERS = [
     ("fit/fit.json", "pe", "fitted Pe", ""),
     ("fit/fit.json", "pe_ci", "fitted Pe, 95 % interval", ""),
     ("fit/fit.json", "lambda", "fitted Lambda", ""),
     ("fit/fit.json", "lambda_ci", "fitted Lambda, 95 % interval", ""),
+    ("fit/fit.json", "sd", "S_D = Lambda delta^2 / L of the fit (delta, L measured)", "length"),
+    ("fit/fit.json", "sd_ci", "S_D of the fit, 95 % interval", "length"),
 ]
 
 _UNITS = {"m,s": {"length": "m", "velocity": "m/s", "area_rate": "m²/s"},
@@ -66,15 +71,57 @@ def _fmt(v) -> str:
     return "n/a" if v is None else str(v)
 
 
-def _rows(out: Path) -> list[tuple[str, str, str]]:
+def _rows(out: Path, numbers=None) -> list[tuple[str, str, str]]:
     cache: dict[str, dict] = {}
     rows = []
-    for fname, key, label, unit in NUMBERS:
+    for fname, key, label, unit in (NUMBERS if numbers is None else numbers):
         data = cache.setdefault(fname, _load(out / fname))
         if key not in data:
             continue
-        units = _UNITS.get(str(data.get("units", "")), {})
-        rows.append((label, _fmt(data[key]), units.get(unit, unit if unit not in ("length", "velocity", "area_rate") else "")))
+        units = _UNITS.get(str(data.get("units", "")), _UNITS["m,s"] if fname.startswith("fit/") else {})
+        if fname.startswith("fit/") and unit == "length":
+            units = {"length": str(data.get("sd_unit", "m"))}
+        value = data[key]
+        if key == "S_D_ci":
+            value = _interval_text(value, data.get("L"))
+        rows.append((label, value if isinstance(value, str) else _fmt(value),
+                     units.get(unit, unit if unit not in ("length", "velocity", "area_rate") else "")))
+    return rows
+
+
+def _interval_text(ci, bound=None) -> str:
+    """``[lo, hi]``, a bound beyond +-``bound`` (the layer length: no S_D is that long) shown as
+    unbounded rather than as a number."""
+    try:
+        lo, hi = (float(v) for v in ci)
+    except (TypeError, ValueError):
+        return "n/a"
+    lim = abs(float(bound)) if bound else float("inf")
+    lo_t = "-inf (unbounded)" if not abs(lo) < lim else f"{lo:.4g}"
+    hi_t = "+inf (unbounded)" if not abs(hi) < lim else f"{hi:.4g}"
+    return f"[{lo_t}, {hi_t}]"
+
+
+def _model_rows(out: Path) -> list[tuple[str, str, str]]:
+    """What entered Pe and Lambda (comparison.json's inputs), each with its source, then Pe and Lambda."""
+    cmp_ = _load(out / "compare" / "comparison.json")
+    inp = cmp_.get("inputs") or {}
+    rows = []
+    for key, label in MODEL_INPUTS:
+        e = inp.get(key)
+        if not isinstance(e, dict):
+            continue
+        src = str(e.get("source", ""))
+        if e.get("method"):
+            src += f": {e['method']}"
+        rows.append((f"{label} used ({src})", _fmt(e.get("value")), str(e.get("unit", ""))))
+    if "pe" in cmp_:
+        rows.append(("Peclet number Pe = 2 q delta / (D L), of the inputs above", _fmt(cmp_["pe"]), ""))
+    if "lambda" in cmp_:
+        rows.append(("Lambda = S_D L / delta^2, of the inputs above", _fmt(cmp_["lambda"]), ""))
+    for key, label in (("rms", "RMS(measured - theory)"), ("max_abs", "max abs(measured - theory)")):
+        if key in cmp_:
+            rows.append((label, _fmt(cmp_[key]), ""))
     return rows
 
 
@@ -107,7 +154,7 @@ def _warnings(out: Path) -> list[str]:
         notes.append(str(qw))
     seg = kin.get("segregation", {})
     if seg.get("S_D_warning"):
-        notes.append(str(seg["S_D_warning"]))
+        notes.append(_sd_note(str(seg["S_D_warning"]), kin))
     sm = kin.get("species_model", {})
     if sm.get("warning"):
         notes.append(str(sm["warning"]))
@@ -117,11 +164,34 @@ def _warnings(out: Path) -> list[str]:
     return notes
 
 
+def _sd_note(text: str, kin: dict) -> str:
+    """The segregation step's S_D caveat, worded by its interval: "not significant" only when
+    the 95 % interval holds zero; a wide interval that excludes zero is "imprecise"."""
+    ci = kin.get("S_D_ci")
+    try:
+        lo, hi = (float(v) for v in ci)
+    except (TypeError, ValueError):
+        return text
+    if text.startswith("S_D not significant") and (lo > 0 or hi < 0):
+        return (f"S_D imprecise: {float(kin.get('S_D', float('nan'))):.3g} with 95 % interval "
+                f"{_interval_text(ci, kin.get('L'))}: it excludes zero (significant) but is wider than half "
+                f"the value; a longer video narrows it (see docs/segregation.md)")
+    if text.startswith("S_D not significant"):
+        return (f"S_D not significant: {float(kin.get('S_D', float('nan'))):.3g} with 95 % interval "
+                f"{_interval_text(ci, kin.get('L'))} (holds zero); the video is too short or the layer too "
+                f"thin (see docs/segregation.md)")
+    return text
+
+
 def write_report(exp, out) -> Path:
     """Write ``OUT/report.md`` and ``OUT/report.html`` (figures embedded); return the .md path."""
     out = Path(out)
     figs = [(rel, cap) for rel, cap in FIGURES if (out / rel).exists()]
     rows = _rows(out)
+    model_rows, fit_rows = _model_rows(out), _rows(out, FIT_NUMBERS)
+    pol = _load(out / "ptv" / "kinematics.json").get("polarity") or {}
+    if pol.get("polarity"):
+        rows.append(("bead locator (polarity)", str(pol.get("reason") or f"{pol['polarity']} ({pol.get('basis', 'given')})"), ""))
     sp = _species_row(out)
     if sp is not None:
         rows.append(sp)
@@ -135,6 +205,10 @@ def write_report(exp, out) -> Path:
     md += ["", "## Measured and derived numbers", "", "| quantity | value | unit |", "|---|---|---|"]
     md += [f"| {a} | {b} | {c} |" for a, b, c in rows]
     md += [""]
+    for title, sec in (("The model: what entered Pe and Lambda", model_rows), ("Fit to the deposit", fit_rows)):
+        if sec:
+            md += [f"## {title}", "", "| quantity | value | unit |", "|---|---|---|"]
+            md += [f"| {a} | {b} | {c} |" for a, b, c in sec] + [""]
     notes = _warnings(out)
     md += [f"> **Note:** {n}" for n in notes] + ([""] if notes else [])
     for rel, cap in figs:
@@ -151,6 +225,11 @@ def write_report(exp, out) -> Path:
     h += ["</table><h2>Measured and derived numbers</h2><table><tr><th>quantity</th><th>value</th><th>unit</th></tr>"]
     h += [f"<tr><td>{html.escape(a)}</td><td>{html.escape(b)}</td><td>{html.escape(c)}</td></tr>" for a, b, c in rows]
     h += ["</table>"]
+    for title, sec in (("The model: what entered Pe and Lambda", model_rows), ("Fit to the deposit", fit_rows)):
+        if sec:
+            h += [f"<h2>{html.escape(title)}</h2><table><tr><th>quantity</th><th>value</th><th>unit</th></tr>"]
+            h += [f"<tr><td>{html.escape(a)}</td><td>{html.escape(b)}</td><td>{html.escape(c)}</td></tr>"
+                  for a, b, c in sec] + ["</table>"]
     h += [f"<p><b>Note:</b> {html.escape(n)}</p>" for n in notes]
     for rel, cap in figs:
         data = base64.b64encode((out / rel).read_bytes()).decode()

@@ -512,7 +512,7 @@ def comparison_figure(sol, dep, result, ax=None):
     else:
         ax.plot(x, dep.c_light, "o", ms=3.5, color="tab:blue", label="experiment")
     ax.plot(sol.x, sol.deposit, "k-", lw=1.8, label="theory")
-    ax.axvline(result["theory_min"]["x_norm"], color="k", ls="--", lw=0.8)
+    ax.axvline(result["theory_min"]["x_norm"], color="k", ls="--", lw=0.8, label="theory's minimum")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1.05)
     ax.set_xlabel(r"$x/L$")

@@ -300,7 +300,8 @@ def _toml(setup: DemSetup, vtruth: dict, dtruth: dict, kin: dict, n_frames: int)
         "deposit": {"image": "deposit.png", "heavy_ref": "heavy_ref.png", "light_ref": "light_ref.png",
                     "box": dtruth["box"], "bins": int(setup.bins)},
         "video": {"path": "video.avi", "diameter_px": float(setup.diameter_px),
-                  "surface": [c for pt in vtruth["surface"] for c in pt], "frames": f"0:{int(n_frames)}"},
+                  "surface": [c for pt in vtruth["surface"] for c in pt], "frames": f"0:{int(n_frames)}",
+                  "polarity": "any" if setup.light_look == "glass" else "auto"},
         "truth": {"file": "truth.json", "seed": int(setup.seed), "case": "dem"},
     }
 

@@ -35,6 +35,7 @@ TOML file::
     diameter_px = 10.0
     surface = [x0, y0, x1, y1]  # at frame 0
     frames = "0:40"
+    polarity = "auto"         # "any" when a species is clear glass (video_polarity)
 
     [model]                   # how the deposit was drawn (kept in Experiment.extra)
     source = "model.solve"    # or "logistic" when the model is unavailable
@@ -112,6 +113,12 @@ def _toml_value(v) -> str:
     if isinstance(v, (list, tuple, np.ndarray)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise InputError(f"cannot write {type(v).__name__} to TOML")
+
+
+def video_polarity(light: str, heavy: str = "steel") -> str:
+    """The ``[video] polarity`` of a synthetic experiment: ``"any"`` when a species is clear glass
+    (a bright rim, not a blob: the blob locator misses it), else ``"auto"``."""
+    return "any" if "glass" in (light, heavy) else "auto"
 
 
 def dumps_toml(data: dict) -> str:
@@ -257,7 +264,7 @@ def experiment_toml(setup: ExperimentSetup, deposit_truth: dict, video_truth: di
                     "bins": int(s.n_bins), "box": box.tolist()},
         "video": {"path": video_path, "diameter_px": float(video_truth["diameter_px"]),
                   "surface": [c for p in video_truth["surface"] for c in p],
-                  "frames": f"0:{int(video_truth['n_frames'])}"},
+                  "frames": f"0:{int(video_truth['n_frames'])}", "polarity": video_polarity(pc.light, pc.heavy)},
         "model": model_info,
         "truth": {"file": "truth.json", "seed": int(setup.seed), "case": setup.case},
     }

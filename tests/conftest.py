@@ -25,7 +25,7 @@ def shared_data() -> Path:
 
 #: modules that take longest (their own long test or module fixtures), scheduled first so that
 #: pytest-xdist's two workers finish together (longest first); the rest keep their order
-LONGEST_FIRST = ("test_ptv_segregation_long.py", "test_ptv_hard_videos.py", "test_synthetic_dem.py",
+LONGEST_FIRST = ("test_ptv_segregation_long.py", "test_doors.py", "test_ptv_hard_videos.py", "test_synthetic_dem.py",
                  "test_heapseg_pipeline.py", "test_ptv_pipeline.py", "test_batch.py", "test_ptv_segments.py",
                  "test_species_interval.py", "test_species_wiring.py", "test_ptv_segregation.py")
 
