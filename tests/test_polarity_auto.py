@@ -1,0 +1,86 @@
+"""``polarity="auto"`` (the default) finds clear glass: it chooses the radial-symmetry locator
+("any") where the blob locator ("bright") misses glass beads, on the references or on the
+first frames, keeps "bright" for ceramic-steel, and says which; a reference whose bead
+count is far below the other's gets a warning.  Truth: the exact bead centres of the
+synthetic video (trajectories.csv.gz), not the locator's own counts."""
+
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.spatial import cKDTree
+
+from heapseg.experiment import load_experiment
+from heapseg.frames import open_video
+from heapseg.ptv import TrackParams, track_frames, train_species
+from heapseg.ptv.locate import LocateParams, locate_array
+from heapseg.ptv.polarity import choose_polarity
+from heapseg.ptv.references import _ref_frames
+from heapseg.species import SpeciesWarning
+from heapseg.synthetic.experiment import ExperimentSetup, write_experiment
+
+D = 10.0
+
+
+@pytest.fixture(scope="module")
+def cases(tmp_path_factory):
+    root = tmp_path_factory.mktemp("polarity")
+    for case in ("glass-steel", "ceramic-steel"):
+        write_experiment(root / case, ExperimentSetup(case=case, n_frames=4, seed=1), progress=False)
+    return root
+
+
+def _found(img, polarity, truth):
+    """Fraction of the true bead centres with a located feature within 0.3 d."""
+    a = locate_array(img, LocateParams(D, polarity=polarity))
+    dist, _ = cKDTree(a[:, :2]).query(truth[["x", "y"]].to_numpy())
+    return float(np.mean(dist < 0.3 * D))
+
+
+def _frame0(folder):
+    v = open_video(folder / "video.avi")
+    return next(iter(v.frames()))[1]
+
+
+@pytest.mark.parametrize("case, want", [("glass-steel", "any"), ("ceramic-steel", "bright")])
+def test_auto_chooses_the_locator_that_finds_the_beads(cases, case, want):
+    folder = cases / case
+    refs = [_ref_frames(folder / f, 1) for f in ("heavy_ref.png", "light_ref.png")]
+    on_refs = choose_polarity(D, heavy_ref=refs[0], light_ref=refs[1])
+    on_frames = choose_polarity(D, frames=[_frame0(folder)])
+    assert (on_refs.polarity, on_refs.basis) == (want, "references"), on_refs.reason
+    assert (on_frames.polarity, on_frames.basis) == (want, "frames"), on_frames.reason
+    assert f"-> {want}" in on_refs.reason
+    # the truth: the chosen locator finds the light beads of the flowing layer in frame 0
+    t = pd.read_csv(folder / "trajectories.csv.gz")
+    light = t[(t.frame == 0) & (t.species == "light") & (t.flowing == 1)]
+    found = {p: _found(_frame0(folder), p, light) for p in ("bright", "any")}
+    assert found[want] > 0.9, found
+    if want == "any":      # the blob locator misses clear glass: what auto is for
+        assert found["bright"] < 0.8, found
+
+
+def test_track_frames_default_is_auto_and_records_the_choice(cases):
+    folder = cases / "glass-steel"
+    t = track_frames(folder / "video.avi", D, workers=0, heavy_ref=folder / "heavy_ref.png",
+                     light_ref=folder / "light_ref.png")
+    pol = t.attrs["heapseg"]["polarity"]
+    assert pol["polarity"] == "any" and pol["basis"] == "references"
+    assert pol["counts"]["any"]["light"] > 1.5 * pol["counts"]["bright"]["light"]
+
+
+def test_a_reference_with_far_fewer_beads_is_warned_about(cases):
+    folder = cases / "glass-steel"
+    h, lt = folder / "heavy_ref.png", folder / "light_ref.png"
+    with pytest.warns(SpeciesWarning, match="light reference yields .* misses light beads"):
+        train_species(h, lt, TrackParams(D, polarity="bright"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SpeciesWarning)
+        train_species(h, lt, TrackParams(D, polarity="any"))
+
+
+def test_generated_tomls_name_the_right_polarity(cases):
+    assert load_experiment(cases / "glass-steel" / "experiment.toml").video.polarity == "any"
+    assert load_experiment(cases / "ceramic-steel" / "experiment.toml").video.polarity == "auto"
+    assert TrackParams(D).polarity == "auto"
