@@ -142,7 +142,7 @@ def _video_params(exp: Experiment):
         if not background.is_file():
             raise InputError(f"background image not found: {background}")
     return TrackParams(float(v.diameter_px), polarity=str(polarity),
-                       background=None if background is None else str(background))
+                       background=None if background is None else str(background), roi=v.roi)
 
 
 def _species_refs(exp: Experiment):

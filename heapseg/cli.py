@@ -14,6 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from heapseg import __version__
 from heapseg.errors import CliParser, cli_terms, run_cli
 
 
@@ -25,6 +26,7 @@ def _parser() -> argparse.ArgumentParser:
                     "segregation velocity from the video (heap-ptv), and the continuum "
                     "model's prediction from the measured kinematics (heap-model), "
                     "into one folder with a Markdown/HTML report.")
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="run the chain on an experiment description (TOML)",
                        description="Run the chain on EXPERIMENT (a TOML file; see heapseg/experiment.py "

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 
+from heapseg import __version__
 from heapseg.errors import CliParser, cli_terms, run_cli
 
 from .compare import compare, write_comparison
@@ -32,6 +33,7 @@ def _num(text):
 
 def build_parser() -> argparse.ArgumentParser:
     p = CliParser(prog="heap-model", description="Continuum model of density segregation on a bounded heap.")
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="cmd", required=True)
     pr = sub.add_parser("predict", help="solve one case and write deposit, field, parameters and figure",
                         description=PREDICT_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)

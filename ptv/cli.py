@@ -12,6 +12,7 @@ import sys
 import warnings
 from pathlib import Path
 
+from heapseg import __version__
 from heapseg.errors import (
     CliParser,
     InputError,
@@ -46,10 +47,21 @@ def _surface(text):
     return float_list(4)(text)
 
 
+def _roi(text):
+    try:
+        v = [float(a) for a in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not numbers: {text!r}") from None
+    if len(v) < 6 or len(v) % 2:
+        raise argparse.ArgumentTypeError(f"need x,y pairs of three or more vertices, got {len(v)} numbers")
+    return tuple(zip(v[0::2], v[1::2]))
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = CliParser(prog="heap-ptv", description=(
         "Particle tracking velocimetry in the flowing layer of a bounded heap (paper §2b, §3): "
         "u(x,z), u_s(x), delta, k, w(z), q, rise velocity and diffusivity D."))
+    ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = ap.add_subparsers(dest="cmd", required=True)
     t = sub.add_parser("track", help="locate, link and measure the kinematics of a video",
                        description="Track particles in VIDEO and write tracks.parquet, field.csv, profiles.csv, "
@@ -66,10 +78,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--frames", default=None, help="frame range A:B[:S] (0-based, B exclusive, step S)")
     t.add_argument("--background", default=None,
                    help="static background image (same size as the frames) subtracted before locating")
-    t.add_argument("--polarity", choices=("bright", "dark", "both", "any"), default="bright",
-                   help="beads brighter than their surroundings (default), darker, both kinds, or any look: "
-                        "centres of radial symmetry of the edges, for clear glass (a bright rim around what lies "
-                        "behind it) next to steel; give --background when a textured backdrop is in view")
+    t.add_argument("--polarity", choices=("auto", "bright", "dark", "both", "any"), default="auto",
+                   help="auto (default): bright or any, whichever finds the beads of the references (or of the "
+                        "first frames), said on stderr and in kinematics.json; bright: beads brighter than their "
+                        "surroundings; dark; both; any: centres of radial symmetry of the edges, for clear glass "
+                        "(a bright rim around what lies behind it) next to steel; give --background when a "
+                        "textured backdrop is in view")
+    t.add_argument("--roi", type=_roi, default=None, metavar="X0,Y0,X1,Y1,...",
+                   help="polygon (three or more vertices, image pixels): detections outside it are dropped")
     t.add_argument("--heavy-ref", default=None, metavar="IMG",
                    help="still or short video of a pure heavy bed (same lighting and bead size): with --light-ref, "
                         "the species are labelled by a classifier trained on them (cross-validated accuracy in "
@@ -138,7 +154,7 @@ def _main(argv=None):
         s = track(args.video, args.diameter_px, args.out, surface=args.surface, fps=args.fps,
                   px_size=args.px_size, frames=args.frames, bins=bins,
                   params=TrackParams(args.diameter_px, depth=args.depth, workers=max(0, args.workers),
-                                     polarity=args.polarity, background=args.background),
+                                     polarity=args.polarity, background=args.background, roi=args.roi),
                   max_lag=args.max_lag, heavy_ref=args.heavy_ref, light_ref=args.light_ref, c0=args.c0,
                   label_every=args.label_every, segment_frames=args.segment_frames).summary
     else:
@@ -147,6 +163,9 @@ def _main(argv=None):
     print(f"units {u}: alpha {s['alpha_deg']:.2f} deg, u_s(0) {s['us_inlet']:.4g}, L {s['L']:.4g}, "
           f"delta {s['delta']:.4g}, k {s['k']:.3g}, q {s['q']:.4g}, rise {s['rise_velocity']:.4g}, "
           f"D {s['D']:.4g}, {s['n_tracks']} tracks in {s['n_frames']} frames")
+    pol = s.get("polarity") or {}
+    if pol.get("reason"):
+        print(pol["reason"])
     sm = s.get("species_model") or {}
     if sm.get("cv_accuracy") is not None:
         print(f"species: reference-trained, cross-validated accuracy {sm['cv_accuracy']:.4f}")

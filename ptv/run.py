@@ -146,7 +146,7 @@ def track_frames(video, diameter_px: float, surface="auto", *, fps: float | None
                  above: float = 2.0, polarity: str = "auto", background=None, workers: int = 2,
                  search_range: float | None = None, min_length: int = 3, progress: bool = False,
                  params: TrackParams | None = None, heavy_ref=None, light_ref=None, c0: float | None = None,
-                 label_every: int = 3) -> pd.DataFrame:
+                 label_every: int = 3, roi=None) -> pd.DataFrame:
     """Locate and link the particles of a heap video: the tracks table, in memory.
 
     Parameters
@@ -186,6 +186,8 @@ def track_frames(video, diameter_px: float, surface="auto", *, fps: float | None
         Light fraction of the feed (the check without references).
     label_every : int
         With references, label every k-th frame (each track takes its labelled rows' mean).
+    roi : sequence of (x, y), optional
+        Polygon (image pixels) outside which detections are dropped.
 
     Returns
     -------
@@ -202,7 +204,8 @@ def track_frames(video, diameter_px: float, surface="auto", *, fps: float | None
     v = _as_video(video, frames)
     p = params or TrackParams(float(diameter_px), depth=depth, above=above, workers=max(0, int(workers)),
                               polarity=polarity, search_range=search_range, min_length=min_length,
-                              background=background if not isinstance(background, np.ndarray) else None)
+                              background=background if not isinstance(background, np.ndarray) else None,
+                              roi=roi)
     _check_length(v, p)
     bg = background if isinstance(background, np.ndarray) else _load_background(p.background, v.shape)
     if bg is not None and bg.shape != tuple(v.shape):

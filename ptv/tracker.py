@@ -24,7 +24,7 @@ from heapseg.ptv.surface import (
 from heapseg.species.labeller import ThresholdLabeller, make_labeller
 from heapseg.species.threshold import learn_species
 
-__all__ = ["TrackParams", "LAG", "Tracker", "Setup", "tracking_summary", "rows_table"]
+__all__ = ["TrackParams", "in_polygon", "LAG", "Tracker", "Setup", "tracking_summary", "rows_table"]
 
 
 @dataclass(frozen=True)
@@ -51,6 +51,9 @@ class TrackParams:
         Stub filter, detections.
     background : path, optional
         Static background image subtracted from every frame before locating.
+    roi : sequence of (x, y), optional
+        Vertices of a polygon (image pixels): detections outside it are dropped (brackets,
+        walls or labels around the cell).
     """
 
     diameter_px: float
@@ -62,6 +65,29 @@ class TrackParams:
     min_length: int = 3
     predict: bool = True
     background: str | None = None
+    roi: tuple | None = None
+
+    def __post_init__(self):
+        if self.roi is not None:
+            pts = np.asarray(self.roi, float)
+            if pts.ndim == 1 and pts.size % 2 == 0:
+                pts = pts.reshape(-1, 2)
+            if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3 or not np.all(np.isfinite(pts)):
+                raise InputError(f"roi must be three or more (x, y) vertices in image pixels, got {self.roi!r}")
+            object.__setattr__(self, "roi", tuple(map(tuple, pts.tolist())))
+
+
+def in_polygon(x, y, vertices) -> np.ndarray:
+    """Whether the points ``(x, y)`` lie inside the polygon ``vertices`` (even-odd rule)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    v = np.asarray(vertices, float)
+    inside = np.zeros(x.shape, bool)
+    for (x0, y0), (x1, y1) in zip(v, np.roll(v, -1, axis=0)):
+        crosses = (y0 > y) != (y1 > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xc = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+        inside ^= crosses & (x < xc)
+    return inside
 
 
 
@@ -222,6 +248,8 @@ class Tracker:
         """Track frame ``i`` from its located features (an ``(n, 4)`` array)."""
         if self.closed:
             raise InputError("this Tracker is closed")
+        if self.p.roi is not None and len(f):  # detections outside the region of interest
+            f = f[in_polygon(f[:, 0], f[:, 1], self.p.roi)]
         if self.ready:
             self._handle(i, f)
             return

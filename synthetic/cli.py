@@ -9,6 +9,7 @@ import argparse
 import math
 import sys
 
+from heapseg import __version__
 from heapseg.errors import (InputError, float_list, fraction, nonnegative_float, positive_float,
                             positive_int, run_cli)
 
@@ -163,6 +164,7 @@ def _floats(text, n, what):
 def _build_parser():
     p = _Parser(prog="heap-synth", description=DESCRIPTION, epilog=EPILOG,
                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", metavar="{deposit,video,experiment,dem}", parser_class=_Parser)
 
     d = sub.add_parser("deposit", help="deposit still + references + truth.json",

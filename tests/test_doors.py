@@ -105,3 +105,14 @@ def test_four_doors_one_answer(doors, tmp_path, monkeypatch):
                       ("S_D_used", chain_cmp["inputs"]["S_D"]["value"]), ("q_used", exp.feed_rate)):
         assert float(csv_row[col]) == want, col
     assert csv_row["S_D_source"] == chain_cmp["inputs"]["S_D"]["source"] and csv_row["q_source"] == "given"
+
+
+@pytest.mark.parametrize("module, prog", [("heapseg.cli", "heapseg"), ("heapseg.model.cli", "heap-model"),
+                                          ("heapseg.ptv.cli", "heap-ptv"), ("heapseg.synthetic.cli", "heap-synth")])
+def test_every_command_has_version(module, prog, capsys):
+    import importlib
+
+    import heapseg
+
+    assert importlib.import_module(module).main(["--version"]) == 0   # (run_cli returns the exit status)
+    assert capsys.readouterr().out.strip() == f"{prog} {heapseg.__version__}"

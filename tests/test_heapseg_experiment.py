@@ -57,7 +57,7 @@ def test_load_experiment_resolves_paths_and_ratio(tmp_path):
     assert exp.video.surface == "auto"
     # typed parameters of the steps: the video's diameter, default polarity, no c0 stated
     p = _video_params(exp)
-    assert p.diameter_px == 10.0 and p.polarity == "bright" and p.background is None
+    assert p.diameter_px == 10.0 and p.polarity == "auto" and p.background is None  # auto: chosen on the data
     assert _c_feed(exp) is None
 
 

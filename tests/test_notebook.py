@@ -21,6 +21,10 @@ def test_notebook_example_runs(tmp_path, monkeypatch):
     # the example reached the figure, with numbers a reader can trust
     assert (tmp_path / "comparison.png").stat().st_size > 10_000
     cmp = ns["cmp"]
-    assert cmp.inputs["q"]["source"] == "measured" and cmp.inputs["S_D"]["source"] == "eq. 3.4"
+    # the experiment's feed rate (as heapseg run passes it); no segregation step here: eq. 3.4
+    assert cmp.inputs["q"]["source"] == "given" and cmp.inputs["q"]["value"] == ns["setup"].feed_rate
+    assert cmp.inputs["S_D"]["source"] == "eq. 3.4" and cmp.inputs["k"]["source"] == "measured"
+    assert ns["fit"].to_dict()["k"] == cmp.inputs["k"]["value"]   # the fit takes the measured k too
     assert cmp.rms < 0.08
-    assert ns["kin"].summary["units"] == "m,s" and len(ns["tracks"]) > 10_000
+    assert ns["kin"].units == "m,s" and len(ns["tracks"]) > 10_000
+    assert ns["tracks"].attrs["heapseg"]["polarity"]["basis"] in ("references", "given")

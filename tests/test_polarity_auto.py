@@ -84,3 +84,16 @@ def test_generated_tomls_name_the_right_polarity(cases):
     assert load_experiment(cases / "glass-steel" / "experiment.toml").video.polarity == "any"
     assert load_experiment(cases / "ceramic-steel" / "experiment.toml").video.polarity == "auto"
     assert TrackParams(D).polarity == "auto"
+
+
+def test_roi_drops_the_detections_outside_the_polygon(cases):
+    """A region of interest (image pixels): every tracked row lies inside it, and the beads
+    inside are still found (the counts against the unmasked run in the same polygon)."""
+    folder = cases / "ceramic-steel"
+    roi = ((0.0, 0.0), (600.0, 0.0), (600.0, 720.0), (0.0, 720.0))
+    full = track_frames(folder / "video.avi", D, workers=0)
+    part = track_frames(folder / "video.avi", D, workers=0, roi=roi)
+    assert part.x.max() <= 600.0 and len(part) > 0
+    inside = full[full.x < 600.0 - 2 * D]     # away from the cut (links near it may differ)
+    near = part[part.x < 600.0 - 2 * D]
+    assert abs(len(near) - len(inside)) <= 0.02 * len(inside), (len(near), len(inside))
