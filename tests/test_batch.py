@@ -61,7 +61,7 @@ def test_campaign_on_a_two_worker_local_cluster(campaign, tmp_path, capsys):
     # --- the table carries the physics
     for k in ("gs", "cs"):
         r = {c: (float(v) if v not in ("", None) else None) for c, v in rows[k].items()
-             if c not in ("name", "status", "error", "units", "experiment")}
+             if c not in ("name", "status", "error", "units", "experiment", "q_source", "S_D_source", "warnings")}
         for c in ("R_D", "q", "pe", "lambda", "lambda_fit", "lambda_fit_lo", "lambda_fit_hi", "pe_fit",
                   "D", "delta", "rms"):
             assert r[c] is not None and r[c] > 0, (k, c)

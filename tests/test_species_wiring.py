@@ -74,7 +74,9 @@ def test_references_label_the_tracked_glass_steel_beads(glass_steel, every):
     assert len(got) > 0.9 * len(t)           # the detections are beads
     assert np.mean(got == true) >= 0.97
     assert 0.3 < np.mean(true == "light") < 0.7  # both species are there to be told apart
-    assert not warned
+    # "both" finds ~60 % of the clear-glass reference beads: the one warning is the count's
+    assert [str(w.message).split(" (")[0] for w in warned] == \
+        ["the light reference yields 62% of the heavy reference's bead density"], [str(w.message) for w in warned]
     sm = t.attrs["heapseg"]["species_model"]
     assert sm["kind"] == "references" and sm["cv_accuracy"] >= 0.97
     assert sm["n_train"]["heavy"] > 100 and sm["n_train"]["light"] > 100
