@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pandas as pd
@@ -12,6 +12,7 @@ from heapseg.errors import InputError, check_positive
 from heapseg.geometry import Surface
 from heapseg.ptv.link import LinkParams, StreamLinker
 from heapseg.ptv.locate import LocateParams, band_strips, locate_array
+from heapseg.ptv.polarity import choose_polarity
 from heapseg.ptv.surface import (
     check_surface_in_frame,
     fit_rise,
@@ -23,7 +24,7 @@ from heapseg.ptv.surface import (
 from heapseg.species.labeller import ThresholdLabeller, make_labeller
 from heapseg.species.threshold import learn_species
 
-__all__ = ["TrackParams", "LAG", "Tracker", "Setup", "tracking_summary", "rows_table"]
+__all__ = ["TrackParams", "in_polygon", "LAG", "Tracker", "Setup", "tracking_summary", "rows_table"]
 
 
 @dataclass(frozen=True)
@@ -41,24 +42,52 @@ class TrackParams:
     workers : int
         Locating processes (0: locate in the main process).
     polarity : str
-        ``"bright"``, ``"dark"`` or ``"both"`` (see :class:`ptv.locate.LocateParams`).
+        ``"auto"`` (default: ``"bright"`` or ``"any"``, whichever finds the beads, chosen on the
+        references or on the first frame; :func:`ptv.polarity.choose_polarity`), ``"bright"``,
+        ``"dark"``, ``"both"`` or ``"any"`` (see :class:`ptv.locate.LocateParams`).
     search_range : float, optional
         Linking search radius around the prediction, pixels (default 0.35 d).
     min_length : int
         Stub filter, detections.
     background : path, optional
         Static background image subtracted from every frame before locating.
+    roi : sequence of (x, y), optional
+        Vertices of a polygon (image pixels): detections outside it are dropped (brackets,
+        walls or labels around the cell).
     """
 
     diameter_px: float
     depth: float = 14.0
     above: float = 2.0
     workers: int = 2
-    polarity: str = "bright"
+    polarity: str = "auto"
     search_range: float | None = None
     min_length: int = 3
     predict: bool = True
     background: str | None = None
+    roi: tuple | None = None
+
+    def __post_init__(self):
+        if self.roi is not None:
+            pts = np.asarray(self.roi, float)
+            if pts.ndim == 1 and pts.size % 2 == 0:
+                pts = pts.reshape(-1, 2)
+            if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3 or not np.all(np.isfinite(pts)):
+                raise InputError(f"roi must be three or more (x, y) vertices in image pixels, got {self.roi!r}")
+            object.__setattr__(self, "roi", tuple(map(tuple, pts.tolist())))
+
+
+def in_polygon(x, y, vertices) -> np.ndarray:
+    """Whether the points ``(x, y)`` lie inside the polygon ``vertices`` (even-odd rule)."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    v = np.asarray(vertices, float)
+    inside = np.zeros(x.shape, bool)
+    for (x0, y0), (x1, y1) in zip(v, np.roll(v, -1, axis=0)):
+        crosses = (y0 > y) != (y1 > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xc = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+        inside ^= crosses & (x < xc)
+    return inside
 
 
 
@@ -138,7 +167,9 @@ class Tracker:
                  n_setup: int = 5, classifier=None, c0: float | None = None, label_every: int = 1,
                  preset=None, labeller=None):
         self.p = params
-        self.lp = LocateParams(params.diameter_px, polarity=params.polarity)
+        #: the choice of ``polarity="auto"`` (made on the first located frame), else None
+        self.polarity_choice = None
+        self.lp = None if params.polarity == "auto" else LocateParams(params.diameter_px, polarity=params.polarity)
         self.shape = tuple(shape)
         if not isinstance(surface, (str, Surface)):
             surface = Surface.from_points(surface)
@@ -191,6 +222,10 @@ class Tracker:
         while setting up, then the band's strips (:meth:`strips_for`)."""
         if img.shape != self.shape:
             raise InputError(f"frame {i} is {img.shape[1]}x{img.shape[0]}, expected {self.shape[1]}x{self.shape[0]}")
+        if self.lp is None:  # polarity "auto": chosen on the first frame
+            self.polarity_choice = choose_polarity(self.p.diameter_px, frames=[img], background=self.background)
+            self.p = replace(self.p, polarity=self.polarity_choice.polarity)
+            self.lp = LocateParams(self.p.diameter_px, polarity=self.p.polarity)
         strips = self.strips_for(i) if self.ready else None
         return locate_array(img, self.lp, background=self.background, strips=strips)
 
@@ -213,6 +248,8 @@ class Tracker:
         """Track frame ``i`` from its located features (an ``(n, 4)`` array)."""
         if self.closed:
             raise InputError("this Tracker is closed")
+        if self.p.roi is not None and len(f):  # detections outside the region of interest
+            f = f[in_polygon(f[:, 0], f[:, 1], self.p.roi)]
         if self.ready:
             self._handle(i, f)
             return
