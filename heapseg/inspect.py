@@ -303,8 +303,12 @@ def _video(res: InspectResult, vid, raw_video: dict, refs, out: Path, n_frames: 
     first = [frames[i] for i in first_idx if i in frames]
     last = [frames[i] for i in last_idx if i in frames]
     shape = first[0].shape[:2]
-    polarity = raw_video.get("polarity") or "bright"
+    polarity = str(raw_video.get("polarity") or "auto")
     bg = raw_video.get("background")
+    if polarity == "auto":  # the locator heapseg run will choose (heapseg.ptv.resolve_polarity)
+        chosen, _ = ptv.resolve_polarity(ptv.TrackParams(d, polarity="auto", workers=0), v, *refs)
+        res.facts.setdefault("video_first", {})["locator (polarity auto)"] = chosen.polarity
+        polarity = chosen.polarity
     params = ptv.TrackParams(d, polarity=str(polarity), workers=0, min_length=2,
                              background=None if not bg else str(base / bg))
     loc = ptv.LocateParams(d, polarity=str(polarity) if polarity != "any" else "any")
