@@ -1,4 +1,12 @@
-"""TODO docstring."""
+"""Species labels without references: a two-class mixture of a video's own bead features.
+
+:func:`learn_unsupervised` fits two Gaussian classes to the features of located beads
+(:mod:`heapseg.species.features`), checks that they separate, that the labelled light
+fraction near the inlet agrees with the feed's ``c0`` and that the brighter class can be
+named, and warns (:class:`~heapseg.species.SpeciesWarning`) for each check that fails.
+Pure heavy and light reference images (:func:`heapseg.ptv.train_from_references`) are
+the better route; this one is the fallback.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +21,9 @@ from heapseg.species.features import FEATURE_NAMES
 from heapseg.species.threshold import _otsu, learn_species
 
 __all__ = ["IDENTITY_PRIOR", "learn_unsupervised"]
+
+#: Features whose mean is the grey level over the bead (its radial profile): the brightness
+_BRIGHT_FEATURES = [FEATURE_NAMES.index(c) for c in ("centre", "ring1", "ring2")]
 
 
 def _em2(z: np.ndarray, n_iter: int = 200, shrink: float = 0.2, tol: float = 1e-8):
@@ -84,13 +95,110 @@ def _separation(z: np.ndarray, seed: int = 0) -> tuple[float, float]:
 
 
 
-#: Fraction of the synthetic looks (synthetic.looks, at located positions) on which the
-#: rule "the brighter class is the light species" held: 7 of 10, 10 of 13 with the later looks (it fails for clear glass
-#: over a dark backdrop, and for a dark-banded light bead against a plain heavy one).
-#: Without references, and unless ``c0`` or the caller settles which class is which, the
-#: unsupervised confidence includes this chance that the identity is wrong.
+#: Probability that the rule "the brighter class is the light species" is right, from the
+#: synthetic looks (synthetic.looks, at located positions): it held on 10 of the 13 (it fails
+#: for clear glass over a dark backdrop, and for a dark-banded light bead against a plain
+#: heavy one).  Without references, and unless ``c0`` or the caller settles which class is
+#: which, the unsupervised confidence includes this chance that the identity is wrong.
 IDENTITY_PRIOR = 0.7
 
+
+
+def _check_features(features, bright, identity_prior):
+    """The finite rows of ``features`` and the mask of them, after the argument checks."""
+    f = np.asarray(features, float)
+    if f.ndim != 2 or f.shape[1] != len(FEATURE_NAMES):
+        raise InputError(f"features must be an (n, {len(FEATURE_NAMES)}) array")
+    if bright not in (None, "light", "heavy"):
+        raise InputError(f"bright must be 'light', 'heavy' or None, got {bright!r}")
+    if not 0.5 < identity_prior <= 1.0:
+        raise InputError(f"identity_prior must be in (0.5, 1], got {identity_prior!r}")
+    fin = np.all(np.isfinite(f), axis=1)
+    f = f[fin]
+    if len(f) < 20:
+        raise InputError(f"too few beads ({len(f)}) to learn the species without references (need 20)")
+    return f, fin
+
+
+def _fit_mixture(f):
+    """Standardise ``f`` and fit the two-class mixture, component 1 the brighter class.
+
+    Returns ``(center, scale, z, params, wt, resp)``; brightness is the mean grey level over
+    the bead (the radial profile :data:`_BRIGHT_FEATURES`)."""
+    center = f.mean(axis=0)
+    scale = f.std(axis=0)
+    scale = np.where(scale > 1e-9, scale, 1.0)
+    z = (f - center) / scale
+    params, wt, resp = _em2(z)
+    lum = [float((params[c][0] * scale + center)[_BRIGHT_FEATURES].mean()) for c in (0, 1)]
+    if lum[0] > lum[1]:
+        params, wt, resp = params[::-1], wt[::-1], resp[:, ::-1]
+    return center, scale, z, params, wt, resp
+
+
+def _c0_check(c0, inlet, resp, bright_is, verified, identity, problems):
+    """Light fraction near the inlet against the feed's ``c0``; may settle the identity.
+
+    Returns ``(bright_is, verified, identity, updates)`` with ``updates`` the entries
+    ``light_fraction``, ``c0_tolerance`` and ``c0_ok`` of the checks; appends to ``problems``."""
+    c0 = float(c0)
+    if not 0.0 < c0 < 1.0:
+        raise InputError(f"c0 must be in (0, 1), got {c0}")
+    n_in = int(inlet.sum())
+    if n_in == 0:
+        raise InputError("near_inlet selects no bead")
+    tol = max(0.06, 3.0 * math.sqrt(c0 * (1 - c0) / n_in))
+    frac_bright = float(np.mean(resp[inlet, 1] > 0.5))
+    frac = frac_bright if bright_is == "light" else 1.0 - frac_bright
+    if not verified and abs(c0 - 0.5) > tol:
+        # c0 tells the classes apart: the assignment whose light fraction agrees with it
+        if abs((1 - frac) - c0) < abs(frac - c0):
+            bright_is, frac = "heavy", 1.0 - frac
+        verified = True
+        identity = f"from c0: the brighter class is {bright_is}"
+    c0_ok = bool(abs(frac - c0) <= tol)
+    if not c0_ok:
+        problems.append(f"the labelled light fraction near the inlet {frac:.2f} disagrees with c0 {c0:.2f} "
+                        f"(tolerance {tol:.2f}; a species-dependent detection rate also does this)")
+    return bright_is, verified, identity, {"light_fraction": frac, "c0_tolerance": tol, "c0_ok": c0_ok}
+
+
+def _brightness_check(f, lab, bright, min_brightness_d):
+    """Do the two fitted classes differ in brightness?  Returns ``(bd, t_b, ok, lum_b)``.
+
+    ``bd`` is d' of the mean grey level over the bead between the classes (clear glass over a
+    dark backdrop against steel: 0.1-0.5 on the synthetic looks, where the brightness rule
+    fails; 3.5-12 where the classes differ), ``t_b`` the difference of the class means in
+    standard errors.  With ``bright`` given only the order of the means must be sure
+    (``t_b >= 3``), else ``bd >= min_brightness_d``."""
+    lum_b = f[:, _BRIGHT_FEATURES].mean(axis=1)
+    both = lab.any() and (~lab).any()
+    if both:
+        bd = float(abs(lum_b[lab].mean() - lum_b[~lab].mean())
+                   / max(math.sqrt(0.5 * (lum_b[lab].var() + lum_b[~lab].var())), 1e-12))
+    else:
+        bd = 0.0
+    n1, n0 = max(int(lab.sum()), 1), max(int((~lab).sum()), 1)
+    t_b = float(abs(lum_b[lab].mean() - lum_b[~lab].mean())
+                / max(math.sqrt(lum_b[lab].var() / n1 + lum_b[~lab].var() / n0), 1e-12)) if both else 0.0
+    ok = bool(t_b >= 3.0) if bright is not None else bool(bd >= min_brightness_d)
+    return bd, t_b, ok, lum_b
+
+
+def _make_classifier(z, params, wt, lab, bright_is, center, scale, diameter_px, max_conf, checks,
+                     identity_prior):
+    """The classifier from the mixture components: class 1 = light, the weights in the intercept."""
+    d2, _ = _qda_terms(z, params)
+    d2_max = [float(1.33 * np.quantile(d2[lab == bool(c), c], 0.999)) if np.any(lab == bool(c)) else np.inf
+              for c in (0, 1)]
+    if bright_is == "heavy":
+        params, wt, d2_max = params[::-1], wt[::-1], d2_max[::-1]
+    max_conf = min(float(max_conf), 1.0 - 1.0 / (2.0 * len(z)))
+    return SpeciesClassifier(float(diameter_px), center, scale, tuple(params), (1.0, float(np.log(wt[1] / wt[0]))),
+                             float(max_conf), tuple(d2_max), float("nan"),
+                             (int(round(wt[0] * len(z))), int(round(wt[1] * len(z)))),
+                             "unsupervised", ("heavy", "light"),
+                             {"checks": checks, "identity_prior": identity_prior})
 
 
 def learn_unsupervised(features, c0: float | None = None, near_inlet=None, diameter_px: float = float("nan"), *,
@@ -146,27 +254,8 @@ def learn_unsupervised(features, c0: float | None = None, near_inlet=None, diame
         ``c0``, ``c0_tolerance``, ``c0_ok``, ``brightness_d``, ``brightness_ok``, ``identity``,
         ``identity_verified``, ``ok``, ``problems``.
     """
-    f = np.asarray(features, float)
-    if f.ndim != 2 or f.shape[1] != len(FEATURE_NAMES):
-        raise InputError(f"features must be an (n, {len(FEATURE_NAMES)}) array")
-    if bright not in (None, "light", "heavy"):
-        raise InputError(f"bright must be 'light', 'heavy' or None, got {bright!r}")
-    if not 0.5 < identity_prior <= 1.0:
-        raise InputError(f"identity_prior must be in (0.5, 1], got {identity_prior!r}")
-    fin = np.all(np.isfinite(f), axis=1)
-    f = f[fin]
-    if len(f) < 20:
-        raise InputError(f"too few beads ({len(f)}) to learn the species without references (need 20)")
-    center = f.mean(axis=0)
-    scale = f.std(axis=0)
-    scale = np.where(scale > 1e-9, scale, 1.0)
-    z = (f - center) / scale
-    params, wt, resp = _em2(z)
-    # component 1 = the brighter (mean grey level over the bead: the radial profile)
-    bright_feat = [FEATURE_NAMES.index(c) for c in ("centre", "ring1", "ring2")]
-    lum = [float((params[c][0] * scale + center)[bright_feat].mean()) for c in (0, 1)]
-    if lum[0] > lum[1]:
-        params, wt, resp = params[::-1], wt[::-1], resp[:, ::-1]
+    f, fin = _check_features(features, bright, identity_prior)
+    center, scale, z, params, wt, resp = _fit_mixture(f)
     lab = resp[:, 1] > 0.5
     ashman, overlap = _separation(z)
     separated = bool(ashman >= min_d and overlap <= max_overlap and min(wt) >= 0.03)
@@ -185,41 +274,9 @@ def learn_unsupervised(features, c0: float | None = None, near_inlet=None, diame
     checks = {"ashman_d": ashman, "overlap": overlap, "weights": [float(wt[0]), float(wt[1])],
               "separated": separated, "c0": c0, "light_fraction": None, "c0_tolerance": None, "c0_ok": None}
     if c0 is not None:
-        c0 = float(c0)
-        if not 0.0 < c0 < 1.0:
-            raise InputError(f"c0 must be in (0, 1), got {c0}")
-        n_in = int(inlet.sum())
-        if n_in == 0:
-            raise InputError("near_inlet selects no bead")
-        tol = max(0.06, 3.0 * math.sqrt(c0 * (1 - c0) / n_in))
-        frac_bright = float(np.mean(resp[inlet, 1] > 0.5))
-        frac = frac_bright if bright_is == "light" else 1.0 - frac_bright
-        if not verified and abs(c0 - 0.5) > tol:
-            # c0 tells the classes apart: the assignment whose light fraction agrees with it
-            if abs((1 - frac) - c0) < abs(frac - c0):
-                bright_is, frac = "heavy", 1.0 - frac
-            verified = True
-            identity = f"from c0: the brighter class is {bright_is}"
-        c0_ok = bool(abs(frac - c0) <= tol)
-        checks.update(light_fraction=frac, c0_tolerance=tol, c0_ok=c0_ok)
-        if not c0_ok:
-            problems.append(f"the labelled light fraction near the inlet {frac:.2f} disagrees with c0 {c0:.2f} "
-                            f"(tolerance {tol:.2f}; a species-dependent detection rate also does this)")
-    # the brightness rule needs the classes to differ in brightness: d' of the mean grey level over
-    # the bead between the two fitted classes (clear glass over a dark backdrop and steel: 0.1-0.5
-    # on the synthetic looks, where the rule fails; 3.5-12 where the classes differ)
-    lum_b = f[:, bright_feat].mean(axis=1)
-    if lab.any() and (~lab).any():
-        bd = float(abs(lum_b[lab].mean() - lum_b[~lab].mean())
-                   / max(math.sqrt(0.5 * (lum_b[lab].var() + lum_b[~lab].var())), 1e-12))
-    else:
-        bd = 0.0
-    # (when the caller says which is brighter, only the order of the two means must be sure:
-    # their difference at least 3 standard errors)
-    n1, n0 = max(int(lab.sum()), 1), max(int((~lab).sum()), 1)
-    t_b = float(abs(lum_b[lab].mean() - lum_b[~lab].mean())
-                / max(math.sqrt(lum_b[lab].var() / n1 + lum_b[~lab].var() / n0), 1e-12)) if lab.any() and (~lab).any() else 0.0
-    brightness_ok = bool(t_b >= 3.0) if bright is not None else bool(bd >= min_brightness_d)
+        bright_is, verified, identity, upd = _c0_check(c0, inlet, resp, bright_is, verified, identity, problems)
+        checks.update(upd)
+    bd, t_b, brightness_ok, lum_b = _brightness_check(f, lab, bright, min_brightness_d)
     checks.update(brightness_d=bd, brightness_ok=brightness_ok)
     if not identity.startswith("from c0") and not brightness_ok:
         problems.append(f"which class is light cannot be told by brightness: the two classes are about equally "
@@ -234,16 +291,6 @@ def learn_unsupervised(features, c0: float | None = None, near_inlet=None, diame
         for msg in problems:
             warnings.warn(f"species labels without references: {msg}; give pure heavy/light reference images",
                           SpeciesWarning, stacklevel=2)
-    # the classifier: the mixture components, class 1 = light; the weights in the intercept
-    d2, _ = _qda_terms(z, params)
-    d2_max = [float(1.33 * np.quantile(d2[lab == bool(c), c], 0.999)) if np.any(lab == bool(c)) else np.inf
-              for c in (0, 1)]
-    if bright_is == "heavy":
-        params, wt, d2_max = params[::-1], wt[::-1], d2_max[::-1]
-    max_conf = min(float(max_conf), 1.0 - 1.0 / (2.0 * len(z)))
-    clf = SpeciesClassifier(float(diameter_px), center, scale, tuple(params), (1.0, float(np.log(wt[1] / wt[0]))),
-                            float(max_conf), tuple(d2_max), float("nan"),
-                            (int(round(wt[0] * len(z))), int(round(wt[1] * len(z)))),
-                            "unsupervised", ("heavy", "light"),
-                            {"checks": checks, "identity_prior": 1.0 if verified else float(identity_prior)})
+    clf = _make_classifier(z, params, wt, lab, bright_is, center, scale, diameter_px, max_conf, checks,
+                           1.0 if verified else float(identity_prior))
     return clf, checks
