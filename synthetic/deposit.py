@@ -371,29 +371,11 @@ def stratified_species(p, key, rng, group: int = 4) -> np.ndarray:
     return light
 
 
-def make_deposit(scene: DepositScene | None = None, profile=None) -> Deposit:
-    """Render a deposit still with light fraction ``profile`` in the bed.
+def _pack_heap(scene: DepositScene, surf: Surface, d: float, seed: int):
+    """One dense packing for the whole heap, rows parallel to the surface (Figure 2a).
 
-    Parameters
-    ----------
-    scene : DepositScene, optional
-        Geometry and camera (defaults: 1000x540 px, d = 10 px ±10 %, 20°).
-    profile : see :func:`as_profile`
-        ``c_l(x_norm)`` of the bed; default :func:`logistic_profile`.
-
-    Returns
-    -------
-    Deposit
-    """
-    scene = scene or DepositScene()
-    prof = as_profile(profile)
+    The beads' tops touch the surface (centres at zs <= -d/2), none lies beyond the wall."""
     h, w = scene.shape
-    surf = scene.surf
-    d = float(scene.diameter_px)
-    seed = int(scene.seed)
-
-    # one dense packing for the whole heap, rows parallel to the surface; the
-    # beads' tops touch the surface (centres at zs <= -d/2), none beyond the wall
     margin = 1.5 * d
     x_max = min(surf.x1 - 0.5 * d, w - 1 + margin)
 
@@ -402,16 +384,13 @@ def make_deposit(scene: DepositScene | None = None, profile=None) -> Deposit:
         return zs <= -0.5 * d
 
     y_top = max(float(min(surf.y_at(-margin), surf.y_at(x_max))) - margin, -margin)  # highest surface point
-    pk = pack_discs((-margin, y_top, x_max, h - 1 + margin),
-                    d, scene.size_spread, rng=np.random.default_rng([seed, 0]), angle_deg=surf.alpha_deg,
-                    mask=region)
-    x, y, diam = pk.x, pk.y, pk.diameter
-    _, zs = surf.to_surface(x, y)
-    flowing = zs > -float(scene.delta_px)
-    xn_stream = (x - surf.x0) / (surf.x1 - surf.x0)
-    p_light = prof(np.clip(xn_stream, 0.0, 1.0))
-    if scene.layer_c is not None:
-        p_light = np.where(flowing, float(scene.layer_c), p_light)
+    return pack_discs((-margin, y_top, x_max, h - 1 + margin),
+                      d, scene.size_spread, rng=np.random.default_rng([seed, 0]), angle_deg=surf.alpha_deg,
+                      mask=region)
+
+
+def _draw_species(scene: DepositScene, x, y, p_light, flowing, seed: int) -> np.ndarray:
+    """Which beads are light (True): ``scene.sampling`` draws with probabilities ``p_light``."""
     rng_species = np.random.default_rng([seed, 1])
     if scene.sampling == "stratified":
         # stratify the beads in the analysed box and those outside it separately, so
@@ -426,13 +405,15 @@ def make_deposit(scene: DepositScene | None = None, profile=None) -> Deposit:
         light = rng_species.random(x.size) < p_light
     else:
         raise InputError(f"sampling must be 'random' or 'stratified', got {scene.sampling!r}")
+    return light
 
-    style = scene.render_style
-    kw = dict(heavy_material=scene.heavy_material, light_material=scene.light_material, style=style)
-    image = render_frame((h, w), x, y, diam, light, rng=np.random.default_rng([seed, 2]), **kw)
-    heavy_ref = render_frame((h, w), x, y, diam, False, rng=np.random.default_rng([seed, 3]), **kw)
-    light_ref = render_frame((h, w), x, y, diam, True, rng=np.random.default_rng([seed, 4]), **kw)
 
+def _deposit_truth(scene: DepositScene, prof, surf: Surface, style: RenderStyle, x, y, diam, light,
+                   p_light) -> dict:
+    """The ``deposit`` section of ``truth.json``: the box, the bins and the realised light fraction."""
+    h, w = scene.shape
+    d = float(scene.diameter_px)
+    seed = int(scene.seed)
     box = scene.box
     edges = scene.bin_edges
     centres = 0.5 * (edges[:-1] + edges[1:])
@@ -486,5 +467,45 @@ def make_deposit(scene: DepositScene | None = None, profile=None) -> Deposit:
                           "same illumination, independent camera noise",
         },
     }
+    return truth
+
+
+def make_deposit(scene: DepositScene | None = None, profile=None) -> Deposit:
+    """Render a deposit still with light fraction ``profile`` in the bed.
+
+    Parameters
+    ----------
+    scene : DepositScene, optional
+        Geometry and camera (defaults: 1000x540 px, d = 10 px ±10 %, 20°).
+    profile : see :func:`as_profile`
+        ``c_l(x_norm)`` of the bed; default :func:`logistic_profile`.
+
+    Returns
+    -------
+    Deposit
+    """
+    scene = scene or DepositScene()
+    prof = as_profile(profile)
+    h, w = scene.shape
+    surf = scene.surf
+    d = float(scene.diameter_px)
+    seed = int(scene.seed)
+    pk = _pack_heap(scene, surf, d, seed)
+    x, y, diam = pk.x, pk.y, pk.diameter
+    _, zs = surf.to_surface(x, y)
+    flowing = zs > -float(scene.delta_px)
+    xn_stream = (x - surf.x0) / (surf.x1 - surf.x0)
+    p_light = prof(np.clip(xn_stream, 0.0, 1.0))
+    if scene.layer_c is not None:
+        p_light = np.where(flowing, float(scene.layer_c), p_light)
+    light = _draw_species(scene, x, y, p_light, flowing, seed)
+
+    style = scene.render_style
+    kw = dict(heavy_material=scene.heavy_material, light_material=scene.light_material, style=style)
+    image = render_frame((h, w), x, y, diam, light, rng=np.random.default_rng([seed, 2]), **kw)
+    heavy_ref = render_frame((h, w), x, y, diam, False, rng=np.random.default_rng([seed, 3]), **kw)
+    light_ref = render_frame((h, w), x, y, diam, True, rng=np.random.default_rng([seed, 4]), **kw)
+
+    truth = _deposit_truth(scene, prof, surf, style, x, y, diam, light, p_light)
     return Deposit(scene=scene, image=image, heavy_ref=heavy_ref, light_ref=light_ref, x=x, y=y,
                    diameter=diam, light=light, flowing=flowing, truth=truth)
