@@ -87,6 +87,82 @@ def _serve(tasks, results, ring, lp, background):
         results.put(("ok", i, slot, res))
 
 
+class _Feed:
+    """State shared by the decoding thread and the caller's thread of :func:`locate_stream`."""
+
+    def __init__(self, n_slots: int):
+        self.free: queue.Queue = queue.Queue()  # ring slots free for the next decoded frame
+        for s in range(n_slots):
+            self.free.put(s)
+        self.order: queue.Queue = queue.Queue()  # indices in dispatch order; None at the end
+        self.stop = threading.Event()
+        self.finished = 0  # frames the caller is done with
+        self.progress = threading.Condition()
+
+
+def _decode(frames, ring, shape, feed: _Feed, tasks, lag: int, strips_for) -> None:
+    """Decoding thread: copy each frame into a free ring slot and queue it for the workers.
+
+    Ends the ``feed.order`` queue with None, or with the exception that stopped it."""
+    try:
+        for k, (i, img) in enumerate(frames):
+            while True:
+                if feed.stop.is_set():
+                    return
+                try:
+                    s = feed.free.get(timeout=0.1)
+                    break
+                except queue.Empty:
+                    continue
+            if img.shape != ring.shape[1:]:
+                raise InputError(f"frame {i} is {img.shape[1]}x{img.shape[0]}, the video's first "
+                                 f"frames are {shape[1]}x{shape[0]}")
+            ring[s] = img
+            with feed.progress:
+                while lag and feed.finished <= k - lag:
+                    if feed.stop.is_set():
+                        return
+                    feed.progress.wait(0.1)
+            strips = strips_for(i) if strips_for else None
+            feed.order.put(i)
+            tasks.put((s, i, strips))
+    except BaseException as exc:  # noqa: BLE001 -- re-raised in the caller's thread
+        feed.order.put(exc)
+        return
+    feed.order.put(None)
+
+
+def _collect_one(results, procs, free, done: dict) -> None:
+    """Take one worker result into ``done`` (index -> features) and free its ring slot.
+
+    Raises InputError or RuntimeError for a frame that failed, RuntimeError if a worker died."""
+    while True:
+        try:
+            status, j, s, res = results.get(timeout=2.0)
+            break
+        except queue.Empty:
+            dead = [pr.exitcode for pr in procs if not pr.is_alive()]
+            if dead:  # killed (out of memory?) or crashed: never wait for it
+                raise RuntimeError(f"a locating worker died (exit code {dead[0]})") from None
+    free.put(s)
+    if status == "input-error":
+        raise InputError(res)
+    if status != "ok":
+        raise RuntimeError(f"locating frame {j} failed: {res}")
+    done[j] = res
+
+
+def _stop_workers(procs, tasks, results) -> None:
+    """Ask each worker to stop, wait up to 5 s for each, terminate those still running."""
+    for _ in procs:
+        tasks.put(None)
+    for pr in procs:
+        pr.join(timeout=5)
+        if pr.is_alive():
+            pr.terminate()
+    results.close()
+
+
 def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: int = 2,
                   strips_for: Callable[[int], list] | None = None, lag: int = 0,
                   slots: int | None = None, start_method: str | None = None) -> Iterator[tuple[int, np.ndarray]]:
@@ -146,80 +222,28 @@ def locate_stream(frames: Iterable, shape, dtype, lp, background=None, workers: 
         shm.close()
         shm.unlink()
         raise
-    free: queue.Queue = queue.Queue()
-    for s in range(n_slots):
-        free.put(s)
-    order: queue.Queue = queue.Queue()  # indices in dispatch order; None at the end
-    stop = threading.Event()
-    finished = [0]  # frames the caller is done with
-    progress = threading.Condition()
-
-    def decode():
-        try:
-            for k, (i, img) in enumerate(frames):
-                while True:
-                    if stop.is_set():
-                        return
-                    try:
-                        s = free.get(timeout=0.1)
-                        break
-                    except queue.Empty:
-                        continue
-                if img.shape != ring.shape[1:]:
-                    raise InputError(f"frame {i} is {img.shape[1]}x{img.shape[0]}, the video's first "
-                                     f"frames are {shape[1]}x{shape[0]}")
-                ring[s] = img
-                with progress:
-                    while lag and finished[0] <= k - lag:
-                        if stop.is_set():
-                            return
-                        progress.wait(0.1)
-                strips = strips_for(i) if strips_for else None
-                order.put(i)
-                tasks.put((s, i, strips))
-        except BaseException as exc:  # noqa: BLE001 -- re-raised in the caller's thread
-            order.put(exc)
-            return
-        order.put(None)
-
-    th = threading.Thread(target=decode, name="heapseg-decode", daemon=True)
+    feed = _Feed(n_slots)
+    th = threading.Thread(target=_decode, args=(frames, ring, shape, feed, tasks, lag, strips_for),
+                          name="heapseg-decode", daemon=True)
     th.start()
     done: dict = {}
     try:
         while True:
-            i = order.get()
+            i = feed.order.get()
             if i is None:
                 break
             if isinstance(i, BaseException):
                 raise i
             while i not in done:
-                try:
-                    status, j, s, res = results.get(timeout=2.0)
-                except queue.Empty:
-                    dead = [pr.exitcode for pr in procs if not pr.is_alive()]
-                    if dead:  # killed (out of memory?) or crashed: never wait for it
-                        raise RuntimeError(f"a locating worker died (exit code {dead[0]})") from None
-                    continue
-                free.put(s)
-                if status == "input-error":
-                    raise InputError(res)
-                if status != "ok":
-                    raise RuntimeError(f"locating frame {j} failed: {res}")
-                done[j] = res
+                _collect_one(results, procs, feed.free, done)
             yield i, done.pop(i)
-            with progress:
-                finished[0] += 1
-                progress.notify()
+            with feed.progress:
+                feed.finished += 1
+                feed.progress.notify()
     finally:
-        stop.set()
+        feed.stop.set()
         th.join(timeout=5)
-        for _ in procs:
-            tasks.put(None)
-        for pr in procs:
-            pr.join(timeout=5)
-            if pr.is_alive():
-                pr.terminate()
-        results.close()
+        _stop_workers(procs, tasks, results)
         del ring
         try:
             shm.close()
