@@ -338,6 +338,45 @@ def _sdirk_step(m, c, xa, dx, heap, U, nz, dz, pe, wf, gc, gb, wb, tab, tol, max
     return cb1, cb2, max(it1, it2)
 
 
+@njit(cache=True, inline="always")
+def _step_error(c, c1, c2, nz):
+    """Step-error indicator and positivity of one SDIRK2 step: ``(err, inside)``.
+
+    ``err`` is the largest departure of the stage value from the linear interpolant of
+    the step ends, ~ g (1 - g)/2 dx^2 c_xx, over the whole column; ``inside`` whether
+    both fields stay in [0, 1] (SDIRK2 is L-stable but not positivity preserving: a
+    step that leaves [0, 1] is too long for a front passing through the layer)."""
+    g = GAMMA
+    err = 0.0
+    inside = True
+    for j in range(nz):
+        e = abs(c1[j] - (c[j] + g * (c2[j] - c[j])))
+        if e > err:
+            err = e
+        if c1[j] < -1e-7 or c1[j] > 1.0 + 1e-7 or c2[j] < -1e-7 or c2[j] > 1.0 + 1e-7:
+            inside = False
+    return err, inside
+
+
+@njit(cache=True, inline="always")
+def _accept_step(xo, co, dep, wts, ns, xa, dx, c1, c2, cb1, cb2, m, mn, slope, c, nz):
+    """Record an accepted step's two stations (stage point and end) at ``ns``, ``ns + 1``
+    with their quadrature weights, and advance the state (flux m, field c, slope dc/dx)."""
+    g = GAMMA
+    xo[ns] = xa + g * dx
+    co[ns, :] = c1
+    dep[ns] = cb1
+    wts[ns] = (1.0 - g) * dx
+    xo[ns + 1] = xa + dx
+    co[ns + 1, :] = c2
+    dep[ns + 1] = cb2
+    wts[ns + 1] = g * dx
+    for j in range(nz):
+        m[j] = mn[j]
+        slope[j] = (c2[j] - c[j]) / dx
+        c[j] = c2[j]
+
+
 @njit(cache=True)
 def march(pe, tab, U, dz, wf, gc, gb, wb, heap, c0, xs, tol, maxit, dmax, cap, aux, order4):
     """March from x = xs[0] (c = c0) to xs[-1]; xs gives the largest steps.
@@ -398,19 +437,10 @@ def march(pe, tab, U, dz, wf, gc, gb, wb, heap, c0, xs, tol, maxit, dmax, cap, a
             cb1, cb2, it = _sdirk_step(m, c, xa, dx, heap, U, nz, dz, pe, wf, gc, gb, wb,
                                        tab, tol, maxit, c1, c2, mn, rhs, g1, aU,
                                        jf, dl, dr, sub, dia, sup, res, aux, o4, w4, slope)
-            # error indicator: the stage value against the linear interpolant of
-            # the step ends, ~ g (1 - g)/2 dx^2 c_xx, over the whole column
             err = 0.0
             inside = True
             if it >= 0:
-                for j in range(nz):
-                    e = abs(c1[j] - (c[j] + g * (c2[j] - c[j])))
-                    if e > err:
-                        err = e
-                    # SDIRK2 is L-stable but not positivity preserving: a step that
-                    # leaves [0, 1] is too long for a front passing through the layer
-                    if c1[j] < -1e-7 or c1[j] > 1.0 + 1e-7 or c2[j] < -1e-7 or c2[j] > 1.0 + 1e-7:
-                        inside = False
+                err, inside = _step_error(c, c1, c2, nz)
             ok = it >= 0 and err <= dmax and inside
             if not ok and dx > 1e-9 and ns + 2 < cap:
                 if it < 0 or not inside:
@@ -436,19 +466,8 @@ def march(pe, tab, U, dz, wf, gc, gb, wb, heap, c0, xs, tol, maxit, dmax, cap, a
                     o4 = True
             if ns + 2 > cap:
                 return xo, co, dep, wts, m, ns, -2
-            xo[ns] = xa + g * dx
-            co[ns, :] = c1
-            dep[ns] = cb1
-            wts[ns] = (1.0 - g) * dx
-            xo[ns + 1] = xa + dx
-            co[ns + 1, :] = c2
-            dep[ns + 1] = cb2
-            wts[ns + 1] = g * dx
+            _accept_step(xo, co, dep, wts, ns, xa, dx, c1, c2, cb1, cb2, m, mn, slope, c, nz)
             ns += 2
-            for j in range(nz):
-                m[j] = mn[j]
-                slope[j] = (c2[j] - c[j]) / dx
-                c[j] = c2[j]
             xa = xa + dx
             if xb - xa < 1e-14 * max(1.0, abs(xb)):
                 xa = xb
