@@ -116,6 +116,24 @@ class PredictiveLinker:
     :class:`StreamLinker` uses: ``init_level``, ``next_level``, ``particle_ids``;
     after ``next_level``, ``source`` holds, for each new feature, the row of the
     previous level it continues (-1: a new track).
+
+    Parameters
+    ----------
+    search_range : float
+        Search radius around each predicted position, pixels.
+    predictor : FlowPredictor or callable, optional
+        Predicted positions of the previous level at the new time; a
+        :class:`FlowPredictor` is used through its array method, another callable as
+        trackpy calls a predictor, ``predictor(t1, points)``.  None: no motion.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> lk = PredictiveLinker(search_range=2.0)
+    >>> lk.init_level(np.array([[0.0, 0.0], [10.0, 0.0]]), t=0)
+    >>> lk.next_level(np.array([[10.5, 0.0], [0.5, 0.0], [30.0, 0.0]]), t=1)
+    >>> lk.source.tolist(), lk.particle_ids.tolist()
+    ([1, 0, -1], [1, 0, 2])
     """
 
     def __init__(self, search_range, predictor=None):
@@ -355,7 +373,31 @@ class StreamLinker:
 
 def link_frames(features: pd.DataFrame, params: LinkParams, surface: Surface,
                 zmin: float | None = None, zmax: float | None = None) -> pd.DataFrame:
-    """Link an in-memory feature table (``frame, x, y, ...``) with :class:`StreamLinker`."""
+    """Link an in-memory feature table with :class:`StreamLinker`.
+
+    Parameters
+    ----------
+    features : pandas.DataFrame
+        Located beads, columns ``frame, x, y`` and any others (carried along).
+    params : LinkParams
+        Linking settings.
+    surface : heapseg.geometry.Surface
+        The free surface; the flow predictor's cells live in its frame.
+    zmin, zmax : float, optional
+        Range of zs (pixels, normal to the surface) the predictor covers; default
+        the range of the features.
+
+    Returns
+    -------
+    tracks : pandas.DataFrame
+        Columns ``frame, particle`` and the other columns of ``features``; tracks
+        shorter than ``params.min_length`` are dropped.
+
+    Raises
+    ------
+    heapseg.errors.InputError
+        If ``features`` is empty.
+    """
     if len(features) == 0:
         raise InputError("no particles to link")
     if zmin is None or zmax is None:

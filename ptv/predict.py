@@ -157,6 +157,18 @@ class FlowPredictor:
     Called by :class:`trackpy.linking.Linker` as ``predictor(t1, points)``: returns
     each point's position moved by the local mean displacement per frame times
     ``t1 - point.t``.
+
+    Parameters
+    ----------
+    grid : _Grid
+        Cells of the surface frame (xs along the surface, zs normal to it).
+    v0 : ndarray, shape (n_cells, 2), optional
+        Initial displacement per frame of each cell, pixels (e.g. from
+        :func:`seed_velocity`); default zero.
+    n0 : ndarray, shape (n_cells,), optional
+        Initial data count per cell (cells with 0 take their neighbours' value).
+    ema : float
+        Weight of the newest frame in each cell's running mean.
     """
 
     def __init__(self, grid: _Grid, v0: np.ndarray | None = None, n0: np.ndarray | None = None, ema: float = 0.2):

@@ -58,11 +58,36 @@ def _ref_frames(ref, max_frames: int) -> list[np.ndarray]:
 
 def reference_features(ref, diameter_px: float, locate_params=None, background=None, max_frames: int = 10,
                        edge: float = 1.0, shifts=SHIFTS) -> np.ndarray:
-    """Locate the beads of a pure reference (same locator as the video) and measure their features.
+    """Locate the beads of a pure reference and measure their appearance features.
 
-    Beads closer than ``edge`` diameters to the image border are left out (their
-    features are partly outside the image).  Returns :func:`features_shifted`
-    (``(n, len(shifts), F)``), or :func:`features_at` (``(n, F)``) when ``shifts`` is None.
+    The same locator as the video's finds the beads.  Beads closer than ``edge``
+    diameters to the image border are left out (their features are partly outside
+    the image).
+
+    Parameters
+    ----------
+    ref : ndarray, sequence of ndarray, str or Path
+        A grey image, a stack or list of frames, or a path to an image or video.
+    diameter_px : float
+        Bead diameter, pixels.
+    locate_params : LocateParams, optional
+        Locator settings (default ``LocateParams(diameter_px)``).
+    background : ndarray, optional
+        Static background subtracted before locating.
+    max_frames : int
+        At most this many frames of a reference video are used.
+    edge : float
+        Margin to the image border, in diameters.
+    shifts : sequence of (float, float) or None
+        Sub-pixel offsets at which the features are measured (:data:`SHIFTS`);
+        None: at the located centres only.
+
+    Returns
+    -------
+    features : ndarray
+        :func:`heapseg.species.features_shifted`, shape ``(n, len(shifts), F)``, or
+        :func:`heapseg.species.features_at`, shape ``(n, F)``, when ``shifts`` is None;
+        ``F = len(FEATURE_NAMES)``.
     """
     lp = locate_params if locate_params is not None else LocateParams(diameter_px)
     out = []

@@ -45,10 +45,26 @@ def _envelope(x, y, surface: Surface, d: float, strip: float = 2.0):
 
 
 def surface_offset(x, y, surface: Surface, d: float, top_offset: float | None = None) -> float:
-    """Median height (along the normal) of the top envelope above ``surface``, pixels.
+    """Median height of the top envelope above ``surface``, along its normal.
 
-    ``top_offset`` (default d/2) is added: centres of the topmost beads lie that far
-    below the visible top.  Only strips within the surface's extent count.
+    Parameters
+    ----------
+    x, y : array_like
+        Bead centres in one frame, pixels.
+    surface : heapseg.geometry.Surface
+        The reference free surface.
+    d : float
+        Bead diameter, pixels (the envelope takes the highest centre per strip of
+        two diameters).
+    top_offset : float, optional
+        Added to the median (default ``d / 2``): centres of the topmost beads lie
+        that far below the visible top.
+
+    Returns
+    -------
+    offset : float
+        Pixels along the surface normal (positive: above ``surface``); NaN when
+        fewer than 3 strips within the surface's extent hold beads.
     """
     top_offset = 0.5 * d if top_offset is None else top_offset
     xs, zs = _envelope(np.asarray(x, float), np.asarray(y, float), surface, d)
@@ -114,7 +130,20 @@ def surface_from_positions(frames_xy: list[np.ndarray], shape, d: float, top_off
 
 
 def check_surface_in_frame(surface: Surface, shape) -> None:
-    """Raise InputError unless both surface points lie inside the frame."""
+    """Raise InputError unless both surface points lie inside the frame.
+
+    Parameters
+    ----------
+    surface : heapseg.geometry.Surface
+        The free surface, upstream point first.
+    shape : (int, int)
+        Frame shape ``(rows, cols)``.
+
+    Raises
+    ------
+    heapseg.errors.InputError
+        If the upstream or the downstream point lies outside the frame.
+    """
     rows, cols = shape
     for name, (x, y) in (("upstream", (surface.x0, surface.y0)), ("downstream", (surface.x1, surface.y1))):
         if not (-0.5 <= x <= cols - 0.5 and -0.5 <= y <= rows - 0.5):
@@ -123,9 +152,33 @@ def check_surface_in_frame(surface: Surface, shape) -> None:
 
 
 def fit_rise(frames, offsets) -> tuple[float, float, float]:
-    """Linear fit of surface offsets (pixels along the normal) against frame number.
+    """Linear fit of surface offsets against frame number: the normal rise velocity.
 
-    Returns ``(v_r' in px/frame, its standard error, offset at frame 0)``.
+    Robust: three passes of least squares, each dropping residuals beyond 4 MAD.
+    The slope is ``v_r' = v_r cos(alpha)`` of §2a, in pixels per frame.
+
+    Parameters
+    ----------
+    frames : array_like
+        Frame numbers.
+    offsets : array_like
+        Surface offsets (:func:`surface_offset`) in those frames, pixels along the
+        normal; NaN entries are ignored.
+
+    Returns
+    -------
+    rise : float
+        ``v_r'``, pixels per frame (NaN with fewer than 3 finite offsets).
+    stderr : float
+        Its standard error (NaN likewise).
+    offset0 : float
+        Fitted offset at frame 0 (the median offset when no fit is possible).
+
+    Examples
+    --------
+    >>> v, se, c = fit_rise([0, 10, 20, 30], [1.0, 2.0, 3.0, 4.0])
+    >>> round(v, 6), round(c, 6)
+    (0.1, 1.0)
     """
     t = np.asarray(frames, float)
     o = np.asarray(offsets, float)
@@ -157,6 +210,25 @@ def to_rising_frame(x, y, frame, surface: Surface, rise_px_per_frame: float, off
     where it is now.  A point fixed in the lab (the bed) therefore has ``dxs/dt = v_r'
     tan(alpha)``: the kinematics subtract that slide from the streamwise velocity
     (``kinematics.FieldAccumulator``, ``x_drift``), so bed grains are still.
+
+    Parameters
+    ----------
+    x, y : array_like
+        Image positions, pixels.
+    frame : array_like or int
+        Frame number of each position.
+    surface : heapseg.geometry.Surface
+        The reference free surface (at frame 0 with ``offset0 = 0``).
+    rise_px_per_frame : float
+        ``v_r'`` (:func:`fit_rise`); NaN is taken as 0 (no rise).
+    offset0 : float
+        Surface offset at frame 0, pixels along the normal.
+
+    Returns
+    -------
+    xs, zs : ndarray
+        Along the surface from the current feed-zone edge, and along its normal
+        (negative: into the heap), pixels.
     """
     xs, zs = surface.to_surface(x, y)
     v = 0.0 if not math.isfinite(rise_px_per_frame) else rise_px_per_frame
@@ -165,5 +237,24 @@ def to_rising_frame(x, y, frame, surface: Surface, rise_px_per_frame: float, off
 
 
 def slide_rate(rise_normal: float, surface: Surface) -> float:
-    """``v_r sin(alpha) = v_r' tan(alpha)``: the feed-zone edge's slide along the surface."""
+    """Slide of the feed-zone edge along the surface: ``v_r sin(alpha) = v_r' tan(alpha)``.
+
+    Parameters
+    ----------
+    rise_normal : float
+        ``v_r'``, the rise normal to the surface (:func:`fit_rise`), pixels per frame.
+    surface : heapseg.geometry.Surface
+        The free surface (its inclination ``alpha``).
+
+    Returns
+    -------
+    rate : float
+        Pixels per frame along the surface; 0 when ``rise_normal`` is not finite.
+
+    Examples
+    --------
+    >>> from heapseg.geometry import Surface
+    >>> round(slide_rate(0.2, Surface(0.0, 0.0, 100.0, 100.0)), 6)  # alpha = 45 degrees
+    0.2
+    """
     return float(rise_normal) * math.tan(surface.alpha) if math.isfinite(rise_normal) else 0.0

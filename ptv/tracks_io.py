@@ -34,7 +34,16 @@ def _tracks_schema(species: list[str]):
 
 
 class TracksWriter:
-    """``tracks.parquet`` written chunk by chunk (one row group each; zstd): memory flat."""
+    """``tracks.parquet`` written chunk by chunk (one row group each; zstd): memory flat.
+
+    Call :meth:`write` for each chunk of rows (columns :data:`TRACK_COLUMNS`),
+    then :meth:`close`.
+
+    Parameters
+    ----------
+    path : str or Path
+        The parquet file to write (replaced if it exists).
+    """
 
     def __init__(self, path):
         self.path = Path(path)
@@ -58,7 +67,15 @@ class TracksWriter:
 
 
 def write_tracks(path, tracks: pd.DataFrame) -> None:
-    """Write a tracks table as ``tracks.parquet`` (typed columns, zstd)."""
+    """Write a tracks table as ``tracks.parquet`` (typed columns, zstd).
+
+    Parameters
+    ----------
+    path : str or Path
+        Output file.
+    tracks : pandas.DataFrame
+        Rows with the columns :data:`TRACK_COLUMNS`.
+    """
     w = TracksWriter(path)
     try:
         for a in range(0, max(len(tracks), 1), 500_000):
@@ -104,7 +121,25 @@ def _folder_files(folder) -> tuple[Path, dict]:
 
 
 def read_tracks(path, columns=None) -> pd.DataFrame:
-    """``tracks.parquet`` as a DataFrame (in one call)."""
+    """Read ``tracks.parquet`` as a DataFrame (in one call).
+
+    Parameters
+    ----------
+    path : str or Path
+        The parquet file.
+    columns : list of str, optional
+        Only these columns (default all).
+
+    Returns
+    -------
+    tracks : pandas.DataFrame
+        One row per detection (columns :data:`TRACK_COLUMNS`).
+
+    Raises
+    ------
+    heapseg.errors.InputError
+        If the file cannot be read as parquet.
+    """
     import pyarrow.parquet as pq
 
     try:
@@ -115,8 +150,26 @@ def read_tracks(path, columns=None) -> pd.DataFrame:
 
 
 def load_tracks(folder) -> tuple[pd.DataFrame, dict]:
-    """Read ``tracks.parquet`` and ``kinematics.json`` of a ``heap-ptv track`` folder (in
-    memory); the summary is also the table's ``attrs["heapseg"]`` (for :func:`kinematics`)."""
+    """Read the tracks and the summary of a ``heap-ptv track`` folder (in memory).
+
+    Parameters
+    ----------
+    folder : str or Path
+        A folder holding ``tracks.parquet`` and ``kinematics.json``.
+
+    Returns
+    -------
+    tracks : pandas.DataFrame
+        The tracks; the summary is also its ``attrs["heapseg"]`` (read by
+        :func:`heapseg.kinematics.compute_kinematics`).
+    meta : dict
+        ``kinematics.json``.
+
+    Raises
+    ------
+    heapseg.errors.InputError
+        If a file is missing or unreadable.
+    """
     tp, meta = _folder_files(folder)
     tracks = read_tracks(tp)
     tracks.attrs["heapseg"] = meta

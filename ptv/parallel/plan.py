@@ -48,8 +48,18 @@ ALIGN = 10
 
 @dataclass(frozen=True)
 class Segment:
-    """Segment ``k``: positions ``lo:hi`` of the video's selected frames, tracked from
-    ``warm`` (``<= lo``: the warm-up frames ``warm:lo`` are tracked, not kept)."""
+    """One segment of a video tracked by its own worker (:func:`plan`).
+
+    Parameters
+    ----------
+    k : int
+        Segment number, from 0.
+    warm : int
+        Position (in the video's selected frames) where its tracking starts,
+        ``<= lo``: the warm-up frames ``warm:lo`` are tracked, not kept.
+    lo, hi : int
+        Positions ``lo:hi`` of the frames it keeps.
+    """
 
     k: int
     warm: int
@@ -62,8 +72,32 @@ def plan(n: int, workers: int, segment_frames: int | None = None, overlap: int =
 
     ``ceil(n / segment_frames)`` segments, or more (at most ``workers``, each at least
     :data:`MIN_SEGMENT` frames) so that every worker has one; boundaries on multiples of
-    :data:`ALIGN`.  A single segment (a short video, ``workers < 1`` or ``segment_frames
-    = 0``) is returned as ``[]``: track in one stream."""
+    :data:`ALIGN`.
+
+    Parameters
+    ----------
+    n : int
+        Frames to track.
+    workers : int
+        Worker processes.
+    segment_frames : int, optional
+        Frames per segment (default :data:`SEGMENT_FRAMES`; 0: one stream).
+    overlap : int
+        Warm-up frames before each segment but the first (:data:`OVERLAP`).
+
+    Returns
+    -------
+    segments : list of Segment
+        In order; ``[]`` for a single segment (a short video, ``workers < 1`` or
+        ``segment_frames = 0``): track in one stream.
+
+    Examples
+    --------
+    >>> [(s.warm, s.lo, s.hi) for s in plan(2500, workers=2)]
+    [(0, 0, 830), (810, 830, 1670), (1650, 1670, 2500)]
+    >>> plan(150, workers=2)
+    []
+    """
     seg = SEGMENT_FRAMES if segment_frames is None else int(segment_frames)
     if seg < 0:
         raise InputError(f"segment_frames must be >= 0, got {segment_frames}")

@@ -46,9 +46,26 @@ class _Job:
 
 
 def run_segment(job: _Job) -> dict:
-    """Track one segment (decoded from its first warm-up frame: one seek) and write its rows
-    (``frame, particle, x, y, species, conf``; ids local, no stub filter) and its summary
-    (the handled frames and surface heights of its own frames) into the staging folder."""
+    """Track one segment and write its rows and summary into the staging folder.
+
+    The segment is decoded from its first warm-up frame (one seek); its rows
+    (``frame, particle, x, y, species, conf``; ids local, no stub filter) go to
+    ``seg-KKKKK.npy``, its summary (the handled frames and surface heights of its
+    own frames) to ``seg-KKKKK.json``, both renamed into place.
+
+    Parameters
+    ----------
+    job : _Job
+        The video, frame selection, segment, tracking parameters, set-up
+        (:class:`heapseg.ptv.Setup`), background, classifier, ``c0``, labelling
+        cadence and staging folder.
+
+    Returns
+    -------
+    meta : dict
+        The summary written: ``k``, ``frames``, ``offsets``, ``first_frame``,
+        ``warm_frame``, ``expected``, ``truncated_at``, ``warnings``, ``pid``.
+    """
 
     seg, folder = job.seg, Path(job.folder)
     with warnings.catch_warnings(record=True) as caught:  # (reported by the caller, once)
@@ -94,17 +111,39 @@ def run_segment(job: _Job) -> dict:
 
 
 def find_offset(images, surface, params, shape, background=None, tol: float = 0.25, max_iter: int = 60) -> float:
-    """Height of the surface above the reference ``surface`` (pixels along its normal) in the
-    first frames of a segment, measured as a sequential Tracker measures it: the top envelope
-    (:func:`ptv.surface.surface_offset`) of the beads located in the band's strips and kept
-    in the band, ``m(off)`` for the band placed ``off`` above the reference.
+    """Height of the surface above the reference in the first frames of a segment.
 
-    The band climbs from the reference towards ``m(off)``, at most half a diameter a step (a
-    sequential run also approaches from below: the heap rises), until ``|m(off) - off| <
-    tol``.  Detections above the surface that the band reaches (e.g. a textured backdrop)
-    make ``m(off) - off`` grow again as the band climbs past the beads' top: then the
-    position where it was smallest is taken.  Returns the median of ``m`` over ``images``
-    at the chosen band."""
+    Measured as a sequential Tracker measures it: the top envelope
+    (:func:`heapseg.ptv.surface_offset`) of the beads located in the band's strips and
+    kept in the band, ``m(off)`` for the band placed ``off`` above the reference.
+    The band climbs from the reference towards ``m(off)``, at most half a diameter a
+    step (a sequential run also approaches from below: the heap rises), until
+    ``|m(off) - off| < tol``.  Detections above the surface that the band reaches
+    (e.g. a textured backdrop) make ``m(off) - off`` grow again as the band climbs
+    past the beads' top: then the position where it was smallest is taken.
+
+    Parameters
+    ----------
+    images : sequence of ndarray
+        The segment's first frames.
+    surface : heapseg.geometry.Surface
+        The reference free surface.
+    params : TrackParams
+        Tracking parameters (diameter, band, locator settings).
+    shape : (int, int)
+        Frame shape ``(rows, cols)``.
+    background : ndarray, optional
+        Static background subtracted before locating.
+    tol : float
+        Convergence tolerance, pixels.
+    max_iter : int
+        Most band positions tried.
+
+    Returns
+    -------
+    offset : float
+        Median of ``m`` over ``images`` at the chosen band, pixels along the normal.
+    """
 
     d, lp = params.diameter_px, LocateParams(params.diameter_px, polarity=params.polarity)
     cos = math.cos(surface.alpha)
@@ -164,10 +203,45 @@ def _watch_parent(ppid: int) -> None:
 def run_segments(video, video_path, frames, tracker, params, segments: list[Segment], out, tmp_dir, *,
                  key: str, background=None, classifier=None, c0=None, label_every: int = 3,
                  workers: int = 2, progress: bool = True) -> None:
-    """Track ``segments`` of ``video`` in ``workers`` processes (those already in the staging
-    area are reused), stitch them and send the rows to ``tracker``'s sink in frame order;
-    ``tracker`` then holds the set-up, the frames and their surface heights
-    (:meth:`ptv.run.Tracker.adopt`)."""
+    """Track the segments of a video in worker processes, stitch them and emit the rows.
+
+    Segments already in the staging area (same key) are reused; the stitched rows go
+    to ``tracker``'s sink in frame order, and ``tracker`` then holds the set-up, the
+    frames and their surface heights (:meth:`heapseg.ptv.Tracker.adopt`).
+
+    Parameters
+    ----------
+    video : heapseg.frames.Video
+        The opened video.
+    video_path : str or Path
+        Its path (the workers open it again).
+    frames : str or None
+        The frame selection (``start:stop:step``), as given on the command line.
+    tracker : Tracker
+        The calling process's tracker: its set-up is given to every segment.
+    params : TrackParams
+        Tracking parameters.
+    segments : list of Segment
+        From :func:`plan`.
+    out : str or Path
+        Output folder (the staging area is under it).
+    tmp_dir : str or Path
+        Folder for the workers' temporary files.
+    key : str
+        :func:`staging_key` of this run.
+    background : ndarray, optional
+        Static background subtracted before locating.
+    classifier : heapseg.species.SpeciesClassifier, optional
+        Species labels of the beads.
+    c0 : float, optional
+        Light fraction of the feed.
+    label_every : int
+        Frames between species labellings.
+    workers : int
+        Worker processes (inside a Dask task, the segments become tasks of its cluster).
+    progress : bool
+        Show a progress bar on stderr.
+    """
     from tqdm import tqdm
 
 

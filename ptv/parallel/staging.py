@@ -38,7 +38,32 @@ def _stat_of(path) -> list:
 
 def staging_key(video_path, frames, params, segments, surface, *, heavy_ref=None, light_ref=None,
                 c0=None, label_every=None) -> str:
-    """A hash of everything the segments' rows depend on (16 hex digits)."""
+    """A hash of everything the segments' rows depend on.
+
+    Parameters
+    ----------
+    video_path : str or Path
+        The video (its path, size and modification time enter the hash).
+    frames : str or None
+        The frame selection.
+    params : TrackParams
+        Tracking parameters (the worker count excluded).
+    segments : list of Segment
+        The segment layout.
+    surface : heapseg.geometry.Surface, array_like or str
+        The surface given (points) or ``"auto"``.
+    heavy_ref, light_ref : str, Path or object, optional
+        Species references (files by their size and modification time).
+    c0 : float, optional
+        Light fraction of the feed.
+    label_every : int, optional
+        Frames between species labellings.
+
+    Returns
+    -------
+    key : str
+        16 hex digits.
+    """
 
     doc = {"version": __version__, "video": str(Path(video_path).resolve()), "video_stat": _stat_of(video_path),
            "frames": frames, "params": asdict(replace(params, workers=0)), "background": _stat_of(params.background),
@@ -74,7 +99,13 @@ def _done(folder: Path, k: int) -> dict | None:
 
 
 def clean_staging(out) -> None:
-    """Remove the staging area (after the outputs are in place)."""
+    """Remove the staging area (after the outputs are in place).
+
+    Parameters
+    ----------
+    out : str or Path
+        The output folder holding :data:`STAGING`.
+    """
     shutil.rmtree(Path(out) / STAGING, ignore_errors=True)
 
 

@@ -34,15 +34,36 @@ def _rows_at(path: Path, frame: int) -> np.ndarray:
 
 
 def stitch(folder, segments: list[Segment], metas: list[dict], sink, min_length: int, diameter_px: float):
-    """Join the segments' rows into one table with global track ids and send it to ``sink``
-    in frame order, block by block (stub filter on the joined tracks).
+    """Join the segments' rows into one table with global track ids and emit it in frame order.
 
     On the last warm-up frame of segment ``k`` (segment ``k - 1``'s last frame) each row of
     segment ``k`` takes the id of segment ``k - 1``'s row at the same position (within 0.25 d:
     the same bead; nearest first, each used once); ids of tracks not met there are new.
+    The stub filter applies to the joined tracks; rows go to ``sink`` block by block.
 
-    Returns ``(frames, offsets, n_rows)``: the handled frames with their surface heights and
-    the rows sent.
+    Parameters
+    ----------
+    folder : str or Path
+        The staging folder holding ``seg-KKKKK.npy`` files.
+    segments : list of Segment
+        The segment layout.
+    metas : list of dict
+        Each segment's summary (:func:`run_segment`).
+    sink : callable
+        Receives arrays of rows ``frame, particle, x, y, species, conf``.
+    min_length : int
+        Stub filter: joined tracks with fewer detections are dropped.
+    diameter_px : float
+        Bead diameter, pixels.
+
+    Returns
+    -------
+    frames : list of int
+        The handled frames.
+    offsets : list of float
+        Their surface heights, pixels along the normal.
+    n_rows : int
+        The rows sent.
     """
     from scipy.spatial import cKDTree
 

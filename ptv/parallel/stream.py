@@ -39,8 +39,25 @@ def _locate_one(img, lp, background, strips):
 
 
 def choose_start_method(requested: str | None = None) -> str:
-    """``requested``, else ``fork`` where it exists and is safe (this process runs no other
-    thread: forking a threaded process may copy a held lock), else ``spawn``."""
+    """How the locating workers are started.
+
+    Parameters
+    ----------
+    requested : {"fork", "spawn", "forkserver"}, optional
+        Used as given when available on this platform.
+
+    Returns
+    -------
+    method : str
+        ``requested``, else ``"fork"`` where it exists and is safe (this process runs
+        no other thread: forking a threaded process may copy a held lock), else
+        ``"spawn"``.
+
+    Raises
+    ------
+    heapseg.errors.InputError
+        If ``requested`` is not available here.
+    """
 
     if requested is not None:
         if requested not in mp.get_all_start_methods():
