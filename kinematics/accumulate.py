@@ -15,7 +15,23 @@ __all__ = ["lag_grid", "FieldAccumulator"]
 
 
 def lag_grid(max_lag: int) -> np.ndarray:
-    """Lags (frames) at which the MSD is accumulated: 1..8, then ~1.19x apart up to ``max_lag``."""
+    """Lags (frames) at which the MSD is accumulated: 1..8, then ~1.19x apart up to ``max_lag``.
+
+    Parameters
+    ----------
+    max_lag : int
+        Longest lag, frames (at least 1).
+
+    Returns
+    -------
+    lags : ndarray of int64
+        Increasing, distinct, ending at ``max_lag``.
+
+    Examples
+    --------
+    >>> lag_grid(20).tolist()
+    [1, 2, 3, 4, 5, 6, 7, 8, 10, 11, 13, 16, 19, 20]
+    """
     max_lag = max(1, int(max_lag))
     lags = set(range(1, min(8, max_lag) + 1))
     v = 8.0
@@ -66,6 +82,22 @@ class FieldAccumulator:
     residual variance of ΔZ about its regression on ζ.  Also a histogram of the detections'
     ``zs`` per species near the surface (0.05 d bins, ``-3 d .. +1.5 d``, ``x`` in the first
     three quarters of the range) for locating z = 0 (:func:`surface_level`).
+
+    Parameters
+    ----------
+    d : float
+        Bead diameter, in the tracks' length unit.
+    bins : Bins
+        Bin sizes in diameters.
+    x_range : (float, float)
+        Streamwise range of the bins, length unit.
+    dt : float
+        Time of one frame (1 for frames, ``1/fps`` for seconds).
+    max_lag : int, optional
+        Longest MSD lag, frames (default :data:`MAX_LAG_FRAMES`).
+    x_drift : float
+        Slide of the feed-zone edge along the surface, length per time
+        (:func:`heapseg.ptv.slide_rate`), subtracted from the streamwise velocity.
     """
 
     def __init__(self, d: float, bins: Bins, x_range, dt: float = 1.0, max_lag: int | None = None,

@@ -62,10 +62,25 @@ class Bins:
 def displacements(tracks: pd.DataFrame, lag: int = 1, dt: float = 1.0, extra=("species",)) -> pd.DataFrame:
     """Finite-difference velocities of every track over ``lag`` frames.
 
-    Returns one row per pair of detections of a track exactly ``lag`` frames
-    apart: ``particle, frame`` (the earlier), ``x, z`` (the mid-point), ``dx, dz``
-    (displacements), ``u, w`` (``dx/(lag dt)``, ``dz/(lag dt)``) and the columns
-    of ``extra`` present in ``tracks`` (taken at the earlier detection).
+    Parameters
+    ----------
+    tracks : pandas.DataFrame
+        Columns ``frame, particle, xs, zs`` (the rising surface frame) and optionally
+        those of ``extra``.
+    lag : int
+        Frames between the two detections of a pair.
+    dt : float
+        Time of one frame.
+    extra : sequence of str
+        Columns of ``tracks`` carried along (taken at the earlier detection).
+
+    Returns
+    -------
+    pairs : pandas.DataFrame
+        One row per pair of detections of a track exactly ``lag`` frames apart:
+        ``particle, frame`` (the earlier), ``x, z`` (the mid-point), ``dx, dz``
+        (displacements), ``u, w`` (``dx/(lag dt)``, ``dz/(lag dt)``) and the columns
+        of ``extra`` present in ``tracks``.
     """
     need = {"frame", "particle", "xs", "zs"}
     if not need <= set(tracks.columns):
@@ -99,7 +114,25 @@ def displacements(tracks: pd.DataFrame, lag: int = 1, dt: float = 1.0, extra=("s
 
 
 def bin_edges(lo: float, hi: float, width: float) -> np.ndarray:
-    """Edges from ``lo`` to at least ``hi`` in steps of ``width``."""
+    """Edges from ``lo`` to at least ``hi`` in steps of ``width``.
+
+    Parameters
+    ----------
+    lo, hi : float
+        Range to cover.
+    width : float
+        Bin width (> 0).
+
+    Returns
+    -------
+    edges : ndarray
+        ``lo, lo + width, ...``, the last one ``>= hi``.
+
+    Examples
+    --------
+    >>> bin_edges(0.0, 1.0, 0.3).round(6).tolist()
+    [0.0, 0.3, 0.6, 0.9, 1.2]
+    """
     n = max(1, int(math.ceil((hi - lo) / width - 1e-9)))
     return lo + width * np.arange(n + 1)
 
@@ -159,12 +192,53 @@ def bin_fields(disp: pd.DataFrame, d: float, bins: Bins = Bins(), x_range=None, 
 
 
 def u_model(z, us, k, delta):
-    """Eq. 3.1 profile shape: ``u_s exp(k z / delta)``."""
+    """Eq. 3.1 profile shape: ``u = u_s exp(k z / delta)``.
+
+    Parameters
+    ----------
+    z : array_like
+        Depth coordinate (z = 0 at the surface, negative below).
+    us : float or array_like
+        Surface velocity u_s.
+    k : float
+        Decay constant of eq. 3.1.
+    delta : float
+        Flowing-layer depth δ.
+
+    Returns
+    -------
+    u : ndarray or float
+        Streamwise velocity.
+
+    Examples
+    --------
+    >>> float(u_model(0.0, 2.0, 2.3, 10.0))
+    2.0
+    """
     return us * np.exp(k * np.asarray(z) / delta)
 
 
 def w_model(z, q, L, k, delta):
-    """Eq. 3.2: ``w = q/(L(1 - e^-k)) (e^{kz/δ} - 1)`` in the rising frame."""
+    """Eq. 3.2: ``w = q/(L(1 - e^-k)) (e^{kz/δ} - 1)`` in the rising frame.
+
+    Parameters
+    ----------
+    z : array_like
+        Depth coordinate (z = 0 at the surface).
+    q : float
+        Flow rate per unit width, ``∫ u dz``.
+    L : float
+        Heap length.
+    k : float
+        Decay constant of eq. 3.1.
+    delta : float
+        Flowing-layer depth δ.
+
+    Returns
+    -------
+    w : ndarray or float
+        Normal velocity (0 at the surface, ``-q/L`` deep in the bed as ``k -> ∞``).
+    """
     return q / (L * (1 - math.exp(-k))) * (np.exp(k * np.asarray(z) / delta) - 1)
 
 
@@ -178,7 +252,21 @@ def surface_profiles(field: pd.DataFrame, d: float, min_n: int = 10, crit: float
     profile, read downward, first falls below ``crit * u_s`` (linear
     interpolation between bin centres; the paper's 10 % criterion).
 
-    Returns DataFrame ``x, u_s, u_s_err, delta, n`` (n: displacements in the column).
+    Parameters
+    ----------
+    field : pandas.DataFrame
+        Binned fields (:func:`bin_fields`): ``x, z, u, n`` at least.
+    d : float
+        Bead diameter, length unit.
+    min_n : int
+        Bins with fewer displacements are ignored.
+    crit : float
+        Fraction of u_s that defines the bottom of the layer.
+
+    Returns
+    -------
+    profiles : pandas.DataFrame
+        ``x, u_s, u_s_err, delta, n`` (n: displacements in the column).
     """
     rows = []
     for x, col in field.groupby("x", sort=True):
@@ -216,7 +304,19 @@ def surface_profiles(field: pd.DataFrame, d: float, min_n: int = 10, crit: float
 def fit_surface_velocity(profiles: pd.DataFrame, x_max: float | None = None) -> dict:
     """Linear fit ``u_s(x) = us_inlet + us_slope x`` (weighted by counts).
 
-    Returns ``us_inlet``, ``us_slope``, ``L`` (x where the fit vanishes, ``-us_inlet/us_slope``).
+    Parameters
+    ----------
+    profiles : pandas.DataFrame
+        :func:`surface_profiles` output.
+    x_max : float, optional
+        Only columns with ``x <= x_max``.
+
+    Returns
+    -------
+    fit : dict
+        ``us_inlet``, ``us_slope`` and ``L`` (x where the fit vanishes,
+        ``-us_inlet/us_slope``; NaN unless the slope is negative).  With fewer than
+        two columns ``us_slope`` and ``L`` are NaN and ``us_inlet`` is their mean.
     """
     p = profiles.dropna(subset=["u_s"])
     if x_max is not None:
@@ -235,8 +335,25 @@ def fit_k(field: pd.DataFrame, profiles: pd.DataFrame, delta: float, min_n: int 
     """k from the collapse of ``u/u_s(x)`` against ``z/δ̄`` (eq. 3.1).
 
     Fits ``ln(u/u_s) = k z/δ̄`` through the origin over bins with
-    ``-δ̄ < z < 0`` and ``u > 0``, weighted by counts.  Returns ``(k, collapse)``
-    where ``collapse`` has ``x, zeta = z/δ̄, ratio = u/u_s, ratio_err, n``.
+    ``-δ̄ < z < 0`` and ``u > 0``, weighted by counts.
+
+    Parameters
+    ----------
+    field : pandas.DataFrame
+        Binned fields (:func:`bin_fields`).
+    profiles : pandas.DataFrame
+        :func:`surface_profiles` output (u_s per column).
+    delta : float
+        Mean flowing-layer depth δ̄.
+    min_n : int
+        Bins with fewer displacements are ignored.
+
+    Returns
+    -------
+    k : float
+        The decay constant of eq. 3.1 (NaN without usable bins).
+    collapse : pandas.DataFrame
+        ``x, zeta = z/δ̄, ratio = u/u_s, ratio_err, n`` of the bins used.
     """
     m = field.merge(profiles[["x", "u_s"]], on="x")
     m = m[(m["n"] >= min_n) & (m["u_s"] > 0)]
@@ -253,15 +370,32 @@ def fit_k(field: pd.DataFrame, profiles: pd.DataFrame, delta: float, min_n: int 
 
 def flow_rate(field: pd.DataFrame, d: float, bins: Bins = Bins(), min_n: int = 5,
               delta: float | None = None) -> pd.DataFrame:
-    """``q(x) = ∫ u dz`` over each column of bins, from ``z = -delta`` (the bottom of the
-    flowing layer; default the deepest bin edge) to the surface z = 0.
+    """Flow rate per column, ``q(x) = ∫ u dz`` from the bottom of the layer to the surface.
 
-    Bins with fewer than ``min_n`` displacements (e.g. the gaps between rows of beads
-    when the bins are finer than a diameter) take u interpolated between their
-    neighbours, so the integral does not lose their height; above the top populated
-    bin u is held at its value up to the surface.
+    The integral runs from ``z = -delta`` (the bottom of the flowing layer; default
+    the deepest bin edge) to z = 0.  Bins with fewer than ``min_n`` displacements
+    (e.g. the gaps between rows of beads when the bins are finer than a diameter)
+    take u interpolated between their neighbours, so the integral does not lose
+    their height; above the top populated bin u is held at its value up to the
+    surface.
 
-    Returns DataFrame ``x, q``.
+    Parameters
+    ----------
+    field : pandas.DataFrame
+        Binned fields (:func:`bin_fields`).
+    d : float
+        Bead diameter, length unit.
+    bins : Bins
+        The bin sizes the field was made with.
+    min_n : int
+        Bins with fewer displacements are interpolated.
+    delta : float, optional
+        Depth of the flowing layer, length unit.
+
+    Returns
+    -------
+    q : pandas.DataFrame
+        ``x, q``.
     """
     dz = bins.dz * d
     zc = -bins.z_min * d + dz * (np.arange(int(math.ceil(bins.z_min / bins.dz))) + 0.5)

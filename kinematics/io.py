@@ -12,8 +12,18 @@ __all__ = ["write_kinematics"]
 
 
 def write_kinematics(folder, kin: Kinematics) -> None:
-    """``field.csv, profiles.csv, diffusion.csv, kinematics.json, kinematics.png,
-    diffusion.png`` of ``kin`` into ``folder`` (not atomically: see :func:`heapseg.io.output_dir`)."""
+    """Write a kinematics result into ``folder``.
+
+    Files: ``field.csv, profiles.csv, diffusion.csv, kinematics.json, kinematics.png,
+    diffusion.png`` (not atomically: see :func:`heapseg.io.output_dir`).
+
+    Parameters
+    ----------
+    folder : str or Path
+        Output folder (created if missing).
+    kin : Kinematics
+        The result of :func:`compute_kinematics`.
+    """
     # (matplotlib on first use: heap-ptv's other commands do not draw)
     from heapseg.kinematics.plot import plot_diffusion, plot_kinematics
 
