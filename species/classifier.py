@@ -154,7 +154,7 @@ class SpeciesClassifier:
     Build it with :func:`train_from_references` / :func:`fit_classifier` or
     :func:`learn_unsupervised`; apply it with :meth:`predict`, :func:`label_frame`.
 
-    Attributes
+    Parameters
     ----------
     diameter_px : float
         Bead diameter the features are measured at.
@@ -264,7 +264,28 @@ class SpeciesClassifier:
 
 
 def reliability_table(conf, correct, edges=(0.5, 0.7, 0.9, 0.97, 0.99, 0.999, 1.0)) -> list[dict]:
-    """Calibration check: per confidence bin the count, mean confidence and fraction correct."""
+    """Calibration check: per confidence bin the count, mean confidence and fraction correct.
+
+    Parameters
+    ----------
+    conf : array_like
+        Confidences of the chosen labels, in [0.5, 1].
+    correct : array_like of bool
+        Whether each label is right.
+    edges : sequence of float
+        Bin edges of the confidence (the last bin closed).
+
+    Returns
+    -------
+    rows : list of dict
+        Per bin ``conf_lo, conf_hi, n, mean_conf, accuracy`` (NaN for empty bins).
+
+    Examples
+    --------
+    >>> rows = reliability_table([0.6, 0.95, 0.98], [True, True, False], edges=(0.5, 0.9, 1.0))
+    >>> [(r["n"], r["accuracy"]) for r in rows]
+    [(1, 1.0), (2, 0.5)]
+    """
     conf = np.asarray(conf, float)
     correct = np.asarray(correct, bool)
     rows = []
@@ -288,12 +309,19 @@ def fit_classifier(heavy_features, light_features, diameter_px: float, *, k: int
         :func:`features_shifted` (the class models are fitted at the located positions, the
         first offset; the out-of-fold scores use every offset, as labelling does).
     diameter_px : float
+        Bead diameter the features were measured at, pixels.
     k : int
         Folds of the stratified cross-validation (accuracy and calibration data).
     shrink : float
         Weight of the pooled covariance in each class's covariance (0 = QDA, 1 = LDA).
     seed : int
         Fold assignment.
+
+    Returns
+    -------
+    SpeciesClassifier
+        ``kind="references"``, with ``cv_accuracy`` (k-fold) and the out-of-fold
+        reliability table in ``meta``.
     """
     f0 = np.asarray(heavy_features, float)
     f1 = np.asarray(light_features, float)
@@ -391,8 +419,33 @@ def label_frame(frame: np.ndarray, features_df: pd.DataFrame, classifier: Specie
 
 def label_positions(frame: np.ndarray, x, y, classifier: SpeciesClassifier,
                     diameter_px: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`label_frame` on position arrays (a streaming tracker's ``(n, 4)`` located rows):
-    ``(species, species_conf, p_light)`` arrays."""
+    """:func:`label_frame` on position arrays (a streaming tracker's located rows).
+
+    Parameters
+    ----------
+    frame : ndarray
+        Grey image.
+    x, y : array_like
+        Bead centres, pixels.
+    classifier : SpeciesClassifier
+        The trained classifier.
+    diameter_px : float, optional
+        Bead diameter (default the classifier's).
+
+    Returns
+    -------
+    species : ndarray of str
+        ``classifier.names`` entry of each bead.
+    species_conf : ndarray
+        Confidence of the chosen label, ``max(p, 1 - p)``.
+    p_light : ndarray
+        Probability that the bead is light.
+
+    Raises
+    ------
+    heapseg.errors.InputError
+        If the bead diameter is unknown.
+    """
     d = classifier.diameter_px if diameter_px is None else diameter_px
     if not (d and math.isfinite(d)):
         raise InputError("label_positions: the bead diameter is unknown (pass diameter_px)")

@@ -154,8 +154,25 @@ SHIFTS = ((0.0, 0.0),) + tuple((r * math.cos(a), r * math.sin(a))
 
 
 def features_shifted(frame: np.ndarray, x, y, diameter_px: float, shifts=SHIFTS) -> np.ndarray:
-    """:func:`features_at` at each position moved by each of ``shifts`` (units of the diameter):
-    an ``(n, len(shifts), len(FEATURE_NAMES))`` array."""
+    """:func:`features_at` at each position moved by each of ``shifts``.
+
+    Parameters
+    ----------
+    frame : ndarray
+        Grey image.
+    x, y : array_like
+        Bead centres, pixels.
+    diameter_px : float
+        Bead diameter, pixels.
+    shifts : sequence of (float, float)
+        Offsets in units of the diameter (:data:`SHIFTS`: the centre and 16 points
+        0.1 and 0.2 d away).
+
+    Returns
+    -------
+    features : ndarray, shape (n, len(shifts), len(FEATURE_NAMES))
+        The features at every shifted position.
+    """
     x = np.asarray(x, float).ravel()
     y = np.asarray(y, float).ravel()
     sh = np.asarray(shifts, float).reshape(-1, 2) * float(diameter_px)

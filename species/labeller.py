@@ -185,8 +185,22 @@ class ThresholdLabeller:
 
 
 def make_labeller(classifier: SpeciesClassifier | None = None, c0: float | None = None, label_every: int = 1):
-    """The labeller for a tracker: :class:`ClassifierLabeller` with a classifier, else
-    :class:`ThresholdLabeller`."""
+    """The labeller for a tracker.
+
+    Parameters
+    ----------
+    classifier : SpeciesClassifier, optional
+        Trained classifier; gives a :class:`ClassifierLabeller`.
+    c0 : float, optional
+        Light fraction of the feed, for the :class:`ThresholdLabeller` used without
+        a classifier.
+    label_every : int
+        Frames between labellings (:class:`ClassifierLabeller` only).
+
+    Returns
+    -------
+    ClassifierLabeller or ThresholdLabeller
+    """
     if classifier is not None:
         return ClassifierLabeller(classifier, label_every)
     return ThresholdLabeller(c0)

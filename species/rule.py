@@ -85,6 +85,16 @@ def track_species(tracks: pd.DataFrame) -> pd.DataFrame:
     Rows without ``p_light`` (frames that were not labelled: a tracker may label every
     k-th frame only) get their track's label.  ``species_conf`` is the track's
     ``max(p, 1 - p)``; tracks with no labelled row get NaN and no species.
+
+    Parameters
+    ----------
+    tracks : pandas.DataFrame
+        Columns ``particle`` and ``p_light`` (NaN where not labelled).
+
+    Returns
+    -------
+    tracks : pandas.DataFrame
+        A copy with ``species`` and ``species_conf`` set per track.
     """
     pt = track_p_light(tracks).reindex(tracks["particle"]).to_numpy()
     light = pt > 0.5
@@ -97,8 +107,20 @@ def draw_track_species(tracks: pd.DataFrame, rng=None) -> pd.DataFrame:
     """One random labelling of the tracks: each track light with probability :func:`track_p_light`.
 
     For a segregation bootstrap that includes the labelling uncertainty: redraw the labels in
-    every bootstrap replicate.  Returns ``tracks`` with ``species`` replaced (the same label
-    on every row of a track) and ``species_conf`` set to 1.
+    every bootstrap replicate.
+
+    Parameters
+    ----------
+    tracks : pandas.DataFrame
+        Columns ``particle`` and ``p_light``.
+    rng : numpy.random.Generator or int, optional
+        Random source (or its seed).
+
+    Returns
+    -------
+    tracks : pandas.DataFrame
+        ``tracks`` with ``species`` replaced (the same label on every row of a track)
+        and ``species_conf`` set to 1.
     """
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     pt = track_p_light(tracks)
@@ -110,11 +132,28 @@ def draw_track_species(tracks: pd.DataFrame, rng=None) -> pd.DataFrame:
 
 def label_tracks(tracks: pd.DataFrame, frames, classifier: SpeciesClassifier,
                  diameter_px: float | None = None) -> pd.DataFrame:
-    """:func:`label_frame` over a tracks table (columns ``frame, x, y``).
+    """:func:`label_frame` over a tracks table: a label on every row.
 
     ``frames`` maps a frame index to its grey image: a sequence / array indexed by
     frame number, a dict, or a :class:`heapseg.frames.Video` (read once, streamed).
     Rows of frames it does not hold keep NaN labels.
+
+    Parameters
+    ----------
+    tracks : pandas.DataFrame
+        Columns ``frame, particle, x, y``.
+    frames : sequence, dict or heapseg.frames.Video
+        The grey images by frame number.
+    classifier : SpeciesClassifier
+        The trained classifier.
+    diameter_px : float, optional
+        Bead diameter (default the classifier's).
+
+    Returns
+    -------
+    tracks : pandas.DataFrame
+        A copy with per-row ``species``, ``species_conf`` and ``p_light`` (NaN where
+        not labelled); :func:`track_species` then gives one label per track.
     """
     for c in ("frame", "x", "y"):
         if c not in tracks.columns:

@@ -16,8 +16,19 @@ __all__ = ["SpeciesModel", "learn_species", "label_species"]
 class SpeciesModel:
     """Two-class appearance model: two Gaussians in the feature ``appearance``.
 
-    ``bright`` is the species name of the brighter class (``"light"`` for ceramic
-    or glass against steel), ``dark`` the other.
+    Parameters
+    ----------
+    threshold : float
+        Appearance value above which a bead is of the brighter class.
+    mu, sigma, weight : (float, float)
+        Means, standard deviations and weights of the (dark, bright) classes.
+    bright : str
+        Species name of the brighter class (``"light"`` for ceramic or glass
+        against steel).
+    dark : str
+        Species name of the other class.
+    meta : dict
+        Notes of the fit (``single_class`` when one class only was found).
     """
 
     threshold: float
@@ -49,7 +60,36 @@ def _otsu(values: np.ndarray, nbins: int = 256) -> float:
 
 
 def learn_species(appearance, bright: str = "light", dark: str = "heavy", n_iter: int = 30) -> SpeciesModel:
-    """Learn the two-class threshold from feature appearances (Otsu, then 2-Gaussian EM)."""
+    """Learn the two-class threshold from feature appearances (Otsu, then 2-Gaussian EM).
+
+    Parameters
+    ----------
+    appearance : array_like
+        One appearance value per bead (non-finite values are dropped).
+    bright, dark : str
+        Species names of the brighter and the darker class.
+    n_iter : int
+        EM iterations.
+
+    Returns
+    -------
+    SpeciesModel
+        The threshold is where the weighted class posteriors are equal.
+
+    Raises
+    ------
+    heapseg.errors.InputError
+        With fewer than 10 finite values.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> v = np.r_[rng.normal(0.2, 0.02, 200), rng.normal(0.8, 0.02, 200)]
+    >>> m = learn_species(v)
+    >>> 0.4 < m.threshold < 0.6, [round(float(u), 1) for u in m.mu]
+    (True, [0.2, 0.8])
+    """
     v = np.asarray(appearance, dtype=float)
     v = v[np.isfinite(v)]
     if v.size < 10:
@@ -81,7 +121,22 @@ def learn_species(appearance, bright: str = "light", dark: str = "heavy", n_iter
 
 
 def label_species(appearance, model: SpeciesModel) -> tuple[np.ndarray, np.ndarray]:
-    """Species names and confidences (posterior probability of the chosen class)."""
+    """Species names and confidences (posterior probability of the chosen class).
+
+    Parameters
+    ----------
+    appearance : array_like
+        One appearance value per bead.
+    model : SpeciesModel
+        From :func:`learn_species`.
+
+    Returns
+    -------
+    names : ndarray of str
+        ``model.bright`` above the threshold, ``model.dark`` otherwise.
+    conf : ndarray
+        Posterior probability of the chosen class.
+    """
     v = np.asarray(appearance, dtype=float)
     mu = np.asarray(model.mu)
     sg = np.asarray(model.sigma)
