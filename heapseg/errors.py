@@ -56,6 +56,11 @@ class CliParser(argparse.ArgumentParser):
 
     The usage block is not printed before the message (``--help`` shows it).
     Sub-command parsers made with ``add_subparsers`` inherit the class.
+
+    Parameters
+    ----------
+    *args, **kwargs
+        As for :class:`argparse.ArgumentParser`.
     """
 
     def error(self, message):
@@ -77,9 +82,26 @@ def _fast_exit() -> None:
 def run_cli(main: Callable[[Sequence[str] | None], int | None], argv=None, prog: str | None = None) -> int:
     """Run a CLI ``main(argv)`` turning user errors into a one-line message.
 
-    Returns the exit status: 0 on success, 2 for :class:`InputError` and
-    other expected failures (missing files, bad values), 1 for an
-    unexpected internal error (still one line unless ``HEAPSEG_DEBUG`` is set).
+    :class:`HeapsegWarning` warnings are printed as ``prog: warning: message`` lines
+    while ``main`` runs.
+
+    Parameters
+    ----------
+    main : callable
+        ``main(argv)``, returning an exit status or None.
+    argv : list of str, optional
+        Arguments (default: the process's; then the process exits without the
+        interpreter's slow teardown).
+    prog : str, optional
+        Name in the messages (default from ``main``'s package: ``heap-ptv``, ...).
+
+    Returns
+    -------
+    status : int
+        0 on success, 2 for :class:`InputError` and other expected failures
+        (missing files, bad values, not enough memory), 1 for an unexpected
+        internal error (still one line unless ``HEAPSEG_DEBUG`` is set), 130 when
+        interrupted.
     """
     prog = prog or _prog_of(main)
     debug = os.environ.get("HEAPSEG_DEBUG", "") not in ("", "0")
@@ -149,7 +171,24 @@ def _one_line(exc: BaseException) -> str:
 # --- validation helpers used by library code ---------------------------------
 
 def require_file(path, what: str = "file") -> Path:
-    """Return ``Path(path)`` if it is an existing regular file, else raise InputError."""
+    """Return ``Path(path)`` if it is an existing regular file, else raise InputError.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    what : str
+        Its name in the message (e.g. ``"--heavy-ref"``).
+
+    Returns
+    -------
+    path : Path
+
+    Raises
+    ------
+    InputError
+        If the file does not exist or is not a regular file.
+    """
     p = Path(path)
     if not p.exists():
         raise InputError(f"{what} not found: {p}")
@@ -159,6 +198,29 @@ def require_file(path, what: str = "file") -> Path:
 
 
 def check_finite(value, name: str) -> float:
+    """``value`` as a finite float, else InputError naming ``name``.
+
+    Parameters
+    ----------
+    value : object
+        Anything ``float()`` accepts.
+    name : str
+        Parameter name in the message.
+
+    Returns
+    -------
+    value : float
+
+    Raises
+    ------
+    InputError
+        If ``value`` is not a number or not finite.
+
+    Examples
+    --------
+    >>> check_finite("2.5", "pe")
+    2.5
+    """
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -169,6 +231,24 @@ def check_finite(value, name: str) -> float:
 
 
 def check_positive(value, name: str) -> float:
+    """``value`` as a finite float > 0, else InputError naming ``name``.
+
+    Parameters
+    ----------
+    value : object
+        Anything ``float()`` accepts.
+    name : str
+        Parameter name in the message.
+
+    Returns
+    -------
+    value : float
+
+    Raises
+    ------
+    InputError
+        If ``value`` is not a finite number > 0.
+    """
     v = check_finite(value, name)
     if v <= 0:
         raise InputError(f"{name} must be > 0, got {value!r}")
@@ -176,6 +256,24 @@ def check_positive(value, name: str) -> float:
 
 
 def check_nonnegative(value, name: str) -> float:
+    """``value`` as a finite float >= 0, else InputError naming ``name``.
+
+    Parameters
+    ----------
+    value : object
+        Anything ``float()`` accepts.
+    name : str
+        Parameter name in the message.
+
+    Returns
+    -------
+    value : float
+
+    Raises
+    ------
+    InputError
+        If ``value`` is not a finite number >= 0.
+    """
     v = check_finite(value, name)
     if v < 0:
         raise InputError(f"{name} must be >= 0, got {value!r}")
@@ -183,6 +281,24 @@ def check_nonnegative(value, name: str) -> float:
 
 
 def check_fraction(value, name: str) -> float:
+    """``value`` as a float in [0, 1], else InputError naming ``name``.
+
+    Parameters
+    ----------
+    value : object
+        Anything ``float()`` accepts.
+    name : str
+        Parameter name in the message.
+
+    Returns
+    -------
+    value : float
+
+    Raises
+    ------
+    InputError
+        If ``value`` is not a number in [0, 1].
+    """
     v = check_finite(value, name)
     if not 0.0 <= v <= 1.0:
         raise InputError(f"{name} must be in [0, 1], got {value!r}")
@@ -192,12 +308,17 @@ def check_fraction(value, name: str) -> float:
 # --- argparse ``type=`` converters ---------------------------------------------
 
 def _argtype(check):
+    """An argparse ``type=`` converter from a ``check_*`` function (same rule, argparse's error)."""
     def conv(text):
         try:
             return check(text, "value")
         except InputError as exc:
             raise argparse.ArgumentTypeError(str(exc).replace("value ", "")) from None
     conv.__name__ = check.__name__.replace("check_", "")
+    rule = (check.__doc__ or "").splitlines()[0].replace("``value`` as a ", "").split(", else")[0]
+    conv.__doc__ = (f"argparse ``type=``: a {rule}.\n\nParameters\n----------\ntext : str\n"
+                    f"    The command-line value.\n\nReturns\n-------\nvalue : float\n\n"
+                    f"Raises\n------\nargparse.ArgumentTypeError\n    If ``text`` is not a {rule}.\n")
     return conv
 
 
@@ -208,6 +329,22 @@ finite_float = _argtype(check_finite)
 
 
 def positive_int(text) -> int:
+    """argparse ``type=``: an integer > 0.
+
+    Parameters
+    ----------
+    text : str
+        The command-line value.
+
+    Returns
+    -------
+    value : int
+
+    Raises
+    ------
+    argparse.ArgumentTypeError
+        If ``text`` is not an integer > 0.
+    """
     try:
         v = int(text)
     except ValueError:
@@ -218,7 +355,24 @@ def positive_int(text) -> int:
 
 
 def float_list(n: int | None = None):
-    """argparse type for ``"a,b,c"`` -> list of finite floats (exactly ``n`` if given)."""
+    """argparse ``type=`` for ``"a,b,c"`` -> list of finite floats (exactly ``n`` if given).
+
+    Parameters
+    ----------
+    n : int, optional
+        Required number of values.
+
+    Returns
+    -------
+    conv : callable
+        The converter ``conv(text) -> list of float``, raising
+        :class:`argparse.ArgumentTypeError` for a bad value.
+
+    Examples
+    --------
+    >>> float_list(2)("0.5,1")
+    [0.5, 1.0]
+    """
     def conv(text):
         try:
             vals = [float(t) for t in str(text).split(",")]

@@ -120,6 +120,22 @@ def box_below_surface(surface: Surface, below: float, height: float, columns=Non
     columns : (float, float), optional
         Image columns of the upstream and downstream edges; default the
         surface's own extent ``(x0, x1)``.
+
+    Returns
+    -------
+    box : ndarray, shape (4, 2)
+        Corners upstream-top, downstream-top, downstream-bottom, upstream-bottom,
+        ``(x, y)`` image pixels; the sides are vertical.
+
+    Raises
+    ------
+    InputError
+        If ``below < 0``, ``height <= 0`` or the columns do not increase downstream.
+
+    Examples
+    --------
+    >>> box_below_surface(Surface(0.0, 0.0, 100.0, 50.0), below=10.0, height=20.0).round(6).tolist()
+    [[0.0, 10.0], [100.0, 60.0], [100.0, 80.0], [0.0, 30.0]]
     """
     if not (math.isfinite(below) and below >= 0):
         raise InputError(f"--below must be >= 0 pixels, got {below}")
@@ -133,7 +149,26 @@ def box_below_surface(surface: Surface, below: float, height: float, columns=Non
 
 
 def box_x_norm(box, columns) -> np.ndarray:
-    """Normalised streamwise coordinate of image column(s) in a vertical-sided box."""
+    """Normalised streamwise coordinate of image column(s) in a vertical-sided box.
+
+    Parameters
+    ----------
+    box : array_like, shape (4, 2)
+        Box corners (:func:`box_below_surface`).
+    columns : array_like
+        Image columns.
+
+    Returns
+    -------
+    x_norm : ndarray
+        0 at the box's upstream side, 1 at its downstream side.
+
+    Examples
+    --------
+    >>> box = box_below_surface(Surface(0.0, 0.0, 100.0, 50.0), 10.0, 20.0)
+    >>> box_x_norm(box, [0.0, 25.0, 100.0]).tolist()
+    [0.0, 0.25, 1.0]
+    """
     box = np.asarray(box, dtype=float)
     xa, xb = box[0, 0], box[1, 0]
     return (np.asarray(columns, dtype=float) - xa) / (xb - xa)

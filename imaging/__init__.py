@@ -25,7 +25,24 @@ from .surface import detect_free_surface
 
 
 def deposit_figure(result, title=None, truth=None, fig=None):
-    """Three-panel figure: image with box, rectified strip, profile (see :func:`imaging.plot.deposit_figure`)."""
+    """Three-panel figure: image with box, rectified strip, profile.
+
+    Parameters
+    ----------
+    result : DepositResult
+        The measurement to draw (:func:`measure_deposit`).
+    title : str, optional
+        Figure title.
+    truth : (x_norm, c) arrays, optional
+        A reference profile drawn for comparison.
+    fig : matplotlib.figure.Figure, optional
+        An empty figure to draw into; default a new one.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        See :func:`heapseg.imaging.plot.deposit_figure`.
+    """
     from .plot import deposit_figure as _fig  # lazy: matplotlib only when a figure is drawn
 
     return _fig(result, title=title, truth=truth, fig=fig)

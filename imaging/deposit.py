@@ -37,7 +37,7 @@ C_RAW_SLACK = 0.1
 class DepositResult:
     """Everything the deposit measurement produced.
 
-    Attributes
+    Parameters
     ----------
     profile : DataFrame
         ``x_norm, c_light, c_light_raw, stderr, n_px[, x_m]``, one row per bin.

@@ -59,7 +59,7 @@ IMAGE_SUFFIXES = {".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp", ".pgm", ".pp
 class GreyImage:
     """A grey image and where it came from.
 
-    Attributes
+    Parameters
     ----------
     data : ndarray, float64, (rows, cols)
         Grey levels (mean over frames for a video or stack).
@@ -231,6 +231,12 @@ def read_grey(path, what: str = "image", progress: bool = True) -> GreyImage:
         Name used in error messages (e.g. ``"--heavy-ref"``).
     progress : bool
         Show a tqdm bar on stderr for multi-frame inputs (off when not a tty).
+
+    Returns
+    -------
+    GreyImage
+        The grey levels (float64; the mean over frames of a video or stack) and
+        where they came from.
 
     Raises
     ------

@@ -79,7 +79,7 @@ LamLike = Union[float, Callable[[np.ndarray], np.ndarray]]
 class Solution:
     """Steady light-particle concentration in the flowing layer.
 
-    Attributes
+    Parameters
     ----------
     x : ndarray (nx,)
         Streamwise stations x/L, increasing from 0 to 1 (non-uniform).
@@ -95,9 +95,16 @@ class Solution:
     weights : ndarray (nx,)
         Quadrature weights of the discrete mass balance; sum(weights) = 1
         and sum(weights * deposit) = c0 (heap kinematics).
-    pe, lam, c0 : the inputs (lam may be a callable of c).
-    kinematics : the :class:`~model.velocity.VelocityProfile` used.
-    newton_iterations : worst Newton iteration count of any stage.
+    pe : float
+        Peclet number of eq. 4.2 (input of :func:`solve`).
+    lam : float or callable
+        Segregation number Lambda, or a callable of c (input of :func:`solve`).
+    c0 : float
+        Inlet light concentration.
+    kinematics : VelocityProfile
+        The velocity profile used (:mod:`heapseg.model.velocity`).
+    newton_iterations : int
+        Worst Newton iteration count of any stage.
     """
 
     x: np.ndarray

@@ -196,6 +196,17 @@ def measured(z_samples, f_samples) -> VelocityProfile:
     f_samples : array_like
         u/u_s at those depths (> 0; ~1 at the surface).
 
+    Returns
+    -------
+    VelocityProfile
+        The interpolated profile, ``w`` from continuity, the shear from its
+        derivative.
+
+    Raises
+    ------
+    heapseg.errors.InputError
+        With fewer than 3 distinct depths or a flat profile.
+
     Notes
     -----
     Duplicate depths are averaged, the profile is made non-decreasing in z by

@@ -23,11 +23,29 @@ __all__ = ["read_track_folder", "run_segregation"]
 
 
 def read_track_folder(folder):
-    """Read ``tracks.parquet`` (or an older folder's ``tracks.csv.gz``) and ``kinematics.json``
-    of a ``heap-ptv track`` folder.
+    """Read the tracks and ``kinematics.json`` of a ``heap-ptv track`` folder.
 
-    Returns ``(tracks, kin, dt)`` with ``dt`` the time per frame in the time unit
-    of the kinematics.
+    Parameters
+    ----------
+    folder : str or Path
+        A folder holding ``tracks.parquet`` (or ``tracks.csv.gz``) and
+        ``kinematics.json``.
+
+    Returns
+    -------
+    tracks : pandas.DataFrame
+        The tracks; with a frame step S (``--frames A:B:S``) the ``frame`` column is
+        divided by S, so consecutive detections are one frame apart.
+    kin : dict
+        ``kinematics.json``.
+    dt : float
+        Time between consecutive frames of ``tracks``, in the time unit of the
+        kinematics (1 for frames, ``S / fps`` for seconds).
+
+    Raises
+    ------
+    heapseg.errors.InputError
+        If a file is missing or unreadable, or ``fps`` is missing for units in seconds.
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -102,9 +120,18 @@ def run_segregation(folder, density_ratio: float | None = None, diameter: float 
     diameter : float, optional
         Particle diameter in the length unit of the folder's kinematics (m with
         ``--px-size``, else px); default from ``kinematics.json`` if recorded there.
+    n_boot : int
+        Bootstrap replicates of the confidence interval.
+    seed : int
+        Seed of the bootstrap.
+    **kwargs
+        Passed to :func:`measure_segregation`.
+
+    Returns
+    -------
+    SegregationResult
+        The measurement written.
     """
-
-
     folder = Path(folder)
     tracks, kin, dt = read_track_folder(folder)
     if density_ratio is not None:

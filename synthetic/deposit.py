@@ -287,8 +287,10 @@ class DepositScene:
 class Deposit:
     """A rendered deposit, its references, the beads and the truth.
 
-    Attributes
+    Parameters
     ----------
+    scene : DepositScene
+        The scene rendered.
     image, heavy_ref, light_ref : numpy.ndarray
         uint8/uint16 images of the deposit and of pure heavy / pure light beds.
     x, y, diameter : numpy.ndarray
