@@ -46,7 +46,29 @@ __all__ = ["DepositScene", "Deposit", "make_deposit", "as_profile", "logistic_pr
 
 
 def default_surface(shape=(540, 1000), alpha_deg: float = 20.0, margin: float = 40.0, top: float = 45.0):
-    """Surface points ``(x0, y0, x1, y1)``: from ``(margin, top)`` at ``alpha_deg`` to ``width - margin``."""
+    """Default free surface of a deposit still: from ``(margin, top)`` at ``alpha_deg`` to ``width - margin``.
+
+    Parameters
+    ----------
+    shape : (int, int)
+        ``(height, width)`` of the image, pixels.
+    alpha_deg : float
+        Repose angle, degrees.
+    margin : float
+        Columns left free at each side, pixels.
+    top : float
+        Row of the upstream end, pixels.
+
+    Returns
+    -------
+    (x0, y0, x1, y1) : tuple of float
+        Upstream and downstream points, image pixels (y down).
+
+    Examples
+    --------
+    >>> [round(v, 3) for v in default_surface((540, 1000), alpha_deg=45.0)]
+    [40.0, 45.0, 960.0, 965.0]
+    """
     h, w = shape
     x0, x1 = float(margin), float(w - margin)
     return (x0, float(top), x1, float(top) + (x1 - x0) * math.tan(math.radians(alpha_deg)))
@@ -59,6 +81,24 @@ def logistic_profile(x_mid: float = 0.5, width: float = 0.1):
 
     Heavy-rich upstream, light-rich at the wall, as in the paper's Figure 10;
     with ``x_mid = 0.5`` it conserves the 50:50 inlet mass, ∫ c_l dx = 0.5 (§4).
+
+    Parameters
+    ----------
+    x_mid : float
+        x/L where c_l = 1/2.
+    width : float
+        Width of the transition, in x/L (> 0).
+
+    Returns
+    -------
+    profile : callable
+        ``profile(x_norm) -> c_l`` (vectorised), with a ``description`` attribute.
+
+    Examples
+    --------
+    >>> prof = logistic_profile(0.5, 0.1)
+    >>> [round(float(v), 4) for v in prof([0.0, 0.5, 1.0])]
+    [0.0067, 0.5, 0.9933]
     """
     x_mid, width = float(x_mid), check_positive(width, "width")
 
@@ -91,7 +131,22 @@ def _interp_profile(x, c, what):
 
 
 def model_profile(pe: float = 189.0, lam: float = 0.21, c0: float = 0.5):
-    """The deposit predicted by ``model.solve(pe, lam, c0)`` (paper §4; glass–steel default)."""
+    """The deposit predicted by ``model.solve(pe, lam, c0)`` (paper §4; glass–steel default).
+
+    Parameters
+    ----------
+    pe : float
+        Peclet number.
+    lam : float
+        Segregation number Lambda.
+    c0 : float
+        Inlet light concentration.
+
+    Returns
+    -------
+    profile : callable
+        ``profile(x_norm) -> c_l``, the model deposit c(x, -1) interpolated linearly.
+    """
     try:
         from heapseg import model
         solve = getattr(model, "solve", None)
@@ -115,6 +170,23 @@ def as_profile(spec):
         ``x_norm,c_light`` (as written by ``heap-imaging profile`` or
         ``heap-model``); a pair of arrays; or a ``model.solve`` Solution.
         Tables are interpolated linearly and held constant beyond their ends.
+
+    Returns
+    -------
+    profile : callable
+        ``profile(x_norm) -> c_l`` in [0, 1] (vectorised), with a ``description``
+        attribute; None gives :func:`logistic_profile`.
+
+    Raises
+    ------
+    heapseg.errors.InputError
+        For a specification that is not one of these, or values outside [0, 1].
+
+    Examples
+    --------
+    >>> prof = as_profile(([0.0, 1.0], [0.2, 0.8]))
+    >>> [round(float(v), 6) for v in prof([0.0, 0.5, 2.0])]
+    [0.2, 0.5, 0.8]
     """
     if spec is None:
         return logistic_profile()
@@ -326,9 +398,29 @@ def _in_box(box, x, y):
 def realised_fraction(box, bin_edges, x, y, diameter, light):
     """Light fraction per bin of the beads whose centres lie in the box.
 
+    Parameters
+    ----------
+    box : array_like, shape (4, 2)
+        Box corners (:func:`heapseg.geometry.box_below_surface`).
+    bin_edges : array_like
+        Bin edges in x_norm across the box.
+    x, y : array_like
+        Bead centres, pixels.
+    diameter : array_like
+        Bead diameters, pixels (weights of the area fraction, d²).
+    light : array_like of bool
+        True for light beads.
+
     Returns
     -------
-    (count_fraction, area_fraction, n, n_light) : arrays per bin (NaN where a bin is empty)
+    count_fraction : ndarray
+        Light beads / beads per bin (NaN where a bin is empty).
+    area_fraction : ndarray
+        Light disc area / disc area per bin (NaN where empty).
+    n : ndarray of int
+        Beads per bin.
+    n_light : ndarray of int
+        Light beads per bin.
     """
     inside, f = _in_box(np.asarray(box, float), np.asarray(x, float), np.asarray(y, float))
     nb = len(bin_edges) - 1

@@ -42,7 +42,7 @@ __all__ = ["Packing", "pack_discs", "max_overlap"]
 class Packing:
     """Disc centres and diameters, pixels.
 
-    Attributes
+    Parameters
     ----------
     x, y : numpy.ndarray
         Centres (image pixels, y down).

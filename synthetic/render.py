@@ -62,7 +62,7 @@ __all__ = [
 class Material:
     """Optical parameters of one bead species (intensities on a 0..1 scale).
 
-    Attributes
+    Parameters
     ----------
     albedo : float
         Diffuse reflectance.
@@ -79,7 +79,7 @@ class Material:
         Exponent ``a``: the ring peaks at ``r/R = sqrt(a / (a + 1))``.
     transmit : float
         Fraction of the background seen through the bead (glass).
-    caustic : float
+    caustic, caustic_width : float
         Peak of a bright caustic spot on the side away from the light (a clear
         ball lens focusing the light), Gaussian of sigma ``caustic_width * R``
         centred at ``-0.6 R (l_x, l_y)`` (the bead centre under frontal light).
@@ -87,7 +87,7 @@ class Material:
         With ``RenderStyle.backdrop``: the transmitted backdrop is seen at
         ``centre + refract * (pixel - centre)`` (a ball lens: negative = the
         backdrop behind the bead inverted and shrunk).  0 = straight through.
-    texture : float
+    texture, texture_scale : float
         Relative amplitude of a fixed pattern of each bead (bubbles,
         striations, surface wear): three plane waves of wavelength
         ``texture_scale * R`` at random angles and phases per bead.
@@ -150,6 +150,16 @@ def light_direction(azimuth_deg: float = 0.0, elevation_deg: float = 90.0) -> tu
         from +x towards +y (image down); 180 = from the left, 270 = from above.
     elevation_deg : float
         Angle above the image plane; 90 = frontal (along the camera axis).
+
+    Returns
+    -------
+    (float, float, float)
+        Direction towards the light, unit length.
+
+    Examples
+    --------
+    >>> [round(v, 6) for v in light_direction(180.0, 0.0)]  # grazing, from the left
+    [-1.0, 0.0, 0.0]
     """
     az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
     return (math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el))
@@ -159,7 +169,7 @@ def light_direction(azimuth_deg: float = 0.0, elevation_deg: float = 90.0) -> tu
 class RenderStyle:
     """Lighting, camera and illumination settings of a rendered frame.
 
-    Attributes
+    Parameters
     ----------
     background : float
         Grey level (0..1) of the backdrop where no bead is.
@@ -437,8 +447,19 @@ def render_particles(shape, x, y, diameter, light, *, heavy_material="steel", li
                      style: RenderStyle | None = None, rng=None, chunk: int = 4096, ids=None) -> np.ndarray:
     """Ideal float32 scene (0..1 scale, before illumination, blur, noise, quantisation).
 
-    Same arguments as :func:`render_frame`; ``rng`` is used only for the
-    bead brightness jitter (``style.albedo_jitter``).
+    Parameters
+    ----------
+    shape, x, y, diameter, light, heavy_material, light_material, style, ids
+        As for :func:`render_frame`.
+    rng : int or numpy.random.Generator, optional
+        Used only for the bead brightness jitter (``style.albedo_jitter``).
+    chunk : int
+        Beads shaded per vectorised batch (memory against speed).
+
+    Returns
+    -------
+    scene : ndarray of float32, shape (height, width)
+        Grey levels on a 0..1 scale.
     """
     style = style or RenderStyle()
     h, w = check_shape(shape)
@@ -576,7 +597,21 @@ def _illumination(h, w, gradient, gradient_deg, vignette):
 def finish_frame(scene: np.ndarray, style: RenderStyle | None = None, rng=None, *, illum=None) -> np.ndarray:
     """Illumination, blur, noise and quantisation of an ideal scene -> uint8/uint16 frame.
 
-    ``illum`` may pass a precomputed :func:`illumination` field (videos reuse it).
+    Parameters
+    ----------
+    scene : ndarray, shape (height, width)
+        Ideal grey levels on a 0..1 scale (:func:`render_particles`).
+    style : RenderStyle, optional
+        Camera settings (gradient, vignette, blur, noise, bit depth).
+    rng : int or numpy.random.Generator, optional
+        Seed or generator of the camera noise (None: an unseeded generator).
+    illum : ndarray, optional
+        A precomputed :func:`illumination` field (videos reuse it).
+
+    Returns
+    -------
+    frame : ndarray
+        uint8 (``bit_depth=8``) or uint16 (``bit_depth=16``).
     """
     import cv2
 
@@ -652,6 +687,18 @@ def centroid_offset(diameter: float, material: str = "ceramic", style: RenderSty
         Species name in ``style.materials``.
     style : RenderStyle, optional
         Supplies the light direction and background.
+    n : int
+        Quadrature points per side of the grid.
+
+    Returns
+    -------
+    dx, dy : float
+        Centroid minus centre, pixels.
+
+    Examples
+    --------
+    >>> [round(v, 6) for v in centroid_offset(10.0)]  # frontal light
+    [0.0, 0.0]
     """
     style = style or RenderStyle()
     if material not in style.materials:
@@ -683,6 +730,23 @@ def highlight_offset(diameter: float, style: RenderStyle | None = None) -> tuple
     The Blinn-Phong peak is where the sphere normal equals the half vector
     ``h = normalise(l + v)``, i.e. at ``R * (h_x, h_y)``; this is where a
     detector keyed on steel highlights finds the bead.
+
+    Parameters
+    ----------
+    diameter : float
+        Bead diameter, pixels.
+    style : RenderStyle, optional
+        Supplies the light direction (default frontal).
+
+    Returns
+    -------
+    dx, dy : float
+        Highlight minus centre, pixels.
+
+    Examples
+    --------
+    >>> highlight_offset(10.0)  # frontal light: at the centre
+    (0.0, 0.0)
     """
     style = style or RenderStyle()
     lvec = style.light
@@ -699,6 +763,22 @@ def optics_truth(style: RenderStyle | None, heavy_material: str, light_material:
     ``centroid_offset_per_diameter`` times a bead's own diameter gives its
     shift.  ``highlight_offset_px`` is where a specular highlight sits.
     All zero under frontal light.
+
+    Parameters
+    ----------
+    style : RenderStyle or None
+        The lighting (None: frontal).
+    heavy_material, light_material : str
+        Species names in ``style.materials``.
+    diameter : float
+        Mean bead diameter, pixels.
+
+    Returns
+    -------
+    optics : dict
+        ``light_dir``, ``units``, ``definition``, ``centroid_offset_px`` and
+        ``centroid_offset_per_diameter`` (per species ``[dx, dy]``),
+        ``highlight_offset_px``.
     """
     style = style or RenderStyle()
     out = {"light_dir": [float(v) for v in style.light], "units": "px",

@@ -166,6 +166,29 @@ def write_video(video, path, fmt: str = "avi", *, trajectories=None, bed: str = 
     the same frames are written alongside (see
     :func:`synthetic.video.write_trajectories`); both files appear only if
     both were written completely.
+
+    Parameters
+    ----------
+    video : HeapVideo
+        The video to render.
+    path : str or Path
+        Output file.
+    fmt : str
+        ``"avi"``, ``"tiff"`` or ``"png"`` (see :func:`write_frames`).
+    trajectories : str or Path, optional
+        ``.csv.gz`` file for the exact positions.
+    bed : str
+        ``"all"`` or ``"once"``: bed rows in every frame, or the static bed only once
+        (as :func:`synthetic.video.write_trajectories`).
+    start, stop : int, optional
+        Frame range rendered.
+    progress : bool
+        Show a progress bar on stderr.
+
+    Returns
+    -------
+    path : Path
+        The video written.
     """
     from .video import TrajectoryWriter
 
