@@ -16,8 +16,10 @@ __all__ = ["track_label", "track_p_light", "track_species", "draw_track_species"
 
 
 def track_label(tracks: pd.DataFrame) -> pd.Series:
-    """One species per track from its rows' labels: the label with the largest summed
-    confidence (``species_conf``, 1 where missing); ``""`` for a tie or no label.
+    """One species per track from its rows' labels.
+
+    The label with the largest summed confidence (``species_conf``, 1 where missing);
+    ``""`` for a tie or no label.
 
     Parameters
     ----------
