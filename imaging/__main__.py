@@ -1,4 +1,4 @@
-"""``python -m imaging`` -- same as the console script."""
+"""``python -m heapseg.imaging`` -- same as the console script."""
 
 import sys
 

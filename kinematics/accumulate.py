@@ -1,4 +1,12 @@
-"""TODO docstring."""
+"""Streaming sums of the kinematic fields and the non-affine MSD (memory flat in frames).
+
+:class:`FieldAccumulator` takes tracks window by window (as ``heap-ptv track`` streams
+them, or in one call from :func:`heapseg.kinematics.compute_kinematics`) and keeps only
+per-bin sums: the lag-1 velocities for the fields u(x, z), w(x, z) of eqs. 3.1-3.2, and for
+the lags of :func:`lag_grid` the normal displacements whose residual variance is the
+non-affine mean-square displacement of §3d.  Turning the sums into fields, profiles and D
+is :mod:`heapseg.kinematics.result`'s and :mod:`heapseg.kinematics.diffusion`'s job.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``python -m model`` -- same as the console script."""
+"""``python -m heapseg.model`` -- same as the console script."""
 
 import sys
 

@@ -230,10 +230,9 @@ def default_resolution(pe: float, lam: LamLike) -> tuple[int, float]:
     Pe below 50 as 50, above 500 extrapolated as a power of Pe along the
     190-500 slope (not verified there); rounded up to a multiple of 16 and
     capped at 1024 (beyond Pe ~ 1000 pass nz explicitly for the accuracy you
-    need).  Strong segregation needs more cells than with the old
-    second-order rule's Lambda-independence above 0.5 suggested, because its
-    fronts are too sharp for the fourth-order correction, which switches off
-    there.  Calibrated on the exponential heap kinematics.  The x-step bound is
+    need).  The cell count keeps growing with Lambda above 0.5: strong
+    segregation makes fronts too sharp for the fourth-order correction, which
+    switches off there.  Calibrated on the exponential heap kinematics.  The x-step bound is
 
         dmax = 1.2e-4 * min(2.5, max(1, 1.25 |Lam|))
 

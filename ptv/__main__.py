@@ -1,4 +1,4 @@
-"""``python -m ptv`` -- same as the console script."""
+"""``python -m heapseg.ptv`` -- same as the console script."""
 
 import sys
 

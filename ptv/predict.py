@@ -1,4 +1,10 @@
-"""TODO docstring."""
+"""Flow prediction for linking: where a bead will be in the next frame.
+
+:func:`seed_velocity` guesses the velocity of each cell of the surface frame from
+displacement histograms of the first frames (no linking needed); :class:`FlowPredictor`
+keeps a running mean of the linked displacements per cell and moves each bead by its
+cell's mean before the linker searches around it.
+"""
 
 from __future__ import annotations
 

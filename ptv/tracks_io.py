@@ -1,4 +1,9 @@
-"""TODO docstring."""
+"""``tracks.parquet``: the tracks table written chunk by chunk and read back.
+
+Columns :data:`TRACK_COLUMNS` (typed, zstd-compressed); :class:`TracksWriter` writes one
+row group per chunk (flat memory for long videos), :func:`read_tracks` reads a file and
+:func:`load_tracks` a ``heap-ptv track`` folder with its ``kinematics.json``.
+"""
 
 from __future__ import annotations
 

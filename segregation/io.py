@@ -1,4 +1,10 @@
-"""TODO docstring."""
+"""Segregation on a ``heap-ptv track`` folder: reading it and writing the results into it.
+
+:func:`read_track_folder` reads the tracks, the kinematics summary and the time per
+frame; :func:`run_segregation` (``heap-ptv segregation DIR``) measures S_D
+(:func:`heapseg.segregation.measure_segregation`) and writes its tables, figure and
+summary into the folder.
+"""
 
 from __future__ import annotations
 

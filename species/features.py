@@ -1,4 +1,10 @@
-"""TODO docstring."""
+"""Appearance features of located beads, the input of every species classifier.
+
+:func:`features_at` samples each bead's grey levels on a polar grid scaled to its
+diameter and reduces them to :data:`FEATURE_NAMES` (radial profile, rim, highlights,
+spread, texture, asymmetry) on the image's full scale; :func:`features_shifted` measures
+them again at small offsets (:data:`SHIFTS`), for classifiers robust to locating error.
+"""
 
 from __future__ import annotations
 
@@ -10,7 +16,7 @@ import numpy as np
 
 from heapseg.errors import InputError, check_positive
 
-__all__ = ["FEATURE_NAMES", "features_at", "SHIFTS", "features_shifted", "reference_features"]
+__all__ = ["FEATURE_NAMES", "features_at", "SHIFTS", "features_shifted"]
 
 
 #: The appearance features of :func:`features_at`, in column order.

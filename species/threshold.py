@@ -1,4 +1,9 @@
-"""TODO docstring."""
+"""The simplest species model: one appearance value per bead split by a threshold.
+
+:func:`learn_species` fits a two-Gaussian mixture (Otsu's threshold, then EM) to the
+values; :func:`label_species` labels beads with it and gives each label's posterior.
+The tracker uses it when no classifier is given.
+"""
 
 from __future__ import annotations
 

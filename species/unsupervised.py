@@ -67,7 +67,7 @@ def _em2(z: np.ndarray, n_iter: int = 200, shrink: float = 0.2, tol: float = 1e-
 def _separation(z: np.ndarray, seed: int = 0) -> tuple[float, float]:
     """Do the beads form two classes?  Cross-fitted: a two-class mixture fitted to one half
     gives a discriminant direction; the other half, projected on it, gets a 1D two-Gaussian
-    fit (:func:`ptv.locate.learn_species`), whose components give Ashman's D
+    fit (:func:`heapseg.species.learn_species`), whose components give Ashman's D
     ``|mu1 - mu0| / sqrt((s0^2 + s1^2) / 2)`` and the overlap (mean smaller posterior); the
     worse of the two halves is returned.  A split of one continuous class (bead size,
     highlight position) overfits the direction on one half and does not carry to the other;

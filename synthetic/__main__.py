@@ -1,4 +1,4 @@
-"""``python -m synthetic`` -- same as the console script."""
+"""``python -m heapseg.synthetic`` -- same as the console script."""
 
 import sys
 

@@ -95,8 +95,8 @@ LOOKS: dict[str, Look] = {
     "hdceramic-markedceramic": Look("hd_ceramic", "marked_ceramic", azimuth_deg=250.0, elevation_deg=55.0),
     "steel-colouredot-oblique": Look("steel", "coloured_dot", azimuth_deg=160.0, elevation_deg=40.0,
                                      backdrop_level=0.3, backdrop_contrast=0.1),
-    # added with the polarity-free locator (ptv.locate polarity "any") and never used to choose
-    # its settings: the first runs on them are the numbers reported (docs/species.md)
+    # held out from the tuning of the polarity-free locator (ptv.locate polarity "any"): not
+    # used to choose its settings (docs/species.md)
     "steel-clearglass-grey-oblique": Look("steel", "clear_glass", azimuth_deg=120.0, elevation_deg=40.0,
                                           backdrop_level=0.35, backdrop_contrast=0.12, backdrop_scale_px=5.0),
     "hdceramic-clearglass-bright-frontal": Look("hd_ceramic", "clear_glass", backdrop_level=0.7,

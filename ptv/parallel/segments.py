@@ -1,4 +1,10 @@
-"""TODO docstring."""
+"""Tracking a video's segments in worker processes (or as tasks of a Dask cluster).
+
+:func:`run_segment` tracks one segment into the staging area; :func:`run_segments` runs
+the segments still missing there, then stitches them (:func:`heapseg.ptv.parallel.stitch`);
+:func:`find_offset` places a later segment's band at the surface height its first frames
+show.  The layout and the resuming rules are in :mod:`heapseg.ptv.parallel.plan`.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,10 @@
-"""TODO docstring."""
+"""The resumable staging area of a segmented run: ``OUT/.heapseg-staging/track-KEY/``.
+
+KEY (:func:`staging_key`) hashes everything the segments' rows depend on, so a changed
+command never reuses another's segments; a segment counts as done once its ``.json`` mark
+is in place (written last, atomically).  :func:`clean_staging` removes the area once the
+outputs are written.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""TODO docstring."""
+"""Joining the segments' rows into one table with global track ids (:func:`stitch`)."""
 
 from __future__ import annotations
 
