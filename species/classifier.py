@@ -1,7 +1,7 @@
 """Species labels from per-bead appearance features, learned from pure references and checked.
 
-One scalar (the grey level at a bead's centre, the ``appearance`` column of :data:`heapseg.ptv.locate.FEATURE_COLUMNS`) does not
-separate every pair of bead looks: clear glass shows what lies behind it, with a bright
+One scalar (the grey level at a bead's centre, the ``appearance`` column of
+:data:`heapseg.ptv.locate.FEATURE_COLUMNS`) does not separate every pair of bead looks: clear glass shows what lies behind it, with a bright
 rim, a caustic opposite the light and its own highlight, and its centre can be darker or
 brighter than a steel bead's depending on the backdrop.  This module measures a vector
 of appearance features per located bead (:func:`features_at`, :data:`FEATURE_NAMES`):
