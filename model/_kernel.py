@@ -393,7 +393,6 @@ def march(pe, tab, U, dz, wf, gc, gb, wb, heap, c0, xs, tol, maxit, dmax, cap, a
     x + g dx (weight (1-g) dx) and the step end (weight g dx).
     """
     nz = U.shape[0]
-    g = GAMMA
     xo = np.empty(cap)
     co = np.empty((cap, nz))
     dep = np.empty(cap)

@@ -215,7 +215,7 @@ def measured(z_samples, f_samples) -> VelocityProfile:
     linearly-monotone beyond the samples.  w follows from continuity with the
     interpolant's exact antiderivative, the shear from its derivative.
     """
-    from scipy.interpolate import PchipInterpolator
+    from scipy.interpolate import PchipInterpolator  # lazy: ~0.5 s of heap-model's start-up, for measured profiles only
 
     z = np.asarray(z_samples, dtype=float).ravel()
     f = np.asarray(f_samples, dtype=float).ravel()

@@ -233,7 +233,7 @@ class StreamLinker:
         if self.p.engine == "fast" and self.p.memory == 0:
             self.linker = PredictiveLinker(self.p.radius, self.predictor)
         else:  # (trackpy imported only for this engine: the default path never loads it)
-            from trackpy.linking import Linker
+            from trackpy.linking import Linker  # lazy: heap-ptv track must not load trackpy
 
             self.linker = Linker(self.p.radius, memory=self.p.memory, predictor=self.predictor,
                                  adaptive_stop=0.1 * self.p.diameter_px, adaptive_step=0.9)

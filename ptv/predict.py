@@ -8,6 +8,7 @@ cell's mean before the linker searches around it.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from numba import njit
 
@@ -82,8 +83,6 @@ def seed_velocity(frames_xy: list[np.ndarray], grid: _Grid, d: float, max_disp: 
         hist_z += np.bincount(((cell * nbin + bx) * nbin + by)[ok], minlength=hist_z.size)
     hist_z = hist_z.reshape(ncell, nbin, nbin)
     # smooth each histogram a little and take its peak
-    import cv2
-
     centres = 0.5 * (edges[1:] + edges[:-1])
     v = np.zeros((ncell, 2))
     n = np.zeros(ncell)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from heapseg.errors import InputError
@@ -29,8 +30,6 @@ def _ref_frames(ref, max_frames: int) -> list[np.ndarray]:
         if not p.exists():
             raise InputError(f"reference image not found: {p}")
         if p.is_file() and p.suffix.lower() in _STILL_EXT:
-            import cv2
-
 
             img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
             if img is None:

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from heapseg.errors import InputError
 
@@ -29,8 +31,6 @@ TRACKS_FILE = "tracks.parquet"
 
 
 def _tracks_schema(species: list[str]):
-    import pyarrow as pa
-
     return pa.schema([("frame", pa.int64()), ("particle", pa.int64()), ("x", pa.float64()),
                       ("y", pa.float64()), ("xs", pa.float64()), ("zs", pa.float64()),
                       ("species", pa.dictionary(pa.int8(), pa.string())), ("species_conf", pa.float32()),
@@ -55,9 +55,6 @@ class TracksWriter:
         self._w = None
 
     def write(self, chunk: pd.DataFrame) -> None:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
         table = pa.Table.from_pandas(chunk[TRACK_COLUMNS], preserve_index=False)
         table = table.cast(_tracks_schema([]))
         if self._w is None:
@@ -145,8 +142,6 @@ def read_tracks(path, columns=None) -> pd.DataFrame:
     heapseg.errors.InputError
         If the file cannot be read as parquet.
     """
-    import pyarrow.parquet as pq
-
     try:
         return pq.read_table(path, columns=columns).to_pandas()
     except (OSError, ValueError) as exc:  # pyarrow's errors derive from these

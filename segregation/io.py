@@ -13,6 +13,7 @@ import warnings
 from pathlib import Path
 
 import pandas as pd
+import pyarrow.parquet as pq
 
 from heapseg.errors import InputError, check_positive, require_file
 from heapseg.io import output_dir, save_figure, to_jsonable
@@ -68,8 +69,6 @@ def read_track_folder(folder):
         raise InputError(f"{kpath}: not valid JSON ({exc})") from None
     try:
         if tpath.suffix == ".parquet":
-            import pyarrow.parquet as pq
-
             tracks = pq.read_table(tpath).to_pandas()
         else:
             tracks = pd.read_csv(tpath)

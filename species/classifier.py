@@ -1,9 +1,10 @@
 """Species labels from per-bead appearance features, learned from pure references and checked.
 
 One scalar (the grey level at a bead's centre, the ``appearance`` column of
-:data:`heapseg.ptv.locate.FEATURE_COLUMNS`) does not separate every pair of bead looks: clear glass shows what lies behind it, with a bright
-rim, a caustic opposite the light and its own highlight, and its centre can be darker or
-brighter than a steel bead's depending on the backdrop.  This module measures a vector
+:data:`heapseg.ptv.locate.FEATURE_COLUMNS`) does not separate every pair of bead looks:
+clear glass shows what lies behind it, with a bright rim, a caustic opposite the light
+and its own highlight, and its centre can be darker or brighter than a steel bead's
+depending on the backdrop.  This module measures a vector
 of appearance features per located bead (:func:`features_at`, :data:`FEATURE_NAMES`):
 
 * the radial profile: mean grey level in the centre disc and three annuli out to the rim;
@@ -17,7 +18,7 @@ of appearance features per located bead (:func:`features_at`, :data:`FEATURE_NAM
 sampled bilinearly on a polar grid around each position (``cv2.remap``, vectorised over
 beads), in units of the full scale of the image's dtype.
 
-**With references** (:func:`train_from_references`): beads in images of a pure heavy
+**With references** (:func:`heapseg.ptv.train_from_references`): beads in images of a pure heavy
 and a pure light bed (same lighting, same bead size) are located with the same locator
 (:func:`ptv.locate.locate_array`) and a regularised quadratic discriminant (QDA: one
 Gaussian per class, covariance shrunk towards the pooled one) is fitted in a few NumPy
@@ -54,7 +55,7 @@ from heapseg.errors import HeapsegWarning, InputError
 from heapseg.species.features import FEATURE_NAMES, features_shifted
 
 __all__ = ["SpeciesWarning", "SpeciesClassifier", "reliability_table", "fit_classifier",
-           "train_from_references", "label_frame", "label_positions"]
+           "label_frame", "label_positions"]
 
 
 class SpeciesWarning(HeapsegWarning):
@@ -151,7 +152,7 @@ def _folds(y: np.ndarray, k: int, seed: int) -> np.ndarray:
 class SpeciesClassifier:
     """Two-class appearance classifier (heavy = class 0, light = class 1).
 
-    Build it with :func:`train_from_references` / :func:`fit_classifier` or
+    Build it with :func:`heapseg.ptv.train_from_references` / :func:`fit_classifier` or
     :func:`learn_unsupervised`; apply it with :meth:`predict`, :func:`label_frame`.
 
     Parameters

@@ -12,6 +12,7 @@ import functools
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from heapseg.errors import InputError, check_positive
@@ -61,8 +62,6 @@ def features_at(frame: np.ndarray, x, y, diameter_px: float) -> np.ndarray:
     ndarray, shape (n, len(FEATURE_NAMES))
         Columns :data:`FEATURE_NAMES`.  Samples beyond the frame edge are the edge's (clamped).
     """
-    import cv2
-
     img = np.asarray(frame)
     if img.ndim != 2:
         raise InputError(f"frame must be a 2D grey image, got shape {img.shape}")

@@ -281,7 +281,8 @@ def learn_unsupervised(features, c0: float | None = None, near_inlet=None, diame
     if not identity.startswith("from c0") and not brightness_ok:
         problems.append(f"which class is light cannot be told by brightness: the two classes are about equally "
                         f"bright (mean grey {lum_b[~lab].mean():.2f} and {lum_b[lab].mean():.2f} of full scale, "
-                        f"d' {bd:.2f}" + (f" < {min_brightness_d:g})" if bright is None else f", {t_b:.1f} standard errors)"))
+                        f"d' {bd:.2f}"
+                        + (f" < {min_brightness_d:g})" if bright is None else f", {t_b:.1f} standard errors)"))
     if not verified:
         problems.append("which class is light is unverified (assumed: the brighter; clear glass over a dark "
                         "backdrop or a marked light bead breaks this), confidence at most "

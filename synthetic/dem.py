@@ -33,14 +33,21 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from heapseg.errors import InputError, check_positive
+from heapseg.geometry import Surface, box_below_surface
 from heapseg.io import output_dir, write_json
 
 from .dem_lammps import INSTALL_HINT, DemParams, lammps_available, load_lammps, simulate
 from .dem_truth import HeapGeometry, heap_truth, surface_coords
+from .experiment import dumps_toml
+from .render import RenderStyle, light_direction, optics_truth, render_frame
+from .writers import write_frames
 
 __all__ = ["DemSetup", "INSTALL_HINT", "lammps_available", "load_lammps", "write_dem_experiment",
            "render_dem_folder", "read_trajectories", "trajectories_table", "light_material_for"]
@@ -132,7 +139,6 @@ def read_trajectories(path) -> tuple[pd.DataFrame, dict]:
                            "x_m": z["x_q"] * q, "y_m": z["y_q"] * q, "d_m": z["d_q"] * q,
                            "light": z["light"].astype(bool)})
         return df, meta
-    import pyarrow.parquet as pq
     tab = pq.read_table(path)
     meta = json.loads(tab.schema.metadata[b"heapseg_dem"].decode())
     df = tab.select(["frame", "id", "x_m", "y_m", "d_m", "light"]).to_pandas()
@@ -180,7 +186,6 @@ def _frame_camera(setup: DemSetup, surf: dict, geo: HeapGeometry, n_frames: int,
 
 
 def _style(setup: DemSetup):
-    from .render import RenderStyle, light_direction
     return RenderStyle.experiment(light_dir=light_direction(200.0, setup.light_elevation_deg))
 
 
@@ -206,8 +211,6 @@ def _truth_tables(df: pd.DataFrame, geo: HeapGeometry):
 
 
 def _video_truth(T: dict, setup: DemSetup, geo: HeapGeometry, cam: Camera, n_frames: int, style) -> dict:
-    from .render import optics_truth
-
     px = setup.px_size
     ff = setup.params.frame_dt            # the real frame interval (whole DEM steps)
     kin, surf, diff, seg = T["kinematics"], T["surface"], T["diffusion"], T["segregation"]
@@ -254,8 +257,6 @@ def _video_truth(T: dict, setup: DemSetup, geo: HeapGeometry, cam: Camera, n_fra
 def _deposit_truth(df_last: pd.DataFrame, setup: DemSetup, surf: dict, geo: HeapGeometry, cam: Camera,
                    kin: dict, frame: int) -> dict:
     """Box in the bed under the last frame's surface and its realised per-bin light fraction."""
-    from heapseg.geometry import Surface, box_below_surface
-
     px, d = setup.px_size, setup.diameter_px
     sp = _image_surface(surf, geo, cam, frame)
     s = Surface.from_points(sp)
@@ -323,13 +324,6 @@ def _px_table(df: pd.DataFrame, setup: DemSetup, surf: dict, geo: HeapGeometry, 
 def _write_folder(tmp: Path, df: pd.DataFrame, setup: DemSetup, meta: dict, progress: bool = True,
                   write_parquet: bool = True) -> dict:
     """Truth, video, stills, trajectories, truth.json and experiment.toml into ``tmp``."""
-    import cv2
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from .render import render_frame
-    from .writers import write_frames
-
     t0 = time.perf_counter()
     geo = HeapGeometry(meta["width"], meta["diameter"], meta["x0"], meta["frame_dt"])
     T = _truth_tables(df, geo)
@@ -394,7 +388,6 @@ def _write_folder(tmp: Path, df: pd.DataFrame, setup: DemSetup, meta: dict, prog
         tab = tab.replace_schema_metadata({**(tab.schema.metadata or {}),
                                            b"heapseg_dem": json.dumps(meta).encode()})
         pq.write_table(tab, tmp / "trajectories.parquet", compression="zstd")
-    from .experiment import dumps_toml
     (tmp / "experiment.toml").write_text(dumps_toml(_toml(setup, vtruth, dtruth, kin, n_frames)))
     return truth
 

@@ -51,9 +51,10 @@ import math
 import os
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
+from tqdm import tqdm
 
 from heapseg.errors import InputError
 
@@ -87,7 +88,7 @@ def load_lammps():
     """Return the ``lammps.lammps`` class, or raise InputError saying how to install it."""
     try:
         _preload_mpi()
-        import lammps
+        import lammps  # lazy: optional dependency (heapseg[dem]), loads MPI
     except Exception:  # noqa: BLE001 -- missing package or library
         raise InputError(INSTALL_HINT) from None
     return lammps.lammps
@@ -229,7 +230,6 @@ class DemParams:
         return self.diameter + (self.width - np.asarray(x, float)) * math.tan(math.radians(self.base_angle_deg))
 
     def as_dict(self) -> dict:
-        from dataclasses import asdict
         out = asdict(self)
         out.update(rho_light=self.rho_light, dt=self.dt, frame_steps=self.frame_steps, frame_dt=self.frame_dt,
                    width=self.width, x0=self.x0, gamma_n=self.gamma_n, bead_rate=self.bead_rate, phi_bulk=PHI_BULK)
@@ -434,8 +434,6 @@ class _Heap:
 
 def simulate(p: DemParams, progress: bool = True) -> DemRun:
     """Build the heap, feed it for ``spinup`` seconds, then record ``seconds`` at ``fps``."""
-    from tqdm import tqdm
-
     t0 = time.perf_counter()
     heap = _Heap(p)
     heap.build()

@@ -148,7 +148,7 @@ def model_profile(pe: float = 189.0, lam: float = 0.21, c0: float = 0.5):
         ``profile(x_norm) -> c_l``, the model deposit c(x, -1) interpolated linearly.
     """
     try:
-        from heapseg import model
+        from heapseg import model  # lazy: the model loads numba, needed only for a model profile
         solve = getattr(model, "solve", None)
         if solve is None:
             from heapseg.model.solver import solve
@@ -220,7 +220,7 @@ def as_profile(spec):
 
 
 def _csv_profile(path: Path):
-    import pandas as pd
+    import pandas as pd  # lazy: pandas (~0.3 s of heap-synth's start-up) only for a CSV profile
 
     if not path.is_file():
         raise InputError(f"profile CSV not found: {path}")

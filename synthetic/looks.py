@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import cv2
 import numpy as np
 
 from heapseg.errors import InputError
@@ -119,8 +120,6 @@ def make_backdrop(shape, level: float, contrast: float = 0.0, scale_px: float = 
     normalised to standard deviation ``contrast``, clipped to [0, 1]
     (float32, ``shape``).
     """
-    import cv2
-
     h, w = (int(v) for v in shape)
     if not 0.0 <= level <= 1.0 or contrast < 0:
         raise InputError(f"backdrop level must be in [0, 1] and contrast >= 0, got {level!r}, {contrast!r}")

@@ -39,6 +39,7 @@ import functools
 import math
 from dataclasses import dataclass, field, replace
 
+import cv2
 import numpy as np
 
 from heapseg.errors import InputError, check_positive
@@ -613,8 +614,6 @@ def finish_frame(scene: np.ndarray, style: RenderStyle | None = None, rng=None, 
     frame : ndarray
         uint8 (``bit_depth=8``) or uint16 (``bit_depth=16``).
     """
-    import cv2
-
     style = style or RenderStyle()
     img = np.asarray(scene, dtype=np.float32)
     if style.gradient > 0 or style.vignette > 0:

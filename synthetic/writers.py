@@ -17,11 +17,15 @@ import sys
 from pathlib import Path
 from typing import Iterable
 
+import cv2
 import numpy as np
+import tifffile
 from tqdm import tqdm
 
 from heapseg.errors import InputError
 from heapseg.io import atomic_path
+
+from .video import TrajectoryWriter
 
 __all__ = ["FORMATS", "write_frames", "write_video", "png_name"]
 
@@ -48,7 +52,6 @@ class _AviSink:
         self.path, self.fps, self.vw = path, fps, None
 
     def write(self, img):
-        import cv2
         if img.dtype != np.uint8:
             raise InputError("AVI stores 8-bit frames only; use --format tiff or png for 16-bit")
         if self.vw is None:
@@ -69,7 +72,6 @@ class _TiffSink:
         self.path, self.total, self.tw = path, total, None
 
     def write(self, img):
-        import tifffile
         if self.tw is None:
             big = (self.total or 1) * img.nbytes > 2**31 - 2**26
             self.tw = tifffile.TiffWriter(self.path, bigtiff=big)
@@ -86,7 +88,6 @@ class _PngSink:
         path.mkdir(exist_ok=True)  # atomic_path(folder=True) made it
 
     def write(self, img):
-        import cv2
         if not cv2.imwrite(str(self.path / png_name(self.i)), img):
             raise InputError(f"cannot write {self.path / png_name(self.i)}")
         self.i += 1
@@ -190,8 +191,6 @@ def write_video(video, path, fmt: str = "avi", *, trajectories=None, bed: str = 
     path : Path
         The video written.
     """
-    from .video import TrajectoryWriter
-
     s0, s1 = video._range(start, stop)
     writer = TrajectoryWriter(video, trajectories, bed=bed) if trajectories else None
     ok = False

@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from heapseg.errors import HeapsegWarning, InputError
 from heapseg.frames import open_video
@@ -248,8 +249,6 @@ def run_segments(video, video_path, frames, tracker, params, segments: list[Segm
     progress : bool
         Show a progress bar on stderr.
     """
-    from tqdm import tqdm
-
 
     folder = _staging(out, key)
     _claim(folder, tmp_dir)
@@ -301,7 +300,7 @@ def _dask_worker() -> bool:
     """Whether this runs inside a Dask distributed worker's task."""
     if "distributed" not in sys.modules:  # (a task can only run where distributed is imported)
         return False
-    from distributed import get_worker
+    from distributed import get_worker  # lazy: Dask (~0.4 s) only inside a Dask task
 
     try:
         get_worker()
@@ -315,7 +314,7 @@ def _on_dask(jobs, bar) -> None:
     """The segments as tasks of the cluster this task runs on (``worker_client``: the calling
     task leaves its slot while it waits); the staging folder must be on storage every worker
     sees, as heapseg batch's outputs are.  An error cancels the segments still pending."""
-    from distributed import as_completed, worker_client
+    from distributed import as_completed, worker_client  # lazy: Dask only inside a Dask task
 
     with worker_client() as client:
         futs = client.map(run_segment, jobs, pure=False)

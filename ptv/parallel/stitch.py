@@ -65,7 +65,7 @@ def stitch(folder, segments: list[Segment], metas: list[dict], sink, min_length:
     n_rows : int
         The rows sent.
     """
-    from scipy.spatial import cKDTree
+    from scipy.spatial import cKDTree  # lazy: scipy.spatial (~0.5 s) only when segments are stitched
 
     folder = Path(folder)
     tol = 0.25 * float(diameter_px)
