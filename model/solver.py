@@ -79,7 +79,7 @@ LamLike = Union[float, Callable[[np.ndarray], np.ndarray]]
 class Solution:
     """Steady light-particle concentration in the flowing layer.
 
-    Attributes
+    Parameters
     ----------
     x : ndarray (nx,)
         Streamwise stations x/L, increasing from 0 to 1 (non-uniform).
@@ -95,9 +95,16 @@ class Solution:
     weights : ndarray (nx,)
         Quadrature weights of the discrete mass balance; sum(weights) = 1
         and sum(weights * deposit) = c0 (heap kinematics).
-    pe, lam, c0 : the inputs (lam may be a callable of c).
-    kinematics : the :class:`~model.velocity.VelocityProfile` used.
-    newton_iterations : worst Newton iteration count of any stage.
+    pe : float
+        Peclet number of eq. 4.2 (input of :func:`solve`).
+    lam : float or callable
+        Segregation number Lambda, or a callable of c (input of :func:`solve`).
+    c0 : float
+        Inlet light concentration.
+    kinematics : VelocityProfile
+        The velocity profile used (:mod:`heapseg.model.velocity`).
+    newton_iterations : int
+        Worst Newton iteration count of any stage.
     """
 
     x: np.ndarray
@@ -223,10 +230,9 @@ def default_resolution(pe: float, lam: LamLike) -> tuple[int, float]:
     Pe below 50 as 50, above 500 extrapolated as a power of Pe along the
     190-500 slope (not verified there); rounded up to a multiple of 16 and
     capped at 1024 (beyond Pe ~ 1000 pass nz explicitly for the accuracy you
-    need).  Strong segregation needs more cells than with the old
-    second-order rule's Lambda-independence above 0.5 suggested, because its
-    fronts are too sharp for the fourth-order correction, which switches off
-    there.  Calibrated on the exponential heap kinematics.  The x-step bound is
+    need).  The cell count keeps growing with Lambda above 0.5: strong
+    segregation makes fronts too sharp for the fourth-order correction, which
+    switches off there.  Calibrated on the exponential heap kinematics.  The x-step bound is
 
         dmax = 1.2e-4 * min(2.5, max(1, 1.25 |Lam|))
 

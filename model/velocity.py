@@ -196,6 +196,17 @@ def measured(z_samples, f_samples) -> VelocityProfile:
     f_samples : array_like
         u/u_s at those depths (> 0; ~1 at the surface).
 
+    Returns
+    -------
+    VelocityProfile
+        The interpolated profile, ``w`` from continuity, the shear from its
+        derivative.
+
+    Raises
+    ------
+    heapseg.errors.InputError
+        With fewer than 3 distinct depths or a flat profile.
+
     Notes
     -----
     Duplicate depths are averaged, the profile is made non-decreasing in z by
@@ -204,7 +215,7 @@ def measured(z_samples, f_samples) -> VelocityProfile:
     linearly-monotone beyond the samples.  w follows from continuity with the
     interpolant's exact antiderivative, the shear from its derivative.
     """
-    from scipy.interpolate import PchipInterpolator
+    from scipy.interpolate import PchipInterpolator  # lazy: ~0.5 s of heap-model's start-up, for measured profiles only
 
     z = np.asarray(z_samples, dtype=float).ravel()
     f = np.asarray(f_samples, dtype=float).ravel()

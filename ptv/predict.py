@@ -1,7 +1,14 @@
-"""TODO docstring."""
+"""Flow prediction for linking: where a bead will be in the next frame.
+
+:func:`seed_velocity` guesses the velocity of each cell of the surface frame from
+displacement histograms of the first frames (no linking needed); :class:`FlowPredictor`
+keeps a running mean of the linked displacements per cell and moves each bead by its
+cell's mean before the linker searches around it.
+"""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from numba import njit
 
@@ -76,8 +83,6 @@ def seed_velocity(frames_xy: list[np.ndarray], grid: _Grid, d: float, max_disp: 
         hist_z += np.bincount(((cell * nbin + bx) * nbin + by)[ok], minlength=hist_z.size)
     hist_z = hist_z.reshape(ncell, nbin, nbin)
     # smooth each histogram a little and take its peak
-    import cv2
-
     centres = 0.5 * (edges[1:] + edges[:-1])
     v = np.zeros((ncell, 2))
     n = np.zeros(ncell)
@@ -157,6 +162,18 @@ class FlowPredictor:
     Called by :class:`trackpy.linking.Linker` as ``predictor(t1, points)``: returns
     each point's position moved by the local mean displacement per frame times
     ``t1 - point.t``.
+
+    Parameters
+    ----------
+    grid : _Grid
+        Cells of the surface frame (xs along the surface, zs normal to it).
+    v0 : ndarray, shape (n_cells, 2), optional
+        Initial displacement per frame of each cell, pixels (e.g. from
+        :func:`seed_velocity`); default zero.
+    n0 : ndarray, shape (n_cells,), optional
+        Initial data count per cell (cells with 0 take their neighbours' value).
+    ema : float
+        Weight of the newest frame in each cell's running mean.
     """
 
     def __init__(self, grid: _Grid, v0: np.ndarray | None = None, n0: np.ndarray | None = None, ema: float = 0.2):

@@ -1,4 +1,9 @@
-"""TODO docstring."""
+"""``tracks.parquet``: the tracks table written chunk by chunk and read back.
+
+Columns :data:`TRACK_COLUMNS` (typed, zstd-compressed); :class:`TracksWriter` writes one
+row group per chunk (flat memory for long videos), :func:`read_tracks` reads a file and
+:func:`load_tracks` a ``heap-ptv track`` folder with its ``kinematics.json``.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from heapseg.errors import InputError
 
@@ -24,8 +31,6 @@ TRACKS_FILE = "tracks.parquet"
 
 
 def _tracks_schema(species: list[str]):
-    import pyarrow as pa
-
     return pa.schema([("frame", pa.int64()), ("particle", pa.int64()), ("x", pa.float64()),
                       ("y", pa.float64()), ("xs", pa.float64()), ("zs", pa.float64()),
                       ("species", pa.dictionary(pa.int8(), pa.string())), ("species_conf", pa.float32()),
@@ -34,16 +39,22 @@ def _tracks_schema(species: list[str]):
 
 
 class TracksWriter:
-    """``tracks.parquet`` written chunk by chunk (one row group each; zstd): memory flat."""
+    """``tracks.parquet`` written chunk by chunk (one row group each; zstd): memory flat.
+
+    Call :meth:`write` for each chunk of rows (columns :data:`TRACK_COLUMNS`),
+    then :meth:`close`.
+
+    Parameters
+    ----------
+    path : str or Path
+        The parquet file to write (replaced if it exists).
+    """
 
     def __init__(self, path):
         self.path = Path(path)
         self._w = None
 
     def write(self, chunk: pd.DataFrame) -> None:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
         table = pa.Table.from_pandas(chunk[TRACK_COLUMNS], preserve_index=False)
         table = table.cast(_tracks_schema([]))
         if self._w is None:
@@ -58,7 +69,15 @@ class TracksWriter:
 
 
 def write_tracks(path, tracks: pd.DataFrame) -> None:
-    """Write a tracks table as ``tracks.parquet`` (typed columns, zstd)."""
+    """Write a tracks table as ``tracks.parquet`` (typed columns, zstd).
+
+    Parameters
+    ----------
+    path : str or Path
+        Output file.
+    tracks : pandas.DataFrame
+        Rows with the columns :data:`TRACK_COLUMNS`.
+    """
     w = TracksWriter(path)
     try:
         for a in range(0, max(len(tracks), 1), 500_000):
@@ -104,9 +123,25 @@ def _folder_files(folder) -> tuple[Path, dict]:
 
 
 def read_tracks(path, columns=None) -> pd.DataFrame:
-    """``tracks.parquet`` as a DataFrame (in one call)."""
-    import pyarrow.parquet as pq
+    """Read ``tracks.parquet`` as a DataFrame (in one call).
 
+    Parameters
+    ----------
+    path : str or Path
+        The parquet file.
+    columns : list of str, optional
+        Only these columns (default all).
+
+    Returns
+    -------
+    tracks : pandas.DataFrame
+        One row per detection (columns :data:`TRACK_COLUMNS`).
+
+    Raises
+    ------
+    heapseg.errors.InputError
+        If the file cannot be read as parquet.
+    """
     try:
         return pq.read_table(path, columns=columns).to_pandas()
     except (OSError, ValueError) as exc:  # pyarrow's errors derive from these
@@ -115,8 +150,26 @@ def read_tracks(path, columns=None) -> pd.DataFrame:
 
 
 def load_tracks(folder) -> tuple[pd.DataFrame, dict]:
-    """Read ``tracks.parquet`` and ``kinematics.json`` of a ``heap-ptv track`` folder (in
-    memory); the summary is also the table's ``attrs["heapseg"]`` (for :func:`kinematics`)."""
+    """Read the tracks and the summary of a ``heap-ptv track`` folder (in memory).
+
+    Parameters
+    ----------
+    folder : str or Path
+        A folder holding ``tracks.parquet`` and ``kinematics.json``.
+
+    Returns
+    -------
+    tracks : pandas.DataFrame
+        The tracks; the summary is also its ``attrs["heapseg"]`` (read by
+        :func:`heapseg.kinematics.compute_kinematics`).
+    meta : dict
+        ``kinematics.json``.
+
+    Raises
+    ------
+    heapseg.errors.InputError
+        If a file is missing or unreadable.
+    """
     tp, meta = _folder_files(folder)
     tracks = read_tracks(tp)
     tracks.attrs["heapseg"] = meta

@@ -1,4 +1,10 @@
-"""TODO docstring."""
+"""Segregation on a ``heap-ptv track`` folder: reading it and writing the results into it.
+
+:func:`read_track_folder` reads the tracks, the kinematics summary and the time per
+frame; :func:`run_segregation` (``heap-ptv segregation DIR``) measures S_D
+(:func:`heapseg.segregation.measure_segregation`) and writes its tables, figure and
+summary into the folder.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +13,7 @@ import warnings
 from pathlib import Path
 
 import pandas as pd
+import pyarrow.parquet as pq
 
 from heapseg.errors import InputError, check_positive, require_file
 from heapseg.io import output_dir, save_figure, to_jsonable
@@ -23,11 +30,29 @@ __all__ = ["read_track_folder", "run_segregation"]
 
 
 def read_track_folder(folder):
-    """Read ``tracks.parquet`` (or an older folder's ``tracks.csv.gz``) and ``kinematics.json``
-    of a ``heap-ptv track`` folder.
+    """Read the tracks and ``kinematics.json`` of a ``heap-ptv track`` folder.
 
-    Returns ``(tracks, kin, dt)`` with ``dt`` the time per frame in the time unit
-    of the kinematics.
+    Parameters
+    ----------
+    folder : str or Path
+        A folder holding ``tracks.parquet`` (or ``tracks.csv.gz``) and
+        ``kinematics.json``.
+
+    Returns
+    -------
+    tracks : pandas.DataFrame
+        The tracks; with a frame step S (``--frames A:B:S``) the ``frame`` column is
+        divided by S, so consecutive detections are one frame apart.
+    kin : dict
+        ``kinematics.json``.
+    dt : float
+        Time between consecutive frames of ``tracks``, in the time unit of the
+        kinematics (1 for frames, ``S / fps`` for seconds).
+
+    Raises
+    ------
+    heapseg.errors.InputError
+        If a file is missing or unreadable, or ``fps`` is missing for units in seconds.
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -44,8 +69,6 @@ def read_track_folder(folder):
         raise InputError(f"{kpath}: not valid JSON ({exc})") from None
     try:
         if tpath.suffix == ".parquet":
-            import pyarrow.parquet as pq
-
             tracks = pq.read_table(tpath).to_pandas()
         else:
             tracks = pd.read_csv(tpath)
@@ -102,9 +125,18 @@ def run_segregation(folder, density_ratio: float | None = None, diameter: float 
     diameter : float, optional
         Particle diameter in the length unit of the folder's kinematics (m with
         ``--px-size``, else px); default from ``kinematics.json`` if recorded there.
+    n_boot : int
+        Bootstrap replicates of the confidence interval.
+    seed : int
+        Seed of the bootstrap.
+    **kwargs
+        Passed to :func:`measure_segregation`.
+
+    Returns
+    -------
+    SegregationResult
+        The measurement written.
     """
-
-
     folder = Path(folder)
     tracks, kin, dt = read_track_folder(folder)
     if density_ratio is not None:

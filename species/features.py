@@ -1,4 +1,10 @@
-"""TODO docstring."""
+"""Appearance features of located beads, the input of every species classifier.
+
+:func:`features_at` samples each bead's grey levels on a polar grid scaled to its
+diameter and reduces them to :data:`FEATURE_NAMES` (radial profile, rim, highlights,
+spread, texture, asymmetry) on the image's full scale; :func:`features_shifted` measures
+them again at small offsets (:data:`SHIFTS`), for classifiers robust to locating error.
+"""
 
 from __future__ import annotations
 
@@ -6,11 +12,12 @@ import functools
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from heapseg.errors import InputError, check_positive
 
-__all__ = ["FEATURE_NAMES", "features_at", "SHIFTS", "features_shifted", "reference_features"]
+__all__ = ["FEATURE_NAMES", "features_at", "SHIFTS", "features_shifted"]
 
 
 #: The appearance features of :func:`features_at`, in column order.
@@ -55,8 +62,6 @@ def features_at(frame: np.ndarray, x, y, diameter_px: float) -> np.ndarray:
     ndarray, shape (n, len(FEATURE_NAMES))
         Columns :data:`FEATURE_NAMES`.  Samples beyond the frame edge are the edge's (clamped).
     """
-    import cv2
-
     img = np.asarray(frame)
     if img.ndim != 2:
         raise InputError(f"frame must be a 2D grey image, got shape {img.shape}")
@@ -154,8 +159,25 @@ SHIFTS = ((0.0, 0.0),) + tuple((r * math.cos(a), r * math.sin(a))
 
 
 def features_shifted(frame: np.ndarray, x, y, diameter_px: float, shifts=SHIFTS) -> np.ndarray:
-    """:func:`features_at` at each position moved by each of ``shifts`` (units of the diameter):
-    an ``(n, len(shifts), len(FEATURE_NAMES))`` array."""
+    """:func:`features_at` at each position moved by each of ``shifts``.
+
+    Parameters
+    ----------
+    frame : ndarray
+        Grey image.
+    x, y : array_like
+        Bead centres, pixels.
+    diameter_px : float
+        Bead diameter, pixels.
+    shifts : sequence of (float, float)
+        Offsets in units of the diameter (:data:`SHIFTS`: the centre and 16 points
+        0.1 and 0.2 d away).
+
+    Returns
+    -------
+    features : ndarray, shape (n, len(shifts), len(FEATURE_NAMES))
+        The features at every shifted position.
+    """
     x = np.asarray(x, float).ravel()
     y = np.asarray(y, float).ravel()
     sh = np.asarray(shifts, float).reshape(-1, 2) * float(diameter_px)

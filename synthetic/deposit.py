@@ -46,7 +46,29 @@ __all__ = ["DepositScene", "Deposit", "make_deposit", "as_profile", "logistic_pr
 
 
 def default_surface(shape=(540, 1000), alpha_deg: float = 20.0, margin: float = 40.0, top: float = 45.0):
-    """Surface points ``(x0, y0, x1, y1)``: from ``(margin, top)`` at ``alpha_deg`` to ``width - margin``."""
+    """Default free surface of a deposit still: from ``(margin, top)`` at ``alpha_deg`` to ``width - margin``.
+
+    Parameters
+    ----------
+    shape : (int, int)
+        ``(height, width)`` of the image, pixels.
+    alpha_deg : float
+        Repose angle, degrees.
+    margin : float
+        Columns left free at each side, pixels.
+    top : float
+        Row of the upstream end, pixels.
+
+    Returns
+    -------
+    (x0, y0, x1, y1) : tuple of float
+        Upstream and downstream points, image pixels (y down).
+
+    Examples
+    --------
+    >>> [round(v, 3) for v in default_surface((540, 1000), alpha_deg=45.0)]
+    [40.0, 45.0, 960.0, 965.0]
+    """
     h, w = shape
     x0, x1 = float(margin), float(w - margin)
     return (x0, float(top), x1, float(top) + (x1 - x0) * math.tan(math.radians(alpha_deg)))
@@ -59,6 +81,24 @@ def logistic_profile(x_mid: float = 0.5, width: float = 0.1):
 
     Heavy-rich upstream, light-rich at the wall, as in the paper's Figure 10;
     with ``x_mid = 0.5`` it conserves the 50:50 inlet mass, ∫ c_l dx = 0.5 (§4).
+
+    Parameters
+    ----------
+    x_mid : float
+        x/L where c_l = 1/2.
+    width : float
+        Width of the transition, in x/L (> 0).
+
+    Returns
+    -------
+    profile : callable
+        ``profile(x_norm) -> c_l`` (vectorised), with a ``description`` attribute.
+
+    Examples
+    --------
+    >>> prof = logistic_profile(0.5, 0.1)
+    >>> [round(float(v), 4) for v in prof([0.0, 0.5, 1.0])]
+    [0.0067, 0.5, 0.9933]
     """
     x_mid, width = float(x_mid), check_positive(width, "width")
 
@@ -91,9 +131,24 @@ def _interp_profile(x, c, what):
 
 
 def model_profile(pe: float = 189.0, lam: float = 0.21, c0: float = 0.5):
-    """The deposit predicted by ``model.solve(pe, lam, c0)`` (paper §4; glass–steel default)."""
+    """The deposit predicted by ``model.solve(pe, lam, c0)`` (paper §4; glass–steel default).
+
+    Parameters
+    ----------
+    pe : float
+        Peclet number.
+    lam : float
+        Segregation number Lambda.
+    c0 : float
+        Inlet light concentration.
+
+    Returns
+    -------
+    profile : callable
+        ``profile(x_norm) -> c_l``, the model deposit c(x, -1) interpolated linearly.
+    """
     try:
-        from heapseg import model
+        from heapseg import model  # lazy: the model loads numba, needed only for a model profile
         solve = getattr(model, "solve", None)
         if solve is None:
             from heapseg.model.solver import solve
@@ -115,6 +170,23 @@ def as_profile(spec):
         ``x_norm,c_light`` (as written by ``heap-imaging profile`` or
         ``heap-model``); a pair of arrays; or a ``model.solve`` Solution.
         Tables are interpolated linearly and held constant beyond their ends.
+
+    Returns
+    -------
+    profile : callable
+        ``profile(x_norm) -> c_l`` in [0, 1] (vectorised), with a ``description``
+        attribute; None gives :func:`logistic_profile`.
+
+    Raises
+    ------
+    heapseg.errors.InputError
+        For a specification that is not one of these, or values outside [0, 1].
+
+    Examples
+    --------
+    >>> prof = as_profile(([0.0, 1.0], [0.2, 0.8]))
+    >>> [round(float(v), 6) for v in prof([0.0, 0.5, 2.0])]
+    [0.2, 0.5, 0.8]
     """
     if spec is None:
         return logistic_profile()
@@ -148,7 +220,7 @@ def as_profile(spec):
 
 
 def _csv_profile(path: Path):
-    import pandas as pd
+    import pandas as pd  # lazy: pandas (~0.3 s of heap-synth's start-up) only for a CSV profile
 
     if not path.is_file():
         raise InputError(f"profile CSV not found: {path}")
@@ -287,8 +359,10 @@ class DepositScene:
 class Deposit:
     """A rendered deposit, its references, the beads and the truth.
 
-    Attributes
+    Parameters
     ----------
+    scene : DepositScene
+        The scene rendered.
     image, heavy_ref, light_ref : numpy.ndarray
         uint8/uint16 images of the deposit and of pure heavy / pure light beds.
     x, y, diameter : numpy.ndarray
@@ -324,9 +398,29 @@ def _in_box(box, x, y):
 def realised_fraction(box, bin_edges, x, y, diameter, light):
     """Light fraction per bin of the beads whose centres lie in the box.
 
+    Parameters
+    ----------
+    box : array_like, shape (4, 2)
+        Box corners (:func:`heapseg.geometry.box_below_surface`).
+    bin_edges : array_like
+        Bin edges in x_norm across the box.
+    x, y : array_like
+        Bead centres, pixels.
+    diameter : array_like
+        Bead diameters, pixels (weights of the area fraction, d²).
+    light : array_like of bool
+        True for light beads.
+
     Returns
     -------
-    (count_fraction, area_fraction, n, n_light) : arrays per bin (NaN where a bin is empty)
+    count_fraction : ndarray
+        Light beads / beads per bin (NaN where a bin is empty).
+    area_fraction : ndarray
+        Light disc area / disc area per bin (NaN where empty).
+    n : ndarray of int
+        Beads per bin.
+    n_light : ndarray of int
+        Light beads per bin.
     """
     inside, f = _in_box(np.asarray(box, float), np.asarray(x, float), np.asarray(y, float))
     nb = len(bin_edges) - 1
@@ -371,29 +465,11 @@ def stratified_species(p, key, rng, group: int = 4) -> np.ndarray:
     return light
 
 
-def make_deposit(scene: DepositScene | None = None, profile=None) -> Deposit:
-    """Render a deposit still with light fraction ``profile`` in the bed.
+def _pack_heap(scene: DepositScene, surf: Surface, d: float, seed: int):
+    """One dense packing for the whole heap, rows parallel to the surface (Figure 2a).
 
-    Parameters
-    ----------
-    scene : DepositScene, optional
-        Geometry and camera (defaults: 1000x540 px, d = 10 px ±10 %, 20°).
-    profile : see :func:`as_profile`
-        ``c_l(x_norm)`` of the bed; default :func:`logistic_profile`.
-
-    Returns
-    -------
-    Deposit
-    """
-    scene = scene or DepositScene()
-    prof = as_profile(profile)
+    The beads' tops touch the surface (centres at zs <= -d/2), none lies beyond the wall."""
     h, w = scene.shape
-    surf = scene.surf
-    d = float(scene.diameter_px)
-    seed = int(scene.seed)
-
-    # one dense packing for the whole heap, rows parallel to the surface; the
-    # beads' tops touch the surface (centres at zs <= -d/2), none beyond the wall
     margin = 1.5 * d
     x_max = min(surf.x1 - 0.5 * d, w - 1 + margin)
 
@@ -402,16 +478,13 @@ def make_deposit(scene: DepositScene | None = None, profile=None) -> Deposit:
         return zs <= -0.5 * d
 
     y_top = max(float(min(surf.y_at(-margin), surf.y_at(x_max))) - margin, -margin)  # highest surface point
-    pk = pack_discs((-margin, y_top, x_max, h - 1 + margin),
-                    d, scene.size_spread, rng=np.random.default_rng([seed, 0]), angle_deg=surf.alpha_deg,
-                    mask=region)
-    x, y, diam = pk.x, pk.y, pk.diameter
-    _, zs = surf.to_surface(x, y)
-    flowing = zs > -float(scene.delta_px)
-    xn_stream = (x - surf.x0) / (surf.x1 - surf.x0)
-    p_light = prof(np.clip(xn_stream, 0.0, 1.0))
-    if scene.layer_c is not None:
-        p_light = np.where(flowing, float(scene.layer_c), p_light)
+    return pack_discs((-margin, y_top, x_max, h - 1 + margin),
+                      d, scene.size_spread, rng=np.random.default_rng([seed, 0]), angle_deg=surf.alpha_deg,
+                      mask=region)
+
+
+def _draw_species(scene: DepositScene, x, y, p_light, flowing, seed: int) -> np.ndarray:
+    """Which beads are light (True): ``scene.sampling`` draws with probabilities ``p_light``."""
     rng_species = np.random.default_rng([seed, 1])
     if scene.sampling == "stratified":
         # stratify the beads in the analysed box and those outside it separately, so
@@ -426,13 +499,15 @@ def make_deposit(scene: DepositScene | None = None, profile=None) -> Deposit:
         light = rng_species.random(x.size) < p_light
     else:
         raise InputError(f"sampling must be 'random' or 'stratified', got {scene.sampling!r}")
+    return light
 
-    style = scene.render_style
-    kw = dict(heavy_material=scene.heavy_material, light_material=scene.light_material, style=style)
-    image = render_frame((h, w), x, y, diam, light, rng=np.random.default_rng([seed, 2]), **kw)
-    heavy_ref = render_frame((h, w), x, y, diam, False, rng=np.random.default_rng([seed, 3]), **kw)
-    light_ref = render_frame((h, w), x, y, diam, True, rng=np.random.default_rng([seed, 4]), **kw)
 
+def _deposit_truth(scene: DepositScene, prof, surf: Surface, style: RenderStyle, x, y, diam, light,
+                   p_light) -> dict:
+    """The ``deposit`` section of ``truth.json``: the box, the bins and the realised light fraction."""
+    h, w = scene.shape
+    d = float(scene.diameter_px)
+    seed = int(scene.seed)
     box = scene.box
     edges = scene.bin_edges
     centres = 0.5 * (edges[:-1] + edges[1:])
@@ -486,5 +561,45 @@ def make_deposit(scene: DepositScene | None = None, profile=None) -> Deposit:
                           "same illumination, independent camera noise",
         },
     }
+    return truth
+
+
+def make_deposit(scene: DepositScene | None = None, profile=None) -> Deposit:
+    """Render a deposit still with light fraction ``profile`` in the bed.
+
+    Parameters
+    ----------
+    scene : DepositScene, optional
+        Geometry and camera (defaults: 1000x540 px, d = 10 px ±10 %, 20°).
+    profile : see :func:`as_profile`
+        ``c_l(x_norm)`` of the bed; default :func:`logistic_profile`.
+
+    Returns
+    -------
+    Deposit
+    """
+    scene = scene or DepositScene()
+    prof = as_profile(profile)
+    h, w = scene.shape
+    surf = scene.surf
+    d = float(scene.diameter_px)
+    seed = int(scene.seed)
+    pk = _pack_heap(scene, surf, d, seed)
+    x, y, diam = pk.x, pk.y, pk.diameter
+    _, zs = surf.to_surface(x, y)
+    flowing = zs > -float(scene.delta_px)
+    xn_stream = (x - surf.x0) / (surf.x1 - surf.x0)
+    p_light = prof(np.clip(xn_stream, 0.0, 1.0))
+    if scene.layer_c is not None:
+        p_light = np.where(flowing, float(scene.layer_c), p_light)
+    light = _draw_species(scene, x, y, p_light, flowing, seed)
+
+    style = scene.render_style
+    kw = dict(heavy_material=scene.heavy_material, light_material=scene.light_material, style=style)
+    image = render_frame((h, w), x, y, diam, light, rng=np.random.default_rng([seed, 2]), **kw)
+    heavy_ref = render_frame((h, w), x, y, diam, False, rng=np.random.default_rng([seed, 3]), **kw)
+    light_ref = render_frame((h, w), x, y, diam, True, rng=np.random.default_rng([seed, 4]), **kw)
+
+    truth = _deposit_truth(scene, prof, surf, style, x, y, diam, light, p_light)
     return Deposit(scene=scene, image=image, heavy_ref=heavy_ref, light_ref=light_ref, x=x, y=y,
                    diameter=diam, light=light, flowing=flowing, truth=truth)

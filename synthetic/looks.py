@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import cv2
 import numpy as np
 
 from heapseg.errors import InputError
@@ -95,8 +96,8 @@ LOOKS: dict[str, Look] = {
     "hdceramic-markedceramic": Look("hd_ceramic", "marked_ceramic", azimuth_deg=250.0, elevation_deg=55.0),
     "steel-colouredot-oblique": Look("steel", "coloured_dot", azimuth_deg=160.0, elevation_deg=40.0,
                                      backdrop_level=0.3, backdrop_contrast=0.1),
-    # added with the polarity-free locator (ptv.locate polarity "any") and never used to choose
-    # its settings: the first runs on them are the numbers reported (docs/species.md)
+    # held out from the tuning of the polarity-free locator (ptv.locate polarity "any"): not
+    # used to choose its settings (docs/species.md)
     "steel-clearglass-grey-oblique": Look("steel", "clear_glass", azimuth_deg=120.0, elevation_deg=40.0,
                                           backdrop_level=0.35, backdrop_contrast=0.12, backdrop_scale_px=5.0),
     "hdceramic-clearglass-bright-frontal": Look("hd_ceramic", "clear_glass", backdrop_level=0.7,
@@ -119,8 +120,6 @@ def make_backdrop(shape, level: float, contrast: float = 0.0, scale_px: float = 
     normalised to standard deviation ``contrast``, clipped to [0, 1]
     (float32, ``shape``).
     """
-    import cv2
-
     h, w = (int(v) for v in shape)
     if not 0.0 <= level <= 1.0 or contrast < 0:
         raise InputError(f"backdrop level must be in [0, 1] and contrast >= 0, got {level!r}, {contrast!r}")

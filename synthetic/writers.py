@@ -17,11 +17,15 @@ import sys
 from pathlib import Path
 from typing import Iterable
 
+import cv2
 import numpy as np
+import tifffile
 from tqdm import tqdm
 
 from heapseg.errors import InputError
 from heapseg.io import atomic_path
+
+from .video import TrajectoryWriter
 
 __all__ = ["FORMATS", "write_frames", "write_video", "png_name"]
 
@@ -48,7 +52,6 @@ class _AviSink:
         self.path, self.fps, self.vw = path, fps, None
 
     def write(self, img):
-        import cv2
         if img.dtype != np.uint8:
             raise InputError("AVI stores 8-bit frames only; use --format tiff or png for 16-bit")
         if self.vw is None:
@@ -69,7 +72,6 @@ class _TiffSink:
         self.path, self.total, self.tw = path, total, None
 
     def write(self, img):
-        import tifffile
         if self.tw is None:
             big = (self.total or 1) * img.nbytes > 2**31 - 2**26
             self.tw = tifffile.TiffWriter(self.path, bigtiff=big)
@@ -86,7 +88,6 @@ class _PngSink:
         path.mkdir(exist_ok=True)  # atomic_path(folder=True) made it
 
     def write(self, img):
-        import cv2
         if not cv2.imwrite(str(self.path / png_name(self.i)), img):
             raise InputError(f"cannot write {self.path / png_name(self.i)}")
         self.i += 1
@@ -166,9 +167,30 @@ def write_video(video, path, fmt: str = "avi", *, trajectories=None, bed: str = 
     the same frames are written alongside (see
     :func:`synthetic.video.write_trajectories`); both files appear only if
     both were written completely.
-    """
-    from .video import TrajectoryWriter
 
+    Parameters
+    ----------
+    video : HeapVideo
+        The video to render.
+    path : str or Path
+        Output file.
+    fmt : str
+        ``"avi"``, ``"tiff"`` or ``"png"`` (see :func:`write_frames`).
+    trajectories : str or Path, optional
+        ``.csv.gz`` file for the exact positions.
+    bed : str
+        ``"all"`` or ``"once"``: bed rows in every frame, or the static bed only once
+        (as :func:`synthetic.video.write_trajectories`).
+    start, stop : int, optional
+        Frame range rendered.
+    progress : bool
+        Show a progress bar on stderr.
+
+    Returns
+    -------
+    path : Path
+        The video written.
+    """
     s0, s1 = video._range(start, stop)
     writer = TrajectoryWriter(video, trajectories, bed=bed) if trajectories else None
     ok = False
