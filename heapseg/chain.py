@@ -51,7 +51,17 @@ __all__ = ["StepFailed", "Results", "run_experiment"]
 
 
 class StepFailed(InputError):
-    """A step of the chain failed; the message names the step and its input."""
+    """A step of the chain failed; the message names the step and its input.
+
+    Parameters
+    ----------
+    step : str
+        The step (``"imaging profile"``, ``"ptv track"``, ...).
+    input
+        What it was reading (a path or a description).
+    message : str
+        The one-line reason.
+    """
 
     def __init__(self, step: str, input, message: str):
         self.step, self.input = step, input

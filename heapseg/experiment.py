@@ -136,7 +136,31 @@ class VideoSetup:
 
 @dataclass(frozen=True)
 class Experiment:
-    """A parsed, validated experiment description (SI units)."""
+    """A parsed, validated experiment description (SI units).
+
+    Attributes
+    ----------
+    source : Path
+        The TOML file; relative paths in it are resolved against its folder.
+    name : str
+        The experiment's name (``name``, default the file's stem).
+    px_size, fps : float or None
+        ``[camera]``: metres per pixel and frames per second.
+    diameter, density_light, density_heavy : float or None
+        ``[particles]``: bead diameter (m) and the two densities (kg/m^3).
+    c0 : float
+        Light volume fraction of the feed (``[particles] c0``).
+    feed_rate : float or None
+        The 2D feed rate q (m^2/s, ``[flow] feed_rate``).
+    light, heavy : str
+        The materials' names.
+    deposit : DepositSetup or None
+        ``[deposit]``: the still, the references, the surface line and the box.
+    video : VideoSetup or None
+        ``[video]``: the video, bead size in pixels, surface line, frames, locator.
+    extra : dict
+        Tables the schema does not use (kept, e.g. ``[model]`` of a synthetic experiment).
+    """
 
     source: Path
     name: str
@@ -369,8 +393,23 @@ def load_experiment(path, check_files: bool = True) -> Experiment:
     Everything is checked before any step of the chain runs (see the module
     docstring): unknown keys (with the nearest valid one), required sections
     and types, the files (``check_files``), and the physical plausibility of
-    the description.  Raises :class:`InputError` with a message in the file's
-    terms (``[camera] px_size``).
+    the description.
+
+    Parameters
+    ----------
+    path : path-like
+        The experiment TOML.
+    check_files : bool
+        Check that the files it names exist and are readable.
+
+    Returns
+    -------
+    Experiment
+
+    Raises
+    ------
+    InputError
+        With a message in the file's terms (``[camera] px_size``).
     """
     path = require_file(path, "experiment file")
     try:

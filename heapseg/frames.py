@@ -41,7 +41,17 @@ _IMAGE_EXT = {".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp"}
 
 @dataclass(frozen=True)
 class FrameRange:
-    """Frames ``start:stop:step`` of a video (``stop`` None: to the end)."""
+    """Frames ``start:stop:step`` of a video (``stop`` None: to the end).
+
+    Parameters
+    ----------
+    start : int
+        First frame.
+    stop : int, optional
+        One past the last frame; None: to the end of the video.
+    step : int
+        Take every ``step``-th frame.
+    """
 
     start: int = 0
     stop: int | None = None
@@ -406,5 +416,23 @@ class Video:
 
 
 def open_video(path, frames: FrameRange | str | None = None) -> Video:
-    """Open a video for streaming (see :class:`Video`); raises InputError if unreadable."""
+    """Open a video for streaming (see :class:`Video`).
+
+    Parameters
+    ----------
+    path : path-like
+        AVI/MP4 (OpenCV), multi-page TIFF (tifffile), Phantom ``.cine`` (pims) or a folder of
+        numbered images.
+    frames : FrameRange or str, optional
+        ``"A:B[:S]"`` or a :class:`FrameRange`: the frames to read.
+
+    Returns
+    -------
+    Video
+
+    Raises
+    ------
+    InputError
+        If the file cannot be read as a video.
+    """
     return Video(path, frames)

@@ -158,8 +158,30 @@ def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray |
 def locate_array(img: np.ndarray, params: LocateParams, background: np.ndarray | None = None,
                  crop: tuple | None = None, mask: np.ndarray | None = None,
                  strips: list | None = None) -> np.ndarray:
-    """:func:`locate_frame` as an ``(n, 4)`` float64 array, columns ``x, y, mass, appearance``
-    (:data:`FEATURE_COLUMNS`), without building a DataFrame (streaming pipelines)."""
+    """:func:`locate_frame` as an ``(n, 4)`` float64 array, without building a DataFrame.
+
+    For streaming pipelines; the columns are ``x, y, mass, appearance`` (:data:`FEATURE_COLUMNS`).
+
+    Parameters
+    ----------
+    img : ndarray
+        Grey frame.
+    params : LocateParams
+        Locator settings.
+    background : ndarray, optional
+        Static background subtracted first.
+    crop : tuple, optional
+        ``(r0, r1, c0, c1)``: locate in this window only.
+    mask : ndarray of bool, optional
+        Pixels where beads may be found.
+    strips : list, optional
+        Windows of :func:`band_strips`.
+
+    Returns
+    -------
+    ndarray
+        ``(n, 4)``: x, y (image pixels), mass, appearance.
+    """
     return np.ascontiguousarray(_locate_windows(img, params, background, _windows(img, crop, strips), mask).T)
 
 
@@ -427,6 +449,22 @@ def symmetry_map(img: np.ndarray, diameter_px: float, background: np.ndarray | N
     clear glass bead around the backdrop it shows -- votes for its centre; the gaps between
     beads get few votes.  Counting votes, not gradient magnitude, makes a faint bead next to
     bright ones peak as high as they do.
+
+    Parameters
+    ----------
+    img : ndarray
+        Grey frame.
+    diameter_px : float
+        Bead diameter, pixels.
+    background : ndarray, optional
+        Static background subtracted first.
+    noise_size : float
+        Gaussian smoothing before the gradients, pixels.
+
+    Returns
+    -------
+    ndarray
+        The vote map, the frame's shape.
     """
     d = check_positive(diameter_px, "diameter_px")
     _f, gx, gy, mag = _sym_gradients(np.asarray(img), background, noise_size)
@@ -510,12 +548,31 @@ def band_strips(surface, shape, zmin: float, zmax: float, xmin: float, xmax: flo
                 n: int, margin: float) -> list:
     """Column strips covering the band ``zmin <= zs <= zmax, xmin <= xs <= xmax`` of a surface.
 
-    The band (a parallelogram in the image) is cut into ``n`` strips of equal width
-    in image x; each strip's window is the band's rows over the strip's columns,
-    widened by ``margin`` pixels on every side (so that filters and centroids of the
-    features the strip owns see the same pixels as in an uncut window).  Returns
-    ``[(r0, r1, c0, c1, x_lo, x_hi), ...]`` for :func:`locate_frame`, or ``[]`` when the
-    band misses the frame.
+    The band (a parallelogram in the image) is cut into ``n`` strips of equal width in image
+    x; each strip's window is the band's rows over the strip's columns, widened by ``margin``
+    pixels on every side (so that filters and centroids of the features the strip owns see the
+    same pixels as in an uncut window).
+
+    Parameters
+    ----------
+    surface : Surface
+        The free surface line.
+    shape : (rows, cols)
+        Frame shape.
+    zmin, zmax : float
+        The band's extent normal to the surface, pixels (z = 0 on the surface, up positive).
+    xmin, xmax : float
+        Its extent along the surface from the upstream point, pixels.
+    n : int
+        Number of strips.
+    margin : float
+        Pixels added around each window.
+
+    Returns
+    -------
+    list of tuple
+        ``[(r0, r1, c0, c1, x_lo, x_hi), ...]`` for :func:`locate_frame`, or ``[]`` when the
+        band misses the frame.
     """
     rows, cols = shape
     # the band's outline in the image, sampled every pixel

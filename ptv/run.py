@@ -254,10 +254,25 @@ def resolve_polarity(params: TrackParams, video, heavy_ref=None, light_ref=None,
 
 
 def train_species(heavy_ref, light_ref, params: TrackParams, background=None):
-    """The reference-trained species classifier for a video tracked with ``params``
-    (:func:`species.train_from_references`: the references' beads located with the video's
-    locator settings, minus the video's background when the references have its size); None
-    without references.  Both or neither must be given."""
+    """The reference-trained species classifier for a video tracked with ``params``.
+
+    The references' beads are located with the video's locator settings, minus the video's
+    background when the references have its size (:func:`train_from_references`).
+
+    Parameters
+    ----------
+    heavy_ref, light_ref : image, stack or path, or None
+        Pure heavy and pure light references: both or neither.
+    params : TrackParams
+        The video's tracking parameters (diameter, polarity).
+    background : ndarray, optional
+        The video's static background.
+
+    Returns
+    -------
+    SpeciesClassifier or None
+        None without references.
+    """
     if heavy_ref is None and light_ref is None:
         return None
     if heavy_ref is None or light_ref is None:
@@ -382,8 +397,22 @@ def _table_again(tr: Tracker, raw_path, meta: dict):
 
 
 def rebin(folder, bins: Bins = Bins()) -> Kinematics:
-    """Recompute fields, profiles and ``kinematics.json`` of a track folder with other bins
-    (``heap-ptv fields``); the tracks are streamed from ``tracks.parquet`` by row group."""
+    """Recompute the fields, profiles and ``kinematics.json`` of a track folder with other bins.
+
+    What ``heap-ptv fields`` does; the tracks are streamed from ``tracks.parquet`` by row group.
+
+    Parameters
+    ----------
+    folder : path-like
+        A ``heap-ptv track`` folder (``tracks.parquet``, ``kinematics.json``).
+    bins : Bins
+        Bin sizes, diameters.
+
+    Returns
+    -------
+    Kinematics
+        What was written into the folder.
+    """
     import pyarrow.parquet as pq
 
     tp, meta = _folder_files(folder)

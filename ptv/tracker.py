@@ -463,9 +463,21 @@ def _units(fps, px_size):
 
 @dataclass(frozen=True)
 class Setup:
-    """What a :class:`ptv.run.Tracker` learns on the first frames: the reference
-    surface, the species model and its checks; ``follow``: the segment starts later in
-    the video, with the surface ``offset0`` pixels above the reference (:func:`find_offset`)."""
+    """What a :class:`Tracker` learns on the first frames, for the Trackers of later segments.
+
+    Parameters
+    ----------
+    surface : Surface
+        The reference free surface.
+    species_model : SpeciesModel
+        The appearance threshold learned on the first frames.
+    checks : dict, optional
+        The species checks made without references.
+    follow : bool
+        The segment starts later in the video: every frame is located in the band.
+    offset0 : float
+        Pixels the surface is above the reference where the segment starts (:func:`find_offset`).
+    """
 
     surface: object
     species_model: object
@@ -476,8 +488,27 @@ class Setup:
 
 def tracking_summary(tr: Tracker, fps=None, px_size=None, frame_step: int = 1, video: str | None = None,
                      max_lag: float | None = None) -> dict:
-    """The tracking summary of a closed :class:`Tracker`: the surface, the rise fitted on all
-    frames, units, the species model; ``max_lag`` (s) bounds the MSD lags of D."""
+    """The tracking summary of a closed :class:`Tracker` (``kinematics.json``'s tracking part).
+
+    The surface, the rise fitted on all frames, units and the species model.
+
+    Parameters
+    ----------
+    tr : Tracker
+        A closed tracker.
+    fps, px_size : float, optional
+        Frame rate (1/s) and pixel size (m/px): both given -> SI units.
+    frame_step : int
+        Frames of the file between two tracked frames.
+    video : str, optional
+        The video's path, recorded.
+    max_lag : float, optional
+        Longest MSD lag for D, seconds.
+
+    Returns
+    -------
+    dict
+    """
     si, Lu, Tu = _units(fps, px_size)
     s = tr.surface
     d = tr.p.diameter_px
@@ -496,10 +527,30 @@ def tracking_summary(tr: Tracker, fps=None, px_size=None, frame_step: int = 1, v
 
 
 def rows_table(raw: np.ndarray, meta: dict, surface: Surface, model, p_light, frame0: float) -> pd.DataFrame:
-    """Released rows (``frame, particle, x, y, is_bright_species, species_conf``) -> the
-    tracks table (:data:`TRACK_COLUMNS`): image x, y (px), the rising surface frame xs, zs
-    (z = 0 on the surface, rising at v_r'; output units), the species name, its confidence
-    and P(light)."""
+    """Released rows -> the tracks table (:data:`TRACK_COLUMNS`).
+
+    Image x, y (px); the rising surface frame xs, zs (z = 0 on the surface, rising at v_r';
+    output units); the species name, its confidence and P(light).
+
+    Parameters
+    ----------
+    raw : ndarray
+        ``(n, 6)`` rows ``frame, particle, x, y, is_bright_species, species_conf``.
+    meta : dict
+        The tracking summary (:func:`tracking_summary`): units, pixel size, rise.
+    surface : Surface
+        The reference surface.
+    model : SpeciesModel
+        Names of the bright and dark species.
+    p_light : ndarray
+        P(light) per row.
+    frame0 : float
+        The first tracked frame (the rising frame's origin in time).
+
+    Returns
+    -------
+    DataFrame
+    """
     Lu = float(meta["px_size"]) if meta.get("px_size") else 1.0
     v = _rise_px(meta)
     xs, zs = to_rising_frame(raw[:, 2], raw[:, 3], raw[:, 0], surface, v, -v * frame0)

@@ -4,7 +4,8 @@ Public names are those a package lists: ``__all__``, which the lazy_loader stubs
 (``__init__.pyi``) of heapseg, ptv, kinematics, species and segregation define, and the
 ``__init__.py`` of model and imaging.  A docstring must open with a one-line summary
 (followed by a blank line or nothing) and, when the callable takes parameters, hold a
-numpydoc ``Parameters`` section; a class's parameters are those of its constructor.
+numpydoc ``Parameters`` section (a class: ``Parameters`` or ``Attributes``); a class's
+parameters are those of its constructor.
 """
 
 import importlib
@@ -47,4 +48,7 @@ def test_public_callable_has_numpydoc_docstring(obj):
     assert len(lines) == 1 or not lines[1].strip(), "the summary is not one line followed by a blank line"
     params = _parameters(obj)
     if params:
-        assert "\nParameters\n----------\n" in doc, f"takes {', '.join(params)} but has no Parameters section"
+        # a dataclass's fields may be documented as its Attributes (numpydoc)
+        sections = ("\nParameters\n----------\n", "\nAttributes\n----------\n") if inspect.isclass(obj) else (
+            "\nParameters\n----------\n",)
+        assert any(sec in doc for sec in sections), f"takes {', '.join(params)} but has no Parameters section"
