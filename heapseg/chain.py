@@ -193,6 +193,9 @@ def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
                                             px_size=exp.px_size, frames=v.frames, params=_video_params(exp),
                                             progress=True, heavy_ref=heavy_ref, light_ref=light_ref,
                                             c0=_c_feed(exp))
+            if v.surface is None:  # no heap: the image frame (ptv.image_frame)
+                print(f"[heapseg] ptv track: image frame (surface none): {ptv.NOT_MEASURED}; no segregation "
+                      "or model step", file=log, flush=True)
             pol = r["kinematics"].summary.get("polarity") or {}
             if pol.get("reason"):  # polarity "auto": which locator, and why
                 print(f"[heapseg] ptv track: {pol['reason']}", file=log, flush=True)
@@ -201,6 +204,8 @@ def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
                     print(f"[heapseg] ptv track: warning: {w.message}", file=log, flush=True)
                 else:  # the others as they were
                     warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    if exp.video is not None and exp.video.surface is not None:
+        v = exp.video
         with _step("ptv segregation", "ptv/tracks.parquet", log):
             # the diameter in the length unit of the kinematics: metres with a pixel size
             diameter = (exp.diameter if exp.px_size else v.diameter_px) if exp.diameter else None
@@ -210,7 +215,8 @@ def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
                                                                diameter=diameter, c_feed=_c_feed(exp))
             for w in caught:
                 print(f"[heapseg] ptv segregation: warning: {w.message}", file=log, flush=True)
-    if dep_df is not None and exp.video is not None:
+    heap = exp.video is not None and exp.video.surface is not None
+    if dep_df is not None and heap:
         with _step("model compare", "deposit/deposit.csv, ptv/kinematics.json", log):
 
             # the same call, with the same inputs, as the by-hand heap-model compare and the
@@ -221,7 +227,7 @@ def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
     if dep_df is not None and fit:
         with _step("model fit", "deposit/deposit.csv", log):
             # measured k, delta and L (S_D = Lambda delta^2 / L) when the video was tracked
-            kin = _kinematics_file(ptv_dir) if exp.video is not None else None
+            kin = _kinematics_file(ptv_dir) if heap else None
             r["fit"] = model.fit(dep_df, kinematics=kin, **exp.fit_options())
             model.write_fit(out / "fit", r["fit"])
     return r

@@ -145,6 +145,8 @@ def _warnings(out: Path) -> list[str]:
     an insignificant S_D, the species checks, a poorly constrained fit)."""
     notes = []
     kin = _load(out / "ptv" / "kinematics.json")
+    if kin.get("frame") == "image":  # surface none: no heap
+        notes.append(f"heap kinematics {kin.get('heap_kinematics', 'not measured')}")
     for key in ("D_warning", "geometry_warning"):  # D without a diffusive plateau; a misplaced line
         if kin.get(key):
             notes.append(str(kin[key]))

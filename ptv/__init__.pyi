@@ -1,5 +1,6 @@
 # Public names of heapseg.ptv (read by lazy_loader, and by IDEs and type checkers).
 from . import parallel
+from .image_frame import NOT_MEASURED, ImageField, image_field
 from .link import LinkParams, PredictiveLinker, StreamLinker, link_frames
 from .locate import POLARITIES, LocateParams, band_strips, locate_array, locate_frame, symmetry_map
 from .predict import FlowPredictor, seed_velocity

@@ -42,8 +42,8 @@ def _bins_args(p):
 
 
 def _surface(text):
-    if text.strip().lower() == "auto":
-        return "auto"
+    if text.strip().lower() in ("auto", "none"):
+        return text.strip().lower()
     return float_list(4)(text)
 
 
@@ -72,7 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--diameter-px", type=float, required=True, help="particle diameter, pixels")
     t.add_argument("--surface", type=_surface, required=True,
                    help="free surface at the first frame as X0,Y0,X1,Y1 image pixels (upstream/feed-zone edge first), "
-                        "or 'auto' to detect it (repose angle and position)")
+                        "or 'auto' to detect it (repose angle and position), or 'none' for any granular video without a heap: "
+                        "tracked in the image frame (whole frame or --roi), writing tracks.parquet and image_field.csv "
+                        "(square bins of --bin-x diameters); the heap kinematics are then not measured")
     t.add_argument("--fps", type=float, default=None, help="frame rate, frames per second (with --px-size: SI output)")
     t.add_argument("--px-size", type=float, default=None, help="pixel size, metres per pixel (with --fps: SI output)")
     t.add_argument("--frames", default=None, help="frame range A:B[:S] (0-based, B exclusive, step S)")
@@ -160,6 +162,10 @@ def _main(argv=None):
     else:
         s = rebin(args.dir, bins).summary
     u = s["units"]
+    if s.get("frame") == "image":
+        print(f"units {u}: image frame, {s['n_tracks']} tracks in {s['n_frames']} frames, "
+              f"{s['n_rows'] / max(s['n_frames'], 1):.1f} detections per frame; heap kinematics {s['heap_kinematics']}")
+        return 0
     print(f"units {u}: alpha {s['alpha_deg']:.2f} deg, u_s(0) {s['us_inlet']:.4g}, L {s['L']:.4g}, "
           f"delta {s['delta']:.4g}, k {s['k']:.3g}, q {s['q']:.4g}, rise {s['rise_velocity']:.4g}, "
           f"D {s['D']:.4g}, {s['n_tracks']} tracks in {s['n_frames']} frames")

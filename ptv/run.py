@@ -33,6 +33,7 @@ from heapseg.kinematics.fields import Bins
 from heapseg.kinematics.io import write_kinematics
 from heapseg.kinematics.result import Kinematics, _kinematics_of
 from heapseg.ptv import parallel
+from heapseg.ptv.image_frame import ImageField, image_field, write_image_field
 from heapseg.ptv.locate import LocateParams
 from heapseg.ptv.parallel.stream import _daemonic, locate_stream
 from heapseg.ptv.polarity import PolarityChoice, check_reference_counts, choose_polarity, first_frames
@@ -156,8 +157,10 @@ def track_frames(video, diameter_px: float, surface="auto", *, fps: float | None
         :class:`heapseg.frames.Video`, or frames in memory (``(n, rows, cols)`` array).
     diameter_px : float
         Particle diameter, pixels.
-    surface : "auto" or (x0, y0, x1, y1)
-        The free surface at the first frame, upstream (feed-zone) point first.
+    surface : "auto", (x0, y0, x1, y1) or None
+        The free surface at the first frame, upstream (feed-zone) point first; None (or
+        ``"none"``): any granular video, tracked in the image frame (the whole frame or the
+        ``roi``, no surface following; ``xs, zs`` are NaN).
     fps, px_size : float, optional
         Frame rate (1/s) and pixel size (m/px): both given -> ``xs, zs`` in metres.
     frames : str, optional
@@ -307,8 +310,12 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
     out : path-like
         Output folder: ``tracks.parquet, field.csv, profiles.csv, diffusion.csv,
         kinematics.json, kinematics.png, diffusion.png``.
-    surface : "auto" or (x0, y0, x1, y1)
-        The free surface at the first selected frame, upstream point first.
+    surface : "auto", (x0, y0, x1, y1) or None
+        The free surface at the first selected frame, upstream point first.  None (or
+        ``"none"``): any granular video in the image frame (:mod:`ptv.image_frame`): writes
+        ``tracks.parquet``, ``image_field.csv`` (square bins of ``bins.dx`` diameters) and
+        ``kinematics.json`` saying that the heap kinematics are not measured; returns an
+        :class:`ptv.image_frame.ImageField`.
     fps, px_size : float, optional
         Frame rate (1/s) and pixel size (m/px): both given -> SI units.
     frames : str, optional
@@ -326,7 +333,7 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
 
     Returns
     -------
-    Kinematics
+    Kinematics or ImageField
         What was written (its ``summary`` is ``kinematics.json``).
     """
     check_positive(diameter_px, "diameter_px")
@@ -337,6 +344,9 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
     bg = _load_background(p.background, video.shape)
     p, choice = resolve_polarity(p, video, heavy_ref, light_ref, bg)
     clf = train_species(heavy_ref, light_ref, p, bg)
+    image = surface is None or (isinstance(surface, str) and surface.lower() == "none")
+    if image:
+        return _track_image(video, video_path, out, p, bg, clf, fps, px_size, bins, progress, choice)
     segs = parallel.plan(len(video), p.workers, segment_frames)
     with output_dir(out) as tmp:
         raw_path = tmp / ".raw_tracks.npy"
@@ -372,6 +382,37 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
     return kin
 
 
+def _track_image(video, video_path, out, p, bg, clf, fps, px_size, bins, progress, choice) -> ImageField:
+    """:func:`track` without a heap: one stream over the whole frame (or the roi), the tracks
+    and the image-frame velocity field (:mod:`ptv.image_frame`)."""
+    with output_dir(out) as tmp:
+        raw_path = tmp / ".raw_tracks.npy"
+        with open(raw_path, "wb") as raw:
+            tr = Tracker(p, video.shape, None, background=bg, sink=lambda rows: np.save(raw, rows),
+                         classifier=clf)
+            _run(video, tr, p.workers, progress)
+        if clf is not None:
+            for a in _iter_raw(raw_path):
+                tr.track_labels(a)
+        meta = tr.meta(fps, px_size, video.range.step, str(video_path))
+        writer = TracksWriter(tmp / TRACKS_FILE)
+
+        def chunks():
+            for a in _iter_raw(raw_path):
+                t = tr.table(a, meta)
+                writer.write(t)
+                yield t
+        try:
+            res, _ = image_field(chunks(), meta, bins.dx)
+        finally:
+            writer.close()
+        raw_path.unlink()
+        res.summary["polarity"] = _polarity_record(p, choice)
+        res.summary["roi"] = [list(v) for v in p.roi] if p.roi is not None else None
+        write_image_field(tmp, res)
+    return res
+
+
 def _table_again(tr: Tracker, raw_path, meta: dict):
     """The tracks table of the saved rows once more (the second pass for D), leaving the
     tracker's count of unlabelled rows as the first pass left it."""
@@ -387,6 +428,8 @@ def rebin(folder, bins: Bins = Bins()) -> Kinematics:
     import pyarrow.parquet as pq
 
     tp, meta = _folder_files(folder)
+    if meta.get("frame") == "image":
+        raise InputError(f"{folder} was tracked in the image frame (surface none): no heap kinematics to re-bin")
     base = dict(meta)  # keeps what others added (e.g. the segregation results); kinematics are replaced
     for k in ("units", "surface_L", "diameter"):
         if k not in base:

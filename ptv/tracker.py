@@ -171,10 +171,14 @@ class Tracker:
         self.polarity_choice = None
         self.lp = None if params.polarity == "auto" else LocateParams(params.diameter_px, polarity=params.polarity)
         self.shape = tuple(shape)
-        if not isinstance(surface, (str, Surface)):
+        #: no heap (``surface=None`` or ``"none"``): the whole frame (or the roi), no surface following
+        self.image_frame = surface is None or (isinstance(surface, str) and surface.lower() == "none")
+        if self.image_frame:  # the image's top edge: xs = x, zs = -y (the linker's grid only)
+            surface = Surface(0.0, 0.0, float(self.shape[1]), 0.0)
+        elif not isinstance(surface, (str, Surface)):
             surface = Surface.from_points(surface)
         if isinstance(surface, str) and surface != "auto":
-            raise InputError(f"surface must be (x0, y0, x1, y1) or 'auto', got {surface!r}")
+            raise InputError(f"surface must be (x0, y0, x1, y1), 'auto' or 'none', got {surface!r}")
         self._surface_arg = surface
         self.background = background
         self.n_setup = max(1, int(n_setup))
@@ -266,6 +270,13 @@ class Tracker:
             self._adopt_setup()
             return
         surface = self._surface_arg
+        if self.image_frame:  # no band: every detection (inside the roi)
+            app = np.concatenate([f[:, 3] for f in feats0])
+            if app.size < 10:
+                raise InputError(f"fewer than 10 particles found with diameter_px {d:g} in the first frames")
+            self.surface, self.species_model = surface, learn_species(app)
+            self._start_linking()
+            return
         if isinstance(surface, str):
             surface = surface_from_positions([f[:, :2] for f in feats0], self.shape, d)
         else:
@@ -290,8 +301,9 @@ class Tracker:
 
     def _start_linking(self) -> None:
         p, d = self.p, self.p.diameter_px
+        zmin, zmax = (-self.shape[0] - d, d) if self.image_frame else (-p.depth * d, p.above * d)
         self.linker = StreamLinker(LinkParams(d, search_range=p.search_range, min_length=p.min_length,
-                                              predict=p.predict), self.surface, -p.depth * d, p.above * d)
+                                              predict=p.predict), self.surface, zmin, zmax)
         pending, self._pending = self._pending, []
         self._n_first = len(pending)
         for i, f in pending:
@@ -328,6 +340,13 @@ class Tracker:
         """One located frame: follow the surface, keep the band, label species, link; pass on
         the rows the linker releases."""
         p, d, surface = self.p, self.p.diameter_px, self.surface
+        if self.image_frame:  # no surface to follow, no band
+            self.frames.append(i)
+            self.offsets.append(0.0)
+            data = self.labeller.frame_data(self._images.pop(i, None), f, self.species_model)
+            for rows in self.linker.feed_array(i, f[:, :2], data):
+                self._emit(rows)
+            return
         cur = surface.shifted(-self._cur_offset / math.cos(surface.alpha))
         xs, zs = cur.to_surface(f[:, 0], f[:, 1])
         keep = (zs > -p.depth * d) & (zs < p.above * d) & (xs > -p.above * d) & (xs < surface.length + p.above * d)
@@ -359,7 +378,10 @@ class Tracker:
         """The band's strips where the surface will be at frame ``i``, the next frame to
         locate: the estimate as it stood LAG frames earlier (:mod:`ptv.parallel.stream`: so the band
         does not depend on timing), moved on at its rise; the previous strips if that band
-        leaves the frame.  Call once per frame, in frame order, after set-up."""
+        leaves the frame.  Call once per frame, in frame order, after set-up.  None (the whole
+        frame) in the image frame."""
+        if self.image_frame:
+            return None
         p, d, surface = self.p, self.p.diameter_px, self.surface
         # the k-th frame after set-up is located once frame k - LAG is handled (ptv.parallel.stream), so
         # the first n_first + k - LAG + 1 frames are handled; the set-up frames at least
@@ -492,7 +514,7 @@ def tracking_summary(tr: Tracker, fps=None, px_size=None, frame_step: int = 1, v
             "video": video,
             # the feed-zone edge's slide along the surface (ptv.surface.to_rising_frame)
             "xs_drift": slide_rate(v_px if math.isfinite(v_px) else 0.0, s) * Lu / Tu,
-            "max_lag_s": max_lag}
+            "max_lag_s": max_lag, "frame": "image" if tr.image_frame else "surface"}
 
 
 def rows_table(raw: np.ndarray, meta: dict, surface: Surface, model, p_light, frame0: float) -> pd.DataFrame:
@@ -503,6 +525,8 @@ def rows_table(raw: np.ndarray, meta: dict, surface: Surface, model, p_light, fr
     Lu = float(meta["px_size"]) if meta.get("px_size") else 1.0
     v = _rise_px(meta)
     xs, zs = to_rising_frame(raw[:, 2], raw[:, 3], raw[:, 0], surface, v, -v * frame0)
+    if meta.get("frame") == "image":  # no surface frame without a heap
+        xs = zs = np.full(len(raw), np.nan)
     return pd.DataFrame({"frame": raw[:, 0].astype(np.int64), "particle": raw[:, 1].astype(np.int64),
                          "x": raw[:, 2], "y": raw[:, 3], "xs": xs * Lu, "zs": zs * Lu,
                          "species": _species_column(raw[:, 4] > 0.5, model.bright, model.dark),
