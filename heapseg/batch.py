@@ -172,7 +172,10 @@ def read_row(out: Path, toml: Path | None = None) -> dict:
         row["S_D"] = _f(kin.get("S_D"))
         ci = kin.get("S_D_ci")
         if isinstance(ci, (list, tuple)) and len(ci) == 2:
-            row["S_D_lo"], row["S_D_hi"] = _f(ci[0]), _f(ci[1])
+            # a bound beyond +-L (no segregation length is that long) is unbounded: -inf / inf
+            lim = abs(_f(kin.get("L")) or math.inf)
+            row["S_D_lo"], row["S_D_hi"] = (b if b is None or abs(b) < lim else math.copysign(math.inf, b)
+                                            for b in (_f(ci[0]), _f(ci[1])))
     if cmp_:
         row["pe"], row["lambda"], row["rms"] = _f(cmp_.get("pe")), _f(cmp_.get("lambda")), _f(cmp_.get("rms"))
         inp = cmp_.get("inputs", {})

@@ -154,6 +154,14 @@ def _interval(ci, scale: float = 1.0):
     return (lo, hi) if math.isfinite(lo) and math.isfinite(hi) and lo <= hi else None
 
 
+def _bounds_text(ci, length) -> str:
+    """``[lo, hi]`` with a bound beyond +-``length`` (the layer length L: no S_D is that long)
+    written as unbounded rather than as a number."""
+    lim = abs(length) if length else math.inf
+    return "[" + ", ".join(f"{b:.3g}" if abs(b) < lim else ("-inf" if b < 0 else "+inf") + " (unbounded)"
+                           for b in ci) + "]"
+
+
 _SI_SCALE = {  # power of (px_size, fps) converting px,frame -> m,s
     "delta": (1, 0), "L": (1, 0), "q": (2, 1), "D": (2, 1), "S_D": (1, 0), "diameter": (1, 0),
 }
@@ -242,7 +250,7 @@ def resolve_inputs(kin: dict, *, density_ratio=None, diameter=None, sd=None, dif
         if sd_meas is not None:
             inputs["S_D"]["method"] = ("S_D = C d ln R_D: the measured S_D "
                                        + ("has no interval" if sd_ci is None else
-                                          f"is not significant (95 % interval [{sd_ci[0]:.3g}, {sd_ci[1]:.3g}] "
+                                          f"is not significant (95 % interval {_bounds_text(sd_ci, vals['L'])} "
                                           "holds zero)"))
             inputs["S_D_measured"] = {"value": sd_meas, "unit": unit_of["S_D"], "source": "measured",
                                       "method": "not used", "ci": None if sd_ci is None else list(sd_ci)}

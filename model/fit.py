@@ -250,6 +250,22 @@ class Fit:
     def poorly_constrained(self) -> bool:
         return self.result["poorly_constrained"]
 
+    # -- the other numbers of fit.json as attributes (``result`` keeps them as a dict) --
+    rms = property(lambda self: self.result["rms"], doc="RMS of measured minus fitted deposit")
+    chi2 = property(lambda self: self.result["chi2"], doc="chi-squared at the optimum")
+    chi2_red = property(lambda self: self.result["chi2_red"], doc="reduced chi-squared")
+    dof = property(lambda self: self.result["dof"], doc="degrees of freedom")
+    n_points = property(lambda self: self.result["n_points"], doc="deposit points fitted")
+    c0 = property(lambda self: self.result["c0"], doc="inlet light fraction")
+    k = property(lambda self: self.result["k"], doc="velocity-profile exponent")
+    pe_source = property(lambda self: self.result["pe_source"], doc='"fitted" or "given"')
+    correlation = property(lambda self: self.result["correlation"], doc="correlation of Lambda and Pe")
+    reasons = property(lambda self: list(self.result["reasons"]), doc="why poorly constrained")
+    sd_ci = property(lambda self: self.result.get("sd_ci"), doc="95 % interval of S_D (None: delta, L unknown)")
+    sd_unit = property(lambda self: self.result.get("sd_unit"), doc="length unit of S_D")
+    delta = property(lambda self: self.result.get("delta"), doc="delta used for S_D")
+    L = property(lambda self: self.result.get("L"), doc="L used for S_D")
+
     def to_dict(self) -> dict:
         """The numbers as ``fit.json`` holds them."""
         return dict(self.result)

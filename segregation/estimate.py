@@ -149,6 +149,10 @@ class SegregationResult:
         """Constant ``Lambda = S_D L / delta**2``."""
         return self.sd * self.L / self.delta ** 2
 
+    def to_dict(self) -> dict:
+        """:meth:`summary` (``kinematics.json["segregation"]`` holds it, with the inputs)."""
+        return self.summary()
+
     def summary(self) -> dict:
         """Plain-number summary (JSON-ready)."""
         return {

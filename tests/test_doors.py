@@ -9,6 +9,7 @@ read the chain's deposit and kinematics files, as a user following the README wo
 """
 
 import csv
+import math
 import json
 import os
 import re
@@ -116,3 +117,86 @@ def test_every_command_has_version(module, prog, capsys):
 
     assert importlib.import_module(module).main(["--version"]) == 0   # (run_cli returns the exit status)
     assert capsys.readouterr().out.strip() == f"{prog} {heapseg.__version__}"
+
+
+def test_results_are_typed_and_to_dict_is_the_json_written(doors, tmp_path):
+    """Fit, Comparison, Kinematics and SegregationResult: attributes and to_dict() are what the
+    chain wrote (fit.json, comparison.json, kinematics.json and its "segregation" part)."""
+    import shutil
+
+    from heapseg import model
+    from heapseg.kinematics import compute_kinematics
+    from heapseg.model.compare import load_kinematics
+    from heapseg.ptv.tracks_io import load_tracks
+    from heapseg.segregation import run_segregation
+
+    _, toml, run = doors
+    exp = load_experiment(toml)
+    import pandas as pd
+
+    dep = pd.read_csv(run / "deposit" / "deposit.csv")[["x_norm", "c_light", "stderr"]]
+    dep.attrs["source"] = "deposit/deposit.csv"  # as the chain names it
+    kin_file = load_kinematics(run / "ptv" / "kinematics.json")
+    kin_file["_path"] = "ptv/kinematics.json"
+    fit_json, cmp_json = _json(run / "fit" / "fit.json"), _json(run / "compare" / "comparison.json")
+    f = model.fit(dep, kinematics=kin_file, **exp.fit_options())
+    assert json.loads(json.dumps(f.to_dict())) == fit_json
+    for attr, key in (("pe", "pe"), ("lam", "lambda"), ("sd", "sd"), ("rms", "rms"), ("chi2_red", "chi2_red"),
+                      ("n_points", "n_points"), ("c0", "c0"), ("k", "k"), ("pe_source", "pe_source"),
+                      ("delta", "delta"), ("L", "L"), ("sd_unit", "sd_unit")):
+        assert getattr(f, attr) == fit_json[key], attr
+    assert list(f.sd_ci) == fit_json["sd_ci"] and list(f.lam_ci) == fit_json["lambda_ci"]
+    assert f.result["pe"] == f.pe  # the dict stays for existing callers
+    c = model.compare(dep, kin_file, **exp.model_options())
+    assert json.loads(json.dumps(c.to_dict())) == cmp_json
+    assert (c.pe, c.lam, c.rms) == (cmp_json["pe"], cmp_json["lambda"], cmp_json["rms"])
+    # Kinematics: the headline numbers as attributes, to_dict() its summary
+    tracks, meta = load_tracks(run / "ptv")
+    k = compute_kinematics(tracks)
+    for name in ("delta", "k", "L", "q", "D", "units"):
+        assert getattr(k, name) == k.to_dict()[name], name
+    assert k.delta == pytest.approx(meta["delta"], rel=1e-9) and k.D == pytest.approx(meta["D"], rel=1e-9)
+    # SegregationResult.to_dict() is the summary kinematics.json["segregation"] holds
+    seg_dir = tmp_path / "ptv"
+    shutil.copytree(run / "ptv", seg_dir)
+    diameter = exp.diameter if exp.px_size else exp.video.diameter_px
+    res = run_segregation(seg_dir, density_ratio=exp.density_ratio, diameter=diameter, c_feed=exp.c0)
+    written = _json(seg_dir / "kinematics.json")["segregation"]
+    assert {k_: written[k_] for k_ in res.to_dict()} == json.loads(json.dumps(res.to_dict()))
+    assert res.sd == written["S_D"] and list(res.sd_ci) == written["S_D_ci"]
+
+
+def test_report_and_campaign_csv_are_honest(doors):
+    """What entered Pe and Lambda is in report.md and comparison.json with its sources and
+    gives Pe and Lambda; no S_D bound beyond the layer length is printed as a number in the
+    report or campaign.csv; "not significant" only when the interval holds zero."""
+    from heapseg.batch import read_row
+
+    _, toml, run = doors
+    cmp_ = _json(run / "compare" / "comparison.json")
+    kin = _json(run / "ptv" / "kinematics.json")
+    inp = cmp_["inputs"]
+    q, delta, D, L, sd = (inp[k]["value"] for k in ("q", "delta", "D", "L", "S_D"))
+    assert cmp_["pe"] == pytest.approx(2 * q * delta / (D * L), rel=1e-12)  # eq. 4.2's Pe
+    assert cmp_["lambda"] == pytest.approx(sd * L / delta ** 2, rel=1e-12)  # and Lambda
+    md = (run / "report.md").read_text()
+    for key in ("q", "delta", "D", "S_D"):
+        e = inp[key]
+        row = next(line for line in md.splitlines() if line.startswith(f"| {key} used ("))
+        assert f"({e['source']}" in row and f"{e['value']:.4g}" in row, (key, row)
+    # the numbers printed in the report: none is an S_D bound beyond +-L (the case has one)
+    lo, hi = kin["S_D_ci"]
+    assert max(abs(lo), abs(hi)) > kin["L"]  # (else this test proves nothing)
+    for b in (lo, hi):
+        if abs(b) >= kin["L"]:
+            assert f"{b:.4g}" not in md and f"{b:.3g}" not in md, b
+    assert "(unbounded)" in md
+    row = read_row(run, toml)
+    for col in ("S_D_lo", "S_D_hi"):
+        v = row[col]
+        assert v is None or abs(v) < kin["L"] or math.isinf(v), (col, v)
+    # "not significant" only when the interval holds zero, else "imprecise"
+    holds_zero = lo <= 0 <= hi
+    assert ("S_D not significant" in md or "is not significant" in md) == holds_zero
+    if not holds_zero:
+        assert "imprecise" in md
