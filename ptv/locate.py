@@ -31,6 +31,7 @@ refined by a two-Gaussian fit, whose posterior is the confidence).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import threading
@@ -111,16 +112,32 @@ class LocateParams:
         return 0.7 * self.diameter_px if self.separation is None else float(self.separation)
 
 
-def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray | None = None,
+def _locate_params(diameter_px, options: dict) -> tuple[LocateParams, dict]:
+    """``LocateParams`` from trackpy-style ``locate_frame(img, diameter_px, **options)`` (or
+    the ``LocateParams`` given as second argument); the other keywords pass through."""
+    names = {f.name for f in dataclasses.fields(LocateParams)} - {"diameter_px"}
+    given = {k: options.pop(k) for k in list(options) if k in names}
+    if isinstance(diameter_px, LocateParams):
+        return (dataclasses.replace(diameter_px, **given) if given else diameter_px), options
+    return LocateParams(float(diameter_px), **given), options
+
+
+def locate_frame(img: np.ndarray, diameter_px, background: np.ndarray | None = None,
                  crop: tuple | None = None, mask: np.ndarray | None = None,
-                 strips: list | None = None) -> pd.DataFrame:
-    """Locate particles in one grey frame.
+                 strips: list | None = None, **options) -> pd.DataFrame:
+    """Locate particles in one grey frame, in trackpy's style:
+    ``locate_frame(img, 11, polarity="any", separation=8)``.
 
     Parameters
     ----------
     img : ndarray
         Grey frame (uint8, uint16 or float).
-    params : LocateParams
+    diameter_px : float or LocateParams
+        Particle diameter in pixels (as ``trackpy.locate(img, diameter)``); a
+        :class:`LocateParams` is accepted too (the earlier signature).
+    **options
+        Any :class:`LocateParams` field: ``polarity``, ``minmass_frac``, ``noise_size``,
+        ``separation``, ``percentile``, ``refine_raw``.
     background : ndarray, optional
         Static background (same shape) subtracted first (|I - B| is not taken:
         the sign carries the bright/dark information).
@@ -148,6 +165,11 @@ def locate_frame(img: np.ndarray, params: LocateParams, background: np.ndarray |
     with the whole-array passes fused in the numba kernels of :mod:`ptv._kernels`; the
     result is the same.
     """
+    params, rest = _locate_params(diameter_px, options)
+    if rest:
+        raise InputError(f"locate_frame: unknown option(s) {', '.join(sorted(rest))} "
+                         f"(LocateParams fields: polarity, minmass_frac, noise_size, separation, percentile, "
+                         f"refine_raw)")
     feats = _locate_windows(img, params, background, _windows(img, crop, strips), mask)
     if not feats.shape[1]:
         return pd.DataFrame(columns=FEATURE_COLUMNS)

@@ -3,9 +3,11 @@ implementation (tests/reference/locate_reference.py: NumPy, OpenCV dilation, cKD
 the true bead positions of a rendered heap frame."""
 
 import numpy as np
+import pandas as pd
 import pytest
 from scipy.spatial import cKDTree
 
+from heapseg.errors import InputError
 from heapseg.geometry import Surface
 from heapseg.ptv import _kernels as _peaks
 from heapseg.ptv.locate import LocateParams, _percentile_or, locate_array, locate_frame
@@ -193,3 +195,19 @@ def test_threads_do_not_share_scratch(heap_frame):
             par = list(ex.map(lambda im: locate_frame(im, lp, strips=strips), imgs))
             for a, b in zip(seq, par):
                 assert np.array_equal(a.to_numpy(), b.to_numpy())
+
+
+def test_locate_frame_takes_trackpys_keyword_style_and_the_old_params():
+    """``locate_frame(img, diameter_px, **options)`` as trackpy.locate(img, diameter, ...) is
+    called; a LocateParams as second argument still works and gives the same features."""
+    yy, xx = np.mgrid[0:80, 0:100]
+    centres = [(20.3, 25.1), (52.7, 40.4), (80.2, 60.6)]
+    img = sum(200 * np.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * 2.5 ** 2)) for x, y in centres)
+    img = (img + 10).astype(np.uint8)
+    a = locate_frame(img, 10.0, polarity="bright", separation=7.0)
+    b = locate_frame(img, LocateParams(10.0, polarity="bright", separation=7.0))
+    pd.testing.assert_frame_equal(a, b)
+    got = sorted(zip(a.x.round(0), a.y.round(0)))
+    assert got == sorted((round(x), round(y)) for x, y in centres)
+    with pytest.raises(InputError, match="unknown option"):
+        locate_frame(img, 10.0, minmass=5)
