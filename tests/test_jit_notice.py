@@ -4,6 +4,7 @@ a run with the kernels cached says nothing.  Fresh processes, the cache in a tem
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 # one small kernel of ptv._kernels, called as the locating code calls it
 CODE = ("import numpy as np; from heapseg.ptv import _kernels as _peaks; "
@@ -48,3 +49,28 @@ def test_spawned_workers_compiling_say_nothing(tmp_path):
     assert r.returncode == 0 and r.stdout.count("0.5009") == 2, (r.stdout, r.stderr)
     assert any((tmp_path / "cache").rglob("*.nbi")), "the workers did not compile"
     assert "compiling" not in r.stderr, r.stderr
+
+
+CODE16 = ("import sys, numpy as np; from heapseg.ptv.locate import LocateParams, locate_array; "
+          "dt = np.uint16 if sys.argv[1] == '16' else np.uint8; yy, xx = np.mgrid[0:60, 0:80]; "
+          "img = 200 * np.exp(-((xx - 30) ** 2 + (yy - 30) ** 2) / 8.0) + 10; "
+          "img = (img * (200 if sys.argv[1] == '16' else 1)).astype(dt); "
+          "print(len(locate_array(img, LocateParams(8.0))))")
+
+
+def test_notice_once_per_install_not_again_for_the_first_16_bit_video(tmp_path):
+    """The README's one line (README.md: "said once on stderr"), on the first run only: the
+    first 16-bit frames compile new specialisations of the kernels, quietly."""
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert "compiles the numba kernels" in readme and "said once on" in readme
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    runs, cached = [], []
+    for bits in ("8", "16"):
+        runs.append(subprocess.run([sys.executable, "-c", CODE16, bits], capture_output=True, text=True,
+                                   env=env, timeout=300))
+        cached.append(len(list(tmp_path.rglob("*.nbc"))))
+    for r in runs:
+        assert r.returncode == 0 and r.stdout.strip() == "1", r.stderr
+    assert runs[0].stderr.count("compiling kernels (first run after install") == 1, runs[0].stderr
+    assert "compiling" not in runs[1].stderr, runs[1].stderr
+    assert cached[1] > cached[0] > 0  # (the 16-bit run did compile: new entries beside the 8-bit ones)
