@@ -36,7 +36,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from heapseg import model, ptv, segregation
+from heapseg import model, progress, ptv, segregation
 from heapseg.imaging import deposit_figure, measure_deposit
 from heapseg.io import output_dir, save_figure, write_json
 from heapseg.model.compare import load_kinematics
@@ -197,7 +197,7 @@ def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
                 print(f"[heapseg] ptv track: image frame (surface none): {ptv.NOT_MEASURED}; no segregation "
                       "or model step", file=log, flush=True)
             pol = r["kinematics"].summary.get("polarity") or {}
-            if pol.get("reason"):  # polarity "auto": which locator, and why
+            if pol.get("reason") and log is not sys.stderr:  # polarity "auto" (on stderr: the logger says it)
                 print(f"[heapseg] ptv track: {pol['reason']}", file=log, flush=True)
             for w in caught:
                 if issubclass(w.category, SpeciesWarning):
@@ -275,7 +275,7 @@ def run_experiment(experiment, out, fit: bool = True, log=None) -> Results:
     StepFailed
         Naming the failing step and its input; ``OUT`` is left as it was.
     """
-    log = log or sys.stderr
+    log = log or (open(os.devnull, "w") if progress.QUIET[0] else sys.stderr)  # (-q: no step lines)
     exp = experiment if isinstance(experiment, Experiment) else load_experiment(experiment)
     out = Path(out)
     parent, created = _prepare(out)

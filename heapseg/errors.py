@@ -13,6 +13,7 @@ import argparse
 import atexit
 import functools
 import gc
+import logging
 import math
 import os
 import re
@@ -20,6 +21,8 @@ import sys
 import warnings
 from pathlib import Path
 from typing import Callable, Sequence
+
+from . import progress as _progress
 
 __all__ = [
     "InputError",
@@ -55,11 +58,53 @@ class CliParser(argparse.ArgumentParser):
     """argparse with one-line errors: ``prog: error: message (see 'prog --help')``, exit 2.
 
     The usage block is not printed before the message (``--help`` shows it).
-    Sub-command parsers made with ``add_subparsers`` inherit the class.
+    Sub-command parsers made with ``add_subparsers`` inherit the class.  Every parser takes
+    ``-v/--verbose`` (debug messages) and ``-q/--quiet`` (no progress bars nor information
+    lines: warnings and errors only), applied by :func:`run_cli` through the ``heapseg`` logger.
     """
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        add_verbosity(self)
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {' '.join(str(message).split())} (see '{self.prog} --help')\n")
+
+
+def add_verbosity(parser: argparse.ArgumentParser) -> None:
+    """``-v/--verbose`` and ``-q/--quiet`` on ``parser`` (read by :func:`run_cli` from argv)."""
+    parser.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                        help="show debug messages")
+    parser.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                        help="no progress bars nor information lines (warnings and errors only)")
+
+
+def verbosity(argv) -> int:
+    """-1 (``-q``), 0 or 1 (``-v``) from command-line words (before a ``--``)."""
+    level = 0
+    for a in argv:
+        if a == "--":
+            break
+        if a in ("-q", "--quiet"):
+            return -1
+        if a == "--verbose" or re.fullmatch(r"-v+", a):
+            level = 1
+    return level
+
+
+def configure_logging(level: int, prog: str) -> None:
+    """The ``heapseg`` logger for a command: ``prog: message`` lines on stderr, debug with
+    ``level`` 1, information with 0, warnings only with -1 (then no progress bars either)."""
+    log = logging.getLogger("heapseg")
+    for h in [h for h in log.handlers if getattr(h, "_heapseg_cli", False)]:
+        log.removeHandler(h)
+    h = logging.StreamHandler(sys.stderr)
+    h._heapseg_cli = True
+    h.setFormatter(logging.Formatter(f"{prog}: %(message)s"))
+    log.addHandler(h)
+    log.propagate = False
+    log.setLevel({-1: logging.WARNING, 0: logging.INFO, 1: logging.DEBUG}[level])
+    _progress.QUIET[0] = level < 0
 
 
 def _fast_exit() -> None:
@@ -94,6 +139,7 @@ def run_cli(main: Callable[[Sequence[str] | None], int | None], argv=None, prog:
             shown(message, category, filename, lineno, file, line)
 
     warnings.showwarning = one_line_warning
+    configure_logging(verbosity(sys.argv[1:] if argv is None else argv), prog)
     try:
         rc = main(argv)
         return int(rc or 0)

@@ -10,13 +10,16 @@ from __future__ import annotations
 import os
 import sys
 
-__all__ = ["show_progress", "progress_bar"]
+__all__ = ["QUIET", "show_progress", "progress_bar"]
+
+#: ``QUIET[0]``: a command run with ``-q`` (:func:`heapseg.errors.configure_logging`): no bars
+QUIET = [False]
 
 
 def show_progress(progress: bool = True, stream=None) -> bool:
     """Whether a bar asked for with ``progress`` is shown: in a Jupyter kernel or on a terminal,
     not under CI nor into a log file."""
-    if not progress or os.environ.get("CI"):
+    if not progress or os.environ.get("CI") or QUIET[0]:
         return False
     if "ipykernel" in sys.modules:  # a notebook: its stderr is no terminal but is seen
         return True

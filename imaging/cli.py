@@ -9,6 +9,7 @@ import argparse
 import json
 import sys
 
+from heapseg import __version__
 from heapseg.errors import CliParser, InputError, float_list, positive_float, positive_int, run_cli
 from heapseg.io import output_dir, save_figure, write_json
 
@@ -66,6 +67,7 @@ def _surface(text: str):
 def build_parser() -> argparse.ArgumentParser:
     p = CliParser(prog="heap-imaging", description=DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     q = sub.add_parser("profile", help="deposit light-concentration profile c_l(x) from a heap image",

@@ -169,9 +169,7 @@ def _main(argv=None):
     print(f"units {u}: alpha {s['alpha_deg']:.2f} deg, u_s(0) {s['us_inlet']:.4g}, L {s['L']:.4g}, "
           f"delta {s['delta']:.4g}, k {s['k']:.3g}, q {s['q']:.4g}, rise {s['rise_velocity']:.4g}, "
           f"D {s['D']:.4g}, {s['n_tracks']} tracks in {s['n_frames']} frames")
-    pol = s.get("polarity") or {}
-    if pol.get("reason"):
-        print(pol["reason"])
+    # (polarity auto's choice: an information line of the heapseg logger, on stderr; -q hides it)
     sm = s.get("species_model") or {}
     if sm.get("cv_accuracy") is not None:
         print(f"species: reference-trained, cross-validated accuracy {sm['cv_accuracy']:.4f}")

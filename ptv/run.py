@@ -342,6 +342,7 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
     p = params or TrackParams(float(diameter_px))
     _check_length(video, p)
     bg = _load_background(p.background, video.shape)
+    log.debug("track %s: %d frames of %dx%d px, %s", video_path, len(video), video.shape[1], video.shape[0], p)
     p, choice = resolve_polarity(p, video, heavy_ref, light_ref, bg)
     clf = train_species(heavy_ref, light_ref, p, bg)
     image = surface is None or (isinstance(surface, str) and surface.lower() == "none")

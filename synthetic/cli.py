@@ -10,7 +10,7 @@ import math
 import sys
 
 from heapseg import __version__
-from heapseg.errors import (InputError, float_list, fraction, nonnegative_float, positive_float,
+from heapseg.errors import (CliParser, InputError, float_list, fraction, nonnegative_float, positive_float,
                             positive_int, run_cli)
 
 DESCRIPTION = """\
@@ -37,7 +37,7 @@ examples:
 MATERIALS = ("steel", "glass", "ceramic", "hd_ceramic")
 
 
-class _Parser(argparse.ArgumentParser):
+class _Parser(CliParser):
     """argparse with one-line errors (``prog: error: message``)."""
 
     def error(self, message):
