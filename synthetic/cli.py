@@ -71,7 +71,7 @@ def _add_common(p, *, shape_default):
                    help="free surface: upstream point (feed-zone edge, x = 0) first, downstream end (wall) second")
     g.add_argument("--alpha", type=positive_float, metavar="DEG",
                    help="repose angle in degrees when --surface is not given (default 20)")
-    g.add_argument("--diameter", type=positive_float, default=10.0, help="mean bead diameter, px (default 10)")
+    _diameter_args(g, "mean bead diameter")
     g.add_argument("--spread", type=fraction, default=0.10,
                    help="relative half-width of the uniform diameter spread (default 0.10 = +-10 %%)")
     g.add_argument("--px-size", type=positive_float, default=3.0e-4, help="pixel size, m/px (default 3e-4)")
@@ -90,6 +90,30 @@ def _add_common(p, *, shape_default):
                    help="light direction: azimuth (deg from +x towards +y: 180 = from the left) and "
                         "elevation (deg; 90 = frontal, the default)")
     g.add_argument("--supersample", type=positive_int, help="sub-samples per pixel side, 1..8 (default 1; 2 halves the centroid error, ~2x slower)")
+
+
+def _diameter_args(g, what: str) -> None:
+    g.add_argument("--diameter", type=positive_float, default=None, metavar="M",
+                   help=f"{what}, metres (divided by --px-size; default 10 px)")
+    g.add_argument("--diameter-px", type=positive_float, default=None, metavar="PX",
+                   help=f"{what}, pixels (default 10)")
+
+
+#: the largest bead drawn, pixels (a --diameter given in pixels by mistake is metres: thousands of px)
+MAX_DIAMETER_PX = 500.0
+
+
+def _diameter_px(args) -> float:
+    """The bead diameter in pixels: ``--diameter-px``, or ``--diameter`` (m) / ``--px-size``."""
+    if args.diameter is not None and args.diameter_px is not None:
+        raise InputError("give --diameter (metres) or --diameter-px (pixels), not both")
+    if args.diameter is None:
+        return 10.0 if args.diameter_px is None else float(args.diameter_px)
+    px = args.diameter / args.px_size
+    if px > MAX_DIAMETER_PX or px < 2:
+        raise InputError(f"--diameter is in metres: {args.diameter:g} m / --px-size {args.px_size:g} m/px = "
+                         f"{px:.3g} px; give a bead of 2 to {MAX_DIAMETER_PX:g} px (for pixels: --diameter-px)")
+    return float(px)
 
 
 def _style(args, video: bool = False):
@@ -247,7 +271,10 @@ writes DIR/deposit.png heavy_ref.png light_ref.png video.avi|video.tiff|video/ t
     g.add_argument("--bit-depth", type=int, choices=(8, 16), default=8, help="8 or 16 bit (16 needs tiff or png)")
     g.add_argument("--px-size", type=positive_float, default=3.0e-4, help="pixel size, m/px (default 3e-4)")
     g.add_argument("--fps", type=positive_float, default=400.0, help="frame rate, 1/s (default 400)")
-    g.add_argument("--diameter", type=positive_float, default=10.0, help="bead diameter, px (default 10)")
+    _diameter_args(g, "bead diameter")
+    g.add_argument("--light", choices=MATERIALS, default=None,
+                   help="look of the light beads in the images (default: the case's material); the physics "
+                        "(densities, Pe, Lambda) stays the case's")
     _add_memory(g)
     _add_dem(sub)
     return p
@@ -335,7 +362,7 @@ def _deposit(args):
     shape = (args.height, args.width)
     surface = _surface(args, lambda a: default_surface(shape, a))
     prof, info = _profile(args.profile)
-    scene = DepositScene(shape=shape, surface=surface, diameter_px=args.diameter, size_spread=args.spread,
+    scene = DepositScene(shape=shape, surface=surface, diameter_px=_diameter_px(args), size_spread=args.spread,
                          delta_px=args.delta, layer_c=args.layer_c, box_below=args.box_below,
                          box_height=args.box_height, n_bins=args.bins, px_size=args.px_size, fps=args.fps,
                          heavy_material=args.heavy, light_material=args.light, style=_style(args), seed=args.seed,
@@ -370,7 +397,7 @@ def _video(args):
         raise InputError("--format avi holds 8-bit frames only; use --format tiff or png with --bit-depth 16")
     shape = (args.height, args.width)
     surface = _surface(args, lambda a: default_surface(shape, a, margin=10.0, top=75.0))
-    video = HeapVideo(shape=shape, n_frames=args.frames, surface=surface, diameter_px=args.diameter,
+    video = HeapVideo(shape=shape, n_frames=args.frames, surface=surface, diameter_px=_diameter_px(args),
                       size_spread=args.spread, us_inlet=args.us_inlet, delta=args.delta, k=args.k, D=args.D,
                       sd=args.sd, c_light=args.c_light, fps=args.fps, px_size=args.px_size,
                       heavy_material=args.heavy, light_material=args.light, style=_style(args, video=True),
@@ -378,7 +405,7 @@ def _video(args):
     name = {"avi": "video.avi", "tiff": "video.tiff", "png": "video"}[args.format]
     truth = video.truth(trajectories="trajectories.csv.gz")
     truth["path"] = name
-    truth["optics"] = optics_truth(video.render_style(), args.heavy, args.light, args.diameter)
+    truth["optics"] = optics_truth(video.render_style(), args.heavy, args.light, _diameter_px(args))
     with output_dir(args.out) as tmp:
         write_video(video, tmp / name, args.format, trajectories=tmp / "trajectories.csv.gz")
         write_json(tmp / "truth.json", {"video": truth})
@@ -394,8 +421,8 @@ def _experiment(args):
     if args.tau is None and args.tau_s is None and args.tau_strain is None:
         mem["tau"] = 0.0   # the demo default: fresh steps (see ExperimentSetup)
     setup = ExperimentSetup(case=args.case, n_frames=args.frames, video_format=args.format, px_size=args.px_size,
-                            fps=args.fps, diameter_px=args.diameter, profile=args.profile, seed=args.seed,
-                            bit_depth=args.bit_depth, **mem)
+                            fps=args.fps, diameter_px=_diameter_px(args), profile=args.profile, seed=args.seed,
+                            bit_depth=args.bit_depth, light=args.light, **mem)
     write_experiment(args.out, setup)
     print(f"heap-synth: wrote {args.out}: deposit.png, heavy_ref.png, light_ref.png, "
           f"{ {'avi': 'video.avi', 'tiff': 'video.tiff', 'png': 'video/'}[args.format] }, "

@@ -115,6 +115,10 @@ def _toml_value(v) -> str:
     raise InputError(f"cannot write {type(v).__name__} to TOML")
 
 
+#: the bead looks of :data:`synthetic.render.MATERIALS` (``ExperimentSetup.light``)
+LOOKS = ("glass", "ceramic", "hd_ceramic", "steel")
+
+
 def video_polarity(light: str, heavy: str = "steel") -> str:
     """The ``[video] polarity`` of a synthetic experiment: ``"any"`` when a species is clear glass
     (a bright rim, not a blob: the blob locator misses it), else ``"auto"``."""
@@ -170,6 +174,9 @@ class ExperimentSetup:
         Seed of everything.
     bit_depth : int
         8 or 16 (AVI holds 8 bits only).
+    light : str, optional
+        Look of the light beads in the images (``"glass"``, ``"ceramic"``, ``"hd_ceramic"``,
+        ``"steel"``; default the case's material).  The physics (densities, Pe, Λ) stays the case's.
     tau, tau_strain, streamwise : float
         Velocity memory of the grains (see :class:`synthetic.video.HeapVideo`):
         correlation time in frames (None: ``tau_strain / gamma_dot``, the physical
@@ -191,8 +198,11 @@ class ExperimentSetup:
     tau: float | None = 0.0
     tau_strain: float = 0.5
     streamwise: float = 0.0
+    light: str | None = None
 
     def __post_init__(self):
+        if self.light is not None and self.light not in LOOKS:
+            raise InputError(f"--light must be one of {', '.join(LOOKS)}, got {self.light!r}")
         if self.case not in CASES:
             raise InputError(f"--case must be one of {', '.join(CASES)}, got {self.case!r}")
         if self.video_format not in ("avi", "tiff", "png"):
@@ -210,6 +220,11 @@ class ExperimentSetup:
     @property
     def paper(self) -> PaperCase:
         return CASES[self.case]
+
+    @property
+    def light_look(self) -> str:
+        """The light beads' look in the images (``light``, else the case's material)."""
+        return self.light or self.paper.light
 
     def video_kinematics(self) -> dict:
         """The paper case's q, δ, D, S_D in pixels and frames (eq. 3.1: u_s0 = k q / (δ (1 - e^-k)))."""
@@ -264,7 +279,7 @@ def experiment_toml(setup: ExperimentSetup, deposit_truth: dict, video_truth: di
                     "bins": int(s.n_bins), "box": box.tolist()},
         "video": {"path": video_path, "diameter_px": float(video_truth["diameter_px"]),
                   "surface": [c for p in video_truth["surface"] for c in p],
-                  "frames": f"0:{int(video_truth['n_frames'])}", "polarity": video_polarity(pc.light, pc.heavy)},
+                  "frames": f"0:{int(video_truth['n_frames'])}", "polarity": video_polarity(setup.light_look, pc.heavy)},
         "model": model_info,
         "truth": {"file": "truth.json", "seed": int(setup.seed), "case": setup.case},
     }
@@ -299,10 +314,10 @@ def write_experiment(out, setup: ExperimentSetup | None = None, progress: bool =
     scene = DepositScene(shape=(720, 1000), box_height=15 * d, sampling="stratified",
                          diameter_px=d, delta_px=kin["delta"],
                          layer_c=setup.c0, px_size=setup.px_size, fps=setup.fps,
-                         heavy_material=pc.heavy, light_material=pc.light, style=style, seed=setup.seed)
+                         heavy_material=pc.heavy, light_material=setup.light_look, style=style, seed=setup.seed)
     video = HeapVideo(n_frames=int(setup.n_frames), diameter_px=d, us_inlet=kin["us_inlet"],
                       delta=kin["delta"], k=kin["k"], D=kin["D"], sd=kin["sd"], c_light=setup.c0,
-                      fps=setup.fps, px_size=setup.px_size, heavy_material=pc.heavy, light_material=pc.light,
+                      fps=setup.fps, px_size=setup.px_size, heavy_material=pc.heavy, light_material=setup.light_look,
                       style=style, tau=setup.tau, tau_strain=setup.tau_strain, streamwise=setup.streamwise,
                       seed=setup.seed)
     vname = {"avi": "video.avi", "tiff": "video.tiff", "png": "video"}[setup.video_format]
@@ -313,7 +328,7 @@ def write_experiment(out, setup: ExperimentSetup | None = None, progress: bool =
     dep = make_deposit(scene, prof)
     vtruth["path"] = vname
     vtruth["paper_case"] = setup.case
-    vtruth["optics"] = optics_truth(style, pc.heavy, pc.light, d)
+    vtruth["optics"] = optics_truth(style, pc.heavy, setup.light_look, d)
     truth = {"deposit": dict(dep.truth, image="deposit.png", heavy_ref="heavy_ref.png",
                              light_ref="light_ref.png", model=model_info),
              "video": vtruth}

@@ -112,3 +112,33 @@ def test_toml_writer_round_trip():
     back = tomllib.loads(dumps_toml(data))
     assert back == data
     assert tomllib.loads(dumps_toml({"t": {"d": 0.1 + 0.2}}))["t"]["d"] == 0.1 + 0.2  # exact
+
+
+def test_experiment_light_look_and_diameter_in_metres(tmp_path):
+    """``--light glass`` draws the light beads as clear glass (the toml then names polarity
+    any; the physics stays the case's); ``--diameter`` is metres, ``--diameter-px`` pixels."""
+    import json
+    import tomllib
+
+    from heapseg.synthetic.cli import main
+
+    out = tmp_path / "e"
+    assert main(["experiment", "--out", str(out), "--case", "ceramic-steel", "--light", "glass", "--frames", "3",
+                 "--diameter", "0.0036", "--px-size", "3e-4"]) == 0
+    t = tomllib.loads((out / "experiment.toml").read_text())
+    truth = json.loads((out / "truth.json").read_text())
+    assert t["video"]["diameter_px"] == pytest.approx(12.0)  # 3.6 mm at 0.3 mm/px
+    assert t["particles"]["diameter"] == pytest.approx(0.0036)
+    assert t["video"]["polarity"] == "any"  # the glass look
+    assert t["particles"]["density_light"] == pytest.approx(4170.0)  # ceramic's density: the case's physics
+    assert truth["video"]["diameter_px"] == pytest.approx(12.0)
+    out2 = tmp_path / "p"  # the same case in its own look (ceramic), the diameter in pixels
+    assert main(["experiment", "--out", str(out2), "--case", "ceramic-steel", "--frames", "3",
+                 "--diameter-px", "12"]) == 0
+    assert tomllib.loads((out2 / "experiment.toml").read_text())["video"]["diameter_px"] == pytest.approx(12.0)
+    # clear glass (a bright rim around the dark backdrop) is darker on average than matte white ceramic
+    glass = cv2.imread(str(out / "light_ref.png"), cv2.IMREAD_GRAYSCALE).mean()
+    ceramic = cv2.imread(str(out2 / "light_ref.png"), cv2.IMREAD_GRAYSCALE).mean()
+    assert glass < 0.8 * ceramic, (glass, ceramic)
+    # 10 given as metres is no bead: one line naming the px option
+    assert main(["experiment", "--out", str(tmp_path / "x"), "--frames", "3", "--diameter", "10"]) == 2

@@ -482,12 +482,12 @@ def test_cli_velocity_memory_options(tmp_path):
     for opt, want in ((["--tau", "10"], 10.0), (["--tau-s", "0.05", "--fps", "400"], 20.0)):
         out = tmp_path / f"v{want:g}"
         assert main(["video", "--out", str(out), "--frames", "2", "--width", "320", "--height", "200",
-                     "--diameter", "8", "--delta", "40", "--us-inlet", "3", "--D", "0.05", *opt]) == 0
+                     "--diameter-px", "8", "--delta", "40", "--us-inlet", "3", "--D", "0.05", *opt]) == 0
         t = json.loads((out / "truth.json").read_text())["video"]
         assert t["tau_frames"] == pytest.approx(want) and t["tau_strain"] is None
     out = tmp_path / "strain"
     assert main(["video", "--out", str(out), "--frames", "2", "--width", "320", "--height", "200",
-                 "--diameter", "8", "--delta", "40", "--us-inlet", "3", "--D", "0.05", "--tau-strain", "1.0"]) == 0
+                 "--diameter-px", "8", "--delta", "40", "--us-inlet", "3", "--D", "0.05", "--tau-strain", "1.0"]) == 0
     t = json.loads((out / "truth.json").read_text())["video"]
     assert t["tau_frames"] is None and t["tau_strain"] == 1.0
     # tau at the inlet surface = strain / gamma_dot, gamma_dot = k u / delta at the top centres
