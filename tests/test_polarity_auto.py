@@ -97,3 +97,32 @@ def test_roi_drops_the_detections_outside_the_polygon(cases):
     inside = full[full.x < 600.0 - 2 * D]     # away from the cut (links near it may differ)
     near = part[part.x < 600.0 - 2 * D]
     assert abs(len(near) - len(inside)) <= 0.02 * len(inside), (len(near), len(inside))
+
+
+@pytest.mark.slow  # two 40-frame tracks (~40 s): the measurement of docs/validation.md
+def test_glass_steel_kinematics_auto_against_the_old_default_bright(tmp_path):
+    """heap-synth experiment --case glass-steel (40 frames, seed 0), tracked with its references:
+    the default (auto -> any) measures delta and D near the truth (delta 0.024 m, D 2.24e-6
+    m^2/s, from truth.json); the old default bright, missing glass beads, measures both low."""
+    import json
+
+    from heapseg.ptv import track
+
+    root = tmp_path / "gs"
+    write_experiment(root, ExperimentSetup(case="glass-steel"), progress=False)
+    exp = load_experiment(root / "experiment.toml")
+    truth = json.loads((root / "truth.json").read_text())["video"]
+    delta_true, d_true = truth["si"]["delta"], truth["si"]["D"]
+    kin = {}
+    for pol in ("auto", "bright"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # (D's lower-bound and bright's reference-count warnings)
+            kin[pol] = track(exp.video.path, 10.0, tmp_path / pol, surface=exp.video.surface, fps=exp.fps,
+                             px_size=exp.px_size, params=TrackParams(10.0, polarity=pol),
+                             heavy_ref=root / "heavy_ref.png", light_ref=root / "light_ref.png",
+                             progress=False).summary
+    assert kin["auto"]["polarity"]["polarity"] == "any"  # so auto tracks exactly as "any" by hand
+    assert kin["auto"]["delta"] == pytest.approx(delta_true, rel=0.15)
+    assert kin["auto"]["D"] == pytest.approx(d_true, rel=0.05)
+    assert kin["bright"]["delta"] < 0.95 * kin["auto"]["delta"]
+    assert kin["bright"]["D"] < 0.8 * d_true
