@@ -51,7 +51,8 @@ __all__ = ["COLUMNS", "load_campaign", "run_campaign", "read_row", "campaign_fig
 #: R_D: rho_heavy / rho_light from the TOML.  q_used, S_D_used, D_used, delta_used with
 #: q_source and S_D_source: the inputs that entered pe and lambda (comparison.json) and where
 #: each came from (given, measured, eq. 3.4); sd_fit: S_D = lambda_fit delta^2 / L (fit.json);
-#: warnings: every warning of the experiment's run, "; "-separated.
+#: warnings: every warning of the experiment's run, "; "-separated.  S_D_lo, S_D_hi are
+#: empty where the bound lies beyond +-L (unbounded: no segregation length is that long).
 COLUMNS = ["name", "status", "error", "R_D", "q", "pe", "lambda", "lambda_fit", "lambda_fit_lo",
            "lambda_fit_hi", "pe_fit", "sd_fit", "S_D", "S_D_lo", "S_D_hi", "D", "delta",
            "q_used", "q_source", "S_D_used", "S_D_source", "D_used", "delta_used", "rms", "rms_fit",
@@ -172,9 +173,9 @@ def read_row(out: Path, toml: Path | None = None) -> dict:
         row["S_D"] = _f(kin.get("S_D"))
         ci = kin.get("S_D_ci")
         if isinstance(ci, (list, tuple)) and len(ci) == 2:
-            # a bound beyond +-L (no segregation length is that long) is unbounded: -inf / inf
+            # a bound beyond +-L (no segregation length is that long) is unbounded: left empty
             lim = abs(_f(kin.get("L")) or math.inf)
-            row["S_D_lo"], row["S_D_hi"] = (b if b is None or abs(b) < lim else math.copysign(math.inf, b)
+            row["S_D_lo"], row["S_D_hi"] = (b if b is not None and abs(b) < lim else None
                                             for b in (_f(ci[0]), _f(ci[1])))
     if cmp_:
         row["pe"], row["lambda"], row["rms"] = _f(cmp_.get("pe")), _f(cmp_.get("lambda")), _f(cmp_.get("rms"))

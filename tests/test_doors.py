@@ -194,7 +194,7 @@ def test_report_and_campaign_csv_are_honest(doors):
     row = read_row(run, toml)
     for col in ("S_D_lo", "S_D_hi"):
         v = row[col]
-        assert v is None or abs(v) < kin["L"] or math.isinf(v), (col, v)
+        assert v is None or abs(v) < kin["L"], (col, v)  # (empty: unbounded)
     # "not significant" only when the interval holds zero, else "imprecise"
     holds_zero = lo <= 0 <= hi
     assert ("S_D not significant" in md or "is not significant" in md) == holds_zero
