@@ -25,7 +25,6 @@ Output layout::
 
 from __future__ import annotations
 
-import logging
 import os
 import shutil
 import sys
@@ -198,7 +197,7 @@ def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
                 print(f"[heapseg] ptv track: image frame (surface none): {ptv.NOT_MEASURED}; no segregation "
                       "or model step", file=log, flush=True)
             pol = r["kinematics"].summary.get("polarity") or {}
-            if pol.get("reason") and not logging.getLogger("heapseg").handlers:  # (a CLI: the logger said it)
+            if pol.get("reason"):  # polarity "auto": which locator, and why
                 print(f"[heapseg] ptv track: {pol['reason']}", file=log, flush=True)
             for w in caught:
                 if issubclass(w.category, SpeciesWarning):

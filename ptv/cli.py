@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 import warnings
 from pathlib import Path
@@ -161,6 +162,9 @@ def _main(argv=None):
                   label_every=args.label_every, segment_frames=args.segment_frames).summary
     else:
         s = rebin(args.dir, bins).summary
+    pol = s.get("polarity") or {}
+    if pol.get("reason"):  # polarity auto's choice: an information line on stderr (-q hides it)
+        logging.getLogger("heapseg.ptv").info(pol["reason"])
     u = s["units"]
     if s.get("frame") == "image":
         print(f"units {u}: image frame, {s['n_tracks']} tracks in {s['n_frames']} frames, "
@@ -169,7 +173,6 @@ def _main(argv=None):
     print(f"units {u}: alpha {s['alpha_deg']:.2f} deg, u_s(0) {s['us_inlet']:.4g}, L {s['L']:.4g}, "
           f"delta {s['delta']:.4g}, k {s['k']:.3g}, q {s['q']:.4g}, rise {s['rise_velocity']:.4g}, "
           f"D {s['D']:.4g}, {s['n_tracks']} tracks in {s['n_frames']} frames")
-    # (polarity auto's choice: an information line of the heapseg logger, on stderr; -q hides it)
     sm = s.get("species_model") or {}
     if sm.get("cv_accuracy") is not None:
         print(f"species: reference-trained, cross-validated accuracy {sm['cv_accuracy']:.4f}")

@@ -252,7 +252,7 @@ def resolve_polarity(params: TrackParams, video, heavy_ref=None, light_ref=None,
                                  light_ref=_ref_frames(light_ref, 1), background=background)
     else:
         choice = choose_polarity(params.diameter_px, frames=first_frames(video, 2), background=background)
-    log.info(choice.reason)
+    log.debug(choice.reason)  # (said after a successful run: heap-ptv's and heapseg run's line)
     return dataclasses.replace(params, polarity=choice.polarity), choice
 
 
