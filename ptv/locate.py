@@ -415,6 +415,7 @@ def _window_features(bps, win, p, sign, thr, dark, rad, footprint) -> np.ndarray
 #: Vote radii of :func:`symmetry_map`, in units of the bead radius.
 _SYM_SCALES = (0.9, 1.0)
 _SYM_GRAD_FRAC = 0.05   # edge pixels: gradient above this fraction of the 99th percentile
+_SYM_MIN_GRAD = 0.004   # ... and above this fraction of the image's full scale per pixel
 _SYM_SIGMA = 0.25       # smoothing of the votes, in bead radii
 _SYM_PEAK_FRAC = 0.3    # peaks above this fraction of the 90th percentile of the frame's peaks
 _SYM_SAT = 0.25         # a vote weighs min(1, gradient / (this fraction of the 99th percentile))
@@ -494,6 +495,14 @@ def symmetry_map(img: np.ndarray, diameter_px: float, background: np.ndarray | N
     return _sym_votes(gx, gy, mag, max(thr, 1e-12), 0.5 * d)
 
 
+def _full_scale_of(img: np.ndarray) -> float:
+    """The grey level of white: the integer type's maximum, 1 for a normalised float image."""
+    if np.issubdtype(img.dtype, np.integer):
+        return float(np.iinfo(img.dtype).max)
+    top = float(np.nanmax(img)) if img.size else 1.0
+    return 1.0 if top <= 1.0 else top
+
+
 def _locate_symmetric(img, p, background, strips, mask):
     """:func:`_locate_windows` for ``polarity="any"``: peaks of :func:`symmetry_map` in each
     window (the edge threshold and the peak threshold are the frame's, over the windows
@@ -515,7 +524,9 @@ def _locate_symmetric(img, p, background, strips, mask):
     if not grads:
         return np.zeros((4, 0))
     allmag = np.concatenate([g[3][3].ravel() for g in grads])
-    thr = max(_SYM_GRAD_FRAC * float(np.percentile(allmag, 99)), 1e-12)
+    # an edge is a gradient of at least _SYM_MIN_GRAD of full scale per pixel: a frame
+    # without contrast (flat, or noise only) has no bead outlines to vote
+    thr = max(_SYM_GRAD_FRAC * float(np.percentile(allmag, 99)), _SYM_MIN_GRAD * _full_scale_of(img), 1e-12)
     scale = np.float32(1.0)  # appearance in the image's units, as the other polarities
     out = []
     for (r0, c0, lo, hi), sub, bg, (f, gx, gy, mag) in grads:
