@@ -47,8 +47,10 @@ from __future__ import annotations
 
 import ctypes
 import glob
+import importlib.metadata
 import math
 import os
+import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -63,25 +65,45 @@ __all__ = ["INSTALL_HINT", "DemParams", "DemRun", "binary_collision", "load_lamm
 INSTALL_HINT = "LAMMPS is not installed: pip install 'heapseg[dem]'  (or: pip install lammps mpich)"
 
 G = 9.81
+PHI_3D = 0.60            # volume fraction of a settled +-10 % sphere bed (quasi2d: Q = q T into a bead rate)
 PHI_BULK = 0.82          # area fraction of a settled +-10 % disc bed (used to turn q into a bead rate)
 
 
+def _mpich_file(name: str) -> str | None:
+    """Absolute path of the installed ``mpich`` distribution's file called ``name`` (or None).
+
+    Found through the distribution's own file list (``importlib.metadata``), so it works in
+    any environment where ``pip install mpich`` put it, also a venv that reaches another
+    venv's site-packages through a ``.pth`` file (there ``sys.prefix`` is the wrong place).
+    """
+    try:
+        files = importlib.metadata.distribution("mpich").files or []
+    except importlib.metadata.PackageNotFoundError:
+        return None
+    for f in files:
+        if f.name == name:
+            path = os.path.realpath(str(f.locate()))
+            if os.path.isfile(path):
+                return path
+    return None
+
+
 def _preload_mpi() -> None:
-    """Load MPICH's libmpi.so.12 from the mpich wheel globally, before LAMMPS is opened."""
-    cands = []
+    """Load MPICH's libmpi.so.12 globally before LAMMPS is opened (liblammps needs it on the loader path)."""
+    cands = [c for c in (_mpich_file("libmpi.so.12"),) if c]
     for base in {sys.prefix, sys.base_prefix, os.path.dirname(os.path.dirname(sys.executable))}:
         cands += glob.glob(os.path.join(base, "lib", "libmpi.so.12*"))
-    try:
-        import mpich  # noqa: F401 -- some wheels expose a package with the library
-        cands += glob.glob(os.path.join(os.path.dirname(mpich.__file__), "**", "libmpi.so.12*"), recursive=True)
-    except ImportError:
-        pass
     for path in cands:
         try:
             ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
             return
         except OSError:
             continue
+
+
+def mpirun_path() -> str | None:
+    """The ``mpirun`` of the installed mpich package (or one on PATH)."""
+    return _mpich_file("mpirun") or shutil.which("mpirun")
 
 
 def load_lammps():
@@ -137,6 +159,11 @@ class DemParams:
         Inclination of the bottom wall.
     bed_d : float
         Initial bed thickness at the right wall, diameters.
+    geometry : str
+        ``"disc2d"`` (2D discs, this module) or ``"quasi2d"`` (spheres between a front and a
+        back plate, :mod:`synthetic.dem_quasi2d`).
+    gap : float
+        Gap T between the plates (m; quasi2d only).
     """
 
     density_ratio: float = 3.04
@@ -158,8 +185,18 @@ class DemParams:
     init_angle_deg: float = 14.0
     bed_d: float = 8.0
     height_d: float = 110.0
+    geometry: str = "disc2d"
+    gap: float = 0.016
 
     def __post_init__(self):
+        if self.geometry not in ("disc2d", "quasi2d"):
+            raise InputError(f"--geometry must be disc2d or quasi2d, got {self.geometry!r}")
+        if not (math.isfinite(self.diameter) and 1e-3 <= self.diameter <= 1e-2):
+            raise InputError(f"--diameter must be in [0.001, 0.01] m, got {self.diameter!r}")
+        if self.geometry == "quasi2d" and not (math.isfinite(self.gap) and 2.0 <= self.gap / self.diameter <= 20):
+            raise InputError(f"--gap must be 2-20 diameters, got {self.gap!r} m")
+        if not 1.0 <= self.feed_d <= 0.3 * self.width_d:
+            raise InputError(f"the feed zone must be 1 d to 0.3 W wide, got {self.feed_d:g} d")
         if not (math.isfinite(self.density_ratio) and self.density_ratio > 0):
             raise InputError(f"--density-ratio must be positive, got {self.density_ratio!r}")
         if not (math.isfinite(self.feed_rate) and 1e-4 <= self.feed_rate <= 0.02):
@@ -222,6 +259,10 @@ class DemParams:
         q = v_r' L = v_r (W - x0) (§2a), and the bed grows by W v_r of area per
         second, so the feed is q W / (W - x0) of bed area, PHI_BULK of it beads.
         """
+        if self.geometry == "quasi2d":
+            # Q = q T of bed volume (same W / (W - x0) scaling), PHI_3D of it beads
+            mean_vol = math.pi / 6 * self.diameter ** 3 * (1 + self.size_spread ** 2)
+            return self.feed_rate * self.gap * self.width / (self.width - self.x0) * PHI_3D / mean_vol
         mean_area = math.pi / 4 * self.diameter ** 2 * (1 + self.size_spread ** 2 / 3)
         return self.feed_rate * self.width / (self.width - self.x0) * PHI_BULK / mean_area
 
@@ -433,7 +474,10 @@ class _Heap:
 
 
 def simulate(p: DemParams, progress: bool = True) -> DemRun:
-    """Build the heap, feed it for ``spinup`` seconds, then record ``seconds`` at ``fps``."""
+    """Build the disc heap, feed it for ``spinup`` seconds, then record ``seconds`` at ``fps``.
+
+    Serial and not resumable; the quasi2d heap runs in :func:`synthetic.dem_quasi2d.simulate_quasi2d`.
+    """
     t0 = time.perf_counter()
     heap = _Heap(p)
     heap.build()
