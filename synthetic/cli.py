@@ -272,6 +272,21 @@ writes DIR/trajectories.parquet  frame,id,x,y,species,diameter_px,xs,zs,flowing 
     g.add_argument("--out", required=True, metavar="DIR", help="output folder (written atomically)")
     g.add_argument("--density-ratio", type=positive_float, default=3.04,
                    help="R_D = rho_heavy/rho_light; heavy is steel (default 3.04, glass-steel)")
+    g.add_argument("--geometry", choices=("disc2d", "quasi2d"), default="disc2d",
+                   help="disc2d: 2D discs, 60 d wide (default); quasi2d: the paper's spheres between a front "
+                        "and a back plate (section 2a, Figure 1; docs/dem.md)")
+    g.add_argument("--width", type=positive_float, metavar="M",
+                   help="heap width W, m (default 60 d for disc2d, 0.5 for quasi2d)")
+    g.add_argument("--gap", type=positive_float, default=0.016, metavar="M",
+                   help="quasi2d: gap T between the plates, m (default 0.016)")
+    g.add_argument("--diameter", type=positive_float, default=0.003, metavar="M",
+                   help="mean bead diameter d, m (default 0.003; the paper: 0.002-0.004), +-10 %%")
+    g.add_argument("--np", type=positive_int, default=1, metavar="N",
+                   help="MPI processes (quasi2d): reruns itself under the mpich package's mpirun -np N")
+    g.add_argument("--resume", action="store_true",
+                   help="quasi2d: continue a killed run from its restart files in DIR/.dem-staging")
+    g.add_argument("--restart-every", type=positive_int, default=20000, metavar="STEPS",
+                   help="quasi2d: write restart files every STEPS DEM steps (default 20000 = 0.5 s)")
     g.add_argument("--feed-rate", type=positive_float, default=0.0035,
                    help="nominal 2D feed rate q = v_r' L, m^2/s (default 0.0035); the realised q is measured")
     g.add_argument("--c0", type=fraction, default=0.5, help="light fraction of the feed (default 0.5)")
@@ -287,13 +302,20 @@ writes DIR/trajectories.parquet  frame,id,x,y,species,diameter_px,xs,zs,flowing 
 
 
 def _dem(args):
-    from .dem import DemSetup, load_lammps, write_dem_experiment
+    from .dem import DemSetup, geometry_options, load_lammps, write_dem_experiment
+    from .dem_quasi2d import relaunch_under_mpi
 
+    if args.np > 1:
+        return relaunch_under_mpi(args.np)
     setup = DemSetup(density_ratio=args.density_ratio, feed_rate=args.feed_rate, c0=args.c0,
                      seconds=args.seconds, spinup=args.spinup, fps=args.fps, seed=args.seed,
-                     light_material=args.light_look)
+                     light_material=args.light_look,
+                     **geometry_options(args.geometry, args.diameter, args.width, args.gap))
     load_lammps()
-    truth = write_dem_experiment(args.out, setup, npz=args.npz)
+    truth = write_dem_experiment(args.out, setup, npz=args.npz, resume=args.resume,
+                                 restart_every=args.restart_every)
+    if truth is None:          # an MPI rank other than 0
+        return 0
     rt = truth["dem"]["runtime"]
     v = truth["video"]["si"]
     print(f"heap-synth: wrote {args.out}: video.avi ({truth['video']['n_frames']} frames), deposit.png, "

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -44,13 +45,14 @@ from heapseg.geometry import Surface, box_below_surface
 from heapseg.io import output_dir, write_json
 
 from .dem_lammps import INSTALL_HINT, DemParams, lammps_available, load_lammps, simulate
+from .dem_quasi2d import simulate_quasi2d
 from .dem_truth import HeapGeometry, heap_truth, surface_coords
 from .experiment import dumps_toml
 from .render import RenderStyle, light_direction, optics_truth, render_frame
 from .writers import write_frames
 
 __all__ = ["DemSetup", "INSTALL_HINT", "lammps_available", "load_lammps", "write_dem_experiment",
-           "render_dem_folder", "read_trajectories", "trajectories_table", "light_material_for"]
+           "render_dem_folder", "read_trajectories", "front_layer", "staging_dir", "geometry_options", "trajectories_table", "light_material_for"]
 
 # Paper Table 1 densities: the look of the light species follows its density
 _LOOKS = {"glass": 2580.0, "ceramic": 4170.0, "hd_ceramic": 6320.0}
@@ -119,11 +121,25 @@ class DemSetup(DemParams):
 # --- trajectories --------------------------------------------------------------------------
 
 def trajectories_table(run) -> pd.DataFrame:
-    """The recorded frames of a :class:`DemRun` as one SI table ``frame, id, x_m, y_m, d_m, light``."""
-    parts = [pd.DataFrame({"frame": np.full(fr["id"].size, f, np.int32), "id": fr["id"].astype(np.int32),
-                           "x_m": fr["x"], "y_m": fr["y"], "d_m": fr["d"], "light": fr["light"]})
-             for f, fr in enumerate(run.frames)]
+    """The recorded frames of a :class:`DemRun` as one SI table ``frame, id, x_m, y_m, d_m, light``
+    (+ ``y_gap``, m from the front plate, for a quasi2d heap)."""
+    parts = []
+    for f, fr in enumerate(run.frames):
+        cols = {"frame": np.full(fr["id"].size, f, np.int32), "id": fr["id"].astype(np.int32),
+                "x_m": fr["x"], "y_m": fr["y"], "d_m": fr["d"], "light": fr["light"]}
+        if "z" in fr:
+            cols["y_gap"] = fr["z"]
+        parts.append(pd.DataFrame(cols))
     return pd.concat(parts, ignore_index=True)
+
+
+def front_layer(df: pd.DataFrame, diameter: float) -> pd.DataFrame:
+    """The beads the camera sees: centres within one mean diameter of the front plate (y_gap < d).
+
+    A disc2d table (no ``y_gap``) is all front layer."""
+    if "y_gap" not in df:
+        return df
+    return df[df["y_gap"].to_numpy() < diameter]
 
 
 def read_trajectories(path) -> tuple[pd.DataFrame, dict]:
@@ -141,7 +157,8 @@ def read_trajectories(path) -> tuple[pd.DataFrame, dict]:
         return df, meta
     tab = pq.read_table(path)
     meta = json.loads(tab.schema.metadata[b"heapseg_dem"].decode())
-    df = tab.select(["frame", "id", "x_m", "y_m", "d_m", "light"]).to_pandas()
+    cols = ["frame", "id", "x_m", "y_m", "d_m", "light"] + (["y_gap"] if "y_gap" in tab.schema.names else [])
+    df = tab.select(cols).to_pandas()
     return df, meta
 
 
@@ -311,6 +328,7 @@ def _px_table(df: pd.DataFrame, setup: DemSetup, surf: dict, geo: HeapGeometry, 
     xp, yp = cam.to_px(df["x_m"].to_numpy(), df["y_m"].to_numpy())
     xs, zs = surface_coords(df["x_m"].to_numpy(), df["y_m"].to_numpy(), df["frame"].to_numpy(), surf, geo)
     px = setup.px_size
+    gap = {"y_gap": df["y_gap"].to_numpy()} if "y_gap" in df else {}
     return pd.DataFrame({
         "frame": df["frame"].to_numpy(np.int32), "id": df["id"].to_numpy(np.int32),
         "x": xp.astype(np.float32), "y": yp.astype(np.float32),
@@ -319,7 +337,16 @@ def _px_table(df: pd.DataFrame, setup: DemSetup, surf: dict, geo: HeapGeometry, 
         "xs": (xs / px).astype(np.float32), "zs": (zs / px).astype(np.float32),
         "flowing": (zs > -kin["delta"]).astype(np.int8),
         "x_m": df["x_m"].to_numpy(), "y_m": df["y_m"].to_numpy(), "d_m": df["d_m"].to_numpy(np.float32),
-        "light": df["light"].to_numpy(bool)})
+        "light": df["light"].to_numpy(bool), **gap})
+
+
+def _gap_averaged(df: pd.DataFrame, geo: HeapGeometry) -> dict:
+    """The §3 truth of all beads across the gap (a quasi2d heap; the camera's is the front layer's)."""
+    T = _truth_tables(df, geo)
+    kin, diff, seg = T["kinematics"], T["diffusion"], T["segregation"]
+    return {"definition": "the truth of every bead across the gap (the video's is the front layer's, y_gap < d)",
+            "kinematics": kin, "D": diff["D"], "S_D": seg["S_D"], "S_D_light": seg["S_D_light"],
+            "S_D_heavy": seg["S_D_heavy"], "alpha_deg": T["surface"]["alpha_deg"]}
 
 
 def _write_folder(tmp: Path, df: pd.DataFrame, setup: DemSetup, meta: dict, progress: bool = True,
@@ -327,6 +354,7 @@ def _write_folder(tmp: Path, df: pd.DataFrame, setup: DemSetup, meta: dict, prog
     """Truth, video, stills, trajectories, truth.json and experiment.toml into ``tmp``."""
     t0 = time.perf_counter()
     geo = HeapGeometry(meta["width"], meta["diameter"], meta["x0"], meta["frame_dt"])
+    full, df = df, front_layer(df, geo.d)           # the camera sees the front layer only
     T = _truth_tables(df, geo)
     t_truth = time.perf_counter() - t0
     surf, kin = T["surface"], T["kinematics"]
@@ -379,13 +407,20 @@ def _write_folder(tmp: Path, df: pd.DataFrame, setup: DemSetup, meta: dict, prog
         "pe": 2 * kin["q"] * kin["delta"] / (diff["D"] * kin["L"]),
         "lam": seg["S_D"] * kin["L"] / kin["delta"] ** 2,
     }
+    if "y_gap" in full:
+        dem["engine"] = "LAMMPS (pair granular hooke + linear_history, spheres between frictional plates)"
+        dem["front_layer"] = {"definition": "beads with centres within d of the front plate (y_gap < d): "
+                                            "what the video shows and the 'video' truth describes",
+                              "n_per_frame": float(df.groupby("frame").size().mean()),
+                              "n_all_per_frame": float(full.groupby("frame").size().mean())}
+        dem["gap_averaged"] = _gap_averaged(full, geo)
     truth = {"video": vtruth, "deposit": dtruth, "dem": dem}
     write_json(tmp / "truth.json", truth)
     write_json(tmp / "dem_kinematics.json", dem_kinematics(truth))
     seg["points"].to_csv(tmp / "dem_segregation_points.csv", index=False)
     T["field"].to_csv(tmp / "dem_field.csv", index=False)
     if write_parquet:
-        tab = pa.Table.from_pandas(_px_table(df, setup, surf, geo, cam, kin), preserve_index=False)
+        tab = pa.Table.from_pandas(_px_table(full, setup, surf, geo, cam, kin), preserve_index=False)
         tab = tab.replace_schema_metadata({**(tab.schema.metadata or {}),
                                            b"heapseg_dem": json.dumps(meta).encode()})
         pq.write_table(tab, tmp / "trajectories.parquet", compression="zstd")
@@ -410,24 +445,68 @@ def run_meta(setup: DemSetup, run) -> dict:
             "runtime": {"dem_s": run.runtime_s, "n_steps": run.n_steps, "particle_steps": run.particle_steps,
                         "particle_steps_per_s": run.particle_steps / max(run.runtime_s, 1e-9),
                         "n_inserted": run.n_inserted, "n_final": int(run.frames[-1]["id"].size),
-                        "lammps_version": run.lammps_version}}
+                        "lammps_version": run.lammps_version, "ranks": run.nprocs}}
+
+
+def geometry_options(geometry: str, diameter: float, width: float | None, gap: float) -> dict:
+    """DemSetup fields of a geometry from SI options (the CLI's --geometry, --diameter, --width, --gap).
+
+    quasi2d: the paper's set-up (§2a): W = 0.5 m, the feed over W'_F = 0.06 m, the bottom at
+    16 deg, the bed pre-packed below a 20 deg surface (repose 18-21 deg).
+    """
+    if geometry == "disc2d":
+        width_d = 60.0 if width is None else width / diameter
+        return {"geometry": "disc2d", "diameter": diameter, "width_d": width_d,
+                "feed_d": min(6.0, 0.3 * width_d)}
+    width = 0.5 if width is None else width
+    width_d = width / diameter
+    feed_d = min(0.06 / diameter, 0.2 * width_d)
+    height_d = 12.0 + width_d * (math.tan(math.radians(16.0)) + math.tan(math.radians(22.0))) + 30.0
+    return {"geometry": "quasi2d", "diameter": diameter, "gap": gap, "width_d": width_d, "feed_d": feed_d,
+            "base_angle_deg": 16.0, "init_angle_deg": 20.0, "bed_d": 4.0, "height_d": height_d}
+
+
+def staging_dir(out) -> Path:
+    """Where a quasi2d run keeps its restart files until the folder is written (``OUT/.dem-staging``)."""
+    return Path(out) / ".dem-staging"
 
 
 def write_dem_experiment(out, setup: DemSetup | None = None, progress: bool = True,
-                         npz: str | Path | None = None) -> dict:
+                         npz: str | Path | None = None, resume: bool = False,
+                         restart_every: int = 20000) -> dict | None:
     """Run the DEM and write the experiment folder ``out`` (atomically); returns the truth.
 
-    ``npz``: also write the compact test copy of the trajectories there.
+    ``npz``: also write the compact test copy of the trajectories there.  A quasi2d heap
+    writes restart files into :func:`staging_dir` (removed once the folder is written) and,
+    with ``resume``, continues from them.  Under MPI only rank 0 writes; the others return None.
     """
     setup = setup or DemSetup()
     load_lammps()              # fail early, with the install hint
-    run = simulate(setup.params, progress=progress)
+    if setup.geometry == "quasi2d":
+        staging = staging_dir(out)
+        run = simulate_quasi2d(setup.params, progress=progress, staging=staging, resume=resume,
+                               restart_every=restart_every)
+        if run.rank != 0:
+            run.finish()
+            return None
+        try:
+            return _write_run(out, setup, run, npz, staging, progress)
+        finally:
+            run.finish()
+    elif resume:
+        raise InputError("--resume needs --geometry quasi2d (the disc heap writes no restart files)")
+    return _write_run(out, setup, simulate(setup.params, progress=progress), npz, None, progress)
+
+
+def _write_run(out, setup: DemSetup, run, npz, staging, progress: bool) -> dict:
     df = trajectories_table(run)
     meta = run_meta(setup, run)
     if npz is not None:
         write_npz(npz, df, meta)
     with output_dir(out) as tmp:
         truth = _write_folder(tmp, df, setup, meta, progress=progress)
+    if staging is not None:
+        shutil.rmtree(staging, ignore_errors=True)
     return truth
 
 

@@ -290,6 +290,20 @@ class DemRun:
     n_owed: float = 0.0
     lammps_version: int = 0
     log: list = field(default_factory=list)
+    rank: int = 0          # MPI rank of this process (only rank 0 writes)
+    nprocs: int = 1
+    lmp: object = field(default=None, repr=False)    # an MPI run's LAMMPS, open until finish()
+
+    def finish(self) -> None:
+        """Under MPI: wait for every rank (rank 0 has written its files), then close LAMMPS and MPI.
+
+        A rank that exits while rank 0 is still writing makes the launcher end the job."""
+        if self.lmp is None:
+            return
+        self.lmp.command("run 0 post no")       # collective: the barrier
+        self.lmp.close()
+        self.lmp.finalize()
+        self.lmp = None
 
 
 def _setup_commands(p: DemParams) -> list[str]:
