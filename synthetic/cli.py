@@ -256,7 +256,8 @@ writes DIR/deposit.png heavy_ref.png light_ref.png video.avi|video.tiff|video/ t
 def _add_dem(sub):
     e = sub.add_parser("dem", help="DEM heap (LAMMPS) rendered as an experiment folder with truth",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
-                       description="A quasi-2D bounded heap of discs simulated in LAMMPS with the paper's contact "
+                       description="A bounded heap (2D discs, or with --geometry quasi2d the paper's spheres between "
+                                   "two plates) simulated in LAMMPS with the paper's contact "
                                    "model (section 2a: linear spring-dashpot, linear tangential spring with Coulomb "
                                    "friction, t_c = 1 ms, e = 0.9, mu = 0.2, dt = t_c/40, +-10 % diameters, d = 3 mm, "
                                    "width 60 d), fed at the left until the flow is steady, then filmed: trajectories, "
@@ -306,6 +307,8 @@ def _dem(args):
     from .dem_quasi2d import relaunch_under_mpi
 
     if args.np > 1:
+        if args.geometry != "quasi2d":
+            raise InputError("--np needs --geometry quasi2d (the disc heap runs serially)")
         return relaunch_under_mpi(args.np)
     setup = DemSetup(density_ratio=args.density_ratio, feed_rate=args.feed_rate, c0=args.c0,
                      seconds=args.seconds, spinup=args.spinup, fps=args.fps, seed=args.seed,

@@ -350,6 +350,8 @@ class _Heap:
         self.lmp = lmp_cls(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
         if not self.lmp.has_package("GRANULAR"):
             raise InputError("this LAMMPS build has no GRANULAR package")
+        if int(self.lmp.extract_setting("world_size")) > 1:
+            raise InputError("the disc heap runs serially; under mpirun use --geometry quasi2d")
         self.lmp.commands_list(_setup_commands(p))
         self.next_id = 1
         self.light_of = {}       # id -> bool (mobile beads)

@@ -27,8 +27,11 @@ Restart
 Every ``restart_every`` steps the driver writes ``write_restart`` plus its own
 state (the feed's owed beads, the gate, the random generator, the frames already
 recorded) into a staging folder; :func:`simulate_quasi2d` with ``resume=True``
-continues from it.  The tangential contact history survives (it is in the restart
-file); the wall contacts' history restarts from zero (a one-step disturbance).
+continues from it: the box, the atoms and their diameters and masses come from
+the restart file, the fixes are defined again with the same IDs and the pair
+coefficients issued again.  Whether LAMMPS carries the contacts' tangential
+history across the resume has not been checked here; the tests check that a
+resumed run feeds the beads the uninterrupted one feeds.
 """
 
 from __future__ import annotations
