@@ -36,6 +36,7 @@ resumed run feeds the beads the uninterrupted one feeds.
 
 from __future__ import annotations
 
+import ctypes
 import json
 import math
 import os
@@ -53,8 +54,8 @@ from .dem_lammps import G, DemRun, load_lammps, mpirun_path
 __all__ = ["relaunch_under_mpi", "under_mpi", "setup_commands_quasi2d", "SlabHeap", "simulate_quasi2d", "Progress"]
 
 _STATE = "driver_state.json"
-_FRAMES = "frames.npz"
-_RESTART = "heap.restart"
+_FRAMES = "frames_{:07d}.npz"      # the frames recorded since the previous restart, from frame {}
+_RESTART = "heap_{:09d}.restart"   # LAMMPS restart at step k; the state names the one to read
 
 
 def setup_commands_quasi2d(p, restart: str | None = None) -> list[str]:
@@ -107,6 +108,7 @@ class SlabHeap:
         if restart is not None:
             self.lmp.commands_list(["group base type 3", "fix freeze base freeze"])
         self.next_id, self.y_gate, self.owed, self.n_inserted, self.particle_steps = 1, 0.0, 0.0, 0, 0.0
+        self.n_saved = 0          # frames already in the staging folder
 
     # --- atoms ------------------------------------------------------------------------
     def add(self, pos: np.ndarray, diam, typ, vel=(0.0, 0.0, 0.0)):
@@ -126,8 +128,6 @@ class SlabHeap:
         self._scatter(ids, "rmass", rho * math.pi / 6 * diam ** 3)
 
     def _scatter(self, ids, name, values):
-        import ctypes  # lazy: only the scatter needs the C arrays
-
         n = len(ids)
         self.lmp.scatter_atoms_subset(name, 1, 1, n, (ctypes.c_int * n)(*ids),
                                       (ctypes.c_double * n)(*map(float, values)))
@@ -246,19 +246,24 @@ class SlabHeap:
     def save(self, folder: Path, k: int, frames: list):
         """``write_restart`` plus the driver's state: a killed run resumes at frame ``k``."""
         folder.mkdir(parents=True, exist_ok=True)
-        self.lmp.command(f"write_restart {folder / _RESTART}")
+        name = _RESTART.format(k)
+        self.lmp.command(f"write_restart {folder / name}")
         if self.rank != 0:
             return
-        st = {"k": k, "next_id": self.next_id, "y_gate": self.y_gate, "owed": self.owed,
+        st = {"k": k, "restart": name, "next_id": self.next_id, "y_gate": self.y_gate, "owed": self.owed,
               "n_inserted": self.n_inserted, "particle_steps": self.particle_steps,
               "rng": self.rng.bit_generator.state, "n_frames": len(frames)}
-        if frames:
-            np.savez(folder / (_FRAMES + ".tmp.npz"), **{f"{key}_{i}": fr[key] for i, fr in enumerate(frames)
-                                                     for key in fr})
-            Path(folder / (_FRAMES + ".tmp.npz")).replace(folder / _FRAMES)
+        if len(frames) > self.n_saved:     # only the new frames: a long run does not rewrite its past
+            np.savez(folder / "frames.tmp.npz", **{f"{key}_{i}": fr[key] for i, fr in
+                                                   enumerate(frames[self.n_saved:]) for key in fr})
+            (folder / "frames.tmp.npz").replace(folder / _FRAMES.format(self.n_saved))
+            self.n_saved = len(frames)
         tmp = folder / (_STATE + ".tmp")
         tmp.write_text(json.dumps(st))
-        tmp.replace(folder / _STATE)
+        tmp.replace(folder / _STATE)          # the state and its restart change together
+        for old in folder.glob("heap_*.restart"):
+            if old.name != name:
+                old.unlink()
 
     def load(self, folder: Path) -> tuple[int, list]:
         st = json.loads((folder / _STATE).read_text())
@@ -266,11 +271,14 @@ class SlabHeap:
         self.n_inserted, self.particle_steps = st["n_inserted"], st["particle_steps"]
         self.rng.bit_generator.state = st["rng"]
         frames = []
-        if st["n_frames"]:
-            z = np.load(folder / _FRAMES)
-            keys = ("t", "id", "x", "y", "z", "d", "light")
-            frames = [{key: (float(z[f"{key}_{i}"]) if key == "t" else z[f"{key}_{i}"]) for key in keys}
-                      for i in range(st["n_frames"])]
+        keys = ("t", "id", "x", "y", "z", "d", "light")
+        while len(frames) < st["n_frames"]:
+            z = np.load(folder / _FRAMES.format(len(frames)))
+            n = len({k.rsplit("_", 1)[1] for k in z.files})
+            frames += [{key: (float(z[f"{key}_{i}"]) if key == "t" else z[f"{key}_{i}"]) for key in keys}
+                       for i in range(n)]
+        del frames[st["n_frames"]:]        # frames saved after this state (a kill between the two writes)
+        self.n_saved = len(frames)
         return int(st["k"]), frames
 
 
@@ -340,7 +348,10 @@ def simulate_quasi2d(p, progress: bool = True, staging: Path | None = None, resu
     can_resume = resume and staging is not None and (Path(staging) / _STATE).is_file()
     if resume and not can_resume:
         raise InputError(f"--resume: no restart files in {staging}")
-    heap = SlabHeap(p, restart=str(Path(staging) / _RESTART) if can_resume else None)
+    restart = None
+    if can_resume:
+        restart = str(Path(staging) / json.loads((Path(staging) / _STATE).read_text())["restart"])
+    heap = SlabHeap(p, restart=restart)
     k, frames = heap.load(Path(staging)) if can_resume else (0, [])
     if not can_resume:
         heap.build()

@@ -137,7 +137,7 @@ def test_resume_continues_a_killed_run(tmp_path, small):
     short = type(p)(**{**p.__dict__, "spinup": 0.12, "seconds": p.frame_dt})
     simulate_quasi2d(short, progress=False, staging=staging, restart_every=4000)
     st = json.loads((staging / "driver_state.json").read_text())
-    assert st["k"] * p.frame_steps == 4000 and (staging / "heap.restart").is_file()
+    assert st["k"] * p.frame_steps == 4000 and (staging / st["restart"]).is_file()
     truth = write_dem_experiment(out, setup, progress=False, resume=True, restart_every=4000)
     rt = truth["dem"]["runtime"]
     assert abs(rt["n_inserted"] - p.bead_rate * (p.spinup + p.seconds)) <= 2
