@@ -46,7 +46,32 @@ def diffusion(tracks: pd.DataFrame, field_w: pd.DataFrame | None, d: float, delt
     with enough pairs, the plateau was not reached: the value is a lower bound and a
     one-line warning says so (see :func:`layer_diffusion`).
 
-    Returns ``(summary, by_depth)`` as :func:`layer_diffusion`.
+    Parameters
+    ----------
+    tracks : DataFrame
+        ``frame, particle, xs, zs`` (+ ``species``) in the rising surface frame.
+    field_w : DataFrame, optional
+        The binned velocity field, for the shear rate of each slab.
+    d : float
+        Particle diameter, length unit of the tracks.
+    delta, k : float
+        Layer depth and the exponential profile's k (eq. 3.1).
+    dt : float
+        Time of one frame.
+    bins : Bins
+        Bin sizes, diameters.
+    max_lag : int, optional
+        Longest lag, frames.
+    min_n : int
+        Fewest pairs a start group needs.
+    x_range : (float, float), optional
+        Streamwise range of the bins (default: the tracks' extent).
+
+    Returns
+    -------
+    summary : dict
+    by_depth : DataFrame
+        As :func:`layer_diffusion`.
     """
     if x_range is None:
         xs = tracks["xs"].to_numpy(float)
@@ -85,7 +110,25 @@ def plateau_window(t, msd, tol: float = 0.1, H=None):
     ``H`` (default ``2 t``) is the time the MSD is linear in when diffusive; slopes are
     ``d<ΔZ²>/dH``.
 
-    Returns ``(i0, i1, reached, local_slopes)``: the window is ``t[i0:i1]``.
+    Parameters
+    ----------
+    t : ndarray
+        Lags.
+    msd : ndarray
+        ``<ΔZ²>`` at each lag.
+    tol : float
+        Relative fall of the local slope that ends the curve.
+    H : ndarray, optional
+        The time the MSD is linear in (default ``2 t``).
+
+    Returns
+    -------
+    i0, i1 : int
+        The window is ``t[i0:i1]``.
+    reached : bool
+        Whether the plateau was reached.
+    local_slopes : ndarray
+        ``d<ΔZ²>/dH`` per lag.
     """
     t = np.asarray(t, float)
     msd = np.asarray(msd, float)

@@ -30,7 +30,7 @@ class GeometryWarning(HeapsegWarning):
 
 
 def surface_level(acc: "FieldAccumulator") -> dict:
-    """Where z = 0 is, from the tracked grains themselves (issue 11, item 5).
+    """Where z = 0 is, from the tracked grains themselves.
 
     The paper's z = 0 is the free surface, the top of the top layer of grains.  The
     centres of the top layer sit half a diameter below it; the detected ones are moved by
@@ -44,8 +44,16 @@ def surface_level(acc: "FieldAccumulator") -> dict:
     offset is ``edge + d/2`` (zero when its detected top layer sits where it should).  Both species' top layers lie at the same height, so this calibrates each
     species' centroid offset normal to the surface on the flowing layer itself.
 
-    Returns ``{"offset": count-weighted mean offset, "by_species": {code: offset},
-    "counts": {code: n}}`` in the length unit of the tracks (offsets NaN without data).
+    Parameters
+    ----------
+    acc : FieldAccumulator
+        With its histogram of detected heights filled.
+
+    Returns
+    -------
+    dict
+        ``{"offset": count-weighted mean offset, "by_species": {code: offset}, "counts":
+        {code: n}}`` in the length unit of the tracks (offsets NaN without data).
     """
     d = acc.d
     zc = 0.5 * (acc.he[:-1] + acc.he[1:])
@@ -132,7 +140,19 @@ _HEADLINE = ("delta", "k", "us_inlet", "us_slope", "L", "q", "D", "D_err", "rise
 
 
 def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinematics:
-    """All of §3 from filled accumulators."""
+    """All of §3 from filled accumulators: the fields, profiles, δ, k, q, rise check and D.
+
+    Parameters
+    ----------
+    acc : FieldAccumulator
+        Filled with :meth:`~FieldAccumulator.add` and :meth:`~FieldAccumulator.add_residual`.
+    bins : Bins, optional
+        Bin sizes (default the accumulator's).
+
+    Returns
+    -------
+    Kinematics
+    """
     d = acc.d
     bins = bins or acc.bins
     if acc.n_disp == 0:

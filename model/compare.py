@@ -362,9 +362,35 @@ def kinematics_dict(kinematics) -> dict:
 class Comparison:
     """A measured deposit against the model built from the kinematics (paper Fig. 10).
 
-    ``inputs`` holds every input of the prediction with its value, unit and source
-    (``measured``, ``given``, ``eq. 3.4``, ``default``); ``table`` is the deposit at the
-    measured x with the theory beside it; ``solution`` the model's :class:`Solution`.
+    Attributes
+    ----------
+    pe, lam, c0 : float
+        The Péclet number, Λ and the feed's light fraction the prediction used.
+    rms, max_abs, bias : float
+        Root-mean-square, largest and mean difference of the deposit from the theory.
+    n_points : int
+        Deposit points compared.
+    theory_min, data_min : dict
+        Where the theory's and the data's light fraction is least.
+    units : str
+        Units of the inputs.
+    inputs : dict
+        Every input of the prediction with its value, unit and source (``measured``,
+        ``given``, ``eq. 3.4``, ``default``).
+    kinematics_model : str
+        The velocity profile used (``exponential``, ``measured``).
+    table : DataFrame
+        The deposit at the measured x with the theory beside it.
+    solution : Solution
+        The model's solution.
+    deposit : DataFrame
+        The measured deposit.
+    deposit_source, kinematics_source : str
+        Where the deposit and the kinematics came from.
+    conversion : str, optional
+        How lengths were converted, when they were.
+    units_note : str
+        A note on units shown with the results.
     """
 
     pe: float

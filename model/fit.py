@@ -215,10 +215,17 @@ def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> 
 class Fit:
     """Least-squares Lambda (and Pe) of a deposit profile, with 95 % intervals.
 
-    ``result`` is :func:`fit_deposit`'s dict plus ``sd`` (S_D = Lambda delta^2 / L when
-    delta and L are known) as ``fit.json`` holds it; ``inputs`` the fixed inputs
-    (``c0``, ``k``, ``delta``, ``L``, ``pe`` when fixed) with their sources;
-    ``solution`` the model at the optimum.
+    Attributes
+    ----------
+    result : dict
+        :func:`fit_deposit`'s dict plus ``sd`` (S_D = Λ δ²/L when δ and L are known), as
+        ``fit.json`` holds it; its entries are attributes too (``fit.pe``, ``fit.lam``, ...).
+    inputs : dict
+        The fixed inputs (``c0``, ``k``, ``delta``, ``L``, ``pe`` when fixed) with their sources.
+    solution : Solution
+        The model at the optimum.
+    deposit : DataFrame
+        The deposit fitted.
     """
 
     result: dict

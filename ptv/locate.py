@@ -125,7 +125,8 @@ def _locate_params(diameter_px, options: dict) -> tuple[LocateParams, dict]:
 def locate_frame(img: np.ndarray, diameter_px, background: np.ndarray | None = None,
                  crop: tuple | None = None, mask: np.ndarray | None = None,
                  strips: list | None = None, **options) -> pd.DataFrame:
-    """Locate particles in one grey frame, in trackpy's style:
+    """Locate particles in one grey frame, in trackpy's style.
+
     ``locate_frame(img, 11, polarity="any", separation=8)``.
 
     Parameters

@@ -200,6 +200,16 @@ def detection_probability(tracks: pd.DataFrame) -> dict:
     ratio ``p_l / p_h`` corrects the concentration.  Without linker memory there
     are no gaps and both are 1 (no correction): then give the feed concentration
     to :func:`measure_segregation` (``c_feed``) for the inlet-flux calibration.
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        ``particle, frame, species`` (+ ``species_conf``).
+
+    Returns
+    -------
+    dict
+        ``{"light": p_l, "heavy": p_h}``.
     """
     tracks = _check_tracks(tracks)
     sp = track_label(tracks)
@@ -256,6 +266,18 @@ def correlation_time(tracks: pd.DataFrame, max_lag: int = 80) -> float:
     mean velocities within a slab), is fitted by ``C(2) e^{-(m-2)/τ}`` (an
     Ornstein-Uhlenbeck velocity) over the lags where it exceeds a fifth of ``C(2)``.
     0 when ``C(2)`` is not above its sampling error (fresh steps).
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        ``particle, frame, zs`` (+ ``species``).
+    max_lag : int
+        Longest lag of the autocovariance, frames.
+
+    Returns
+    -------
+    float
+        τ in frames (0 for fresh steps).
     """
     cols = ["particle", "frame", "zs"] + (["species"] if "species" in tracks.columns else [])
     t = tracks[cols].dropna(subset=["particle", "frame", "zs"]).sort_values(["particle", "frame"], kind="stable")
@@ -739,10 +761,21 @@ def measure_segregation(tracks: pd.DataFrame, kin, *, dt: float = 1.0,
 def asymmetry_curve(result: SegregationResult, edges=(0.05, 0.25, 0.45, 0.65, 0.85, 0.95)) -> pd.DataFrame:
     """Local slope ``w_s,i / (gamma_dot (1 - c_i))`` in classes of ``1 - c_i`` (Figure 13).
 
-    Returns one row per species and class: ``species, one_minus_c`` (class centre),
-    ``slope`` (WLS through the origin of the bins in the class), ``slope_se`` and
-    ``n_bins``.  A heavy slope that grows in magnitude with ``1 - c_h`` (heavy
-    among many light) faster than the light one is the asymmetry of §4c.
+    A heavy slope that grows in magnitude with ``1 - c_h`` (heavy among many light) faster
+    than the light one is the asymmetry of §4c.
+
+    Parameters
+    ----------
+    result : SegregationResult
+        From :func:`measure_segregation`.
+    edges : sequence of float
+        Class edges of ``1 - c_i``.
+
+    Returns
+    -------
+    DataFrame
+        One row per species and class: ``species, one_minus_c`` (class centre), ``slope``
+        (WLS through the origin of the bins in the class), ``slope_se`` and ``n_bins``.
     """
     b = result.bins[result.bins["used"]]
     edges = np.asarray(edges, float)
@@ -770,7 +803,21 @@ def asymmetry_curve(result: SegregationResult, edges=(0.05, 0.25, 0.45, 0.65, 0.
 
 
 def density_constant(sd: float, diameter: float, density_ratio: float) -> float:
-    """``C = S_D / (d ln R_D)`` (eq. 3.4); the paper finds 0.081."""
+    """``C = S_D / (d ln R_D)`` (eq. 3.4); the paper finds 0.081.
+
+    Parameters
+    ----------
+    sd : float
+        Segregation length scale S_D.
+    diameter : float
+        Particle diameter, same unit.
+    density_ratio : float
+        R_D = ρ_heavy / ρ_light (> 1).
+
+    Returns
+    -------
+    float
+    """
     d = check_positive(diameter, "diameter")
     rd = check_positive(density_ratio, "density ratio")
     if rd == 1.0:
@@ -779,7 +826,21 @@ def density_constant(sd: float, diameter: float, density_ratio: float) -> float:
 
 
 def summary_line(res: SegregationResult, units: str = "px,frame", C: float | None = None) -> str:
-    """One printable line: S_D per species, the combined value and its interval."""
+    """One printable line: S_D per species, the combined value and its interval.
+
+    Parameters
+    ----------
+    res : SegregationResult
+        From :func:`measure_segregation`.
+    units : str
+        ``"px,frame"`` or ``"m,s"``.
+    C : float, optional
+        The density constant of eq. 3.4, appended when given.
+
+    Returns
+    -------
+    str
+    """
     length = units.split(",")[0]
     scale, lu = (1e3, "mm") if length == "m" else (1.0, length)
     lo, hi = res.sd_ci
