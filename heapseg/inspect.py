@@ -342,9 +342,8 @@ def _video(res: InspectResult, vid, raw_video: dict, refs, out: Path, n_frames: 
     surf1, rise = surf0, 0.0
     if surf0 is not None and det0 is not None and det1 is not None:
         rise = -surface_offset_px(det1, det0)          # > 0: risen
-        n = surf0.normal
-        surf1 = Surface(surf0.x0 + rise * n[0], surf0.y0 + rise * n[1], surf0.x1 + rise * n[0],
-                        surf0.y1 + rise * n[1])
+        # moved vertically, as the tracker moves it (its points keep their columns in the frame)
+        surf1 = surf0.shifted(-rise / math.cos(surf0.alpha))
     res.facts.setdefault("video_last", {})["surface rise since the first frames"] = f"{rise:.1f} px"
     if det1 is not None:
         res.facts["video_last"]["detected repose angle"] = f"{det1.alpha_deg:.1f}°"
