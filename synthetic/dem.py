@@ -240,7 +240,11 @@ def _video_truth(T: dict, setup: DemSetup, geo: HeapGeometry, cam: Camera, n_fra
         "si": {"us_inlet": kin["us_inlet"], "us_slope": kin["us_slope"], "delta": kin["delta"], "L": kin["L"],
                "rise_velocity": kin["rise_velocity"], "vertical_rise": kin["vertical_rise"], "D": diff["D"],
                "S_D": seg["S_D"], "S_D_light": seg["S_D_light"], "S_D_heavy": seg["S_D_heavy"], "q": kin["q"],
-               "diameter": geo.d, "k": kin["k"], "alpha_deg": surf["alpha_deg"]},
+               "diameter": geo.d, "k": kin["k"], "alpha_deg": surf["alpha_deg"],
+               # independent definitions beside the ones above (dem_truth's module docstring)
+               "D_long_time": diff["D_long_time"], "memory_time_s": diff["memory_time"]["tau"] * geo.dt,
+               "S_D_drift": seg["S_D_drift"], "S_D_drift_light": seg["S_D_drift_light"],
+               "S_D_drift_heavy": seg["S_D_drift_heavy"], "delta_bar_inside_L": kin["delta_bar_inside_L"]},
         "definitions": {
             "surface": "top envelope (highest centre + d/2 per 2 d column), median about a line per frame; "
                        "one alpha for the window, height rising linearly (vertical_rise)",
@@ -250,6 +254,10 @@ def _video_truth(T: dict, setup: DemSetup, geo: HeapGeometry, cam: Camera, n_fra
             "S_D": "slopes of w_i - w against du/dz (1 - c_i) over bins, (|S_D,l| + |S_D,h|)/2; w_i from "
                    "displacements over 0.08 s (the drift; dem.segregation.by_lag has shorter lags)",
             "q": "v_r' L",
+            "D_long_time": "slope of a line fitted to the non-affine normal path's <dZ^2> over lags of 10-20 "
+                           "memory times (the velocity autocorrelation's integral time, memory_time_s)",
+            "S_D_drift": "as S_D, w_i from displacements over 6 memory times of the normal velocity",
+            "delta_bar_inside_L": "mean of delta(x) over the columns inside 0 < x < L",
         },
     }
 
@@ -372,6 +380,7 @@ def _write_folder(tmp: Path, df: pd.DataFrame, setup: DemSetup, meta: dict, prog
         "diffusion": {k: v for k, v in diff.items()},
         "segregation": {"S_D_light": seg["S_D_light"], "S_D_heavy": seg["S_D_heavy"], "S_D": seg["S_D"],
                         "lag_s": seg["lag_s"], "by_lag": seg["by_lag"],
+                        **{k: v for k, v in seg.items() if k.startswith("S_D_drift")},
                         "S_D_over_d": seg["S_D"] / geo.d,
                         "C": seg["S_D"] / (geo.d * math.log(setup.density_ratio)) if setup.density_ratio != 1 else None,
                         "n_points": int(len(seg["points"]))},

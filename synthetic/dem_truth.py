@@ -37,6 +37,16 @@ heap's geometry.  Everything is plain numpy/pandas:
   flux; at lags beyond the strain-correlation time they are the drift that the
   model separates from diffusion, and S_D levels off (about +35 % over one frame
   here).  The truth is the long-lag value (0.08 s); ``by_lag`` has the rest;
+* independent definitions recorded beside the ones above (which existing checks read):
+  the memory time tau of the normal velocity (``memory_time``: 1/2 + the sum of the
+  autocorrelation of the one-frame non-affine normal steps before its first zero
+  crossing, frames); ``D_long_time``, the slope of a line fitted to the same path's
+  <dZ^2> over lags of 10 to 20 memory times, where the path is diffusive whatever the
+  memory (the largest slope above can sit on the overshoot before the velocity
+  autocorrelation's negative lobe); ``S_D_drift`` (light and heavy), the slopes above
+  from displacements over 6 memory times, where only ~1/6 of the diffusive flux
+  survives; ``delta_bar_inside_L``, the mean of delta(x) over the columns inside
+  0 < x < L;
 * the deposit c_l(x): the light area fraction of the beads that left the flowing
   layer through z = -delta, by the streamwise position where they left.
 """
@@ -50,8 +60,9 @@ import pandas as pd
 
 from heapseg.errors import InputError
 
-__all__ = ["HeapGeometry", "fit_surface", "surface_coords", "kinematics_truth", "diffusion_truth", "path_diffusion",
-           "segregation_truth", "deposit_truth", "heap_truth"]
+__all__ = ["HeapGeometry", "fit_surface", "surface_coords", "kinematics_truth", "delta_bar_inside_L",
+           "diffusion_truth", "memory_time", "long_time_diffusion", "path_diffusion", "segregation_truth",
+           "S_D_drift", "deposit_truth", "heap_truth"]
 
 
 class HeapGeometry:
@@ -205,6 +216,7 @@ def kinematics_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, bin_x_d:
     sel = prof[(prof["x"] <= x_max * L)].dropna()
     b, a = np.polyfit(sel["x"], sel["u_s"], 1, w=np.sqrt(sel["n"]))
     delta_mean = float(np.average(sel["delta"], weights=sel["n"]))
+    delta_inside = delta_bar_inside_L(prof, L, bin_x_d * d)
     # k from the collapse ln(u/u_s) = k z/delta over -delta < z < 0 (eq. 3.1)
     m = field.merge(prof[["x", "u_s"]], on="x")
     m = m[(m["n"] >= 20) & (m["x"] <= x_max * L) & (m["z"] > -delta_mean) & (m["u"] > 0)]
@@ -213,12 +225,23 @@ def kinematics_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, bin_x_d:
     summary = {
         "us_inlet": float(a), "us_slope": float(b), "L_us_zero": float(-a / b) if b < 0 else None,
         "delta": delta_mean, "k": k, "L": L, "rise_velocity": vr_n,
+        "delta_bar_inside_L": delta_inside,
+        "delta_bar_inside_L_definition": "mean of delta(x) (u = 0.1 u_s) over the columns lying wholly inside "
+                                         "0 < x < L, z = 0 on the top of the beads",
         "vertical_rise": surf["vertical_rise"], "q": vr_n * L,
         "q_inlet_integral": float(np.interp(0.0, prof["x"], prof["q_x"])),
         "alpha_deg": surf["alpha_deg"],
         "us_rms_rel_to_linear": float(np.sqrt(np.mean((sel["u_s"] - (a + b * sel["x"])) ** 2)) / a),
     }
     return summary, field, prof
+
+
+def delta_bar_inside_L(prof: pd.DataFrame, L: float, dx_col: float) -> float:
+    """delta-bar over the layer 0 < x < L: the plain mean of delta(x) over the columns of width
+    ``dx_col`` lying wholly short of L (the column at the wall, where u_s -> 0, left out); NaN
+    without such a column.  ``prof``: the per-column profile of ``kinematics_truth``."""
+    whole = prof[(prof["x"] > 0) & (prof["x"] + 0.5 * dx_col <= L)].dropna(subset=["delta"])
+    return float(whole["delta"].mean()) if len(whole) else float("nan")
 
 
 def diffusion_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict, field: pd.DataFrame,
@@ -279,6 +302,7 @@ def diffusion_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict
     path = path_diffusion(traj, surf, geo, delta, path_lags, x_max * L,
                           slabs=list(zip(slabs[:-1], slabs[1:])))
     D = path["D"]
+    longt = long_time_diffusion(traj, surf, geo, delta, x_max * L, nfr)
     # gamma_dot per slab: du/dz of the x-averaged binned profile
     fl = field[(field["n"] >= 20) & (field["x"] <= x_max * L)]
     prof = fl.groupby("z").apply(lambda g: np.average(g["u"], weights=g["n"]), include_groups=False).sort_index()
@@ -299,17 +323,42 @@ def diffusion_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict
             "msd": [[float(a), float(b)] for a, b in zip(lag_s, msd)],
             "msd_over_2t": ratio.tolist(), "definition_ratio": "plateau of <dZ^2>/(2 dt) of the displacement "
             "about its start bin's mean: mean over the lags within 5 % of its maximum, lags up to 0.3 s",
-            "by_depth": rows}
+            "by_depth": rows, **longt}
 
 
-def path_diffusion(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, delta: float, lags, x_max_m: float,
-                   slabs=None, bin_x_d: float = 4.0, bin_z_d: float = 0.5, min_pairs: int = 500) -> dict:
-    """D from the non-affine normal path (see the module docstring): ``{"D", "msd", "by_slab"}``.
+def long_time_diffusion(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, delta: float, x_max_m: float,
+                        nfr: int, window_memory_times=(10.0, 20.0)) -> dict:
+    """The long-time D: the slope of the non-affine path's <dZ^2> fitted over lags of 10 to 20
+    memory times (``memory_time``), where the path is diffusive whatever the memory.
 
-    ``msd``: ``[lag_s, <dZ^2>, pairs]`` rows of the interior starts; ``by_slab``: per depth
-    slab ``[lo, hi)`` of ``slabs`` (start heights), its D (NaN without two lags of pairs).
+    Its own window (no rule of heapseg.kinematics).  Returns the keys ``D_long_time``,
+    ``D_long_time_window`` (frames), ``D_long_time_window_s`` (the lags that had pairs),
+    ``msd_path_long_time``, ``memory_time`` (without the autocorrelation) and ``vacf``.
     """
-    d, dt = geo.d, geo.dt
+    dt = geo.dt
+    R = _residual_steps(traj, surf, geo, delta)
+    mem = memory_time(traj, surf, geo, delta, x_max_m, R=R)
+    m1 = max(2, int(math.ceil(window_memory_times[0] * mem["tau"])))
+    m2 = min(max(m1 + 1, int(math.ceil(window_memory_times[1] * mem["tau"]))), nfr - 1)
+    path_lags = sorted({max(1, int(round(v))) for v in np.geomspace(1, max(2, m1), 8)}
+                       | {int(round(v)) for v in np.linspace(m1, max(m2, m1 + 1), 8)})
+    path = path_diffusion(traj, surf, geo, delta, path_lags, x_max_m, window=(m1, m2), R=R)
+    reached = [r_[0] for r_ in path["msd"] if m1 * dt - 1e-12 <= r_[0] <= m2 * dt + 1e-12]
+    return {"D_long_time": path["D"], "D_long_time_window": [m1, m2],
+            "D_long_time_window_s": [min(reached), max(reached)] if reached else None,
+            "msd_path_long_time": path["msd"],
+            "memory_time": {k: v for k, v in mem.items() if k != "vacf"}, "vacf": mem["vacf"],
+            "definition_long_time": ("slope of a line fitted to the mean-square non-affine normal path over lags "
+                                     "of 10 to 20 memory times (memory_time: the velocity autocorrelation's "
+                                     "integral time)")}
+
+
+def _residual_steps(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, delta: float,
+                    bin_x_d: float = 4.0, bin_z_d: float = 0.5) -> dict:
+    """Per bead and frame: the non-affine normal step (the step minus its species' mean step in
+    its (x, z) bin), the running path of those steps, and which frames belong to one stay in
+    the flowing layer (``ends``: a path ends when the bead leaves the layer)."""
+    d = geo.d
     t = traj[["frame", "id", "x", "y", "light"]].sort_values(["id", "frame"])
     fr, ids = t["frame"].to_numpy(np.int64), t["id"].to_numpy(np.int64)
     xs, zs = surface_coords(t["x"].to_numpy(), t["y"].to_numpy(), fr, surf, geo)
@@ -323,28 +372,90 @@ def path_diffusion(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, delta: flo
            + t["light"].to_numpy(bool).astype(np.int64))
     mean = pd.Series(dn[ok]).groupby(key[ok]).mean()
     r = np.where(ok, dn - mean.reindex(key).fillna(0.0).to_numpy(), 0.0)
-    cum = np.r_[0.0, np.cumsum(r)[:-1]]
-    ends = np.r_[0, np.cumsum(~ok)[:-1]]          # a path ends when the bead leaves the layer
-    kf = ids * (int(fr.max()) + 10) + fr
-    start = (xs < x_max_m) & in_layer
+    return {"xs": xs, "zs": zs, "ok": ok, "in_layer": in_layer, "r": r,
+            "cum": np.r_[0.0, np.cumsum(r)[:-1]], "ends": np.r_[0, np.cumsum(~ok)[:-1]],
+            "kf": ids * (int(fr.max()) + 10) + fr}
+
+
+def _pairs(R: dict, mask, lag: int):
+    """Indices ``(i, j)`` of the frames ``lag`` apart on one bead's stay in the layer, i in ``mask``."""
+    kf = R["kf"]
+    j = np.minimum(np.searchsorted(kf, kf + lag), len(kf) - 1)
+    good = mask & (kf[j] == kf + lag) & (R["ends"][j] == R["ends"])
+    return np.nonzero(good)[0], j[good]
+
+
+def memory_time(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, delta: float, x_max_m: float,
+                max_lag: int = 80, min_pairs: int = 500, R: dict | None = None) -> dict:
+    """Correlation time of the non-affine normal velocity (frames), from its autocorrelation.
+
+    ``C(m) = <r_t r_t+m>`` of the one-frame non-affine normal steps ``r`` along the beads'
+    stays in the layer, starts in its interior (one d from its top and bottom) and x < x_max.
+    Returns the first zero crossing ``m0`` of C, the integral time
+    ``tau_int = 1/2 + sum_{1 <= m < m0} C(m)/C(0)`` (discrete Green-Kubo) and
+    ``tau = tau_int``, the memory time the long-lag rules below are set by (the zero crossing
+    is later -- C creeps to 0 through a long small tail -- and is recorded).
+    """
+    d = geo.d
+    R = R if R is not None else _residual_steps(traj, surf, geo, delta)
+    zs, xs = R["zs"], R["xs"]
+    mask = R["ok"] & (xs < x_max_m) & (zs > -delta + d) & (zs < -d)
+    C = []
+    for m in range(0, max_lag + 1):
+        i, j = _pairs(R, mask, m)
+        i, j = i[R["ok"][j]], j[R["ok"][j]]
+        if i.size < min_pairs:
+            break
+        C.append(float(np.mean(R["r"][i] * R["r"][j])))
+    C = np.asarray(C)
+    rho = C / C[0]
+    neg = np.nonzero(rho <= 0)[0]
+    m0 = int(neg[0]) if neg.size else len(rho)
+    tau_int = 0.5 + float(np.sum(rho[1:m0]))
+    return {"zero_crossing": m0, "tau_int": tau_int, "tau": float(tau_int),
+            "vacf": rho.tolist(), "zero_crossing_found": bool(neg.size),
+            "definition": "autocorrelation of the one-frame non-affine normal steps in the layer's interior; "
+                          "tau = 1/2 + sum of C(m)/C(0) before its first zero crossing, frames"}
+
+
+def path_diffusion(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, delta: float, lags, x_max_m: float,
+                   slabs=None, bin_x_d: float = 4.0, bin_z_d: float = 0.5, min_pairs: int = 500,
+                   window=None, R: dict | None = None) -> dict:
+    """D from the non-affine normal path (see the module docstring): ``{"D", "msd", "by_slab"}``.
+
+    ``msd``: ``[lag_s, <dZ^2>, pairs]`` rows of the interior starts; ``by_slab``: per depth
+    slab ``[lo, hi)`` of ``slabs`` (start heights), its D (NaN without two lags of pairs).
+    ``window`` (frames ``(m1, m2)``): D is the slope of a line ``<dZ^2> = 2 D dt + c`` fitted
+    over the lags inside it (weighted by pairs); without it, the largest slope between
+    consecutive lags (the former rule, kept for the record).
+    """
+    d, dt = geo.d, geo.dt
+    R = R if R is not None else _residual_steps(traj, surf, geo, delta, bin_x_d, bin_z_d)
+    xs, zs, cum = R["xs"], R["zs"], R["cum"]
+    start = (xs < x_max_m) & R["in_layer"]
     inner = start & (zs > -delta + d) & (zs < -d)
 
-    def slope_max(mask):
+    def slope(mask):
         rows = []
         for lag in lags:
-            j = np.minimum(np.searchsorted(kf, kf + lag), len(kf) - 1)
-            good = mask & (kf[j] == kf + lag) & (ends[j] == ends)
-            if good.sum() >= min_pairs:
+            i, j = _pairs(R, mask, lag)
+            if i.size >= min_pairs:
                 # the variance: paths that start near the bed and stay in the layer are the ones
                 # that went up (the others deposited), a mean that is not spread
-                rows.append([lag * dt, float(np.var(cum[j][good] - cum[good])), int(good.sum())])
+                rows.append([lag * dt, float(np.var(cum[j] - cum[i])), int(i.size)])
+        if window is not None:
+            w = [r_ for r_ in rows if window[0] * dt - 1e-12 <= r_[0] <= window[1] * dt + 1e-12]
+            if len(w) < 2:
+                return float("nan"), rows
+            t_, y_, n_ = (np.array(c, float) for c in zip(*w))
+            return float(np.polyfit(t_, y_, 1, w=np.sqrt(n_))[0] / 2.0), rows
         sl = [(b[1] - a_[1]) / (2.0 * (b[0] - a_[0])) for a_, b in zip(rows[:-1], rows[1:])]
         return (max(sl) if sl else float("nan")), rows
 
-    D, rows = slope_max(inner)
+    D, rows = slope(inner)
     by_slab = []
     for lo, hi in (slabs if slabs is not None else []):
-        by_slab.append(slope_max(start & (zs >= max(lo, -delta + 0.5 * d)) & (zs < hi))[0])
+        by_slab.append(slope(start & (zs >= max(lo, -delta + 0.5 * d)) & (zs < hi))[0])
     return {"D": D, "msd": rows, "by_slab": by_slab}
 
 
@@ -399,6 +510,24 @@ def segregation_truth(field: pd.DataFrame, traj: pd.DataFrame, surf: dict, geo: 
             "S_D": 0.5 * (abs(res["light"]) + abs(res["heavy"])), "points": pd.concat(table, ignore_index=True)}
 
 
+def S_D_drift(field: pd.DataFrame, traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict,
+              tau: float, nfr: int, memory_times: float = 6.0) -> dict:
+    """S_D of the drift: ``segregation_truth`` on displacements over ``memory_times`` memory
+    times of the normal velocity (``tau`` frames), light and heavy separately.
+
+    Binned at their start, displacements over m memory times keep only ~1/m of the diffusive
+    flux -D d(ln c_i)/dz that one-frame velocities hold (an AR(1) velocity: the sum forgets its
+    start after ~tau), so they are the drift of eq. 3.3 that eq. 4.2 separates from diffusion.
+    """
+    lag = max(1, min(int(math.ceil(memory_times * tau)), nfr // 3))
+    r = segregation_truth(field, traj, surf, geo, kin, lag=lag)
+    return {"S_D_drift": r["S_D"], "S_D_drift_light": r["S_D_light"], "S_D_drift_heavy": r["S_D_heavy"],
+            "S_D_drift_lag_s": lag * geo.dt, "S_D_drift_memory_times": lag / tau,
+            "S_D_drift_definition": "slopes of w_i - w against du/dz (1 - c_i), w_i from displacements over "
+                                    f"{memory_times:g} memory times of the normal velocity (at most a third of "
+                                    "the window); S_D = (|S_D,l| + |S_D,h|)/2"}
+
+
 def deposit_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict, n_bins: int = 20) -> dict:
     """c_l(x) of the beads that left the flowing layer through z = -delta during the window."""
     d, L, delta = geo.d, surf["L"], kin["delta"]
@@ -431,7 +560,8 @@ def deposit_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict, 
             "mean_c_light": float(np.nansum(Al) / np.nansum(A)) if A.sum() else float("nan")}
 
 
-def heap_truth(traj: pd.DataFrame, geo: HeapGeometry, seg_lag_s: float = 0.08) -> dict:
+def heap_truth(traj: pd.DataFrame, geo: HeapGeometry, seg_lag_s: float = 0.08,
+               drift_memory_times: float = 6.0) -> dict:
     """All of the above, SI units."""
     surf = fit_surface(traj, geo)
     kin, field, prof = kinematics_truth(traj, surf, geo)
@@ -450,6 +580,7 @@ def heap_truth(traj: pd.DataFrame, geo: HeapGeometry, seg_lag_s: float = 0.08) -
     seg = r
     seg["by_lag"] = by_lag
     seg["lag_s"] = long_lag * geo.dt
+    seg.update(S_D_drift(field, traj, surf, geo, kin, diff["memory_time"]["tau"], nfr, drift_memory_times))
     dep = deposit_truth(traj, surf, geo, kin)
     return {"surface": surf, "kinematics": kin, "field": field, "profiles": prof, "diffusion": diff,
             "segregation": seg, "deposit": dep}
