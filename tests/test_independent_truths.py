@@ -11,6 +11,7 @@ and positive, the long-time D below the former largest-slope D.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -122,12 +123,10 @@ def test_dem_truth_memory_time_long_time_D_and_drift(tmp_path):
     memory times) and the drift S_D (6 memory times) are finite and positive; the long-time D
     lies below the former largest-slope D (the velocity autocorrelation's negative lobe bends
     the path's slope down after its maximum), and the old keys are still there."""
-    from test_synthetic_dem import DATA
-
     from heapseg.synthetic.dem import read_trajectories
     from heapseg.synthetic.dem_truth import HeapGeometry, heap_truth
 
-    df, meta = read_trajectories(DATA)
+    df, meta = read_trajectories(Path(__file__).parent / "data" / "dem" / "dem_case.npz")
     geo = HeapGeometry(meta["width"], meta["diameter"], meta["x0"], meta["frame_dt"])
     T = heap_truth(df.rename(columns={"x_m": "x", "y_m": "y", "d_m": "d"}), geo)
     diff, seg, kin = T["diffusion"], T["segregation"], T["kinematics"]
