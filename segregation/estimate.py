@@ -740,9 +740,15 @@ def measure_segregation(tracks: pd.DataFrame, kin, *, dt: float = 1.0,
         msg = ("no bin has enough particles of both species "
                f"(min_count={min_count}, {c_min} < c_i < {1 - c_min}); S_D not measured")
     elif not sig:
-        msg = (f"S_D not significant: {est[2]:.3g} with {conf:.0%} interval "
-               f"[{sd_ci[0]:.3g}, {sd_ci[1]:.3g}] from {D.T} tracks; the video is too short or "
-               "the layer too thin (see docs/segregation.md)")
+        shown = f"[{_bound(sd_ci[0], lay.L)}, {_bound(sd_ci[1], lay.L)}]"
+        if sd_ci[0] <= 0 <= sd_ci[1] or not all(np.isfinite(sd_ci)):
+            msg = (f"S_D not significant: {est[2]:.3g} with {conf:.0%} interval {shown}, which contains "
+                   f"zero, from {D.T} tracks; the video is too short or the layer too thin "
+                   "(see docs/segregation.md)")
+        else:
+            half = 50.0 * (sd_ci[1] - sd_ci[0]) / abs(est[2])
+            msg = (f"S_D poorly determined: {est[2]:.3g} with {conf:.0%} interval {shown} "
+                   f"(±{half:.0f} %) from {D.T} tracks; a longer video narrows it (see docs/segregation.md)")
     if msg and warn:
         warnings.warn(msg, SegregationWarning, stacklevel=2)
     return SegregationResult(
@@ -825,6 +831,14 @@ def density_constant(sd: float, diameter: float, density_ratio: float) -> float:
     return float(sd) / (d * math.log(rd))
 
 
+def _bound(v: float, L: float, scale: float = 1.0) -> str:
+    """An interval bound for display: ``unbounded`` beyond the heap's length (a segregation
+    length larger than the flowing layer is no bound at all), else the number."""
+    if not np.isfinite(v) or (np.isfinite(L) and L > 0 and abs(v) > L):
+        return "unbounded"
+    return f"{v * scale:.4g}"
+
+
 def summary_line(res: SegregationResult, units: str = "px,frame", C: float | None = None) -> str:
     """One printable line: S_D per species, the combined value and its interval.
 
@@ -844,14 +858,15 @@ def summary_line(res: SegregationResult, units: str = "px,frame", C: float | Non
     length = units.split(",")[0]
     scale, lu = (1e3, "mm") if length == "m" else (1.0, length)
     lo, hi = res.sd_ci
-    line = (f"S_D = {res.sd * scale:.4g} {lu} ({res.conf:.0%} CI [{lo * scale:.4g}, {hi * scale:.4g}]), "
+    ci = f"[{_bound(lo, res.L, scale)}, {_bound(hi, res.L, scale)}]"
+    line = (f"S_D = {res.sd * scale:.4g} {lu} ({res.conf:.0%} CI {ci}), "
             f"S_D,l = {res.sd_light * scale:.4g}, S_D,h = {res.sd_heavy * scale:.4g} {lu}, "
             f"Lambda = {res.lam:.3g}")
     if C is not None:
         line += f", C = {C:.3g} (paper 0.081)"
     line += f"; {res.n_tracks} tracks, {res.n_samples} displacements"
     if not res.significant:
-        line += "; NOT SIGNIFICANT"
+        line += "; NOT SIGNIFICANT" if (lo <= 0 <= hi or not (np.isfinite(lo) and np.isfinite(hi))) else "; IMPRECISE"
     return line
 
 

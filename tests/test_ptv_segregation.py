@@ -459,3 +459,22 @@ def test_sd_unbiased_with_correlated_steps(tau_v):
         assert ra.bin_lag >= 2 * ra.tau
     else:
         assert ra.tau < 1.0 and ra.bin_lag == 1
+
+
+def test_interval_words_say_what_the_interval_says():
+    """'not significant' only when the interval contains zero; a wide interval that excludes
+    zero is 'poorly determined'; a bound beyond the heap's length is shown as 'unbounded'."""
+    from heapseg.segregation.estimate import _bound, summary_line
+
+    assert _bound(0.5, 1.0) == "0.5" and _bound(14.4, 0.31) == "unbounded" and _bound(float("nan"), 1.0) == "unbounded"
+
+    class R:  # the fields summary_line reads
+        sd, sd_light, sd_heavy, conf, lam, L, n_tracks, n_samples, significant = (
+            1e-4, 1e-4, -1e-4, 0.95, 0.1, 0.31, 100, 1000, False)
+        sd_ci = (-1.2e-4, 14.4)
+
+    line = summary_line(R(), "m,s")
+    assert "unbounded" in line and "14.4" not in line and "NOT SIGNIFICANT" in line
+    wide = R()
+    wide.sd_ci = (2e-5, 3e-4)  # excludes zero, but wide
+    assert "IMPRECISE" in summary_line(wide, "m,s") and "NOT SIGNIFICANT" not in summary_line(wide, "m,s")
