@@ -479,6 +479,140 @@ def write_trajectories(video: HeapVideo, path, *, start: int = 0, stop: int | No
     return Path(path)
 
 
+class _Realised:
+    """The sums of :func:`realised_kinematics`, frame by frame along the exact flow."""
+
+    def __init__(self, fp, lag: int, x_range):
+        self.fp, self.lag = fp, lag
+        self.lags = [n for n in (1, 2, 5, 10, 20, 40, 80, 160, 320, 640) if n < lag] + [lag]
+        self.x_lo, self.x_hi = x_range[0] * fp.L, x_range[1] * fp.L
+        self.z_lo, self.z_hi = -fp.delta + fp.diameter, fp.z_top - fp.diameter
+        self.cum = np.zeros(1024)
+        self.cum_p = np.zeros(1024)      # the non-affine path without the segregation drift
+        self.ring = []                   # (ids, cum, zs, xs, cum_p) of flowing particles, last lag+1 frames
+        self.path2 = {n: [0.0, 0.0, 0] for n in self.lags}   # lag -> sum, sum of squares, count of the path
+        self.dz2 = {n: {} for n in self.lags}   # lag -> depth bin -> list of lagged displacements
+        self.seg = {"light": [0.0, 0.0], "heavy": [0.0, 0.0]}   # sum X (w_i - w), sum X^2
+        self.u_sum = [0.0, 0.0]
+
+    def step(self, flow) -> None:
+        """Advance ``flow`` one frame and add its displacements."""
+        fp = self.fp
+        surf = fp.surface_at(flow.frame)
+        ids0, x0, y0, light0 = flow.f_ids.copy(), flow.f_x.copy(), flow.f_y.copy(), flow.f_light.copy()
+        xs0, zs0 = surf.to_surface(x0, y0)
+        c0 = flow.local_light_fraction(xs0, zs0, surf)
+        if self.cum.size <= flow._next_id + 1000:
+            self.cum = np.concatenate([self.cum, np.zeros(self.cum.size + flow._next_id)])
+            self.cum_p = np.concatenate([self.cum_p, np.zeros(self.cum_p.size + flow._next_id)])
+        if not self.ring:
+            self.ring.append((ids0, self.cum[ids0].copy(), zs0, xs0, self.cum_p[ids0].copy()))
+        flow.step()
+        _, i0, i1 = np.intersect1d(ids0, flow.f_ids, assume_unique=True, return_indices=True)
+        # particles that deposited in this step moved with the kinematics too
+        dx = flow.f_x[i1] - x0[i0]
+        dy = flow.f_y[i1] - y0[i0]
+        t, n = surf.tangent, surf.normal
+        ut, wn = dx * t[0] + dy * t[1], dx * n[0] + dy * n[1]
+        xs, zs = xs0[i0], zs0[i0]
+        na = wn - normal_velocity(fp, zs) - fp.rise_normal
+        self.cum[ids0[i0]] += na
+        inside = (xs > self.x_lo) & (xs < self.x_hi) & (zs > self.z_lo) & (zs < self.z_hi)
+        uk = velocity(fp, xs, zs)
+        # the path without the imposed segregation drift either (eq. 3.3, as HeapFlow applied
+        # it): the fluctuation the relaxation and the reflection left, summed
+        drift = np.zeros_like(na)
+        if fp.sd > 0:
+            g_k = fp.k / fp.delta * uk
+            drift = np.where(light0[i0], fp.sd * g_k * (1.0 - c0[i0]), -fp.sd * g_k * c0[i0])
+        self.cum_p[ids0[i0]] += na - drift
+        self.u_sum[0] += ut[inside].sum()
+        self.u_sum[1] += uk[inside].sum()
+        self._segregation(flow, xs, zs, na, uk, light0[i0], c0[i0])
+        ids1 = flow.f_ids
+        xs1, zs1 = fp.surface_at(flow.frame).to_surface(flow.f_x, flow.f_y)
+        self.ring.append((ids1.copy(), self.cum[ids1].copy(), zs1, xs1, self.cum_p[ids1].copy()))
+        if len(self.ring) > self.lag + 1:
+            self.ring.pop(0)
+        self._lagged(ids1)
+
+    def _segregation(self, flow, xs, zs, na, uk, lt, c0) -> None:
+        """w_s,i = w_i - w against gamma (1 - c_i) (eq. 3.3): the mixture's mean non-affine
+        velocity of each grid cell in this frame (the cells on which c_light is counted)
+        subtracted, whole grid cells only, without the top and the bottom row of cells."""
+        fp = self.fp
+        gamma = fp.k / fp.delta * uk
+        cell, ncell = flow.grid_cells(xs, zs)
+        w_mix = (np.bincount(cell, weights=na, minlength=ncell)
+                 / np.maximum(np.bincount(cell, minlength=ncell), 1))[cell]
+        rel = na - w_mix
+        in_cells = ((zs < -fp.row_spacing) & (zs > -fp.delta + fp.row_spacing) & (xs > self.x_lo)
+                    & (xs < self.x_hi))
+        for name, m, xv in (("light", in_cells & lt, gamma * (1 - c0)),
+                            ("heavy", in_cells & ~lt, -gamma * c0)):
+            self.seg[name][0] += np.sum(xv[m] * rel[m])
+            self.seg[name][1] += np.sum(xv[m] ** 2)
+
+    def _lagged(self, ids1) -> None:
+        """The lagged displacements from each earlier frame of the ring to this one."""
+        fp = self.fp
+        for n_lag in self.lags:
+            if len(self.ring) < n_lag + 1:
+                continue
+            a_ids, a_cum, a_zs, a_xs, a_cp = self.ring[-1 - n_lag]
+            _, j0, j1 = np.intersect1d(a_ids, ids1, assume_unique=True, return_indices=True)
+            ok = ((a_xs[j0] > self.x_lo) & (a_xs[j0] < self.x_hi) & (a_zs[j0] > self.z_lo)
+                  & (a_zs[j0] < self.z_hi))
+            d = self.cum[ids1[j1]][ok] - a_cum[j0][ok]
+            dp = self.cum_p[ids1[j1]][ok] - a_cp[j0][ok]
+            self.path2[n_lag][0] += float(dp.sum())
+            self.path2[n_lag][1] += float((dp * dp).sum())
+            self.path2[n_lag][2] += int(dp.size)
+            b = np.floor(-a_zs[j0][ok] / fp.delta * 8).astype(int)
+            for k in np.unique(b):
+                self.dz2[n_lag].setdefault(int(k), []).append(d[b == k])
+
+    def result(self, s0: int, s1: int) -> dict:
+        """The dict :func:`realised_kinematics` returns."""
+        curve = []
+        nsum = 0
+        for n_lag in self.lags:
+            m2, cnt = 0.0, 0
+            for vals in self.dz2[n_lag].values():
+                v = np.concatenate(vals)
+                if v.size > 1:
+                    m2 += np.sum((v - v.mean()) ** 2)
+                    cnt += v.size
+            if cnt:
+                curve.append([n_lag, m2 / cnt])
+            if n_lag == self.lag:
+                nsum = cnt
+        D_long = None
+        if len(curve) >= 2:
+            (n1, m1), (n2, m2) = curve[-2], curve[-1]
+            D_long = (m2 - m1) / (2.0 * (n2 - n1))
+        # the diffusive D of the path: the largest slope of its mean square between lags
+        path_curve = [[n, (q2 - q1 * q1 / c) / c, c] for n, (q1, q2, c) in self.path2.items() if c >= 200]
+        slopes = [(b[1] - a[1]) / (2.0 * (b[0] - a[0])) for a, b in zip(path_curve[:-1], path_curve[1:])]
+        D_path = max(slopes) if slopes else None
+        sd_fit = {name: (a / b if b > 0 else None) for name, (a, b) in self.seg.items()}
+        # the fits give S_D,light = +S_D and, with the regressor -gamma c_l, S_D,heavy = -S_D
+        sd_fit["heavy"] = -sd_fit["heavy"] if sd_fit["heavy"] is not None else None
+        return {
+            "units": "px,frame",
+            "lag_frames": self.lag,
+            "frames": [s0, s1],
+            "D_px2_per_frame": D_long,
+            "msd": curve,
+            "D_path_px2_per_frame": D_path,
+            "msd_path": path_curve,
+            "S_D_light_px": sd_fit["light"],
+            "S_D_heavy_px": sd_fit["heavy"],
+            "u_ratio": self.u_sum[0] / self.u_sum[1] if self.u_sum[1] > 0 else None,
+            "n_samples_D": int(nsum),
+        }
+
+
 def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = None, *, lag: int | None = None,
                         x_range=(0.0, 0.8), progress: bool = False) -> dict:
     """What the particles actually did, measured from the exact trajectories.
@@ -503,8 +637,7 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
       fluctuation the walk, the relaxation and the reflection left -- ``[[n, <dZ^2>(n),
       pairs], ...]``, and its diffusive D, the largest slope between consecutive lags
       (eq. 4.2's D; with velocity memory the relaxation cages the persistent walk and
-      this is well below the parameter ``D``: 0.053, 0.039, 0.029 px^2/frame for
-      D = 0.05 at tau = 0, 10, 25 frames in ``tests/hardvideos.py``);
+      this is well below the parameter ``D``: docs/validation.md);
     * ``S_D_light_px``, ``S_D_heavy_px``: slopes through the origin of the
       per-frame species velocity relative to the mixture, ``w_i - w`` (the
       mean non-affine normal velocity of each grid cell in that frame subtracted),
@@ -517,121 +650,14 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
     if lag is None:
         lag = max(2, min(160, (s1 - s0) // 3))
     lag = int(lag)
-    lags = [n for n in (1, 2, 5, 10, 20, 40, 80, 160, 320, 640) if n < lag] + [lag]
     if lag < 1 or s1 - s0 <= lag:
         raise InputError(f"lag must be >= 1 and shorter than the frame range, got {lag}")
-    x_lo, x_hi = x_range[0] * fp.L, x_range[1] * fp.L
-    z_lo, z_hi = -fp.delta + fp.diameter, fp.z_top - fp.diameter
-    cum = np.zeros(1024)
-    cum_p = np.zeros(1024)          # the non-affine path without the segregation drift
-    ring = []                       # (ids, cum, zs, xs, cum_p) of flowing particles, last lag+1 frames
-    path2 = {n: [0.0, 0.0, 0] for n in lags}   # lag -> sum, sum of squares, count of the path
-    dz2 = {n: {} for n in lags}     # lag -> depth bin -> list of lagged displacements
-    seg = {"light": [0.0, 0.0], "heavy": [0.0, 0.0]}   # sum X (w_i - w), sum X^2
-    u_sum = [0.0, 0.0]
+    acc = _Realised(fp, lag, x_range)
     flow = HeapFlow(fp)
     while flow.frame < s0:
         flow.step()
     it = tqdm(range(s0, s1 - 1), desc="realised kinematics", unit="frame", file=sys.stderr,
               disable=None if progress else True)
     for _ in it:
-        surf = fp.surface_at(flow.frame)
-        ids0, x0, y0, light0 = flow.f_ids.copy(), flow.f_x.copy(), flow.f_y.copy(), flow.f_light.copy()
-        xs0, zs0 = surf.to_surface(x0, y0)
-        c0 = flow.local_light_fraction(xs0, zs0, surf)
-        if cum.size <= flow._next_id + 1000:
-            cum = np.concatenate([cum, np.zeros(cum.size + flow._next_id)])
-            cum_p = np.concatenate([cum_p, np.zeros(cum_p.size + flow._next_id)])
-        if not ring:
-            ring.append((ids0, cum[ids0].copy(), zs0, xs0, cum_p[ids0].copy()))
-        flow.step()
-        _, i0, i1 = np.intersect1d(ids0, flow.f_ids, assume_unique=True, return_indices=True)
-        # particles that deposited in this step moved with the kinematics too
-        dx = flow.f_x[i1] - x0[i0]
-        dy = flow.f_y[i1] - y0[i0]
-        t, n = surf.tangent, surf.normal
-        ut, wn = dx * t[0] + dy * t[1], dx * n[0] + dy * n[1]
-        xs, zs = xs0[i0], zs0[i0]
-        na = wn - normal_velocity(fp, zs) - fp.rise_normal
-        cum[ids0[i0]] += na
-        inside = (xs > x_lo) & (xs < x_hi) & (zs > z_lo) & (zs < z_hi)
-        uk = velocity(fp, xs, zs)
-        # the path without the imposed segregation drift either (eq. 3.3, as HeapFlow applied
-        # it): the fluctuation the relaxation and the reflection left, summed
-        drift = np.zeros_like(na)
-        if fp.sd > 0:
-            g_k = fp.k / fp.delta * uk
-            drift = np.where(light0[i0], fp.sd * g_k * (1.0 - c0[i0]), -fp.sd * g_k * c0[i0])
-        cum_p[ids0[i0]] += na - drift
-        u_sum[0] += ut[inside].sum()
-        u_sum[1] += uk[inside].sum()
-        gamma = fp.k / fp.delta * uk
-        lt = light0[i0]
-        # w_s,i = w_i - w: subtract the mixture's mean non-affine velocity of each
-        # grid cell in this frame (the cells on which c_light is counted)
-        cell, ncell = flow.grid_cells(xs, zs)
-        w_mix = (np.bincount(cell, weights=na, minlength=ncell)
-                 / np.maximum(np.bincount(cell, minlength=ncell), 1))[cell]
-        rel = na - w_mix
-        # whole grid cells only, without the top and the bottom row of cells
-        in_cells = (zs < -fp.row_spacing) & (zs > -fp.delta + fp.row_spacing) & (xs > x_lo) & (xs < x_hi)
-        for name, m, xv in (("light", in_cells & lt, gamma * (1 - c0[i0])),
-                            ("heavy", in_cells & ~lt, -gamma * c0[i0])):
-            seg[name][0] += np.sum(xv[m] * rel[m])
-            seg[name][1] += np.sum(xv[m] ** 2)
-        ids1 = flow.f_ids
-        xs1, zs1 = fp.surface_at(flow.frame).to_surface(flow.f_x, flow.f_y)
-        ring.append((ids1.copy(), cum[ids1].copy(), zs1, xs1, cum_p[ids1].copy()))
-        if len(ring) > lag + 1:
-            ring.pop(0)
-        for n_lag in lags:
-            if len(ring) < n_lag + 1:
-                continue
-            a_ids, a_cum, a_zs, a_xs, a_cp = ring[-1 - n_lag]
-            _, j0, j1 = np.intersect1d(a_ids, ids1, assume_unique=True, return_indices=True)
-            ok = (a_xs[j0] > x_lo) & (a_xs[j0] < x_hi) & (a_zs[j0] > z_lo) & (a_zs[j0] < z_hi)
-            d = cum[ids1[j1]][ok] - a_cum[j0][ok]
-            dp = cum_p[ids1[j1]][ok] - a_cp[j0][ok]
-            path2[n_lag][0] += float(dp.sum())
-            path2[n_lag][1] += float((dp * dp).sum())
-            path2[n_lag][2] += int(dp.size)
-            b = np.floor(-a_zs[j0][ok] / fp.delta * 8).astype(int)
-            for k in np.unique(b):
-                dz2[n_lag].setdefault(int(k), []).append(d[b == k])
-    curve = []
-    nsum = 0
-    for n_lag in lags:
-        m2, cnt = 0.0, 0
-        for vals in dz2[n_lag].values():
-            v = np.concatenate(vals)
-            if v.size > 1:
-                m2 += np.sum((v - v.mean()) ** 2)
-                cnt += v.size
-        if cnt:
-            curve.append([n_lag, m2 / cnt])
-        if n_lag == lag:
-            nsum = cnt
-    D_long = None
-    if len(curve) >= 2:
-        (n1, m1), (n2, m2) = curve[-2], curve[-1]
-        D_long = (m2 - m1) / (2.0 * (n2 - n1))
-    # the diffusive D of the path: the largest slope of its mean square between lags
-    path_curve = [[n, (q2 - q1 * q1 / c) / c, c] for n, (q1, q2, c) in path2.items() if c >= 200]
-    slopes = [(b[1] - a[1]) / (2.0 * (b[0] - a[0])) for a, b in zip(path_curve[:-1], path_curve[1:])]
-    D_path = max(slopes) if slopes else None
-    sd_fit = {name: (a / b if b > 0 else None) for name, (a, b) in seg.items()}
-    # the fits give S_D,light = +S_D and, with the regressor -gamma c_l, S_D,heavy = -S_D
-    sd_fit["heavy"] = -sd_fit["heavy"] if sd_fit["heavy"] is not None else None
-    return {
-        "units": "px,frame",
-        "lag_frames": lag,
-        "frames": [s0, s1],
-        "D_px2_per_frame": D_long,
-        "msd": curve,
-        "D_path_px2_per_frame": D_path,
-        "msd_path": path_curve,
-        "S_D_light_px": sd_fit["light"],
-        "S_D_heavy_px": sd_fit["heavy"],
-        "u_ratio": u_sum[0] / u_sum[1] if u_sum[1] > 0 else None,
-        "n_samples_D": int(nsum),
-    }
+        acc.step(flow)
+    return acc.result(s0, s1)
