@@ -37,14 +37,14 @@ import re
 import time
 import tomllib
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from heapseg.errors import InputError
 
-__all__ = ["Problem", "InspectResult", "inspect_experiment", "surface_offset_px"]
+__all__ = ["Problem", "InspectResult", "inspect_experiment", "preview_deposit", "preview_video", "surface_offset_px"]
 
 #: a surface line further than this many bead diameters from the detected one is flagged
 SURFACE_TOL_D = 2.0
@@ -226,7 +226,10 @@ def _deposit(res: InspectResult, exp, dep, dpx, out: Path):
                                 "detected repose angle": f"{alpha:.1f}°"}
     except InputError as exc:
         probs.append(Problem("deposit", f"free surface not detected in the still ({exc})", severity="warning"))
-    if detected is not None and isinstance(dep.surface, tuple):
+    if detected is not None and dep.surface == "auto" and dep.box is None:   # the box below the detected surface
+        dep = replace(dep, surface=(detected.x0, detected.y0, detected.x1, detected.y1))
+        box = plot.box_of(dep)
+    elif detected is not None and isinstance(dep.surface, tuple):
         try:
             off = surface_offset_px(dep.surface, detected)
         except InputError:
@@ -288,7 +291,11 @@ def _track_few(frames, d, surface, params, refs):
         return None, str(exc)
 
 
-def _video(res: InspectResult, vid, raw_video: dict, refs, out: Path, n_frames: int, base: Path):
+def _video(res: InspectResult, vid, refs, out: Path, n_frames: int, *, polarity: str = "auto",
+           background=None, roi=None):
+    """The first and last frames' overlays of ``vid`` (a VideoSetup-like: path, diameter_px,
+    surface, frames) into ``out``; ``polarity``, ``background`` (a path or None) and ``roi`` as
+    ``heap-ptv track`` takes them.  Returns the first frame."""
     from heapseg import plot, ptv
     from heapseg.geometry import Surface
 
@@ -303,14 +310,14 @@ def _video(res: InspectResult, vid, raw_video: dict, refs, out: Path, n_frames: 
     first = [frames[i] for i in first_idx if i in frames]
     last = [frames[i] for i in last_idx if i in frames]
     shape = first[0].shape[:2]
-    polarity = str(raw_video.get("polarity") or "auto")
-    bg = raw_video.get("background")
+    polarity = str(polarity or "auto")
+    bg = None if not background else str(background)
+    roi = None if roi is None else tuple(tuple(map(float, q)) for q in roi)
     if polarity == "auto":  # the locator heapseg run will choose (heapseg.ptv.resolve_polarity)
-        chosen, _ = ptv.resolve_polarity(ptv.TrackParams(d, polarity="auto", workers=0), v, *refs)
+        chosen, _ = ptv.resolve_polarity(ptv.TrackParams(d, polarity="auto", workers=0, roi=roi), v, *refs)
         res.facts.setdefault("video_first", {})["locator (polarity auto)"] = chosen.polarity
         polarity = chosen.polarity
-    params = ptv.TrackParams(d, polarity=str(polarity), workers=0, min_length=2,
-                             background=None if not bg else str(base / bg))
+    params = ptv.TrackParams(d, polarity=str(polarity), workers=0, min_length=2, background=bg, roi=roi)
     loc = ptv.LocateParams(d, polarity=str(polarity) if polarity != "any" else "any")
     from_positions = ptv.surface_from_positions
 
@@ -436,7 +443,10 @@ def inspect_experiment(path, out, *, n_frames: int = N_FRAMES, geometry_page: bo
     if vid is not None and vid.path is not None and vid.path.exists() and vid.diameter_px:
         refs = _crop_refs(raw.get("video", {}), dep, path.parent)
         try:
-            frame0 = _video(res, vid, raw.get("video", {}), refs, out, n_frames, path.parent)
+            rv = raw.get("video", {})
+            frame0 = _video(res, vid, refs, out, n_frames, polarity=rv.get("polarity") or "auto",
+                            background=path.parent / rv["background"] if rv.get("background") else None,
+                            roi=getattr(vid, "roi", None))
         except InputError as exc:
             res.problems.append(Problem("video_first", str(exc)))
     if geometry_page and (still is not None or frame0 is not None):
@@ -451,6 +461,71 @@ def inspect_experiment(path, out, *, n_frames: int = N_FRAMES, geometry_page: bo
     res.seconds = time.perf_counter() - t0
     res.html = _write_html(res, raw.get("name", path.stem), path)
     return res
+
+
+def preview_deposit(image, heavy_ref, light_ref, out, *, surface=None, below=None, height=None, box=None,
+                    columns=None, bins: int = 20, px_size=None, diameter_px: float = 10.0) -> InspectResult:
+    """``heap-imaging preview``: inspect's deposit overlays from plain arguments, into folder ``out``.
+
+    Parameters are those of ``heap-imaging profile`` (:func:`heapseg.imaging.measure_deposit`):
+    ``surface`` (four numbers, upstream point first, or ``"auto"``) with ``below`` and ``height``,
+    or ``box`` (four corners UT, DT, DB, UB); ``diameter_px`` only sets the tolerance of the
+    surface check (:data:`SURFACE_TOL_D` diameters).  Writes ``deposit.png``, ``heavy_ref.png``,
+    ``light_ref.png`` and ``preview.html``; returns their :class:`InspectResult`.
+    """
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    res = InspectResult(out=out)
+    corners = None if box is None else tuple(tuple(map(float, q)) for q in np.reshape(np.asarray(box, float), (4, 2)))
+    surf = surface if surface is None or surface == "auto" else tuple(map(float, np.ravel(surface)))
+    dep = _Dep(Path(image), Path(heavy_ref), Path(light_ref), surf, below, height, corners,
+               None if columns is None else tuple(map(float, columns)), int(bins))
+    res.values["deposit"] = {k: _fmt(v) for k, v in (("--surface", surf), ("--below", below), ("--height", height),
+                                                   ("--box", corners), ("--columns", columns), ("--bins", bins))
+                             if v is not None}
+    for k in ("image", "heavy_ref", "light_ref"):
+        if not getattr(dep, k).is_file() and not getattr(dep, k).is_dir():
+            raise InputError(f"{k.replace('_', '-') if k != 'image' else 'STILL'} not found: {getattr(dep, k)}")
+    _deposit(res, _PxSize(px_size), dep, float(diameter_px), out)
+    res.seconds = time.perf_counter() - t0
+    res.html = _write_html(res, Path(image).name, image, "preview.html")
+    return res
+
+
+def preview_video(video, diameter_px: float, out, *, surface="auto", roi=None, polarity: str = "auto",
+                  frames: str | None = None, background=None, heavy_ref=None, light_ref=None,
+                  n_frames: int = N_FRAMES) -> InspectResult:
+    """``heap-ptv preview``: inspect's video overlays from plain arguments, into folder ``out``.
+
+    Parameters are those of ``heap-ptv track`` (:func:`heapseg.ptv.track`): ``surface`` four
+    numbers (upstream point first) or ``"auto"``, ``roi`` polygon vertices, ``frames`` ``"A:B"``.
+    Only ``n_frames`` frames at each end are tracked.  Writes ``video_first.png``,
+    ``video_last.png`` and ``preview.html``; returns their :class:`InspectResult`.
+    """
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    res = InspectResult(out=out)
+    if not Path(video).exists():
+        raise InputError(f"VIDEO not found: {video}")
+    surf = "auto" if surface is None or surface == "auto" else tuple(map(float, np.ravel(surface)))
+    vid = _Vid(Path(video), float(diameter_px), surf, frames)
+    res.values["video_first"] = {k: _fmt(v) for k, v in (
+        ("--diameter-px", float(diameter_px)), ("--surface", surf), ("--frames", frames), ("--polarity", polarity),
+        ("--roi", None if roi is None else [c for q in roi for c in q]), ("--background", background)) if v is not None}
+    refs = (None, None)
+    if heavy_ref is not None and light_ref is not None:
+        refs = _crop_refs({"heavy_ref": str(heavy_ref), "light_ref": str(light_ref)}, None, Path("."))
+    _video(res, vid, refs, out, n_frames, polarity=polarity, background=background, roi=roi)
+    res.seconds = time.perf_counter() - t0
+    res.html = _write_html(res, Path(video).name, video, "preview.html")
+    return res
+
+
+@dataclass(frozen=True)
+class _PxSize:            # what _deposit reads of an Experiment
+    px_size: float | None
 
 
 def _initial(dep, vid) -> dict:
@@ -499,7 +574,7 @@ def _b64(path: Path) -> str:
     return base64.b64encode(Path(path).read_bytes()).decode()
 
 
-def _write_html(res: InspectResult, name, source: Path) -> Path:
+def _write_html(res: InspectResult, name, source, filename: str = "inspect.html") -> Path:
     e = html.escape
     head = ("<!doctype html><html><head><meta charset='utf-8'><title>inspect: " + e(str(name)) + "</title><style>"
             "body{font-family:sans-serif;margin:1em;max-width:1600px}section{margin-bottom:2em}"
@@ -532,7 +607,7 @@ def _write_html(res: InspectResult, name, source: Path) -> Path:
         h.append(f"<section id='{key}'><h2>{e(title)}</h2>{plist}<div class='row'><img alt='{e(title)}' "
                  f"src='data:image/png;base64,{_b64(res.pictures[key])}'><table>{rows}</table></div></section>")
     h.append("</body></html>")
-    p = res.out / "inspect.html"
+    p = res.out / filename
     p.write_text("".join(h))
     return p
 

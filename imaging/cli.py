@@ -108,7 +108,47 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("surface", help="detect the free surface and repose angle in a heap image (prints JSON)")
     d.add_argument("image", metavar="IMAGE")
+    _preview_parser(sub)
     return p
+
+
+# --- heap-imaging preview (heapseg/inspect.py's deposit overlays) -------------------------------
+def _preview_parser(sub):
+    v = sub.add_parser("preview", help="the box, its bins and their c_l drawn on the still (seconds)",
+                       description="Draw the geometry of 'heap-imaging profile' on the still and on each reference "
+                                   "(DIR/deposit.png, heavy_ref.png, light_ref.png, preview.html): the surface line, "
+                                   "the box and its bins filled with their c_l, the surface detected in the still, "
+                                   "and every problem found. Exit status 1 if a problem was found.")
+    v.add_argument("image", metavar="STILL", help="deposit image, video, TIFF stack or folder of frames")
+    v.add_argument("--heavy-ref", required=True, metavar="H", help="image of a pure heavy bed (same framing)")
+    v.add_argument("--light-ref", required=True, metavar="L", help="image of a pure light bed (same framing)")
+    where = v.add_mutually_exclusive_group(required=True)
+    where.add_argument("--box", type=float_list(8), metavar="X0,Y0,...,X3,Y3", help="box corners UT,DT,DB,UB (px)")
+    where.add_argument("--surface", type=_surface, metavar="X0,Y0,X1,Y1|auto",
+                       help="free surface, two points upstream first (px), or 'auto' to detect it")
+    v.add_argument("--below", type=float, metavar="PX", help="vertical distance surface -> box top (px)")
+    v.add_argument("--height", type=positive_float, metavar="PX", help="vertical box height (px)")
+    v.add_argument("--columns", type=float_list(2), metavar="XA,XB", help="image columns of the box's edges (px)")
+    v.add_argument("--bins", type=positive_int, default=20, help="number of equal bins in x (default 20)")
+    v.add_argument("--px-size", type=positive_float, metavar="M", help="pixel size, metres per pixel")
+    v.add_argument("--diameter-px", type=positive_float, default=10.0, metavar="D",
+                   help="bead diameter (px): the surface line is flagged beyond 2 D from the detected one (default 10)")
+    v.add_argument("--out", required=True, metavar="DIR", help="output folder")
+
+
+def _preview(args) -> int:
+    from heapseg.inspect import preview_deposit  # lazy: matplotlib, only for this command
+
+    if args.box is None and (args.below is None or args.height is None):
+        raise InputError("--surface needs --below PX and --height PX")
+    res = preview_deposit(args.image, args.heavy_ref, args.light_ref, args.out, surface=args.surface,
+                          below=args.below, height=args.height, box=args.box, columns=args.columns, bins=args.bins,
+                          px_size=args.px_size, diameter_px=args.diameter_px)
+    for q in res.problems:
+        print(f"heap-imaging: {q.severity}: {q.picture}: {' '.join(q.message.split())}", file=sys.stderr)
+    print(f"preview: {res.html}  ({len(res.pictures)} pictures, {res.seconds:.1f} s)")
+    return 0 if res.ok else 1
+# --- end heap-imaging preview ---------------------------------------------------------------------
 
 
 def _profile(args) -> int:
@@ -150,6 +190,8 @@ def _main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "profile":
         return _profile(args)
+    if args.command == "preview":
+        return _preview(args)
     return _surface_cmd(args)
 
 

@@ -132,7 +132,49 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--feed-light-fraction", type=fraction, default=None,
                    help="light volume fraction of the feed (e.g. 0.5): calibrates the species detection ratio "
                         "on the inlet flux instead of on the gaps inside tracks")
+    _preview_parser(sub)
     return ap
+
+
+# --- heap-ptv preview (heapseg/inspect.py's video overlays) ---------------------------------------
+def _preview_parser(sub):
+    v = sub.add_parser("preview", help="the surface line, tracked band and a few frames' tracks drawn (seconds)",
+                       description="Track a few frames at each end of VIDEO with the options of 'heap-ptv track' "
+                                   "and draw them (DIR/video_first.png, video_last.png, preview.html): the surface "
+                                   "line as the tracker follows it, the tracked band, the detections coloured by "
+                                   "species, their displacements, the surface detected from the beads, and every "
+                                   "problem found. Exit status 1 if a problem was found.")
+    v.add_argument("video", help="video file, multi-page TIFF, Phantom .cine, or a folder of numbered images")
+    v.add_argument("--diameter-px", type=positive_float, required=True, help="particle diameter, pixels")
+    v.add_argument("--surface", type=_surface, default="auto",
+                   help="free surface at the first frame as X0,Y0,X1,Y1 image pixels (upstream first), or 'auto'")
+    v.add_argument("--roi", type=_roi, default=None, metavar="X0,Y0,X1,Y1,...",
+                   help="polygon (three or more vertices, image pixels): detections outside it are dropped")
+    v.add_argument("--polarity", choices=("auto", "bright", "dark", "both", "any"), default="auto",
+                   help="the locator, as for 'heap-ptv track' (default auto)")
+    v.add_argument("--frames", default=None, help="frame range A:B[:S] (0-based, B exclusive, step S)")
+    v.add_argument("--background", default=None, help="static background image subtracted before locating")
+    v.add_argument("--heavy-ref", default=None, metavar="IMG", help="pure heavy bed (with --light-ref: species)")
+    v.add_argument("--light-ref", default=None, metavar="IMG", help="pure light bed")
+    v.add_argument("--n-frames", type=int, default=4, metavar="K", help="frames tracked at each end (default 4)")
+    v.add_argument("--out", required=True, help="output folder")
+
+
+def _preview(args) -> int:
+    from heapseg.inspect import preview_video  # lazy: matplotlib, only for this command
+
+    if args.surface == "none":
+        raise InputError("--surface none: preview draws a heap's surface; give X0,Y0,X1,Y1 or auto")
+    if (args.heavy_ref is None) != (args.light_ref is None):
+        raise InputError("give both --heavy-ref and --light-ref or neither")
+    res = preview_video(args.video, args.diameter_px, args.out, surface=args.surface, roi=args.roi,
+                        polarity=args.polarity, frames=args.frames, background=args.background,
+                        heavy_ref=args.heavy_ref, light_ref=args.light_ref, n_frames=max(3, args.n_frames))
+    for q in res.problems:
+        print(f"heap-ptv: {q.severity}: {q.picture}: {' '.join(q.message.split())}", file=sys.stderr)
+    print(f"preview: {res.html}  ({len(res.pictures)} pictures, {res.seconds:.1f} s)")
+    return 0 if res.ok else 1
+# --- end heap-ptv preview -------------------------------------------------------------------------
 
 
 @cli_terms(FLAGS)
@@ -140,6 +182,8 @@ def _main(argv=None):
     args = build_parser().parse_args(argv)
     if args.cmd == "segregation":
         return _segregation(args)
+    if args.cmd == "preview":
+        return _preview(args)
 
     bins = Bins(args.bin_x, args.bin_z, args.depth)
     if args.cmd == "track":

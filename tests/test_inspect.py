@@ -150,3 +150,61 @@ def test_report_shows_what_was_measured_on(small_experiment, tmp_path):
     html = write_report(exp, tmp_path).with_suffix(".html").read_text()
     assert (tmp_path / "measured_on.png").stat().st_size > 10_000
     assert "<h2>What was measured on" in html
+
+
+def test_imaging_preview_draws_the_deposit_from_arguments(small_experiment, tmp_path, capsys):
+    """``heap-imaging preview`` with ``heap-imaging profile``'s options: the overlays inspect draws, its
+    measured mean c_l against the beads counted in the box (truth.json), and a surface line typed 60 px
+    too low flagged (exit 1) on the deposit picture."""
+    import json
+
+    from heapseg.imaging.cli import main
+
+    exp = small_experiment.parent
+    truth = json.loads((exp / "truth.json").read_text())["deposit"]
+    (x0, y0), (x1, y1) = truth["surface"]
+    below = truth["box"][0][1] - y0
+    height = truth["box"][3][1] - truth["box"][0][1]
+    common = [str(exp / "deposit.png"), "--heavy-ref", str(exp / "heavy_ref.png"), "--light-ref",
+              str(exp / "light_ref.png"), "--below", f"{below}", "--height", f"{height}", "--bins", "20"]
+    out = tmp_path / "good"
+    assert main(["preview", *common, "--surface", f"{x0},{y0},{x1},{y1}", "--out", str(out)]) == 0
+    assert {p.name for p in out.iterdir()} >= {"deposit.png", "heavy_ref.png", "light_ref.png", "preview.html"}
+    page = (out / "preview.html").read_text()
+    assert page.count("data:image/png;base64,") == 3 and "--below" in page
+    assert "mean c_l" in page
+    mean_cl = float(re.search(r"mean c_l</i></td><td>([\d.]+)", page).group(1))
+    assert abs(mean_cl - float(np.mean(truth["light_fraction"]))) < 0.05
+    bad = tmp_path / "bad"
+    assert main(["preview", *common, "--surface", f"{x0},{y0 + 60},{x1},{y1 + 60}", "--out", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert re.search(r"error: deposit: \[deposit\] surface lies (5\d|6\d) px .* below the beads' top", err)
+
+
+def test_ptv_preview_draws_the_video_from_arguments(small_experiment, tmp_path, capsys):
+    """``heap-ptv preview`` with ``heap-ptv track``'s options: detections coloured by species on the first
+    and last frames, the surface detected from the beads at the truth's repose angle, the given line
+    (truth.json's first-frame surface) within a bead diameter of it."""
+    import json
+
+    from heapseg.ptv.cli import main
+
+    exp = small_experiment.parent
+    truth = json.loads((exp / "truth.json").read_text())["video"]
+    s = np.ravel(truth["surface"])
+    out = tmp_path / "prev"
+    rc = main(["preview", str(exp / "video.avi"), "--diameter-px", "10", "--surface", ",".join(map(str, s)),
+               "--frames", "0:8", "--heavy-ref", str(exp / "heavy_ref.png"), "--light-ref",
+               str(exp / "light_ref.png"), "--n-frames", "3", "--roi", "0,0,1000,0,1000,720,0,720",
+               "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    assert {p.name for p in out.iterdir()} >= {"video_first.png", "video_last.png", "preview.html"}
+    page = (out / "preview.html").read_text()
+    assert page.count("data:image/png;base64,") == 2 and "--diameter-px" in page
+    n = int(re.search(r"detections \(first frame\)</i></td><td>(\d+)", page).group(1))
+    assert n > 500
+    assert "light: " in page and "heavy: " in page
+    alpha = float(re.search(r"detected repose angle</i></td><td>([\d.]+)", page).group(1))
+    assert abs(alpha - truth["alpha_deg"]) < 1.5
+    off = float(re.search(r"surface line vs detected</i></td><td>([+-][\d.]+) px", page).group(1))
+    assert abs(off) < 10.0
