@@ -613,9 +613,45 @@ def _write_html(res: InspectResult, name, source, filename: str = "inspect.html"
 
 
 def measured_on_figure(exp, out) -> Path | None:
-    """``OUT/measured_on.png`` for the run's report: the deposit box the run used on the still (from
+    """``OUT/measured_on.png`` for the run's report (:func:`measured_on`); None when the run has
+    neither a deposit nor tracks."""
+    fig = measured_on(exp, out)
+    if fig is None:
+        return None
+    path = Path(out) / "measured_on.png"
+    fig.savefig(path, dpi=fig.dpi)
+    return path
+
+
+def _inlet_geometry(exp, out: Path, tracks_attrs: dict):
+    """The first-frame surface and the flowing layer's depth (px) the run used: ``ptv/kinematics.json``
+    (its surface, delta in its units), else the TOML's ``[video] surface`` and the tracked band's depth."""
+    import json
+
+    from heapseg import ptv
+
+    kin = {}
+    kp = out / "ptv" / "kinematics.json"
+    if kp.is_file():
+        try:
+            kin = json.loads(kp.read_text())
+        except ValueError:
+            kin = {}
+    kin = kin or tracks_attrs.get("heapseg", {}) or {}
+    d_px = _num(kin.get("diameter_px")) or _num(getattr(exp.video, "diameter_px", None)) or 10.0
+    surf = kin.get("surface")
+    if surf is None and isinstance(getattr(exp.video, "surface", None), (list, tuple)):
+        surf = exp.video.surface
+    delta, d_u = _num(kin.get("delta")), _num(kin.get("diameter"))
+    depth = delta / d_u * d_px if delta and d_u else ptv.TrackParams(d_px).depth * d_px
+    return surf, depth
+
+
+def measured_on(exp, out, fig=None):
+    """The figure of ``OUT/measured_on.png``: the deposit box the run used on the still (from
     ``deposit/deposit.json``) and the tracks of a few frames on the first tracked frame (from
-    ``ptv/tracks.parquet``); None when the run has neither."""
+    ``ptv/tracks.parquet``) with the inlet region of the c0 check shaded (:func:`heapseg.plot.inlet_region`);
+    None when the run has neither.  Returns the Figure (``fig`` or a new one)."""
     import json
 
     import pandas as pd
@@ -633,8 +669,9 @@ def measured_on_figure(exp, out) -> Path | None:
         panels.append("video")
     if not panels:
         return None
-    fig = Figure(figsize=(8.0 * len(panels), 6.0), dpi=90)
-    FigureCanvasAgg(fig)
+    if fig is None:
+        fig = Figure(figsize=(8.0 * len(panels), 6.0), dpi=90)
+        FigureCanvasAgg(fig)
     for k, what in enumerate(panels):
         ax = fig.add_subplot(1, len(panels), k + 1)
         if what == "deposit":
@@ -652,7 +689,9 @@ def measured_on_figure(exp, out) -> Path | None:
             v = ptv.open_video(exp.video.path)
             img = next(iter(v.frames([f0])))[1]
             plot.detections(img, tr, ax=ax, frame_no=f0, magnify=3.0)
+            surf, depth = _inlet_geometry(exp, out, tr.attrs)
+            if surf is not None:
+                plot.inlet_region(ax, surf, depth)
+                plot._legend(ax)
             ax.set_title(f"video: tracks of frames {near[0]}-{near[-1]} on frame {f0} (ptv/tracks.parquet)")
-    path = out / "measured_on.png"
-    fig.savefig(path, dpi=fig.dpi)
-    return path
+    return fig

@@ -20,14 +20,17 @@ import numpy as np
 
 from heapseg.geometry import Surface, box_below_surface
 
-__all__ = ["geometry", "detections", "issues", "surface_line", "band", "make_axes", "box_of",
-           "SPECIES_COLOURS"]
+__all__ = ["geometry", "detections", "issues", "surface_line", "band", "inlet_region", "make_axes", "box_of",
+           "SPECIES_COLOURS", "INLET_FRACTION"]
 
 #: species -> colour of its detections
 SPECIES_COLOURS = {"light": "#ff8c00", "heavy": "#1e90ff"}
 SURFACE_COLOUR = "#ff00ff"
 BOX_COLOUR = "#00e000"
 ISSUE_COLOUR = "#ff2020"
+INLET_COLOUR = "#ffd700"
+#: the inlet region of the c0 check: x_s < INLET_FRACTION L (heapseg.species' ThresholdLabeller.check)
+INLET_FRACTION = 0.2
 
 
 def make_axes(image=None, ax=None, width_in: float = 9.0):
@@ -99,6 +102,26 @@ def band(ax, surface, d: float, depth: float, above: float, *, colour="#ffff00")
         x, y = s.to_image(xs, np.full(2, z))
         ax.plot(x, y, "--", color=colour, lw=1.3, label=f"tracked band ({depth:g} d below, {above:g} d above)"
                 if k == 0 else None)
+    return ax
+
+
+def inlet_region(ax, surface, depth_px: float, *, frac: float = INLET_FRACTION, colour=INLET_COLOUR,
+                 label=None):
+    """The inlet region of the species' c0 check, shaded: the first ``frac`` L of the flowing layer
+    (``0 <= x_s <= frac L``, ``-depth_px <= z_s <= 0`` about the surface; the labels there are
+    checked against the feed's light fraction, and segregation's c_feed calibration uses the first
+    streamwise bin column, inside it)."""
+    from matplotlib.patches import Polygon
+
+    s = _surface(surface)
+    if s is None:
+        return ax
+    xs = np.array([0.0, frac * s.length, frac * s.length, 0.0])
+    zs = np.array([0.0, 0.0, -float(depth_px), -float(depth_px)])
+    x, y = s.to_image(xs, zs)
+    label = label or f"inlet region of the c0 check (x_s < {frac:g} L)"
+    ax.add_patch(Polygon(np.column_stack([x, y]), closed=True, fc=colour, ec=colour, alpha=0.3, lw=1.2,
+                         label=label, zorder=3))
     return ax
 
 

@@ -194,7 +194,8 @@ def write_report(exp, out) -> Path:
 
         if measured_on_figure(exp, out) is not None:
             figs.insert(0, ("measured_on.png", "What was measured on: the deposit box on the still, "
-                                               "detections and tracks on one video frame"))
+                                               "detections and tracks on one video frame, the inlet region of the "
+                                               "c0 check (first 0.2 L of the flowing layer) shaded"))
     except Exception as exc:  # noqa: BLE001 -- an illustration: never fails the report
         import warnings
 

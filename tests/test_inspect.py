@@ -150,6 +150,20 @@ def test_report_shows_what_was_measured_on(small_experiment, tmp_path):
     html = write_report(exp, tmp_path).with_suffix(".html").read_text()
     assert (tmp_path / "measured_on.png").stat().st_size > 10_000
     assert "<h2>What was measured on" in html
+    # the inlet region of the c0 check, shaded with its legend entry: the first 0.2 L of the layer below
+    # the first-frame surface (points 0.1 L and 0.3 L along it, 2 d deep, by plain trigonometry)
+    from heapseg.inspect import measured_on
+
+    ax = measured_on(exp, tmp_path).axes[1]
+    assert "inlet region of the c0 check (x_s < 0.2 L)" in [t.get_text() for t in ax.get_legend().get_texts()]
+    patch = [p for p in ax.patches if p.get_label().startswith("inlet region")][0]
+    x0, y0, x1, y1 = np.ravel(exp.video.surface)
+    length = np.hypot(x1 - x0, y1 - y0)
+    t, nrm = np.array([x1 - x0, y1 - y0]) / length, np.array([-(y1 - y0), x1 - x0]) / length
+    nrm = nrm if nrm[1] > 0 else -nrm                 # into the heap (image y down)
+    inside = np.array([x0, y0]) + 0.1 * length * t + 20.0 * nrm
+    outside = np.array([x0, y0]) + 0.3 * length * t + 20.0 * nrm
+    assert patch.get_path().contains_point(inside) and not patch.get_path().contains_point(outside)
 
 
 def test_imaging_preview_draws_the_deposit_from_arguments(small_experiment, tmp_path, capsys):
