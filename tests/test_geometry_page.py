@@ -185,3 +185,101 @@ def test_heapseg_geometry_command_on_a_video(tmp_path):
     html = (tmp_path / "g" / "geometry.html").read_text()
     assert '"key": "video"' in html and "frame 2" in html and "data:image/png;base64," in html
     assert main(["geometry", str(folder), "--out", str(tmp_path / "g"), "--frame", "5"]) == 2
+
+
+def _click_zoomed(browser, mode, x, y, natural_w, natural_h, zoom=3.0):
+    """Click at image point (x, y) with the view zoomed ``zoom`` times about it (as a user aims)."""
+    vw, vh = natural_w / zoom, natural_h / zoom
+    ox = min(max(x - vw / 2, 0.0), natural_w - vw)
+    oy = min(max(y - vh / 2, 0.0), natural_h - vh)
+    browser.execute_script(f"window.heapsegGeometry.setView({zoom}, {ox}, {oy})")
+    got = _click(browser, mode, x, y, natural_w)
+    browser.execute_script("window.heapsegGeometry.setView(1, 0, 0)")
+    return got
+
+
+def test_page_toml_runs_the_chain_like_heap_synths(browser, tmp_path, wide_still):
+    """A 3000 px still and a 3000 px video frame shown at 1/3 scale, their lines clicked (zoomed 3x at the
+    ends, as a user aims; the frame's surface off the pixel grid): the TOML the page writes gives, through the chain's deposit step and video
+    set-up, the c_l per bin of heap-synth's own TOML within 0.02, and the tracked surface at the first
+    frame within 1 px (its end points and the first frame's detections' z_s)."""
+    import cv2
+
+    from heapseg import ptv
+    from heapseg.chain import _deposit_step, _video_params
+    from heapseg.experiment import load_experiment
+    from heapseg.geometry_page import write_geometry_page
+    from heapseg.synthetic.experiment import ExperimentSetup, dumps_toml, experiment_toml
+    from heapseg.synthetic.video import HeapVideo
+
+    dep = wide_still
+    sx0, sy0, sx1, sy1 = np.asarray(dep.truth["surface"], float).ravel()
+    video = HeapVideo(shape=(900, 3000), n_frames=4, surface=(sx0 + 0.37, sy0 + 30.42, sx1 - 0.21, sy1 + 30.3), diameter_px=24,
+                      delta=110, us_inlet=6.0, D=0.5, seed=3)
+    states = list(video.states())
+    frames = [video.render(st) for st in states]
+    folder = tmp_path / "exp"
+    (folder / "video").mkdir(parents=True)
+    for name, img in (("deposit", dep.image), ("heavy_ref", dep.heavy_ref), ("light_ref", dep.light_ref)):
+        cv2.imwrite(str(folder / f"{name}.png"), img)
+    for k, f in enumerate(frames):
+        cv2.imwrite(str(folder / "video" / f"{k:05d}.png"), f)
+    synth = experiment_toml(ExperimentSetup(diameter_px=24.0, n_frames=4, profile="logistic"), dep.truth,
+                            video.truth(trajectories=None), "video",
+                            {"source": "logistic", "x_mid": 0.5, "width": 0.1, "c0": 0.5}, dep.scene)
+
+    # the page: the still's line, below and height; the frame's line and one bead's diameter
+    page = write_geometry_page(tmp_path / "geometry.html", [("deposit", "still", dep.image),
+                                                            ("video", "first frame", frames[0])])
+    _open(browser, page)
+    browser.execute_script("window.heapsegGeometry.setScale(1/3)")
+    browser.execute_script("window.heapsegGeometry.select('deposit')")
+    _click_zoomed(browser, "up", sx0, sy0, 3000, 900)
+    _click_zoomed(browser, "down", sx1, sy1, 3000, 900)
+    xm = 1500.0
+    ym = sy0 + (xm - sx0) * (sy1 - sy0) / (sx1 - sx0)
+    d_toml = synth["deposit"]
+    _click(browser, "below", xm, ym + d_toml["below"], 3000)
+    _click(browser, "height", xm, ym + d_toml["below"] + d_toml["height"], 3000)
+    browser.execute_script("window.heapsegGeometry.select('video')")
+    vx0, vy0, vx1, vy1 = synth["video"]["surface"]
+    _click_zoomed(browser, "up", vx0, vy0, 3000, 900)
+    _click_zoomed(browser, "down", vx1, vy1, 3000, 900)
+    st = states[0]
+    b = int(np.argmin(np.abs(st.d - 24.0) + 1e3 * ((st.x < 300) | (st.x > 2700) | (st.y < 100) | (st.y > 800))))
+    _click_zoomed(browser, "bead1", st.x[b] - st.d[b] / 2, st.y[b], 3000, 900)
+    _click_zoomed(browser, "bead2", st.x[b] + st.d[b] / 2, st.y[b], 3000, 900)
+    clicked = _toml(browser)
+    mine = {**synth, "deposit": {k: v for k, v in synth["deposit"].items() if k not in ("box", "surface", "below",
+                                                                                       "height")},
+            "video": {**synth["video"], **clicked["video"]}}
+    mine["deposit"].update(clicked["deposit"])
+    for name, data in (("synth.toml", synth), ("page.toml", mine)):
+        (folder / name).write_text(dumps_toml(data))
+    ref, got = load_experiment(folder / "synth.toml"), load_experiment(folder / "page.toml")
+    # the page's own values: no box, its clicked lines and bead
+    assert got.deposit.box is None and np.allclose(got.video.surface, clicked["video"]["surface"])
+    assert got.video.diameter_px == pytest.approx(st.d[b], abs=1.0)
+
+    # the chain's deposit step
+    r_ref, r_got = _deposit_step(ref, tmp_path / "dep_ref"), _deposit_step(got, tmp_path / "dep_got")
+    assert np.abs(r_got.profile["c_light"] - r_ref.profile["c_light"]).max() < 0.02
+    # the chain's video set-up, tracked over the 4 frames
+    stack = np.stack(frames)
+    tr = {}
+    for key, e in (("ref", ref), ("got", got)):
+        tr[key] = ptv.track_frames(stack, float(e.video.diameter_px), surface=list(e.video.surface),
+                                   params=_video_params(e), progress=False)
+    s_ref = np.asarray(tr["ref"].attrs["heapseg"]["surface"], float)
+    s_got = np.asarray(tr["got"].attrs["heapseg"]["surface"], float)
+    assert np.abs(s_got - s_ref).max() < 1.0
+    # the same beads located in the first frame, at the same depth below the surface (within 1 px)
+    f_ref, f_got = (t[t["frame"] == t["frame"].min()] for t in (tr["ref"], tr["got"]))
+    assert abs(len(f_got) - len(f_ref)) < 0.02 * len(f_ref)
+    from scipy.spatial import cKDTree
+
+    dist, j = cKDTree(f_ref[["x", "y"]].to_numpy()).query(f_got[["x", "y"]].to_numpy())
+    near = dist < 1.0
+    assert near.mean() > 0.95
+    dz = f_got["zs"].to_numpy()[near] - f_ref["zs"].to_numpy()[j[near]]
+    assert np.abs(dz).max() < 1.0
