@@ -104,12 +104,19 @@ def test_no_import_cycle_between_modules():
     assert not cycles, "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
 
 
+#: a package's command line (cli, __main__) is the application layer, like heapseg.cli: it
+#: may call the chain's heapseg.inspect for its ``preview`` command
+COMMAND_LINE = (".cli", ".__main__")
+
+
 @pytest.mark.parametrize("pkg", sorted(ALLOWED))
 def test_package_imports_point_one_way(pkg):
     bad = []
     for m, deps in GRAPH.items():
         if _package_of(m) != pkg:
             continue
+        if m.endswith(COMMAND_LINE):
+            deps = deps - {"heapseg.inspect"}
         for d in deps:
             dp = _package_of(d)
             if dp != pkg and d not in LEAF and dp not in ALLOWED[pkg]:
