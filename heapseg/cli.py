@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 from heapseg.errors import CliParser, cli_terms, run_cli
+from heapseg.outputs import add_force, check_out, experiment_inputs, out_arg
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -32,13 +33,14 @@ def _parser() -> argparse.ArgumentParser:
                                    "is written beside --out and replaces it only when every step succeeded: "
                                    "a failure leaves an existing --out as it was.")
     r.add_argument("experiment", type=Path, help="experiment description, TOML")
-    r.add_argument("--out", type=Path, required=True, help="output folder")
+    r.add_argument("--out", type=out_arg, required=True, help="output folder")
+    add_force(r)
     r.add_argument("--no-fit", action="store_true", help="skip the least-squares fit of Pe and Lambda")
     d = sub.add_parser("demo", help="synthetic experiment end to end (about a minute)",
                        description="Write a small synthetic experiment with exact ground truth "
                                    "(heap-synth experiment) into OUT/experiment and run the whole "
                                    "chain on it into OUT/results.")
-    d.add_argument("--out", type=Path, default=Path("demo"), help="output folder (default: demo)")
+    d.add_argument("--out", type=out_arg, default="demo", help="output folder (default: demo)")
     d.add_argument("--seed", type=int, default=1, help="random seed of the synthetic experiment")
     b = sub.add_parser("batch", help="run a campaign of experiments on Dask distributed",
                        description="Run every experiment of CAMPAIGN (a folder of experiment TOMLs, or a "
@@ -47,7 +49,7 @@ def _parser() -> argparse.ArgumentParser:
                                    "experiment; writes OUT/campaign.csv and OUT/campaign.png; a re-run skips "
                                    "experiments whose results are complete. Exit status 1 if any failed.")
     b.add_argument("campaign", type=Path, help="campaign folder or campaign TOML")
-    b.add_argument("--out", type=Path, required=True, help="output folder")
+    b.add_argument("--out", type=out_arg, required=True, help="output folder")
     b.add_argument("--scheduler", help="address of a running Dask scheduler, tcp://host:port "
                                        "(default: a LocalCluster on this machine)")
     b.add_argument("--workers", type=int, default=2, help="LocalCluster worker processes (default 2)")
@@ -58,7 +60,9 @@ def _parser() -> argparse.ArgumentParser:
 @cli_terms({"out": "--out"})
 def _main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    args.out = Path(args.out)
     if args.command == "batch":
+        check_out(args.out, [args.campaign], force=True)
         from heapseg.batch import run_campaign
 
         rows = run_campaign(args.campaign, args.out, scheduler=args.scheduler, workers=args.workers,
@@ -69,7 +73,11 @@ def _main(argv=None) -> int:
     from heapseg.pipeline import run_experiment
 
     if args.command == "run":
-        report = run_experiment(args.experiment, args.out, fit=not args.no_fit).report
+        from heapseg.experiment import load_experiment
+
+        exp = load_experiment(args.experiment)
+        check_out(args.out, experiment_inputs(exp), force=args.force)
+        report = run_experiment(exp, args.out, fit=not args.no_fit).report
     else:
         from heapseg.synthetic.experiment import ExperimentSetup, write_experiment
 

@@ -367,6 +367,9 @@ def load_experiment(path, check_files: bool = True) -> Experiment:
                 + (": light and heavy given in the wrong order?" if rho_l > rho_h else
                    " (equal densities do not segregate by density)"))
     c0 = ck.num(par, "particles", "c0", positive=False, lo=0.0, hi=1.0, unit="(light volume fraction)")
+    if c0 is not None and c0 in (0.0, 1.0):
+        ck.fail(f"[particles] c0 = {c0:g}: a feed of one species does not segregate (the model and its fit need "
+                f"both); give the inlet light fraction strictly between 0 and 1")
     ck.num(par, "particles", "size_spread", positive=False, lo=0.0, hi=1.0)
     light = ck.string(par, "particles", "light") or "light"
     heavy = ck.string(par, "particles", "heavy") or "heavy"

@@ -98,11 +98,10 @@ def output_dir(out):
         _remove_created(created)
         raise
     try:
-        for item in sorted(tmp.iterdir()):
-            target = out / item.name
-            if target.is_dir() and not target.is_symlink() and item.is_dir():
-                shutil.rmtree(target)
-            os.replace(item, target)
+        # file by file, recorded in out's manifest; files heapseg did not write stay (heapseg/outputs.py)
+        from .outputs import commit_tree
+
+        commit_tree(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -38,6 +38,7 @@ from pathlib import Path
 
 from .errors import InputError
 from .experiment import Experiment, load_experiment
+from .outputs import check_out, commit_tree, experiment_inputs
 from .report import write_report
 
 __all__ = ["StepFailed", "Results", "run_experiment"]
@@ -267,20 +268,17 @@ def run_experiment(experiment, out, fit: bool = True, log=None) -> Results:
     """
     log = log or sys.stderr
     exp = experiment if isinstance(experiment, Experiment) else load_experiment(experiment)
-    out = Path(out)
+    out = check_out(out, experiment_inputs(exp), force=True)  # never into, around or inside an input
     parent, created = _prepare(out)
-    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-", dir=parent))
+    stage = Path(tempfile.mkdtemp(prefix=".heapseg-run-", dir=out) if out.is_dir() else   # (--out . works)
+                 tempfile.mkdtemp(prefix=f".{out.name}.staging-", dir=parent))
     try:
         r = _run_steps(exp, stage, fit, log)
         write_report(exp, stage)
         os.chmod(stage, 0o777 & ~_umask())
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
-            os.replace(out, old / "out")
-            os.replace(stage, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(stage, out)
+        # file by file: the run's own files replaced, the user's kept (heapseg/outputs.py)
+        commit_tree(stage, out, prune=True)
+        shutil.rmtree(stage, ignore_errors=True)
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         if created is not None:

@@ -9,6 +9,7 @@ import argparse
 import sys
 
 from heapseg.errors import CliParser, InputError, float_list, positive_float, positive_int, run_cli
+from heapseg.outputs import add_force, check_out, out_arg
 
 DESCRIPTION = """\
 Light-particle concentration c_l(x) of the deposit in a heap image (Xiao et al. 2016, §2b):
@@ -97,7 +98,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--oversample", type=positive_float, default=2.0,
                    help="rectified samples per image pixel (>= 1, default 2)")
     q.add_argument("--title", help="figure title")
-    q.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    q.add_argument("--out", required=True, metavar="DIR", type=out_arg, help="output folder")
+    add_force(q)
 
     d = sub.add_parser("surface", help="detect the free surface and repose angle in a heap image (prints JSON)")
     d.add_argument("image", metavar="IMAGE")
@@ -110,6 +112,8 @@ def _profile(args) -> int:
     from . import measure_deposit
     from .plot import deposit_figure
 
+    check_out(args.out, [args.image, args.heavy_ref, args.light_ref,
+                         *(m[0] for m in (args.mixture or []) if isinstance(m, (tuple, list)))], force=args.force)
     if args.box is not None:
         if args.below is not None or args.height is not None or args.columns is not None:
             raise InputError("--below, --height and --columns go with --surface, not with --box")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 
 from heapseg.errors import CliParser, cli_terms, run_cli
+from heapseg.outputs import add_force, check_out, out_arg
 
 #: library parameters (named in its errors) -> this CLI's flags
 FLAGS = {"density_ratio": "--density-ratio", "diameter": "--diameter", "sd": "--sd", "diffusivity": "--diffusivity",
@@ -47,7 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--k", type=_num, default=2.3, help="velocity-profile exponent k of eq. 3.1 (default 2.3)")
     pr.add_argument("--nx", type=int, default=None, help="march steps to x/L = 0.99 (default 40; steps adapt to the local error)")
     pr.add_argument("--nz", type=int, default=None, help="finite-volume cells across the layer (default: chosen from Pe and Lambda for a deposit error < 2e-3, 160 at the paper's cases)")
-    pr.add_argument("--out", required=True, help="output folder DIR")
+    pr.add_argument("--out", required=True, type=out_arg, help="output folder DIR")
+    add_force(pr)
     _add_compare(sub)
     _add_fit(sub)
     return p
@@ -72,7 +74,8 @@ def _add_compare(sub):
     p.add_argument("--feed-rate", type=_num, help="2D feed rate q (m^2/s)")
     p.add_argument("--c0", type=_num, help="inlet light concentration (default 0.5)")
     p.add_argument("--k", type=_num, help="velocity-profile exponent (default: JSON's k, else 2.3)")
-    p.add_argument("--out", required=True, help="output folder DIR")
+    p.add_argument("--out", required=True, type=out_arg, help="output folder DIR")
+    add_force(p)
 
 
 def _add_fit(sub):
@@ -89,7 +92,8 @@ def _add_fit(sub):
     p.add_argument("--length", type=_num, help="L (m) for S_D")
     p.add_argument("--c0", type=_num, default=0.5, help="inlet light concentration (default 0.5)")
     p.add_argument("--k", type=_num, help="velocity-profile exponent (default: JSON's k, else 2.3)")
-    p.add_argument("--out", required=True, help="output folder DIR")
+    p.add_argument("--out", required=True, type=out_arg, help="output folder DIR")
+    add_force(p)
 
 
 def _compare(args) -> int:
@@ -117,14 +121,19 @@ def _fit(args) -> int:
               else f"Pe = {r['pe']:.4g} (given)")
     print(f"Lambda = {r['lambda']:.4g} [{r['lambda_ci'][0]:.4g}, {r['lambda_ci'][1]:.4g}], {pe_txt} (95 %)"
           + (f", S_D = {r['sd']:.4g} {r['sd_unit']}" if r.get("sd") is not None else ""))
-    if r["poorly_constrained"]:
-        print("warning: poorly constrained fit: " + "; ".join(r["reasons"]))
+    if r["poorly_constrained"]:  # one line on stderr ("heap-model: warning: ...")
+        import warnings
+
+        from heapseg.errors import HeapsegWarning
+
+        warnings.warn("poorly constrained fit: " + "; ".join(r["reasons"]), HeapsegWarning, stacklevel=2)
     return 0
 
 
 @cli_terms(FLAGS)
 def _main(argv=None):
     args = build_parser().parse_args(argv)
+    check_out(args.out, [getattr(args, "deposit", None), getattr(args, "kinematics", None)], force=args.force)
     if args.cmd == "predict":
         from .predict import predict
         params = predict(args.out, pe=args.pe, lam=args.lam, density_ratio=args.density_ratio,

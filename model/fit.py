@@ -117,6 +117,9 @@ def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> 
     x = np.asarray(x, float)
     c = np.asarray(c, float)
     c0 = check_fraction(c0, "--c0")
+    if not 0.0 < c0 < 1.0:
+        raise InputError(f"--c0 = {c0:g}: a feed of one species does not segregate, so Lambda and Pe cannot be "
+                         f"fitted; give the inlet light fraction strictly between 0 and 1")
     k = check_positive(k, "--k")
     fix_pe = pe is not None
     if fix_pe:
@@ -134,6 +137,10 @@ def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> 
     npar = 1 if fix_pe else 2
     if x.size < npar + 3:
         raise InputError(f"deposit: need at least {npar + 3} points to fit {npar} parameter(s)")
+    n_x = int(np.unique(np.round(x, 9)).size)
+    if n_x < npar + 3:
+        raise InputError(f"deposit: x_norm takes only {n_x} distinct value(s); need at least {npar + 3} "
+                         f"positions along the heap to fit {npar} parameter(s)")
 
     def unpack(th):
         lam = math.exp(th[0])
@@ -142,7 +149,8 @@ def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> 
     def resid(th):
         lam, p = unpack(th)
         r = c - _model(x, p, lam, c0, k, nz, xs)
-        return r * w if w is not None else r
+        r = r * w if w is not None else r
+        return np.where(np.isfinite(r), r, 1e6)  # a model that failed somewhere is a bad fit, not a crash
 
     # coarse start: scan a small grid on a coarse model
     best = None
@@ -151,6 +159,7 @@ def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> 
         for pe0 in pes:
             r = c - _model(x, pe0, lam0, c0, k, 48, x_steps(40))
             cost = float(np.sum((r * w) ** 2 if w is not None else r ** 2))
+            cost = cost if np.isfinite(cost) else np.inf
             if best is None or cost < best[0]:
                 best = (cost, lam0, pe0)
     th0 = [math.log(best[1])] + ([] if fix_pe else [math.log(best[2])])
@@ -169,7 +178,7 @@ def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> 
         jtj = J.T @ J
         cond = float(np.linalg.cond(jtj))
         cov = np.linalg.inv(jtj)
-    except np.linalg.LinAlgError:
+    except (np.linalg.LinAlgError, ValueError):
         cov = np.full((npar, npar), np.inf)
         cond = float("inf")
     scaled = None
@@ -179,14 +188,17 @@ def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> 
     elif chi2_red > 2.0:
         cov = cov * chi2_red
         scaled = f"reduced chi^2 = {chi2_red:.2f} > 2: covariance scaled by it"
-    sig = np.sqrt(np.clip(np.diag(cov), 0, np.inf))
-    lam_ci = [lam * math.exp(-_Z95 * sig[0]), lam * math.exp(_Z95 * sig[0])]
+    d = np.diag(cov)
+    sig = np.sqrt(np.where(np.isfinite(d) & (d >= 0), d, np.inf))
+    lam_ci = _log_ci(lam, sig[0], _LAM_BOUNDS)
     if fix_pe:
         pe_ci = None
         corr = None
     else:
-        pe_ci = [pe_fit * math.exp(-_Z95 * sig[1]), pe_fit * math.exp(_Z95 * sig[1])]
-        corr = float(cov[0, 1] / (sig[0] * sig[1])) if sig[0] > 0 and sig[1] > 0 else None
+        pe_ci = _log_ci(pe_fit, sig[1], _PE_BOUNDS)
+        corr = None
+        if 0 < sig[0] < np.inf and 0 < sig[1] < np.inf and np.isfinite(cov[0, 1]):
+            corr = float(np.clip(cov[0, 1] / (sig[0] * sig[1]), -1.0, 1.0))
     if not np.isfinite(cond) or cond > 1e12:
         reasons.append("Jacobian is (nearly) singular: the data do not determine the parameters")
     if not np.all(np.isfinite(sig)) or sig[0] * _Z95 > math.log(1.5):
@@ -195,8 +207,19 @@ def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> 
         reasons.append("Pe 95 % interval wider than a factor 2 either way")
     if corr is not None and abs(corr) > 0.97:
         reasons.append(f"Lambda and Pe strongly correlated (r = {corr:.3f}); consider fixing --pe")
-    if np.any(np.isclose(th, lo, atol=1e-6)) or np.any(np.isclose(th, hi, atol=1e-6)):
-        reasons.append("fit reached a parameter bound")
+    unconstrained = {}
+    names = [("Lambda", _LAM_BOUNDS)] + ([] if fix_pe else [("Pe", _PE_BOUNDS)])
+    for i, (name, (b_lo, b_hi)) in enumerate(names):
+        at = ("lower", b_lo) if np.isclose(th[i], lo[i], atol=1e-6) else (
+            ("upper", b_hi) if np.isclose(th[i], hi[i], atol=1e-6) else None)
+        ci = lam_ci if i == 0 else pe_ci
+        if at is not None:
+            unconstrained[name] = f"reached its {at[0]} bound {at[1]:g}"
+        elif not np.isfinite(sig[i]) or ci[0] <= b_lo * (1 + 1e-9) or ci[1] >= b_hi * (1 - 1e-9):
+            unconstrained[name] = (f"95 % interval reaches the search bound "
+                                   f"{b_lo if ci[0] <= b_lo * (1 + 1e-9) else b_hi:g}")
+    for name, why in unconstrained.items():
+        reasons.append(f"{name} not determined by the data: {why}")
     if not res.success:
         reasons.append(f"optimizer: {res.message}")
     return {
@@ -206,9 +229,20 @@ def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> 
         "correlation": corr, "chi2": chi2, "chi2_red": chi2_red, "dof": dof, "n_points": int(n),
         "weighted": w is not None, "covariance_note": scaled,
         "rms": float(np.sqrt(np.mean((c - _model(x, pe_fit, lam, c0, k, nz, xs)) ** 2))),
-        "poorly_constrained": bool(reasons), "reasons": reasons,
+        "poorly_constrained": bool(reasons), "reasons": reasons, "unconstrained": unconstrained,
+        "bounds": {"lambda": list(_LAM_BOUNDS), "pe": list(_PE_BOUNDS)},
         "c0": c0, "k": k, "nfev": int(res.nfev),
     }
+
+
+def _log_ci(value: float, sig: float, bounds) -> list:
+    """95 % interval value * exp(+-z sig) of a log-parameter, clipped to the search bounds
+    (an infinite or huge sig gives the bounds, never an overflow)."""
+    lo, hi = bounds
+    if not np.isfinite(sig):
+        return [float(lo), float(hi)]
+    step = min(_Z95 * float(sig), 700.0)
+    return [max(float(lo), value * math.exp(-step)), min(float(hi), value * math.exp(step))]
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 
 from heapseg.errors import CliParser, InputError, cli_terms, float_list, fraction, positive_float, run_cli
+from heapseg.outputs import add_force, check_out, out_arg
 
 #: library parameters (named in its errors) -> this CLI's flags
 FLAGS = ("diameter_px", "px_size", "fps", "frames", "surface", "background", "polarity", "workers",
@@ -73,7 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "are kept under OUT/.heapseg-staging, so the same command after a crash resumes")
     t.add_argument("--max-lag", type=positive_float, default=None, metavar="SECONDS",
                    help="longest lag of the MSD for D, seconds (needs --fps; default 256 frames)")
-    t.add_argument("--out", required=True, help="output folder")
+    t.add_argument("--out", required=True, type=out_arg, help="output folder")
+    add_force(t)
     _bins_args(t)
     f = sub.add_parser("fields", help="recompute fields, profiles and kinematics.json from a track folder",
                        description="Re-bin the saved tracks of a 'heap-ptv track' folder DIR (no tracking) and "
@@ -119,6 +121,7 @@ def _main(argv=None):
             raise InputError(f"--segment-frames must be >= 0, got {args.segment_frames}")
         if args.label_every < 1:
             raise InputError(f"--label-every must be >= 1, got {args.label_every}")
+        check_out(args.out, [args.video, args.heavy_ref, args.light_ref, args.background], force=args.force)
         # (warnings, e.g. the species check's, are printed one line each by run_cli)
         s = track(args.video, args.diameter_px, args.out, surface=args.surface, fps=args.fps,
                   px_size=args.px_size, frames=args.frames, bins=bins,

@@ -6,6 +6,7 @@ import pytest
 
 from heapseg.errors import InputError, run_cli
 from heapseg.io import output_dir, write_json
+from heapseg.outputs import MANIFEST  # (heapseg's record of what it wrote: not a temporary)
 
 
 def test_output_dir_commits_all_files(tmp_path):
@@ -15,7 +16,7 @@ def test_output_dir_commits_all_files(tmp_path):
         write_json(tmp / "b.json", {"x": float("nan"), "y": 1})
     assert (out / "a.txt").read_text() == "a"
     assert json.loads((out / "b.json").read_text()) == {"x": None, "y": 1}
-    assert {p.name for p in out.iterdir()} == {"a.txt", "b.json"}  # no temp folder left
+    assert {p.name for p in out.iterdir() if p.name != MANIFEST} == {"a.txt", "b.json"}  # no temp folder left
 
 
 def test_output_dir_failure_keeps_old_results(tmp_path):
@@ -27,7 +28,7 @@ def test_output_dir_failure_keeps_old_results(tmp_path):
             (tmp / "a.txt").write_text("bad")
             raise RuntimeError("boom")
     assert (out / "a.txt").read_text() == "good"
-    assert {p.name for p in out.iterdir()} == {"a.txt"}
+    assert {p.name for p in out.iterdir() if p.name != MANIFEST} == {"a.txt"}
 
 
 def test_run_cli_one_line(capsys):

@@ -21,6 +21,7 @@ import pytest
 from heapseg.errors import InputError, run_cli
 from heapseg.imaging.cli import main as imaging_main
 from heapseg.model.cli import main as model_main
+from heapseg.outputs import MANIFEST
 from heapseg.ptv.cli import main as ptv_main
 
 CHATTER = ("libpng", "Traceback", "[ffv1", "[mov", "[h264", "@ 0x", "usage:")
@@ -42,6 +43,8 @@ def _earlier_run(folder):
     (folder / "kinematics.json").write_text('{"units": "m,s"}\n')
     (folder / "sub").mkdir(exist_ok=True)
     (folder / "sub" / "old.txt").write_text("earlier results\n")
+    # written by heapseg (its manifest says so): a later command may replace its files
+    (folder / MANIFEST).write_text(json.dumps({"files": ["deposit.csv", "kinematics.json", "sub/old.txt"]}))
     return _snapshot(folder)
 
 

@@ -9,6 +9,7 @@ import pandas as pd
 import pytest
 
 from heapseg.model.cli import main
+from heapseg.outputs import MANIFEST  # (heapseg's record of what it wrote: not a temporary)
 from reference.figure10 import fig10_windows
 
 
@@ -17,7 +18,7 @@ def test_predict_dimensionless_writes_four_files(tmp_path, capsys):
     assert main(["predict", "--pe", "189", "--lambda", "0.21", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "Pe = 189" in printed and "Lambda = 0.21" in printed
-    assert sorted(p.name for p in out.iterdir()) == ["deposit.csv", "field.npz", "parameters.json", "prediction.png"]
+    assert sorted(p.name for p in out.iterdir() if p.name != MANIFEST) == ["deposit.csv", "field.npz", "parameters.json", "prediction.png"]
     dep = pd.read_csv(out / "deposit.csv")
     assert list(dep.columns) == ["x_norm", "c_light"]
     assert dep.x_norm.iloc[0] == 0 and dep.x_norm.iloc[-1] == 1

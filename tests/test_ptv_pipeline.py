@@ -14,6 +14,7 @@ from scipy.spatial import cKDTree
 
 from heapseg.ptv.cli import main
 from heapseg.ptv.pipeline import read_tracks
+from heapseg.outputs import MANIFEST  # (heapseg's record of what it wrote: not a temporary)
 
 # one worker runs this module: its module fixtures render/track once, not once per worker
 pytestmark = pytest.mark.xdist_group("ptv_pipeline")
@@ -69,7 +70,7 @@ def test_outputs_and_keys(tracked):
     f = pd.read_csv(out / "field.csv", nrows=2)
     assert {"x", "z", "u", "w", "n", "u_err", "w_err"} <= set(f.columns)
     assert list(pd.read_csv(out / "profiles.csv", nrows=1).columns)[:2] == ["x", "u_s"]
-    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary left
+    assert not [p for p in out.iterdir() if p.name.startswith(".") and p.name != MANIFEST]  # no temporary left
 
 
 def test_linking_and_species(heap, tracked):

@@ -26,6 +26,7 @@ from scipy.spatial import cKDTree
 from heapseg.ptv import segments as sg
 from heapseg.ptv.cli import main
 from heapseg.ptv.pipeline import TrackParams, read_tracks
+from heapseg.outputs import MANIFEST  # (heapseg's record of what it wrote: not a temporary)
 
 # one worker runs this module: its module fixtures render/track once, not once per worker
 pytestmark = pytest.mark.xdist_group("ptv_segments")
@@ -117,7 +118,7 @@ def test_segmented_run_equals_the_sequential_run(runs):
     assert abs(kb["n_tracks"] - ka["n_tracks"]) <= 0.01 * ka["n_tracks"]
     # every frame tracked once, in order; no staging or temporary left behind
     assert sorted(b["frame"].unique()) == list(range(N)) and b["frame"].is_monotonic_increasing
-    assert not [p for p in (root / "seg").iterdir() if p.name.startswith(".")]
+    assert not [p for p in (root / "seg").iterdir() if p.name.startswith(".") and p.name != MANIFEST]
 
 
 def _track_in_a_task(args):
