@@ -195,6 +195,10 @@ def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
                     print(f"[heapseg] ptv track: warning: {w.message}", file=log, flush=True)
                 else:  # the others as they were
                     warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+            from heapseg.sanity import track_folder_warnings  # implausible magnitudes: one line each
+
+            for msg in track_folder_warnings(ptv_dir):
+                print(f"[heapseg] ptv track: warning: {msg}", file=log, flush=True)
         with _step("ptv segregation", "ptv/tracks.parquet", log):
             # the diameter in the length unit of the kinematics: metres with a pixel size
             diameter = (exp.diameter if exp.px_size else v.diameter_px) if exp.diameter else None

@@ -114,6 +114,10 @@ def _profile(args) -> int:
 
     check_out(args.out, [args.image, args.heavy_ref, args.light_ref,
                          *(m[0] for m in (args.mixture or []) if isinstance(m, (tuple, list)))], force=args.force)
+    from heapseg.inputs import check_input  # FIFOs, permissions, over-long paths: one line, no hang
+
+    for what, pth in (("image", args.image), ("--heavy-ref", args.heavy_ref), ("--light-ref", args.light_ref)):
+        check_input(pth, what)
     if args.box is not None:
         if args.below is not None or args.height is not None or args.columns is not None:
             raise InputError("--below, --height and --columns go with --surface, not with --box")

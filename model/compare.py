@@ -379,6 +379,11 @@ def compare(deposit, kinematics, **overrides) -> Comparison:
     """
     dep = deposit_table(deposit)
     kin = kinematics_dict(kinematics)
+    from heapseg.sanity import gross_errors  # magnitudes checked as the TOML's are (a unit slip)
+
+    errs = gross_errors(kin, kin.get("_path", "kinematics"))
+    if errs:
+        raise InputError(errs[0])
     res = resolve_inputs(kin, **overrides)
     pe, lam = res["pe"], res["lambda"]
     if lam < 0:

@@ -54,6 +54,9 @@ def predict(out, *, pe=None, lam=None, density_ratio=None, diameter=None, feed_r
         if missing:
             raise InputError(f"missing {', '.join(missing)} (or give --pe and --lambda)")
         checked = [check_positive(v, n) for v, n in zip(physical, names)]
+        if depth >= 0.5 * length:  # the model's delta/L << 1 (no streamwise diffusion), physics.md §4
+            raise InputError(f"--depth {depth:g} m is not a thin layer on --length {length:g} m (the model needs "
+                             f"delta << L; a flowing layer is a few bead diameters deep): a unit slip?")
         if sd is not None:
             sd = check_nonnegative(sd, "--sd")
         hp = HeapParameters(*checked, k=k, c0=c0, sd=sd)

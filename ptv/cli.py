@@ -121,6 +121,13 @@ def _main(argv=None):
             raise InputError(f"--segment-frames must be >= 0, got {args.segment_frames}")
         if args.label_every < 1:
             raise InputError(f"--label-every must be >= 1, got {args.label_every}")
+        _check_line(args.surface, args.diameter_px)
+        from heapseg.inputs import check_input  # FIFOs, permissions, over-long paths: one line, no hang
+
+        for what, pth in (("video", args.video), ("--heavy-ref", args.heavy_ref), ("--light-ref", args.light_ref),
+                          ("--background", args.background)):
+            if pth is not None:
+                check_input(pth, what)
         check_out(args.out, [args.video, args.heavy_ref, args.light_ref, args.background], force=args.force)
         # (warnings, e.g. the species check's, are printed one line each by run_cli)
         s = track(args.video, args.diameter_px, args.out, surface=args.surface, fps=args.fps,
@@ -129,6 +136,7 @@ def _main(argv=None):
                                      polarity=args.polarity, background=args.background),
                   max_lag=args.max_lag, heavy_ref=args.heavy_ref, light_ref=args.light_ref, c0=args.c0,
                   label_every=args.label_every, segment_frames=args.segment_frames)
+        _warn_implausible(args.out)
     else:
         from .pipeline import rebin
 
@@ -143,6 +151,28 @@ def _main(argv=None):
     return 0
 
 
+def _check_line(surface, diameter_px) -> None:
+    """A hand-drawn surface line as the experiment file's: at least 20 px and 3 diameters long."""
+    if not isinstance(surface, (list, tuple)):
+        return
+    length = float(((surface[2] - surface[0]) ** 2 + (surface[3] - surface[1]) ** 2) ** 0.5)
+    need = max(20.0, 3.0 * float(diameter_px or 0))
+    if not length >= need:
+        raise InputError(f"--surface line is {length:.3g} px long: too short to give the repose angle and L "
+                         f"(need at least {need:g} px: 20 px and 3 bead diameters)")
+
+
+def _warn_implausible(folder) -> None:
+    """One warning line for each physically implausible number of the track (heapseg/sanity.py)."""
+    import warnings
+
+    from heapseg.errors import HeapsegWarning
+    from heapseg.sanity import track_folder_warnings
+
+    for msg in track_folder_warnings(folder):
+        warnings.warn(msg, HeapsegWarning, stacklevel=2)
+
+
 def _segregation(args) -> int:
     import json
     import sys
@@ -150,6 +180,10 @@ def _segregation(args) -> int:
     from pathlib import Path
 
     from .segregation import SegregationWarning, run_segregation, summary_line
+
+    if args.density_ratio is not None and args.density_ratio < 1:
+        raise InputError(f"--density-ratio = {args.density_ratio:g} < 1: R_D is rho_heavy / rho_light (>= 1); "
+                         f"label the denser species as heavy")
 
     with warnings.catch_warnings(record=True) as caught:  # warnings as one line each
         warnings.simplefilter("always", SegregationWarning)

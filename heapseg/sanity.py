@@ -1,0 +1,178 @@
+"""Physical-magnitude checks of a kinematics summary (``kinematics.json``), as the TOML's are checked.
+
+Pure functions of the summary dict (and of bead positions): each returns messages, the
+callers decide what to do with them (``heap-ptv track`` and ``heapseg run`` warn, ``heap-model
+compare`` refuses what is off by orders of magnitude).  The expectations are the paper's
+(/work/shared/physics.md): a flowing layer a few diameters deep (7-8.5 d measured, accepted
+2-30 d); D ~ 0.01-0.1 gamma_dot d^2 (accepted a decade either side); a surface that rises; a
+streamwise velocity that falls with depth (k > 0); beads that move a measurable fraction of a
+pixel, but less than half a diameter, per frame; located beads spaced about one diameter apart
+(within a factor :data:`SPACING_FACTOR` of ``diameter_px``); a species classifier that tells
+the references apart.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["DELTA_D", "D_RATIO", "SPACING_FACTOR", "MIN_US_PX", "kinematics_warnings", "gross_errors",
+           "bead_spacing", "spacing_warning", "track_folder_warnings"]
+
+#: accepted flowing-layer depth, in bead diameters (the paper: 7-8.5)
+DELTA_D = (2.0, 30.0)
+#: accepted D / (gamma_dot d^2) (the paper's 0.01-0.1, a decade either side)
+D_RATIO = (1e-3, 1.0)
+#: the located beads' median nearest-neighbour spacing must lie within this factor of diameter_px
+SPACING_FACTOR = 1.5
+#: a surface velocity below this many pixels per frame is no measurable flow
+MIN_US_PX = 0.02
+#: lowest cross-validated accuracy of a reference-trained species classifier taken without a word
+MIN_CV_ACCURACY = 0.8
+
+
+def _f(s: dict, key: str):
+    v = s.get(key)
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def _units(s: dict):
+    """(length unit, time unit, px per length unit or None, frames per time unit or None)."""
+    if s.get("units") == "m,s":
+        px, fps = _f(s, "px_size"), _f(s, "fps")
+        return "m", "s", (1.0 / px if px else None), fps
+    return "px", "frame", 1.0, 1.0
+
+
+def _ratios(s: dict):
+    d = _f(s, "diameter")
+    delta, us, k, D = _f(s, "delta"), _f(s, "us_inlet"), _f(s, "k"), _f(s, "D")
+    out = {}
+    if d and d > 0 and delta is not None:
+        out["delta_d"] = delta / d
+    if d and delta and delta > 0 and us is not None and k and k > 0 and D is not None and us > 0:
+        # the layer's mean shear rate: gamma_dot = (k/delta) u (eq. 3.1) averaged over 0 < x < L, -delta < z < 0
+        gamma = us * (1.0 - math.exp(-k)) / (2.0 * delta)
+        out["D_ratio"] = D / (gamma * d * d)
+    return out
+
+
+def kinematics_warnings(s: dict) -> list[str]:
+    """What in a kinematics summary is physically implausible (one sentence each)."""
+    lu, tu, px_per, fps = _units(s)
+    msgs = []
+    us, rise, k, delta, L = _f(s, "us_inlet"), _f(s, "rise_velocity"), _f(s, "k"), _f(s, "delta"), _f(s, "L")
+    us_px = None
+    if us is not None and px_per and fps:
+        us_px = us * px_per / fps
+    dpx = _f(s, "diameter_px")
+    if us_px is not None and abs(us_px) < MIN_US_PX:
+        msgs.append(f"the beads barely move: surface velocity u_s = {us:.3g} {lu}/{tu} is {abs(us_px):.2g} px per "
+                    f"frame (< {MIN_US_PX:g}): no measurable flow -- a static video or still frames?")
+    elif us_px is not None and dpx and abs(us_px) > 0.5 * dpx:
+        msgs.append(f"surface velocity u_s = {us:.3g} {lu}/{tu} is {abs(us_px):.3g} px per frame, more than half a "
+                    f"bead diameter ({dpx:g} px): frames cannot be linked reliably at this frame rate")
+    if rise is not None and rise <= 0:
+        msgs.append(f"the heap surface sinks (rise velocity {rise:.3g} {lu}/{tu} <= 0): a filling heap rises -- "
+                    f"a time-reversed video, a surface line off the heap, or a --background taken from the video?")
+    if k is not None and k <= 0:
+        msgs.append(f"the streamwise velocity grows with depth (k = {k:.3g} <= 0): the flowing layer is not "
+                    f"where the surface line says, or the flow runs uphill (time-reversed video?)")
+    if L is None and "L" in s:
+        msgs.append("the flowing-layer length L could not be measured (u_s does not fall to zero along the "
+                    "surface): no flow, or a surface line that misses the heap")
+    r = _ratios(s)
+    if "delta_d" in r and not DELTA_D[0] <= r["delta_d"] <= DELTA_D[1]:
+        msgs.append(f"flowing-layer depth delta = {delta:.3g} {lu} is {r['delta_d']:.3g} bead diameters (expected "
+                    f"{DELTA_D[0]:g}-{DELTA_D[1]:g}; 7-8.5 in the paper): check diameter_px and the surface line")
+    if "D_ratio" in r and not D_RATIO[0] <= r["D_ratio"] <= D_RATIO[1]:
+        msgs.append(f"D = {_f(s, 'D'):.3g} {lu}^2/{tu} is {r['D_ratio']:.2g} gamma_dot d^2 with the layer's mean shear rate (expected 0.01-0.1, "
+                    f"accepted {D_RATIO[0]:g}-{D_RATIO[1]:g})")
+    sm = s.get("species_model") or {}
+    acc = sm.get("cv_accuracy") if isinstance(sm, dict) else None
+    if isinstance(acc, (int, float)) and math.isfinite(acc) and acc < MIN_CV_ACCURACY:
+        msgs.append(f"the species classifier barely tells the references apart (cross-validated accuracy "
+                    f"{acc:.2f}, 0.5 is chance; below {MIN_CV_ACCURACY:g}): are the heavy and light references "
+                    f"different beads?")
+    return msgs
+
+
+def gross_errors(s: dict, path="kinematics") -> list[str]:
+    """Magnitudes off by orders of magnitude (a unit slip): each a reason to refuse the summary."""
+    lu, tu, _, _ = _units(s)
+    msgs = []
+    delta, L, D, q = _f(s, "delta"), _f(s, "L"), _f(s, "D"), _f(s, "q")
+    r = _ratios(s)
+    if "delta_d" in r and not 0.5 <= r["delta_d"] <= 300:
+        msgs.append(f"{path}: delta = {delta:.4g} {lu} is {r['delta_d']:.3g} bead diameters (a flowing layer is a "
+                    f"few diameters deep): is it in the file's units ({s.get('units')})?")
+    if delta and L and delta > L:
+        msgs.append(f"{path}: delta = {delta:.4g} {lu} is deeper than the layer is long (L = {L:.4g} {lu}): "
+                    f"are both in the file's units ({s.get('units')})?")
+    if "D_ratio" in r and not 1e-5 <= r["D_ratio"] <= 100:
+        msgs.append(f"{path}: D = {D:.4g} {lu}^2/{tu} is {r['D_ratio']:.2g} gamma_dot d^2 (expected 0.01-0.1): "
+                    f"is it in the file's units ({s.get('units')})?")
+    if s.get("units") == "m,s":
+        for key, val, lo, hi, unit in (("delta", delta, 1e-4, 0.5, "m"), ("L", L, 0.01, 20.0, "m"),
+                                       ("q", q, 1e-6, 1.0, "m^2/s"), ("D", D, 1e-9, 1e-3, "m^2/s")):
+            if val is not None and not lo <= val <= hi:
+                msgs.append(f"{path}: {key} = {val:.4g} {unit} is not plausible for a lab heap (expected "
+                            f"{lo:g}-{hi:g} {unit}): a value in mm or mm^2/s in a \"m,s\" file?")
+    return msgs
+
+
+def bead_spacing(xy) -> float | None:
+    """Median nearest-neighbour distance of points ``xy`` (n, 2), or None for fewer than 10."""
+    xy = np.asarray(xy, float)
+    xy = xy[np.isfinite(xy).all(axis=1)] if xy.ndim == 2 else xy
+    if xy.ndim != 2 or len(xy) < 10:
+        return None
+    from scipy.spatial import cKDTree
+
+    dist, _ = cKDTree(xy).query(xy, k=2)
+    return float(np.median(dist[:, 1]))
+
+
+def spacing_warning(spacing, diameter_px, what="--diameter-px") -> str | None:
+    """A sentence when the located beads' spacing disagrees with diameter_px by more than the factor."""
+    if spacing is None or not diameter_px:
+        return None
+    ratio = spacing / float(diameter_px)
+    if 1.0 / SPACING_FACTOR <= ratio <= SPACING_FACTOR:
+        return None
+    return (f"the located beads are {spacing:.3g} px apart (median nearest neighbour) but {what} is "
+            f"{float(diameter_px):g} px (ratio {ratio:.2g}, accepted within a factor {SPACING_FACTOR:g}): the "
+            f"bead size is wrong, or a --background taken from the video hides resting beads")
+
+
+def track_folder_warnings(folder, n_frames: int = 3) -> list[str]:
+    """:func:`kinematics_warnings` of ``folder/kinematics.json`` and the spacing check of the beads of its
+    first ``n_frames`` frames (``tracks.parquet``); unreadable files give no message."""
+    import json
+    from pathlib import Path
+
+    folder = Path(folder)
+    try:
+        s = json.loads((folder / "kinematics.json").read_text())
+    except (OSError, ValueError):
+        return []
+    msgs = kinematics_warnings(s)
+    try:
+        import pandas as pd
+
+        t = pd.read_parquet(folder / "tracks.parquet", columns=["frame", "x", "y"])
+    except Exception:  # noqa: BLE001 -- no tracks, no check
+        return msgs
+    if len(t):
+        spacings = [bead_spacing(g[["x", "y"]].to_numpy()) for _, g in
+                    t[t.frame.isin(np.unique(t.frame)[:n_frames])].groupby("frame")]
+        spacings = [v for v in spacings if v is not None]
+        w = spacing_warning(float(np.median(spacings)) if spacings else None, _f(s, "diameter_px"))
+        if w:
+            msgs.append(w)
+    return msgs
