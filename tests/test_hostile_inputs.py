@@ -427,6 +427,7 @@ height = 120.0
     (("density_light = 2580.0", "density_light = 9000.0"), ("density_light = 9000", "wrong order")),
     (("[100.0, 80.0, 900.0, 371.0]", "[100.0, 80.0, 100.01, 80.0]"), ("[deposit] surface", "0.01 px long")),
     (("diameter = 0.003", "diameter = 3.0"), ("[particles] diameter = 3", "metres, not mm")),
+    (("density_heavy = 7840.0", "density_heavy = 7840.0\nc0 = 1.0"), ("[particles] c0 = 1", "does not segregate")),
 ])
 def test_bad_experiment_fails_before_any_step_and_keeps_the_old_results(still, tmp_path, capfd, change,
                                                                        fragments):
@@ -440,3 +441,108 @@ def test_bad_experiment_fails_before_any_step_and_keeps_the_old_results(still, t
     line = _refused(capfd, heapseg_main(["run", str(toml), "--out", str(out)]), *fragments)
     assert " --" not in line                                  # TOML terms, not CLI flags
     assert _snapshot(out) == before
+
+
+# --- --out never loses a user's file (issue 26): refused in one line, inputs byte-for-byte kept ------
+
+@pytest.fixture()
+def exp_folder(still, video, tmp_path):
+    """An experiment folder as a lab keeps it: the still, both references, the video, the TOML, notes."""
+    d, _ = still
+    vd, _ = video
+    e = tmp_path / "lab" / "exp"
+    e.mkdir(parents=True)
+    for src, name in (("deposit.png", "deposit.png"), ("heavy.png", "heavy.png"), ("light.png", "light.png")):
+        (e / name).write_bytes((d / src).read_bytes())
+    (e / "video.avi").write_bytes((vd / "full.avi").read_bytes())
+    (e / "notes.txt").write_text("bead batch 7, humidity 40 %\n")
+    toml = textwrap.dedent(GOOD_TOML) + '\n[video]\npath = "video.avi"\ndiameter_px = 10.0\nsurface = "auto"\n'
+    (e / "experiment.toml").write_text(toml)
+    return e
+
+
+@pytest.mark.parametrize("where, fragments", [
+    ("lab/exp", ("contains the input",)),                   # --out the experiment folder itself
+    ("lab", ("contains the input",)),                       # --out a parent of it (and of notes.txt)
+    ("lab/exp/deposit.png", ("is the input",)),
+    ("", ("--out", "must not be empty")),
+])
+def test_heapseg_run_never_writes_over_its_inputs(exp_folder, capfd, monkeypatch, where, fragments):
+    from heapseg.cli import main as heapseg_main
+
+    lab = exp_folder.parent
+    before = _snapshot(lab)
+    monkeypatch.chdir(lab)
+    out = where if where == "" else str(lab.parent / where)
+    _refused(capfd, heapseg_main(["run", str(exp_folder / "experiment.toml"), "--out", out]), *fragments)
+    assert _snapshot(lab) == before
+
+
+def test_profile_out_holding_the_still_is_refused(still, tmp_path, capfd):
+    d, box = still
+    here = tmp_path / "here"
+    here.mkdir()
+    for name in ("deposit.png", "heavy.png", "light.png"):
+        (here / name).write_bytes((d / name).read_bytes())
+    before = _snapshot(here)
+    _refused(capfd, imaging_main(_profile(here, box, here)), "contains the input", "deposit.png")
+    assert _snapshot(here) == before
+
+
+def test_predict_into_a_folder_with_a_measured_deposit_needs_force(tmp_path, capfd):
+    out = tmp_path / "lab"
+    out.mkdir()
+    (out / "deposit.csv").write_text("x_norm,c_light\n0.1,0.2\n0.5,0.4\n0.9,0.8\n")
+    (out / "notes.txt").write_text("keep\n")
+    before = _snapshot(out)
+    argv = ["predict", "--pe", "189", "--lambda", "0.21", "--out", str(out)]
+    _refused(capfd, model_main(argv), "holds files heapseg did not write", "--force")
+    assert _snapshot(out) == before
+    assert model_main(argv + ["--force"]) == 0                      # --force: own outputs only
+    assert (out / "notes.txt").read_text() == "keep\n" and (out / "prediction.png").is_file()
+    capfd.readouterr()                    # deposit.csv is now heapseg's; notes.txt still the user's
+    line = _refused(capfd, model_main(argv), "holds files heapseg did not write", "(notes.txt)")
+    assert "more" not in line
+
+
+@pytest.mark.parametrize("argv", [
+    ["predict", "--pe", "189", "--lambda", "0.21", "--out", ""],
+    ["fit", "--deposit", "d.csv", "--out", ""],
+])
+def test_empty_out_is_refused_and_the_current_folder_untouched(tmp_path, capfd, monkeypatch, argv):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "d.csv").write_text("x_norm,c_light\n0.1,0.2\n0.5,0.4\n0.9,0.8\n")
+    before = _snapshot(tmp_path)
+    _refused(capfd, model_main(argv), "--out", "must not be empty")
+    assert _snapshot(tmp_path) == before
+
+
+def test_compare_out_holding_its_deposit_is_refused_even_with_force(table, tmp_path, capfd):
+    d = tmp_path / "t"
+    d.mkdir()
+    (d / "clean.csv").write_bytes((table / "clean.csv").read_bytes())
+    before = _snapshot(d)
+    argv = ["compare", "--deposit", str(d / "clean.csv"), "--kinematics", str(table / "kin.json"), "--out", str(d),
+            "--force"]
+    _refused(capfd, model_main(argv), "contains the input", "clean.csv")
+    assert _snapshot(d) == before
+
+
+def test_heapseg_run_out_dot_works_and_keeps_other_files_with_force(still, tmp_path, capfd, monkeypatch):
+    """``--out .``: no 'Device or resource busy'; a folder with other files needs --force, which keeps them."""
+    from heapseg.cli import main as heapseg_main
+
+    d, _ = still
+    toml = d / "deposit_only.toml"
+    toml.write_text(textwrap.dedent(GOOD_TOML))
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
+    assert heapseg_main(["run", str(toml), "--out", ".", "--no-fit"]) == 0, capfd.readouterr().err
+    assert (cwd / "report.md").is_file() and (cwd / "deposit" / "deposit.csv").is_file()
+    (cwd / "notes.txt").write_text("mine\n")
+    capfd.readouterr()
+    _refused(capfd, heapseg_main(["run", str(toml), "--out", ".", "--no-fit"]), "notes.txt", "--force")
+    assert heapseg_main(["run", str(toml), "--out", ".", "--no-fit", "--force"]) == 0
+    assert (cwd / "notes.txt").read_text() == "mine\n" and (cwd / "report.md").is_file()
+    assert not [p for p in cwd.iterdir() if p.name.startswith(".heapseg-run")]
