@@ -355,6 +355,8 @@ def run_segments(video, video_path, frames, tracker, params, segments: list[Segm
         first.close()
     setup = first.setup
     todo = [s for s in segments if _done(folder, s.k) is None]
+    if len(todo) < len(segments):  # a run after a crash or kill -9 says so (issue 26)
+        print(f"resuming: {len(segments) - len(todo)} of {len(segments)} segments done", file=sys.stderr, flush=True)
     mi, tqdm.monitor_interval = tqdm.monitor_interval, 0
     try:
         bar = tqdm(total=len(video), desc="tracking", unit="frame", file=sys.stderr, disable=None if progress else True)

@@ -546,3 +546,18 @@ def test_heapseg_run_out_dot_works_and_keeps_other_files_with_force(still, tmp_p
     assert heapseg_main(["run", str(toml), "--out", ".", "--no-fit", "--force"]) == 0
     assert (cwd / "notes.txt").read_text() == "mine\n" and (cwd / "report.md").is_file()
     assert not [p for p in cwd.iterdir() if p.name.startswith(".heapseg-run")]
+
+
+def test_a_static_video_is_not_reported_as_a_flow_without_a_word(video, tmp_path, capfd):
+    """All frames identical: tracked, but one warning line says there is no measurable flow."""
+    d, _ = video
+    cap = cv2.VideoCapture(str(d / "full.avi"))
+    ok, frame = cap.read()
+    cap.release()
+    assert ok
+    still = tmp_path / "static"
+    still.mkdir()
+    for i in range(12):
+        cv2.imwrite(str(still / f"{i:03d}.png"), cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY))
+    rc = ptv_main(_track(still, tmp_path / "out"))
+    _warned(capfd, rc, "the beads barely move", "static video")
