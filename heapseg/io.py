@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .outputs import commit_tree
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -98,11 +99,8 @@ def output_dir(out):
         _remove_created(created)
         raise
     try:
-        for item in sorted(tmp.iterdir()):
-            target = out / item.name
-            if target.is_dir() and not target.is_symlink() and item.is_dir():
-                shutil.rmtree(target)
-            os.replace(item, target)
+        # file by file, recorded in out's manifest; files heapseg did not write stay (heapseg/outputs.py)
+        commit_tree(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -10,7 +10,9 @@ import json
 import sys
 
 from heapseg.errors import CliParser, InputError, float_list, positive_float, positive_int, run_cli
+from heapseg.inputs import check_input
 from heapseg.io import output_dir, save_figure, write_json
+from heapseg.outputs import add_force, check_out, out_arg
 
 from .deposit import measure_deposit
 from .surface import detect_free_surface
@@ -102,7 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--oversample", type=positive_float, default=2.0,
                    help="rectified samples per image pixel (>= 1, default 2)")
     q.add_argument("--title", help="figure title")
-    q.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    q.add_argument("--out", required=True, metavar="DIR", type=out_arg, help="output folder")
+    add_force(q)
 
     d = sub.add_parser("surface", help="detect the free surface and repose angle in a heap image (prints JSON)")
     d.add_argument("image", metavar="IMAGE")
@@ -112,6 +115,10 @@ def build_parser() -> argparse.ArgumentParser:
 def _profile(args) -> int:
     from .plot import deposit_figure  # lazy: matplotlib (~1 s) only for the profile's figure, not `surface`/--help
 
+    check_out(args.out, [args.image, args.heavy_ref, args.light_ref,
+                         *(m[0] for m in (args.mixture or []) if isinstance(m, (tuple, list)))], force=args.force)
+    for what, pth in (("image", args.image), ("--heavy-ref", args.heavy_ref), ("--light-ref", args.light_ref)):
+        check_input(pth, what)
     if args.box is not None:
         if args.below is not None or args.height is not None or args.columns is not None:
             raise InputError("--below, --height and --columns go with --surface, not with --box")
