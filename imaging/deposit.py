@@ -25,6 +25,9 @@ __all__ = ["DepositResult", "measure_deposit", "deposit_profile"]
 #: the deposit's grey-level texture must reach this fraction of the references' (else "no particles")
 MIN_TEXTURE_RATIO = 0.2
 
+#: the deposit's bead-scale pixel correlation must reach this fraction of the references' (else noise)
+MIN_CORRELATION_RATIO = 0.5
+
 #: fraction of a bin's rectified pixels outside the references' grey-level interval above
 #: which the profile comes with a warning, and above which it is refused (see calibrate.out_of_range)
 OUTSIDE_WARN = 0.10
@@ -240,6 +243,8 @@ def measure_deposit(image, heavy_ref, light_ref, *, box=None, surface=None, belo
 
     check, frac, where = _range_check(img, strip, sh, sl, edges, cal, calibration)
     _texture_by_bin(img, strip, sh, sl, edges, tex_sigma, ref_tex)
+    spp = rect.samples_per_px
+    _check_not_noise(img, strip, spp, [(r, spp if r.shape == strip.shape else (1.0, 1.0)) for r in (sh, sl)])
     check["warning"] = _extrapolation_warning(img, prof, frac, where)
     if check["warning"]:
         warnings.warn(check["warning"], HeapsegWarning, stacklevel=2)
@@ -327,6 +332,30 @@ def _two_point(rect: Rectifier, strip, img: GreyImage, href: GreyImage, lref: Gr
         raise InputError(f"image {img.source}: no particles in the box (grey-level texture {dep_tex:.3g} vs "
                          f"{ref_tex:.3g} in the references)")
     return cal, sh, sl, ref_tex
+
+
+def _bead_correlation(a: np.ndarray, spp) -> float:
+    """Correlation of grey levels two image pixels apart (both axes), lighting trends removed.
+
+    Beads a few pixels wide make it clearly positive; independent noise makes it zero.
+    """
+    lx, lz = max(1, int(round(2 * spp[0]))), max(1, int(round(2 * spp[1])))
+    if a.shape[1] <= lx or a.shape[0] <= lz:
+        return float("nan")
+    d = a - gaussian_filter(a, (8 * spp[1], 8 * spp[0]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cx = np.corrcoef(d[:, lx:].ravel(), d[:, :-lx].ravel())[0, 1]
+        cz = np.corrcoef(d[lz:].ravel(), d[:-lz].ravel())[0, 1]
+    return float(0.5 * (cx + cz))
+
+
+def _check_not_noise(img: GreyImage, strip, spp, refs) -> None:
+    """Refuse a deposit whose pixels are independent of their neighbours while the references' are not."""
+    dep = _bead_correlation(strip, spp)
+    ref = min(_bead_correlation(r, r_spp) for r, r_spp in refs)
+    if math.isfinite(dep) and math.isfinite(ref) and ref > 0 and dep < MIN_CORRELATION_RATIO * ref:
+        raise InputError(f"image {img.source}: no beads in the box, only noise (grey levels two pixels apart "
+                         f"correlate {dep:.2f}, in the references {ref:.2f}): is this a picture of the deposit?")
 
 
 def _sample_fraction(strip, cal: Calibration):

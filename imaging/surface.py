@@ -35,7 +35,11 @@ from heapseg.geometry import Surface
 
 from .io import as_grey
 
-__all__ = ["detect_free_surface", "surface_edge"]
+__all__ = ["MIN_SURFACE_CONTRAST", "detect_free_surface", "surface_edge"]
+
+#: the heap below the surface must be this many times as textured as the empty cell above it
+#: (a heap image: about 15; pure noise, where "above" and "below" are alike: about 1)
+MIN_SURFACE_CONTRAST = 3.0
 
 
 def _texture(g: np.ndarray, sigma: float) -> np.ndarray:
@@ -108,6 +112,25 @@ def _ransac_line(x, y, tol, rng, n_iter=300):
     return best
 
 
+def _check_contrast(g: np.ndarray, surf: Surface, sigma: float) -> None:
+    """Refuse a "surface" with as much texture above it as below it (noise, a picture without a heap)."""
+    rows, cols = g.shape
+    tex = _texture(g, sigma)
+    yy, xx = np.mgrid[0:rows, 0:cols]
+    inside = (xx >= surf.x0) & (xx <= surf.x1)
+    y_line = surf.y0 + (xx - surf.x0) * (surf.y1 - surf.y0) / (surf.x1 - surf.x0)
+    above = inside & (yy < y_line - 3 * sigma)
+    below = inside & (yy > y_line + 3 * sigma)
+    if above.sum() < 0.01 * rows * cols or below.sum() < 0.01 * rows * cols:
+        raise InputError(f"image: no free surface: no smooth empty cell above the best line (angle "
+                         f"{surf.alpha_deg:.2f} deg) and heap below it: noise or a picture without a heap?")
+    ratio = float(np.median(tex[below]) / max(float(np.median(tex[above])), 1e-12))
+    if ratio < MIN_SURFACE_CONTRAST:
+        raise InputError(f"image: no free surface: the image is as textured above the best line (angle "
+                         f"{surf.alpha_deg:.2f} deg) as below it ({ratio:.2g} times, a heap gives >= "
+                         f"{MIN_SURFACE_CONTRAST:g}): noise or a picture without a heap?")
+
+
 def detect_free_surface(image, *, sigma: float | None = None, tol: float | None = None, seed: int = 0):
     """Find the free surface and the repose angle in a heap image.
 
@@ -170,6 +193,7 @@ def detect_free_surface(image, *, sigma: float | None = None, tol: float | None 
         sel[:] = False
         sel[i0:i1 + 1] = np.abs(r[i0:i1 + 1] - np.median(r[i0:i1 + 1])) < max(2.5 * mad, 1.0)
     surf = Surface(xa, float(m * xa + b), xb, float(m * xb + b))
+    _check_contrast(g.data, surf, sigma)
     if surf.alpha_deg <= 0:
         raise InputError(f"image: the detected surface does not fall to the right (angle {surf.alpha_deg:.2f} deg); "
                          f"the heap must be fed on the left")
