@@ -67,7 +67,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import InputError, require_file
-from .io import quiet_native_stderr
+from .io import quiet_native_stderr, quiet_tifffile
 
 __all__ = ["Experiment", "DepositSetup", "VideoSetup", "load_experiment", "SCHEMA"]
 
@@ -302,7 +302,7 @@ def _frame_count(path: Path):
         if suffix in (".tif", ".tiff"):
             import tifffile  # lazy: as cv2 above
 
-            with tifffile.TiffFile(str(path)) as tf:
+            with quiet_tifffile(), tifffile.TiffFile(str(path)) as tf:
                 return len(tf.pages)
         if suffix in (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg"):
             import cv2  # lazy: as in _image_size

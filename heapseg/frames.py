@@ -30,7 +30,7 @@ from typing import Iterator
 import numpy as np
 
 from heapseg.errors import HeapsegWarning, InputError
-from heapseg.io import frame_kind, read_image
+from heapseg.io import check_frame_size, decoder_reason, frame_kind, quiet_tifffile, read_image
 
 __all__ = ["FrameRange", "VideoInfo", "to_grey", "Video", "open_video"]
 
@@ -193,25 +193,7 @@ class Video:
                     raise InputError(f"cannot read cine file {self.path}: {exc}") from None
             elif ext in _TIFF_EXT:
                 kind = "tiff"
-                try:
-                    import tifffile
-
-                    with tifffile.TiffFile(str(self.path)) as tf:
-                        n_total = len(tf.pages)
-                        first = tf.pages[0].asarray() if n_total else None
-                        sig0 = (tuple(tf.pages[0].shape), str(tf.pages[0].dtype)) if n_total else None
-                        for i in range(1, n_total):
-                            page = tf.pages[i]
-                            sig = (tuple(page.shape), str(page.dtype))
-                            if sig != sig0:
-                                raise InputError(
-                                    f"video {self.path}: page {i} is {sig[1]} of shape {sig[0]}, page 0 is "
-                                    f"{sig0[1]} of shape {sig0[0]}: all frames must agree in size, bit depth "
-                                    f"and channels")
-                except InputError:
-                    raise
-                except Exception as exc:  # noqa: BLE001
-                    raise InputError(f"cannot read TIFF {self.path}: {exc}") from None
+                n_total, first = self._open_tiff()
                 fps = None
             else:
                 kind = "video"
@@ -274,6 +256,34 @@ class Video:
                 raise InputError(f"video folder {self.path}: frame {i} ({f.name}) is {_png_kind(h)}, frame 0 "
                                  f"({files[0].name}) is {_png_kind(h0)}: all frames must agree in size, bit depth "
                                  f"and channels")
+
+    def _open_tiff(self) -> tuple[int, np.ndarray | None]:
+        """Pages of a TIFF stack and its first frame; all pages must agree (one line, tifffile's log kept quiet)."""
+        import tifffile  # lazy: only TIFF stacks need it
+
+        with quiet_tifffile() as log:
+            try:
+                with tifffile.TiffFile(str(self.path)) as tf:
+                    n_total = len(tf.pages)
+                    if not n_total:
+                        why = log[0] if log else "no pages"
+                        raise InputError(f"cannot read TIFF {self.path}: {why} (not a TIFF stack, or corrupt)")
+                    sig0 = (tuple(tf.pages[0].shape), str(tf.pages[0].dtype))
+                    check_frame_size(sig0[0], f"TIFF {self.path}, page 0")
+                    first = tf.pages[0].asarray()
+                    for i in range(1, n_total):
+                        page = tf.pages[i]
+                        sig = (tuple(page.shape), str(page.dtype))
+                        if sig != sig0:
+                            raise InputError(
+                                f"video {self.path}: page {i} is {sig[1]} of shape {sig[0]}, page 0 is "
+                                f"{sig0[1]} of shape {sig0[0]}: all frames must agree in size, bit depth "
+                                f"and channels")
+            except InputError:
+                raise
+            except Exception as exc:  # noqa: BLE001 -- any reader failure is the file's fault
+                raise InputError(f"cannot read TIFF {self.path}: {decoder_reason(exc)}") from None
+        return n_total, first
 
     def _checked(self, i: int, img: np.ndarray) -> np.ndarray:
         """The frame as grey, after checking it is of the first frame's kind."""
@@ -357,13 +367,13 @@ class Video:
         elif kind == "tiff":
             import tifffile
 
-            with tifffile.TiffFile(str(self.path)) as tf:
+            with quiet_tifffile(), tifffile.TiffFile(str(self.path)) as tf:
                 for i in idx:
                     try:
                         page = tf.pages[i].asarray()
-                    except Exception as exc:  # noqa: BLE001 -- a damaged page is the file's fault
-                        raise InputError(f"video {self.path}: cannot read page {i} (truncated or corrupt TIFF: "
-                                         f"{exc})") from None
+                    except Exception:  # noqa: BLE001 -- a damaged page: the file is cut short there
+                        self._stopped(i)
+                        break
                     yield i, self._checked(i, page)
         elif kind == "cine":
             import pims

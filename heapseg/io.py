@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -291,10 +293,64 @@ def read_image(path, what: str = "image"):
     if why:
         raise InputError(f"{what}: cannot read image {p}: {why}")
     with quiet_native_stderr():
-        a = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        try:
+            a = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        except cv2.error as exc:              # e.g. a header announcing more pixels than OpenCV reads
+            raise InputError(f"{what}: cannot read image {p}: {decoder_reason(exc)}") from None
     if a is None:
         raise InputError(f"{what}: cannot read image {p} (not an image OpenCV can decode, or corrupt)")
     return a
+
+
+#: the largest frame heapseg reads, pixels (OpenCV's own limit, CV_IO_MAX_IMAGE_PIXELS)
+MAX_FRAME_PIXELS = 1 << 30
+
+
+def decoder_reason(exc: BaseException) -> str:
+    """One line for a decoder's exception (OpenCV's are several lines, with source paths)."""
+    msg = str(exc)
+    if "CV_IO_MAX_IMAGE_PIXELS" in msg:
+        return f"its header announces more than {MAX_FRAME_PIXELS} pixels (a corrupt header?)"
+    lines = [ln.strip() for ln in msg.splitlines() if ln.strip()]
+    return lines[-1] if lines else type(exc).__name__
+
+
+def check_frame_size(shape, what: str) -> None:
+    """Refuse a frame whose header announces more than :data:`MAX_FRAME_PIXELS` (before allocating it)."""
+    n = 1
+    for v in shape[:2]:
+        n *= int(v)
+    if n > MAX_FRAME_PIXELS:
+        dims = "x".join(str(int(v)) for v in shape[1::-1][:2])
+        raise InputError(f"{what}: its header announces {dims} px, more than the {MAX_FRAME_PIXELS} pixels a frame "
+                         f"may have (a corrupt header?)")
+
+
+class _Collect(logging.Handler):
+    def __init__(self, records: list):
+        super().__init__(logging.DEBUG)
+        self.records = records
+
+    def emit(self, record):
+        self.records.append(re.sub(r"^<[^>]*>\s*", "", record.getMessage()))
+
+
+@contextlib.contextmanager
+def quiet_tifffile():
+    """Keep tifffile's log messages ("<tifffile.TiffPages @8> invalid page offset ...") off stderr.
+
+    Yields the list of messages (their ``<tifffile...>`` prefix removed) for the caller's one-line error.
+    """
+    log = logging.getLogger("tifffile")
+    records: list[str] = []
+    handler, propagate = _Collect(records), log.propagate
+    log.addHandler(handler)
+    log.propagate = False
+    try:
+        yield records
+    finally:
+        log.removeHandler(handler)
+        log.propagate = propagate
 
 
 def frame_kind(a) -> str:

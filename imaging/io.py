@@ -38,7 +38,7 @@ import numpy as np
 from tqdm import tqdm
 
 from heapseg.errors import HeapsegWarning, InputError
-from heapseg.io import frame_kind, quiet_native_stderr, read_image
+from heapseg.io import decoder_reason, frame_kind, quiet_native_stderr, read_image
 
 __all__ = ["GreyImage", "read_grey", "as_grey", "iter_frames", "frame_kind", "VIDEO_SUFFIXES", "IMAGE_SUFFIXES",
            "LUMA_BGR"]
@@ -181,7 +181,10 @@ def _iter_named(path, what: str):
             raise InputError(f"{what}: cannot read image {p}")
         for i in range(n):
             with quiet_native_stderr():
-                ok, mats = cv2.imreadmulti(str(p), i, 1, flags=cv2.IMREAD_UNCHANGED)
+                try:
+                    ok, mats = cv2.imreadmulti(str(p), i, 1, flags=cv2.IMREAD_UNCHANGED)
+                except cv2.error as exc:      # e.g. a header announcing more pixels than OpenCV reads
+                    raise InputError(f"{what}: cannot read page {i} of {p}: {decoder_reason(exc)}") from None
             if not ok or not mats:
                 raise InputError(f"{what}: cannot read page {i} of {p} (truncated or corrupt TIFF)")
             yield f"page {i}", mats[0]

@@ -9,6 +9,7 @@ import numpy as np
 
 from heapseg.errors import InputError
 from heapseg.frames import open_video, to_grey
+from heapseg.io import read_image
 from heapseg.ptv.locate import LocateParams, locate_array
 from heapseg.species.classifier import SpeciesClassifier, fit_classifier
 from heapseg.species.features import (
@@ -29,13 +30,7 @@ def _ref_frames(ref, max_frames: int) -> list[np.ndarray]:
         if not p.exists():
             raise InputError(f"reference image not found: {p}")
         if p.is_file() and p.suffix.lower() in _STILL_EXT:
-            import cv2
-
-
-            img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-            if img is None:
-                raise InputError(f"cannot read reference image {p}")
-            return [to_grey(img)]
+            return [to_grey(read_image(p, "reference image"))]
 
         v = open_video(p)
         out = []

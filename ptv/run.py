@@ -26,7 +26,7 @@ import pandas as pd
 
 from heapseg.errors import InputError, check_positive
 from heapseg.frames import FrameRange, open_video, to_grey  # noqa: F401 (FrameRange: re-exported by heapseg.ptv)
-from heapseg.io import output_dir
+from heapseg.io import output_dir, read_image
 from heapseg.kinematics.fields import Bins
 from heapseg.kinematics.io import write_kinematics
 from heapseg.kinematics.result import Kinematics, _kinematics_of
@@ -45,12 +45,7 @@ def _load_background(path, shape):
     if path is None:
         return None
 
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise InputError(f"background: cannot read image {path}")
-    img = to_grey(img).astype(np.float32)
+    img = to_grey(read_image(path, "background")).astype(np.float32)  # one line for a damaged file
     if img.shape != tuple(shape):
         raise InputError(f"background: image is {img.shape[1]}x{img.shape[0]}, frames are {shape[1]}x{shape[0]}")
     return img
@@ -303,9 +298,13 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
             if segs:  # in parallel segments, stitched; resumable
                 key = parallel.staging_key(video_path, frames, p, segs, surface, heavy_ref=heavy_ref,
                                      light_ref=light_ref, c0=c0, label_every=label_every)
-                parallel.run_segments(video, video_path, frames, tr, p, segs, out, tmp, key=key, background=bg,
-                                classifier=clf, c0=c0, label_every=label_every, workers=p.workers,
-                                progress=progress)
+                try:
+                    parallel.run_segments(video, video_path, frames, tr, p, segs, out, tmp, key=key, background=bg,
+                                          classifier=clf, c0=c0, label_every=label_every, workers=p.workers,
+                                          progress=progress)
+                except InputError:  # bad input fails again: nothing to resume, nothing left behind
+                    parallel.clean_staging(out)
+                    raise
             else:
                 _run(video, tr, p.workers, progress)
         if clf is not None:  # one label per track: its labelled rows' p_light, first
