@@ -147,7 +147,8 @@ def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinemati
     profiles = surface_profiles(field, d)
     if len(profiles) == 0:
         ok = field["n"] >= 10 if "n" in field.columns else slice(None)
-        if len(field) and np.nanmedian(field.loc[ok, "u"]) < 0:
+        u_ok = field.loc[ok, "u"].dropna() if len(field) else []  # (no All-NaN chatter before the error)
+        if len(u_ok) and float(np.median(u_ok)) < 0:
             raise InputError("no flowing layer found: the tracked grains move towards x = 0, against the "
                              "surface line; give the surface upstream (feed-zone) point first")
         raise InputError("no flowing layer found in the tracks (no column with a velocity profile)")
@@ -168,7 +169,7 @@ def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinemati
                             f"{fit['us_inlet']:.3g}): check that the surface is given upstream (feed-zone) "
                             "point first and lies on the free surface")
         warnings.warn(geometry_warning, GeometryWarning, stacklevel=2)
-    summary = {"delta": delta, "delta_x_std": float(np.nanstd(profiles["delta"])), "k": k,
+    summary = {"delta": delta, "delta_x_std": float(profiles["delta"].std(ddof=0)), "k": k,
                "us_inlet": fit["us_inlet"], "us_slope": fit["us_slope"], "L": fit["L"], "q": qfit,
                "q_from_us": (fit["us_inlet"] * delta * (1 - math.exp(-k)) / k
                              if math.isfinite(k) and k > 0 else float("nan")),
