@@ -196,7 +196,8 @@ def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
                     print(f"[heapseg] ptv track: warning: {w.message}", file=log, flush=True)
                 else:  # the others as they were
                     warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-            for msg in track_folder_warnings(ptv_dir):  # implausible magnitudes: one line each
+            bg = _video_params(exp).background
+            for msg in track_folder_warnings(ptv_dir, video=v.path, background=bg):  # implausible: one line each
                 print(f"[heapseg] ptv track: warning: {msg}", file=log, flush=True)
         with _step("ptv segregation", "ptv/tracks.parquet", log):
             # the diameter in the length unit of the kinematics: metres with a pixel size

@@ -13,12 +13,19 @@ the references apart.
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
+from scipy.ndimage import gaussian_filter
 
-__all__ = ["DELTA_D", "D_RATIO", "SPACING_FACTOR", "MIN_US_PX", "kinematics_warnings", "gross_errors",
-           "bead_spacing", "spacing_warning", "track_folder_warnings"]
+from heapseg.frames import open_video, to_grey
+from heapseg.io import read_image
+
+__all__ = ["DELTA_D", "D_RATIO", "SPACING_FACTOR", "MIN_US_PX", "BACKGROUND_CORRELATION", "kinematics_warnings",
+           "gross_errors", "bead_spacing", "spacing_warning", "bead_period", "period_warning", "background_warning",
+           "track_folder_warnings"]
 
 #: accepted flowing-layer depth, in bead diameters (the paper: 7-8.5)
 DELTA_D = (2.0, 30.0)
@@ -28,6 +35,8 @@ D_RATIO = (1e-3, 1.0)
 SPACING_FACTOR = 1.5
 #: a surface velocity below this many pixels per frame is no measurable flow
 MIN_US_PX = 0.02
+#: a --background whose bead-scale texture correlates this well with a frame's was taken from the video
+BACKGROUND_CORRELATION = 0.8
 #: lowest cross-validated accuracy of a reference-trained species classifier taken without a word
 MIN_CV_ACCURACY = 0.8
 
@@ -75,8 +84,9 @@ def kinematics_warnings(s: dict) -> list[str]:
         msgs.append(f"the beads barely move: surface velocity u_s = {us:.3g} {lu}/{tu} is {abs(us_px):.2g} px per "
                     f"frame (< {MIN_US_PX:g}): no measurable flow -- a static video or still frames?")
     elif us_px is not None and dpx and abs(us_px) > 0.5 * dpx:
-        msgs.append(f"surface velocity u_s = {us:.3g} {lu}/{tu} is {abs(us_px):.3g} px per frame, more than half a "
-                    f"bead diameter ({dpx:g} px): frames cannot be linked reliably at this frame rate")
+        in_px = "" if lu == "px" else f" is {abs(us_px):.3g} px per frame"
+        msgs.append(f"surface velocity u_s = {us:.3g} {lu}/{tu}{in_px}, more than half a bead diameter "
+                    f"({dpx:g} px) per frame: frames cannot be linked reliably at this frame rate")
     if rise is not None and rise <= 0:
         msgs.append(f"the heap surface sinks (rise velocity {rise:.3g} {lu}/{tu} <= 0): a filling heap rises -- "
                     f"a time-reversed video, a surface line off the heap, or a --background taken from the video?")
@@ -86,6 +96,9 @@ def kinematics_warnings(s: dict) -> list[str]:
     if L is None and "L" in s:
         msgs.append("the flowing-layer length L could not be measured (u_s does not fall to zero along the "
                     "surface): no flow, or a surface line that misses the heap")
+    elif delta is None and "delta" in s:
+        msgs.append("the flowing-layer depth delta could not be measured (no velocity profile decays below the "
+                    "surface line): a surface line above the heap, or too few tracks")
     r = _ratios(s)
     if "delta_d" in r and not DELTA_D[0] <= r["delta_d"] <= DELTA_D[1]:
         msgs.append(f"flowing-layer depth delta = {delta:.3g} {lu} is {r['delta_d']:.3g} bead diameters (expected "
@@ -150,20 +163,108 @@ def spacing_warning(spacing, diameter_px, what="--diameter-px") -> str | None:
             f"bead size is wrong, or a --background taken from the video hides resting beads")
 
 
-def track_folder_warnings(folder, n_frames: int = 3) -> list[str]:
-    """:func:`kinematics_warnings` of ``folder/kinematics.json`` and the spacing check of the beads of its
-    first ``n_frames`` frames (``tracks.parquet``); unreadable files give no message."""
-    import json
-    from pathlib import Path
+def _high_pass(img, diameter_px: float) -> np.ndarray:
+    """The frame without its lighting and its large features (Gaussian sigma 3 diameters removed)."""
+    img = np.asarray(img, float)
+    return img - gaussian_filter(img, max(5.0, 3.0 * float(diameter_px)))
 
+
+def bead_period(frame, diameter_px: float) -> float | None:
+    """Distance (px) at which a frame's grey-level texture repeats: the bead spacing of a packed bed.
+
+    The first maximum, after its first minimum, of the radially averaged autocorrelation of the
+    high-passed frame, searched out to 4 ``diameter_px`` (so diameter_px only bounds the search);
+    None when the autocorrelation shows no such maximum (no packed beads, or features of
+    many sizes).
+    """
+    d = _high_pass(frame, diameter_px)
+    if d.ndim != 2 or min(d.shape) < 16:
+        return None
+    power = np.abs(np.fft.rfft2(d, s=[2 * n for n in d.shape])) ** 2      # zero padded: no wrap-around
+    ac = np.fft.irfft2(power)
+    rmax = int(min(4.0 * float(diameter_px), min(d.shape) / 3.0))
+    if rmax < 4 or not ac[0, 0] > 0:
+        return None
+    yy, xx = np.mgrid[-rmax:rmax + 1, 0:rmax + 1]
+    r = np.rint(np.hypot(yy, xx)).astype(int)
+    m = r <= rmax
+    prof = np.bincount(r[m], ac[yy % ac.shape[0], xx][m], rmax + 1) / np.bincount(r[m], minlength=rmax + 1)
+    prof = prof / prof[0]
+    i = 1
+    while i < rmax and prof[i + 1] < prof[i]:
+        i += 1
+    j = i
+    while j < rmax and prof[j + 1] >= prof[j]:
+        j += 1
+    if j >= rmax or prof[j] - prof[i] < 0.02:
+        return None
+    return float(j)
+
+
+def period_warning(period, diameter_px, what="--diameter-px") -> str | None:
+    """A sentence when the frames' bead period disagrees with diameter_px by more than :data:`SPACING_FACTOR`."""
+    if period is None or not diameter_px:
+        return None
+    ratio = period / float(diameter_px)
+    if 1.0 / SPACING_FACTOR <= ratio <= SPACING_FACTOR:
+        return None
+    return (f"the frames' bead texture repeats every {period:.3g} px (autocorrelation) but {what} is "
+            f"{float(diameter_px):g} px (ratio {ratio:.2g}, accepted within a factor {SPACING_FACTOR:g}): "
+            f"check the bead size in pixels")
+
+
+def background_warning(background, frame, diameter_px: float, what="--background") -> str | None:
+    """A sentence when the background has the frame's beads in it (taken from the video, not the empty cell)."""
+    b, f = np.asarray(background, float), np.asarray(frame, float)
+    if b.shape != f.shape:
+        return None
+    hb, hf = _high_pass(b, diameter_px).ravel(), _high_pass(f, diameter_px).ravel()
+    if not (np.std(hb) > 0 and np.std(hf) > 0):
+        return None
+    rho = float(np.corrcoef(hb, hf)[0, 1])
+    if rho < BACKGROUND_CORRELATION:
+        return None
+    return (f"{what} holds the video's beads (its bead-scale texture correlates {rho:.2f} with the first frame's): "
+            f"a background is the empty cell; one taken from the video hides the resting beads")
+
+
+def _first_frame(video):
+    """The first frame of a video (grey float), or None if it cannot be read."""
+    try:
+        v = open_video(video, "0:1")
+        for _, img in v.frames():
+            return np.asarray(img, float)
+    except Exception:  # noqa: BLE001 -- the track ran on it; an unreadable first frame only skips the check
+        return None
+    return None
+
+
+def track_folder_warnings(folder, n_frames: int = 3, video=None, background=None) -> list[str]:
+    """:func:`kinematics_warnings` of ``folder/kinematics.json``, the spacing check of the beads of its
+    first ``n_frames`` frames (``tracks.parquet``) and, given the ``video`` (and the ``background``
+    image) it was tracked from, the bead-period and background checks of its first frame;
+    unreadable files give no message."""
     folder = Path(folder)
     try:
         s = json.loads((folder / "kinematics.json").read_text())
     except (OSError, ValueError):
         return []
     msgs = kinematics_warnings(s)
+    dpx = _f(s, "diameter_px")
+    frame = _first_frame(video) if video is not None and dpx else None
+    if frame is not None:
+        w = period_warning(bead_period(frame, dpx), dpx)
+        if w:
+            msgs.append(w)
+        if background is not None:
+            try:
+                w = background_warning(to_grey(read_image(background, "background")), frame, dpx)
+            except Exception:  # noqa: BLE001 -- the track read it; an unreadable file only skips the check
+                w = None
+            if w:
+                msgs.append(w)
     try:
-        import pandas as pd
+        import pandas as pd  # lazy: pandas (~0.5 s) only for a track folder's check
 
         t = pd.read_parquet(folder / "tracks.parquet", columns=["frame", "x", "y"])
     except Exception:  # noqa: BLE001 -- no tracks, no check
@@ -172,7 +273,7 @@ def track_folder_warnings(folder, n_frames: int = 3) -> list[str]:
         spacings = [bead_spacing(g[["x", "y"]].to_numpy()) for _, g in
                     t[t.frame.isin(np.unique(t.frame)[:n_frames])].groupby("frame")]
         spacings = [v for v in spacings if v is not None]
-        w = spacing_warning(float(np.median(spacings)) if spacings else None, _f(s, "diameter_px"))
-        if w:
+        w = spacing_warning(float(np.median(spacings)) if spacings else None, dpx)
+        if w and not any(m.startswith("the frames' bead texture") for m in msgs):
             msgs.append(w)
     return msgs

@@ -152,7 +152,7 @@ def _main(argv=None):
                                      polarity=args.polarity, background=args.background),
                   max_lag=args.max_lag, heavy_ref=args.heavy_ref, light_ref=args.light_ref, c0=args.c0,
                   label_every=args.label_every, segment_frames=args.segment_frames).summary
-        _warn_implausible(args.out)
+        _warn_implausible(args.out, args.video, args.background)
     else:
         s = rebin(args.dir, bins).summary
     u = s["units"]
@@ -176,9 +176,9 @@ def _check_line(surface, diameter_px) -> None:
                          f"(need at least {need:g} px: 20 px and 3 bead diameters)")
 
 
-def _warn_implausible(folder) -> None:
+def _warn_implausible(folder, video, background) -> None:
     """One warning line for each physically implausible number of the track (heapseg/sanity.py)."""
-    for msg in track_folder_warnings(folder):
+    for msg in track_folder_warnings(folder, video=video, background=background):
         warnings.warn(msg, HeapsegWarning, stacklevel=2)
 
 
