@@ -8,9 +8,11 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 
 from heapseg.errors import (InputError, float_list, fraction, nonnegative_float, positive_float,
                             positive_int, run_cli)
+from heapseg.outputs import add_force, check_out, out_arg
 
 DESCRIPTION = """\
 Synthetic images and high-speed videos of a quasi-2D bounded heap (Xiao et al. 2016) with exact
@@ -61,7 +63,8 @@ def _layer_c(text):
 
 def _add_common(p, *, shape_default):
     g = p.add_argument_group("output")
-    g.add_argument("--out", required=True, metavar="DIR", help="output folder (written atomically)")
+    g.add_argument("--out", required=True, metavar="DIR", type=out_arg, help="output folder (written atomically)")
+    add_force(g)
     g.add_argument("--seed", type=_nonneg_int, default=0, help="seed of everything random (default 0)")
     g = p.add_argument_group("geometry (pixels)")
     g.add_argument("--width", type=positive_int, default=shape_default[1], help=f"image width (default {shape_default[1]})")
@@ -235,7 +238,8 @@ writes DIR/deposit.png heavy_ref.png light_ref.png video.avi|video.tiff|video/ t
        DIR/truth.json {"deposit": ..., "video": ...}   DIR/experiment.toml
 """)
     g = e.add_argument_group("experiment")
-    g.add_argument("--out", required=True, metavar="DIR", help="output folder (written atomically)")
+    g.add_argument("--out", required=True, metavar="DIR", type=out_arg, help="output folder (written atomically)")
+    add_force(g)
     g.add_argument("--seed", type=_nonneg_int, default=0, help="seed of everything random (default 0)")
     g.add_argument("--case", default="ceramic-steel", help="paper case (default ceramic-steel)")
     g.add_argument("--frames", type=positive_int, default=40, help="video frames (default 40)")
@@ -267,7 +271,8 @@ writes DIR/trajectories.parquet  frame,id,x,y,species,diameter_px,xs,zs,flowing 
        DIR/truth.json {"video": ..., "deposit": ..., "dem": ...}   DIR/experiment.toml (heapseg run)
 """)
     g = e.add_argument_group("dem")
-    g.add_argument("--out", required=True, metavar="DIR", help="output folder (written atomically)")
+    g.add_argument("--out", required=True, metavar="DIR", type=out_arg, help="output folder (written atomically)")
+    add_force(g)
     g.add_argument("--density-ratio", type=positive_float, default=3.04,
                    help="R_D = rho_heavy/rho_light; heavy is steel (default 3.04, glass-steel)")
     g.add_argument("--feed-rate", type=positive_float, default=0.0035,
@@ -407,6 +412,8 @@ def _main(argv=None):
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
+    profile = getattr(args, "profile", None)        # a CSV profile is an input; 'logistic', 'model:...' are not
+    check_out(args.out, [profile if profile and Path(profile).exists() else None], force=args.force)
     return {"deposit": _deposit, "video": _video, "experiment": _experiment, "dem": _dem}[args.command](args)
 
 
