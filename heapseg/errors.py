@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import errno
 import functools
 import gc
 import math
@@ -74,6 +75,20 @@ def _fast_exit() -> None:
     atexit.register(gc.freeze)
 
 
+def path_too_long(path, what: str = "") -> str:
+    """The one line for a path the system refuses as too long: which limit, per name or in all."""
+    text = os.fspath(path)
+    try:
+        name_max, path_max = os.pathconf("/", "PC_NAME_MAX"), os.pathconf("/", "PC_PATH_MAX")
+    except (OSError, ValueError):
+        name_max, path_max = 255, 4096
+    longest = max((len(part) for part in text.split(os.sep)), default=0)
+    why = (f"one name in it has {longest} characters, the system allows at most {name_max} per name"
+           if longest > name_max else f"{len(text)} characters, the system allows at most {path_max} in all")
+    short = text if len(text) <= 120 else f"{text[:50]}...{text[-50:]}"
+    return f"{what + ': ' if what else ''}path too long ({why}): {short}"
+
+
 def run_cli(main: Callable[[Sequence[str] | None], int | None], argv=None, prog: str | None = None) -> int:
     """Run a CLI ``main(argv)`` turning user errors into a one-line message.
 
@@ -116,6 +131,15 @@ def run_cli(main: Callable[[Sequence[str] | None], int | None], argv=None, prog:
             raise
         print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        if debug:
+            raise
+        if exc.errno == errno.ENAMETOOLONG:  # a path the system cannot take is the user's input
+            print(f"{prog}: error: {path_too_long(exc.filename or '')}", file=sys.stderr)
+            return 2
+        print(f"{prog}: internal error: {type(exc).__name__}: {_one_line(exc)} "
+              f"(set HEAPSEG_DEBUG=1 for a traceback)", file=sys.stderr)
+        return 1
     except Exception as exc:  # noqa: BLE001 -- last resort: never a traceback
         if debug:
             raise

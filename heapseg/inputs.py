@@ -12,7 +12,7 @@ import os
 import stat
 from pathlib import Path
 
-from .errors import InputError
+from .errors import InputError, path_too_long
 
 __all__ = ["check_input", "permission_message"]
 
@@ -40,8 +40,7 @@ def check_input(path, what: str = "input", folder_ok: bool = True) -> Path:
         raise InputError(permission_message(what, _short(text))) from None
     except OSError as exc:
         if exc.errno == errno.ENAMETOOLONG:
-            raise InputError(f"{what}: path too long ({len(text)} characters; the system allows at most "
-                             f"{_name_max(p)} per name): {_short(text)}") from None
+            raise InputError(path_too_long(text, what)) from None
         raise InputError(f"{what}: cannot open {_short(text)}: {exc.strerror or exc}") from None
     if stat.S_ISDIR(st.st_mode):
         if not folder_ok:
@@ -64,10 +63,3 @@ def check_input(path, what: str = "input", folder_ok: bool = True) -> Path:
 
 def _short(text: str, n: int = 120) -> str:
     return text if len(text) <= n else f"{text[:50]}...{text[-50:]}"
-
-
-def _name_max(p: Path) -> int:
-    try:
-        return os.pathconf("/", "PC_NAME_MAX")
-    except (OSError, ValueError):
-        return 255
