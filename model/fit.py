@@ -108,6 +108,101 @@ def _least_squares(fun, x0, lo, hi, diff_step=1e-4, max_iter=60, tol=1e-8):
     return _LSQ(x, r, J, nfev, success, message)
 
 
+def _weights(stderr):
+    """1/stderr where stderr is a positive finite number; the others get the median one's weight."""
+    if stderr is None:
+        return None
+    s = np.asarray(stderr, float)
+    ok = np.isfinite(s) & (s > 0)
+    if ok.all():
+        return 1.0 / s
+    if ok.any():
+        return 1.0 / np.where(ok, s, np.median(s[ok]))
+    return None
+
+
+def _check_samples(x, npar: int) -> None:
+    """Enough points, and enough distinct positions along the heap, for ``npar`` parameters."""
+    if x.size < npar + 3:
+        raise InputError(f"deposit: need at least {npar + 3} points to fit {npar} parameter(s)")
+    n_x = int(np.unique(np.round(x, 9)).size)
+    if n_x < npar + 3:
+        raise InputError(f"deposit: x_norm takes only {n_x} distinct value(s); need at least {npar + 3} "
+                         f"positions along the heap to fit {npar} parameter(s)")
+
+
+def _start(x, c, w, pe, c0, k) -> tuple[float, float]:
+    """(Lambda, Pe) of the best point of a small grid on a coarse model (``pe`` fixed unless None)."""
+    best = None
+    pes = [pe] if pe is not None else [40.0, 120.0, 350.0]
+    for lam0 in np.geomspace(0.02, 3.0, 8):
+        for pe0 in pes:
+            r = c - _model(x, pe0, lam0, c0, k, 48, x_steps(40))
+            cost = float(np.sum((r * w) ** 2 if w is not None else r ** 2))
+            cost = cost if np.isfinite(cost) else np.inf
+            if best is None or cost < best[0]:
+                best = (cost, lam0, pe0)
+    return best[1], best[2]
+
+
+def _covariance(jac, weighted: bool, chi2_red: float, npar: int):
+    """Gauss-Newton covariance (J^T W J)^{-1} of the log-parameters, scaled as the module doc says.
+
+    Returns the covariance, the condition number of J^T J, the scaling note (or None) and the
+    standard errors (inf where the covariance gives none).
+    """
+    try:
+        jtj = jac.T @ jac
+        cond = float(np.linalg.cond(jtj))
+        cov = np.linalg.inv(jtj)
+    except (np.linalg.LinAlgError, ValueError):
+        cov = np.full((npar, npar), np.inf)
+        cond = float("inf")
+    scaled = None
+    if not weighted:
+        cov = cov * chi2_red
+        scaled = "no stderr column: covariance scaled by the residual variance"
+    elif chi2_red > 2.0:
+        cov = cov * chi2_red
+        scaled = f"reduced chi^2 = {chi2_red:.2f} > 2: covariance scaled by it"
+    d = np.diag(cov)
+    sig = np.sqrt(np.where(np.isfinite(d) & (d >= 0), d, np.inf))
+    return cov, cond, scaled, sig
+
+
+def _unconstrained(th, lo, hi, sig, cis, fix_pe: bool) -> dict:
+    """{parameter: why} for each parameter at a search bound, or whose 95 % interval reaches one."""
+    out = {}
+    names = [("Lambda", _LAM_BOUNDS)] + ([] if fix_pe else [("Pe", _PE_BOUNDS)])
+    for i, (name, (b_lo, b_hi)) in enumerate(names):
+        at = ("lower", b_lo) if np.isclose(th[i], lo[i], atol=1e-6) else (
+            ("upper", b_hi) if np.isclose(th[i], hi[i], atol=1e-6) else None)
+        ci = cis[i]
+        if at is not None:
+            out[name] = f"reached its {at[0]} bound {at[1]:g}"
+        elif not np.isfinite(sig[i]) or ci[0] <= b_lo * (1 + 1e-9) or ci[1] >= b_hi * (1 - 1e-9):
+            out[name] = f"95 % interval reaches the search bound {b_lo if ci[0] <= b_lo * (1 + 1e-9) else b_hi:g}"
+    return out
+
+
+def _reasons(cond, sig, corr, fix_pe: bool, unconstrained: dict, res) -> list[str]:
+    """Why the fit is poorly constrained (empty: it is not)."""
+    reasons = []
+    if not np.isfinite(cond) or cond > 1e12:
+        reasons.append("Jacobian is (nearly) singular: the data do not determine the parameters")
+    if not np.all(np.isfinite(sig)) or sig[0] * _Z95 > math.log(1.5):
+        reasons.append("Lambda 95 % interval wider than a factor 1.5 either way")
+    if not fix_pe and (not np.isfinite(sig[1]) or sig[1] * _Z95 > math.log(2.0)):
+        reasons.append("Pe 95 % interval wider than a factor 2 either way")
+    if corr is not None and abs(corr) > 0.97:
+        reasons.append(f"Lambda and Pe strongly correlated (r = {corr:.3f}); consider fixing --pe")
+    for name, why in unconstrained.items():
+        reasons.append(f"{name} not determined by the data: {why}")
+    if not res.success:
+        reasons.append(f"optimizer: {res.message}")
+    return reasons
+
+
 def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> dict:
     """Fit Lambda (and Pe unless given) to deposit samples ``c`` at ``x``.
 
@@ -124,23 +219,10 @@ def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> 
     fix_pe = pe is not None
     if fix_pe:
         pe = check_positive(pe, "--pe")
-    w = None
-    if stderr is not None:
-        s = np.asarray(stderr, float)
-        ok = np.isfinite(s) & (s > 0)
-        if ok.all():
-            w = 1.0 / s
-        elif ok.any():
-            s = np.where(ok, s, np.median(s[ok]))
-            w = 1.0 / s
+    w = _weights(stderr)
     xs = x_steps(nx)
     npar = 1 if fix_pe else 2
-    if x.size < npar + 3:
-        raise InputError(f"deposit: need at least {npar + 3} points to fit {npar} parameter(s)")
-    n_x = int(np.unique(np.round(x, 9)).size)
-    if n_x < npar + 3:
-        raise InputError(f"deposit: x_norm takes only {n_x} distinct value(s); need at least {npar + 3} "
-                         f"positions along the heap to fit {npar} parameter(s)")
+    _check_samples(x, npar)
 
     def unpack(th):
         lam = math.exp(th[0])
@@ -152,17 +234,8 @@ def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> 
         r = r * w if w is not None else r
         return np.where(np.isfinite(r), r, 1e6)  # a model that failed somewhere is a bad fit, not a crash
 
-    # coarse start: scan a small grid on a coarse model
-    best = None
-    pes = [pe] if fix_pe else [40.0, 120.0, 350.0]
-    for lam0 in np.geomspace(0.02, 3.0, 8):
-        for pe0 in pes:
-            r = c - _model(x, pe0, lam0, c0, k, 48, x_steps(40))
-            cost = float(np.sum((r * w) ** 2 if w is not None else r ** 2))
-            cost = cost if np.isfinite(cost) else np.inf
-            if best is None or cost < best[0]:
-                best = (cost, lam0, pe0)
-    th0 = [math.log(best[1])] + ([] if fix_pe else [math.log(best[2])])
+    lam0, pe0 = _start(x, c, w, pe, c0, k)
+    th0 = [math.log(lam0)] + ([] if fix_pe else [math.log(pe0)])
     lo = [math.log(_LAM_BOUNDS[0])] + ([] if fix_pe else [math.log(_PE_BOUNDS[0])])
     hi = [math.log(_LAM_BOUNDS[1])] + ([] if fix_pe else [math.log(_PE_BOUNDS[1])])
     res = _least_squares(resid, th0, lo, hi, diff_step=1e-4)
@@ -172,56 +245,15 @@ def fit_deposit(x, c, stderr=None, *, pe=None, c0=0.5, k=2.3, nz=96, nx=120) -> 
     chi2 = float(np.sum(res.fun ** 2))
     dof = max(n - npar, 1)
     chi2_red = chi2 / dof
-    J = res.jac
-    reasons = []
-    try:
-        jtj = J.T @ J
-        cond = float(np.linalg.cond(jtj))
-        cov = np.linalg.inv(jtj)
-    except (np.linalg.LinAlgError, ValueError):
-        cov = np.full((npar, npar), np.inf)
-        cond = float("inf")
-    scaled = None
-    if w is None:
-        cov = cov * chi2_red
-        scaled = "no stderr column: covariance scaled by the residual variance"
-    elif chi2_red > 2.0:
-        cov = cov * chi2_red
-        scaled = f"reduced chi^2 = {chi2_red:.2f} > 2: covariance scaled by it"
-    d = np.diag(cov)
-    sig = np.sqrt(np.where(np.isfinite(d) & (d >= 0), d, np.inf))
+    cov, cond, scaled, sig = _covariance(res.jac, w is not None, chi2_red, npar)
     lam_ci = _log_ci(lam, sig[0], _LAM_BOUNDS)
-    if fix_pe:
-        pe_ci = None
-        corr = None
-    else:
+    pe_ci = corr = None
+    if not fix_pe:
         pe_ci = _log_ci(pe_fit, sig[1], _PE_BOUNDS)
-        corr = None
         if 0 < sig[0] < np.inf and 0 < sig[1] < np.inf and np.isfinite(cov[0, 1]):
             corr = float(np.clip(cov[0, 1] / (sig[0] * sig[1]), -1.0, 1.0))
-    if not np.isfinite(cond) or cond > 1e12:
-        reasons.append("Jacobian is (nearly) singular: the data do not determine the parameters")
-    if not np.all(np.isfinite(sig)) or sig[0] * _Z95 > math.log(1.5):
-        reasons.append("Lambda 95 % interval wider than a factor 1.5 either way")
-    if not fix_pe and (not np.isfinite(sig[1]) or sig[1] * _Z95 > math.log(2.0)):
-        reasons.append("Pe 95 % interval wider than a factor 2 either way")
-    if corr is not None and abs(corr) > 0.97:
-        reasons.append(f"Lambda and Pe strongly correlated (r = {corr:.3f}); consider fixing --pe")
-    unconstrained = {}
-    names = [("Lambda", _LAM_BOUNDS)] + ([] if fix_pe else [("Pe", _PE_BOUNDS)])
-    for i, (name, (b_lo, b_hi)) in enumerate(names):
-        at = ("lower", b_lo) if np.isclose(th[i], lo[i], atol=1e-6) else (
-            ("upper", b_hi) if np.isclose(th[i], hi[i], atol=1e-6) else None)
-        ci = lam_ci if i == 0 else pe_ci
-        if at is not None:
-            unconstrained[name] = f"reached its {at[0]} bound {at[1]:g}"
-        elif not np.isfinite(sig[i]) or ci[0] <= b_lo * (1 + 1e-9) or ci[1] >= b_hi * (1 - 1e-9):
-            unconstrained[name] = (f"95 % interval reaches the search bound "
-                                   f"{b_lo if ci[0] <= b_lo * (1 + 1e-9) else b_hi:g}")
-    for name, why in unconstrained.items():
-        reasons.append(f"{name} not determined by the data: {why}")
-    if not res.success:
-        reasons.append(f"optimizer: {res.message}")
+    unconstrained = _unconstrained(th, lo, hi, sig, [lam_ci, pe_ci], fix_pe)
+    reasons = _reasons(cond, sig, corr, fix_pe, unconstrained, res)
     return {
         "lambda": lam, "pe": pe_fit, "lambda_ci": lam_ci, "pe_ci": pe_ci,
         "confidence": 0.95, "pe_source": "given" if fix_pe else "fitted",
