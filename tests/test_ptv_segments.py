@@ -151,7 +151,7 @@ def _staged(out: Path) -> list[Path]:
     return sorted((out / sg.STAGING).glob("track-*/seg-*.json"))
 
 
-def test_killed_run_resumes_to_the_same_outputs(runs, monkeypatch):
+def test_killed_run_resumes_to_the_same_outputs(runs, monkeypatch, capfd):
     root = runs
     out = root / "killed"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -172,7 +172,10 @@ def test_killed_run_resumes_to_the_same_outputs(runs, monkeypatch):
     kept = {}
     monkeypatch.setattr(sg, "clean_staging",  # look at the staging area before it is removed
                         lambda o: kept.update({p.name: p.stat().st_mtime_ns for p in _staged(Path(o))}))
+    capfd.readouterr()
     assert main(_args(root, out, 2, SEG)) == 0
+    # the resumed run says what it reuses: the segments finished before the kill
+    assert f"resuming: {len(before)} of 3 segments done" in capfd.readouterr().err.splitlines()
     assert len(kept) == 3
     assert all(kept[n] == t for n, t in before.items())  # finished segments were not redone
     ref, got = read_tracks(root / "seg" / "tracks.parquet"), read_tracks(out / "tracks.parquet")
