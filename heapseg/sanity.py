@@ -1,9 +1,9 @@
 """Physical-magnitude checks of a kinematics summary (``kinematics.json``), as the TOML's are checked.
 
-Pure functions of the summary dict (and of bead positions): each returns messages, the
+Pure functions of the summary dict (and of bead positions or a frame): each returns messages, the
 callers decide what to do with them (``heap-ptv track`` and ``heapseg run`` warn, ``heap-model
 compare`` refuses what is off by orders of magnitude).  The expectations are the paper's
-(/work/shared/physics.md): a flowing layer a few diameters deep (7-8.5 d measured, accepted
+(Xiao et al. 2016, section 3): a flowing layer a few diameters deep (7-8.5 d measured, accepted
 2-30 d); D ~ 0.01-0.1 gamma_dot d^2 (accepted a decade either side); a surface that rises; a
 streamwise velocity that falls with depth (k > 0); beads that move a measurable fraction of a
 pixel, but less than half a diameter, per frame; located beads spaced about one diameter apart

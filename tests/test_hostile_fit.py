@@ -1,4 +1,4 @@
-"""The fit and comparison never crash on a real deposit (issue 26): a strongly segregated deposit fits
+"""The fit and comparison never crash on a real deposit: a strongly segregated deposit fits
 or names the parameter it cannot determine (with the bound it reached); degenerate inputs are one-line
 refusals.  Property-based: random tables and TOMLs give a clean one-line error or finite results."""
 

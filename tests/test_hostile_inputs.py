@@ -443,7 +443,7 @@ def test_bad_experiment_fails_before_any_step_and_keeps_the_old_results(still, t
     assert _snapshot(out) == before
 
 
-# --- --out never loses a user's file (issue 26): refused in one line, inputs byte-for-byte kept ------
+# --- --out never loses a user's file: refused in one line, inputs byte-for-byte kept ------
 
 @pytest.fixture()
 def exp_folder(still, video, tmp_path):

@@ -1,4 +1,4 @@
-"""Silent nonsense (issue 26): physically implausible kinematics are warned about (heap-ptv track,
+"""Silent nonsense: physically implausible kinematics are warned about (heap-ptv track,
 heapseg run) or, off by orders of magnitude, refused (heap-model compare); the checks are pure
 functions of the summary (heapseg/sanity.py), tested here on the numbers the issue reports."""
 
