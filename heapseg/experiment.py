@@ -69,7 +69,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import InputError, require_file
-from .io import quiet_native_stderr
+from .io import quiet_native_stderr, quiet_tifffile
 
 __all__ = ["Experiment", "DepositSetup", "VideoSetup", "load_experiment", "SCHEMA"]
 
@@ -368,7 +368,7 @@ def _frame_count(path: Path):
         if suffix in (".tif", ".tiff"):
             import tifffile  # lazy: as cv2 above
 
-            with tifffile.TiffFile(str(path)) as tf:
+            with quiet_tifffile(), tifffile.TiffFile(str(path)) as tf:
                 return len(tf.pages)
         if suffix in (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg"):
             import cv2  # lazy: as in _image_size
@@ -447,6 +447,9 @@ def load_experiment(path, check_files: bool = True) -> Experiment:
                 + (": light and heavy given in the wrong order?" if rho_l > rho_h else
                    " (equal densities do not segregate by density)"))
     c0 = ck.num(par, "particles", "c0", positive=False, lo=0.0, hi=1.0, unit="(light volume fraction)")
+    if c0 is not None and c0 in (0.0, 1.0):
+        ck.fail(f"[particles] c0 = {c0:g}: a feed of one species does not segregate (the model and its fit need "
+                f"both); give the inlet light fraction strictly between 0 and 1")
     ck.num(par, "particles", "size_spread", positive=False, lo=0.0, hi=1.0)
     light = ck.string(par, "particles", "light") or "light"
     heavy = ck.string(par, "particles", "heavy") or "heavy"

@@ -19,7 +19,7 @@ PACKAGES = {"heapseg": "heapseg", "imaging": "heapseg.imaging", "model": "heapse
             "segregation": "heapseg.segregation", "synthetic": "heapseg.synthetic"}
 #: heapseg itself imports nothing at run time (its names load lazily, heapseg/__init__.pyi)
 LEAF = {"heapseg", "heapseg.errors", "heapseg.io", "heapseg.geometry", "heapseg.frames", "heapseg._jitnotice",
-        "heapseg.progress"}
+        "heapseg.progress", "heapseg.inputs", "heapseg.outputs", "heapseg.sanity"}
 #: what each package may import besides the leaf utilities and itself
 ALLOWED = {
     "heapseg.model": set(),

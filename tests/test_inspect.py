@@ -222,3 +222,23 @@ def test_ptv_preview_draws_the_video_from_arguments(small_experiment, tmp_path, 
     assert abs(alpha - truth["alpha_deg"]) < 1.5
     off = float(re.search(r"surface line vs detected</i></td><td>([+-][\d.]+) px", page).group(1))
     assert abs(off) < 10.0
+
+
+def test_inspect_and_previews_never_write_over_their_inputs(small_experiment):
+    """inspect/preview --out the experiment's own folder (where deposit.png is) is refused with
+    one line and exit 2, and the inputs are left as they were."""
+    import subprocess
+    import sys
+
+    exp = small_experiment.parent
+    before = {p.name: p.read_bytes() for p in exp.iterdir() if p.is_file()}
+    cmds = [["-m", "heapseg", "inspect", str(small_experiment), "--out", str(exp)],
+            ["-m", "heapseg.imaging", "preview", str(exp / "deposit.png"), "--heavy-ref", str(exp / "heavy_ref.png"),
+             "--light-ref", str(exp / "light_ref.png"), "--surface", "auto", "--below", "50", "--height", "50",
+             "--out", str(exp)],
+            ["-m", "heapseg.ptv", "preview", str(exp / "video.avi"), "--diameter-px", "10", "--out", str(exp)]]
+    for c in cmds:
+        r = subprocess.run([sys.executable, *c], capture_output=True, text=True)
+        assert r.returncode == 2, (c, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1 and "input" in r.stderr, r.stderr
+    assert {p.name: p.read_bytes() for p in exp.iterdir() if p.is_file()} == before

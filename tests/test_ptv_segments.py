@@ -25,6 +25,7 @@ from scipy.spatial import cKDTree
 
 from heapseg.ptv import parallel as sg
 from heapseg.ptv.cli import main
+from heapseg.outputs import MANIFEST  # (heapseg's record of what it wrote: not a temporary)
 from heapseg.ptv import TrackParams, read_tracks
 
 # one worker runs this module: its module fixtures render/track once, not once per worker
@@ -117,7 +118,7 @@ def test_segmented_run_equals_the_sequential_run(runs):
     assert abs(kb["n_tracks"] - ka["n_tracks"]) <= 0.01 * ka["n_tracks"]
     # every frame tracked once, in order; no staging or temporary left behind
     assert sorted(b["frame"].unique()) == list(range(N)) and b["frame"].is_monotonic_increasing
-    assert not [p for p in (root / "seg").iterdir() if p.name.startswith(".")]
+    assert not [p for p in (root / "seg").iterdir() if p.name.startswith(".") and p.name != MANIFEST]
 
 
 def _track_in_a_task(args):
@@ -150,7 +151,7 @@ def _staged(out: Path) -> list[Path]:
     return sorted((out / sg.STAGING).glob("track-*/seg-*.json"))
 
 
-def test_killed_run_resumes_to_the_same_outputs(runs, monkeypatch):
+def test_killed_run_resumes_to_the_same_outputs(runs, monkeypatch, capfd):
     root = runs
     out = root / "killed"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -171,7 +172,10 @@ def test_killed_run_resumes_to_the_same_outputs(runs, monkeypatch):
     kept = {}
     monkeypatch.setattr(sg, "clean_staging",  # look at the staging area before it is removed
                         lambda o: kept.update({p.name: p.stat().st_mtime_ns for p in _staged(Path(o))}))
+    capfd.readouterr()
     assert main(_args(root, out, 2, SEG)) == 0
+    # the resumed run says what it reuses: the segments finished before the kill
+    assert f"resuming: {len(before)} of 3 segments done" in capfd.readouterr().err.splitlines()
     assert len(kept) == 3
     assert all(kept[n] == t for n, t in before.items())  # finished segments were not redone
     ref, got = read_tracks(root / "seg" / "tracks.parquet"), read_tracks(out / "tracks.parquet")
