@@ -338,6 +338,10 @@ def long_time_diffusion(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, delta
     dt = geo.dt
     R = _residual_steps(traj, surf, geo, delta)
     mem = memory_time(traj, surf, geo, delta, x_max_m, R=R)
+    if not math.isfinite(mem["tau"]):  # no memory time (a tiny run): no long-time window either
+        return {"D_long_time": float("nan"), "D_long_time_window": None, "D_long_time_window_s": None,
+                "msd_path_long_time": [], "memory_time": {k: v for k, v in mem.items() if k != "vacf"},
+                "vacf": mem["vacf"], "definition_long_time": "not measured: too few steps for a memory time"}
     m1 = max(2, int(math.ceil(window_memory_times[0] * mem["tau"])))
     m2 = min(max(m1 + 1, int(math.ceil(window_memory_times[1] * mem["tau"]))), nfr - 1)
     path_lags = sorted({max(1, int(round(v))) for v in np.geomspace(1, max(2, m1), 8)}
@@ -408,6 +412,11 @@ def memory_time(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, delta: float,
             break
         C.append(float(np.mean(R["r"][i] * R["r"][j])))
     C = np.asarray(C)
+    if C.size < 2 or not C[0] > 0:  # too few steps in the interior (a tiny run): no memory time
+        return {"zero_crossing": None, "tau_int": float("nan"), "tau": float("nan"), "vacf": C.tolist(),
+                "zero_crossing_found": False,
+                "definition": "autocorrelation of the one-frame non-affine normal steps in the layer's "
+                              "interior: too few steps to measure it"}
     rho = C / C[0]
     neg = np.nonzero(rho <= 0)[0]
     m0 = int(neg[0]) if neg.size else len(rho)
@@ -519,6 +528,9 @@ def S_D_drift(field: pd.DataFrame, traj: pd.DataFrame, surf: dict, geo: HeapGeom
     flux -D d(ln c_i)/dz that one-frame velocities hold (an AR(1) velocity: the sum forgets its
     start after ~tau), so they are the drift of eq. 3.3 that eq. 4.2 separates from diffusion.
     """
+    if not (math.isfinite(tau) and tau > 0):  # no memory time (a tiny run): not measured
+        return {"S_D_drift": float("nan"), "S_D_drift_light": float("nan"), "S_D_drift_heavy": float("nan"),
+                "S_D_drift_lag_s": None, "S_D_drift_memory_times": None}
     lag = max(1, min(int(math.ceil(memory_times * tau)), nfr // 3))
     r = segregation_truth(field, traj, surf, geo, kin, lag=lag)
     return {"S_D_drift": r["S_D"], "S_D_drift_light": r["S_D_light"], "S_D_drift_heavy": r["S_D_heavy"],
