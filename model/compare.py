@@ -167,6 +167,49 @@ _SI_SCALE = {  # power of (px_size, fps) converting px,frame -> m,s
 }
 
 
+def _sd_input(inputs: dict, vals: dict, overrides: dict, kin: dict, density_ratio, unit_of: dict, path: str,
+              note) -> None:
+    """``inputs["S_D"]`` (and the inputs it came from): ``--sd``, else the species measurement
+    when its 95 % interval excludes zero, else eq. 3.4 from ``--density-ratio``, else the
+    measurement as it is (not significant: said so)."""
+    sd_ci = _interval(kin.get("S_D_ci"), px_scale(kin, "S_D") if note else 1.0)
+    sd_meas = vals["S_D"] if vals["S_D"] is not None and vals["S_D"] > 0 else None
+    significant = sd_meas is not None and sd_ci is not None and (sd_ci[0] > 0 or sd_ci[1] < 0)
+    if overrides["S_D"] is not None:
+        inputs["S_D"] = {"value": overrides["S_D"], "unit": unit_of["S_D"], "source": "given"}
+    elif significant:
+        inputs["S_D"] = {"value": sd_meas, "unit": unit_of["S_D"], "source": "measured",
+                         "method": "species segregation velocity (eq. 3.3), 95 % interval excludes zero",
+                         "ci": list(sd_ci)}
+    elif density_ratio is not None:
+        r = check_positive(density_ratio, "--density-ratio")
+        if overrides["diameter"] is not None:
+            d, dsrc = overrides["diameter"], "given"
+        elif vals["diameter"] is not None and vals["diameter"] > 0:
+            d, dsrc = vals["diameter"], "measured"
+        else:
+            raise InputError(f"--density-ratio needs --diameter ({path} has no 'diameter')")
+        inputs["density_ratio"] = {"value": r, "unit": "", "source": "given"}
+        inputs["diameter"] = {"value": d, "unit": unit_of["diameter"], "source": dsrc}
+        inputs["S_D"] = {"value": segregation_length(d, r), "unit": unit_of["S_D"], "source": "eq. 3.4",
+                         "C": C_SEGREGATION}
+        if sd_meas is not None:
+            inputs["S_D"]["method"] = ("S_D = C d ln R_D: the measured S_D "
+                                       + ("has no interval" if sd_ci is None else
+                                          f"is not significant (95 % interval {_bounds_text(sd_ci, vals['L'])} "
+                                          "holds zero)"))
+            inputs["S_D_measured"] = {"value": sd_meas, "unit": unit_of["S_D"], "source": "measured",
+                                      "method": "not used", "ci": None if sd_ci is None else list(sd_ci)}
+    elif sd_meas is not None:
+        inputs["S_D"] = {"value": sd_meas, "unit": unit_of["S_D"], "source": "measured",
+                         "method": "species segregation velocity (eq. 3.3), " +
+                                   ("no interval" if sd_ci is None else "95 % interval holds zero: not significant"),
+                         "ci": None if sd_ci is None else list(sd_ci)}
+    else:
+        raise InputError(f"no segregation length: give --sd, or --density-ratio (with --diameter), "
+                         f"or a kinematics file with S_D ({path} has none)")
+
+
 def resolve_inputs(kin: dict, *, density_ratio=None, diameter=None, sd=None, diffusivity=None,
                    depth=None, length=None, feed_rate=None, c0=None, k=None) -> dict:
     """Combine the kinematics JSON and overrides into Pe, Lambda and their sources.
@@ -224,44 +267,7 @@ def resolve_inputs(kin: dict, *, density_ratio=None, diameter=None, sd=None, dif
         if abs(rel) > 0.10:
             q_warning = (f"q used ({inputs['q'].get('method', inputs['q']['source'])}) = {inputs['q']['value']:.4g} differs from the "
                          f"layer's flux integral u dz = {q_integral:.4g} by {rel:+.0%} (> 10 %)")
-    # S_D: --sd, else the species measurement when its 95 % interval excludes zero, else eq. 3.4
-    # from --density-ratio, else the measurement as it is (not significant: said so)
-    sd_ci = _interval(kin.get("S_D_ci"), px_scale(kin, "S_D") if note else 1.0)
-    sd_meas = vals["S_D"] if vals["S_D"] is not None and vals["S_D"] > 0 else None
-    significant = sd_meas is not None and sd_ci is not None and (sd_ci[0] > 0 or sd_ci[1] < 0)
-    if overrides["S_D"] is not None:
-        inputs["S_D"] = {"value": overrides["S_D"], "unit": unit_of["S_D"], "source": "given"}
-    elif significant:
-        inputs["S_D"] = {"value": sd_meas, "unit": unit_of["S_D"], "source": "measured",
-                         "method": "species segregation velocity (eq. 3.3), 95 % interval excludes zero",
-                         "ci": list(sd_ci)}
-    elif density_ratio is not None:
-        r = check_positive(density_ratio, "--density-ratio")
-        if overrides["diameter"] is not None:
-            d, dsrc = overrides["diameter"], "given"
-        elif vals["diameter"] is not None and vals["diameter"] > 0:
-            d, dsrc = vals["diameter"], "measured"
-        else:
-            raise InputError(f"--density-ratio needs --diameter ({path} has no 'diameter')")
-        inputs["density_ratio"] = {"value": r, "unit": "", "source": "given"}
-        inputs["diameter"] = {"value": d, "unit": unit_of["diameter"], "source": dsrc}
-        inputs["S_D"] = {"value": segregation_length(d, r), "unit": unit_of["S_D"], "source": "eq. 3.4",
-                         "C": C_SEGREGATION}
-        if sd_meas is not None:
-            inputs["S_D"]["method"] = ("S_D = C d ln R_D: the measured S_D "
-                                       + ("has no interval" if sd_ci is None else
-                                          f"is not significant (95 % interval {_bounds_text(sd_ci, vals['L'])} "
-                                          "holds zero)"))
-            inputs["S_D_measured"] = {"value": sd_meas, "unit": unit_of["S_D"], "source": "measured",
-                                      "method": "not used", "ci": None if sd_ci is None else list(sd_ci)}
-    elif sd_meas is not None:
-        inputs["S_D"] = {"value": sd_meas, "unit": unit_of["S_D"], "source": "measured",
-                         "method": "species segregation velocity (eq. 3.3), " +
-                                   ("no interval" if sd_ci is None else "95 % interval holds zero: not significant"),
-                         "ci": None if sd_ci is None else list(sd_ci)}
-    else:
-        raise InputError(f"no segregation length: give --sd, or --density-ratio (with --diameter), "
-                         f"or a kinematics file with S_D ({path} has none)")
+    _sd_input(inputs, vals, overrides, kin, density_ratio, unit_of, path, note)
     if c0 is None:
         inputs["c0"] = {"value": 0.5, "unit": "", "source": "default"}
     else:
