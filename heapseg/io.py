@@ -204,6 +204,26 @@ def agg_figure(figsize=None, **kwargs):
     return fig
 
 
+def deposit_axes(ax=None):
+    """``ax``, or the axes of a new 6.4 x 4.2 in figure drawn by Agg alone (:func:`agg_figure`),
+    with margins fixed so that it is saved without a tight bbox: the default of the
+    deposit-profile figures (as trackpy's ``plots.make_axes``).
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes, optional
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+    """
+    if ax is None:
+        fig = agg_figure((6.4, 4.2))
+        fig.subplots_adjust(left=0.11, right=0.97, bottom=0.12, top=0.97)
+        ax = fig.add_subplot()
+    return ax
+
+
 def save_figure(fig, path, dpi: int = 150, tight: bool = True) -> None:
     """Save a matplotlib figure atomically and close it.
 

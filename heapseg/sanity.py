@@ -151,12 +151,18 @@ def bead_spacing(xy) -> float | None:
     return float(np.median(dist[:, 1]))
 
 
+def _size_ratio(length, diameter_px) -> float | None:
+    """``length / diameter_px`` when it lies outside a factor :data:`SPACING_FACTOR`, else None."""
+    if length is None or not diameter_px:
+        return None
+    ratio = length / float(diameter_px)
+    return None if 1.0 / SPACING_FACTOR <= ratio <= SPACING_FACTOR else ratio
+
+
 def spacing_warning(spacing, diameter_px, what="--diameter-px") -> str | None:
     """A sentence when the located beads' spacing disagrees with diameter_px by more than the factor."""
-    if spacing is None or not diameter_px:
-        return None
-    ratio = spacing / float(diameter_px)
-    if 1.0 / SPACING_FACTOR <= ratio <= SPACING_FACTOR:
+    ratio = _size_ratio(spacing, diameter_px)
+    if ratio is None:
         return None
     return (f"the located beads are {spacing:.3g} px apart (median nearest neighbour) but {what} is "
             f"{float(diameter_px):g} px (ratio {ratio:.2g}, accepted within a factor {SPACING_FACTOR:g}): the "
@@ -203,10 +209,8 @@ def bead_period(frame, diameter_px: float) -> float | None:
 
 def period_warning(period, diameter_px, what="--diameter-px") -> str | None:
     """A sentence when the frames' bead period disagrees with diameter_px by more than :data:`SPACING_FACTOR`."""
-    if period is None or not diameter_px:
-        return None
-    ratio = period / float(diameter_px)
-    if 1.0 / SPACING_FACTOR <= ratio <= SPACING_FACTOR:
+    ratio = _size_ratio(period, diameter_px)
+    if ratio is None:
         return None
     return (f"the frames' bead texture repeats every {period:.3g} px (autocorrelation) but {what} is "
             f"{float(diameter_px):g} px (ratio {ratio:.2g}, accepted within a factor {SPACING_FACTOR:g}): "

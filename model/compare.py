@@ -41,7 +41,7 @@ from heapseg.errors import (
     check_positive,
     require_file,
 )
-from heapseg.io import agg_figure, output_dir, save_figure, write_json
+from heapseg.io import deposit_axes, output_dir, save_figure, write_json
 
 from .params import C_SEGREGATION, lambda_, peclet, segregation_length
 from .solver import solve
@@ -546,10 +546,7 @@ def comparison_figure(sol, dep, result, ax=None):
     matplotlib.axes.Axes
         ``ax``, or the new axes (``.figure`` is its figure).
     """
-    if ax is None:
-        fig = agg_figure((6.4, 4.2))
-        fig.subplots_adjust(left=0.11, right=0.97, bottom=0.12, top=0.97)
-        ax = fig.add_subplot()
+    ax = deposit_axes(ax)
     x = dep.x_norm.to_numpy()
     if "stderr" in dep.columns:
         ax.errorbar(x, dep.c_light, yerr=dep["stderr"].fillna(0), fmt="o", ms=3.5, color="tab:blue",

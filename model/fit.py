@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from heapseg.errors import InputError, check_fraction, check_positive
-from heapseg.io import agg_figure, output_dir, save_figure, write_json
+from heapseg.io import deposit_axes, output_dir, save_figure, write_json
 
 from .compare import _source, deposit_table, kinematics_dict
 from .solver import solve, x_steps
@@ -460,10 +460,7 @@ def fit_figure(sol, dep, r, ax=None):
     matplotlib.axes.Axes
         ``ax``, or the new axes (``.figure`` is its figure).
     """
-    if ax is None:
-        fig = agg_figure((6.4, 4.2))
-        fig.subplots_adjust(left=0.11, right=0.97, bottom=0.12, top=0.97)
-        ax = fig.add_subplot()
+    ax = deposit_axes(ax)
     if "stderr" in dep.columns:
         ax.errorbar(dep.x_norm, dep.c_light, yerr=dep["stderr"].fillna(0), fmt="o", ms=3.5,
                     color="tab:blue", elinewidth=0.8, label="measured deposit")

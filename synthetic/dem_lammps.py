@@ -340,16 +340,37 @@ def _setup_commands(p: DemParams) -> list[str]:
     return cmds
 
 
-class _Heap:
-    """The LAMMPS instance with its bookkeeping (serial)."""
+class LammpsHeap:
+    """What both heap drivers share: the LAMMPS instance (with its GRANULAR package), the
+    random draws of the beads' diameters (+-size_spread) and species (light with probability
+    c0), and the run that counts atom-steps."""
 
-    def __init__(self, p: DemParams):
+    def __init__(self, p, stream: int):
         self.p = p
-        self.rng = np.random.default_rng([int(p.seed), 13])
-        lmp_cls = load_lammps()
-        self.lmp = lmp_cls(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
+        self.rng = np.random.default_rng([int(p.seed), int(stream)])
+        self.lmp = load_lammps()(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
         if not self.lmp.has_package("GRANULAR"):
             raise InputError("this LAMMPS build has no GRANULAR package")
+        self.particle_steps = 0.0
+
+    def diameters(self, n):
+        p = self.p
+        return p.diameter * (1 + p.size_spread * (2 * self.rng.random(n) - 1))
+
+    def species(self, n):
+        return np.where(self.rng.random(n) < self.p.c0, 1, 2)
+
+    def run(self, steps: int):
+        n = int(self.lmp.get_natoms())
+        self.lmp.command(f"run {int(steps)} pre yes post no")
+        self.particle_steps += n * steps
+
+
+class _Heap(LammpsHeap):
+    """The disc heap's LAMMPS instance with its bookkeeping (serial)."""
+
+    def __init__(self, p: DemParams):
+        super().__init__(p, 13)
         if int(self.lmp.extract_setting("world_size")) > 1:
             raise InputError("the disc heap runs serially; under mpirun use --geometry quasi2d")
         self.lmp.commands_list(_setup_commands(p))
@@ -358,7 +379,6 @@ class _Heap:
         self.y_gate = 0.0
         self.owed = 0.0
         self.n_inserted = 0
-        self.particle_steps = 0.0
 
     # --- atoms ------------------------------------------------------------------------
     def add(self, x, y, diam, typ, vx=0.0, vy=0.0):
@@ -380,13 +400,6 @@ class _Heap:
             if t != 3:
                 self.light_of[i] = (t == 1)
         self.lmp.commands_list(cmds)
-
-    def diameters(self, n):
-        p = self.p
-        return p.diameter * (1 + p.size_spread * (2 * self.rng.random(n) - 1))
-
-    def species(self, n):
-        return np.where(self.rng.random(n) < self.p.c0, 1, 2)
 
     def build(self):
         """Frozen rough bottom and the initial hexagonal pack."""
@@ -475,11 +488,6 @@ class _Heap:
         if self.y_gate + 6 * d > p.height_d * d:
             raise InputError(f"the heap has filled its box ({p.height_d:g} d tall); film fewer seconds "
                              "or feed more slowly")
-
-    def run(self, steps: int):
-        n = int(self.lmp.get_natoms())
-        self.lmp.command(f"run {int(steps)} pre yes post no")
-        self.particle_steps += n * steps
 
     def record(self, t: float) -> dict:
         ids, typ, x, v, r = self.state()

@@ -49,7 +49,7 @@ import numpy as np
 
 from heapseg.errors import InputError
 
-from .dem_lammps import G, DemRun, load_lammps, mpirun_path
+from .dem_lammps import G, DemRun, LammpsHeap, mpirun_path
 
 __all__ = ["relaunch_under_mpi", "under_mpi", "setup_commands_quasi2d", "SlabHeap", "simulate_quasi2d", "Progress"]
 
@@ -93,21 +93,17 @@ def setup_commands_quasi2d(p, restart: str | None = None) -> list[str]:
     return cmds
 
 
-class SlabHeap:
+class SlabHeap(LammpsHeap):
     """The LAMMPS instance of the quasi-2D heap and the driver's bookkeeping (MPI-aware)."""
 
     def __init__(self, p, restart: str | None = None):
-        self.p = p
-        self.rng = np.random.default_rng([int(p.seed), 17])
-        self.lmp = load_lammps()(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
-        if not self.lmp.has_package("GRANULAR"):
-            raise InputError("this LAMMPS build has no GRANULAR package")
+        super().__init__(p, 17)
         self.rank = int(self.lmp.extract_setting("world_rank"))
         self.nprocs = int(self.lmp.extract_setting("world_size"))
         self.lmp.commands_list(setup_commands_quasi2d(p, restart))
         if restart is not None:
             self.lmp.commands_list(["group base type 3", "fix freeze base freeze"])
-        self.next_id, self.y_gate, self.owed, self.n_inserted, self.particle_steps = 1, 0.0, 0.0, 0, 0.0
+        self.next_id, self.y_gate, self.owed, self.n_inserted = 1, 0.0, 0.0, 0
         self.n_saved = 0          # frames already in the staging folder
 
     # --- atoms ------------------------------------------------------------------------
@@ -131,12 +127,6 @@ class SlabHeap:
         n = len(ids)
         self.lmp.scatter_atoms_subset(name, 1, 1, n, (ctypes.c_int * n)(*ids),
                                       (ctypes.c_double * n)(*map(float, values)))
-
-    def diameters(self, n):
-        return self.p.diameter * (1 + self.p.size_spread * (2 * self.rng.random(n) - 1))
-
-    def species(self, n):
-        return np.where(self.rng.random(n) < self.p.c0, 1, 2)
 
     def _lattice_z(self, pitch):
         """Positions across the gap of a row of spheres of pitch >= ``pitch`` touching neither plate."""
@@ -229,11 +219,6 @@ class SlabHeap:
         if self.y_gate + 6 * d > p.height_d * d:
             raise InputError(f"the heap has filled its box ({p.height_d:g} d tall); film fewer seconds "
                              "or feed more slowly")
-
-    def run(self, steps: int):
-        n = int(self.lmp.get_natoms())
-        self.lmp.command(f"run {int(steps)} pre yes post no")
-        self.particle_steps += n * steps
 
     def record(self, t: float) -> dict:
         ids, typ, x, v, r = self.state()
