@@ -68,7 +68,7 @@ def _parser() -> argparse.ArgumentParser:
                                    "their displacements and the detected surface. Writes OUT/*.png, "
                                    "OUT/inspect.html and OUT/geometry.html. Exit status 1 if a problem was found.")
     i.add_argument("experiment", type=Path, help="experiment description, TOML")
-    i.add_argument("--out", type=Path, required=True, help="output folder")
+    i.add_argument("--out", type=out_arg, required=True, help="output folder")
     i.add_argument("--frames", type=positive_int, default=4, help="frames tracked at each end of the video "
                                                                   "(default 4)")
     g = sub.add_parser("geometry", help="geometry.html: click the surface, box and a bead on an image",
@@ -76,7 +76,7 @@ def _parser() -> argparse.ArgumentParser:
                                    "IMAGE (a still: [deposit] surface, below, height) or a frame of a video "
                                    "([video] surface), where clicks give the TOML lines, diameter_px included.")
     g.add_argument("image", type=Path, help="deposit still, or video / TIFF stack / folder of frames")
-    g.add_argument("--out", type=Path, required=True, help="output folder")
+    g.add_argument("--out", type=out_arg, required=True, help="output folder")
     g.add_argument("--frame", type=int, default=0, help="video frame shown (default 0)")
     return p
 

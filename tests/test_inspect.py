@@ -242,3 +242,15 @@ def test_inspect_and_previews_never_write_over_their_inputs(small_experiment):
         assert r.returncode == 2, (c, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1 and "input" in r.stderr, r.stderr
     assert {p.name: p.read_bytes() for p in exp.iterdir() if p.is_file()} == before
+
+
+def test_inspect_and_geometry_refuse_an_empty_out(small_experiment, tmp_path):
+    """--out '' is not the current folder: one line, exit 2, nothing written."""
+    import subprocess
+    import sys
+
+    for c in (["inspect", str(small_experiment)], ["geometry", str(small_experiment.parent / "deposit.png")]):
+        r = subprocess.run([sys.executable, "-m", "heapseg", *c, "--out", ""], capture_output=True, text=True,
+                           cwd=tmp_path)
+        assert r.returncode == 2 and "must not be empty" in r.stderr, r.stderr
+    assert not any(tmp_path.iterdir())
