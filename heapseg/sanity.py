@@ -243,6 +243,22 @@ def _first_frame(video):
     return None
 
 
+def _first_frames_rows(path: Path, n_frames: int):
+    """``frame, x, y`` of the first ``n_frames`` frames of a frame-ordered ``tracks.parquet``,
+    read batch by batch until they are complete (not the whole table of a long video)."""
+    import pandas as pd  # lazy: pandas and pyarrow only for a track folder's check
+    import pyarrow.parquet as pq
+
+    parts, seen = [], set()
+    for batch in pq.ParquetFile(path).iter_batches(batch_size=65_536, columns=["frame", "x", "y"]):
+        df = batch.to_pandas()
+        parts.append(df)
+        seen.update(np.unique(df["frame"]).tolist())
+        if len(seen) > n_frames:  # the next frame has begun: the first n_frames are complete
+            break
+    return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=["frame", "x", "y"])
+
+
 def track_folder_warnings(folder, n_frames: int = 3, video=None, background=None) -> list[str]:
     """:func:`kinematics_warnings` of ``folder/kinematics.json``, the spacing check of the beads of its
     first ``n_frames`` frames (``tracks.parquet``) and, given the ``video`` (and the ``background``
@@ -268,9 +284,7 @@ def track_folder_warnings(folder, n_frames: int = 3, video=None, background=None
             if w:
                 msgs.append(w)
     try:
-        import pandas as pd  # lazy: pandas (~0.5 s) only for a track folder's check
-
-        t = pd.read_parquet(folder / "tracks.parquet", columns=["frame", "x", "y"])
+        t = _first_frames_rows(folder / "tracks.parquet", n_frames)
     except Exception:  # noqa: BLE001 -- no tracks, no check
         return msgs
     if len(t):
