@@ -1,6 +1,6 @@
 # Public names of heapseg.kinematics (read by lazy_loader, and by IDEs and type checkers).
 from .accumulate import FieldAccumulator, lag_grid
-from .diffusion import DiffusionWarning, diffusion, layer_diffusion, plateau_window
+from .diffusion import DiffusionWarning, diffusion, converged_window, layer_diffusion
 from .fields import (MAX_LAG_FRAMES, Bins, bin_edges, bin_fields, displacements, fit_k, fit_surface_velocity,
                      flow_rate, surface_profiles, u_model, w_model)
 from .io import write_kinematics

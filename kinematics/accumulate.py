@@ -1,4 +1,4 @@
-"""TODO docstring."""
+"""Streaming sums of track pairs for the binned fields and the non-affine MSD (memory flat in frames)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,17 @@ from numba import njit
 from heapseg.errors import InputError
 from heapseg.kinematics.fields import MAX_LAG_FRAMES, Bins, bin_edges
 
-__all__ = ["lag_grid", "FieldAccumulator"]
+__all__ = ["lag_grid", "FieldAccumulator", "N_GROUPS"]
+
+#: tracks are summed in this many groups (particle id modulo N_GROUPS) for the residual
+#: path of D, so that its error and interval come from resampling tracks (whole groups of
+#: independent tracks), not from the correlated pairs of one track
+N_GROUPS = 16
+
+#: the species' mean normal velocity subtracted along the path is pooled in this many
+#: streamwise blocks of the range (eq. 3.2's w depends on depth only; the species' drift
+#: changes slowly along the heap)
+X_BLOCKS = 4
 
 
 def lag_grid(max_lag: int) -> np.ndarray:
@@ -80,7 +90,10 @@ class FieldAccumulator:
         self.f = np.zeros((5, nx, nz))                          # n, Su, Su2, Sw, Sw2
         self.m = np.zeros((self.lags.size, 6, 2, nx, nz))       # n, S, S2, Sz, Szz, SzS per lag, species
         self.fw = np.zeros((2, 2, nx, nz))                      # n, Sw of lag-1 pairs per species
-        self.r = np.zeros((self.lags.size, 3, 2, nx, nz))       # n, Sr, Sr2 of the residual path (add_residual)
+        # n, Sr, Sr2 of the residual path (add_residual), per group of tracks (N_GROUPS)
+        self.r_groups = np.zeros((N_GROUPS, self.lags.size, 3, 2, nx, nz))
+        #: time unit of ``dt`` for messages ("s" with a frame rate, "frame" for frames)
+        self.time_unit = "frame" if self.dt == 1.0 else "time unit of dt"
         self._wbar = None
         self.he = np.arange(-3.0, 1.5 + 1e-9, 0.05) * d         # detection-height histogram edges
         self.h = np.zeros((2, self.he.size - 1))
@@ -110,8 +123,14 @@ class FieldAccumulator:
             max_lag = max(2, int(round(float(ml) * float(meta["fps"]) / step)))
         acc = cls(meta["diameter"], bins, (0.0, meta["surface_L"]), dt, max_lag,
                   x_drift=float(meta.get("xs_drift") or 0.0))
+        acc.time_unit = "s" if meta.get("fps") else "frame"
         acc.z0_from_grains = True
         return acc
+
+    @property
+    def r(self) -> np.ndarray:
+        """``(lags, 3, 2, nx, nz)``: n, Σ, Σ² of the residual path summed over the track groups."""
+        return self.r_groups.sum(axis=0)
 
     def _bin(self, x, z):
         ix = np.searchsorted(self.xe, x, side="right") - 1
@@ -162,14 +181,28 @@ class FieldAccumulator:
         self.fw += fw_add
 
     def species_mean_w(self, min_n: int = 10) -> np.ndarray:
-        """Mean normal velocity ``w_i(x, z)`` of each species' lag-1 pairs, ``(2, nx, nz)``
+        """Mean normal velocity ``w_i(x, z)`` of each species' lag-1 pairs, ``(2, nx, nz)``, pooled
+        along x in :data:`X_BLOCKS` blocks
         (eq. 3.2 plus the species' segregation velocity, eq. 3.3); the mixture's where a
         species has fewer than ``min_n`` pairs in a bin, 0 where the bin is empty.  Fixed
         at the first call (after the :meth:`add` pass)."""
         if self._wbar is None:
-            n, sw = self.f[0], self.f[3]
+            # pooled along x in blocks of a quarter of the range: with velocity memory a
+            # bin's mean rests on few independent grains, and a grain's own velocity in
+            # its bin's mean would be subtracted from its path (its spread with it)
+            nx = self.f.shape[1]
+            blk = np.minimum(np.arange(nx) * X_BLOCKS // max(nx, 1), X_BLOCKS - 1)
+
+            def pooled(a):
+                out = np.zeros_like(a)
+                for b in range(X_BLOCKS):
+                    m = blk == b
+                    out[..., m, :] = a[..., m, :].sum(axis=-2, keepdims=True)
+                return out
+
+            n, sw = pooled(self.f[0]), pooled(self.f[3])
             mix = np.where(n > 0, sw / np.maximum(n, 1), 0.0)
-            ns, sws = self.fw
+            ns, sws = pooled(self.fw[0]), pooled(self.fw[1])
             self._wbar = np.where(ns >= min_n, sws / np.maximum(ns, 1), mix[None])
         return self._wbar
 
@@ -204,19 +237,20 @@ class FieldAccumulator:
         izm = np.clip(np.searchsorted(self.ze, z + 0.5 * np.r_[np.diff(z), 0.0], side="right") - 1, 0, nz - 1)
         resid = np.where(same, np.r_[np.diff(z), 0.0] - wbar[sp, ixm, izm] * gap * self.dt, 0.0)
         cum = np.r_[0.0, np.cumsum(resid)[:-1]]     # path before each row (differences within a track)
-        # a path ends where the grain leaves the flowing layer (a step whose bin is not
-        # flowing: deposited grains stop, and the bottom would otherwise absorb the spread)
-        brk = same & ~self._flowing_bins()[ixm, izm]
-        nbrk = np.r_[0, np.cumsum(brk)[:-1]]
+        # a path goes on where the grain leaves the flowing layer: ending it there would keep
+        # the grains that did not go down (survivorship biases the long lags low); the start
+        # bins whose mean path reaches the bed are left out instead (diffusion._alive)
+        nbrk = np.zeros(len(key), np.int64)
         start = np.ones(len(key), bool)
         if first is not None:
             start &= fs >= first
         if stop is not None:
             start &= fs < stop
-        r_add = np.zeros_like(self.r)
-        _residual_sums(key, x, z, sp, start, cum, nbrk, np.asarray(self.xe, float), np.asarray(self.ze, float),
+        r_add = np.zeros_like(self.r_groups)
+        grp = np.ascontiguousarray(np.mod(ps, N_GROUPS), np.int64)
+        _residual_sums(key, x, z, sp, grp, start, cum, nbrk, np.asarray(self.xe, float), np.asarray(self.ze, float),
                        self.lags, r_add)
-        self.r += r_add
+        self.r_groups += r_add
 
     def field(self) -> pd.DataFrame:
         """Binned ``u, w`` with standard errors and counts (the :func:`bin_fields` columns)."""
@@ -332,11 +366,11 @@ def _pair_sums(key, x, z, sp, start, xe, ze, dt, x_drift, lags, f, m, fw):
 
 
 @njit(cache=True, nogil=True)
-def _residual_sums(key, x, z, sp, start, cum, nbrk, xe, ze, lags, r):
+def _residual_sums(key, x, z, sp, grp, start, cum, nbrk, xe, ze, lags, r):
     """Sums of :meth:`FieldAccumulator.add_residual` (compiled; ``key`` sorted as in
     :func:`_pair_sums`): for every start row and lag, the path ``cum[j] - cum[i]`` added to
-    ``r[lag index, :, species, start bin]`` as ``n, Σ, Σ²`` unless the path left the
-    flowing layer in between (``nbrk`` changed)."""
+    ``r[track group, lag index, :, species, start bin]`` as ``n, Σ, Σ²`` unless the path left
+    the flowing layer in between (``nbrk`` changed)."""
     n = key.shape[0]
     nx, nz = xe.shape[0] - 1, ze.shape[0] - 1
     nl = lags.shape[0]
@@ -348,6 +382,7 @@ def _residual_sums(key, x, z, sp, start, cum, nbrk, xe, ze, lags, r):
         if not (ix0 >= 0 and ix0 < nx and iz0 >= 0 and iz0 < nz):
             continue
         s = sp[i]
+        g = grp[i]
         j = i + 1
         for li in range(nl):
             target = key[i] + lags[li]
@@ -359,9 +394,9 @@ def _residual_sums(key, x, z, sp, start, cum, nbrk, xe, ze, lags, r):
             if nbrk[j] != nbrk[i]:
                 break
             v = cum[j] - cum[i]
-            r[li, 0, s, ix0, iz0] += 1.0
-            r[li, 1, s, ix0, iz0] += v
-            r[li, 2, s, ix0, iz0] += v * v
+            r[g, li, 0, s, ix0, iz0] += 1.0
+            r[g, li, 1, s, ix0, iz0] += v
+            r[g, li, 2, s, ix0, iz0] += v * v
 
 
 def _accumulate(chunks, acc: FieldAccumulator, step: int = 1, block: int = 256, on_chunk=None, add=None) -> int:

@@ -1,4 +1,4 @@
-"""TODO docstring."""
+"""The kinematics of §3 as one typed result: fields, profiles, δ̄, k, q, rise, D (and the door to them)."""
 
 from __future__ import annotations
 
@@ -131,6 +131,18 @@ _HEADLINE = ("delta", "k", "us_inlet", "us_slope", "L", "q", "D", "D_err", "rise
              "units", "diameter", "fps", "px_size", "n_tracks")
 
 
+def _layer_delta(profiles: pd.DataFrame, L: float, dx: float) -> float:
+    """δ̄: the mean of δ(x) over the flowing layer's columns inside ``0 < x < L`` (a column
+    counts when it lies wholly short of L: the column at the wall, where u_s -> 0 and δ
+    shrinks, and any column centred beyond L are left out); all columns when L is unknown."""
+    p = profiles.dropna(subset=["delta"])
+    if math.isfinite(L) and L > 0:
+        inside = p[(p["x"] > 0) & (p["x"] + 0.5 * dx <= L)]
+        if len(inside):
+            p = inside
+    return float(p["delta"].mean()) if len(p) else float("nan")
+
+
 def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinematics:
     """All of §3 from filled accumulators."""
     d = acc.d
@@ -152,7 +164,7 @@ def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinemati
                              "surface line; give the surface upstream (feed-zone) point first")
         raise InputError("no flowing layer found in the tracks (no column with a velocity profile)")
     fit = fit_surface_velocity(profiles)
-    delta = float(np.nanmean(profiles["delta"])) if profiles["delta"].notna().any() else float("nan")
+    delta = _layer_delta(profiles, fit["L"], bins.dx * d)
     k, collapse = fit_k(field, profiles, delta)
     flow = flow_rate(field, d, bins, delta=delta)
     qfit = float("nan")
@@ -175,7 +187,7 @@ def kinematics_from(acc: FieldAccumulator, bins: Bins | None = None) -> Kinemati
                # continuity (eq. 3.2): w(-delta) = -q/L = -v_r', a check on the measured rise
                "rise_velocity_from_q": (qfit / fit["L"] if math.isfinite(fit["L"]) and fit["L"] > 0
                                         else float("nan")),
-               "D": dsum["D"], "D_err": dsum["D_err"], "D_noise_var": dsum["noise_var"], "msd": dsum["msd"],
+               "D": dsum["D"], "D_err": dsum["D_err"], "D_ci": dsum["D_ci"], "D_noise_var": dsum["noise_var"], "msd": dsum["msd"],
                "D_local": dsum["D_local"], "D_window": dsum["D_window"], "D_window_strain": dsum["D_window_strain"],
                "D_plateau": dsum["D_plateau"], "D_warning": dsum["D_warning"], "D_max_lag": acc.max_lag * acc.dt,
                "D_method": dsum["D_method"], "D_pooled": dsum["D_pooled"], "D_slabs": dsum["D_slabs"],
