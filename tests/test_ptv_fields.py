@@ -181,19 +181,27 @@ def memory_case(request):
 
 
 def test_diffusivity_with_velocity_memory(memory_case):
-    """With grains that keep their fluctuation velocity over tau frames, D is measured where
-    the MSD has levelled off.  Measured (320 frames, noise 0.15 px): -2 %, -4 % and -11 % at
-    tau = 0, 10 and 25, the plateau reached each time (at tau = 25 on the pooled interior
-    curve: too few of the 1 d slabs level off in 320 frames).  Bound 15 % (the issue's).  The former
-    fixed 1-8 frame fit reads 0.92x, 0.29x and 0.13x of D here at tau = 0, 10 and 25."""
+    """With grains that keep their fluctuation velocity over tau frames, D is the long-time
+    slope where the running slope of the MSD converged (flat within its error over a factor
+    4 in lag, kinematics.diffusion.converged_window).  Measured (320 frames, noise 0.15 px,
+    truth the long-lag slope of the generator's own path): -6 % and 0 % at tau = 0 and 10,
+    converged.  At tau = 25, 320 frames cannot hold a factor-4 window beyond the crossover:
+    the estimator says so (not converged, -21 %, a warning naming the strain reached) instead
+    of choosing a window silently (the former largest-slope rule returned -11 % as reached)."""
     tau, tr, s = memory_case
     truth = _plain_D(tr)
     assert truth == pytest.approx(0.05, rel=0.15)      # the generator does what it says
     assert len(s["msd"]) > 10 and all(len(r) == 3 for r in s["msd"])
-    assert s["D_plateau"] and s["D_warning"] is None
-    assert s["D"] == pytest.approx(truth, rel=0.15)
-    # the window starts beyond the correlation time (the ballistic part is left out)
-    assert s["D_window"][0] >= 1.5 * tau
+    if tau < 20:
+        assert s["D_plateau"] and s["D_warning"] is None
+        assert s["D"] == pytest.approx(truth, rel=0.15)
+        # the window starts beyond the correlation time (the ballistic part is left out)
+        assert s["D_window"][0] >= 1.5 * tau
+        assert s["D_ci"][0] <= s["D"] <= s["D_ci"][1]
+    else:
+        assert not s["D_plateau"]
+        assert "not converged" in s["D_warning"] and "strain" in s["D_warning"] and "frame" in s["D_warning"]
+        assert s["D"] < truth
 
 
 def test_too_short_video_is_reported():

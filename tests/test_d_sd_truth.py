@@ -1,0 +1,73 @@
+"""D against an analytic truth on exact trajectories (tests/exact_walks.py, no rendering).
+
+The generator imposes the long-time normal diffusivity (AR(1) persistent walk, plus a bounded
+rattle in a harmonic cage): the truth is its parameter, exact, never an estimate.  Fed
+straight to ``compute_kinematics``.  Measured (3000 grains, 400 frames, noise 0.1 px; the
+layer's D, depth average of the converged interior slabs):
+
+| walk | former largest-slope rule | converged window |
+| --- | --- | --- |
+| fresh steps | -1 % | -0.4 % |
+| persistent, tau = 10 | -12 % | -5.5 % |
+| persistent, tau = 25 | -21 % | -8 % |
+| caged (slope overshoots by 37 %) | +342 % (not reached) | -8 %, not converged, warned |
+"""
+
+
+import numpy as np
+import pytest
+
+from exact_walks import D_PX, heap_walks, msd_exact
+from heapseg.kinematics import Bins, compute_kinematics
+
+D_TRUE = 0.05
+CAGE = dict(sigma_y=1.1, tau_y=20.0)
+
+
+def _kin(tau, **kw):
+    tr, truth = heap_walks(n=3000, frames=400, D=D_TRUE, tau=tau, noise=0.1, seed=1, **kw)
+    with _quiet():
+        return compute_kinematics(tr, D_PX, 1.0, Bins(), L_surface=truth["L"]).summary
+
+
+class _quiet:
+    def __enter__(self):
+        import warnings
+        self._w = warnings.catch_warnings(record=True)
+        self.log = self._w.__enter__()
+        warnings.simplefilter("always")
+        return self.log
+
+    def __exit__(self, *a):
+        return self._w.__exit__(*a)
+
+
+def test_exact_msd_has_the_shapes_the_tests_need():
+    """The analytic truth: the caged walk's local slope overshoots the long-time D by >= 30 %
+    and settles at D; the persistent walk's rises to D."""
+    n = np.arange(1, 400, dtype=float)
+    s_cage = np.gradient(msd_exact(n, D_TRUE, 10.0, **CAGE), n) / 2
+    assert s_cage.max() >= 1.3 * D_TRUE and s_cage[-1] == pytest.approx(D_TRUE, rel=0.01)
+    s_pw = np.gradient(msd_exact(n, D_TRUE, 25.0), n) / 2
+    assert s_pw[0] < 0.1 * D_TRUE and s_pw[-1] == pytest.approx(D_TRUE, rel=0.01)
+
+
+@pytest.mark.parametrize("tau, bound", [(0.0, 0.05), (10.0, 0.10), (25.0, 0.12)])
+def test_long_time_d_of_persistent_walks(tau, bound):
+    """The converged window's D against the imposed long-time D (bounds: 5 % fresh steps; the
+    persistent walks' are what the estimator reaches on 400 frames, not yet the 5 % aimed at)."""
+    s = _kin(tau)
+    assert s["D"] == pytest.approx(D_TRUE, rel=bound)
+    assert s["D_plateau"]
+    assert s["D_window"][0] >= 1.5 * tau
+    lo, hi = s["D_ci"]
+    assert lo <= s["D"] <= hi and hi - lo < 0.5 * s["D"]
+
+
+def test_caged_walk_is_not_read_at_its_overshoot():
+    """The largest-slope rule returned the overshoot (+30 % and more); the converged rule reads
+    the long-time value within 12 % or says it did not converge."""
+    s = _kin(10.0, **CAGE)
+    assert s["D"] == pytest.approx(D_TRUE, rel=0.12)
+    if not s["D_plateau"]:
+        assert "not converged" in s["D_warning"] and "strain" in s["D_warning"]
