@@ -8,6 +8,8 @@ the less sure the labels are.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 __all__ = ["bootstrap_interval"]
@@ -48,8 +50,11 @@ def bootstrap_interval(fit, n_tracks: int, n_boot: int, conf: float, seed: int =
         boot.append(b)
         boot_soft.append(fit(r, True) if soft else b)
     a = (1 - conf) / 2
-    lo, hi = np.nanquantile(np.asarray(boot), [a, 1 - a], axis=0)
-    if soft:
-        lo_s, hi_s = np.nanquantile(np.asarray(boot_soft), [a, 1 - a], axis=0)
-        lo, hi = np.fmin(lo, lo_s), np.fmax(hi, hi_s)
+    with warnings.catch_warnings():
+        # an estimate that no replicate defines (a row of bins without data) stays NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        lo, hi = np.nanquantile(np.asarray(boot), [a, 1 - a], axis=0)
+        if soft:
+            lo_s, hi_s = np.nanquantile(np.asarray(boot_soft), [a, 1 - a], axis=0)
+            lo, hi = np.fmin(lo, lo_s), np.fmax(hi, hi_s)
     return lo, hi

@@ -16,14 +16,15 @@ rising surface frame) and its ``kinematics.json``.
 
 Estimator, in short (details and the experiment it needs in ``docs/segregation.md``):
 
-* Normal velocities are forward differences over ``lag`` frames, each assigned to
-  the bin of the particle's position one frame *before* the displacement starts.
-  That is the drift of the particle (what eq. 3.3 calls the segregation velocity),
-  not its net flux velocity, which also holds the diffusive flux
-  ``-D d(ln c_i)/dz`` and vanishes where segregation and diffusion balance
-  (midpoint binning would mix the two); and the earlier position carries a
-  localisation error independent of the displacement's, which binning at the
-  start point would turn into a spurious drift up the species' own gradient.
+* The segregation velocity is the species' *drift* (eq. 3.3), not its flux velocity
+  ``w + w_s,i - D d(ln c_i)/dz``, which is what a grain's mean velocity where it is
+  measures when its velocity has memory (and which vanishes where segregation and
+  diffusion balance).  Default (``drift="auto"``): the Fick-corrected drift -- one-frame
+  displacements binned at their midpoint (the flux velocity whatever the memory, and no
+  localisation bias) plus ``D d(ln c_i)/dz``, D per depth slab from the kinematics, the
+  concentration gradient from the species' detections at the bins' z edges.  Without a
+  D: displacements over three correlation times (``drift="lag"``, reads low by ~tau/lag of
+  the diffusive term); ``drift="flux"``: the former one-frame estimator.
 * The local light concentration is the ratio of species counts corrected by the
   per-species detection probability measured on the data (from the gaps inside
   tracks, or from the inlet flux ratio when the feed concentration is known).
@@ -41,6 +42,7 @@ Estimator, in short (details and the experiment it needs in ``docs/segregation.m
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import warnings
@@ -88,8 +90,16 @@ class SegregationResult:
     sd_c_ci : tuple of tuple
         Intervals of ``s0`` and ``s1``.
     significant : bool
-        True when the interval of S_D excludes 0 and its half-width is below half
-        of |S_D|.
+        True when the interval of S_D excludes 0.
+    precise : bool
+        Significant and the interval's half-width below half of |S_D| (else the warning
+        says "poorly determined" with the relative half-width).
+    drift, lag : str, int
+        How the normal velocities were formed (``"fick"``, ``"lag"``, ``"flux"``) and their lag.
+    by_depth : DataFrame
+        S_D,l and S_D,h per row of bins (``z``) with their intervals, and their mean ``sd``.
+    D_source : str or None
+        Where the Fick drift's D came from.
     bins : pandas.DataFrame
         One row per (bin, species): ``x, z`` (bin centre), ``species``, ``n``
         (displacements), ``c_light`` (corrected light concentration), ``c`` (that of
@@ -129,6 +139,11 @@ class SegregationResult:
     tau: float | None = None
     sd_corrected: float = float("nan")
     label_error: float = 0.0
+    drift: str = "flux"
+    lag: int = 1
+    precise: bool = True
+    by_depth: pd.DataFrame | None = field(default=None, repr=False)
+    D_source: str | None = None
 
     def sd_of_c(self, c):
         """Segregation length as a function of the local light concentration.
@@ -163,6 +178,9 @@ class SegregationResult:
             "Lambda": self.lam,
             "S_D_bin_lag_frames": self.bin_lag, "S_D_correlation_time_frames": self.tau,
             "S_D_label_corrected": self.sd_corrected, "S_D_label_error": self.label_error,
+            "S_D_drift": self.drift, "S_D_lag_frames": self.lag, "S_D_precise": self.precise,
+            "S_D_D_source": self.D_source,
+            "S_D_by_depth": (None if self.by_depth is None else self.by_depth.to_dict(orient="list")),
         }
 
 
@@ -211,11 +229,12 @@ def detection_probability(tracks: pd.DataFrame) -> dict:
 
 # --------------------------------------------------------------------------- samples
 
-def _samples(tracks: pd.DataFrame, lag: int, bin_lag: int = 1):
+def _samples(tracks: pd.DataFrame, lag: int, bin_lag: int = 1, mid: bool = False):
     """Displacements over exactly ``lag`` frames and the position they are binned at.
 
     The displacement runs from frame ``t`` to ``t + lag``; it is binned at the
-    track's position in frame ``t - bin_lag`` (``bin_lag = 0``: at its start).
+    track's position in frame ``t - bin_lag`` (``bin_lag = 0``: at its start), or with
+    ``mid`` at its midpoint (the mean of its two positions).
     """
     t = tracks[["particle", "frame", "xs", "zs"]].dropna()
     t = t.sort_values(["particle", "frame"], kind="stable")
@@ -240,6 +259,10 @@ def _samples(tracks: pd.DataFrame, lag: int, bin_lag: int = 1):
     # normal position from frame t - bin_lag (independent of the displacement's errors and,
     # with bin_lag beyond the correlation time, of the velocity that brought the particle
     # there); streamwise position at the start t (the layer moves ~u bin_lag meanwhile)
+    if mid:
+        # the midpoint: its error (e_t + e_t+lag)/2 is uncorrelated with the displacement's
+        # e_t+lag - e_t for equal, independent location errors, so no spurious drift
+        return uniq, codes[i], 0.5 * (x[i] + x[j]), 0.5 * (z[i] + z[j]), (x[j] - x[i]), (z[j] - z[i])
     return uniq, codes[i], x[i], z[h], (x[j] - x[i]), (z[j] - z[i])
 
 
@@ -391,6 +414,11 @@ class _Design:
     obs_t: np.ndarray
     q_t: np.ndarray     # P(light) per track (NaN unlabelled)
     n_samples: int
+    D_bin: np.ndarray | None = None  # normal diffusivity per bin (the Fick drift), None: w_i - w
+    f_t: np.ndarray | None = None    # detections in thin slices about the bins' z edges (Fick drift)
+    f_s: np.ndarray | None = None
+    F_det: np.ndarray | None = None
+    h_edge: float = 0.0
 
     @property
     def q_soft(self):
@@ -410,10 +438,12 @@ class _Design:
         return np.log(np.clip(q, 1e-12, 1.0)) - np.log(np.clip(1.0 - q, 1e-12, 1.0))
 
 
-def _design(tracks, lay: _Layer, bin_lag: int, sp_track, dt: float) -> _Design:
-    """The samples (displacements over ``lag`` frames binned at ``bin_lag``) and detections of
-    the flowing layer (0 < x < L, -delta < z < 0) summed per (track, bin)."""
-    uniq, code, x, z, ddx, ddz = _samples(tracks, lay.lag, bin_lag)
+def _design(tracks, lay: _Layer, bin_lag: int, sp_track, dt: float, mid: bool = False,
+            d_of_z=None) -> _Design:
+    """The samples (displacements over ``lag`` frames binned at ``bin_lag``, or at their
+    midpoint) and detections of the flowing layer (0 < x < L, -delta < z < 0) summed per
+    (track, bin); ``d_of_z``: D at the bins' depths (callable) for the Fick drift."""
+    uniq, code, x, z, ddx, ddz = _samples(tracks, lay.lag, bin_lag, mid=mid)
     if len(code) == 0:
         raise InputError(f"tracks: no displacement over {lay.lag} frame(s); tracks too short")
     q_t = track_p_light(tracks, sp_track).reindex(uniq).to_numpy(float)  # P(light) per track
@@ -450,8 +480,21 @@ def _design(tracks, lay: _Layer, bin_lag: int, sp_track, dt: float) -> _Design:
     g_fr = tracks.groupby("particle")["frame"]
     span_t = (g_fr.max() - g_fr.min() + 1).reindex(uniq).to_numpy(float)
     obs_t = g_fr.size().reindex(uniq).to_numpy(float)
-    return _Design(nxb, nzb, B, len(uniq), xe, ze, lay.delta / nzb, e_t, e_b, E, d_t, d_b, E_det,
-                   span_t, obs_t, q_t, int(inside.sum()))
+    Dz = _Design(nxb, nzb, B, len(uniq), xe, ze, lay.delta / nzb, e_t, e_b, E, d_t, d_b, E_det,
+                 span_t, obs_t, q_t, int(inside.sum()))
+    if d_of_z is not None:
+        zc = 0.5 * (ze[:-1] + ze[1:])
+        Dz.D_bin = np.tile(np.asarray(d_of_z(zc), float), nxb)
+        # thin slices (half a bin thick) centred on the z edges of the bins, per column: the
+        # species' number densities at the edges (the Fick term of each bin, _fick_term)
+        h = 0.5 * lay.delta / nzb
+        j = np.rint((zd + lay.delta) / (lay.delta / nzb)).astype(np.int64)
+        ok_f = ((tcode_d >= 0) & (ixd >= 0) & (ixd < nxb) & lab_d & (j >= 0) & (j <= nzb)
+                & (np.abs(zd - (-lay.delta + j * lay.delta / nzb)) < 0.5 * h))
+        Dz.f_t, Dz.f_s, (Dz.F_det,) = _entries(tcode_d[ok_f], (ixd * (nzb + 1) + j)[ok_f], nxb * (nzb + 1),
+                                               [np.ones(int(ok_f.sum()))])
+        Dz.h_edge = h
+    return Dz
 
 
 def _bin_q(D: _Design, r, soft):
@@ -537,10 +580,38 @@ def _evaluate(D: _Design, r, soft, efficiency, c_feed, shear) -> dict:
         else:
             gb = sg / n_all
         ws = wm - w_mix[:, None]
+        fick = np.zeros(B)
+        if D.D_bin is not None:
+            # the bin-averaged velocity is the flux velocity w + w_s,i - D d(ln c_i)/dz; the drift
+            # of eq. 3.3 adds the diffusive term back: w_s,l = c_h Δ, w_s,h = -c_l Δ with
+            # Δ = (w_l - w_h) + D d ln(c_l/c_h)/dz (the detection probabilities cancel in the
+            # gradient of the log ratio; +0.5 keeps empty bins finite)
+            fick = D.D_bin * _fick_term(D, r, qt, nd)
+            ws = ws + np.stack([(1 - cl) * fick, -cl * fick], axis=1)
         c_i = np.stack([cl, 1 - cl], axis=1)
         X = gb[:, None] * (1 - c_i)
     return dict(n=n, cl=cl, wm=wm, var=var, w_mix=w_mix, gb=gb, ws=ws, c_i=c_i, X=X, p=p,
-                u=su / n_all, ui=ui_b)
+                u=su / n_all, ui=ui_b, fick=fick)
+
+
+def _fick_term(D: _Design, r, qt, nd) -> np.ndarray:
+    """``G_l - G_h`` per bin, ``G_i`` the species-weighted bin mean of ``d ln c_i/dz``.
+
+    ``<d ln rho_i/dz>_i = int d(rho_i)/dz dz / int rho_i dz = (rho_i(top) - rho_i(bottom)) / N_i``:
+    the number densities at the bin's z edges (detections in slices half a bin thick about
+    them) over the bin's count -- exact for any profile inside the bin, where the gradient of
+    the log of bin-averaged counts flattens a profile steeper than a bin.  The detection
+    probability and the total density (a term common to both species) cancel."""
+    nz1 = D.nzb + 1
+    rf = r[D.f_t] * D.F_det
+    q = qt[D.f_t]
+    M = D.nxb * nz1
+    rho = np.stack([np.bincount(D.f_s, rf * q, minlength=M), np.bincount(D.f_s, rf * (1 - q), minlength=M)],
+                   1).reshape(D.nxb, nz1, 2) / D.h_edge
+    drho = (rho[:, 1:, :] - rho[:, :-1, :]).reshape(D.B, 2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        G = drho / nd
+    return np.nan_to_num(G[:, 0] - G[:, 1])
 
 
 def _used_and_weights(full, nzb, min_count, c_min, skip_top):
@@ -561,7 +632,7 @@ def _used_and_weights(full, nzb, min_count, c_min, skip_top):
     return used, se_ws, np.nan_to_num(wt)
 
 
-def _fits(ev, wt) -> np.ndarray:
+def _fits(ev, wt, nzb: int = 0) -> np.ndarray:
     """``[S_D,l, S_D,h, S_D, s0, s1]``: each species' WLS slope of w_s,i on γ̇ (1 - c_i)
     through the origin (eq. 3.3), their mean S_D = (S_D,l - S_D,h)/2, and S_D(c) = s0 +
     s1 (c - 1/2) from the stacked WLS w_s,l = S(c) γ̇ (1 - c), w_s,h = -S(c) γ̇ c."""
@@ -581,7 +652,16 @@ def _fits(ev, wt) -> np.ndarray:
         coef = np.linalg.solve(ATA, A.T @ (ww * y))
     except np.linalg.LinAlgError:
         coef = np.array([np.nan, np.nan])
-    return np.array([s_l, s_h, (s_l - s_h) / 2, coef[0], coef[1]])
+    base = np.array([s_l, s_h, (s_l - s_h) / 2, coef[0], coef[1]])
+    if nzb <= 0:
+        return base
+    # S_D,i per row of bins (a check of eq. 3.3: S_D independent of depth)
+    row = np.arange(len(ws)) % nzb
+    num = np.stack([np.bincount(row, wt[:, j] * X[:, j] * ws[:, j], minlength=nzb) for j in (0, 1)], 1)
+    den = np.stack([np.bincount(row, wt[:, j] * X[:, j] ** 2, minlength=nzb) for j in (0, 1)], 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        per = np.where(den > 0, num / den, np.nan)
+    return np.concatenate([base, per[:, 0], per[:, 1]])
 
 
 def _bins_table(D: _Design, full, used, se_ws, lay: _Layer) -> pd.DataFrame:
@@ -597,6 +677,7 @@ def _bins_table(D: _Design, full, used, se_ws, lay: _Layer) -> pd.DataFrame:
             "c_light": full["cl"], "c": full["c_i"][:, k_s], "u": full["u"], "u_i": full["ui"][:, k_s],
             "u_fit": u_fit, "gamma_dot": full["gb"], "w_i": full["wm"][:, k_s], "w_mix": full["w_mix"],
             "w_s": full["ws"][:, k_s], "w_s_se": se_ws[:, k_s], "X": full["X"][:, k_s],
+            "w_fick": full["fick"] * ((1 - full["cl"]) if k_s == 0 else -full["cl"]),
             "used": used[:, k_s]}))
     bins = pd.concat(rows, ignore_index=True)
     return bins[bins["n"] > 0].reset_index(drop=True)
@@ -604,6 +685,7 @@ def _bins_table(D: _Design, full, used, se_ws, lay: _Layer) -> pd.DataFrame:
 
 def measure_segregation(tracks: pd.DataFrame, kin, *, dt: float = 1.0,
                         dx: float | None = None, dz: float | None = None,
+                        drift: str = "auto", diffusion=None, memory_times: float = 3.0,
                         lag: int = 1, bin_lag: int | str = 1, c_feed: float | None = None,
                         efficiency: dict | None = None, c_min: float = 0.05,
                         min_count: int = 30, skip_top: int = 1, shear: str = "fit",
@@ -623,11 +705,30 @@ def measure_segregation(tracks: pd.DataFrame, kin, *, dt: float = 1.0,
     dt : float
         Time per frame in the time unit of ``kin`` (1 for ``"px,frame"``, 1/fps for
         ``"m,s"``).
+    drift : {"auto", "fick", "lag", "flux"}
+        What the normal velocity of a bin is (docs/segregation.md, "Drift, not flux").
+        ``"fick"``: displacements over ``lag`` frames binned at their midpoint -- the flux
+        velocity ``w + w_s,i - D d(ln c_i)/dz`` whatever the velocity memory -- plus
+        ``D d(ln c_i)/dz`` (D per depth from ``diffusion``, the concentration gradient from
+        the binned detections): the drift of eq. 3.3.  ``"lag"``: displacements over
+        ``max(lag, ceil(memory_times tau))`` frames (tau from :func:`correlation_time`)
+        binned ``bin_lag`` frames before their start: the drift up to a remainder
+        ``tau/lag`` of the diffusive term.  ``"flux"``: displacements over ``lag`` frames
+        binned at ``bin_lag`` with no correction (the former estimator; the flux velocity
+        when the velocity has memory).  ``"auto"`` (default): ``"fick"`` when a diffusivity
+        is known (``diffusion`` or the kinematics' D), else ``"lag"``.
+    diffusion : float or DataFrame, optional
+        The normal diffusivity for ``"fick"`` (length unit^2 per time unit of ``kin``):
+        a number, or a table with columns ``z, D`` (and ``plateau``) per depth slab, as
+        :attr:`heapseg.kinematics.Kinematics.diffusion` / ``diffusion.csv``.  Default: the
+        kinematics' slab table when ``kin`` is a Kinematics, else ``kin["D"]``.
+    memory_times : float
+        Lag of ``"lag"`` in correlation times of the normal velocity (default 3).
     dx, dz : float, optional
         Bin sizes (length unit of the tracks); default ``L/8`` and ``delta/8``
         (about one diameter, delta being 7-8.5 d).
     lag : int
-        Frames between the two positions of a displacement.
+        Frames between the two positions of a displacement (with ``"lag"``: the least).
     bin_lag : int or "auto"
         The displacement from frame t to t + lag is binned at the particle's
         normal position in frame ``t - bin_lag`` (streamwise: at t), default 1.
@@ -675,7 +776,8 @@ def measure_segregation(tracks: pd.DataFrame, kin, *, dt: float = 1.0,
     seed : int
         Seed of the bootstrap (the result is a pure function of the inputs).
     warn : bool
-        Issue a :class:`SegregationWarning` when the fit is not significant.
+        Issue a :class:`SegregationWarning` when the interval of S_D contains 0 (not
+        significant) or is wider than half of |S_D| (poorly determined).
 
     Returns
     -------
@@ -683,6 +785,7 @@ def measure_segregation(tracks: pd.DataFrame, kin, *, dt: float = 1.0,
     """
     tracks = _check_tracks(tracks)
     dt = check_positive(dt, "dt")
+    table = diffusion if diffusion is not None else getattr(kin, "diffusion", None)
     kin = kin.summary if hasattr(kin, "summary") else kin
     lay = _layer(tracks, kin, lag, dx, dz, conf, n_boot, shear)
     sp_track = track_label(tracks)
@@ -690,33 +793,25 @@ def measure_segregation(tracks: pd.DataFrame, kin, *, dt: float = 1.0,
         if not (sp_track == sp).any():
             raise InputError(f"tracks: no track labelled '{sp}'; segregation needs both species "
                              "(column 'species' must hold 'light'/'heavy')")
-    bin_lag, tau_c = _bin_lag_of(tracks, bin_lag)
-    D = _design(tracks, lay, bin_lag, sp_track, dt)
+    if c_feed is not None and not 0.0 < float(c_feed) < 1.0:
+        raise InputError(f"c_feed must be in (0, 1), got {c_feed}")
+    plan = _drift_plan(tracks, kin, table, drift, lay.lag, bin_lag, memory_times)
+    lay = dataclasses.replace(lay, lag=plan["lag"])
+    D = _design(tracks, lay, plan["bin_lag"], sp_track, dt, mid=plan["mid"], d_of_z=plan["d_of_z"])
     soft_any = bool(np.any((D.q_soft > 0) & (D.q_soft < 1)))
     eff_mode = "given" if efficiency is not None else ("inlet flux, c_feed=%g" % c_feed if c_feed is not None
                                                       else "gaps inside tracks")
-    if c_feed is not None and not 0.0 < float(c_feed) < 1.0:
-        raise InputError(f"c_feed must be in (0, 1), got {c_feed}")
     evaluate = functools.partial(_evaluate, D, efficiency=efficiency, c_feed=c_feed, shear=shear)
     full = evaluate(np.ones(D.T), soft=False)
     used, se_ws, wt = _used_and_weights(full, D.nzb, min_count, c_min, skip_top)
-    est = _fits(full, wt)
-    est_soft = _fits(evaluate(np.ones(D.T), soft=True), wt) if soft_any else est
-    lo, hi = bootstrap_interval(lambda r, soft: _fits(evaluate(r, soft=soft), wt), D.T, n_boot, conf, seed,
-                                soft_any)
+    est = _fits(full, wt, D.nzb)
+    est_soft = _fits(evaluate(np.ones(D.T), soft=True), wt, D.nzb) if soft_any else est
+    lo, hi = bootstrap_interval(lambda r, soft: _fits(evaluate(r, soft=soft), wt, D.nzb), D.T, n_boot, conf,
+                                seed, soft_any)
     lab_ok = np.isfinite(D.q_t)
     label_error = float(np.mean(np.minimum(D.q_t[lab_ok], 1 - D.q_t[lab_ok]))) if lab_ok.any() else 0.0
     sd_ci = (float(lo[2]), float(hi[2]))
-    sig = bool(np.isfinite(est[2]) and (sd_ci[0] > 0 or sd_ci[1] < 0)
-               and (sd_ci[1] - sd_ci[0]) / 2 < 0.5 * abs(est[2]))
-    msg = None
-    if not np.any(used):
-        msg = ("no bin has enough particles of both species "
-               f"(min_count={min_count}, {c_min} < c_i < {1 - c_min}); S_D not measured")
-    elif not sig:
-        msg = (f"S_D not significant: {est[2]:.3g} with {conf:.0%} interval "
-               f"[{sd_ci[0]:.3g}, {sd_ci[1]:.3g}] from {D.T} tracks; the video is too short or "
-               "the layer too thin (see docs/segregation.md)")
+    sig, precise, msg = _verdict(est[2], sd_ci, conf, D.T, np.any(used), min_count, c_min)
     if msg and warn:
         warnings.warn(msg, SegregationWarning, stacklevel=2)
     return SegregationResult(
@@ -727,9 +822,84 @@ def measure_segregation(tracks: pd.DataFrame, kin, *, dt: float = 1.0,
         significant=sig, bins=_bins_table(D, full, used, se_ws, lay),
         efficiency={"light": float(full["p"][0]), "heavy": float(full["p"][1]), "method": eff_mode},
         n_tracks=int(D.T), n_samples=D.n_samples, n_boot=int(n_boot), conf=float(conf),
-        warning=msg, delta=lay.delta, L=lay.L, bin_lag=bin_lag, tau=tau_c,
+        warning=msg, delta=lay.delta, L=lay.L, bin_lag=plan["bin_lag"], tau=plan["tau"],
         sd_corrected=float(est_soft[2]) if ("p_light" in tracks.columns or soft_any) else float("nan"),
-        label_error=label_error)
+        label_error=label_error, drift=plan["mode"], lag=plan["lag"], precise=precise,
+        by_depth=_depth_table(D, est, lo, hi, used), D_source=plan["D_source"])
+
+
+def _verdict(sd, ci, conf, n_tracks, any_used, min_count, c_min):
+    """``(significant, precise, message)``: significant when the interval excludes 0, precise
+    when its half-width is below half of |S_D|; the message says which failed."""
+    if not any_used:
+        return False, False, ("no bin has enough particles of both species "
+                              f"(min_count={min_count}, {c_min} < c_i < {1 - c_min}); S_D not measured")
+    lo, hi = ci
+    sig = bool(np.isfinite(sd) and (lo > 0 or hi < 0))
+    half = (hi - lo) / 2
+    precise = bool(sig and half < 0.5 * abs(sd))
+    if not sig:
+        return sig, False, (f"S_D not significant: {sd:.3g} with {conf:.0%} interval [{lo:.3g}, {hi:.3g}] "
+                            f"(contains 0) from {n_tracks} tracks; the video is too short or the layer too "
+                            "thin (see docs/segregation.md)")
+    if not precise:
+        return sig, precise, (f"S_D poorly determined: {sd:.3g} ±{half / abs(sd):.0%} ({conf:.0%} interval "
+                              f"[{lo:.3g}, {hi:.3g}], excludes 0) from {n_tracks} tracks; a longer video "
+                              "narrows it (see docs/segregation.md)")
+    return sig, precise, None
+
+
+def _depth_table(D: _Design, est, lo, hi, used) -> pd.DataFrame:
+    """S_D,l and S_D,h per row of bins with their intervals (a check of eq. 3.3)."""
+    nzb = D.nzb
+    zc = 0.5 * (D.ze[:-1] + D.ze[1:])
+    n_used = used.reshape(D.nxb, nzb, 2).sum(axis=0)
+    sl = slice(5, 5 + nzb)
+    sh = slice(5 + nzb, 5 + 2 * nzb)
+    return pd.DataFrame({"z": zc, "sd_light": est[sl], "sd_light_lo": lo[sl], "sd_light_hi": hi[sl],
+                         "sd_heavy": est[sh], "sd_heavy_lo": lo[sh], "sd_heavy_hi": hi[sh],
+                         "sd": (est[sl] - est[sh]) / 2, "bins_light": n_used[:, 0], "bins_heavy": n_used[:, 1]})
+
+
+def _d_of_z(table, kin):
+    """``(D(z) callable, source)`` for the Fick drift, or ``(None, None)`` without a diffusivity."""
+    if isinstance(table, (int, float)) and not isinstance(table, bool):
+        Dv = check_positive(table, "diffusion")
+        return (lambda z: np.full(np.shape(z), Dv)), "given"
+    if isinstance(table, pd.DataFrame) and {"z", "D"} <= set(table.columns):
+        t = table[np.isfinite(table["D"]) & (table["D"] > 0)]
+        if "plateau" in t.columns:
+            t = t[t["plateau"].astype(bool)]
+        t = t.sort_values("z")
+        if len(t) >= 2:
+            zz, dd = t["z"].to_numpy(float), t["D"].to_numpy(float)
+            return (lambda z: np.interp(z, zz, dd)), f"per depth slab ({len(t)} converged slabs)"
+    Dk = kin.get("D") if isinstance(kin, dict) else None
+    if Dk is not None and np.isfinite(float(Dk)) and float(Dk) > 0:
+        Dv = float(Dk)
+        return (lambda z: np.full(np.shape(z), Dv)), "layer D of the kinematics"
+    return None, None
+
+
+def _drift_plan(tracks, kin, table, drift, lag, bin_lag, memory_times) -> dict:
+    """How the normal velocity of a bin is formed: mode, lag, bin lag, midpoint, D(z), tau."""
+    if drift not in ("auto", "fick", "lag", "flux"):
+        raise InputError(f"drift must be 'auto', 'fick', 'lag' or 'flux', got {drift!r}")
+    d_of_z, src = _d_of_z(table, kin)
+    mode = ("fick" if d_of_z is not None else "lag") if drift == "auto" else drift
+    if mode == "fick" and d_of_z is None:
+        raise InputError("drift='fick' needs a diffusivity: give diffusion= or kinematics with D")
+    if mode == "fick":
+        return dict(mode=mode, lag=lag, bin_lag=0, mid=True, d_of_z=d_of_z, tau=None, D_source=src)
+    if mode == "flux":
+        b, tau = _bin_lag_of(tracks, bin_lag)
+        return dict(mode=mode, lag=lag, bin_lag=b, mid=False, d_of_z=None, tau=tau, D_source=None)
+    tau = correlation_time(tracks)
+    b = 1 if isinstance(bin_lag, str) else int(bin_lag)
+    if b < 0:
+        raise InputError(f"bin_lag must be >= 0, got {bin_lag}")
+    m = max(int(lag), int(math.ceil(check_positive(memory_times, "memory_times") * tau)))
+    return dict(mode=mode, lag=m, bin_lag=b, mid=False, d_of_z=None, tau=tau, D_source=None)
 
 
 def asymmetry_curve(result: SegregationResult, edges=(0.05, 0.25, 0.45, 0.65, 0.85, 0.95)) -> pd.DataFrame:
@@ -787,6 +957,8 @@ def summary_line(res: SegregationResult, units: str = "px,frame", C: float | Non
     line += f"; {res.n_tracks} tracks, {res.n_samples} displacements"
     if not res.significant:
         line += "; NOT SIGNIFICANT"
+    elif not res.precise:
+        line += f"; poorly determined (±{(hi - lo) / 2 / abs(res.sd):.0%})"
     return line
 
 

@@ -113,6 +113,10 @@ def run_segregation(folder, density_ratio: float | None = None, diameter: float 
         diameter = check_positive(diameter, "--diameter")
     else:
         diameter = _diameter_from_kin(kin)
+    dpath = folder / "diffusion.csv"
+    if "diffusion" not in kwargs and dpath.is_file():
+        # D per depth slab (heap-ptv track's table, the units of kinematics.json) for the Fick drift
+        kwargs["diffusion"] = pd.read_csv(dpath)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", SegregationWarning)
         res = measure_segregation(tracks, kin, dt=dt, n_boot=n_boot, seed=seed, **kwargs)

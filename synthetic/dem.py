@@ -243,9 +243,11 @@ def _video_truth(T: dict, setup: DemSetup, geo: HeapGeometry, cam: Camera, n_fra
                        "one alpha for the window, height rising linearly (vertical_rise)",
             "x0": "feed-zone edge: 2.5 feed-zone widths from the left wall; L from x0 to the right wall",
             "u_s, delta": "u_s(x): ln u of the upper layer fitted in z, at z = 0; delta: u = 0.1 u_s",
-            "D": "long-lag <dZ^2> = 2 D dt of the non-affine normal displacement (start-bin mean removed)",
+            "D": "slope of the non-affine normal path's <dZ^2> over lags of 10-20 memory times (velocity "
+                 "autocorrelation's integral time)",
             "S_D": "slopes of w_i - w against du/dz (1 - c_i) over bins, (|S_D,l| + |S_D,h|)/2; w_i from "
-                   "displacements over 0.08 s (the drift; dem.segregation.by_lag has shorter lags)",
+                   "displacements over 6 memory times of the normal velocity (the drift; dem.segregation.by_lag has "
+                   "shorter lags)",
             "q": "v_r' L",
         },
     }

@@ -17,26 +17,27 @@ heap's geometry.  Everything is plain numpy/pandas:
 * u_s(x): ln u of the upper layer (u > u_max/4) fitted linearly in z and read
   at z = 0; delta(x): the depth where u falls to 0.1 u_s (the paper's 10 % rule);
   k: the collapse ln(u/u_s) = k z / delta_mean (eq. 3.1); q = v_r' L;
+* the memory time tau of the normal velocity: the integral of the autocorrelation of the
+  one-frame non-affine normal steps up to its first zero crossing (``memory_time``);
 * D: the mean-square non-affine normal path, <dZ^2> = 2 D dt + const (§3d): each
   frame-to-frame normal step minus the mean step of its species in its (x, z) bin
   (the mean motion, eq. 3.2 and the species' drift of eq. 3.3, removed where the bead
   is), summed along the bead's path while it stays in the flowing layer, for beads
-  starting in its interior (one d from its top and bottom); D is the slope of
-  <dZ^2> where it is linear in dt -- the largest slope between consecutive lags: it
-  rises through the ballistic crossover (velocity memory) and falls again where the
-  layer's top and bottom confine the excursions -- and the same per 1 d depth slab
-  against gamma_dot d^2 (Figure 9).  Also recorded: the older definition, the plateau
-  of <dZ^2>/(2 dt) of the displacement about its start bin's mean (``D_ratio_plateau``,
-  ~40 % lower here: with memory the ratio approaches the slope only as 1 - tau/dt,
-  and the confinement bends it down first);
+  starting in its interior (one d from its top and bottom); D is the slope of a line
+  fitted over lags of 10 to 20 memory times, where the path is diffusive whatever the
+  memory (its own window: no rule of heapseg.kinematics); the same per 1 d depth slab
+  against gamma_dot d^2 (Figure 9).  Also recorded: the former rule, the largest slope
+  between consecutive lags (``D_largest_slope``), and the plateau of <dZ^2>/(2 dt)
+  (``D_ratio_plateau``);
 * w_s,i = w_i - w per bin (w: the area-weighted mean of both species) against
   gamma_dot (1 - c_i), gamma_dot = du/dz of the binned profile; S_D,l, S_D,h are
   the slopes through the origin (Figure 7a, eq. 3.3), S_D = (|S_D,l| + |S_D,h|)/2.
   The normal velocities are displacements over a lag binned at their start; over
   one frame they are the bin-averaged velocities, which still hold the diffusive
-  flux; at lags beyond the strain-correlation time they are the drift that the
-  model separates from diffusion, and S_D levels off (about +35 % over one frame
-  here).  The truth is the long-lag value (0.08 s); ``by_lag`` has the rest;
+  flux -D d(ln c_i)/dz; over m memory times only ~tau/m of it survives.  The truth
+  is the value at 6 memory times; ``by_lag`` has the shorter lags;
+* delta-bar: the mean of delta(x) over the columns inside 0 < x < L, z = 0 on the top
+  of the beads (the conventions of docs/conventions.md);
 * the deposit c_l(x): the light area fraction of the beads that left the flowing
   layer through z = -delta, by the streamwise position where they left.
 """
@@ -204,7 +205,12 @@ def kinematics_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, bin_x_d:
         raise InputError("too few streamwise bins with flow to measure the kinematics")
     sel = prof[(prof["x"] <= x_max * L)].dropna()
     b, a = np.polyfit(sel["x"], sel["u_s"], 1, w=np.sqrt(sel["n"]))
-    delta_mean = float(np.average(sel["delta"], weights=sel["n"]))
+    # delta-bar over the layer 0 < x < L: the mean of delta(x) over the columns lying wholly short of
+    # L (the column at the wall, where u_s -> 0, left out), z = 0 on the top of the beads (fit_surface)
+    dx_col = bin_x_d * d
+    whole = prof[(prof["x"] > 0) & (prof["x"] + 0.5 * dx_col <= L)].dropna(subset=["delta"])
+    delta_mean = float(whole["delta"].mean()) if len(whole) else float(np.average(sel["delta"], weights=sel["n"]))
+    delta_08 = float(np.average(sel["delta"], weights=sel["n"]))
     # k from the collapse ln(u/u_s) = k z/delta over -delta < z < 0 (eq. 3.1)
     m = field.merge(prof[["x", "u_s"]], on="x")
     m = m[(m["n"] >= 20) & (m["x"] <= x_max * L) & (m["z"] > -delta_mean) & (m["u"] > 0)]
@@ -212,7 +218,10 @@ def kinematics_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, bin_x_d:
     k = float(np.sum(m["n"] * zeta * y) / np.sum(m["n"] * zeta * zeta))
     summary = {
         "us_inlet": float(a), "us_slope": float(b), "L_us_zero": float(-a / b) if b < 0 else None,
-        "delta": delta_mean, "k": k, "L": L, "rise_velocity": vr_n,
+        "delta": delta_mean, "delta_x_lt_0.8L": delta_08,
+        "delta_definition": "mean of delta(x) (u = 0.1 u_s) over the columns inside 0 < x < L, z = 0 on the "
+                            "top of the beads",
+        "k": k, "L": L, "rise_velocity": vr_n,
         "vertical_rise": surf["vertical_rise"], "q": vr_n * L,
         "q_inlet_integral": float(np.interp(0.0, prof["x"], prof["q_x"])),
         "alpha_deg": surf["alpha_deg"],
@@ -275,10 +284,22 @@ def diffusion_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict
         return float(np.mean(r[sel])), float(lag_s[ok][np.argmax(r[ok])])
 
     D_ratio, lag_peak = long_lag(msd)
-    path_lags = sorted({max(1, int(round(v))) for v in np.geomspace(1, max(2, lags[-1]), 12)})
+    # D: the slope of the non-affine path's <dZ^2> over lags of 10 to 20 memory times (the
+    # velocity autocorrelation's, memory_time), where the path is diffusive whatever the
+    # memory; its own window, not the toolkit's converged-window rule
+    R = _residual_steps(traj, surf, geo, delta)
+    mem = memory_time(traj, surf, geo, delta, x_max * L, R=R)
+    m1 = max(2, int(math.ceil(10.0 * mem["tau"])))
+    m2 = min(2 * m1, nfr - 1)
+    path_lags = sorted({max(1, int(round(v))) for v in np.geomspace(1, max(2, m1), 8)}
+                       | {int(round(v)) for v in np.linspace(m1, max(m2, m1 + 1), 8)})
     path = path_diffusion(traj, surf, geo, delta, path_lags, x_max * L,
-                          slabs=list(zip(slabs[:-1], slabs[1:])))
+                          slabs=list(zip(slabs[:-1], slabs[1:])), window=(m1, m2), R=R)
     D = path["D"]
+    rows_p = path["msd"]
+    sl = [(q[1] - p_[1]) / (2.0 * (q[0] - p_[0])) for p_, q in zip(rows_p[:-1], rows_p[1:])]
+    D_largest = float(max(sl)) if sl else float("nan")
+    reached = [r_[0] for r_ in rows_p if r_[0] >= m1 * dt - 1e-12]
     # gamma_dot per slab: du/dz of the x-averaged binned profile
     fl = field[(field["n"] >= 20) & (field["x"] <= x_max * L)]
     prof = fl.groupby("z").apply(lambda g: np.average(g["u"], weights=g["n"]), include_groups=False).sort_index()
@@ -291,10 +312,13 @@ def diffusion_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict
         g = float(np.interp(zm, zp, dudz))
         rows.append({"z": zm, "gamma_dot": g, "gd2": g * d * d, "D": path["by_slab"][b], "D_ratio_plateau": Db})
     ratio = msd / (2 * lag_s)
-    return {"D": D, "msd_path": path["msd"],
+    return {"D": D, "msd_path": path["msd"], "memory": {k: v for k, v in mem.items() if k != "vacf"},
+            "vacf": mem["vacf"], "window_frames": [m1, m2],
+            "window_reached_s": [min(reached), max(reached)] if reached else None,
+            "D_largest_slope": D_largest,
             "definition": ("slope of the mean-square non-affine normal path (steps minus the species' mean step "
-                           "of their bin, summed while in the layer) where it is linear in dt: the largest slope "
-                           "between consecutive lags"),
+                           "of their bin, summed while in the layer), a line fitted over lags of 10 to 20 memory "
+                           "times (memory time from the velocity autocorrelation, memory_time)"),
             "D_ratio_plateau": D_ratio, "lag_of_max_s": lag_peak,
             "msd": [[float(a), float(b)] for a, b in zip(lag_s, msd)],
             "msd_over_2t": ratio.tolist(), "definition_ratio": "plateau of <dZ^2>/(2 dt) of the displacement "
@@ -302,14 +326,12 @@ def diffusion_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict
             "by_depth": rows}
 
 
-def path_diffusion(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, delta: float, lags, x_max_m: float,
-                   slabs=None, bin_x_d: float = 4.0, bin_z_d: float = 0.5, min_pairs: int = 500) -> dict:
-    """D from the non-affine normal path (see the module docstring): ``{"D", "msd", "by_slab"}``.
-
-    ``msd``: ``[lag_s, <dZ^2>, pairs]`` rows of the interior starts; ``by_slab``: per depth
-    slab ``[lo, hi)`` of ``slabs`` (start heights), its D (NaN without two lags of pairs).
-    """
-    d, dt = geo.d, geo.dt
+def _residual_steps(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, delta: float,
+                    bin_x_d: float = 4.0, bin_z_d: float = 0.5) -> dict:
+    """Per bead and frame: the non-affine normal step (the step minus its species' mean step in
+    its (x, z) bin), the running path of those steps, and which frames belong to one stay in
+    the flowing layer (``ends``: a path ends when the bead leaves the layer)."""
+    d = geo.d
     t = traj[["frame", "id", "x", "y", "light"]].sort_values(["id", "frame"])
     fr, ids = t["frame"].to_numpy(np.int64), t["id"].to_numpy(np.int64)
     xs, zs = surface_coords(t["x"].to_numpy(), t["y"].to_numpy(), fr, surf, geo)
@@ -323,28 +345,90 @@ def path_diffusion(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, delta: flo
            + t["light"].to_numpy(bool).astype(np.int64))
     mean = pd.Series(dn[ok]).groupby(key[ok]).mean()
     r = np.where(ok, dn - mean.reindex(key).fillna(0.0).to_numpy(), 0.0)
-    cum = np.r_[0.0, np.cumsum(r)[:-1]]
-    ends = np.r_[0, np.cumsum(~ok)[:-1]]          # a path ends when the bead leaves the layer
-    kf = ids * (int(fr.max()) + 10) + fr
-    start = (xs < x_max_m) & in_layer
+    return {"xs": xs, "zs": zs, "ok": ok, "in_layer": in_layer, "r": r,
+            "cum": np.r_[0.0, np.cumsum(r)[:-1]], "ends": np.r_[0, np.cumsum(~ok)[:-1]],
+            "kf": ids * (int(fr.max()) + 10) + fr}
+
+
+def _pairs(R: dict, mask, lag: int):
+    """Indices ``(i, j)`` of the frames ``lag`` apart on one bead's stay in the layer, i in ``mask``."""
+    kf = R["kf"]
+    j = np.minimum(np.searchsorted(kf, kf + lag), len(kf) - 1)
+    good = mask & (kf[j] == kf + lag) & (R["ends"][j] == R["ends"])
+    return np.nonzero(good)[0], j[good]
+
+
+def memory_time(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, delta: float, x_max_m: float,
+                max_lag: int = 80, min_pairs: int = 500, R: dict | None = None) -> dict:
+    """Correlation time of the non-affine normal velocity (frames), from its autocorrelation.
+
+    ``C(m) = <r_t r_t+m>`` of the one-frame non-affine normal steps ``r`` along the beads'
+    stays in the layer, starts in its interior (one d from its top and bottom) and x < x_max.
+    Returns the first zero crossing ``m0`` of C, the integral time
+    ``tau_int = 1/2 + sum_{1 <= m < m0} C(m)/C(0)`` (discrete Green-Kubo) and
+    ``tau = tau_int``, the memory time the long-lag rules below are set by (the zero crossing
+    is later -- C creeps to 0 through a long small tail -- and is recorded).
+    """
+    d = geo.d
+    R = R if R is not None else _residual_steps(traj, surf, geo, delta)
+    zs, xs = R["zs"], R["xs"]
+    mask = R["ok"] & (xs < x_max_m) & (zs > -delta + d) & (zs < -d)
+    C = []
+    for m in range(0, max_lag + 1):
+        i, j = _pairs(R, mask, m)
+        i, j = i[R["ok"][j]], j[R["ok"][j]]
+        if i.size < min_pairs:
+            break
+        C.append(float(np.mean(R["r"][i] * R["r"][j])))
+    C = np.asarray(C)
+    rho = C / C[0]
+    neg = np.nonzero(rho <= 0)[0]
+    m0 = int(neg[0]) if neg.size else len(rho)
+    tau_int = 0.5 + float(np.sum(rho[1:m0]))
+    return {"zero_crossing": m0, "tau_int": tau_int, "tau": float(tau_int),
+            "vacf": rho.tolist(), "zero_crossing_found": bool(neg.size),
+            "definition": "autocorrelation of the one-frame non-affine normal steps in the layer's interior; "
+                          "tau = 1/2 + sum of C(m)/C(0) before its first zero crossing, frames"}
+
+
+def path_diffusion(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, delta: float, lags, x_max_m: float,
+                   slabs=None, bin_x_d: float = 4.0, bin_z_d: float = 0.5, min_pairs: int = 500,
+                   window=None, R: dict | None = None) -> dict:
+    """D from the non-affine normal path (see the module docstring): ``{"D", "msd", "by_slab"}``.
+
+    ``msd``: ``[lag_s, <dZ^2>, pairs]`` rows of the interior starts; ``by_slab``: per depth
+    slab ``[lo, hi)`` of ``slabs`` (start heights), its D (NaN without two lags of pairs).
+    ``window`` (frames ``(m1, m2)``): D is the slope of a line ``<dZ^2> = 2 D dt + c`` fitted
+    over the lags inside it (weighted by pairs); without it, the largest slope between
+    consecutive lags (the former rule, kept for the record).
+    """
+    d, dt = geo.d, geo.dt
+    R = R if R is not None else _residual_steps(traj, surf, geo, delta, bin_x_d, bin_z_d)
+    xs, zs, cum = R["xs"], R["zs"], R["cum"]
+    start = (xs < x_max_m) & R["in_layer"]
     inner = start & (zs > -delta + d) & (zs < -d)
 
-    def slope_max(mask):
+    def slope(mask):
         rows = []
         for lag in lags:
-            j = np.minimum(np.searchsorted(kf, kf + lag), len(kf) - 1)
-            good = mask & (kf[j] == kf + lag) & (ends[j] == ends)
-            if good.sum() >= min_pairs:
+            i, j = _pairs(R, mask, lag)
+            if i.size >= min_pairs:
                 # the variance: paths that start near the bed and stay in the layer are the ones
                 # that went up (the others deposited), a mean that is not spread
-                rows.append([lag * dt, float(np.var(cum[j][good] - cum[good])), int(good.sum())])
+                rows.append([lag * dt, float(np.var(cum[j] - cum[i])), int(i.size)])
+        if window is not None:
+            w = [r_ for r_ in rows if window[0] * dt - 1e-12 <= r_[0] <= window[1] * dt + 1e-12]
+            if len(w) < 2:
+                return float("nan"), rows
+            t_, y_, n_ = (np.array(c, float) for c in zip(*w))
+            return float(np.polyfit(t_, y_, 1, w=np.sqrt(n_))[0] / 2.0), rows
         sl = [(b[1] - a_[1]) / (2.0 * (b[0] - a_[0])) for a_, b in zip(rows[:-1], rows[1:])]
         return (max(sl) if sl else float("nan")), rows
 
-    D, rows = slope_max(inner)
+    D, rows = slope(inner)
     by_slab = []
     for lo, hi in (slabs if slabs is not None else []):
-        by_slab.append(slope_max(start & (zs >= max(lo, -delta + 0.5 * d)) & (zs < hi))[0])
+        by_slab.append(slope(start & (zs >= max(lo, -delta + 0.5 * d)) & (zs < hi))[0])
     return {"D": D, "msd": rows, "by_slab": by_slab}
 
 
@@ -431,16 +515,18 @@ def deposit_truth(traj: pd.DataFrame, surf: dict, geo: HeapGeometry, kin: dict, 
             "mean_c_light": float(np.nansum(Al) / np.nansum(A)) if A.sum() else float("nan")}
 
 
-def heap_truth(traj: pd.DataFrame, geo: HeapGeometry, seg_lag_s: float = 0.08) -> dict:
+def heap_truth(traj: pd.DataFrame, geo: HeapGeometry, seg_memory_times: float = 6.0) -> dict:
     """All of the above, SI units."""
     surf = fit_surface(traj, geo)
     kin, field, prof = kinematics_truth(traj, surf, geo)
     diff = diffusion_truth(traj, surf, geo, kin, field)
     # S_D by the lag of the displacements: one frame gives the bin-averaged velocity (the flux velocity,
-    # which holds the diffusive flux -D dln(c_i)/dz); beyond the strain-correlation time it is the drift
-    # that eq. 4.2 separates from diffusion.  The truth is the long-lag value (0.08 s, where it levels off).
+    # which holds the diffusive flux -D dln(c_i)/dz); displacements over m memory times binned at their
+    # start are the drift that eq. 4.2 separates from diffusion, up to a remainder ~tau/m of the
+    # diffusive term (an AR(1) velocity: tau/m of it survives the sum).  The truth: m = 6 memory times
+    # (the velocity autocorrelation's, diffusion["memory"]); by_lag has the other lags.
     nfr = int(traj["frame"].max() - traj["frame"].min())
-    long_lag = max(1, min(int(round(seg_lag_s / geo.dt)), nfr // 3))
+    long_lag = max(1, min(int(math.ceil(seg_memory_times * diff["memory"]["tau"])), nfr // 3))
     lags = sorted({l for l in (1, 2, 4, 8, 16, 32, 64) if l < long_lag} | {long_lag})
     by_lag = []
     for lag in lags:
@@ -450,6 +536,7 @@ def heap_truth(traj: pd.DataFrame, geo: HeapGeometry, seg_lag_s: float = 0.08) -
     seg = r
     seg["by_lag"] = by_lag
     seg["lag_s"] = long_lag * geo.dt
+    seg["lag_memory_times"] = long_lag / diff["memory"]["tau"]
     dep = deposit_truth(traj, surf, geo, kin)
     return {"surface": surf, "kinematics": kin, "field": field, "profiles": prof, "diffusion": diff,
             "segregation": seg, "deposit": dep}

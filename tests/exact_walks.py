@@ -16,8 +16,9 @@ Green-Kubo).  ``y`` is a stationary rattle in a harmonic cage (std ``sigma_y``, 
 ``tau_y`` frames): bounded, so it changes the mean-square path at short lags only -- the
 local slope overshoots D, dips while the centre is still ballistic, then settles -- and the
 long-time D stays exactly ``D``.  ``w_s,i = S_D gamma_dot (1 - c_i)`` (eq. 3.3, light
-up) with ``c_i`` counted each frame on the generator's own grid; the drift is imposed, so
-S_D is exact.
+up) with ``c_i`` counted each frame on the generator's own grid among the grain's cell mates
+(the grain itself left out, so that a cell's species-mean drifts differ by exactly
+``S_D gamma_dot``); the drift is imposed, so S_D is exact.
 """
 
 from __future__ import annotations
@@ -87,8 +88,13 @@ def heap_walks(n: int = 3000, frames: int = 400, D: float = 0.05, tau: float = 0
         ok = cell >= 0
         nl = np.bincount(cell[ok], weights=light[ok], minlength=nxg * nzg)
         na = np.bincount(cell[ok], minlength=nxg * nzg)
-        cl = np.where(na > 0, nl / np.maximum(na, 1), 0.5)
-        return np.where(ok, cl[np.maximum(cell, 0)], 0.5)
+        # the light fraction of the *other* grains of the cell: a grain counted in its own c_i
+        # would see (1 - c_i) lowered by ~1/N, and the species' mean drifts by (N - 1)/N
+        # (-11 % for the ~9 grains of a cell); without itself the cell's mean drift is exact
+        cc = np.maximum(cell, 0)
+        others = na[cc] - 1
+        cl = np.where(others > 0, (nl[cc] - light) / np.maximum(others, 1), 0.5)
+        return np.where(ok, cl, 0.5)
 
     for f in range(frames):
         z = c + y

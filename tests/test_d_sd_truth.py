@@ -71,3 +71,40 @@ def test_caged_walk_is_not_read_at_its_overshoot():
     assert s["D"] == pytest.approx(D_TRUE, rel=0.12)
     if not s["D_plateau"]:
         assert "not converged" in s["D_warning"] and "strain" in s["D_warning"]
+
+
+# --- S_D: the drift, not the flux -------------------------------------------------------------
+#
+# Walks with imposed segregation (eq. 3.3 on the generator's own 12 x 16 grid, each grain's c_i
+# from its cell mates), S_D = 2 px = 0.2 d, D = 0.2 px^2/frame, inflow of mixed grains: the
+# downstream columns segregate to c_l ~ 0.9-0.99 at the top, segregation near balance with
+# diffusion (the log-ratio's scale D/(S_D gamma_dot) ~ 3-7 px, under a bin).  Truth: the imposed
+# S_D.  Measured (3000 grains, frames 700-1400, seeds 4 and 5; docs/segregation.md):
+# tau = 10: Fick drift 1.004, 0.983, one-frame flux 0.72, 3-memory-time lag 0.93;
+# tau = 25: Fick drift 0.986, 0.993, flux 0.75, lag 0.87-0.88.
+
+SD_TRUE = 2.0
+D_SEG = 0.2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("tau", [10.0, 25.0])
+def test_sd_is_the_drift_with_velocity_memory(tau):
+    """The Fick-corrected drift recovers the imposed S_D, S_D,l and S_D,h within 10 %; the
+    one-frame flux velocity (the former estimator) misses it by more than 15 %."""
+    from heapseg.segregation import measure_segregation
+
+    tr, truth = heap_walks(n=6000, frames=1200, D=D_SEG, tau=tau, sd=SD_TRUE, noise=0.1, us0=2.0, seed=4)
+    tr = tr[tr["frame"] >= 600]
+    kin = {k: truth[k] for k in ("delta", "k", "us_inlet", "us_slope", "L")}
+    with _quiet():
+        r = measure_segregation(tr, kin, n_boot=0, drift="fick", diffusion=D_SEG)
+        flux = measure_segregation(tr, kin, n_boot=0, drift="flux")
+    assert r.drift == "fick"
+    assert r.sd == pytest.approx(SD_TRUE, rel=0.10)
+    assert r.sd_light == pytest.approx(SD_TRUE, rel=0.10)
+    assert -r.sd_heavy == pytest.approx(SD_TRUE, rel=0.10)
+    assert flux.sd < 0.85 * SD_TRUE
+    # eq. 3.3 holds at every depth: the rows' S_D scatter about the layer's
+    bd = r.by_depth.dropna(subset=["sd"])
+    assert len(bd) >= 5 and (bd["sd"] > 0).all()

@@ -138,12 +138,19 @@ def test_no_segregation_interval_contains_zero():
 
 
 def test_short_video_warns_and_reports_interval():
+    """40 frames: the interval is wide.  "Not significant" only when it contains 0; a wide
+    interval that excludes 0 is said to be poorly determined, with its relative half-width."""
     df, kin = simulate_tracks(40, sd=0.4, seed=3)
-    with pytest.warns(SegregationWarning, match="interval"):
+    with pytest.warns(SegregationWarning, match="interval") as rec:
         r = measure_segregation(df, kin, n_boot=100)
-    assert not r.significant
     lo, hi = r.sd_ci
-    assert lo < hi and (hi - lo) / 2 > 0.5 * abs(r.sd)
+    assert lo < hi and (hi - lo) / 2 > 0.5 * abs(r.sd) and not r.precise
+    msg = str(rec[0].message)
+    if lo > 0 or hi < 0:
+        assert r.significant and "poorly determined" in msg and "not significant" not in msg
+        assert f"±{(hi - lo) / 2 / abs(r.sd):.0%}" in msg
+    else:
+        assert not r.significant and "not significant" in msg
 
 
 def test_detection_efficiency_correction():
@@ -288,7 +295,8 @@ def truth_tracks(video, start=0):
     tr = video.truth()
     kin = {"units": "px,frame", "delta": tr["delta_px"], "k": tr["k"], "us_inlet": tr["us_inlet_px_per_frame"],
            "us_slope": tr["us_slope_px_per_frame_per_px"], "L": tr["L_px"],
-           "rise_velocity": tr["rise_velocity_px_per_frame"]}
+           "rise_velocity": tr["rise_velocity_px_per_frame"],
+           "D": tr["D_px2_per_frame"]}  # the imposed long-time D (relax=False: the realised one)
     return df, kin
 
 
@@ -315,8 +323,9 @@ def test_synthetic_truth_trajectories_recover_sd():
 @pytest.mark.slow
 def test_synthetic_truth_trajectories_with_velocity_memory():
     """The generator's physical velocity memory (correlation strain 0.5, tau up to 100
-    frames deep in the layer): measured S_D 0.507 of 0.6 (-15 %) with the default bin lag
-    of one frame, 0.38 with bin_lag="auto" (51 frames); bound 20 % (the issue asks 20 %)."""
+    frames deep in the layer), the imposed D given: measured S_D 0.541 of 0.6 (-10 %) with the
+    Fick drift (the default), 0.507 with the one-frame flux, 0.471 with drift="lag" (51
+    frames); bound 20 % (the issue asks 20 %)."""
     video = _heap_video(3000, sd=0.6, D=0.03, relax=False, seed=1)
     df, kin = truth_tracks(video, start=600)
     r = measure_segregation(df, kin, n_boot=0, warn=False)
@@ -448,10 +457,10 @@ def test_sd_unbiased_with_correlated_steps(tau_v):
     default bin lag of one frame, the same with bin_lag="auto" (the correlation time found
     on the tracks: 0 and 20.7 frames)."""
     df, kin = simulate_tracks(1500, sd=0.8, D=0.04, loc_noise=0.4, tau_v=tau_v, seed=11)
-    r = measure_segregation(df, kin, n_boot=30, warn=False)
+    r = measure_segregation(df, kin, n_boot=30, drift="flux", warn=False)
     assert r.sd == pytest.approx(0.8, rel=0.20)
     assert r.sd_light > 0 > r.sd_heavy and r.bin_lag == 1
-    ra = measure_segregation(df, kin, n_boot=0, bin_lag="auto", warn=False)
+    ra = measure_segregation(df, kin, n_boot=0, drift="flux", bin_lag="auto", warn=False)
     assert ra.sd == pytest.approx(0.8, rel=0.20)
     if tau_v > 0:
         # the correlation time is found on the tracks, and the bin lag follows it
