@@ -43,12 +43,13 @@ def d_error(tau, cage, n, frames):
 
 def sd_error(tau, cage, n, frames, start):
     """S_D, S_D,l, S_D,h of measure_segregation (defaults) against the imposed S_D, on the
-    kinematics of the generator (the truth's delta, k, u_s)."""
+    kinematics compute_kinematics measures from the same tracks (D for the Fick drift), as
+    the chain runs it."""
     tr, truth = heap_walks(n=n, frames=frames, D=D_SEG, tau=tau, sd=SD_TRUE, noise=0.1, us0=2.0, seed=4, **cage)
     tr = tr[tr["frame"] >= start]
-    kin = {k: truth[k] for k in ("delta", "k", "us_inlet", "us_slope", "L")}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
+        kin = compute_kinematics(tr, D_PX, 1.0, Bins(), L_surface=truth["L"])
         r = measure_segregation(tr, kin, n_boot=0)
     return r.sd / SD_TRUE - 1.0, r.sd_light / SD_TRUE - 1.0, -r.sd_heavy / SD_TRUE - 1.0
 

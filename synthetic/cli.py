@@ -372,13 +372,19 @@ def _add_memory(g):
                         "0.5; experiment: default --tau 0)")
     g.add_argument("--streamwise", type=nonnegative_float, default=0.0,
                    help="streamwise fluctuation diffusivity, multiple of D (default 0)")
+    g.add_argument("--warmup", type=int, metavar="FRAMES", default=None,
+                   help="frames the flow runs before the first filmed one: its start on a lattice melts in "
+                        "~40 (default 0 for video, 60 for experiment)")
 
 
 def _memory(args) -> dict:
     """HeapVideo keywords of the velocity-memory options."""
     tau = args.tau if args.tau is not None else (args.tau_s * args.fps if args.tau_s is not None else None)
-    return {"tau": tau, "tau_strain": args.tau_strain if args.tau_strain is not None else 0.5,
-            "streamwise": args.streamwise}
+    kw = {"tau": tau, "tau_strain": args.tau_strain if args.tau_strain is not None else 0.5,
+          "streamwise": args.streamwise}
+    if getattr(args, "warmup", None) is not None:
+        kw["warmup"] = args.warmup
+    return kw
 
 
 def _deposit(args):

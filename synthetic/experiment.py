@@ -183,6 +183,9 @@ class ExperimentSetup:
         memory; 0, the default here: fresh steps -- the demo's 40 frames are far too
         short for the MSD to become diffusive with memory, and ``heap-ptv`` would
         report D only as a lower bound), correlation strain, streamwise fluctuation factor.
+    warmup : int
+        Frames the flow runs before filming starts (default 60: the generator's lattice start has
+        melted, see :class:`synthetic.video.HeapVideo`).
     """
 
     case: str = "ceramic-steel"
@@ -198,6 +201,7 @@ class ExperimentSetup:
     tau: float | None = 0.0
     tau_strain: float = 0.5
     streamwise: float = 0.0
+    warmup: int = 60
     light: str | None = None
 
     def __post_init__(self):
@@ -319,7 +323,7 @@ def write_experiment(out, setup: ExperimentSetup | None = None, progress: bool =
                       delta=kin["delta"], k=kin["k"], D=kin["D"], sd=kin["sd"], c_light=setup.c0,
                       fps=setup.fps, px_size=setup.px_size, heavy_material=pc.heavy, light_material=setup.light_look,
                       style=style, tau=setup.tau, tau_strain=setup.tau_strain, streamwise=setup.streamwise,
-                      seed=setup.seed)
+                      seed=setup.seed, warmup=int(setup.warmup))
     vname = {"avi": "video.avi", "tiff": "video.tiff", "png": "video"}[setup.video_format]
     vtruth = video.truth(trajectories="trajectories.csv.gz")
     # The video's heap is shorter than the paper's (L = L_px * px_size), so its Pe and Lambda

@@ -54,6 +54,7 @@ Definitions the truth relies on
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import gzip
 import math
 import sys
@@ -129,6 +130,11 @@ class HeapVideo:
         Correlation strain used when ``tau`` is None (default 0.5).
     streamwise : float
         Streamwise fluctuation diffusivity as a multiple of ``D`` (default 0).
+    warmup : int
+        Frames the flow runs before the first filmed frame (default 0).  The flow starts
+        from rows on a lattice, which the walk and the relaxation take some 40 frames to
+        melt; until then the grains' long-lag spread is caged by it (docs/validation.md).
+        ``surface`` stays the surface of the first filmed frame.
     seed : int
         Seed of everything random.
     """
@@ -154,6 +160,7 @@ class HeapVideo:
     tau_strain: float = 0.5
     streamwise: float = 0.0
     seed: int = 0
+    warmup: int = 0
 
     def __post_init__(self):
         h, w = check_shape(self.shape, minimum=16)
@@ -176,6 +183,8 @@ class HeapVideo:
             check_nonnegative(self.tau, "tau")
         check_positive(self.tau_strain, "tau_strain")
         check_nonnegative(self.streamwise, "streamwise")
+        if int(self.warmup) != self.warmup or self.warmup < 0:
+            raise InputError(f"warmup must be a non-negative integer of frames, got {self.warmup!r}")
         check_positive(self.fps, "fps")
         check_positive(self.px_size, "px_size")
         if check_positive(self.delta, "delta") < 2 * self.diameter_px:
@@ -230,7 +239,14 @@ class HeapVideo:
     # --- derived ---------------------------------------------------------------
     @property
     def flow_params(self) -> FlowParams:
-        return FlowParams(surface=Surface.from_points(self.surface), shape=self.shape,
+        """The flow's parameters; its frame ``n`` is the video's frame ``n - warmup``."""
+        surf = Surface.from_points(self.surface)
+        if self.warmup:
+            # the surface of flow frame 0: ``warmup`` frames of rise below the first filmed one
+            rise = FlowParams(surface=surf, shape=self.shape, diameter=self.diameter_px,
+                              us_inlet=self.us_inlet, delta=self.delta, k=self.k).rise_vertical
+            surf = surf.shifted(rise * float(self.warmup))
+        return FlowParams(surface=surf, shape=self.shape,
                           diameter=self.diameter_px, size_spread=self.size_spread,
                           us_inlet=self.us_inlet, delta=self.delta, k=self.k, D=self.D,
                           sd=self.sd, c_light=self.c_light, relax=self.relax, tau=self.tau,
@@ -238,7 +254,7 @@ class HeapVideo:
 
     def surface_at(self, frame) -> Surface:
         """The exact free surface (top of the material) at frame ``frame``."""
-        return self.flow_params.surface_at(frame)
+        return self.flow_params.surface_at(frame + self.warmup)
 
     def render_style(self):
         return self.style if self.style is not None else RenderStyle.experiment()
@@ -255,10 +271,11 @@ class HeapVideo:
         """Yield the particle state of frames ``start .. stop-1`` (simulated from frame 0)."""
         start, stop = self._range(start, stop)
         flow = HeapFlow(self.flow_params)
-        while flow.frame < start:
+        while flow.frame < start + self.warmup:
             flow.step()
         for n in range(start, stop):
-            yield flow.state()
+            st = flow.state()
+            yield dataclasses.replace(st, frame=n) if self.warmup else st
             if n + 1 < stop:
                 flow.step()
 
@@ -654,7 +671,7 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
         raise InputError(f"lag must be >= 1 and shorter than the frame range, got {lag}")
     acc = _Realised(fp, lag, x_range)
     flow = HeapFlow(fp)
-    while flow.frame < s0:
+    while flow.frame < s0 + video.warmup:
         flow.step()
     it = tqdm(range(s0, s1 - 1), desc="realised kinematics", unit="frame", file=sys.stderr,
               disable=None if progress else True)

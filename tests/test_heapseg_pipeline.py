@@ -151,7 +151,8 @@ def test_c0_reaches_the_segregation_step(tmp_path, monkeypatch):
     from heapseg.ptv import tracker as pp
 
     exp = tmp_path / "exp"
-    write_experiment(exp, ExperimentSetup(n_frames=40, seed=2, c0=0.3), progress=False)
+    # the lattice start (warmup 0): the efficiency ratio below was calibrated on its packing
+    write_experiment(exp, ExperimentSetup(n_frames=40, seed=2, c0=0.3, warmup=0), progress=False)
     assert "c0 = 0.3" in (exp / "experiment.toml").read_text()
     handle = pp.Tracker._handle
 

@@ -494,3 +494,25 @@ def test_cli_velocity_memory_options(tmp_path):
     g = t["k"] / t["delta_px"] * t["us_inlet_px_per_frame"] * math.exp(t["k"] * t["z_top_px"] / t["delta_px"])
     assert t["tau_inlet_surface_frames"] == pytest.approx(1.0 / g)
     assert main(["video", "--out", str(tmp_path / "bad"), "--tau", "1", "--tau-strain", "1"]) == 2
+
+
+def test_warmup_films_the_melted_flow_with_the_same_first_surface():
+    """The flow starts its rows on a lattice; over the first ~40 frames the grains' spread is
+    caged by it (exact path: <dZ^2>/(2n) falls from 0.050 at n = 10 to 0.036 at n = 64 on
+    frames 0-80).  ``warmup=60`` films frames 60-140 of the flow: the same ratio stays within
+    10 % of its short-lag value, and frame 0's surface is still the one asked for."""
+    from heapseg.synthetic.video import realised_kinematics
+
+    def fall(w):
+        v = HeapVideo(n_frames=80, D=0.05, seed=4, tau=0.0, warmup=w)
+        m = {int(n): v2 / (2 * n) for n, v2, _ in realised_kinematics(v, lag=64)["msd_path"]}
+        return m[64] / m[10], v
+
+    cold, v0 = fall(0)
+    warm, v60 = fall(60)
+    assert cold < 0.85 and warm > 0.9, (cold, warm)
+    assert np.ravel(v60.surface_at(0).points) == pytest.approx(np.ravel(v0.surface_at(0).points))
+    st = next(v60.states(0, 1))
+    assert st.frame == 0
+    with pytest.raises(InputError, match="warmup"):
+        HeapVideo(n_frames=8, warmup=-1)
