@@ -322,9 +322,16 @@ def correlation_time(tracks: pd.DataFrame, max_lag: int = 80) -> float:
     v = v - mean[slab]
     span = int(fr.max() - fr.min() + max_lag + 2)
     key = pid * span + (fr - fr.min())
+    # the row m frames later on the same track: i + m on a track without missing frames,
+    # a search only on the tracks with gaps (the same pairs, ~10x fewer searches)
+    step_gap = np.r_[False, (pid[1:] == pid[:-1]) & (fr[1:] != fr[:-1] + 1)]
+    gappy = np.bincount(pid, weights=step_gap, minlength=int(pid.max()) + 1)[pid] > 0
+    rows, g_rows = np.arange(len(key)), np.nonzero(gappy)[0]
     C, se = [], []
     for m in range(2, max_lag + 1):
-        j = np.minimum(np.searchsorted(key, key + m), len(key) - 1)
+        j = np.minimum(rows + m, len(key) - 1)
+        if g_rows.size:
+            j[g_rows] = np.minimum(np.searchsorted(key, key[g_rows] + m), len(key) - 1)
         good = (key[j] == key + m) & ok & np.isfinite(v[j])
         if good.sum() < 200:
             break
