@@ -322,22 +322,30 @@ def correlation_time(tracks: pd.DataFrame, max_lag: int = 80) -> float:
     v = v - mean[slab]
     span = int(fr.max() - fr.min() + max_lag + 2)
     key = pid * span + (fr - fr.min())
-    # the row m frames later on the same track: i + m on a track without missing frames,
-    # a search only on the tracks with gaps (the same pairs, ~10x fewer searches)
+    # the row m frames later on the same track: row i + m (a slice, no gather) where that
+    # row is it, a search only for the rows of tracks with missing frames that it is not
     step_gap = np.r_[False, (pid[1:] == pid[:-1]) & (fr[1:] != fr[:-1] + 1)]
     gappy = np.bincount(pid, weights=step_gap, minlength=int(pid.max()) + 1)[pid] > 0
-    rows, g_rows = np.arange(len(key)), np.nonzero(gappy)[0]
+    g_rows = np.nonzero(gappy)[0]
+    n = len(key)
+    ok = ok & np.isfinite(v)
     C, se = [], []
     for m in range(2, max_lag + 1):
-        j = np.minimum(rows + m, len(key) - 1)
-        if g_rows.size:
-            j[g_rows] = np.minimum(np.searchsorted(key, key[g_rows] + m), len(key) - 1)
-        good = (key[j] == key + m) & ok & np.isfinite(v[j])
-        if good.sum() < 200:
+        if m >= n:
             break
-        prod = v[good] * v[j[good]]
+        hit = (key[m:] == key[:-m] + m) & ok[:-m] & ok[m:]
+        parts = [v[:-m][hit] * v[m:][hit]]
+        if g_rows.size:
+            miss = g_rows[(g_rows >= n - m) | ~np.r_[hit, np.zeros(m, bool)][g_rows]]
+            miss = miss[ok[miss]]
+            j = np.minimum(np.searchsorted(key, key[miss] + m), n - 1)
+            found = (key[j] == key[miss] + m) & ok[j]
+            parts.append(v[miss[found]] * v[j[found]])
+        prod = np.concatenate(parts)
+        if prod.size < 200:
+            break
         C.append(float(prod.mean()))
-        se.append(float(prod.std() / math.sqrt(good.sum())))
+        se.append(float(prod.std() / math.sqrt(prod.size)))
     if len(C) < 8:
         return 0.0
     C = np.asarray(C)
