@@ -20,6 +20,8 @@ which frames were actually read (for ``kinematics.json``).  Decoder chatter
 
 from __future__ import annotations
 
+import itertools
+
 import re
 import struct
 import warnings
@@ -32,7 +34,7 @@ import numpy as np
 from heapseg.errors import HeapsegWarning, InputError
 from heapseg.io import check_frame_size, decoder_reason, frame_kind, quiet_tifffile, read_image
 
-__all__ = ["FrameRange", "VideoInfo", "to_grey", "Video", "open_video"]
+__all__ = ["FrameRange", "VideoInfo", "to_grey", "Video", "open_video", "first_frames"]
 
 _VIDEO_EXT = {".avi", ".mp4", ".mov", ".mkv", ".m4v", ".wmv", ".mpg", ".mpeg"}
 _TIFF_EXT = {".tif", ".tiff"}
@@ -446,3 +448,20 @@ def open_video(path, frames: FrameRange | str | None = None) -> Video:
         If the file cannot be read as a video.
     """
     return Video(path, frames)
+
+
+def first_frames(video, n: int = 2) -> list[np.ndarray]:
+    """The first ``n`` frames of a video (anything with :meth:`Video.frames`), read in order.
+
+    Parameters
+    ----------
+    video : Video
+        An opened video (:func:`open_video`).
+    n : int
+        Frames wanted; fewer when the video is shorter.
+
+    Returns
+    -------
+    list of ndarray
+    """
+    return [img for _, img in itertools.islice(video.frames(), int(n))]

@@ -129,12 +129,3 @@ def check_reference_counts(n_heavy: int, n_light: int, area_heavy: float, area_l
                       f"({n_heavy} heavy / {n_light} light beads with polarity {polarity!r}): the locator "
                       f"misses {low} beads{hint}", SpeciesWarning, stacklevel=3)
 
-
-def first_frames(video, n: int = 2) -> list[np.ndarray]:
-    """The first ``n`` frames of a :class:`heapseg.frames.Video` (or ``_ArrayVideo``)."""
-    out = []
-    for _, img in video.frames():
-        out.append(img)
-        if len(out) >= n:
-            break
-    return out

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from heapseg.errors import InputError
-from heapseg.frames import open_video, to_grey
+from heapseg.frames import first_frames, open_video, to_grey
 from heapseg.io import read_image
 from heapseg.ptv.locate import LocateParams, locate_array
 from heapseg.species.classifier import SpeciesClassifier, fit_classifier
@@ -32,13 +32,7 @@ def _ref_frames(ref, max_frames: int) -> list[np.ndarray]:
         if p.is_file() and p.suffix.lower() in _STILL_EXT:
             return [to_grey(read_image(p, "reference image"))]
 
-        v = open_video(p)
-        out = []
-        for _, img in v.frames():
-            out.append(img)
-            if len(out) >= max_frames:
-                break
-        return out
+        return first_frames(open_video(p), max_frames)
     a = np.asarray(ref) if not isinstance(ref, (list, tuple)) else None
     if a is not None and a.ndim == 2:
         return [a]

@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from heapseg.errors import InputError, check_positive
-from heapseg.frames import FrameRange, open_video, to_grey  # noqa: F401 (FrameRange: re-exported by heapseg.ptv)
+from heapseg.frames import FrameRange, first_frames, open_video, to_grey  # noqa: F401 (FrameRange: re-exported by heapseg.ptv)
 from heapseg.io import output_dir, read_image
 from heapseg.progress import progress_bar
 from heapseg.kinematics.fields import Bins
@@ -36,7 +36,7 @@ from heapseg.ptv import parallel
 from heapseg.ptv.image_frame import ImageField, image_field, write_image_field
 from heapseg.ptv.locate import LocateParams
 from heapseg.ptv.parallel.stream import _daemonic, locate_stream
-from heapseg.ptv.polarity import PolarityChoice, check_reference_counts, choose_polarity, first_frames
+from heapseg.ptv.polarity import PolarityChoice, check_reference_counts, choose_polarity
 from heapseg.ptv.references import _ref_frames, train_from_references
 from heapseg.ptv.tracker import LAG, Tracker, TrackParams, _units
 from heapseg.ptv.tracks_io import TRACKS_FILE, TracksWriter, _folder_files, _iter_raw

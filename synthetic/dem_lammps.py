@@ -360,6 +360,16 @@ class LammpsHeap:
     def species(self, n):
         return np.where(self.rng.random(n) < self.p.c0, 1, 2)
 
+    def booked(self, m: int):
+        """Book ``m`` fed beads against the owed ones; refuse to go on once the gate (the
+        material at the feed) has reached the top of the box."""
+        self.owed -= m
+        self.n_inserted += m
+        p = self.p
+        if self.y_gate + 6 * p.diameter > p.height_d * p.diameter:
+            raise InputError(f"the heap has filled its box ({p.height_d:g} d tall); film fewer seconds "
+                             "or feed more slowly")
+
     def run(self, steps: int):
         n = int(self.lmp.get_natoms())
         self.lmp.command(f"run {int(steps)} pre yes post no")
@@ -483,11 +493,7 @@ class _Heap(LammpsHeap):
         m = len(new_x)
         if m:
             self.add(np.array(new_x), np.array(new_y), diam[:m], self.species(m), vx=0.05, vy=-0.6)
-            self.owed -= m
-            self.n_inserted += m
-        if self.y_gate + 6 * d > p.height_d * d:
-            raise InputError(f"the heap has filled its box ({p.height_d:g} d tall); film fewer seconds "
-                             "or feed more slowly")
+        self.booked(m)
 
     def record(self, t: float) -> dict:
         ids, typ, x, v, r = self.state()

@@ -212,13 +212,8 @@ class SlabHeap(LammpsHeap):
             else:
                 break      # no room now: the rest stays owed
         if new:
-            m = len(new)
-            self.add(np.array(new), diam[:m], self.species(m), vel=(0.05, -0.6, 0.0))
-            self.owed -= m
-            self.n_inserted += m
-        if self.y_gate + 6 * d > p.height_d * d:
-            raise InputError(f"the heap has filled its box ({p.height_d:g} d tall); film fewer seconds "
-                             "or feed more slowly")
+            self.add(np.array(new), diam[:len(new)], self.species(len(new)), vel=(0.05, -0.6, 0.0))
+        self.booked(len(new))
 
     def record(self, t: float) -> dict:
         ids, typ, x, v, r = self.state()

@@ -90,8 +90,6 @@ def test_diffusivity_where_diffusive(hard):
     _, curve = plain_diffusive_D(tj, tr["delta_px"], hv.D_PX)
     (n1, m1, _), (n2, m2, _) = curve[-2], curve[-1]
     long_lag = (m2 - m1) / (2.0 * (n2 - n1))
-    print(f"tau {tau}: D {k['D']:.4f}, long-lag truth {long_lag:.4f} (lags {n1}-{n2}), "
-          f"converged {k['D_plateau']}, window {k['D_window']}")
     if k["D_plateau"]:
         assert not k["D_warning"]
         assert k["D"] == pytest.approx(long_lag, rel=0.15 if tau <= 10 else 0.35)

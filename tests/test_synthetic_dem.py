@@ -226,8 +226,6 @@ def test_diffusivity_against_dem(case):
     carry 20-50 % errors, too many to test Figure 9's growth with the shear rate here."""
     kin = case["kin"]
     D_lt = case["truth"]["dem"]["diffusion"]["D_long_time"]
-    print(f"DEM: D {kin['D']:.3g} against the long-time {D_lt:.3g} m^2/s ({_rel(kin['D'], D_lt):+.1%}), "
-          f"converged {kin['D_plateau']}, slabs {kin.get('D_slabs')}")
     if kin["D_plateau"]:
         assert not kin["D_warning"] and abs(_rel(kin["D"], D_lt)) < 0.15, _rel(kin["D"], D_lt)
     else:
