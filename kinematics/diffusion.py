@@ -22,7 +22,7 @@ from heapseg.errors import HeapsegWarning
 from heapseg.kinematics.accumulate import FieldAccumulator
 from heapseg.kinematics.fields import Bins, bin_edges
 
-__all__ = ["DiffusionWarning", "diffusion", "layer_diffusion", "converged_window", "WINDOW_RATIO"]
+__all__ = ["DiffusionWarning", "diffusion", "layer_diffusion", "converged_window", "WINDOW_RATIO", "MEMORY_TIMES"]
 
 
 class DiffusionWarning(HeapsegWarning):
@@ -95,8 +95,12 @@ def _local_slopes(t, y, h):
     return out
 
 
-#: the converged window spans this factor in lag (the issue's "flat over at least a factor 4")
+#: the converged window spans this factor in lag ("flat over at least a factor 4")
 WINDOW_RATIO = 4.0
+#: and starts at least this many velocity memory times in (the fit's own intercept, see
+#: :func:`_memory_time`): an AR(1) velocity's line fit on [3 tau, 12 tau] is 1 % low, on
+#: [2 tau, 8 tau] 3-4 %, which the flatness test cannot tell from noise on a few hundred frames
+MEMORY_TIMES = 3.0
 
 
 def _jack_se(f_full, f_rep):
@@ -132,7 +136,8 @@ def _line_slope(h, y):
 
 
 def converged_window(t, msd, H=None, reps=None, pairs=None, ratio: float = WINDOW_RATIO,
-                     z_crit: float = 2.5, rel_tol: float = 0.01, rel_prec: float = 0.05):
+                     z_crit: float = 2.5, rel_tol: float = 0.01, rel_prec: float = 0.05,
+                     memory_times: float = MEMORY_TIMES):
     """Where the running slope of ``<ΔZ²>(Δt)`` has converged to its long-time value.
 
     The long-time diffusivity is the limit of the running Green-Kubo integral, the local
@@ -146,7 +151,9 @@ def converged_window(t, msd, H=None, reps=None, pairs=None, ratio: float = WINDO
     no scatter beyond their errors (chi-square below its 99 % point).  It is *converged*
     when it is flat and the line fit ``D H + c`` on it agrees within ``z_crit`` standard
     errors with the fit on every later window (a broad maximum of the overshoot is flat,
-    but not the limit).  The window is the first converged one from the shortest lag up;
+    but not the limit), and it starts ``memory_times`` velocity memory times in (read from
+    the window's own intercept, :func:`_memory_time`).  The window is the first converged
+    one from the shortest lag up;
     D is the fit on it (``c``: location noise ``2σ²`` minus the ballistic deficit).
 
     Parameters
@@ -161,6 +168,12 @@ def converged_window(t, msd, H=None, reps=None, pairs=None, ratio: float = WINDO
         of it (independent segments of a Markovian path).
     pairs : array, optional
         Pairs per lag (for the errors without ``reps``).
+    ratio : float
+        The window spans ``[Δt_0, ratio Δt_0]`` (default :data:`WINDOW_RATIO`).
+    z_crit, rel_tol, rel_prec : float
+        Standard errors, relative spread and relative trend that count as flat.
+    memory_times : float
+        Least start of the window in velocity memory times (default :data:`MEMORY_TIMES`).
 
     Returns
     -------
@@ -189,9 +202,25 @@ def converged_window(t, msd, H=None, reps=None, pairs=None, ratio: float = WINDO
     for k, (i0, i1, nodes) in enumerate(wins):
         if not _flat(y, h, nodes, reps, pairs, t, z_crit, rel_tol, rel_prec):
             continue
-        if _agrees_later(fits, fit_reps, k, wins, pairs, t, z_crit, rel_tol):
+        if not _agrees_later(fits, fit_reps, k, wins, pairs, t, z_crit, rel_tol):
+            continue
+        if t[i0] >= memory_times * _memory_time(h[i0:i1], y[i0:i1], t[i0:i1], fits[k]):
             return i0, i1, True, s
     return wins[-1][0], wins[-1][1], False, s
+
+
+def _memory_time(h, y, t, D) -> float:
+    """The velocity memory time the line ``D H + c`` on a window implies (0 when none shows).
+
+    For a velocity whose autocorrelation has the first moment ``tau_1`` (the Green-Kubo
+    integral's approach to D), the long-time mean-square path is ``2 D (Δt - tau_1)`` (an
+    AR(1) velocity: ``tau_1`` its correlation time), so the window's intercept, read at the
+    window's own stretched-time scale, is ``-2 D tau_1``.  Localisation noise adds ``+2σ²`` and
+    a cage ``+2σ_y²`` (both make the estimate shorter, never longer)."""
+    if not (D > 0) or h.size < 2:
+        return 0.0
+    c = float(np.mean(y) - D * np.mean(h))
+    return max(0.0, -c / D) * float(np.mean(t) / np.mean(h))
 
 
 def _agrees_later(fits, fit_reps, k, wins, pairs, t, z_crit, rel_tol) -> bool:
@@ -286,14 +315,22 @@ def _residual_sums(acc):
     return ss, dof, mean, var, sxx, sxy, lagrangian, ss_g, n_g
 
 
-def _alive(acc, delta: float, k: float, mean, var, taus, zc, xc) -> np.ndarray:
+def _alive(acc, delta: float, k: float, mean, var, dof, taus, zc, xc) -> np.ndarray:
     """Start groups whose mean path (plus and minus two rms) stays inside the layer and short
     of the end of the analysed range at each lag."""
     d = acc.d
-    # the mean path (plus two rms) of a start bin stays a diameter above the layer bottom
+    # the mean path (minus two rms) of a start bin stays a diameter above the layer bottom.
+    # There the rms is the depth row's, pooled along x (the bins' variances weighted by
+    # their pairs): a bin's own variance would select the start bins on the very spread
+    # measured -- near the bed the bins whose excursions happened to be small passed, and
+    # the bottom slab's D read 20-25 % low on exact walks with velocity memory
+    rms_row = np.sqrt(np.maximum(_row_pooled(var, dof), 0.0))
+    alive = zc[None, None, None, :] + mean - 2.0 * rms_row > -delta + d
+    # and (two rms) below the top row, where the free surface reflects excursions.  Here
+    # the bin's own rms, as before: with the row's, the top slabs of the rendered test
+    # videos (tracked, and their exact paths in the same view) read 50-80 % high, for a
+    # cause not pinned down; on exact walks either choice reads within 1 %
     rms = np.sqrt(np.maximum(var, 0.0))
-    alive = zc[None, None, None, :] + mean - 2.0 * rms > -delta + d
-    # and (two rms) below the top row, where the free surface reflects excursions
     alive &= zc[None, None, None, :] + mean + 2.0 * rms < -0.5 * d
     # ... and its streamwise path stays short of the end of the analysed range (the wall or
     # the edge of the view): a track that leaves ends, and the ones that stay would be
@@ -307,6 +344,15 @@ def _alive(acc, delta: float, k: float, mean, var, taus, zc, xc) -> np.ndarray:
     alive &= (xc[None, None, :, None] + u_bin * tt4 * (1.0 + kk / delta * 2.0 * rms)
               < acc.xe[-1] - 2 * d)
     return alive
+
+
+def _row_pooled(var, dof):
+    """``var`` (lag, species, x, z) replaced by its depth row's mean over x, weighted by ``dof``
+    (each bin keeps its own value where its row has no pairs)."""
+    w = np.maximum(np.asarray(dof, float), 0.0)
+    num = (np.nan_to_num(var) * w).sum(axis=2, keepdims=True)
+    den = w.sum(axis=2, keepdims=True)
+    return np.where(den > 0, num / np.maximum(den, 1e-300), var)
 
 
 def _shear_of_z(field, k: float, delta: float):
@@ -525,7 +571,7 @@ def _warning(reached, window, gmean, n_good, n_slab, unit):
                 f"pairs (longest lag {tl:.3g} {unit}); use a longer video")
     strain = f"strain {gmean * tl:.2g} reached" if math.isfinite(gmean) else "strain unknown (no shear rate)"
     return (f"D not converged: the running slope of <dZ^2> is not flat within its error over a factor "
-            f"{WINDOW_RATIO:g} in lag in {n_slab - n_good} of {n_slab} depth slabs (longest lag {tl:.3g} {unit}, "
+            f"{WINDOW_RATIO:g} in lag from {MEMORY_TIMES:g} memory times on in {n_slab - n_good} of {n_slab} depth slabs (longest lag {tl:.3g} {unit}, "
             f"{strain}); the reported D is a lower bound while the slope still rises "
             "(velocity memory) and too high while it still falls (caging) -- use a longer video "
             "(or a longer maximum lag)")
@@ -573,7 +619,7 @@ def layer_diffusion(acc, delta: float, k: float, field: pd.DataFrame | None = No
     taus = acc.dt * acc.lags.astype(float)
     S = _Sums(ss, dof, sxx, sxy, taus, min_pairs, min_n, min_share, ss_g, n_g)
     x_ok = xc <= acc.xe[0] + x_max * (acc.xe[-1] - acc.xe[0])
-    base = _alive(acc, delta, k, mean, var, taus, zc, xc) & x_ok[None, None, :, None] & (dof > 0)
+    base = _alive(acc, delta, k, mean, var, dof, taus, zc, xc) & x_ok[None, None, :, None] & (dof > 0)
     gam_of_z = _shear_of_z(field, k, delta)
     inner = (zc > -delta + d) & (zc < -d)
     sel = inner if inner.any() else (zc > -delta) & (zc < 0)

@@ -2,15 +2,16 @@
 
 The generator imposes the long-time normal diffusivity (AR(1) persistent walk, plus a bounded
 rattle in a harmonic cage): the truth is its parameter, exact, never an estimate.  Fed
-straight to ``compute_kinematics``.  Measured (3000 grains, 400 frames, noise 0.1 px; the
-layer's D, depth average of the converged interior slabs):
+straight to ``compute_kinematics``.  Measured (3000 grains, noise 0.1 px; the layer's D,
+depth average of the converged interior slabs; seeds 1 / 2):
 
 | walk | former largest-slope rule | converged window |
 | --- | --- | --- |
-| fresh steps | -1 % | -0.4 % |
-| persistent, tau = 10 | -12 % | -5.5 % |
-| persistent, tau = 25 | -21 % | -8 % |
-| caged (slope overshoots by 37 %) | +342 % (not reached) | -8 %, not converged, warned |
+| fresh steps, 400 frames | -1 % | -0.5 % / -0.4 % |
+| persistent, tau = 10, 400 frames | -12 % | -0.5 % / -1.9 % |
+| persistent, tau = 25, 800 frames, lags to 512 | -- | -3.7 % / -0.9 % |
+| persistent, tau = 25, 400 frames | -21 % | -7.4 % warned / -9.9 % (the pooled curve called converged) |
+| caged (slope overshoots by 37 %), 400 frames | +342 % (not reached) | +0.6 % / +4.0 % |
 """
 
 
@@ -24,10 +25,10 @@ D_TRUE = 0.05
 CAGE = dict(sigma_y=1.1, tau_y=20.0)
 
 
-def _kin(tau, **kw):
-    tr, truth = heap_walks(n=3000, frames=400, D=D_TRUE, tau=tau, noise=0.1, seed=1, **kw)
+def _kin(tau, frames=400, max_lag=None, **kw):
+    tr, truth = heap_walks(n=3000, frames=frames, D=D_TRUE, tau=tau, noise=0.1, seed=1, **kw)
     with _quiet():
-        return compute_kinematics(tr, D_PX, 1.0, Bins(), L_surface=truth["L"]).summary
+        return compute_kinematics(tr, D_PX, 1.0, Bins(), L_surface=truth["L"], max_lag=max_lag).summary
 
 
 class _quiet:
@@ -52,25 +53,34 @@ def test_exact_msd_has_the_shapes_the_tests_need():
     assert s_pw[0] < 0.1 * D_TRUE and s_pw[-1] == pytest.approx(D_TRUE, rel=0.01)
 
 
-@pytest.mark.parametrize("tau, bound", [(0.0, 0.05), (10.0, 0.10), (25.0, 0.12)])
-def test_long_time_d_of_persistent_walks(tau, bound):
-    """The converged window's D against the imposed long-time D (bounds: 5 % fresh steps; the
-    persistent walks' are what the estimator reaches on 400 frames, not yet the 5 % aimed at)."""
-    s = _kin(tau)
-    assert s["D"] == pytest.approx(D_TRUE, rel=bound)
+@pytest.mark.parametrize("tau, frames, max_lag", [(0.0, 400, None), (10.0, 400, None), (25.0, 800, 512)])
+def test_long_time_d_of_persistent_walks(tau, frames, max_lag):
+    """The converged window's D against the imposed long-time D within 5 %, the window
+    starting at least three memory times in (tau = 25 needs lags to 12 tau: 800 frames)."""
+    s = _kin(tau, frames, max_lag)
+    assert s["D"] == pytest.approx(D_TRUE, rel=0.05)
     assert s["D_plateau"]
-    assert s["D_window"][0] >= 1.5 * tau
+    assert s["D_window"][0] >= 2.5 * tau
     lo, hi = s["D_ci"]
     assert lo <= s["D"] <= hi and hi - lo < 0.5 * s["D"]
 
 
+def test_too_short_a_record_is_said():
+    """tau = 25 on 400 frames (lags to 256 = 10 tau): no window reaches three memory times
+    with a factor 4 after it in most slabs, so the reading is flagged, in strain, and it is
+    still within 12 % (the longest window, 2.6 tau on)."""
+    s = _kin(25.0)
+    assert s["D"] == pytest.approx(D_TRUE, rel=0.12)
+    assert not s["D_plateau"]
+    assert "not converged" in s["D_warning"] and "strain" in s["D_warning"]
+
+
 def test_caged_walk_is_not_read_at_its_overshoot():
     """The largest-slope rule returned the overshoot (+30 % and more); the converged rule reads
-    the long-time value within 12 % or says it did not converge."""
+    the long-time value within 10 %."""
     s = _kin(10.0, **CAGE)
-    assert s["D"] == pytest.approx(D_TRUE, rel=0.12)
-    if not s["D_plateau"]:
-        assert "not converged" in s["D_warning"] and "strain" in s["D_warning"]
+    assert s["D"] == pytest.approx(D_TRUE, rel=0.10)
+    assert s["D_plateau"]
 
 
 # --- S_D: the drift, not the flux -------------------------------------------------------------

@@ -184,9 +184,9 @@ def test_diffusivity_with_velocity_memory(memory_case):
     """With grains that keep their fluctuation velocity over tau frames, D is the long-time
     slope where the running slope of the MSD converged (flat within its error over a factor
     4 in lag, kinematics.diffusion.converged_window).  Measured (320 frames, noise 0.15 px,
-    truth the long-lag slope of the generator's own path): -6 % and 0 % at tau = 0 and 10,
-    converged.  At tau = 25, 320 frames cannot hold a factor-4 window beyond the crossover:
-    the estimator says so (not converged, -21 %, a warning naming the strain reached) instead
+    truth the long-lag slope of the generator's own path): -2.9 % and -1.7 % at tau = 0 and
+    10, converged.  At tau = 25, 320 frames cannot hold a factor-4 window beyond the crossover:
+    the estimator says so (not converged, -20 %, a warning naming the strain reached) instead
     of choosing a window silently (the former largest-slope rule returned -11 % as reached)."""
     tau, tr, s = memory_case
     truth = _plain_D(tr)

@@ -79,11 +79,13 @@ def test_diffusivity_where_diffusive(hard):
     path residual, own 4 d x 0.4 d bins; the slope between its two longest lags with pairs,
     not a window rule of the estimator's).  Where the running slope converged, within 15 %;
     where it did not, the warning names the strain reached and D is still within 25 %.
-    Measured: tau = 0 +-2 % (converged), tau = 10 -2 % (not converged, warned).  tau = 25 is
+    Measured: tau = 0 -7 % (converged), tau = 10 +15 % (not converged, warned).  tau = 25 is
     the known gap: the exact path's slope rises to 0.029 (lags 40-80) and falls to 0.021
     (160-200), the overlap relaxation caging the persistent walk, and the estimator calls a
-    window before the peak converged (+28 % on 13-54 frames); its bound is 35 % until the
-    rule sees the fall (docs/validation.md).  (The generator's parameter, D = 0.05, is not
+    window before the peak converged (+31 % on 13-54 frames); its bound is 35 % until the
+    rule sees the fall (docs/validation.md).  The 440 px view is a small sample: on its exact
+    paths the slabs' D scatter by a factor 2-3, and the exact walks of test_d_sd_truth.py, not
+    these videos, pin the estimator's accuracy.  (The generator's parameter, D = 0.05, is not
     what the grains realise at tau > 0.)"""
     tau, v, tr, out, k = hard
     tj = pd.read_csv(out / "traj.csv.gz").rename(columns={"id": "particle"})

@@ -143,7 +143,7 @@ def test_diffusivity(heap, tracked):
     take ~40 frames to melt (HeapVideo.warmup); over this 80-frame clip from frame 0 the
     grains' spread is caged by it: the exact MSD slope falls from 0.045 (lags 4-16) to
     0.032 px^2/frame (lags 16-64).  The long-time D is the latter; the estimator must read
-    it (measured 0.0293, -7 %), and say it did not converge (the running slope is still
+    it (measured 0.0295, -6.6 %), and say it did not converge (the running slope is still
     falling at the clip's longest lags)."""
     root, v, truth = heap
     out, k = tracked

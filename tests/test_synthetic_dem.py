@@ -222,7 +222,8 @@ def test_diffusivity_against_dem(case):
     bead's exact non-affine path over 10-20 memory times of the normal velocity
     (synthetic.dem_truth, ``D_long_time``).  The shipped case is 0.6 s: where the running
     slope converged D is within 15 %; where it did not, the warning names the strain reached
-    and D is within 35 % (measured -23 %, 1 of 8 slabs converged).  The slabs' D on 0.6 s
+    and D is within 35 % (measured -9 %, 0 of 8 slabs converged; -23 % before the bed-side start
+    bins were selected on their row's spread).  The slabs' D on 0.6 s
     carry 20-50 % errors, too many to test Figure 9's growth with the shear rate here."""
     kin = case["kin"]
     D_lt = case["truth"]["dem"]["diffusion"]["D_long_time"]
