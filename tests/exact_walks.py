@@ -51,7 +51,8 @@ def msd_exact(n, D: float, tau: float, sigma_y: float = 0.0, tau_y: float = 1.0)
 def heap_walks(n: int = 3000, frames: int = 400, D: float = 0.05, tau: float = 0.0, *,
                sigma_y: float = 0.0, tau_y: float = 2.0, sd: float = 0.0, noise: float = 0.0,
                us0: float = 1.0, L: float = 1200.0, delta: float = 80.0, k: float = 2.3,
-               grid=(12, 16), inflow: bool = True, z_top: float | None = None, seed: int = 0):
+               grid=(12, 16), inflow: bool = True, z_top: float | None = None, steps: bool = False,
+               seed: int = 0):
     """Tracks ``frame, particle, xs, zs, species, species_conf`` of grains on a heap (eq. 3.1:
     ``u = us0 (1 - x/L) e^{kz/delta}``; eq. 3.2: the rising frame's normal velocity) with the
     normal motion of the module docstring, and the truth dict (``D``, ``S_D``, kinematics).
@@ -63,6 +64,12 @@ def heap_walks(n: int = 3000, frames: int = 400, D: float = 0.05, tau: float = 0
     reflects the centre and its velocity; a ``z_top`` above the analysed layer (e.g. ``3 d``)
     keeps the free surface's confinement out of a test of the window rule (the exact D is
     then the same at every depth the estimator uses).
+
+    ``steps``: also return, per row, the two parts of the centre's step to the next frame as
+    the generator draws them: ``step_drift = w(z) + w_s,i`` (its imposed mean) and
+    ``step_noise = v`` (the fluctuation velocity), so a reader can split any estimate that is
+    linear in the steps into the imposed drift's share and the random steps' share.  The
+    trajectories are the same with and without it (the reflection at the top is in neither).
     """
     rng = np.random.default_rng(seed)
     q = us0 * delta * (1 - math.exp(-k)) / k
@@ -98,8 +105,9 @@ def heap_walks(n: int = 3000, frames: int = 400, D: float = 0.05, tau: float = 0
 
     for f in range(frames):
         z = c + y
-        rows.append(pd.DataFrame({"frame": f, "particle": pid, "xs": x + noise * rng.standard_normal(x.size),
-                                  "zs": z + noise * rng.standard_normal(x.size), "light": light}))
+        row = pd.DataFrame({"frame": f, "particle": pid, "xs": x + noise * rng.standard_normal(x.size),
+                            "zs": z + noise * rng.standard_normal(x.size), "light": light})
+        rows.append(row)
         uu = us0 * np.clip(1 - x / L, 0, None) * np.exp(k * np.minimum(c, 0) / delta)
         w = q / (L * (1 - math.exp(-k))) * (np.exp(k * np.minimum(c, 0) / delta) - 1)
         ws = np.zeros_like(c)
@@ -108,6 +116,9 @@ def heap_walks(n: int = 3000, frames: int = 400, D: float = 0.05, tau: float = 0
             gam = k / delta * uu
             inside = c > -delta
             ws = np.where(inside, np.where(light, sd * gam * (1 - cl), -sd * gam * cl), 0.0)
+        if steps:
+            row["step_drift"] = w + ws
+            row["step_noise"] = v
         x = x + uu
         c = c + w + ws + v
         # reflect the centre (and its velocity) at the top and at the bottom of the drift's layer
