@@ -9,6 +9,8 @@ S_D gamma_dot (1 - c_i) of eq. 3.3: the truths are the generator's parameters, e
 exact positions (location noise 0.1 px) go straight to ``heapseg.kinematics.compute_kinematics``
 (D) and ``heapseg.segregation.measure_segregation`` with its defaults (S_D, S_D,l, S_D,h).
 Prints the relative errors; a measurement, not a test (docs/validation.md holds its table).
+The S_D walks are one seed (4): one such walk spreads by about 6 % over seeds (1 sd), so its
+errors say little alone; ``benchmarks/sd_seed_scatter.py`` measures the spread.
 """
 
 from __future__ import annotations
@@ -72,7 +74,8 @@ def main(argv=None):
     rep = Report("truth_gap.py", "Current D and S_D estimators against independent truths (exact walks)",
                  note=(f"{args.grains} grains; D: {args.frames} frames, D = {D_TRUE} px^2/frame, truth the "
                        f"imposed long-time D; S_D: frames {args.seg_frames // 2}-{args.seg_frames}, S_D = "
-                       f"{SD_TRUE} px, D = {D_SEG} px^2/frame, truth the imposed S_D (eq. 3.3); location noise "
+                       f"{SD_TRUE} px, D = {D_SEG} px^2/frame, truth the imposed S_D (eq. 3.3), one seed (4): one walk "
+                       "of this size spreads by ~6 % over seeds (sd_seed_scatter.py); location noise "
                        "0.1 px; heapseg.kinematics.compute_kinematics and heapseg.segregation."
                        "measure_segregation with their defaults."))
     rep.table(["walk", "D error", "D warnings", "S_D error", "S_D,l error", "S_D,h error"], rows)
