@@ -108,3 +108,31 @@ def test_sd_is_the_drift_with_velocity_memory(tau):
     # eq. 3.3 holds at every depth: the rows' S_D scatter about the layer's
     bd = r.by_depth.dropna(subset=["sd"])
     assert len(bd) >= 5 and (bd["sd"] > 0).all()
+
+
+@pytest.mark.slow
+def test_sd_of_fresh_steps():
+    """Fresh steps (tau = 0): the Fick-corrected drift recovers the imposed S_D, S_D,l and S_D,h
+    within 10 %; without memory the one-frame flux velocity (binned a frame before) is the
+    drift too, and agrees with it within 3 %.
+
+    The former "-19 %" (benchmarks/truth_gap.py) was one seed of a noisy sample, not a bias: at
+    3000 grains x 500 frames the estimate spreads by 6.5 % over seeds (0.989 over 64 seeds, seed
+    4 the lowest), and it splits exactly into the imposed drift's share (0.996) and the fresh
+    random steps' share (mean zero by construction; -0.18 on that seed)
+    (benchmarks/sd_seed_scatter.py, docs/segregation.md).  Here 8000 grains x 800 frames,
+    measured over seeds 0-10: 0.982, spread 0.024 (0.922 to 1.011; seed 4, this one, 0.992), so
+    the 10 % bound is more than 3 spreads from the mean; flux / Fick drift - 1 within +-0.01."""
+    from heapseg.segregation import measure_segregation
+
+    tr, truth = heap_walks(n=8000, frames=1400, D=D_SEG, tau=0.0, sd=SD_TRUE, noise=0.1, us0=2.0, seed=4)
+    tr = tr[tr["frame"] >= 600]
+    kin = {k: truth[k] for k in ("delta", "k", "us_inlet", "us_slope", "L")}
+    with _quiet():
+        r = measure_segregation(tr, kin, n_boot=0, drift="fick", diffusion=D_SEG)
+        flux = measure_segregation(tr, kin, n_boot=0, drift="flux")
+    assert r.drift == "fick"
+    assert r.sd == pytest.approx(SD_TRUE, rel=0.10)
+    assert r.sd_light == pytest.approx(SD_TRUE, rel=0.10)
+    assert -r.sd_heavy == pytest.approx(SD_TRUE, rel=0.10)
+    assert flux.sd == pytest.approx(r.sd, rel=0.03)
