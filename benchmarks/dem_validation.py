@@ -38,20 +38,24 @@ from _markdown import Report, add_option
 #: the paper's Figure 10 (top row) DEM numbers, glass-steel, q = 0.0035 m^2/s, d = 3 mm
 PAPER = {"delta": 0.024, "L": 0.40, "D": 2.24e-6, "S_D": 0.29e-3, "pe": 189.0, "lam": 0.21, "C": 0.081}
 
-#: name, R_D, seed; d = 4 mm, W = 0.5 m, T = 16 mm, q = 0.0035 m^2/s, 2.5 s spin-up, 4 s filmed
-CASES = [("gs_s0", 3.04, 0), ("cs_s0", 1.88, 0), ("gs_s1", 3.04, 1), ("cs_s1", 1.88, 1)]
-RUN_ARGS = ["--geometry", "quasi2d", "--diameter", "0.004", "--light-look", "auto", "--feed-rate", "0.0035",
+#: name, R_D, seed, d (m); W = 0.5 m, T = 16 mm, q = 0.0035 m^2/s, 2.5 s spin-up, 4 s filmed.
+#: 4 mm to save time (a run ~25 min on one core); 3 mm is the paper's Figure 10 size
+#: (2.4x the beads, ~1.5 h on one core shared with other work)
+CASES = [("gs_s0", 3.04, 0, 0.004), ("cs_s0", 1.88, 0, 0.004), ("gs_s1", 3.04, 1, 0.004),
+         ("cs_s1", 1.88, 1, 0.004), ("gs3_s0", 3.04, 0, 0.003), ("cs3_s0", 1.88, 0, 0.003)]
+RUN_ARGS = ["--geometry", "quasi2d", "--light-look", "auto", "--feed-rate", "0.0035",
             "--spinup", "2.5", "--seconds", "4", "--fps", "200"]
 
 
 def run_cases(root: Path, exe: str) -> None:
     """Run every case of :data:`CASES` that has no ``truth.json`` yet (resuming a killed one)."""
     root.mkdir(parents=True, exist_ok=True)
-    for name, rd, seed in CASES:
+    for name, rd, seed, d in CASES:
         out = root / name
         if (out / "truth.json").is_file():
             continue
-        cmd = [exe, "dem", *RUN_ARGS, "--density-ratio", str(rd), "--seed", str(seed), "--out", str(out)]
+        cmd = [exe, "dem", *RUN_ARGS, "--diameter", str(d), "--density-ratio", str(rd), "--seed", str(seed),
+               "--out", str(out)]
         if (out / ".dem-staging").is_dir():
             cmd.append("--resume")
         print("+", " ".join(cmd), file=sys.stderr)
@@ -177,14 +181,14 @@ def main(argv=None) -> int:
     if args.run:
         run_cases(args.runs, args.exe)
     results = []
-    for name, rd, _ in CASES:
+    for name, rd, _, _ in CASES:
         folder = args.runs / name
         if (folder / "truth.json").is_file():
             t0 = time.perf_counter()
             results.append(reduce_run(folder, rd))
             print(f"{name}: reduced in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     rep = Report("dem_validation.py", "The quasi-2D DEM heap against the paper's Figure 10",
-                 note="W 0.5 m, T 16 mm, d 4 mm ±10 %, q 0.0035 m²/s nominal, c0 0.5, 2.5 s spin-up, "
+                 note="W 0.5 m, T 16 mm, d 4 mm (gs3/cs3: 3 mm) ±10 %, q 0.0035 m²/s nominal, c0 0.5, 2.5 s spin-up, "
                       "4 s filmed at 200 frames/s; truths by synthetic.dem_truth's definitions.")
     report(results, rep)
     print(rep.render())
