@@ -85,8 +85,10 @@ def features_at(frame: np.ndarray, x, y, diameter_px: float) -> np.ndarray:
         lin = s @ g.weights          # ring means, inner mean, radial profile, cos / sin harmonics
         o[:, 0:4] = lin[:, 0:4]                                     # centre, ring1, ring2, rim
         si = s[:, :ni]                                              # inside 0.85 R (a prefix)
-        # 10th / 95th percentiles (linear interpolation, as numpy.percentile)
-        part = np.partition(si, g.kth, axis=1)
+        # 10th / 95th percentiles (linear interpolation, as numpy.percentile); a full sort of
+        # the rows gives the same order statistics as np.partition(si, g.kth) and is ~10x
+        # faster here (SIMD sort of short rows against one introselect per kth)
+        part = np.sort(si, axis=1)
         o[:, 6] = part[:, g.kth[0]] + g.frac[0] * (part[:, g.kth[1]] - part[:, g.kth[0]])
         o[:, 4] = part[:, g.kth[2]] + g.frac[1] * (part[:, g.kth[3]] - part[:, g.kth[2]])
         o[:, 5] = si.max(axis=1)
