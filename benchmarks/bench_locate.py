@@ -133,7 +133,7 @@ def main(argv=None) -> int:
     from heapseg.ptv.locate import LocateParams, locate_array, locate_frame
     from reference.locate_reference import _reference_locate
     from heapseg.ptv.tracker import _strips_for
-    from heapseg.imaging.surface import detect_surface
+    from heapseg.ptv.surface import surface_from_positions as detect_surface
 
     tp.quiet()
     frames, truth, _ = load(a.video, a.frames)
@@ -305,6 +305,14 @@ def kernels(img, strips, lp, markdown=None) -> int:
     m = _peaks.collect(c, rc[:n], r0, c0, float(lo), float(hi), 2.0, smooth, fo, 0)
     row("collect vs NumPy", lambda: _peaks.collect(c, rc[:n], r0, c0, float(lo), float(hi), 2.0, smooth, fo, 0),
         collect_ref, np.array_equal(fo[:, :m], collect_ref()))
+    from heapseg.ptv.locate import _SYM_GRAD_FRAC, _sym_gradients, _sym_votes
+    from reference.locate_reference import _ref_sym_votes
+
+    _, gx, gy, mag = _sym_gradients(src, None, lp.noise_size)
+    sthr, srad = max(_SYM_GRAD_FRAC * float(np.percentile(mag, 99)), 1e-12), 0.5 * lp.diameter_px
+    row("sym_votes (+ blur) vs NumPy bincounts", lambda: _sym_votes(gx, gy, mag, sthr, srad),
+        lambda: _ref_sym_votes(gx, gy, mag, sthr, srad),
+        np.array_equal(_sym_votes(gx, gy, mag, sthr, srad), _ref_sym_votes(gx, gy, mag, sthr, srad)))
     print(f"strip {w}x{h} px, {n} maxima; microseconds per call (best of 7):")
     print(f"{'kernel vs what it replaces':46s} {'kernel':>9s} {'NumPy':>9s} {'gain':>6s} {'equal':>6s}")
     for name, t_fast, t_ref, same in rows:

@@ -18,7 +18,9 @@ on the same input (numbers in README.md):
 - :func:`refine_image` -- the image the centroids are taken on, ``max(s - dark, 0) + 1e-3``;
 - :func:`collect` -- refined centroids to features (peak fallback, owned columns, appearance);
 - :func:`close_pairs_keep` -- of two features closer than the separation the weaker is
-  dropped (trackpy's ``where_close``), on a grid of cells instead of a k-d tree.
+  dropped (trackpy's ``where_close``), on a grid of cells instead of a k-d tree;
+- :func:`sym_votes` -- the radial-symmetry votes of polarity "any" (sixteen NumPy
+  ``bincount`` passes over the edge pixels), bit for bit.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from numba import njit
 from heapseg import _jitnotice
 
 __all__ = ["box_mean", "band_pass", "candidates", "maxima", "refine_image", "collect", "close_pairs_keep",
-           "com_mask", "refine_com"]
+           "com_mask", "refine_com", "sym_votes"]
 
 _jitnotice.install()  # a cold cache (first run after install) says on stderr that it compiles
 
@@ -402,3 +404,79 @@ def refine_com(image, radius, coords, max_iterations, shift_thresh, mask_y, mask
         out[feat, 0] = cm_iy
         out[feat, 1] = cm_ix
         out[feat, 2] = mass
+
+
+@njit(cache=True, nogil=True)
+def sym_votes(gx, gy, mag, thr, sat_div, steps):
+    """The vote sums of ``ptv.locate``'s radial-symmetry map, flat ``(h * w,)`` float64, bit
+    for bit as the NumPy code of ``tests/reference/locate_reference.py`` (``_ref_sym_votes``).
+
+    Every edge pixel (``mag > thr``, raster order) votes at ``steps[t] * (gx, gy) / mag``
+    from itself for each step (float32, the products NumPy forms), splatted bilinearly with
+    weight ``min(1, mag / sat_div)``.  NumPy adds one ``bincount`` per step and corner to
+    the sums; here each corner's votes of a step are summed in pixel order in a scratch row
+    (a ``bincount``), and the four rows are added to the sums in corner order, bin by bin:
+    the same float64 additions in the same order.
+    """
+    h, w = mag.shape
+    n = 0
+    for i in range(h):
+        for j in range(w):
+            if mag[i, j] > thr:
+                n += 1
+    ys = np.empty(n, np.int64)
+    xs = np.empty(n, np.int64)
+    ux = np.empty(n, np.float32)
+    uy = np.empty(n, np.float32)
+    sat = np.empty(n, np.float32)
+    one = np.float32(1.0)
+    k = 0
+    for i in range(h):
+        for j in range(w):
+            m = mag[i, j]
+            if m > thr:
+                ys[k] = i
+                xs[k] = j
+                ux[k] = gx[i, j] / m
+                uy[k] = gy[i, j] / m
+                q = m / sat_div
+                sat[k] = one if q > one else q
+                k += 1
+    hw = h * w
+    acc = np.zeros(hw)
+    part = np.zeros((4, hw))  # corners (0, 0), (1, 0), (0, 1), (1, 1): NumPy's order
+    for t in range(steps.size):
+        c = steps[t]
+        for k in range(n):
+            px = np.float64(xs[k]) + np.float64(c * ux[k])
+            py = np.float64(ys[k]) + np.float64(c * uy[k])
+            if not (np.isfinite(px) and np.isfinite(py)):
+                continue  # (NumPy's integer cast of NaN lands outside the frame: no vote)
+            fx0 = np.floor(px)
+            fy0 = np.floor(py)
+            x0 = int(fx0)
+            y0 = int(fy0)
+            fx = px - fx0
+            fy = py - fy0
+            s = np.float64(sat[k])
+            in0 = 0 <= x0 < w
+            in1 = 0 <= x0 + 1 < w
+            if 0 <= y0 < h:
+                b = y0 * w + x0
+                if in0:
+                    part[0, b] += ((1 - fx) * (1 - fy)) * s
+                if in1:
+                    part[1, b + 1] += (fx * (1 - fy)) * s
+            if 0 <= y0 + 1 < h:
+                b = (y0 + 1) * w + x0
+                if in0:
+                    part[2, b] += ((1 - fx) * fy) * s
+                if in1:
+                    part[3, b + 1] += (fx * fy) * s
+        for j in range(hw):
+            a = acc[j]
+            for corner in range(4):
+                a += part[corner, j]
+                part[corner, j] = 0.0
+            acc[j] = a
+    return acc

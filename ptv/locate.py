@@ -437,27 +437,17 @@ def _sym_gradients(img, background, noise_size):
 
 def _sym_votes(gx, gy, mag, thr, radius_px):
     """The vote map of :func:`symmetry_map` from gradients, edge threshold ``thr`` (the
-    weights saturate at ``thr * _SYM_SAT / _SYM_GRAD_FRAC``)."""
+    weights saturate at ``thr * _SYM_SAT / _SYM_GRAD_FRAC``).
+
+    The votes are summed by :func:`ptv._kernels.sym_votes`, bit for bit the NumPy passes of
+    ``tests/reference/locate_reference.py`` (one ``bincount`` per vote radius, direction and
+    splat corner) at a fraction of their cost; the step lengths and thresholds are rounded
+    to float32 here as NumPy rounds a Python float beside the float32 gradients."""
     import cv2
 
     h, w = mag.shape
-    yy, xx = np.nonzero(mag > thr)
-    m = mag[yy, xx]
-    ux, uy = gx[yy, xx] / m, gy[yy, xx] / m
-    sat = np.minimum(1.0, m / (thr * (_SYM_SAT / _SYM_GRAD_FRAC)))
-    acc = np.zeros(h * w)
-    for s in _SYM_SCALES:
-        for sg in (1.0, -1.0):  # both ways along the gradient: no polarity
-            px = xx + sg * s * radius_px * ux
-            py = yy + sg * s * radius_px * uy
-            x0 = np.floor(px).astype(np.intp)
-            y0 = np.floor(py).astype(np.intp)
-            fx, fy = px - x0, py - y0
-            for dx, dy, wt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)),
-                               (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
-                xi, yi = x0 + dx, y0 + dy
-                ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
-                acc += np.bincount(yi[ok] * w + xi[ok], (wt * sat)[ok], minlength=h * w)
+    steps = np.array([sg * s * radius_px for s in _SYM_SCALES for sg in (1.0, -1.0)], np.float32)
+    acc = _kernels.sym_votes(gx, gy, mag, np.float32(thr), np.float32(thr * (_SYM_SAT / _SYM_GRAD_FRAC)), steps)
     return cv2.GaussianBlur(acc.reshape(h, w).astype(np.float32), (0, 0), _SYM_SIGMA * radius_px)
 
 

@@ -11,7 +11,7 @@ from heapseg.errors import InputError
 from heapseg.geometry import Surface
 from heapseg.ptv import _kernels as _peaks
 from heapseg.ptv.locate import LocateParams, _percentile_or, locate_array, locate_frame
-from reference.locate_reference import _ref_maxima, _reference_locate
+from reference.locate_reference import _ref_maxima, _ref_sym_votes, _reference_locate
 
 D = 10.0
 
@@ -179,6 +179,27 @@ def test_box_mean_is_opencv_blur():
         out = np.empty(u.shape, np.float32)
         _peaks.box_mean(u, k, out)
         assert np.array_equal(out, cv2.blur(u.astype(np.float32), (k, k), borderType=cv2.BORDER_REFLECT)), (k, h, w, dt)
+
+
+def test_symmetry_votes_are_numpys(heap_frame):
+    """polarity "any"'s vote map (ptv._kernels.sym_votes) equals the NumPy bincount passes of
+    the reference bit for bit: heap strips with and without a background, the frame's and
+    lower edge thresholds, other radii, noise in 8 and 16 bits, and a frame without edges."""
+    from heapseg.ptv.locate import _SYM_GRAD_FRAC, _sym_gradients, _sym_votes
+
+    img, _, strips, bg = heap_frame
+    rng = np.random.default_rng(6)
+    cases = [(img[r0:r1, c0:c1], None if b is None else b[r0:r1, c0:c1])
+             for r0, r1, c0, c1, _, _ in strips[:3] for b in (None, bg)]
+    cases += [((rng.random((90, 130)) * 255).astype(np.uint8), None),
+              ((rng.random((70, 110)) * 65535).astype(np.uint16), None), (np.zeros((40, 50), np.uint8), None)]
+    for sub, b in cases:
+        _, gx, gy, mag = _sym_gradients(sub, b, 1.0)
+        for q in (99.0, 50.0):
+            thr = max(_SYM_GRAD_FRAC * float(np.percentile(mag, q)), 1e-12)
+            for rad in (0.5 * D, 3.37):
+                assert np.array_equal(_sym_votes(gx, gy, mag, thr, rad), _ref_sym_votes(gx, gy, mag, thr, rad)), \
+                    (sub.shape, sub.dtype, b is None, q, rad)
 
 
 def test_threads_do_not_share_scratch(heap_frame):

@@ -16,7 +16,7 @@ import pandas as pd
 
 from heapseg.ptv.locate import FEATURE_COLUMNS, LocateParams
 
-__all__ = ["reference_locate", "ref_maxima"]
+__all__ = ["reference_locate", "ref_maxima", "_ref_sym_votes"]
 
 
 def _ref_threshold(samples, vmax: float, percentile: float) -> float:
@@ -262,3 +262,32 @@ def _ref_locate_strips(img, params, background, strips, mask):
 
 reference_locate = _reference_locate
 ref_maxima = _ref_maxima
+
+
+def _ref_sym_votes(gx, gy, mag, thr, radius_px):
+    """:func:`heapseg.ptv.locate._sym_votes` as NumPy: every edge pixel votes at 0.9 R and R
+    both ways along its gradient, splatted bilinearly (one ``bincount`` per radius, direction
+    and corner), then smoothed -- the oracle of :func:`heapseg.ptv._kernels.sym_votes`."""
+    import cv2
+
+    from heapseg.ptv.locate import _SYM_GRAD_FRAC, _SYM_SAT, _SYM_SCALES, _SYM_SIGMA
+
+    h, w = mag.shape
+    yy, xx = np.nonzero(mag > thr)
+    m = mag[yy, xx]
+    ux, uy = gx[yy, xx] / m, gy[yy, xx] / m
+    sat = np.minimum(1.0, m / (thr * (_SYM_SAT / _SYM_GRAD_FRAC)))
+    acc = np.zeros(h * w)
+    for s in _SYM_SCALES:
+        for sg in (1.0, -1.0):  # both ways along the gradient: no polarity
+            px = xx + sg * s * radius_px * ux
+            py = yy + sg * s * radius_px * uy
+            x0 = np.floor(px).astype(np.intp)
+            y0 = np.floor(py).astype(np.intp)
+            fx, fy = px - x0, py - y0
+            for dx, dy, wt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)),
+                               (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
+                xi, yi = x0 + dx, y0 + dy
+                ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+                acc += np.bincount(yi[ok] * w + xi[ok], (wt * sat)[ok], minlength=h * w)
+    return cv2.GaussianBlur(acc.reshape(h, w).astype(np.float32), (0, 0), _SYM_SIGMA * radius_px)
