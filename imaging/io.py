@@ -35,10 +35,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from heapseg.errors import HeapsegWarning, InputError
 from heapseg.io import decoder_reason, frame_kind, quiet_native_stderr, read_image
+from heapseg.progress import plain_bar
 
 __all__ = ["GreyImage", "read_grey", "as_grey", "iter_frames", "frame_kind", "VIDEO_SUFFIXES", "IMAGE_SUFFIXES",
            "LUMA_BGR"]
@@ -253,7 +253,7 @@ def read_grey(path, what: str = "image", progress: bool = True) -> GreyImage:
     frames = _iter_named(p, what)
     multi = p.is_dir() or p.suffix.lower() in VIDEO_SUFFIXES | {".tif", ".tiff"}
     if multi and progress:
-        frames = tqdm(frames, desc=f"averaging {p.name}", unit="frame", file=sys.stderr, disable=None, leave=False)
+        frames = plain_bar(frames, desc=f"averaging {p.name}", unit="frame", file=sys.stderr, disable=None, leave=False)
     total = None
     n = 0
     depth, full, channels, colour = 8, 255.0, 1, False

@@ -56,9 +56,9 @@ import time
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-from tqdm import tqdm
 
 from heapseg.errors import InputError
+from heapseg.progress import plain_bar
 
 __all__ = ["INSTALL_HINT", "DemParams", "DemRun", "binary_collision", "load_lammps", "lammps_available", "simulate"]
 
@@ -517,8 +517,8 @@ def simulate(p: DemParams, progress: bool = True) -> DemRun:
     chunk_frames = max(1, int(round(0.01 / p.frame_dt)))
     n_spin = int(round(p.spinup / p.frame_dt))
     n_film = int(round(p.seconds / p.frame_dt)) + 1
-    bar = tqdm(total=n_spin + n_film, desc="DEM", unit="frame", file=sys.stderr,
-               disable=None if progress else True)
+    bar = plain_bar(total=n_spin + n_film, desc="DEM", unit="frame", file=sys.stderr,
+                    disable=None if progress else True)
     k = 0
     while k < n_spin:
         nf = min(chunk_frames, n_spin - k)

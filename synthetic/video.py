@@ -63,11 +63,11 @@ from pathlib import Path
 from typing import Iterator
 
 import numpy as np
-from tqdm import tqdm
 
 from heapseg.errors import InputError, check_fraction, check_nonnegative, check_positive
 from heapseg.geometry import Surface
 from heapseg.io import atomic_path
+from heapseg.progress import plain_bar
 
 from .flow import FlowParams, FrameState, HeapFlow, normal_velocity, velocity
 from .render import RenderStyle, check_shape, render_frame
@@ -487,8 +487,8 @@ def write_trajectories(video: HeapVideo, path, *, start: int = 0, stop: int | No
     ok = False
     try:
         s0, s1 = video._range(start, stop)
-        for st in tqdm(video.states(s0, s1), total=s1 - s0, desc="trajectories", unit="frame",
-                       file=sys.stderr, disable=None if progress else True):
+        for st in plain_bar(video.states(s0, s1), total=s1 - s0, desc="trajectories", unit="frame",
+                            file=sys.stderr, disable=None if progress else True):
             writer.add(st)
         ok = True
     finally:
@@ -673,8 +673,8 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
     flow = HeapFlow(fp)
     while flow.frame < s0 + video.warmup:
         flow.step()
-    it = tqdm(range(s0, s1 - 1), desc="realised kinematics", unit="frame", file=sys.stderr,
-              disable=None if progress else True)
+    it = plain_bar(range(s0, s1 - 1), desc="realised kinematics", unit="frame", file=sys.stderr,
+                   disable=None if progress else True)
     for _ in it:
         acc.step(flow)
     return acc.result(s0, s1)

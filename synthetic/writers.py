@@ -20,10 +20,10 @@ from typing import Iterable
 import cv2
 import numpy as np
 import tifffile
-from tqdm import tqdm
 
 from heapseg.errors import InputError
 from heapseg.io import atomic_path
+from heapseg.progress import plain_bar
 
 from .video import TrajectoryWriter
 
@@ -102,8 +102,8 @@ def _write_all(frames, tmp: Path, fmt: str, fps: float, total, name: str, progre
     first = None
     n = 0
     try:
-        for img in tqdm(frames, total=total, desc=f"writing {name}", unit="frame",
-                        file=sys.stderr, disable=None if progress else True):
+        for img in plain_bar(frames, total=total, desc=f"writing {name}", unit="frame",
+                             file=sys.stderr, disable=None if progress else True):
             img = _check_frame(img, first)
             first = img if first is None else first
             sink.write(img)

@@ -22,10 +22,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from heapseg.errors import HeapsegWarning, InputError
 from heapseg.frames import open_video
+from heapseg.progress import plain_bar
 from heapseg.ptv.locate import LocateParams, locate_array
 from heapseg.ptv.parallel.plan import Segment
 from heapseg.ptv.parallel.staging import _claim, _done, _staging, _write_atomic
@@ -270,11 +270,7 @@ def run_segments(video, video_path, frames, tracker, params, segments: list[Segm
     todo = [s for s in segments if _done(folder, s.k) is None]
     if len(todo) < len(segments):  # a run after a crash or kill -9 says so
         print(f"resuming: {len(segments) - len(todo)} of {len(segments)} segments done", file=sys.stderr, flush=True)
-    mi, tqdm.monitor_interval = tqdm.monitor_interval, 0
-    try:
-        bar = tqdm(total=len(video), desc="tracking", unit="frame", file=sys.stderr, disable=None if progress else True)
-    finally:
-        tqdm.monitor_interval = mi
+    bar = plain_bar(total=len(video), desc="tracking", unit="frame", file=sys.stderr, disable=None if progress else True)
     bar.update(sum(s.hi - s.lo for s in segments) - sum(s.hi - s.lo for s in todo))
     jobs = [_Job(str(video_path), frames, s, params, setup, background, classifier, c0, label_every, str(folder))
             for s in todo]
