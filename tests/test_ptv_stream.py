@@ -172,3 +172,21 @@ def test_start_method_is_fork_only_without_other_threads():
     assert start_method("spawn") == "spawn"
     with pytest.raises(InputError, match="start_method"):
         start_method("teleport")
+
+
+def test_progress_bars_leave_no_thread_so_workers_fork(tmp_path):
+    """A progress bar, shown or not (a video written, a still averaged), starts no tqdm monitor
+    thread: with it alive every later locate_stream of the process would spawn its workers."""
+    import multiprocessing as mp
+
+    from heapseg.progress import plain_bar, progress_bar
+    from heapseg.ptv.parallel.stream import choose_start_method
+    from heapseg.synthetic.writers import write_frames
+
+    write_frames([np.zeros((20, 30), np.uint8)] * 3, tmp_path / "v.tif", "tiff", progress=False)
+    for bar in (plain_bar(total=3, disable=True), plain_bar(total=3, disable=None),
+                progress_bar(3, "x", progress=False)):
+        bar.close()
+    assert "tqdm_monitor" not in {t.name for t in threading.enumerate()}
+    if "fork" in mp.get_all_start_methods():
+        assert choose_start_method() == "fork"
