@@ -6,11 +6,13 @@ The hard videos of the tests (``tests/hardvideos.py``: 8 px beads ±10 %, camera
 blur, steel against ceramic under oblique light ``steel-oblique-ceramic``, S_D = 1.6 px,
 D = 0.05 px²/frame, fluctuation velocity with memory τ = 10 and 25 frames) filmed for
 ``--frames`` frames after 150 frames of start-up, tracked by ``heapseg.ptv.track`` with the
-look's pure reference images and without references.  Truths from the exact trajectories
-written in the same pass, by the tests' plain code (``tests/plain_truth.py``, never heapseg's
-estimators): S_D the plain fit of ``plain_sd``; D the slope of the exact non-affine path
-between its two longest lags, or, with ``--relax off`` (no overlap relaxation: the AR(1) walk
-alone), the generator's parameter, which is then the exact long-time D.  Prints the errors and whether the 95 % interval covers the truth;
+look's pure reference images and without references.  Truths: with the
+overlap relaxation, from the exact trajectories written in the same pass, by the tests' plain
+code (``tests/plain_truth.py``, never heapseg's estimators): S_D the plain fit of ``plain_sd``,
+D the slope of the exact non-affine path between its two longest lags; without it (``--relax
+off``: the AR(1) walk alone) the generator's parameters, which are then the exact drift and
+long-time D.  A second S_D column re-fits the same tracks with the generator's kinematics,
+which splits S_D's error into the tracked shear rate's share and the rest.  Prints the errors and whether the 95 % interval covers the truth;
 a measurement, not a test.
 """
 
@@ -73,14 +75,24 @@ def one(tau: float, frames: int, tmp: Path, relax: bool = True) -> list:
                         params=TrackParams(hv.D_PX, polarity="both"), progress=False, **kw)
             tracks = pd.read_parquet(out / ("refs" if refs else "norefs") / "tracks.parquet")
             r = measure_segregation(tracks, kin, n_boot=200)
-        sd_true = plain_sd(tj, {"delta": tr["delta_px"], "k": tr["k"], "us_inlet": tr["us_inlet_px_per_frame"],
-                                      "us_slope": tr["us_slope_px_per_frame_per_px"], "L": tr["L_px"],
-                                      "L_view": kin.summary["surface_L"]})[0]
+            # the same tracks with the generator's kinematics in place of the tracked ones: S_D's
+            # error split into the shear rate's (gamma_dot of eq. 3.3) and the rest
+            exact_kin = dict(kin.summary, delta=tr["delta_px"], k=tr["k"], us_inlet=tr["us_inlet_px_per_frame"],
+                             us_slope=tr["us_slope_px_per_frame_per_px"])
+            r_ek = measure_segregation(tracks, exact_kin, n_boot=0, warn=False)
+        if relax:   # the one-frame w_i - w of the exact paths (the relaxation answers the drift: no parameter)
+            sd_true = plain_sd(tj, {"delta": tr["delta_px"], "k": tr["k"], "us_inlet": tr["us_inlet_px_per_frame"],
+                                    "us_slope": tr["us_slope_px_per_frame_per_px"], "L": tr["L_px"],
+                                    "L_view": kin.summary["surface_L"]})[0]
+        else:       # no relaxation: the imposed drift S_D gamma_dot (1 - c_i) of eq. 3.3, exactly
+            sd_true = hv.SD
         lo, hi = r.sd_ci
         warned = [str(w.message).split(":")[0] for w in log if "S_D" in str(w.message) or "D not" in str(w.message)]
         rows.append([f"τ = {tau:g}" + ("" if relax else ", no relaxation"), "references" if refs else "none", frames,
                      f"{kin.D / D_true - 1:+.1%}", "yes" if kin.summary["D_plateau"] else "no",
-                     f"{r.sd / sd_true - 1:+.1%}", f"[{lo / sd_true:.2f}, {hi / sd_true:.2f}]",
+                     f"{r.sd / sd_true - 1:+.1%}", f"{r_ek.sd / sd_true - 1:+.1%}",
+                     f"{kin.summary['us_inlet'] / tr['us_inlet_px_per_frame'] - 1:+.1%}",
+                     f"[{lo / sd_true:.2f}, {hi / sd_true:.2f}]",
                      "yes" if lo <= sd_true <= hi else "no", "; ".join(sorted(set(warned))) or "—",
                      f"{time.perf_counter() - t0:.0f}"])
         print(" | ".join(str(c) for c in rows[-1]), file=sys.stderr)
@@ -101,11 +113,13 @@ def main(argv=None) -> int:
             for tau in args.tau:
                 rows += one(tau, args.frames, Path(d) / str(relax), relax)
     rep = Report("rendered_truth.py", "D and S_D from rendered videos with velocity memory",
-                 note=f"{LOOK}, 8 px beads ±10 %, S_D 1.6 px, D 0.05 px²/frame (parameter); truths from the exact "
-                      "trajectories by tests/plain_truth.py (S_D: plain_sd; D: the slope "
-                      "between the exact path's two longest lags with the overlap relaxation, the generator's "
-                      "parameter, exact, without it).")
-    rep.table(["video", "labels", "frames", "D error", "D converged", "S_D error", "95 % interval / truth",
+                 note=f"{LOOK}, 8 px beads ±10 %, S_D 1.6 px, D 0.05 px²/frame (parameter). Truths: without "
+                      "the overlap relaxation the parameters, exact (the imposed drift, the AR(1) walk's D); with "
+                      "it, from the exact trajectories by tests/plain_truth.py (S_D: plain_sd; D: the slope "
+                      "between the exact path's two longest lags). 'exact γ̇': the same tracks and labels with "
+                      "the generator's δ, k and u_s in place of the tracked ones; u_s error: the tracked u_s(0).")
+    rep.table(["video", "labels", "frames", "D error", "D converged", "S_D error", "S_D error, exact γ̇",
+               "u_s error", "95 % interval / truth",
                "covers", "warnings", "track + S_D (s)"], rows)
     print(rep.render())
     rep.write(args.markdown)

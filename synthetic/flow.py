@@ -25,7 +25,8 @@ in a dense sheared layer (physics.md, "How real grains move").  ``tau = 0`` is
 a fresh random step every frame, ``dz = sqrt(2 D dt) N(0, 1)``.  And the segregation velocity of eq. 3.3,
 ``w_s = +S_D gamma (1 - c_l)`` for light and ``-S_D gamma c_l`` for heavy
 particles (``gamma = k u/delta``, ``c_l`` the local light fraction counted from
-the flowing particles on a coarse ``(xs, zs)`` grid).  Positions are advanced
+the other flowing particles of the particle's cell on a coarse ``(xs, zs)`` grid;
+counting the particle itself imposed S_D (1 - 1/n) in a cell of n, 8-13 % low).  Positions are advanced
 once per frame with the velocity at the start of the frame (forward Euler,
 ``dt = 1`` frame), so the displacement between consecutive frames *is* the
 kinematics evaluated at the earlier position.
@@ -428,6 +429,22 @@ class HeapFlow:
         frac = np.where(n_all > 0, n_l / np.maximum(n_all, 1), p.c_light)
         return frac[self.grid_cells(xs, zs)[0]]
 
+    def light_fraction_of_others(self, surf: Surface | None = None) -> np.ndarray:
+        """Light fraction of the *other* flowing particles in each flowing particle's grid cell.
+
+        The fraction that sets the particle's segregation velocity (eq. 3.3): counting the
+        particle itself would raise a light particle's c_l by (1 - c_l)/n in a cell of n and
+        impose S_D (1 - 1/n) rather than S_D.  A particle alone in its cell takes the inlet
+        fraction.
+        """
+        p = self.p
+        surf = surf or p.surface_at(self.frame)
+        c, ncell = self.grid_cells(*surf.to_surface(self.f_x, self.f_y))
+        lt = self.f_light.astype(float)
+        m = np.bincount(c, minlength=ncell)[c] - 1
+        ml = np.bincount(c, weights=lt, minlength=ncell)[c] - lt
+        return np.where(m > 0, ml / np.maximum(m, 1), p.c_light)
+
     def displacement(self, surf: Surface, rng=None):
         """Lab-frame displacement of every flowing particle over one frame.
 
@@ -454,7 +471,7 @@ class HeapFlow:
                 ut = self.walk_scale * self.f_vt
         if p.sd > 0:
             gamma = p.k / p.delta * u                      # shear rate, gamma = du/dz = (k/delta) u
-            cl = self.local_light_fraction(xs, zs, surf)
+            cl = self.light_fraction_of_others(surf)
             seg = np.where(self.f_light, p.sd * gamma * (1.0 - cl), -p.sd * gamma * cl)   # eq. 3.3
         t, n = surf.tangent, surf.normal
         dn = wn + dif + seg

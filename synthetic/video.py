@@ -518,7 +518,7 @@ class _Realised:
         surf = fp.surface_at(flow.frame)
         ids0, x0, y0, light0 = flow.f_ids.copy(), flow.f_x.copy(), flow.f_y.copy(), flow.f_light.copy()
         xs0, zs0 = surf.to_surface(x0, y0)
-        c0 = flow.local_light_fraction(xs0, zs0, surf)
+        c_imp = flow.light_fraction_of_others(surf)   # the fraction HeapFlow's drift uses
         if self.cum.size <= flow._next_id + 1000:
             self.cum = np.concatenate([self.cum, np.zeros(self.cum.size + flow._next_id)])
             self.cum_p = np.concatenate([self.cum_p, np.zeros(self.cum_p.size + flow._next_id)])
@@ -541,11 +541,11 @@ class _Realised:
         drift = np.zeros_like(na)
         if fp.sd > 0:
             g_k = fp.k / fp.delta * uk
-            drift = np.where(light0[i0], fp.sd * g_k * (1.0 - c0[i0]), -fp.sd * g_k * c0[i0])
+            drift = np.where(light0[i0], fp.sd * g_k * (1.0 - c_imp[i0]), -fp.sd * g_k * c_imp[i0])
         self.cum_p[ids0[i0]] += na - drift
         self.u_sum[0] += ut[inside].sum()
         self.u_sum[1] += uk[inside].sum()
-        self._segregation(flow, xs, zs, na, uk, light0[i0], c0[i0])
+        self._segregation(flow, xs, zs, na, uk, light0[i0], c_imp[i0])
         ids1 = flow.f_ids
         xs1, zs1 = fp.surface_at(flow.frame).to_surface(flow.f_x, flow.f_y)
         self.ring.append((ids1.copy(), self.cum[ids1].copy(), zs1, xs1, self.cum_p[ids1].copy()))
@@ -556,7 +556,9 @@ class _Realised:
     def _segregation(self, flow, xs, zs, na, uk, lt, c0) -> None:
         """w_s,i = w_i - w against gamma (1 - c_i) (eq. 3.3): the mixture's mean non-affine
         velocity of each grid cell in this frame (the cells on which c_light is counted)
-        subtracted, whole grid cells only, without the top and the bottom row of cells."""
+        subtracted, whole grid cells only, without the top and the bottom row of cells.
+        ``c0``: the light fraction of the particle's cell without it, as HeapFlow imposes the
+        drift (the cell's drifts then sum to zero, so w holds no drift of its own)."""
         fp = self.fp
         gamma = fp.k / fp.delta * uk
         cell, ncell = flow.grid_cells(xs, zs)
@@ -658,7 +660,7 @@ def realised_kinematics(video: HeapVideo, start: int = 0, stop: int | None = Non
     * ``S_D_light_px``, ``S_D_heavy_px``: slopes through the origin of the
       per-frame species velocity relative to the mixture, ``w_i - w`` (the
       mean non-affine normal velocity of each grid cell in that frame subtracted),
-      against ``gamma (1 - c_i)`` (``c_i`` counted on the generator's grid),
+      against ``gamma (1 - c_i)`` (``c_i`` and ``w`` counted on the generator's grid, without the particle itself),
       eq. 3.3; the top diameter of the layer, held at ``z_top``, is excluded;
     * ``u_ratio``: mean measured streamwise displacement over the mean of eq. 3.1.
     """

@@ -160,7 +160,8 @@ def _segregation_slopes(v, start, stop, z_exclude_top):
     """Fit non-affine normal velocity against gamma (1 - c_i) through 0, per species.
 
     c_light is counted here from the flowing particles of each frame on our own
-    grid (100 px x delta/8), independent of the generator's estimate.
+    grid (100 px x delta/8), independent of the generator's estimate, without the
+    particle itself (its own species would bias c_i towards it by (1 - c_i)/n).
     """
     fp = v.flow_params
     nz = 8
@@ -173,7 +174,8 @@ def _segregation_slopes(v, start, stop, z_exclude_top):
             return np.clip((a // 100).astype(int), 0, 20) * nz + np.clip((-b / fp.delta * nz).astype(int), 0, nz - 1)
         cnt = np.bincount(cell(prev.xs[fl], prev.zs[fl]), minlength=21 * nz)
         cl = np.bincount(cell(prev.xs[fl], prev.zs[fl]), weights=prev.light[fl], minlength=21 * nz)
-        c = (cl / np.maximum(cnt, 1))[cell(xs, zs)]
+        me, lt = cell(xs, zs), prev.light[i0].astype(float)
+        c = np.where(cnt[me] > 1, (cl[me] - lt) / np.maximum(cnt[me] - 1, 1), 0.5)   # the others' fraction
         gamma = fp.k / fp.delta * velocity(fp, xs, zs)              # gamma = du/dz = (k/delta) u
         ws = wn - normal_velocity(fp, zs) - fp.rise_normal
         keep = (xs > 0) & (xs < 0.7 * fp.L) & (zs < fp.z_top - z_exclude_top)
@@ -427,13 +429,15 @@ def test_path_d_is_the_imposed_d_without_relaxation_and_caged_with_it():
     import hardvideos as hv
 
     v = hv.make_video(25.0)          # tau = 25 frames, D = 0.05, the rendered hard video's flow
-    free = realised_kinematics(dataclasses.replace(v, relax=False), hv.N0, hv.N1, lag=160)
-    # measured 0.0466: the AR(1) slope at 80-160 frames is 1 - e^-3.2 = 96 % of D, and the
+    # one realisation scatters by 9 % (seeds 0-5: 0.043-0.055), so the mean of four seeds
+    # (measured 0.0513): the AR(1) slope at 80-160 frames is 1 - e^-3.2 = 96 % of D, and the
     # reflecting top and the depositing bottom trim the longest excursions
-    assert free["D_path_px2_per_frame"] == pytest.approx(0.05, rel=0.10)
+    free = np.mean([realised_kinematics(dataclasses.replace(v, relax=False, seed=s), hv.N0, hv.N1,
+                                        lag=160)["D_path_px2_per_frame"] for s in (1, 2, 3, 4)])
+    assert free == pytest.approx(0.05, rel=0.10)
     caged = realised_kinematics(v, hv.N0, hv.N1, lag=160)
-    # measured 0.0339, -27 %
-    assert caged["D_path_px2_per_frame"] < 0.85 * free["D_path_px2_per_frame"]
+    # measured 0.0302, -41 % of the free walks' mean
+    assert caged["D_path_px2_per_frame"] < 0.85 * free
 
 
 def test_relaxed_video_realises_imposed_d_and_sd():
