@@ -871,6 +871,13 @@ def measure_segregation(tracks: pd.DataFrame, kin, *, dt: float = 1.0,
             half = 50.0 * (sd_ci[1] - sd_ci[0]) / abs(est[2])
             msg = (f"S_D poorly determined: {est[2]:.3g} with {conf:.0%} interval {shown} "
                    f"(±{half:.0f} %) from {D.T} tracks; a longer video narrows it (see docs/segregation.md)")
+    no_refs = _labels_without_references(kin)
+    if no_refs and np.any(used):
+        note = (f"labels without references ({no_refs}): the {conf:.0%} interval holds the tracks' "
+                "sampling only, not the labels' errors, which pull S_D towards zero (-3 to -40 % on "
+                "rendered videos, docs/segregation.md); give pure heavy/light reference images "
+                "(--heavy-ref/--light-ref)")
+        msg = f"{msg}; {note}" if msg else f"S_D {est[2]:.3g}: {note}"
     if msg and warn:
         warnings.warn(msg, SegregationWarning, stacklevel=2)
     return SegregationResult(
@@ -886,6 +893,13 @@ def measure_segregation(tracks: pd.DataFrame, kin, *, dt: float = 1.0,
         label_error=label_error, drift=plan["mode"], lag=plan["lag"], precise=precise,
         by_depth=_depth_table(D, est, lo, hi, used), D_source=plan["D_source"])
 
+
+
+def _labels_without_references(kin) -> str | None:
+    """The kind of the species labels when they came without reference images, else None."""
+    sm = kin.get("species_model") if hasattr(kin, "get") else None
+    kind = sm.get("kind") if isinstance(sm, dict) else None
+    return kind if kind in ("threshold", "unsupervised") else None
 
 
 def _depth_table(D: _Design, est, lo, hi, used) -> pd.DataFrame:

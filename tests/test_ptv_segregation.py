@@ -128,6 +128,20 @@ def test_recovers_sd_and_signs(segregating):
     assert rb.sd == pytest.approx(r.sd, rel=0.05)
 
 
+def test_labels_without_references_are_said_to_be_outside_the_interval(segregating):
+    """Threshold or unsupervised labels: the interval holds the sampling error only (rendered
+    videos read S_D -3 to -40 % low without references, the interval covering 1 in 4), so the
+    result says so; with references, or with no record of the labels, it does not."""
+    df, kin = segregating
+    for kind in ("threshold", "unsupervised"):
+        with pytest.warns(SegregationWarning, match=r"labels without references \(" + kind):
+            r = measure_segregation(df, {**kin, "species_model": {"kind": kind}}, n_boot=50)
+        assert "--heavy-ref/--light-ref" in r.warning and r.significant
+    for sm in ({"kind": "references"}, None):
+        r = measure_segregation(df, {**kin, "species_model": sm}, n_boot=50, warn=False)
+        assert r.warning is None
+
+
 def test_no_segregation_interval_contains_zero():
     df, kin = simulate_tracks(3000, sd=0.0, seed=2)
     with pytest.warns(SegregationWarning, match="not significant"):
