@@ -29,69 +29,91 @@ class GeometryWarning(HeapsegWarning):
 
 
 
-def surface_level(acc: "FieldAccumulator") -> dict:
+def _top_edge(hs: np.ndarray, zc: np.ndarray, d: float, top: int | None = None):
+    """``(edge, i)``: the top layer's upper half-height and its peak's index in the smoothed
+    detection-height histogram ``hs`` (bin centres ``zc``), or None.
+
+    The main body is walked up from the maximum while above a tenth of it (features above
+    the surface, e.g. dark gaps between the top beads, are separated from it by such a gap);
+    ``top`` caps the walk.  The top layer's peak is the largest value within 1.5 d below the
+    body's top, and the edge is where the density falls to half that peak above it."""
+    step = zc[1] - zc[0]
+    last = hs.size - 1 if top is None else min(int(top), hs.size - 1)
+    m = int(np.argmax(hs[:last + 1]))
+    e = m
+    while e + 1 <= last and hs[e + 1] >= 0.1 * hs[m]:
+        e += 1
+    lo = max(0, e - int(round(1.5 * d / step)))
+    i = lo + int(np.argmax(hs[lo:e + 1]))
+    half = 0.5 * hs[i]
+    j = i
+    while j + 1 < hs.size and hs[j + 1] >= half:
+        j += 1
+    if j + 1 >= hs.size or hs[i] <= 0:
+        return None
+    return float(zc[j] + (hs[j] - half) / max(hs[j] - hs[j + 1], 1e-30) * step), i
+
+
+def surface_level(acc: "FieldAccumulator", max_gap: float = 0.5) -> dict:
     """Where z = 0 is, from the tracked grains themselves.
 
     The paper's z = 0 is the free surface, the top of the top layer of grains.  The
     centres of the top layer sit half a diameter below it; the detected ones are moved by
     the species' centroid offset under oblique light (a steel highlight pulls the
-    intensity centroid towards the light, matte beads shift less).  Per species, the
-    histogram of detected heights ``zs`` (first three quarters of the streamwise range,
-    0.05 d bins, lightly smoothed by [1, 2, 1]): its main body (walked up from the maximum
-    while above a tenth of it), the top layer's peak (the largest value within 1.5 d below
-    the body's top) and the height where the density falls to half that peak above it --
-    the top-layer centres (location noise sigma puts it ~1.2 sigma high).  The species'
-    offset is ``edge + d/2`` (zero when its detected top layer sits where it should).  Both species' top layers lie at the same height, so this calibrates each
-    species' centroid offset normal to the surface on the flowing layer itself.
+    intensity centroid towards the light, matte beads shift less).  The histogram of
+    detected heights ``zs`` (first three quarters of the streamwise range, 0.05 d bins,
+    lightly smoothed by [1, 2, 1]) of both species together gives the top layer
+    (:func:`_top_edge`: the top-layer centres' upper half-height; location noise sigma puts
+    it ~1.2 sigma high).  Each species' own histogram, cut half a diameter above that edge
+    (what lies above is not a bead), gives its edge the same way and its offset
+    ``edge + d/2`` (zero when its detected top layer sits where it should).  The offset is
+    the mean of the species' offsets weighted by their detections in the top layer (the
+    diameter under the common edge).  A species whose offset lies ``max_gap`` diameters or
+    more from that of the species most common in the top layer does not reach the surface
+    (a segregated top is nearly all light; its "top layer" is the next one down, a diameter
+    lower, where lighting moves centroids by a fraction of one), so it is left out.
 
     Parameters
     ----------
     acc : FieldAccumulator
         With its histogram of detected heights filled.
+    max_gap : float
+        Largest distance, in diameters, of a species' offset from the top layer's main
+        species' for it to count.
 
     Returns
     -------
     dict
-        ``{"offset": count-weighted mean offset, "by_species": {code: offset}, "counts":
-        {code: n}}`` in the length unit of the tracks (offsets NaN without data).
+        ``{"offset": weighted mean offset, "by_species": {code: offset}, "counts": {code:
+        n in the top layer}}`` in the length unit of the tracks (offsets NaN without data).
     """
     d = acc.d
     zc = 0.5 * (acc.he[:-1] + acc.he[1:])
-    step = zc[1] - zc[0]
+    nan = {"offset": float("nan"), "by_species": {}, "counts": {}}
+    smooth = [np.convolve(acc.h[c], [0.25, 0.5, 0.25], mode="same") for c in (0, 1)]
+    both = [c for c in (0, 1) if float(acc.h[c].sum()) >= 200]
+    if not both:
+        return nan
+    common = _top_edge(sum(smooth[c] for c in both), zc, d)
+    if common is None:
+        return nan
+    top = int(np.searchsorted(zc, common[0] + 0.5 * d))
+    band = (zc > common[0] - d) & (zc <= common[0])
     out, cnt = {}, {}
-    for c in (0, 1):
-        h = acc.h[c]
-        n = float(h.sum())
-        if n < 200:
-            continue
-        hs = np.convolve(h, [0.25, 0.5, 0.25], mode="same")
-        m = int(np.argmax(hs))
-        # the main body of the distribution, walked up from its maximum until it falls below
-        # a tenth (spurious features above the surface, e.g. dark gaps between the top
-        # beads, are separated from it by such a gap)
-        e = m
-        while e + 1 < hs.size and hs[e + 1] >= 0.1 * hs[m]:
-            e += 1
-        # the top layer: the largest value within 1.5 d below that top; its upper half-height
-        lo = max(0, e - int(round(1.5 * d / step)))
-        i = lo + int(np.argmax(hs[lo:e + 1]))
-        half = 0.5 * hs[i]
-        j = i
-        while j + 1 < hs.size and hs[j + 1] >= half:
-            j += 1
-        if j + 1 >= hs.size:
-            continue
-        edge = zc[j] + (hs[j] - half) / max(hs[j] - hs[j + 1], 1e-30) * step
-        out[c] = float(edge + 0.5 * d)
-        cnt[c] = n
+    for c in both:
+        got = _top_edge(smooth[c], zc, d, top=top)
+        if got is not None:
+            out[c], cnt[c] = got[0] + 0.5 * d, float(acc.h[c][band].sum())
+    if not out or sum(cnt.values()) <= 0:
+        return nan
+    top_species = max(out, key=lambda c: cnt[c])
+    keep = {c for c in out if abs(out[c] - out[top_species]) < max_gap * d}
+    w = sum(cnt[c] for c in keep)
+    mean = sum(out[c] * cnt[c] for c in keep) / w
     names = {v: k for k, v in acc._species.items()}
-    if not out:
-        return {"offset": float("nan"), "by_species": {}, "counts": {}}
-    tot = sum(cnt.values())
-    mean = sum(out[c] * cnt[c] for c in out) / tot
     return {"offset": float(mean), "by_species": {str(names.get(c, c)): v for c, v in out.items()},
-            "counts": {str(names.get(c, c)): int(v) for c, v in cnt.items()}}
-
+            "counts": {str(names.get(c, c)): int(v) for c, v in cnt.items()},
+            "used": sorted(str(names.get(c, c)) for c in keep)}
 
 
 @dataclass(frozen=True)

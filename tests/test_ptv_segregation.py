@@ -437,9 +437,12 @@ def test_tracked_synthetic_video_end_to_end(tmp_path):
                 bed="none", progress=False)
     track(tmp_path / "video.avi", d, tmp_path / "trk", surface=video.surface_at(n0).points,
           params=TrackParams(d, polarity="both"), progress=False)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", SegregationWarning)
+    with warnings.catch_warnings(record=True) as log:
+        warnings.simplefilter("always", SegregationWarning)
         r = run_segregation(tmp_path / "trk", density_ratio=3.04, diameter=d, n_boot=200)
+    # significant and precise: the one warning is that the labels came without references
+    said = [str(w.message) for w in log if issubclass(w.category, SegregationWarning)]
+    assert len(said) == 1 and said[0].startswith(f"S_D {r.sd:.3g}: labels without references (threshold)")
     from plain_truth import plain_sd
 
     tr = video.truth()
