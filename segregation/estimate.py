@@ -573,15 +573,19 @@ def _per_species(D: _Design, rs, qs, vals):
     c = np.bincount(e_b, cnt * (1 - qs) ** 2, minlength=B)
     n = np.stack([np.bincount(e_b, cnt * qs, minlength=B), np.bincount(e_b, cnt * (1 - qs), minlength=B)], 1)
     out = []
+    det = a * c - bb * bb
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # the samples' worth of each species' deconvolved mean: its variance is sigma^2 c/det
+        # (light) and sigma^2 a/det (heavy), against sigma^2/n for sure labels
+        n_eff = np.where((bb > 0)[:, None], np.stack([det / c, det / a], 1), n)
     for v in vals:
         m = np.stack([np.bincount(e_b, rs * v * qs, minlength=B),
                       np.bincount(e_b, rs * v * (1 - qs), minlength=B)], 1)
         with np.errstate(invalid="ignore", divide="ignore"):
             hard = m / n
-            det = a * c - bb * bb
             dec = np.stack([(c * m[:, 0] - bb * m[:, 1]) / det, (a * m[:, 1] - bb * m[:, 0]) / det], 1)
         out.append(np.where((bb > 0)[:, None], dec, hard))
-    return n, out
+    return n, out, n_eff
 
 
 def _evaluate(D: _Design, r, soft, efficiency, c_feed, shear) -> dict:
@@ -592,7 +596,7 @@ def _evaluate(D: _Design, r, soft, efficiency, c_feed, shear) -> dict:
     qs, qd = _bin_q(D, r, soft)
     rs = r[D.e_t]
     B, e_b, E = D.B, D.e_b, D.E
-    n, (wm, m2, ui_b) = _per_species(D, rs, qs, [E[1], E[2], E[4]])
+    n, (wm, m2, ui_b), n_eff = _per_species(D, rs, qs, [E[1], E[2], E[4]])
     n_all = np.bincount(e_b, rs * E[0], minlength=B)
     sg = np.bincount(e_b, rs * E[3], minlength=B)
     su = np.bincount(e_b, rs * E[4], minlength=B)
@@ -633,7 +637,7 @@ def _evaluate(D: _Design, r, soft, efficiency, c_feed, shear) -> dict:
             ws = ws + np.stack([(1 - cl) * fick, -cl * fick], axis=1)
         c_i = np.stack([cl, 1 - cl], axis=1)
         X = gb[:, None] * (1 - c_i)
-    return dict(n=n, cl=cl, wm=wm, var=var, w_mix=w_mix, gb=gb, ws=ws, c_i=c_i, X=X, p=p,
+    return dict(n=n, n_eff=n_eff, cl=cl, wm=wm, var=var, w_mix=w_mix, gb=gb, ws=ws, c_i=c_i, X=X, p=p,
                 u=su / n_all, ui=ui_b, fick=fick)
 
 
@@ -660,8 +664,10 @@ def _fick_term(D: _Design, r, qt, nd) -> np.ndarray:
 def _used_and_weights(full, nzb, min_count, c_min, skip_top):
     """Bins used per species (enough of both species, c_min < c_i < 1 - c_min, X > 0, below
     the top ``skip_top`` rows) and their fixed weights: the inverse variance of
-    w_s,i = c_j (w_i - w_j)."""
+    w_s,i = c_j (w_i - w_j), the species means counted at their samples' worth ``n_eff``
+    (the deconvolved means of uncertain labels are worth fewer samples than they hold)."""
     n = full["n"]
+    n_w = full.get("n_eff", n)
     B = len(n)
     used = ((n >= min_count).all(axis=1)[:, None] & (full["c_i"] > c_min) & (full["c_i"] < 1 - c_min)
             & (full["X"] > 0))
@@ -669,7 +675,7 @@ def _used_and_weights(full, nzb, min_count, c_min, skip_top):
     if skip_top > 0:
         used &= (np.arange(B) % nzb < nzb - int(skip_top))[:, None]
     with np.errstate(invalid="ignore", divide="ignore"):
-        v_diff = full["var"][:, 0] / n[:, 0] + full["var"][:, 1] / n[:, 1]
+        v_diff = full["var"][:, 0] / n_w[:, 0] + full["var"][:, 1] / n_w[:, 1]
         se_ws = full["c_i"][:, ::-1] * np.sqrt(v_diff)[:, None]
         wt = np.where(used, 1.0 / np.maximum(se_ws, 1e-300) ** 2, 0.0)
     return used, se_ws, np.nan_to_num(wt)
@@ -848,9 +854,18 @@ def measure_segregation(tracks: pd.DataFrame, kin, *, dt: float = 1.0,
     full = evaluate(np.ones(D.T), soft=False)
     used, se_ws, wt = _used_and_weights(full, D.nzb, min_count, c_min, skip_top)
     est = _fits(full, wt, D.nzb)
-    est_soft = _fits(evaluate(np.ones(D.T), soft=True), wt, D.nzb) if soft_any else est
-    lo, hi = bootstrap_interval(lambda r, soft: _fits(evaluate(r, soft=soft), wt, D.nzb), D.T, n_boot, conf,
-                                seed, soft_any)
+    wt_soft = wt
+    if soft_any:
+        # the label-probability estimator on the same bins, weighted by its own variances: with
+        # the hard labels' weights, bins where one species is rare and its deconvolved mean
+        # poorly known outweigh the rest and its replicates scatter without bound
+        full_soft = evaluate(np.ones(D.T), soft=True)
+        wt_soft = np.where(used, _used_and_weights(full_soft, D.nzb, min_count, c_min, skip_top)[2], 0.0)
+        est_soft = _fits(full_soft, wt_soft, D.nzb)
+    else:
+        est_soft = est
+    lo, hi = bootstrap_interval(lambda r, soft: _fits(evaluate(r, soft=soft), wt_soft if soft else wt, D.nzb),
+                                D.T, n_boot, conf, seed, soft_any)
     lab_ok = np.isfinite(D.q_t)
     label_error = float(np.mean(np.minimum(D.q_t[lab_ok], 1 - D.q_t[lab_ok]))) if lab_ok.any() else 0.0
     sd_ci = (float(lo[2]), float(hi[2]))

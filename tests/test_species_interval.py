@@ -86,3 +86,35 @@ def test_hard_labels_give_the_estimator_of_hard_labels():
     b = measure_segregation(df.assign(p_light=np.where(df["species"] == "light", 1.0, 0.0)), kin,
                             n_boot=20, warn=False, c_feed=0.5)
     assert a.sd == b.sd and a.sd_ci == b.sd_ci
+
+
+def test_mostly_sure_labels_with_an_unsure_few_keep_the_interval_bounded():
+    """Labels as a reference classifier gives them on a real video: most tracks sure, 30 %
+    unsure (confidence 0.55-0.9, wrong with probability 1 - confidence), on the exact walks of
+    ``exact_walks`` with strong segregation (S_D = 2 px: downstream bins are all light).  Where
+    one species is rare its deconvolved mean is worth few samples; weighted as if its labels
+    were sure, those bins made the label-probability estimator's replicates scatter without
+    bound (here the interval reached down to 0.73 px around 1.9; on a tracked DEM video
+    it ran from -0.003 to 1.10 mm around 0.23 mm).  Weighted by their own variance the
+    interval is the labels' spread: from the hard labels' pulled-down estimate (1.46) to the
+    corrected one, which is the exact labels' (measured 1.89 against 1.89)."""
+    from exact_walks import heap_walks
+
+    tr, truth = heap_walks(n=6000, frames=1000, D=0.05, tau=0.0, sd=2.0, noise=0.1, us0=2.0, seed=4)
+    tr = tr[tr["frame"] >= 400]
+    kin = {k: truth[k] for k in ("delta", "k", "us_inlet", "us_slope", "L")}
+    is_light = (tr["species"] == "light").to_numpy()
+    pids = tr["particle"].unique()
+    rng = np.random.default_rng(11)
+    conf_t = pd.Series(np.where(rng.random(len(pids)) < 0.3, rng.uniform(0.55, 0.9, len(pids)), 0.995), index=pids)
+    wrong_t = pd.Series(rng.random(len(pids)) > conf_t.to_numpy(), index=pids)
+    conf, wrong = conf_t.reindex(tr["particle"]).to_numpy(), wrong_t.reindex(tr["particle"]).to_numpy()
+    lab = np.where(wrong, ~is_light, is_light)
+    kw = dict(n_boot=N_BOOT, c_feed=0.5, warn=False)
+    ex = measure_segregation(tr, kin, **kw)
+    soft = measure_segregation(tr.assign(species=np.where(lab, "light", "heavy"),
+                                         p_light=np.where(lab, conf, 1 - conf)), kin, **kw)
+    assert float(soft.bins["c_light"].max()) > 0.95            # the rare-species bins are there
+    assert soft.sd_corrected == pytest.approx(ex.sd, rel=0.05)
+    assert soft.sd_ci[0] > 0.6 * ex.sd and soft.sd_ci[1] > ex.sd
+    assert _width(soft) < 5.0 * _width(ex)
