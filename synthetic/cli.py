@@ -312,6 +312,9 @@ writes DIR/trajectories.parquet  frame,id,x,y,species,diameter_px,xs,zs,flowing 
                    help="heap width W, m (default 60 d for disc2d, 0.5 for quasi2d)")
     g.add_argument("--gap", type=positive_float, default=0.016, metavar="M",
                    help="quasi2d: gap T between the plates, m (default 0.016)")
+    g.add_argument("--plate-friction", type=nonnegative_float, metavar="MU",
+                   help="quasi2d: friction of the bead-plate contacts (default the beads' mu = 0.2, the "
+                        "paper's identical properties); for sensitivity studies of the repose angle")
     g.add_argument("--diameter", type=positive_float, default=0.003, metavar="M",
                    help="mean bead diameter d, m (default 0.003; the paper: 0.002-0.004), +-10 %%")
     g.add_argument("--np", type=positive_int, default=1, metavar="N",
@@ -344,7 +347,7 @@ def _dem(args):
         return relaunch_under_mpi(args.np)
     setup = DemSetup(density_ratio=args.density_ratio, feed_rate=args.feed_rate, c0=args.c0,
                      seconds=args.seconds, spinup=args.spinup, fps=args.fps, seed=args.seed,
-                     light_material=args.light_look,
+                     light_material=args.light_look, plate_friction=args.plate_friction,
                      **geometry_options(args.geometry, args.diameter, args.width, args.gap))
     load_lammps()
     truth = write_dem_experiment(args.out, setup, npz=args.npz, resume=args.resume,

@@ -164,6 +164,10 @@ class DemParams:
         back plate, :mod:`synthetic.dem_quasi2d`).
     gap : float
         Gap T between the plates (m; quasi2d only).
+    plate_friction : float, optional
+        Friction mu of the bead-plate contacts (quasi2d only; default ``friction``, the
+        paper's identical material properties).  For sensitivity studies: the plates'
+        friction sets much of a quasi-2D heap's repose angle.
     """
 
     density_ratio: float = 3.04
@@ -187,6 +191,7 @@ class DemParams:
     height_d: float = 110.0
     geometry: str = "disc2d"
     gap: float = 0.016
+    plate_friction: float | None = None
 
     def __post_init__(self):
         if self.geometry not in ("disc2d", "quasi2d"):
@@ -195,6 +200,11 @@ class DemParams:
             raise InputError(f"--diameter must be in [0.001, 0.01] m, got {self.diameter!r}")
         if self.geometry == "quasi2d" and not (math.isfinite(self.gap) and 2.0 <= self.gap / self.diameter <= 20):
             raise InputError(f"--gap must be 2-20 diameters, got {self.gap!r} m")
+        if self.plate_friction is not None and self.geometry != "quasi2d":
+            raise InputError("--plate-friction needs --geometry quasi2d (the disc heap has no plates)")
+        if self.plate_friction is not None and not (math.isfinite(self.plate_friction)
+                                                    and 0.0 <= self.plate_friction <= 2.0):
+            raise InputError(f"--plate-friction must be in [0, 2], got {self.plate_friction!r}")
         if not 1.0 <= self.feed_d <= 0.3 * self.width_d:
             raise InputError(f"the feed zone must be 1 d to 0.3 W wide, got {self.feed_d:g} d")
         if not (math.isfinite(self.density_ratio) and self.density_ratio > 0):

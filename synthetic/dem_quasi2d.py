@@ -83,11 +83,13 @@ def setup_commands_quasi2d(p, restart: str | None = None) -> list[str]:
         cmds.append(f"pair_coeff {i} {j} hooke {kn!r} {eta!r} tangential linear_history {2.0 / 7.0 * kn!r} 0.0 "
                     f"{p.friction!r} damping mass_velocity")
     kn_w = p.k_n((1 - p.c0) * m_h + p.c0 * m_l)
-    wall = (f"granular hooke {kn_w!r} {eta!r} tangential linear_history {2.0 / 7.0 * kn_w!r} 0.0 "
-            f"{p.friction!r} damping mass_velocity")
+    def wall(mu):
+        return (f"granular hooke {kn_w!r} {eta!r} tangential linear_history {2.0 / 7.0 * kn_w!r} 0.0 "
+                f"{mu!r} damping mass_velocity")
+    mu_plates = p.friction if p.plate_friction is None else p.plate_friction
     cmds += [f"timestep {p.dt!r}", f"fix grav all gravity {G!r} vector 0 -1 0", "fix integ all nve/sphere",
-             f"fix sides all wall/gran {wall} xplane 0.0 {W!r}",
-             f"fix plates all wall/gran {wall} zplane 0.0 {T!r}",
+             f"fix sides all wall/gran {wall(p.friction)} xplane 0.0 {W!r}",
+             f"fix plates all wall/gran {wall(mu_plates)} zplane 0.0 {T!r}",
              "fix bal all balance 2000 1.1 shift x 10 1.05",
              "thermo_modify lost ignore", "thermo 0"]
     return cmds

@@ -147,3 +147,25 @@ def test_resume_continues_a_killed_run(tmp_path, small):
     # the resumed run fed the beads the uninterrupted one fed (the same feed; the trajectories
     # differ only by the wall contacts' history, restarted at the resume)
     assert abs(rt["n_inserted"] - small["truth"]["dem"]["runtime"]["n_inserted"]) <= 2
+
+
+def test_plate_friction_sets_only_the_plates():
+    """--plate-friction changes the bead-plate contacts' mu and nothing else; the disc heap,
+    which has no plates, refuses it."""
+    from heapseg.errors import InputError
+    from heapseg.synthetic.dem_quasi2d import setup_commands_quasi2d
+
+    def walls(cmds):
+        return {c.split()[1]: c.split()[c.split().index("linear_history") + 3] for c in cmds
+                if c.startswith("fix ") and "wall/gran" in c}
+
+    same = setup_commands_quasi2d(_setup().params)
+    assert walls(same) == {"sides": "0.2", "plates": "0.2"}       # the paper's identical properties
+    other = setup_commands_quasi2d(_setup(plate_friction=0.05).params)
+    assert walls(other) == {"sides": "0.2", "plates": "0.05"}
+    assert [c for c in other if "wall/gran" not in c] == [c for c in same if "wall/gran" not in c]
+    with pytest.raises(InputError, match="needs --geometry quasi2d"):
+        from heapseg.synthetic.dem import DemSetup
+        DemSetup(plate_friction=0.1)
+    with pytest.raises(InputError, match=r"--plate-friction must be in \[0, 2\]"):
+        _setup(plate_friction=-0.1)
