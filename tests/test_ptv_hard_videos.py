@@ -79,7 +79,7 @@ def test_diffusivity_where_diffusive(hard):
     path residual, own 4 d x 0.4 d bins; the slope between its two longest lags with pairs,
     not a window rule of the estimator's).  Where the running slope converged, within 15 %;
     where it did not, the warning names the strain reached and D is still within 25 %.
-    Measured: tau = 0 -7 % (converged), tau = 10 +15 % (not converged, warned).  tau = 25 is
+    Measured: tau = 0 +8.7 %, tau = 10 -0.0 % (both converged).  tau = 25 is
     the known gap: the exact path's slope rises to 0.029 (lags 40-80) and falls to 0.021
     (160-200), the overlap relaxation caging the persistent walk, and the estimator calls a
     window before the peak converged (+35 %; +31 % on the realisation before the generator's
