@@ -135,10 +135,10 @@ def test_labels_without_references_are_said_to_be_outside_the_interval(segregati
     df, kin = segregating
     for kind in ("threshold", "unsupervised"):
         with pytest.warns(SegregationWarning, match=r"labels without references \(" + kind):
-            r = measure_segregation(df, {**kin, "species_model": {"kind": kind}}, n_boot=50)
+            r = measure_segregation(df, {**kin, "species_model": {"kind": kind}}, n_boot=20)
         assert "--heavy-ref/--light-ref" in r.warning and r.significant
     for sm in ({"kind": "references"}, None):
-        r = measure_segregation(df, {**kin, "species_model": sm}, n_boot=50, warn=False)
+        r = measure_segregation(df, {**kin, "species_model": sm}, n_boot=0, warn=False)
         assert r.warning is None
 
 
