@@ -138,7 +138,7 @@ def test_labels_without_references_are_said_to_be_outside_the_interval(segregati
             r = measure_segregation(df, {**kin, "species_model": {"kind": kind}}, n_boot=20)
         assert "--heavy-ref/--light-ref" in r.warning and r.significant
     for sm in ({"kind": "references"}, None):
-        r = measure_segregation(df, {**kin, "species_model": sm}, n_boot=0, warn=False)
+        r = measure_segregation(df, {**kin, "species_model": sm}, n_boot=20, warn=False)
         assert r.warning is None
 
 
