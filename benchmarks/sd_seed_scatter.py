@@ -30,7 +30,7 @@ import numpy as np
 from _markdown import Report, add_option
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from exact_walks import heap_walks
+from exact_walks import heap_walks, layer_kinematics
 
 from heapseg.segregation import measure_segregation
 
@@ -87,7 +87,7 @@ def one(tau, cage, n, frames, start, seed, split, n_boot):
     tr, truth = heap_walks(n=n, frames=frames, D=D_SEG, tau=tau, sd=SD_TRUE, noise=0.1, us0=2.0,
                            steps=split, seed=seed, **cage)
     tr = tr[tr["frame"] >= start]
-    kin = {k: truth[k] for k in ("delta", "k", "us_inlet", "us_slope", "L")}
+    kin = layer_kinematics(truth)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         fick = measure_segregation(tr, kin, n_boot=n_boot, drift="fick", diffusion=D_SEG)

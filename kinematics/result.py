@@ -30,8 +30,8 @@ class GeometryWarning(HeapsegWarning):
 
 
 def _top_edge(hs: np.ndarray, zc: np.ndarray, d: float, top: int | None = None):
-    """``(edge, i)``: the top layer's upper half-height and its peak's index in the smoothed
-    detection-height histogram ``hs`` (bin centres ``zc``), or None.
+    """The top layer's upper half-height in the smoothed detection-height histogram ``hs``
+    (bin centres ``zc``), or None.
 
     The main body is walked up from the maximum while above a tenth of it (features above
     the surface, e.g. dark gaps between the top beads, are separated from it by such a gap);
@@ -51,7 +51,7 @@ def _top_edge(hs: np.ndarray, zc: np.ndarray, d: float, top: int | None = None):
         j += 1
     if j + 1 >= hs.size or hs[i] <= 0:
         return None
-    return float(zc[j] + (hs[j] - half) / max(hs[j] - hs[j + 1], 1e-30) * step), i
+    return float(zc[j] + (hs[j] - half) / max(hs[j] - hs[j + 1], 1e-30) * step)
 
 
 def surface_level(acc: "FieldAccumulator", max_gap: float = 0.5) -> dict:
@@ -97,13 +97,13 @@ def surface_level(acc: "FieldAccumulator", max_gap: float = 0.5) -> dict:
     common = _top_edge(sum(smooth[c] for c in both), zc, d)
     if common is None:
         return nan
-    top = int(np.searchsorted(zc, common[0] + 0.5 * d))
-    band = (zc > common[0] - d) & (zc <= common[0])
+    top = int(np.searchsorted(zc, common + 0.5 * d))
+    band = (zc > common - d) & (zc <= common)
     out, cnt = {}, {}
     for c in both:
-        got = _top_edge(smooth[c], zc, d, top=top)
-        if got is not None:
-            out[c], cnt[c] = got[0] + 0.5 * d, float(acc.h[c][band].sum())
+        edge = _top_edge(smooth[c], zc, d, top=top)
+        if edge is not None:
+            out[c], cnt[c] = edge + 0.5 * d, float(acc.h[c][band].sum())
     if not out or sum(cnt.values()) <= 0:
         return nan
     top_species = max(out, key=lambda c: cnt[c])

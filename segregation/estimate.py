@@ -912,7 +912,7 @@ def measure_segregation(tracks: pd.DataFrame, kin, *, dt: float = 1.0,
 
 def _labels_without_references(kin) -> str | None:
     """The kind of the species labels when they came without reference images, else None."""
-    sm = kin.get("species_model") if hasattr(kin, "get") else None
+    sm = kin.get("species_model")
     kind = sm.get("kind") if isinstance(sm, dict) else None
     return kind if kind in ("threshold", "unsupervised") else None
 

@@ -415,35 +415,21 @@ class HeapFlow:
         iz = np.clip(((-np.asarray(zs)) / p.delta * nz).astype(int), 0, nz - 1)
         return ix * nz + iz, nx * nz
 
-    def local_light_fraction(self, xs, zs, surf: Surface | None = None):
-        """Light fraction of the flowing particles on the coarse grid (:meth:`grid_cells`), at ``(xs, zs)``.
-
-        Empty cells take the inlet fraction.
-        """
-        p = self.p
-        surf = surf or p.surface_at(self.frame)
-        fxs, fzs = surf.to_surface(self.f_x, self.f_y)
-        c, ncell = self.grid_cells(fxs, fzs)
-        n_all = np.bincount(c, minlength=ncell)
-        n_l = np.bincount(c, weights=self.f_light.astype(float), minlength=ncell)
-        frac = np.where(n_all > 0, n_l / np.maximum(n_all, 1), p.c_light)
-        return frac[self.grid_cells(xs, zs)[0]]
-
-    def light_fraction_of_others(self, surf: Surface | None = None) -> np.ndarray:
-        """Light fraction of the *other* flowing particles in each flowing particle's grid cell.
+    def light_fraction_of_others(self, xs, zs) -> np.ndarray:
+        """Light fraction of the *other* flowing particles in each flowing particle's grid cell
+        (:meth:`grid_cells`); ``xs, zs``: the surface coordinates of every flowing particle, in
+        order.
 
         The fraction that sets the particle's segregation velocity (eq. 3.3): counting the
         particle itself would raise a light particle's c_l by (1 - c_l)/n in a cell of n and
         impose S_D (1 - 1/n) rather than S_D.  A particle alone in its cell takes the inlet
         fraction.
         """
-        p = self.p
-        surf = surf or p.surface_at(self.frame)
-        c, ncell = self.grid_cells(*surf.to_surface(self.f_x, self.f_y))
+        c, ncell = self.grid_cells(xs, zs)
         lt = self.f_light.astype(float)
         m = np.bincount(c, minlength=ncell)[c] - 1
         ml = np.bincount(c, weights=lt, minlength=ncell)[c] - lt
-        return np.where(m > 0, ml / np.maximum(m, 1), p.c_light)
+        return np.where(m > 0, ml / np.maximum(m, 1), self.p.c_light)
 
     def displacement(self, surf: Surface, rng=None):
         """Lab-frame displacement of every flowing particle over one frame.
@@ -471,7 +457,7 @@ class HeapFlow:
                 ut = self.walk_scale * self.f_vt
         if p.sd > 0:
             gamma = p.k / p.delta * u                      # shear rate, gamma = du/dz = (k/delta) u
-            cl = self.light_fraction_of_others(surf)
+            cl = self.light_fraction_of_others(xs, zs)
             seg = np.where(self.f_light, p.sd * gamma * (1.0 - cl), -p.sd * gamma * cl)   # eq. 3.3
         t, n = surf.tangent, surf.normal
         dn = wn + dif + seg

@@ -518,7 +518,7 @@ class _Realised:
         surf = fp.surface_at(flow.frame)
         ids0, x0, y0, light0 = flow.f_ids.copy(), flow.f_x.copy(), flow.f_y.copy(), flow.f_light.copy()
         xs0, zs0 = surf.to_surface(x0, y0)
-        c_imp = flow.light_fraction_of_others(surf)   # the fraction HeapFlow's drift uses
+        c_imp = flow.light_fraction_of_others(xs0, zs0)   # the fraction HeapFlow's drift uses
         if self.cum.size <= flow._next_id + 1000:
             self.cum = np.concatenate([self.cum, np.zeros(self.cum.size + flow._next_id)])
             self.cum_p = np.concatenate([self.cum_p, np.zeros(self.cum_p.size + flow._next_id)])

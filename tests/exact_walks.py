@@ -145,3 +145,8 @@ def heap_walks(n: int = 3000, frames: int = 400, D: float = 0.05, tau: float = 0
     truth = {"D": D, "S_D": sd, "tau": tau, "sigma_y": sigma_y, "tau_y": tau_y, "us_inlet": us0,
              "us_slope": -us0 / L, "L": L, "delta": delta, "k": k, "d": D_PX}
     return df, truth
+
+
+def layer_kinematics(truth: dict) -> dict:
+    """The kinematics ``measure_segregation`` takes, from :func:`heap_walks`' truth."""
+    return {k: truth[k] for k in ("delta", "k", "us_inlet", "us_slope", "L")}

@@ -18,7 +18,7 @@ depth average of the converged interior slabs; seeds 1 / 2):
 import numpy as np
 import pytest
 
-from exact_walks import D_PX, heap_walks, msd_exact
+from exact_walks import D_PX, heap_walks, layer_kinematics, msd_exact
 from heapseg.kinematics import Bins, compute_kinematics
 
 D_TRUE = 0.05
@@ -97,19 +97,25 @@ SD_TRUE = 2.0
 D_SEG = 0.2
 
 
+def _drift_and_flux(n: int, frames: int, tau: float):
+    """S_D of segregating exact walks (seed 4, frames 600 on) by the Fick-corrected drift (D
+    given exact) and by the one-frame flux velocity."""
+    from heapseg.segregation import measure_segregation
+
+    tr, truth = heap_walks(n=n, frames=frames, D=D_SEG, tau=tau, sd=SD_TRUE, noise=0.1, us0=2.0, seed=4)
+    tr = tr[tr["frame"] >= 600]
+    kin = layer_kinematics(truth)
+    with _quiet():
+        return (measure_segregation(tr, kin, n_boot=0, drift="fick", diffusion=D_SEG),
+                measure_segregation(tr, kin, n_boot=0, drift="flux"))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("tau", [10.0, 25.0])
 def test_sd_is_the_drift_with_velocity_memory(tau):
     """The Fick-corrected drift recovers the imposed S_D, S_D,l and S_D,h within 10 %; the
     one-frame flux velocity (the former estimator) misses it by more than 15 %."""
-    from heapseg.segregation import measure_segregation
-
-    tr, truth = heap_walks(n=6000, frames=1200, D=D_SEG, tau=tau, sd=SD_TRUE, noise=0.1, us0=2.0, seed=4)
-    tr = tr[tr["frame"] >= 600]
-    kin = {k: truth[k] for k in ("delta", "k", "us_inlet", "us_slope", "L")}
-    with _quiet():
-        r = measure_segregation(tr, kin, n_boot=0, drift="fick", diffusion=D_SEG)
-        flux = measure_segregation(tr, kin, n_boot=0, drift="flux")
+    r, flux = _drift_and_flux(n=6000, frames=1200, tau=tau)
     assert r.drift == "fick"
     assert r.sd == pytest.approx(SD_TRUE, rel=0.10)
     assert r.sd_light == pytest.approx(SD_TRUE, rel=0.10)
@@ -133,14 +139,7 @@ def test_sd_of_fresh_steps():
     (benchmarks/sd_seed_scatter.py, docs/segregation.md).  Here 8000 grains x 800 frames,
     measured over seeds 0-10: 0.982, spread 0.024 (0.922 to 1.011; seed 4, this one, 0.992), so
     the 10 % bound is more than 3 spreads from the mean; flux / Fick drift - 1 within +-0.01."""
-    from heapseg.segregation import measure_segregation
-
-    tr, truth = heap_walks(n=8000, frames=1400, D=D_SEG, tau=0.0, sd=SD_TRUE, noise=0.1, us0=2.0, seed=4)
-    tr = tr[tr["frame"] >= 600]
-    kin = {k: truth[k] for k in ("delta", "k", "us_inlet", "us_slope", "L")}
-    with _quiet():
-        r = measure_segregation(tr, kin, n_boot=0, drift="fick", diffusion=D_SEG)
-        flux = measure_segregation(tr, kin, n_boot=0, drift="flux")
+    r, flux = _drift_and_flux(n=8000, frames=1400, tau=0.0)
     assert r.drift == "fick"
     assert r.sd == pytest.approx(SD_TRUE, rel=0.10)
     assert r.sd_light == pytest.approx(SD_TRUE, rel=0.10)
