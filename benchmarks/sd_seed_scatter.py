@@ -85,8 +85,7 @@ def split_flux(tr, res, truth):
 
 def one(tau, cage, n, frames, start, seed, split, n_boot):
     tr, truth = heap_walks(n=n, frames=frames, D=D_SEG, tau=tau, sd=SD_TRUE, noise=0.1, us0=2.0,
-                           steps=split, seed=seed, **cage)
-    tr = tr[tr["frame"] >= start]
+                           steps=split, seed=seed, start=start, **cage)
     kin = layer_kinematics(truth)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -47,8 +47,7 @@ def sd_error(tau, cage, n, frames, start):
     """S_D, S_D,l, S_D,h of measure_segregation (defaults) against the imposed S_D, on the
     kinematics compute_kinematics measures from the same tracks (D for the Fick drift), as
     the chain runs it."""
-    tr, truth = heap_walks(n=n, frames=frames, D=D_SEG, tau=tau, sd=SD_TRUE, noise=0.1, us0=2.0, seed=4, **cage)
-    tr = tr[tr["frame"] >= start]
+    tr, truth = heap_walks(n=n, frames=frames, D=D_SEG, tau=tau, sd=SD_TRUE, noise=0.1, us0=2.0, seed=4, start=start, **cage)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         kin = compute_kinematics(tr, D_PX, 1.0, Bins(), L_surface=truth["L"])

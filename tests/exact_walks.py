@@ -52,7 +52,7 @@ def heap_walks(n: int = 3000, frames: int = 400, D: float = 0.05, tau: float = 0
                sigma_y: float = 0.0, tau_y: float = 2.0, sd: float = 0.0, noise: float = 0.0,
                us0: float = 1.0, L: float = 1200.0, delta: float = 80.0, k: float = 2.3,
                grid=(12, 16), inflow: bool = True, z_top: float | None = None, steps: bool = False,
-               seed: int = 0):
+               start: int = 0, seed: int = 0):
     """Tracks ``frame, particle, xs, zs, species, species_conf`` of grains on a heap (eq. 3.1:
     ``u = us0 (1 - x/L) e^{kz/delta}``; eq. 3.2: the rising frame's normal velocity) with the
     normal motion of the module docstring, and the truth dict (``D``, ``S_D``, kinematics).
@@ -70,6 +70,9 @@ def heap_walks(n: int = 3000, frames: int = 400, D: float = 0.05, tau: float = 0
     ``step_noise = v`` (the fluctuation velocity), so a reader can split any estimate that is
     linear in the steps into the imposed drift's share and the random steps' share.  The
     trajectories are the same with and without it (the reflection at the top is in neither).
+
+    ``start``: rows of frames before it (a warm-up) are simulated with the same draws but not
+    returned, so ``heap_walks(..., start=s)`` is ``heap_walks(...)`` cut at ``frame >= s``.
     """
     rng = np.random.default_rng(seed)
     q = us0 * delta * (1 - math.exp(-k)) / k
@@ -105,9 +108,10 @@ def heap_walks(n: int = 3000, frames: int = 400, D: float = 0.05, tau: float = 0
 
     for f in range(frames):
         z = c + y
-        row = pd.DataFrame({"frame": f, "particle": pid, "xs": x + noise * rng.standard_normal(x.size),
-                            "zs": z + noise * rng.standard_normal(x.size), "light": light})
-        rows.append(row)
+        row = {"frame": np.full(x.size, f), "particle": pid.copy(), "xs": x + noise * rng.standard_normal(x.size),
+               "zs": z + noise * rng.standard_normal(x.size), "light": light.copy()}
+        if f >= start:
+            rows.append(row)
         uu = us0 * np.clip(1 - x / L, 0, None) * np.exp(k * np.minimum(c, 0) / delta)
         w = q / (L * (1 - math.exp(-k))) * (np.exp(k * np.minimum(c, 0) / delta) - 1)
         ws = np.zeros_like(c)
@@ -139,12 +143,23 @@ def heap_walks(n: int = 3000, frames: int = 400, D: float = 0.05, tau: float = 0
                 pid = pid.copy()
                 pid[gone] = np.arange(nxt, nxt + m)
                 nxt += m
-    df = pd.concat(rows, ignore_index=True)
-    df["species"] = np.where(df.pop("light"), "light", "heavy")
+    df = pd.DataFrame({k: np.concatenate([r[k] for r in rows]) for k in rows[0]})
+    df["species"] = _species_names(df.pop("light").to_numpy())
     df["species_conf"] = 1.0
     truth = {"D": D, "S_D": sd, "tau": tau, "sigma_y": sigma_y, "tau_y": tau_y, "us_inlet": us0,
              "us_slope": -us0 / L, "L": L, "delta": delta, "k": k, "d": D_PX}
     return df, truth
+
+
+def _species_names(light: np.ndarray) -> pd.Series:
+    """``"light"``/``"heavy"`` per row as pandas' string dtype, by an Arrow take (the same column
+    as ``np.where(light, "light", "heavy")``, whose conversion takes ~0.6 us a row)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    dtype = pd.Series(["light"]).dtype
+    names = pc.take(pa.array(["heavy", "light"], type=pa.large_string()), pa.array(light.astype(np.int8)))
+    return pd.Series(names.to_pandas(types_mapper=lambda _: dtype) if dtype != object else names.to_pylist())
 
 
 def layer_kinematics(truth: dict) -> dict:

@@ -102,8 +102,7 @@ def _drift_and_flux(n: int, frames: int, tau: float):
     given exact) and by the one-frame flux velocity."""
     from heapseg.segregation import measure_segregation
 
-    tr, truth = heap_walks(n=n, frames=frames, D=D_SEG, tau=tau, sd=SD_TRUE, noise=0.1, us0=2.0, seed=4)
-    tr = tr[tr["frame"] >= 600]
+    tr, truth = heap_walks(n=n, frames=frames, D=D_SEG, tau=tau, sd=SD_TRUE, noise=0.1, us0=2.0, seed=4, start=600)
     kin = layer_kinematics(truth)
     with _quiet():
         return (measure_segregation(tr, kin, n_boot=0, drift="fick", diffusion=D_SEG),

@@ -100,8 +100,7 @@ def test_mostly_sure_labels_with_an_unsure_few_keep_the_interval_bounded():
     corrected one, which is the exact labels' (measured 1.89 against 1.89)."""
     from exact_walks import heap_walks, layer_kinematics
 
-    tr, truth = heap_walks(n=6000, frames=1000, D=0.05, tau=0.0, sd=2.0, noise=0.1, us0=2.0, seed=4)
-    tr = tr[tr["frame"] >= 400]
+    tr, truth = heap_walks(n=6000, frames=1000, D=0.05, tau=0.0, sd=2.0, noise=0.1, us0=2.0, seed=4, start=400)
     kin = layer_kinematics(truth)
     is_light = (tr["species"] == "light").to_numpy()
     pids = tr["particle"].unique()
