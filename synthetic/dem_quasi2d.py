@@ -20,7 +20,9 @@ Parallel runs
 Every MPI rank runs the same Python driver; LAMMPS owns the atoms of its
 sub-domain (``processors * 1 1`` along x, ``fix balance``), and the driver sees
 all atoms through ``gather_atoms_concat`` (an all-gather), so its decisions (the
-feed) are the same on every rank.  Only rank 0 writes files and progress.
+feed) are the same on every rank.  Only rank 0 writes files and progress.  New beads are
+created with ``lammps_create_atoms`` once the ghost atoms are cleared (:meth:`SlabHeap.add`):
+that function writes over them, and with two ranks it segfaulted in ``Atom::map_set``.
 
 Restart
 -------
@@ -105,6 +107,7 @@ class SlabHeap(LammpsHeap):
         self.lmp.commands_list(setup_commands_quasi2d(p, restart))
         if restart is not None:
             self.lmp.commands_list(["group base type 3", "fix freeze base freeze"])
+        self.lmp.command("group nobody empty")     # see add(): deleting it clears the ghost atoms
         self.next_id, self.y_gate, self.owed, self.n_inserted = 1, 0.0, 0.0, 0
         self.n_saved = 0          # frames already in the staging folder
 
@@ -119,6 +122,17 @@ class SlabHeap(LammpsHeap):
         self.next_id += n
         v = np.tile(np.asarray(vel, float), (n, 1))
         typ = [int(t) for t in typ]
+        # lammps_create_atoms (LAMMPS 22Jul2025) appends the new atoms at index nlocal, over this
+        # rank's ghost atoms, without clearing them (the create_atoms command sets nghost = 0
+        # first), then rebuilds the id map over nlocal + nghost slots: it reads the ids of slots
+        # past the old end, never written (whatever malloc left there: the full-size heap found
+        # ids like -65748944 on rank 0), and indexes the map with them: under MPI, a segfault in
+        # Atom::map_set.  delete_atoms of no atom sets nghost = 0 and rebuilds the map (the next
+        # run's setup makes the ghosts again); on one rank (no ghosts: boundary f f f) it changes
+        # nothing.
+        self.lmp.command("delete_atoms group nobody compress no")
+        if int(self.lmp.extract_global("nghost")) != 0:
+            raise RuntimeError("delete_atoms left ghost atoms: lammps_create_atoms would overwrite them")
         self.lmp.create_atoms(n, ids, typ, np.asarray(pos, float).ravel().tolist(), v.ravel().tolist())
         rho = np.array([0.0, p.rho_light, p.rho_heavy, p.rho_heavy])[typ]
         diam = np.asarray(diam, float)

@@ -169,3 +169,77 @@ def test_plate_friction_sets_only_the_plates():
         DemSetup(plate_friction=0.1)
     with pytest.raises(InputError, match=r"--plate-friction must be in \[0, 2\]"):
         _setup(plate_friction=-0.1)
+
+
+# The driver of the two-rank run (every rank runs it; rank 0 writes the frames).  Before each
+# insertion it fills the per-atom id slots past this rank's owned and ghost atoms with a huge id,
+# what the full-size run found there (uninitialised memory: ids like 1416953008 and -65748944,
+# read by LAMMPS's Atom::map_set when lammps_create_atoms had appended atoms over the ghosts
+# without clearing them).  In the small heap those slots happen to hold zeros, which hid the
+# crash; with them filled, the old driver segfaults at its second feed (the first with ghosts).
+_MPI_DRIVER = r'''
+import sys
+import numpy as np
+from heapseg.synthetic.dem import DemSetup, geometry_options
+from heapseg.synthetic import dem_quasi2d as q
+
+D, GAP, WIDTH = {D!r}, {GAP!r}, {WIDTH!r}
+add = q.SlabHeap.add
+
+def add_over_garbage(self, *args, **kw):
+    lmp = self.lmp
+    nall = lmp.extract_global("nlocal") + lmp.extract_global("nghost")
+    nmax = lmp.extract_global("nmax")
+    if nmax > nall:
+        lmp.numpy.extract_atom("id", nelem=nmax)[nall:] = 2 ** 31 - 1
+    return add(self, *args, **kw)
+
+q.SlabHeap.add = add_over_garbage
+setup = DemSetup(feed_rate=0.002, spinup=0.3, seconds=0.1, fps=200.0, seed=4,
+                 **geometry_options("quasi2d", D, WIDTH, GAP))
+run = q.simulate_quasi2d(setup.params, progress=False, staging=None)
+if run.rank == 0:
+    fr = run.frames
+    np.savez(sys.argv[1], nprocs=run.nprocs, n_inserted=run.n_inserted, bead_rate=setup.params.bead_rate,
+             n_frames=len(fr), **{{f"{{k}}_{{i}}": f[k] for i, f in enumerate(fr) for k in ("id", "x", "z", "d")}})
+run.finish()
+'''
+
+
+def test_two_ranks_feed_past_the_old_crash(tmp_path):
+    """``--np 2``: the heap runs under ``mpirun -np 2`` (0.4 s, past the 0.3-0.4 s where the
+    full-size run segfaulted in lammps_create_atoms) and keeps its physics: every bead between
+    the plates and inside the side walls, nobody lost, the beads fed while filming are the
+    growth of the count in the box, and every bead owed was fed."""
+    import subprocess
+    import sys
+
+    from heapseg.synthetic.dem_lammps import mpirun_path
+
+    mpirun = mpirun_path()
+    if mpirun is None:
+        pytest.skip("no mpirun (pip install mpich)")
+    script = tmp_path / "driver.py"
+    script.write_text(_MPI_DRIVER.format(D=D, GAP=GAP, WIDTH=WIDTH))
+    out = tmp_path / "frames.npz"
+    res = subprocess.run([mpirun, "-np", "2", sys.executable, str(script), str(out)],
+                         capture_output=True, text=True, timeout=300, check=False)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    z = np.load(out)
+    assert int(z["nprocs"]) == 2
+    n = int(z["n_frames"])
+    assert n == 21
+    p = _setup().params
+    o = np.sqrt(2 * 9.81 * p.height_d * p.diameter) * p.t_c / np.pi      # as test_no_bead_outside_the_gap
+    for i in range(n):
+        r, gap, x = 0.5 * z[f"d_{i}"], z[f"z_{i}"], z[f"x_{i}"]
+        assert np.all(gap >= r - o) and np.all(gap <= GAP - r + o), i
+        assert np.all((x >= 0) & (x <= WIDTH)), i
+        assert len(np.unique(z[f"id_{i}"])) == len(z[f"id_{i}"]), i        # each bead once
+    first, last = set(z["id_0"].tolist()), set(z[f"id_{n - 1}"].tolist())
+    assert first <= last                                                  # nobody leaves the box
+    fed_window = len(last - first)
+    assert len(last) - len(first) == fed_window
+    rate = float(z["bead_rate"])
+    assert abs(fed_window - rate * 0.1) <= 2, (fed_window, rate * 0.1)
+    assert abs(int(z["n_inserted"]) - rate * 0.4) <= 2, (int(z["n_inserted"]), rate * 0.4)
