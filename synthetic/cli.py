@@ -469,6 +469,16 @@ def _experiment(args):
     return 0
 
 
+def _resuming_into_own_staging(args) -> bool:
+    """``dem --resume`` into a folder that holds only the killed run's restart files
+    (``OUT/.dem-staging``, which the run itself wrote): the --out rule must let it continue."""
+    if args.command != "dem" or not getattr(args, "resume", False) or not Path(args.out).is_dir():
+        return False
+    from heapseg.outputs import foreign_files
+
+    return all(f.startswith(".dem-staging/") for f in foreign_files(args.out))
+
+
 def _main(argv=None):
     parser = _build_parser()
     args = parser.parse_args(argv)
@@ -476,7 +486,8 @@ def _main(argv=None):
         parser.print_help(sys.stderr)
         return 2
     profile = getattr(args, "profile", None)        # a CSV profile is an input; 'logistic', 'model:...' are not
-    check_out(args.out, [profile if profile and Path(profile).exists() else None], force=args.force)
+    check_out(args.out, [profile if profile and Path(profile).exists() else None],
+              force=args.force or _resuming_into_own_staging(args))
     return {"deposit": _deposit, "video": _video, "experiment": _experiment, "dem": _dem}[args.command](args)
 
 

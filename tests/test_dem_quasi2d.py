@@ -243,3 +243,30 @@ def test_two_ranks_feed_past_the_old_crash(tmp_path):
     rate = float(z["bead_rate"])
     assert abs(fed_window - rate * 0.1) <= 2, (fed_window, rate * 0.1)
     assert abs(int(z["n_inserted"]) - rate * 0.4) <= 2, (int(z["n_inserted"]), rate * 0.4)
+
+
+def test_cli_resume_is_let_into_its_own_staging(tmp_path, monkeypatch):
+    """``heap-synth dem --resume`` into the killed run's folder (only ``.dem-staging`` in it)
+    passes the --out rule and reaches the run with ``resume``; without --resume, or with a file
+    of the user's there too, the rule still refuses the folder (one line, exit 2)."""
+    import heapseg.synthetic.dem as dem
+    from heapseg.synthetic.cli import main
+
+    out = tmp_path / "run"
+    (out / ".dem-staging").mkdir(parents=True)
+    (out / ".dem-staging" / "driver_state.json").write_text("{}")
+    seen = {}
+
+    def fake_write(o, setup, **kw):          # the run itself (LAMMPS) is not what is tested here
+        seen.update(kw, out=o)
+        return None                           # what an MPI rank other than 0 returns
+
+    monkeypatch.setattr(dem, "write_dem_experiment", fake_write)
+    monkeypatch.setattr(dem, "load_lammps", lambda: None)
+    args = ["dem", "--geometry", "quasi2d", "--diameter", "0.004", "--width", "0.12", "--out", str(out)]
+    assert main(args + ["--resume"]) == 0
+    assert seen["resume"] is True and str(seen["out"]) == str(out)
+    seen.clear()
+    assert main(args) == 2 and not seen                   # a fresh run would write over the staging
+    (out / "notes.txt").write_text("mine")
+    assert main(args + ["--resume"]) == 2 and not seen    # a user's file: still refused
