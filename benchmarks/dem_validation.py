@@ -42,9 +42,13 @@ PAPER = {"delta": 0.024, "L": 0.40, "D": 2.24e-6, "S_D": 0.29e-3, "pe": 189.0, "
 #: 4 mm to save time (a run ~25 min on one core); 3 mm is the paper's Figure 10 size
 #: (2.4x the beads, ~1.5 h on one core shared with other work)
 CASES = [("gs_s0", 3.04, 0, 0.004), ("cs_s0", 1.88, 0, 0.004), ("gs_s1", 3.04, 1, 0.004),
-         ("cs_s1", 1.88, 1, 0.004), ("gs3_s0", 3.04, 0, 0.003), ("cs3_s0", 1.88, 0, 0.003)]
+         ("cs_s1", 1.88, 1, 0.004), ("gs3_s0", 3.04, 0, 0.003), ("cs3_s0", 1.88, 0, 0.003),
+         ("gs3_s1", 3.04, 1, 0.003)]
+#: seconds filmed, where not 4 (gs3_s1: 6 s, for an S_D interval within +-20 % in heapseg run;
+#: run on two ranks, --np 2)
+SECONDS = {"gs3_s1": 6}
 RUN_ARGS = ["--geometry", "quasi2d", "--light-look", "auto", "--feed-rate", "0.0035",
-            "--spinup", "2.5", "--seconds", "4", "--fps", "200"]
+            "--spinup", "2.5", "--fps", "200"]
 
 
 def run_cases(root: Path, exe: str) -> None:
@@ -54,8 +58,8 @@ def run_cases(root: Path, exe: str) -> None:
         out = root / name
         if (out / "truth.json").is_file():
             continue
-        cmd = [exe, "dem", *RUN_ARGS, "--diameter", str(d), "--density-ratio", str(rd), "--seed", str(seed),
-               "--out", str(out)]
+        cmd = [exe, "dem", *RUN_ARGS, "--seconds", str(SECONDS.get(name, 4)), "--diameter", str(d),
+               "--density-ratio", str(rd), "--seed", str(seed), "--out", str(out)]
         if (out / ".dem-staging").is_dir():
             cmd.append("--resume")
         print("+", " ".join(cmd), file=sys.stderr)
@@ -87,12 +91,15 @@ def _numbers(T: dict, d: float, rd: float) -> dict:
             "memory_time_frames": diff["memory_time"]["tau"]}
 
 
-def _steadiness(t, geo, n_sub: int = 4) -> dict:
-    """Spread (max - min over mean) of α, u_s(0), q and S_D over ``n_sub`` sub-windows."""
+def _steadiness(t, geo, n_sub: int | None = None) -> dict:
+    """Spread (max - min over mean) of α, u_s(0), q and S_D over ``n_sub`` sub-windows (default
+    one per second filmed)."""
     from heapseg.synthetic.dem import front_layer
     from heapseg.synthetic.dem_truth import heap_truth
 
     f = front_layer(t, geo.d)
+    if n_sub is None:
+        n_sub = max(1, int(round((f["frame"].max() + 1 - f["frame"].min()) * geo.dt)))
     edges = np.linspace(f["frame"].min(), f["frame"].max() + 1, n_sub + 1).astype(int)
     rows = []
     for a, b in zip(edges[:-1], edges[1:]):
@@ -189,7 +196,7 @@ def main(argv=None) -> int:
             print(f"{name}: reduced in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     rep = Report("dem_validation.py", "The quasi-2D DEM heap against the paper's Figure 10",
                  note="W 0.5 m, T 16 mm, d 4 mm (gs3/cs3: 3 mm) ±10 %, q 0.0035 m²/s nominal, c0 0.5, 2.5 s spin-up, "
-                      "4 s filmed at 200 frames/s; truths by synthetic.dem_truth's definitions.")
+                      "4 s (gs3_s1: 6 s) filmed at 200 frames/s; truths by synthetic.dem_truth's definitions.")
     report(results, rep)
     print(rep.render())
     rep.write(args.markdown)
