@@ -170,7 +170,7 @@ def report(results: list, rep: Report) -> None:
               f"{r['steadiness']['alpha_spread_deg']:.1f}", f"{r['steadiness']['us0_spread']:.0%}",
               f"{r['steadiness']['q_spread']:.0%}", f"{r['steadiness']['S_D_spread']:.0%}"] for r in results]
     rep.table(["run", "α per 1 s (°)", "α spread (°)", "u_s(0) spread", "q spread", "S_D spread"], srows,
-              caption="Steadiness of the front layer over four 1 s sub-windows (spread = (max − min)/mean):")
+              caption="Steadiness of the front layer over 1 s sub-windows (spread = (max − min)/mean):")
     crow = [[r["name"], f"{r['runtime']['dem_s']:.0f}", f"{r['runtime']['particle_steps']:.3g}",
              f"{r['runtime']['particle_steps_per_s']:.3g}", r["runtime"].get("ranks", 1)] for r in results]
     rep.table(["run", "DEM wall (s)", "atom-steps", "atom-steps/s", "MPI ranks"], crow,
