@@ -80,15 +80,17 @@ def own_files(folder) -> set[str]:
     return own
 
 
-def foreign_files(folder) -> list[str]:
-    """Files under ``folder`` that heapseg did not write (sorted relative paths)."""
+def foreign_files(folder, own_dirs=()) -> list[str]:
+    """Files under ``folder`` that heapseg did not write (sorted relative paths); top-level
+    folders named in ``own_dirs`` count as the command's own (e.g. a killed run's restart files)."""
     folder = Path(folder)
     if not folder.is_dir():
         return []
     own = own_files(folder)
     found = []
     for root, dirs, files in os.walk(folder):
-        dirs[:] = sorted(d for d in dirs if not d.startswith(_OWN_PREFIX))
+        top = Path(root) == folder
+        dirs[:] = sorted(d for d in dirs if not d.startswith(_OWN_PREFIX) and not (top and d in own_dirs))
         rel = Path(root).relative_to(folder)
         for f in sorted(files):
             if f.startswith(_OWN_PREFIX):
@@ -99,10 +101,11 @@ def foreign_files(folder) -> list[str]:
     return found
 
 
-def check_out(out, inputs=(), *, force: bool = False, flag: str = "--out") -> Path:
+def check_out(out, inputs=(), *, force: bool = False, flag: str = "--out", own_dirs=()) -> Path:
     """Refuse an ``out`` that would lose a user's file (see the module doc); return it as a Path.
 
-    ``inputs``: every path the command reads (None entries are skipped).
+    ``inputs``: every path the command reads (None entries are skipped); ``own_dirs``: top-level
+    folders of ``out`` the command itself wrote and continues from (see :func:`foreign_files`).
     """
     if out is None or not str(out).strip():
         raise InputError(f"{flag} is empty: give a folder, e.g. {flag} results")
@@ -119,7 +122,7 @@ def check_out(out, inputs=(), *, force: bool = False, flag: str = "--out") -> Pa
         if how == "lies inside" and Path(inp).is_dir():
             raise InputError(f"{flag} {out} lies inside the input folder {inp}: give a separate output folder")
     if not force and Path(out).is_dir():
-        alien = foreign_files(out)
+        alien = foreign_files(out, own_dirs)
         if alien:
             more = f" and {len(alien) - 1} more" if len(alien) > 1 else ""
             raise InputError(f"{flag} {out} holds files heapseg did not write there ({alien[0]}{more}): give an "

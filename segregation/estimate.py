@@ -666,8 +666,7 @@ def _used_and_weights(full, nzb, min_count, c_min, skip_top):
     the top ``skip_top`` rows) and their fixed weights: the inverse variance of
     w_s,i = c_j (w_i - w_j), the species means counted at their samples' worth ``n_eff``
     (the deconvolved means of uncertain labels are worth fewer samples than they hold)."""
-    n = full["n"]
-    n_w = full.get("n_eff", n)
+    n, n_w = full["n"], full["n_eff"]
     B = len(n)
     used = ((n >= min_count).all(axis=1)[:, None] & (full["c_i"] > c_min) & (full["c_i"] < 1 - c_min)
             & (full["X"] > 0))

@@ -469,14 +469,13 @@ def _experiment(args):
     return 0
 
 
-def _resuming_into_own_staging(args) -> bool:
-    """``dem --resume`` into a folder that holds only the killed run's restart files
-    (``OUT/.dem-staging``, which the run itself wrote): the --out rule must let it continue."""
-    if args.command != "dem" or not getattr(args, "resume", False) or not Path(args.out).is_dir():
-        return False
-    from heapseg.outputs import foreign_files
+def _own_dirs(args) -> tuple[str, ...]:
+    """Folders of ``--out`` this command continues from: ``dem --resume``'s restart files."""
+    if args.command != "dem" or not args.resume:
+        return ()
+    from .dem import staging_dir
 
-    return all(f.startswith(".dem-staging/") for f in foreign_files(args.out))
+    return (staging_dir(args.out).name,)
 
 
 def _main(argv=None):
@@ -486,8 +485,8 @@ def _main(argv=None):
         parser.print_help(sys.stderr)
         return 2
     profile = getattr(args, "profile", None)        # a CSV profile is an input; 'logistic', 'model:...' are not
-    check_out(args.out, [profile if profile and Path(profile).exists() else None],
-              force=args.force or _resuming_into_own_staging(args))
+    check_out(args.out, [profile if profile and Path(profile).exists() else None], force=args.force,
+              own_dirs=_own_dirs(args))
     return {"deposit": _deposit, "video": _video, "experiment": _experiment, "dem": _dem}[args.command](args)
 
 
