@@ -153,8 +153,9 @@ def _video_params(exp: Experiment):
         background = Path(exp.source).parent / background
         if not background.is_file():
             raise InputError(f"background image not found: {background}")
+    memory = {} if v.link_memory is None else {"memory": int(v.link_memory)}
     return TrackParams(float(v.diameter_px), polarity=str(polarity),
-                       background=None if background is None else str(background), roi=v.roi)
+                       background=None if background is None else str(background), roi=v.roi, **memory)
 
 
 def _species_refs(exp: Experiment):

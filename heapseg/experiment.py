@@ -35,6 +35,7 @@ are relative to the file.  A minimal example::
     surface = [100.0, 80.0, 900.0, 371.0]   # at the first frame; or "auto", or "none" (no heap)
     polarity = "auto"       # locator: auto (default), bright, dark, both or any (clear glass)
     # roi = [0.0, 0.0, 990.0, 0.0, 990.0, 700.0, 0.0, 700.0]  # optional: polygon x0,y0,x1,y1,... px
+    # link_memory = 2       # optional: frames a bead may go undetected and keep its track
     frames = "0:400"        # optional A:B[:S]
     # heavy_ref = "heavy_video_ref.png"   # optional pair: species references for the video
     # light_ref = "light_video_ref.png"   # (default: the deposit's heavy_ref/light_ref)
@@ -81,7 +82,7 @@ SCHEMA = {
     "flow": ("feed_rate",),
     "deposit": ("image", "heavy_ref", "light_ref", "surface", "below", "height", "box", "columns", "bins"),
     "video": ("path", "diameter_px", "surface", "frames", "polarity", "background", "heavy_ref", "light_ref",
-              "roi"),
+              "roi", "link_memory"),
 }
 INFO_SECTIONS = ("model", "truth")
 
@@ -123,7 +124,9 @@ class VideoSetup:
 
     ``surface`` is ``"auto"``, ``(x0, y0, x1, y1)`` or None (``"none"``: no heap, the image
     frame); ``polarity`` the locator (``"auto"`` unless given); ``roi`` the vertices
-    ``((x, y), ...)`` of the polygon outside which detections are dropped (image pixels).
+    ``((x, y), ...)`` of the polygon outside which detections are dropped (image pixels);
+    ``link_memory`` the frames a bead may go undetected and keep its track (None: the
+    tracker's default).
     """
 
     path: Path
@@ -132,6 +135,7 @@ class VideoSetup:
     frames: str | None = None
     polarity: str = "auto"
     roi: tuple | None = None
+    link_memory: int | None = None
 
 
 @dataclass(frozen=True)
@@ -496,6 +500,9 @@ def _video_section(ck: _Checker, v: dict, base: Path, check_files: bool, diamete
     if polarity not in ("auto", "bright", "dark", "both", "any"):
         ck.fail(f"[video] polarity must be \"auto\", \"bright\", \"dark\", \"both\" or \"any\", got {polarity!r}")
     roi = _roi(ck, v.get("roi"))
+    memory = v.get("link_memory")
+    if memory is not None and (isinstance(memory, bool) or not isinstance(memory, int) or memory < 0):
+        ck.fail(f"[video] link_memory must be a whole number of frames >= 0, got {memory!r}")
     if "background" in v:
         ck.file(base, v, "video", "background", check_files)
     # species references for the video (default: the deposit's): both or neither
@@ -505,7 +512,8 @@ def _video_section(ck: _Checker, v: dict, base: Path, check_files: bool, diamete
     for key in ("heavy_ref", "light_ref"):
         if key in v:
             ck.file(base, v, "video", key, check_files, folder_ok=True)
-    return VideoSetup(path=vpath, diameter_px=dpx, surface=vsurf, frames=frames, polarity=polarity, roi=roi)
+    return VideoSetup(path=vpath, diameter_px=dpx, surface=vsurf, frames=frames, polarity=polarity, roi=roi,
+                      link_memory=memory)
 
 
 def _roi(ck: _Checker, v):

@@ -49,6 +49,12 @@ class TrackParams:
         Linking search radius around the prediction, pixels (default 0.35 d).
     min_length : int
         Stub filter, detections.
+    memory : int
+        Frames a bead may go undetected and keep its track (trackpy's ``memory``; with
+        ``memory > 0`` the links are made by :class:`trackpy.linking.Linker` around the same
+        predictions).  The frames a bead is missed in are not random: cut there, the tracks
+        of a front layer between plates lose the returns of the normal motion and D reads
+        high (``docs/ptv.md``, "Gaps in the tracks").
     background : path, optional
         Static background image subtracted from every frame before locating.
     roi : sequence of (x, y), optional
@@ -63,11 +69,14 @@ class TrackParams:
     polarity: str = "auto"
     search_range: float | None = None
     min_length: int = 3
+    memory: int = 0
     predict: bool = True
     background: str | None = None
     roi: tuple | None = None
 
     def __post_init__(self):
+        if isinstance(self.memory, bool) or not isinstance(self.memory, (int, np.integer)) or self.memory < 0:
+            raise InputError(f"memory must be a whole number of frames >= 0, got {self.memory!r}")
         if self.roi is not None:
             pts = np.asarray(self.roi, float)
             if pts.ndim == 1 and pts.size % 2 == 0:
@@ -303,7 +312,7 @@ class Tracker:
         p, d = self.p, self.p.diameter_px
         zmin, zmax = (-self.shape[0] - d, d) if self.image_frame else (-p.depth * d, p.above * d)
         self.linker = StreamLinker(LinkParams(d, search_range=p.search_range, min_length=p.min_length,
-                                              predict=p.predict), self.surface, zmin, zmax)
+                                              memory=p.memory, predict=p.predict), self.surface, zmin, zmax)
         pending, self._pending = self._pending, []
         self._n_first = len(pending)
         for i, f in pending:

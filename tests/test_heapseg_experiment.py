@@ -74,6 +74,9 @@ def test_polarity_background_and_c0_reach_the_steps(tmp_path):
     assert p.polarity == "any"
     with pytest.raises(InputError, match='"any"'):
         load_experiment(_write(tmp_path, text.replace('polarity = "both"', 'polarity = "glass"')))
+    # the link memory reaches the tracker; unset, the tracker's default holds
+    assert _video_params(load_experiment(_write(tmp_path, text + "link_memory = 2\n"))).memory == 2
+    assert _video_params(exp).memory == 0
 
 
 @pytest.mark.parametrize("bad, fragment", [
@@ -107,6 +110,8 @@ def test_polarity_background_and_c0_reach_the_steps(tmp_path):
     (GOOD.replace("px_size = 3.0e-4", "px_size = 0.3"), r"\[camera\] px_size = 0.3 is not plausible"),
     (GOOD + "[flow]\nfeed_rate = -0.0035\n", r"\[flow\] feed_rate must be > 0"),
     (GOOD + "[flow]\nfeed_rate = 35.0\n", r"\[flow\] feed_rate = 35 is not plausible.*cm\^2/s"),
+    (GOOD + "link_memory = -1\n", r"\[video\] link_memory must be a whole number of frames"),
+    (GOOD + "link_memory = 1.5\n", r"\[video\] link_memory must be a whole number of frames"),
 ])
 def test_load_experiment_rejects_bad_files(tmp_path, bad, fragment):
     if fragment is None:                      # (the unchanged file is accepted)

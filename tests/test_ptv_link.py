@@ -260,3 +260,34 @@ def test_seed_pairs_are_those_of_a_kd_tree():
         ia, ib = _pairs_within(np.ascontiguousarray(a), np.ascontiguousarray(b), 9.0)
         assert len(ia) == len(p)
         assert set(zip(ia.tolist(), ib.tolist())) == set(zip(p["i"].tolist(), p["j"].tolist()))
+
+
+def test_link_memory_keeps_a_bead_through_missed_frames(shear):
+    """A bead missed for two frames keeps its track with memory 2 (trackpy's memory, around
+    the same predictions) and is cut without it; the links stay right."""
+    from heapseg.ptv.tracker import TrackParams
+    from heapseg.errors import InputError
+
+    feats, truth, light, surf = shear
+    rng = np.random.default_rng(3)
+    missed = set(rng.choice(np.unique(feats["tid"][feats["tid"] >= 0]), 60, replace=False).tolist())
+    drop = feats["tid"].isin(missed) & feats["frame"].isin([5, 6])
+    f = feats[~drop]
+    runs = {}
+    for mem in (0, 2):
+        tr = link_frames(f, LinkParams(D, memory=mem), surf)
+        per_bead = tr[tr["tid"].isin(missed)].groupby("tid")["particle"].nunique()
+        runs[mem] = (per_bead, tr)
+    assert (runs[0][0] >= 2).mean() > 0.9            # cut at the gap
+    assert (runs[2][0] == 1).mean() > 0.9            # one track through it
+    tr = runs[2][1].sort_values(["particle", "frame"])
+    same = tr["particle"].to_numpy()[1:] == tr["particle"].to_numpy()[:-1]
+    tid = tr["tid"].to_numpy()
+    assert ((tid[1:] == tid[:-1]) & (tid[1:] >= 0))[same].mean() >= 0.99
+    assert TrackParams(D, memory=2).memory == 2
+    for bad in (-1, 1.5, True):
+        with pytest.raises(InputError, match="memory must be a whole number"):
+            TrackParams(D, memory=bad)
+    from heapseg.errors import to_flags
+    from heapseg.ptv.cli import FLAGS
+    assert to_flags("memory must be a whole number of frames >= 0, got -1", FLAGS).startswith("--link-memory must")
