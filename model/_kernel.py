@@ -379,7 +379,7 @@ def _accept_step(xo, co, dep, wts, ns, xa, dx, c1, c2, cb1, cb2, m, mn, slope, c
 
 @njit(cache=True)
 def march(pe, tab, U, dz, wf, gc, gb, wb, heap, c0, xs, tol, maxit, dmax, cap, aux, order4):
-    """March from x = xs[0] (c = c0) to xs[-1]; xs gives the largest steps.
+    """March from x = xs[0] (c = c0, per cell from the bottom) to xs[-1]; xs gives the largest steps.
 
     Step control: a step whose stage value departs from the linear
     interpolant of its ends by more than ``dmax`` (anywhere in the column), or
@@ -416,11 +416,11 @@ def march(pe, tab, U, dz, wf, gc, gb, wb, heap, c0, xs, tol, maxit, dmax, cap, a
     slope = np.zeros(nz)
     a0 = (1.0 - xs[0]) if heap else 1.0
     for j in range(nz):
-        c[j] = c0
-        m[j] = a0 * U[j] * c0
+        c[j] = c0[j]
+        m[j] = a0 * U[j] * c0[j]
     xo[0] = xs[0]
     co[0, :] = c
-    dep[0] = c0
+    dep[0] = c0[0]
     wts[0] = 0.0
     ns = 1
     worst = 0

@@ -307,6 +307,20 @@ def _lam_table(lam, name="lam") -> np.ndarray:
     return np.array([float(lam), float(lam)])
 
 
+def _inlet(c0, z) -> np.ndarray:
+    """The inlet column c(0, z) at the cell centres ``z`` (bottom first): a constant, or a
+    callable of the scaled depth checked to give fractions."""
+    if not callable(c0):
+        return np.full(z.shape, float(c0))
+    try:
+        v = np.asarray(c0(np.asarray(z, float)), dtype=float)
+    except Exception as exc:  # noqa: BLE001 -- user callable
+        raise InputError(f"c0: callable c0(z) failed on an array of z: {exc}") from None
+    if v.shape != z.shape or not np.all(np.isfinite(v)) or np.any((v < 0) | (v > 1)):
+        raise InputError("c0: callable c0(z) must return fractions in [0, 1] of the same shape as z")
+    return np.ascontiguousarray(v)
+
+
 def solve(pe, lam: LamLike, c0=0.5, kinematics: VelocityProfile | None = None,
           nx: int = DEFAULT_NX, nz: int | None = None, *, tol: float = 1e-6,
           maxit: int = 40, dmax: float | None = None,
@@ -323,8 +337,10 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: VelocityProfile | None = None,
         A callable ``lam(c)`` of the local light concentration gives the
         concentration-dependent S_D of §4c.  Negative values are allowed
         here (the heavy-species view); the CLI requires Lambda >= 0.
-    c0 : float
-        Inlet light concentration c(0, z) in [0, 1].
+    c0 : float or callable
+        Inlet light concentration c(0, z) in [0, 1]; a callable ``c0(z)`` of the scaled
+        depth (-1 <= z <= 0, eq. 4.2's z~) gives an inlet that is already partly segregated
+        (``Solution.c0`` is then its flux-weighted mean, what the deposit averages to).
     kinematics : VelocityProfile, optional
         Default :func:`model.velocity.exponential` (k = 2.3).
     nx : int
@@ -362,7 +378,8 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: VelocityProfile | None = None,
     pe = check_positive(pe, "pe")
     if not callable(lam):
         lam = check_finite(lam, "lam")
-    c0 = check_fraction(c0, "c0")
+    if not callable(c0):
+        c0 = check_fraction(c0, "c0")
     kin = kinematics if kinematics is not None else exponential()
     if not isinstance(kin, VelocityProfile):
         raise InputError("kinematics must be a model.velocity.VelocityProfile")
@@ -386,13 +403,15 @@ def solve(pe, lam: LamLike, c0=0.5, kinematics: VelocityProfile | None = None,
     wb = float(wf[0])                       # -1/2 on the heap
     gb = d["gb"]                            # int of g over the bottom half cell
     cap = 2 * (xs.size - 1) + 1 + 2 * max_refine
+    c0v = _inlet(c0, d["z"])
+    c0 = float(np.sum(d["U"] * c0v) / np.sum(d["U"])) if callable(c0) else c0
     xo, co, dep, w, m_end, ns, worst = _kernel.march(
-        pe, tab, d["U"], d["dzc"], wf, d["Gc"], gb, wb, kin.heap, c0, xs, tol, maxit, dmax, cap,
+        pe, tab, d["U"], d["dzc"], wf, d["Gc"], gb, wb, kin.heap, c0v, xs, tol, maxit, dmax, cap,
         aux, bool(order4))
     if worst < 0 and order4:
         # fronts far sharper than the cells: the monotone second-order fluxes alone
         xo, co, dep, w, m_end, ns, worst = _kernel.march(
-            pe, tab, d["U"], d["dzc"], wf, d["Gc"], gb, wb, kin.heap, c0, xs, tol, maxit, dmax, cap,
+            pe, tab, d["U"], d["dzc"], wf, d["Gc"], gb, wb, kin.heap, c0v, xs, tol, maxit, dmax, cap,
             aux, False)
     if worst == -1:
         raise InputError(f"model did not converge for Pe = {pe:.4g}, Lambda = {lam!r} "

@@ -257,6 +257,7 @@ def test_kinematics_fields():
     (dict(lam=float("nan")), "lam"), (dict(c0=1.2), "c0"), (dict(c0=-0.1), "c0"),
     (dict(nz=2), "nz"), (dict(nx=1), "nx"), (dict(kinematics="exp"), "kinematics"),
     (dict(lam=lambda c: np.nan * c), "lam"),
+    (dict(c0=lambda z: 1.5 + 0 * z), "c0"), (dict(c0=lambda z: 0.5), "c0"),
 ])
 def test_bad_input(kw, name):
     args = dict(pe=189.0, lam=0.21)
@@ -272,3 +273,25 @@ def test_bad_input(kw, name):
 def test_bad_measured_profile(z, f):
     with pytest.raises(InputError, match="measured"):
         measured(z, f)
+
+
+def test_inlet_profile():
+    """c(0, z) may be a profile (an inlet already partly segregated): a constant one is the
+    scalar c0 bit for bit; any one is conserved in the deposit (its flux-weighted mean); light
+    fed on top deposits further downstream than the same mean fed mixed."""
+    flat = solve(189.0, 0.21, c0=0.4)
+    same = solve(189.0, 0.21, c0=lambda z: np.full_like(z, 0.4))
+    assert np.array_equal(flat.deposit, same.deposit) and same.c0 == pytest.approx(0.4, abs=1e-15)
+    layered = solve(189.0, 0.21, c0=lambda z: 0.8 + 0.6 * z)        # 0.2 at the bed, 0.8 on top
+    # the flux-weighted mean of the inlet: int u c dz / int u dz (eq. 3.1's u ~ exp(k z)), in
+    # closed form, against the solver's cell sums (within the discretisation)
+    k = layered.kinematics.params["k"]
+    i1 = (1 - np.exp(-k)) / k
+    iz = -1 / k ** 2 + np.exp(-k) * (1 / k + 1 / k ** 2)
+    mean = 0.8 + 0.6 * iz / i1
+    assert layered.c0 == pytest.approx(mean, rel=1e-3)
+    assert abs(layered.deposit_mean() - layered.c0) < 1e-12
+    mean = layered.c0
+    mixed = solve(189.0, 0.21, c0=mean)
+    x = np.linspace(0.05, 0.25, 5)                     # upstream the layered inlet drops its heavy first
+    assert np.all(np.interp(x, layered.x, layered.deposit) < np.interp(x, mixed.x, mixed.deposit))
