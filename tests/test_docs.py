@@ -53,6 +53,9 @@ def test_readme_begins_with_the_install_demo_and_test_commands():
 def test_readme_commands_are_what_ci_runs():
     ci = (ROOT / ".ci" / "run").read_text()
     assert "-e '.[test]'" in ci and ci.rstrip().splitlines()[-1].strip() == TEST_COMMAND
+    # ... after the README's first command as it stands (the install, then the demo)
+    first = README.read_text().split("```bash", 1)[1].splitlines()[1]
+    assert first.split("&& ")[-1].strip() in ci, first
 
 
 def test_no_link_to_the_removed_claims_page():
