@@ -9,7 +9,7 @@ window's front-layer beads by ``synthetic.dem_truth`` (not heapseg's estimators)
     frame (int16, from 0), id (int32), x_um, y_um (int32, lab frame, y up, µm),
     d_um (int16, µm), light (bool), meta (JSON: geometry, camera frame rate, truth, source)
 
-Run (after the validation runs): ``python benchmarks/dem_reduced.py runs/gs3_s1 --start 1 --seconds 3``.
+Run (after the validation runs; the shipped file): ``python benchmarks/dem_reduced.py runs/gs3_s1 --start 0 --seconds 6``.
 """
 
 from __future__ import annotations

@@ -32,14 +32,16 @@ from scipy.spatial import cKDTree
 from heapseg.geometry import Surface
 from heapseg.kinematics import compute_kinematics
 from heapseg.ptv import load_tracks
+from heapseg.synthetic.dem import front_layer
 
 OUT = Path(__file__).resolve().parent / "results" / "dem_track_gaps.md"
 MATCH_PX = 2.5          # a detection within this of a drawn bead's centre is that bead
 
 
 def _front(src: Path, d: float) -> pd.DataFrame:
+    """The drawn beads (the front layer), image positions in px."""
     t = pq.read_table(src / "trajectories.parquet", columns=["frame", "id", "x", "y", "y_gap", "light"]).to_pandas()
-    return t[t["y_gap"].to_numpy() < d]
+    return front_layer(t, d)
 
 
 def _match(tracks: pd.DataFrame, front: pd.DataFrame) -> pd.DataFrame:
@@ -52,8 +54,7 @@ def _match(tracks: pd.DataFrame, front: pd.DataFrame) -> pd.DataFrame:
         if h is None:
             continue
         dd, ii = cKDTree(h[["x", "y"]].to_numpy()).query(g[["x", "y"]].to_numpy())
-        pos = tracks.index.get_indexer(g.index)
-        tid[pos], dist[pos] = h["id"].to_numpy()[ii], dd
+        tid[g.index], dist[g.index] = h["id"].to_numpy()[ii], dd     # (a RangeIndex: positions)
     return tracks.assign(tid=tid, dist=dist)
 
 
@@ -75,7 +76,6 @@ def _frame_map(tracks: pd.DataFrame, meta: dict):
 
 def _d(df: pd.DataFrame, meta: dict) -> float:
     df = df.sort_values("frame", kind="stable")
-    df.attrs = {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return float(compute_kinematics(df, meta=meta).summary["D"])

@@ -459,6 +459,11 @@ def float_list(n: int | None = None):
 
 # --- library parameter names -> command-line flags -------------------------------------
 
+def cli_flags(*names: str, **renamed: str) -> dict:
+    """Parameter -> flag: ``--`` + the name with dashes, or the flag given in ``renamed``."""
+    return {**{n: "--" + n.replace("_", "-") for n in names}, **renamed}
+
+
 def to_flags(message: str, names) -> str:
     """``message`` (a library error naming Python parameters, e.g. ``diameter_px``) in a CLI's
     terms (``--diameter-px``).
@@ -469,7 +474,7 @@ def to_flags(message: str, names) -> str:
     parameter: before ``must``, ``:``, ``,``, ``and``/``or`` or at the end."""
 
     if not isinstance(names, dict):
-        names = {n: "--" + n.replace("_", "-") for n in names}
+        names = cli_flags(*names)
     for name, flag in sorted(names.items(), key=lambda kv: -len(kv[0])):
         tail = "" if re.search(r"[_\d]", name) else r"(?= must|:|,| and | or |$)"
         message = re.sub(rf"(?<![\w.-]){re.escape(name)}(?![\w-]){tail}", flag, message)

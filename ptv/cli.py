@@ -18,6 +18,7 @@ from heapseg.errors import (
     CliParser,
     HeapsegWarning,
     InputError,
+    cli_flags,
     cli_terms,
     float_list,
     fraction,
@@ -34,9 +35,9 @@ from heapseg.sanity import track_folder_warnings
 __all__ = ["FLAGS", "build_parser", "main"]
 
 #: library parameters (named in its errors) -> this CLI's flags
-FLAGS = {**{n: "--" + n.replace("_", "-") for n in (
-    "diameter_px", "px_size", "fps", "frames", "surface", "background", "polarity", "workers", "density_ratio",
-    "diameter", "max_lag", "heavy_ref", "light_ref", "label_every", "segment_frames")}, "memory": "--link-memory"}
+FLAGS = cli_flags("diameter_px", "px_size", "fps", "frames", "surface", "background", "polarity", "workers",
+                  "density_ratio", "diameter", "max_lag", "heavy_ref", "light_ref", "label_every",
+                  "segment_frames", memory="--link-memory")
 
 
 def _bins_args(p):
@@ -111,10 +112,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--segment-frames", type=int, default=None, metavar="N",
                    help="frames per segment of a long video (default 1000; 0 = never segment); finished segments "
                         "are kept under OUT/.heapseg-staging, so the same command after a crash resumes")
-    t.add_argument("--link-memory", type=int, default=None, metavar="FRAMES", dest="memory",
-                   help="frames a bead may go undetected and keep its track (default "
-                        f"{TrackParams.__dataclass_fields__['memory'].default}); the frames a bead is missed in are not "
-                        "random, and tracks cut there bias D (docs/ptv.md)")
+    memory = TrackParams.__dataclass_fields__["memory"].default
+    t.add_argument("--link-memory", type=int, default=memory, metavar="FRAMES", dest="memory",
+                   help=f"frames a bead may go undetected and keep its track (default {memory}); the frames a bead "
+                        "is missed in are not random, and tracks cut there bias D (docs/ptv.md)")
     t.add_argument("--max-lag", type=positive_float, default=None, metavar="SECONDS",
                    help="longest lag of the MSD for D, seconds (needs --fps; default 256 frames)")
     t.add_argument("--out", required=True, type=out_arg, help="output folder")
@@ -218,7 +219,7 @@ def _main(argv=None):
                   px_size=args.px_size, frames=args.frames, bins=bins,
                   params=TrackParams(args.diameter_px, depth=args.depth, workers=max(0, args.workers),
                                      polarity=args.polarity, background=args.background, roi=args.roi,
-                                     **({} if args.memory is None else {"memory": args.memory})),
+                                     memory=args.memory),
                   max_lag=args.max_lag, heavy_ref=args.heavy_ref, light_ref=args.light_ref, c0=args.c0,
                   label_every=args.label_every, segment_frames=args.segment_frames).summary
         _warn_implausible(args.out, args.video, args.background)

@@ -1,14 +1,13 @@
 """heapseg's chain after locating and linking, on the shipped quasi-2D DEM front layer.
 
-``tests/data/dem/q2d_front.npz`` (written by ``benchmarks/dem_reduced.py``): 3 s (601 frames
+``tests/data/dem/q2d_front.npz`` (written by ``benchmarks/dem_reduced.py``): 6 s (1 201 frames
 at 200 frames/s) of the full-width 3 mm glass-steel run's front layer (beads within d of
 the front plate), cut to the flowing layer and 4 d of bed.  Its truth is
 ``synthetic.dem_truth`` over every front bead of the window (own surface fit, own bins, D
 as the slope over 10-20 velocity memory times, S_D from displacements over 6 memory
 times) -- none of heapseg's estimators.  The beads' exact positions, drawn into a 10 px/d
-image frame, go through heapseg's own surface detection, rise fit and rising frame, and
-then its kinematics and segregation estimators: what ``heapseg run`` does to a perfectly
-tracked video.  Measured here: u_s +5.1 %, delta-bar -1.3 %, D -7 %, rise -0.1 %
+image frame with the experiment's surface line, go through heapseg's own rise fit, rising
+frame, z = 0 and kinematics: what ``heapseg run`` does to a perfectly tracked video.  Measured here: u_s +5.1 %, delta-bar -1.3 %, D -7 %, rise -0.1 %
 (docs/dem.md; S_D is not tested here: on these positions it reads 0.20 mm against the drift
 truth's 0.37 mm, an open gap written up there).
 """
@@ -55,10 +54,9 @@ def chain():
     xs, zs = to_rising_frame(x, y, frame, surf, rise, off0)
     tracks = pd.DataFrame({"frame": frame, "particle": ids, "xs": xs, "zs": zs,
                            "species": np.where(light, "light", "heavy")})
-    L = math.hypot(surf.x1 - surf.x0, surf.y1 - surf.y0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")   # (the D warning is asserted on below, not here)
-        kin = compute_kinematics(tracks, d=D_PX, dt=1.0, L_surface=L, x_drift=slide_rate(rise, surf),
+        kin = compute_kinematics(tracks, d=D_PX, dt=1.0, L_surface=surf.length, x_drift=slide_rate(rise, surf),
                                  z0_from_grains=True)
     return {"meta": meta, "truth": meta["truth"], "kin": kin, "tracks": tracks, "px": px,
             "dt": meta["frame_dt"], "rise": rise}
