@@ -674,9 +674,21 @@ def _used_and_weights(full, nzb, min_count, c_min, skip_top):
     if skip_top > 0:
         used &= (np.arange(B) % nzb < nzb - int(skip_top))[:, None]
     with np.errstate(invalid="ignore", divide="ignore"):
-        v_diff = full["var"][:, 0] / n_w[:, 0] + full["var"][:, 1] / n_w[:, 1]
+        var = full["var"]
+        v_diff = var[:, 0] / n_w[:, 0] + var[:, 1] / n_w[:, 1]
         se_ws = full["c_i"][:, ::-1] * np.sqrt(v_diff)[:, None]
-        wt = np.where(used, 1.0 / np.maximum(se_ws, 1e-300) ** 2, 0.0)
+        # the weights count each bin's samples at its depth row's pooled variance, not at the
+        # bin's own: downstream near the bed, where the grains creep, the normal velocity hardly
+        # fluctuates and its own variance would give those bins, whose w_s and shear are both
+        # near zero, most of the weight (on the DEM front layer: S_D of the bottom rows 0.02 mm
+        # against 0.2 with displacements over 3 memory times)
+        nxb = len(var) // nzb
+        nv = np.where(used.any(axis=1)[:, None], n_w, 0.0).reshape(nxb, nzb, 2)
+        vv = np.nan_to_num(var).reshape(nxb, nzb, 2)
+        v_row = (vv * nv).sum(axis=0) / np.maximum(nv.sum(axis=0), 1e-300)          # (nzb, 2)
+        v_pool = np.tile(v_row, (nxb, 1))
+        se_pool = full["c_i"][:, ::-1] * np.sqrt(v_pool[:, 0] / n_w[:, 0] + v_pool[:, 1] / n_w[:, 1])[:, None]
+        wt = np.where(used, 1.0 / np.maximum(se_pool, 1e-300) ** 2, 0.0)
     return used, se_ws, np.nan_to_num(wt)
 
 

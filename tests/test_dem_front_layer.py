@@ -7,9 +7,10 @@ the front plate), cut to the flowing layer and 4 d of bed.  Its truth is
 as the slope over 10-20 velocity memory times, S_D from displacements over 6 memory
 times) -- none of heapseg's estimators.  The beads' exact positions, drawn into a 10 px/d
 image frame with the experiment's surface line, go through heapseg's own rise fit, rising
-frame, z = 0 and kinematics: what ``heapseg run`` does to a perfectly tracked video.  Measured here: u_s +5.1 %, delta-bar -1.3 %, D -7 %, rise -0.1 %
-(docs/dem.md; S_D is not tested here: on these positions it reads 0.20 mm against the drift
-truth's 0.37 mm, an open gap written up there).
+frame, z = 0 and kinematics: what ``heapseg run`` does to a perfectly tracked video.
+Measured here: u_s +5.1 %, delta-bar -1.3 %, D -7 %, rise -0.1 %, S_D over 3 memory times
+-12.5 % (docs/dem.md; the default Fick drift reads -29 %, an open gap written up in
+docs/segregation.md).
 """
 
 import json
@@ -92,3 +93,22 @@ def test_diffusivity_against_the_long_time_truth(chain):
     k, t, px, dt = chain["kin"].summary, chain["truth"], chain["px"], chain["dt"]
     D = k["D"] * px * px / dt
     assert D == pytest.approx(t["D_long_time"], rel=0.15), (D, t["D_long_time"], k["D_window"], k["D_slabs"])
+
+
+def test_segregation_drift_over_memory_times(chain):
+    """S_D from displacements over 3 memory times (``drift="lag"``) within 20 % of the drift
+    truth (``S_D_drift``: displacements over 6 memory times binned at their start, the truth's
+    own surface, 4 d x 0.5 d bins, du/dz of its binned profile and count weights), light up and
+    heavy down.  Measured -12.5 % (0.326 against 0.373 mm).  With each bin weighted by its own
+    variance this read 0.12 mm: downstream near the bed the grains creep, their normal velocity
+    hardly fluctuates, and those bins, with w_s and shear both near zero, took the fit.  The
+    default Fick drift reads 0.26 mm here (-29 %, docs/segregation.md), not tested until it is
+    understood."""
+    from heapseg.segregation import measure_segregation
+
+    t, px = chain["truth"], chain["px"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = measure_segregation(chain["tracks"], chain["kin"], drift="lag", n_boot=0)
+    assert r.sd_light > 0 > r.sd_heavy
+    assert r.sd * px == pytest.approx(t["S_D_drift"], rel=0.20), (r.sd * px, t["S_D_drift"])
