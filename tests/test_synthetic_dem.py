@@ -238,8 +238,9 @@ def test_diffusivity_against_dem(case):
 def test_segregation_length_against_dem(case):
     """S_D and the signs; the DEM truth (long-lag drift, 6 memory times) inside heap-ptv's 95 %
     interval, S_D,l and S_D,h each inside theirs.  Measured with the Fick drift (the default):
-    -35 % (0.351 against 0.536 mm, interval 0.105-0.551: +-63 %, "poorly determined" on 0.6 s;
-    the Fick term takes the layer's D, unconverged and 23 % low here);
+    -31 % (0.369 against 0.536 mm, interval 0.115-0.577, "poorly determined" on 0.6 s;
+    the Fick term takes the layer's D, unconverged and 23 % low here; -35 % with each bin
+    weighted by its own variance);
     displacements over 3 memory times (drift="lag") read -3 %, one-frame flux -24 %
     (docs/segregation.md: on this DEM the Fick term closes only a fifth of the flux-drift gap).
     Bound 35 % on S_D (the former 25 % was set on the one-frame estimator against a truth at a
