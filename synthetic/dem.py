@@ -281,6 +281,29 @@ def _video_truth(T: dict, setup: DemSetup, geo: HeapGeometry, cam: Camera, n_fra
     }
 
 
+def box_counts(xp, yp, light, area, surface: Surface, box, below: float, height: float, bins: int) -> dict:
+    """Beads with centres in the deposit box (image pixels), per bin of its columns.
+
+    ``box`` is :func:`heapseg.geometry.box_below_surface`'s corners, ``below`` and ``height``
+    its depth under ``surface`` and its height (pixels), ``area`` each bead's weight for the
+    area fraction (d²).  Returns ``n``, ``n_light`` (per bin), ``light_fraction``,
+    ``light_fraction_area`` and ``inside`` (the beads counted)."""
+    xp, yp = np.asarray(xp, float), np.asarray(yp, float)
+    light, area = np.asarray(light, bool), np.asarray(area, float)
+    box = np.asarray(box, float)
+    xa, xb = box[0, 0], box[1, 0]
+    top = surface.y_at(xp) + below
+    inside = (xp >= xa) & (xp < xb) & (yp >= top) & (yp < top + height)
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    b = np.clip(np.digitize((xp - xa) / (xb - xa), edges) - 1, 0, bins - 1)
+    n = np.bincount(b[inside], minlength=bins)
+    nl = np.bincount(b[inside], weights=light[inside], minlength=bins)
+    a = np.bincount(b[inside], weights=area[inside], minlength=bins)
+    al = np.bincount(b[inside], weights=(area * light)[inside], minlength=bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return {"n": n, "n_light": nl, "light_fraction": nl / n, "light_fraction_area": al / a, "inside": inside}
+
+
 def _deposit_truth(df_last: pd.DataFrame, setup: DemSetup, surf: dict, geo: HeapGeometry, cam: Camera,
                    kin: dict, frame: int) -> dict:
     """Box in the bed under the last frame's surface and its realised per-bin light fraction."""
@@ -291,26 +314,15 @@ def _deposit_truth(df_last: pd.DataFrame, setup: DemSetup, surf: dict, geo: Heap
     height = 7.0 * d
     box = box_below_surface(s, below, height, columns=(sp[0], sp[2] - 1.0 * d))
     xp, yp = cam.to_px(df_last["x_m"].to_numpy(), df_last["y_m"].to_numpy())
-    light = df_last["light"].to_numpy(bool)
     dpx = df_last["d_m"].to_numpy() / px
-    xa, xb = box[0, 0], box[1, 0]
-    top = s.y_at(xp) + below
-    inside = (xp >= xa) & (xp < xb) & (yp >= top) & (yp < top + height)
+    bc = box_counts(xp, yp, df_last["light"].to_numpy(bool), dpx ** 2, s, box, below, height, setup.bins)
     edges = np.linspace(0.0, 1.0, setup.bins + 1)
-    xn = (xp - xa) / (xb - xa)
-    b = np.clip(np.digitize(xn, edges) - 1, 0, setup.bins - 1)
-    n = np.bincount(b[inside], minlength=setup.bins)
-    nl = np.bincount(b[inside], weights=light[inside], minlength=setup.bins)
-    a = np.bincount(b[inside], weights=dpx[inside] ** 2, minlength=setup.bins)
-    al = np.bincount(b[inside], weights=(dpx ** 2 * light)[inside], minlength=setup.bins)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        frac, frac_a = nl / n, al / a
     return {"units": "px", "box": box.tolist(), "surface": [[sp[0], sp[1]], [sp[2], sp[3]]],
             "alpha_deg": surf["alpha_deg"], "L_px": kin["L"] / px, "below": float(below), "height": float(height),
             "bin_edges": edges.tolist(), "bin_centres": (0.5 * (edges[:-1] + edges[1:])).tolist(),
-            "light_fraction": frac.tolist(), "light_fraction_area": frac_a.tolist(),
-            "n_particles": n.astype(int).tolist(), "n_light": nl.astype(int).tolist(),
-            "n_particles_box": int(inside.sum()), "frame": int(frame),
+            "light_fraction": bc["light_fraction"].tolist(), "light_fraction_area": bc["light_fraction_area"].tolist(),
+            "n_particles": bc["n"].astype(int).tolist(), "n_light": bc["n_light"].astype(int).tolist(),
+            "n_particles_box": int(bc["inside"].sum()), "frame": int(frame),
             "image": "deposit.png", "heavy_ref": "heavy_ref.png", "light_ref": "light_ref.png",
             "definition": "light beads / beads with centres in the box, per bin of the box's columns "
                           "(the heap at the last frame of the window)"}
