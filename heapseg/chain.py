@@ -153,9 +153,11 @@ def _video_params(exp: Experiment):
         background = Path(exp.source).parent / background
         if not background.is_file():
             raise InputError(f"background image not found: {background}")
-    memory = {} if v.link_memory is None else {"memory": int(v.link_memory)}
+    opt = {} if v.link_memory is None else {"memory": int(v.link_memory)}
+    if v.close_gaps is not None:
+        opt["close_gaps"] = int(v.close_gaps)
     return TrackParams(float(v.diameter_px), polarity=str(polarity),
-                       background=None if background is None else str(background), roi=v.roi, **memory)
+                       background=None if background is None else str(background), roi=v.roi, **opt)
 
 
 def _species_refs(exp: Experiment):

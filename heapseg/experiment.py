@@ -36,6 +36,7 @@ are relative to the file.  A minimal example::
     polarity = "auto"       # locator: auto (default), bright, dark, both or any (clear glass)
     # roi = [0.0, 0.0, 990.0, 0.0, 990.0, 700.0, 0.0, 700.0]  # optional: polygon x0,y0,x1,y1,... px
     # link_memory = 2       # optional: frames a bead may go undetected and keep its track
+    # close_gaps = 2        # optional: join tracks across up to 2 missed frames after linking
     frames = "0:400"        # optional A:B[:S]
     # heavy_ref = "heavy_video_ref.png"   # optional pair: species references for the video
     # light_ref = "light_video_ref.png"   # (default: the deposit's heavy_ref/light_ref)
@@ -82,7 +83,7 @@ SCHEMA = {
     "flow": ("feed_rate",),
     "deposit": ("image", "heavy_ref", "light_ref", "surface", "below", "height", "box", "columns", "bins"),
     "video": ("path", "diameter_px", "surface", "frames", "polarity", "background", "heavy_ref", "light_ref",
-              "roi", "link_memory"),
+              "roi", "link_memory", "close_gaps"),
 }
 INFO_SECTIONS = ("model", "truth")
 
@@ -125,8 +126,9 @@ class VideoSetup:
     ``surface`` is ``"auto"``, ``(x0, y0, x1, y1)`` or None (``"none"``: no heap, the image
     frame); ``polarity`` the locator (``"auto"`` unless given); ``roi`` the vertices
     ``((x, y), ...)`` of the polygon outside which detections are dropped (image pixels);
-    ``link_memory`` the frames a bead may go undetected and keep its track (None: the
-    tracker's default).
+    ``link_memory`` the frames a bead may go undetected and keep its track, ``close_gaps``
+    the most frames between two tracks that are joined after linking (None: the tracker's
+    defaults).
     """
 
     path: Path
@@ -136,6 +138,7 @@ class VideoSetup:
     polarity: str = "auto"
     roi: tuple | None = None
     link_memory: int | None = None
+    close_gaps: int | None = None
 
 
 @dataclass(frozen=True)
@@ -503,6 +506,9 @@ def _video_section(ck: _Checker, v: dict, base: Path, check_files: bool, diamete
     memory = v.get("link_memory")
     if memory is not None and (isinstance(memory, bool) or not isinstance(memory, int) or memory < 0):
         ck.fail(f"[video] link_memory must be a whole number of frames >= 0, got {memory!r}")
+    gaps = v.get("close_gaps")
+    if gaps is not None and (isinstance(gaps, bool) or not isinstance(gaps, int) or gaps < 0):
+        ck.fail(f"[video] close_gaps must be a whole number of frames >= 0, got {gaps!r}")
     if "background" in v:
         ck.file(base, v, "video", "background", check_files)
     # species references for the video (default: the deposit's): both or neither
@@ -513,7 +519,7 @@ def _video_section(ck: _Checker, v: dict, base: Path, check_files: bool, diamete
         if key in v:
             ck.file(base, v, "video", key, check_files, folder_ok=True)
     return VideoSetup(path=vpath, diameter_px=dpx, surface=vsurf, frames=frames, polarity=polarity, roi=roi,
-                      link_memory=memory)
+                      link_memory=memory, close_gaps=gaps)
 
 
 def _roi(ck: _Checker, v):

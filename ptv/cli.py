@@ -37,7 +37,7 @@ __all__ = ["FLAGS", "build_parser", "main"]
 #: library parameters (named in its errors) -> this CLI's flags
 FLAGS = cli_flags("diameter_px", "px_size", "fps", "frames", "surface", "background", "polarity", "workers",
                   "density_ratio", "diameter", "max_lag", "heavy_ref", "light_ref", "label_every",
-                  "segment_frames", memory="--link-memory")
+                  "segment_frames", "close_gaps", memory="--link-memory")
 
 
 def _bins_args(p):
@@ -116,6 +116,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--link-memory", type=int, default=memory, metavar="FRAMES", dest="memory",
                    help=f"frames a bead may go undetected and keep its track (default {memory}); the frames a bead "
                         "is missed in are not random, and tracks cut there bias D (docs/ptv.md)")
+    gaps = TrackParams.__dataclass_fields__["close_gaps"].default
+    t.add_argument("--close-gaps", type=int, default=gaps, metavar="FRAMES",
+                   help=f"after linking, join the tracks of a bead missed for up to FRAMES frames where the two "
+                        f"extrapolate onto each other within half a diameter (default {gaps}: off; docs/ptv.md)")
     t.add_argument("--max-lag", type=positive_float, default=None, metavar="SECONDS",
                    help="longest lag of the MSD for D, seconds (needs --fps; default 256 frames)")
     t.add_argument("--out", required=True, type=out_arg, help="output folder")
@@ -142,6 +146,11 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--feed-light-fraction", type=fraction, default=None,
                    help="light volume fraction of the feed (e.g. 0.5): calibrates the species detection ratio "
                         "on the inlet flux instead of on the gaps inside tracks")
+    g.add_argument("--drift", choices=("auto", "fick", "lag", "flux"), default="auto",
+                   help="what a bin's normal velocity is: 'fick' the one-frame flux plus D dln(c_i)/dz (the "
+                        "default 'auto' when D is known), 'lag' displacements over 3 memory times, 'flux' "
+                        "one-frame displacements (docs/segregation.md: on exact walks 'fick' is right, on the "
+                        "DEM 'lag' is)")
     _preview_parser(sub)
     return ap
 
@@ -219,7 +228,7 @@ def _main(argv=None):
                   px_size=args.px_size, frames=args.frames, bins=bins,
                   params=TrackParams(args.diameter_px, depth=args.depth, workers=max(0, args.workers),
                                      polarity=args.polarity, background=args.background, roi=args.roi,
-                                     memory=args.memory),
+                                     memory=args.memory, close_gaps=args.close_gaps),
                   max_lag=args.max_lag, heavy_ref=args.heavy_ref, light_ref=args.light_ref, c0=args.c0,
                   label_every=args.label_every, segment_frames=args.segment_frames).summary
         _warn_implausible(args.out, args.video, args.background)
@@ -271,7 +280,7 @@ def _segregation(args) -> int:
     with warnings.catch_warnings(record=True) as caught:  # warnings as one line each
         warnings.simplefilter("always", SegregationWarning)
         res = run_segregation(args.dir, density_ratio=args.density_ratio, diameter=args.diameter,
-                              c_feed=args.feed_light_fraction)
+                              c_feed=args.feed_light_fraction, drift=args.drift)
     for w in caught:
         if issubclass(w.category, SegregationWarning):
             print(f"heap-ptv: warning: {w.message}", file=sys.stderr)

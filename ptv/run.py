@@ -376,6 +376,7 @@ def track(video_path, diameter_px: float, out, surface="auto", fps: float | None
                     raise
             else:
                 _run(video, tr, p.workers, progress)
+        tr.close_gaps(_iter_raw(raw_path), video.range.step)
         if clf is not None:  # one label per track: its labelled rows' p_light, first
             for a in _iter_raw(raw_path):
                 tr.track_labels(a)

@@ -10,6 +10,7 @@ import pandas as pd
 
 from heapseg.errors import InputError, check_positive
 from heapseg.geometry import Surface
+from heapseg.ptv.gaps import TrackEnds, join_map, relabel
 from heapseg.ptv.link import LinkParams, StreamLinker
 from heapseg.ptv.locate import LocateParams, band_strips, locate_array
 from heapseg.ptv.polarity import choose_polarity
@@ -55,6 +56,9 @@ class TrackParams:
         predictions).  The frames a bead is missed in are not random: cut there, the tracks
         of a front layer between plates lose the returns of the normal motion and D reads
         high (``docs/ptv.md``, "Gaps in the tracks").
+    close_gaps : int
+        After linking, join a track's end to a track that starts at most this many frames
+        later where the two extrapolate onto each other (:mod:`ptv.gaps`; 0: off).
     background : path, optional
         Static background image subtracted from every frame before locating.
     roi : sequence of (x, y), optional
@@ -70,6 +74,7 @@ class TrackParams:
     search_range: float | None = None
     min_length: int = 3
     memory: int = 0
+    close_gaps: int = 0
     predict: bool = True
     background: str | None = None
     roi: tuple | None = None
@@ -77,6 +82,9 @@ class TrackParams:
     def __post_init__(self):
         if isinstance(self.memory, bool) or not isinstance(self.memory, (int, np.integer)) or self.memory < 0:
             raise InputError(f"memory must be a whole number of frames >= 0, got {self.memory!r}")
+        g = self.close_gaps
+        if isinstance(g, bool) or not isinstance(g, (int, np.integer)) or g < 0:
+            raise InputError(f"close_gaps must be a whole number of frames >= 0, got {g!r}")
         if self.roi is not None:
             pts = np.asarray(self.roi, float)
             if pts.ndim == 1 and pts.size % 2 == 0:
@@ -84,6 +92,10 @@ class TrackParams:
             if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3 or not np.all(np.isfinite(pts)):
                 raise InputError(f"roi must be three or more (x, y) vertices in image pixels, got {self.roi!r}")
             object.__setattr__(self, "roi", tuple(map(tuple, pts.tolist())))
+
+
+#: gap closing's radius for one missed frame, diameters (:func:`ptv.gaps.join_map`)
+GAP_RADIUS = 0.5
 
 
 def in_polygon(x, y, vertices) -> np.ndarray:
@@ -210,6 +222,9 @@ class Tracker:
         self._n_first = 0
         self.n_rows = 0
         self.closed = False
+        #: new track ids after gap closing (:meth:`close_gaps`), None: as linked
+        self.gap_map = None
+        self.n_gaps_closed = 0
         self._preset = preset
         if preset is not None and preset.follow:
             self._adopt_setup()
@@ -438,20 +453,34 @@ class Tracker:
         ``to_dict`` with the labelling cadence, or the threshold model with its checks)."""
         return self.labeller.summary(self.species_model, self.species_checks)
 
+    def close_gaps(self, blocks, frame_step: int = 1) -> int:
+        """Join the tracks of beads missed for up to ``params.close_gaps`` frames
+        (:mod:`ptv.gaps`), from every block of released rows once, before
+        :meth:`track_labels`; returns the number of joins (0 when off)."""
+        if self.p.close_gaps <= 0:
+            return 0
+        ends = TrackEnds()
+        for raw in blocks:
+            ends.add(raw)
+        self.gap_map, self.n_gaps_closed = join_map(ends, self.p.close_gaps, GAP_RADIUS * self.p.diameter_px,
+                                                    frame_step)
+        return self.n_gaps_closed
+
     def track_labels(self, raw: np.ndarray) -> None:
         """Accumulate the released rows' labels per track (call on every block of rows once,
         before :meth:`table`)."""
-        self.labeller.accumulate(raw)
+        self.labeller.accumulate(relabel(raw, self.gap_map))
 
     def table(self, raw: np.ndarray, meta: dict) -> pd.DataFrame:
         """Released rows -> the tracks table (:func:`rows_table`), each track with its species."""
-        raw, sm, p_light = self.labeller.species_of(raw, self.species_model)
+        raw, sm, p_light = self.labeller.species_of(relabel(raw, self.gap_map), self.species_model)
         return rows_table(raw, meta, self.surface, sm, p_light, float(self.frames[0]))
 
     def tracks(self, fps=None, px_size=None, frame_step: int = 1) -> pd.DataFrame:
         """Close and return the tracks table; ``DataFrame.attrs["heapseg"]`` holds :meth:`meta`."""
         self.close()
         raw = self.raw_rows()
+        self.close_gaps([raw], frame_step)
         self.track_labels(raw)
         meta = self.meta(fps, px_size, frame_step)
         t = self.table(raw, meta)
@@ -554,7 +583,8 @@ def tracking_summary(tr: Tracker, fps=None, px_size=None, frame_step: int = 1, v
             "video": video,
             # the feed-zone edge's slide along the surface (ptv.surface.to_rising_frame)
             "xs_drift": slide_rate(v_px if math.isfinite(v_px) else 0.0, s) * Lu / Tu,
-            "max_lag_s": max_lag, "frame": "image" if tr.image_frame else "surface"}
+            "max_lag_s": max_lag, "frame": "image" if tr.image_frame else "surface",
+            "close_gaps": {"max_gap": int(tr.p.close_gaps), "joined": int(tr.n_gaps_closed)}}
 
 
 def rows_table(raw: np.ndarray, meta: dict, surface: Surface, model, p_light, frame0: float) -> pd.DataFrame:

@@ -77,6 +77,9 @@ def test_polarity_background_and_c0_reach_the_steps(tmp_path):
     # the link memory reaches the tracker; unset, the tracker's default holds
     assert _video_params(load_experiment(_write(tmp_path, text + "link_memory = 2\n"))).memory == 2
     assert _video_params(exp).memory == 0
+    # so does gap closing
+    assert _video_params(load_experiment(_write(tmp_path, text + "close_gaps = 2\n"))).close_gaps == 2
+    assert _video_params(exp).close_gaps == 0
 
 
 @pytest.mark.parametrize("bad, fragment", [
@@ -112,6 +115,7 @@ def test_polarity_background_and_c0_reach_the_steps(tmp_path):
     (GOOD + "[flow]\nfeed_rate = 35.0\n", r"\[flow\] feed_rate = 35 is not plausible.*cm\^2/s"),
     (GOOD + "link_memory = -1\n", r"\[video\] link_memory must be a whole number of frames"),
     (GOOD + "link_memory = 1.5\n", r"\[video\] link_memory must be a whole number of frames"),
+    (GOOD + "close_gaps = -2\n", r"\[video\] close_gaps must be a whole number of frames"),
 ])
 def test_load_experiment_rejects_bad_files(tmp_path, bad, fragment):
     if fragment is None:                      # (the unchanged file is accepted)

@@ -291,3 +291,41 @@ def test_link_memory_keeps_a_bead_through_missed_frames(shear):
     from heapseg.errors import to_flags
     from heapseg.ptv.cli import FLAGS
     assert to_flags("memory must be a whole number of frames >= 0, got -1", FLAGS).startswith("--link-memory must")
+
+
+def test_gap_closing_joins_a_bead_missed_for_two_frames(shear):
+    """After linking without memory, a bead missed for two frames is cut; ``ptv.gaps`` joins
+    the two tracks (its end moved on by its velocity meets the start moved back by its own),
+    the joins are right (the lattice's own ids), and a gap longer than ``max_gap`` stays cut."""
+    from heapseg.errors import InputError, to_flags
+    from heapseg.ptv.cli import FLAGS
+    from heapseg.ptv.gaps import TrackEnds, join_map, relabel
+    from heapseg.ptv.tracker import GAP_RADIUS, TrackParams
+
+    feats, truth, light, surf = shear
+    rng = np.random.default_rng(3)
+    beads = np.unique(feats["tid"][feats["tid"] >= 0])
+    missed = set(rng.choice(beads, 60, replace=False).tolist())
+    drop = feats["tid"].isin(missed) & feats["frame"].isin([5, 6])
+    tr = link_frames(feats[~drop], LinkParams(D), surf)
+    raw = tr[["frame", "particle", "x", "y"]].to_numpy(float)
+    for max_gap, one_track in ((2, True), (1, False)):
+        ends = TrackEnds()
+        for block in np.array_split(raw, 7):          # block by block, as the stream releases them
+            ends.add(block)
+        mapping, n = join_map(ends, max_gap, GAP_RADIUS * D)
+        j = tr.assign(particle=relabel(raw, mapping)[:, 1])
+        per_bead = j[j["tid"].isin(missed)].groupby("tid")["particle"].nunique()
+        if one_track:
+            assert (per_bead == 1).mean() > 0.9, per_bead.value_counts()
+            s = j.sort_values(["particle", "frame"])
+            same = s["particle"].to_numpy()[1:] == s["particle"].to_numpy()[:-1]
+            tid = s["tid"].to_numpy()
+            assert ((tid[1:] == tid[:-1]) & (tid[1:] >= 0))[same].mean() >= 0.99
+        else:
+            assert (per_bead >= 2).mean() > 0.9        # two missed frames are beyond max_gap 1
+    assert TrackParams(D, close_gaps=2).close_gaps == 2
+    for bad in (-1, 1.5, True):
+        with pytest.raises(InputError, match="close_gaps must be a whole number"):
+            TrackParams(D, close_gaps=bad)
+    assert to_flags("close_gaps must be a whole number of frames >= 0, got -1", FLAGS).startswith("--close-gaps must")

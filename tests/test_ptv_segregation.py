@@ -251,6 +251,15 @@ def test_run_segregation_folder_si_units(tmp_path, capsys):
     assert main(["segregation", str(tmp_path / "missing")]) == 2
     err = capsys.readouterr().err
     assert "error" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    # --drift reaches the estimator and is recorded (no D here: "auto" is "lag"; these fresh
+    # steps give the same S_D from one-frame displacements, within 10 %)
+    assert main(["segregation", str(tmp_path), "--drift", "flux"]) == 0
+    flux = json.loads((tmp_path / "kinematics.json").read_text())
+    assert out["segregation"]["S_D_drift"] == "lag" and flux["segregation"]["S_D_drift"] == "flux"
+    assert flux["S_D"] == pytest.approx(1.0 * px, rel=0.10)
+    capsys.readouterr()
+    assert main(["segregation", str(tmp_path), "--drift", "sideways"]) == 2
+    assert "--drift" in capsys.readouterr().err
 
 
 def test_density_constant_paper_value():
