@@ -27,6 +27,7 @@ import pyarrow.parquet as pq
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _markdown import Report, add_option  # noqa: E402
+from dem_validation import _model_chi2  # noqa: E402
 
 
 def box_deposit(folder: Path) -> dict:
@@ -51,20 +52,15 @@ def box_deposit(folder: Path) -> dict:
 
 
 def compare(x, c, n, pe: float, lam: float) -> dict:
-    """The model at ``pe, lam`` against the deposit, and the best fits."""
-    from heapseg.model import solve
+    """The model at ``pe, lam`` against the deposit (``dem_validation``'s χ²), and the best fits."""
     from heapseg.model.fit import fit_deposit
 
     ok = np.isfinite(c) & (n >= 10)
-    sol = solve(pe, lam, 0.5)
-    cm = np.interp(x, sol.x, sol.deposit)
-    var = np.clip(cm * (1 - cm), 0.02, None) / np.maximum(n, 1)
     se = np.sqrt(np.clip(c * (1 - c), 0.02, None) / np.maximum(n, 1))
     free = fit_deposit(x[ok], c[ok], se[ok])
     fixed = fit_deposit(x[ok], c[ok], se[ok], pe=pe)
-    return {"chi2_dof": float(np.sum((c[ok] - cm[ok]) ** 2 / var[ok]) / max(int(ok.sum()), 1)),
-            "rms": float(np.sqrt(np.mean((c[ok] - cm[ok]) ** 2))), "beads_per_bin": float(np.median(n[ok])),
-            "fit": {k: free[k] for k in ("lambda", "pe", "lambda_ci", "pe_ci", "chi2_red")},
+    own = _model_chi2({"pe": pe, "lam": lam}, {"bin_centres": x, "c_light": c, "n": n})
+    return {**own, "fit": {k: free[k] for k in ("lambda", "pe", "lambda_ci", "pe_ci", "chi2_red")},
             "fit_pe_fixed": {k: fixed[k] for k in ("lambda", "lambda_ci", "chi2_red")}}
 
 
