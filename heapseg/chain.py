@@ -231,7 +231,8 @@ def _run_steps(exp: Experiment, out: Path, fit: bool, log) -> dict:
             with warnings.catch_warnings(record=True) as caught:  # one line each in the log
                 warnings.simplefilter("always", segregation.SegregationWarning)
                 r["segregation"] = segregation.run_segregation(ptv_dir, density_ratio=exp.density_ratio,
-                                                               diameter=diameter, c_feed=_c_feed(exp))
+                                                               diameter=diameter, c_feed=_c_feed(exp),
+                                                               drift=v.segregation_drift)
             for w in caught:
                 print(f"[heapseg] ptv segregation: warning: {w.message}", file=log, flush=True)
     heap = exp.video is not None and exp.video.surface is not None

@@ -37,6 +37,7 @@ are relative to the file.  A minimal example::
     # roi = [0.0, 0.0, 990.0, 0.0, 990.0, 700.0, 0.0, 700.0]  # optional: polygon x0,y0,x1,y1,... px
     # link_memory = 2       # optional: frames a bead may go undetected and keep its track
     # close_gaps = 2        # optional: join tracks across up to 2 missed frames after linking
+    # segregation_drift = "lag"  # optional: S_D from displacements over 3 memory times (auto: Fick)
     frames = "0:400"        # optional A:B[:S]
     # heavy_ref = "heavy_video_ref.png"   # optional pair: species references for the video
     # light_ref = "light_video_ref.png"   # (default: the deposit's heavy_ref/light_ref)
@@ -83,7 +84,7 @@ SCHEMA = {
     "flow": ("feed_rate",),
     "deposit": ("image", "heavy_ref", "light_ref", "surface", "below", "height", "box", "columns", "bins"),
     "video": ("path", "diameter_px", "surface", "frames", "polarity", "background", "heavy_ref", "light_ref",
-              "roi", "link_memory", "close_gaps"),
+              "roi", "link_memory", "close_gaps", "segregation_drift"),
 }
 INFO_SECTIONS = ("model", "truth")
 
@@ -128,7 +129,8 @@ class VideoSetup:
     ``((x, y), ...)`` of the polygon outside which detections are dropped (image pixels);
     ``link_memory`` the frames a bead may go undetected and keep its track, ``close_gaps``
     the most frames between two tracks that are joined after linking (None: the tracker's
-    defaults).
+    defaults); ``segregation_drift`` the segregation step's ``drift``
+    (:func:`heapseg.segregation.measure_segregation`).
     """
 
     path: Path
@@ -139,6 +141,7 @@ class VideoSetup:
     roi: tuple | None = None
     link_memory: int | None = None
     close_gaps: int | None = None
+    segregation_drift: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -506,6 +509,11 @@ def _video_section(ck: _Checker, v: dict, base: Path, check_files: bool, diamete
     memory = v.get("link_memory")
     if memory is not None and (isinstance(memory, bool) or not isinstance(memory, int) or memory < 0):
         ck.fail(f"[video] link_memory must be a whole number of frames >= 0, got {memory!r}")
+    from heapseg.segregation.estimate import DRIFTS  # (lazy: loading an experiment stays light)
+
+    drift = v.get("segregation_drift", "auto")
+    if drift not in DRIFTS:
+        ck.fail(f"[video] segregation_drift must be one of {', '.join(repr(x) for x in DRIFTS)}, got {drift!r}")
     gaps = v.get("close_gaps")
     if gaps is not None and (isinstance(gaps, bool) or not isinstance(gaps, int) or gaps < 0):
         ck.fail(f"[video] close_gaps must be a whole number of frames >= 0, got {gaps!r}")
@@ -519,7 +527,7 @@ def _video_section(ck: _Checker, v: dict, base: Path, check_files: bool, diamete
         if key in v:
             ck.file(base, v, "video", key, check_files, folder_ok=True)
     return VideoSetup(path=vpath, diameter_px=dpx, surface=vsurf, frames=frames, polarity=polarity, roi=roi,
-                      link_memory=memory, close_gaps=gaps)
+                      link_memory=memory, close_gaps=gaps, segregation_drift=drift)
 
 
 def _roi(ck: _Checker, v):

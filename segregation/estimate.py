@@ -56,7 +56,7 @@ from heapseg.io import to_jsonable
 from heapseg.segregation.bootstrap import bootstrap_interval
 from heapseg.species.rule import track_label, track_p_light
 
-__all__ = ["SPECIES", "C_PAPER", "SegregationWarning", "SegregationResult", "detection_probability",
+__all__ = ["SPECIES", "C_PAPER", "DRIFTS", "SegregationWarning", "SegregationResult", "detection_probability",
            "correlation_time", "measure_segregation", "asymmetry_curve", "density_constant",
            "summary_line"]
 
@@ -961,9 +961,13 @@ def _d_of_z(table, kin):
     return None, None
 
 
+#: the estimators of a bin's drift velocity (:func:`measure_segregation`'s ``drift``)
+DRIFTS = ("auto", "fick", "lag", "flux")
+
+
 def _drift_plan(tracks, kin, table, drift, lag, bin_lag, memory_times) -> dict:
     """How the normal velocity of a bin is formed: mode, lag, bin lag, midpoint, D(z), tau."""
-    if drift not in ("auto", "fick", "lag", "flux"):
+    if drift not in DRIFTS:
         raise InputError(f"drift must be 'auto', 'fick', 'lag' or 'flux', got {drift!r}")
     d_of_z, src = _d_of_z(table, kin)
     mode = ("fick" if d_of_z is not None else "lag") if drift == "auto" else drift

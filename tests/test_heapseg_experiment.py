@@ -80,6 +80,9 @@ def test_polarity_background_and_c0_reach_the_steps(tmp_path):
     # so does gap closing
     assert _video_params(load_experiment(_write(tmp_path, text + "close_gaps = 2\n"))).close_gaps == 2
     assert _video_params(exp).close_gaps == 0
+    # and the segregation step's drift estimator
+    assert load_experiment(_write(tmp_path, text + 'segregation_drift = "lag"\n')).video.segregation_drift == "lag"
+    assert exp.video.segregation_drift == "auto"
 
 
 @pytest.mark.parametrize("bad, fragment", [
@@ -116,6 +119,7 @@ def test_polarity_background_and_c0_reach_the_steps(tmp_path):
     (GOOD + "link_memory = -1\n", r"\[video\] link_memory must be a whole number of frames"),
     (GOOD + "link_memory = 1.5\n", r"\[video\] link_memory must be a whole number of frames"),
     (GOOD + "close_gaps = -2\n", r"\[video\] close_gaps must be a whole number of frames"),
+    (GOOD + 'segregation_drift = "sideways"\n', r"\[video\] segregation_drift must be one of 'auto', 'fick', 'lag', 'flux'"),
 ])
 def test_load_experiment_rejects_bad_files(tmp_path, bad, fragment):
     if fragment is None:                      # (the unchanged file is accepted)

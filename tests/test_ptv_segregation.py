@@ -260,6 +260,12 @@ def test_run_segregation_folder_si_units(tmp_path, capsys):
     capsys.readouterr()
     assert main(["segregation", str(tmp_path), "--drift", "sideways"]) == 2
     assert "--drift" in capsys.readouterr().err
+    # the command's choices are the estimator's (the CLI does not load the estimator to build them)
+    from heapseg.ptv.cli import build_parser
+    from heapseg.segregation.estimate import DRIFTS
+
+    seg = build_parser()._subparsers._group_actions[0].choices["segregation"]
+    assert tuple(next(a for a in seg._actions if a.dest == "drift").choices) == DRIFTS
 
 
 def test_density_constant_paper_value():
