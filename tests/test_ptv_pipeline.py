@@ -385,6 +385,25 @@ def test_track_frames_in_memory_is_what_track_writes(heap, tmp_path):
     assert {"x", "z", "u", "w"} <= set(k.field.columns)
 
 
+def test_gap_closing_is_the_same_through_both_doors(heap, tmp_path):
+    """``--close-gaps 2`` on the command line and ``TrackParams(close_gaps=2)`` in memory give
+    the same joined tracks, and they are not the tracks as linked."""
+    from heapseg.ptv import TrackParams, open_video, track_frames
+
+    root, _, _ = heap
+    out = tmp_path / "g"
+    assert main(["track", str(root / "video.avi"), "--diameter-px", "10", "--surface", "auto",
+                 "--frames", "0:30", "--close-gaps", "2", "--out", str(out)]) == 0
+    on_disk = read_tracks(out / "tracks.parquet")
+    frames = np.stack([img for _, img in open_video(root / "video.avi", "0:30").frames()])
+    mem = track_frames(frames, 10, params=TrackParams(10.0, workers=0, close_gaps=2))
+    pd.testing.assert_frame_equal(mem, on_disk)
+    joined = json.loads((out / "kinematics.json").read_text())["close_gaps"]
+    assert joined["max_gap"] == 2 and joined["joined"] > 0
+    linked = track_frames(frames, 10, params=TrackParams(10.0, workers=0))
+    assert linked["particle"].nunique() == mem["particle"].nunique() + joined["joined"]
+
+
 def test_library_errors_name_the_parameter_and_the_cli_the_flag(heap, capsys):
     """A Python caller reads the parameter it passed (diameter_px), a CLI user the flag."""
     from heapseg.errors import InputError
