@@ -282,6 +282,43 @@ def _samples(tracks: pd.DataFrame, lag: int, bin_lag: int = 1, mid: bool = False
     return uniq, codes[i], x[i], z[h], (x[j] - x[i]), (z[j] - z[i])
 
 
+def _autocovariance(pid, fr, v, ok, max_lag: int):
+    """``(C, se)`` for lags m = 2, 3, ...: the mean of ``v_t v_(t+m)`` over the pairs of rows m
+    frames apart on one track (both ``ok``) and its standard error, up to ``max_lag`` or the
+    last lag before one with fewer than 200 pairs.
+
+    Rows sorted by track (``pid`` 0..T-1) and frame.  Each track is laid out on its own frame
+    grid, ``max_lag`` empty slots after the one before, so the pairs m slots apart are the
+    pairs m frames apart on one track: each lag is three dot products over that grid."""
+    n = len(pid)
+    new = np.r_[True, pid[1:] != pid[:-1]]
+    starts = np.nonzero(new)[0]
+    ends = np.r_[starts[1:], n] - 1
+    f0 = fr[starts]
+    span = fr[ends] - f0 + 1
+    offset = np.r_[0, np.cumsum(span + max_lag)[:-1]]
+    tix = np.cumsum(new) - 1
+    pos = offset[tix] + (fr - f0[tix])
+    size = int(offset[-1] + span[-1] + max_lag + 1)
+    V = np.zeros(size)
+    M = np.zeros(size)
+    V[pos[ok]] = v[ok]
+    M[pos[ok]] = 1.0
+    V2 = V * V
+    C, se = [], []
+    for m in range(2, max_lag + 1):
+        if m >= n:
+            break
+        cnt = float(np.dot(M[:-m], M[m:]))
+        if cnt < 200:
+            break
+        mean = float(np.dot(V[:-m], V[m:])) / cnt
+        var = max(float(np.dot(V2[:-m], V2[m:])) / cnt - mean * mean, 0.0)
+        C.append(mean)
+        se.append(math.sqrt(var) / math.sqrt(cnt))
+    return C, se
+
+
 def correlation_time(tracks: pd.DataFrame, max_lag: int = 80) -> float:
     """Correlation time of the normal fluctuation velocity, frames, from the tracks.
 
@@ -320,32 +357,8 @@ def correlation_time(tracks: pd.DataFrame, max_lag: int = 80) -> float:
     ok = np.isfinite(v)
     mean = np.bincount(slab[ok], weights=v[ok], minlength=20) / np.maximum(np.bincount(slab[ok], minlength=20), 1)
     v = v - mean[slab]
-    span = int(fr.max() - fr.min() + max_lag + 2)
-    key = pid * span + (fr - fr.min())
-    # the row m frames later on the same track: row i + m (a slice, no gather) where that
-    # row is it, a search only for the rows of tracks with missing frames that it is not
-    step_gap = np.r_[False, (pid[1:] == pid[:-1]) & (fr[1:] != fr[:-1] + 1)]
-    gappy = np.bincount(pid, weights=step_gap, minlength=int(pid.max()) + 1)[pid] > 0
-    g_rows = np.nonzero(gappy)[0]
-    n = len(key)
     ok = ok & np.isfinite(v)
-    C, se = [], []
-    for m in range(2, max_lag + 1):
-        if m >= n:
-            break
-        hit = (key[m:] == key[:-m] + m) & ok[:-m] & ok[m:]
-        parts = [v[:-m][hit] * v[m:][hit]]
-        if g_rows.size:
-            miss = g_rows[(g_rows >= n - m) | ~np.r_[hit, np.zeros(m, bool)][g_rows]]
-            miss = miss[ok[miss]]
-            j = np.minimum(np.searchsorted(key, key[miss] + m), n - 1)
-            found = (key[j] == key[miss] + m) & ok[j]
-            parts.append(v[miss[found]] * v[j[found]])
-        prod = np.concatenate(parts)
-        if prod.size < 200:
-            break
-        C.append(float(prod.mean()))
-        se.append(float(prod.std() / math.sqrt(prod.size)))
+    C, se = _autocovariance(pid, fr, np.where(ok, v, 0.0), ok, max_lag)
     if len(C) < 8:
         return 0.0
     C = np.asarray(C)

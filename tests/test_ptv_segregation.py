@@ -520,3 +520,25 @@ def test_interval_words_say_what_the_interval_says():
     wide.sd_ci = (2e-5, 3e-4)  # excludes zero, but wide: significant, not precise
     wide.significant, wide.precise = True, False
     assert "IMPRECISE" in summary_line(wide, "m,s") and "NOT SIGNIFICANT" not in summary_line(wide, "m,s")
+
+
+@pytest.mark.parametrize("tau", [5.0, 15.0])
+def test_correlation_time_of_an_ar1_velocity_with_missed_frames(tau):
+    """``correlation_time`` reads the memory time of an AR(1) normal velocity (the generator's
+    parameter) within 15 %, with 10 % of the rows missing at random (pairs are taken only
+    m frames apart on one track) and with location noise (it enters lags 0 and 1 only).
+    Measured 4.96 and 15.4 frames."""
+    from heapseg.segregation import correlation_time
+
+    rng = np.random.default_rng(7)
+    n_tr, n_fr = 600, 200
+    a = math.exp(-1.0 / tau)
+    v = np.zeros((n_tr, n_fr))
+    v[:, 0] = rng.normal(0, 1, n_tr)
+    for f in range(1, n_fr):
+        v[:, f] = a * v[:, f - 1] + math.sqrt(1 - a * a) * rng.normal(0, 1, n_tr)
+    z = np.cumsum(0.1 * v, axis=1) - 20.0 + rng.normal(0, 0.02, (n_tr, n_fr))
+    t = pd.DataFrame({"particle": np.repeat(np.arange(n_tr), n_fr), "frame": np.tile(np.arange(n_fr), n_tr) + 7,
+                      "zs": z.ravel()})
+    t = t[rng.random(len(t)) > 0.10]
+    assert correlation_time(t) == pytest.approx(tau, rel=0.15)
