@@ -35,8 +35,8 @@ def box_deposit(folder: Path) -> dict:
     from heapseg.geometry import Surface
     from heapseg.synthetic.dem import box_counts
 
-    dep = json.loads((folder / "truth.json").read_text())["deposit"]
-    d = json.loads((folder / "truth.json").read_text())["dem"]["setup"]["diameter"]
+    truth = json.loads((folder / "truth.json").read_text())
+    dep, d = truth["deposit"], truth["dem"]["setup"]["diameter"]
     t = pq.read_table(folder / "trajectories.parquet", columns=["frame", "x", "y", "light", "y_gap", "d_m"],
                       filters=[("frame", "=", dep["frame"])]).to_pandas()
     (x0, y0), (x1, y1) = dep["surface"]

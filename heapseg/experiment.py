@@ -506,17 +506,12 @@ def _video_section(ck: _Checker, v: dict, base: Path, check_files: bool, diamete
     if polarity not in ("auto", "bright", "dark", "both", "any"):
         ck.fail(f"[video] polarity must be \"auto\", \"bright\", \"dark\", \"both\" or \"any\", got {polarity!r}")
     roi = _roi(ck, v.get("roi"))
-    memory = v.get("link_memory")
-    if memory is not None and (isinstance(memory, bool) or not isinstance(memory, int) or memory < 0):
-        ck.fail(f"[video] link_memory must be a whole number of frames >= 0, got {memory!r}")
+    memory, gaps = _frames(ck, v, "link_memory"), _frames(ck, v, "close_gaps")
     from heapseg.segregation.estimate import DRIFTS  # (lazy: loading an experiment stays light)
 
     drift = v.get("segregation_drift", "auto")
     if drift not in DRIFTS:
         ck.fail(f"[video] segregation_drift must be one of {', '.join(repr(x) for x in DRIFTS)}, got {drift!r}")
-    gaps = v.get("close_gaps")
-    if gaps is not None and (isinstance(gaps, bool) or not isinstance(gaps, int) or gaps < 0):
-        ck.fail(f"[video] close_gaps must be a whole number of frames >= 0, got {gaps!r}")
     if "background" in v:
         ck.file(base, v, "video", "background", check_files)
     # species references for the video (default: the deposit's): both or neither
@@ -528,6 +523,14 @@ def _video_section(ck: _Checker, v: dict, base: Path, check_files: bool, diamete
             ck.file(base, v, "video", key, check_files, folder_ok=True)
     return VideoSetup(path=vpath, diameter_px=dpx, surface=vsurf, frames=frames, polarity=polarity, roi=roi,
                       link_memory=memory, close_gaps=gaps, segregation_drift=drift)
+
+
+def _frames(ck: _Checker, v: dict, key: str):
+    """``[video] key``: a whole number of frames >= 0, or None when not given."""
+    n = v.get(key)
+    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 0):
+        ck.fail(f"[video] {key} must be a whole number of frames >= 0, got {n!r}")
+    return n
 
 
 def _roi(ck: _Checker, v):

@@ -146,6 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--feed-light-fraction", type=fraction, default=None,
                    help="light volume fraction of the feed (e.g. 0.5): calibrates the species detection ratio "
                         "on the inlet flux instead of on the gaps inside tracks")
+    # (segregation.estimate.DRIFTS, written out: building the parser must not load the estimator;
+    # a test keeps the two equal)
     g.add_argument("--drift", choices=("auto", "fick", "lag", "flux"), default="auto",
                    help="what a bin's normal velocity is: 'fick' the one-frame flux plus D dln(c_i)/dz (the "
                         "default 'auto' when D is known), 'lag' displacements over 3 memory times, 'flux' "

@@ -19,8 +19,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["TrackEnds", "join_map", "relabel", "WIDEN_PER_FRAME"]
+__all__ = ["TrackEnds", "join_map", "relabel", "RADIUS_D", "WIDEN_PER_FRAME"]
 
+#: the radius for one missed frame, diameters
+RADIUS_D = 0.5
 #: the search radius grows by this fraction of itself for each missed frame
 WIDEN_PER_FRAME = 0.25
 #: steps averaged for the velocity at a track's ends

@@ -10,7 +10,7 @@ import pandas as pd
 
 from heapseg.errors import InputError, check_positive
 from heapseg.geometry import Surface
-from heapseg.ptv.gaps import TrackEnds, join_map, relabel
+from heapseg.ptv.gaps import RADIUS_D, TrackEnds, join_map, relabel
 from heapseg.ptv.link import LinkParams, StreamLinker
 from heapseg.ptv.locate import LocateParams, band_strips, locate_array
 from heapseg.ptv.polarity import choose_polarity
@@ -80,11 +80,10 @@ class TrackParams:
     roi: tuple | None = None
 
     def __post_init__(self):
-        if isinstance(self.memory, bool) or not isinstance(self.memory, (int, np.integer)) or self.memory < 0:
-            raise InputError(f"memory must be a whole number of frames >= 0, got {self.memory!r}")
-        g = self.close_gaps
-        if isinstance(g, bool) or not isinstance(g, (int, np.integer)) or g < 0:
-            raise InputError(f"close_gaps must be a whole number of frames >= 0, got {g!r}")
+        for name in ("memory", "close_gaps"):
+            n = getattr(self, name)
+            if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+                raise InputError(f"{name} must be a whole number of frames >= 0, got {n!r}")
         if self.roi is not None:
             pts = np.asarray(self.roi, float)
             if pts.ndim == 1 and pts.size % 2 == 0:
@@ -92,10 +91,6 @@ class TrackParams:
             if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3 or not np.all(np.isfinite(pts)):
                 raise InputError(f"roi must be three or more (x, y) vertices in image pixels, got {self.roi!r}")
             object.__setattr__(self, "roi", tuple(map(tuple, pts.tolist())))
-
-
-#: gap closing's radius for one missed frame, diameters (:func:`ptv.gaps.join_map`)
-GAP_RADIUS = 0.5
 
 
 def in_polygon(x, y, vertices) -> np.ndarray:
@@ -462,7 +457,7 @@ class Tracker:
         ends = TrackEnds()
         for raw in blocks:
             ends.add(raw)
-        self.gap_map, self.n_gaps_closed = join_map(ends, self.p.close_gaps, GAP_RADIUS * self.p.diameter_px,
+        self.gap_map, self.n_gaps_closed = join_map(ends, self.p.close_gaps, RADIUS_D * self.p.diameter_px,
                                                     frame_step)
         return self.n_gaps_closed
 

@@ -688,8 +688,11 @@ def _used_and_weights(full, nzb, min_count, c_min, skip_top):
         used &= (np.arange(B) % nzb < nzb - int(skip_top))[:, None]
     with np.errstate(invalid="ignore", divide="ignore"):
         var = full["var"]
-        v_diff = var[:, 0] / n_w[:, 0] + var[:, 1] / n_w[:, 1]
-        se_ws = full["c_i"][:, ::-1] * np.sqrt(v_diff)[:, None]
+
+        def se_of(v):  # the standard error of w_s,i = c_j (w_i - w_j) at the variances v
+            return full["c_i"][:, ::-1] * np.sqrt(v[:, 0] / n_w[:, 0] + v[:, 1] / n_w[:, 1])[:, None]
+
+        se_ws = se_of(var)
         # the weights count each bin's samples at its depth row's pooled variance, not at the
         # bin's own: downstream near the bed, where the grains creep, the normal velocity hardly
         # fluctuates and its own variance would give those bins, whose w_s and shear are both
@@ -699,9 +702,7 @@ def _used_and_weights(full, nzb, min_count, c_min, skip_top):
         nv = np.where(used.any(axis=1)[:, None], n_w, 0.0).reshape(nxb, nzb, 2)
         vv = np.nan_to_num(var).reshape(nxb, nzb, 2)
         v_row = (vv * nv).sum(axis=0) / np.maximum(nv.sum(axis=0), 1e-300)          # (nzb, 2)
-        v_pool = np.tile(v_row, (nxb, 1))
-        se_pool = full["c_i"][:, ::-1] * np.sqrt(v_pool[:, 0] / n_w[:, 0] + v_pool[:, 1] / n_w[:, 1])[:, None]
-        wt = np.where(used, 1.0 / np.maximum(se_pool, 1e-300) ** 2, 0.0)
+        wt = np.where(used, 1.0 / np.maximum(se_of(np.tile(v_row, (nxb, 1))), 1e-300) ** 2, 0.0)
     return used, se_ws, np.nan_to_num(wt)
 
 

@@ -299,8 +299,8 @@ def test_gap_closing_joins_a_bead_missed_for_two_frames(shear):
     the joins are right (the lattice's own ids), and a gap longer than ``max_gap`` stays cut."""
     from heapseg.errors import InputError, to_flags
     from heapseg.ptv.cli import FLAGS
-    from heapseg.ptv.gaps import TrackEnds, join_map, relabel
-    from heapseg.ptv.tracker import GAP_RADIUS, TrackParams
+    from heapseg.ptv.gaps import RADIUS_D, TrackEnds, join_map, relabel
+    from heapseg.ptv.tracker import TrackParams
 
     feats, truth, light, surf = shear
     rng = np.random.default_rng(3)
@@ -313,7 +313,7 @@ def test_gap_closing_joins_a_bead_missed_for_two_frames(shear):
         ends = TrackEnds()
         for block in np.array_split(raw, 7):          # block by block, as the stream releases them
             ends.add(block)
-        mapping, n = join_map(ends, max_gap, GAP_RADIUS * D)
+        mapping, n = join_map(ends, max_gap, RADIUS_D * D)
         j = tr.assign(particle=relabel(raw, mapping)[:, 1])
         per_bead = j[j["tid"].isin(missed)].groupby("tid")["particle"].nunique()
         if one_track:
